@@ -1,0 +1,49 @@
+"""Shape checks with bound dimension letters.
+
+``check_shape(x, "V N J 2", dims)`` checks that ``x`` has 4 dimensions, the last
+of size 2, and binds the letters V, N, J in ``dims`` (a dict shared between
+calls), so that a later ``check_shape(y, "V 3 3", dims)`` fails if ``y`` has a
+different V. A leading ``*`` accepts any number of batch dimensions.
+
+>>> import torch
+>>> dims = {}
+>>> check_shape(torch.zeros(5, 3, 3), "V 3 3", dims)
+>>> dims["V"]
+5
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from dispose.errors import ShapeError
+
+
+def check_shape(x: Any, spec: str, dims: dict[str, int] | None = None, name: str = "tensor") -> None:
+    """Raise :class:`ShapeError` unless ``x.shape`` matches ``spec``.
+
+    Args:
+        x: an array or tensor with a ``shape`` attribute.
+        spec: space-separated tokens: an integer (exact size), a letter (bound in
+            ``dims``), or a leading ``*`` for any number of batch dimensions.
+        dims: letter -> size bindings shared across calls; updated in place.
+        name: the argument's name, shown in the message.
+    """
+    dims = {} if dims is None else dims
+    shape = tuple(int(s) for s in x.shape)
+    tokens = spec.split()
+    if tokens and tokens[0] == "*":
+        tokens = tokens[1:]
+        if len(shape) < len(tokens):
+            raise ShapeError(f"{name} must have at least {len(tokens)} dims ({spec}), got shape {shape}")
+        shape = shape[len(shape) - len(tokens):]
+    elif len(shape) != len(tokens):
+        raise ShapeError(f"{name} must have shape ({spec}), got {tuple(x.shape)}")
+    for tok, size in zip(tokens, shape):
+        if tok.isdigit():
+            if size != int(tok):
+                raise ShapeError(f"{name} must have shape ({spec}), got {tuple(x.shape)}")
+        else:
+            bound = dims.setdefault(tok, size)
+            if bound != size:
+                raise ShapeError(
+                    f"{name} has {tok}={size} but {tok}={bound} elsewhere (shape ({spec}), got {tuple(x.shape)})")

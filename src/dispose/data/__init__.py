@@ -1,0 +1,1 @@
+"""Layer 1: skeletons, the common frame structure, dataset readers and synthetic scenes."""

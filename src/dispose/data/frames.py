@@ -1,0 +1,85 @@
+"""The common frame structure every dataset reader produces.
+
+A :class:`Frame` holds, per view, either per-person 2D detections
+(:class:`ViewDetections.poses`), or unassigned joint candidates with optional
+part-affinity scores (:attr:`ViewDetections.candidates`), or both; the rig's
+:class:`~dispose.geometry.Cameras`; optional image paths; and optional 3D ground
+truth. 2D detections are always Panoptic-15 (see :mod:`dispose.data.skeletons`),
+in original-image pixels; 3D ground truth is in world mm.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dispose.geometry import Cameras
+
+
+@dataclass(frozen=True)
+class ViewDetections:
+    """2D evidence of one view.
+
+    Attributes:
+        poses: (N, 15, 3) Panoptic-15 detections ``(x_px, y_px, score)``; a joint with
+            score 0 is missing. N may be 0.
+        candidates: optional, per joint type of ``source_joint_set``, an (n_j, 3) array of
+            unassigned candidates ``(x_px, y_px, score)``.
+        pafs: optional part-affinity matrices, one (n_A, n_B) array per limb of
+            ``source_joint_set`` (in its limb order).
+        source_joint_set: the detector's joint set (``body25``, ``coco17``, ``panoptic15``).
+        person_ids: optional (N,) ground-truth identity of each detection (synthetic data
+            only; -1 for false positives). Never used by methods, only by association metrics.
+    """
+
+    poses: np.ndarray
+    candidates: tuple[np.ndarray, ...] | None = None
+    pafs: tuple[np.ndarray, ...] | None = None
+    source_joint_set: str = "panoptic15"
+    person_ids: np.ndarray | None = None
+
+    @property
+    def num_detections(self) -> int:
+        return int(self.poses.shape[0])
+
+    @staticmethod
+    def empty() -> "ViewDetections":
+        return ViewDetections(poses=np.zeros((0, 15, 3)))
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """3D ground truth of one frame.
+
+    Attributes:
+        poses: (P, J, 3) world mm.
+        visible: (P, J) bool.
+        ids: (P,) int person/actor identities (stable over the sequence).
+        joint_set: ``panoptic15`` or ``shelf14``.
+    """
+
+    poses: np.ndarray
+    visible: np.ndarray
+    ids: np.ndarray
+    joint_set: str = "panoptic15"
+
+    @property
+    def num_people(self) -> int:
+        return int(self.poses.shape[0])
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One synchronised multi-view frame."""
+
+    index: int
+    cameras: Cameras
+    views: tuple[ViewDetections, ...]
+    gt: GroundTruth | None = None
+    image_paths: tuple[Path | None, ...] | None = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def num_views(self) -> int:
+        return len(self.views)

@@ -1,0 +1,245 @@
+"""A rig of calibrated pinhole cameras with OpenCV distortion.
+
+:class:`Cameras` is a frozen dataclass holding V cameras as stacked tensors; all
+derived quantities (centres, projection matrices) are computed on demand, never
+stored. See :mod:`dispose.geometry` for the conventions.
+
+>>> import torch
+>>> cams = Cameras.from_lookat(eye=torch.tensor([[0., -3000., 1500.]]),
+...                            target=torch.tensor([[0., 0., 1000.]]), focal=1000.,
+...                            image_size=(1000, 800))
+>>> uv, depth = cams.project(torch.tensor([[0., 0., 1000.]]))
+>>> [round(float(c), 3) for c in uv[0, 0]]
+[500.0, 400.0]
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Sequence
+
+import torch
+
+from dispose.checks import check_shape
+from dispose.geometry.distortion import distort_normalized, undistort_normalized
+
+# A point counts as in front of a camera when its depth exceeds this (mm); as the release.
+MIN_DEPTH_MM = 1e-3
+
+
+def world_to_camera(points_world: torch.Tensor, R_w2c: torch.Tensor, t_w2c: torch.Tensor) -> torch.Tensor:
+    """Map world points into camera frames.
+
+    Args:
+        points_world: (V, P, 3) mm, or (P, 3) shared by all views.
+        R_w2c: (V, 3, 3).
+        t_w2c: (V, 3) mm.
+
+    Returns:
+        (V, P, 3) camera-frame points in mm.
+    """
+    if points_world.dim() == 2:
+        points_world = points_world.unsqueeze(0).expand(R_w2c.shape[0], -1, -1)
+    return torch.einsum("vij,vpj->vpi", R_w2c, points_world) + t_w2c[:, None, :]
+
+
+def project_points(points_world: torch.Tensor, K: torch.Tensor, R_w2c: torch.Tensor, t_w2c: torch.Tensor,
+                   dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Project world points into V cameras with distortion.
+
+    Args:
+        points_world: (V, P, 3) or (P, 3) mm.
+        K: (V, 3, 3) intrinsics in pixels.
+        R_w2c, t_w2c: (V, 3, 3), (V, 3) world to camera.
+        dist: (V, 8) OpenCV coefficients.
+
+    Returns:
+        uv: (V, P, 2) pixels (meaningless where depth <= 0).
+        depth: (V, P) camera-frame z in mm.
+    """
+    x_cam = world_to_camera(points_world, R_w2c, t_w2c)
+    depth = x_cam[..., 2]
+    z = torch.where(depth.abs() < MIN_DEPTH_MM, torch.full_like(depth, MIN_DEPTH_MM), depth)
+    xy = x_cam[..., :2] / z.unsqueeze(-1)
+    xy_d = distort_normalized(xy, dist[:, None, :])
+    uv = torch.einsum("vij,vpj->vpi", K[:, :2, :2], xy_d) + K[:, None, :2, 2]
+    return uv, depth
+
+
+@dataclass(frozen=True)
+class Cameras:
+    """V calibrated cameras.
+
+    Attributes:
+        K: (V, 3, 3) intrinsics, pixels.
+        R: (V, 3, 3) rotation world -> camera.
+        t: (V, 3) translation world -> camera, mm (``x_cam = R X + t``).
+        dist: (V, 8) OpenCV distortion ``(k1, k2, p1, p2, k3, k4, k5, k6)``.
+        image_size: (V, 2) ``(width, height)`` in pixels.
+        names: V camera names.
+    """
+
+    K: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+    dist: torch.Tensor
+    image_size: torch.Tensor
+    names: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        dims: dict[str, int] = {}
+        check_shape(self.K, "V 3 3", dims, "K")
+        check_shape(self.R, "V 3 3", dims, "R")
+        check_shape(self.t, "V 3", dims, "t")
+        check_shape(self.dist, "V 8", dims, "dist")
+        check_shape(self.image_size, "V 2", dims, "image_size")
+        if not self.names:
+            object.__setattr__(self, "names", tuple(str(i) for i in range(self.K.shape[0])))
+        if len(self.names) != self.K.shape[0]:
+            raise ValueError(f"Cameras: {len(self.names)} names for {self.K.shape[0]} cameras")
+
+    # ----------------------------------------------------------------- construction
+    @staticmethod
+    def create(K, R, t, dist=None, image_size=None, names: Sequence[str] = (),
+               dtype: torch.dtype = torch.float64) -> "Cameras":
+        """Build from array-likes; ``dist`` may have 4, 5, or 8 entries per view (OpenCV order)."""
+        K = torch.as_tensor(K, dtype=dtype)
+        V = K.shape[0]
+        d = torch.zeros(V, 8, dtype=dtype)
+        if dist is not None:
+            dist = torch.as_tensor(dist, dtype=dtype).reshape(V, -1)
+            if dist.shape[1] not in (4, 5, 8):
+                raise ValueError(f"distortion must have 4, 5 or 8 coefficients per camera, got {dist.shape[1]}")
+            d[:, : dist.shape[1]] = dist
+        if image_size is None:
+            # no size known: assume the principal point is at the centre
+            image_size = torch.stack([2 * K[:, 0, 2], 2 * K[:, 1, 2]], dim=-1).round()
+        return Cameras(K=K, R=torch.as_tensor(R, dtype=dtype).reshape(V, 3, 3),
+                       t=torch.as_tensor(t, dtype=dtype).reshape(V, 3), dist=d,
+                       image_size=torch.as_tensor(image_size, dtype=dtype).reshape(V, 2),
+                       names=tuple(names))
+
+    @staticmethod
+    def from_lookat(eye: torch.Tensor, target: torch.Tensor, focal: float | torch.Tensor,
+                    image_size: tuple[int, int], up: Sequence[float] = (0.0, 0.0, 1.0),
+                    names: Sequence[str] = (), dtype: torch.dtype = torch.float64) -> "Cameras":
+        """Cameras at ``eye`` (V, 3) mm looking at ``target`` (V, 3) mm in a z-up world."""
+        eye = torch.as_tensor(eye, dtype=dtype)
+        target = torch.as_tensor(target, dtype=dtype).expand_as(eye)
+        up_v = torch.as_tensor(up, dtype=dtype).expand_as(eye)
+        z = torch.nn.functional.normalize(target - eye, dim=-1)
+        x = torch.linalg.cross(z, up_v)
+        # a camera looking straight along `up` has no defined roll: pick world x
+        degenerate = x.norm(dim=-1, keepdim=True) < 1e-9
+        x = torch.where(degenerate, torch.linalg.cross(z, torch.tensor([0.0, 1.0, 0.0], dtype=dtype).expand_as(z)), x)
+        x = torch.nn.functional.normalize(x, dim=-1)
+        y = torch.linalg.cross(z, x)
+        R = torch.stack([x, y, z], dim=1)  # rows are camera axes in world coordinates
+        t = -torch.einsum("vij,vj->vi", R, eye)
+        V = eye.shape[0]
+        f = torch.as_tensor(focal, dtype=dtype).expand(V)
+        W, H = image_size
+        K = torch.zeros(V, 3, 3, dtype=dtype)
+        K[:, 0, 0] = f
+        K[:, 1, 1] = f
+        K[:, 0, 2] = (W - 1) / 2
+        K[:, 1, 2] = (H - 1) / 2
+        K[:, 2, 2] = 1
+        size = torch.tensor([[W, H]], dtype=dtype).expand(V, 2).clone()
+        return Cameras(K=K, R=R, t=t, dist=torch.zeros(V, 8, dtype=dtype), image_size=size, names=tuple(names))
+
+    # ----------------------------------------------------------------- views
+    @property
+    def num_views(self) -> int:
+        return int(self.K.shape[0])
+
+    def __len__(self) -> int:
+        return self.num_views
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.K.dtype
+
+    def to(self, device=None, dtype: torch.dtype | None = None) -> "Cameras":
+        """A copy on ``device`` with floating tensors in ``dtype``."""
+        conv = lambda x: x.to(device=device, dtype=dtype or x.dtype)  # noqa: E731
+        return replace(self, K=conv(self.K), R=conv(self.R), t=conv(self.t), dist=conv(self.dist),
+                       image_size=conv(self.image_size))
+
+    def subset(self, indices: Sequence[int]) -> "Cameras":
+        """The cameras at ``indices``, in that order."""
+        idx = torch.as_tensor(list(indices), dtype=torch.long)
+        return Cameras(K=self.K[idx], R=self.R[idx], t=self.t[idx], dist=self.dist[idx],
+                       image_size=self.image_size[idx], names=tuple(self.names[i] for i in idx.tolist()))
+
+    def centers(self) -> torch.Tensor:
+        """(V, 3) camera centres in world mm: ``C = -R^T t``."""
+        return -torch.einsum("vji,vj->vi", self.R, self.t)
+
+    def projection_matrices(self) -> torch.Tensor:
+        """(V, 3, 4) ``K [R | t]`` (ignores distortion)."""
+        return self.K @ torch.cat([self.R, self.t[..., None]], dim=-1)
+
+    # ----------------------------------------------------------------- projection
+    def project(self, points_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Project points into every view.
+
+        Args:
+            points_world: (*, 3) mm, shared by all views, or (V, *, 3) per view.
+
+        Returns:
+            uv: (V, *, 2) pixels; depth: (V, *) mm.
+        """
+        V = self.num_views
+        batch = points_world.shape[:-1]
+        flat = points_world.reshape(-1, 3).to(self.dtype)
+        uv, depth = project_points(flat, self.K, self.R, self.t, self.dist)
+        return uv.reshape(V, *batch, 2), depth.reshape(V, *batch)
+
+    def project_per_view(self, points_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Project view-specific points: ``points_world`` (V, *, 3) -> uv (V, *, 2), depth (V, *)."""
+        V = self.num_views
+        batch = points_world.shape[1:-1]
+        flat = points_world.reshape(V, -1, 3).to(self.dtype)
+        uv, depth = project_points(flat, self.K, self.R, self.t, self.dist)
+        return uv.reshape(V, *batch, 2), depth.reshape(V, *batch)
+
+    def visible_mask(self, points_world: torch.Tensor, margin_px: float = 0.0) -> torch.Tensor:
+        """(V, *) True where a (*, 3) world point is in front of a camera and inside its image."""
+        uv, depth = self.project(points_world)
+        return self.inside_image(uv, margin_px) & (depth > MIN_DEPTH_MM)
+
+    def inside_image(self, uv: torch.Tensor, margin_px: float = 0.0) -> torch.Tensor:
+        """(V, *) True where pixels ``uv`` (V, *, 2) lie inside each view's image (minus a margin)."""
+        V = self.num_views
+        size = self.image_size.reshape(V, *([1] * (uv.dim() - 2)), 2).to(uv.dtype)
+        lo = -0.5 + margin_px
+        return ((uv >= lo) & (uv <= size - 0.5 - margin_px)).all(dim=-1)
+
+    # ----------------------------------------------------------------- back-projection
+    def pixels_to_normalized(self, uv: torch.Tensor) -> torch.Tensor:
+        """Undistorted normalised coordinates (V, *, 2) of pixels (V, *, 2)."""
+        V = self.num_views
+        shape = uv.shape
+        flat = uv.reshape(V, -1, 2).to(self.dtype)
+        fx, fy = self.K[:, 0, 0, None], self.K[:, 1, 1, None]
+        cx, cy, skew = self.K[:, 0, 2, None], self.K[:, 1, 2, None], self.K[:, 0, 1, None]
+        y = (flat[..., 1] - cy) / fy
+        x = (flat[..., 0] - cx - skew * y) / fx
+        xy = undistort_normalized(torch.stack([x, y], dim=-1), self.dist[:, None, :])
+        return xy.reshape(shape)
+
+    def undistort_pixels(self, uv: torch.Tensor) -> torch.Tensor:
+        """Pixels (V, *, 2) as they would be seen by the same cameras without distortion."""
+        V = self.num_views
+        xy = self.pixels_to_normalized(uv).reshape(V, -1, 2)
+        out = torch.einsum("vij,vpj->vpi", self.K[:, :2, :2], xy) + self.K[:, None, :2, 2]
+        return out.reshape(uv.shape)
+
+    def pixels_to_rays(self, uv: torch.Tensor) -> torch.Tensor:
+        """Unit world-frame ray directions (V, *, 3) through pixels (V, *, 2), from :meth:`centers`."""
+        V = self.num_views
+        xy = self.pixels_to_normalized(uv).reshape(V, -1, 2)
+        d_cam = torch.cat([xy, torch.ones_like(xy[..., :1])], dim=-1)
+        d_world = torch.einsum("vji,vpj->vpi", self.R, d_cam)
+        d_world = torch.nn.functional.normalize(d_world, dim=-1)
+        return d_world.reshape(*uv.shape[:-1], 3)

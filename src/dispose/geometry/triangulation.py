@@ -1,0 +1,156 @@
+"""Triangulation of many points at once: weighted DLT, midpoint, worst-view dropout.
+
+Shapes: V views, ``*`` any batch of points (e.g. persons x joints).
+All functions are differentiable in ``uv`` and ``weights`` (float32 or float64).
+
+The DLT is solved on undistorted, normalised image coordinates against a
+world frame re-centred on the cameras and scaled to unit spread (Hartley
+normalisation), so its smallest singular value (the *residual*) is comparable
+across rigs and units.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from dispose.geometry.cameras import Cameras
+
+# Tikhonov term of the midpoint solver, as in the authors' release (graph.py).
+MIDPOINT_TIKHONOV = 1e-6
+# A view takes part in a triangulation when its weight exceeds this.
+MIN_WEIGHT = 1e-8
+
+
+class TriangulationResult(NamedTuple):
+    """Result of a triangulation of points ``*``.
+
+    points: (*, 3) world mm (zeros where not ``valid``).
+    residual: (*,) smallest singular value of the weighted, normalised DLT system.
+    valid: (*,) True where at least two views had positive weight.
+    """
+
+    points: torch.Tensor
+    residual: torch.Tensor
+    valid: torch.Tensor
+
+
+def _normalization(cams: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
+    """Centre (3,) and scale () that map world mm to a unit-spread frame around the cameras."""
+    C = cams.centers()
+    c = C.mean(dim=0)
+    s = (C - c).norm(dim=-1).mean()
+    s = torch.where(s > 1.0, s, torch.ones_like(s) * 1000.0)
+    return c, s
+
+
+def triangulate(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor | None = None) -> TriangulationResult:
+    """Weighted algebraic (DLT) triangulation of many points.
+
+    Args:
+        cams: V cameras.
+        uv: (V, *, 2) pixel observations (distorted, as detected).
+        weights: (V, *) non-negative view weights (e.g. detection scores); 0 drops a view.
+
+    Returns:
+        :class:`TriangulationResult` for the points ``*``.
+    """
+    V = cams.num_views
+    if uv.dim() < 2 or uv.shape[0] != V or uv.shape[-1] != 2:
+        raise ValueError(f"uv must have shape (V={V}, *, 2), got {tuple(uv.shape)}")
+    batch = uv.shape[1:-1]
+    dtype = cams.dtype
+    if weights is None:
+        weights = torch.ones(uv.shape[:-1], dtype=dtype, device=uv.device)
+    if tuple(weights.shape) != tuple(uv.shape[:-1]):
+        raise ValueError(f"weights must have shape {tuple(uv.shape[:-1])}, got {tuple(weights.shape)}")
+    in_dtype = uv.dtype
+    xy = cams.pixels_to_normalized(uv.to(dtype)).reshape(V, -1, 2)  # (V, P, 2)
+    w = weights.to(dtype).reshape(V, -1).clamp(min=0)  # (V, P)
+    w = torch.where(torch.isfinite(w) & torch.isfinite(xy).all(-1), w, torch.zeros_like(w))
+    xy = torch.nan_to_num(xy)
+    valid = (w > MIN_WEIGHT).sum(0) >= 2  # (P,)
+    w = w / w.sum(0, keepdim=True).clamp(min=MIN_WEIGHT)
+
+    c, s = _normalization(cams)
+    t_n = (torch.einsum("vij,j->vi", cams.R, c) + cams.t) / s  # (V, 3)
+    P = torch.cat([cams.R, t_n[..., None]], dim=-1)  # (V, 3, 4)
+    rows_x = xy[..., 0, None] * P[:, None, 2, :] - P[:, None, 0, :]  # (V, P, 4)
+    rows_y = xy[..., 1, None] * P[:, None, 2, :] - P[:, None, 1, :]
+    A = torch.cat([rows_x * w[..., None], rows_y * w[..., None]], dim=0)  # (2V, P, 4)
+    M = torch.einsum("kpi,kpj->pij", A, A)  # (P, 4, 4)
+    # invalid points get a well-conditioned stand-in so that eigh stays differentiable
+    safe = torch.diag(torch.arange(1, 5, dtype=dtype, device=M.device))
+    M = torch.where(valid[:, None, None], M, safe)
+    evals, evecs = torch.linalg.eigh(M)
+    h = evecs[..., 0]  # (P, 4), eigenvector of the smallest eigenvalue
+    denom = h[..., 3]
+    denom = torch.where(denom.abs() < 1e-12, torch.full_like(denom, 1e-12), denom)
+    X = h[..., :3] / denom[..., None] * s + c
+    X = torch.where(valid[:, None], X, torch.zeros_like(X))
+    residual = evals[..., 0].clamp(min=0).sqrt()
+    residual = torch.where(valid, residual, torch.zeros_like(residual))
+    return TriangulationResult(X.reshape(*batch, 3).to(in_dtype), residual.reshape(batch).to(in_dtype),
+                               valid.reshape(batch))
+
+
+def reprojection_error(cams: Cameras, points_world: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Pixel distance (V, *) between projections of (*, 3) world points and observations (V, *, 2).
+
+    Views where the point is behind the camera get ``inf``.
+    """
+    proj, depth = cams.project(points_world)
+    err = (proj - uv.to(proj.dtype)).norm(dim=-1)
+    return torch.where(depth > 0, err, torch.full_like(err, float("inf")))
+
+
+def triangulate_robust(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor, max_error_px: float,
+                       min_views: int = 2, max_drops: int = 1) -> TriangulationResult:
+    """DLT, then drop the worst view of each point while its error exceeds ``max_error_px``.
+
+    A view is only dropped when more than ``min_views`` views remain, so the point stays
+    triangulable. Repeats at most ``max_drops`` times.
+
+    Args:
+        cams, uv, weights: as :func:`triangulate`.
+        max_error_px: reprojection error (pixels) above which the worst view is dropped.
+        min_views: never go below this many views.
+        max_drops: maximum number of views dropped per point.
+    """
+    w = weights.clone()
+    res = triangulate(cams, uv, w)
+    for _ in range(max_drops):
+        err = reprojection_error(cams, res.points, uv)  # (V, *)
+        active = w > MIN_WEIGHT
+        err = torch.where(active, err, torch.zeros_like(err))
+        worst_err, worst = err.max(dim=0)
+        drop = (worst_err > max_error_px) & (active.sum(0) > min_views) & res.valid
+        if not bool(drop.any()):
+            break
+        onehot = torch.nn.functional.one_hot(worst, cams.num_views).movedim(-1, 0).bool()
+        w = torch.where(onehot & drop.unsqueeze(0), torch.zeros_like(w), w)
+        res = triangulate(cams, uv, w)
+    return res
+
+
+def triangulate_midpoint(centers: torch.Tensor, dirs: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Weighted least-squares point closest to V rays (the release's pairwise pre-filter).
+
+    Args:
+        centers: (V, 3) ray origins in mm (camera centres).
+        dirs: (V, *, 3) unit ray directions.
+        weights: (V, *) non-negative weights.
+
+    Returns:
+        (*, 3) the point minimising ``sum_v w_v |(I - d d^T)(X - C_v)|^2``.
+    """
+    V = centers.shape[0]
+    batch = dirs.shape[1:-1]
+    d = dirs.reshape(V, -1, 3)
+    w = weights.reshape(V, -1, 1, 1)
+    eye = torch.eye(3, dtype=d.dtype, device=d.device)
+    proj = eye - d[..., :, None] * d[..., None, :]  # (V, P, 3, 3)
+    A = (w * proj).sum(0) + MIDPOINT_TIKHONOV * eye
+    b = (w * proj @ centers[:, None, :, None].to(d.dtype)).sum(0)
+    X = torch.linalg.solve(A, b)[..., 0]
+    return X.reshape(*batch, 3)
