@@ -1,0 +1,64 @@
+"""The Stage I hypergraph, shared by the diffusion model and the training-free solvers.
+
+A frame's hypergraph has nodes = 2D candidates (a detection's root, or a whole
+detected person) in each of V views, and hyperedges = tuples with at most one
+node per view. Hyperedges are a flat integer table ``edges`` of shape (E, V)
+whose entry ``edges[e, v]`` is the node's index *within view v*
+(0..num_nodes[v]-1), or ``DUSTBIN`` (-1) where the hyperedge has no node in v.
+Nodes are also numbered globally (view-major): global id = ``node_offsets[v] + i``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+DUSTBIN = -1
+
+
+@dataclass(frozen=True)
+class Hypergraph:
+    """Pruned correspondence hypergraph of one frame.
+
+    Attributes:
+        edges: (E, V) long, node index within each view or DUSTBIN.
+        num_nodes: V real node counts.
+        node_uv: (M, J, 2) pixels of every node (M = sum(num_nodes)); J = 1 for roots.
+        node_score: (M, J) confidences.
+        node_view: (M,) long, the view of each node.
+        cue: (E,) geometric cue z_e in [0, 1].
+        d_geom: (E,) weighted mean squared reprojection error, px^2 (0 for single-view edges).
+        points: (E, J, 3) world mm, triangulation of each multi-view edge (0 for single-view).
+        num_real: (E,) long, number of non-dustbin entries.
+        truncated: True when the support was capped (a warning was issued).
+    """
+
+    edges: torch.Tensor
+    num_nodes: tuple[int, ...]
+    node_uv: torch.Tensor
+    node_score: torch.Tensor
+    node_view: torch.Tensor
+    cue: torch.Tensor
+    d_geom: torch.Tensor
+    points: torch.Tensor
+    num_real: torch.Tensor
+    truncated: bool = False
+
+    @property
+    def num_views(self) -> int:
+        return len(self.num_nodes)
+
+    @property
+    def num_edges(self) -> int:
+        return int(self.edges.shape[0])
+
+    @property
+    def node_offsets(self) -> torch.Tensor:
+        """(V,) global id of each view's first node."""
+        n = torch.tensor((0,) + self.num_nodes[:-1], dtype=torch.long)
+        return torch.cumsum(n, 0)
+
+    def global_edges(self) -> torch.Tensor:
+        """(E, V) global node ids, DUSTBIN kept as -1."""
+        g = self.edges + self.node_offsets.to(self.edges.device)[None, :]
+        return torch.where(self.edges == DUSTBIN, torch.full_like(g, DUSTBIN), g)

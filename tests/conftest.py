@@ -1,0 +1,37 @@
+"""Shared fixtures: the real data root, seeded RNGs, a small synthetic rig."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dispose.data.paths import default_data_root
+
+torch.set_num_threads(2)
+
+
+@pytest.fixture(scope="session")
+def data_root():
+    root = default_data_root()
+    if not root.is_dir():
+        pytest.skip(f"real data not found at {root} (set DISPOSE_DATA)")
+    return root
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+
+
+@pytest.fixture
+def ring_cameras():
+    """Five cameras on a 4 m ring, 1.5 m high, looking at (0, 0, 1 m); 1000x800 px, f = 1000 px."""
+    from dispose.geometry import Cameras
+    angles = torch.arange(5, dtype=torch.float64) * (2 * torch.pi / 5)
+    eye = torch.stack([4000 * torch.cos(angles), 4000 * torch.sin(angles), torch.full_like(angles, 1500.0)], -1)
+    return Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 1000.0]]).expand(5, 3), 1000.0, (1000, 800))
