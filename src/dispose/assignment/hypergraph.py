@@ -1,0 +1,404 @@
+"""Build the pruned multi-view correspondence hypergraph of one frame.
+
+Nodes are 2D candidates: root candidates (J = 1) or whole 2D poses (J = 15), in
+original-image pixels with per-joint confidences. A hyperedge is a V-tuple with
+one node or the dustbin per view (see :mod:`dispose.assignment.types`).
+
+The Cartesian product over views is never enumerated (release:
+``src/models/assignment/graph.py`` enumerates it in chunks and prunes). Instead:
+
+1. **Pairwise compatibility** for every view pair ``u < v`` and node pair
+   ``(i, j)``: weighted 2-ray midpoint triangulation per joint (weights = scores),
+   reprojection with the full distortion model, score-weighted mean squared
+   error over both views and all joints seen in both. Compatible if the error is
+   ``<= pairwise threshold`` (release: ``pixel_threshold * V^2``; ``"scaled"``
+   mode: ``pixel_threshold * pairwise_scale``). A pair that shares no confident
+   joint cannot be refuted and counts as compatible. Cost O(V^2 N^2 J).
+2. **Growth**: partial tuples over views ``0..v-1`` are extended with the dustbin
+   or with any node of view ``v`` compatible with *all* their real members
+   (bitmask gathers), so only pairwise-consistent tuples ever exist.
+3. **Full test** of every tuple with >= 2 real nodes: weighted midpoint of all
+   its rays per joint, reprojection into its views, per-view squared errors with
+   weights zeroed behind the camera, ``d_geom = sum w e / sum w`` over views and
+   joints; kept if ``d_geom <= pixel_threshold``.
+
+Every node also gets a singleton edge (always kept); singletons come first, in
+global node order, so edge ``i < M`` is the singleton of global node ``i``.
+Nodes whose scores are all zero (or not finite) take part in no multi-view edge.
+
+The support is exponential in V by nature: a person seen in ``m`` views has
+``2^m - m - 1`` consistent multi-view sub-edges. When the partial tuples exceed
+``max_edges`` the builder warns, sets ``truncated`` and switches to *dominant
+extension* (a tuple that has a compatible node in the next view no longer also
+keeps its dustbin branch, except tuples with <= 1 real node) and, whenever the
+partial tuples still exceed ``max_edges``, keeps the ``max_edges`` with the lowest
+mean pairwise error (tuples with <= 1 real node first).
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+
+from dispose.assignment.cues import CueConfig, edge_cues
+from dispose.assignment.types import DUSTBIN, Hypergraph
+from dispose.checks import check_shape
+from dispose.errors import DisposeInputError
+from dispose.geometry import Cameras, project_points
+from dispose.geometry.cameras import MIN_DEPTH_MM
+from dispose.geometry.triangulation import MIDPOINT_TIKHONOV
+
+PAIRWISE_MODES = ("release", "scaled")
+# Bitmask growth packs one view's nodes into an int64 (sign bit unused).
+MAX_BITMASK_NODES = 62
+# Elements (rays x joints) processed per chunk in the pairwise and full tests.
+CHUNK_ELEMENTS = 1 << 18
+
+
+@dataclass(frozen=True)
+class HypergraphConfig:
+    """Pruning thresholds and caps of :func:`build_hypergraph`."""
+
+    pixel_threshold: float = 4096.0  # release: HGDiffusion.yaml px_threshold 64 -> 64^2 px^2 (full test)
+    pairwise_mode: str = "release"  # release: pairwise threshold pixel_threshold * V^2; "scaled": * pairwise_scale
+    pairwise_scale: float = 4.0  # ours: scaled pre-filter = 2x the RMS of the full test
+    max_edges: int = 200_000  # ours: cap on partial tuples (multi-view edges), warn + truncated when hit
+    lam: float = CueConfig.lam  # release: edge_cues.py
+    singleton_cue: float = CueConfig.singleton_cue  # release: edge_cues.py
+
+    def pairwise_threshold(self, num_views: int) -> float:
+        """Threshold (px^2) of the 2-view pre-filter for a rig of ``num_views`` cameras."""
+        if self.pairwise_mode == "release":
+            return self.pixel_threshold * num_views ** 2
+        if self.pairwise_mode == "scaled":
+            return self.pixel_threshold * self.pairwise_scale
+        raise DisposeInputError(f"unknown pairwise_mode {self.pairwise_mode!r}", field="pairwise_mode",
+                                fix=f"use one of {PAIRWISE_MODES}")
+
+
+@dataclass(frozen=True)
+class _Nodes:
+    """Nodes padded per view; slot ``N`` (the last) is the dustbin with zero weight."""
+
+    uv: torch.Tensor  # (V, N+1, J, 2) px
+    w: torch.Tensor  # (V, N+1, J) scores, 0 where missing
+    rays: torch.Tensor  # (V, N+1, J, 3) unit world directions
+    valid: torch.Tensor  # (V, N+1) bool, node may join multi-view edges
+    counts: tuple[int, ...]
+
+    @property
+    def dust(self) -> int:
+        return int(self.uv.shape[1]) - 1
+
+
+def weighted_midpoint(origins: torch.Tensor, dirs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Weighted least-squares point closest to R rays, for a batch B of ray bundles.
+
+    Same objective as :func:`dispose.geometry.triangulate_midpoint` (Tikhonov 1e-6), but
+    with per-ray origins and without (R, B, 3, 3) temporaries.
+
+    Args:
+        origins: (R, B, 3) mm (broadcastable); dirs: (R, B, 3) unit; w: (R, B) >= 0.
+
+    Returns:
+        (B, 3) mm.
+    """
+    origins = origins.expand_as(dirs)
+    wd = w[..., None] * dirs
+    eye = torch.eye(3, dtype=dirs.dtype, device=dirs.device)
+    A = (w.sum(0) + MIDPOINT_TIKHONOV)[:, None, None] * eye - torch.einsum("rbi,rbj->bij", wd, dirs)
+    b = (w[..., None] * origins).sum(0) - (wd * (dirs * origins).sum(-1, keepdim=True)).sum(0)
+    return torch.linalg.solve(A, b[..., None])[..., 0]
+
+
+def _prepare_nodes(cams: Cameras, node_uv: Sequence, node_score: Sequence) -> _Nodes:
+    V = cams.num_views
+    if len(node_uv) != V or len(node_score) != V:
+        raise DisposeInputError(f"got {len(node_uv)} node_uv and {len(node_score)} node_score lists for {V} cameras",
+                                field="node_uv", fix="pass one (N_v, J, 2) array and one (N_v, J) array per camera")
+    dims: dict[str, int] = {}
+    uvs, ws = [], []
+    for v in range(V):
+        uv = torch.as_tensor(node_uv[v], dtype=cams.dtype)
+        s = torch.as_tensor(node_score[v], dtype=cams.dtype)
+        shared = {"J": dims["J"]} if "J" in dims else {}
+        check_shape(uv, "N J 2", shared, f"node_uv[{v}]")
+        dims["J"] = shared["J"]
+        check_shape(s, f"{uv.shape[0]} J", dims, f"node_score[{v}]")
+        ok = torch.isfinite(uv).all(-1) & torch.isfinite(s)
+        uvs.append(torch.where(ok[..., None], uv, torch.zeros_like(uv)))
+        ws.append(torch.where(ok, s.clamp(min=0), torch.zeros_like(s)))
+    J = dims.get("J", 1)
+    counts = tuple(int(u.shape[0]) for u in uvs)
+    n = max(counts, default=0)
+    uv_pad = torch.zeros(V, n + 1, J, 2, dtype=cams.dtype)
+    w_pad = torch.zeros(V, n + 1, J, dtype=cams.dtype)
+    for v in range(V):
+        uv_pad[v, : counts[v]] = uvs[v]
+        w_pad[v, : counts[v]] = ws[v]
+    rays = cams.pixels_to_rays(uv_pad)
+    return _Nodes(uv=uv_pad, w=w_pad, rays=rays, valid=w_pad.sum(-1) > 0, counts=counts)
+
+
+def _pair_errors(cams: Cameras, nodes: _Nodes, ia: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
+    """(Q, N, N) score-weighted mean squared 2-view error (px^2) of every node pair of view pairs (ia, ib).
+
+    0 where the two nodes share no confident joint (cannot be refuted).
+    """
+    n = nodes.dust
+    J = nodes.uv.shape[2]
+    Q = ia.numel()
+    C = cams.centers()
+    da = nodes.rays[ia, :n, None].expand(Q, n, n, J, 3)
+    db = nodes.rays[ib, None, :n].expand(Q, n, n, J, 3)
+    wa = nodes.w[ia, :n, None].expand(Q, n, n, J)
+    wb = nodes.w[ib, None, :n].expand(Q, n, n, J)
+    both = (wa > 0) & (wb > 0)
+    wa, wb = wa * both, wb * both
+    origins = torch.stack([C[ia], C[ib]])[:, :, None, None, None, :]  # (2, Q, 1, 1, 1, 3)
+    X = weighted_midpoint(origins.expand(2, Q, n, n, J, 3).reshape(2, -1, 3),
+                          torch.stack([da, db]).reshape(2, -1, 3),
+                          torch.stack([wa, wb]).reshape(2, -1) + (~both).reshape(1, -1))  # (Q*n*n*J, 3)
+    X = X.reshape(Q, -1, 3)
+    err = []
+    for idx, side in ((ia, 0), (ib, 1)):
+        proj, _ = project_points(X, cams.K[idx], cams.R[idx], cams.t[idx], cams.dist[idx])
+        obs = nodes.uv[idx, :n, None] if side == 0 else nodes.uv[idx, None, :n]
+        err.append(((proj.reshape(Q, n, n, J, 2) - obs) ** 2).sum(-1))
+    num = (wa * err[0] + wb * err[1]).sum(-1)
+    den = (wa + wb).sum(-1)
+    return torch.where(den > 0, num / den.clamp(min=1e-12), torch.zeros_like(num))
+
+
+@dataclass(frozen=True)
+class _Pairwise:
+    """Pairwise pre-filter, ``[u, v, i, j]`` for node i of view u and node j of view v, u < v.
+
+    Row ``N`` (the dustbin) is compatible with everything at error 0; invalid nodes with nothing.
+    """
+
+    compat: torch.Tensor  # (V, V, N+1, N) bool
+    error: torch.Tensor  # (V, V, N+1, N) px^2
+
+
+def pairwise_compatibility(cams: Cameras, nodes: _Nodes, threshold: float) -> _Pairwise:
+    """2-view midpoint test of every node pair of every view pair ``u < v`` (see the module docstring)."""
+    V, n = cams.num_views, nodes.dust
+    compat = torch.zeros(V, V, n + 1, n, dtype=torch.bool)
+    compat[:, :, n] = True
+    error = torch.zeros(V, V, n + 1, n, dtype=cams.dtype)
+    if n == 0 or V < 2:
+        return _Pairwise(compat, error)
+    ia, ib = torch.triu_indices(V, V, offset=1)
+    per_pair = max(1, CHUNK_ELEMENTS // (n * n * nodes.uv.shape[2]))
+    for s in range(0, ia.numel(), per_pair):
+        a, b = ia[s:s + per_pair], ib[s:s + per_pair]
+        err = _pair_errors(cams, nodes, a, b)
+        ok = (err <= threshold) & nodes.valid[a, :n, None] & nodes.valid[b, None, :n]
+        compat[a, b, :n] = ok
+        error[a, b, :n] = err
+    return _Pairwise(compat, error)
+
+
+def _extension_ok(T: torch.Tensor, compat: torch.Tensor, v: int, dust: int) -> torch.Tensor:
+    """(P, N) bool: node j of view v is compatible with every real member of partial tuples T (P, v)."""
+    P, n = T.shape[0], compat.shape[-1]
+    idx = torch.where(T < 0, torch.full_like(T, dust), T)
+    if n <= MAX_BITMASK_NODES:
+        bits = (compat[:v, v].long() << torch.arange(n)).sum(-1)  # (v, N+1) int64 bitmasks
+        acc = torch.full((P,), (1 << n) - 1, dtype=torch.long)
+        for u in range(v):
+            acc &= bits[u][idx[:, u]]
+        return ((acc[:, None] >> torch.arange(n)) & 1).bool()
+    rows = compat[torch.arange(v)[None, :], v, idx]  # (P, v, N)
+    return rows.all(1)
+
+
+def _added_error(T: torch.Tensor, error: torch.Tensor, v: int, j: torch.Tensor, dust: int) -> torch.Tensor:
+    """(P,) sum over the real members u of tuples T (P, v) of the pair error with node j (P,) of view v."""
+    idx = torch.where(T < 0, torch.full_like(T, dust), T)
+    return error[torch.arange(v)[None, :], v, idx, j[:, None]].sum(1)
+
+
+def grow_tuples(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> tuple[torch.Tensor, bool]:
+    """Pairwise-consistent V-tuples with >= 2 real nodes, (E, V) long with DUSTBIN, and a truncation flag.
+
+    Exact (every pairwise-consistent tuple) unless the partial tuples exceed ``max_edges``; then the
+    policy of the module docstring applies, ranking by mean pair error (tuples with <= 1 real node first).
+    """
+    V, dust = pw.compat.shape[0], nodes.dust
+    first = torch.nonzero(nodes.valid[0, : nodes.counts[0]])[:, 0] if V else torch.zeros(0, dtype=torch.long)
+    T = torch.cat([torch.full((1, 1), DUSTBIN, dtype=torch.long), first[:, None]])
+    err_sum = torch.zeros(T.shape[0], dtype=pw.error.dtype)
+    truncated = False
+    for v in range(1, V):
+        n_real = (T >= 0).sum(1)
+        ok = _extension_ok(T, pw.compat, v, dust)[:, : nodes.counts[v]]
+        keep_dust = torch.ones(T.shape[0], dtype=torch.bool)
+        if truncated or T.shape[0] + int(ok.sum()) > max_edges:
+            truncated = True
+            keep_dust = ~ok.any(1) | (n_real <= 1)
+        p, j = torch.nonzero(ok, as_tuple=True)
+        new_err = err_sum[p] + _added_error(T[p], pw.error, v, j, dust)
+        T = torch.cat([torch.cat([T[keep_dust], torch.full((int(keep_dust.sum()), 1), DUSTBIN)], 1),
+                       torch.cat([T[p], j[:, None]], 1)])
+        err_sum = torch.cat([err_sum[keep_dust], new_err])
+        if T.shape[0] > max_edges:
+            n_real = (T >= 0).sum(1)
+            pairs = (n_real * (n_real - 1) // 2).clamp(min=1)
+            mean_err = torch.where(n_real <= 1, torch.full_like(err_sum, -1.0), err_sum / pairs)
+            keep = torch.argsort(mean_err, stable=True)[:max_edges].sort().values
+            T, err_sum = T[keep], err_sum[keep]
+    return T[(T >= 0).sum(1) >= 2], truncated
+
+
+@dataclass(frozen=True)
+class _FullTest:
+    d_geom: torch.Tensor  # (E,) px^2, inf where nothing triangulable
+    points: torch.Tensor  # (E, J, 3) mm
+    m_eff: torch.Tensor  # (E,) views with positive weight (in front of the camera)
+
+
+def full_test(cams: Cameras, nodes: _Nodes, edges: torch.Tensor) -> _FullTest:
+    """Triangulate each edge (E, V) from all its real views and measure its reprojection error."""
+    V, dust = cams.num_views, nodes.dust
+    J = nodes.uv.shape[2]
+    E = edges.shape[0]
+    C = cams.centers()
+    d_geom = torch.zeros(E, dtype=cams.dtype)
+    points = torch.zeros(E, J, 3, dtype=cams.dtype)
+    m_eff = torch.zeros(E, dtype=torch.long)
+    chunk = max(1, CHUNK_ELEMENTS // (V * J))
+    views = torch.arange(V)[:, None]
+    for s in range(0, E, chunk):
+        idx = edges[s:s + chunk].T  # (V, e)
+        idx = torch.where(idx < 0, torch.full_like(idx, dust), idx)
+        uv, w, d = nodes.uv[views, idx], nodes.w[views, idx], nodes.rays[views, idx]  # (V, e, J, .)
+        e = idx.shape[1]
+        joint_ok = (w > 0).sum(0) >= 2  # (e, J)
+        w = w * joint_ok
+        X = weighted_midpoint(C[:, None, :], d.reshape(V, -1, 3), w.reshape(V, -1)).reshape(e, J, 3)
+        X = torch.where(joint_ok[..., None], X, torch.zeros_like(X))
+        proj, depth = cams.project(X)  # (V, e, J, 2), (V, e, J)
+        w_eff = torch.where(depth > MIN_DEPTH_MM, w, torch.zeros_like(w))
+        err = ((proj - uv) ** 2).sum(-1)
+        num, den = (w_eff * err).sum((0, 2)), w_eff.sum((0, 2))
+        d_geom[s:s + e] = torch.where(den > 0, num / den.clamp(min=1e-12), torch.full_like(num, float("inf")))
+        points[s:s + e] = X
+        m_eff[s:s + e] = (w_eff.sum(2) > 0).sum(0)
+    return _FullTest(d_geom, points, m_eff)
+
+
+def _singletons(counts: tuple[int, ...]) -> torch.Tensor:
+    """(M, V) one edge per node, view-major, dustbin elsewhere."""
+    V, M = len(counts), sum(counts)
+    edges = torch.full((M, V), DUSTBIN, dtype=torch.long)
+    view = torch.repeat_interleave(torch.arange(V), torch.tensor(counts, dtype=torch.long))
+    local = torch.cat([torch.arange(c) for c in counts]) if M else torch.zeros(0, dtype=torch.long)
+    edges[torch.arange(M), view] = local
+    return edges
+
+
+def build_hypergraph(cams: Cameras, node_uv: Sequence, node_score: Sequence,
+                     cfg: HypergraphConfig = HypergraphConfig()) -> Hypergraph:
+    """The pruned correspondence hypergraph of one frame.
+
+    Args:
+        cams: V cameras.
+        node_uv: V arrays (N_v, J, 2) of node pixels (J = 1 for root candidates, 15 for poses).
+        node_score: V arrays (N_v, J) of confidences; 0 = joint missing.
+        cfg: thresholds.
+
+    Returns:
+        :class:`Hypergraph`: M singletons (first) plus every multi-view edge that passes
+        the pairwise pre-filter and has ``d_geom <= cfg.pixel_threshold``.
+    """
+    nodes = _prepare_nodes(cams, node_uv, node_score)
+    V = cams.num_views
+    pw = pairwise_compatibility(cams, nodes, cfg.pairwise_threshold(V))
+    multi, truncated = grow_tuples(pw, nodes, cfg.max_edges)
+    if truncated:
+        warnings.warn(f"hypergraph support capped at max_edges={cfg.max_edges} partial tuples "
+                      f"(V={V}, nodes={nodes.counts}); some consistent hyperedges were dropped", stacklevel=2)
+    test = full_test(cams, nodes, multi)
+    keep = test.d_geom <= cfg.pixel_threshold
+    single = _singletons(nodes.counts)
+    M, J = single.shape[0], nodes.uv.shape[2]
+    edges = torch.cat([single, multi[keep]])
+    num_real = (edges >= 0).sum(1)
+    d_geom = torch.cat([torch.zeros(M, dtype=cams.dtype), test.d_geom[keep]])
+    m_eff = torch.cat([torch.ones(M, dtype=torch.long), test.m_eff[keep]])
+    cue = edge_cues(d_geom, m_eff, num_real, V, CueConfig(lam=cfg.lam, singleton_cue=cfg.singleton_cue))
+    points = torch.cat([torch.zeros(M, J, 3, dtype=cams.dtype), test.points[keep]])
+    node_view = torch.repeat_interleave(torch.arange(V), torch.tensor(nodes.counts, dtype=torch.long))
+    flat = torch.cat([torch.arange(c) for c in nodes.counts]) if M else torch.zeros(0, dtype=torch.long)
+    return Hypergraph(edges=edges, num_nodes=nodes.counts, node_uv=nodes.uv[node_view, flat],
+                      node_score=nodes.w[node_view, flat], node_view=node_view, cue=cue, d_geom=d_geom,
+                      points=points, num_real=num_real, truncated=truncated)
+
+
+# ----------------------------------------------------------------------------- benchmark
+# Synthetic dome used by :func:`bench_hypergraph` (ours, Panoptic-HD-like).
+BENCH_DOME_RADIUS_MM = 4500.0
+BENCH_IMAGE_SIZE = (1920, 1080)
+BENCH_FOCAL_PX = 1400.0
+BENCH_ROOT_HEIGHT_MM = 1000.0
+BENCH_AREA_HALF_MM = 2000.0  # roots spread over 4 x 4 m
+BENCH_NOISE_PX = 3.0
+
+
+def bench_scene(num_views: int, num_people: int, seed: int = 0) -> tuple[Cameras, list, list]:
+    """Cameras on a dome looking at the centre, and noisy 2D roots of ``num_people`` people.
+
+    Returns ``(cams, node_uv, node_score)`` in the format of :func:`build_hypergraph` (J = 1);
+    nodes of each view are shuffled, roots behind a camera or outside its image are dropped.
+    """
+    g = torch.Generator().manual_seed(seed)
+    k = torch.arange(num_views, dtype=torch.float64)
+    azim = k * torch.pi * (3 - 5 ** 0.5)  # golden-angle spiral over the dome
+    elev = torch.deg2rad(10 + 45 * (k + 0.5) / num_views)
+    eye = BENCH_DOME_RADIUS_MM * torch.stack([elev.cos() * azim.cos(), elev.cos() * azim.sin(), elev.sin()], -1)
+    eye[:, 2] += BENCH_ROOT_HEIGHT_MM
+    target = torch.tensor([[0.0, 0.0, BENCH_ROOT_HEIGHT_MM]]).expand(num_views, 3)
+    cams = Cameras.from_lookat(eye, target, BENCH_FOCAL_PX, BENCH_IMAGE_SIZE)
+    roots = (torch.rand(num_people, 3, generator=g, dtype=torch.float64) * 2 - 1) * BENCH_AREA_HALF_MM
+    roots[:, 2] = BENCH_ROOT_HEIGHT_MM
+    uv, depth = cams.project(roots)
+    uv = uv + BENCH_NOISE_PX * torch.randn(uv.shape, generator=g, dtype=torch.float64)
+    seen = cams.inside_image(uv) & (depth > MIN_DEPTH_MM)
+    node_uv, node_score = [], []
+    for v in range(num_views):
+        u = uv[v, seen[v]]
+        u = u[torch.randperm(u.shape[0], generator=g)]
+        node_uv.append(u[:, None, :])
+        node_score.append(0.5 + 0.5 * torch.rand(u.shape[0], 1, generator=g, dtype=torch.float64))
+    return cams, node_uv, node_score
+
+
+def bench_hypergraph(views: Sequence[int] = (3, 5, 7, 10, 31), people: Sequence[int] = (1, 4, 10),
+                     repeats: int = 3, cfg: HypergraphConfig = HypergraphConfig(), seed: int = 0) -> list[dict]:
+    """Time :func:`build_hypergraph` on :func:`bench_scene` rigs.
+
+    Returns one dict per (V, K) with keys ``views, people, nodes, edges, multi_view_edges,
+    truncated, best_ms, median_ms`` (wall-clock ms of the whole build, best / median of ``repeats``).
+    """
+    import time
+
+    rows = []
+    for V in views:
+        for K in people:
+            cams, uv, sc = bench_scene(V, K, seed)
+            times = []
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    hg = build_hypergraph(cams, uv, sc, cfg)
+                    times.append(1000 * (time.perf_counter() - t0))
+            times.sort()
+            M = sum(hg.num_nodes)
+            rows.append(dict(views=V, people=K, nodes=M, edges=hg.num_edges, multi_view_edges=hg.num_edges - M,
+                             truncated=hg.truncated, best_ms=times[0], median_ms=times[len(times) // 2]))
+    return rows

@@ -1,0 +1,336 @@
+"""Sparse multi-marginal log-domain Sinkhorn on a hyperedge list, with dustbins.
+
+The assignment tensor X of a frame has one mode per view, each of size N_v + 1
+(the last index is the view's dustbin). Only a pruned support of E hyperedges is
+ever stored: ``edges`` (E, V) holds each edge's node index per view, or
+``DUSTBIN`` (-1). The mode-v marginal of a node is the log-sum-exp of the scores
+of the edges that contain it, computed by a grouped scatter over the flat edge
+list, so one sweep costs O(V * E) time and O(E + B * V * S) memory
+(S = max nodes per view + 1). The dense tensor is never formed
+(see :mod:`dispose.assignment.sinkhorn_dense` for the dense reference).
+
+Marginal modes (``SinkhornConfig.marginals``):
+
+- ``"capacity"`` (release, default): with N padded slots (``capacity``), every
+  real node has target mass 1/N and view v's dustbin (N - n_v + eps)/N, so each
+  view holds (N + eps)/N in total. A view with 0 nodes (also a padding view of a
+  frame with fewer cameras) is then a no-op, which makes padding exact.
+- ``"unit"`` (paper, Def. 3): every real node has target mass 1; dustbins are
+  unconstrained.
+
+Before iterating, ``dustbin_prior`` x (number of dustbin entries) is added to
+every edge's log-score, and (``fallback_edge``) an all-dustbin edge with
+log-score ``dustbin_prior * V`` is appended to each frame that has none; it
+absorbs the dustbin mass and is dropped from the output.
+
+Frames with fewer than two non-empty views cannot hold a multi-view person: all
+their mass goes to the dustbin (the release's rule, applied in both modes). Edges
+of such a frame that touch a real node get the finite log-score ``LOG_ZERO``
+in the output (so exp() is exactly 0 and no Inf appears), with zero gradient.
+
+Numerics: float64 by default; the grouped log-sum-exp uses a detached per-group
+max shift and clamps the summed exponentials at >= ``SUM_FLOOR`` before the log,
+so for finite inputs neither the output nor its gradient is ever NaN or Inf.
+Input log-scores of ``-inf`` mark excluded edges; they stay ``-inf``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+
+from dispose.assignment.types import DUSTBIN, Hypergraph
+from dispose.errors import DisposeInputError
+
+MARGINAL_MODES = ("capacity", "unit")
+# Output log-score of edges that cannot carry mass (frames with < 2 non-empty views);
+# exp(LOG_ZERO) == 0 in float32 and float64.
+LOG_ZERO = -1.0e4
+# Floor on a group's sum of shifted exponentials before the log (release: 1e-30).
+SUM_FLOOR = 1e-30
+# Minimum number of non-empty views for a frame to hold a person (release sinkhorn.py).
+MIN_NONEMPTY_VIEWS = 2
+
+
+@dataclass(frozen=True)
+class SinkhornConfig:
+    """Settings of the Stage I projection Pi_S.
+
+    Attributes:
+        num_iters: sweeps for the GT encoding and the final projection of sampling
+            (release: ``skh_iterations = 4``; paper: L = 4).
+        num_iters_step: sweeps for every other projection: forward corruption,
+            training prediction, initial state, self-correction, per-step projection
+            (release: ``max(1, L // 2) = 2``; paper: 4).
+        capacity: padded slot count N of the capacity marginals (release: 10).
+        dustbin_prior: alpha added per dustbin entry (release: configs/task/pose.yaml 0.6607).
+        dustbin_eps_mass: extra dustbin mass eps (release: ``_DUST_EPS_MASS = 1e-3``).
+        marginals: ``"capacity"`` (release) or ``"unit"`` (paper Def. 3).
+        fallback_edge: append an all-dustbin edge per frame (release: True).
+    """
+
+    num_iters: int = 4  # release: skh_iterations
+    num_iters_step: int = 2  # release: max(1, skh_iterations // 2); paper: 4
+    capacity: int = 10  # release: N = 10 padded slots
+    dustbin_prior: float = 0.6607  # release: configs/task/pose.yaml
+    dustbin_eps_mass: float = 1e-3  # release: sinkhorn.py _DUST_EPS_MASS
+    marginals: str = "capacity"  # release; paper: "unit"
+    fallback_edge: bool = True  # release
+
+    def __post_init__(self) -> None:
+        if self.marginals not in MARGINAL_MODES:
+            raise DisposeInputError(f"unknown marginal mode {self.marginals!r}", field="marginals",
+                                    fix=f"use one of {MARGINAL_MODES}")
+        if self.num_iters < 0 or self.num_iters_step < 0:
+            raise DisposeInputError("iteration counts must be >= 0", field="num_iters", fix="use 4 and 2")
+        if self.capacity < 1:
+            raise DisposeInputError("capacity must be >= 1", field="capacity", fix="use 10")
+
+    @classmethod
+    def paper(cls) -> "SinkhornConfig":
+        """Paper settings: unit marginals, free dustbins, L = 4 everywhere, no dustbin prior."""
+        return cls(num_iters=4, num_iters_step=4, marginals="unit", dustbin_prior=0.0)
+
+
+@dataclass(frozen=True)
+class EdgeSupport:
+    """The hyperedge support of B frames, flattened.
+
+    Attributes:
+        edges: (E, V) long, node index within each view or ``DUSTBIN`` (-1). Frames
+            with fewer cameras are padded with dustbin columns (and 0 nodes).
+        num_nodes: (B, V) long, real node count of every frame and view.
+        edge_batch: (E,) long, frame of every edge, in 0..B-1.
+    """
+
+    edges: torch.Tensor
+    num_nodes: torch.Tensor
+    edge_batch: torch.Tensor
+
+    @staticmethod
+    def create(edges: torch.Tensor, num_nodes: Sequence[int] | torch.Tensor,
+               edge_batch: torch.Tensor | None = None) -> "EdgeSupport":
+        """Validate and build a support.
+
+        Args:
+            edges: (E, V) integer node indices, -1 for the dustbin.
+            num_nodes: V real node counts (one frame) or a (B, V) integer tensor.
+            edge_batch: (E,) frame of each edge; ``None`` means all edges in frame 0.
+
+        Raises:
+            DisposeInputError: on a wrong shape or an index outside [-1, num_nodes).
+        """
+        if not isinstance(edges, torch.Tensor) or edges.dim() != 2 or edges.is_floating_point():
+            raise DisposeInputError(f"edges must be an (E, V) integer tensor, got {_describe(edges)}",
+                                    field="edges", fix="pass node indices per view with -1 for the dustbin")
+        edges = edges.long()
+        device = edges.device
+        counts = torch.as_tensor(num_nodes, dtype=torch.long, device=device)
+        if counts.dim() == 1:
+            counts = counts[None]
+        if counts.dim() != 2 or counts.shape[1] != edges.shape[1]:
+            raise DisposeInputError(f"num_nodes must have V={edges.shape[1]} entries per frame, "
+                                    f"got shape {tuple(counts.shape)}", field="num_nodes",
+                                    fix="give one count per view (pad missing views with 0)")
+        if bool((counts < 0).any()):
+            raise DisposeInputError("node counts must be >= 0", field="num_nodes", fix="count real nodes")
+        B = counts.shape[0]
+        if edge_batch is None:
+            if B != 1:
+                raise DisposeInputError(f"{B} frames need an edge_batch", field="edge_batch",
+                                        fix="pass the frame index of every edge")
+            edge_batch = torch.zeros(edges.shape[0], dtype=torch.long, device=device)
+        edge_batch = torch.as_tensor(edge_batch, device=device).long()
+        if edge_batch.shape != (edges.shape[0],):
+            raise DisposeInputError(f"edge_batch must have shape ({edges.shape[0]},), got "
+                                    f"{tuple(edge_batch.shape)}", field="edge_batch", fix="one frame per edge")
+        if edges.shape[0] and bool(((edge_batch < 0) | (edge_batch >= B)).any()):
+            raise DisposeInputError(f"edge_batch must lie in 0..{B - 1}", field="edge_batch",
+                                    fix="index the rows of num_nodes")
+        if edges.shape[0]:
+            limit = counts[edge_batch]  # (E, V)
+            bad = (edges < DUSTBIN) | (edges >= limit)
+            if bool(bad.any()):
+                e, v = (int(i) for i in torch.nonzero(bad)[0])
+                raise DisposeInputError(
+                    f"edge {e} has node {int(edges[e, v])} in view {v}, which has {int(limit[e, v])} nodes",
+                    field="edges", fix="use indices 0..num_nodes[v]-1 or -1 for the dustbin")
+        return EdgeSupport(edges, counts, edge_batch)
+
+    @staticmethod
+    def from_hypergraphs(graphs: Sequence[Hypergraph]) -> "EdgeSupport":
+        """Stack the supports of several frames (padding missing views with dustbins)."""
+        if not graphs:
+            raise DisposeInputError("no hypergraphs given", field="graphs", fix="pass at least one frame")
+        V = max(g.num_views for g in graphs)
+        rows, counts, batch = [], [], []
+        for b, g in enumerate(graphs):
+            pad = V - g.num_views
+            rows.append(torch.nn.functional.pad(g.edges.long(), (0, pad), value=DUSTBIN))
+            counts.append(list(g.num_nodes) + [0] * pad)
+            batch.append(torch.full((g.num_edges,), b, dtype=torch.long, device=g.edges.device))
+        return EdgeSupport.create(torch.cat(rows), torch.tensor(counts, device=rows[0].device), torch.cat(batch))
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.num_nodes.shape[0])
+
+    @property
+    def num_views(self) -> int:
+        return int(self.edges.shape[1])
+
+    @property
+    def num_edges(self) -> int:
+        return int(self.edges.shape[0])
+
+
+@dataclass(frozen=True)
+class SinkhornPlan:
+    """Precomputed group indices and targets of one support (reuse it across projections).
+
+    Edges are the E input edges followed by F appended fallback edges (E' = E + F).
+
+    Attributes:
+        num_edges: E.
+        groups: (V, E') long, group id frame * S + slot of every edge in each view
+            (slot S - 1 is the dustbin).
+        num_groups: B * S.
+        targets: (V, E') float64, log target mass of each edge's group.
+        constrained: (V, E') bool, whether that group's marginal is enforced.
+        prior: (E',) float64, dustbin prior added to the edges' log-scores.
+        dead: (E',) bool, edges that carry no mass (a real node in a frame with
+            fewer than two non-empty views).
+    """
+
+    num_edges: int
+    groups: torch.Tensor
+    num_groups: int
+    targets: torch.Tensor
+    constrained: torch.Tensor
+    prior: torch.Tensor
+    dead: torch.Tensor
+
+
+def build_plan(support: EdgeSupport, cfg: SinkhornConfig = SinkhornConfig()) -> SinkhornPlan:
+    """Precompute everything of the projection that does not depend on the scores."""
+    edges, counts, batch = support.edges, support.num_nodes, support.edge_batch
+    device = edges.device
+    B, V = counts.shape
+    f64 = torch.float64
+    if cfg.marginals == "capacity" and V and int(counts.max()) > cfg.capacity:
+        raise DisposeInputError(f"a view has {int(counts.max())} nodes but capacity is {cfg.capacity}",
+                                field="capacity", fix="raise SinkhornConfig.capacity to the max nodes per view")
+    alive = (counts > 0).sum(1) >= MIN_NONEMPTY_VIEWS  # (B,)
+    if cfg.fallback_edge:
+        has_dust_edge = torch.zeros(B, dtype=torch.bool, device=device)
+        all_dust = (edges == DUSTBIN).all(1)
+        has_dust_edge[batch[all_dust]] = True
+        fb_frames = torch.nonzero(~has_dust_edge).flatten()
+        edges = torch.cat([edges, torch.full((fb_frames.numel(), V), DUSTBIN, dtype=torch.long, device=device)])
+        batch = torch.cat([batch, fb_frames])
+    is_dust = edges == DUSTBIN  # (E', V)
+    prior = cfg.dustbin_prior * is_dust.sum(1).to(f64)
+    dead = ~alive[batch] & ~is_dust.all(1)
+
+    S = (int(counts.max()) if counts.numel() else 0) + 1
+    slots = torch.where(is_dust, torch.full_like(edges, S - 1), edges)
+    groups = (batch[:, None] * S + slots).T.contiguous()  # (V, E')
+    n = counts.to(f64)  # (B, V)
+    if cfg.marginals == "capacity":
+        N = float(cfg.capacity)
+        real_t = torch.full_like(n, -math.log(N))
+        dust_t = torch.log((N - n + cfg.dustbin_eps_mass) / N)
+        dust_t = torch.where(alive[:, None], dust_t, torch.zeros_like(dust_t))  # dead: all mass (log 1)
+        dust_c = torch.ones_like(n, dtype=torch.bool)
+    else:
+        real_t = torch.zeros_like(n)
+        dust_t = torch.zeros_like(n)
+        dust_c = torch.zeros_like(n, dtype=torch.bool)
+    real_c = alive[:, None].expand(B, V)
+    eb = batch[:, None].expand_as(edges)  # (E', V)
+    vv = torch.arange(V, device=device)[None].expand_as(edges)
+    targets = torch.where(is_dust, dust_t[eb, vv], real_t[eb, vv]).T.contiguous()
+    constrained = torch.where(is_dust, dust_c[eb, vv], real_c[eb, vv]).T.contiguous()
+    return SinkhornPlan(num_edges=support.num_edges, groups=groups, num_groups=B * S, targets=targets,
+                        constrained=constrained, prior=prior, dead=dead)
+
+
+def group_logsumexp(x: torch.Tensor, index: torch.Tensor, num_groups: int) -> torch.Tensor:
+    """Log-sum-exp of ``x`` (E,) per group ``index`` (E,) -> (num_groups,), NaN-free.
+
+    Uses a detached per-group max shift; empty or all ``-inf`` groups give
+    ``log(SUM_FLOOR)`` instead of ``-inf``.
+    """
+    m = torch.full((num_groups,), -math.inf, dtype=x.dtype, device=x.device)
+    m = m.scatter_reduce(0, index, x.detach(), reduce="amax", include_self=True)
+    m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
+    s = torch.zeros(num_groups, dtype=x.dtype, device=x.device).index_add(0, index, torch.exp(x - m[index]))
+    return torch.log(s.clamp(min=SUM_FLOOR)) + m
+
+
+def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
+                 dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """Project log-scores (E,) with ``num_iters`` sweeps; returns projected log-scores (E,) in ``dtype``."""
+    if log_scores.shape != (plan.num_edges,):
+        raise DisposeInputError(f"log_scores must have shape ({plan.num_edges},), got {tuple(log_scores.shape)}",
+                                field="log_scores", fix="one score per hyperedge")
+    if bool((torch.isnan(log_scores) | (log_scores == math.inf)).any()):
+        raise DisposeInputError("log_scores contain NaN or +inf", field="log_scores",
+                                fix="pass finite scores (-inf excludes an edge)")
+    V, E_all = plan.groups.shape
+    u = torch.cat([log_scores.to(dtype), torch.zeros(E_all - plan.num_edges, dtype=dtype,
+                                                     device=log_scores.device)])
+    u = u + plan.prior.to(dtype)
+    u = torch.where(plan.dead, torch.full_like(u, -math.inf), u)
+    targets = plan.targets.to(dtype)
+    for _ in range(num_iters):
+        for v in range(V):
+            g = plan.groups[v]
+            lse = group_logsumexp(u, g, plan.num_groups)
+            delta = targets[v] - lse[g]
+            u = u + torch.where(plan.constrained[v], delta, torch.zeros_like(delta))
+    u = u[: plan.num_edges]
+    return torch.where(plan.dead[: plan.num_edges], torch.full_like(u, LOG_ZERO), u)
+
+
+def sparse_sinkhorn(log_scores: torch.Tensor, edges: torch.Tensor, num_nodes: Sequence[int] | torch.Tensor,
+                    num_iters: int, *, edge_batch: torch.Tensor | None = None, marginals: str = "capacity",
+                    capacity: int | None = None, dustbin_prior: float = 0.6607, dustbin_eps_mass: float = 1e-3,
+                    fallback_edge: bool = True, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """Multi-marginal Sinkhorn projection of hyperedge log-scores (see the module docstring).
+
+    Args:
+        log_scores: (E,) unconstrained log-scores (any float dtype; ``-inf`` excludes an edge).
+        edges: (E, V) node index within each view, ``-1`` for the dustbin.
+        num_nodes: V real node counts, or (B, V) when batching B frames (pad views with 0).
+        num_iters: L full sweeps over the views.
+        edge_batch: (E,) frame of each edge (required when B > 1).
+        marginals: ``"capacity"`` (release) or ``"unit"`` (paper).
+        capacity: padded slot count N (default 10, release).
+        dustbin_prior: alpha per dustbin entry (release 0.6607).
+        dustbin_eps_mass: extra dustbin mass (release 1e-3).
+        fallback_edge: append an all-dustbin edge to frames without one (dropped from the output).
+        dtype: computation and output dtype.
+
+    Returns:
+        (E,) projected log-scores; ``exp`` gives masses (<= 1/N in capacity mode).
+        Edges of frames with < 2 non-empty views that touch a real node get ``LOG_ZERO``.
+
+    >>> edges = torch.tensor([[0, 0], [0, -1], [-1, 0]])
+    >>> x = sparse_sinkhorn(torch.zeros(3), edges, [1, 1], 50, marginals="unit", dustbin_prior=0.0).exp()
+    >>> [round(float(v), 3) for v in x]  # x1 + x2 = x1 + x3 = 1 with x = (ab, a, b): a = b = 0.618
+    [0.382, 0.618, 0.618]
+    """
+    cfg = SinkhornConfig(num_iters=num_iters, capacity=SinkhornConfig.capacity if capacity is None else capacity,
+                         dustbin_prior=dustbin_prior, dustbin_eps_mass=dustbin_eps_mass, marginals=marginals,
+                         fallback_edge=fallback_edge)
+    plan = build_plan(EdgeSupport.create(edges, num_nodes, edge_batch), cfg)
+    return run_sinkhorn(plan, log_scores, num_iters, dtype)
+
+
+def _describe(x: object) -> str:
+    if isinstance(x, torch.Tensor):
+        return f"{x.dtype} tensor of shape {tuple(x.shape)}"
+    return type(x).__name__

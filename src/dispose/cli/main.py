@@ -1,0 +1,125 @@
+"""The ``dispose`` command line: ``dispose <command> --help`` documents each command.
+
+Handlers live in one module per command and are imported lazily, so that
+``dispose --help`` is instant and a broken optional dependency of one command
+does not break the others.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from dispose.errors import DisposeInputError
+
+METHODS = ("triangulate", "compose", "mvpose", "dispose-stage1", "dispose")
+
+
+def _add_method(p: argparse.ArgumentParser, default: str) -> None:
+    p.add_argument("--method", default=default, choices=METHODS,
+                   help=f"association / estimation method (default: {default})")
+    p.add_argument("--checkpoint", default=None,
+                   help="Stage I/II checkpoint directory for the dispose methods (default: the shipped one)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dispose", description="Multi-view multi-person 3D human pose estimation without 3D labels.",
+        epilog="Run dispose COMMAND --help for the options of each command.")
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("demo", help="synthetic scene end to end: metrics table, predictions and a PNG")
+    p.add_argument("--out", default="dispose_demo", help="output folder (default: ./dispose_demo)")
+    p.add_argument("--seed", type=int, default=0, help="scene seed")
+    p.add_argument("--frames", type=int, default=20, help="number of synthetic frames")
+    p.add_argument("--views", type=int, default=5, help="number of cameras")
+    p.add_argument("--people", type=int, default=4, help="maximum number of people")
+    _add_method(p, "compose")
+
+    p = sub.add_parser("predict", help="3D poses for every frame of your own calibrated data")
+    p.add_argument("--calibration", required=True, help="calibration file (native, VoxelPose, Panoptic or 4DA)")
+    p.add_argument("--detections", required=True,
+                   help="folder of 2D detections: COCO keypoint JSON per camera, BODY25 text per camera, "
+                        "or a VoxelPose-layout pred_*.pkl")
+    p.add_argument("--out", required=True, help="output JSON file (format in docs/formats.md)")
+    p.add_argument("--cameras", default=None, help="comma-separated camera names to use (default: all)")
+    p.add_argument("--setup", default=None, help="Panoptic camera setup (CMU0, CMU0(3)..CMU0(7), CMU1..CMU4)")
+    p.add_argument("--image-size", default=None, help="WxH when the calibration does not give it")
+    p.add_argument("--min-score", type=float, default=0.0, help="drop 2D detections below this score")
+    _add_method(p, "compose")
+
+    p = sub.add_parser("eval", help="run a method on a dataset's test split and print the paper's table rows")
+    p.add_argument("dataset", choices=("shelf", "campus", "panoptic", "synthetic"))
+    p.add_argument("--data", default=None, help="dataset folder (default: $DISPOSE_DATA/<dataset>)")
+    p.add_argument("--json", default=None, help="write the figures to this JSON file")
+    p.add_argument("--simulate-detections", type=int, default=None, metavar="SEED",
+                   help="Panoptic: draw 2D detections with the scene generator's noise model (seed)")
+    p.add_argument("--setup", default="CMU0", help="Panoptic camera setup (default CMU0)")
+    p.add_argument("--frames", default=None, help="frame range START:STOP (default: the test split)")
+    p.add_argument("--head", default="both", choices=("voxelpose", "dispose_release", "both"),
+                   help="Shelf/Campus head-joint convention for PCP")
+    _add_method(p, "compose")
+
+    p = sub.add_parser("pseudo-label", help="make 2D/3D pseudo-labels with a training-free solver")
+    p.add_argument("--data", required=True, help="dataset folder (shelf, campus or a panoptic sequence) or 'synthetic'")
+    p.add_argument("--dataset", default=None, choices=("shelf", "campus", "panoptic", "synthetic"),
+                   help="dataset kind (default: guessed from the folder)")
+    p.add_argument("--solver", default="compose", choices=("compose", "mvpose"))
+    p.add_argument("--out", required=True, help="output pseudo-label folder (resumable)")
+    p.add_argument("--frames", default=None, help="frame range START:STOP")
+    p.add_argument("--simulate-detections", type=int, default=None, metavar="SEED")
+    p.add_argument("--no-resume", action="store_true", help="start over instead of resuming")
+
+    p = sub.add_parser("train", help="train Stage I, Stage II or both (self-supervised)")
+    p.add_argument("stage", choices=("stage1", "stage2", "all"))
+    p.add_argument("--out", required=True, help="run folder: checkpoints, config, loss curves")
+    p.add_argument("--config", default=None, help="YAML training config (default: built-in defaults)")
+    p.add_argument("--steps", type=int, default=None, help="override the number of steps")
+    p.add_argument("--seed", type=int, default=None, help="override the seed")
+    p.add_argument("--rig", default="random", help="camera rigs: random, or a Panoptic setup like CMU0")
+    p.add_argument("--resume", action="store_true", help="resume from the run folder's last checkpoint")
+    p.add_argument("--oracle-labels", action="store_true",
+                   help="ABLATION: train on the simulator's true correspondences instead of pseudo-labels")
+
+    p = sub.add_parser("bench", help="speed and memory benchmarks (prints and writes JSON)")
+    p.add_argument("what", choices=("stage1", "solvers", "pipeline", "sinkhorn", "all"))
+    p.add_argument("--json", default=None, help="write the results to this JSON file")
+    p.add_argument("--quick", action="store_true", help="fewer repeats and sizes (for smoke tests)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    return parser
+
+
+_HANDLERS = {
+    "demo": "dispose.cli.demo",
+    "predict": "dispose.cli.predict",
+    "eval": "dispose.cli.evaluate",
+    "pseudo-label": "dispose.cli.pseudo_label",
+    "train": "dispose.cli.train",
+    "bench": "dispose.cli.bench",
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.version:
+        from dispose import __version__
+        print(__version__)
+        return 0
+    if not args.command:
+        parser.print_help()
+        return 0
+    module = importlib.import_module(_HANDLERS[args.command])
+    try:
+        return int(module.run(args) or 0)
+    except DisposeInputError as e:
+        print(f"dispose {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dispose {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,358 @@
+"""Camera calibration readers: VoxelPose, CMU Panoptic, 4D Association, and the native format.
+
+Every reader returns :class:`~dispose.geometry.Cameras` in the project's
+conventions: world **millimetres**, world **z up** where the dataset defines an
+up axis, ``x_cam = R X + t`` (world to camera), OpenCV distortion
+``(k1, k2, p1, p2, k3, k4, k5, k6)``, image sizes ``(W, H)`` in pixels. The file
+formats and their units are documented in ``docs/formats.md``.
+
+>>> import torch
+>>> from dispose.geometry import Cameras
+>>> cams = Cameras.from_lookat(torch.tensor([[0., -3000., 1500.]]), torch.tensor([[0., 0., 1000.]]),
+...                            1000., (1000, 800), names=("a",))
+>>> import tempfile, pathlib
+>>> path = pathlib.Path(tempfile.mkdtemp()) / "cams.json"
+>>> write_native_calibration(cams, path)
+>>> bool(torch.allclose(load_calibration(path).R, cams.R))
+True
+"""
+from __future__ import annotations
+
+import inspect
+import json
+import warnings
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from dispose.errors import DisposeInputError
+from dispose.geometry import Cameras
+
+NATIVE_FORMAT = "dispose.cameras"
+NATIVE_VERSION = 1
+
+# Unit conversions to the project's millimetres.
+CM_TO_MM = 10.0  # CMU Panoptic calibrations and poses are in cm
+M_TO_MM = 1000.0  # 4D Association RT and Shelf/Campus actorsGT.mat are in metres
+
+# |R R^T - I| and |det R - 1| above this reject a rotation; Shelf's R is stored
+# with 6 decimals, so its orthogonality error is ~1e-6.
+ROTATION_TOLERANCE = 1e-3
+
+# CMU Panoptic world is y-down (floor at y = 0, people at negative y). The
+# release remaps (x, y, z) -> (x, z, -y) so that z is up: X_new = M X_old.
+PANOPTIC_TO_ZUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+# Camera setups of the paper (HD panel 0, node ids); release: PANOPTIC_CAM_CONFIGURATIONS.
+_CMU0_ORDER = (3, 6, 12, 13, 23, 10, 16)
+PANOPTIC_SETUPS: dict[str, tuple[str, ...]] = {
+    "CMU0": tuple(f"00_{n:02d}" for n in _CMU0_ORDER[:5]),
+    **{f"CMU0({k})": tuple(f"00_{n:02d}" for n in _CMU0_ORDER[:k]) for k in (3, 4, 5, 6, 7)},
+    "CMU1": tuple(f"00_{n:02d}" for n in (1, 2, 3, 4, 6, 7, 10)),
+    "CMU2": tuple(f"00_{n:02d}" for n in (12, 16, 18, 19, 22, 23, 30)),
+    "CMU3": tuple(f"00_{n:02d}" for n in (10, 12, 16, 18)),
+    "CMU4": tuple(f"00_{n:02d}" for n in (6, 7, 10, 12)),
+}
+
+SUPPORTED_FORMATS = (
+    f"native ({{'format': '{NATIVE_FORMAT}', ...}})",
+    "VoxelPose (keys '0'..; R, T, fx, fy, cx, cy, k, p)",
+    "CMU Panoptic ({'cameras': [{name, K, distCoef, R, t, resolution}]})",
+    "4D Association (keys '0'..; K, RT, imgSize)",
+)
+
+
+# ----------------------------------------------------------------------------- helpers
+def _load_json(path: Path) -> Any:
+    if not path.is_file():
+        raise DisposeInputError("calibration file not found", file=path, fix="pass an existing JSON file")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DisposeInputError(f"not valid JSON ({exc})", file=path, fix="pass a JSON calibration file") from None
+
+
+def _array(value: Any, shape: tuple[int, ...], path: Path, field: str) -> np.ndarray:
+    """``value`` as a finite float64 array reshaped to ``shape`` (its size must match)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DisposeInputError(f"expected numbers of shape {shape}, got {value!r:.80}", file=path,
+                                field=field, fix="write a numeric (nested) list") from None
+    if arr.size != int(np.prod(shape)):
+        raise DisposeInputError(f"expected {int(np.prod(shape))} numbers (shape {shape}), got shape {arr.shape}",
+                                file=path, field=field, fix=f"write a {shape} matrix")
+    if not np.isfinite(arr).all():
+        raise DisposeInputError("contains NaN or inf", file=path, field=field, fix="write finite numbers")
+    return arr.reshape(shape)
+
+
+def _rotation(value: Any, path: Path, field: str) -> np.ndarray:
+    R = _array(value, (3, 3), path, field)
+    err = max(float(np.abs(R @ R.T - np.eye(3)).max()), abs(float(np.linalg.det(R)) - 1.0))
+    if err > ROTATION_TOLERANCE:
+        raise DisposeInputError(f"is not a rotation matrix (|R R^T - I|, |det R - 1| reach {err:.3g})",
+                                file=path, field=field,
+                                fix="store a proper world-to-camera rotation (orthonormal, det +1)")
+    return R
+
+
+def _get(entry: Any, key: str, path: Path, where: str) -> Any:
+    if not isinstance(entry, dict) or key not in entry:
+        raise DisposeInputError("missing", file=path, field=f"{where}.{key}",
+                                fix=f"add '{key}' to every camera entry")
+    return entry[key]
+
+
+def _intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def _select(available: Sequence[str], wanted: Sequence[str] | None, path: Path) -> list[str]:
+    if wanted is None:
+        return list(available)
+    missing = [str(c) for c in wanted if str(c) not in available]
+    if missing:
+        raise DisposeInputError(f"camera(s) {missing} not in the file (has {list(available)})", file=path,
+                                field="cameras", fix="choose cameras that exist in the calibration")
+    return [str(c) for c in wanted]
+
+
+def _make(path: Path, K, R, t, dist, sizes, names) -> Cameras:
+    if not names:
+        raise DisposeInputError("no cameras", file=path, field="cameras", fix="list at least one camera")
+    return Cameras.create(np.stack(K), np.stack(R), np.stack(t), np.stack(dist), np.stack(sizes), names=names)
+
+
+# ----------------------------------------------------------------------------- VoxelPose
+def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, K: np.ndarray) -> np.ndarray:
+    if "width" in entry and "height" in entry:
+        return _array([entry["width"], entry["height"]], (2,), path, f"{name}.width/height")
+    if image_size is not None:
+        if isinstance(image_size, dict):
+            if name not in image_size:
+                raise DisposeInputError(f"no image size for camera '{name}'", file=path, field="image_size",
+                                        fix="give a (W, H) for every camera")
+            size = image_size[name]
+        else:
+            arr = np.asarray(image_size, dtype=np.float64)
+            size = arr if arr.shape == (2,) else arr.reshape(-1, 2)[index]
+        return _array(size, (2,), path, "image_size")
+    warnings.warn(f"{path}: camera '{name}' has no image size; estimating it as twice the principal point "
+                  "(pass image_size=(W, H))", stacklevel=3)
+    return np.round(2 * K[:2, 2])
+
+
+def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Sequence[str] | None = None
+                               ) -> Cameras:
+    """Read a VoxelPose-layout calibration (Shelf, Campus).
+
+    The file maps camera keys ``"0"``, ``"1"``, ... to ``R`` (3x3 world to camera),
+    ``T`` (3x1 camera centre in mm, so ``t = -R T``), ``fx fy cx cy`` (px), radial
+    ``k`` (k1 k2 k3) and tangential ``p`` (p1 p2), optionally ``width``/``height``.
+
+    Args:
+        path: the JSON file.
+        image_size: ``(W, H)`` for all cameras, a (V, 2) list, or ``{name: (W, H)}``; used
+            when the file has no ``width``/``height``. Without either, the size is estimated
+            from the principal point, with a warning.
+        camera_ids: cameras to read, in this order (default: all, sorted numerically).
+
+    Returns:
+        Cameras in mm, named by their keys.
+    """
+    path = Path(path)
+    data = _load_json(path)
+    if not isinstance(data, dict) or not data:
+        raise DisposeInputError("expected an object of camera entries", file=path, field="<root>",
+                                fix="use the VoxelPose layout {'0': {R, T, fx, ...}, ...}")
+    keys = sorted(data, key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
+    names = _select(keys, camera_ids, path)
+    Ks, Rs, ts, dists, sizes = [], [], [], [], []
+    for index, name in enumerate(names):
+        entry = data[name]
+        fx, fy, cx, cy = (float(_array(_get(entry, f, path, name), (1,), path, f"{name}.{f}")[0])
+                          for f in ("fx", "fy", "cx", "cy"))
+        K = _intrinsics(fx, fy, cx, cy)
+        R = _rotation(_get(entry, "R", path, name), path, f"{name}.R")
+        T = _array(_get(entry, "T", path, name), (3,), path, f"{name}.T")
+        k = _array(entry.get("k", [0.0, 0.0, 0.0]), (3,), path, f"{name}.k")
+        p = _array(entry.get("p", [0.0, 0.0]), (2,), path, f"{name}.p")
+        Ks.append(K)
+        Rs.append(R)
+        ts.append(-R @ T)
+        dists.append(np.array([k[0], k[1], p[0], p[1], k[2], 0.0, 0.0, 0.0]))
+        sizes.append(_voxelpose_size(image_size, name, index, entry, path, K))
+    return _make(path, Ks, Rs, ts, dists, sizes, names)
+
+
+# ----------------------------------------------------------------------------- CMU Panoptic
+def read_panoptic_calibration(path: str | Path, cameras: Sequence[str] | None = None,
+                              setup: str | None = None, z_up: bool = True) -> Cameras:
+    """Read a CMU Panoptic ``calibration_<seq>.json`` (cm, y down) into mm, z up.
+
+    Args:
+        path: the JSON file (``{"cameras": [{name, type, resolution, K, distCoef, R, t}]}``).
+        cameras: camera names such as ``("00_03", "00_06")``; exclusive with ``setup``.
+        setup: a name in :data:`PANOPTIC_SETUPS` (``"CMU0"``, ``"CMU0(3)"``, ... ``"CMU4"``).
+            With neither, all HD cameras are read.
+        z_up: apply the release's remap ``(x, y, z) -> (x, z, -y)``: a world point
+            ``X_new = M X_old``, so ``R_new = R M^T``. False keeps the Panoptic axes.
+
+    Returns:
+        Cameras in mm with ``t = 10 t_cm``, ``distCoef [k1 k2 p1 p2 k3]`` as the first five
+        OpenCV coefficients and ``resolution`` as image size.
+    """
+    path = Path(path)
+    if cameras is not None and setup is not None:
+        raise DisposeInputError("give either cameras or setup, not both", field="setup",
+                                fix="drop one of the two arguments")
+    if setup is not None:
+        if setup not in PANOPTIC_SETUPS:
+            raise DisposeInputError(f"unknown Panoptic camera setup '{setup}'", field="setup",
+                                    fix=f"use one of {list(PANOPTIC_SETUPS)}")
+        cameras = PANOPTIC_SETUPS[setup]
+    data = _load_json(path)
+    entries = data.get("cameras") if isinstance(data, dict) else None
+    if not isinstance(entries, list):
+        raise DisposeInputError("missing camera list", file=path, field="cameras",
+                                fix="use the Panoptic layout {'cameras': [...]}")
+    by_name = {str(e.get("name")): e for e in entries if isinstance(e, dict)}
+    if cameras is None:
+        cameras = [n for n, e in by_name.items() if e.get("type", "hd") == "hd"]
+    names = _select(list(by_name), cameras, path)
+    M = PANOPTIC_TO_ZUP if z_up else np.eye(3)
+    Ks, Rs, ts, dists, sizes = [], [], [], [], []
+    for name in names:
+        entry = by_name[name]
+        where = f"cameras[{name}]"
+        Ks.append(_array(_get(entry, "K", path, where), (3, 3), path, f"{where}.K"))
+        Rs.append(_rotation(_get(entry, "R", path, where), path, f"{where}.R") @ M.T)
+        ts.append(_array(_get(entry, "t", path, where), (3,), path, f"{where}.t") * CM_TO_MM)
+        d5 = _array(entry.get("distCoef", [0.0] * 5), (5,), path, f"{where}.distCoef")
+        dists.append(np.concatenate([d5, np.zeros(3)]))
+        if "resolution" in entry:
+            sizes.append(_array(entry["resolution"], (2,), path, f"{where}.resolution"))
+        else:
+            warnings.warn(f"{path}: camera '{name}' has no resolution; estimating from the principal point",
+                          stacklevel=2)
+            sizes.append(np.round(2 * Ks[-1][:2, 2]))
+    return _make(path, Ks, Rs, ts, dists, sizes, names)
+
+
+# ----------------------------------------------------------------------------- 4D Association
+def read_4da_calibration(path: str | Path, camera_ids: Sequence[str] | None = None) -> Cameras:
+    """Read a 4D Association calibration: per camera ``K`` (9, row-major), ``RT`` (12, row-major
+    3x4 world to camera, metres), ``imgSize`` ``(W, H)``; optional ``distCoeff`` (OpenCV order)."""
+    path = Path(path)
+    data = _load_json(path)
+    if not isinstance(data, dict) or not data:
+        raise DisposeInputError("expected an object of camera entries", file=path, field="<root>",
+                                fix="use the 4D Association layout {'0': {K, RT, imgSize}, ...}")
+    keys = sorted(data, key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
+    names = _select(keys, camera_ids, path)
+    Ks, Rs, ts, dists, sizes = [], [], [], [], []
+    for name in names:
+        entry = data[name]
+        Ks.append(_array(_get(entry, "K", path, name), (3, 3), path, f"{name}.K"))
+        RT = _array(_get(entry, "RT", path, name), (3, 4), path, f"{name}.RT")
+        Rs.append(_rotation(RT[:, :3], path, f"{name}.RT[:, :3]"))
+        ts.append(RT[:, 3] * M_TO_MM)
+        dist = np.zeros(8)
+        if "distCoeff" in entry:
+            d = np.asarray(entry["distCoeff"], dtype=np.float64).ravel()
+            dist[: min(8, d.size)] = _array(d[:8], (min(8, d.size),), path, f"{name}.distCoeff")
+        dists.append(dist)
+        sizes.append(_array(_get(entry, "imgSize", path, name), (2,), path, f"{name}.imgSize"))
+    return _make(path, Ks, Rs, ts, dists, sizes, names)
+
+
+# ----------------------------------------------------------------------------- native
+def write_native_calibration(cams: Cameras, path: str | Path) -> None:
+    """Write ``cams`` in the native JSON format (mm, world to camera, OpenCV 8-vector)."""
+    doc = {
+        "format": NATIVE_FORMAT,
+        "version": NATIVE_VERSION,
+        "units": "mm",
+        "convention": "x_cam = R X_world + t; OpenCV axes; dist = k1 k2 p1 p2 k3 k4 k5 k6; image_size = W H",
+        "cameras": [
+            {"name": name, "K": cams.K[v].tolist(), "R": cams.R[v].tolist(), "t": cams.t[v].tolist(),
+             "dist": cams.dist[v].tolist(), "image_size": [int(round(x)) for x in cams.image_size[v].tolist()]}
+            for v, name in enumerate(cams.names)
+        ],
+    }
+    Path(path).write_text(json.dumps(doc, indent=1))
+
+
+def read_native_calibration(path: str | Path, camera_ids: Sequence[str] | None = None) -> Cameras:
+    """Read the native format written by :func:`write_native_calibration` (see ``docs/formats.md``)."""
+    path = Path(path)
+    data = _load_json(path)
+    if not isinstance(data, dict) or data.get("format") != NATIVE_FORMAT:
+        raise DisposeInputError(f"not a '{NATIVE_FORMAT}' file", file=path, field="format",
+                                fix=f"set \"format\": \"{NATIVE_FORMAT}\"")
+    if data.get("version") != NATIVE_VERSION:
+        raise DisposeInputError(f"unsupported version {data.get('version')!r}", file=path, field="version",
+                                fix=f"write version {NATIVE_VERSION}")
+    if data.get("units", "mm") != "mm":
+        raise DisposeInputError(f"units must be 'mm', got {data.get('units')!r}", file=path, field="units",
+                                fix="convert t to millimetres")
+    entries = data.get("cameras")
+    if not isinstance(entries, list):
+        raise DisposeInputError("missing camera list", file=path, field="cameras", fix="add a 'cameras' list")
+    by_name = {str(_get(e, "name", path, f"cameras[{i}]")): e for i, e in enumerate(entries)}
+    names = _select(list(by_name), camera_ids, path)
+    Ks, Rs, ts, dists, sizes = [], [], [], [], []
+    for name in names:
+        e, where = by_name[name], f"cameras[{name}]"
+        Ks.append(_array(_get(e, "K", path, where), (3, 3), path, f"{where}.K"))
+        Rs.append(_rotation(_get(e, "R", path, where), path, f"{where}.R"))
+        ts.append(_array(_get(e, "t", path, where), (3,), path, f"{where}.t"))
+        d = np.asarray(e.get("dist", []), dtype=np.float64).ravel()
+        if d.size not in (0, 4, 5, 8):
+            raise DisposeInputError(f"expected 0, 4, 5 or 8 coefficients, got {d.size}", file=path,
+                                    field=f"{where}.dist", fix="use the OpenCV order k1 k2 p1 p2 k3 k4 k5 k6")
+        dists.append(np.concatenate([_array(d, (d.size,), path, f"{where}.dist"), np.zeros(8 - d.size)]))
+        sizes.append(_array(_get(e, "image_size", path, where), (2,), path, f"{where}.image_size"))
+    return _make(path, Ks, Rs, ts, dists, sizes, names)
+
+
+# ----------------------------------------------------------------------------- auto-detect
+def detect_calibration_format(data: Any) -> str | None:
+    """``"native"``, ``"panoptic"``, ``"4da"``, ``"voxelpose"`` or None for a parsed JSON document."""
+    if not isinstance(data, dict):
+        return None
+    if data.get("format") == NATIVE_FORMAT:
+        return "native"
+    if isinstance(data.get("cameras"), list):
+        return "panoptic"
+    entries = [v for v in data.values() if isinstance(v, dict)]
+    if entries and len(entries) == len(data):
+        if all("RT" in e and "K" in e for e in entries):
+            return "4da"
+        if all("T" in e and "fx" in e for e in entries):
+            return "voxelpose"
+    return None
+
+
+def load_calibration(path: str | Path, **kwargs) -> Cameras:
+    """Read any supported calibration file, detecting its format from its content.
+
+    Keyword arguments go to the format's reader (e.g. ``image_size`` for VoxelPose,
+    ``setup``/``cameras`` for Panoptic).
+    """
+    path = Path(path)
+    fmt = detect_calibration_format(_load_json(path))
+    readers = {"native": read_native_calibration, "panoptic": read_panoptic_calibration,
+               "4da": read_4da_calibration, "voxelpose": read_voxelpose_calibration}
+    if fmt is None:
+        raise DisposeInputError("unknown calibration format", file=path, field="<root>",
+                                fix="use one of: " + "; ".join(SUPPORTED_FORMATS))
+    reader = readers[fmt]
+    allowed = set(inspect.signature(reader).parameters) - {"path"}
+    unknown = sorted(set(kwargs) - allowed)
+    if unknown:
+        raise DisposeInputError(f"option(s) {unknown} do not apply to the {fmt} format", file=path,
+                                field="kwargs", fix=f"use only {sorted(allowed)}")
+    return reader(path, **kwargs)

@@ -1,0 +1,126 @@
+"""COCO keypoint result files: one JSON per camera, converted to Panoptic-15 detections.
+
+Layout: a directory with one file per camera, named after it (``00_03.json``,
+``0.json``), each a COCO *results* list::
+
+    [{"image_id": <frame index>, "category_id": 1, "keypoints": [x1, y1, s1, ... x17, y17, s17],
+      "score": <detection score>}, ...]
+
+Keypoints are COCO-17 in original-image pixels with per-keypoint scores. Entries
+with a ``category_id`` other than 1 (person) are skipped.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from dispose.data.frames import ViewDetections
+from dispose.data.skeletons import COCO17, to_panoptic15
+from dispose.errors import DisposeInputError
+
+PERSON_CATEGORY = 1  # COCO category id of "person"
+KEYPOINT_LENGTH = COCO17.num_joints * 3  # 51
+
+
+def _camera_file(directory: Path, name: str) -> Path:
+    path = directory / f"{name}.json"
+    if not path.is_file():
+        present = sorted(p.stem for p in directory.glob("*.json"))
+        raise DisposeInputError(f"no detections for camera '{name}' (found {present})", file=path,
+                                field="camera_names", fix="name one JSON file per camera after the camera")
+    return path
+
+
+def _frame_index(value, path: Path, n: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or value != int(value) or value < 0:
+        raise DisposeInputError(f"image_id must be a non-negative integer frame index, got {value!r}", file=path,
+                                field=f"[{n}].image_id", fix="set image_id to the frame index")
+    return int(value)
+
+
+def _read_camera(path: Path, min_score: float) -> dict[int, list[np.ndarray]]:
+    try:
+        entries = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DisposeInputError(f"not valid JSON ({exc})", file=path, fix="write a COCO results list") from None
+    if not isinstance(entries, list):
+        raise DisposeInputError("expected a list of detections", file=path, field="<root>",
+                                fix="write a COCO results list [{image_id, keypoints, score}, ...]")
+    by_frame: dict[int, list[np.ndarray]] = {}
+    for n, entry in enumerate(entries):
+        if not isinstance(entry, dict) or "image_id" not in entry or "keypoints" not in entry:
+            raise DisposeInputError("entry without image_id or keypoints", file=path, field=f"[{n}]",
+                                    fix="each entry needs image_id, keypoints and score")
+        if entry.get("category_id", PERSON_CATEGORY) != PERSON_CATEGORY:
+            continue
+        frame = _frame_index(entry["image_id"], path, n)
+        try:
+            kps = np.asarray(entry["keypoints"], dtype=np.float64).ravel()
+        except (TypeError, ValueError):
+            raise DisposeInputError("keypoints are not numbers", file=path, field=f"[{n}].keypoints",
+                                    fix="write 51 numbers x, y, score") from None
+        if kps.size != KEYPOINT_LENGTH:
+            raise DisposeInputError(f"expected {KEYPOINT_LENGTH} numbers (17 x (x, y, score)), got {kps.size}",
+                                    file=path, field=f"[{n}].keypoints", fix="write COCO-17 keypoints")
+        score = entry.get("score", float(kps[2::3].mean()))
+        if not np.isfinite(kps).all() or not isinstance(score, (int, float)) or not math.isfinite(score):
+            raise DisposeInputError("NaN or inf in keypoints or score", file=path, field=f"[{n}]",
+                                    fix="drop or repair that detection")
+        if score < min_score:
+            continue
+        by_frame.setdefault(frame, []).append(kps.reshape(COCO17.num_joints, 3))
+    return by_frame
+
+
+def read_coco_detections(directory: str | Path, camera_names: Sequence[str], min_score: float = 0.0
+                         ) -> dict[int, tuple[ViewDetections, ...]]:
+    """Read one COCO results file per camera into per-frame Panoptic-15 detections.
+
+    Args:
+        directory: folder holding ``<camera>.json`` for every camera.
+        camera_names: cameras in view order.
+        min_score: detections with ``score`` below this are dropped.
+
+    Returns:
+        ``{frame: (ViewDetections per view)}`` for every frame any camera has; a view without
+        detections in that frame gets an empty one. Poses (N, 15, 3) px + score.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise DisposeInputError("detection directory not found", file=directory, fix="check the path")
+    per_cam = [_read_camera(_camera_file(directory, str(name)), min_score) for name in camera_names]
+    frames = sorted(set().union(*[set(c) for c in per_cam])) if per_cam else []
+    out = {}
+    for f in frames:
+        views = []
+        for cam in per_cam:
+            coco = np.stack(cam[f]) if f in cam else np.zeros((0, COCO17.num_joints, 3))
+            views.append(ViewDetections(poses=to_panoptic15(coco, "coco17"), source_joint_set="coco17"))
+        out[f] = tuple(views)
+    return out
+
+
+def write_coco_detections(directory: str | Path, camera_names: Sequence[str],
+                          poses: Mapping[int, Sequence[np.ndarray]]) -> None:
+    """Write COCO-17 detections as one COCO results file per camera.
+
+    Args:
+        directory: created if missing.
+        camera_names: V names; ``<name>.json`` is written for each.
+        poses: ``{frame: [per view (N, 17, 3) px + score]}``; the detection score written is the
+            mean keypoint score.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    for v, name in enumerate(camera_names):
+        entries = []
+        for frame in sorted(poses):
+            for det in np.asarray(poses[frame][v], dtype=np.float64).reshape(-1, COCO17.num_joints, 3):
+                entries.append({"image_id": int(frame), "category_id": PERSON_CATEGORY,
+                                "keypoints": [float(x) for x in det.ravel()], "score": float(det[:, 2].mean())})
+        (directory / f"{name}.json").write_text(json.dumps(entries))

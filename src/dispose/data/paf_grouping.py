@@ -1,0 +1,146 @@
+"""Greedy OpenPose part-affinity grouping of unassigned BODY25 candidates into people.
+
+Cao et al.'s bottom-up parsing (CVPR 2017), on precomputed PAF scores (the 4D
+Association files store, per limb A->B, the integrated affinity of every candidate
+pair, so no line integral is computed here):
+
+1. For each limb in BODY25 PAF order, sort the candidate pairs by PAF score
+   (descending), drop pairs at or below ``paf_threshold``, and accept a pair only if
+   neither endpoint is already used *for this limb* (at most min(n_A, n_B) pairs).
+2. Each accepted pair joins the person subsets that already hold one of its
+   endpoints: one such subset gets the missing endpoint; two subsets with disjoint
+   joints are merged; none starts a new person (except for the redundant
+   shoulder-ear limbs, which only complete existing people).
+3. A person's score is the sum of its candidates' scores and its accepted PAF scores;
+   people with fewer than ``min_joints`` joints or a mean score (score / joints)
+   below ``min_mean_score`` are dropped.
+
+A slot that already holds a different candidate is never overwritten (the earlier,
+higher-affinity assignment wins), so every person uses each candidate at most once.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from dispose.data.skeletons import BODY25, to_panoptic15
+from dispose.errors import DisposeInputError
+
+
+@dataclass(frozen=True)
+class PafGroupingConfig:
+    """Thresholds of the greedy grouping (defaults: the OpenPose CVPR 2017 Python demo)."""
+
+    paf_threshold: float = 0.05  # OpenPose demo: thre2, minimum limb affinity
+    min_joints: int = 4  # OpenPose demo: people with < 4 parts are deleted
+    min_mean_score: float = 0.4  # OpenPose demo: people with score/parts < 0.4 are deleted
+    min_candidate_score: float = 0.0  # candidates at or below are ignored (the exporter already thresholds)
+    # limbs (indices into BODY25.limbs) that never start a new person: shoulder->ear (2->17, 5->18),
+    # as OpenPose's redundant ear connections.
+    no_new_person_limbs: tuple[int, ...] = field(default=(10, 14))
+
+
+@dataclass(eq=False)  # identity comparison: people.remove() must not compare arrays
+class _Person:
+    joints: np.ndarray  # (25,) candidate index per joint type, -1 = none
+    score: float
+    count: int
+
+
+def _limb_pairs(paf: np.ndarray, valid_a: np.ndarray, valid_b: np.ndarray, threshold: float
+                ) -> list[tuple[int, int, float]]:
+    """Greedy one-to-one pairs ``(i, j, score)`` of one limb by descending PAF score."""
+    scores = np.where(valid_a[:, None] & valid_b[None, :], paf, -np.inf)
+    ii, jj = np.nonzero(scores > threshold)
+    order = np.argsort(-scores[ii, jj], kind="stable")
+    used_a, used_b, out = set(), set(), []
+    limit = min(int(valid_a.sum()), int(valid_b.sum()))
+    for o in order:
+        i, j = int(ii[o]), int(jj[o])
+        if i in used_a or j in used_b:
+            continue
+        used_a.add(i)
+        used_b.add(j)
+        out.append((i, j, float(scores[i, j])))
+        if len(out) >= limit:
+            break
+    return out
+
+
+def _check_inputs(candidates: Sequence[np.ndarray], pafs: Sequence[np.ndarray]) -> list[np.ndarray]:
+    if len(candidates) != BODY25.num_joints or len(pafs) != len(BODY25.limbs):
+        raise DisposeInputError(f"need {BODY25.num_joints} candidate arrays and {len(BODY25.limbs)} PAF matrices, "
+                                f"got {len(candidates)} and {len(pafs)}", field="candidates/pafs",
+                                fix="pass BODY25 candidates and PAFs in PAF order")
+    cands = [np.asarray(c, dtype=np.float64).reshape(-1, 3) for c in candidates]
+    for k, (a, b) in enumerate(BODY25.limbs):
+        if np.shape(pafs[k]) != (len(cands[a]), len(cands[b])):
+            raise DisposeInputError(f"PAF {k} ({a}->{b}) has shape {np.shape(pafs[k])}, expected "
+                                    f"({len(cands[a])}, {len(cands[b])})", field=f"pafs[{k}]",
+                                    fix="one row per candidate of A, one column per candidate of B")
+    return cands
+
+
+def _add_pair(people: list[_Person], a: int, b: int, i: int, j: int, paf: float, cands: list[np.ndarray],
+              may_start: bool) -> None:
+    hits = [p for p in people if p.joints[a] == i or p.joints[b] == j]
+    if len(hits) >= 2 and not ((hits[0].joints >= 0) & (hits[1].joints >= 0)).any():
+        first, second = hits[0], hits[1]
+        first.joints = np.maximum(first.joints, second.joints)  # disjoint: -1 slots take the other's index
+        first.score += second.score + paf
+        first.count += second.count
+        people.remove(second)
+        return
+    if hits:
+        person, added = hits[0], False
+        for joint, cand in ((a, i), (b, j)):
+            if person.joints[joint] < 0:
+                person.joints[joint] = cand
+                person.score += cands[joint][cand, 2]
+                person.count += 1
+                added = True
+        if added:
+            person.score += paf
+        return
+    if may_start:
+        joints = np.full(BODY25.num_joints, -1, dtype=np.int64)
+        joints[a], joints[b] = i, j
+        people.append(_Person(joints, float(cands[a][i, 2] + cands[b][j, 2] + paf), 2))
+
+
+def group_body25(candidates: Sequence[np.ndarray], pafs: Sequence[np.ndarray],
+                 config: PafGroupingConfig = PafGroupingConfig()) -> np.ndarray:
+    """Group BODY25 candidates into people with the greedy OpenPose PAF assignment.
+
+    Args:
+        candidates: 25 arrays (n_j, 3) ``(x_px, y_px, score)``, one per BODY25 joint type.
+        pafs: 26 arrays (n_A, n_B) of limb affinities in ``BODY25.limbs`` order.
+        config: thresholds.
+
+    Returns:
+        (N, 25, 3) people ``(x_px, y_px, score)``, missing joints all zero, sorted by
+        decreasing person score.
+    """
+    cands = _check_inputs(candidates, pafs)
+    valid = [c[:, 2] > config.min_candidate_score for c in cands]
+    people: list[_Person] = []
+    for k, (a, b) in enumerate(BODY25.limbs):
+        paf = np.asarray(pafs[k], dtype=np.float64)
+        for i, j, score in _limb_pairs(paf, valid[a], valid[b], config.paf_threshold):
+            _add_pair(people, a, b, i, j, score, cands, k not in config.no_new_person_limbs)
+    kept = [p for p in people if p.count >= config.min_joints and p.score / p.count >= config.min_mean_score]
+    kept.sort(key=lambda p: -p.score)
+    out = np.zeros((len(kept), BODY25.num_joints, 3))
+    for n, person in enumerate(kept):
+        for joint, cand in enumerate(person.joints):
+            if cand >= 0:
+                out[n, joint] = cands[joint][cand]
+    return out
+
+
+def group_body25_panoptic15(candidates: Sequence[np.ndarray], pafs: Sequence[np.ndarray],
+                            config: PafGroupingConfig = PafGroupingConfig()) -> np.ndarray:
+    """:func:`group_body25`, converted to Panoptic-15: (N, 15, 3) ``(x_px, y_px, score)``."""
+    return to_panoptic15(group_body25(candidates, pafs, config), "body25")

@@ -1,0 +1,265 @@
+"""Stage II hypergraph pose decoder (paper Sec. 3.2 and App. B; release: graph_decoder.py).
+
+Dimension legend: V views, P person slots, J joints (Panoptic-15), d = d_model,
+L feature levels. World mm, z up; pixels of the (possibly augmented) images the
+cameras describe.
+
+Each of the T layers maps poses (P, J, 3) to refined poses:
+
+1. project every joint into every view (full distortion); a node (v, p, j) is valid
+   when it is in front of the camera, inside the image and its person slot is valid;
+2. projective deformable attention at the normalised projections, plus position
+   (xyz in the space box), joint-type and camera-ray embeddings;
+3. stage-1 multi-view hypergraph convolution (intra-view person + inter-view joint edges);
+4. per node: 2D offset ``tanh(.) * offset_scale * max(W, H)`` px and a confidence logit;
+   triangulation weights = softmax of the logits over valid views;
+5. weighted DLT triangulation of the refined 2D points
+   (:func:`dispose.geometry.triangulate`, with its residual); joints with fewer
+   than two valid views keep their previous position;
+6. view aggregation (attention logits + 0.5 log weight) to per-joint features;
+7. stage-2 person-part hypergraph convolution;
+8. geometric feedback and FFN update the content queries.
+
+No parameter depends on V or P (P <= ``max_instances``). The input 3D of every layer
+is detached (release); every layer's output is returned for deep supervision.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import NamedTuple, Sequence
+
+import torch
+from torch import nn
+
+from dispose.checks import check_shape
+from dispose.errors import DisposeInputError
+from dispose.geometry import Cameras, triangulate
+from dispose.geometry.cameras import MIN_DEPTH_MM, world_to_camera
+from dispose.regression.blocks import (FeedForward, GeometricFeedback, HypergraphBlock, OffsetHead, RayEmbedding,
+                                       masked_softmax)
+from dispose.regression.deformable import ProjectiveDeformableAttention
+from dispose.regression.encoder import FeatureMaps
+from dispose.regression.hypergraphs import (KIND_JOINT, KIND_PART, KIND_PERSON, PANOPTIC15_PART_GROUPS,
+                                            multiview_incidence, person_part_incidence)
+from dispose.regression.prior import place_prior
+
+RELEASE_HG_MODES = (("node", "node"), ("edge", "edge"), ("node", "node"), ("edge", "edge"))
+
+
+@dataclass(frozen=True)
+class DecoderConfig:
+    """Stage II decoder; defaults are the release (configs/model/Regression/Graph.yaml)."""
+
+    d_model: int = 256  # release
+    n_heads: int = 8  # projective-attention heads, release
+    n_points: int = 8  # sampling points per head and level, release
+    n_levels: int = 3  # release: strides 4/8/16
+    d_ffn: int = 1024  # release
+    dropout: float = 0.1  # release
+    num_layers: int = 4  # release (paper: T = 4)
+    max_instances: int = 10  # release: instance embeddings
+    num_joints: int = 15  # Panoptic-15
+    hg_modes: tuple[tuple[str, str], ...] = RELEASE_HG_MODES  # (stage-1, stage-2) per layer, release
+    hg_heads: int = 4  # HypergraphConv heads, release
+    offset_scale: float = 0.15  # x max(W, H) px, release
+    head_init_std: float = 1e-3  # offset / confidence init std, release
+    confidence_bias: float = 2.0  # confidence-logit bias init, release
+    aggregation_log_weight: float = 0.5  # view aggregation: logit + 0.5 log(weight), release
+    min_views: int = 2  # triangulate only with >= 2 valid views, release
+    residual_clamp: tuple[float, float] = (1e-6, 1.0)  # log-residual feedback clamp, release
+    geo_dim: int = 128  # geometric feedback width, release (= d/2)
+    count_dim: int = 64  # valid-view-count sinusoidal embedding, release (= d/4)
+    detach_between_layers: bool = True  # release
+    space_center: tuple[float, float, float] = (0.0, 0.0, 800.0)  # mm, per dataset (release data configs)
+    space_size: tuple[float, float, float] = (8000.0, 8000.0, 2000.0)  # mm
+
+    def __post_init__(self) -> None:
+        if len(self.hg_modes) != self.num_layers:
+            raise DisposeInputError(f"{len(self.hg_modes)} hypergraph modes for {self.num_layers} layers",
+                                    field="hg_modes", fix="give one (stage-1, stage-2) pair per layer")
+
+    @staticmethod
+    def small(**overrides) -> "DecoderConfig":
+        """CPU preset: d_model 64, 4 heads x 4 points, 3 layers."""
+        base = DecoderConfig(d_model=64, n_heads=4, n_points=4, d_ffn=128, num_layers=3,
+                             hg_modes=RELEASE_HG_MODES[:3], geo_dim=32, count_dim=16)
+        return replace(base, **overrides)
+
+
+class LayerOutput(NamedTuple):
+    """One decoder layer's prediction (shapes for one frame; losses may stack a leading slot dim A).
+
+    points: (P, J, 3) refined 3D, world mm.
+    reprojected: (V, P, J, 2) projection of ``points`` into every view, px (used by the 2D losses).
+    reprojected_valid: (V, P, J) bool, ``points`` in front of the camera (and person valid).
+    refined_uv: (V, P, J, 2) projected input joints + predicted offsets, px.
+    view_valid: (V, P, J) bool, nodes used this layer (input joint projects validly).
+    weights: (V, P, J) triangulation weights (sum 1 over valid views).
+    residual: (P, J) triangulation residual (smallest singular value; 0 where not triangulated).
+    triangulated: (P, J) bool, at least ``min_views`` valid views (else the previous 3D is kept).
+    person_valid: (P,) bool.
+    """
+
+    points: torch.Tensor
+    reprojected: torch.Tensor
+    reprojected_valid: torch.Tensor
+    refined_uv: torch.Tensor
+    view_valid: torch.Tensor
+    weights: torch.Tensor
+    residual: torch.Tensor
+    triangulated: torch.Tensor
+    person_valid: torch.Tensor
+
+
+class _Queries(NamedTuple):
+    pos: torch.Tensor  # (P, J, d)
+    attr_table: torch.Tensor  # (max_instances + J + G, d) hyperedge attributes
+    attr_offset: torch.Tensor  # (3,) long, first row in attr_table of each hyperedge KIND_*
+
+
+class DecoderLayer(nn.Module):
+    """One refinement layer; see the module docstring for its steps."""
+
+    def __init__(self, cfg: DecoderConfig, modes: tuple[str, str]):
+        super().__init__()
+        d = cfg.d_model
+        self.cfg = cfg
+        self.query_norm = nn.LayerNorm(d)
+        self.attention = ProjectiveDeformableAttention(d, cfg.n_levels, cfg.n_heads, cfg.n_points)
+        self.pos_embed = nn.Linear(3, d)
+        self.joint_embed = nn.Embedding(cfg.num_joints, d)
+        self.ray_embed = RayEmbedding(d)
+        self.views_graph = HypergraphBlock(d, modes[0], cfg.hg_heads, cfg.dropout)
+        self.head = OffsetHead(d, cfg.head_init_std, cfg.confidence_bias)
+        self.aggregate = nn.Linear(d, 1)
+        self.parts_graph = HypergraphBlock(d, modes[1], cfg.hg_heads, cfg.dropout)
+        self.feedback = GeometricFeedback(d, cfg.geo_dim, cfg.count_dim, cfg.dropout)
+        self.ffn = FeedForward(d, cfg.d_ffn, cfg.dropout)
+
+    def _normalise_xyz(self, xyz: torch.Tensor) -> torch.Tensor:
+        c = torch.tensor(self.cfg.space_center, dtype=xyz.dtype, device=xyz.device)
+        s = torch.tensor(self.cfg.space_size, dtype=xyz.dtype, device=xyz.device)
+        return ((xyz - c) / s + 0.5).clamp(0, 1)
+
+    def forward(self, cams: Cameras, maps: Sequence[torch.Tensor], X: torch.Tensor, person_valid: torch.Tensor,
+                target: torch.Tensor, queries: _Queries) -> tuple[LayerOutput, torch.Tensor]:
+        """X: (P, J, 3) input joints (cams dtype), target: (P, J, d) -> (LayerOutput, new target)."""
+        cfg = self.cfg
+        V = cams.num_views
+        P, J, _ = X.shape
+        dt = target.dtype
+        # 1. projection and validity
+        uv, depth = cams.project(X)  # (V, P, J, 2), (V, P, J)
+        valid = (depth > MIN_DEPTH_MM) & cams.inside_image(uv) & person_valid[None, :, None]
+        size = cams.image_size.to(uv.dtype)[:, None, None, :]  # (V, 1, 1, 2)
+        uv_in = torch.minimum(uv.clamp(min=-0.5), size - 0.5)
+        points_norm = ((uv_in + 0.5) / size).reshape(V, P * J, 2).to(dt)
+        # 2. deformable sampling + embeddings
+        query = self.query_norm(target + queries.pos).reshape(P * J, -1)
+        feats = self.attention(query, points_norm, maps).reshape(V, P, J, -1) * valid[..., None].to(dt)
+        x_cam = world_to_camera(X.reshape(-1, 3).to(cams.dtype), cams.R, cams.t).reshape(V, P, J, 3)
+        rays = nn.functional.normalize(x_cam, dim=-1).to(dt)
+        feats = (feats + self.pos_embed(self._normalise_xyz(X.to(dt))) + self.joint_embed.weight
+                 + self.ray_embed(rays))
+        # 3. stage-1 multi-view hypergraph
+        g1 = multiview_incidence(valid)
+        attr1 = queries.attr_table[queries.attr_offset[g1.kind] + g1.slot]  # (E1, d)
+        feats = self.views_graph(feats.reshape(V * P * J, -1), g1, attr1).reshape(V, P, J, -1)
+        # 4. offsets, confidences, triangulation weights
+        scale = cfg.offset_scale * cams.image_size.max(dim=-1).values.to(dt)  # (V,)
+        offset, logit = self.head(feats, scale)
+        refined_uv = uv + offset.to(uv.dtype)
+        weights = masked_softmax(logit, valid, dim=0)  # (V, P, J)
+        gate = torch.sigmoid(logit)
+        # 5. geometry update
+        num_views = valid.sum(0)  # (P, J)
+        tri = triangulate(cams, refined_uv, weights.to(uv.dtype))
+        triangulated = tri.valid & (num_views >= cfg.min_views)
+        X_new = torch.where(triangulated[..., None], tri.points.to(X.dtype), X)
+        residual = torch.where(triangulated, tri.residual, torch.zeros_like(tri.residual))
+        # 6. view aggregation
+        gated = feats * gate[..., None]
+        agg_logit = self.aggregate(gated)[..., 0] + cfg.aggregation_log_weight * torch.log(
+            weights.detach().clamp(min=cfg.residual_clamp[0]))
+        agg = (masked_softmax(agg_logit, valid, dim=0)[..., None] * gated).sum(0)  # (P, J, d)
+        # 7. stage-2 person-part hypergraph
+        g2 = person_part_incidence(person_valid[:, None].expand(P, J))
+        attr2 = queries.attr_table[queries.attr_offset[g2.kind] + g2.slot]  # (E2, d)
+        agg = self.parts_graph(agg.reshape(P * J, -1), g2, attr2).reshape(P, J, -1)
+        # 8. feature update
+        lo, hi = cfg.residual_clamp
+        log_res = torch.log(residual.detach().to(dt).clamp(lo, hi))
+        target = target + self.feedback(agg, self._normalise_xyz(X_new.detach().to(dt)), log_res, num_views)
+        target = self.ffn(target)
+        reproj, depth_new = cams.project(X_new)
+        out = LayerOutput(points=X_new, reprojected=reproj,
+                          reprojected_valid=(depth_new > MIN_DEPTH_MM) & person_valid[None, :, None],
+                          refined_uv=refined_uv, view_valid=valid, weights=weights, residual=residual,
+                          triangulated=triangulated, person_valid=person_valid)
+        return out, target
+
+
+class HypergraphPoseDecoder(nn.Module):
+    """Iterative multi-view pose refinement from roots (Stage II)."""
+
+    def __init__(self, cfg: DecoderConfig = DecoderConfig()):
+        super().__init__()
+        self.cfg = cfg
+        d, G = cfg.d_model, len(PANOPTIC15_PART_GROUPS)
+        # learned queries: first half positional query, second half content target / hyperedge attribute
+        self.joint_query = nn.Embedding(cfg.num_joints, 2 * d)
+        self.instance_query = nn.Embedding(cfg.max_instances, 2 * d)
+        self.part_query = nn.Embedding(G, 2 * d)
+        self.layers = nn.ModuleList([DecoderLayer(cfg, tuple(m)) for m in cfg.hg_modes])
+
+    def _queries(self, P: int) -> tuple[_Queries, torch.Tensor]:
+        d = self.cfg.d_model
+        q = self.joint_query.weight[None] + self.instance_query.weight[:P, None]  # (P, J, 2d)
+        pos, target = q[..., :d], q[..., d:]
+        table = torch.cat([self.instance_query.weight[:, d:], self.joint_query.weight[:, d:],
+                           self.part_query.weight[:, d:]])
+        first = {KIND_PERSON: 0, KIND_JOINT: self.cfg.max_instances,
+                 KIND_PART: self.cfg.max_instances + self.cfg.num_joints}
+        offsets = torch.tensor([first[k] for k in sorted(first)], dtype=torch.long, device=table.device)
+        return _Queries(pos, table, offsets), target
+
+    def forward(self, cams: Cameras, features: FeatureMaps | Sequence[torch.Tensor], roots: torch.Tensor,
+                root_valid: torch.Tensor | None = None, prior: torch.Tensor | None = None) -> list[LayerOutput]:
+        """Refine poses initialised from a prior at the roots.
+
+        Args:
+            cams: V cameras (the pixel frame of the features; augmented cameras for augmented views).
+            features: :class:`FeatureMaps` or ``n_levels`` maps (V, d_model, H_l, W_l) covering each image.
+            roots: (P, 3) root positions, world mm (detached; invalid slots may hold anything).
+            root_valid: (P,) bool; default all valid.
+            prior: (J, 3) root-relative initial pose (default the release mean pose).
+
+        Returns:
+            ``num_layers`` :class:`LayerOutput`, first layer first.
+        """
+        cfg = self.cfg
+        maps = tuple(features.maps if isinstance(features, FeatureMaps) else features)
+        dims = {"V": cams.num_views}
+        check_shape(roots, "P 3", dims, "roots")
+        P = dims["P"]
+        if P > cfg.max_instances:
+            raise DisposeInputError(f"{P} person slots, but the decoder has {cfg.max_instances} instance queries",
+                                    field="roots", fix=f"pass at most {cfg.max_instances} roots (keep the best)")
+        if len(maps) != cfg.n_levels:
+            raise DisposeInputError(f"{len(maps)} feature levels, expected {cfg.n_levels}", field="features",
+                                    fix="use an encoder with DecoderConfig.n_levels levels")
+        for i, m in enumerate(maps):
+            check_shape(m, f"V {cfg.d_model} H{i} W{i}", dims, f"features[{i}]")
+        if root_valid is None:
+            root_valid = torch.ones(P, dtype=torch.bool, device=roots.device)
+        check_shape(root_valid, "P", dims, "root_valid")
+        root_valid = root_valid.bool()
+        roots = torch.where(root_valid[:, None], roots.detach(), torch.zeros_like(roots)).to(cams.dtype)
+        X = place_prior(roots, prior)
+        queries, target = self._queries(P)
+        outputs = []
+        for layer in self.layers:
+            out, target = layer(cams, maps, X, root_valid, target, queries)
+            outputs.append(out)
+            X = out.points.detach() if cfg.detach_between_layers else out.points
+        return outputs

@@ -1,0 +1,184 @@
+"""Triangulate the full 3D pose of every associated person.
+
+Given an :class:`~dispose.solvers.association.Association` (which detection of each view
+belongs to which person) the 2D detections are gathered into ``(V, P, J, 2)`` and every
+joint of every person is triangulated at once by a confidence-weighted DLT
+(:func:`dispose.geometry.triangulate`): a view takes part in a joint when its 2D score is
+at least ``confidence_threshold`` (weight = score). Then, as the release's
+``triangulate_final_poses_with_worst_view_dropout``, the view with the largest reprojection
+error is dropped when that error exceeds ``dropout_threshold_px`` and more than
+``min_views`` views remain, and the joint is re-triangulated. This is the loop of
+:func:`dispose.geometry.triangulate_robust`, written out here because the per-view
+weights that survive the dropout are needed for ``joint_conf`` and ``num_views``.
+
+Legend: V views, P people, J joints (15, Panoptic). World mm, image px.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from dispose.data.frames import ViewDetections
+from dispose.errors import DisposeInputError
+from dispose.geometry import Cameras, reprojection_error, triangulate
+from dispose.solvers.association import Association
+
+
+@dataclass(frozen=True)
+class PoseTriangulationConfig:
+    """Parameters of :func:`triangulate_people`."""
+
+    confidence_threshold: float = 0.3  # release: triangulate_final_poses_with_worst_view_dropout, conf >= 0.3
+    # release: worst view dropped when its squared error >= 16^2 px^2 (PrepareConfig also lists 64^2)
+    dropout_threshold_px: float = 16.0
+    min_views: int = 2  # release: drop only while more than 2 views remain
+    max_drops: int = 1  # release: one dropout, then re-triangulate
+
+
+@dataclass(frozen=True)
+class TriangulatedPoses:
+    """3D poses of P people.
+
+    Attributes:
+        poses: (P, J, 3) world mm (0 where not ``valid``).
+        joint_conf: (P, J) mean 2D score over the views used (0 where not ``valid``).
+        num_views: (P, J) number of views used.
+        valid: (P, J) True where at least ``min_views`` views were used.
+        reproj_error: (P, J) mean reprojection error over the views used, px (0 where not valid).
+        weights: (V, P, J) the final per-view weights (2D score, 0 = view not used).
+    """
+
+    poses: np.ndarray
+    joint_conf: np.ndarray
+    num_views: np.ndarray
+    valid: np.ndarray
+    reproj_error: np.ndarray
+    weights: np.ndarray
+
+    @property
+    def num_people(self) -> int:
+        return int(self.poses.shape[0])
+
+
+def gather_person_detections(views: Sequence[ViewDetections], association: Association,
+                             num_joints: int = 15) -> np.ndarray:
+    """(V, P, J, 3) the 2D detection (x_px, y_px, score) of each person in each view; zeros at dustbins."""
+    edges = association.edges.cpu().numpy()
+    P, V = edges.shape
+    if V != len(views):
+        raise DisposeInputError(f"association has {V} views but {len(views)} views of detections were given",
+                                field="association.edges", fix="pass the views the association was solved on")
+    out = np.zeros((V, P, num_joints, 3))
+    for v, det in enumerate(views):
+        has = edges[:, v] >= 0
+        if has.any():
+            if edges[has, v].max() >= det.num_detections:
+                raise DisposeInputError(f"association refers to detection {edges[has, v].max()} of view {v}, "
+                                        f"which has {det.num_detections}", field="association.edges",
+                                        fix="pass the views the association was solved on")
+            out[v, has] = det.poses[edges[has, v]]
+    return out
+
+
+def triangulate_weighted(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor,
+                         cfg: PoseTriangulationConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Weighted DLT with worst-view dropout.
+
+    Args:
+        cams: V cameras; uv: (V, *, 2) px; weights: (V, *) >= 0 (0 = view unused).
+
+    Returns:
+        points (*, 3) mm, valid (*,), the final weights (V, *).
+    """
+    w = weights.clone()
+    res = triangulate(cams, uv, w)
+    for _ in range(cfg.max_drops):
+        active = w > 0
+        err = torch.where(active, reprojection_error(cams, res.points, uv), torch.zeros_like(w))
+        worst_err, worst = err.max(dim=0)
+        drop = (worst_err > cfg.dropout_threshold_px) & (active.sum(0) > cfg.min_views) & res.valid
+        if not bool(drop.any()):
+            break
+        onehot = torch.nn.functional.one_hot(worst, cams.num_views).movedim(-1, 0).bool()
+        w = torch.where(onehot & drop.unsqueeze(0), torch.zeros_like(w), w)
+        res = triangulate(cams, uv, w)
+    valid = res.valid & ((w > 0).sum(0) >= cfg.min_views)
+    return res.points, valid, w
+
+
+def triangulate_people(cams: Cameras, views: Sequence[ViewDetections], association: Association,
+                       cfg: PoseTriangulationConfig = PoseTriangulationConfig(),
+                       extra_mask: np.ndarray | None = None) -> TriangulatedPoses:
+    """Triangulate every joint of every associated person (vectorised over people and joints).
+
+    Args:
+        cams: V cameras.
+        views: V :class:`ViewDetections`, (N_v, J, 3) px + score.
+        association: (P, V) detection of each person per view.
+        cfg: thresholds.
+        extra_mask: optional (V, P, J) bool; False removes a view from a joint (used to
+            re-triangulate joints without a given view).
+
+    Returns:
+        :class:`TriangulatedPoses`.
+    """
+    if len(views) != cams.num_views:
+        raise DisposeInputError(f"{len(views)} views of detections for {cams.num_views} cameras", field="views",
+                                fix="pass one ViewDetections per camera")
+    J = views[0].poses.shape[1] if views else 15
+    det = gather_person_detections(views, association, J)  # (V, P, J, 3)
+    P = det.shape[1]
+    if P == 0:
+        z = np.zeros((0, J))
+        return TriangulatedPoses(np.zeros((0, J, 3)), z, z.astype(np.int64), z.astype(bool), z,
+                                 np.zeros((cams.num_views, 0, J)))
+    score = det[..., 2]
+    w_np = np.where(score >= cfg.confidence_threshold, score, 0.0)
+    if extra_mask is not None:
+        w_np = np.where(extra_mask, w_np, 0.0)
+    uv = torch.as_tensor(det[..., :2], dtype=cams.dtype)
+    points, valid, w = triangulate_weighted(cams, uv, torch.as_tensor(w_np, dtype=cams.dtype), cfg)
+    used = (w > 0) & valid[None]
+    err = torch.where(used, reprojection_error(cams, points, uv), torch.zeros_like(w))
+    n_used = used.sum(0)
+    denom = n_used.clamp(min=1).to(w.dtype)
+    conf = torch.where(used, torch.as_tensor(score, dtype=w.dtype), torch.zeros_like(w)).sum(0) / denom
+    points = torch.where(valid[..., None], points, torch.zeros_like(points))
+    return TriangulatedPoses(poses=points.cpu().numpy(), joint_conf=conf.cpu().numpy(),
+                             num_views=n_used.cpu().numpy().astype(np.int64), valid=valid.cpu().numpy(),
+                             reproj_error=(err.sum(0) / denom).cpu().numpy(),
+                             weights=torch.where(used, w, torch.zeros_like(w)).cpu().numpy())
+
+
+def retriangulate_without_worst_view(cams: Cameras, views: Sequence[ViewDetections], association: Association,
+                                     tri: TriangulatedPoses, joints: np.ndarray,
+                                     cfg: PoseTriangulationConfig = PoseTriangulationConfig()) -> TriangulatedPoses:
+    """Re-triangulate the flagged joints without the view whose reprojection error is largest.
+
+    Args:
+        tri: a previous :func:`triangulate_people` result for the same inputs.
+        joints: (P, J) bool, the joints to repair (others keep their values).
+
+    Returns:
+        :class:`TriangulatedPoses` where flagged joints used one view fewer (invalid if fewer
+        than ``min_views`` remain).
+    """
+    J = tri.poses.shape[1]
+    det = gather_person_detections(views, association, J)
+    uv = torch.as_tensor(det[..., :2], dtype=cams.dtype)
+    err = reprojection_error(cams, torch.as_tensor(tri.poses, dtype=cams.dtype), uv).cpu().numpy()
+    err = np.where(tri.weights > 0, err, -np.inf)
+    worst = np.argmax(err, axis=0)  # (P, J)
+    mask = np.ones_like(tri.weights, dtype=bool)
+    mask &= ~((np.arange(cams.num_views)[:, None, None] == worst[None]) & joints[None])
+    cfg_no_drop = PoseTriangulationConfig(cfg.confidence_threshold, cfg.dropout_threshold_px, cfg.min_views, 0)
+    new = triangulate_people(cams, views, association, cfg_no_drop, extra_mask=mask & (tri.weights > 0))
+    pick = joints[..., None]
+    return TriangulatedPoses(
+        poses=np.where(pick, new.poses, tri.poses), joint_conf=np.where(joints, new.joint_conf, tri.joint_conf),
+        num_views=np.where(joints, new.num_views, tri.num_views), valid=np.where(joints, new.valid, tri.valid),
+        reproj_error=np.where(joints, new.reproj_error, tri.reproj_error),
+        weights=np.where(joints[None], new.weights, tri.weights))

@@ -1,0 +1,150 @@
+"""Root candidates: heatmap NMS peaks (integer / sub-pixel) and detection roots."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dispose.assignment.candidates import (
+    CandidateConfig,
+    candidates_from_detections,
+    heatmap_peaks,
+    heatmap_to_image,
+)
+from dispose.data.frames import ViewDetections
+from dispose.errors import DisposeInputError
+
+
+def gaussians(H, W, centres, sigma=2.0, amps=None, dtype=torch.float64):
+    """(H, W) sum of Gaussian blobs at sub-pixel (x, y) centres."""
+    y = torch.arange(H, dtype=dtype)[:, None]
+    x = torch.arange(W, dtype=dtype)[None, :]
+    out = torch.zeros(H, W, dtype=dtype)
+    for i, (cx, cy) in enumerate(centres):
+        a = 1.0 if amps is None else amps[i]
+        out = out + a * torch.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * sigma**2))
+    return out
+
+
+CENTRES = [(10.3, 12.45), (40.7, 30.2), (25.0, 50.6)]
+
+
+def test_integer_peaks_nms():
+    h = gaussians(64, 56, CENTRES)[None]
+    c = heatmap_peaks(h, CandidateConfig(top_k=5))
+    assert c.valid[0].tolist() == [True, True, True, False, False]
+    got = sorted(map(tuple, c.xy_heatmap[0, :3].tolist()))
+    want = sorted((float(round(x)), float(round(y))) for x, y in CENTRES)
+    assert got == want
+    assert (c.xy_heatmap[0, 3:] == 0).all() and (c.score[0, 3:] == 0).all()
+    assert c.heatmap_size == (56, 64)
+
+
+@pytest.mark.parametrize("refine,tol", [("soft_argmax", 0.03), ("quadratic", 1e-6)])
+def test_subpixel_refinement(refine, tol):
+    h = gaussians(64, 56, CENTRES)[None]
+    c = heatmap_peaks(h, CandidateConfig(top_k=3, refine=refine))
+    got = c.xy_heatmap[0]
+    want = torch.tensor(CENTRES, dtype=torch.float64)
+    d = torch.cdist(got, want).amin(0)
+    assert d.max() < tol, d
+
+
+def test_soft_argmax_beats_integer():
+    h = gaussians(64, 56, CENTRES)[None]
+    want = torch.tensor(CENTRES, dtype=torch.float64)
+    err = {}
+    for refine in ("none", "soft_argmax"):
+        got = heatmap_peaks(h, CandidateConfig(top_k=3, refine=refine)).xy_heatmap[0]
+        err[refine] = torch.cdist(got, want).amin(0).max()
+    assert err["soft_argmax"] < 0.2 * err["none"]
+
+
+def test_threshold_and_topk():
+    amps = [0.9, 0.5, 0.18, 0.3]
+    centres = [(8, 8), (30, 8), (8, 30), (30, 30)]
+    h = gaussians(40, 40, centres, amps=amps)[None]
+    c = heatmap_peaks(h, CandidateConfig(top_k=10, threshold=0.2))
+    assert int(c.valid.sum()) == 3
+    assert torch.allclose(c.score[0, :3], torch.tensor([0.9, 0.5, 0.3], dtype=torch.float64), atol=1e-6)
+    c2 = heatmap_peaks(h, CandidateConfig(top_k=2, threshold=0.0))
+    assert c2.score.shape == (1, 2) and c2.valid.all()
+    assert c2.xy_heatmap[0].tolist() == [[8.0, 8.0], [30.0, 8.0]]
+    # MM-OR threshold keeps the weaker one too
+    assert int(heatmap_peaks(h, CandidateConfig(threshold=0.15)).valid.sum()) == 4
+
+
+def test_nms_suppresses_near_neighbours():
+    # two peaks 2 px apart: 5x5 NMS keeps one, 3x3 keeps both
+    h = torch.zeros(1, 20, 20, dtype=torch.float64)
+    h[0, 10, 10] = 1.0
+    h[0, 10, 12] = 0.8
+    assert int(heatmap_peaks(h, CandidateConfig(nms_kernel=5)).valid.sum()) == 1
+    assert int(heatmap_peaks(h, CandidateConfig(nms_kernel=3)).valid.sum()) == 2
+
+
+def test_batched_views_and_small_maps():
+    h = torch.stack([gaussians(16, 16, [(3, 4)]), gaussians(16, 16, [(12, 9), (3, 3)])])
+    c = heatmap_peaks(h, CandidateConfig(top_k=3))
+    assert c.valid.sum(1).tolist() == [1, 2]
+    tiny = heatmap_peaks(torch.rand(2, 2, 2), CandidateConfig(top_k=10, threshold=0.0))
+    assert tiny.score.shape == (2, 4)
+
+
+def test_image_conversion():
+    cfg = CandidateConfig(stride=4.0)
+    xy = torch.tensor([[[10.0, 5.0]]])
+    assert heatmap_to_image(xy, cfg).tolist() == [[[40.0, 20.0]]]
+    cfg_c = CandidateConfig(stride=4.0, centre_aligned=True)
+    assert heatmap_to_image(xy, cfg_c).tolist() == [[[41.5, 21.5]]]
+    A = torch.tensor([[[2.0, 0.0, 100.0], [0.0, 2.0, -50.0]]])
+    assert heatmap_to_image(xy, cfg, A).tolist() == [[[180.0, -10.0]]]
+    h = gaussians(32, 32, [(10, 5)])[None]
+    c = heatmap_peaks(h, cfg, A)
+    assert c.xy_image[0, 0].tolist() == [180.0, -10.0]
+    assert (c.xy_image[0, 1:] == 0).all()
+
+
+def test_bad_config_and_input():
+    with pytest.raises(DisposeInputError, match="refine"):
+        CandidateConfig(refine="dark")
+    with pytest.raises(DisposeInputError, match="nms_kernel"):
+        CandidateConfig(nms_kernel=4)
+    with pytest.raises(DisposeInputError):
+        heatmap_peaks(torch.zeros(8, 8))
+    with pytest.raises(DisposeInputError):
+        heatmap_peaks(torch.zeros(1, 8, 8, dtype=torch.long))
+
+
+def _pose(root=(100.0, 200.0, 0.9), lhip=(90.0, 210.0, 0.8), rhip=(110.0, 190.0, 0.7)):
+    p = np.zeros((15, 3))
+    p[2], p[6], p[12] = root, lhip, rhip
+    p[0] = (100.0, 100.0, 0.95)
+    return p
+
+
+def test_candidates_from_detections():
+    v0 = ViewDetections(poses=np.stack([_pose(), _pose(root=(0, 0, 0.0)), _pose(root=(0, 0, 0), rhip=(0, 0, 0))]))
+    v1 = ViewDetections.empty()
+    v2 = ViewDetections(poses=np.stack([_pose(root=(5.0, 6.0, 0.05))]))
+    c = candidates_from_detections((v0, v1, v2), min_score=0.1)
+    assert c.num_nodes == (2, 0, 0)
+    assert c.xy[0].tolist() == [[100.0, 200.0], [100.0, 200.0]]
+    assert c.score[0].tolist() == pytest.approx([0.9, 0.7])
+    assert c.index[0].tolist() == [0, 1]
+    assert c.pose[0].shape == (2, 15, 3) and c.pose[1].shape == (0, 15, 3)
+    assert c.pose[0][1, 2, 2] == 0.0  # the pose itself is unchanged
+    c_all = candidates_from_detections((v0, v1, v2))
+    assert c_all.num_nodes == (2, 0, 1)
+    c_nohip = candidates_from_detections((v0,), hip_joints=None)
+    assert c_nohip.num_nodes == (1,)
+    assert c.xy[0].dtype == torch.float64
+
+
+def test_candidates_from_detections_bad_input():
+    with pytest.raises(DisposeInputError, match="poses"):
+        candidates_from_detections((ViewDetections(poses=np.zeros((2, 15))),))
+    bad = np.stack([_pose()])
+    bad[0, 3, 0] = np.nan
+    with pytest.raises(DisposeInputError, match="NaN"):
+        candidates_from_detections((ViewDetections(poses=bad),))
