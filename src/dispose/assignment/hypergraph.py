@@ -349,11 +349,12 @@ BENCH_AREA_HALF_MM = 2000.0  # roots spread over 4 x 4 m
 BENCH_NOISE_PX = 3.0
 
 
-def bench_scene(num_views: int, num_people: int, seed: int = 0) -> tuple[Cameras, list, list]:
+def bench_scene(num_views: int, num_people: int, seed: int = 0) -> tuple[Cameras, list, list, list]:
     """Cameras on a dome looking at the centre, and noisy 2D roots of ``num_people`` people.
 
-    Returns ``(cams, node_uv, node_score)`` in the format of :func:`build_hypergraph` (J = 1);
-    nodes of each view are shuffled, roots behind a camera or outside its image are dropped.
+    Returns ``(cams, node_uv, node_score, node_person)`` with the first two in the format of
+    :func:`build_hypergraph` (J = 1) and ``node_person[v]`` (N_v,) the person of each node; nodes of
+    each view are shuffled, roots behind a camera or outside its image are dropped.
     """
     g = torch.Generator().manual_seed(seed)
     k = torch.arange(num_views, dtype=torch.float64)
@@ -368,13 +369,24 @@ def bench_scene(num_views: int, num_people: int, seed: int = 0) -> tuple[Cameras
     uv, depth = cams.project(roots)
     uv = uv + BENCH_NOISE_PX * torch.randn(uv.shape, generator=g, dtype=torch.float64)
     seen = cams.inside_image(uv) & (depth > MIN_DEPTH_MM)
-    node_uv, node_score = [], []
+    node_uv, node_score, node_person = [], [], []
     for v in range(num_views):
-        u = uv[v, seen[v]]
-        u = u[torch.randperm(u.shape[0], generator=g)]
-        node_uv.append(u[:, None, :])
-        node_score.append(0.5 + 0.5 * torch.rand(u.shape[0], 1, generator=g, dtype=torch.float64))
-    return cams, node_uv, node_score
+        person = torch.nonzero(seen[v])[:, 0]
+        person = person[torch.randperm(person.numel(), generator=g)]
+        node_person.append(person)
+        node_uv.append(uv[v, person][:, None, :])
+        node_score.append(0.5 + 0.5 * torch.rand(person.numel(), 1, generator=g, dtype=torch.float64))
+    return cams, node_uv, node_score, node_person
+
+
+def _full_edges_found(hg: Hypergraph, node_person: list, num_people: int) -> int:
+    """How many people have their all-views edge (every view that sees them) in ``hg``."""
+    V = hg.num_views
+    truth = torch.full((num_people, V), DUSTBIN, dtype=torch.long)
+    for v in range(V):
+        truth[node_person[v], v] = torch.arange(node_person[v].numel())
+    found = (hg.edges[None, :, :] == truth[:, None, :]).all(-1).any(1)
+    return int((found & ((truth >= 0).sum(1) >= 2)).sum())
 
 
 def bench_hypergraph(views: Sequence[int] = (3, 5, 7, 10, 31), people: Sequence[int] = (1, 4, 10),
@@ -382,14 +394,15 @@ def bench_hypergraph(views: Sequence[int] = (3, 5, 7, 10, 31), people: Sequence[
     """Time :func:`build_hypergraph` on :func:`bench_scene` rigs.
 
     Returns one dict per (V, K) with keys ``views, people, nodes, edges, multi_view_edges,
-    truncated, best_ms, median_ms`` (wall-clock ms of the whole build, best / median of ``repeats``).
+    full_edges_found`` (people whose all-views edge is in the support), ``truncated, best_ms,
+    median_ms`` (wall-clock ms of the whole build, best / median of ``repeats``).
     """
     import time
 
     rows = []
     for V in views:
         for K in people:
-            cams, uv, sc = bench_scene(V, K, seed)
+            cams, uv, sc, person = bench_scene(V, K, seed)
             times = []
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -400,5 +413,6 @@ def bench_hypergraph(views: Sequence[int] = (3, 5, 7, 10, 31), people: Sequence[
             times.sort()
             M = sum(hg.num_nodes)
             rows.append(dict(views=V, people=K, nodes=M, edges=hg.num_edges, multi_view_edges=hg.num_edges - M,
-                             truncated=hg.truncated, best_ms=times[0], median_ms=times[len(times) // 2]))
+                             full_edges_found=_full_edges_found(hg, person, K), truncated=hg.truncated,
+                             best_ms=round(times[0], 2), median_ms=round(times[len(times) // 2], 2)))
     return rows

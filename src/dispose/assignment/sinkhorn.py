@@ -191,24 +191,24 @@ class SinkhornPlan:
     """Precomputed group indices and targets of one support (reuse it across projections).
 
     Edges are the E input edges followed by F appended fallback edges (E' = E + F).
+    Groups are (frame, slot) pairs, id = frame * S + slot, slot S - 1 = the dustbin.
 
     Attributes:
         num_edges: E.
-        groups: (V, E') long, group id frame * S + slot of every edge in each view
-            (slot S - 1 is the dustbin).
-        num_groups: B * S.
-        targets: (V, E') float64, log target mass of each edge's group.
-        constrained: (V, E') bool, whether that group's marginal is enforced.
+        groups: V tensors (E',) long, the group of every edge in each view.
+        num_groups: G = B * S.
+        target: (V, G) float64, log target mass of every group (0 where unconstrained).
+        mask: (V, G) float64, 1 where the group's marginal is enforced, else 0.
         prior: (E',) float64, dustbin prior added to the edges' log-scores.
         dead: (E',) bool, edges that carry no mass (a real node in a frame with
             fewer than two non-empty views).
     """
 
     num_edges: int
-    groups: torch.Tensor
+    groups: tuple[torch.Tensor, ...]
     num_groups: int
-    targets: torch.Tensor
-    constrained: torch.Tensor
+    target: torch.Tensor
+    mask: torch.Tensor
     prior: torch.Tensor
     dead: torch.Tensor
 
@@ -219,14 +219,14 @@ def build_plan(support: EdgeSupport, cfg: SinkhornConfig = SinkhornConfig()) -> 
     device = edges.device
     B, V = counts.shape
     f64 = torch.float64
-    if cfg.marginals == "capacity" and V and int(counts.max()) > cfg.capacity:
-        raise DisposeInputError(f"a view has {int(counts.max())} nodes but capacity is {cfg.capacity}",
+    max_n = int(counts.max()) if counts.numel() else 0
+    if cfg.marginals == "capacity" and max_n > cfg.capacity:
+        raise DisposeInputError(f"a view has {max_n} nodes but capacity is {cfg.capacity}",
                                 field="capacity", fix="raise SinkhornConfig.capacity to the max nodes per view")
     alive = (counts > 0).sum(1) >= MIN_NONEMPTY_VIEWS  # (B,)
     if cfg.fallback_edge:
         has_dust_edge = torch.zeros(B, dtype=torch.bool, device=device)
-        all_dust = (edges == DUSTBIN).all(1)
-        has_dust_edge[batch[all_dust]] = True
+        has_dust_edge[batch[(edges == DUSTBIN).all(1)]] = True
         fb_frames = torch.nonzero(~has_dust_edge).flatten()
         edges = torch.cat([edges, torch.full((fb_frames.numel(), V), DUSTBIN, dtype=torch.long, device=device)])
         batch = torch.cat([batch, fb_frames])
@@ -234,27 +234,30 @@ def build_plan(support: EdgeSupport, cfg: SinkhornConfig = SinkhornConfig()) -> 
     prior = cfg.dustbin_prior * is_dust.sum(1).to(f64)
     dead = ~alive[batch] & ~is_dust.all(1)
 
-    S = (int(counts.max()) if counts.numel() else 0) + 1
+    S = max_n + 1
     slots = torch.where(is_dust, torch.full_like(edges, S - 1), edges)
-    groups = (batch[:, None] * S + slots).T.contiguous()  # (V, E')
-    n = counts.to(f64)  # (B, V)
+    groups = tuple((batch[:, None] * S + slots).T.contiguous())  # V x (E',)
+    n = counts.to(f64)[..., None]  # (B, V, 1)
+    slot = torch.arange(S, device=device)
+    real = slot < counts[..., None]  # (B, V, S)
+    dust = (slot == S - 1).expand_as(real)
     if cfg.marginals == "capacity":
         N = float(cfg.capacity)
         real_t = torch.full_like(n, -math.log(N))
-        dust_t = torch.log((N - n + cfg.dustbin_eps_mass) / N)
-        dust_t = torch.where(alive[:, None], dust_t, torch.zeros_like(dust_t))  # dead: all mass (log 1)
-        dust_c = torch.ones_like(n, dtype=torch.bool)
+        dust_t = torch.where(alive[:, None, None], torch.log((N - n + cfg.dustbin_eps_mass) / N),
+                             torch.zeros_like(n))  # a dead frame puts all mass (log 1) in the dustbin
+        dust_c = dust
     else:
         real_t = torch.zeros_like(n)
         dust_t = torch.zeros_like(n)
-        dust_c = torch.zeros_like(n, dtype=torch.bool)
-    real_c = alive[:, None].expand(B, V)
-    eb = batch[:, None].expand_as(edges)  # (E', V)
-    vv = torch.arange(V, device=device)[None].expand_as(edges)
-    targets = torch.where(is_dust, dust_t[eb, vv], real_t[eb, vv]).T.contiguous()
-    constrained = torch.where(is_dust, dust_c[eb, vv], real_c[eb, vv]).T.contiguous()
-    return SinkhornPlan(num_edges=support.num_edges, groups=groups, num_groups=B * S, targets=targets,
-                        constrained=constrained, prior=prior, dead=dead)
+        dust_c = torch.zeros_like(dust)
+    target = torch.where(real, real_t, torch.where(dust, dust_t, torch.zeros_like(n)))  # (B, V, S)
+    mask = (real & alive[:, None, None]) | dust_c
+    target = torch.where(mask, target, torch.zeros_like(target))
+    return SinkhornPlan(num_edges=support.num_edges, groups=groups, num_groups=B * S,
+                        target=target.permute(1, 0, 2).reshape(V, B * S).contiguous(),
+                        mask=mask.permute(1, 0, 2).reshape(V, B * S).to(f64).contiguous(),
+                        prior=prior, dead=dead)
 
 
 def group_logsumexp(x: torch.Tensor, index: torch.Tensor, num_groups: int) -> torch.Tensor:
@@ -264,9 +267,9 @@ def group_logsumexp(x: torch.Tensor, index: torch.Tensor, num_groups: int) -> to
     ``log(SUM_FLOOR)`` instead of ``-inf``.
     """
     m = torch.full((num_groups,), -math.inf, dtype=x.dtype, device=x.device)
-    m = m.scatter_reduce(0, index, x.detach(), reduce="amax", include_self=True)
-    m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
-    s = torch.zeros(num_groups, dtype=x.dtype, device=x.device).index_add(0, index, torch.exp(x - m[index]))
+    m = m.scatter_reduce_(0, index, x.detach(), reduce="amax", include_self=True).nan_to_num_(neginf=0.0)
+    e = torch.exp(x - m.index_select(0, index))
+    s = torch.zeros(num_groups, dtype=x.dtype, device=x.device).scatter_add(0, index, e)
     return torch.log(s.clamp(min=SUM_FLOOR)) + m
 
 
@@ -279,20 +282,15 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
     if bool((torch.isnan(log_scores) | (log_scores == math.inf)).any()):
         raise DisposeInputError("log_scores contain NaN or +inf", field="log_scores",
                                 fix="pass finite scores (-inf excludes an edge)")
-    V, E_all = plan.groups.shape
-    u = torch.cat([log_scores.to(dtype), torch.zeros(E_all - plan.num_edges, dtype=dtype,
-                                                     device=log_scores.device)])
-    u = u + plan.prior.to(dtype)
-    u = torch.where(plan.dead, torch.full_like(u, -math.inf), u)
-    targets = plan.targets.to(dtype)
+    E_all = plan.prior.shape[0]
+    u = torch.cat([log_scores.to(dtype), log_scores.new_zeros(E_all - plan.num_edges, dtype=dtype)])
+    u = (u + plan.prior.to(dtype)).masked_fill(plan.dead, -math.inf)
+    target, mask = plan.target.to(dtype), plan.mask.to(dtype)
     for _ in range(num_iters):
-        for v in range(V):
-            g = plan.groups[v]
-            lse = group_logsumexp(u, g, plan.num_groups)
-            delta = targets[v] - lse[g]
-            u = u + torch.where(plan.constrained[v], delta, torch.zeros_like(delta))
-    u = u[: plan.num_edges]
-    return torch.where(plan.dead[: plan.num_edges], torch.full_like(u, LOG_ZERO), u)
+        for v, g in enumerate(plan.groups):
+            delta = (target[v] - group_logsumexp(u, g, plan.num_groups)) * mask[v]  # (G,), finite
+            u = u + delta.index_select(0, g)
+    return u[: plan.num_edges].masked_fill(plan.dead[: plan.num_edges], LOG_ZERO)
 
 
 def sparse_sinkhorn(log_scores: torch.Tensor, edges: torch.Tensor, num_nodes: Sequence[int] | torch.Tensor,

@@ -93,7 +93,7 @@ def dense_index(edges: torch.Tensor, num_nodes: Sequence[int]) -> tuple[torch.Te
 
 
 class BenchResult(NamedTuple):
-    """Median wall-clock seconds of one projection; ``speedup`` = dense_s / sparse_s."""
+    """Best-of-``repeats`` wall-clock seconds of one projection; ``speedup`` = dense_s / sparse_s."""
 
     sparse_s: float
     dense_s: float
@@ -117,12 +117,13 @@ def random_support(V: int, N: int, num_edges: int, generator: torch.Generator) -
     return torch.unique(torch.cat(rows), dim=0)
 
 
-def bench_sinkhorn(V: int = 5, N: int = 10, num_edges: int = 300, num_iters: int = 4, repeats: int = 5,
+def bench_sinkhorn(V: int = 5, N: int = 10, num_edges: int = 300, num_iters: int = 4, repeats: int = 20,
                    seed: int = 0) -> BenchResult:
     """Time the sparse solver (on a pruned support) against the dense one (on the FULL tensor), on CPU.
 
     Both use the release's capacity marginals and ``num_iters`` sweeps, float64. The sparse
-    timing includes building the plan. Returns the medians over ``repeats`` runs.
+    timing includes building the plan. Returns the best of ``repeats`` runs (robust to a
+    busy machine). Uses the current ``torch.get_num_threads()``.
     """
     gen = torch.Generator().manual_seed(seed)
     edges = random_support(V, N, num_edges, gen)
@@ -137,13 +138,14 @@ def bench_sinkhorn(V: int = 5, N: int = 10, num_edges: int = 300, num_iters: int
             t0 = time.perf_counter()
             fn()
             runs.append(time.perf_counter() - t0)
-        return sorted(runs)[len(runs) // 2]
+        return min(runs)
 
     sparse_s = timed(lambda: sparse_sinkhorn(scores, edges, [N] * V, num_iters, capacity=N))
     dense_s = timed(lambda: dense_sinkhorn(dense, num_iters, cfg))
     return BenchResult(sparse_s, dense_s, dense_s / sparse_s, int(edges.shape[0]), dense.numel())
 
 
-if __name__ == "__main__":  # python -m dispose.assignment.sinkhorn_dense
-    torch.set_num_threads(2)
+if __name__ == "__main__":  # python -m dispose.assignment.sinkhorn_dense [num_threads]
+    import sys
+    torch.set_num_threads(int(sys.argv[1]) if len(sys.argv) > 1 else 1)
     print(bench_sinkhorn())

@@ -78,16 +78,16 @@ def _count(tokens: np.ndarray, pos: int, path: Path, frame: int, field: str) -> 
     return int(value)
 
 
-def _take(tokens: np.ndarray, pos: int, n: int, path: Path, frame: int, field: str) -> np.ndarray:
+def _take(tokens: np.ndarray, pos: int, n: int, path: Path, frame: int, field: str, first_bad: int
+          ) -> np.ndarray:
     if pos + n > tokens.size:
         raise DisposeInputError(f"file ends early in frame {frame} (needs {n} numbers at token {pos}, "
                                 f"has {tokens.size - pos})", file=path, field=field,
                                 fix="the file is truncated; re-export it")
-    out = tokens[pos:pos + n]
-    if not np.isfinite(out).all():
+    if pos <= first_bad < pos + n:
         raise DisposeInputError(f"frame {frame}: NaN or inf values", file=path, field=field,
                                 fix="re-export the detections")
-    return out
+    return tokens[pos:pos + n]
 
 
 def parse_body25_tokens(tokens: np.ndarray, image_size: tuple[float, float], path: Path = Path("<tokens>")
@@ -107,18 +107,20 @@ def parse_body25_tokens(tokens: np.ndarray, image_size: tuple[float, float], pat
                                 field="skeleton_type", fix="export OpenPose BODY25 detections")
     num_frames = _count(tokens, 1, path, -1, "frame_count")
     scale = np.array([image_size[0] - 1, image_size[1] - 1, 1.0])
+    bad = np.flatnonzero(~np.isfinite(tokens))
+    first_bad = int(bad[0]) if bad.size else tokens.size  # index of the first NaN/inf token
     pos, frames = 2, []
     for f in range(num_frames):
         cands = []
         for j in range(NUM_JOINT_TYPES):
             n = _count(tokens, pos, path, f, f"joint {j} count")
-            block = _take(tokens, pos + 1, 3 * n, path, f, f"joint {j} candidates")
+            block = _take(tokens, pos + 1, 3 * n, path, f, f"joint {j} candidates", first_bad)
             cands.append(block.reshape(3, n).T * scale)
             pos += 1 + 3 * n
         pafs = []
         for k, (a, b) in enumerate(BODY25.limbs):
             na, nb = len(cands[a]), len(cands[b])
-            pafs.append(_take(tokens, pos, na * nb, path, f, f"paf {k} ({a}->{b})").reshape(na, nb).copy())
+            pafs.append(_take(tokens, pos, na * nb, path, f, f"paf {k} ({a}->{b})", first_bad).reshape(na, nb).copy())
             pos += na * nb
         frames.append(Body25Frame(candidates=tuple(cands), pafs=tuple(pafs)))
     if pos != tokens.size:

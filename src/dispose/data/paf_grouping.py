@@ -15,8 +15,9 @@ pair, so no line integral is computed here):
    people with fewer than ``min_joints`` joints or a mean score (score / joints)
    below ``min_mean_score`` are dropped.
 
-A slot that already holds a different candidate is never overwritten (the earlier,
-higher-affinity assignment wins), so every person uses each candidate at most once.
+Unlike the demo, a slot that already holds a different candidate is never overwritten
+(the earlier, higher-affinity assignment wins), and a person never takes a candidate
+that another person already holds, so each candidate belongs to at most one person.
 """
 from __future__ import annotations
 
@@ -44,26 +45,30 @@ class PafGroupingConfig:
 
 @dataclass(eq=False)  # identity comparison: people.remove() must not compare arrays
 class _Person:
-    joints: np.ndarray  # (25,) candidate index per joint type, -1 = none
+    joints: list[int]  # 25 candidate indices, one per joint type, -1 = none (a list: tiny, scalar access)
     score: float
     count: int
 
 
-def _limb_pairs(paf: np.ndarray, valid_a: np.ndarray, valid_b: np.ndarray, threshold: float
+def _limb_pairs(paf: np.ndarray, valid_a: list[bool], valid_b: list[bool], threshold: float
                 ) -> list[tuple[int, int, float]]:
-    """Greedy one-to-one pairs ``(i, j, score)`` of one limb by descending PAF score."""
-    scores = np.where(valid_a[:, None] & valid_b[None, :], paf, -np.inf)
-    ii, jj = np.nonzero(scores > threshold)
-    order = np.argsort(-scores[ii, jj], kind="stable")
+    """Greedy one-to-one pairs ``(i, j, score)`` of one limb by descending PAF score.
+
+    Plain Python on purpose: a limb has a handful of candidates, where numpy's per-call
+    overhead dominates. Ties keep row-major order.
+    """
+    rows = paf.tolist()
+    pairs = [(-score, i, j) for i, row in enumerate(rows) if valid_a[i]
+             for j, score in enumerate(row) if valid_b[j] and score > threshold]
+    pairs.sort()
     used_a, used_b, out = set(), set(), []
-    limit = min(int(valid_a.sum()), int(valid_b.sum()))
-    for o in order:
-        i, j = int(ii[o]), int(jj[o])
+    limit = min(sum(valid_a), sum(valid_b))
+    for neg, i, j in pairs:
         if i in used_a or j in used_b:
             continue
         used_a.add(i)
         used_b.add(j)
-        out.append((i, j, float(scores[i, j])))
+        out.append((i, j, -neg))
         if len(out) >= limit:
             break
     return out
@@ -83,31 +88,32 @@ def _check_inputs(candidates: Sequence[np.ndarray], pafs: Sequence[np.ndarray]) 
     return cands
 
 
-def _add_pair(people: list[_Person], a: int, b: int, i: int, j: int, paf: float, cands: list[np.ndarray],
+def _add_pair(people: list[_Person], a: int, b: int, i: int, j: int, paf: float, scores: list[list[float]],
               may_start: bool) -> None:
     hits = [p for p in people if p.joints[a] == i or p.joints[b] == j]
-    if len(hits) >= 2 and not ((hits[0].joints >= 0) & (hits[1].joints >= 0)).any():
+    if len(hits) >= 2 and not any(x >= 0 and y >= 0 for x, y in zip(hits[0].joints, hits[1].joints)):
         first, second = hits[0], hits[1]
-        first.joints = np.maximum(first.joints, second.joints)  # disjoint: -1 slots take the other's index
+        first.joints = [max(x, y) for x, y in zip(first.joints, second.joints)]  # disjoint: -1 takes the other
         first.score += second.score + paf
         first.count += second.count
         people.remove(second)
         return
     if hits:
-        person, added = hits[0], False
+        person, others, added = hits[0], hits[1:], False
         for joint, cand in ((a, i), (b, j)):
-            if person.joints[joint] < 0:
+            # never take a candidate that another (unmergeable) person already holds
+            if person.joints[joint] < 0 and not any(o.joints[joint] == cand for o in others):
                 person.joints[joint] = cand
-                person.score += cands[joint][cand, 2]
+                person.score += scores[joint][cand]
                 person.count += 1
                 added = True
         if added:
             person.score += paf
         return
     if may_start:
-        joints = np.full(BODY25.num_joints, -1, dtype=np.int64)
+        joints = [-1] * BODY25.num_joints
         joints[a], joints[b] = i, j
-        people.append(_Person(joints, float(cands[a][i, 2] + cands[b][j, 2] + paf), 2))
+        people.append(_Person(joints, scores[a][i] + scores[b][j] + paf, 2))
 
 
 def group_body25(candidates: Sequence[np.ndarray], pafs: Sequence[np.ndarray],
@@ -124,12 +130,13 @@ def group_body25(candidates: Sequence[np.ndarray], pafs: Sequence[np.ndarray],
         decreasing person score.
     """
     cands = _check_inputs(candidates, pafs)
-    valid = [c[:, 2] > config.min_candidate_score for c in cands]
+    scores = [c[:, 2].tolist() for c in cands]
+    valid = [[s > config.min_candidate_score for s in sc] for sc in scores]
     people: list[_Person] = []
     for k, (a, b) in enumerate(BODY25.limbs):
         paf = np.asarray(pafs[k], dtype=np.float64)
         for i, j, score in _limb_pairs(paf, valid[a], valid[b], config.paf_threshold):
-            _add_pair(people, a, b, i, j, score, cands, k not in config.no_new_person_limbs)
+            _add_pair(people, a, b, i, j, score, scores, k not in config.no_new_person_limbs)
     kept = [p for p in people if p.count >= config.min_joints and p.score / p.count >= config.min_mean_score]
     kept.sort(key=lambda p: -p.score)
     out = np.zeros((len(kept), BODY25.num_joints, 3))

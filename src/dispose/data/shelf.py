@@ -135,8 +135,12 @@ def _detect_source(data_dir: Path, spec: ShelfCampusSpec, detections: str) -> st
 
 def _body25_views(data_dir: Path, cams: Cameras, spec: ShelfCampusSpec, frames: Sequence[int],
                   grouping: PafGroupingConfig) -> dict[int, tuple[ViewDetections, ...]]:
-    seqs = [read_body25(data_dir / "openpose_body25" / f"{v}.txt", tuple(cams.image_size[v].tolist()),
-                        spec.body25_first_frame) for v in range(cams.num_views)]
+    seqs = []
+    for v in range(cams.num_views):
+        seqs.append(read_body25(data_dir / "openpose_body25" / f"{v}.txt", tuple(cams.image_size[v].tolist()),
+                                spec.body25_first_frame))
+        for f in frames:  # fail on a missing frame before parsing the other cameras
+            seqs[-1].frame(f)
     out = {}
     for f in frames:
         views = []

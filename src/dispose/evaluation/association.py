@@ -31,7 +31,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from dispose.errors import DisposeInputError
-from dispose.evaluation.pose_metrics import _json_float
+from dispose.evaluation.pose_metrics import json_float
 
 UNKNOWN_ID = -1  # GT id of a detection that matches no GT person
 DUSTBIN = -1  # = dispose.assignment.types.DUSTBIN (kept here so this module stays numpy-only)
@@ -78,7 +78,7 @@ class AssociationResult:
 
     def to_json_dict(self) -> dict:
         """Plain JSON-safe dict (non-finite numbers as ``None``)."""
-        return {k: (_json_float(v) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+        return {k: (json_float(v) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
 
 
 class FrameAssociation(NamedTuple):

@@ -82,7 +82,8 @@ class HeadConstants:
 HEAD_CONSTANTS = HeadConstants()
 
 
-def _check(value: str, allowed: tuple[str, ...], field: str) -> str:
+def check_choice(value: str, allowed: tuple[str, ...], field: str) -> str:
+    """``value`` if it is one of ``allowed``, else a :class:`DisposeInputError` listing the valid ones."""
     if value not in allowed:
         raise DisposeInputError(f"unknown {field} '{value}'", field=field, fix=f"use one of {list(allowed)}")
     return value
@@ -187,8 +188,8 @@ def panoptic15_to_14(poses15, dataset: str, convention: str = "voxelpose", actor
         actor_ids: GT actor ids broadcasting against ``poses15.shape[:-2]``; required only by
             ``"dispose_release"`` on Shelf (its top-head depends on the GT actor).
     """
-    _check(dataset, DATASETS, "dataset")
-    _check(convention, CONVENTIONS, "head_convention")
+    check_choice(dataset, DATASETS, "dataset")
+    check_choice(convention, CONVENTIONS, "head_convention")
     poses15 = _check_poses(poses15, 15, "poses15")
     if convention == "dispose_release":
         if dataset == "shelf":
@@ -217,8 +218,8 @@ def coco17_to_14(poses17, dataset: str, convention: str = "voxelpose", c: HeadCo
     ``convention``: ``"voxelpose"`` (Campus formula on Campus, Shelf blend on Shelf) or
     ``"selfpose3d"`` (Shelf blend on both).
     """
-    _check(dataset, DATASETS, "dataset")
-    _check(convention, ("voxelpose", "selfpose3d"), "head_convention")
+    check_choice(dataset, DATASETS, "dataset")
+    check_choice(convention, ("voxelpose", "selfpose3d"), "head_convention")
     poses17 = _check_poses(poses17, 17, "poses17")
     shoulder_mid = (poses17[..., COCO_L_SHOULDER, :] + poses17[..., COCO_R_SHOULDER, :]) / 2
     ear_mid = (poses17[..., COCO_L_EAR, :] + poses17[..., COCO_R_EAR, :]) / 2

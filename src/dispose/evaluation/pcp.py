@@ -25,9 +25,9 @@ import numpy as np
 
 from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
-from dispose.evaluation.joints14 import (CONVENTIONS, DATASETS, HEAD_CONSTANTS, TOP_HEAD, HeadConstants, _check,
+from dispose.evaluation.joints14 import (CONVENTIONS, DATASETS, HEAD_CONSTANTS, TOP_HEAD, HeadConstants, check_choice,
                                          coco17_to_14, panoptic15_to_14, release_shelf_base, release_shelf_top_head)
-from dispose.evaluation.pose_metrics import _json_float
+from dispose.evaluation.pose_metrics import json_float
 
 # (name, start joint, end joint) over SHELF14; VoxelPose shelf.py `limbs` (the torso, index 9, is special)
 PCP_LIMBS: tuple[tuple[str, int, int], ...] = (
@@ -114,12 +114,12 @@ class PcpResult:
         """Plain JSON-safe dict (actor ids as strings, non-finite numbers as ``None``)."""
         return {"dataset": self.dataset, "head_convention": self.head_convention,
                 "actor_ids": list(self.actor_ids),
-                "actor_pcp": {str(k): _json_float(v) for k, v in self.actor_pcp.items()},
-                "average": _json_float(self.average),
-                "part_pcp": {str(k): dict(zip(PCP_PARTS, map(_json_float, v))) for k, v in self.part_pcp.items()},
-                "bone_group_pcp": {k: _json_float(v) for k, v in self.bone_group_pcp.items()},
-                "recall500": _json_float(self.recall500),
-                "recall500_all_actors": _json_float(self.recall500_all_actors),
+                "actor_pcp": {str(k): json_float(v) for k, v in self.actor_pcp.items()},
+                "average": json_float(self.average),
+                "part_pcp": {str(k): dict(zip(PCP_PARTS, map(json_float, v))) for k, v in self.part_pcp.items()},
+                "bone_group_pcp": {k: json_float(v) for k, v in self.bone_group_pcp.items()},
+                "recall500": json_float(self.recall500),
+                "recall500_all_actors": json_float(self.recall500_all_actors),
                 "num_instances": {str(k): v for k, v in self.num_instances.items()},
                 "num_actors_in_average": self.num_actors_in_average}
 
@@ -144,8 +144,8 @@ class PcpEvaluator:
 
     def __init__(self, num_actors_in_average: int = 3, head_convention: str = "voxelpose", dataset: str = "shelf",
                  config: PcpConfig = PcpConfig(), constants: HeadConstants = HEAD_CONSTANTS) -> None:
-        self.head_convention = _check(head_convention, CONVENTIONS, "head_convention")
-        self.dataset = _check(dataset, DATASETS, "dataset")
+        self.head_convention = check_choice(head_convention, CONVENTIONS, "head_convention")
+        self.dataset = check_choice(dataset, DATASETS, "dataset")
         if num_actors_in_average < 1:
             raise DisposeInputError(f"num_actors_in_average must be >= 1, got {num_actors_in_average}",
                                     field="num_actors_in_average", fix="use 3 for Shelf and Campus")
@@ -204,21 +204,22 @@ class PcpEvaluator:
         if not np.all(np.isfinite(pred)):
             raise DisposeInputError("a candidate prediction has NaN or inf coordinates", field="pred_poses",
                                     fix="mark such slots with pred_valid=False")
+        converted = None if len(pred) == 0 or self._release_shelf(pred) else self._convert(pred)
         for actor, gt_pose in zip(ids.tolist(), gt):
-            self._add_actor(actor, gt_pose, pred)
+            self._add_actor(actor, gt_pose, pred, converted)
 
-    def _add_actor(self, actor: int, gt_pose: np.ndarray, pred: np.ndarray) -> None:
+    def _add_actor(self, actor: int, gt_pose: np.ndarray, pred: np.ndarray, converted: np.ndarray | None) -> None:
         stats = self._stats.setdefault(actor, _ActorStats())
         stats.instances += 1
         if len(pred) == 0:  # all 10 parts wrong, recall miss
             return
-        if self._release_shelf(pred):
+        if converted is None:  # release Shelf: the top-head depends on this GT actor
             base = release_shelf_base(pred, self.constants)
             scored = base.poses14.copy()
             scored[:, TOP_HEAD] = release_shelf_top_head(base.bottom, base.face_dir, actor, self.constants)
             matched_on = base.poses14 if self.config.release_shelf_zero_top_head_match else scored
         else:
-            scored = matched_on = self._convert(pred)
+            scored = matched_on = converted
         dist = mpjpe14(matched_on, gt_pose)
         best = int(np.argmin(dist))
         stats.matched += int(dist[best] < self.config.recall_threshold_mm)

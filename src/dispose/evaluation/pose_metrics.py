@@ -224,7 +224,8 @@ class DetectionRecords:
         return summarize_records(*self.arrays(), self.num_gt, config)
 
 
-def _json_float(x: float):
+def json_float(x: float) -> float | None:
+    """``x`` as a float, or ``None`` when it is NaN or infinite (JSON has neither)."""
     return float(x) if math.isfinite(x) else None
 
 
@@ -257,14 +258,15 @@ class PoseEvalResult:
 
     def to_json_dict(self) -> dict:
         """Plain JSON-safe dict (threshold keys as strings, non-finite numbers as ``None``)."""
-        return {"ap": {str(k): _json_float(v) for k, v in self.ap.items()},
-                "recall": {str(k): _json_float(v) for k, v in self.recall.items()},
-                "map": _json_float(self.map), "mean_recall": _json_float(self.mean_recall),
-                "recall500": _json_float(self.recall500), "mpjpe": _json_float(self.mpjpe),
+        return {"ap": {str(k): json_float(v) for k, v in self.ap.items()},
+                "recall": {str(k): json_float(v) for k, v in self.recall.items()},
+                "map": json_float(self.map), "mean_recall": json_float(self.mean_recall),
+                "recall500": json_float(self.recall500), "mpjpe": json_float(self.mpjpe),
                 "num_gt": self.num_gt, "num_pred": self.num_pred}
 
 
-def _valid_predictions(scores: np.ndarray, pred_valid, threshold: float, dims: dict) -> np.ndarray:
+def valid_prediction_mask(scores: np.ndarray, pred_valid, threshold: float, dims: dict) -> np.ndarray:
+    """(K,) bool: ``scores > threshold`` and the optional (K,) ``pred_valid`` flags (shape-checked in ``dims``)."""
     valid = scores > threshold
     if pred_valid is not None:
         pred_valid = np.asarray(pred_valid, dtype=bool)
@@ -311,7 +313,7 @@ class PoseEvaluator:
         check_shape(gt, "P J 3", dims, "gt_poses")
         vis = np.ones(gt.shape[:2], bool) if gt_visible is None else np.asarray(gt_visible, dtype=np.float64) > 0
         check_shape(vis, "P J", dims, "gt_visible")
-        valid = _valid_predictions(scores, pred_valid, self.config.score_threshold, dims)
+        valid = valid_prediction_mask(scores, pred_valid, self.config.score_threshold, dims)
         pred, scores = pred[valid], scores[valid]
         if not np.all(np.isfinite(pred)):
             raise DisposeInputError("a valid prediction has NaN or inf coordinates", field="pred_poses",

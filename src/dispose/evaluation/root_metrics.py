@@ -25,8 +25,8 @@ import numpy as np
 
 from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
-from dispose.evaluation.pose_metrics import (DetectionEvalConfig, DetectionRecords, _json_float,
-                                             _valid_predictions)
+from dispose.evaluation.pose_metrics import (DetectionEvalConfig, DetectionRecords, json_float,
+                                             valid_prediction_mask)
 
 # release: configs/model/Backbone/ResNet.yaml `root_idx: 2` (Panoptic-15 mid-hip / BodyCenter)
 DEFAULT_ROOT_JOINTS: tuple[int, ...] = (2,)
@@ -72,10 +72,10 @@ class RootEvalResult:
 
     def to_json_dict(self) -> dict:
         """Plain JSON-safe dict (threshold keys as strings, non-finite numbers as ``None``)."""
-        return {"ap": {str(k): _json_float(v) for k, v in self.ap.items()},
-                "recall": {str(k): _json_float(v) for k, v in self.recall.items()},
-                "map": _json_float(self.map), "recall500": _json_float(self.recall500),
-                "mde": _json_float(self.mde), "num_gt": self.num_gt, "num_pred": self.num_pred}
+        return {"ap": {str(k): json_float(v) for k, v in self.ap.items()},
+                "recall": {str(k): json_float(v) for k, v in self.recall.items()},
+                "map": json_float(self.map), "recall500": json_float(self.recall500),
+                "mde": json_float(self.mde), "num_gt": self.num_gt, "num_pred": self.num_pred}
 
 
 class RootEvaluator:
@@ -110,7 +110,7 @@ class RootEvaluator:
         scores = np.asarray(pred_scores, dtype=np.float64).reshape(-1)
         check_shape(pred, "K 3", dims, "pred_roots")
         check_shape(scores, "K", dims, "pred_scores")
-        valid = _valid_predictions(scores, pred_valid, self.config.score_threshold, dims)
+        valid = valid_prediction_mask(scores, pred_valid, self.config.score_threshold, dims)
         pred, scores = pred[valid], scores[valid]
         if not (np.all(np.isfinite(pred)) and np.all(np.isfinite(gt))):
             raise DisposeInputError("a valid predicted root or a valid GT root has NaN or inf coordinates",

@@ -221,10 +221,13 @@ class Cameras:
         V = self.num_views
         shape = uv.shape
         flat = uv.reshape(V, -1, 2).to(self.dtype)
-        fx, fy = self.K[:, 0, 0, None], self.K[:, 1, 1, None]
-        cx, cy, skew = self.K[:, 0, 2, None], self.K[:, 1, 2, None], self.K[:, 0, 1, None]
-        y = (flat[..., 1] - cy) / fy
-        x = (flat[..., 0] - cx - skew * y) / fx
+        # invert the full 2x2 block: K[1, 0] != 0 after an in-plane image rotation (K' = A K)
+        a, b = self.K[:, 0, 0, None], self.K[:, 0, 1, None]
+        c, d = self.K[:, 1, 0, None], self.K[:, 1, 1, None]
+        du, dv = flat[..., 0] - self.K[:, 0, 2, None], flat[..., 1] - self.K[:, 1, 2, None]
+        det = a * d - b * c
+        x = (d * du - b * dv) / det
+        y = (a * dv - c * du) / det
         xy = undistort_normalized(torch.stack([x, y], dim=-1), self.dist[:, None, :])
         return xy.reshape(shape)
 

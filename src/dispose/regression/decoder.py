@@ -31,13 +31,13 @@ from typing import NamedTuple, Sequence
 import torch
 from torch import nn
 
+from dispose.assignment.node_features import ProjectiveDeformableAttention, pixels_to_norm
 from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate
 from dispose.geometry.cameras import MIN_DEPTH_MM, world_to_camera
 from dispose.regression.blocks import (FeedForward, GeometricFeedback, HypergraphBlock, OffsetHead, RayEmbedding,
                                        masked_softmax)
-from dispose.regression.deformable import ProjectiveDeformableAttention
 from dispose.regression.encoder import FeatureMaps
 from dispose.regression.hypergraphs import (KIND_JOINT, KIND_PART, KIND_PERSON, PANOPTIC15_PART_GROUPS,
                                             multiview_incidence, person_part_incidence)
@@ -70,6 +70,7 @@ class DecoderConfig:
     geo_dim: int = 128  # geometric feedback width, release (= d/2)
     count_dim: int = 64  # valid-view-count sinusoidal embedding, release (= d/4)
     detach_between_layers: bool = True  # release
+    half_pixel: bool = False  # release: sampling point x / W; True: (x + 0.5) / W (see node_features)
     space_center: tuple[float, float, float] = (0.0, 0.0, 800.0)  # mm, per dataset (release data configs)
     space_size: tuple[float, float, float] = (8000.0, 8000.0, 2000.0)  # mm
 
@@ -153,10 +154,10 @@ class DecoderLayer(nn.Module):
         valid = (depth > MIN_DEPTH_MM) & cams.inside_image(uv) & person_valid[None, :, None]
         size = cams.image_size.to(uv.dtype)[:, None, None, :]  # (V, 1, 1, 2)
         uv_in = torch.minimum(uv.clamp(min=-0.5), size - 0.5)
-        points_norm = ((uv_in + 0.5) / size).reshape(V, P * J, 2).to(dt)
+        points_norm = pixels_to_norm(uv_in, size, cfg.half_pixel).reshape(V, P * J, 2).to(dt)
         # 2. deformable sampling + embeddings
-        query = self.query_norm(target + queries.pos).reshape(P * J, -1)
-        feats = self.attention(query, points_norm, maps).reshape(V, P, J, -1) * valid[..., None].to(dt)
+        query = self.query_norm(target + queries.pos).reshape(1, P * J, -1).expand(V, -1, -1)
+        feats = self.attention(maps, points_norm, query).reshape(V, P, J, -1) * valid[..., None].to(dt)
         x_cam = world_to_camera(X.reshape(-1, 3).to(cams.dtype), cams.R, cams.t).reshape(V, P, J, 3)
         rays = nn.functional.normalize(x_cam, dim=-1).to(dt)
         feats = (feats + self.pos_embed(self._normalise_xyz(X.to(dt))) + self.joint_embed.weight

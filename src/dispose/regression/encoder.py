@@ -6,7 +6,7 @@ level in original-image pixels. The decoder samples them at normalised image
 coordinates, so the maps' resolution is free.
 
 Keypoint mode (this module): the inputs are heatmaps rendered from 2D detections
-or candidates (:func:`dispose.regression.heatmaps.render_keypoint_heatmaps`), and
+or candidates (:func:`dispose.assignment.node_features.render_heatmaps`), and
 :class:`KeypointHeatmapEncoder` is a tiny CNN, cheap enough to train on a CPU.
 Image backbones (release: a frozen SimpleBaseline ResNet-50 returning its three
 deconv outputs at strides 4/8/16) implement the same :class:`FeatureEncoder`
@@ -20,8 +20,8 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from dispose.assignment.node_features import render_heatmaps
 from dispose.checks import check_shape
-from dispose.regression.heatmaps import render_keypoint_heatmaps
 
 
 class FeatureMaps(NamedTuple):
@@ -111,7 +111,12 @@ class KeypointHeatmapEncoder(FeatureEncoder):
         return int(wh[0]), int(wh[1])
 
     def encode_keypoints(self, keypoints: torch.Tensor, image_size: torch.Tensor) -> FeatureMaps:
-        """Render (V, M, J, 3) ``(u_px, v_px, score)`` detections to heatmaps and encode them."""
-        heatmaps = render_keypoint_heatmaps(keypoints.float(), image_size, self.canvas_size(image_size),
-                                            self.cfg.sigma)
+        """Render (V, M, J, 3) ``(u_px, v_px, score)`` detections (or padded candidates) and encode them.
+
+        A slot whose scores are all 0 is padding. The canvas has stride ``canvas_stride``.
+        """
+        check_shape(keypoints, f"V M {self.cfg.num_joints} 3", {"V": int(image_size.shape[0])}, "keypoints")
+        keypoints = keypoints.float()
+        heatmaps = render_heatmaps(keypoints, (keypoints[..., 2] > 0).any(-1), self.canvas_size(image_size),
+                                   float(self.cfg.canvas_stride), self.cfg.sigma)
         return self(heatmaps)

@@ -14,8 +14,9 @@ view v, N = sum_v N_v detections stacked view by view, J = 15 Panoptic joints.
    matrix' std is below ``min_std_px`` the diagonal becomes the mean; then
    ``A = sigmoid(-slope * (D - mean) / std)`` with the matrix' global mean and std
    (``affinity_normalisation="zscore"``, MvPose). Global z-scoring is *relative*: with a
-   single person (N <= 3) every true match sits above the mean and gets A ~ 0, so such
-   frames find nobody. ``"fixed"`` maps ``sigmoid(-slope * (D - fixed_center_px) /
+   single person every true match sits at or above the mean (e.g. 2 views: z = +1, A ~ 0.007),
+   or, after the std < 5 px rule, the z-scores are noise, so lone people are found only by
+   chance. ``"fixed"`` maps ``sigmoid(-slope * (D - fixed_center_px) /
    fixed_scale_px)`` instead and works for any number of people.
 2. **Fusion** with an optional appearance affinity (N, N) in [0, 1]: geometric mean,
    NaN -> 0 (MvPose's default "geometry mean" metric).
@@ -178,28 +179,29 @@ def fuse_affinities(geometric: np.ndarray, appearance: np.ndarray | None) -> np.
 
 # --------------------------------------------------------------------------- matching
 def project_capped_simplex(M: np.ndarray) -> np.ndarray:
-    """Project each row of ``M`` (R, C) onto ``{x >= 0, sum(x) <= 1}`` (sort-based simplex projection)."""
+    """Project each row (last axis) of ``M`` (..., C) onto ``{x >= 0, sum(x) <= 1}`` (sort-based)."""
+    shape = M.shape
+    M = M.reshape(-1, shape[-1])
     x = np.maximum(M, 0.0)
     over = x.sum(-1) > 1.0
-    if not over.any():
-        return x
-    v = M[over]
-    u = -np.sort(-v, axis=-1)
-    css = np.cumsum(u, axis=-1) - 1.0
-    k = np.arange(1, v.shape[-1] + 1)
-    rho = ((u - css / k) > 0).sum(-1)  # >= 1 since the sum exceeds 1
-    theta = css[np.arange(v.shape[0]), rho - 1] / rho
-    x[over] = np.maximum(v - theta[:, None], 0.0)
-    return x
+    if over.any():
+        v = M[over]
+        u = -np.sort(-v, axis=-1)
+        css = np.cumsum(u, axis=-1) - 1.0
+        k = np.arange(1, v.shape[-1] + 1)
+        rho = ((u - css / k) > 0).sum(-1)  # >= 1 since the sum exceeds 1
+        theta = css[np.arange(v.shape[0]), rho - 1] / rho
+        x[over] = np.maximum(v - theta[:, None], 0.0)
+    return x.reshape(shape)
 
 
-def _project_block_substochastic(B: np.ndarray, iters: int) -> np.ndarray:
-    """Dykstra's alternating projection of a block onto row- and column-sums <= 1, entries >= 0."""
+def _project_blocks_substochastic(B: np.ndarray, iters: int) -> np.ndarray:
+    """Dykstra's alternating projection of blocks (..., n, m) onto row and column sums <= 1, entries >= 0."""
     X, p, q = B.copy(), np.zeros_like(B), np.zeros_like(B)
     for _ in range(iters):
         Yr = project_capped_simplex(X + p)
         p = X + p - Yr
-        X = project_capped_simplex((Yr + q).T).T
+        X = np.swapaxes(project_capped_simplex(np.swapaxes(Yr + q, -1, -2)), -1, -2)
         q = Yr + q - X
     return X
 
@@ -212,12 +214,20 @@ def _project_constraints(X: np.ndarray, bounds: np.ndarray, cfg: MvPoseConfig) -
     np.fill_diagonal(X, 1.0)
     X = np.clip(X, 0.0, 1.0)
     if cfg.dual_stochastic:
-        for i in range(V):
-            for j in range(i + 1, V):
-                si, sj = slice(bounds[i], bounds[i + 1]), slice(bounds[j], bounds[j + 1])
-                if X[si, sj].size:
-                    X[si, sj] = _project_block_substochastic(X[si, sj], cfg.dual_stochastic_inner_iters)
-                    X[sj, si] = X[si, sj].T
+        # all blocks at once, zero-padded to (V, V, n_max, n_max): zero padding stays zero under
+        # the projections and does not change any row or column sum
+        counts = np.diff(bounds)
+        n_max = int(counts.max())
+        row = np.concatenate([np.arange(c) for c in counts])
+        view = np.repeat(np.arange(V), counts)
+        blocks = np.zeros((V, V, n_max, n_max))
+        blocks[view[:, None], view[None, :], row[:, None], row[None, :]] = X
+        iu, ju = np.triu_indices(V, k=1)
+        upper = _project_blocks_substochastic(blocks[iu, ju], cfg.dual_stochastic_inner_iters)
+        blocks[iu, ju] = upper
+        blocks[ju, iu] = np.swapaxes(upper, -1, -2)
+        off = view[:, None] != view[None, :]
+        X = np.where(off, blocks[view[:, None], view[None, :], row[:, None], row[None, :]], X)
     return 0.5 * (X + X.T)
 
 

@@ -174,6 +174,10 @@ class PseudoLabelWriter:
         else:
             index = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "joint_set": "panoptic15",
                      "num_joints": NUM_JOINTS, "num_views": num_views, "chunks": []}
+        if config is not None and index["chunks"] and index.get("config") != json.loads(json.dumps(config)):
+            raise DisposeInputError("existing pseudo-labels were generated with other settings",
+                                    file=self.path / INDEX_FILE, field="config",
+                                    fix="resume with the same settings, write elsewhere, or pass resume=False")
         index["camera_names"] = list(camera_names) or index.get("camera_names", [])
         index["config"] = config if config is not None else index.get("config", {})
         self._index = index
@@ -440,7 +444,9 @@ def generate_pseudo_labels(frames: Sequence[Frame], solve: Solver, out_path: str
     V = frames[0].num_views
     start = time.perf_counter()
     people, views_pp, rejected, skipped = [], [], 0, 0
-    writer = PseudoLabelWriter(out_path, V, frames[0].cameras.names, {"pseudo_labels": asdict(cfg)},
+    settings = asdict(cfg)
+    settings.pop("chunk_size")  # storage only: resuming with another chunk size is fine
+    writer = PseudoLabelWriter(out_path, V, frames[0].cameras.names, {"pseudo_labels": settings},
                                cfg.chunk_size, resume)
     with writer:
         for frame in tqdm(frames, desc="pseudo-labels", disable=not progress):

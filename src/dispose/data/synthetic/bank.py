@@ -5,78 +5,41 @@ recentres each drawn pose horizontally on its root, turns it by a random yaw and
 moves it to a random floor position; heights above the floor are kept as
 recorded (Panoptic's floor is ``z = 0`` after the axis change below).
 
-Panoptic ground truth (``hdPose3d_stage1_coco19/body3DScene_*.json``) is in cm with
-y pointing down; the reader converts to mm and maps axes ``(x, y, z) -> (x, z, -y)``
-so that z points up, and keeps people whose 15 first joints all have confidence
-above :attr:`PanopticBankConfig.min_confidence`.
+Panoptic ground truth (``hdPose3d_stage1_coco19/body3DScene_*.json``) is read with
+:func:`dispose.data.panoptic.read_body3d_scene` (cm, y down -> mm, z up via
+``(x, y, z) -> (x, z, -y)``; a joint is visible when its confidence exceeds 0.1);
+the bank keeps the people whose 15 joints are all visible.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+from dispose.data.panoptic import read_body3d_scene
 from dispose.data.synthetic.placement import ROOT, place_people, recentre
 from dispose.errors import DisposeInputError
 
 NUM_JOINTS = 15
-CM_TO_MM = 10.0
 PANOPTIC_GT_GLOB = "*/hdPose3d_stage1_coco19/*.json"
 
 
 @dataclass(frozen=True)
 class PanopticBankConfig:
-    """Which Panoptic ground-truth people enter a bank.
+    """Which Panoptic ground-truth files feed a bank.
 
     Attributes:
-        min_confidence: a joint is valid when its confidence exceeds this
-            (dataset readme: confidence <= 0.1 is invisible).
         max_files: read at most this many scene files (sorted by path); 0 = all.
     """
 
-    min_confidence: float = 0.1  # data README: a joint with confidence <= 0.1 is invisible
     max_files: int = 0
 
 
-def _panoptic_to_world(joints_cm: np.ndarray) -> np.ndarray:
-    """(*, 3) Panoptic cm, y down -> (*, 3) mm, z up: ``(x, y, z) -> (x, z, -y)``."""
-    x, y, z = joints_cm[..., 0], joints_cm[..., 1], joints_cm[..., 2]
-    return np.stack([x, z, -y], axis=-1) * CM_TO_MM
-
-
-def _read_scene_local(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Panoptic-15 poses (P, 15, 3) mm z-up and confidences (P, 15) of one scene file."""
-    try:
-        bodies = json.loads(path.read_text())["bodies"]
-        joints = [np.asarray(b["joints19"], dtype=np.float64).reshape(-1, 4)[:NUM_JOINTS] for b in bodies]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise DisposeInputError(f"not a Panoptic body3DScene file ({exc})", file=path, field="bodies",
-                                fix="pass hdPose3d_stage1_coco19/body3DScene_*.json files") from None
-    if any(j.shape != (NUM_JOINTS, 4) for j in joints):
-        raise DisposeInputError("joints19 must hold at least 15 x (x, y, z, confidence) values", file=path,
-                                field="joints19", fix="check the file is Panoptic coco19 ground truth")
-    arr = np.stack(joints) if joints else np.zeros((0, NUM_JOINTS, 4))
-    return _panoptic_to_world(arr[..., :3]), arr[..., 3]
-
-
-def _read_scene(path: Path, min_confidence: float) -> np.ndarray:
-    """Complete Panoptic-15 poses (P, 15, 3) mm of one scene file.
-
-    Uses :func:`dispose.data.panoptic.read_body3d_scene` where that reader exists,
-    else the small local reader above (same conventions).
-    """
-    try:
-        from dispose.data.panoptic import read_body3d_scene
-    except ImportError:
-        poses, conf = _read_scene_local(path)
-        return poses[(conf > min_confidence).all(axis=1)]
+def _complete_people(path: Path) -> np.ndarray:
+    """(P, 15, 3) mm poses of the people of one scene file whose 15 joints are all visible."""
     gt = read_body3d_scene(path)
-    if gt.joint_set != "panoptic15" or gt.poses.shape[1:] != (NUM_JOINTS, 3):
-        poses, conf = _read_scene_local(path)
-        return poses[(conf > min_confidence).all(axis=1)]
     return np.asarray(gt.poses, dtype=np.float64)[np.asarray(gt.visible, dtype=bool).all(axis=1)]
 
 
@@ -120,7 +83,7 @@ class PoseBank:
         paths = [Path(p) for p in paths]
         if cfg.max_files:
             paths = paths[: cfg.max_files]
-        poses = [_read_scene(p, cfg.min_confidence) for p in paths]
+        poses = [_complete_people(p) for p in paths]
         poses = np.concatenate(poses) if poses else np.zeros((0, NUM_JOINTS, 3))
         if poses.shape[0] == 0:
             raise DisposeInputError(f"no complete person in {len(paths)} Panoptic files", field="bodies",

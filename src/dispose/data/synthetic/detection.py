@@ -20,8 +20,8 @@ real ground truth. For each view and person, in this order:
    with ``person_miss_prob``, are not reported;
 9. false positives: ``Poisson(false_positive_rate)`` per view, each a random
    procedural person drawn orthographically in that camera's orientation,
-   ``U(false_positive_height)`` of the image height tall, somewhere in the image,
-   scores ``U(false_positive_score)``; ``person_id`` -1;
+   ``U(false_positive_height)`` of the image height tall, its root uniform in the
+   image, scores as below with base ``U(false_positive_score)``; ``person_id`` -1;
 10. the detections of a view are shuffled (detectors report no identity).
 
 Scores of real joints are ``clip(base + N(0, score_std), score_min, 1)`` with one
@@ -42,7 +42,7 @@ from dispose.data.frames import ViewDetections
 from dispose.data.synthetic.placement import yaw_matrices
 from dispose.data.synthetic.poses import MID_HIP, sample_local_poses
 from dispose.errors import DisposeInputError
-from dispose.geometry import Cameras
+from dispose.geometry import Cameras, distort_normalized
 from dispose.geometry.cameras import MIN_DEPTH_MM
 
 NUM_JOINTS = 15
@@ -81,7 +81,7 @@ class DetectionNoiseConfig:
         score_min: smallest score of a detected joint.
         false_positive_rate: mean number of false-positive people per view.
         false_positive_height: range of their height, as a fraction of the image height.
-        false_positive_score: range of their per-joint scores.
+        false_positive_score: range of their per-person base score.
         shuffle: shuffle the detections of each view.
     """
 
@@ -130,6 +130,28 @@ class DetectionNoiseConfig:
                                     score_base=(1.0, 1.0), score_std=0.0, false_positive_rate=0.0)
 
 
+def project_np(cameras: Cameras, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Cameras.project` in numpy: (*, 3) mm -> uv (V, *, 2) px, depth (V, *) mm.
+
+    Small batches are much faster than batched torch matmuls here; the distortion
+    is the geometry layer's own :func:`~dispose.geometry.distort_normalized`.
+    """
+    R = cameras.R.detach().cpu().double().numpy()
+    t = cameras.t.detach().cpu().double().numpy()
+    K = cameras.K.detach().cpu().double().numpy()
+    dist = cameras.dist.detach().cpu().double().numpy()
+    flat = points.reshape(-1, 3)
+    x_cam = np.einsum("vij,pj->vpi", R, flat) + t[:, None, :]
+    depth = x_cam[..., 2]
+    z = np.where(np.abs(depth) < MIN_DEPTH_MM, MIN_DEPTH_MM, depth)
+    xy = x_cam[..., :2] / z[..., None]
+    if np.any(dist):
+        xy = distort_normalized(torch.from_numpy(xy), torch.from_numpy(dist)[:, None, :]).numpy()
+    uv = np.einsum("vij,vpj->vpi", K[:, :2, :2], xy) + K[:, None, :2, 2]
+    V = R.shape[0]
+    return uv.reshape(V, *points.shape[:-1], 2), depth.reshape(V, *points.shape[:-1])
+
+
 def _boxes(uv: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Lower and upper corners (V, P, 2) of the valid joints' boxes (inf/-inf where none)."""
     lo = np.where(valid[..., None], uv, np.inf).min(axis=2)
@@ -161,7 +183,7 @@ def _scores(rng: np.random.Generator, shape: tuple[int, ...], base: tuple[float,
 
 
 def _inside(uv: np.ndarray, size_wh: np.ndarray, margin: float) -> np.ndarray:
-    """(V, ...) True where pixels (V, ..., 2) lie in each view's image, ``margin`` px inside."""
+    """(V, ...) True where pixels (V, ..., 2) lie in image ``size_wh`` (V, 2) (W, H), ``margin`` px inside."""
     s = size_wh.reshape(size_wh.shape[0], *([1] * (uv.ndim - 2)), 2)
     return ((uv >= -0.5 + margin) & (uv <= s - 0.5 - margin)).all(axis=-1)
 
@@ -184,7 +206,7 @@ def _false_positives(rng: np.random.Generator, cameras: Cameras, size_wh: np.nda
     root_px = rng.uniform(0.0, 1.0, size=(total, 2)) * size_wh[view]
     uv = xy * (height_px / extent)[:, None, None] + root_px[:, None, :]
     score = _scores(rng, (1, total, NUM_JOINTS), cfg.false_positive_score, cfg)[0]
-    keep = _inside(uv[None], size_wh[view][None], cfg.border_margin_px)[0] if cfg.truncate else np.ones_like(score, bool)
+    keep = _inside(uv, size_wh[view], cfg.border_margin_px) if cfg.truncate else np.ones_like(score, bool)
     det = np.concatenate([uv, score[..., None]], axis=-1) * keep[..., None]
     det = det[keep.sum(axis=1) >= cfg.min_visible_joints]
     view = view[keep.sum(axis=1) >= cfg.min_visible_joints]
@@ -213,14 +235,14 @@ def synthesize_detections(cameras: Cameras, poses_mm: np.ndarray, visible: np.nd
         raise DisposeInputError(f"poses must have shape (P, 15, 3), got {poses.shape}", field="poses_mm",
                                 fix="pass Panoptic-15 ground truth in world mm")
     finite = np.isfinite(poses).all(axis=-1)
-    vis = finite if visible is None else (np.asarray(visible, dtype=bool) & finite)
+    vis = finite if visible is None else np.asarray(visible, dtype=bool)
     if vis.shape != poses.shape[:2]:
         raise DisposeInputError(f"visible must have shape {poses.shape[:2]}, got {vis.shape}", field="visible",
                                 fix="pass one flag per person and joint")
+    vis = vis & finite
     V, P = cameras.num_views, poses.shape[0]
     size_wh = cameras.image_size.detach().cpu().double().numpy()
-    uv_t, depth_t = cameras.project(torch.as_tensor(np.where(finite[..., None], poses, 0.0)))
-    uv, depth = uv_t.detach().cpu().double().numpy(), depth_t.detach().cpu().double().numpy()  # (V, P, J, 2), (V, P, J)
+    uv, depth = project_np(cameras, np.where(finite[..., None], poses, 0.0))  # (V, P, J, 2), (V, P, J)
     valid = vis[None] & (depth > MIN_DEPTH_MM) & np.isfinite(uv).all(axis=-1)
     lo, hi = _boxes(uv, valid)
     size = np.where(valid.sum(axis=2) >= 2, (hi - lo).max(axis=-1), 0.0)  # (V, P)

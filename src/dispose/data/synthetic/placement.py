@@ -13,8 +13,9 @@ import numpy as np
 from dispose.errors import DisposeInputError
 
 ROOT = 2  # PANOPTIC15 mid_hip
-# Candidate positions tried at once per person before giving up.
+# Candidate positions tried at once per person, and fresh starts of a scene, before giving up.
 PLACEMENT_CANDIDATES = 512
+PLACEMENT_RESTARTS = 20
 
 
 def yaw_matrices(yaw: np.ndarray) -> np.ndarray:
@@ -32,6 +33,22 @@ def recentre(poses: np.ndarray, root: int = ROOT) -> np.ndarray:
     return out
 
 
+def _draw_roots(rng: np.random.Generator, n: int, center: np.ndarray, half: np.ndarray,
+                min_dist: float) -> np.ndarray | None:
+    """(n, 2) roots at least ``min_dist`` apart, drawn one after the other; None if one does not fit."""
+    roots = np.zeros((n, 2))
+    for i in range(n):
+        num = PLACEMENT_CANDIDATES if i and min_dist > 0 else 1
+        cand = center + rng.uniform(-1.0, 1.0, size=(num, 2)) * half
+        if i and min_dist > 0:
+            ok = np.flatnonzero(np.linalg.norm(cand[:, None, :] - roots[None, :i], axis=-1).min(axis=1) >= min_dist)
+            if ok.size == 0:
+                return None
+            cand = cand[ok[:1]]
+        roots[i] = cand[0]
+    return roots
+
+
 def place_people(rng: np.random.Generator, local: np.ndarray, *, area_mm: tuple[float, float] = (4000.0, 4000.0),
                  center_mm: tuple[float, float] = (0.0, 0.0), min_root_distance_mm: float = 0.0,
                  root: int = ROOT) -> np.ndarray:
@@ -44,7 +61,8 @@ def place_people(rng: np.random.Generator, local: np.ndarray, *, area_mm: tuple[
         center_mm: (x, y) of that rectangle's centre.
         min_root_distance_mm: horizontal distance every pair of roots keeps; people are
             placed one after the other, each from :data:`PLACEMENT_CANDIDATES` uniform
-            candidates, the first one far enough from all placed people being taken.
+            candidates, the first one far enough from all placed people being taken;
+            a scene where someone does not fit starts again (:data:`PLACEMENT_RESTARTS` times).
         root: the root joint index.
 
     Returns:
@@ -58,18 +76,14 @@ def place_people(rng: np.random.Generator, local: np.ndarray, *, area_mm: tuple[
     half = np.asarray(area_mm, dtype=np.float64) / 2
     center = np.asarray(center_mm, dtype=np.float64)
     out = np.einsum("nij,nkj->nki", yaw_matrices(rng.uniform(0.0, 2 * np.pi, size=n)), recentre(local, root))
-    roots = np.zeros((n, 2))
-    for i in range(n):
-        cand = center + rng.uniform(-1.0, 1.0, size=(PLACEMENT_CANDIDATES if i and min_root_distance_mm > 0 else 1, 2)) * half
-        if i and min_root_distance_mm > 0:
-            d = np.linalg.norm(cand[:, None, :] - roots[None, :i], axis=-1).min(axis=1)
-            ok = np.flatnonzero(d >= min_root_distance_mm)
-            if ok.size == 0:
-                raise DisposeInputError(
-                    f"cannot place {n} people {min_root_distance_mm:.0f} mm apart in a "
-                    f"{area_mm[0]:.0f} x {area_mm[1]:.0f} mm area", field="area_mm",
-                    fix="enlarge the area, lower the number of people or the minimum distance")
-            cand = cand[ok[:1]]
-        roots[i] = cand[0]
+    for _ in range(PLACEMENT_RESTARTS):
+        roots = _draw_roots(rng, n, center, half, min_root_distance_mm)
+        if roots is not None:
+            break
+    else:
+        raise DisposeInputError(
+            f"cannot place {n} people {min_root_distance_mm:.0f} mm apart in a "
+            f"{area_mm[0]:.0f} x {area_mm[1]:.0f} mm area", field="area_mm",
+            fix="enlarge the area, lower the number of people or the minimum distance")
     out[..., :2] += roots[:, None, :]
     return out

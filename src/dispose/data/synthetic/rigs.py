@@ -24,6 +24,10 @@ from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 
 RIG_KINDS = ("ring", "dome")
+# volume_center of a rig without a defined intersection: this far in front of the first camera.
+FALLBACK_DEPTH_MM = 1000.0
+# optical axes this close to parallel have no defined intersection
+MAX_AXES_CONDITION = 1e8
 
 
 @dataclass(frozen=True)
@@ -170,12 +174,12 @@ def make_rig(kind: str, rng: np.random.Generator, num_views: int, cfg: RigConfig
 def volume_center(cameras: Cameras) -> np.ndarray:
     """(3,) mm point closest (least squares) to all optical axes; the volume a real rig looks at.
 
-    A single camera, or parallel axes, give the point one metre in front of the first camera.
+    A single camera, or parallel axes, give the point :data:`FALLBACK_DEPTH_MM` in front of the first camera.
     """
     C = cameras.centers().detach().cpu().double().numpy()
     d = cameras.R[:, 2, :].detach().cpu().double().numpy()  # optical axes in world coordinates
     A = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
     M, b = A.sum(axis=0), np.einsum("vij,vj->i", A, C)
-    if np.linalg.cond(M) > 1e8:
-        return C[0] + 1000.0 * d[0]
+    if np.linalg.cond(M) > MAX_AXES_CONDITION:
+        return C[0] + FALLBACK_DEPTH_MM * d[0]
     return np.linalg.solve(M, b)

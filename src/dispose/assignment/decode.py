@@ -1,0 +1,188 @@
+"""Greedy rounding of the soft assignment, root triangulation and root confidence (release decode.py).
+
+1. Edge score = max(x0_hat, 0) * max(z_e, 0) (x0_hat <= 1/N in capacity mode).
+2. Drop scores <= ``matcher_threshold`` and edges with fewer than ``min_real_views``
+   real views; sort descending (stable: ties keep the lower edge index first).
+3. Accept an edge when none of its nodes is used yet, up to ``max_people``; mark its
+   nodes used (this is the paper's "suppress collinear entries").
+4. Triangulate the accepted edges' root pixels with the weighted DLT of
+   :func:`dispose.geometry.triangulate` (weights = node scores; the release uses a
+   ray-space DLT with the same weights).
+5. Confidence = sqrt(edge score * c): with a heatmap sampler (release), c is the mean
+   over ALL V views of the root heatmap at the root's projection (0 behind the camera
+   or outside the image); without one, c is the mean node score over the edge's real
+   views.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+from dispose.assignment.types import DUSTBIN, Hypergraph
+from dispose.errors import DisposeInputError
+from dispose.geometry import Cameras, triangulate
+
+# heatmap_sampler(uv (V, P, 2) px) -> (V, P) root heatmap values in [0, 1]
+HeatmapSampler = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class DecodeConfig:
+    """Greedy rounding settings (release: src/models/assignment/decode.py)."""
+
+    matcher_threshold: float = 1e-3  # release: matcher_threshold
+    min_real_views: int = 2  # release: edges with < 2 real views are dropped
+    max_people: int = 10  # release: N = 10 slots
+
+
+@dataclass(frozen=True)
+class RootDecoding:
+    """Decoded persons of one frame.
+
+    Attributes:
+        edges: (P, V) long, node index within each view or DUSTBIN.
+        roots: (P, 3) world mm (zeros where not triangulable).
+        scores: (P,) confidence in [0, 1].
+        edge_index: (P,) long, row of each person's hyperedge in the frame's support.
+    """
+
+    edges: torch.Tensor
+    roots: torch.Tensor
+    scores: torch.Tensor
+    edge_index: torch.Tensor
+
+
+def edge_scores(x0_hat: torch.Tensor, cue: torch.Tensor) -> torch.Tensor:
+    """(E,) score = max(x0_hat, 0) * max(cue, 0)."""
+    return x0_hat.clamp(min=0) * cue.to(x0_hat.dtype).clamp(min=0)
+
+
+def greedy_round(x0_hat: torch.Tensor, cue: torch.Tensor, edges: torch.Tensor, num_real: torch.Tensor,
+                 cfg: DecodeConfig = DecodeConfig()) -> torch.Tensor:
+    """Disjoint hyperedges of one frame, greedily by descending score.
+
+    Args:
+        x0_hat: (E,) sampled masses. cue: (E,) geometric cue z_e in [0, 1].
+        edges: (E, V) node index per view or DUSTBIN. num_real: (E,) real views per edge.
+
+    Returns:
+        (P,) long indices into ``edges``, in acceptance order (descending score).
+    """
+    E = edges.shape[0]
+    for name, x in (("x0_hat", x0_hat), ("cue", cue), ("num_real", num_real)):
+        if x.shape != (E,):
+            raise DisposeInputError(f"{name} must have shape ({E},), got {tuple(x.shape)}", field=name,
+                                    fix="one value per hyperedge")
+    score = edge_scores(x0_hat.detach().double(), cue.detach()).cpu()
+    ok = (score > cfg.matcher_threshold) & (num_real.cpu() >= cfg.min_real_views)
+    cand = torch.nonzero(ok).flatten()
+    cand = cand[torch.argsort(score[cand], descending=True, stable=True)].numpy()
+    rows = edges.detach().cpu().numpy()
+    if E == 0 or cand.size == 0:
+        return torch.zeros(0, dtype=torch.long, device=edges.device)
+    used = np.zeros((rows.shape[1], int(rows.max()) + 2), dtype=bool)  # column -1 = dustbin, never set
+    views = np.arange(rows.shape[1])
+    chosen = []
+    for e in cand:
+        if len(chosen) >= cfg.max_people:
+            break
+        real = rows[e] != DUSTBIN
+        if used[views[real], rows[e][real]].any():
+            continue
+        used[views[real], rows[e][real]] = True
+        chosen.append(int(e))
+    return torch.tensor(chosen, dtype=torch.long, device=edges.device)
+
+
+def triangulate_roots(cams: Cameras, node_uv: torch.Tensor, node_score: torch.Tensor,
+                      edges_global: torch.Tensor) -> torch.Tensor:
+    """Weighted DLT of the selected edges' root pixels.
+
+    Args:
+        cams: V cameras.
+        node_uv: (M, 2) root pixels of every node (global ids, view-major), or (M, 1, 2).
+        node_score: (M,) node confidences (the DLT weights), or (M, 1).
+        edges_global: (P, V) global node ids or DUSTBIN (``Hypergraph.global_edges()`` rows).
+
+    Returns:
+        (P, 3) world mm; rows with fewer than two positively weighted views are zeros.
+    """
+    uv, w = _gather_nodes(node_uv, node_score, edges_global)
+    if edges_global.shape[1] != cams.num_views:
+        raise DisposeInputError(f"edges have {edges_global.shape[1]} views, cameras {cams.num_views}",
+                                field="edges_global", fix="use the cameras of the hypergraph's frame")
+    return triangulate(cams, uv.transpose(0, 1), w.T).points
+
+
+def root_confidence(edge_score: torch.Tensor, roots: torch.Tensor, node_score: torch.Tensor,
+                    edges_global: torch.Tensor, cams: Cameras | None = None,
+                    heatmap_sampler: HeatmapSampler | None = None) -> torch.Tensor:
+    """(P,) sqrt(edge score * c) with c from the heatmaps (release) or the node scores (see module doc)."""
+    if heatmap_sampler is not None:
+        if cams is None:
+            raise DisposeInputError("a heatmap sampler needs the cameras", field="cams", fix="pass cams")
+        uv, depth = cams.project(roots.to(cams.dtype))  # (V, P, 2), (V, P)
+        values = heatmap_sampler(uv).to(edge_score.dtype)
+        seen = (depth > 0) & cams.inside_image(uv)
+        c = torch.where(seen, values, torch.zeros_like(values)).mean(0)
+    else:
+        _, w = _gather_nodes(torch.zeros(node_score.shape[0], 2), node_score, edges_global)
+        real = (edges_global != DUSTBIN).to(w.dtype)
+        c = (w * real).sum(1) / real.sum(1).clamp(min=1)
+    return (edge_score.clamp(min=0) * c.to(edge_score.dtype).clamp(min=0)).sqrt()
+
+
+def decode_roots(graph: Hypergraph, x0_hat: torch.Tensor, cams: Cameras, cfg: DecodeConfig = DecodeConfig(),
+                 heatmap_sampler: HeatmapSampler | None = None, root_joint: int = 0) -> RootDecoding:
+    """Greedy rounding + triangulation + confidence for one frame.
+
+    Args:
+        graph: the frame's hypergraph (E edges). x0_hat: (E,) sampled masses.
+        cams: the frame's V cameras.
+        root_joint: index into the J axis of ``graph.node_uv`` (0 for root-only graphs).
+    """
+    sel = greedy_round(x0_hat, graph.cue, graph.edges, graph.num_real, cfg)
+    g_edges = graph.global_edges()[sel]
+    uv, score = graph.node_uv[:, root_joint], graph.node_score[:, root_joint]
+    roots = triangulate_roots(cams, uv, score, g_edges)
+    conf = root_confidence(edge_scores(x0_hat[sel].double(), graph.cue[sel]).to(roots.dtype), roots, score,
+                           g_edges, cams, heatmap_sampler)
+    return RootDecoding(edges=graph.edges[sel], roots=roots, scores=conf, edge_index=sel)
+
+
+def make_heatmap_sampler(heatmaps: torch.Tensor, image_size: torch.Tensor) -> HeatmapSampler:
+    """Bilinear sampler of root heatmaps (V, h, w) that cover each full image (V, 2) (W, H) px.
+
+    Pixel u maps to heatmap column (u + 0.5) * w / W - 0.5 (pixel centres aligned);
+    outside the heatmap the value is 0.
+    """
+    V = heatmaps.shape[0]
+    size = image_size.to(heatmaps.dtype).reshape(V, 1, 2)
+
+    def sample(uv: torch.Tensor) -> torch.Tensor:
+        grid = (uv.to(heatmaps.dtype) + 0.5) / size * 2 - 1  # (V, P, 2) in [-1, 1]
+        out = torch.nn.functional.grid_sample(heatmaps[:, None], grid[:, None], mode="bilinear",
+                                              padding_mode="zeros", align_corners=False)
+        return out[:, 0, 0]  # (V, P)
+
+    return sample
+
+
+def _gather_nodes(node_uv: torch.Tensor, node_score: torch.Tensor,
+                  edges_global: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(P, V, 2) pixels and (P, V) weights of the edges' nodes; dustbin entries get weight 0."""
+    uv = node_uv.reshape(node_uv.shape[0], 2) if node_uv.dim() == 3 else node_uv
+    score = node_score.reshape(-1)
+    if uv.shape != (score.shape[0], 2):
+        raise DisposeInputError(f"node_uv must be (M, 2) with M = {score.shape[0]}, got {tuple(node_uv.shape)}",
+                                field="node_uv", fix="one root pixel per node")
+    real = edges_global != DUSTBIN
+    idx = torch.where(real, edges_global, torch.zeros_like(edges_global)).long()
+    if score.numel() == 0:
+        P, V = edges_global.shape
+        return uv.new_zeros(P, V, 2), score.new_zeros(P, V)
+    w = torch.where(real, score[idx], torch.zeros_like(score[idx]))
+    return uv[idx], w

@@ -1,0 +1,373 @@
+"""The Stage I hypergraph denoiser f_theta(X_t, t) -> u0_hat (one scalar per hyperedge).
+
+Dimension legend: M nodes (2D candidates of all graphs, global ids), E hyperedges,
+I incidences (real node-in-edge entries), B graphs (frames) in the batch, d width.
+
+Architecture (release facts sec. 4; paper Sec. 3.1 and appendix "Network
+Architecture Details"):
+
+1. sinusoidal time embedding -> MLP (SiLU), added to both streams;
+2. noise gate ``s = floor + (1 - floor) sqrt(1 - alpha_bar_t)`` on the node
+   projection and the cue embedding (static cues fade as t -> 0);
+3. cue embedding ``MLP(logit(clamp(z)))``;
+4. nodes ``Linear(X) * s + time``; edges ``Linear(1->d)(x_t) + time`` followed by
+   FiLM on the cue;
+5. ``num_layers`` x :class:`HypergraphAttentionLayer` (node->edge attention + max,
+   edge FFN, edge->node attention + max, node FFN; DiT AdaLN with zero-init gates),
+   the state embedding re-added before each;
+6. optional global self-attention among the hyperedges of each graph (release only);
+7. set-to-edge head -> u0_hat, clipped to +-``output_clip``.
+
+Graphs of different sizes are batched as one flat hypergraph; no Python loop runs
+over edges, nodes or graphs. The incidence list and the padded per-graph layout are
+built once per hypergraph (:meth:`HypergraphLayout.build`) and reused over the
+diffusion steps. Cost per call: ``O((E + M) d^2 + I d)``, plus ``O(sum_b E_b^2 d)``
+for the global attention. No parameter depends on the number of views V.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch_geometric.utils import softmax as segment_softmax
+
+from dispose.assignment.types import DUSTBIN
+from dispose.checks import check_shape
+from dispose.errors import DisposeInputError
+
+
+@dataclass(frozen=True)
+class DenoiserConfig:
+    """Hypergraph denoiser hyper-parameters; defaults are the release's."""
+
+    node_in_dim: int = 192  # release: ProjAttn output width
+    d_model: int = 192  # release: configs/model/Assignment/HGDiffusion.yaml (paper: h_d = 256)
+    num_layers: int = 2  # release: HGDiffusion.yaml (paper: 4)
+    heads: int = 4  # release: HGDiffusion.yaml
+    dropout: float = 0.1  # release: HGDiffusion.yaml
+    noise_gate: bool = True  # release: noise_gate_static_conditioning (not in the paper)
+    noise_gate_floor: float = 0.0  # release: noise_gate_static_floor
+    global_edge_attention: bool = True  # release: GraphAttention after the layers (not in the paper)
+    global_heads: int = 4  # release: GraphAttention num_heads
+    ffn_ratio: int = 4  # release: Mlp(d, 4d, d)
+    cue_eps: float = 1e-6  # release: ZCueEmbedder clamp
+    time_max_period: float = 10000.0  # release: SinCosTimestepEmbedding
+    head_init_std: float = 1e-3  # release: HyperEdgeHead classifier N(0, 1e-3)
+    output_clip: float = 30.0  # release: u-space clip +-30
+    uniform_mass: float = 0.1  # release: capacity marginal 1/N, N = 10 slots (direct regression input)
+
+    @classmethod
+    def paper(cls, node_in_dim: int = 192) -> "DenoiserConfig":
+        """The paper's denoiser: h_d = 256, 4 layers, no noise gate, no global attention."""
+        return cls(node_in_dim=node_in_dim, d_model=256, num_layers=4, noise_gate=False,
+                   global_edge_attention=False)
+
+    def __post_init__(self):
+        for name, heads in (("heads", self.heads), ("global_heads", self.global_heads)):
+            if self.d_model % heads:
+                raise DisposeInputError(f"d_model={self.d_model} is not divisible by {name}={heads}",
+                                        field=name, fix="choose a head count dividing d_model")
+
+
+@dataclass(frozen=True)
+class HypergraphLayout:
+    """Flat incidence list and per-graph padding of a batch of hypergraphs (built once).
+
+    Attributes:
+        inc_node: (I,) long, global node id of each incidence.
+        inc_edge: (I,) long, its edge id (sorted ascending).
+        edge_batch: (E,) long graph of each edge; node_batch: (M,) graph of each node.
+        num_nodes, num_edges, num_graphs: M, E, B.
+        edge_count: (E, 1) float number of real members (>= 1 for the division).
+        dense_pos: (E,) long slot of each edge in its graph's padded row.
+        max_edges: longest graph (padded row length).
+        pad_mask: (B, max_edges) bool, True = padding (None when no graph is padded).
+    """
+
+    inc_node: torch.Tensor
+    inc_edge: torch.Tensor
+    edge_batch: torch.Tensor
+    node_batch: torch.Tensor
+    num_nodes: int
+    num_edges: int
+    num_graphs: int
+    edge_count: torch.Tensor
+    dense_pos: torch.Tensor
+    max_edges: int
+    pad_mask: torch.Tensor | None
+
+    @staticmethod
+    def build(edges: torch.Tensor, num_nodes: int, edge_batch: torch.Tensor | None = None,
+              node_batch: torch.Tensor | None = None, num_graphs: int | None = None) -> "HypergraphLayout":
+        """Layout of (E, V) hyperedges holding global node ids (``DUSTBIN`` = -1 where absent).
+
+        Args:
+            edges: (E, V) long; V may be the largest view count of the batch (pad with -1).
+            num_nodes: M, total nodes.
+            edge_batch, node_batch: graph index of each edge / node (default: one graph).
+            num_graphs: B (default ``max(batch) + 1``).
+        """
+        check_shape(edges, "E V", None, "edges")
+        E, device = int(edges.shape[0]), edges.device
+        edge_batch = torch.zeros(E, dtype=torch.long, device=device) if edge_batch is None else edge_batch.long()
+        node_batch = (torch.zeros(num_nodes, dtype=torch.long, device=device) if node_batch is None
+                      else node_batch.long())
+        check_shape(edge_batch, "E", {"E": E}, "edge_batch")
+        check_shape(node_batch, "M", {"M": num_nodes}, "node_batch")
+        real = edges != DUSTBIN
+        if bool((edges[real] < 0).any()) or bool((edges[real] >= num_nodes).any()):
+            raise DisposeInputError(f"edges hold node ids outside [0, {num_nodes}) other than {DUSTBIN}",
+                                    field="edges", fix="use global node ids (Hypergraph.global_edges())")
+        inc_edge, slot = real.nonzero(as_tuple=True)
+        inc_node = edges[inc_edge, slot]
+        if bool((edge_batch[inc_edge] != node_batch[inc_node]).any()):
+            raise DisposeInputError("an edge links a node of another graph", field="edges",
+                                    fix="offset each graph's node ids by the nodes of the graphs before it")
+        if num_graphs is None:
+            num_graphs = int(max(int(edge_batch.max()) if E else -1,
+                                 int(node_batch.max()) if num_nodes else -1)) + 1
+        num_graphs = max(num_graphs, 1)
+        if (E and int(edge_batch.max()) >= num_graphs) or (num_nodes and int(node_batch.max()) >= num_graphs):
+            raise DisposeInputError(f"batch indices exceed num_graphs={num_graphs}", field="edge_batch",
+                                    fix="pass one timestep per graph")
+        count = torch.bincount(edge_batch, minlength=num_graphs)
+        order = torch.argsort(edge_batch, stable=True)
+        start = torch.cumsum(count, 0) - count
+        dense_pos = torch.empty_like(edge_batch)
+        dense_pos[order] = torch.arange(E, device=device) - start[edge_batch[order]]
+        max_edges = max(int(count.max()), 1)
+        pad = torch.arange(max_edges, device=device)[None, :] >= count[:, None]
+        pad[count == 0, 0] = False  # an empty graph attends to one dummy slot instead of producing NaN
+        members = torch.bincount(inc_edge, minlength=E).clamp_min(1).to(torch.float32)[:, None]
+        return HypergraphLayout(inc_node, inc_edge, edge_batch, node_batch, num_nodes, E, num_graphs,
+                                members, dense_pos, max_edges, pad if bool(pad.any()) else None)
+
+
+def timestep_embedding(t: torch.Tensor, dim: int, max_period: float) -> torch.Tensor:
+    """(B,) timesteps -> (B, dim) ``[cos, sin]`` with frequencies ``exp(-ln(P) i / (half - 1))``."""
+    half = dim // 2
+    i = torch.arange(half, dtype=torch.float32, device=t.device)
+    freqs = torch.exp(-math.log(max_period) * i / max(half - 1, 1))
+    args = t.to(torch.float32)[:, None] * freqs[None, :]
+    emb = torch.cat([torch.cos(args), torch.sin(args)], -1)
+    return F.pad(emb, (0, dim - 2 * half))
+
+
+def mlp(d_in: int, d_hidden: int, d_out: int, dropout: float = 0.0) -> nn.Sequential:
+    """Linear -> SiLU -> Dropout -> Linear -> Dropout (timm ``Mlp`` layout)."""
+    return nn.Sequential(nn.Linear(d_in, d_hidden), nn.SiLU(), nn.Dropout(dropout), nn.Linear(d_hidden, d_out),
+                         nn.Dropout(dropout))
+
+
+def _modulate(x: torch.Tensor, scale: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    return F.layer_norm(x, x.shape[-1:], eps=1e-6) * (1.0 + scale) + shift
+
+
+def _zero(linear: nn.Linear) -> nn.Linear:
+    nn.init.zeros_(linear.weight)
+    nn.init.zeros_(linear.bias)
+    return linear
+
+
+class _Aggregate(nn.Module):
+    """Multi-head attention of receivers over their incident senders, concatenated with a max."""
+
+    def __init__(self, d: int, heads: int, dropout: float):
+        super().__init__()
+        self.heads, self.dropout = heads, dropout
+        self.q = nn.Linear(d, d, bias=False)
+        self.kv = nn.Linear(d, 2 * d, bias=False)
+        self.out = nn.Linear(2 * d, d)
+
+    def forward(self, recv: torch.Tensor, send: torch.Tensor, r_idx: torch.Tensor, s_idx: torch.Tensor) -> torch.Tensor:
+        """recv (R, d) queries, send (S, d) sources, incidences (r_idx, s_idx) (I,) -> (R, d)."""
+        R, d = recv.shape
+        h, dh = self.heads, d // self.heads
+        q = self.q(recv).view(R, h, dh)
+        k, v = self.kv(send).chunk(2, -1)
+        k_i, v_i = k[s_idx].view(-1, h, dh), v[s_idx]  # (I, h, dh), (I, d)
+        logit = (q[r_idx] * k_i).sum(-1) / math.sqrt(dh)  # (I, h)
+        alpha = segment_softmax(logit, r_idx, num_nodes=R)
+        alpha = F.dropout(alpha, self.dropout, self.training)
+        msg = (alpha[..., None] * v_i.view(-1, h, dh)).reshape(-1, d)
+        att = recv.new_zeros(R, d).index_add_(0, r_idx, msg)
+        idx = r_idx[:, None].expand_as(v_i)
+        mx = recv.new_zeros(R, d).scatter_reduce(0, idx, v_i, "amax", include_self=False)  # empty -> 0
+        return self.out(torch.cat([att, mx], -1))
+
+
+class HypergraphAttentionLayer(nn.Module):
+    """Node->edge then edge->node attention with DiT AdaLN; identity at initialisation.
+
+    AdaLN chunks per side (zero-init): source scale/shift, target scale/shift,
+    attention gate, FFN scale/shift, FFN gate.
+    """
+
+    def __init__(self, d: int, heads: int, dropout: float, ffn_ratio: int):
+        super().__init__()
+        self.to_edge = _Aggregate(d, heads, dropout)
+        self.to_node = _Aggregate(d, heads, dropout)
+        self.ffn_edge = mlp(d, ffn_ratio * d, d, dropout)
+        self.ffn_node = mlp(d, ffn_ratio * d, d, dropout)
+        for m in self.modules():
+            if isinstance(m, nn.Linear):
+                nn.init.xavier_uniform_(m.weight)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+        self.ada_node = nn.Sequential(nn.SiLU(), _zero(nn.Linear(d, 8 * d)))
+        self.ada_edge = nn.Sequential(nn.SiLU(), _zero(nn.Linear(d, 8 * d)))
+
+    def forward(self, h_n: torch.Tensor, h_e: torch.Tensor, cond_n: torch.Tensor, cond_e: torch.Tensor,
+                layout: HypergraphLayout) -> tuple[torch.Tensor, torch.Tensor]:
+        """h_n (M, d), h_e (E, d); cond_n (B, d) per graph, cond_e (E, d) per edge."""
+        n_src_s, n_src_b, n_tgt_s, n_tgt_b, n_gate, n_ffn_s, n_ffn_b, n_ffn_g = \
+            self.ada_node(cond_n)[layout.node_batch].chunk(8, -1)
+        e_src_s, e_src_b, e_tgt_s, e_tgt_b, e_gate, e_ffn_s, e_ffn_b, e_ffn_g = self.ada_edge(cond_e).chunk(8, -1)
+        ni, ei = layout.inc_node, layout.inc_edge
+        # nodes -> edges
+        upd = self.to_edge(_modulate(h_e, e_tgt_s, e_tgt_b), _modulate(h_n, n_src_s, n_src_b), ei, ni)
+        h_e = h_e + e_gate * upd
+        h_e = h_e + e_ffn_g * self.ffn_edge(_modulate(h_e, e_ffn_s, e_ffn_b))
+        # edges -> nodes
+        upd = self.to_node(_modulate(h_n, n_tgt_s, n_tgt_b), _modulate(h_e, e_src_s, e_src_b), ni, ei)
+        h_n = h_n + n_gate * upd
+        h_n = h_n + n_ffn_g * self.ffn_node(_modulate(h_n, n_ffn_s, n_ffn_b))
+        return h_n, h_e
+
+
+class GlobalEdgeAttention(nn.Module):
+    """Self-attention among the hyperedges of each graph (padded per graph), post-norm, then FFN."""
+
+    def __init__(self, d: int, heads: int, dropout: float, ffn_ratio: int):
+        super().__init__()
+        self.attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
+        self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
+        self.drop = nn.Dropout(dropout)
+        self.ffn = mlp(d, ffn_ratio * d, d, dropout)
+
+    def forward(self, h_e: torch.Tensor, layout: HypergraphLayout) -> torch.Tensor:
+        if layout.num_edges == 0:
+            return h_e
+        dense = h_e.new_zeros(layout.num_graphs, layout.max_edges, h_e.shape[-1])
+        dense[layout.edge_batch, layout.dense_pos] = h_e
+        a, _ = self.attn(dense, dense, dense, key_padding_mask=layout.pad_mask, need_weights=False)
+        y = self.norm1(dense + self.drop(a))
+        y = self.norm2(y + self.ffn(y))
+        return y[layout.edge_batch, layout.dense_pos]
+
+
+class SetToEdgeHead(nn.Module):
+    """Mean of member-node MLP features, FiLM from the edge embedding, concat, Linear(2d -> 1)."""
+
+    def __init__(self, d: int, dropout: float, init_std: float):
+        super().__init__()
+        self.member = mlp(d, d, d, dropout)
+        self.set_mlp = mlp(d, d, d, dropout)
+        self.film = nn.Sequential(nn.Linear(d, 2 * d), nn.SiLU(), _zero(nn.Linear(2 * d, 2 * d)))
+        self.out = nn.Linear(2 * d, 1)
+        nn.init.normal_(self.out.weight, 0.0, init_std)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, h_n: torch.Tensor, h_e: torch.Tensor, layout: HypergraphLayout) -> torch.Tensor:
+        members = self.member(h_n)[layout.inc_node]
+        pooled = h_e.new_zeros(h_e.shape).index_add_(0, layout.inc_edge, members)
+        pooled = pooled / layout.edge_count.to(h_e.dtype)
+        gamma, beta = self.film(h_e).chunk(2, -1)
+        s = self.set_mlp((1.0 + gamma) * pooled + beta)
+        return self.out(torch.cat([s, h_e], -1))[:, 0]
+
+
+class HypergraphDenoiser(nn.Module):
+    """f_theta: node features, diffusion state x_t and cues -> u0_hat per hyperedge (see module doc)."""
+
+    def __init__(self, cfg: DenoiserConfig = DenoiserConfig()):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.d_model
+        self.time_mlp = mlp(d, d, d)
+        self.cue_mlp = mlp(1, d, d)
+        self.node_proj = nn.Linear(cfg.node_in_dim, d)
+        self.state_proj = nn.Linear(1, d)
+        self.cue_norm = nn.LayerNorm(d)
+        self.cue_film = _zero(nn.Linear(d, 2 * d))
+        self.layers = nn.ModuleList(
+            HypergraphAttentionLayer(d, cfg.heads, cfg.dropout, cfg.ffn_ratio) for _ in range(cfg.num_layers))
+        self.final_norm = nn.LayerNorm(d)
+        self.global_attention = (GlobalEdgeAttention(d, cfg.global_heads, cfg.dropout, cfg.ffn_ratio)
+                                 if cfg.global_edge_attention else None)
+        self.head = SetToEdgeHead(d, cfg.dropout, cfg.head_init_std)
+
+    def forward(self, node_feat: torch.Tensor, graph: torch.Tensor | HypergraphLayout, x_t: torch.Tensor,
+                cue: torch.Tensor, t: torch.Tensor, edge_batch: torch.Tensor | None = None,
+                node_batch: torch.Tensor | None = None, alpha_bar_t: torch.Tensor | None = None) -> torch.Tensor:
+        """Predict u0_hat.
+
+        Args:
+            node_feat: (M, node_in_dim) node features.
+            graph: a prebuilt :class:`HypergraphLayout` (preferred: build once per frame
+                batch), or (E, V) global node ids with -1 dustbins (then ``edge_batch`` /
+                ``node_batch`` give the graphs).
+            x_t: (E,) diffusion state (mass of each hyperedge).
+            cue: (E,) geometric cue z_e in [0, 1].
+            t: (B,) integer timesteps, one per graph.
+            alpha_bar_t: (B,) cumulative signal level; required when ``noise_gate``.
+
+        Returns:
+            (E,) u0_hat, clipped to +-``output_clip``.
+        """
+        cfg = self.cfg
+        layout = graph if isinstance(graph, HypergraphLayout) else HypergraphLayout.build(
+            graph, int(node_feat.shape[0]), edge_batch, node_batch, int(t.reshape(-1).shape[0]))
+        dims = {"M": layout.num_nodes, "E": layout.num_edges, "B": layout.num_graphs}
+        check_shape(node_feat, f"M {cfg.node_in_dim}", dims, "node_feat")
+        check_shape(x_t, "E", dims, "x_t")
+        check_shape(cue, "E", dims, "cue")
+        t = t.reshape(-1).expand(layout.num_graphs) if t.numel() == 1 else t
+        check_shape(t, "B", dims, "t")
+        dtype = node_feat.dtype
+        temb = self.time_mlp(timestep_embedding(t, cfg.d_model, cfg.time_max_period).to(dtype))  # (B, d)
+        gate = torch.ones(layout.num_graphs, 1, dtype=dtype, device=node_feat.device)
+        if cfg.noise_gate:
+            if alpha_bar_t is None:
+                raise DisposeInputError("noise_gate=True needs alpha_bar_t", field="alpha_bar_t",
+                                        fix="pass the schedule's alpha_bar at t, or set noise_gate=False")
+            a = alpha_bar_t.reshape(-1).to(dtype).expand(layout.num_graphs) if alpha_bar_t.numel() == 1 \
+                else alpha_bar_t.to(dtype)
+            check_shape(a, "B", dims, "alpha_bar_t")
+            gate = (cfg.noise_gate_floor + (1.0 - cfg.noise_gate_floor) * (1.0 - a).clamp_min(0).sqrt())[:, None]
+        eb, nb = layout.edge_batch, layout.node_batch
+        z = cue.to(dtype).clamp(cfg.cue_eps, 1.0 - cfg.cue_eps)
+        cue_emb = self.cue_mlp(torch.logit(z)[:, None]) * gate[eb]  # (E, d)
+        h_n = self.node_proj(node_feat) * gate[nb] + temb[nb]
+        state = self.state_proj(x_t.to(dtype)[:, None])  # (E, d)
+        gamma, beta = self.cue_film(cue_emb).chunk(2, -1)
+        h_e = self.cue_norm(state + temb[eb]) * (1.0 + gamma) + beta
+        cond_e = temb[eb] + cue_emb
+        for layer in self.layers:
+            h_n, h_e = layer(h_n, h_e + state, temb, cond_e, layout)
+        h_e = self.final_norm(h_e)
+        if self.global_attention is not None:
+            h_e = self.global_attention(h_e, layout)
+        return self.head(h_n, h_e, layout).clamp(-cfg.output_clip, cfg.output_clip)
+
+
+class DirectRegressionHead(HypergraphDenoiser):
+    """The "direct regression" ablation: the same network called once, no diffusion.
+
+    The state input is the uniform mass ``uniform_mass``, the time step 0 and the
+    noise gate fully open (alpha_bar = 0), so the prediction depends on the node
+    features and cues only.
+    """
+
+    def predict(self, node_feat: torch.Tensor, graph: torch.Tensor | HypergraphLayout, cue: torch.Tensor,
+                edge_batch: torch.Tensor | None = None, node_batch: torch.Tensor | None = None) -> torch.Tensor:
+        """(E,) u0_hat from node features (M, node_in_dim), graph and cues (E,)."""
+        layout = graph if isinstance(graph, HypergraphLayout) else HypergraphLayout.build(
+            graph, int(node_feat.shape[0]), edge_batch, node_batch)
+        x_t = cue.new_full((layout.num_edges,), self.cfg.uniform_mass)
+        t = torch.zeros(layout.num_graphs, dtype=torch.long, device=cue.device)
+        return self(node_feat, layout, x_t, cue, t, alpha_bar_t=torch.zeros(layout.num_graphs, device=cue.device))
+
