@@ -116,6 +116,14 @@ def test_real_rig_places_people_in_its_volume():
         assert np.all(np.abs(f.gt.poses[:, 2, :2] - [5000.0, 1000.0]) <= 500.0 + 1e-6)
 
 
+def test_config_round_trips_through_dicts():
+    from dispose.configio import config_from_dict, config_to_dict
+    cfg = SceneConfig(num_people=(0, 2), rig="dome", activities=("sitting",), area_center_mm=(1.0, 2.0),
+                      noise=DetectionNoiseConfig.clean())
+    assert config_from_dict(SceneConfig, config_to_dict(cfg)) == cfg
+    assert config_from_dict(SceneConfig, config_to_dict(SceneConfig())) == SceneConfig()
+
+
 def test_config_errors():
     with pytest.raises(DisposeInputError, match="cameras"):
         generate_frames(SceneConfig(rig="real"), 1)

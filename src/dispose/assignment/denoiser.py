@@ -85,6 +85,8 @@ class HypergraphLayout:
         dense_pos: (E,) long slot of each edge in its graph's padded row.
         max_edges: longest graph (padded row length).
         pad_mask: (B, max_edges) bool, True = padding (None when no graph is padded).
+        dense_is_view: edges are already graph-major with equal counts, so the padded
+            (B, max_edges, d) tensor is a plain view of the flat (E, d) one.
     """
 
     inc_node: torch.Tensor
@@ -98,6 +100,7 @@ class HypergraphLayout:
     dense_pos: torch.Tensor
     max_edges: int
     pad_mask: torch.Tensor | None
+    dense_is_view: bool = False
 
     @staticmethod
     def build(edges: torch.Tensor, num_nodes: int, edge_batch: torch.Tensor | None = None,
@@ -142,8 +145,17 @@ class HypergraphLayout:
         pad = torch.arange(max_edges, device=device)[None, :] >= count[:, None]
         pad[count == 0, 0] = False  # an empty graph attends to one dummy slot instead of producing NaN
         members = torch.bincount(inc_edge, minlength=E).clamp_min(1).to(torch.float32)[:, None]
+        is_view = E == num_graphs * max_edges and bool((edge_batch[1:] >= edge_batch[:-1]).all())
         return HypergraphLayout(inc_node, inc_edge, edge_batch, node_batch, num_nodes, E, num_graphs,
-                                members, dense_pos, max_edges, pad if bool(pad.any()) else None)
+                                members, dense_pos, max_edges, pad if bool(pad.any()) else None, is_view)
+
+    def per_edge(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, ...) per-graph values -> (E, ...) (a broadcast view when B = 1)."""
+        return x.expand(self.num_edges, *x.shape[1:]) if self.num_graphs == 1 else x[self.edge_batch]
+
+    def per_node(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, ...) per-graph values -> (M, ...) (a broadcast view when B = 1)."""
+        return x.expand(self.num_nodes, *x.shape[1:]) if self.num_graphs == 1 else x[self.node_batch]
 
 
 def timestep_embedding(t: torch.Tensor, dim: int, max_period: float) -> torch.Tensor:
@@ -224,7 +236,7 @@ class HypergraphAttentionLayer(nn.Module):
                 layout: HypergraphLayout) -> tuple[torch.Tensor, torch.Tensor]:
         """h_n (M, d), h_e (E, d); cond_n (B, d) per graph, cond_e (E, d) per edge."""
         n_src_s, n_src_b, n_tgt_s, n_tgt_b, n_gate, n_ffn_s, n_ffn_b, n_ffn_g = \
-            self.ada_node(cond_n)[layout.node_batch].chunk(8, -1)
+            layout.per_node(self.ada_node(cond_n)).chunk(8, -1)
         e_src_s, e_src_b, e_tgt_s, e_tgt_b, e_gate, e_ffn_s, e_ffn_b, e_ffn_g = self.ada_edge(cond_e).chunk(8, -1)
         ni, ei = layout.inc_node, layout.inc_edge
         # nodes -> edges
@@ -251,12 +263,16 @@ class GlobalEdgeAttention(nn.Module):
     def forward(self, h_e: torch.Tensor, layout: HypergraphLayout) -> torch.Tensor:
         if layout.num_edges == 0:
             return h_e
-        dense = h_e.new_zeros(layout.num_graphs, layout.max_edges, h_e.shape[-1])
-        dense[layout.edge_batch, layout.dense_pos] = h_e
+        d = h_e.shape[-1]
+        if layout.dense_is_view:
+            dense = h_e.view(layout.num_graphs, layout.max_edges, d)
+        else:
+            dense = h_e.new_zeros(layout.num_graphs, layout.max_edges, d)
+            dense[layout.edge_batch, layout.dense_pos] = h_e
         a, _ = self.attn(dense, dense, dense, key_padding_mask=layout.pad_mask, need_weights=False)
         y = self.norm1(dense + self.drop(a))
         y = self.norm2(y + self.ffn(y))
-        return y[layout.edge_batch, layout.dense_pos]
+        return y.view(-1, d) if layout.dense_is_view else y[layout.edge_batch, layout.dense_pos]
 
 
 class SetToEdgeHead(nn.Module):
@@ -338,14 +354,14 @@ class HypergraphDenoiser(nn.Module):
                 else alpha_bar_t.to(dtype)
             check_shape(a, "B", dims, "alpha_bar_t")
             gate = (cfg.noise_gate_floor + (1.0 - cfg.noise_gate_floor) * (1.0 - a).clamp_min(0).sqrt())[:, None]
-        eb, nb = layout.edge_batch, layout.node_batch
         z = cue.to(dtype).clamp(cfg.cue_eps, 1.0 - cfg.cue_eps)
-        cue_emb = self.cue_mlp(torch.logit(z)[:, None]) * gate[eb]  # (E, d)
-        h_n = self.node_proj(node_feat) * gate[nb] + temb[nb]
+        cue_emb = self.cue_mlp(torch.logit(z)[:, None]) * layout.per_edge(gate)  # (E, d)
+        h_n = self.node_proj(node_feat) * layout.per_node(gate) + layout.per_node(temb)
         state = self.state_proj(x_t.to(dtype)[:, None])  # (E, d)
         gamma, beta = self.cue_film(cue_emb).chunk(2, -1)
-        h_e = self.cue_norm(state + temb[eb]) * (1.0 + gamma) + beta
-        cond_e = temb[eb] + cue_emb
+        temb_e = layout.per_edge(temb)
+        h_e = self.cue_norm(state + temb_e) * (1.0 + gamma) + beta
+        cond_e = temb_e + cue_emb
         for layer in self.layers:
             h_n, h_e = layer(h_n, h_e + state, temb, cond_e, layout)
         h_e = self.final_norm(h_e)

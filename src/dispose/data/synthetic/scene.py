@@ -161,14 +161,16 @@ def generate_frames(cfg: SceneConfig, num_frames: int, cameras: Cameras | None =
                                 fix="pass bank=PoseBank(...) or use pose_source='procedural'")
     frames: list[Frame] = []
     rig = cameras
+    center = _area_center(cfg, rig) if rig is not None else None
     for i in range(int(num_frames)):
         if cfg.rig != "real" and (rig is None or cfg.rig_per_frame):
             rig = make_rig(cfg.rig, _frame_rng(cfg.seed, i if cfg.rig_per_frame else 0, RIG_STREAM),
                            cfg.num_views, cfg.rig_config)
+            center = _area_center(cfg, rig)
         rng = _frame_rng(cfg.seed, i, POSE_STREAM)
         n = int(rng.integers(cfg.num_people[0], cfg.num_people[1] + 1))
         local, acts = _local_poses(rng, n, cfg, bank)
-        poses = place_people(rng, local, area_mm=cfg.area_mm, center_mm=_area_center(cfg, rig),
+        poses = place_people(rng, local, area_mm=cfg.area_mm, center_mm=center,
                              min_root_distance_mm=cfg.min_root_distance_mm)
         visible = np.ones((n, 15), dtype=bool)
         views = synthesize_detections(rig, poses, visible, cfg.noise, _frame_rng(cfg.seed, i, DETECTION_STREAM))

@@ -1,0 +1,88 @@
+"""End-to-end methods: a frame of 2D detections in, 3D people out.
+
+Every method is a callable ``Frame -> FramePrediction`` built by
+:func:`make_method`. The training-free ones associate detections across views
+with a solver and triangulate the associated detections
+(:func:`dispose.solvers.pose_triangulation.triangulate_people`), then apply the
+anatomical filter. The DisPOSE ones load a checkpoint.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from dispose.data.frames import Frame, ViewDetections
+from dispose.errors import DisposeInputError
+from dispose.geometry import Cameras
+from dispose.pipeline.output import FramePrediction
+from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
+from dispose.solvers.association import Association
+from dispose.solvers.mvpose import MvPoseConfig, solve_mvpose
+from dispose.solvers.pose_triangulation import PoseTriangulationConfig, triangulate_people
+
+Method = Callable[[Frame], FramePrediction]
+Solver = Callable[[Cameras, tuple[ViewDetections, ...]], Association]
+
+TRAINING_FREE = ("triangulate", "compose", "mvpose")
+LEARNED = ("dispose-stage1", "dispose")
+METHOD_NAMES = TRAINING_FREE + LEARNED
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """The configuration of every training-free method (saved with every result)."""
+
+    mvpose: MvPoseConfig = field(default_factory=MvPoseConfig)
+    triangulation: PoseTriangulationConfig = field(default_factory=PoseTriangulationConfig)
+    anatomy: AnatomyConfig = field(default_factory=AnatomyConfig)
+    # People whose anatomy check fails are dropped (True) or kept as they are (False).
+    drop_implausible: bool = True
+
+
+def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], assoc: Association,
+                           cfg: PipelineConfig, frame_index: int) -> FramePrediction:
+    """Triangulate associated detections, filter anatomy, and package a :class:`FramePrediction`."""
+    tri = triangulate_people(cams, views, assoc, cfg.triangulation)
+    if tri.num_people == 0:
+        return FramePrediction.empty(frame_index)
+    conf = np.where(tri.valid, tri.joint_conf, 0.0)
+    poses, conf, keep, _ = filter_skeletons(tri.poses, conf, cfg.anatomy)
+    if not cfg.drop_implausible:
+        keep = np.ones_like(keep)
+    valid = (conf > 0) & keep[:, None]
+    scores = np.where(valid.any(1), conf.sum(1) / np.maximum(valid.sum(1), 1), 0.0)
+    keep = keep & valid.any(1)
+    return FramePrediction(frame=frame_index, poses=poses[keep], scores=scores[keep], valid=valid[keep],
+                           edges=assoc.edges.cpu().numpy()[keep])
+
+
+def solver_method(solve: Solver, cfg: PipelineConfig) -> Method:
+    """A method from an association solver: associate, triangulate, filter."""
+    def predict(frame: Frame) -> FramePrediction:
+        assoc = solve(frame.cameras, frame.views)
+        return poses_from_association(frame.cameras, frame.views, assoc, cfg, frame.index)
+    return predict
+
+
+def make_solver(name: str, cfg: PipelineConfig) -> Solver:
+    """The association solver called ``name`` (``triangulate``, ``compose``, ``mvpose``)."""
+    if name == "mvpose":
+        return lambda cams, views: solve_mvpose(cams, views, cfg.mvpose)
+    if name in ("compose", "triangulate"):
+        from dispose.solvers.compose import ComposeConfig, solve_compose
+        ccfg = ComposeConfig() if name == "compose" else ComposeConfig(force_greedy=True)
+        return lambda cams, views: solve_compose(cams, views, ccfg)
+    raise DisposeInputError(f"unknown solver '{name}'", field="--solver", fix="use compose or mvpose")
+
+
+def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: str | Path | None = None) -> Method:
+    """The method called ``name`` (one of :data:`METHOD_NAMES`)."""
+    if name in TRAINING_FREE:
+        return solver_method(make_solver(name, cfg), cfg)
+    if name in LEARNED:
+        from dispose.pipeline.learned import make_learned_method
+        return make_learned_method(name, cfg, checkpoint)
+    raise DisposeInputError(f"unknown method '{name}'", field="--method", fix=f"use one of {list(METHOD_NAMES)}")

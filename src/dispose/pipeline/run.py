@@ -1,0 +1,75 @@
+"""Running a method over frames, with progress, and scoring the result."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from dispose.data.frames import Frame
+from dispose.evaluation import (AssociationEvaluator, AssociationResult, DualPcpEvaluator, PcpBothResult,
+                                PoseEvalResult, PoseEvaluator, RootEvalResult, RootEvaluator)
+from dispose.pipeline.methods import Method
+from dispose.pipeline.output import FramePrediction
+
+
+@dataclass(frozen=True)
+class RunTiming:
+    """Wall-clock of a run: total seconds and frames."""
+
+    seconds: float
+    frames: int
+
+    @property
+    def ms_per_frame(self) -> float:
+        return 1000.0 * self.seconds / max(self.frames, 1)
+
+
+def run_method(method: Method, frames: Sequence[Frame], progress: bool = True,
+               desc: str = "frames") -> tuple[list[FramePrediction], RunTiming]:
+    """Predict every frame, showing a progress bar."""
+    out = []
+    t0 = time.perf_counter()
+    for frame in tqdm(frames, desc=desc, disable=not progress, unit="frame"):
+        out.append(method(frame))
+    return out, RunTiming(time.perf_counter() - t0, len(frames))
+
+
+@dataclass(frozen=True)
+class Panoptic15Scores:
+    """Pose AP/recall/MPJPE, root AP/MDE and (when the frames know true identities) association errors."""
+
+    pose: PoseEvalResult
+    root: RootEvalResult
+    association: AssociationResult | None
+
+
+def score_panoptic15(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> Panoptic15Scores:
+    """Score predictions against Panoptic-15 ground truth (VoxelPose protocol)."""
+    pose_ev, root_ev, assoc_ev = PoseEvaluator(), RootEvaluator(), AssociationEvaluator()
+    have_ids = True
+    for frame, pred in zip(frames, preds):
+        gt = frame.gt
+        if gt is None or gt.joint_set != "panoptic15":
+            continue
+        pose_ev.add_frame(pred.poses, pred.scores, gt.poses, gt.visible, pred_valid=pred.valid)
+        root_valid = gt.visible[:, 2]
+        root_ev.add_frame(pred.poses[:, 2], pred.scores, gt.poses[root_valid, 2],
+                          pred_valid=None if pred.valid is None else pred.valid[:, 2])
+        if pred.edges is not None and all(v.person_ids is not None for v in frame.views):
+            assoc_ev.add_frame(pred.edges, [np.asarray(v.person_ids) for v in frame.views])
+        else:
+            have_ids = False
+    return Panoptic15Scores(pose_ev.result(), root_ev.result(), assoc_ev.result() if have_ids else None)
+
+
+def score_pcp(frames: Sequence[Frame], preds: Sequence[FramePrediction], dataset: str) -> PcpBothResult:
+    """Shelf/Campus PCP under both head conventions."""
+    ev = DualPcpEvaluator(dataset=dataset)
+    for frame, pred in zip(frames, preds):
+        if frame.gt is None:
+            continue
+        ev.add_frame(pred.poses, frame.gt.poses, frame.gt.ids, pred_valid=pred.valid)
+    return ev.result()
