@@ -107,11 +107,12 @@ def test_decode_roots_end_to_end(ring_cameras):
     graph, gt = hand_graph(ring_cameras)
     is_gt = (graph.edges[:, None, :] == gt[None]).all(-1).any(1)  # (E,)
     x0 = torch.where(is_gt, 0.08, 0.002).double()
-    # a wrong edge that overlaps two people scores higher than one of them but conflicts with the best
-    wrong = torch.nonzero(((graph.edges[:, 0] == gt[0, 0]) & (graph.edges[:, 1] == gt[1, 1])
-                           & (graph.edges[:, 2:] == -1).all(1))).flatten()
-    x0[wrong] = 0.07
-    x0[torch.nonzero(is_gt).flatten()[0]] = 0.09  # (gt rows are found in edge order)
+    # a wrong edge joining person 0 (view 0) and person 1 (view 1) outscores person 1's and person 2's
+    # edges but not person 0's, so it must be suppressed after person 0 is accepted
+    wrong = ((graph.edges[:, 0] == gt[0, 0]) & (graph.edges[:, 1] == gt[1, 1]) & (graph.edges[:, 2:] == -1).all(1))
+    assert int(wrong.sum()) == 1
+    x0[wrong] = 0.085
+    x0[(graph.edges == gt[0]).all(1)] = 0.09
     out = decode_roots(graph, x0, ring_cameras)
     assert out.edges.shape == (3, 5) and out.roots.shape == (3, 3) and out.scores.shape == (3,)
     assert {tuple(r) for r in out.edges.tolist()} == {tuple(r) for r in gt.tolist()}

@@ -108,7 +108,7 @@ def test_oracle_denoiser_recovers_gt(cfg):
     skh = SinkhornConfig.paper() if cfg.gt_target == "paper" else SinkhornConfig()
     x0, u0 = encode_gt_assignment(pos, support, cfg, skh)
     calls = []
-    res = ddim_sample(oracle(u0, calls), support, cfg, skh, generator=torch.Generator().manual_seed(1))
+    res = ddim_sample(oracle(u0, calls), support, cfg, torch.Generator().manual_seed(1), sinkhorn_cfg=skh)
     assert calls == list(time_grid(cfg)[:-1]) and len(calls) == cfg.sampling_steps
     assert torch.isfinite(res.x0).all() and torch.isfinite(res.u0).all()
     chosen = greedy_round(res.x0, torch.ones_like(res.x0), support.edges, num_real)

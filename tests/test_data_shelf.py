@@ -55,7 +55,8 @@ def test_shelf_test_split_with_body25(shelf_test, shelf_gt):
     for fr in shelf_test:
         assert fr.num_views == 5 and fr.cameras.num_views == 5
         assert fr.meta["detections"] == "body25"
-        assert fr.gt is shelf_gt[fr.index] or np.array_equal(fr.gt.ids, shelf_gt[fr.index].ids)
+        assert np.array_equal(fr.gt.ids, shelf_gt[fr.index].ids)
+        assert np.array_equal(fr.gt.poses, shelf_gt[fr.index].poses)
         for view in fr.views:
             assert view.source_joint_set == "body25"
             assert len(view.candidates) == BODY25.num_joints and len(view.pafs) == len(BODY25.limbs)

@@ -145,3 +145,15 @@ def test_bad_inputs_are_reported(decoder):
         decoder(_ring(2), _maps(3), _roots(1))
     with pytest.raises(DisposeInputError):
         DecoderConfig(num_layers=3)
+
+
+def test_residual_gradient_is_finite_for_exactly_consistent_views(decoder):
+    dec = HypergraphPoseDecoder(DecoderConfig.small()).eval()
+    dec.load_state_dict(decoder.state_dict())
+    for layer in dec.layers:
+        nn.init.zeros_(layer.head.offset.weight)
+        nn.init.zeros_(layer.head.offset.bias)
+    outs = dec(_ring(3), _maps(3), _roots(2))
+    sum(o.residual.sum() for o in outs).backward()
+    grads = [p.grad for p in dec.parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)

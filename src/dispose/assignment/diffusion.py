@@ -185,7 +185,7 @@ def corrupt(u0: torch.Tensor, t: int | torch.Tensor, support: EdgeSupport, cfg: 
 
 
 def ddim_sample(denoise_fn: DenoiseFn, support: EdgeSupport, cfg: DiffusionConfig = DiffusionConfig(),
-                sinkhorn_cfg: SinkhornConfig = SinkhornConfig(), generator: torch.Generator | None = None,
+                generator: torch.Generator | None = None, *, sinkhorn_cfg: SinkhornConfig = SinkhornConfig(),
                 return_trajectory: bool = False) -> SampleResult:
     """Projected DDIM sampling (paper Alg. 1; release ``sample``), one call of ``denoise_fn`` per step.
 
@@ -198,6 +198,7 @@ def ddim_sample(denoise_fn: DenoiseFn, support: EdgeSupport, cfg: DiffusionConfi
         denoise_fn: (x_t (E,) float32, t int) -> raw u_hat_0 (E,), any callable.
         support: the hyperedges of B frames (all frames share t).
         generator: for the Gaussian start and sigma_t noise (unused when deterministic).
+        sinkhorn_cfg: the projection's settings. return_trajectory: keep every x_t.
 
     Returns:
         :class:`SampleResult`.

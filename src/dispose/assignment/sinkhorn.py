@@ -288,7 +288,8 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
     target, mask = plan.target.to(dtype), plan.mask.to(dtype)
     for _ in range(num_iters):
         for v, g in enumerate(plan.groups):
-            delta = (target[v] - group_logsumexp(u, g, plan.num_groups)) * mask[v]  # (G,), finite
+            # (G,) target - marginal where enforced, else 0 (target is 0 there); always finite
+            delta = torch.addcmul(target[v], group_logsumexp(u, g, plan.num_groups), mask[v], value=-1.0)
             u = u + delta.index_select(0, g)
     return u[: plan.num_edges].masked_fill(plan.dead[: plan.num_edges], LOG_ZERO)
 

@@ -17,7 +17,8 @@ from typing import NamedTuple, Sequence
 
 import torch
 
-from dispose.assignment.sinkhorn import MIN_NONEMPTY_VIEWS, SinkhornConfig, sparse_sinkhorn
+from dispose.assignment.sinkhorn import (MIN_NONEMPTY_VIEWS, EdgeSupport, SinkhornConfig, build_plan, run_sinkhorn,
+                                         sparse_sinkhorn)
 from dispose.assignment.types import DUSTBIN
 
 
@@ -93,9 +94,14 @@ def dense_index(edges: torch.Tensor, num_nodes: Sequence[int]) -> tuple[torch.Te
 
 
 class BenchResult(NamedTuple):
-    """Best-of-``repeats`` wall-clock seconds of one projection; ``speedup`` = dense_s / sparse_s."""
+    """Best-of-``repeats`` wall-clock seconds of one projection.
+
+    ``sparse_s`` includes validating the support and building the plan; ``sparse_planned_s``
+    reuses a plan (as the sampler does for its 22 projections); ``speedup`` = dense_s / sparse_s.
+    """
 
     sparse_s: float
+    sparse_planned_s: float
     dense_s: float
     speedup: float
     num_edges: int
@@ -118,34 +124,39 @@ def random_support(V: int, N: int, num_edges: int, generator: torch.Generator) -
 
 
 def bench_sinkhorn(V: int = 5, N: int = 10, num_edges: int = 300, num_iters: int = 4, repeats: int = 20,
-                   seed: int = 0) -> BenchResult:
-    """Time the sparse solver (on a pruned support) against the dense one (on the FULL tensor), on CPU.
+                   seed: int = 0, device: str = "cpu") -> BenchResult:
+    """Time the sparse solver (on a pruned support) against the dense one (on the FULL tensor).
 
-    Both use the release's capacity marginals and ``num_iters`` sweeps, float64. The sparse
-    timing includes building the plan. Returns the best of ``repeats`` runs (robust to a
-    busy machine). Uses the current ``torch.get_num_threads()``.
+    Both use the release's capacity marginals and ``num_iters`` sweeps, float64, on ``device``.
+    Returns the best of ``repeats`` runs (robust to a busy machine). CPU runs use the current
+    ``torch.get_num_threads()``.
     """
     gen = torch.Generator().manual_seed(seed)
-    edges = random_support(V, N, num_edges, gen)
-    scores = torch.randn(edges.shape[0], generator=gen, dtype=torch.float64)
-    dense = torch.randn(tuple([N + 1] * V), generator=gen, dtype=torch.float64)
+    edges = random_support(V, N, num_edges, gen).to(device)
+    scores = torch.randn(edges.shape[0], generator=gen, dtype=torch.float64).to(device)
+    dense = torch.randn(tuple([N + 1] * V), generator=gen, dtype=torch.float64).to(device)
     cfg = SinkhornConfig(capacity=N)
+    plan = build_plan(EdgeSupport.create(edges, [N] * V), cfg)
+    sync = torch.cuda.synchronize if edges.is_cuda else (lambda: None)
 
     def timed(fn) -> float:
         fn()  # warm-up
         runs = []
         for _ in range(repeats):
+            sync()
             t0 = time.perf_counter()
             fn()
+            sync()
             runs.append(time.perf_counter() - t0)
         return min(runs)
 
     sparse_s = timed(lambda: sparse_sinkhorn(scores, edges, [N] * V, num_iters, capacity=N))
+    planned_s = timed(lambda: run_sinkhorn(plan, scores, num_iters))
     dense_s = timed(lambda: dense_sinkhorn(dense, num_iters, cfg))
-    return BenchResult(sparse_s, dense_s, dense_s / sparse_s, int(edges.shape[0]), dense.numel())
+    return BenchResult(sparse_s, planned_s, dense_s, dense_s / sparse_s, int(edges.shape[0]), dense.numel())
 
 
-if __name__ == "__main__":  # python -m dispose.assignment.sinkhorn_dense [num_threads]
+if __name__ == "__main__":  # python -m dispose.assignment.sinkhorn_dense [num_threads] [device]
     import sys
     torch.set_num_threads(int(sys.argv[1]) if len(sys.argv) > 1 else 1)
-    print(bench_sinkhorn())
+    print(bench_sinkhorn(device=sys.argv[2] if len(sys.argv) > 2 else "cpu"))

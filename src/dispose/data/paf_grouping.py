@@ -9,8 +9,8 @@ pair, so no line integral is computed here):
    neither endpoint is already used *for this limb* (at most min(n_A, n_B) pairs).
 2. Each accepted pair joins the person subsets that already hold one of its
    endpoints: one such subset gets the missing endpoint; two subsets with disjoint
-   joints are merged; none starts a new person (except for the redundant
-   shoulder-ear limbs, which only complete existing people).
+   joints are merged; a pair touching no subset starts a new person (except for the
+   redundant shoulder-ear limbs, which only complete existing people).
 3. A person's score is the sum of its candidates' scores and its accepted PAF scores;
    people with fewer than ``min_joints`` joints or a mean score (score / joints)
    below ``min_mean_score`` are dropped.
@@ -21,7 +21,7 @@ that another person already holds, so each candidate belongs to at most one pers
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -40,10 +40,10 @@ class PafGroupingConfig:
     min_candidate_score: float = 0.0  # candidates at or below are ignored (the exporter already thresholds)
     # limbs (indices into BODY25.limbs) that never start a new person: shoulder->ear (2->17, 5->18),
     # as OpenPose's redundant ear connections.
-    no_new_person_limbs: tuple[int, ...] = field(default=(10, 14))
+    no_new_person_limbs: tuple[int, ...] = (10, 14)
 
 
-@dataclass(eq=False)  # identity comparison: people.remove() must not compare arrays
+@dataclass(eq=False)  # identity: people.remove() must remove this person, not an equal one
 class _Person:
     joints: list[int]  # 25 candidate indices, one per joint type, -1 = none (a list: tiny, scalar access)
     score: float

@@ -88,7 +88,8 @@ def triangulate(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor | None = 
     denom = torch.where(denom.abs() < 1e-12, torch.full_like(denom, 1e-12), denom)
     X = h[..., :3] / denom[..., None] * s + c
     X = torch.where(valid[:, None], X, torch.zeros_like(X))
-    residual = evals[..., 0].clamp(min=0).sqrt()
+    # |A h| = sqrt(lambda_min), but with a bounded gradient (sqrt's is infinite at 0, e.g. for exact data)
+    residual = torch.linalg.vector_norm(torch.einsum("kpi,pi->kp", A, h), dim=0)
     residual = torch.where(valid, residual, torch.zeros_like(residual))
     return TriangulationResult(X.reshape(*batch, 3).to(in_dtype), residual.reshape(batch).to(in_dtype),
                                valid.reshape(batch))

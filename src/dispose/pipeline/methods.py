@@ -18,6 +18,7 @@ from dispose.data.frames import Frame, ViewDetections
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 from dispose.pipeline.output import FramePrediction
+from dispose.regression.prior import MEAN_POSE_P15_MM
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
 from dispose.solvers.association import Association
 from dispose.solvers.mvpose import MvPoseConfig, solve_mvpose
@@ -42,6 +43,27 @@ class PipelineConfig:
     drop_implausible: bool = True
 
 
+def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill joints that could not be triangulated, for evaluation only.
+
+    A missing joint is placed at its mean-pose offset (:data:`MEAN_POSE_P15_MM`) from the
+    person's valid joints: the offsets are aligned on the centroid of the valid joints.
+    The output file still marks these joints ``null``; metrics need a value for every joint.
+
+    Args:
+        poses: (P, 15, 3) mm; valid: (P, 15) bool (each person has >= 1 valid joint).
+
+    Returns:
+        (P, 15, 3) mm with every joint filled.
+    """
+    prior = np.asarray(MEAN_POSE_P15_MM)  # (15, 3)
+    w = valid.astype(np.float64)[..., None]  # (P, 15, 1)
+    n = np.maximum(w.sum(1), 1.0)  # (P, 1)
+    shift = ((poses - prior[None]) * w).sum(1) / n  # (P, 3) aligns the prior on the valid joints
+    filled = prior[None] + shift[:, None, :]
+    return np.where(valid[..., None], poses, filled)
+
+
 def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], assoc: Association,
                            cfg: PipelineConfig, frame_index: int) -> FramePrediction:
     """Triangulate associated detections, filter anatomy, and package a :class:`FramePrediction`."""
@@ -55,7 +77,7 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     valid = (conf > 0) & keep[:, None]
     scores = np.where(valid.any(1), conf.sum(1) / np.maximum(valid.sum(1), 1), 0.0)
     keep = keep & valid.any(1)
-    return FramePrediction(frame=frame_index, poses=poses[keep], scores=scores[keep], valid=valid[keep],
+    return FramePrediction(frame=frame_index, poses=impute_missing_joints(poses[keep], valid[keep]), scores=scores[keep], valid=valid[keep],
                            edges=assoc.edges.cpu().numpy()[keep])
 
 

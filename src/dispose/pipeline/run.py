@@ -54,10 +54,9 @@ def score_panoptic15(frames: Sequence[Frame], preds: Sequence[FramePrediction]) 
         gt = frame.gt
         if gt is None or gt.joint_set != "panoptic15":
             continue
-        pose_ev.add_frame(pred.poses, pred.scores, gt.poses, gt.visible, pred_valid=pred.valid)
+        pose_ev.add_frame(pred.poses, pred.scores, gt.poses, gt.visible)
         root_valid = gt.visible[:, 2]
-        root_ev.add_frame(pred.poses[:, 2], pred.scores, gt.poses[root_valid, 2],
-                          pred_valid=None if pred.valid is None else pred.valid[:, 2])
+        root_ev.add_frame(pred.poses[:, 2], pred.scores, gt.poses[root_valid, 2])
         if pred.edges is not None and all(v.person_ids is not None for v in frame.views):
             assoc_ev.add_frame(pred.edges, [np.asarray(v.person_ids) for v in frame.views])
         else:
@@ -71,5 +70,5 @@ def score_pcp(frames: Sequence[Frame], preds: Sequence[FramePrediction], dataset
     for frame, pred in zip(frames, preds):
         if frame.gt is None:
             continue
-        ev.add_frame(pred.poses, frame.gt.poses, frame.gt.ids, pred_valid=pred.valid)
+        ev.add_frame(pred.poses, frame.gt.poses, frame.gt.ids)
     return ev.result()

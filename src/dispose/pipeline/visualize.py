@@ -43,8 +43,13 @@ def plot_frame(frame: Frame, pred: FramePrediction, path: str | Path, title: str
         for a, b in PANOPTIC15.limbs:
             if valid[k, a] and valid[k, b]:
                 ax3d.plot(*p[[a, b]].T, color=_COLORS(k % 10), lw=2)
-    centres = frame.cameras.centers().numpy()
-    ax3d.scatter(*centres.T, marker="^", color="tab:gray")
+    pts = [pred.poses[valid]] + ([frame.gt.poses[frame.gt.visible]] if frame.gt is not None else [])
+    pts = np.concatenate([p.reshape(-1, 3) for p in pts]) if sum(p.size for p in pts) else np.zeros((1, 3))
+    lo, hi = pts.min(0), pts.max(0)
+    mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2, 500.0) * 1.1
+    for setter, c in zip((ax3d.set_xlim, ax3d.set_ylim, ax3d.set_zlim), mid):
+        setter(c - half, c + half)
+    ax3d.set_box_aspect((1, 1, 1))
     ax3d.set_xlabel("x (mm)")
     ax3d.set_ylabel("y (mm)")
     ax3d.set_zlabel("z (mm)")

@@ -1,0 +1,43 @@
+"""``dispose demo``: a synthetic scene end to end, in well under two minutes on a laptop CPU."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from dispose.configio import config_to_dict
+from dispose.data.synthetic import SceneConfig, generate_frames
+from dispose.evaluation import format_association_table, format_pose_table, format_root_table
+from dispose.pipeline.methods import PipelineConfig, make_method
+from dispose.pipeline.output import write_predictions
+from dispose.pipeline.run import run_method, score_panoptic15
+from dispose.pipeline.visualize import plot_frame
+from dispose.cli.common import write_json
+
+
+def run(args) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scene = SceneConfig(num_people=(1, args.people), num_views=args.views, seed=args.seed)
+    frames = generate_frames(scene, args.frames)
+    print(f"synthetic scene: {len(frames)} frames, {args.views} cameras, up to {args.people} people (seed {args.seed})")
+    cfg = PipelineConfig()
+    method = make_method(args.method, cfg, args.checkpoint)
+    preds, timing = run_method(method, frames, desc=args.method)
+    scores = score_panoptic15(frames, preds)
+    print(f"\nmethod {args.method}: {timing.ms_per_frame:.1f} ms per frame\n")
+    print(format_pose_table({args.method: scores.pose}, include_map=True, style="text"))
+    print()
+    print(format_root_table({args.method: scores.root}, style="text"))
+    if scores.association is not None:
+        print()
+        print(format_association_table(scores.association, style="text"))
+    write_predictions(out / "predictions.json", preds, args.method)
+    busiest = max(range(len(frames)), key=lambda i: frames[i].gt.num_people if frames[i].gt is not None else 0)
+    plot_frame(frames[busiest], preds[busiest], out / "scene.png",
+               title=f"{args.method}: frame {busiest} (dashed: ground truth)")
+    write_json(out / "metrics.json", {
+        "method": args.method, "ms_per_frame": timing.ms_per_frame,
+        "pose": scores.pose.to_json_dict(), "root": scores.root.to_json_dict(),
+        "association": None if scores.association is None else scores.association.to_json_dict(),
+        "scene_config": config_to_dict(scene), "pipeline_config": config_to_dict(cfg)})
+    print(f"wrote {out / 'predictions.json'} and {out / 'scene.png'}")
+    return 0
