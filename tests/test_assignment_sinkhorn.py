@@ -157,8 +157,11 @@ def test_empty_and_single_edge():
 
 def test_minus_inf_excludes_an_edge():
     edges = torch.tensor([[0, 0], [0, -1], [-1, 0]])
-    out = sparse_sinkhorn(torch.tensor([-math.inf, 0.0, 0.0]), edges, [1, 1], 4)
+    s = torch.tensor([-math.inf, 0.0, 0.0], dtype=torch.float64, requires_grad=True)
+    out = sparse_sinkhorn(s, edges, [1, 1], 4)
     assert out[0] == -math.inf and torch.isfinite(out[1:]).all()
+    out.exp().sum().backward()
+    assert torch.isfinite(s.grad).all() and s.grad[0] == 0
 
 
 def test_bad_input_raises():
@@ -192,7 +195,7 @@ def random_problem(draw):
     for _ in range(E):
         rows.append([draw(st.integers(-1, n - 1)) if n else -1 for n in num_nodes])
     edges = torch.tensor(rows, dtype=torch.long).reshape(E, V)
-    big = st.sampled_from([1e4, -1e4, 700.0, -745.0, 0.0])
+    big = st.sampled_from([1e4, -1e4, 700.0, -745.0, 0.0, 1.7e308, -1.7e308, 1e-300])
     vals = draw(st.lists(st.one_of(st.floats(-50, 50), big), min_size=E, max_size=E))
     marg = draw(st.sampled_from(["capacity", "unit"]))
     iters = draw(st.integers(0, 4))

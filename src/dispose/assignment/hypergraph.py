@@ -27,12 +27,14 @@ global node order, so edge ``i < M`` is the singleton of global node ``i``.
 Nodes whose scores are all zero (or not finite) take part in no multi-view edge.
 
 The support is exponential in V by nature: a person seen in ``m`` views has
-``2^m - m - 1`` consistent multi-view sub-edges. When the partial tuples exceed
-``max_edges`` the builder warns, sets ``truncated`` and switches to *dominant
-extension* (a tuple that has a compatible node in the next view no longer also
-keeps its dustbin branch, except tuples with <= 1 real node) and, whenever the
-partial tuples still exceed ``max_edges``, keeps the ``max_edges`` with the lowest
-mean pairwise error (tuples with <= 1 real node first).
+``2^m - m - 1`` consistent multi-view sub-edges (2^31 for the 31-camera dome).
+When the partial tuples would exceed ``max_edges`` the builder warns, sets
+``truncated`` and regrows with *dominant extension*: a partial tuple with >= 2
+real nodes that has a compatible node in the next view no longer also keeps its
+dustbin branch. Each person then yields about one edge per choice of its first
+two views, grown to every later view that sees it (O(K V^2) edges); if the
+partial tuples still exceed ``max_edges``, the ``max_edges`` with the lowest mean
+pairwise error are kept (tuples with <= 1 real node always).
 """
 from __future__ import annotations
 
@@ -222,24 +224,22 @@ def _added_error(T: torch.Tensor, error: torch.Tensor, v: int, j: torch.Tensor, 
     return error[torch.arange(v)[None, :], v, idx, j[:, None]].sum(1)
 
 
-def grow_tuples(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> tuple[torch.Tensor, bool]:
+def grow_tuples(pw: _Pairwise, nodes: _Nodes, max_edges: int, dominant: bool = False) -> tuple[torch.Tensor, bool]:
     """Pairwise-consistent V-tuples with >= 2 real nodes, (E, V) long with DUSTBIN, and a truncation flag.
 
-    Exact (every pairwise-consistent tuple) unless the partial tuples exceed ``max_edges``; then the
-    policy of the module docstring applies, ranking by mean pair error (tuples with <= 1 real node first).
+    Exact (every pairwise-consistent tuple) unless the partial tuples exceed ``max_edges``: then growth
+    restarts with ``dominant=True``, the truncated policy of the module docstring.
     """
     V, dust = pw.compat.shape[0], nodes.dust
     first = torch.nonzero(nodes.valid[0, : nodes.counts[0]])[:, 0] if V else torch.zeros(0, dtype=torch.long)
     T = torch.cat([torch.full((1, 1), DUSTBIN, dtype=torch.long), first[:, None]])
     err_sum = torch.zeros(T.shape[0], dtype=pw.error.dtype)
-    truncated = False
     for v in range(1, V):
         n_real = (T >= 0).sum(1)
         ok = _extension_ok(T, pw.compat, v, dust)[:, : nodes.counts[v]]
-        keep_dust = torch.ones(T.shape[0], dtype=torch.bool)
-        if truncated or T.shape[0] + int(ok.sum()) > max_edges:
-            truncated = True
-            keep_dust = ~ok.any(1) | (n_real <= 1)
+        keep_dust = ~ok.any(1) | (n_real <= 1) if dominant else torch.ones(T.shape[0], dtype=torch.bool)
+        if not dominant and T.shape[0] + int(ok.sum()) > max_edges:
+            return grow_tuples(pw, nodes, max_edges, dominant=True)[0], True
         p, j = torch.nonzero(ok, as_tuple=True)
         new_err = err_sum[p] + _added_error(T[p], pw.error, v, j, dust)
         T = torch.cat([torch.cat([T[keep_dust], torch.full((int(keep_dust.sum()), 1), DUSTBIN)], 1),
@@ -251,7 +251,7 @@ def grow_tuples(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> tuple[torch.Ten
             mean_err = torch.where(n_real <= 1, torch.full_like(err_sum, -1.0), err_sum / pairs)
             keep = torch.argsort(mean_err, stable=True)[:max_edges].sort().values
             T, err_sum = T[keep], err_sum[keep]
-    return T[(T >= 0).sum(1) >= 2], truncated
+    return T[(T >= 0).sum(1) >= 2], dominant
 
 
 @dataclass(frozen=True)

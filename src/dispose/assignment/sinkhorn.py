@@ -28,9 +28,10 @@ their mass goes to the dustbin (the release's rule, applied in both modes). Edge
 of such a frame that touch a real node get the finite log-score ``LOG_ZERO``
 in the output (so exp() is exactly 0 and no Inf appears), with zero gradient.
 
-Numerics: float64 by default; the grouped log-sum-exp uses a detached per-group
-max shift and clamps the summed exponentials at >= ``SUM_FLOOR`` before the log,
-so for finite inputs neither the output nor its gradient is ever NaN or Inf.
+Numerics: float64 by default; finite inputs are clamped to +-``SCORE_LIMIT``; the
+grouped log-sum-exp uses a detached per-group max shift and clamps the summed
+exponentials at >= ``SUM_FLOOR`` before the log, so for finite inputs neither the
+output nor its gradient is ever NaN or Inf.
 Input log-scores of ``-inf`` mark excluded edges; they stay ``-inf``.
 """
 from __future__ import annotations
@@ -52,6 +53,9 @@ LOG_ZERO = -1.0e4
 SUM_FLOOR = 1e-30
 # Minimum number of non-empty views for a frame to hold a person (release sinkhorn.py).
 MIN_NONEMPTY_VIEWS = 2
+# Finite input log-scores are clamped to +-SCORE_LIMIT (exp is 0 or overflows far earlier),
+# so that sums of scores and updates can never overflow to +-inf.
+SCORE_LIMIT = 1.0e6
 
 
 @dataclass(frozen=True)
@@ -283,7 +287,8 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
         raise DisposeInputError("log_scores contain NaN or +inf", field="log_scores",
                                 fix="pass finite scores (-inf excludes an edge)")
     E_all = plan.prior.shape[0]
-    u = torch.cat([log_scores.to(dtype), log_scores.new_zeros(E_all - plan.num_edges, dtype=dtype)])
+    u = log_scores.to(dtype).clamp(-SCORE_LIMIT, SCORE_LIMIT).masked_fill(log_scores == -math.inf, -math.inf)
+    u = torch.cat([u, log_scores.new_zeros(E_all - plan.num_edges, dtype=dtype)])
     u = (u + plan.prior.to(dtype)).masked_fill(plan.dead, -math.inf)
     target, mask = plan.target.to(dtype), plan.mask.to(dtype)
     for _ in range(num_iters):

@@ -47,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--setup", default=None, help="Panoptic camera setup (CMU0, CMU0(3)..CMU0(7), CMU1..CMU4)")
     p.add_argument("--image-size", default=None, help="WxH when the calibration does not give it")
     p.add_argument("--min-score", type=float, default=0.0, help="drop 2D detections below this score")
+    p.add_argument("--first-frame", type=int, default=0,
+                   help="BODY25 text files: the frame index of the file's first frame (default 0)")
     _add_method(p, "compose")
 
     p = sub.add_parser("eval", help="run a method on a dataset's test split and print the paper's table rows")

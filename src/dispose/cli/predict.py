@@ -1,0 +1,42 @@
+"""``dispose predict``: 3D poses for every frame of a user's calibrated data."""
+from __future__ import annotations
+
+from dispose.data.calibration import load_calibration
+from dispose.data.user_detections import load_user_frames
+from dispose.errors import DisposeInputError
+from dispose.pipeline.methods import PipelineConfig, make_method
+from dispose.pipeline.output import write_predictions
+from dispose.pipeline.run import run_method
+
+
+def _calibration_options(args) -> dict:
+    kw = {}
+    if args.setup:
+        kw["setup"] = args.setup
+    if args.image_size:
+        try:
+            w, h = (int(x) for x in args.image_size.lower().split("x"))
+        except ValueError:
+            raise DisposeInputError(f"bad image size '{args.image_size}'", field="--image-size",
+                                    fix="write WIDTHxHEIGHT, e.g. 1920x1080") from None
+        kw["image_size"] = (w, h)
+    return kw
+
+
+def run(args) -> int:
+    cams = load_calibration(args.calibration, **_calibration_options(args))
+    if args.cameras:
+        wanted = [c.strip() for c in args.cameras.split(",") if c.strip()]
+        unknown = [c for c in wanted if c not in cams.names]
+        if unknown:
+            raise DisposeInputError(f"cameras {unknown} are not in the calibration", file=args.calibration,
+                                    field="--cameras", fix=f"choose among {list(cams.names)}")
+        cams = cams.subset([cams.names.index(c) for c in wanted])
+    frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame)
+    print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
+    method = make_method(args.method, PipelineConfig(), args.checkpoint)
+    preds, timing = run_method(method, frames, desc=args.method)
+    write_predictions(args.out, preds, args.method)
+    people = sum(p.poses.shape[0] for p in preds)
+    print(f"wrote {args.out}: {people} people in {len(preds)} frames ({timing.ms_per_frame:.1f} ms per frame)")
+    return 0
