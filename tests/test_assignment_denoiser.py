@@ -206,3 +206,37 @@ def test_bad_graphs():
     out = model(torch.zeros(0, 12), lay, torch.zeros(0), torch.zeros(0), torch.tensor([5]),
                 alpha_bar_t=torch.tensor([0.5]))
     assert out.shape == (0,)
+
+
+def test_equal_size_graphs_use_view_path():
+    gen = torch.Generator().manual_seed(9)
+    (ea, Ma), (eb, Mb) = random_graph(gen, 4, 3, 30), random_graph(gen, 4, 3, 30)
+    fa, xa, za = inputs(gen, Ma, 30)
+    fb, xb, zb = inputs(gen, Mb, 30)
+    model = make_model()
+    edges = torch.cat([ea, torch.where(eb >= 0, eb + Ma, eb)])
+    layout = HypergraphLayout.build(edges, Ma + Mb, torch.arange(2).repeat_interleave(30),
+                                    torch.arange(2).repeat_interleave(12))
+    assert layout.dense_is_view and layout.pad_mask is None
+    out = call(model, torch.cat([fa, fb]), layout, torch.cat([xa, xb]), torch.cat([za, zb]),
+               t=torch.tensor([5, 5]), ab=torch.tensor([0.4, 0.4]))
+    out_b = call(model, fb, eb, xb, zb, t=torch.tensor([5]), ab=torch.tensor([0.4]))
+    assert torch.allclose(out[30:], out_b, atol=1e-10)
+
+
+def test_aggregate_matches_loop_reference():
+    gen = torch.Generator().manual_seed(10)
+    edges, M = random_graph(gen, 4, 3, 25)
+    layout = HypergraphLayout.build(edges, M)
+    agg = HypergraphAttentionLayer(16, 4, 0.0, 4).to_edge.double().eval()
+    recv, send = torch.randn(25, 16, generator=gen).double(), torch.randn(M, 16, generator=gen).double()
+    got = agg(recv, send, layout.inc_edge, layout.inc_node)
+    q = agg.q(recv).view(25, 4, 4)
+    k, v = agg.kv(send).chunk(2, -1)
+    want = []
+    for e in range(25):  # per edge: softmax over its members per head, and the max
+        mem = edges[e][edges[e] >= 0]
+        att = torch.softmax((q[e][None] * k[mem].view(-1, 4, 4)).sum(-1) / 2.0, 0)  # (n, heads)
+        a = (att[..., None] * v[mem].view(-1, 4, 4)).sum(0).reshape(16)
+        want.append(agg.out(torch.cat([a, v[mem].amax(0)])))
+    assert torch.allclose(got, torch.stack(want), atol=1e-10)

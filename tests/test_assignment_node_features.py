@@ -49,6 +49,7 @@ def _reference_deform(mod, maps, pts):
     V, M, _ = pts.shape
     nh, P, d = mod.n_heads, mod.n_points, mod.d_model
     dh = d // nh
+    maps = [proj(f) for proj, f in zip(mod.input_proj, maps)]  # project whole maps
     q = torch.stack([sample_features([f], pts) for f in maps], 2)  # (V, M, L, d)
     off = mod.sampling_offsets(q).view(V, M, len(maps), nh, P, 2)
     logit = mod.attention_weights(q).view(V, M, len(maps), nh, P)
@@ -65,14 +66,19 @@ def _reference_deform(mod, maps, pts):
     return mod.output_proj(out.reshape(V, M, d))
 
 
-def test_deformable_attention_matches_loop_reference():
+@pytest.mark.parametrize("in_channels", [(16, 16), (5, 16)])
+def test_deformable_attention_matches_loop_reference(in_channels):
     torch.manual_seed(1)
-    mod = ProjectiveDeformableAttention(16, n_levels=2, n_heads=4, n_points=3).double()
-    with torch.no_grad():  # non-trivial offsets and weights
+    mod = ProjectiveDeformableAttention(16, n_levels=2, n_heads=4, n_points=3, in_channels=in_channels).double()
+    with torch.no_grad():  # non-trivial offsets, weights and biases
         mod.sampling_offsets.weight.normal_(0, 0.3)
+        mod.sampling_offsets.bias.mul_(2.0)  # reach well past the borders (zero padding)
         mod.attention_weights.weight.normal_(0, 0.5)
-    maps = [torch.randn(2, 16, 12, 10, dtype=torch.float64), torch.randn(2, 16, 6, 5, dtype=torch.float64)]
-    pts = torch.rand(2, 7, 2, dtype=torch.float64)
+        for p in (mod.value_proj.bias, mod.output_proj.bias, *mod.input_proj.parameters()):
+            p.normal_(0, 1.0)
+    maps = [torch.randn(2, in_channels[0], 12, 10, dtype=torch.float64),
+            torch.randn(2, 16, 6, 5, dtype=torch.float64)]
+    pts = torch.rand(2, 7, 2, dtype=torch.float64) * 1.2 - 0.1
     assert torch.allclose(mod(maps, pts), _reference_deform(mod, maps, pts), atol=1e-10)
 
 

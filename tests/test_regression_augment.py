@@ -111,3 +111,23 @@ def test_warping_rendered_heatmaps_matches_rendering_warped_keypoints():
         pw = divmod(int(warped[0, j].argmax()), 160)
         pd = divmod(int(direct[0, j].argmax()), 160)
         assert abs(pw[0] - pd[0]) <= 1 and abs(pw[1] - pd[1]) <= 1
+
+
+def test_decoder_on_augmented_slots_agrees_in_world_frame_with_zero_offsets():
+    from torch import nn
+
+    from dispose.regression.decoder import DecoderConfig, HypergraphPoseDecoder
+    from dispose.regression.losses import cross_affine_loss, stack_slots
+
+    dec = HypergraphPoseDecoder(DecoderConfig.small(num_layers=1, hg_modes=(("node", "edge"),))).eval()
+    nn.init.zeros_(dec.layers[0].head.offset.weight)
+    nn.init.zeros_(dec.layers[0].head.offset.bias)
+    cams = _distorted_ring()
+    slots = sample_slot_affines(cams.image_size, AugmentConfig(mode="paper"), torch.Generator().manual_seed(0))
+    roots = torch.tensor([[0.0, 0.0, 900.0], [300.0, -200.0, 900.0]])
+    maps = [torch.randn(4, 64, 12 // 2 ** lv, 16 // 2 ** lv) for lv in range(3)]
+    with torch.no_grad():
+        outs = [dec(augment_cameras(cams, slots[a]), maps, roots) for a in range(3)]
+    stacked = stack_slots(outs)[0]
+    assert float(cross_affine_loss(stacked.points, torch.ones(2, dtype=torch.bool))) < 1e-6
+    assert torch.allclose(stacked.reprojected[1], transform_points(stacked.reprojected[0], slots[1]), atol=1e-6)

@@ -125,7 +125,8 @@ def test_gradients_are_finite_through_losses():
     gt = place_prior(roots.double()) + torch.randn(P, 15, 3, dtype=torch.float64) * 40
     uv, _ = cams.project(gt)
     pseudo_2d = torch.cat([uv, torch.full((V, P, 15, 1), 0.9, dtype=torch.float64)], -1).float()
-    targets = Stage2Targets(pseudo_2d=pseudo_2d[None], image_size=cams.image_size, person_valid=torch.ones(P, dtype=bool),
+    targets = Stage2Targets(pseudo_2d=pseudo_2d[None], image_size=cams.image_size,
+                            person_valid=torch.ones(P, dtype=torch.bool),
                             pseudo_3d=torch.cat([gt, torch.ones(P, 15, 1, dtype=torch.float64)], -1).float())
     loss = stage2_losses(stack_slots([outs]), targets)
     assert torch.isfinite(loss.total) and loss.total > 0

@@ -117,9 +117,9 @@ def test_low_confidence_joints_are_ignored_and_canvas_modes_differ():
     uv = torch.full((1, V, P, J, 2), 400.0)
     pred = uv + 6.0
     low = _targets(uv, torch.full((1, V, P, J), 0.29), None, image_size)
-    assert float(stage2_losses(_outputs(torch.zeros(1, P, J, 3), pred, torch.zeros(1, P, J)), low).parts["coord_0"]) == 0
-    high = _targets(uv, torch.full((1, V, P, J), 0.9), None, image_size)
     out = _outputs(torch.zeros(1, P, J, 3), pred, torch.zeros(1, P, J))
+    assert float(stage2_losses(out, low).parts["coord_0"]) == 0
+    high = _targets(uv, torch.full((1, V, P, J), 0.9), None, image_size)
     actual = stage2_losses(out, high).parts["heatmap_0"]
     release = stage2_losses(out, high, LossConfig(heatmap_canvas="release")).parts["heatmap_0"]
     # same window sums, normalised by 258 x 194 (actual) vs 240 x 128 (release)

@@ -30,11 +30,12 @@ The support is exponential in V by nature: a person seen in ``m`` views has
 ``2^m - m - 1`` consistent multi-view sub-edges (2^31 for the 31-camera dome).
 When the partial tuples would exceed ``max_edges`` the builder warns, sets
 ``truncated`` and regrows with *dominant extension*: a partial tuple with >= 2
-real nodes that has a compatible node in the next view no longer also keeps its
-dustbin branch. Each person then yields about one edge per choice of its first
-two views, grown to every later view that sees it (O(K V^2) edges); if the
-partial tuples still exceed ``max_edges``, the ``max_edges`` with the lowest mean
-pairwise error are kept (tuples with <= 1 real node always).
+real nodes takes, in each later view, only its best compatible node (lowest
+summed pair error), or the dustbin if none; tuples with <= 1 real node branch
+exactly. Each person then yields about one edge per choice of its first two
+views, grown to every later view that sees it, so the support is O(M^2) for M
+nodes instead of exponential; if it still exceeds ``max_edges``, the tuples with
+the lowest mean pairwise error are kept (those with <= 1 real node always).
 """
 from __future__ import annotations
 
@@ -218,40 +219,71 @@ def _extension_ok(T: torch.Tensor, compat: torch.Tensor, v: int, dust: int) -> t
     return rows.all(1)
 
 
-def _added_error(T: torch.Tensor, error: torch.Tensor, v: int, j: torch.Tensor, dust: int) -> torch.Tensor:
-    """(P,) sum over the real members u of tuples T (P, v) of the pair error with node j (P,) of view v."""
+def _added_error(T: torch.Tensor, error: torch.Tensor, v: int, n_v: int, dust: int) -> torch.Tensor:
+    """(P, n_v): sum over the real members of tuples T (P, v) of their pair error with each node of view v."""
     idx = torch.where(T < 0, torch.full_like(T, dust), T)
-    return error[torch.arange(v)[None, :], v, idx, j[:, None]].sum(1)
+    return error[torch.arange(v)[None, :, None], v, idx[:, :, None], torch.arange(n_v)[None, None, :]].sum(1)
 
 
-def grow_tuples(pw: _Pairwise, nodes: _Nodes, max_edges: int, dominant: bool = False) -> tuple[torch.Tensor, bool]:
-    """Pairwise-consistent V-tuples with >= 2 real nodes, (E, V) long with DUSTBIN, and a truncation flag.
+def _grow_exact(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> torch.Tensor | None:
+    """Every pairwise-consistent partial tuple (P, V), or None as soon as there would be more than ``max_edges``."""
+    V, dust = pw.compat.shape[0], nodes.dust
+    first = torch.nonzero(nodes.valid[0, : nodes.counts[0]])[:, 0]
+    T = torch.cat([torch.full((1, 1), DUSTBIN, dtype=torch.long), first[:, None]])
+    for v in range(1, V):
+        ok = _extension_ok(T, pw.compat, v, dust)[:, : nodes.counts[v]]
+        if T.shape[0] + int(ok.sum()) > max_edges:
+            return None
+        p, j = torch.nonzero(ok, as_tuple=True)
+        T = torch.cat([torch.cat([T, torch.full((T.shape[0], 1), DUSTBIN)], 1), torch.cat([T[p], j[:, None]], 1)])
+    return T
 
-    Exact (every pairwise-consistent tuple) unless the partial tuples exceed ``max_edges``: then growth
-    restarts with ``dominant=True``, the truncated policy of the module docstring.
+
+def _grow_dominant(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> torch.Tensor:
+    """Truncated growth: tuples with >= 2 real nodes take their best compatible node of each view, if any.
+
+    Tuples with <= 1 real node branch exactly (dustbin and every compatible node). When the partial
+    tuples exceed ``max_edges``, the ones with the lowest mean pair error are kept (<= 1 real node first).
     """
     V, dust = pw.compat.shape[0], nodes.dust
-    first = torch.nonzero(nodes.valid[0, : nodes.counts[0]])[:, 0] if V else torch.zeros(0, dtype=torch.long)
+    first = torch.nonzero(nodes.valid[0, : nodes.counts[0]])[:, 0]
     T = torch.cat([torch.full((1, 1), DUSTBIN, dtype=torch.long), first[:, None]])
     err_sum = torch.zeros(T.shape[0], dtype=pw.error.dtype)
     for v in range(1, V):
+        n_v = nodes.counts[v]
         n_real = (T >= 0).sum(1)
-        ok = _extension_ok(T, pw.compat, v, dust)[:, : nodes.counts[v]]
-        keep_dust = ~ok.any(1) | (n_real <= 1) if dominant else torch.ones(T.shape[0], dtype=torch.bool)
-        if not dominant and T.shape[0] + int(ok.sum()) > max_edges:
-            return grow_tuples(pw, nodes, max_edges, dominant=True)[0], True
+        ok = _extension_ok(T, pw.compat, v, dust)[:, :n_v]
+        added = _added_error(T, pw.error, v, n_v, dust)
+        grown = (n_real >= 2) & ok.any(1)
+        best = torch.where(ok, added, torch.full_like(added, float("inf"))).argmin(1) if n_v else n_real
+        ok = torch.where(grown[:, None], torch.nn.functional.one_hot(best, n_v).bool() & ok, ok)
         p, j = torch.nonzero(ok, as_tuple=True)
-        new_err = err_sum[p] + _added_error(T[p], pw.error, v, j, dust)
+        keep_dust = ~grown
         T = torch.cat([torch.cat([T[keep_dust], torch.full((int(keep_dust.sum()), 1), DUSTBIN)], 1),
                        torch.cat([T[p], j[:, None]], 1)])
-        err_sum = torch.cat([err_sum[keep_dust], new_err])
+        err_sum = torch.cat([err_sum[keep_dust], err_sum[p] + added[p, j]])
         if T.shape[0] > max_edges:
             n_real = (T >= 0).sum(1)
             pairs = (n_real * (n_real - 1) // 2).clamp(min=1)
             mean_err = torch.where(n_real <= 1, torch.full_like(err_sum, -1.0), err_sum / pairs)
             keep = torch.argsort(mean_err, stable=True)[:max_edges].sort().values
             T, err_sum = T[keep], err_sum[keep]
-    return T[(T >= 0).sum(1) >= 2], dominant
+    return T
+
+
+def grow_tuples(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> tuple[torch.Tensor, bool]:
+    """Pairwise-consistent V-tuples with >= 2 real nodes, (E, V) long with DUSTBIN, and a truncation flag.
+
+    Exact (every pairwise-consistent tuple) unless the partial tuples would exceed ``max_edges``;
+    then the dominant growth of the module docstring (``truncated`` = True).
+    """
+    if pw.compat.shape[0] == 0:
+        return torch.zeros(0, 0, dtype=torch.long), False
+    T = _grow_exact(pw, nodes, max_edges)
+    truncated = T is None
+    if truncated:
+        T = _grow_dominant(pw, nodes, max_edges)
+    return T[(T >= 0).sum(1) >= 2], truncated
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,9 @@ heatmaps rendered from all detections (:func:`render_heatmaps`,
 embedding of the candidate's confidence and an MLP on its detection's
 root-relative 2D pose.
 
-Cost: value projections run on whole maps, ``O(V * sum_l H_l W_l * d^2)``;
-sampling is ``O(V * N * heads * L * points * d_head)``.
+Cost: the (affine) input and value projections commute with bilinear sampling, so
+they are applied to the samples, never to whole maps: ``O(V N heads L points C)`` for
+sampling plus ``O(V N L heads C d_head)`` for projecting, independent of map size.
 """
 from __future__ import annotations
 
@@ -171,29 +172,42 @@ class ProjectiveDeformableAttention(nn.Module):
             raise DisposeInputError(f"got {len(feature_maps)} feature levels, module has {self.n_levels}",
                                     field="feature_maps", fix="pass one map per level")
         V, M, _ = points_norm.shape
-        nh, npt, dh = self.n_heads, self.n_points, self.d_model // self.n_heads
-        maps = [proj(f) for proj, f in zip(self.input_proj, feature_maps)]
+        nh, npt, dh, L = self.n_heads, self.n_points, self.d_model // self.n_heads, self.n_levels
+        # raw maps with a ones channel: sampling it gives sum(bilinear weights), so the
+        # affine projections can be applied to samples instead of to whole maps (exact)
+        maps = [torch.cat([f, f.new_ones(f.shape[0], 1, *f.shape[2:])], 1) for f in feature_maps]
+        affine = [self._level_affine(lvl) for lvl in range(L)]
         ref = points_norm[:, :, None]  # (V, M, 1, 2)
-        q = torch.stack([_grid_sample_points(f, ref)[..., 0].transpose(1, 2) for f in maps], 2)  # (V, M, L, d)
+        q = torch.stack([torch.einsum("vcm,dc->vmd", _grid_sample_points(f, ref)[..., 0], a_in)
+                         for f, (a_in, _) in zip(maps, affine)], 2)  # (V, M, L, d)
         if query is not None:
             check_shape(query, "V M D", {"V": V, "M": M, "D": self.d_model}, "query")
             q = q + query[:, :, None]
-        off = self.sampling_offsets(q).view(V, M, self.n_levels, nh, npt, 2)
-        logits = self.attention_weights(q).view(V, M, self.n_levels, nh, npt)
-        attn = logits.permute(0, 1, 3, 2, 4).reshape(V, M, nh, self.n_levels * npt).softmax(-1)
-        attn = attn.view(V, M, nh, self.n_levels, npt)
-        out = q.new_zeros(V, nh, dh, M)
-        for lvl, f in enumerate(maps):
+        off = self.sampling_offsets(q).view(V, M, L, nh, npt, 2)
+        logits = self.attention_weights(q).view(V, M, L, nh, npt)
+        attn = logits.permute(0, 1, 3, 2, 4).reshape(V, M, nh, L * npt).softmax(-1)
+        attn = attn.view(V, M, nh, L, npt)
+        out = q.new_zeros(V, M, nh, dh)
+        for lvl, (f, (_, a_val)) in enumerate(zip(maps, affine)):
             Hl, Wl = f.shape[-2:]
             norm = torch.tensor([Wl, Hl], dtype=off.dtype, device=off.device)
             loc = ref[:, :, None] + off[:, :, lvl] / norm  # (V, M, nh, P, 2)
-            value = self.value_proj(f.flatten(2).transpose(1, 2))  # (V, Hl*Wl, d)
-            value = value.transpose(1, 2).reshape(V * nh, dh, Hl, Wl)
-            loc = loc.permute(0, 2, 1, 3, 4).reshape(V * nh, M, npt, 2)
-            s = _grid_sample_points(value, loc).view(V, nh, dh, M, npt)
-            w = attn[:, :, :, lvl].permute(0, 2, 1, 3)  # (V, nh, M, P)
-            out = out + (s * w[:, :, None]).sum(-1)
-        return self.output_proj(out.permute(0, 3, 1, 2).reshape(V, M, self.d_model))
+            smp = _grid_sample_points(f, loc.reshape(V, M, nh * npt, 2)).view(V, -1, M, nh, npt)
+            pooled = torch.einsum("vcmhp,vmhp->vmhc", smp, attn[:, :, :, lvl])  # weights sum before projecting
+            out = out + torch.einsum("vmhc,hdc->vmhd", pooled, a_val.view(nh, dh, -1))
+        return self.output_proj(out.reshape(V, M, self.d_model))
+
+    def _level_affine(self, lvl: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Level l's input projection and value projection as (d, C_l + 1) matrices ``[W | b]``."""
+        proj, d = self.input_proj[lvl], self.d_model
+        if isinstance(proj, nn.Identity):
+            w = self.value_proj.weight
+            a_in = torch.cat([torch.eye(d, dtype=w.dtype, device=w.device), w.new_zeros(d, 1)], 1)
+        else:
+            a_in = torch.cat([proj.weight.view(d, -1), proj.bias[:, None]], 1)
+        a_val = self.value_proj.weight @ a_in
+        a_val = torch.cat([a_val[:, :-1], a_val[:, -1:] + self.value_proj.bias[:, None]], 1)
+        return a_in, a_val
 
 
 class HeatmapEncoder(nn.Module):
@@ -225,7 +239,7 @@ class NodeFeatureConfig:
     feature_source: str = "heatmaps"  # "backbone" (release), "heatmaps" (ours, detections only), "none"
     backbone_channels: tuple[int, ...] = (256, 256, 256)  # release: deconv-3/2/1 outputs, strides 4/8/16
     num_joints: int = 15  # Panoptic-15 heatmap channels
-    heatmap_widths: tuple[int, ...] = (32, 64, 128)  # ours: HeatmapEncoder levels
+    heatmap_widths: tuple[int, ...] = (16, 32, 64)  # ours: HeatmapEncoder levels
     heatmap_groups: int = 8  # ours: GroupNorm groups
     render_stride: float = 4.0  # ours: image px per rendered heatmap px (release backbone stride)
     render_sigma: float = 2.0  # ours: rendered Gaussian std, heatmap px

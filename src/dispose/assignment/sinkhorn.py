@@ -239,41 +239,38 @@ def build_plan(support: EdgeSupport, cfg: SinkhornConfig = SinkhornConfig()) -> 
     dead = ~alive[batch] & ~is_dust.all(1)
 
     S = max_n + 1
-    slots = torch.where(is_dust, torch.full_like(edges, S - 1), edges)
+    slots = torch.where(is_dust, S - 1, edges)
     groups = tuple((batch[:, None] * S + slots).T.contiguous())  # V x (E',)
-    n = counts.to(f64)[..., None]  # (B, V, 1)
-    slot = torch.arange(S, device=device)
-    real = slot < counts[..., None]  # (B, V, S)
-    dust = (slot == S - 1).expand_as(real)
+    # per-group tables (B, V, S): slots 0..n-1 real nodes, S - 1 the dustbin (never a real slot)
+    real = torch.arange(S, device=device) < counts[..., None]
+    live = (real & alive[:, None, None]).to(f64)
     if cfg.marginals == "capacity":
         N = float(cfg.capacity)
-        real_t = torch.full_like(n, -math.log(N))
-        dust_t = torch.where(alive[:, None, None], torch.log((N - n + cfg.dustbin_eps_mass) / N),
-                             torch.zeros_like(n))  # a dead frame puts all mass (log 1) in the dustbin
-        dust_c = dust
-    else:
-        real_t = torch.zeros_like(n)
-        dust_t = torch.zeros_like(n)
-        dust_c = torch.zeros_like(dust)
-    target = torch.where(real, real_t, torch.where(dust, dust_t, torch.zeros_like(n)))  # (B, V, S)
-    mask = (real & alive[:, None, None]) | dust_c
-    target = torch.where(mask, target, torch.zeros_like(target))
+        target = live * -math.log(N)
+        dust_t = torch.log((N - counts.to(f64) + cfg.dustbin_eps_mass) / N)
+        target[..., S - 1] = torch.where(alive[:, None], dust_t, 0.0)  # dead frame: all mass (log 1) to the dustbin
+        live[..., S - 1] = 1.0
+    else:  # unit: real nodes log 1, free dustbins
+        target = torch.zeros_like(live)
     return SinkhornPlan(num_edges=support.num_edges, groups=groups, num_groups=B * S,
-                        target=target.permute(1, 0, 2).reshape(V, B * S).contiguous(),
-                        mask=mask.permute(1, 0, 2).reshape(V, B * S).to(f64).contiguous(),
-                        prior=prior, dead=dead)
+                        target=target.transpose(0, 1).reshape(V, B * S),
+                        mask=live.transpose(0, 1).reshape(V, B * S), prior=prior, dead=dead)
 
 
-def group_logsumexp(x: torch.Tensor, index: torch.Tensor, num_groups: int) -> torch.Tensor:
+def group_logsumexp(x: torch.Tensor, index: torch.Tensor, num_groups: int,
+                    _buffers: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """Log-sum-exp of ``x`` (E,) per group ``index`` (E,) -> (num_groups,), NaN-free.
 
     Uses a detached per-group max shift; empty or all ``-inf`` groups give
-    ``log(SUM_FLOOR)`` instead of ``-inf``.
+    ``log(SUM_FLOOR)`` instead of ``-inf``. ``_buffers`` = (a -inf and a zero (num_groups,)
+    tensor), reused across calls (they are not modified).
     """
-    m = torch.full((num_groups,), -math.inf, dtype=x.dtype, device=x.device)
-    m = m.scatter_reduce_(0, index, x.detach(), reduce="amax", include_self=True).nan_to_num_(neginf=0.0)
-    e = torch.exp(x - m.index_select(0, index))
-    s = torch.zeros(num_groups, dtype=x.dtype, device=x.device).scatter_add(0, index, e)
+    if _buffers is None:
+        _buffers = (torch.full((num_groups,), -math.inf, dtype=x.dtype, device=x.device),
+                    torch.zeros(num_groups, dtype=x.dtype, device=x.device))
+    neg_inf, zeros = _buffers
+    m = neg_inf.scatter_reduce(0, index, x.detach(), reduce="amax", include_self=True).nan_to_num_(neginf=0.0)
+    s = zeros.scatter_add(0, index, torch.exp(x - m.index_select(0, index)))
     return torch.log(s.clamp(min=SUM_FLOOR)) + m
 
 
@@ -291,10 +288,13 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
     u = torch.cat([u, log_scores.new_zeros(E_all - plan.num_edges, dtype=dtype)])
     u = (u + plan.prior.to(dtype)).masked_fill(plan.dead, -math.inf)
     target, mask = plan.target.to(dtype), plan.mask.to(dtype)
+    buffers = (torch.full((plan.num_groups,), -math.inf, dtype=dtype, device=u.device),
+               torch.zeros(plan.num_groups, dtype=dtype, device=u.device))
     for _ in range(num_iters):
         for v, g in enumerate(plan.groups):
             # (G,) target - marginal where enforced, else 0 (target is 0 there); always finite
-            delta = torch.addcmul(target[v], group_logsumexp(u, g, plan.num_groups), mask[v], value=-1.0)
+            lse = group_logsumexp(u, g, plan.num_groups, buffers)
+            delta = torch.addcmul(target[v], lse, mask[v], value=-1.0)
             u = u + delta.index_select(0, g)
     return u[: plan.num_edges].masked_fill(plan.dead[: plan.num_edges], LOG_ZERO)
 

@@ -1,0 +1,54 @@
+"""``dispose bench``: speed and memory benchmarks; prints a table and writes JSON rows."""
+from __future__ import annotations
+
+import json
+import platform
+
+import torch
+
+from dispose.bench.timing import peak_rss_mib
+from dispose.cli.common import set_threads, write_json
+from dispose.data.paths import default_data_root
+
+
+def _print_rows(rows: list[dict]) -> None:
+    if not rows:
+        return
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    def fmt(v):
+        return f"{v:.3f}" if isinstance(v, float) else str(v)
+    width = {k: max(len(k), *(len(fmt(r.get(k, ""))) for r in rows)) for k in keys}
+    print("  ".join(k.rjust(width[k]) for k in keys))
+    for r in rows:
+        print("  ".join(fmt(r.get(k, "")).rjust(width[k]) for k in keys))
+
+
+def run(args) -> int:
+    set_threads(args.threads)
+    what = ("sinkhorn", "stage1", "solvers", "pipeline") if args.what == "all" else (args.what,)
+    rows: list[dict] = []
+    for w in what:
+        if w == "solvers":
+            from dispose.bench.solvers import bench_solvers_shelf, bench_solvers_synthetic
+            views, people = ((3, 5), (1, 4)) if args.quick else ((3, 5, 8, 31), (1, 4, 10))
+            part = bench_solvers_synthetic(views, people, frames=3 if args.quick else 10)
+            shelf = default_data_root() / "shelf"
+            if shelf.is_dir():
+                part += bench_solvers_shelf(shelf, max_frames=10 if args.quick else None)
+        elif w == "sinkhorn":
+            from dispose.bench.stage1 import bench_sinkhorn_rows
+            part = bench_sinkhorn_rows(quick=args.quick)
+        elif w == "stage1":
+            from dispose.bench.stage1 import bench_stage1_rows
+            part = bench_stage1_rows(quick=args.quick)
+        else:
+            from dispose.bench.pipeline import bench_pipeline_rows
+            part = bench_pipeline_rows(quick=args.quick)
+        print(f"\n== bench {w} ==")
+        _print_rows(part)
+        rows += part
+    meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "machine": platform.machine(),
+            "processor": platform.processor(), "python": platform.python_version(), "peak_rss_mib": peak_rss_mib()}
+    print(f"\n{json.dumps(meta)}")
+    write_json(args.json, {"meta": meta, "rows": rows})
+    return 0

@@ -1,0 +1,55 @@
+"""Loading the frames of a named dataset for ``eval`` and ``pseudo-label``."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from dispose.configio import config_to_dict
+from dispose.data.frames import Frame
+from dispose.data.paths import default_data_root
+from dispose.errors import DisposeInputError
+
+
+def _data_dir(dataset: str, data: str | None) -> Path:
+    d = Path(data) if data else default_data_root() / dataset
+    if not d.is_dir():
+        raise DisposeInputError("dataset folder not found", file=d, field="--data",
+                                fix=f"pass --data pointing at the {dataset} folder")
+    return d
+
+
+def load_dataset_frames(dataset: str, data: str | None, frames_range: range | None, simulate_seed: int | None,
+                        setup: str = "CMU0", split: str = "test") -> tuple[list[Frame], dict]:
+    """Frames of ``dataset`` (shelf, campus, panoptic, synthetic) and a description of where they came from."""
+    info: dict = {"dataset": dataset}
+    if dataset in ("shelf", "campus"):
+        from dispose.data.shelf import load_shelf_campus
+        frames = load_shelf_campus(_data_dir(dataset, data), dataset, split=split, frames=frames_range)
+        info["detections"] = frames[0].meta.get("detections") if frames else None
+        if info["detections"] == "none":
+            raise DisposeInputError("no 2D detections found", file=_data_dir(dataset, data), field="--data",
+                                    fix="put the BODY25 files in DIR/openpose_body25 or a pred_*.pkl in DIR")
+        return frames, info
+    if dataset == "panoptic":
+        from dispose.data.panoptic import load_panoptic
+        from dispose.data.synthetic import simulate_detections
+        if simulate_seed is None:
+            raise DisposeInputError("Panoptic has no real 2D detections here", field="--simulate-detections",
+                                    fix="pass --simulate-detections SEED to draw them with the noise model")
+        root = _data_dir(dataset, data)
+        seqs = [root] if (root / "hdPose3d_stage1_coco19").is_dir() else sorted(
+            p for p in root.iterdir() if (p / "hdPose3d_stage1_coco19").is_dir())
+        frames = []
+        for s in seqs:
+            frames += load_panoptic(s, setup=setup, frames=frames_range)
+        frames = simulate_detections(frames, seed=simulate_seed)
+        info.update(sequences=[s.name for s in seqs], setup=setup,
+                    detections=f"SIMULATED with the scene generator's noise model, seed {simulate_seed}")
+        print(f"NOTE: 2D detections are simulated (seed {simulate_seed}) on the real calibration "
+              f"and ground truth of {', '.join(info['sequences'])}, setup {setup}")
+        return frames, info
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    seed = simulate_seed or 0
+    scene = SceneConfig(num_people=(1, 4), num_views=5, seed=seed)
+    frames = generate_frames(scene, len(frames_range) if frames_range else 100)
+    info.update(scene=config_to_dict(scene))
+    return frames, info

@@ -1,0 +1,392 @@
+"""Training checkpoints: one directory per checkpoint, written atomically.
+
+Layout of a run's checkpoint folder (see docs/training.md)::
+
+    checkpoints/
+      latest                   # text: name of the newest complete checkpoint, e.g. "step_00001000"
+      step_00001000/
+        model.safetensors      # unwrapped model.state_dict() (no "module." prefix)
+        state.safetensors      # every tensor of the optimiser / scheduler / RNG / extra states
+        state.json             # the rest of those states; tensors appear as {"__tensor__": key}
+        config.yaml            # the run's typed config (dispose.configio.save_config)
+
+No pickle is used: non-tensor state is JSON with a small lossless encoding for
+tuples, non-string dict keys and numpy arrays, so a checkpoint can be read
+without executing code. A checkpoint is first written into a hidden temporary
+directory beside its final name, files fsynced, then renamed into place, and only
+then is ``latest`` replaced (atomically); an interrupted save leaves the
+previous checkpoints untouched. Only the newest ``keep_last`` are kept.
+
+``load_model_weights`` accepts a key-migration hook (``renames``: old prefix ->
+new prefix, ``drop``: prefixes to strip, e.g. a frozen backbone) so old
+checkpoints are migrated in the loader, never by keeping dead parameters.
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import safetensors.torch
+import torch
+import yaml
+
+from dispose.configio import config_to_dict, save_config
+from dispose.errors import DisposeInputError
+from dispose.fileio import atomic_write, atomic_write_text
+from dispose.training.distributed import unwrap_model
+
+FORMAT_VERSION = 1
+LATEST_FILE = "latest"
+MODEL_FILE = "model.safetensors"
+STATE_TENSORS_FILE = "state.safetensors"
+STATE_JSON_FILE = "state.json"
+CONFIG_FILE = "config.yaml"
+STEP_DIGITS = 8
+# How many missing / unexpected keys an error message lists before "... and N more".
+MAX_KEYS_SHOWN = 10
+
+
+@dataclass
+class CheckpointState:
+    """Everything read back from one checkpoint directory (tensors on the CPU).
+
+    Attributes:
+        path: the checkpoint directory.
+        step: optimiser steps completed when it was written.
+        model_state: the model's state dict.
+        optimizer_state / scheduler_state: their ``state_dict()``s (empty dict if none were saved).
+        rng_state: python / numpy / torch (/ CUDA) generator states, see :func:`capture_rng_state`.
+        extra: the caller's extra state (counters, best metric, ...).
+        config: the saved run config as a plain dict (``load_config(cls, path / "config.yaml")`` types it).
+    """
+
+    path: Path
+    step: int
+    model_state: dict[str, torch.Tensor]
+    optimizer_state: dict = field(default_factory=dict)
+    scheduler_state: dict = field(default_factory=dict)
+    rng_state: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+    config: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- state <-> JSON + tensors
+
+def encode_state(obj: Any, key: str, tensors: dict[str, torch.Tensor]) -> Any:
+    """A JSON-able copy of ``obj``; every tensor / array is moved into ``tensors`` under a path key."""
+    if isinstance(obj, torch.Tensor):
+        tensors[key] = obj.detach().cpu().contiguous().clone()
+        return {"__tensor__": key}
+    if isinstance(obj, np.ndarray):
+        tensors[key] = torch.from_numpy(np.ascontiguousarray(obj).reshape(-1).view(np.uint8).copy())
+        return {"__ndarray__": key, "dtype": obj.dtype.str, "shape": list(obj.shape)}
+    if isinstance(obj, tuple):
+        return {"__tuple__": [encode_state(v, f"{key}.{i}", tensors) for i, v in enumerate(obj)]}
+    if isinstance(obj, list):
+        return [encode_state(v, f"{key}.{i}", tensors) for i, v in enumerate(obj)]
+    if isinstance(obj, dict):
+        if all(isinstance(k, str) and not k.startswith("__") for k in obj):
+            return {k: encode_state(v, f"{key}.{k}", tensors) for k, v in obj.items()}
+        return {"__dict__": [[encode_state(k, f"{key}.k{i}", tensors), encode_state(v, f"{key}.{i}", tensors)]
+                             for i, (k, v) in enumerate(obj.items())]}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    raise TypeError(f"cannot store {type(obj).__name__} at '{key}' in a checkpoint "
+                    f"(use tensors, arrays, numbers, strings, lists, tuples and dicts)")
+
+
+def decode_state(obj: Any, tensors: Mapping[str, torch.Tensor]) -> Any:
+    """Inverse of :func:`encode_state`."""
+    if isinstance(obj, list):
+        return [decode_state(v, tensors) for v in obj]
+    if not isinstance(obj, dict):
+        return obj
+    if "__tensor__" in obj:
+        return tensors[obj["__tensor__"]]
+    if "__ndarray__" in obj:
+        raw = tensors[obj["__ndarray__"]].numpy()
+        return raw.view(np.dtype(obj["dtype"])).reshape(obj["shape"]).copy()
+    if "__tuple__" in obj:
+        return tuple(decode_state(v, tensors) for v in obj["__tuple__"])
+    if "__dict__" in obj:
+        return {decode_state(k, tensors): decode_state(v, tensors) for k, v in obj["__dict__"]}
+    return {k: decode_state(v, tensors) for k, v in obj.items()}
+
+
+# ----------------------------------------------------------------------------- RNG states
+
+def capture_rng_state() -> dict:
+    """The python, numpy (global) and torch CPU (and CUDA, if initialised) generator states."""
+    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def restore_rng_state(state: Mapping) -> None:
+    """Restore what :func:`capture_rng_state` captured (CUDA only when the device count matches)."""
+    if "python" in state:
+        random.setstate(state["python"])
+    if "numpy" in state:
+        np.random.set_state(state["numpy"])
+    if "torch" in state:
+        torch.set_rng_state(state["torch"])
+    cuda = state.get("cuda")
+    if cuda is not None and torch.cuda.is_available() and len(cuda) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(cuda)
+
+
+# ----------------------------------------------------------------------------- writing
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def checkpoint_name(step: int) -> str:
+    """Directory name of the checkpoint after ``step`` optimiser steps, e.g. ``step_00001000``."""
+    return f"step_{step:0{STEP_DIGITS}d}"
+
+
+def model_state_dict(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """The state dict of ``model`` with DDP / compile wrappers removed, as contiguous CPU copies."""
+    return {k: v.detach().cpu().contiguous().clone() for k, v in unwrap_model(model).state_dict().items()}
+
+
+def save_checkpoint(directory: str | Path, step: int, model: torch.nn.Module,
+                    optimizer: torch.optim.Optimizer | None = None, scheduler: Any = None,
+                    config: Any = None, extra: Mapping | None = None, *, keep_last: int = 0,
+                    rng_state: Mapping | None = None) -> Path:
+    """Write checkpoint ``step`` into ``directory`` atomically, update ``latest``, prune old ones.
+
+    Args:
+        directory: the run's checkpoint folder (created if needed).
+        step: optimiser steps completed.
+        model: the model (DDP-wrapped or not); its weights go to ``model.safetensors``.
+        optimizer / scheduler: objects with ``state_dict()`` (or None).
+        config: the run's typed config dataclass, saved as ``config.yaml`` (or None).
+        extra: further JSON-/tensor-able state (counters, best metric ...).
+        keep_last: keep only the newest this many checkpoints (0 keeps all).
+        rng_state: generator states to store (default: :func:`capture_rng_state` now).
+
+    Returns:
+        The checkpoint directory.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    final = directory / checkpoint_name(step)
+    tmp = Path(tempfile.mkdtemp(dir=directory, prefix=f".tmp-{final.name}-"))
+    try:
+        weights = model_state_dict(model)
+        safetensors.torch.save_file(weights, str(tmp / MODEL_FILE), metadata={"step": str(step)})
+        tensors: dict[str, torch.Tensor] = {}
+        state = {
+            "format_version": FORMAT_VERSION,
+            "step": int(step),
+            "optimizer": encode_state(optimizer.state_dict() if optimizer is not None else {}, "optimizer", tensors),
+            "scheduler": encode_state(scheduler.state_dict() if scheduler is not None else {}, "scheduler", tensors),
+            "rng": encode_state(dict(rng_state) if rng_state is not None else capture_rng_state(), "rng", tensors),
+            "extra": encode_state(dict(extra or {}), "extra", tensors),
+        }
+        safetensors.torch.save_file(tensors, str(tmp / STATE_TENSORS_FILE))
+        (tmp / STATE_JSON_FILE).write_text(json.dumps(state))
+        if config is not None:
+            save_config(config, tmp / CONFIG_FILE)
+        for f in tmp.iterdir():
+            _fsync(f)
+        if final.exists():  # re-saving the same step: move the old one aside first
+            old = Path(tempfile.mkdtemp(dir=directory, prefix=f".old-{final.name}-"))
+            os.replace(final, old / final.name)
+            os.replace(tmp, final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, final)
+        _fsync(directory)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    atomic_write_text(directory / LATEST_FILE, final.name + "\n")
+    if keep_last > 0:
+        for old_dir in list_checkpoints(directory)[:-keep_last]:
+            shutil.rmtree(old_dir, ignore_errors=True)
+    return final
+
+
+def list_checkpoints(directory: str | Path) -> list[Path]:
+    """Complete checkpoint directories in ``directory``, oldest first."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    found = [p for p in directory.glob("step_*") if p.is_dir() and (p / STATE_JSON_FILE).is_file()
+             and p.name[5:].isdigit()]
+    return sorted(found, key=lambda p: int(p.name[5:]))
+
+
+# ----------------------------------------------------------------------------- reading
+
+def _read_safetensors(path: Path) -> dict[str, torch.Tensor]:
+    try:
+        return safetensors.torch.load_file(str(path))
+    except Exception as e:  # safetensors raises its own error types for corrupt files
+        raise DisposeInputError(f"cannot read weights: {e}", file=path,
+                                fix="point to a model.safetensors written by dispose") from None
+
+
+def load_checkpoint(path: str | Path) -> CheckpointState:
+    """Read one checkpoint directory written by :func:`save_checkpoint`."""
+    path = Path(path)
+    if not (path / STATE_JSON_FILE).is_file():
+        raise DisposeInputError("not a checkpoint directory (no state.json)", file=path,
+                                fix="pass a step_XXXXXXXX folder written by dispose training")
+    try:
+        state = json.loads((path / STATE_JSON_FILE).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DisposeInputError(f"cannot read checkpoint state: {e}", file=path / STATE_JSON_FILE) from None
+    if state.get("format_version") != FORMAT_VERSION:
+        raise DisposeInputError(f"unsupported checkpoint format {state.get('format_version')!r}",
+                                file=path / STATE_JSON_FILE, field="format_version",
+                                fix=f"this dispose reads format {FORMAT_VERSION}")
+    tensors = _read_safetensors(path / STATE_TENSORS_FILE)
+    config: dict = {}
+    if (path / CONFIG_FILE).is_file():
+        config = yaml.safe_load((path / CONFIG_FILE).read_text()) or {}
+    return CheckpointState(
+        path=path, step=int(state["step"]), model_state=_read_safetensors(path / MODEL_FILE),
+        optimizer_state=decode_state(state["optimizer"], tensors),
+        scheduler_state=decode_state(state["scheduler"], tensors),
+        rng_state=decode_state(state["rng"], tensors), extra=decode_state(state["extra"], tensors),
+        config=config)
+
+
+def latest_checkpoint(directory: str | Path) -> Path | None:
+    """The newest complete checkpoint: the one ``latest`` names, else the highest step found."""
+    directory = Path(directory)
+    pointer = directory / LATEST_FILE
+    if pointer.is_file():
+        named = directory / pointer.read_text().strip()
+        if (named / STATE_JSON_FILE).is_file():
+            return named
+    found = list_checkpoints(directory)
+    return found[-1] if found else None
+
+
+def load_latest(directory: str | Path) -> CheckpointState | None:
+    """Read the newest complete checkpoint of ``directory``; None if it holds none."""
+    path = latest_checkpoint(directory)
+    return None if path is None else load_checkpoint(path)
+
+
+def migrate_keys(state: Mapping[str, torch.Tensor], renames: Mapping[str, str] | None = None,
+                 drop: Sequence[str] = ()) -> dict[str, torch.Tensor]:
+    """Rename / drop state-dict keys by dotted prefix.
+
+    A prefix ``p`` matches key ``k`` when ``k == p`` or ``k`` starts with ``p + "."``.
+    Keys matching a ``drop`` prefix are removed; then the longest matching ``renames``
+    prefix is replaced; renaming to ``""`` strips the prefix (e.g. ``{"module": ""}``
+    for a state dict saved from a DDP wrapper).
+
+    >>> sorted(migrate_keys({"model.enc.w": 1, "model.backbone.x": 2}, {"model": "", "enc": "encoder"},
+    ...                     drop=["model.backbone"]))
+    ['encoder.w']
+    """
+    renames = dict(renames or {})
+
+    def matches(key: str, prefix: str) -> bool:
+        return key == prefix or key.startswith(prefix + ".")
+
+    out = {}
+    for key, value in state.items():
+        if any(matches(key, p) for p in drop):
+            continue
+        hits = [p for p in renames if matches(key, p)]
+        if hits:
+            p = max(hits, key=len)
+            rest = key[len(p):]
+            key = renames[p] + rest if renames[p] else rest[1:]
+        out[key] = value
+    return out
+
+
+def _key_list(keys: Sequence[str]) -> str:
+    keys = sorted(keys)
+    shown = ", ".join(keys[:MAX_KEYS_SHOWN])
+    return shown + (f" ... and {len(keys) - MAX_KEYS_SHOWN} more" if len(keys) > MAX_KEYS_SHOWN else "")
+
+
+def _weights_file(path: Path) -> Path:
+    if path.is_file():
+        return path
+    if (path / MODEL_FILE).is_file():
+        return path / MODEL_FILE
+    latest = latest_checkpoint(path) if path.is_dir() else None
+    if latest is not None:
+        return latest / MODEL_FILE
+    raise DisposeInputError("no model weights found", file=path,
+                            fix="pass a .safetensors file, a step_XXXXXXXX folder or a run's checkpoints folder")
+
+
+def load_model_weights(path: str | Path, model: torch.nn.Module, strict: bool = True,
+                       renames: Mapping[str, str] | None = None, drop: Sequence[str] = ()) -> tuple[list, list]:
+    """Load weights into ``model`` (in place); returns ``(missing_keys, unexpected_keys)``.
+
+    Args:
+        path: a ``.safetensors`` file, a checkpoint directory, or a checkpoints folder (uses ``latest``).
+        model: the target module (DDP-wrapped or not).
+        strict: raise :class:`DisposeInputError` naming the missing / unexpected keys.
+        renames / drop: key migration, see :func:`migrate_keys`.
+
+    Shape mismatches always raise, naming the keys and both shapes.
+    """
+    file = _weights_file(Path(path))
+    state = migrate_keys(_read_safetensors(file), renames, drop)
+    inner = unwrap_model(model)
+    own = inner.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    bad_shape = [f"{k} {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
+                 for k in own if k in state and state[k].shape != own[k].shape]
+    if bad_shape:
+        raise DisposeInputError(f"weights do not fit the model, shape mismatch: {_key_list(bad_shape)}", file=file,
+                                fix="build the model with the config saved beside the weights")
+    if strict and (missing or unexpected):
+        raise DisposeInputError(
+            f"weights do not match the model: missing keys [{_key_list(missing)}], "
+            f"unexpected keys [{_key_list(unexpected)}]", file=file,
+            fix="migrate old key names with renames={'old.prefix': 'new.prefix'} / drop=['prefix'], "
+                "or load with strict=False")
+    inner.load_state_dict({k: v for k, v in state.items() if k in own}, strict=False)
+    return missing, unexpected
+
+
+def exported_config_path(weights_path: str | Path) -> Path:
+    """The config YAML that :func:`export_weights` writes beside ``weights_path``."""
+    return Path(weights_path).with_suffix(".yaml")
+
+
+def export_weights(model: torch.nn.Module, config: Any, path: str | Path) -> Path:
+    """Ship a small checkpoint: weights as ``path`` (.safetensors) + ``config`` as YAML beside it.
+
+    Both files are written atomically. Returns the weights path.
+    """
+    path = Path(path)
+    if path.suffix != ".safetensors":
+        raise DisposeInputError("exported weights must end in .safetensors", file=path,
+                                fix=f"use {path.with_suffix('.safetensors').name}")
+    weights = model_state_dict(model)
+    meta = {"config_class": f"{type(config).__module__}.{type(config).__qualname__}",
+            "config": json.dumps(config_to_dict(config))}
+    atomic_write(path, lambda tmp: safetensors.torch.save_file(weights, tmp, metadata=meta))
+    save_config(config, exported_config_path(path))
+    return path
