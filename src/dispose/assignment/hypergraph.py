@@ -251,11 +251,14 @@ def _grow_dominant(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> torch.Tensor
     err_sum = torch.zeros(T.shape[0], dtype=pw.error.dtype)
     for v in range(1, V):
         n_v = nodes.counts[v]
+        if n_v == 0:
+            T = torch.cat([T, torch.full((T.shape[0], 1), DUSTBIN)], 1)
+            continue
         n_real = (T >= 0).sum(1)
         ok = _extension_ok(T, pw.compat, v, dust)[:, :n_v]
         added = _added_error(T, pw.error, v, n_v, dust)
         grown = (n_real >= 2) & ok.any(1)
-        best = torch.where(ok, added, torch.full_like(added, float("inf"))).argmin(1) if n_v else n_real
+        best = torch.where(ok, added, torch.full_like(added, float("inf"))).argmin(1)
         ok = torch.where(grown[:, None], torch.nn.functional.one_hot(best, n_v).bool() & ok, ok)
         p, j = torch.nonzero(ok, as_tuple=True)
         keep_dust = ~grown

@@ -287,7 +287,7 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
     u = log_scores.to(dtype).clamp(-SCORE_LIMIT, SCORE_LIMIT).masked_fill(log_scores == -math.inf, -math.inf)
     u = torch.cat([u, log_scores.new_zeros(E_all - plan.num_edges, dtype=dtype)])
     u = (u + plan.prior.to(dtype)).masked_fill(plan.dead, -math.inf)
-    target, mask = plan.target.to(dtype), plan.mask.to(dtype)
+    target, mask = plan.target.to(dtype).unbind(0), plan.mask.to(dtype).unbind(0)  # V x (G,)
     buffers = (torch.full((plan.num_groups,), -math.inf, dtype=dtype, device=u.device),
                torch.zeros(plan.num_groups, dtype=dtype, device=u.device))
     for _ in range(num_iters):
