@@ -240,3 +240,24 @@ def test_bench_runs_and_support_is_realistic():
     assert 250 <= edges.shape[0] <= 300 and ((edges >= 0).sum(1) >= 2).all()
     res = bench_sinkhorn(V=3, N=4, num_edges=40, repeats=1)
     assert res.dense_entries == 125 and res.sparse_s > 0 and res.dense_s > 0
+
+
+def test_support_from_hypergraphs_pads_views():
+    from dispose.assignment.types import Hypergraph
+
+    def graph(edges, counts):
+        E, M = edges.shape[0], sum(counts)
+        return Hypergraph(edges=edges, num_nodes=tuple(counts), node_uv=torch.zeros(M, 1, 2),
+                          node_score=torch.ones(M, 1), node_view=torch.zeros(M, dtype=torch.long),
+                          cue=torch.ones(E), d_geom=torch.zeros(E), points=torch.zeros(E, 1, 3),
+                          num_real=(edges >= 0).sum(1))
+
+    g1 = graph(all_edges([2, 1, 2]), [2, 1, 2])
+    g2 = graph(all_edges([1, 2]), [1, 2])
+    sup = EdgeSupport.from_hypergraphs([g1, g2])
+    assert sup.num_views == 3 and sup.num_frames == 2 and sup.num_edges == g1.num_edges + g2.num_edges
+    assert sup.num_nodes.tolist() == [[2, 1, 2], [1, 2, 0]]
+    scores = torch.linspace(-1, 1, sup.num_edges, dtype=torch.float64)
+    out = run_sinkhorn(build_plan(sup), scores, 4)
+    alone = sparse_sinkhorn(scores[g1.num_edges:], g2.edges, [1, 2], 4)
+    torch.testing.assert_close(out[g1.num_edges:], alone, atol=1e-12, rtol=0)

@@ -33,3 +33,16 @@ def test_encode_keypoints_renders_on_an_image_covering_canvas():
 def test_interface_is_abstract():
     with pytest.raises(NotImplementedError):
         FeatureEncoder()(torch.zeros(1, 15, 4, 4))
+
+
+def test_views_of_different_sizes_fill_the_whole_canvas():
+    enc = KeypointHeatmapEncoder(KeypointEncoderConfig(out_channels=8, hidden_channels=8, num_levels=1))
+    size = torch.tensor([[800.0, 600.0], [400.0, 300.0]])
+    # the same relative image position (the centre of the bottom-right quadrant) in both views
+    kp = torch.tensor([[[[599.5, 449.5, 1.0]] * 15], [[[299.5, 224.5, 1.0]] * 15]])
+    captured = {}
+    enc.stem.register_forward_hook(lambda m, i, o: captured.update(hm=i[0]))
+    enc.encode_keypoints(kp, size)
+    hm = captured["hm"]
+    assert hm.shape == (2, 15, 150, 200)
+    assert int(hm[0, 0].argmax()) == int(hm[1, 0].argmax())

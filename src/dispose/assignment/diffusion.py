@@ -184,6 +184,7 @@ def corrupt(u0: torch.Tensor, t: int | torch.Tensor, support: EdgeSupport, cfg: 
     return step_projection(support, sinkhorn_cfg)(u_t).exp()
 
 
+@torch.no_grad()
 def ddim_sample(denoise_fn: DenoiseFn, support: EdgeSupport, cfg: DiffusionConfig = DiffusionConfig(),
                 generator: torch.Generator | None = None, *, sinkhorn_cfg: SinkhornConfig = SinkhornConfig(),
                 return_trajectory: bool = False) -> SampleResult:
@@ -192,7 +193,8 @@ def ddim_sample(denoise_fn: DenoiseFn, support: EdgeSupport, cfg: DiffusionConfi
     Each step t -> t': u_hat = clip(f(x_t, t)); self-correction u_hat = embed(Pi(u_hat));
     eps = (u_t - sqrt(ab_t) u_hat) / sqrt(1 - ab_t);
     u_t' = sqrt(ab_t') u_hat + sqrt(1 - ab_t' - sigma^2) eps + sigma z; u_t' = embed(Pi(u_t')).
-    Finally x0 = exp(Pi(u_0)) with ``num_iters`` sweeps.
+    Finally x0 = exp(Pi(u_0)) with ``num_iters`` sweeps. Runs under ``torch.no_grad()``
+    (as the release: no gradient flows through sampling).
 
     Args:
         denoise_fn: (x_t (E,) float32, t int) -> raw u_hat_0 (E,), any callable.

@@ -31,7 +31,8 @@ The support is exponential in V by nature: a person seen in ``m`` views has
 When the partial tuples would exceed ``max_edges`` the builder warns, sets
 ``truncated`` and regrows with *dominant extension*: a partial tuple with >= 2
 real nodes takes, in each later view, only its best compatible node (lowest
-summed pair error), or the dustbin if none; tuples with <= 1 real node branch
+summed pair error) if that node's mean pair error with the members is at most
+``dominant_scale * pixel_threshold``, else the dustbin; tuples with <= 1 real node branch
 exactly. Each person then yields about one edge per choice of its first two
 views, grown to every later view that sees it, so the support is O(M^2) for M
 nodes instead of exponential; if it still exceeds ``max_edges``, the tuples with
@@ -68,6 +69,7 @@ class HypergraphConfig:
     pairwise_mode: str = "release"  # release: pairwise threshold pixel_threshold * V^2; "scaled": * pairwise_scale
     pairwise_scale: float = 4.0  # ours: scaled pre-filter = 2x the RMS of the full test
     max_edges: int = 200_000  # ours: cap on partial tuples (multi-view edges), warn + truncated when hit
+    dominant_scale: float = 0.25  # ours: truncated growth only adds nodes with mean pair error <= this * pixel_threshold
     lam: float = CueConfig.lam  # release: edge_cues.py
     singleton_cue: float = CueConfig.singleton_cue  # release: edge_cues.py
 
@@ -222,7 +224,11 @@ def _extension_ok(T: torch.Tensor, compat: torch.Tensor, v: int, dust: int) -> t
 def _added_error(T: torch.Tensor, error: torch.Tensor, v: int, n_v: int, dust: int) -> torch.Tensor:
     """(P, n_v): sum over the real members of tuples T (P, v) of their pair error with each node of view v."""
     idx = torch.where(T < 0, torch.full_like(T, dust), T)
-    return error[torch.arange(v)[None, :, None], v, idx[:, :, None], torch.arange(n_v)[None, None, :]].sum(1)
+    err_v = error[:v, v, :, :n_v]  # (v, N+1, n_v)
+    out = torch.zeros(T.shape[0], n_v, dtype=error.dtype)
+    for u in range(v):
+        out += err_v[u][idx[:, u]]
+    return out
 
 
 def _grow_exact(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> torch.Tensor | None:
@@ -239,8 +245,9 @@ def _grow_exact(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> torch.Tensor | 
     return T
 
 
-def _grow_dominant(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> torch.Tensor:
-    """Truncated growth: tuples with >= 2 real nodes take their best compatible node of each view, if any.
+def _grow_dominant(pw: _Pairwise, nodes: _Nodes, max_edges: int, confident: float) -> torch.Tensor:
+    """Truncated growth: tuples with >= 2 real nodes take their best compatible node of each view, if its
+    mean pair error with the members is <= ``confident`` (px^2), else the dustbin.
 
     Tuples with <= 1 real node branch exactly (dustbin and every compatible node). When the partial
     tuples exceed ``max_edges``, the ones with the lowest mean pair error are kept (<= 1 real node first).
@@ -257,9 +264,12 @@ def _grow_dominant(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> torch.Tensor
         n_real = (T >= 0).sum(1)
         ok = _extension_ok(T, pw.compat, v, dust)[:, :n_v]
         added = _added_error(T, pw.error, v, n_v, dust)
-        grown = (n_real >= 2) & ok.any(1)
-        best = torch.where(ok, added, torch.full_like(added, float("inf"))).argmin(1)
-        ok = torch.where(grown[:, None], torch.nn.functional.one_hot(best, n_v).bool() & ok, ok)
+        mean_added = added / n_real.clamp(min=1)[:, None]
+        cand = ok & (mean_added <= confident)
+        grown = (n_real >= 2) & cand.any(1)
+        best = torch.where(cand, added, torch.full_like(added, float("inf"))).argmin(1)
+        one = torch.nn.functional.one_hot(best, n_v).bool() & grown[:, None]
+        ok = torch.where((n_real >= 2)[:, None], one, ok)
         p, j = torch.nonzero(ok, as_tuple=True)
         keep_dust = ~grown
         T = torch.cat([torch.cat([T[keep_dust], torch.full((int(keep_dust.sum()), 1), DUSTBIN)], 1),
@@ -274,7 +284,7 @@ def _grow_dominant(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> torch.Tensor
     return T
 
 
-def grow_tuples(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> tuple[torch.Tensor, bool]:
+def grow_tuples(pw: _Pairwise, nodes: _Nodes, max_edges: int, confident: float) -> tuple[torch.Tensor, bool]:
     """Pairwise-consistent V-tuples with >= 2 real nodes, (E, V) long with DUSTBIN, and a truncation flag.
 
     Exact (every pairwise-consistent tuple) unless the partial tuples would exceed ``max_edges``;
@@ -282,10 +292,12 @@ def grow_tuples(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> tuple[torch.Ten
     """
     if pw.compat.shape[0] == 0:
         return torch.zeros(0, 0, dtype=torch.long), False
-    T = _grow_exact(pw, nodes, max_edges)
+    dominant = _grow_dominant(pw, nodes, max_edges, confident)
+    # every subset of a pairwise-consistent tuple with m real nodes is one: 2^m partial tuples at least
+    largest = int((dominant >= 0).sum(1).max()) if dominant.shape[0] else 0
+    T = _grow_exact(pw, nodes, max_edges) if 2 ** largest <= max_edges else None
     truncated = T is None
-    if truncated:
-        T = _grow_dominant(pw, nodes, max_edges)
+    T = dominant if truncated else T
     return T[(T >= 0).sum(1) >= 2], truncated
 
 
@@ -296,34 +308,47 @@ class _FullTest:
     m_eff: torch.Tensor  # (E,) views with positive weight (in front of the camera)
 
 
+def _full_test_chunk(cams: Cameras, nodes: _Nodes, edges: torch.Tensor) -> _FullTest:
+    """:func:`full_test` of a few edges, on their real entries only (R = number of real entries)."""
+    E, J = edges.shape[0], nodes.uv.shape[2]
+    dt = cams.dtype
+    e_idx, v_idx = torch.nonzero(edges >= 0, as_tuple=True)  # (R,)
+    n_idx = edges[e_idx, v_idx]
+    uv, w, d = nodes.uv[v_idx, n_idx], nodes.w[v_idx, n_idx], nodes.rays[v_idx, n_idx]  # (R, J, .)
+    C = cams.centers()[v_idx][:, None, :]  # (R, 1, 3)
+    joint_ok = torch.zeros(E, J, dtype=dt).index_add_(0, e_idx, (w > 0).to(dt)) >= 2  # (E, J)
+    w = w * joint_ok[e_idx]
+    # weighted midpoint: sum_r w (I - d d^T) X = sum_r w (I - d d^T) C, scattered per edge
+    eye = torch.eye(3, dtype=dt)
+    wd = w[..., None] * d
+    A = torch.zeros(E, J, 3, 3, dtype=dt).index_add_(0, e_idx, w[..., None, None] * eye - wd[..., :, None] * d[..., None, :])
+    b = torch.zeros(E, J, 3, dtype=dt).index_add_(0, e_idx, w[..., None] * C - wd * (d * C).sum(-1, keepdim=True))
+    X = torch.linalg.solve(A + MIDPOINT_TIKHONOV * eye, b[..., None])[..., 0]
+    X = torch.where(joint_ok[..., None], X, torch.zeros_like(X))
+    proj, depth = project_points(X[e_idx], cams.K[v_idx], cams.R[v_idx], cams.t[v_idx], cams.dist[v_idx])
+    w_eff = torch.where(depth > MIN_DEPTH_MM, w, torch.zeros_like(w))  # (R, J)
+    err = ((proj - uv) ** 2).sum(-1)
+    num = torch.zeros(E, dtype=dt).index_add_(0, e_idx, (w_eff * err).sum(-1))
+    den = torch.zeros(E, dtype=dt).index_add_(0, e_idx, w_eff.sum(-1))
+    m_eff = torch.zeros(E, dtype=torch.long).index_add_(0, e_idx, (w_eff.sum(-1) > 0).long())
+    d_geom = torch.where(den > 0, num / den.clamp(min=1e-12), torch.full_like(num, float("inf")))
+    return _FullTest(d_geom, X, m_eff)
+
+
 def full_test(cams: Cameras, nodes: _Nodes, edges: torch.Tensor) -> _FullTest:
-    """Triangulate each edge (E, V) from all its real views and measure its reprojection error."""
-    V, dust = cams.num_views, nodes.dust
-    J = nodes.uv.shape[2]
-    E = edges.shape[0]
-    C = cams.centers()
-    d_geom = torch.zeros(E, dtype=cams.dtype)
-    points = torch.zeros(E, J, 3, dtype=cams.dtype)
-    m_eff = torch.zeros(E, dtype=torch.long)
-    chunk = max(1, CHUNK_ELEMENTS // (V * J))
-    views = torch.arange(V)[:, None]
-    for s in range(0, E, chunk):
-        idx = edges[s:s + chunk].T  # (V, e)
-        idx = torch.where(idx < 0, torch.full_like(idx, dust), idx)
-        uv, w, d = nodes.uv[views, idx], nodes.w[views, idx], nodes.rays[views, idx]  # (V, e, J, .)
-        e = idx.shape[1]
-        joint_ok = (w > 0).sum(0) >= 2  # (e, J)
-        w = w * joint_ok
-        X = weighted_midpoint(C[:, None, :], d.reshape(V, -1, 3), w.reshape(V, -1)).reshape(e, J, 3)
-        X = torch.where(joint_ok[..., None], X, torch.zeros_like(X))
-        proj, depth = cams.project(X)  # (V, e, J, 2), (V, e, J)
-        w_eff = torch.where(depth > MIN_DEPTH_MM, w, torch.zeros_like(w))
-        err = ((proj - uv) ** 2).sum(-1)
-        num, den = (w_eff * err).sum((0, 2)), w_eff.sum((0, 2))
-        d_geom[s:s + e] = torch.where(den > 0, num / den.clamp(min=1e-12), torch.full_like(num, float("inf")))
-        points[s:s + e] = X
-        m_eff[s:s + e] = (w_eff.sum(2) > 0).sum(0)
-    return _FullTest(d_geom, points, m_eff)
+    """Triangulate each edge (E, V) from all its real views and measure its reprojection error.
+
+    Per joint seen in >= 2 of the edge's views: weighted midpoint of its rays (weights = scores);
+    reprojection into those views; ``d_geom = sum w e / sum w`` over (view, joint) with ``e`` the
+    squared error in px^2 and ``w`` zeroed behind the camera (``inf`` if no weight is left).
+    """
+    V, J = cams.num_views, nodes.uv.shape[2]
+    chunk = max(1, 4 * CHUNK_ELEMENTS // (V * J))
+    parts = [_full_test_chunk(cams, nodes, edges[s:s + chunk]) for s in range(0, edges.shape[0], chunk)]
+    if not parts:
+        return _FullTest(torch.zeros(0, dtype=cams.dtype), torch.zeros(0, J, 3, dtype=cams.dtype),
+                         torch.zeros(0, dtype=torch.long))
+    return _FullTest(*(torch.cat(x) for x in zip(*((p.d_geom, p.points, p.m_eff) for p in parts))))
 
 
 def _singletons(counts: tuple[int, ...]) -> torch.Tensor:
@@ -353,7 +378,7 @@ def build_hypergraph(cams: Cameras, node_uv: Sequence, node_score: Sequence,
     nodes = _prepare_nodes(cams, node_uv, node_score)
     V = cams.num_views
     pw = pairwise_compatibility(cams, nodes, cfg.pairwise_threshold(V))
-    multi, truncated = grow_tuples(pw, nodes, cfg.max_edges)
+    multi, truncated = grow_tuples(pw, nodes, cfg.max_edges, cfg.dominant_scale * cfg.pixel_threshold)
     if truncated:
         warnings.warn(f"hypergraph support capped at max_edges={cfg.max_edges} partial tuples "
                       f"(V={V}, nodes={nodes.counts}); some consistent hyperedges were dropped", stacklevel=2)

@@ -84,7 +84,11 @@ def sample_features(feature_maps: Sequence[torch.Tensor], points_norm: torch.Ten
 
 def render_heatmaps(poses: torch.Tensor, valid: torch.Tensor, heatmap_size: tuple[int, int],
                     stride: float, sigma: float) -> torch.Tensor:
-    """Render detections as per-joint Gaussian heatmaps (max over persons, scaled by score).
+    """Render detections as per-joint Gaussian heatmaps (sum over persons, clamped to 1).
+
+    The Gaussians are separable, so the per-person sum is one batched matrix product
+    ``(H, N) @ (N, W)`` per view and joint; where people overlap the blobs add
+    (clamped to 1) instead of taking a max.
 
     Args:
         poses: (V, N, J, 3) ``(x_px, y_px, score)`` in original-image px; score 0 = missing.
@@ -97,18 +101,14 @@ def render_heatmaps(poses: torch.Tensor, valid: torch.Tensor, heatmap_size: tupl
         (V, J, H_hm, W_hm) in [0, 1].
     """
     check_shape(poses, "V N J 3", None, "poses")
-    V, N, J, _ = poses.shape
     W, H = heatmap_size
     xy = (poses[..., :2] + 0.5) / stride - 0.5  # heatmap px
     score = (poses[..., 2] * valid[..., None].to(poses.dtype)).clamp(0, 1)  # (V, N, J)
     gx = torch.arange(W, dtype=poses.dtype, device=poses.device)
     gy = torch.arange(H, dtype=poses.dtype, device=poses.device)
-    out = poses.new_zeros(V, J, H, W)
-    for n in range(N):  # loop over person slots (N <= ~20) to keep memory at (V, J, H, W)
-        ex = torch.exp(-(gx - xy[:, n, :, 0, None]) ** 2 / (2 * sigma**2))  # (V, J, W)
-        ey = torch.exp(-(gy - xy[:, n, :, 1, None]) ** 2 / (2 * sigma**2))  # (V, J, H)
-        out = torch.maximum(out, score[:, n, :, None, None] * ey[..., :, None] * ex[..., None, :])
-    return out
+    ex = torch.exp(-(gx - xy[..., 0, None]) ** 2 / (2 * sigma**2))  # (V, N, J, W)
+    ey = torch.exp(-(gy - xy[..., 1, None]) ** 2 / (2 * sigma**2)) * score[..., None]  # (V, N, J, H)
+    return torch.einsum("vnjh,vnjw->vjhw", ey, ex).clamp(max=1.0)
 
 
 class ProjectiveDeformableAttention(nn.Module):

@@ -228,15 +228,18 @@ def build_plan(support: EdgeSupport, cfg: SinkhornConfig = SinkhornConfig()) -> 
         raise DisposeInputError(f"a view has {max_n} nodes but capacity is {cfg.capacity}",
                                 field="capacity", fix="raise SinkhornConfig.capacity to the max nodes per view")
     alive = (counts > 0).sum(1) >= MIN_NONEMPTY_VIEWS  # (B,)
+    n_dust = (edges == DUSTBIN).sum(1)  # (E,); (a sum is much faster than .all(1) on CPU)
     if cfg.fallback_edge:
         has_dust_edge = torch.zeros(B, dtype=torch.bool, device=device)
-        has_dust_edge[batch[(edges == DUSTBIN).all(1)]] = True
+        has_dust_edge[batch[n_dust == V]] = True
         fb_frames = torch.nonzero(~has_dust_edge).flatten()
-        edges = torch.cat([edges, torch.full((fb_frames.numel(), V), DUSTBIN, dtype=torch.long, device=device)])
+        F = fb_frames.numel()
+        edges = torch.cat([edges, torch.full((F, V), DUSTBIN, dtype=torch.long, device=device)])
         batch = torch.cat([batch, fb_frames])
+        n_dust = torch.cat([n_dust, torch.full((F,), V, dtype=n_dust.dtype, device=device)])
     is_dust = edges == DUSTBIN  # (E', V)
-    prior = cfg.dustbin_prior * is_dust.sum(1).to(f64)
-    dead = ~alive[batch] & ~is_dust.all(1)
+    prior = cfg.dustbin_prior * n_dust.to(f64)
+    dead = ~alive[batch] & (n_dust < V)
 
     S = max_n + 1
     slots = torch.where(is_dust, S - 1, edges)

@@ -128,7 +128,7 @@ def bench_sinkhorn(V: int = 5, N: int = 10, num_edges: int = 300, num_iters: int
     """Time the sparse solver (on a pruned support) against the dense one (on the FULL tensor).
 
     Both use the release's capacity marginals and ``num_iters`` sweeps, float64, on ``device``.
-    Returns the best of ``repeats`` runs (robust to a busy machine). CPU runs use the current
+    Returns the best of ``repeats`` interleaved runs (robust to a busy machine). CPU runs use the current
     ``torch.get_num_threads()``.
     """
     gen = torch.Generator().manual_seed(seed)
@@ -139,20 +139,18 @@ def bench_sinkhorn(V: int = 5, N: int = 10, num_edges: int = 300, num_iters: int
     plan = build_plan(EdgeSupport.create(edges, [N] * V), cfg)
     sync = torch.cuda.synchronize if edges.is_cuda else (lambda: None)
 
-    def timed(fn) -> float:
-        fn()  # warm-up
-        runs = []
-        for _ in range(repeats):
+    fns = (lambda: sparse_sinkhorn(scores, edges, [N] * V, num_iters, capacity=N),
+           lambda: run_sinkhorn(plan, scores, num_iters),
+           lambda: dense_sinkhorn(dense, num_iters, cfg))
+    best = [math.inf] * len(fns)
+    for _ in range(repeats + 1):  # interleaved, so that all three see the same machine load
+        for k, fn in enumerate(fns):
             sync()
             t0 = time.perf_counter()
             fn()
             sync()
-            runs.append(time.perf_counter() - t0)
-        return min(runs)
-
-    sparse_s = timed(lambda: sparse_sinkhorn(scores, edges, [N] * V, num_iters, capacity=N))
-    planned_s = timed(lambda: run_sinkhorn(plan, scores, num_iters))
-    dense_s = timed(lambda: dense_sinkhorn(dense, num_iters, cfg))
+            best[k] = min(best[k], time.perf_counter() - t0)
+    sparse_s, planned_s, dense_s = best
     return BenchResult(sparse_s, planned_s, dense_s, dense_s / sparse_s, int(edges.shape[0]), dense.numel())
 
 

@@ -31,6 +31,10 @@ class ViewDetections:
         source_joint_set: the detector's joint set (``body25``, ``coco17``, ``panoptic15``).
         person_ids: optional (N,) ground-truth identity of each detection (synthetic data
             only; -1 for false positives). Never used by methods, only by association metrics.
+        face: optional (N, 5, 3) face keypoints ``(x_px, y_px, score)`` of the same detections in
+            :data:`~dispose.data.skeletons.FACE5` order (nose, l_eye, r_eye, l_ear, r_ear); score 0 =
+            missing. Filled by readers whose detector has them (BODY25, COCO-17); None otherwise.
+            Used for the standard Shelf/Campus head conversion (mid-ear), never for association.
     """
 
     poses: np.ndarray
@@ -38,6 +42,7 @@ class ViewDetections:
     pafs: tuple[np.ndarray, ...] | None = None
     source_joint_set: str = "panoptic15"
     person_ids: np.ndarray | None = None
+    face: np.ndarray | None = None
 
     @property
     def num_detections(self) -> int:

@@ -82,6 +82,15 @@ PANOPTIC15_PARTS: dict[str, tuple[int, ...]] = {
     "right_leg": (12, 13, 14),
 }
 
+# The face keypoints Panoptic-15 drops, in COCO-17 order (COCO indices 0..4). Readers of detectors that
+# have them (BODY25, COCO-17) carry them in ``ViewDetections.face`` so that the standard Shelf/Campus
+# head conversion (VoxelPose: nose, mid-ear, mid-shoulder) can be used.
+FACE5 = JointSet(name="face5", joints=("nose", "l_eye", "r_eye", "l_ear", "r_ear"), limbs=(), root=None)
+FACE5_EARS = (3, 4)  # indices of l_ear, r_ear in FACE5
+# FACE5 index -> source index
+_BODY25_TO_FACE5 = (0, 16, 15, 18, 17)
+_COCO17_TO_FACE5 = (0, 1, 2, 3, 4)
+
 # Panoptic-15 index -> BODY25 index (every Panoptic-15 joint exists in BODY25).
 _BODY25_TO_P15 = (1, 0, 8, 5, 6, 7, 12, 13, 14, 2, 3, 4, 9, 10, 11)
 # Panoptic-15 index -> COCO-17 index, or a pair whose mean is taken.
@@ -132,3 +141,17 @@ def to_panoptic15(poses: np.ndarray, joint_set: str) -> np.ndarray:
         return _gather(poses, _COCO17_TO_P15)
     raise DisposeInputError(f"no conversion from {joint_set} to panoptic15", field="joint_set",
                             fix="use panoptic15, coco17 or body25 detections")
+
+
+def to_face5(poses: np.ndarray, joint_set: str) -> np.ndarray | None:
+    """The face keypoints (*, 5, C) in :data:`FACE5` order of ``(*, J, C)`` poses, or None.
+
+    ``body25`` and ``coco17`` have them; ``panoptic15`` has no eyes or ears (None).
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    js = get_joint_set(joint_set)
+    if poses.shape[-2] != js.num_joints:
+        raise DisposeInputError(f"{joint_set} poses must have {js.num_joints} joints, got shape {poses.shape}",
+                                field="keypoints", fix=f"pass poses of shape (*, {js.num_joints}, C)")
+    table = {"body25": _BODY25_TO_FACE5, "coco17": _COCO17_TO_FACE5}.get(js.name)
+    return None if table is None else poses[..., list(table), :].copy()

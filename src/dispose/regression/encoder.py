@@ -113,10 +113,15 @@ class KeypointHeatmapEncoder(FeatureEncoder):
     def encode_keypoints(self, keypoints: torch.Tensor, image_size: torch.Tensor) -> FeatureMaps:
         """Render (V, M, J, 3) ``(u_px, v_px, score)`` detections (or padded candidates) and encode them.
 
-        A slot whose scores are all 0 is padding. The canvas has stride ``canvas_stride``.
+        A slot whose scores are all 0 is padding. The canvas has stride ``canvas_stride`` w.r.t. the
+        largest view; a smaller view is stretched onto the whole canvas, so that every map covers its
+        whole image (the decoder samples at coordinates normalised by each view's own size).
         """
         check_shape(keypoints, f"V M {self.cfg.num_joints} 3", {"V": int(image_size.shape[0])}, "keypoints")
         keypoints = keypoints.float()
+        size = image_size.to(keypoints.dtype)
+        stretch = (size.max(dim=0).values / size)[:, None, None, :]  # (V, 1, 1, 2)
+        keypoints = torch.cat([(keypoints[..., :2] + 0.5) * stretch - 0.5, keypoints[..., 2:]], dim=-1)
         heatmaps = render_heatmaps(keypoints, (keypoints[..., 2] > 0).any(-1), self.canvas_size(image_size),
                                    float(self.cfg.canvas_stride), self.cfg.sigma)
         return self(heatmaps)

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -41,6 +40,7 @@ from dispose.configio import config_to_dict, save_config
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write, atomic_write_text
 from dispose.training.distributed import unwrap_model
+from dispose.training.seeding import capture_rng_state
 
 FORMAT_VERSION = 1
 LATEST_FILE = "latest"
@@ -120,29 +120,6 @@ def decode_state(obj: Any, tensors: Mapping[str, torch.Tensor]) -> Any:
     if "__dict__" in obj:
         return {decode_state(k, tensors): decode_state(v, tensors) for k, v in obj["__dict__"]}
     return {k: decode_state(v, tensors) for k, v in obj.items()}
-
-
-# ----------------------------------------------------------------------------- RNG states
-
-def capture_rng_state() -> dict:
-    """The python, numpy (global) and torch CPU (and CUDA, if initialised) generator states."""
-    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
-    if torch.cuda.is_available() and torch.cuda.is_initialized():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def restore_rng_state(state: Mapping) -> None:
-    """Restore what :func:`capture_rng_state` captured (CUDA only when the device count matches)."""
-    if "python" in state:
-        random.setstate(state["python"])
-    if "numpy" in state:
-        np.random.set_state(state["numpy"])
-    if "torch" in state:
-        torch.set_rng_state(state["torch"])
-    cuda = state.get("cuda")
-    if cuda is not None and torch.cuda.is_available() and len(cuda) == torch.cuda.device_count():
-        torch.cuda.set_rng_state_all(cuda)
 
 
 # ----------------------------------------------------------------------------- writing
@@ -294,12 +271,12 @@ def migrate_keys(state: Mapping[str, torch.Tensor], renames: Mapping[str, str] |
 
     A prefix ``p`` matches key ``k`` when ``k == p`` or ``k`` starts with ``p + "."``.
     Keys matching a ``drop`` prefix are removed; then the longest matching ``renames``
-    prefix is replaced; renaming to ``""`` strips the prefix (e.g. ``{"module": ""}``
+    prefix is replaced (one rename per key); renaming to ``""`` strips the prefix (e.g. ``{"module": ""}``
     for a state dict saved from a DDP wrapper).
 
-    >>> sorted(migrate_keys({"model.enc.w": 1, "model.backbone.x": 2}, {"model": "", "enc": "encoder"},
-    ...                     drop=["model.backbone"]))
-    ['encoder.w']
+    >>> sorted(migrate_keys({"model.enc.w": 1, "model.head.b": 2, "model.backbone.x": 3},
+    ...                     {"model": "", "model.enc": "encoder"}, drop=["model.backbone"]))
+    ['encoder.w', 'head.b']
     """
     renames = dict(renames or {})
 
@@ -337,20 +314,14 @@ def _weights_file(path: Path) -> Path:
                             fix="pass a .safetensors file, a step_XXXXXXXX folder or a run's checkpoints folder")
 
 
-def load_model_weights(path: str | Path, model: torch.nn.Module, strict: bool = True,
-                       renames: Mapping[str, str] | None = None, drop: Sequence[str] = ()) -> tuple[list, list]:
-    """Load weights into ``model`` (in place); returns ``(missing_keys, unexpected_keys)``.
+def apply_weights(state: Mapping[str, torch.Tensor], model: torch.nn.Module, strict: bool = True,
+                  source: str | Path | None = None) -> tuple[list[str], list[str]]:
+    """Copy a state dict into ``model`` (in place); returns ``(missing_keys, unexpected_keys)``.
 
-    Args:
-        path: a ``.safetensors`` file, a checkpoint directory, or a checkpoints folder (uses ``latest``).
-        model: the target module (DDP-wrapped or not).
-        strict: raise :class:`DisposeInputError` naming the missing / unexpected keys.
-        renames / drop: key migration, see :func:`migrate_keys`.
-
-    Shape mismatches always raise, naming the keys and both shapes.
+    Shape mismatches always raise :class:`DisposeInputError`, naming the keys and both
+    shapes; with ``strict`` missing or unexpected keys raise too, naming them.
+    ``source`` (the file the weights came from) is named in the message.
     """
-    file = _weights_file(Path(path))
-    state = migrate_keys(_read_safetensors(file), renames, drop)
     inner = unwrap_model(model)
     own = inner.state_dict()
     missing = [k for k in own if k not in state]
@@ -358,16 +329,31 @@ def load_model_weights(path: str | Path, model: torch.nn.Module, strict: bool = 
     bad_shape = [f"{k} {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
                  for k in own if k in state and state[k].shape != own[k].shape]
     if bad_shape:
-        raise DisposeInputError(f"weights do not fit the model, shape mismatch: {_key_list(bad_shape)}", file=file,
-                                fix="build the model with the config saved beside the weights")
+        raise DisposeInputError(f"weights do not fit the model, shape mismatch: {_key_list(bad_shape)}",
+                                file=source, fix="build the model with the config saved beside the weights")
     if strict and (missing or unexpected):
         raise DisposeInputError(
             f"weights do not match the model: missing keys [{_key_list(missing)}], "
-            f"unexpected keys [{_key_list(unexpected)}]", file=file,
+            f"unexpected keys [{_key_list(unexpected)}]", file=source,
             fix="migrate old key names with renames={'old.prefix': 'new.prefix'} / drop=['prefix'], "
                 "or load with strict=False")
     inner.load_state_dict({k: v for k, v in state.items() if k in own}, strict=False)
     return missing, unexpected
+
+
+def load_model_weights(path: str | Path, model: torch.nn.Module, strict: bool = True,
+                       renames: Mapping[str, str] | None = None,
+                       drop: Sequence[str] = ()) -> tuple[list[str], list[str]]:
+    """Load weights into ``model`` (in place); returns ``(missing_keys, unexpected_keys)``.
+
+    Args:
+        path: a ``.safetensors`` file, a checkpoint directory, or a checkpoints folder (uses ``latest``).
+        model: the target module (DDP-wrapped or not).
+        strict: raise :class:`DisposeInputError` naming the missing / unexpected keys.
+        renames / drop: key migration, see :func:`migrate_keys`.
+    """
+    file = _weights_file(Path(path))
+    return apply_weights(migrate_keys(_read_safetensors(file), renames, drop), model, strict, source=file)
 
 
 def exported_config_path(weights_path: str | Path) -> Path:

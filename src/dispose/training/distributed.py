@@ -7,7 +7,7 @@ variables ``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK`` (and ``MASTER_ADDR``,
 on the CPU); without them it returns a one-process context and nothing else
 changes. The model is wrapped in ``DistributedDataParallel`` (gradients are
 averaged across ranks), each rank draws its own :class:`Shard` of every global
-batch, and only rank 0 writes files.
+batch (:func:`batch_source`), and only rank 0 writes files.
 
 >>> ctx = DistContext.single()
 >>> ctx.is_main, ctx.world_size
@@ -18,15 +18,17 @@ slice(3, 6, None)
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import os
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable, Iterable
 
 import torch
 import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 
 from dispose.errors import DisposeInputError
+from dispose.training.seeding import step_rng
 
 ENV_VARS = ("RANK", "WORLD_SIZE", "LOCAL_RANK")
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
@@ -107,6 +109,49 @@ class Shard:
             return dataclasses.replace(batch, **{f.name: self.take(getattr(batch, f.name))
                                                  for f in dataclasses.fields(batch) if f.init})
         return batch
+
+
+def _takes_shard(fn: Callable) -> bool:
+    try:
+        inspect.signature(fn).bind(0, None, None)
+        return True
+    except TypeError:
+        return False
+    except ValueError:  # builtins without a signature
+        return False
+
+
+def batch_source(batches: Iterable | Callable, seed: int, shard: Shard) -> Callable[[int], Any]:
+    """``get(step) -> batch`` for an iterator or a ``(step, rng[, shard])`` callable."""
+    if callable(batches) and not hasattr(batches, "__next__"):
+        with_shard = _takes_shard(batches)
+        if shard.world_size > 1 and not with_shard:
+            raise DisposeInputError(
+                "under torchrun the batch callable must take (step, rng, shard)", field="batches",
+                fix="add a shard argument and return shard.take(global_batch)")
+        if with_shard:
+            return lambda step: batches(step, step_rng(seed, step), shard)
+        return lambda step: batches(step, step_rng(seed, step))
+    it = iter(batches)
+    return lambda step: next(it)
+
+
+def move_to(batch: Any, device: torch.device) -> Any:
+    """Move tensors (inside tuples, lists, dicts, dataclasses, or objects with ``.to``) to ``device``."""
+    if isinstance(batch, torch.Tensor):
+        return batch.to(device, non_blocking=True)
+    if isinstance(batch, tuple) and hasattr(batch, "_fields"):
+        return type(batch)(*(move_to(x, device) for x in batch))
+    if isinstance(batch, (tuple, list)):
+        return type(batch)(move_to(x, device) for x in batch)
+    if isinstance(batch, dict):
+        return {k: move_to(v, device) for k, v in batch.items()}
+    if hasattr(batch, "to") and callable(batch.to) and not isinstance(batch, type):
+        return batch.to(device)
+    if dataclasses.is_dataclass(batch) and not isinstance(batch, type):
+        return dataclasses.replace(batch, **{f.name: move_to(getattr(batch, f.name), device)
+                                             for f in dataclasses.fields(batch) if f.init})
+    return batch
 
 
 def _env_int(name: str, default: int) -> int:

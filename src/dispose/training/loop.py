@@ -1,0 +1,418 @@
+"""The generic training loop: seeded, resumable, data-parallel, NaN-safe.
+
+:func:`train` runs ``max_steps`` optimiser steps of ``loss_fn(model, batch)``
+with Adam + warmup/cosine (:mod:`~dispose.training.schedule`) and gradient
+clipping. Batches come from an iterator, or (preferred) from a callable
+``batches(step, rng)`` / ``batches(step, rng, shard)`` where ``rng`` is a numpy
+Generator seeded by ``(seed, step)`` (the same on every rank, so ranks agree on
+the global batch) and ``shard`` (:class:`~dispose.training.distributed.Shard`)
+says which part of it this rank trains on.
+
+Reproducibility: with ``reseed_each_step`` (default) the python, numpy and
+torch generators are re-seeded from ``(seed, step, rank)`` before every step, so
+every step is a pure function of the weights, the optimiser state and the step;
+resuming from a checkpoint then gives bit-identical weights to an uninterrupted
+run (with a callable batch source). Checkpoints also hold the RNG states.
+
+Robustness: a non-finite loss or gradient norm skips the update (the weights
+and Adam moments are untouched, the schedule advances), logs a warning and is
+counted; ``max_consecutive_skips`` in a row stop the run. SIGINT / SIGTERM
+(Ctrl-C) are deferred to the end of the current step, a checkpoint is written,
+and :class:`TrainingInterrupted` (a ``KeyboardInterrupt``) is raised.
+See docs/training.md for the output layout.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import re
+import signal
+import threading
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
+
+import torch
+
+from dispose.configio import config_to_dict
+from dispose.errors import DisposeInputError
+from dispose.training.checkpoint import (apply_weights, export_weights, list_checkpoints, load_latest,
+                                         save_checkpoint)
+from dispose.training.curves import plot_loss_curves
+from dispose.training.distributed import (DistContext, Shard, all_reduce_max, barrier, batch_source, gather_objects,
+                                          init_distributed, move_to, shutdown_distributed, unwrap_model,
+                                          wrap_model)
+from dispose.training.logbook import LogWindow, append_record, truncate_log
+from dispose.training.schedule import OptimConfig, make_optimizer, make_scheduler
+from dispose.training.seeding import capture_rng_state, restore_rng_state, seed_step
+
+logger = logging.getLogger(__name__)
+
+LOG_FILE = "log.jsonl"
+CURVES_FILE = "loss_curves.png"
+CHECKPOINT_DIR = "checkpoints"
+BEST_DIR = "best"
+MONITOR_MODES = ("max", "min")
+LossFn = Callable[[torch.nn.Module, Any], "tuple[torch.Tensor, Mapping[str, float]]"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of :func:`train` (defaults: the release's Panoptic pose training).
+
+    Attributes:
+        max_steps: optimiser steps (release: Panoptic 25k; Shelf 15k; Campus 15k/30k).
+        batch_size: samples per rank and step (release: 2 per GPU, 4 for Campus).
+        log_every: steps per log.jsonl record (means over the window).
+        ckpt_every: steps between checkpoints (release: validation + checkpoint every 1000).
+        keep_last: newest checkpoints kept (0 keeps all).
+        eval_every: steps between calls of the ``evaluate`` callback (0: only at the end).
+        monitor: metric of ``evaluate`` whose best value exports ``best/`` weights ("" = off)
+            (release: val/RegressionMetrics_MAP or val/PCPMetrics_Average).
+        monitor_mode: "max" or "min".
+        seed: base seed (release: 925).
+        optim: optimiser and schedule.
+        device: "auto", "cpu" or "cuda".
+        matmul_precision: torch.set_float32_matmul_precision (release: "high").
+        reseed_each_step: re-seed all generators from (seed, step, rank) before each step.
+        find_unused_parameters: DDP flag (release: DDP find-unused-parameters strategy).
+        sync_batchnorm: SyncBatchNorm under DDP (release: backbone training only).
+        max_consecutive_skips: non-finite steps in a row that abort the run.
+        plot_curves: write loss_curves.png at every checkpoint and at the end.
+    """
+
+    max_steps: int = 25_000  # release: configs/task/pose.yaml (Panoptic)
+    batch_size: int = 2  # release: 2 per GPU
+    log_every: int = 50
+    ckpt_every: int = 1000  # release: val_check_interval 1000
+    keep_last: int = 3
+    eval_every: int = 1000  # release: val_check_interval 1000
+    monitor: str = ""
+    monitor_mode: str = "max"
+    seed: int = 925  # release
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    device: str = "auto"
+    matmul_precision: str = "high"  # release: float32_matmul_precision
+    reseed_each_step: bool = True
+    find_unused_parameters: bool = True  # release: ddp_find_unused_parameters_true
+    sync_batchnorm: bool = False
+    max_consecutive_skips: int = 100
+    plot_curves: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("max_steps", "batch_size", "log_every", "ckpt_every", "max_consecutive_skips"):
+            if getattr(self, name) < 1:
+                raise DisposeInputError(f"{name} must be >= 1, got {getattr(self, name)}", field=f"train.{name}")
+        if self.keep_last < 0 or self.eval_every < 0 or self.seed < 0:
+            raise DisposeInputError("keep_last, eval_every and seed must be >= 0", field="train")
+        if self.monitor_mode not in MONITOR_MODES:
+            raise DisposeInputError(f"unknown monitor_mode {self.monitor_mode!r}", field="train.monitor_mode",
+                                    fix=f"use one of {MONITOR_MODES}")
+
+
+@dataclass(frozen=True)
+class TrainSummary:
+    """What :func:`train` did.
+
+    Attributes:
+        steps: optimiser steps completed (max_steps unless a batch iterator ran out).
+        start_step: 0, or the checkpoint step the run resumed from.
+        skipped_steps: steps whose update was skipped (non-finite loss / gradient), over the whole run.
+        final_loss / final_parts: mean loss and parts of the last log window (None if all skipped).
+        checkpoint: the last checkpoint directory; log_path / curves_path: the outputs.
+        best_metric: best value of ``monitor`` (None without one).
+        wall_s: seconds spent in this call.
+    """
+
+    steps: int
+    start_step: int
+    skipped_steps: int
+    final_loss: float | None
+    final_parts: dict[str, float]
+    checkpoint: Path | None
+    log_path: Path
+    curves_path: Path | None
+    best_metric: float | None
+    wall_s: float
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C / SIGTERM during :func:`train`; a checkpoint was written at ``step`` (``checkpoint``)."""
+
+    def __init__(self, step: int, checkpoint: Path | None):
+        super().__init__(f"training interrupted after step {step}; checkpoint: {checkpoint}")
+        self.step = step
+        self.checkpoint = checkpoint
+
+
+class _BatchesExhausted(Exception):
+    """The batch iterator raised StopIteration."""
+
+
+class _DeferredSignals:
+    """Turns SIGINT / SIGTERM into a flag checked between steps (a second SIGINT aborts at once)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.forced = False
+        self._old: dict = {}
+
+    def _handler(self, signum, frame) -> None:
+        if self.requested and signum == signal.SIGINT:
+            self.forced = True
+            raise KeyboardInterrupt
+        self.requested = True
+        logger.warning("signal %d received: finishing this step, then saving a checkpoint", signum)
+
+    def __enter__(self) -> "_DeferredSignals":
+        if threading.current_thread() is threading.main_thread():
+            for s in self.SIGNALS:
+                self._old[s] = signal.signal(s, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)
+
+
+def train(model: torch.nn.Module, loss_fn: LossFn, batches: Iterable | Callable, cfg: TrainConfig,
+          out_dir: str | Path, config_to_save: Any = None, resume: bool = True, progress: bool = True,
+          evaluate: Callable[[torch.nn.Module, int], Mapping[str, float]] | None = None,
+          dist_ctx: DistContext | None = None) -> TrainSummary:
+    """Train ``model`` in place; write checkpoints, ``log.jsonl`` and curves into ``out_dir``.
+
+    Args:
+        model: the module (moved to the run's device here). ``loss_fn`` gets it wrapped
+            in DDP under torchrun, so it must call ``model(...)`` (its forward) for the
+            gradients to be synchronised; use ``unwrap_model(model)`` for anything else.
+        loss_fn: ``loss_fn(model, batch) -> (loss, parts)``: a scalar loss tensor (mean over
+            this rank's samples) and a dict of float (or 0-dim tensor) parts to log.
+        batches: an iterator of batches, or a callable ``(step, rng)`` / ``(step, rng, shard)``.
+        cfg: loop settings. ``config_to_save``: the run's typed config, saved with every
+            checkpoint (default: ``cfg``).
+        resume: continue from ``out_dir/checkpoints`` when it holds a checkpoint; with
+            ``resume=False`` an ``out_dir`` that holds checkpoints is an error.
+        progress: tqdm bar (rank 0).
+        evaluate: optional ``evaluate(model, step) -> {metric: value}`` run on rank 0 every
+            ``eval_every`` steps and at the end (model in eval mode, no grad), logged.
+        dist_ctx: a distributed context; default: :func:`init_distributed` from the environment.
+    """
+    own_ctx = dist_ctx is None
+    ctx = init_distributed(cfg.device) if own_ctx else dist_ctx
+    try:
+        return _Run(model, loss_fn, batches, cfg, Path(out_dir), config_to_save, progress, evaluate, ctx).run(resume)
+    finally:
+        if own_ctx:
+            shutdown_distributed(ctx)
+
+
+class _Run:
+    """The state of one :func:`train` call (kept private: train() is the API)."""
+
+    def __init__(self, model, loss_fn, batches, cfg: TrainConfig, out_dir: Path, config_to_save, progress,
+                 evaluate, ctx: DistContext):
+        self.cfg, self.ctx, self.out_dir, self.loss_fn, self.evaluate = cfg, ctx, out_dir, loss_fn, evaluate
+        self.config = config_to_save if config_to_save is not None else cfg
+        self.progress = progress
+        self.ckpt_dir, self.log_path = out_dir / CHECKPOINT_DIR, out_dir / LOG_FILE
+        torch.set_float32_matmul_precision(cfg.matmul_precision)
+        self.model = model.to(ctx.device)
+        self.optimizer = make_optimizer(self.model.parameters(), cfg.optim)
+        self.scheduler = make_scheduler(self.optimizer, cfg.optim, cfg.max_steps)
+        self.get_batch = batch_source(batches, cfg.seed, Shard(ctx.rank, ctx.world_size, cfg.batch_size))
+        self.skipped = self.consecutive_skips = 0
+        self.best: float | None = None
+        self.last_saved: int | None = None
+        self.last_logged: int | None = None
+        self.last_ckpt: Path | None = None
+        self.last_record: dict = {}
+        self.window = LogWindow()
+        self.t0 = time.time()
+
+    # ------------------------------------------------------------------ resume
+    def _restore(self, resume: bool) -> int:
+        if not resume:
+            if list_checkpoints(self.ckpt_dir):
+                raise DisposeInputError("the output folder already holds checkpoints", file=self.ckpt_dir,
+                                        fix="resume (resume=True), or choose a new output folder")
+            if self.ctx.is_main and self.log_path.exists():
+                self.log_path.unlink()
+            return 0
+        state = load_latest(self.ckpt_dir)
+        if state is None:
+            return 0
+        apply_weights(state.model_state, self.model, strict=True, source=state.path)
+        try:
+            self.optimizer.load_state_dict(state.optimizer_state)
+            self.scheduler.load_state_dict(state.scheduler_state)
+        except (ValueError, KeyError, RuntimeError) as e:
+            raise DisposeInputError(f"optimiser state does not fit this model: {e}", file=state.path,
+                                    fix="resume with the same model, or start a new output folder") from None
+        restore_rng_state(state.rng_state)
+        self.skipped = int(state.extra.get("skipped_steps", 0))
+        self.best = state.extra.get("best")
+        self.last_saved, self.last_ckpt = state.step, state.path
+        if state.config and state.config != config_to_dict(self.config):
+            diff = sorted(k for k in set(state.config) | set(config_to_dict(self.config))
+                          if state.config.get(k) != config_to_dict(self.config).get(k))
+            logger.warning("resuming %s with a different config (keys %s differ)", state.path, diff)
+        if self.ctx.is_main:
+            truncate_log(self.log_path, state.step)
+        logger.info("resumed from %s (step %d)", state.path, state.step)
+        return state.step
+
+    # ------------------------------------------------------------------ one step
+    def _step(self, step: int, net: torch.nn.Module, stop_requested: bool) -> tuple[bool, float, dict, float]:
+        """Run optimiser step ``step``; returns (stop agreed, loss, parts, grad norm)."""
+        cfg = self.cfg
+        if cfg.reseed_each_step:
+            seed_step(cfg.seed, step, self.ctx.rank)
+        try:
+            batch = self.get_batch(step)
+        except StopIteration:
+            raise _BatchesExhausted from None
+        batch = move_to(batch, self.ctx.device)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss, parts = self.loss_fn(net, batch)
+        loss_value = float(loss.detach())
+        parts = {k: float(v.detach()) if isinstance(v, torch.Tensor) else float(v) for k, v in parts.items()}
+        flags = torch.tensor([0.0 if math.isfinite(loss_value) else 1.0, 1.0 if stop_requested else 0.0])
+        flags = all_reduce_max(flags, self.ctx)
+        skip, grad_norm = bool(flags[0] > 0), math.nan
+        if not skip:
+            loss.backward()
+            params = [p for g in self.optimizer.param_groups for p in g["params"]]
+            clip = cfg.optim.grad_clip_norm if cfg.optim.grad_clip_norm > 0 else math.inf
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(params, clip))
+            skip = not math.isfinite(grad_norm)
+        self.lr = self.optimizer.param_groups[0]["lr"]
+        if skip:
+            self.optimizer.zero_grad(set_to_none=True)
+            self.skipped += 1
+            self.consecutive_skips += 1
+            logger.warning("step %d: non-finite loss (%s) or gradient norm (%s); update skipped (%d so far)",
+                           step, loss_value, grad_norm, self.skipped)
+            if self.consecutive_skips >= cfg.max_consecutive_skips:
+                raise RuntimeError(f"{self.consecutive_skips} consecutive non-finite steps up to step {step}; "
+                                   f"stopping (last checkpoint: {self.last_ckpt})")
+        else:
+            self.consecutive_skips = 0
+            self.optimizer.step()
+        with warnings.catch_warnings():  # a skipped first step makes LambdaLR warn about the call order
+            warnings.filterwarnings("ignore", message=re.escape("Detected call of `lr_scheduler.step()`"))
+            self.scheduler.step()
+        return bool(flags[1] > 0), loss_value, parts, grad_norm
+
+    # ------------------------------------------------------------------ outputs
+    def _log(self, step: int) -> None:
+        if self.last_logged == step:
+            return
+        self.last_logged = step
+        merged = LogWindow.merge(gather_objects(self.window, self.ctx))
+        self.window = LogWindow()
+        elapsed = time.time() - self.t0
+        self.last_record = {"kind": "train", "step": step, **merged, "lr": self.lr,
+                            "skipped": self.skipped, "elapsed_s": round(elapsed, 3)}
+        if self.ctx.is_main:
+            append_record(self.log_path, self.last_record)
+
+    def _save(self, step: int, sync: bool = True) -> None:
+        """Checkpoint ``step`` (rank 0), then wait for all ranks unless ``sync`` is False."""
+        if self.last_saved == step:
+            return
+        if self.ctx.is_main:
+            extra = {"skipped_steps": self.skipped, "best": self.best, "train_config": config_to_dict(self.cfg)}
+            self.last_ckpt = save_checkpoint(self.ckpt_dir, step, self.model, self.optimizer, self.scheduler,
+                                             self.config, extra, keep_last=self.cfg.keep_last,
+                                             rng_state=capture_rng_state())
+            self._plot()
+        self.last_saved = step
+        if sync:
+            barrier(self.ctx)
+
+    def _plot(self) -> Path | None:
+        if not (self.cfg.plot_curves and self.ctx.is_main and self.log_path.exists()):
+            return None
+        try:
+            return plot_loss_curves(self.log_path, self.out_dir / CURVES_FILE)
+        except Exception as e:  # a plotting problem must never stop training
+            logger.warning("could not plot loss curves: %s", e)
+            return None
+
+    def _eval(self, step: int) -> None:
+        if self.ctx.is_main:
+            inner = unwrap_model(self.model)
+            inner.eval()
+            with torch.no_grad():
+                metrics = {k: float(v) for k, v in self.evaluate(inner, step).items()}
+            inner.train()
+            append_record(self.log_path, {"kind": "eval", "step": step, "metrics": metrics})
+            if self.cfg.monitor:
+                if self.cfg.monitor not in metrics:
+                    raise DisposeInputError(f"monitored metric {self.cfg.monitor!r} not returned by evaluate",
+                                            field="train.monitor", fix=f"use one of {sorted(metrics)}")
+                value = metrics[self.cfg.monitor]
+                better = self.best is None or (value > self.best if self.cfg.monitor_mode == "max"
+                                               else value < self.best)
+                if better:
+                    self.best = value
+                    export_weights(inner, self.config, self.out_dir / BEST_DIR / "model.safetensors")
+        barrier(self.ctx)
+
+    # ------------------------------------------------------------------ main loop
+    def run(self, resume: bool) -> TrainSummary:
+        from tqdm.auto import tqdm
+        cfg = self.cfg
+        start = step = self._restore(resume)
+        self.last_logged = start
+        self.lr = self.optimizer.param_groups[0]["lr"]
+        self.model.train()
+        net = wrap_model(self.model, self.ctx, cfg.find_unused_parameters, cfg.sync_batchnorm)
+        bar = tqdm(total=cfg.max_steps, initial=start, desc="train", dynamic_ncols=True,
+                   disable=not (self.progress and self.ctx.is_main))
+        signals = _DeferredSignals()
+        try:
+            with signals:
+                while step < cfg.max_steps:
+                    try:
+                        stop, loss, parts, gnorm = self._step(step, net, signals.requested)
+                    except _BatchesExhausted:
+                        logger.warning("the batch iterator ran out after %d steps; stopping", step)
+                        break
+                    step += 1
+                    self.window.add(loss, parts, gnorm)
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{loss:.4g}", refresh=False)
+                    if step % cfg.log_every == 0 or step == cfg.max_steps:
+                        self._log(step)
+                    if self.evaluate is not None and ((cfg.eval_every and step % cfg.eval_every == 0)
+                                                      or step == cfg.max_steps):
+                        self._eval(step)
+                    if step % cfg.ckpt_every == 0 or step == cfg.max_steps:
+                        self._save(step)
+                    if stop or (not self.ctx.is_distributed and signals.requested):
+                        self._log(step)
+                        self._save(step)
+                        raise TrainingInterrupted(step, self.last_ckpt)
+            self._log(step)
+            self._save(step)
+        except TrainingInterrupted:
+            raise
+        except KeyboardInterrupt:
+            # Raised inside user code (batch / loss function), where the state is still that of
+            # ``step`` completed steps; a forced second Ctrl-C may land mid-update: no save then.
+            if not signals.forced:
+                self._save(step, sync=False)
+            raise TrainingInterrupted(step, self.last_ckpt) from None
+        finally:
+            bar.close()
+        curves = self._plot()
+        rec = self.last_record
+        return TrainSummary(steps=step, start_step=start, skipped_steps=self.skipped, final_loss=rec.get("loss"),
+                            final_parts=dict(rec.get("parts", {})), checkpoint=self.last_ckpt,
+                            log_path=self.log_path, curves_path=curves, best_metric=self.best,
+                            wall_s=time.time() - self.t0)
