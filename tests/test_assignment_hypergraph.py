@@ -54,14 +54,20 @@ def brute_force(cams, uv, w, cfg, prefilter=True):
     """Every tuple of the Cartesian product with >= 2 valid real nodes passing the tests: {tuple: (d, X, m)}."""
     V = cams.num_views
     thr = cfg.pairwise_threshold(V)
+    cache = {}
+
+    def pair_ok(a, i, b, j):
+        if (a, i, b, j) not in cache:
+            cache[a, i, b, j] = _pair_error_ref(cams, uv, w, a, i, b, j) <= thr
+        return cache[a, i, b, j]
+
     choices = [[DUSTBIN] + [i for i in range(len(uv[v])) if float(w[v][i].sum()) > 0] for v in range(V)]
     out = {}
     for tup in itertools.product(*choices):
         real = [(v, n) for v, n in enumerate(tup) if n >= 0]
         if len(real) < 2:
             continue
-        if prefilter and any(_pair_error_ref(cams, uv, w, a, i, b, j) > thr
-                             for (a, i), (b, j) in itertools.combinations(real, 2)):
+        if prefilter and not all(pair_ok(a, i, b, j) for (a, i), (b, j) in itertools.combinations(real, 2)):
             continue
         d, X, m = _full_ref(cams, uv, w, tup)
         if d <= cfg.pixel_threshold:
@@ -203,11 +209,13 @@ def test_truncation_warns_and_keeps_full_edges():
     assert set(map(tuple, hg.edges.tolist())) <= set(map(tuple, exact.edges.tolist()))
 
 
-def test_large_rig_is_truncated_but_finds_everyone():
-    cams, uv, sc, person = bench_scene(31, 4, seed=0)
+@pytest.mark.parametrize("mode", ["release", "scaled"])
+def test_large_rig_is_truncated_but_finds_everyone(mode):
+    cams, uv, sc, person = bench_scene(24, 4, seed=0)
     with pytest.warns(UserWarning):
-        hg = build_hypergraph(cams, uv, sc, HypergraphConfig(pairwise_mode="scaled"))
+        hg = build_hypergraph(cams, uv, sc, HypergraphConfig(pairwise_mode=mode, max_edges=20_000))
     assert hg.truncated and H._full_edges_found(hg, person, 4) == 4
+    assert hg.num_edges < 20_000 + sum(hg.num_nodes)
 
 
 def test_empty_and_single_view(ring_cameras):

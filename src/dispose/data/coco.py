@@ -19,7 +19,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from dispose.data.frames import ViewDetections
-from dispose.data.skeletons import COCO17, to_panoptic15
+from dispose.data.skeletons import COCO17, to_face5, to_panoptic15
 from dispose.errors import DisposeInputError
 
 PERSON_CATEGORY = 1  # COCO category id of "person"
@@ -88,7 +88,8 @@ def read_coco_detections(directory: str | Path, camera_names: Sequence[str], min
 
     Returns:
         ``{frame: (ViewDetections per view)}`` for every frame any camera has; a view without
-        detections in that frame gets an empty one. Poses (N, 15, 3) px + score.
+        detections in that frame gets an empty one. Poses (N, 15, 3) px + score; ``face``
+        (N, 5, 3) the COCO nose, eyes and ears.
     """
     directory = Path(directory)
     if not directory.is_dir():
@@ -100,7 +101,8 @@ def read_coco_detections(directory: str | Path, camera_names: Sequence[str], min
         views = []
         for cam in per_cam:
             coco = np.stack(cam[f]) if f in cam else np.zeros((0, COCO17.num_joints, 3))
-            views.append(ViewDetections(poses=to_panoptic15(coco, "coco17"), source_joint_set="coco17"))
+            views.append(ViewDetections(poses=to_panoptic15(coco, "coco17"), source_joint_set="coco17",
+                                        face=to_face5(coco, "coco17")))
         out[f] = tuple(views)
     return out
 

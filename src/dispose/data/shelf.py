@@ -22,7 +22,7 @@ from dispose.data.body25 import read_body25
 from dispose.data.calibration import M_TO_MM, read_voxelpose_calibration
 from dispose.data.frames import Frame, GroundTruth, ViewDetections
 from dispose.data.paf_grouping import PafGroupingConfig, group_body25
-from dispose.data.skeletons import SHELF14, to_panoptic15
+from dispose.data.skeletons import SHELF14, to_face5, to_panoptic15
 from dispose.data.voxelpose_pkl import read_voxelpose_predictions
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
@@ -148,7 +148,7 @@ def _body25_views(data_dir: Path, cams: Cameras, spec: ShelfCampusSpec, frames: 
             bf = seq.frame(f)
             people = group_body25(bf.candidates, bf.pafs, grouping)
             views.append(ViewDetections(poses=to_panoptic15(people, "body25"), candidates=bf.candidates,
-                                        pafs=bf.pafs, source_joint_set="body25"))
+                                        pafs=bf.pafs, source_joint_set="body25", face=to_face5(people, "body25")))
         out[f] = tuple(views)
     return out
 
@@ -180,7 +180,8 @@ def load_shelf_campus(data_dir: str | Path, dataset: str = "shelf", split: str =
 
     Returns:
         One :class:`Frame` per index. BODY25 views carry the grouped people as Panoptic-15
-        ``poses`` plus the raw ``candidates`` and ``pafs``; ``gt`` is SHELF14 mm or None.
+        ``poses`` (and their eyes and ears as ``face``) plus the raw ``candidates`` and ``pafs``;
+        VoxelPose views carry ``face`` too; ``gt`` is SHELF14 mm or None.
     """
     data_dir = Path(data_dir)
     spec = get_spec(dataset)

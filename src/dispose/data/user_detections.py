@@ -17,7 +17,8 @@ from typing import Sequence
 from dispose.data.body25 import read_body25
 from dispose.data.coco import read_coco_detections
 from dispose.data.frames import Frame, ViewDetections
-from dispose.data.paf_grouping import PafGroupingConfig, group_body25_panoptic15
+from dispose.data.paf_grouping import PafGroupingConfig, group_body25
+from dispose.data.skeletons import to_face5, to_panoptic15
 from dispose.data.voxelpose_pkl import read_voxelpose_predictions
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
@@ -83,8 +84,10 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
                     views.append(ViewDetections.empty())
                     continue
                 bf = s.frame(f)
-                views.append(ViewDetections(poses=group_body25_panoptic15(bf.candidates, bf.pafs, grouping),
-                                            candidates=bf.candidates, pafs=bf.pafs, source_joint_set="body25"))
+                people = group_body25(bf.candidates, bf.pafs, grouping)
+                views.append(ViewDetections(poses=to_panoptic15(people, "body25"), candidates=bf.candidates,
+                                            pafs=bf.pafs, source_joint_set="body25",
+                                            face=to_face5(people, "body25")))
             per_frame[f] = tuple(views)
     wanted = sorted(per_frame) if frames is None else list(frames)
     missing = [f for f in wanted if f not in per_frame]
@@ -109,6 +112,11 @@ def _min_score(views: tuple[ViewDetections, ...], min_score: float) -> tuple[Vie
         poses = v.poses.copy()
         poses[poses[..., 2] < min_score] = 0.0
         keep = (poses[..., 2] > 0).any(-1)
+        face = None
+        if v.face is not None:
+            face = v.face.copy()
+            face[face[..., 2] < min_score] = 0.0
+            face = face[keep]
         out.append(ViewDetections(poses=poses[keep], candidates=v.candidates, pafs=v.pafs,
-                                  source_joint_set=v.source_joint_set))
+                                  source_joint_set=v.source_joint_set, face=face))
     return tuple(out)

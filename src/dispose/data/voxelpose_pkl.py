@@ -21,7 +21,7 @@ from typing import Iterable
 import numpy as np
 
 from dispose.data.frames import ViewDetections
-from dispose.data.skeletons import COCO17, to_panoptic15
+from dispose.data.skeletons import COCO17, to_face5, to_panoptic15
 from dispose.errors import DisposeInputError
 
 # (module, name) globals a VoxelPose pickle may reference; everything else is refused.
@@ -99,8 +99,8 @@ def read_voxelpose_predictions(path: str | Path, num_views: int, frames: Iterabl
         frames: frame indices to read (default: every frame present in the file's keys).
 
     Returns:
-        ``{frame: (ViewDetections per view)}``; poses (N, 15, 3) pixels + score,
-        ``source_joint_set = "coco17"``.
+        ``{frame: (ViewDetections per view)}``; poses (N, 15, 3) pixels + score, ``face``
+        (N, 5, 3) the COCO nose, eyes and ears, ``source_joint_set = "coco17"``.
     """
     path = Path(path)
     data = safe_load_pickle(path)
@@ -120,8 +120,9 @@ def read_voxelpose_predictions(path: str | Path, num_views: int, frames: Iterabl
                 raise DisposeInputError(f"no detections for camera {cam}, frame {frame} (file frames: {span})",
                                         file=path, field=f"'{cam}_{frame}'",
                                         fix="ask for frames the file covers")
-            poses = to_panoptic15(_coco_poses(data[key], path, key), "coco17")
-            views.append(ViewDetections(poses=poses, source_joint_set="coco17"))
+            coco = _coco_poses(data[key], path, key)
+            views.append(ViewDetections(poses=to_panoptic15(coco, "coco17"), source_joint_set="coco17",
+                                        face=to_face5(coco, "coco17")))
         out[frame] = tuple(views)
     return out
 

@@ -267,7 +267,10 @@ class _Run:
 
     # ------------------------------------------------------------------ one step
     def _step(self, step: int, net: torch.nn.Module, stop_requested: bool) -> tuple[bool, float, dict, float]:
-        """Run optimiser step ``step``; returns (stop agreed, loss, parts, grad norm)."""
+        """Run optimiser step ``step``; returns (stop agreed, loss, parts, grad norm).
+
+        A skipped step returns NaN loss and no parts, so log windows average updated steps only.
+        """
         cfg = self.cfg
         if cfg.reseed_each_step:
             seed_step(cfg.seed, step, self.ctx.rank)
@@ -291,7 +294,7 @@ class _Run:
             skip = not math.isfinite(grad_norm)
         self.lr = self.optimizer.param_groups[0]["lr"]
         if skip:
-            self.optimizer.zero_grad(set_to_none=True)
+            self.optimizer.zero_grad(set_to_none=True)  # never let a bad gradient reach the weights
             self.skipped += 1
             self.consecutive_skips += 1
             logger.warning("step %d: non-finite loss (%s) or gradient norm (%s); update skipped (%d so far)",
@@ -305,6 +308,8 @@ class _Run:
         with warnings.catch_warnings():  # a skipped first step makes LambdaLR warn about the call order
             warnings.filterwarnings("ignore", message=re.escape("Detected call of `lr_scheduler.step()`"))
             self.scheduler.step()
+        if skip:
+            return bool(flags[1] > 0), math.nan, {}, math.nan
         return bool(flags[1] > 0), loss_value, parts, grad_norm
 
     # ------------------------------------------------------------------ outputs
