@@ -11,7 +11,7 @@ from dispose.assignment.denoiser import (
     HypergraphDenoiser,
     HypergraphLayout,
 )
-from dispose.assignment.types import DUSTBIN
+from dispose.assignment.types import DUSTBIN, Hypergraph
 from dispose.errors import DisposeInputError
 
 SMALL = DenoiserConfig(node_in_dim=12, d_model=32, num_layers=2, heads=4, global_heads=4)
@@ -240,3 +240,23 @@ def test_aggregate_matches_loop_reference():
         a = (att[..., None] * v[mem].view(-1, 4, 4)).sum(0).reshape(16)
         want.append(agg.out(torch.cat([a, v[mem].amax(0)])))
     assert torch.allclose(got, torch.stack(want), atol=1e-10)
+
+
+def _hypergraph(edges_local: torch.Tensor, num_nodes: tuple[int, ...]) -> Hypergraph:
+    E, M = edges_local.shape[0], sum(num_nodes)
+    return Hypergraph(edges=edges_local, num_nodes=num_nodes, node_uv=torch.zeros(M, 1, 2),
+                      node_score=torch.ones(M, 1), node_view=torch.repeat_interleave(
+                          torch.arange(len(num_nodes)), torch.tensor(num_nodes)),
+                      cue=torch.rand(E), d_geom=torch.zeros(E), points=torch.zeros(E, 1, 3),
+                      num_real=(edges_local >= 0).sum(1))
+
+
+def test_layout_from_hypergraphs():
+    g1 = _hypergraph(torch.tensor([[0, 1, -1], [1, -1, 0], [-1, -1, 0]]), (2, 2, 1))
+    g2 = _hypergraph(torch.tensor([[0, 0], [-1, 1]]), (1, 2))
+    lay = HypergraphLayout.from_hypergraphs([g1, g2])
+    assert (lay.num_nodes, lay.num_edges, lay.num_graphs) == (8, 5, 2)
+    pairs = set(zip(lay.inc_edge.tolist(), lay.inc_node.tolist()))
+    assert pairs == {(0, 0), (0, 3), (1, 1), (1, 4), (2, 4), (3, 5), (3, 6), (4, 7)}
+    assert lay.node_batch.tolist() == [0] * 5 + [1] * 3 and lay.edge_batch.tolist() == [0, 0, 0, 1, 1]
+    assert lay.pad_mask is not None and lay.pad_mask[1].tolist() == [False, False, True]

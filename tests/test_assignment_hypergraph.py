@@ -9,8 +9,8 @@ import torch
 
 from dispose.assignment import hypergraph as H
 from dispose.assignment.cues import geometric_cue
-from dispose.assignment.hypergraph import (HypergraphConfig, bench_hypergraph, bench_scene, build_hypergraph,
-                                           weighted_midpoint)
+from dispose.assignment.hypergraph import HypergraphConfig, build_hypergraph, weighted_midpoint
+from dispose.assignment.hypergraph_bench import bench_hypergraph, bench_scene, full_edges_found
 from dispose.assignment.types import DUSTBIN
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate_midpoint
@@ -203,7 +203,7 @@ def test_truncation_warns_and_keeps_full_edges():
     with pytest.warns(UserWarning, match="max_edges"):
         hg = build_hypergraph(cams, uv, sc, cfg)
     assert hg.truncated
-    assert H._full_edges_found(hg, person, 3) == 3
+    assert full_edges_found(hg, person, 3) == 3
     exact = build_hypergraph(cams, uv, sc, HypergraphConfig(pairwise_mode="scaled"))
     assert not exact.truncated and exact.num_edges > hg.num_edges
     assert set(map(tuple, hg.edges.tolist())) <= set(map(tuple, exact.edges.tolist()))
@@ -214,7 +214,7 @@ def test_large_rig_is_truncated_but_finds_everyone(mode):
     cams, uv, sc, person = bench_scene(24, 4, seed=0)
     with pytest.warns(UserWarning):
         hg = build_hypergraph(cams, uv, sc, HypergraphConfig(pairwise_mode=mode, max_edges=20_000))
-    assert hg.truncated and H._full_edges_found(hg, person, 4) == 4
+    assert hg.truncated and full_edges_found(hg, person, 4) == 4
     assert hg.num_edges < 20_000 + sum(hg.num_nodes)
 
 

@@ -150,6 +150,8 @@ def test_init_distributed_single_and_bad_env(monkeypatch):
     monkeypatch.setenv("RANK", "2")
     with pytest.raises(DisposeInputError, match="RANK=2"):
         init_distributed("cpu")
+    monkeypatch.delenv("WORLD_SIZE")
+    monkeypatch.delenv("RANK")
     with pytest.raises(DisposeInputError, match="device"):
         init_distributed("tpu")
 

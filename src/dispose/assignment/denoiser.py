@@ -28,13 +28,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 from torch_geometric.utils import softmax as segment_softmax
 
-from dispose.assignment.types import DUSTBIN
+from dispose.assignment.types import DUSTBIN, Hypergraph
 from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
 
@@ -148,6 +149,29 @@ class HypergraphLayout:
         is_view = E == num_graphs * max_edges and bool((edge_batch[1:] >= edge_batch[:-1]).all())
         return HypergraphLayout(inc_node, inc_edge, edge_batch, node_batch, num_nodes, E, num_graphs,
                                 members, dense_pos, max_edges, pad if bool(pad.any()) else None, is_view)
+
+    @staticmethod
+    def from_hypergraphs(graphs: Sequence[Hypergraph]) -> "HypergraphLayout":
+        """Batch frames' :class:`~dispose.assignment.types.Hypergraph` s (any view counts).
+
+        Graph b's nodes get global ids after those of graphs 0..b-1 and its edges follow
+        theirs, so per-edge / per-node tensors are ``torch.cat`` of the graphs' own.
+        """
+        if not graphs:
+            raise DisposeInputError("no hypergraphs to batch", field="graphs", fix="pass at least one frame")
+        v_max = max(g.num_views for g in graphs)
+        edges, eb, nb, offset = [], [], [], 0
+        for b, g in enumerate(graphs):  # per frame, not per edge
+            ge = g.global_edges()
+            ge = torch.where(ge == DUSTBIN, ge, ge + offset)
+            edges.append(F.pad(ge, (0, v_max - g.num_views), value=DUSTBIN))
+            m = sum(g.num_nodes)
+            eb.append(torch.full((g.num_edges,), b, dtype=torch.long))
+            nb.append(torch.full((m,), b, dtype=torch.long))
+            offset += m
+        dev = edges[0].device
+        return HypergraphLayout.build(torch.cat(edges), offset, torch.cat(eb).to(dev), torch.cat(nb).to(dev),
+                                      len(graphs))
 
     def per_edge(self, x: torch.Tensor) -> torch.Tensor:
         """(B, ...) per-graph values -> (E, ...) (a broadcast view when B = 1)."""

@@ -308,31 +308,36 @@ class _FullTest:
     m_eff: torch.Tensor  # (E,) views with positive weight (in front of the camera)
 
 
-def _full_test_chunk(cams: Cameras, nodes: _Nodes, edges: torch.Tensor) -> _FullTest:
-    """:func:`full_test` of a few edges, on their real entries only (R = number of real entries)."""
-    E, J = edges.shape[0], nodes.uv.shape[2]
-    dt = cams.dtype
-    e_idx, v_idx = torch.nonzero(edges >= 0, as_tuple=True)  # (R,)
-    n_idx = edges[e_idx, v_idx]
-    uv, w, d = nodes.uv[v_idx, n_idx], nodes.w[v_idx, n_idx], nodes.rays[v_idx, n_idx]  # (R, J, .)
-    C = cams.centers()[v_idx][:, None, :]  # (R, 1, 3)
-    joint_ok = torch.zeros(E, J, dtype=dt).index_add_(0, e_idx, (w > 0).to(dt)) >= 2  # (E, J)
-    w = w * joint_ok[e_idx]
-    # weighted midpoint: sum_r w (I - d d^T) X = sum_r w (I - d d^T) C, scattered per edge
-    eye = torch.eye(3, dtype=dt)
-    wd = w[..., None] * d
-    A = torch.zeros(E, J, 3, 3, dtype=dt).index_add_(0, e_idx, w[..., None, None] * eye - wd[..., :, None] * d[..., None, :])
-    b = torch.zeros(E, J, 3, dtype=dt).index_add_(0, e_idx, w[..., None] * C - wd * (d * C).sum(-1, keepdim=True))
-    X = torch.linalg.solve(A + MIDPOINT_TIKHONOV * eye, b[..., None])[..., 0]
+def _node_normal_equations(cams: Cameras, nodes: _Nodes) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each node's term of the weighted midpoint system ``sum w (I - d d^T) X = sum w (I - d d^T) C``.
+
+    Returns (V, N+1, J, 3, 3) and (V, N+1, J, 3); the dustbin slot has weight 0, so its terms vanish.
+    """
+    d, w = nodes.rays, nodes.w
+    eye = torch.eye(3, dtype=d.dtype)
+    A = w[..., None, None] * (eye - d[..., :, None] * d[..., None, :])
+    b = (A @ cams.centers()[:, None, None, :, None])[..., 0]
+    return A, b
+
+
+def _full_test_chunk(cams: Cameras, nodes: _Nodes, normal: tuple[torch.Tensor, torch.Tensor], edges: torch.Tensor
+                     ) -> _FullTest:
+    """:func:`full_test` of a chunk of edges (e, V), dense over views (dustbins have weight 0)."""
+    V = cams.num_views
+    idx = torch.where(edges < 0, torch.full_like(edges, nodes.dust), edges).T  # (V, e)
+    views = torch.arange(V)[:, None]
+    w = nodes.w[views, idx]  # (V, e, J)
+    joint_ok = (w > 0).sum(0) >= 2  # (e, J)
+    A = sum(normal[0][v, idx[v]] for v in range(V))  # (e, J, 3, 3)
+    b = sum(normal[1][v, idx[v]] for v in range(V))
+    X = torch.linalg.solve(A + MIDPOINT_TIKHONOV * torch.eye(3, dtype=A.dtype), b[..., None])[..., 0]
     X = torch.where(joint_ok[..., None], X, torch.zeros_like(X))
-    proj, depth = project_points(X[e_idx], cams.K[v_idx], cams.R[v_idx], cams.t[v_idx], cams.dist[v_idx])
-    w_eff = torch.where(depth > MIN_DEPTH_MM, w, torch.zeros_like(w))  # (R, J)
-    err = ((proj - uv) ** 2).sum(-1)
-    num = torch.zeros(E, dtype=dt).index_add_(0, e_idx, (w_eff * err).sum(-1))
-    den = torch.zeros(E, dtype=dt).index_add_(0, e_idx, w_eff.sum(-1))
-    m_eff = torch.zeros(E, dtype=torch.long).index_add_(0, e_idx, (w_eff.sum(-1) > 0).long())
+    proj, depth = cams.project(X)  # (V, e, J, 2), (V, e, J)
+    w = torch.where((depth > MIN_DEPTH_MM) & joint_ok, w, torch.zeros_like(w))
+    err = ((proj - nodes.uv[views, idx]) ** 2).sum(-1)
+    num, den = (w * err).sum((0, 2)), w.sum((0, 2))
     d_geom = torch.where(den > 0, num / den.clamp(min=1e-12), torch.full_like(num, float("inf")))
-    return _FullTest(d_geom, X, m_eff)
+    return _FullTest(d_geom, X, (w.sum(2) > 0).sum(0))
 
 
 def full_test(cams: Cameras, nodes: _Nodes, edges: torch.Tensor) -> _FullTest:
@@ -343,8 +348,9 @@ def full_test(cams: Cameras, nodes: _Nodes, edges: torch.Tensor) -> _FullTest:
     squared error in px^2 and ``w`` zeroed behind the camera (``inf`` if no weight is left).
     """
     V, J = cams.num_views, nodes.uv.shape[2]
-    chunk = max(1, 4 * CHUNK_ELEMENTS // (V * J))
-    parts = [_full_test_chunk(cams, nodes, edges[s:s + chunk]) for s in range(0, edges.shape[0], chunk)]
+    chunk = max(1, CHUNK_ELEMENTS // (V * J))
+    normal = _node_normal_equations(cams, nodes)
+    parts = [_full_test_chunk(cams, nodes, normal, edges[s:s + chunk]) for s in range(0, edges.shape[0], chunk)]
     if not parts:
         return _FullTest(torch.zeros(0, dtype=cams.dtype), torch.zeros(0, J, 3, dtype=cams.dtype),
                          torch.zeros(0, dtype=torch.long))
@@ -398,81 +404,3 @@ def build_hypergraph(cams: Cameras, node_uv: Sequence, node_score: Sequence,
                       node_score=nodes.w[node_view, flat], node_view=node_view, cue=cue, d_geom=d_geom,
                       points=points, num_real=num_real, truncated=truncated)
 
-
-# ----------------------------------------------------------------------------- benchmark
-# Synthetic dome used by :func:`bench_hypergraph` (ours, Panoptic-HD-like).
-BENCH_DOME_RADIUS_MM = 4500.0
-BENCH_IMAGE_SIZE = (1920, 1080)
-BENCH_FOCAL_PX = 1400.0
-BENCH_ROOT_HEIGHT_MM = 1000.0
-BENCH_AREA_HALF_MM = 2000.0  # roots spread over 4 x 4 m
-BENCH_NOISE_PX = 3.0
-
-
-def bench_scene(num_views: int, num_people: int, seed: int = 0) -> tuple[Cameras, list, list, list]:
-    """Cameras on a dome looking at the centre, and noisy 2D roots of ``num_people`` people.
-
-    Returns ``(cams, node_uv, node_score, node_person)`` with the first two in the format of
-    :func:`build_hypergraph` (J = 1) and ``node_person[v]`` (N_v,) the person of each node; nodes of
-    each view are shuffled, roots behind a camera or outside its image are dropped.
-    """
-    g = torch.Generator().manual_seed(seed)
-    k = torch.arange(num_views, dtype=torch.float64)
-    azim = k * torch.pi * (3 - 5 ** 0.5)  # golden-angle spiral over the dome
-    elev = torch.deg2rad(10 + 45 * (k + 0.5) / num_views)
-    eye = BENCH_DOME_RADIUS_MM * torch.stack([elev.cos() * azim.cos(), elev.cos() * azim.sin(), elev.sin()], -1)
-    eye[:, 2] += BENCH_ROOT_HEIGHT_MM
-    target = torch.tensor([[0.0, 0.0, BENCH_ROOT_HEIGHT_MM]]).expand(num_views, 3)
-    cams = Cameras.from_lookat(eye, target, BENCH_FOCAL_PX, BENCH_IMAGE_SIZE)
-    roots = (torch.rand(num_people, 3, generator=g, dtype=torch.float64) * 2 - 1) * BENCH_AREA_HALF_MM
-    roots[:, 2] = BENCH_ROOT_HEIGHT_MM
-    uv, depth = cams.project(roots)
-    uv = uv + BENCH_NOISE_PX * torch.randn(uv.shape, generator=g, dtype=torch.float64)
-    seen = cams.inside_image(uv) & (depth > MIN_DEPTH_MM)
-    node_uv, node_score, node_person = [], [], []
-    for v in range(num_views):
-        person = torch.nonzero(seen[v])[:, 0]
-        person = person[torch.randperm(person.numel(), generator=g)]
-        node_person.append(person)
-        node_uv.append(uv[v, person][:, None, :])
-        node_score.append(0.5 + 0.5 * torch.rand(person.numel(), 1, generator=g, dtype=torch.float64))
-    return cams, node_uv, node_score, node_person
-
-
-def _full_edges_found(hg: Hypergraph, node_person: list, num_people: int) -> int:
-    """How many people have their all-views edge (every view that sees them) in ``hg``."""
-    V = hg.num_views
-    truth = torch.full((num_people, V), DUSTBIN, dtype=torch.long)
-    for v in range(V):
-        truth[node_person[v], v] = torch.arange(node_person[v].numel())
-    found = (hg.edges[None, :, :] == truth[:, None, :]).all(-1).any(1)
-    return int((found & ((truth >= 0).sum(1) >= 2)).sum())
-
-
-def bench_hypergraph(views: Sequence[int] = (3, 5, 7, 10, 31), people: Sequence[int] = (1, 4, 10),
-                     repeats: int = 3, cfg: HypergraphConfig = HypergraphConfig(), seed: int = 0) -> list[dict]:
-    """Time :func:`build_hypergraph` on :func:`bench_scene` rigs.
-
-    Returns one dict per (V, K) with keys ``views, people, nodes, edges, multi_view_edges,
-    full_edges_found`` (people whose all-views edge is in the support), ``truncated, best_ms,
-    median_ms`` (wall-clock ms of the whole build, best / median of ``repeats``).
-    """
-    import time
-
-    rows = []
-    for V in views:
-        for K in people:
-            cams, uv, sc, person = bench_scene(V, K, seed)
-            times = []
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                for _ in range(repeats):
-                    t0 = time.perf_counter()
-                    hg = build_hypergraph(cams, uv, sc, cfg)
-                    times.append(1000 * (time.perf_counter() - t0))
-            times.sort()
-            M = sum(hg.num_nodes)
-            rows.append(dict(views=V, people=K, nodes=M, edges=hg.num_edges, multi_view_edges=hg.num_edges - M,
-                             full_edges_found=_full_edges_found(hg, person, K), truncated=hg.truncated,
-                             best_ms=round(times[0], 2), median_ms=round(times[len(times) // 2], 2)))
-    return rows

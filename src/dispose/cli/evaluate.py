@@ -9,6 +9,9 @@ from dispose.evaluation import (format_association_table, format_bone_group_tabl
 from dispose.pipeline.methods import PipelineConfig, make_method
 from dispose.pipeline.run import run_method, score_panoptic15, score_pcp
 
+ORACLE_NOTE = ("ORACLE reference: detections are associated with the ground truth, then plain weighted DLT; "
+               "a ceiling for these detections, not a method")
+
 
 def run(args) -> int:
     frames, info = load_dataset_frames(args.dataset, args.data, parse_range(args.frames), args.simulate_detections,
@@ -18,6 +21,9 @@ def run(args) -> int:
     preds, timing = run_method(method, frames, desc=f"{args.dataset} / {args.method}")
     out = {"method": args.method, **info, "frames": len(frames), "ms_per_frame": timing.ms_per_frame,
            "pipeline_config": config_to_dict(cfg)}
+    if args.method == "oracle":
+        out["note"] = ORACLE_NOTE
+        print(f"NOTE: {ORACLE_NOTE}")
     print(f"\n{args.dataset}, {len(frames)} frames, method {args.method} ({timing.ms_per_frame:.1f} ms per frame)")
     if args.dataset in ("shelf", "campus"):
         both = score_pcp(frames, preds, args.dataset)

@@ -12,7 +12,8 @@ import sys
 
 from dispose.errors import DisposeInputError
 
-METHODS = ("triangulate", "compose", "mvpose", "dispose-stage1", "dispose")
+# "oracle" is an evaluation reference (ground-truth association + plain DLT), only for `dispose eval`
+METHODS = ("triangulate", "compose", "mvpose", "dispose-stage1", "dispose", "oracle")
 
 
 def _add_method(p: argparse.ArgumentParser, default: str) -> None:

@@ -8,7 +8,9 @@ codebases (``convention``):
 
 ``"voxelpose"`` (the standard; VoxelPose ``lib/dataset/{shelf,campus}.py``).
     Let S = mid-shoulder, E = head centre, N = nose. COCO-17: E = mid-ear.
-    Panoptic-15 (no ears): E = N, as SelfPose3d does.
+    Panoptic-15 (no ears): E = N, as SelfPose3d does. Panoptic-15 plus face keypoints
+    (:func:`panoptic15_face_to_14`): E = mid-ear for people whose two ears were
+    triangulated, E = N for the others.
 
     * Campus: bottom = (S + E) / 2, top = bottom + 2 (E - bottom).
     * Shelf: nose guess bottom1 = S + 0.5 (N - S), top1 = S + diag(0.75, 0.75, 1.5) (N - S);
@@ -42,6 +44,10 @@ PANOPTIC15_TO_14_LIMBS: tuple[int, ...] = (14, 13, 12, 6, 7, 8, 11, 10, 9, 3, 4,
 # COCO-17 index of each of the 12 limb joints (VoxelPose `coco2shelf` / `coco2campus`)
 COCO17_TO_14_LIMBS: tuple[int, ...] = (16, 14, 12, 11, 13, 15, 10, 8, 6, 5, 7, 9)
 P15_NECK, P15_NOSE, P15_L_SHOULDER, P15_R_SHOULDER = 0, 1, 3, 9  # dispose.data.skeletons.PANOPTIC15
+# COCO-17 index -> Panoptic-15 index of the 12 body joints COCO shares with Panoptic-15 (shoulders .. ankles)
+COCO17_BODY_FROM_P15: dict[int, int] = {5: 3, 6: 9, 7: 4, 8: 10, 9: 5, 10: 11, 11: 6, 12: 12, 13: 7, 14: 13,
+                                        15: 8, 16: 14}
+FACE_L_EAR, FACE_R_EAR = 3, 4  # dispose.data.skeletons.FACE5
 COCO_NOSE, COCO_L_EAR, COCO_R_EAR, COCO_L_SHOULDER, COCO_R_SHOULDER = 0, 3, 4, 5, 6  # COCO17
 BOTTOM_HEAD, TOP_HEAD = 12, 13  # SHELF14
 
@@ -225,3 +231,40 @@ def coco17_to_14(poses17, dataset: str, convention: str = "voxelpose", c: HeadCo
     ear_mid = (poses17[..., COCO_L_EAR, :] + poses17[..., COCO_R_EAR, :]) / 2
     bottom, top = _standard_head(shoulder_mid, ear_mid, poses17[..., COCO_NOSE, :], dataset, convention, c)
     return _assemble(poses17[..., list(COCO17_TO_14_LIMBS), :], bottom, top)
+
+
+def panoptic15_face_to_coco17(poses15, face) -> np.ndarray:
+    """(*, 17, 3) COCO-17 from Panoptic-15 body joints (*, 15, 3) and FACE5 keypoints (*, 5, 3).
+
+    The nose is the Panoptic-15 nose; eyes and ears come from ``face``.
+    """
+    poses15 = _check_poses(poses15, 15, "poses15")
+    face = _check_poses(face, 5, "face")
+    out = np.zeros(poses15.shape[:-2] + (17, 3))
+    out[..., 0, :] = poses15[..., P15_NOSE, :]
+    out[..., 1:5, :] = face[..., 1:5, :]
+    for coco, p15 in COCO17_BODY_FROM_P15.items():
+        out[..., coco, :] = poses15[..., p15, :]
+    return out
+
+
+def panoptic15_face_to_14(poses15, face, face_valid, dataset: str, convention: str = "voxelpose",
+                          c: HeadConstants = HEAD_CONSTANTS) -> np.ndarray:
+    """Panoptic-15 poses (*, 15, 3) with face keypoints (*, 5, 3) -> (*, 14, 3), standard head formulas.
+
+    People whose two ears are valid (``face_valid`` (*, 5) bool) get the COCO-17 formula
+    (:func:`coco17_to_14`: E = mid-ear, N = the Panoptic-15 nose); the others the
+    Panoptic-15 one (:func:`panoptic15_to_14`: E = N). The 12 limb joints are the same either way.
+    ``convention``: ``"voxelpose"`` or ``"selfpose3d"`` (the release convention ignores faces).
+    """
+    check_choice(convention, ("voxelpose", "selfpose3d"), "head_convention")
+    poses15 = _check_poses(poses15, 15, "poses15")
+    face = _check_poses(face, 5, "face")
+    face_valid = np.asarray(face_valid, dtype=bool)
+    if face_valid.shape != face.shape[:-1]:
+        raise DisposeInputError(f"face_valid has shape {face_valid.shape}, expected {face.shape[:-1]}",
+                                field="face_valid", fix="pass one flag per face keypoint")
+    ears = face_valid[..., FACE_L_EAR] & face_valid[..., FACE_R_EAR]
+    from_face = coco17_to_14(panoptic15_face_to_coco17(poses15, face), dataset, convention, c)
+    from_nose = panoptic15_to_14(poses15, dataset, convention, None, c)
+    return np.where(ears[..., None, None], from_face, from_nose)

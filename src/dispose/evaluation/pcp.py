@@ -26,7 +26,8 @@ import numpy as np
 from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
 from dispose.evaluation.joints14 import (CONVENTIONS, DATASETS, HEAD_CONSTANTS, TOP_HEAD, HeadConstants, check_choice,
-                                         coco17_to_14, panoptic15_to_14, release_shelf_base, release_shelf_top_head)
+                                         coco17_to_14, panoptic15_face_to_14, panoptic15_to_14, release_shelf_base,
+                                         release_shelf_top_head)
 from dispose.evaluation.pose_metrics import json_float
 
 # (name, start joint, end joint) over SHELF14; VoxelPose shelf.py `limbs` (the torso, index 9, is special)
@@ -157,7 +158,8 @@ class PcpEvaluator:
     def _release_shelf(self, pred: np.ndarray) -> bool:
         return self.head_convention == "dispose_release" and self.dataset == "shelf" and pred.shape[1] == 15
 
-    def _convert(self, pred: np.ndarray) -> np.ndarray:
+    def _convert(self, pred: np.ndarray, face: np.ndarray | None = None,
+                 face_valid: np.ndarray | None = None) -> np.ndarray:
         if pred.shape[1] == 14:
             return pred
         if pred.shape[1] == 17:
@@ -165,9 +167,11 @@ class PcpEvaluator:
                 raise DisposeInputError("the dispose_release head convention needs Panoptic-15 predictions",
                                         field="pred_poses", fix="use head_convention='voxelpose' for COCO-17")
             return coco17_to_14(pred, self.dataset, self.head_convention, self.constants)
+        if face is not None and self.head_convention != "dispose_release":
+            return panoptic15_face_to_14(pred, face, face_valid, self.dataset, self.head_convention, self.constants)
         return panoptic15_to_14(pred, self.dataset, self.head_convention, None, self.constants)
 
-    def add_frame(self, pred_poses, gt14, gt_ids, pred_valid=None) -> None:
+    def add_frame(self, pred_poses, gt14, gt_ids, pred_valid=None, pred_face=None, pred_face_valid=None) -> None:
         """Add one frame.
 
         Args:
@@ -176,6 +180,11 @@ class PcpEvaluator:
             gt14: (A, 14, 3) GT of the actors present in this frame, mm (skip empty actor entries).
             gt_ids: (A,) 0-based GT actor ids (actor 1 = id 0), unique within the frame.
             pred_valid: optional (K,) bool; only True slots are candidates (VoxelPose's validity flag).
+            pred_face: optional (K, 5, 3) mm FACE5 keypoints of Panoptic-15 predictions (nose, eyes,
+                ears); with them the standard conventions use the mid-ear as COCO-17 predictions do
+                (:func:`~dispose.evaluation.joints14.panoptic15_face_to_14`). The release convention
+                ignores them.
+            pred_face_valid: (K, 5) bool, required with ``pred_face``.
         """
         dims: dict[str, int] = {}
         gt = np.asarray(gt14, dtype=np.float64)
@@ -197,14 +206,27 @@ class PcpEvaluator:
         if dims["J"] not in (14, 15, 17):
             raise DisposeInputError(f"pred_poses has {dims['J']} joints", field="pred_poses",
                                     fix="pass Panoptic-15, COCO-17 or 14-joint Shelf/Campus poses")
+        face = face_valid = None
+        if pred_face is not None and len(pred) > 0:
+            if dims["J"] != 15 or pred_face_valid is None:
+                raise DisposeInputError("pred_face needs Panoptic-15 pred_poses and pred_face_valid", field="pred_face",
+                                        fix="pass (K, 15, 3) poses with (K, 5, 3) face and (K, 5) face_valid")
+            face = np.asarray(pred_face, dtype=np.float64)
+            face_valid = np.asarray(pred_face_valid, dtype=bool)
+            check_shape(face, "K 5 3", dims, "pred_face")
+            check_shape(face_valid, "K 5", dims, "pred_face_valid")
+            face_valid = face_valid & np.isfinite(face).all(-1)  # a NaN face point counts as missing
+            face = np.where(face_valid[..., None], face, 0.0)
         if pred_valid is not None:
             pred_valid = np.asarray(pred_valid, dtype=bool)
             check_shape(pred_valid, "K", dims, "pred_valid")
             pred = pred[pred_valid]
+            if face is not None:
+                face, face_valid = face[pred_valid], face_valid[pred_valid]
         if not np.all(np.isfinite(pred)):
             raise DisposeInputError("a candidate prediction has NaN or inf coordinates", field="pred_poses",
                                     fix="mark such slots with pred_valid=False")
-        converted = None if len(pred) == 0 or self._release_shelf(pred) else self._convert(pred)
+        converted = None if len(pred) == 0 or self._release_shelf(pred) else self._convert(pred, face, face_valid)
         for actor, gt_pose in zip(ids.tolist(), gt):
             self._add_actor(actor, gt_pose, pred, converted)
 
@@ -268,9 +290,12 @@ class DualPcpEvaluator:
         self.voxelpose = PcpEvaluator(num_actors_in_average, "voxelpose", dataset, config, constants)
         self.dispose_release = PcpEvaluator(num_actors_in_average, "dispose_release", dataset, config, constants)
 
-    def add_frame(self, pred_poses15, gt14, gt_ids, pred_valid=None) -> None:
-        """Same arguments as :meth:`PcpEvaluator.add_frame`; predictions must be Panoptic-15 (K, 15, 3)."""
-        self.voxelpose.add_frame(pred_poses15, gt14, gt_ids, pred_valid)
+    def add_frame(self, pred_poses15, gt14, gt_ids, pred_valid=None, pred_face=None, pred_face_valid=None) -> None:
+        """Same arguments as :meth:`PcpEvaluator.add_frame`; predictions must be Panoptic-15 (K, 15, 3).
+
+        ``pred_face`` / ``pred_face_valid`` are used by the standard convention only.
+        """
+        self.voxelpose.add_frame(pred_poses15, gt14, gt_ids, pred_valid, pred_face, pred_face_valid)
         self.dispose_release.add_frame(pred_poses15, gt14, gt_ids, pred_valid)
 
     def result(self) -> PcpBothResult:

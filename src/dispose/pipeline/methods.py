@@ -4,11 +4,13 @@ Every method is a callable ``Frame -> FramePrediction`` built by
 :func:`make_method`. The training-free ones associate detections across views
 with a solver and triangulate the associated detections
 (:func:`dispose.solvers.pose_triangulation.triangulate_people`), then apply the
-anatomical filter. The DisPOSE ones load a checkpoint.
+anatomical filter. The DisPOSE ones load a checkpoint. ``oracle`` is an evaluation
+reference, not a method: it associates with the frame's ground truth
+(:mod:`dispose.evaluation.oracle`) and triangulates by plain weighted DLT.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -16,20 +18,22 @@ import numpy as np
 
 from dispose.data.frames import Frame, ViewDetections
 from dispose.errors import DisposeInputError
+from dispose.evaluation.oracle import OracleConfig, oracle_association
 from dispose.geometry import Cameras
 from dispose.pipeline.output import FramePrediction
 from dispose.regression.prior import MEAN_POSE_P15_MM
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
 from dispose.solvers.association import Association
 from dispose.solvers.mvpose import MvPoseConfig, solve_mvpose
-from dispose.solvers.pose_triangulation import PoseTriangulationConfig, triangulate_people
+from dispose.solvers.pose_triangulation import PoseTriangulationConfig, TriangulatedPoses, triangulate_people
 
 Method = Callable[[Frame], FramePrediction]
 Solver = Callable[[Cameras, tuple[ViewDetections, ...]], Association]
 
 TRAINING_FREE = ("triangulate", "compose", "mvpose")
 LEARNED = ("dispose-stage1", "dispose")
-METHOD_NAMES = TRAINING_FREE + LEARNED
+ORACLE = ("oracle",)  # evaluation reference: needs the frame's ground truth
+METHOD_NAMES = TRAINING_FREE + LEARNED + ORACLE
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,7 @@ class PipelineConfig:
     anatomy: AnatomyConfig = field(default_factory=AnatomyConfig)
     # People whose anatomy check fails are dropped (True) or kept as they are (False).
     drop_implausible: bool = True
+    oracle: OracleConfig = field(default_factory=OracleConfig)  # only for the "oracle" reference
 
 
 def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -64,6 +69,20 @@ def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(valid[..., None], poses, filled)
 
 
+def _prediction(tri: TriangulatedPoses, conf: np.ndarray, keep: np.ndarray, assoc: Association,
+                frame_index: int) -> FramePrediction:
+    """Package triangulated people: ``conf`` (P, 15) joint confidences (0 = missing), ``keep`` (P,) bool."""
+    valid = (conf > 0) & keep[:, None]
+    scores = np.where(valid.any(1), conf.sum(1) / np.maximum(valid.sum(1), 1), 0.0)
+    keep = keep & valid.any(1)
+    face = face_valid = None
+    if tri.face is not None:
+        face, face_valid = tri.face[keep], tri.face_valid[keep]
+    return FramePrediction(frame=frame_index, poses=impute_missing_joints(tri.poses[keep], valid[keep]),
+                           scores=scores[keep], valid=valid[keep], edges=assoc.edges.cpu().numpy()[keep],
+                           face=face, face_valid=face_valid)
+
+
 def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], assoc: Association,
                            cfg: PipelineConfig, frame_index: int) -> FramePrediction:
     """Triangulate associated detections, filter anatomy, and package a :class:`FramePrediction`."""
@@ -74,11 +93,22 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     poses, conf, keep, _ = filter_skeletons(tri.poses, conf, cfg.anatomy)
     if not cfg.drop_implausible:
         keep = np.ones_like(keep)
-    valid = (conf > 0) & keep[:, None]
-    scores = np.where(valid.any(1), conf.sum(1) / np.maximum(valid.sum(1), 1), 0.0)
-    keep = keep & valid.any(1)
-    return FramePrediction(frame=frame_index, poses=impute_missing_joints(poses[keep], valid[keep]), scores=scores[keep], valid=valid[keep],
-                           edges=assoc.edges.cpu().numpy()[keep])
+    return _prediction(replace(tri, poses=poses), conf, keep, assoc, frame_index)
+
+
+def oracle_method(cfg: PipelineConfig) -> Method:
+    """ORACLE reference (evaluation only): GT association + plain weighted DLT, no anatomy filter.
+
+    Raises :class:`DisposeInputError` on a frame without ground truth.
+    """
+    def predict(frame: Frame) -> FramePrediction:
+        assoc = oracle_association(frame, cfg.oracle)
+        tri = triangulate_people(frame.cameras, frame.views, assoc, cfg.oracle.triangulation)
+        if tri.num_people == 0:
+            return FramePrediction.empty(frame.index)
+        conf = np.where(tri.valid, np.maximum(tri.joint_conf, np.finfo(float).tiny), 0.0)
+        return _prediction(tri, conf, np.ones(tri.num_people, bool), assoc, frame.index)
+    return predict
 
 
 def solver_method(solve: Solver, cfg: PipelineConfig) -> Method:
@@ -104,6 +134,8 @@ def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: s
     """The method called ``name`` (one of :data:`METHOD_NAMES`)."""
     if name in TRAINING_FREE:
         return solver_method(make_solver(name, cfg), cfg)
+    if name in ORACLE:
+        return oracle_method(cfg)
     if name in LEARNED:
         from dispose.pipeline.learned import make_learned_method
         return make_learned_method(name, cfg, checkpoint)

@@ -4,11 +4,15 @@ JSON::
 
     {"format": "dispose.predictions", "version": 1, "method": "...",
      "joint_names": [15 Panoptic-15 names], "units": "mm",
+     "face_joint_names": [5 FACE5 names],                      (only when faces were predicted)
      "frames": [{"frame": int, "people": [{"id": int, "score": float,
-                                           "joints": [[x, y, z] or null, x 15]}]}]}
+                                           "joints": [[x, y, z] or null, x 15],
+                                           "face": [[x, y, z] or null, x 5]}]}]}   ("face" optional)
 
 Coordinates are in the calibration's world frame, millimetres. A joint that
 could not be triangulated (fewer than two views) is ``null``, never a made-up value.
+``face`` (nose, l_eye, r_eye, l_ear, r_ear) is written when the detector had face
+keypoints (BODY25, COCO-17); readers that do not know it may ignore it.
 """
 from __future__ import annotations
 
@@ -18,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dispose.data.skeletons import PANOPTIC15
+from dispose.data.skeletons import FACE5, PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write_text
 
@@ -36,6 +40,9 @@ class FramePrediction:
         scores: (P,) confidences in [0, 1].
         valid: (P, 15) bool, joints that were triangulated.
         edges: optional (P, V) detection index per view (-1 = not seen) behind each person.
+        face: optional (P, 5, 3) world mm face keypoints (FACE5: nose, l_eye, r_eye, l_ear, r_ear),
+            used for the standard Shelf/Campus head; None when the detector had none.
+        face_valid: optional (P, 5) bool, the face keypoints that were triangulated (required with ``face``).
     """
 
     frame: int
@@ -44,24 +51,48 @@ class FramePrediction:
     valid: np.ndarray | None = None
     edges: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+    face: np.ndarray | None = None
+    face_valid: np.ndarray | None = None
 
     @staticmethod
     def empty(frame: int) -> "FramePrediction":
         return FramePrediction(frame, np.zeros((0, 15, 3)), np.zeros((0,)), np.zeros((0, 15), bool))
 
 
+def _joint_list(poses: np.ndarray, valid: np.ndarray) -> list:
+    """(J, 3) mm, (J,) bool -> [[x, y, z] or None] * J."""
+    return [[round(float(c), 2) for c in poses[j]] if valid[j] else None for j in range(len(poses))]
+
+
 def predictions_to_json(preds: list[FramePrediction], method: str) -> dict:
-    frames = []
+    frames, any_face = [], False
     for p in preds:
         valid = p.valid if p.valid is not None else np.ones(p.poses.shape[:2], bool)
         people = []
         for i in range(p.poses.shape[0]):
-            joints = [[round(float(c), 2) for c in p.poses[i, j]] if valid[i, j] else None
-                      for j in range(p.poses.shape[1])]
-            people.append({"id": i, "score": round(float(p.scores[i]), 5), "joints": joints})
+            person = {"id": i, "score": round(float(p.scores[i]), 5), "joints": _joint_list(p.poses[i], valid[i])}
+            if p.face is not None:
+                person["face"] = _joint_list(p.face[i], p.face_valid[i])
+                any_face = True
+            people.append(person)
         frames.append({"frame": int(p.frame), "people": people})
-    return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "method": method,
-            "joint_names": list(PANOPTIC15.joints), "units": "mm", "frames": frames}
+    doc = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "method": method,
+           "joint_names": list(PANOPTIC15.joints), "units": "mm", "frames": frames}
+    if any_face:
+        doc["face_joint_names"] = list(FACE5.joints)
+    return doc
+
+
+def _read_joints(entries, n: int, path: Path, where: str) -> tuple[np.ndarray, np.ndarray]:
+    if not isinstance(entries, list) or len(entries) != n:
+        raise DisposeInputError(f"{where} must be a list of {n} joints", file=path, field=where,
+                                fix=f"{n} entries, each [x, y, z] or null")
+    poses, valid = np.zeros((n, 3)), np.zeros(n, bool)
+    for j, xyz in enumerate(entries):
+        if xyz is not None:
+            poses[j] = xyz
+            valid[j] = True
+    return poses, valid
 
 
 def write_predictions(path: str | Path, preds: list[FramePrediction], method: str) -> None:
@@ -83,18 +114,19 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
         raise DisposeInputError(f"unsupported version {doc.get('version')}", file=path, field="version",
                                 fix=f"this dispose reads version {FORMAT_VERSION}")
     out = []
+    F = FACE5.num_joints
     for k, fr in enumerate(doc["frames"]):
         people = fr["people"]
         poses = np.zeros((len(people), 15, 3))
         valid = np.zeros((len(people), 15), bool)
+        with_face = bool(people) and all("face" in person for person in people)
+        face, face_valid = np.zeros((len(people), F, 3)), np.zeros((len(people), F), bool)
         for i, person in enumerate(people):
-            if len(person["joints"]) != 15:
-                raise DisposeInputError(f"person {i} has {len(person['joints'])} joints", file=path,
-                                        field=f"frames[{k}].people[{i}].joints", fix="15 joints expected")
-            for j, xyz in enumerate(person["joints"]):
-                if xyz is not None:
-                    poses[i, j] = xyz
-                    valid[i, j] = True
+            where = f"frames[{k}].people[{i}]"
+            poses[i], valid[i] = _read_joints(person["joints"], 15, path, where + ".joints")
+            if with_face:
+                face[i], face_valid[i] = _read_joints(person["face"], F, path, where + ".face")
         scores = np.array([p["score"] for p in people], dtype=np.float64)
-        out.append(FramePrediction(int(fr["frame"]), poses, scores, valid))
+        out.append(FramePrediction(int(fr["frame"]), poses, scores, valid,
+                                   face=face if with_face else None, face_valid=face_valid if with_face else None))
     return out

@@ -65,10 +65,14 @@ def score_panoptic15(frames: Sequence[Frame], preds: Sequence[FramePrediction]) 
 
 
 def score_pcp(frames: Sequence[Frame], preds: Sequence[FramePrediction], dataset: str) -> PcpBothResult:
-    """Shelf/Campus PCP under both head conventions."""
+    """Shelf/Campus PCP under both head conventions.
+
+    The standard (``voxelpose``) convention uses the predicted face keypoints (mid-ear) where the
+    predictions have them, as for COCO-17 predictions; otherwise the Panoptic-15 nose formula.
+    """
     ev = DualPcpEvaluator(dataset=dataset)
     for frame, pred in zip(frames, preds):
         if frame.gt is None:
             continue
-        ev.add_frame(pred.poses, frame.gt.poses, frame.gt.ids)
+        ev.add_frame(pred.poses, frame.gt.poses, frame.gt.ids, pred_face=pred.face, pred_face_valid=pred.face_valid)
     return ev.result()

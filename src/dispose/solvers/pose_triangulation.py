@@ -11,7 +11,12 @@ error is dropped when that error exceeds ``dropout_threshold_px`` and more than
 :func:`dispose.geometry.triangulate_robust`, written out here because the per-view
 weights that survive the dropout are needed for ``joint_conf`` and ``num_views``.
 
-Legend: V views, P people, J joints (15, Panoptic). World mm, image px.
+When every view that has detections also carries face keypoints
+(:attr:`~dispose.data.frames.ViewDetections.face`, FACE5: nose, eyes, ears), they are
+triangulated in the same call, with the same thresholds, into
+:attr:`TriangulatedPoses.face`; they are used only to synthesize the Shelf/Campus head.
+
+Legend: V views, P people, J joints (15, Panoptic), F = 5 face keypoints. World mm, image px.
 """
 from __future__ import annotations
 
@@ -22,6 +27,7 @@ import numpy as np
 import torch
 
 from dispose.data.frames import ViewDetections
+from dispose.data.skeletons import FACE5
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, reprojection_error, triangulate
 from dispose.solvers.association import Association
@@ -49,6 +55,10 @@ class TriangulatedPoses:
         valid: (P, J) True where at least ``min_views`` views were used.
         reproj_error: (P, J) mean reprojection error over the views used, px (0 where not valid).
         weights: (V, P, J) the final per-view weights (2D score, 0 = view not used).
+        face: optional (P, 5, 3) world mm face keypoints (FACE5 order; 0 where not valid), None when
+            the detections have no face keypoints.
+        face_valid: optional (P, 5) bool, as ``valid``.
+        face_conf: optional (P, 5), as ``joint_conf``.
     """
 
     poses: np.ndarray
@@ -57,6 +67,9 @@ class TriangulatedPoses:
     valid: np.ndarray
     reproj_error: np.ndarray
     weights: np.ndarray
+    face: np.ndarray | None = None
+    face_valid: np.ndarray | None = None
+    face_conf: np.ndarray | None = None
 
     @property
     def num_people(self) -> int:
@@ -64,14 +77,17 @@ class TriangulatedPoses:
 
 
 def gather_person_detections(views: Sequence[ViewDetections], association: Association,
-                             num_joints: int = 15) -> np.ndarray:
-    """(V, P, J, 3) the 2D detection (x_px, y_px, score) of each person in each view; zeros at dustbins."""
+                             num_joints: int = 15, face: bool = False) -> np.ndarray:
+    """(V, P, J, 3) the 2D detection (x_px, y_px, score) of each person in each view; zeros at dustbins.
+
+    With ``face=True`` the face keypoints (V, P, 5, 3) instead (every view with detections must have them).
+    """
     edges = association.edges.cpu().numpy()
     P, V = edges.shape
     if V != len(views):
         raise DisposeInputError(f"association has {V} views but {len(views)} views of detections were given",
                                 field="association.edges", fix="pass the views the association was solved on")
-    out = np.zeros((V, P, num_joints, 3))
+    out = np.zeros((V, P, FACE5.num_joints if face else num_joints, 3))
     for v, det in enumerate(views):
         has = edges[:, v] >= 0
         if has.any():
@@ -79,8 +95,15 @@ def gather_person_detections(views: Sequence[ViewDetections], association: Assoc
                 raise DisposeInputError(f"association refers to detection {edges[has, v].max()} of view {v}, "
                                         f"which has {det.num_detections}", field="association.edges",
                                         fix="pass the views the association was solved on")
-            out[v, has] = det.poses[edges[has, v]]
+            out[v, has] = (det.face if face else det.poses)[edges[has, v]]
     return out
+
+
+def has_face(views: Sequence[ViewDetections]) -> bool:
+    """True when every view with detections carries (N, 5, 3) face keypoints (and some view has detections)."""
+    used = [v for v in views if v.num_detections > 0]
+    return bool(used) and all(v.face is not None and v.face.shape == (v.num_detections, FACE5.num_joints, 3)
+                              for v in used)
 
 
 def triangulate_weighted(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor,
@@ -139,6 +162,12 @@ def triangulate_people(cams: Cameras, views: Sequence[ViewDetections], associati
     w_np = np.where(score >= cfg.confidence_threshold, score, 0.0)
     if extra_mask is not None:
         w_np = np.where(extra_mask, w_np, 0.0)
+    with_face = has_face(views)
+    if with_face:  # one triangulation call for body and face: (V, P, J + 5, ...)
+        fdet = gather_person_detections(views, association, face=True)
+        det = np.concatenate([det, fdet], axis=2)
+        score = det[..., 2]
+        w_np = np.concatenate([w_np, np.where(fdet[..., 2] >= cfg.confidence_threshold, fdet[..., 2], 0.0)], 2)
     uv = torch.as_tensor(det[..., :2], dtype=cams.dtype)
     points, valid, w = triangulate_weighted(cams, uv, torch.as_tensor(w_np, dtype=cams.dtype), cfg)
     used = (w > 0) & valid[None]
@@ -147,10 +176,15 @@ def triangulate_people(cams: Cameras, views: Sequence[ViewDetections], associati
     denom = n_used.clamp(min=1).to(w.dtype)
     conf = torch.where(used, torch.as_tensor(score, dtype=w.dtype), torch.zeros_like(w)).sum(0) / denom
     points = torch.where(valid[..., None], points, torch.zeros_like(points))
-    return TriangulatedPoses(poses=points.cpu().numpy(), joint_conf=conf.cpu().numpy(),
-                             num_views=n_used.cpu().numpy().astype(np.int64), valid=valid.cpu().numpy(),
-                             reproj_error=(err.sum(0) / denom).cpu().numpy(),
-                             weights=torch.where(used, w, torch.zeros_like(w)).cpu().numpy())
+    points, conf, valid = points.cpu().numpy(), conf.cpu().numpy(), valid.cpu().numpy()
+    weights = torch.where(used, w, torch.zeros_like(w)).cpu().numpy()
+    face = {}
+    if with_face:
+        face = dict(face=points[:, J:], face_valid=valid[:, J:], face_conf=conf[:, J:])
+    return TriangulatedPoses(poses=points[:, :J], joint_conf=conf[:, :J],
+                             num_views=n_used.cpu().numpy().astype(np.int64)[:, :J], valid=valid[:, :J],
+                             reproj_error=(err.sum(0) / denom).cpu().numpy()[:, :J], weights=weights[:, :, :J],
+                             **face)
 
 
 def retriangulate_without_worst_view(cams: Cameras, views: Sequence[ViewDetections], association: Association,
@@ -181,4 +215,5 @@ def retriangulate_without_worst_view(cams: Cameras, views: Sequence[ViewDetectio
         poses=np.where(pick, new.poses, tri.poses), joint_conf=np.where(joints, new.joint_conf, tri.joint_conf),
         num_views=np.where(joints, new.num_views, tri.num_views), valid=np.where(joints, new.valid, tri.valid),
         reproj_error=np.where(joints, new.reproj_error, tri.reproj_error),
-        weights=np.where(joints[None], new.weights, tri.weights))
+        weights=np.where(joints[None], new.weights, tri.weights), face=tri.face, face_valid=tri.face_valid,
+        face_conf=tri.face_conf)

@@ -125,7 +125,11 @@ def decode_state(obj: Any, tensors: Mapping[str, torch.Tensor]) -> Any:
 # ----------------------------------------------------------------------------- writing
 
 def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
+    """Flush a file or directory to disk (best effort: some systems cannot open directories)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
     try:
         os.fsync(fd)
     finally:

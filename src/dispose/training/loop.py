@@ -38,8 +38,8 @@ import torch
 
 from dispose.configio import config_to_dict
 from dispose.errors import DisposeInputError
-from dispose.training.checkpoint import (apply_weights, export_weights, list_checkpoints, load_latest,
-                                         save_checkpoint)
+from dispose.training.checkpoint import (apply_weights, checkpoint_name, export_weights, list_checkpoints,
+                                         load_latest, save_checkpoint)
 from dispose.training.curves import plot_loss_curves
 from dispose.training.distributed import (DistContext, Shard, all_reduce_max, barrier, batch_source, gather_objects,
                                           init_distributed, move_to, shutdown_distributed, unwrap_model,
@@ -338,6 +338,7 @@ class _Run:
         self.last_saved = step
         if sync:
             barrier(self.ctx)
+            self.last_ckpt = self.ckpt_dir / checkpoint_name(step)  # also on ranks that did not write it
 
     def _plot(self) -> Path | None:
         if not (self.cfg.plot_curves and self.ctx.is_main and self.log_path.exists()):

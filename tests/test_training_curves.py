@@ -1,0 +1,52 @@
+"""Loss-curve PNGs from log.jsonl."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dispose.errors import DisposeInputError
+from dispose.training.curves import CurvesConfig, ema, plot_loss_curves, read_train_log
+
+
+def _write_log(path, n=30, negative_part=False):
+    with open(path, "w") as f:
+        for i in range(1, n + 1):
+            rec = {"kind": "train", "step": 10 * i, "loss": 5.0 / i, "lr": 1e-4,
+                   "parts": {"a": 3.0 / i, "b": (-1.0 if negative_part else 1.0) / i}}
+            f.write(json.dumps(rec) + "\n")
+            if i % 10 == 0:
+                f.write(json.dumps({"kind": "eval", "step": 10 * i, "metrics": {"ap": 0.5}}) + "\n")
+        f.write(json.dumps({"kind": "train", "step": 10 * (n + 1), "loss": None, "parts": {}, "lr": 1e-4}) + "\n")
+
+
+def test_ema_matches_loop_reference():
+    x = np.array([1.0, np.nan, 3.0, 2.0, 5.0])
+    w, acc, norm, ref = 0.6, 0.0, 0.0, []
+    for v in x:
+        if not np.isnan(v):
+            acc, norm = w * acc + (1 - w) * v, w * norm + (1 - w)
+        ref.append(acc / norm)
+    np.testing.assert_allclose(ema(x, w), ref)
+    np.testing.assert_array_equal(ema(x, 0.0)[[0, 2, 3, 4]], x[[0, 2, 3, 4]])
+    assert np.isnan(ema(np.array([np.nan, 1.0]), 0.5)[0])
+
+
+@pytest.mark.parametrize("negative_part", [False, True])
+def test_plot_writes_png(tmp_path, negative_part):
+    _write_log(tmp_path / "log.jsonl", negative_part=negative_part)
+    assert len(read_train_log(tmp_path / "log.jsonl")) == 31  # eval records left out
+    out = plot_loss_curves(tmp_path / "log.jsonl", tmp_path / "plots" / "curves.png", CurvesConfig(dpi=40))
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list((tmp_path / "plots").glob(".*"))  # no temp file left behind
+
+
+def test_empty_and_bad_logs(tmp_path):
+    (tmp_path / "empty.jsonl").write_text("")
+    assert plot_loss_curves(tmp_path / "empty.jsonl", tmp_path / "e.png", CurvesConfig(dpi=30)).is_file()
+    (tmp_path / "bad.jsonl").write_text('{"step": 1}\nnot json\n')
+    with pytest.raises(DisposeInputError, match="line 2"):
+        read_train_log(tmp_path / "bad.jsonl")
+    with pytest.raises(DisposeInputError, match="cannot read"):
+        read_train_log(tmp_path / "missing.jsonl")
