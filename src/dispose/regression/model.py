@@ -1,0 +1,312 @@
+"""Stage II model: keypoint-heatmap encoder + hypergraph pose decoder, and its inference API.
+
+Dimension legend: V views, M detections per view (padded), P person slots, J = 15
+joints (Panoptic-15), T decoder layers. World mm, z up; image pixels.
+
+:class:`Stage2Model` renders the 2D detections of every view as heatmaps
+(:meth:`KeypointHeatmapEncoder.encode_keypoints`, any detector once converted to
+Panoptic-15: COCO-17, BODY25 grouped people, ...), encodes them and refines a mean
+pose placed at each root (:class:`HypergraphPoseDecoder`). ``forward`` is the
+training entry (one frame, one augmentation slot); :meth:`Stage2Model.refine` is
+inference (``torch.inference_mode``) from a :class:`~dispose.data.frames.Frame` or
+prepared :class:`Stage2Inputs`.
+
+:func:`load_stage2` reads a shipped checkpoint (``<name>.safetensors`` + the
+``<name>.yaml`` :class:`Stage2Config` beside it, as written by
+:func:`dispose.training.checkpoint.export_weights`); :func:`make_stage2_refiner`
+turns it into ``refiner(frame, roots_like) -> RefinedPeople``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, NamedTuple, Sequence
+
+import numpy as np
+import safetensors.torch
+import torch
+from torch import nn
+
+from dispose.checks import check_shape
+from dispose.configio import load_config
+from dispose.data.frames import Frame
+from dispose.data.skeletons import PANOPTIC15
+from dispose.errors import DisposeInputError
+from dispose.geometry import Cameras
+from dispose.regression.decoder import RELEASE_HG_MODES, DecoderConfig, HypergraphPoseDecoder, LayerOutput
+from dispose.regression.encoder import KeypointEncoderConfig, KeypointHeatmapEncoder
+
+NUM_JOINTS = 15
+# Hip joints (Panoptic-15 l_hip, r_hip): their midpoint stands in for a missing mid-hip root.
+HIP_JOINTS = (6, 12)
+DEFAULT_CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints" / "stage2"
+DEFAULT_WEIGHTS_NAME = "stage2.safetensors"
+
+
+@dataclass(frozen=True)
+class Stage2Config:
+    """Encoder + decoder settings of a Stage II model (saved as YAML beside its weights).
+
+    ``encoder.out_channels`` must equal ``decoder.d_model`` and ``encoder.num_levels``
+    ``decoder.n_levels``. Defaults: the release's decoder widths (d 256, 4 layers); see
+    :meth:`small` / :meth:`fast` for CPU presets.
+    """
+
+    encoder: KeypointEncoderConfig = field(default_factory=KeypointEncoderConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
+
+    def __post_init__(self) -> None:
+        if self.encoder.out_channels != self.decoder.d_model:
+            raise DisposeInputError(f"encoder.out_channels={self.encoder.out_channels} but decoder.d_model="
+                                    f"{self.decoder.d_model}", field="encoder.out_channels",
+                                    fix="use the same width for both")
+        if self.encoder.num_levels != self.decoder.n_levels:
+            raise DisposeInputError(f"encoder.num_levels={self.encoder.num_levels} but decoder.n_levels="
+                                    f"{self.decoder.n_levels}", field="encoder.num_levels",
+                                    fix="use the same number of feature levels for both")
+
+    @staticmethod
+    def small() -> "Stage2Config":
+        """CPU training preset of the regression layer (d 64, 3 layers, stride-8 canvas)."""
+        return Stage2Config(KeypointEncoderConfig.small(), DecoderConfig.small())
+
+    @staticmethod
+    def fast() -> "Stage2Config":
+        """The shipped preset: d 32, 3 layers, 2 levels on a stride-16 canvas (speed at Shelf scale)."""
+        enc = KeypointEncoderConfig(out_channels=32, hidden_channels=16, num_levels=2, canvas_stride=16, sigma=1.5)
+        dec = DecoderConfig.small(d_model=32, n_heads=4, n_points=4, n_levels=2, d_ffn=64, num_layers=3,
+                                  hg_modes=RELEASE_HG_MODES[:3], geo_dim=16, count_dim=8)
+        return Stage2Config(enc, dec)
+
+
+class Stage2Inputs(NamedTuple):
+    """Network inputs of one frame: cameras and padded Panoptic-15 detections (V, M, J, 3) px + score."""
+
+    cameras: Cameras
+    keypoints: torch.Tensor
+
+
+class Refinement(NamedTuple):
+    """:meth:`Stage2Model.refine` output.
+
+    poses: (P, J, 3) world mm (cameras' dtype), the last layer's points.
+    valid: (P, J) bool, joints triangulated by at least one layer (others keep the prior) of valid slots.
+    layers: T :class:`LayerOutput` (deep-supervision outputs).
+    """
+
+    poses: torch.Tensor
+    valid: torch.Tensor
+    layers: list[LayerOutput]
+
+
+def stack_detections(views: Sequence[Any], num_joints: int = NUM_JOINTS) -> torch.Tensor:
+    """(V, M, J, 3) float32 padded stack of per-view (N_v, J, 3) detections (``ViewDetections`` or arrays).
+
+    M = max(1, max_v N_v); padding rows are zeros (score 0 = not rendered).
+    """
+    arrays = [np.asarray(getattr(v, "poses", v), dtype=np.float32) for v in views]
+    for i, a in enumerate(arrays):
+        if a.ndim != 3 or a.shape[1:] != (num_joints, 3):
+            raise DisposeInputError(f"view {i}: detections have shape {a.shape}", field="poses",
+                                    fix=f"convert detections to Panoptic-15 (N, {num_joints}, 3) first")
+    M = max([1] + [a.shape[0] for a in arrays])
+    out = np.zeros((len(arrays), M, num_joints, 3), dtype=np.float32)
+    for v, a in enumerate(arrays):
+        out[v, : a.shape[0]] = a
+    return torch.from_numpy(np.nan_to_num(out))
+
+
+def inputs_from_frame(frame: Frame) -> Stage2Inputs:
+    """:class:`Stage2Inputs` of a frame's 2D detections (never its ground truth)."""
+    if len(frame.views) != frame.cameras.num_views:
+        raise DisposeInputError(f"frame {frame.index}: {len(frame.views)} views for {frame.cameras.num_views} "
+                                "cameras", field="views", fix="pass one ViewDetections per camera")
+    return Stage2Inputs(frame.cameras, stack_detections(frame.views))
+
+
+# LayerOutput fields with a leading view dimension (concatenated over chunks along dim 1).
+_VIEW_FIELDS = ("reprojected", "reprojected_valid", "refined_uv", "view_valid", "weights")
+
+
+def _cat_chunks(outs: Sequence[LayerOutput]) -> LayerOutput:
+    """One layer's outputs of person-slot chunks, concatenated over the person dimension."""
+    if len(outs) == 1:
+        return outs[0]
+    return LayerOutput(*(torch.cat(vals, dim=1 if name in _VIEW_FIELDS else 0)
+                         for name, vals in zip(LayerOutput._fields, zip(*outs))))
+
+
+class Stage2Model(nn.Module):
+    """Keypoint-mode Stage II: ``forward(cams, keypoints, roots, root_valid) -> [LayerOutput] * T``."""
+
+    def __init__(self, cfg: Stage2Config = Stage2Config()):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = KeypointHeatmapEncoder(cfg.encoder)
+        self.decoder = HypergraphPoseDecoder(cfg.decoder)
+
+    @property
+    def max_instances(self) -> int:
+        return self.cfg.decoder.max_instances
+
+    def forward(self, cams: Cameras, keypoints: torch.Tensor, roots: torch.Tensor,
+                root_valid: torch.Tensor | None = None) -> list[LayerOutput]:
+        """One frame (one augmentation slot).
+
+        Args:
+            cams: V cameras (augmented cameras for an augmented slot).
+            keypoints: (V, M, J, 3) detections in those cameras' pixels, score 0 = missing/padding.
+            roots: (P, 3) world mm, P <= ``max_instances``; root_valid: (P,) bool (default all).
+        """
+        check_shape(keypoints, f"V M {self.cfg.encoder.num_joints} 3", {"V": cams.num_views}, "keypoints")
+        features = self.encoder.encode_keypoints(keypoints.to(torch.float32), cams.image_size)
+        return self.decoder(cams, features, roots.to(cams.dtype), root_valid)
+
+    def refine(self, frame_or_inputs: Frame | Stage2Inputs, roots: torch.Tensor | np.ndarray,
+               root_valid: torch.Tensor | np.ndarray | None = None) -> Refinement:
+        """Inference: refine poses from roots (eval mode, ``torch.inference_mode``).
+
+        P may exceed ``max_instances``: the slots are then decoded in chunks over shared features.
+        """
+        inputs = inputs_from_frame(frame_or_inputs) if isinstance(frame_or_inputs, Frame) else frame_or_inputs
+        cams = inputs.cameras
+        roots = torch.as_tensor(np.asarray(roots, dtype=np.float64) if not torch.is_tensor(roots) else roots)
+        roots = roots.to(cams.dtype).reshape(-1, 3)
+        P = roots.shape[0]
+        rv = torch.ones(P, dtype=torch.bool) if root_valid is None else torch.as_tensor(root_valid).bool()
+        check_shape(rv, "P", {"P": P}, "root_valid")
+        rv = rv & torch.isfinite(roots).all(-1)
+        roots = torch.where(rv[:, None], roots, torch.zeros_like(roots))
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.inference_mode():
+                features = self.encoder.encode_keypoints(inputs.keypoints.to(torch.float32), cams.image_size)
+                chunks = [self.decoder(cams, features, roots[s:s + self.max_instances], rv[s:s + self.max_instances])
+                          for s in range(0, P, self.max_instances)]
+        finally:
+            self.train(was_training)
+        if not chunks:
+            return Refinement(roots.new_zeros(0, NUM_JOINTS, 3), torch.zeros(0, NUM_JOINTS, dtype=torch.bool), [])
+        layers = [_cat_chunks([c[t] for c in chunks]) for t in range(len(chunks[0]))]
+        valid = torch.stack([out.triangulated for out in layers]).any(0) & rv[:, None]
+        return Refinement(layers[-1].points, valid, layers)
+
+
+
+
+def roots_from_poses(poses: np.ndarray, valid: np.ndarray | None = None,
+                     root: int = PANOPTIC15.root) -> tuple[np.ndarray, np.ndarray]:
+    """(P, 3) mid-hip roots of (P, 15, 3) poses and (P,) validity.
+
+    The root joint when valid, else the midpoint of the hips when both are valid, else invalid.
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (NUM_JOINTS, 3):
+        raise DisposeInputError(f"poses must be (P, 15, 3), got {poses.shape}", field="poses",
+                                fix="pass Panoptic-15 poses in mm")
+    v = np.isfinite(poses).all(-1) if valid is None else (np.asarray(valid, bool) & np.isfinite(poses).all(-1))
+    hips = v[:, list(HIP_JOINTS)].all(-1)
+    mid = poses[:, list(HIP_JOINTS)].mean(1)
+    roots = np.where(v[:, root, None], poses[:, root], np.where(hips[:, None], mid, 0.0))
+    return np.nan_to_num(roots), v[:, root] | hips
+
+
+# ----------------------------------------------------------------------------- loading and the refiner
+
+def _resolve_weights(path: Path) -> Path:
+    if path.is_file():
+        return path
+    if path.is_dir():
+        for name in (DEFAULT_WEIGHTS_NAME, "model.safetensors"):
+            if (path / name).is_file():
+                return path / name
+    raise DisposeInputError("no Stage II weights found", file=path,
+                            fix=f"pass a .safetensors file (with its .yaml config beside it) or a folder holding "
+                                f"{DEFAULT_WEIGHTS_NAME} or model.safetensors (a `dispose train stage2` output)")
+
+
+def load_stage2(checkpoint: str | Path | None = None) -> Stage2Model:
+    """Load a Stage II model (eval mode) from ``<weights>.safetensors`` + ``<weights>.yaml``.
+
+    Args:
+        checkpoint: a ``.safetensors`` file, or a folder holding ``stage2.safetensors`` (shipped) or
+            ``model.safetensors`` (a training run's output folder); default: the shipped checkpoint.
+    """
+    weights = _resolve_weights(Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT_DIR)
+    cfg_path = weights.with_suffix(".yaml")
+    if not cfg_path.is_file():
+        raise DisposeInputError("the model config is missing beside the weights", file=cfg_path,
+                                fix="keep the .yaml written with the .safetensors")
+    model = Stage2Model(load_config(Stage2Config, cfg_path))
+    try:
+        state = safetensors.torch.load_file(str(weights))
+    except Exception as e:  # safetensors raises its own error types on corrupt files
+        raise DisposeInputError(f"cannot read weights: {e}", file=weights, fix="re-export the checkpoint") from None
+    own = model.state_dict()
+    bad = sorted(set(own) ^ set(state)) + sorted(k for k in own if k in state and own[k].shape != state[k].shape)
+    if bad:
+        raise DisposeInputError(f"weights do not match the config ({len(bad)} keys, e.g. {bad[:3]})", file=weights,
+                                fix="use the .yaml written together with these weights")
+    model.load_state_dict(state)
+    return model.eval()
+
+
+class RefinedPeople(NamedTuple):
+    """Refiner output for one frame: poses (P, 15, 3) mm, valid (P, 15) bool, scores (P,)."""
+
+    poses: np.ndarray
+    valid: np.ndarray
+    scores: np.ndarray
+
+
+def _roots_like(roots_like: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(roots (P, 3), valid (P,), scores (P,)) from roots, poses or a FramePrediction-like object."""
+    scores = getattr(roots_like, "scores", None)
+    if hasattr(roots_like, "roots"):
+        arr, valid = np.asarray(roots_like.roots, dtype=np.float64).reshape(-1, 3), None
+    elif hasattr(roots_like, "poses"):
+        arr, valid = np.asarray(roots_like.poses, dtype=np.float64), getattr(roots_like, "valid", None)
+    else:
+        arr, valid = np.asarray(roots_like, dtype=np.float64), None
+    if arr.ndim == 3:
+        roots, ok = roots_from_poses(arr, valid)
+    elif arr.ndim == 2 and arr.shape[1] == 3:
+        roots, ok = np.nan_to_num(arr), np.isfinite(arr).all(-1)
+    else:
+        raise DisposeInputError(f"roots must be (P, 3) or poses (P, 15, 3), got {arr.shape}", field="roots",
+                                fix="pass Stage I roots, a FramePrediction or (P, 15, 3) poses")
+    sc = np.ones(len(roots)) if scores is None else np.asarray(scores, dtype=np.float64).reshape(-1)
+    return roots, ok, sc
+
+
+class Stage2Refiner:
+    """``refiner(frame, roots_like) -> RefinedPeople``: Stage II poses from any roots.
+
+    ``roots_like``: (P, 3) roots, (P, 15, 3) poses (mid-hip taken) or an object with ``roots`` or
+    ``poses`` (+ optional ``valid``, ``scores``), e.g. a FramePrediction of Stage I or a solver.
+    Scores are passed through (1 when absent); slots without a usable root are dropped.
+    """
+
+    def __init__(self, model: Stage2Model, threads: int | None = None):
+        self.model = model.eval()
+        self.threads = threads
+
+    def __call__(self, frame: Frame | Stage2Inputs, roots_like: Any) -> RefinedPeople:
+        roots, ok, scores = _roots_like(roots_like)
+        roots, scores = roots[ok], scores[ok]
+        if self.threads:
+            torch.set_num_threads(self.threads)
+        out = self.model.refine(frame, roots)
+        poses = out.poses.detach().cpu().numpy().astype(np.float64)
+        return RefinedPeople(poses, out.valid.cpu().numpy(), scores)
+
+
+def make_stage2_refiner(checkpoint: str | Path | None = None, threads: int | None = None) -> Stage2Refiner:
+    """A :class:`Stage2Refiner` of the checkpoint (default: the shipped one); see :func:`load_stage2`."""
+    return Stage2Refiner(load_stage2(checkpoint), threads)
+
+
+def with_decoder(cfg: Stage2Config, **overrides) -> Stage2Config:
+    """``cfg`` with decoder fields replaced (e.g. ``dropout=0.0`` for tests)."""
+    return replace(cfg, decoder=replace(cfg.decoder, **overrides))
