@@ -157,8 +157,13 @@ class Stage2Model(nn.Module):
             cams: V cameras (augmented cameras for an augmented slot).
             keypoints: (V, M, J, 3) detections in those cameras' pixels, score 0 = missing/padding.
             roots: (P, 3) world mm, P <= ``max_instances``; root_valid: (P,) bool (default all).
+
+        Returns:
+            T :class:`LayerOutput`, first layer first; an empty list when P = 0.
         """
         check_shape(keypoints, f"V M {self.cfg.encoder.num_joints} 3", {"V": cams.num_views}, "keypoints")
+        if roots.shape[0] == 0:
+            return []
         features = self.encoder.encode_keypoints(keypoints.to(torch.float32), cams.image_size)
         return self.decoder(cams, features, roots.to(cams.dtype), root_valid)
 
