@@ -65,6 +65,11 @@ class DetectionNodeConfig:
     canvas_sigma: float = 1.0  # ours: Gaussian std of the rendered joints, canvas px
 
 
+def _cpu_denoiser(width: int) -> DenoiserConfig:
+    # ours: no global hyperedge self-attention (quadratic in E per frame; the paper has none)
+    return DenoiserConfig(node_in_dim=width, d_model=width, global_edge_attention=False)
+
+
 def _cpu_node_features(width: int) -> NodeFeatureConfig:
     return NodeFeatureConfig(d_model=width, n_heads=4, n_points=4, feature_source="heatmaps",
                              heatmap_widths=(16, 32, 64), heatmap_groups=8, half_pixel=True)
@@ -74,14 +79,15 @@ def _cpu_node_features(width: int) -> NodeFeatureConfig:
 class Stage1Config:
     """Everything Stage I needs (saved beside every checkpoint).
 
-    The default is the CPU preset (width 96, 2 layers, 4 deformable points); the release
-    uses width 192 x 2 layers (:meth:`release`), the paper 256 x 4 (:meth:`paper`).
+    The default is the CPU preset (width 96, 2 layers, 4 heads x 4 deformable points, no
+    global hyperedge attention); the release uses width 192 x 2 layers with global attention
+    (:meth:`release`), the paper 256 x 4 layers (:meth:`paper`).
     """
 
     nodes: DetectionNodeConfig = field(default_factory=DetectionNodeConfig)
     hypergraph: HypergraphConfig = field(default_factory=HypergraphConfig)
     node_features: NodeFeatureConfig = field(default_factory=lambda: _cpu_node_features(96))
-    denoiser: DenoiserConfig = field(default_factory=lambda: DenoiserConfig(node_in_dim=96, d_model=96))
+    denoiser: DenoiserConfig = field(default_factory=lambda: _cpu_denoiser(96))
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     sinkhorn: SinkhornConfig = field(default_factory=SinkhornConfig)
     decode: DecodeConfig = field(default_factory=DecodeConfig)
@@ -102,7 +108,7 @@ class Stage1Config:
     @classmethod
     def cpu(cls, width: int = 96) -> "Stage1Config":
         """The CPU preset (ours): width ``width``, 2 layers; the shipped checkpoint uses 96."""
-        return cls(node_features=_cpu_node_features(width), denoiser=DenoiserConfig(node_in_dim=width, d_model=width))
+        return cls(node_features=_cpu_node_features(width), denoiser=_cpu_denoiser(width))
 
     @classmethod
     def release(cls) -> "Stage1Config":

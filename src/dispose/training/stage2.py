@@ -49,6 +49,7 @@ from dispose.solvers.mvpose import solve_mvpose
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, PseudoLabelFrame, label_frame
 from dispose.training.checkpoint import export_weights
 from dispose.training.loop import TrainConfig, TrainSummary, train
+from dispose.training.schedule import OptimConfig
 from dispose.training.seeding import seed_everything
 
 ROOT_SOURCES = ("pseudo", "stage1")
@@ -97,8 +98,11 @@ class Stage2DataConfig:
 
 
 def _default_train() -> TrainConfig:
-    # ours: CPU-sized run (the release trains 25k steps, batch 2 x 2 GPUs)
-    return TrainConfig(max_steps=3000, batch_size=1, log_every=25, ckpt_every=250, keep_last=2, eval_every=0)
+    # ours: a CPU-sized run of the shipped checkpoint (release: 25k steps, batch 2 x 2 GPUs, lr 3e-4,
+    # warmup 1000); a tiny model and a short run take a larger rate and a short warmup
+    optim = OptimConfig(lr=1e-3, warmup_steps=50)
+    return TrainConfig(max_steps=800, batch_size=1, log_every=10, ckpt_every=100, keep_last=2, eval_every=0,
+                       optim=optim)
 
 
 @dataclass(frozen=True)
