@@ -23,12 +23,21 @@ over edges, nodes or graphs. The incidence list and the padded per-graph layout 
 built once per hypergraph (:meth:`HypergraphLayout.build`) and reused over the
 diffusion steps. Cost per call: ``O((E + M) d^2 + I d)``, plus ``O(sum_b E_b^2 d)``
 for the global attention. No parameter depends on the number of views V.
+
+Fast inference (ours, off by default; see ``docs/stage1_speed.md``):
+:meth:`DenoiserConfig.fast` (narrow, no global attention) with
+``cue_conditioning="separable"``: the edge AdaLN becomes
+``gate_b * W_c SiLU(cue_emb) + Linear(SiLU(time_b))``, so its per-edge part does not
+depend on t or x_t. :meth:`HypergraphDenoiser.precompute` computes everything that does
+not depend on (x_t, t) once per sampling run (:class:`StaticCache`: node projection, cue
+embedding and its FiLM, the per-layer cue part of the edge AdaLN), and
+``forward(..., cache=cache)`` reuses it (any ``cue_conditioning``).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -38,6 +47,8 @@ from torch_geometric.utils import softmax as segment_softmax
 from dispose.assignment.types import DUSTBIN, Hypergraph
 from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
+
+CUE_CONDITIONING = ("joint", "separable")
 
 
 @dataclass(frozen=True)
@@ -59,6 +70,7 @@ class DenoiserConfig:
     head_init_std: float = 1e-3  # release: HyperEdgeHead classifier N(0, 1e-3)
     output_clip: float = 30.0  # release: u-space clip +-30
     uniform_mass: float = 0.1  # release: capacity marginal 1/N, N = 10 slots (direct regression input)
+    cue_conditioning: str = "joint"  # release: edge AdaLN on time + cue; "separable" (ours, cacheable)
 
     @classmethod
     def paper(cls, node_in_dim: int = 192) -> "DenoiserConfig":
@@ -66,7 +78,22 @@ class DenoiserConfig:
         return cls(node_in_dim=node_in_dim, d_model=256, num_layers=4, noise_gate=False,
                    global_edge_attention=False)
 
+    @classmethod
+    def fast(cls, node_in_dim: int = 64, d_model: int = 64) -> "DenoiserConfig":
+        """Ours, for CPU inference: width 64, 2 layers, 4 heads, FFN ratio 2, no global
+        attention, separable (cacheable) cue conditioning; noise gate as the release.
+
+        Accuracy trade-off: ~9x fewer multiply-adds per edge than the release, and the
+        cue cannot interact with t inside the AdaLN; it must be trained and evaluated
+        as its own checkpoint (docs/stage1_speed.md).
+        """
+        return cls(node_in_dim=node_in_dim, d_model=d_model, num_layers=2, heads=4, global_heads=4,
+                   ffn_ratio=2, global_edge_attention=False, cue_conditioning="separable")
+
     def __post_init__(self):
+        if self.cue_conditioning not in CUE_CONDITIONING:
+            raise DisposeInputError(f"unknown cue_conditioning {self.cue_conditioning!r}", field="cue_conditioning",
+                                    fix=f"use one of {CUE_CONDITIONING}")
         for name, heads in (("heads", self.heads), ("global_heads", self.global_heads)):
             if self.d_model % heads:
                 raise DisposeInputError(f"d_model={self.d_model} is not divisible by {name}={heads}",
@@ -174,12 +201,12 @@ class HypergraphLayout:
                                       len(graphs))
 
     def per_edge(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, ...) per-graph values -> (E, ...) (a broadcast view when B = 1)."""
-        return x.expand(self.num_edges, *x.shape[1:]) if self.num_graphs == 1 else x[self.edge_batch]
+        """(B, ...) per-graph values -> (E, ...); (1, ...) (shared by all graphs) -> a broadcast view."""
+        return x.expand(self.num_edges, *x.shape[1:]) if x.shape[0] == 1 else x.index_select(0, self.edge_batch)
 
     def per_node(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, ...) per-graph values -> (M, ...) (a broadcast view when B = 1)."""
-        return x.expand(self.num_nodes, *x.shape[1:]) if self.num_graphs == 1 else x[self.node_batch]
+        """(B, ...) per-graph values -> (M, ...); (1, ...) (shared by all graphs) -> a broadcast view."""
+        return x.expand(self.num_nodes, *x.shape[1:]) if x.shape[0] == 1 else x.index_select(0, self.node_batch)
 
 
 def timestep_embedding(t: torch.Tensor, dim: int, max_period: float) -> torch.Tensor:
@@ -204,7 +231,8 @@ def _modulate(x: torch.Tensor, scale: torch.Tensor, shift: torch.Tensor) -> torc
 
 def _zero(linear: nn.Linear) -> nn.Linear:
     nn.init.zeros_(linear.weight)
-    nn.init.zeros_(linear.bias)
+    if linear.bias is not None:
+        nn.init.zeros_(linear.bias)
     return linear
 
 
@@ -224,8 +252,8 @@ class _Aggregate(nn.Module):
         h, dh = self.heads, d // self.heads
         q = self.q(recv).view(R, h, dh)
         k, v = self.kv(send).chunk(2, -1)
-        k_i, v_i = k[s_idx].view(-1, h, dh), v[s_idx]  # (I, h, dh), (I, d)
-        logit = (q[r_idx] * k_i).sum(-1) / math.sqrt(dh)  # (I, h)
+        k_i, v_i = k.index_select(0, s_idx).view(-1, h, dh), v.index_select(0, s_idx)  # (I, h, dh), (I, d)
+        logit = (q.index_select(0, r_idx) * k_i).sum(-1) / math.sqrt(dh)  # (I, h)
         alpha = segment_softmax(logit, r_idx, num_nodes=R)
         alpha = F.dropout(alpha, self.dropout, self.training)
         msg = (alpha[..., None] * v_i.view(-1, h, dh)).reshape(-1, d)
@@ -239,10 +267,11 @@ class HypergraphAttentionLayer(nn.Module):
     """Node->edge then edge->node attention with DiT AdaLN; identity at initialisation.
 
     AdaLN chunks per side (zero-init): source scale/shift, target scale/shift,
-    attention gate, FFN scale/shift, FFN gate.
+    attention gate, FFN scale/shift, FFN gate. ``separable``: the edge chunks are
+    ``ada_edge(cue) (no bias) * gate + ada_edge_time(time)`` (:meth:`edge_modulation`).
     """
 
-    def __init__(self, d: int, heads: int, dropout: float, ffn_ratio: int):
+    def __init__(self, d: int, heads: int, dropout: float, ffn_ratio: int, separable: bool = False):
         super().__init__()
         self.to_edge = _Aggregate(d, heads, dropout)
         self.to_node = _Aggregate(d, heads, dropout)
@@ -254,14 +283,23 @@ class HypergraphAttentionLayer(nn.Module):
                 if m.bias is not None:
                     nn.init.zeros_(m.bias)
         self.ada_node = nn.Sequential(nn.SiLU(), _zero(nn.Linear(d, 8 * d)))
-        self.ada_edge = nn.Sequential(nn.SiLU(), _zero(nn.Linear(d, 8 * d)))
+        self.ada_edge = nn.Sequential(nn.SiLU(), _zero(nn.Linear(d, 8 * d, bias=not separable)))
+        self.ada_edge_time = nn.Sequential(nn.SiLU(), _zero(nn.Linear(d, 8 * d))) if separable else None
 
-    def forward(self, h_n: torch.Tensor, h_e: torch.Tensor, cond_n: torch.Tensor, cond_e: torch.Tensor,
-                layout: HypergraphLayout) -> tuple[torch.Tensor, torch.Tensor]:
-        """h_n (M, d), h_e (E, d); cond_n (B, d) per graph, cond_e (E, d) per edge."""
+    def edge_modulation(self, cue_part: torch.Tensor, temb: torch.Tensor, gate: torch.Tensor | None,
+                        layout: HypergraphLayout) -> torch.Tensor:
+        """Separable edge AdaLN (E, 8d) from ``cue_part = ada_edge(cue_emb)`` (E, 8d), time (B, d), gate (B, 1)."""
+        time = layout.per_edge(self.ada_edge_time(temb))
+        return cue_part + time if gate is None else torch.addcmul(time, cue_part, layout.per_edge(gate))
+
+    def forward(self, h_n: torch.Tensor, h_e: torch.Tensor, cond_n: torch.Tensor, cond_e: torch.Tensor | None,
+                layout: HypergraphLayout, edge_mod: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """h_n (M, d), h_e (E, d); cond_n (B, d) per graph, cond_e (E, d) per edge, or the
+        edge AdaLN output ``edge_mod`` (E, 8d) itself (then ``cond_e`` is unused)."""
         n_src_s, n_src_b, n_tgt_s, n_tgt_b, n_gate, n_ffn_s, n_ffn_b, n_ffn_g = \
             layout.per_node(self.ada_node(cond_n)).chunk(8, -1)
-        e_src_s, e_src_b, e_tgt_s, e_tgt_b, e_gate, e_ffn_s, e_ffn_b, e_ffn_g = self.ada_edge(cond_e).chunk(8, -1)
+        edge_mod = self.ada_edge(cond_e) if edge_mod is None else edge_mod
+        e_src_s, e_src_b, e_tgt_s, e_tgt_b, e_gate, e_ffn_s, e_ffn_b, e_ffn_g = edge_mod.chunk(8, -1)
         ni, ei = layout.inc_node, layout.inc_edge
         # nodes -> edges
         upd = self.to_edge(_modulate(h_e, e_tgt_s, e_tgt_b), _modulate(h_n, n_src_s, n_src_b), ei, ni)
@@ -312,12 +350,32 @@ class SetToEdgeHead(nn.Module):
         nn.init.zeros_(self.out.bias)
 
     def forward(self, h_n: torch.Tensor, h_e: torch.Tensor, layout: HypergraphLayout) -> torch.Tensor:
-        members = self.member(h_n)[layout.inc_node]
+        members = self.member(h_n).index_select(0, layout.inc_node)
         pooled = h_e.new_zeros(h_e.shape).index_add_(0, layout.inc_edge, members)
         pooled = pooled / layout.edge_count.to(h_e.dtype)
         gamma, beta = self.film(h_e).chunk(2, -1)
         s = self.set_mlp((1.0 + gamma) * pooled + beta)
         return self.out(torch.cat([s, h_e], -1))[:, 0]
+
+
+class StaticCache(NamedTuple):
+    """What a denoiser call computes from (node features, graph, cues) alone; reuse it for
+    every step of one sampling run (:meth:`HypergraphDenoiser.precompute`). Ungated:
+    the noise gate (per graph) is applied at each step.
+
+    Attributes:
+        layout: the batch's :class:`HypergraphLayout`.
+        node_proj: (M, d) ``node_proj(node_feat)``.
+        cue_emb: (E, d) ``cue_mlp(logit(z))``.
+        cue_film: (E, 2d) ``cue_film`` weight times ``cue_emb`` (bias added per step).
+        edge_mod: separable: per layer (E, 8d) ``ada_edge(cue_emb)``; joint: ().
+    """
+
+    layout: HypergraphLayout
+    node_proj: torch.Tensor
+    cue_emb: torch.Tensor
+    cue_film: torch.Tensor
+    edge_mod: tuple[torch.Tensor, ...]
 
 
 class HypergraphDenoiser(nn.Module):
@@ -333,51 +391,89 @@ class HypergraphDenoiser(nn.Module):
         self.state_proj = nn.Linear(1, d)
         self.cue_norm = nn.LayerNorm(d)
         self.cue_film = _zero(nn.Linear(d, 2 * d))
-        self.layers = nn.ModuleList(
-            HypergraphAttentionLayer(d, cfg.heads, cfg.dropout, cfg.ffn_ratio) for _ in range(cfg.num_layers))
+        separable = cfg.cue_conditioning == "separable"
+        self.layers = nn.ModuleList(HypergraphAttentionLayer(d, cfg.heads, cfg.dropout, cfg.ffn_ratio, separable)
+                                    for _ in range(cfg.num_layers))
         self.final_norm = nn.LayerNorm(d)
         self.global_attention = (GlobalEdgeAttention(d, cfg.global_heads, cfg.dropout, cfg.ffn_ratio)
                                  if cfg.global_edge_attention else None)
         self.head = SetToEdgeHead(d, cfg.dropout, cfg.head_init_std)
 
-    def forward(self, node_feat: torch.Tensor, graph: torch.Tensor | HypergraphLayout, x_t: torch.Tensor,
-                cue: torch.Tensor, t: torch.Tensor, edge_batch: torch.Tensor | None = None,
-                node_batch: torch.Tensor | None = None, alpha_bar_t: torch.Tensor | None = None) -> torch.Tensor:
+    def _layout(self, node_feat: torch.Tensor, graph: torch.Tensor | HypergraphLayout, edge_batch: torch.Tensor | None,
+                node_batch: torch.Tensor | None, num_graphs: int | None) -> HypergraphLayout:
+        return graph if isinstance(graph, HypergraphLayout) else HypergraphLayout.build(
+            graph, int(node_feat.shape[0]), edge_batch, node_batch, num_graphs)
+
+    def _time_and_gate(self, t: torch.Tensor, alpha_bar_t: torch.Tensor | None, layout: HypergraphLayout,
+                       dtype: torch.dtype, dims: dict[str, int]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(B, d) time embedding and (B, 1) noise gate (None when ``noise_gate`` is off)."""
+        cfg = self.cfg
+        t = t.reshape(-1).expand(layout.num_graphs) if t.numel() == 1 else t
+        check_shape(t, "B", dims, "t")
+        temb = self.time_mlp(timestep_embedding(t, cfg.d_model, cfg.time_max_period).to(dtype))  # (B, d)
+        if not cfg.noise_gate:
+            return temb, None
+        if alpha_bar_t is None:
+            raise DisposeInputError("noise_gate=True needs alpha_bar_t", field="alpha_bar_t",
+                                    fix="pass the schedule's alpha_bar at t, or set noise_gate=False")
+        a = alpha_bar_t.reshape(-1).to(dtype).expand(layout.num_graphs) if alpha_bar_t.numel() == 1 \
+            else alpha_bar_t.to(dtype)
+        check_shape(a, "B", dims, "alpha_bar_t")
+        return temb, (cfg.noise_gate_floor + (1.0 - cfg.noise_gate_floor) * (1.0 - a).clamp_min(0).sqrt())[:, None]
+
+    def precompute(self, node_feat: torch.Tensor, graph: torch.Tensor | HypergraphLayout, cue: torch.Tensor,
+                   edge_batch: torch.Tensor | None = None, node_batch: torch.Tensor | None = None,
+                   num_graphs: int | None = None) -> StaticCache:
+        """The :class:`StaticCache` of node features (M, node_in_dim), graph and cues (E,)."""
+        cfg = self.cfg
+        layout = self._layout(node_feat, graph, edge_batch, node_batch, num_graphs)
+        dims = {"M": layout.num_nodes, "E": layout.num_edges}
+        check_shape(node_feat, f"M {cfg.node_in_dim}", dims, "node_feat")
+        check_shape(cue, "E", dims, "cue")
+        z = cue.to(node_feat.dtype).clamp(cfg.cue_eps, 1.0 - cfg.cue_eps)
+        cue_emb = self.cue_mlp(torch.logit(z)[:, None])  # (E, d)
+        edge_mod = tuple(layer.ada_edge(cue_emb) for layer in self.layers) \
+            if cfg.cue_conditioning == "separable" else ()
+        return StaticCache(layout, self.node_proj(node_feat), cue_emb, F.linear(cue_emb, self.cue_film.weight),
+                           edge_mod)
+
+    def forward(self, node_feat: torch.Tensor | None, graph: torch.Tensor | HypergraphLayout | None,
+                x_t: torch.Tensor, cue: torch.Tensor | None, t: torch.Tensor, edge_batch: torch.Tensor | None = None,
+                node_batch: torch.Tensor | None = None, alpha_bar_t: torch.Tensor | None = None,
+                cache: StaticCache | None = None) -> torch.Tensor:
         """Predict u0_hat.
 
         Args:
-            node_feat: (M, node_in_dim) node features.
+            node_feat: (M, node_in_dim) node features (unused, may be None, with ``cache``).
             graph: a prebuilt :class:`HypergraphLayout` (preferred: build once per frame
                 batch), or (E, V) global node ids with -1 dustbins (then ``edge_batch`` /
-                ``node_batch`` give the graphs).
+                ``node_batch`` give the graphs); with ``cache``: None or the cache's layout.
             x_t: (E,) diffusion state (mass of each hyperedge).
-            cue: (E,) geometric cue z_e in [0, 1].
+            cue: (E,) geometric cue z_e in [0, 1] (unused, may be None, with ``cache``).
             t: (B,) integer timesteps, one per graph.
             alpha_bar_t: (B,) cumulative signal level; required when ``noise_gate``.
+            cache: :meth:`precompute` of the same node features, graph and cues.
 
         Returns:
             (E,) u0_hat, clipped to +-``output_clip``.
         """
         cfg = self.cfg
-        layout = graph if isinstance(graph, HypergraphLayout) else HypergraphLayout.build(
-            graph, int(node_feat.shape[0]), edge_batch, node_batch, int(t.reshape(-1).shape[0]))
+        if cache is None and cfg.cue_conditioning == "separable":
+            cache = self.precompute(node_feat, graph, cue, edge_batch, node_batch, int(t.reshape(-1).shape[0]))
+        if cache is not None:
+            if graph is not None and graph is not cache.layout:
+                raise DisposeInputError("graph is not the layout the cache was built on", field="graph",
+                                        fix="pass graph=None or cache.layout")
+            return self._step(cache, x_t, t, alpha_bar_t)
+        layout = self._layout(node_feat, graph, edge_batch, node_batch, int(t.reshape(-1).shape[0]))
         dims = {"M": layout.num_nodes, "E": layout.num_edges, "B": layout.num_graphs}
         check_shape(node_feat, f"M {cfg.node_in_dim}", dims, "node_feat")
         check_shape(x_t, "E", dims, "x_t")
         check_shape(cue, "E", dims, "cue")
-        t = t.reshape(-1).expand(layout.num_graphs) if t.numel() == 1 else t
-        check_shape(t, "B", dims, "t")
         dtype = node_feat.dtype
-        temb = self.time_mlp(timestep_embedding(t, cfg.d_model, cfg.time_max_period).to(dtype))  # (B, d)
-        gate = torch.ones(layout.num_graphs, 1, dtype=dtype, device=node_feat.device)
-        if cfg.noise_gate:
-            if alpha_bar_t is None:
-                raise DisposeInputError("noise_gate=True needs alpha_bar_t", field="alpha_bar_t",
-                                        fix="pass the schedule's alpha_bar at t, or set noise_gate=False")
-            a = alpha_bar_t.reshape(-1).to(dtype).expand(layout.num_graphs) if alpha_bar_t.numel() == 1 \
-                else alpha_bar_t.to(dtype)
-            check_shape(a, "B", dims, "alpha_bar_t")
-            gate = (cfg.noise_gate_floor + (1.0 - cfg.noise_gate_floor) * (1.0 - a).clamp_min(0).sqrt())[:, None]
+        temb, gate = self._time_and_gate(t, alpha_bar_t, layout, dtype, dims)
+        if gate is None:
+            gate = torch.ones(layout.num_graphs, 1, dtype=dtype, device=node_feat.device)
         z = cue.to(dtype).clamp(cfg.cue_eps, 1.0 - cfg.cue_eps)
         cue_emb = self.cue_mlp(torch.logit(z)[:, None]) * layout.per_edge(gate)  # (E, d)
         h_n = self.node_proj(node_feat) * layout.per_node(gate) + layout.per_node(temb)
@@ -385,13 +481,42 @@ class HypergraphDenoiser(nn.Module):
         gamma, beta = self.cue_film(cue_emb).chunk(2, -1)
         temb_e = layout.per_edge(temb)
         h_e = self.cue_norm(state + temb_e) * (1.0 + gamma) + beta
-        cond_e = temb_e + cue_emb
-        for layer in self.layers:
-            h_n, h_e = layer(h_n, h_e + state, temb, cond_e, layout)
+        return self._trunk(h_n, h_e, state, temb, temb_e + cue_emb, None, layout)
+
+    def _step(self, cache: StaticCache, x_t: torch.Tensor, t: torch.Tensor,
+              alpha_bar_t: torch.Tensor | None) -> torch.Tensor:
+        """One call from the cache: only the (x_t, t)-dependent work."""
+        layout = cache.layout
+        dims = {"E": layout.num_edges, "B": layout.num_graphs}
+        check_shape(x_t, "E", dims, "x_t")
+        dtype = cache.node_proj.dtype
+        temb, gate = self._time_and_gate(t, alpha_bar_t, layout, dtype, dims)
+        temb_e = layout.per_edge(temb)
+        state = torch.addcmul(self.state_proj.bias, x_t.to(dtype)[:, None], self.state_proj.weight[:, 0])  # (E, d)
+        if gate is None:
+            h_n = cache.node_proj + layout.per_node(temb)
+            film, cue_emb = cache.cue_film + self.cue_film.bias, cache.cue_emb
+        else:
+            gate_e = layout.per_edge(gate)
+            h_n = torch.addcmul(layout.per_node(temb), cache.node_proj, layout.per_node(gate))
+            film, cue_emb = torch.addcmul(self.cue_film.bias, cache.cue_film, gate_e), cache.cue_emb * gate_e
+        gamma, beta = film.chunk(2, -1)
+        h_e = torch.addcmul(beta, self.cue_norm(state + temb_e), 1.0 + gamma)
+        if self.cfg.cue_conditioning == "separable":
+            mods = tuple(layer.edge_modulation(m, temb, gate, layout) for layer, m in zip(self.layers, cache.edge_mod))
+            return self._trunk(h_n, h_e, state, temb, None, mods, layout)
+        return self._trunk(h_n, h_e, state, temb, temb_e + cue_emb, None, layout)
+
+    def _trunk(self, h_n: torch.Tensor, h_e: torch.Tensor, state: torch.Tensor, temb: torch.Tensor,
+               cond_e: torch.Tensor | None, edge_mods: tuple[torch.Tensor, ...] | None,
+               layout: HypergraphLayout) -> torch.Tensor:
+        """Layers (state re-added before each), final norm, global attention, head, clip -> (E,)."""
+        for i, layer in enumerate(self.layers):
+            h_n, h_e = layer(h_n, h_e + state, temb, cond_e, layout, None if edge_mods is None else edge_mods[i])
         h_e = self.final_norm(h_e)
         if self.global_attention is not None:
             h_e = self.global_attention(h_e, layout)
-        return self.head(h_n, h_e, layout).clamp(-cfg.output_clip, cfg.output_clip)
+        return self.head(h_n, h_e, layout).clamp(-self.cfg.output_clip, self.cfg.output_clip)
 
 
 class DirectRegressionHead(HypergraphDenoiser):

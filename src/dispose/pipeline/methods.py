@@ -10,11 +10,13 @@ reference, not a method: it associates with the frame's ground truth
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import torch
 
 from dispose.data.frames import Frame, ViewDetections
 from dispose.errors import DisposeInputError
@@ -25,7 +27,10 @@ from dispose.regression.prior import MEAN_POSE_P15_MM
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
 from dispose.solvers.association import Association
 from dispose.solvers.mvpose import MvPoseConfig, solve_mvpose
-from dispose.solvers.pose_triangulation import PoseTriangulationConfig, TriangulatedPoses, triangulate_people
+from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
+from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses, drop_outlier_views,
+                                                gather_person_detections, retriangulate_without_worst_view,
+                                                triangulate_people)
 
 Method = Callable[[Frame], FramePrediction]
 Solver = Callable[[Cameras, tuple[ViewDetections, ...]], Association]
@@ -45,6 +50,11 @@ class PipelineConfig:
     anatomy: AnatomyConfig = field(default_factory=AnatomyConfig)
     # People whose anatomy check fails are dropped (True) or kept as they are (False).
     drop_implausible: bool = True
+    # ours: implausible joints are first re-triangulated without their worst view (anatomy.py's repair step)
+    anatomy_retriangulate: bool = True
+    completion: CompletionConfig = field(default_factory=CompletionConfig)
+    # ours: per-frame tensors are tiny; torch intra-op threads cost more than they save (0 = leave as is)
+    torch_threads: int = 1
     oracle: OracleConfig = field(default_factory=OracleConfig)  # only for the "oracle" reference
 
 
@@ -70,30 +80,58 @@ def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def _prediction(tri: TriangulatedPoses, conf: np.ndarray, keep: np.ndarray, assoc: Association,
-                frame_index: int) -> FramePrediction:
-    """Package triangulated people: ``conf`` (P, 15) joint confidences (0 = missing), ``keep`` (P,) bool."""
+                frame_index: int, completed: np.ndarray | None = None) -> FramePrediction:
+    """Package triangulated people.
+
+    Args:
+        tri: the triangulation (``tri.poses`` as returned to the caller: repaired, completed).
+        conf: (P, 15) joint confidences (0 = missing); keep: (P,) bool.
+        completed: optional (P, 15) bool, missing joints that ``tri.poses`` already fills (kept
+            instead of the mean-pose imputation; still ``valid=False``).
+    """
     valid = (conf > 0) & keep[:, None]
     scores = np.where(valid.any(1), conf.sum(1) / np.maximum(valid.sum(1), 1), 0.0)
     keep = keep & valid.any(1)
+    filled = valid if completed is None else valid | completed
     face = face_valid = None
     if tri.face is not None:
         face, face_valid = tri.face[keep], tri.face_valid[keep]
-    return FramePrediction(frame=frame_index, poses=impute_missing_joints(tri.poses[keep], valid[keep]),
+    return FramePrediction(frame=frame_index, poses=impute_missing_joints(tri.poses[keep], filled[keep]),
                            scores=scores[keep], valid=valid[keep], edges=assoc.edges.cpu().numpy()[keep],
                            face=face, face_valid=face_valid)
 
 
 def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], assoc: Association,
                            cfg: PipelineConfig, frame_index: int) -> FramePrediction:
-    """Triangulate associated detections, filter anatomy, and package a :class:`FramePrediction`."""
-    tri = triangulate_people(cams, views, assoc, cfg.triangulation)
+    """Triangulate associated detections, repair or reject by anatomy, complete, package.
+
+    Steps: triangulation; a person's view that disagrees as a whole is dropped and the person
+    re-triangulated (:func:`drop_outlier_views`); anatomy filter, whose implausible joints are
+    first re-triangulated without their worst view; joints seen in one view only are completed
+    on that view's ray (:mod:`dispose.solvers.completion`); the rest is imputed from the mean pose.
+    """
+    tcfg = cfg.triangulation
+    tri = triangulate_people(cams, views, assoc, tcfg)
     if tri.num_people == 0:
         return FramePrediction.empty(frame_index)
+    refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
+    if refined is not assoc:
+        assoc, tri = refined, triangulate_people(cams, views, refined, tcfg)
     conf = np.where(tri.valid, tri.joint_conf, 0.0)
-    poses, conf, keep, _ = filter_skeletons(tri.poses, conf, cfg.anatomy)
+
+    def retriangulate(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        new = retriangulate_without_worst_view(cams, views, assoc, tri, joints, tcfg)
+        return new.poses, np.where(new.valid, new.joint_conf, 0.0)
+
+    poses, conf, keep, _ = filter_skeletons(tri.poses, conf, cfg.anatomy,
+                                            retriangulate if cfg.anatomy_retriangulate else None)
     if not cfg.drop_implausible:
         keep = np.ones_like(keep)
-    return _prediction(replace(tri, poses=poses), conf, keep, assoc, frame_index)
+    valid = conf > 0
+    det = gather_person_detections(views, assoc, poses.shape[1])
+    poses, completed = complete_single_view_joints(cams, det, poses, valid, impute_missing_joints(poses, valid),
+                                                   cfg.completion, eligible=~tri.valid)
+    return _prediction(replace(tri, poses=poses), conf, keep, assoc, frame_index, completed)
 
 
 def oracle_method(cfg: PipelineConfig) -> Method:
@@ -102,8 +140,9 @@ def oracle_method(cfg: PipelineConfig) -> Method:
     Raises :class:`DisposeInputError` on a frame without ground truth.
     """
     def predict(frame: Frame) -> FramePrediction:
-        assoc = oracle_association(frame, cfg.oracle)
-        tri = triangulate_people(frame.cameras, frame.views, assoc, cfg.oracle.triangulation)
+        with torch_threads(cfg.torch_threads):
+            assoc = oracle_association(frame, cfg.oracle)
+            tri = triangulate_people(frame.cameras, frame.views, assoc, cfg.oracle.triangulation)
         if tri.num_people == 0:
             return FramePrediction.empty(frame.index)
         conf = np.where(tri.valid, np.maximum(tri.joint_conf, np.finfo(float).tiny), 0.0)
@@ -111,11 +150,25 @@ def oracle_method(cfg: PipelineConfig) -> Method:
     return predict
 
 
+@contextmanager
+def torch_threads(n: int):
+    """Run a block with ``n`` torch intra-op threads (0: unchanged), restoring the previous count."""
+    before = torch.get_num_threads()
+    if n > 0:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if n > 0:
+            torch.set_num_threads(before)
+
+
 def solver_method(solve: Solver, cfg: PipelineConfig) -> Method:
     """A method from an association solver: associate, triangulate, filter."""
     def predict(frame: Frame) -> FramePrediction:
-        assoc = solve(frame.cameras, frame.views)
-        return poses_from_association(frame.cameras, frame.views, assoc, cfg, frame.index)
+        with torch_threads(cfg.torch_threads):
+            assoc = solve(frame.cameras, frame.views)
+            return poses_from_association(frame.cameras, frame.views, assoc, cfg, frame.index)
     return predict
 
 

@@ -13,8 +13,12 @@ weights that survive the dropout are needed for ``joint_conf`` and ``num_views``
 
 When every view that has detections also carries face keypoints
 (:attr:`~dispose.data.frames.ViewDetections.face`, FACE5: nose, eyes, ears), they are
-triangulated in the same call, with the same thresholds, into
-:attr:`TriangulatedPoses.face`; they are used only to synthesize the Shelf/Campus head.
+triangulated in the same call into :attr:`TriangulatedPoses.face`, with their own score
+threshold ``face_confidence_threshold``; they are used only to synthesize the Shelf/Campus head.
+
+:func:`drop_outlier_views` removes, per person, the view whose detection as a whole
+disagrees with the person's triangulation (median joint reprojection error above
+``view_outlier_px``): an association error rather than a joint-level 2D error.
 
 Legend: V views, P people, J joints (15, Panoptic), F = 5 face keypoints. World mm, image px.
 """
@@ -42,6 +46,13 @@ class PoseTriangulationConfig:
     dropout_threshold_px: float = 16.0
     min_views: int = 2  # release: drop only while more than 2 views remain
     max_drops: int = 1  # release: one dropout, then re-triangulate
+    # ours: face keypoints (not in the release) only place the head, whose fallback without both ears
+    # (the nose) is worse than a low-score ear; so every view that detects them takes part, weighted by score
+    face_confidence_threshold: float = 0.0
+    # ours (drop_outlier_views): a person's view whose median joint reprojection error exceeds this is a
+    # wrong detection for that person and leaves it (2x dropout_threshold_px; 0 = off)
+    view_outlier_px: float = 32.0
+    view_outlier_min_joints: int = 3  # ours: the median needs at least this many joints of the view
 
 
 @dataclass(frozen=True)
@@ -167,7 +178,8 @@ def triangulate_people(cams: Cameras, views: Sequence[ViewDetections], associati
         fdet = gather_person_detections(views, association, face=True)
         det = np.concatenate([det, fdet], axis=2)
         score = det[..., 2]
-        w_np = np.concatenate([w_np, np.where(fdet[..., 2] >= cfg.confidence_threshold, fdet[..., 2], 0.0)], 2)
+        fw = np.where((fdet[..., 2] >= cfg.face_confidence_threshold) & (fdet[..., 2] > 0), fdet[..., 2], 0.0)
+        w_np = np.concatenate([w_np, fw], 2)
     uv = torch.as_tensor(det[..., :2], dtype=cams.dtype)
     points, valid, w = triangulate_weighted(cams, uv, torch.as_tensor(w_np, dtype=cams.dtype), cfg)
     used = (w > 0) & valid[None]
@@ -217,3 +229,51 @@ def retriangulate_without_worst_view(cams: Cameras, views: Sequence[ViewDetectio
         reproj_error=np.where(joints, new.reproj_error, tri.reproj_error),
         weights=np.where(joints[None], new.weights, tri.weights), face=tri.face, face_valid=tri.face_valid,
         face_conf=tri.face_conf)
+
+
+def _masked_median(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Median over the last axis of the entries where ``mask`` (0 where none)."""
+    n = mask.sum(-1)
+    vals = np.sort(np.where(mask, x, np.inf), axis=-1)
+    lo = np.take_along_axis(vals, np.maximum(n - 1, 0)[..., None] // 2, -1)[..., 0]
+    hi = np.take_along_axis(vals, np.maximum(n, 1)[..., None] // 2 - (n[..., None] == 0), -1)[..., 0]
+    return np.where(n > 0, 0.5 * (lo + hi), 0.0)
+
+
+def drop_outlier_views(cams: Cameras, views: Sequence[ViewDetections], association: Association,
+                       cfg: PoseTriangulationConfig = PoseTriangulationConfig(),
+                       tri: TriangulatedPoses | None = None) -> Association:
+    """Remove from each person its worst view when that whole detection disagrees with the person.
+
+    The person is triangulated (or ``tri`` reused); for each view v of person p, the median
+    reprojection error over its detected joints (score >= ``confidence_threshold``, also those
+    the joint-level dropout removed; at least
+    ``view_outlier_min_joints`` of them) is compared with ``view_outlier_px``. The view with the
+    largest such median above the threshold leaves the person (edge set to -1), provided more
+    than ``min_views`` views remain. One view per person per call.
+
+    Returns:
+        A new :class:`Association` (same people, scores and method), or ``association`` itself
+        when no view was dropped.
+    """
+    if cfg.view_outlier_px <= 0 or association.num_people == 0:
+        return association
+    if tri is None:
+        tri = triangulate_people(cams, views, association, cfg)
+    det = gather_person_detections(views, association, tri.poses.shape[1])  # (V, P, J, 3)
+    err = reprojection_error(cams, torch.as_tensor(tri.poses, dtype=cams.dtype),
+                             torch.as_tensor(det[..., :2], dtype=cams.dtype)).cpu().numpy()  # (V, P, J)
+    # every detected joint counts, also those the joint-level dropout removed
+    used = (det[..., 2] >= cfg.confidence_threshold) & (det[..., 2] > 0) & tri.valid[None]
+    enough = used.sum(-1) >= cfg.view_outlier_min_joints  # (V, P)
+    med = np.where(enough, _masked_median(err, used), -np.inf)
+    edges = association.edges.clone()
+    worst = np.argmax(med, axis=0)  # (P,)
+    worst_med = med[worst, np.arange(med.shape[1])]
+    n_views = (edges >= 0).sum(1).cpu().numpy()
+    drop = (worst_med > cfg.view_outlier_px) & (n_views > cfg.min_views)
+    if not drop.any():
+        return association
+    for p in np.nonzero(drop)[0]:
+        edges[p, int(worst[p])] = -1
+    return Association(edges=edges, scores=association.scores, method=association.method)

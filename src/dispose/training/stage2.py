@@ -127,7 +127,7 @@ class Stage2TrainConfig:
     root_source: str = "pseudo"  # release; "stage1" = paper
     root_jitter_mm: float = 64.0  # release: dispose_module.py PSEUDO_REF_JITTER_MM
     stage1_match_mm: float = 500.0  # ours
-    threads: int = 2
+    threads: int = 1  # ours: 1 thread is much faster than 2 on a shared 2-core machine
 
     def __post_init__(self) -> None:
         if self.root_source not in ROOT_SOURCES:

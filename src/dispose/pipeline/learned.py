@@ -1,0 +1,117 @@
+"""The learned methods: ``dispose-stage1`` (Stage I association + triangulation) and ``dispose``.
+
+``dispose-stage1``: :class:`~dispose.assignment.model.Stage1Model` associates the frame's
+detections across views (projected diffusion on the root hypergraph), then the associated
+detections are triangulated and filtered exactly as for the training-free methods
+(:func:`~dispose.pipeline.methods.poses_from_association`).
+
+``dispose``: Stage I, then the Stage II pose regressor. Stage II is not shipped yet; the
+hook :func:`stage2_factory` looks for ``dispose.regression.model.make_stage2`` and, without
+it, ``dispose`` raises a :class:`DisposeInputError` that says so.
+
+Checkpoints (``checkpoint=None`` = the shipped one in ``dispose/checkpoints/stage1``):
+a ``.safetensors`` file with its YAML beside it, a folder holding ``model.safetensors``
+(+ ``model.yaml`` or ``config.yaml``) or ``stage1.safetensors`` (a training run's export),
+or a run folder / ``checkpoints`` folder (its latest step).
+"""
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Callable
+
+import yaml
+
+from dispose.assignment.model import Stage1Config, Stage1Model
+from dispose.configio import config_from_dict
+from dispose.data.frames import Frame
+from dispose.errors import DisposeInputError
+from dispose.pipeline.methods import Method, PipelineConfig, poses_from_association
+from dispose.pipeline.output import FramePrediction
+from dispose.training.checkpoint import exported_config_path, latest_checkpoint, load_model_weights
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "stage1"
+WEIGHT_NAMES = ("model.safetensors", "stage1.safetensors")
+CONFIG_NAMES = ("model.yaml", "config.yaml")
+STAGE2_HOOK = ("dispose.regression.model", "make_stage2")
+
+
+def resolve_checkpoint(path: str | Path | None) -> tuple[Path, Path]:
+    """(weights file, config YAML) of a Stage I checkpoint given in any of the module's forms."""
+    p = DEFAULT_CHECKPOINT if path is None else Path(path)
+    if p.is_file():
+        cfg = exported_config_path(p)
+        if not cfg.is_file():
+            cfg = p.parent / "config.yaml"
+        if cfg.is_file():
+            return p, cfg
+        raise DisposeInputError("no config YAML beside the weights", file=p, field="--checkpoint",
+                                fix=f"put {exported_config_path(p).name} (the Stage1Config) next to it")
+    if p.is_dir():
+        for w in WEIGHT_NAMES:
+            if (p / w).is_file():
+                for c in (exported_config_path(p / w),) + tuple(p / n for n in CONFIG_NAMES):
+                    if c.is_file():
+                        return p / w, c
+        for folder in (p / "checkpoints", p):
+            step = latest_checkpoint(folder) if folder.is_dir() else None
+            if step is not None:
+                return step / WEIGHT_NAMES[0], step / CONFIG_NAMES[1]
+    raise DisposeInputError("no Stage I checkpoint found", file=p, field="--checkpoint",
+                            fix="pass a run folder of `dispose train stage1`, its stage1.safetensors, "
+                                "or leave --checkpoint out for the shipped model")
+
+
+def read_stage1_config(path: Path) -> Stage1Config:
+    """A :class:`Stage1Config` from its YAML, or from a training run's YAML (its ``model`` section)."""
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as e:
+        raise DisposeInputError(f"cannot read the checkpoint config: {e}", file=path) from None
+    if isinstance(data, dict) and "model" in data and isinstance(data["model"], dict):
+        data = data["model"]
+    try:
+        return config_from_dict(Stage1Config, data, "stage1")
+    except DisposeInputError as e:
+        raise DisposeInputError(str(e), file=path, fix="use a config written by `dispose train stage1`") from None
+
+
+def load_stage1(checkpoint: str | Path | None = None) -> Stage1Model:
+    """The Stage I model of a checkpoint, in eval mode (``None`` = the shipped one)."""
+    weights, cfg_path = resolve_checkpoint(checkpoint)
+    model = Stage1Model(read_stage1_config(cfg_path))
+    load_model_weights(weights, model, strict=True)
+    return model.eval()
+
+
+def stage2_factory() -> Callable | None:
+    """The Stage II hook: ``dispose.regression.model.make_stage2(stage1_model, cfg, checkpoint) -> Method``."""
+    module, name = STAGE2_HOOK
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):
+        return None
+
+
+def stage1_method(model: Stage1Model, cfg: PipelineConfig) -> Method:
+    """``Frame -> FramePrediction``: Stage I association, then triangulation of the associated detections."""
+    def predict(frame: Frame) -> FramePrediction:
+        out = model.associate([frame])[0]
+        return poses_from_association(frame.cameras, frame.views, out.association, cfg, frame.index)
+    return predict
+
+
+def make_learned_method(name: str, cfg: PipelineConfig = PipelineConfig(),
+                        checkpoint: str | Path | None = None) -> Method:
+    """The learned method ``name`` (``dispose-stage1`` or ``dispose``)."""
+    if name not in ("dispose-stage1", "dispose"):
+        raise DisposeInputError(f"unknown learned method '{name}'", field="--method",
+                                fix="use dispose-stage1 or dispose")
+    if name == "dispose":
+        factory = stage2_factory()
+        if factory is None:
+            raise DisposeInputError("Stage II (pose regression) is not shipped yet, so method 'dispose' is "
+                                    "not available", field="--method",
+                                    fix="use --method dispose-stage1 (Stage I association + triangulation)")
+        return factory(load_stage1(checkpoint), cfg, checkpoint)
+    return stage1_method(load_stage1(checkpoint), cfg)

@@ -1,0 +1,153 @@
+"""Stage I training: labels, graph-level view dropout, loss decrease, the CLI run and its saved config."""
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from dispose.assignment.hypergraph import HypergraphConfig, build_hypergraph
+from dispose.assignment.model import Stage1Config, Stage1Model, prepare_frame
+from dispose.assignment.types import DUSTBIN
+from dispose.cli.train import run as cli_run
+from dispose.cli.train import stage1_config
+from dispose.data.synthetic import SceneConfig, generate_frames
+from dispose.errors import DisposeInputError
+from dispose.pipeline.learned import load_stage1
+from dispose.training.stage1 import (Stage1DataConfig, Stage1TrainConfig, TrainSample, drop_nodes, make_sample,
+                                     oracle_det_rows, positive_edges, rows_from_detections, stage1_loss, train_batch,
+                                     view_dropout)
+
+MODEL = replace(Stage1Config.cpu(width=32), hypergraph=HypergraphConfig(pixel_threshold=1024.0, pairwise_mode="scaled"))
+
+
+def frame(V=4, K=3, seed=0):
+    return generate_frames(SceneConfig(num_people=(K, K), num_views=V, seed=seed), 1)[0]
+
+
+def test_positive_edges_match_whole_tuples():
+    edges = torch.tensor([[0, -1, 1], [0, 1, 1], [1, 0, -1], [0, -1, -1]])
+    rows = torch.tensor([[0, -1, 1], [1, 0, 0]])
+    assert positive_edges(edges, rows).tolist() == [True, False, False, False]
+    assert positive_edges(edges, rows[:0]).tolist() == [False] * 4
+
+
+def test_oracle_rows_are_the_simulators_tuples():
+    f = frame()
+    p = prepare_frame(f, MODEL)
+    rows = rows_from_detections(oracle_det_rows(f), p)
+    for r in rows:
+        ids = {int(f.views[v].person_ids[p.det_index[v][int(r[v])]]) for v in range(4) if r[v] != DUSTBIN}
+        assert len(ids) == 1 and ids.pop() >= 0
+    # clean 4-view scene: every person's full tuple survives pruning
+    assert positive_edges(p.graph.edges, rows[(rows != DUSTBIN).sum(1) >= 2]).sum() == ((rows != DUSTBIN).sum(1) >= 2).sum()
+
+
+def test_pseudo_labels_use_the_solver_not_the_truth():
+    f = frame()
+    calls = []
+
+    def fake_solver(cams, views):
+        from dispose.solvers.association import Association
+        calls.append(len(views))
+        return Association(edges=torch.tensor([[0, 0, -1, -1]]), scores=torch.ones(1), method="fake")
+
+    s = make_sample(f, MODEL, "pseudo", fake_solver)
+    assert calls == [4]
+    p = prepare_frame(f, MODEL)
+    expected = rows_from_detections(torch.tensor([[0, 0, -1, -1]]), p)
+    assert torch.equal(s.rows, expected)
+
+
+def test_drop_nodes_equals_rebuilding_without_the_detection():
+    f = frame(V=4, K=3, seed=2)
+    p = prepare_frame(f, MODEL)
+    g = p.graph
+    v, i = 1, 1
+    drop = torch.zeros(g.node_view.shape[0], dtype=torch.bool)
+    drop[sum(g.num_nodes[:v]) + i] = True
+    new, _ = drop_nodes(g, torch.zeros(0, 4, dtype=torch.long), drop)
+    uv = [g.node_xy[g.node_view == u][:, None] for u in range(4)]
+    sc = [g.node_score[g.node_view == u][:, None] for u in range(4)]
+    keep = torch.arange(g.num_nodes[v]) != i
+    uv[v], sc[v] = uv[v][keep], sc[v][keep]
+    ref = build_hypergraph(p.cameras, uv, sc, MODEL.hypergraph)
+    assert new.num_nodes == ref.num_nodes
+    got = {tuple(e.tolist()): float(c) for e, c in zip(new.edges, new.cue)}
+    want = {tuple(e.tolist()): float(c) for e, c in zip(ref.edges, ref.cue)}
+    assert got.keys() == want.keys()
+    assert all(abs(got[k] - want[k]) < 1e-9 for k in got)
+
+
+def test_view_dropout_only_hits_persons_in_three_or_more_views():
+    f = frame(V=4, K=3)
+    s = make_sample(f, MODEL, "oracle", None)
+    rng = np.random.default_rng(0)
+    out = view_dropout(s, rng, 1.0, 3)
+    before, after = (s.rows != DUSTBIN).sum(1), (out.rows != DUSTBIN).sum(1)
+    assert torch.equal(after, torch.where(before >= 3, before - 1, before))
+    assert sum(out.graph.num_nodes) == sum(s.graph.num_nodes) - int((before >= 3).sum())
+    assert view_dropout(s, rng, 0.0, 3) is s
+
+
+def test_training_steps_reduce_the_loss():
+    torch.manual_seed(0)
+    cfg = Stage1TrainConfig(model=MODEL)
+    samples = [make_sample(frame(V=4, K=2, seed=k), MODEL, "oracle", None) for k in range(2)]
+    tb = train_batch(samples, replace(cfg, data=replace(cfg.data, view_dropout_prob=0.0)), np.random.default_rng(0))
+    tb = replace(tb, t=torch.tensor([300, 600]))
+    model = Stage1Model(MODEL)
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3)
+    losses = []
+    for _ in range(25):
+        opt.zero_grad()
+        loss, parts = stage1_loss(model, tb, MODEL)
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    assert set(parts) == {"x_loss", "u_loss", "positives"}
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:3])
+
+
+def _args(tmp_path, **kw):
+    base = dict(stage="stage1", out=str(tmp_path / "run"), config=None, steps=None, seed=None, rig="random",
+                resume=False, oracle_labels=False)
+    return argparse.Namespace(**{**base, **kw})
+
+
+def test_cli_config_overrides(tmp_path):
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump({"data": {"cache_frames": 3}, "train": {"batch_size": 2}}))
+    cfg = stage1_config(_args(tmp_path, config=str(path), steps=7, oracle_labels=True, rig="CMU0"))
+    assert cfg.data.cache_frames == 3 and cfg.data.labels == "oracle" and cfg.data.rig == "CMU0"
+    assert cfg.train.batch_size == 2 and cfg.train.max_steps == 7
+    assert cfg.train.monitor == Stage1TrainConfig().train.monitor  # unspecified keys keep the run defaults
+    assert stage1_config(_args(tmp_path)).data.labels == "pseudo"
+    path.write_text(yaml.safe_dump({"data": {"cache_framez": 3}}))
+    with pytest.raises(DisposeInputError, match="cache_framez"):
+        stage1_config(_args(tmp_path, config=str(path)))
+    with pytest.raises(DisposeInputError, match="Stage II"):
+        cli_run(_args(tmp_path, stage="stage2"))
+
+
+def test_cli_train_records_oracle_labels_and_resumes(tmp_path):
+    data = Stage1DataConfig(views=(3, 3), people=(1, 2), cache_frames=3, val_frames=1)
+    cfg = {"model": {"node_features": {"d_model": 32}, "denoiser": {"node_in_dim": 32, "d_model": 32}},
+           "data": {k: getattr(data, k) for k in ("views", "people", "cache_frames", "val_frames")},
+           "train": {"batch_size": 2, "log_every": 1, "ckpt_every": 2, "eval_every": 2}}
+    cfg["data"] = {k: list(v) if isinstance(v, tuple) else v for k, v in cfg["data"].items()}
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    args = _args(tmp_path, config=str(path), steps=2, oracle_labels=True)
+    assert cli_run(args) == 0
+    run = tmp_path / "run"
+    saved = yaml.safe_load((run / "checkpoints" / "step_00000002" / "config.yaml").read_text())
+    assert saved["data"]["labels"] == "oracle"
+    assert (run / "stage1.safetensors").is_file() and (run / "loss_curves.png").is_file()
+    assert load_stage1(run).cfg.denoiser.d_model == 32
+    args.steps, args.resume = 3, True
+    assert cli_run(args) == 0
+    assert (run / "checkpoints" / "step_00000003").is_dir()
