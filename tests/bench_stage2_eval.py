@@ -14,7 +14,6 @@ Speed: Stage II forward per frame at Shelf scale (5 views, real detections, mvpo
 import argparse
 import statistics
 import time
-from dataclasses import replace
 
 import numpy as np
 import torch
@@ -23,7 +22,7 @@ from dispose.data.panoptic import load_panoptic
 from dispose.data.paths import default_data_root
 from dispose.data.shelf import load_shelf_campus
 from dispose.data.synthetic import SceneConfig, generate_frames, simulate_detections
-from dispose.pipeline.methods import PipelineConfig, impute_missing_joints, make_method, poses_from_association
+from dispose.pipeline.methods import impute_missing_joints, make_method
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.run import score_panoptic15, score_pcp
 from dispose.regression.model import make_stage2_refiner
@@ -102,20 +101,26 @@ def evaluate_shelf(frames, refiner) -> None:
             print(f"| {name} | {a[0]:.1f} | {a[1]:.1f} | {a[2]:.1f} | {100 * r.average:.1f} | {conv} |")
 
 
-def speed(frames, refiner, threads: int) -> None:
+def speed(frames, refiner, threads: int, people: int = 4) -> None:
+    """Median / min refiner time per frame with ``people`` roots (MvPose roots, padded by shifted copies)."""
     torch.set_num_threads(threads)
     refiner.threads = threads
     mv = make_method("mvpose")
-    cases = [(f, mv(f)) for f in frames]
-    cases = [(f, m) for f, m in cases if len(m.scores) == 4][:20] or cases[:20]
+    cases = []
+    for f in frames[:20]:
+        roots = mv(f).poses[:, 2]
+        while 0 < len(roots) < people:
+            roots = np.concatenate([roots, roots[: people - len(roots)] + [500.0, 0.0, 0.0]])
+        if len(roots):
+            cases.append((f, roots[:people]))
     times = []
     for rep in range(3):
-        for f, m in cases:
+        for f, roots in cases:
             t0 = time.perf_counter()
-            refiner(f, m)
+            refiner(f, roots)
             times.append(time.perf_counter() - t0)
     t = times[len(cases):]
-    print(f"speed threads={threads}: Stage II per frame (5 views, {len(cases[0][1].scores)} people): "
+    print(f"speed threads={threads}: Stage II per frame (5 views, {people} people): "
           f"median {1e3 * statistics.median(t):.1f} ms, min {1e3 * min(t):.1f} ms over {len(t)} calls")
 
 

@@ -129,3 +129,14 @@ def test_prediction_file_face_roundtrip(tmp_path, rng):
     # files without faces still read
     write_predictions(tmp_path / "q.json", [FramePrediction(1, poses, np.ones(2), np.ones((2, 15), bool))], "t")
     assert read_predictions(tmp_path / "q.json")[0].face is None
+
+
+def test_min_score_filter_keeps_faces_aligned():
+    from dispose.data.user_detections import _min_score
+    poses = np.full((2, 15, 3), 0.9)
+    poses[1, :, 2] = 0.1  # detection 1 falls below the threshold entirely
+    face = np.full((2, 5, 3), 0.2)
+    face[0, 3, 2] = 0.8
+    out = _min_score((ViewDetections(poses=poses, face=face),), 0.5)[0]
+    assert out.num_detections == 1 and out.face.shape == (1, 5, 3)
+    assert out.face[0, 3, 2] == 0.8 and (out.face[0, [0, 1, 2, 4]] == 0).all()
