@@ -17,12 +17,23 @@ from dispose.cli.train import stage1_config
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
 from dispose.pipeline.learned import load_stage1
-from dispose.training.stage1 import (Stage1DataConfig, Stage1TrainConfig, TrainSample, drop_nodes, make_sample,
+from dispose.training.stage1 import (Stage1DataConfig, Stage1TrainConfig, TrainSample, drop_nodes, load_cache,
+                                     make_sample, save_cache,
                                      oracle_det_rows, positive_edges, rows_from_detections, stage1_loss, train_batch,
                                      view_dropout)
 
 MODEL = replace(Stage1Config.cpu(width=32), hypergraph=HypergraphConfig(pixel_threshold=1024.0, pairwise_mode="scaled"))
 
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """One torch thread (<= the suite's 2): small graphs gain nothing from more, and on a loaded
+    2-core machine two OpenMP threads per process can make these tests 20x slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 def frame(V=4, K=3, seed=0):
     return generate_frames(SceneConfig(num_people=(K, K), num_views=V, seed=seed), 1)[0]
@@ -93,6 +104,17 @@ def test_view_dropout_only_hits_persons_in_three_or_more_views():
     assert view_dropout(s, rng, 0.0, 3) is s
 
 
+def test_cache_round_trip(tmp_path):
+    cache = [make_sample(frame(V=3, K=2, seed=k), MODEL, "oracle", None) for k in range(2)]
+    save_cache(tmp_path / "c.safetensors", cache, "oracle", "key")
+    assert load_cache(tmp_path / "c.safetensors", "other") is None
+    back, solver = load_cache(tmp_path / "c.safetensors", "key")
+    assert solver == "oracle" and len(back) == 2
+    for a, b in zip(cache, back):
+        assert a.graph.num_nodes == b.graph.num_nodes and torch.equal(a.rows, b.rows)
+        assert torch.equal(a.graph.edges, b.graph.edges) and torch.equal(a.graph.node_pose, b.graph.node_pose)
+
+
 def test_training_steps_reduce_the_loss():
     torch.manual_seed(0)
     cfg = Stage1TrainConfig(model=MODEL)
@@ -107,7 +129,7 @@ def test_training_steps_reduce_the_loss():
         loss, parts = stage1_loss(model, tb, MODEL)
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
     assert set(parts) == {"x_loss", "u_loss", "positives"}
     assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:3])
 
@@ -150,4 +172,4 @@ def test_cli_train_records_oracle_labels_and_resumes(tmp_path):
     assert load_stage1(run).cfg.denoiser.d_model == 32
     args.steps, args.resume = 3, True
     assert cli_run(args) == 0
-    assert (run / "checkpoints" / "step_00000003").is_dir()
+    assert (run / "checkpoints" / "step_00000003").is_dir() and (run / "stage1_data_cache.safetensors").is_file()

@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from dispose.data.frames import Frame, ViewDetections
 from dispose.errors import DisposeInputError
+from dispose.fileio import atomic_write_stream, atomic_write_text
 from dispose.geometry import Cameras
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
 from dispose.solvers.association import Association
@@ -111,15 +112,6 @@ class PseudoLabels:
 
 
 # --------------------------------------------------------------------------- writing
-def _atomic_write(path: Path, write: Callable) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _read_index(path: Path) -> dict:
     index_path = path / INDEX_FILE
     try:
@@ -211,7 +203,7 @@ class PseudoLabelWriter:
         arrays = _pack(self._buffer, self.num_views)
         k = max((int(c["file"][6:12]) for c in self._index["chunks"]), default=-1) + 1
         name = f"chunk_{k:06d}.npz"
-        _atomic_write(self.path / name, lambda f: np.savez(f, **arrays))
+        atomic_write_stream(self.path / name, lambda f: np.savez(f, **arrays))
         self._index["chunks"].append({"file": name, "num_frames": len(self._buffer),
                                       "first_frame": int(arrays["frame_index"][0]),
                                       "last_frame": int(arrays["frame_index"][-1])})
@@ -229,8 +221,8 @@ class PseudoLabelWriter:
         self.close()
 
     def _write_index(self) -> None:
-        text = json.dumps(self._index, indent=1).encode()
-        _atomic_write(self.path / INDEX_FILE, lambda f: f.write(text))
+        text = json.dumps(self._index, indent=1)
+        atomic_write_text(self.path / INDEX_FILE, text)
 
 
 def _validate_frame(frame: PseudoLabelFrame, V: int) -> None:

@@ -23,11 +23,13 @@ per graph (:func:`dispose.assignment.diffusion.diffusion_loss`).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+import json
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+import safetensors.torch
 import torch
 
 from dispose.assignment.diffusion import corrupt, diffusion_loss, encode_gt_assignment, step_projection
@@ -35,10 +37,12 @@ from dispose.assignment.hypergraph import HypergraphConfig
 from dispose.assignment.model import (FrameGraph, PreparedFrame, Stage1Batch, Stage1Config, Stage1Model, collate,
                                       prepare_frame)
 from dispose.assignment.types import DUSTBIN
+from dispose.configio import config_to_dict
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
 from dispose.data.synthetic import PoseBank, SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
+from dispose.fileio import atomic_write
 from dispose.evaluation import AssociationEvaluator
 from dispose.geometry import Cameras
 from dispose.training.checkpoint import export_weights
@@ -48,6 +52,7 @@ from dispose.training.schedule import OptimConfig
 LABEL_MODES = ("pseudo", "oracle")
 POSE_SOURCES = ("procedural", "bank", "mixed")
 EXPORT_NAME = "stage1.safetensors"
+CACHE_NAME = "stage1_data_cache.safetensors"
 # Stream numbers of the data generators (cache frames, validation frames).
 CACHE_STREAM, VAL_STREAM = 11, 12
 
@@ -212,6 +217,41 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
     return cache, name
 
 
+def cache_key(cfg: Stage1TrainConfig) -> str:
+    """What the cache depends on: the data config and the model's node / hypergraph settings."""
+    return json.dumps({"data": config_to_dict(cfg.data), "nodes": config_to_dict(cfg.model.nodes),
+                       "hypergraph": config_to_dict(cfg.model.hypergraph)}, sort_keys=True)
+
+
+def save_cache(path: Path, cache: Sequence[TrainSample], solver: str, key: str) -> None:
+    """Write the cache as safetensors (no pickle), atomically; ``key`` and ``solver`` go to the metadata."""
+    tensors = {}
+    for i, s in enumerate(cache):
+        for f in fields(FrameGraph):
+            value = getattr(s.graph, f.name)
+            tensors[f"{i}.{f.name}"] = torch.as_tensor(value).contiguous()
+        tensors[f"{i}.rows"] = s.rows.contiguous()
+    meta = {"key": key, "solver": solver, "count": str(len(cache))}
+    atomic_write(path, lambda tmp: safetensors.torch.save_file(tensors, tmp, metadata=meta))
+
+
+def load_cache(path: Path, key: str) -> tuple[list[TrainSample], str] | None:
+    """The cache written by :func:`save_cache` for the same ``key``, else None."""
+    if not path.is_file():
+        return None
+    with safetensors.safe_open(str(path), "pt") as f:
+        meta = f.metadata() or {}
+        if meta.get("key") != key:
+            return None
+        t = {k: f.get_tensor(k) for k in f.keys()}
+    cache = []
+    for i in range(int(meta["count"])):
+        kw = {f.name: t[f"{i}.{f.name}"] for f in fields(FrameGraph)}
+        kw["num_nodes"] = tuple(int(n) for n in kw["num_nodes"].tolist())
+        cache.append(TrainSample(FrameGraph(**kw), t[f"{i}.rows"]))
+    return cache, meta["solver"]
+
+
 def drop_nodes(graph: FrameGraph, rows: torch.Tensor, drop: torch.Tensor) -> tuple[FrameGraph, torch.Tensor]:
     """Remove the nodes ``drop`` (M,) bool: their edges vanish, indices are renumbered, rows get DUSTBIN."""
     if not bool(drop.any()):
@@ -319,7 +359,12 @@ def train_stage1(cfg: Stage1TrainConfig, out_dir: str | Path, resume: bool = Fal
                  data_root: Path | None = None) -> TrainSummary:
     """Train Stage I, write ``out_dir/checkpoints`` (resumable), curves, and ``out_dir/stage1.safetensors``."""
     out_dir = Path(out_dir)
-    cache, solver = build_cache(cfg, progress, data_root)
+    key = cache_key(cfg)
+    loaded = load_cache(out_dir / CACHE_NAME, key)
+    if loaded is None:
+        loaded = build_cache(cfg, progress, data_root)
+        save_cache(out_dir / CACHE_NAME, *loaded, key)
+    cache, solver = loaded
     if cfg.data.labels == "pseudo" and solver != cfg.data.pseudo_solver:
         cfg = replace(cfg, data=replace(cfg.data, pseudo_solver=solver))  # record what was used
     val = validation_frames(cfg)
