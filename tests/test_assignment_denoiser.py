@@ -15,6 +15,9 @@ from dispose.assignment.types import DUSTBIN, Hypergraph
 from dispose.errors import DisposeInputError
 
 SMALL = DenoiserConfig(node_in_dim=12, d_model=32, num_layers=2, heads=4, global_heads=4)
+# release preset outputs (torch 2.13 CPU init, seed 0) recorded before the fast path was added
+GOLDEN_RELEASE = (0.769672, 0.77261, 0.914021, 0.74104)
+GOLDEN_RELEASE_SUM = 47.03675
 
 
 def random_graph(gen: torch.Generator, V: int, n_per_view: int, E: int):
@@ -260,3 +263,29 @@ def test_layout_from_hypergraphs():
     assert pairs == {(0, 0), (0, 3), (1, 1), (1, 4), (2, 4), (3, 5), (3, 6), (4, 7)}
     assert lay.node_batch.tolist() == [0] * 5 + [1] * 3 and lay.edge_batch.tolist() == [0, 0, 0, 1, 1]
     assert lay.pad_mask is not None and lay.pad_mask[1].tolist() == [False, False, True]
+
+
+def test_release_preset_outputs_unchanged():
+    """Golden values of the release preset (default init, seed 0) at Shelf-like size."""
+    torch.manual_seed(0)
+    model = HypergraphDenoiser(DenoiserConfig(node_in_dim=12)).eval()
+    gen = torch.Generator().manual_seed(11)
+    perturb_(model, gen, 0.05)
+    edges, M = random_graph(gen, 5, 4, 60)
+    feat, x, z = inputs(gen, M, 60)
+    with torch.no_grad():
+        out = model(feat, edges, x, z, torch.tensor([500]), alpha_bar_t=torch.tensor([0.3]))
+    assert torch.allclose(out[:4], torch.tensor(GOLDEN_RELEASE), atol=1e-5)
+    assert abs(float(out.sum()) - GOLDEN_RELEASE_SUM) < 1e-4
+
+
+def test_release_cached_forward_matches():
+    gen = torch.Generator().manual_seed(12)
+    edges, M = random_graph(gen, 5, 4, 50)
+    feat, x, z = inputs(gen, M, 50)
+    model = make_model(SMALL)
+    layout = HypergraphLayout.build(edges, M)
+    cache = model.precompute(feat.double(), layout, z.double())
+    got = model(None, None, x.double(), None, torch.tensor([500]), alpha_bar_t=torch.tensor([0.3]).double(),
+                cache=cache)
+    assert torch.allclose(got, call(model, feat, layout, x, z), atol=1e-10, rtol=0)

@@ -14,7 +14,7 @@ from dispose.regression.model import (DEFAULT_CHECKPOINT_DIR, DEFAULT_WEIGHTS_NA
                                       stack_detections, with_decoder)
 from dispose.regression.prior import place_prior
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)  # faster than 2 on the shared 2-core machine
 
 
 def _tiny_config() -> Stage2Config:

@@ -16,7 +16,7 @@ from dispose.training.schedule import OptimConfig
 from dispose.training.stage2 import (Stage2DataConfig, Stage2TrainConfig, SyntheticPseudoLabelSource, make_sample,
                                      match_roots, stage2_loss, strip_ground_truth, train_stage2)
 
-torch.set_num_threads(2)
+torch.set_num_threads(1)  # faster than 2 on the shared 2-core machine
 
 
 class _Poison:
@@ -102,7 +102,7 @@ def test_a_few_steps_reduce_the_loss():
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
     assert min(losses[-3:]) < 0.8 * losses[0]
 
 

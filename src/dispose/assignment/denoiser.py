@@ -358,6 +358,16 @@ class SetToEdgeHead(nn.Module):
         return self.out(torch.cat([s, h_e], -1))[:, 0]
 
 
+def _shared_time(t: torch.Tensor, alpha_bar_t: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """(B,) t and alpha_bar -> (1,) when every graph has the same values (else unchanged)."""
+    t = t.reshape(-1)
+    a = None if alpha_bar_t is None else alpha_bar_t.reshape(-1)
+    same = t.numel() == 1 or bool((t == t[:1]).all())
+    if a is not None and a.numel() > 1:
+        same = same and bool((a == a[:1]).all())
+    return (t[:1], None if a is None else a[:1]) if same else (t, a)
+
+
 class StaticCache(NamedTuple):
     """What a denoiser call computes from (node features, graph, cues) alone; reuse it for
     every step of one sampling run (:meth:`HypergraphDenoiser.precompute`). Ungated:
@@ -408,7 +418,7 @@ class HypergraphDenoiser(nn.Module):
                        dtype: torch.dtype, dims: dict[str, int]) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(B, d) time embedding and (B, 1) noise gate (None when ``noise_gate`` is off)."""
         cfg = self.cfg
-        t = t.reshape(-1).expand(layout.num_graphs) if t.numel() == 1 else t
+        t = t.reshape(-1).expand(dims["B"]) if t.numel() == 1 else t
         check_shape(t, "B", dims, "t")
         temb = self.time_mlp(timestep_embedding(t, cfg.d_model, cfg.time_max_period).to(dtype))  # (B, d)
         if not cfg.noise_gate:
@@ -416,7 +426,7 @@ class HypergraphDenoiser(nn.Module):
         if alpha_bar_t is None:
             raise DisposeInputError("noise_gate=True needs alpha_bar_t", field="alpha_bar_t",
                                     fix="pass the schedule's alpha_bar at t, or set noise_gate=False")
-        a = alpha_bar_t.reshape(-1).to(dtype).expand(layout.num_graphs) if alpha_bar_t.numel() == 1 \
+        a = alpha_bar_t.reshape(-1).to(dtype).expand(dims["B"]) if alpha_bar_t.numel() == 1 \
             else alpha_bar_t.to(dtype)
         check_shape(a, "B", dims, "alpha_bar_t")
         return temb, (cfg.noise_gate_floor + (1.0 - cfg.noise_gate_floor) * (1.0 - a).clamp_min(0).sqrt())[:, None]
@@ -458,12 +468,13 @@ class HypergraphDenoiser(nn.Module):
             (E,) u0_hat, clipped to +-``output_clip``.
         """
         cfg = self.cfg
-        if cache is None and cfg.cue_conditioning == "separable":
-            cache = self.precompute(node_feat, graph, cue, edge_batch, node_batch, int(t.reshape(-1).shape[0]))
         if cache is not None:
             if graph is not None and graph is not cache.layout:
                 raise DisposeInputError("graph is not the layout the cache was built on", field="graph",
                                         fix="pass graph=None or cache.layout")
+            return self._step(cache, x_t, t, alpha_bar_t)
+        if cfg.cue_conditioning == "separable":
+            cache = self.precompute(node_feat, graph, cue, edge_batch, node_batch, int(t.reshape(-1).shape[0]))
             return self._step(cache, x_t, t, alpha_bar_t)
         layout = self._layout(node_feat, graph, edge_batch, node_batch, int(t.reshape(-1).shape[0]))
         dims = {"M": layout.num_nodes, "E": layout.num_edges, "B": layout.num_graphs}
@@ -490,6 +501,9 @@ class HypergraphDenoiser(nn.Module):
         dims = {"E": layout.num_edges, "B": layout.num_graphs}
         check_shape(x_t, "E", dims, "x_t")
         dtype = cache.node_proj.dtype
+        t, alpha_bar_t = _shared_time(t, alpha_bar_t)
+        if t.shape[0] == 1:  # one (t, alpha_bar) for all graphs (as in ddim_sample): (1, ...) rows broadcast
+            dims["B"] = 1
         temb, gate = self._time_and_gate(t, alpha_bar_t, layout, dtype, dims)
         temb_e = layout.per_edge(temb)
         state = torch.addcmul(self.state_proj.bias, x_t.to(dtype)[:, None], self.state_proj.weight[:, 0])  # (E, d)
