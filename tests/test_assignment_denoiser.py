@@ -42,10 +42,10 @@ def perturb_(model: torch.nn.Module, gen: torch.Generator, std: float = 0.2) -> 
             p.add_(torch.randn(p.shape, generator=gen) * std)
 
 
-def make_model(cfg=SMALL, seed=0):
+def make_model(cfg=SMALL, seed=0, std=0.2):
     gen = torch.Generator().manual_seed(seed)
     model = HypergraphDenoiser(cfg).double()
-    perturb_(model, gen)
+    perturb_(model, gen, std)
     return model.eval()
 
 
@@ -283,7 +283,7 @@ def test_release_cached_forward_matches():
     gen = torch.Generator().manual_seed(12)
     edges, M = random_graph(gen, 5, 4, 50)
     feat, x, z = inputs(gen, M, 50)
-    model = make_model(SMALL)
+    model = make_model(SMALL, std=0.1)  # unsaturated outputs (no +-30 clip)
     layout = HypergraphLayout.build(edges, M)
     cache = model.precompute(feat.double(), layout, z.double())
     got = model(None, None, x.double(), None, torch.tensor([500]), alpha_bar_t=torch.tensor([0.3]).double(),

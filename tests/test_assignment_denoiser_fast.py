@@ -47,12 +47,13 @@ def test_cached_equals_uncached(cfg):
     gen = torch.Generator().manual_seed(20)
     _, _, layout = two_graphs(gen)
     feat, x, z = inputs(gen, layout.num_nodes, layout.num_edges)
-    model = make_model(cfg)
+    model = make_model(cfg, std=0.1)  # unsaturated outputs (no +-30 clip)
     for t, ab in ((torch.tensor([700, 20]), torch.tensor([0.1, 0.95])), (torch.tensor([300, 300]),
                                                                          torch.tensor([0.5, 0.5]))):
         ref = uncached(model, feat, layout, x, z, t, ab)
+        assert ref.abs().max() < cfg.output_clip and ref.std() > 1e-3
         assert torch.allclose(cached(model, feat, layout, x, z, t, ab), ref, atol=1e-10, rtol=0)
-    f32 = make_model(cfg).float()
+    f32 = make_model(cfg, std=0.1).float()
     cache = f32.precompute(feat, layout, z)
     assert isinstance(cache, StaticCache) and cache.cue_emb.dtype == torch.float32
     a = f32(None, layout, x, None, torch.tensor([5, 5]), alpha_bar_t=torch.tensor([0.9, 0.9]), cache=cache)

@@ -13,7 +13,8 @@ from dispose.solvers.mvpose import solve_mvpose
 from dispose.solvers.pseudo_labels import label_frame
 from dispose.training.loop import TrainConfig
 from dispose.training.schedule import OptimConfig
-from dispose.training.stage2 import (Stage2DataConfig, Stage2TrainConfig, SyntheticPseudoLabelSource, make_sample,
+from dispose.regression.anchors import gather_anchors
+from dispose.training.stage2 import (Stage2DataConfig, select_pseudo_people, Stage2TrainConfig, SyntheticPseudoLabelSource, make_sample,
                                      match_roots, stage2_loss, strip_ground_truth, train_stage2)
 
 torch.set_num_threads(1)  # faster than 2 on the shared 2-core machine
@@ -65,6 +66,21 @@ def test_make_sample_from_frame_without_gt():
     # jittered pseudo roots stay near the pseudo-3D mid-hip (64 mm per coordinate)
     d = (s.roots - s.targets.pseudo_3d[:, 2, :3]).norm(dim=-1)
     assert bool((d < 6 * 64 * 3 ** 0.5).all())
+
+
+def test_sample_anchors_are_the_associated_raw_detections():
+    frame = replace(strip_ground_truth(_frames(1)[0]), gt=_Poison())
+    cfg = _cfg()
+    label = label_frame(frame, solve_mvpose)
+    s = make_sample(frame, label, cfg, np.random.default_rng(0))
+    people = select_pseudo_people(label, cfg.data.min_person_joints, cfg.model.decoder.max_instances)
+    A, V, P = cfg.augment.num_slots, frame.num_views, s.roots.shape[0]
+    assert s.anchors.shape == (A, V, P, 15, 3)
+    torch.testing.assert_close(s.anchors[0], gather_anchors([v.poses for v in frame.views],
+                                                            label.correspondences[people]))
+    none = make_sample(frame, label, replace(cfg, model=with_decoder(cfg.model, anchor_mode="none")),
+                       np.random.default_rng(0))
+    assert none.anchors is None
 
 
 def test_stage1_roots_are_matched_and_required():

@@ -83,7 +83,7 @@ class DenoiserConfig:
         """Ours, for CPU inference: width 64, 2 layers, 4 heads, FFN ratio 2, no global
         attention, separable (cacheable) cue conditioning; noise gate as the release.
 
-        Accuracy trade-off: ~9x fewer multiply-adds per edge than the release, and the
+        Accuracy trade-off: ~25x fewer multiply-adds per edge than the release, and the
         cue cannot interact with t inside the AdaLN; it must be trained and evaluated
         as its own checkpoint (docs/stage1_speed.md).
         """

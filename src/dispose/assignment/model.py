@@ -22,8 +22,9 @@ whose ``grid_sample`` coordinate is ``(x + 0.5) / W``; the node features therefo
 Inference (:meth:`Stage1Model.associate`): frames are prepared one by one
 (:func:`prepare_frame`: candidates + hypergraph), collated into one flat edge list with
 ``edge_batch`` (:func:`collate`), node features are computed once, the
-:class:`HypergraphLayout` and the Sinkhorn plan are built once and reused by the 10
-denoiser calls and the 22 projections of :func:`ddim_sample`, then every frame is decoded
+:class:`HypergraphLayout`, the denoiser's static cache (:meth:`HypergraphDenoiser.precompute`)
+and the Sinkhorn plan are built once and reused by the 10 denoiser calls and the 22
+projections of :func:`ddim_sample`, then every frame is decoded
 greedily (:func:`decode_roots`). Everything runs under ``torch.inference_mode``; no
 Python loop runs over edges or nodes (loops run over frames and views only).
 """
@@ -342,11 +343,13 @@ class Stage1Model(nn.Module):
         t0 = time.perf_counter()
         feat = self.encode_nodes(batch)
         t1 = time.perf_counter()
-        spent = [0.0]
+        cache = self.denoiser.precompute(feat, batch.layout, batch.cue)  # (x_t, t)-independent part, once
+        spent = [time.perf_counter() - t1]
 
         def denoise_fn(x_t: torch.Tensor, t: int) -> torch.Tensor:
             s = time.perf_counter()
-            out = self.denoise(feat, batch, x_t, torch.full((batch.num_frames,), int(t), dtype=torch.long))
+            tt = torch.full((batch.num_frames,), int(t), dtype=torch.long)
+            out = self.denoiser(None, None, x_t.float(), None, tt, alpha_bar_t=self.alpha_bar[tt], cache=cache)
             spent[0] += time.perf_counter() - s
             return out
 

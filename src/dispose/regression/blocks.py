@@ -74,11 +74,12 @@ class OffsetHead(nn.Module):
         nn.init.constant_(self.logit.bias, logit_bias)
 
     def forward(self, x: torch.Tensor, scale_px: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """x: (V, *, d); scale_px: (V,) -> offsets (V, *, 2) px, logits (V, *)."""
+        """x: (V, *, d); scale_px: (V,) or per node (V, *) -> offsets (V, *, 2) px, logits (V, *)."""
         h = self.norm(x)
         h = h + self.mlp(h)
-        shape = (-1,) + (1,) * (x.dim() - 1)
-        return torch.tanh(self.offset(h)) * scale_px.reshape(shape), self.logit(h)[..., 0]
+        if scale_px.dim() == 1:
+            scale_px = scale_px.reshape((-1,) + (1,) * (x.dim() - 2))
+        return torch.tanh(self.offset(h)) * scale_px[..., None], self.logit(h)[..., 0]
 
 
 class RayEmbedding(nn.Module):

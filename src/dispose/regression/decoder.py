@@ -25,7 +25,7 @@ is detached (release); every layer's output is returned for deep supervision.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple, Sequence
 
 import torch
@@ -36,6 +36,8 @@ from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate
 from dispose.geometry.cameras import MIN_DEPTH_MM, world_to_camera
+from dispose.regression.anchors import (ANCHOR_MODES, AnchorConfig, AnchorEmbedding, anchor_box_size,
+                                        anchor_features, anchor_prior_logit)
 from dispose.regression.blocks import (FeedForward, GeometricFeedback, HypergraphBlock, OffsetHead, RayEmbedding,
                                        masked_softmax)
 from dispose.regression.encoder import FeatureMaps
@@ -73,8 +75,15 @@ class DecoderConfig:
     half_pixel: bool = False  # release: sampling point x / W; True: (x + 0.5) / W (see node_features)
     space_center: tuple[float, float, float] = (0.0, 0.0, 800.0)  # mm, per dataset (release data configs)
     space_size: tuple[float, float, float] = (8000.0, 8000.0, 2000.0)  # mm
+    # ours (keypoint mode): "detections" anchors every node on its associated 2D detection
+    # (dispose.regression.anchors); "none" = the release's prior-only decoder
+    anchor_mode: str = "detections"
+    anchor: AnchorConfig = field(default_factory=AnchorConfig)
 
     def __post_init__(self) -> None:
+        if self.anchor_mode not in ANCHOR_MODES:
+            raise DisposeInputError(f"unknown anchor mode {self.anchor_mode!r}", field="anchor_mode",
+                                    fix=f"use one of {ANCHOR_MODES}")
         if len(self.hg_modes) != self.num_layers:
             raise DisposeInputError(f"{len(self.hg_modes)} hypergraph modes for {self.num_layers} layers",
                                     field="hg_modes", fix="give one (stage-1, stage-2) pair per layer")
@@ -130,6 +139,7 @@ class DecoderLayer(nn.Module):
         self.pos_embed = nn.Linear(3, d)
         self.joint_embed = nn.Embedding(cfg.num_joints, d)
         self.ray_embed = RayEmbedding(d)
+        self.anchor_embed = AnchorEmbedding(d) if cfg.anchor_mode == "detections" else None
         self.views_graph = HypergraphBlock(d, modes[0], cfg.hg_heads, cfg.dropout)
         self.head = OffsetHead(d, cfg.head_init_std, cfg.confidence_bias)
         self.aggregate = nn.Linear(d, 1)
@@ -143,15 +153,23 @@ class DecoderLayer(nn.Module):
         return ((xyz - c) / s + 0.5).clamp(0, 1)
 
     def forward(self, cams: Cameras, maps: Sequence[torch.Tensor], X: torch.Tensor, person_valid: torch.Tensor,
-                target: torch.Tensor, queries: _Queries) -> tuple[LayerOutput, torch.Tensor]:
-        """X: (P, J, 3) input joints (cams dtype), target: (P, J, d) -> (LayerOutput, new target)."""
+                target: torch.Tensor, queries: _Queries,
+                anchors: torch.Tensor | None = None) -> tuple[LayerOutput, torch.Tensor]:
+        """X: (P, J, 3) input joints (cams dtype), target: (P, J, d), anchors: (V, P, J, 3) or None
+        -> (LayerOutput, new target)."""
         cfg = self.cfg
         V = cams.num_views
         P, J, _ = X.shape
         dt = target.dtype
         # 1. projection and validity
         uv, depth = cams.project(X)  # (V, P, J, 2), (V, P, J)
-        valid = (depth > MIN_DEPTH_MM) & cams.inside_image(uv) & person_valid[None, :, None]
+        anchored = self.anchor_embed is not None
+        if anchored:
+            has = (anchors[..., 2] > 0) & person_valid[None, :, None]  # (V, P, J)
+            valid = (depth > MIN_DEPTH_MM) & (cams.inside_image(uv) | has) & person_valid[None, :, None]
+            box = anchor_box_size(anchors, cams.image_size, cfg.anchor.min_box_frac)  # (V, P) px
+        else:
+            valid = (depth > MIN_DEPTH_MM) & cams.inside_image(uv) & person_valid[None, :, None]
         size = cams.image_size.to(uv.dtype)[:, None, None, :]  # (V, 1, 1, 2)
         uv_in = torch.minimum(uv.clamp(min=-0.5), size - 0.5)
         points_norm = pixels_to_norm(uv_in, size, cfg.half_pixel).reshape(V, P * J, 2).to(dt)
@@ -162,15 +180,25 @@ class DecoderLayer(nn.Module):
         rays = nn.functional.normalize(x_cam, dim=-1).to(dt)
         feats = (feats + self.pos_embed(self._normalise_xyz(X.to(dt))) + self.joint_embed.weight
                  + self.ray_embed(rays))
+        if anchored:
+            a_in = anchor_features(anchors.to(uv.dtype), uv, box, cfg.anchor).to(dt)
+            feats = feats + self.anchor_embed(a_in) * valid[..., None].to(dt)
         # 3. stage-1 multi-view hypergraph
         g1 = multiview_incidence(valid)
         attr1 = queries.attr_table[queries.attr_offset[g1.kind] + g1.slot]  # (E1, d)
         feats = self.views_graph(feats.reshape(V * P * J, -1), g1, attr1).reshape(V, P, J, -1)
         # 4. offsets, confidences, triangulation weights
         scale = cfg.offset_scale * cams.image_size.max(dim=-1).values.to(dt)  # (V,)
-        offset, logit = self.head(feats, scale)
-        refined_uv = uv + offset.to(uv.dtype)
-        weights = masked_softmax(logit, valid, dim=0)  # (V, P, J)
+        if anchored:  # residual on the anchor: refined = anchor + correction (heatmap path where none)
+            scale = torch.where(has, (cfg.anchor.correction_scale * box).to(dt)[..., None], scale[:, None, None])
+            offset, logit = self.head(feats, scale)
+            refined_uv = torch.where(has[..., None], anchors[..., :2].to(uv.dtype), uv) + offset.to(uv.dtype)
+            tri_logit = logit + anchor_prior_logit(anchors[..., 2].to(dt), cfg.anchor)
+        else:
+            offset, logit = self.head(feats, scale)
+            refined_uv = uv + offset.to(uv.dtype)
+            tri_logit = logit
+        weights = masked_softmax(tri_logit, valid, dim=0)  # (V, P, J)
         gate = torch.sigmoid(logit)
         # 5. geometry update
         num_views = valid.sum(0)  # (P, J)
@@ -225,7 +253,8 @@ class HypergraphPoseDecoder(nn.Module):
         return _Queries(pos, table, offsets), target
 
     def forward(self, cams: Cameras, features: FeatureMaps | Sequence[torch.Tensor], roots: torch.Tensor,
-                root_valid: torch.Tensor | None = None, prior: torch.Tensor | None = None) -> list[LayerOutput]:
+                root_valid: torch.Tensor | None = None, prior: torch.Tensor | None = None,
+                anchors: torch.Tensor | None = None) -> list[LayerOutput]:
         """Refine poses initialised from a prior at the roots.
 
         Args:
@@ -234,6 +263,8 @@ class HypergraphPoseDecoder(nn.Module):
             roots: (P, 3) root positions, world mm (detached; invalid slots may hold anything).
             root_valid: (P,) bool; default all valid.
             prior: (J, 3) root-relative initial pose (default the release mean pose).
+            anchors: (V, P, J, 3) associated 2D detection of each slot per view, px + score (0 = none),
+                used when ``anchor_mode == "detections"`` (None: no slot has an anchor).
 
         Returns:
             ``num_layers`` :class:`LayerOutput`, first layer first.
@@ -256,11 +287,16 @@ class HypergraphPoseDecoder(nn.Module):
         check_shape(root_valid, "P", dims, "root_valid")
         root_valid = root_valid.bool()
         roots = torch.where(root_valid[:, None], roots.detach(), torch.zeros_like(roots)).to(cams.dtype)
+        if cfg.anchor_mode == "detections":
+            if anchors is None:
+                anchors = roots.new_zeros(cams.num_views, P, cfg.num_joints, 3)
+            check_shape(anchors, f"V P {cfg.num_joints} 3", dims, "anchors")
+            anchors = torch.nan_to_num(anchors.detach().to(cams.dtype))
         X = place_prior(roots, prior)
         queries, target = self._queries(P)
         outputs = []
         for layer in self.layers:
-            out, target = layer(cams, maps, X, root_valid, target, queries)
+            out, target = layer(cams, maps, X, root_valid, target, queries, anchors)
             outputs.append(out)
             X = out.points.detach() if cfg.detach_between_layers else out.points
         return outputs

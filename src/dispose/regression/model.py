@@ -33,6 +33,7 @@ from dispose.data.frames import Frame
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
+from dispose.regression.anchors import gather_anchors
 from dispose.regression.decoder import RELEASE_HG_MODES, DecoderConfig, HypergraphPoseDecoder, LayerOutput
 from dispose.regression.encoder import KeypointEncoderConfig, KeypointHeatmapEncoder
 
@@ -72,10 +73,11 @@ class Stage2Config:
 
     @staticmethod
     def fast() -> "Stage2Config":
-        """The shipped preset: d 32, 3 layers, 2 levels on a stride-16 canvas (speed at Shelf scale)."""
+        """The shipped preset: d 32, 2 layers, 2 levels on a stride-16 canvas, detection anchors (speed at
+        Shelf scale: ~20 ms per frame of 5 views and 4 people on one core)."""
         enc = KeypointEncoderConfig(out_channels=32, hidden_channels=16, num_levels=2, canvas_stride=16, sigma=1.5)
-        dec = DecoderConfig.small(d_model=32, n_heads=4, n_points=4, n_levels=2, d_ffn=64, num_layers=3,
-                                  hg_modes=RELEASE_HG_MODES[:3], geo_dim=16, count_dim=8)
+        dec = DecoderConfig.small(d_model=32, n_heads=4, n_points=4, n_levels=2, d_ffn=64, num_layers=2,
+                                  hg_modes=RELEASE_HG_MODES[:2], geo_dim=16, count_dim=8, anchor_mode="detections")
         return Stage2Config(enc, dec)
 
 
@@ -150,13 +152,15 @@ class Stage2Model(nn.Module):
         return self.cfg.decoder.max_instances
 
     def forward(self, cams: Cameras, keypoints: torch.Tensor, roots: torch.Tensor,
-                root_valid: torch.Tensor | None = None) -> list[LayerOutput]:
+                root_valid: torch.Tensor | None = None, anchors: torch.Tensor | None = None) -> list[LayerOutput]:
         """One frame (one augmentation slot).
 
         Args:
             cams: V cameras (augmented cameras for an augmented slot).
             keypoints: (V, M, J, 3) detections in those cameras' pixels, score 0 = missing/padding.
             roots: (P, 3) world mm, P <= ``max_instances``; root_valid: (P,) bool (default all).
+            anchors: (V, P, J, 3) associated detection of each slot per view (score 0 = none), for
+                ``anchor_mode == "detections"``; see :mod:`dispose.regression.anchors`.
 
         Returns:
             T :class:`LayerOutput`, first layer first; an empty list when P = 0.
@@ -165,12 +169,14 @@ class Stage2Model(nn.Module):
         if roots.shape[0] == 0:
             return []
         features = self.encoder.encode_keypoints(keypoints.to(torch.float32), cams.image_size)
-        return self.decoder(cams, features, roots.to(cams.dtype), root_valid)
+        return self.decoder(cams, features, roots.to(cams.dtype), root_valid, anchors=anchors)
 
     def refine(self, frame_or_inputs: Frame | Stage2Inputs, roots: torch.Tensor | np.ndarray,
-               root_valid: torch.Tensor | np.ndarray | None = None) -> Refinement:
+               root_valid: torch.Tensor | np.ndarray | None = None,
+               anchors: torch.Tensor | np.ndarray | None = None) -> Refinement:
         """Inference: refine poses from roots (eval mode, ``torch.inference_mode``).
 
+        ``anchors`` (V, P, J, 3): each slot's associated detection per view (:func:`gather_anchors`).
         P may exceed ``max_instances``: the slots are then decoded in chunks over shared features.
         """
         inputs = inputs_from_frame(frame_or_inputs) if isinstance(frame_or_inputs, Frame) else frame_or_inputs
@@ -182,12 +188,16 @@ class Stage2Model(nn.Module):
         check_shape(rv, "P", {"P": P}, "root_valid")
         rv = rv & torch.isfinite(roots).all(-1)
         roots = torch.where(rv[:, None], roots, torch.zeros_like(roots))
+        if anchors is not None:
+            anchors = torch.as_tensor(anchors).to(cams.dtype)
+            check_shape(anchors, f"V P {NUM_JOINTS} 3", {"V": cams.num_views, "P": P}, "anchors")
         was_training = self.training
         self.eval()
         try:
             with torch.inference_mode():
                 features = self.encoder.encode_keypoints(inputs.keypoints.to(torch.float32), cams.image_size)
-                chunks = [self.decoder(cams, features, roots[s:s + self.max_instances], rv[s:s + self.max_instances])
+                chunks = [self.decoder(cams, features, roots[s:s + self.max_instances], rv[s:s + self.max_instances],
+                                       anchors=None if anchors is None else anchors[:, s:s + self.max_instances])
                           for s in range(0, P, self.max_instances)]
         finally:
             self.train(was_training)
@@ -265,9 +275,18 @@ class RefinedPeople(NamedTuple):
     scores: np.ndarray
 
 
-def _roots_like(roots_like: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(roots (P, 3), valid (P,), scores (P,)) from roots, poses or a FramePrediction-like object."""
+class _Slots(NamedTuple):
+    roots: np.ndarray  # (P, 3) mm
+    ok: np.ndarray  # (P,) bool, usable root
+    scores: np.ndarray  # (P,)
+    poses: np.ndarray | None  # (P, 15, 3) input poses (fallback for joints Stage II cannot triangulate)
+    edges: np.ndarray | None  # (P, V) detection per view, -1 = none
+
+
+def _roots_like(roots_like: Any) -> _Slots:
+    """Roots, validity, scores (+ poses and edges when given) of roots, poses or a FramePrediction-like object."""
     scores = getattr(roots_like, "scores", None)
+    edges = getattr(roots_like, "edges", None)
     if hasattr(roots_like, "roots"):
         arr, valid = np.asarray(roots_like.roots, dtype=np.float64).reshape(-1, 3), None
     elif hasattr(roots_like, "poses"):
@@ -282,29 +301,50 @@ def _roots_like(roots_like: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise DisposeInputError(f"roots must be (P, 3) or poses (P, 15, 3), got {arr.shape}", field="roots",
                                 fix="pass Stage I roots, a FramePrediction or (P, 15, 3) poses")
     sc = np.ones(len(roots)) if scores is None else np.asarray(scores, dtype=np.float64).reshape(-1)
-    return roots, ok, sc
+    poses = arr if arr.ndim == 3 else None
+    if edges is not None:
+        edges = np.asarray(edges, dtype=np.int64)
+        if edges.ndim != 2 or edges.shape[0] != len(roots):
+            raise DisposeInputError(f"edges must be (P={len(roots)}, V), got {edges.shape}", field="edges",
+                                    fix="pass the association's (P, V) detection indices, -1 = none")
+    return _Slots(roots, ok, sc, poses, edges)
 
 
 class Stage2Refiner:
     """``refiner(frame, roots_like) -> RefinedPeople``: Stage II poses from any roots.
 
     ``roots_like``: (P, 3) roots, (P, 15, 3) poses (mid-hip taken) or an object with ``roots`` or
-    ``poses`` (+ optional ``valid``, ``scores``), e.g. a FramePrediction of Stage I or a solver.
-    Scores are passed through (1 when absent); slots without a usable root are dropped.
+    ``poses`` (+ optional ``valid``, ``scores``, ``edges``), e.g. a FramePrediction of Stage I or a
+    solver. Scores are passed through (1 when absent); slots without a usable root are dropped.
+
+    With ``edges`` (P, V) (detection index per view, -1 = none) and a :class:`Frame`, the associated
+    detections are the decoder's anchors (``anchor_mode="detections"``). Joints that no layer could
+    triangulate take the input pose's joint (also an imputed one) when ``roots_like`` carries poses
+    (``fallback_to_input``),
+    else they keep the prior; ``valid`` marks the triangulated ones only.
     """
 
-    def __init__(self, model: Stage2Model, threads: int | None = None):
+    def __init__(self, model: Stage2Model, threads: int | None = None, fallback_to_input: bool = True):
         self.model = model.eval()
         self.threads = threads
+        self.fallback_to_input = fallback_to_input
 
     def __call__(self, frame: Frame | Stage2Inputs, roots_like: Any) -> RefinedPeople:
-        roots, ok, scores = _roots_like(roots_like)
-        roots, scores = roots[ok], scores[ok]
+        slots = _roots_like(roots_like)
+        ok = slots.ok
+        roots, scores = slots.roots[ok], slots.scores[ok]
+        anchors = None
+        if slots.edges is not None and isinstance(frame, Frame) and self.model.cfg.decoder.anchor_mode != "none":
+            anchors = gather_anchors([v.poses for v in frame.views], slots.edges[ok], NUM_JOINTS)
         if self.threads:
             torch.set_num_threads(self.threads)
-        out = self.model.refine(frame, roots)
+        out = self.model.refine(frame, roots, anchors=anchors)
         poses = out.poses.detach().cpu().numpy().astype(np.float64)
-        return RefinedPeople(poses, out.valid.cpu().numpy(), scores)
+        valid = out.valid.cpu().numpy()
+        if self.fallback_to_input and slots.poses is not None:
+            use_input = ~valid & np.isfinite(slots.poses[ok]).all(-1)
+            poses = np.where(use_input[..., None], slots.poses[ok], poses)
+        return RefinedPeople(poses, valid, scores)
 
 
 def make_stage2_refiner(checkpoint: str | Path | None = None, threads: int | None = None) -> Stage2Refiner:

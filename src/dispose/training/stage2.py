@@ -41,6 +41,7 @@ from dispose.data.synthetic import DetectionNoiseConfig, PoseBank, SceneConfig, 
 from dispose.data.synthetic.bank import PANOPTIC_GT_GLOB
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
+from dispose.regression.anchors import gather_anchors
 from dispose.regression.augment import AugmentConfig, augment_cameras, augment_keypoints, sample_slot_affines
 from dispose.regression.losses import LossConfig, Stage2Targets, stack_slots, stage2_losses
 from dispose.regression.model import (Stage2Config, Stage2Model, load_stage2, roots_from_poses,
@@ -146,6 +147,8 @@ class Stage2Sample:
         roots: (P, 3) roots (jittered pseudo roots, or matched Stage I roots), mm.
         root_valid: (P,) bool.
         targets: curated pseudo-2D (A, V, P, J, 3), pseudo-3D (P, J, 4), person validity.
+        anchors: (A, V, P, J, 3) the raw detection the pseudo-label association gave each slot per view
+            (px + score, 0 = none), per slot; None when the model has ``anchor_mode="none"``.
     """
 
     cameras: Cameras
@@ -154,6 +157,7 @@ class Stage2Sample:
     roots: torch.Tensor
     root_valid: torch.Tensor
     targets: Stage2Targets
+    anchors: torch.Tensor | None = None
 
 
 def strip_ground_truth(frame: Frame) -> Frame:
@@ -246,7 +250,11 @@ def make_sample(frame: Frame, label: PseudoLabelFrame, cfg: Stage2TrainConfig, r
     ok_t = torch.from_numpy(ok)
     targets = Stage2Targets(pseudo_2d=p2d_slots, image_size=size, person_valid=ok_t,
                             pseudo_3d=torch.from_numpy(p3d))
-    return Stage2Sample(cams, affines, kp_slots, torch.from_numpy(roots), ok_t, targets)
+    anchors = None
+    if cfg.model.decoder.anchor_mode == "detections":  # the association's raw detections, as at inference
+        raw = gather_anchors([v.poses for v in frame.views], label.correspondences[people])
+        anchors = torch.stack([augment_keypoints(raw, a, size) for a in affines])
+    return Stage2Sample(cams, affines, kp_slots, torch.from_numpy(roots), ok_t, targets, anchors)
 
 
 class SyntheticPseudoLabelSource:
@@ -315,7 +323,8 @@ class SyntheticPseudoLabelSource:
 
 def sample_losses(model: torch.nn.Module, s: Stage2Sample, loss_cfg: LossConfig):
     """:class:`~dispose.regression.losses.Stage2Losses` of one sample, all slots (``model`` may be DDP)."""
-    outs = [model(augment_cameras(s.cameras, a), s.keypoints[i], s.roots, s.root_valid)
+    outs = [model(augment_cameras(s.cameras, a), s.keypoints[i], s.roots, s.root_valid,
+                  None if s.anchors is None else s.anchors[i])
             for i, a in enumerate(s.affines)]
     return stage2_losses(stack_slots(outs), s.targets, loss_cfg)
 
