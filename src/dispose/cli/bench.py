@@ -43,7 +43,7 @@ def run(args) -> int:
             part = bench_stage1_rows(quick=args.quick)
         else:
             from dispose.bench.pipeline import bench_pipeline_rows
-            part = bench_pipeline_rows(quick=args.quick)
+            part = bench_pipeline_rows(quick=args.quick, threads=args.threads)
         print(f"\n== bench {w} ==")
         _print_rows(part)
         rows += part

@@ -1,0 +1,74 @@
+"""``dispose bench pipeline``: frames per second and peak memory of whole methods at Shelf scale.
+
+Each method runs in a fresh Python process (``python -m dispose.bench.pipeline METHOD N``)
+so that its peak resident memory is its own; the frames are Shelf's real test frames
+(5 views, BODY25 detections) when the data is there, else synthetic 5-view, 4-person frames.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+from dispose.bench.timing import peak_rss_mib
+
+METHODS = ("mvpose", "compose", "dispose-stage1", "dispose")
+
+
+def _frames(n: int):
+    from dispose.data.paths import default_data_root
+    shelf = default_data_root() / "shelf"
+    if shelf.is_dir():
+        from dispose.data.shelf import load_shelf_campus
+        return load_shelf_campus(shelf, "shelf", split="test")[:n], "shelf"
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    return generate_frames(SceneConfig(num_people=(4, 4), num_views=5, seed=0), n), "synthetic"
+
+
+def measure(method_name: str, num_frames: int, threads: int) -> dict:
+    """Run one method over ``num_frames`` frames in this process; time and peak memory."""
+    import torch
+
+    from dispose.errors import DisposeInputError
+    from dispose.pipeline.methods import make_method
+    torch.set_num_threads(threads)
+    frames, source = _frames(num_frames)
+    base = peak_rss_mib()
+    try:
+        method = make_method(method_name)
+    except DisposeInputError as e:
+        return {"bench": "pipeline", "method": method_name, "error": str(e)}
+    method(frames[0])  # warm-up (lazy imports, allocator)
+    t0 = time.perf_counter()
+    for f in frames:
+        method(f)
+    dt = time.perf_counter() - t0
+    row = {"bench": "pipeline", "method": method_name, "data": source, "frames": len(frames), "threads": threads,
+           "batch": 1, "fps": len(frames) / dt, "ms_per_frame": 1000 * dt / len(frames),
+           "peak_rss_mib": peak_rss_mib(), "rss_before_method_mib": base}
+    batched = getattr(method, "predict_batch", None)
+    if batched is not None:
+        batched(frames[:2])
+        t0 = time.perf_counter()
+        batched(frames)
+        dt = time.perf_counter() - t0
+        row.update(batched_fps=len(frames) / dt, batched_ms_per_frame=1000 * dt / len(frames),
+                   peak_rss_mib=peak_rss_mib())
+    return row
+
+
+def bench_pipeline_rows(quick: bool = False, threads: int = 2, methods=METHODS) -> list[dict]:
+    n = 10 if quick else 100
+    rows = []
+    for m in methods:
+        out = subprocess.run([sys.executable, "-m", "dispose.bench.pipeline", m, str(n), str(threads)],
+                             capture_output=True, text=True)
+        lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
+        rows.append(json.loads(lines[-1]) if lines else
+                    {"bench": "pipeline", "method": m, "error": (out.stderr or out.stdout)[-300:]})
+    return rows
+
+
+if __name__ == "__main__":
+    print(json.dumps(measure(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))))
