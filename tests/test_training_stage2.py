@@ -105,13 +105,15 @@ def test_match_roots_hand_case():
     assert match_roots(pseudo, np.ones(3, bool), np.zeros((0, 3)), 500.0)[1].sum() == 0
 
 
-def test_a_few_steps_reduce_the_loss():
+@pytest.mark.parametrize("mode, lr, first_below, factor", [("none", 3e-3, None, 0.8), ("detections", 1e-3, 10.0, 0.98)])
+def test_a_few_steps_reduce_the_loss(mode, lr, first_below, factor):
     torch.manual_seed(0)
     frame = strip_ground_truth(_frames(1)[0])
     cfg = _cfg(augment=replace(AugmentConfig(), num_slots=2))
+    cfg = replace(cfg, model=with_decoder(cfg.model, anchor_mode=mode))
     s = make_sample(frame, label_frame(frame, solve_mvpose), cfg, np.random.default_rng(1))
     model = Stage2Model(cfg.model)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
     losses = []
     for _ in range(12):
         loss, _ = stage2_loss(model, [s], cfg.loss)
@@ -119,7 +121,9 @@ def test_a_few_steps_reduce_the_loss():
         loss.backward()
         opt.step()
         losses.append(float(loss.detach()))
-    assert min(losses[-3:]) < 0.8 * losses[0]
+    if first_below is not None:  # anchored: the first layers start at the DLT of the detections (loss ~4, not ~100)
+        assert losses[0] < first_below
+    assert min(losses[-3:]) < factor * losses[0]
 
 
 def test_train_stage2_end_to_end_and_resume(tmp_path):

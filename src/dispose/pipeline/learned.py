@@ -5,9 +5,11 @@ detections across views (projected diffusion on the root hypergraph), then the a
 detections are triangulated and filtered exactly as for the training-free methods
 (:func:`~dispose.pipeline.methods.poses_from_association`).
 
-``dispose``: Stage I, then the Stage II pose regressor. Stage II is not shipped yet; the
-hook :func:`stage2_factory` looks for ``dispose.regression.model.make_stage2`` and, without
-it, ``dispose`` raises a :class:`DisposeInputError` that says so.
+``dispose``: Stage I as above, then the Stage II pose regressor refines every person from its
+Stage I pose and associated detections. The hook :func:`stage2_factory` looks for
+``dispose.regression.model.make_stage2_refiner`` (its shipped checkpoint; ``refiner(frame,
+prediction) -> RefinedPeople``). Without it, ``dispose`` raises a :class:`DisposeInputError`
+saying that Stage II is not shipped. ``--checkpoint`` names the Stage I checkpoint.
 
 Checkpoints (``checkpoint=None`` = the shipped one in ``dispose/checkpoints/stage1``):
 a ``.safetensors`` file with its YAML beside it, a folder holding ``model.safetensors``
@@ -33,7 +35,7 @@ from dispose.training.checkpoint import exported_config_path, latest_checkpoint,
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "stage1"
 WEIGHT_NAMES = ("model.safetensors", "stage1.safetensors")
 CONFIG_NAMES = ("model.yaml", "config.yaml")
-STAGE2_HOOK = ("dispose.regression.model", "make_stage2")
+STAGE2_HOOK = ("dispose.regression.model", "make_stage2_refiner")
 
 
 def resolve_checkpoint(path: str | Path | None) -> tuple[Path, Path]:
@@ -85,7 +87,7 @@ def load_stage1(checkpoint: str | Path | None = None) -> Stage1Model:
 
 
 def stage2_factory() -> Callable | None:
-    """The Stage II hook: ``dispose.regression.model.make_stage2(stage1_model, cfg, checkpoint) -> Method``."""
+    """The Stage II hook: ``make_stage2_refiner(checkpoint=None) -> refiner(frame, prediction) -> RefinedPeople``."""
     module, name = STAGE2_HOOK
     try:
         return getattr(importlib.import_module(module), name)
@@ -101,6 +103,21 @@ def stage1_method(model: Stage1Model, cfg: PipelineConfig) -> Method:
     return predict
 
 
+def two_stage_method(model: Stage1Model, refiner: Callable, cfg: PipelineConfig) -> Method:
+    """Stage I association + triangulation, then Stage II refinement of those people."""
+    first = stage1_method(model, cfg)
+
+    def predict(frame: Frame) -> FramePrediction:
+        pred = first(frame)
+        if pred.poses.shape[0] == 0:
+            return pred
+        out = refiner(frame, pred)
+        same = pred.edges is not None and len(pred.edges) == len(out.poses)
+        return FramePrediction(frame=frame.index, poses=out.poses, scores=out.scores, valid=out.valid,
+                               edges=pred.edges if same else None)
+    return predict
+
+
 def make_learned_method(name: str, cfg: PipelineConfig = PipelineConfig(),
                         checkpoint: str | Path | None = None) -> Method:
     """The learned method ``name`` (``dispose-stage1`` or ``dispose``)."""
@@ -113,5 +130,5 @@ def make_learned_method(name: str, cfg: PipelineConfig = PipelineConfig(),
             raise DisposeInputError("Stage II (pose regression) is not shipped yet, so method 'dispose' is "
                                     "not available", field="--method",
                                     fix="use --method dispose-stage1 (Stage I association + triangulation)")
-        return factory(load_stage1(checkpoint), cfg, checkpoint)
+        return two_stage_method(load_stage1(checkpoint), factory(), cfg)
     return stage1_method(load_stage1(checkpoint), cfg)

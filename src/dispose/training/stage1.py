@@ -70,7 +70,7 @@ class Stage1DataConfig:
     pseudo_solver: str = "compose"  # "compose" (falls back to "mvpose" when it is not available) or "mvpose"
     view_dropout_prob: float = 0.2  # release: _MATCHING_DROP_PROB (root_regression_net.py)
     view_dropout_min_views: int = 3  # release: persons seen in > 2 views
-    cache_frames: int = 768  # ours: prepared frames generated once, drawn with replacement
+    cache_frames: int = 384  # ours: prepared frames generated once, drawn with replacement
     val_frames: int = 24  # ours: fixed 5-view synthetic frames for the validation metric
     seed: int = 0
 
@@ -95,7 +95,7 @@ def _cpu_model() -> Stage1Config:
 
 def _cpu_train() -> TrainConfig:
     # ours: a ~10-15 minute CPU run (release: 25k steps, warmup 1000, batch 2 per GPU)
-    return TrainConfig(max_steps=3000, batch_size=4, log_every=25, ckpt_every=250, eval_every=250,
+    return TrainConfig(max_steps=1500, batch_size=4, log_every=25, ckpt_every=250, eval_every=250,
                        monitor="val_correct_edge_rate", keep_last=2, seed=925,
                        optim=OptimConfig(lr=5e-4, warmup_steps=100, cosine_span="after_warmup"))
 

@@ -13,12 +13,14 @@ Data, per training sample (:class:`SyntheticPseudoLabelSource`):
 3. pseudo-labels from a training-free solver (:func:`dispose.solvers.pseudo_labels.label_frame`
    with COMPOSE when available, else MvPose): curated 2D pseudo-poses and a pseudo-3D pose per
    accepted person (anatomical filter, >= ``min_person_joints`` joints, release: 12);
-4. roots: the release teacher-forces the pseudo persons' own roots (pseudo-3D mid-hip) with
+4. anchors (``anchor_mode="detections"``, ours): the raw detection the pseudo-label association
+   gave each slot in each view, as the refiner gets them from an association at inference;
+5. roots: the release teacher-forces the pseudo persons' own roots (pseudo-3D mid-hip) with
    N(0, 64 mm) jitter per coordinate, slot p = pseudo person p (``root_source="pseudo"``);
    ``root_source="stage1"`` (the paper's coupling) takes a Stage I root callable instead and
    matches its roots to the pseudo persons (Hungarian, < ``stage1_match_mm``);
-5. A = 3 augmentation slots: per view a random pixel affine (slot 0 identity) folded into the
-   cameras (``K' = A K``), applied to the input detections and the pseudo-2D targets.
+6. A = 3 augmentation slots: per view a random pixel affine (slot 0 identity) folded into the
+   cameras (``K' = A K``), applied to the input detections, the anchors and the pseudo-2D targets.
 
 Loss (:func:`stage2_loss`): :func:`dispose.regression.losses.stage2_losses` over all slots and
 layers (coord, heatmap, anchor to the pseudo-3D, cross-affine, residual; release weights).
@@ -102,7 +104,7 @@ def _default_train() -> TrainConfig:
     # ours: a CPU-sized run of the shipped checkpoint (release: 25k steps, batch 2 x 2 GPUs, lr 3e-4,
     # warmup 1000); a tiny model and a short run take a larger rate and a short warmup
     optim = OptimConfig(lr=1e-3, warmup_steps=50)
-    return TrainConfig(max_steps=800, batch_size=1, log_every=10, ckpt_every=100, keep_last=2, eval_every=0,
+    return TrainConfig(max_steps=1000, batch_size=1, log_every=10, ckpt_every=100, keep_last=2, eval_every=0,
                        optim=optim)
 
 

@@ -12,7 +12,7 @@ decoder:
   n_levels: 2
   d_ffn: 64
   dropout: 0.1
-  num_layers: 3
+  num_layers: 2
   max_instances: 10
   num_joints: 15
   hg_modes:
@@ -20,8 +20,6 @@ decoder:
     - node
   - - edge
     - edge
-  - - node
-    - node
   hg_heads: 4
   offset_scale: 0.15
   head_init_std: 0.001
@@ -43,3 +41,11 @@ decoder:
   - 8000.0
   - 8000.0
   - 2000.0
+  anchor_mode: detections
+  anchor:
+    min_score: 0.3
+    low_score_logit: -6.0
+    missing_logit: -8.0
+    correction_scale: 0.1
+    delta_clip: 4.0
+    min_box_frac: 0.02

@@ -1,0 +1,81 @@
+"""Learned methods: `dispose predict --method dispose-stage1` out of the box, checkpoint forms, Stage II error."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dispose.cli.main import main
+from dispose.data.calibration import write_native_calibration
+from dispose.data.coco import write_coco_detections
+from dispose.data.synthetic import SceneConfig, generate_frames
+from dispose.errors import DisposeInputError
+from dispose.pipeline.learned import make_learned_method, resolve_checkpoint
+from dispose.pipeline.learned import stage2_factory as learned_stage2
+from dispose.pipeline.methods import make_method
+from dispose.pipeline.output import read_predictions
+
+# Panoptic-15 index of each COCO-17 joint (None: not in Panoptic-15 -> written with score 0).
+_P15_OF_COCO = (1, None, None, None, None, 3, 9, 4, 10, 5, 11, 6, 12, 7, 13, 8, 14)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _p15_to_coco(p15: np.ndarray) -> np.ndarray:
+    out = np.zeros(p15.shape[:-2] + (17, 3))
+    for c, p in enumerate(_P15_OF_COCO):
+        if p is not None:
+            out[..., c, :] = p15[..., p, :]
+    return out
+
+
+@pytest.mark.parametrize("views", [5, 7])
+def test_predict_with_the_shipped_stage1_on_a_random_rig(tmp_path, views):
+    frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=views, rig="random", seed=views), 2)
+    cams = frames[0].cameras
+    write_native_calibration(cams, tmp_path / "calib.json")
+    write_coco_detections(tmp_path / "dets", cams.names,
+                          {f.index: [_p15_to_coco(v.poses) for v in f.views] for f in frames})
+    out = tmp_path / "poses.json"
+    assert main(["predict", "--calibration", str(tmp_path / "calib.json"), "--detections", str(tmp_path / "dets"),
+                 "--out", str(out), "--method", "dispose-stage1"]) == 0
+    for f, p in zip(frames, read_predictions(out)):
+        assert p.poses.shape[0] >= 1
+        d = np.linalg.norm(p.poses[:, None, 2] - f.gt.poses[None, :, 2], axis=-1)
+        assert (d.min(0) < 150).all()  # every person is found
+
+
+def test_method_matches_make_method():
+    f = generate_frames(SceneConfig(num_people=(3, 3), num_views=5, seed=0), 1)[0]
+    a = make_method("dispose-stage1")(f)
+    b = make_learned_method("dispose-stage1")(f)
+    assert np.array_equal(a.edges, b.edges) and np.allclose(a.poses, b.poses)
+
+
+def test_dispose_without_stage2_says_so(monkeypatch):
+    import dispose.pipeline.learned as learned
+    monkeypatch.setattr(learned, "STAGE2_HOOK", ("dispose.regression.model", "no_such_factory"))
+    with pytest.raises(DisposeInputError, match="Stage II"):
+        make_learned_method("dispose")
+
+
+def test_dispose_two_stages_run_when_stage2_is_shipped():
+    if learned_stage2() is None:
+        pytest.skip("Stage II is not shipped")
+    f = generate_frames(SceneConfig(num_people=(2, 2), num_views=5, seed=1), 1)[0]
+    p = make_learned_method("dispose")(f)
+    assert p.poses.shape[1:] == (15, 3) and p.poses.shape[0] >= 1 and np.isfinite(p.poses).all()
+
+
+def test_bad_checkpoint_paths(tmp_path):
+    with pytest.raises(DisposeInputError, match="no Stage I checkpoint"):
+        resolve_checkpoint(tmp_path)
+    (tmp_path / "w.safetensors").write_bytes(b"")
+    with pytest.raises(DisposeInputError, match="no config YAML"):
+        resolve_checkpoint(tmp_path / "w.safetensors")
