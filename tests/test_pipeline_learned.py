@@ -11,7 +11,6 @@ from dispose.data.coco import write_coco_detections
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
 from dispose.pipeline.learned import make_learned_method, resolve_checkpoint
-from dispose.pipeline.learned import stage2_factory as learned_stage2
 from dispose.pipeline.methods import make_method
 from dispose.pipeline.output import read_predictions
 
@@ -58,19 +57,24 @@ def test_method_matches_make_method():
     assert np.array_equal(a.edges, b.edges) and np.allclose(a.poses, b.poses)
 
 
-def test_dispose_without_stage2_says_so(monkeypatch):
-    import dispose.pipeline.learned as learned
-    monkeypatch.setattr(learned, "STAGE2_HOOK", ("dispose.regression.model", "no_such_factory"))
-    with pytest.raises(DisposeInputError, match="Stage II"):
-        make_learned_method("dispose")
-
-
-def test_dispose_two_stages_run_when_stage2_is_shipped():
-    if learned_stage2() is None:
-        pytest.skip("Stage II is not shipped")
+def test_dispose_runs_both_stages_and_keeps_stage1_association():
     f = generate_frames(SceneConfig(num_people=(2, 2), num_views=5, seed=1), 1)[0]
+    first = make_learned_method("dispose-stage1")(f)
     p = make_learned_method("dispose")(f)
-    assert p.poses.shape[1:] == (15, 3) and p.poses.shape[0] >= 1 and np.isfinite(p.poses).all()
+    assert p.poses.shape == first.poses.shape and np.isfinite(p.poses).all()
+    assert np.array_equal(p.edges, first.edges)
+    d = np.linalg.norm(p.poses[:, None, 2] - f.gt.poses[None, :, 2], axis=-1)
+    assert (d.min(0) < 150).all()
+
+
+def test_batched_stage1_equals_per_frame():
+    frames = generate_frames(SceneConfig(num_people=(2, 3), num_views=5, seed=2), 3)
+    m = make_learned_method("dispose-stage1")
+    batched = m.predict_batch(frames)
+    for f, b in zip(frames, batched):
+        a = m(f)
+        assert np.array_equal(a.edges, b.edges)
+        assert np.allclose(a.poses, b.poses, atol=1e-3)
 
 
 def test_bad_checkpoint_paths(tmp_path):

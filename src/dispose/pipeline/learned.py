@@ -5,11 +5,9 @@ detections across views (projected diffusion on the root hypergraph), then the a
 detections are triangulated and filtered exactly as for the training-free methods
 (:func:`~dispose.pipeline.methods.poses_from_association`).
 
-``dispose``: Stage I as above, then the Stage II pose regressor refines every person from its
-Stage I pose and associated detections. The hook :func:`stage2_factory` looks for
-``dispose.regression.model.make_stage2_refiner`` (its shipped checkpoint; ``refiner(frame,
-prediction) -> RefinedPeople``). Without it, ``dispose`` raises a :class:`DisposeInputError`
-saying that Stage II is not shipped. ``--checkpoint`` names the Stage I checkpoint.
+``dispose``: Stage I as above, then the Stage II pose decoder refines every person from its
+Stage I pose, anchored on its associated detections (:mod:`dispose.pipeline.refine`).
+``--checkpoint`` names the Stage I checkpoint; Stage II uses the shipped one.
 
 Checkpoints (``checkpoint=None`` = the shipped one in ``dispose/checkpoints/stage1``):
 a ``.safetensors`` file with its YAML beside it, a folder holding ``model.safetensors``
@@ -18,9 +16,8 @@ or a run folder / ``checkpoints`` folder (its latest step).
 """
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
-from typing import Callable
+from typing import Sequence
 
 import yaml
 
@@ -30,12 +27,13 @@ from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
 from dispose.pipeline.methods import Method, PipelineConfig, poses_from_association
 from dispose.pipeline.output import FramePrediction
+from dispose.pipeline.refine import with_stage2
+from dispose.regression.model import make_stage2_refiner
 from dispose.training.checkpoint import exported_config_path, latest_checkpoint, load_model_weights
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "stage1"
 WEIGHT_NAMES = ("model.safetensors", "stage1.safetensors")
 CONFIG_NAMES = ("model.yaml", "config.yaml")
-STAGE2_HOOK = ("dispose.regression.model", "make_stage2_refiner")
 
 
 def resolve_checkpoint(path: str | Path | None) -> tuple[Path, Path]:
@@ -86,49 +84,32 @@ def load_stage1(checkpoint: str | Path | None = None) -> Stage1Model:
     return model.eval()
 
 
-def stage2_factory() -> Callable | None:
-    """The Stage II hook: ``make_stage2_refiner(checkpoint=None) -> refiner(frame, prediction) -> RefinedPeople``."""
-    module, name = STAGE2_HOOK
-    try:
-        return getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError):
-        return None
+class Stage1Method:
+    """``Frame -> FramePrediction``: Stage I association, then triangulation of the associated detections.
 
+    :meth:`predict_batch` associates many frames in one batched diffusion run (faster per frame).
+    """
 
-def stage1_method(model: Stage1Model, cfg: PipelineConfig) -> Method:
-    """``Frame -> FramePrediction``: Stage I association, then triangulation of the associated detections."""
-    def predict(frame: Frame) -> FramePrediction:
-        out = model.associate([frame])[0]
-        return poses_from_association(frame.cameras, frame.views, out.association, cfg, frame.index)
-    return predict
+    def __init__(self, model: Stage1Model, cfg: PipelineConfig):
+        self.model, self.cfg = model, cfg
 
+    def _poses(self, frame: Frame, out) -> FramePrediction:
+        return poses_from_association(frame.cameras, frame.views, out.association, self.cfg, frame.index)
 
-def two_stage_method(model: Stage1Model, refiner: Callable, cfg: PipelineConfig) -> Method:
-    """Stage I association + triangulation, then Stage II refinement of those people."""
-    first = stage1_method(model, cfg)
+    def __call__(self, frame: Frame) -> FramePrediction:
+        return self._poses(frame, self.model.associate([frame])[0])
 
-    def predict(frame: Frame) -> FramePrediction:
-        pred = first(frame)
-        if pred.poses.shape[0] == 0:
-            return pred
-        out = refiner(frame, pred)
-        same = pred.edges is not None and len(pred.edges) == len(out.poses)
-        return FramePrediction(frame=frame.index, poses=out.poses, scores=out.scores, valid=out.valid,
-                               edges=pred.edges if same else None)
-    return predict
+    def predict_batch(self, frames: Sequence[Frame]) -> list[FramePrediction]:
+        return [self._poses(f, o) for f, o in zip(frames, self.model.associate(list(frames)))]
 
 
 def make_learned_method(name: str, cfg: PipelineConfig = PipelineConfig(),
-                        checkpoint: str | Path | None = None) -> Method:
-    """The learned method ``name`` (``dispose-stage1`` or ``dispose``)."""
+                        checkpoint: str | Path | None = None, stage2_checkpoint: str | Path | None = None) -> Method:
+    """The learned method ``name`` (``dispose-stage1`` or ``dispose``); ``None`` checkpoints = the shipped ones."""
     if name not in ("dispose-stage1", "dispose"):
         raise DisposeInputError(f"unknown learned method '{name}'", field="--method",
                                 fix="use dispose-stage1 or dispose")
+    first = Stage1Method(load_stage1(checkpoint), cfg)
     if name == "dispose":
-        factory = stage2_factory()
-        if factory is None:
-            raise DisposeInputError("Stage II (pose regression) is not shipped yet, so method 'dispose' is "
-                                    "not available", field="--method",
-                                    fix="use --method dispose-stage1 (Stage I association + triangulation)")
-        return two_stage_method(load_stage1(checkpoint), factory(), cfg)
-    return stage1_method(load_stage1(checkpoint), cfg)
+        return with_stage2(first, make_stage2_refiner(stage2_checkpoint))
+    return first
