@@ -151,8 +151,8 @@ def test_cli_config_overrides(tmp_path):
     path.write_text(yaml.safe_dump({"data": {"cache_framez": 3}}))
     with pytest.raises(DisposeInputError, match="cache_framez"):
         stage1_config(_args(tmp_path, config=str(path)))
-    with pytest.raises(DisposeInputError, match="Stage II"):
-        cli_run(_args(tmp_path, stage="stage2"))
+    with pytest.raises(DisposeInputError, match="Stage I only"):
+        cli_run(_args(tmp_path, stage="stage2", oracle_labels=True))
 
 
 def test_cli_train_records_oracle_labels_and_resumes(tmp_path):
@@ -173,3 +173,13 @@ def test_cli_train_records_oracle_labels_and_resumes(tmp_path):
     args.steps, args.resume = 3, True
     assert cli_run(args) == 0
     assert (run / "checkpoints" / "step_00000003").is_dir() and (run / "stage1_data_cache.safetensors").is_file()
+
+
+def test_cli_train_stage2_runs_and_exports(tmp_path):
+    cfg = {"data": {"views": [3, 3], "num_people": [1, 2]}, "augment": {"num_slots": 2},
+           "train": {"batch_size": 1, "log_every": 1, "ckpt_every": 1, "eval_every": 0, "plot_curves": False,
+                     "device": "cpu", "optim": {"warmup_steps": 1}}}
+    path = tmp_path / "cfg2.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    assert cli_run(_args(tmp_path, stage="stage2", config=str(path), steps=2)) == 0
+    assert (tmp_path / "run" / "model.safetensors").is_file()

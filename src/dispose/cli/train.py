@@ -55,17 +55,38 @@ def stage1_config(args):
     return replace(cfg, data=data, train=train)
 
 
-def run(args) -> int:
-    if args.stage != "stage1":
-        raise DisposeInputError(f"training '{args.stage}' is not available yet: Stage II training is not shipped",
-                                field="stage", fix="run `dispose train stage1`")
+def _run_stage1(args, out: Path) -> None:
     from dispose.training.stage1 import EXPORT_NAME, train_stage1
     cfg = stage1_config(args)
-    out = Path(args.out)
     if cfg.data.labels == "oracle":
         print("ABLATION: training on the simulator's true correspondences (--oracle-labels)")
     summary = train_stage1(cfg, out, resume=bool(args.resume))
-    print(f"trained {summary.steps} steps ({summary.wall_s:.0f} s); final loss {summary.final_loss}; "
+    print(f"stage1: trained {summary.steps} steps ({summary.wall_s:.0f} s); final loss {summary.final_loss}; "
           f"best val_correct_edge_rate {summary.best_metric}")
     print(f"weights: {out / EXPORT_NAME}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
+
+
+def _run_stage2(args, out: Path) -> None:
+    from dispose.training.stage2 import Stage2TrainConfig, train_stage2
+    if args.oracle_labels:
+        raise DisposeInputError("--oracle-labels applies to Stage I only", field="--oracle-labels",
+                                fix="Stage II always trains from 2D pseudo-labels")
+    if args.rig not in (None, RANDOM_RIG):
+        raise DisposeInputError(f"--rig {args.rig} is not supported for Stage II", field="--rig",
+                                fix="Stage II trains on random rigs (--rig random)")
+    cfg = load_overrides(Stage2TrainConfig, args.config)
+    summary = train_stage2(out, cfg, steps=args.steps, seed=args.seed, resume=bool(args.resume))
+    print(f"stage2: trained {summary.steps} steps ({summary.wall_s:.0f} s); final loss {summary.final_loss}")
+    print(f"weights: {out / 'model.safetensors'}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
+
+
+def run(args) -> int:
+    out = Path(args.out)
+    if args.stage == "all" and args.config is not None:
+        raise DisposeInputError("--config holds one stage's config", field="--config",
+                                fix="train the stages separately to give each its own config")
+    if args.stage in ("stage1", "all"):
+        _run_stage1(args, out / "stage1" if args.stage == "all" else out)
+    if args.stage in ("stage2", "all"):
+        _run_stage2(args, out / "stage2" if args.stage == "all" else out)
     return 0
