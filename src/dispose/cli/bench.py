@@ -12,8 +12,16 @@ from dispose.data.paths import default_data_root
 
 
 def _print_rows(rows: list[dict]) -> None:
-    if not rows:
-        return
+    """One aligned table per kind of row (``bench`` key, and solver rows apart)."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r.get("bench"), "solver" in r, "error" in r), []).append(r)
+    for group in groups.values():
+        _print_table(group)
+        print()
+
+
+def _print_table(rows: list[dict]) -> None:
     keys = list(dict.fromkeys(k for r in rows for k in r))
     def fmt(v):
         return f"{v:.3f}" if isinstance(v, float) else str(v)
