@@ -229,7 +229,8 @@ def save_cache(path: Path, cache: Sequence[TrainSample], solver: str, key: str) 
     for i, s in enumerate(cache):
         for f in fields(FrameGraph):
             value = getattr(s.graph, f.name)
-            tensors[f"{i}.{f.name}"] = torch.as_tensor(value).contiguous()
+            # clone: frames of one fixed rig share their image_size tensor, which safetensors refuses
+            tensors[f"{i}.{f.name}"] = torch.as_tensor(value).contiguous().clone()
         tensors[f"{i}.rows"] = s.rows.contiguous()
     meta = {"key": key, "solver": solver, "count": str(len(cache))}
     atomic_write(path, lambda tmp: safetensors.torch.save_file(tensors, tmp, metadata=meta))
