@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from dispose.assignment.hypergraph import HypergraphConfig
-from dispose.assignment.model import (PreparedFrame, Stage1Config, Stage1Model, Stage1Timing, collate,
+from dispose.assignment.model import (Stage1Config, Stage1Model, Stage1Timing, collate,
                                       nodes_to_detections, prepare_frame)
 from dispose.assignment.types import DUSTBIN
 from dispose.data.frames import Frame, ViewDetections

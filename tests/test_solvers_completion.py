@@ -7,12 +7,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dispose.data.frames import ViewDetections
 from dispose.solvers.anatomy import PANOPTIC15_BONES
 from dispose.solvers.association import Association
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
-from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, _masked_median, drop_outlier_views,
-                                                gather_person_detections, triangulate_people)
+from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, _masked_median, drop_outlier_views)
 from solvers_scene import make_views, random_people
 
 L_WRIST, L_ELBOW = 5, 4

@@ -17,7 +17,7 @@ from dispose.cli.train import stage1_config
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
 from dispose.pipeline.learned import load_stage1
-from dispose.training.stage1 import (Stage1DataConfig, Stage1TrainConfig, TrainSample, drop_nodes, load_cache,
+from dispose.training.stage1 import (Stage1DataConfig, Stage1TrainConfig, drop_nodes, load_cache,
                                      make_sample, save_cache,
                                      oracle_det_rows, positive_edges, rows_from_detections, stage1_loss, train_batch,
                                      view_dropout)

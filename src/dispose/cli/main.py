@@ -13,14 +13,17 @@ import sys
 from dispose.errors import DisposeInputError
 
 # "oracle" is an evaluation reference (ground-truth association + plain DLT), only for `dispose eval`
-METHODS = ("triangulate", "compose", "mvpose", "dispose-stage1", "dispose", "oracle")
+# "<solver>+stage2": the training-free association refined by Stage II (--checkpoint = Stage II checkpoint)
+METHODS = ("triangulate", "compose", "mvpose", "dispose-stage1", "dispose", "compose+stage2", "mvpose+stage2",
+           "oracle")
 
 
 def _add_method(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument("--method", default=default, choices=METHODS,
                    help=f"association / estimation method (default: {default})")
     p.add_argument("--checkpoint", default=None,
-                   help="Stage I/II checkpoint directory for the dispose methods (default: the shipped one)")
+                   help="Stage I checkpoint for dispose / dispose-stage1, Stage II checkpoint for "
+                        "<solver>+stage2 (default: the shipped one)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -26,19 +26,24 @@ from dispose.pipeline.output import FramePrediction
 from dispose.regression.prior import MEAN_POSE_P15_MM
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
 from dispose.solvers.association import Association
-from dispose.solvers.mvpose import MvPoseConfig, solve_mvpose
+from dispose.solvers import registry
+from dispose.solvers.registry import Solver
+from dispose.solvers.mvpose import MvPoseConfig
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses, drop_outlier_views,
                                                 gather_person_detections, retriangulate_without_worst_view,
                                                 triangulate_people)
 
 Method = Callable[[Frame], FramePrediction]
-Solver = Callable[[Cameras, tuple[ViewDetections, ...]], Association]
+
 
 TRAINING_FREE = ("triangulate", "compose", "mvpose")
 LEARNED = ("dispose-stage1", "dispose")
+STAGE2_SUFFIX = "+stage2"
+# a training-free association + Stage II refinement (``--checkpoint`` = the Stage II checkpoint)
+STAGE2_ON = tuple(f"{s}{STAGE2_SUFFIX}" for s in ("compose", "mvpose"))
 ORACLE = ("oracle",)  # evaluation reference: needs the frame's ground truth
-METHOD_NAMES = TRAINING_FREE + LEARNED + ORACLE
+METHOD_NAMES = TRAINING_FREE + LEARNED + STAGE2_ON + ORACLE
 
 
 @dataclass(frozen=True)
@@ -172,21 +177,24 @@ def solver_method(solve: Solver, cfg: PipelineConfig) -> Method:
     return predict
 
 
-def make_solver(name: str, cfg: PipelineConfig) -> Solver:
-    """The association solver called ``name`` (``triangulate``, ``compose``, ``mvpose``)."""
-    if name == "mvpose":
-        return lambda cams, views: solve_mvpose(cams, views, cfg.mvpose)
-    if name in ("compose", "triangulate"):
-        from dispose.solvers.compose import ComposeConfig, solve_compose
-        ccfg = ComposeConfig() if name == "compose" else ComposeConfig(force_greedy=True)
-        return lambda cams, views: solve_compose(cams, views, ccfg)
-    raise DisposeInputError(f"unknown solver '{name}'", field="--solver", fix="use compose or mvpose")
+def make_solver(name: str, cfg: PipelineConfig = PipelineConfig()) -> Solver:
+    """The association solver called ``name`` with this pipeline's solver settings."""
+    return registry.make_solver(name, mvpose=cfg.mvpose)
 
 
 def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: str | Path | None = None) -> Method:
-    """The method called ``name`` (one of :data:`METHOD_NAMES`)."""
+    """The method called ``name`` (one of :data:`METHOD_NAMES`).
+
+    ``checkpoint``: the Stage I checkpoint for ``dispose*``, the Stage II one for ``<solver>+stage2``
+    (``None`` = the shipped one).
+    """
     if name in TRAINING_FREE:
         return solver_method(make_solver(name, cfg), cfg)
+    if name in STAGE2_ON:
+        from dispose.pipeline.refine import with_stage2
+        from dispose.regression.model import make_stage2_refiner
+        base = solver_method(make_solver(name[: -len(STAGE2_SUFFIX)], cfg), cfg)
+        return with_stage2(base, make_stage2_refiner(checkpoint, threads=cfg.torch_threads or None))
     if name in ORACLE:
         return oracle_method(cfg)
     if name in LEARNED:

@@ -20,7 +20,6 @@ index is rewritten the same way, so an interrupted run leaves a consistent direc
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -36,6 +35,7 @@ from dispose.fileio import atomic_write_stream, atomic_write_text
 from dispose.geometry import Cameras
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
 from dispose.solvers.association import Association
+from dispose.solvers.registry import Solver
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, retriangulate_without_worst_view,
                                                 triangulate_people)
 
@@ -45,7 +45,6 @@ INDEX_FILE = "index.json"
 NUM_JOINTS = 15
 _FIELDS = ("frame_index", "det_count", "det_poses", "person_count", "correspondences", "poses3d", "joint_conf",
            "person_valid", "person_score")
-Solver = Callable[[Cameras, tuple[ViewDetections, ...]], Association]
 
 
 # --------------------------------------------------------------------------- records

@@ -43,6 +43,7 @@ from dispose.data.paths import default_data_root
 from dispose.data.synthetic import PoseBank, SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write
+from dispose.solvers import registry
 from dispose.evaluation import AssociationEvaluator
 from dispose.geometry import Cameras
 from dispose.training.checkpoint import export_weights
@@ -150,14 +151,8 @@ def scene_frame(cfg: Stage1DataConfig, index: int, stream: int, cameras: Cameras
 
 
 def make_solver(name: str) -> tuple[Callable, str]:
-    """The pseudo-label solver and its actual name (``compose`` falls back to ``mvpose``)."""
-    from dispose.pipeline.methods import PipelineConfig, make_solver as pipeline_solver
-    if name == "compose":
-        try:
-            return pipeline_solver("compose", PipelineConfig()), "compose"
-        except ImportError:
-            name = "mvpose"
-    return pipeline_solver(name, PipelineConfig()), name
+    """The pseudo-label solver and its name."""
+    return registry.make_solver(name), name
 
 
 def detection_to_node(prepared: PreparedFrame) -> list[torch.Tensor]:
