@@ -209,6 +209,9 @@ def standard_rows(stage2_checkpoint=None, tag: str = "shipped", oracle: bool = T
         base = make_method(s, cfg)
         rows += [Row(f"{s} (training-free)", base), Row(f"{s}+stage2 [{tag}]", with_stage2(base, ref))]
     if dispose:
+        if tag == "shipped":
+            rows.append(Row("dispose-stage1 (shipped Stage I assoc. + training-free triangulation)",
+                            make_learned_method("dispose-stage1", cfg, None)))
         rows.append(Row(f"dispose (shipped Stage I + Stage II [{tag}])",
                         make_learned_method("dispose", cfg, None, stage2_checkpoint)))
     return rows
@@ -276,7 +279,7 @@ def experiment_shelf(data_root: Path, shelf_checkpoint: str | None) -> tuple[str
     rows = standard_rows(None, "shipped", oracle=False)
     if shelf_checkpoint:
         extra = standard_rows(shelf_checkpoint, "Shelf-sim", oracle=False)
-        rows += [r for r in extra if "stage2" in r.label or "dispose" in r.label]
+        rows += [r for r in extra if "stage2" in r.label or r.label.startswith("dispose (")]
     res = run_rows(rows, shelf_test_frames(data_root), shelf=True)
     text = "\n\n".join(f"PCP %, head convention `{c}`\n\n{pcp_table(res, c)}" for c in ("voxelpose", "dispose_release"))
     return text, to_json(res)
@@ -286,7 +289,7 @@ def experiment_pose(frames: Sequence[Frame], checkpoints: dict) -> tuple[str, di
     rows = []
     for i, (tag, ckpt) in enumerate(checkpoints.items()):
         new = standard_rows(ckpt, tag, dispose=True)
-        rows += new if i == 0 else [r for r in new if "stage2" in r.label.lower() or "dispose" in r.label]
+        rows += new if i == 0 else [r for r in new if "Stage II" in r.label or "stage2" in r.label]
     res = run_rows(rows, frames)
     return pose_table(res), to_json(res)
 

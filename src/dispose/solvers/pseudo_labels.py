@@ -23,18 +23,17 @@ import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from dispose.data.frames import Frame, ViewDetections
+from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write_stream, atomic_write_text
 from dispose.geometry import Cameras
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
-from dispose.solvers.association import Association
 from dispose.solvers.registry import Solver
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, retriangulate_without_worst_view,
                                                 triangulate_people)
