@@ -44,16 +44,18 @@ class Row:
 
 
 def _row_cells(r: Row) -> list[str]:
-    root, a = r.scores.root, r.scores.association
+    root, a, b = r.scores.root, r.scores.association, r.scores.association_annotated
     return ([r.label] + [_fmt(root.ap.get(t), 1, 100) for t in ROOT_T] +
             [_fmt(root.map, 1, 100), _fmt(root.recall500, 1, 100), _fmt(root.mde, 1),
              _fmt(a.correct_edge_rate, 1, 100), _fmt(a.frame_error_rate, 1, 100), str(a.num_edges),
+             _fmt(b.correct_edge_rate, 1, 100), _fmt(b.frame_error_rate, 1, 100), str(b.num_edges),
              _fmt(r.pcp_std, 1, 100), _fmt(r.pcp_rel, 1, 100), _fmt(r.ms, 1)])
 
 
 def root_table(rows: Sequence[Row]) -> str:
     header = (["method / roots"] + [f"AP{t}" for t in ROOT_T] +
               ["mAP", "Recall@500", "MDE mm", "correct edges %", "frames w/ error %", "edges",
+               "annotated: correct %", "annotated: frames w/ error %", "annotated edges",
                "PCP std", "PCP release", "ms/frame"])
     return render_table(header, [_row_cells(r) for r in rows])
 
@@ -124,6 +126,7 @@ def _load_model(checkpoint):
 
 def _json_rows(rows: Sequence[Row]) -> list[dict]:
     return [{"label": r.label, "root": r.scores.root.to_json_dict(), "association": r.scores.association.to_json_dict(),
+             "association_annotated": r.scores.association_annotated.to_json_dict(),
              "id_source": r.scores.id_source, "pcp_voxelpose": r.pcp_std, "pcp_release": r.pcp_rel,
              "ms_per_frame": r.ms} for r in rows]
 

@@ -105,11 +105,28 @@ class FrameResult:
 
 
 class RootAssociationScores(NamedTuple):
-    """Root metrics and association errors of a run, and where the detection ids came from."""
+    """Root metrics and association errors of a run, and where the detection ids came from.
+
+    ``association_annotated`` scores only the edges with at least one detection of an
+    annotated GT person (Shelf annotates only some of the people in a frame; edges made
+    entirely of unannotated people's detections cannot be judged). Within those edges an
+    unmatched detection still makes the edge wrong.
+    """
 
     root: RootEvalResult
     association: AssociationResult
     id_source: str
+    association_annotated: AssociationResult
+
+
+def annotated_edges(edges: np.ndarray, det_ids: Sequence[np.ndarray]) -> np.ndarray:
+    """(E', V) the edges of ``edges`` (E, V) that hold at least one detection with a GT id >= 0."""
+    edges = np.asarray(edges, np.int64).reshape(-1, len(det_ids))
+    keep = np.zeros(edges.shape[0], bool)
+    for v, ids in enumerate(det_ids):
+        real = edges[:, v] >= 0
+        keep[real] |= np.asarray(ids)[edges[real, v]] >= 0
+    return edges[keep]
 
 
 def real_edges(assoc: Association) -> np.ndarray:
@@ -124,7 +141,7 @@ def score_roots_and_association(frames: Sequence[Frame], results: Sequence[Frame
     if len(frames) != len(results):
         raise DisposeInputError(f"{len(frames)} frames but {len(results)} results", field="results",
                                 fix="pass one result per frame")
-    root_ev, assoc_ev = RootEvaluator(), AssociationEvaluator()
+    root_ev, assoc_ev, annotated_ev = RootEvaluator(), AssociationEvaluator(), AssociationEvaluator()
     sources = set()
     for frame, r in zip(frames, results):
         if frame.gt is None:
@@ -134,7 +151,9 @@ def score_roots_and_association(frames: Sequence[Frame], results: Sequence[Frame
         ids, src = detection_ids(frame, oracle_cfg)
         sources.add(src)
         assoc_ev.add_frame(r.edges, ids)
-    return RootAssociationScores(root_ev.result(), assoc_ev.result(), " + ".join(sorted(sources)) or "none")
+        annotated_ev.add_frame(annotated_edges(r.edges, ids), ids)
+    return RootAssociationScores(root_ev.result(), assoc_ev.result(), " + ".join(sorted(sources)) or "none",
+                                 annotated_ev.result())
 
 
 def stage1_frame_result(out: Stage1Output) -> FrameResult:
@@ -246,7 +265,7 @@ def timed(fn: Callable[[], object]) -> tuple[object, float]:
     return out, time.perf_counter() - t0
 
 
-__all__ = ["VARIANTS", "FrameResult", "RootAssociationScores", "associate_variant", "detection_ids",
+__all__ = ["VARIANTS", "FrameResult", "RootAssociationScores", "annotated_edges", "associate_variant", "detection_ids",
            "direct_regression", "gt_roots", "oracle_detection_ids", "real_edges", "sample_variant",
            "score_roots_and_association", "stage1_frame_result", "timed", "unconstrained_ddim", "with_sampling"]
 

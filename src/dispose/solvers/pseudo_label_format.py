@@ -1,0 +1,296 @@
+"""The pseudo-label file format: versioned, pickle-free, written atomically, resumable.
+
+Format ``dispose-pseudo-labels`` version 1 (see ``docs/pseudo_labels.md``): a directory with
+
+- ``index.json``: ``{"format", "version", "joint_set", "num_joints", "num_views",
+  "camera_names", "config", "chunks": [{"file", "num_frames", "first_frame", "last_frame"}]}``;
+- one ``chunk_XXXXXX.npz`` per chunk of frames (``numpy.savez``, read with
+  ``allow_pickle=False``), holding, for F frames, D detections and Q people:
+  ``frame_index (F,) int64``, ``det_count (F, V) int64``, ``det_poses (D, J, 3) float32``
+  (curated 2D pseudo-poses, px + score, frame-major then view-major),
+  ``person_count (F,) int64``, ``correspondences (Q, V) int64`` (detection index within
+  the view, -1 = dustbin), ``poses3d (Q, J, 3) float32`` (world mm), ``joint_conf (Q, J)
+  float32``, ``person_valid (Q,) bool`` (passed the anatomical filter), ``person_score
+  (Q,) float32`` (association score).
+
+Chunks are written to a temporary file, then moved in place with ``os.replace``, then the
+index is rewritten the same way, so an interrupted run leaves a consistent directory;
+:class:`PseudoLabelWriter` resumes by skipping the frames the index already lists.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from dispose.errors import DisposeInputError
+from dispose.fileio import atomic_write_stream, atomic_write_text
+
+FORMAT_NAME = "dispose-pseudo-labels"
+FORMAT_VERSION = 1
+INDEX_FILE = "index.json"
+NUM_JOINTS = 15
+_FIELDS = ("frame_index", "det_count", "det_poses", "person_count", "correspondences", "poses3d", "joint_conf",
+           "person_valid", "person_score")
+
+
+# --------------------------------------------------------------------------- records
+@dataclass(frozen=True)
+class PseudoLabelFrame:
+    """Pseudo-labels of one frame.
+
+    Attributes:
+        index: the frame's index (unique within a pseudo-label directory).
+        poses2d: V arrays (N_v, 15, 3), curated 2D pseudo-poses (px, score).
+        correspondences: (P, V) int64 detection index per view, -1 = dustbin.
+        poses3d: (P, 15, 3) world mm.
+        joint_conf: (P, 15) per-joint confidence (0 = missing).
+        person_valid: (P,) bool, passed the anatomical filter.
+        person_score: (P,) association score.
+    """
+
+    index: int
+    poses2d: tuple[np.ndarray, ...]
+    correspondences: np.ndarray
+    poses3d: np.ndarray
+    joint_conf: np.ndarray
+    person_valid: np.ndarray
+    person_score: np.ndarray
+
+
+@dataclass(frozen=True)
+class PseudoLabels:
+    """All frames of a pseudo-label directory, stored flat (see the module docstring)."""
+
+    path: Path
+    num_views: int
+    camera_names: tuple[str, ...]
+    config: dict
+    frame_index: np.ndarray
+    det_count: np.ndarray
+    det_poses: np.ndarray
+    person_count: np.ndarray
+    correspondences: np.ndarray
+    poses3d: np.ndarray
+    joint_conf: np.ndarray
+    person_valid: np.ndarray
+    person_score: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.frame_index.shape[0])
+
+    def position(self, index: int) -> int:
+        """Position (0..F-1) of the frame with index ``index``."""
+        hits = np.nonzero(self.frame_index == index)[0]
+        if not len(hits):
+            raise KeyError(f"frame {index} is not in {self.path}")
+        return int(hits[0])
+
+    def frame(self, k: int) -> PseudoLabelFrame:
+        """The k-th stored frame (use :meth:`position` to look a frame index up)."""
+        det_start = int(self.det_count[:k].sum())
+        p0 = int(self.person_count[:k].sum())
+        p1 = p0 + int(self.person_count[k])
+        bounds = det_start + np.concatenate([[0], np.cumsum(self.det_count[k])])
+        poses2d = tuple(self.det_poses[bounds[v]:bounds[v + 1]] for v in range(self.num_views))
+        return PseudoLabelFrame(int(self.frame_index[k]), poses2d, self.correspondences[p0:p1], self.poses3d[p0:p1],
+                                self.joint_conf[p0:p1], self.person_valid[p0:p1], self.person_score[p0:p1])
+
+
+# --------------------------------------------------------------------------- writing
+def _read_index(path: Path) -> dict:
+    index_path = path / INDEX_FILE
+    try:
+        index = json.loads(index_path.read_text())
+    except FileNotFoundError:
+        raise DisposeInputError("no pseudo-label index", file=index_path,
+                                fix="point to a directory written by PseudoLabelWriter") from None
+    except json.JSONDecodeError as e:
+        raise DisposeInputError(f"not valid JSON ({e})", file=index_path, fix="regenerate the pseudo-labels") from None
+    if index.get("format") != FORMAT_NAME:
+        raise DisposeInputError(f"format is {index.get('format')!r}, expected {FORMAT_NAME!r}", file=index_path,
+                                field="format", fix="point to a directory written by PseudoLabelWriter")
+    if index.get("version") != FORMAT_VERSION:
+        raise DisposeInputError(f"version {index.get('version')!r}, this reader reads version {FORMAT_VERSION}",
+                                file=index_path, field="version",
+                                fix="regenerate the pseudo-labels with this version of dispose")
+    for key in ("num_views", "num_joints", "chunks"):
+        if key not in index:
+            raise DisposeInputError("missing", file=index_path, field=key, fix="regenerate the pseudo-labels")
+    return index
+
+
+class PseudoLabelWriter:
+    """Append :class:`PseudoLabelFrame` records to a pseudo-label directory, chunk by chunk.
+
+    Args:
+        path: the directory (created if needed).
+        num_views: V.
+        camera_names: optional V names, stored for reference.
+        config: JSON-serialisable generation settings, stored in the index.
+        chunk_size: frames per chunk file.
+        resume: keep the frames already written (and skip them); False deletes the chunks the
+            existing index lists and starts over.
+    """
+
+    def __init__(self, path: str | Path, num_views: int, camera_names: Sequence[str] = (), config: dict | None = None,
+                 chunk_size: int = 256, resume: bool = True):
+        self.path = Path(path)
+        self.chunk_size = chunk_size
+        self._buffer: list[PseudoLabelFrame] = []
+        self.path.mkdir(parents=True, exist_ok=True)
+        if (self.path / INDEX_FILE).exists():
+            index = _read_index(self.path)
+            if index["num_views"] != num_views:
+                raise DisposeInputError(f"existing pseudo-labels have {index['num_views']} views, not {num_views}",
+                                        file=self.path / INDEX_FILE, field="num_views",
+                                        fix="write to another directory or pass resume=False")
+            if not resume:
+                for chunk in index["chunks"]:
+                    (self.path / chunk["file"]).unlink(missing_ok=True)
+                index["chunks"] = []
+        else:
+            index = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "joint_set": "panoptic15",
+                     "num_joints": NUM_JOINTS, "num_views": num_views, "chunks": []}
+        if config is not None and index["chunks"] and index.get("config") != json.loads(json.dumps(config)):
+            raise DisposeInputError("existing pseudo-labels were generated with other settings",
+                                    file=self.path / INDEX_FILE, field="config",
+                                    fix="resume with the same settings, write elsewhere, or pass resume=False")
+        index["camera_names"] = list(camera_names) or index.get("camera_names", [])
+        index["config"] = config if config is not None else index.get("config", {})
+        self._index = index
+        self.written: set[int] = set()
+        for chunk in index["chunks"]:
+            with np.load(self.path / chunk["file"], allow_pickle=False) as z:
+                self.written.update(int(i) for i in z["frame_index"])
+        self._write_index()
+
+    @property
+    def num_views(self) -> int:
+        return int(self._index["num_views"])
+
+    def __contains__(self, index: int) -> bool:
+        return index in self.written or any(f.index == index for f in self._buffer)
+
+    def add(self, frame: PseudoLabelFrame) -> None:
+        """Buffer one frame; a full buffer is flushed to a new chunk."""
+        if frame.index in self:
+            raise DisposeInputError(f"frame {frame.index} is already written", file=self.path, field="index",
+                                    fix="frame indices must be unique within a pseudo-label directory")
+        _validate_frame(frame, self.num_views)
+        self._buffer.append(frame)
+        if len(self._buffer) >= self.chunk_size:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the buffered frames as one chunk (atomically), then update the index."""
+        if not self._buffer:
+            return
+        arrays = _pack(self._buffer, self.num_views)
+        k = max((int(c["file"][6:12]) for c in self._index["chunks"]), default=-1) + 1
+        name = f"chunk_{k:06d}.npz"
+        atomic_write_stream(self.path / name, lambda f: np.savez(f, **arrays))
+        self._index["chunks"].append({"file": name, "num_frames": len(self._buffer),
+                                      "first_frame": int(arrays["frame_index"][0]),
+                                      "last_frame": int(arrays["frame_index"][-1])})
+        self._write_index()
+        self.written.update(f.index for f in self._buffer)
+        self._buffer = []
+
+    def close(self) -> None:
+        self.flush()
+
+    def __enter__(self) -> "PseudoLabelWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _write_index(self) -> None:
+        text = json.dumps(self._index, indent=1)
+        atomic_write_text(self.path / INDEX_FILE, text)
+
+
+def _validate_frame(frame: PseudoLabelFrame, V: int) -> None:
+    P = frame.correspondences.shape[0] if frame.correspondences.ndim == 2 else -1
+    ok = (len(frame.poses2d) == V and all(p.ndim == 3 and p.shape[1:] == (NUM_JOINTS, 3) for p in frame.poses2d)
+          and frame.correspondences.shape == (P, V) and frame.poses3d.shape == (P, NUM_JOINTS, 3)
+          and frame.joint_conf.shape == (P, NUM_JOINTS) and frame.person_valid.shape == (P,)
+          and frame.person_score.shape == (P,))
+    if not ok:
+        raise DisposeInputError(f"frame {frame.index} has inconsistent shapes", field="PseudoLabelFrame",
+                                fix=f"poses2d: {V} x (N_v, 15, 3); correspondences (P, {V}); poses3d (P, 15, 3); "
+                                    "joint_conf (P, 15); person_valid, person_score (P,)")
+    counts = np.array([p.shape[0] for p in frame.poses2d])
+    c = frame.correspondences
+    if ((c < -1) | (c >= counts[None, :])).any():
+        raise DisposeInputError(f"frame {frame.index}: a correspondence points past a view's detections",
+                                field="correspondences", fix="use indices within each view, -1 for none")
+
+
+def _cat(arrays: list[np.ndarray], tail: tuple[int, ...], dtype) -> np.ndarray:
+    return np.concatenate(arrays).astype(dtype).reshape(-1, *tail) if arrays else np.zeros((0, *tail), dtype)
+
+
+def _pack(frames: Sequence[PseudoLabelFrame], V: int) -> dict[str, np.ndarray]:
+    return {
+        "frame_index": np.array([f.index for f in frames], dtype=np.int64),
+        "det_count": np.array([[p.shape[0] for p in f.poses2d] for f in frames], dtype=np.int64).reshape(-1, V),
+        "det_poses": _cat([p for f in frames for p in f.poses2d], (NUM_JOINTS, 3), np.float32),
+        "person_count": np.array([f.correspondences.shape[0] for f in frames], dtype=np.int64),
+        "correspondences": _cat([f.correspondences for f in frames], (V,), np.int64),
+        "poses3d": _cat([f.poses3d for f in frames], (NUM_JOINTS, 3), np.float32),
+        "joint_conf": _cat([f.joint_conf for f in frames], (NUM_JOINTS,), np.float32),
+        "person_valid": _cat([f.person_valid for f in frames], (), bool),
+        "person_score": _cat([f.person_score for f in frames], (), np.float32),
+    }
+
+
+# --------------------------------------------------------------------------- reading
+def _check_chunk(z: dict[str, np.ndarray], file: Path, V: int) -> None:
+    missing = [k for k in _FIELDS if k not in z]
+    if missing:
+        raise DisposeInputError(f"missing arrays {missing}", file=file, fix="regenerate the pseudo-labels")
+    F, D, Q = len(z["frame_index"]), int(z["det_count"].sum()), int(z["person_count"].sum())
+    expected = {"frame_index": (F,), "det_count": (F, V), "det_poses": (D, NUM_JOINTS, 3), "person_count": (F,),
+                "correspondences": (Q, V), "poses3d": (Q, NUM_JOINTS, 3), "joint_conf": (Q, NUM_JOINTS),
+                "person_valid": (Q,), "person_score": (Q,)}
+    for key, shape in expected.items():
+        if z[key].shape != shape:
+            raise DisposeInputError(f"shape {z[key].shape}, expected {shape}", file=file, field=key,
+                                    fix="regenerate the pseudo-labels")
+    counts = np.repeat(z["det_count"], z["person_count"], axis=0)  # (Q, V)
+    if ((z["correspondences"] < -1) | (z["correspondences"] >= counts)).any():
+        raise DisposeInputError("an index points past its view's detections", file=file, field="correspondences",
+                                fix="regenerate the pseudo-labels")
+
+
+def read_pseudo_labels(path: str | Path) -> PseudoLabels:
+    """Read and validate a pseudo-label directory (raises :class:`DisposeInputError` on bad files)."""
+    path = Path(path)
+    index = _read_index(path)
+    V = int(index["num_views"])
+    if index["num_joints"] != NUM_JOINTS:
+        raise DisposeInputError(f"num_joints {index['num_joints']}, expected {NUM_JOINTS}", file=path / INDEX_FILE,
+                                field="num_joints", fix="regenerate the pseudo-labels")
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in _FIELDS}
+    for chunk in index["chunks"]:
+        file = path / chunk["file"]
+        if not file.is_file():
+            raise DisposeInputError("chunk listed in the index is missing", file=file,
+                                    fix="regenerate, or resume generation to rewrite it")
+        with np.load(file, allow_pickle=False) as npz:
+            z = {k: npz[k] for k in npz.files}
+        _check_chunk(z, file, V)
+        for k in _FIELDS:
+            parts[k].append(z[k])
+    empty = _pack([], V)
+    arrays = {k: (np.concatenate(v) if v else empty[k]) for k, v in parts.items()}
+    if len(np.unique(arrays["frame_index"])) != len(arrays["frame_index"]):
+        raise DisposeInputError("duplicate frame indices", file=path, field="frame_index",
+                                fix="regenerate the pseudo-labels")
+    return PseudoLabels(path=path, num_views=V, camera_names=tuple(index.get("camera_names", ())),
+                        config=index.get("config", {}), **arrays)
