@@ -174,7 +174,8 @@ def gt_root_method(refiner, sigma_mm: float, seed: int = EVAL_SEED, with_edges: 
         if not ok.any():
             return FramePrediction.empty(frame.index)
         out = refiner(frame, GtSlots(slots.roots[ok], slots.edges[ok], slots.scores[ok]))
-        return FramePrediction(frame.index, out.poses, out.scores, out.valid, slots.edges[ok])
+        # no edges in the prediction: the association is the GT one, not something to score
+        return FramePrediction(frame.index, out.poses, out.scores, out.valid, None)
     return predict
 
 
