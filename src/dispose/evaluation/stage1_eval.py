@@ -17,7 +17,7 @@ never see it. Three ingredients:
   and ``direct-open-gate`` (the same call with alpha_bar = 0, i.e.
   :meth:`DirectRegressionHead.predict` on the trained denoiser).
 
-The driver ``python -m dispose.evaluation.stage1_eval`` lives in :mod:`dispose.evaluation.stage1_driver`.
+The driver of the tables is ``python -m dispose.experiments.stage1`` (:mod:`dispose.experiments.stage1`).
 
 Dimension legend: B frames, V views, N_v detections of view v, P GT people, K predicted
 people, E hyperedges. World mm.
@@ -268,10 +268,3 @@ def timed(fn: Callable[[], object]) -> tuple[object, float]:
 __all__ = ["VARIANTS", "FrameResult", "RootAssociationScores", "annotated_edges", "associate_variant", "detection_ids",
            "direct_regression", "gt_roots", "oracle_detection_ids", "real_edges", "sample_variant",
            "score_roots_and_association", "stage1_frame_result", "timed", "unconstrained_ddim", "with_sampling"]
-
-
-if __name__ == "__main__":
-    import sys
-
-    from dispose.evaluation.stage1_driver import main
-    sys.exit(main())

@@ -1,4 +1,4 @@
-"""``python -m dispose.evaluation.stage1_eval EXPERIMENT``: the Stage I evaluation tables (docs/results.md).
+"""``python -m dispose.experiments.stage1 EXPERIMENT``: the Stage I evaluation tables (docs/results.md).
 
 Experiments:
   shelf     real BODY25 detections, Stage I vs mvpose / compose: roots, association, PCP.
@@ -208,7 +208,7 @@ EXPERIMENTS = {"shelf": exp_shelf, "panoptic": exp_panoptic, "ablation": exp_abl
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dispose.evaluation.stage1_eval", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m dispose.experiments.stage1", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("experiment", choices=tuple(EXPERIMENTS))
     p.add_argument("--checkpoint", default=None, help="Stage I checkpoint (default: the shipped one)")
@@ -229,3 +229,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps({"experiment": args.experiment, "args": vars(args), **out}, indent=1))
     return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
