@@ -1,0 +1,85 @@
+"""Cross-cutting helpers: shape checks, typed config <-> YAML, atomic writes, the prediction file."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+import torch
+
+from dispose.checks import check_shape
+from dispose.configio import config_from_dict, config_to_dict, load_config, save_config
+from dispose.errors import DisposeInputError, ShapeError
+from dispose.fileio import atomic_write, atomic_write_text
+from dispose.pipeline.output import FramePrediction, read_predictions, write_predictions
+
+
+def test_check_shape_binds_letters():
+    dims = {}
+    check_shape(torch.zeros(5, 3, 3), "V 3 3", dims)
+    check_shape(torch.zeros(5, 7, 2), "V N 2", dims)
+    assert dims == {"V": 5, "N": 7}
+    with pytest.raises(ShapeError, match="V=4 but V=5"):
+        check_shape(torch.zeros(4, 3), "V 3", dims, "t")
+    with pytest.raises(ShapeError, match="must have shape"):
+        check_shape(torch.zeros(5, 2), "V 3", dims)
+    check_shape(torch.zeros(2, 9, 5, 7, 2), "* N 2", dims)
+    with pytest.raises(ShapeError, match="at least"):
+        check_shape(torch.zeros(2), "* N 2", {})
+
+
+@dataclass(frozen=True)
+class _Inner:
+    a: int = 1
+    pair: tuple[float, float] = (0.5, 2.0)
+
+
+@dataclass(frozen=True)
+class _Outer:
+    name: str = "x"
+    inner: _Inner = field(default_factory=_Inner)
+    flag: bool = False
+
+
+def test_config_round_trip_and_unknown_keys(tmp_path):
+    cfg = _Outer(name="y", inner=_Inner(a=3, pair=(1.0, 4.0)), flag=True)
+    assert config_from_dict(_Outer, config_to_dict(cfg)) == cfg
+    save_config(cfg, tmp_path / "c.yaml")
+    assert load_config(_Outer, tmp_path / "c.yaml") == cfg
+    assert config_from_dict(_Outer, {"inner": {"a": 9}}) == _Outer(inner=_Inner(a=9))
+    with pytest.raises(DisposeInputError, match="typo"):
+        config_from_dict(_Outer, {"typo": 1})
+    (tmp_path / "bad.yaml").write_text("inner: {b: 2}\n")
+    with pytest.raises(DisposeInputError, match="bad.yaml"):
+        load_config(_Outer, tmp_path / "bad.yaml")
+
+
+def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
+    p = tmp_path / "f.txt"
+    atomic_write_text(p, "old")
+
+    def boom(tmp):
+        open(tmp, "w").write("half")
+        raise RuntimeError("interrupted")
+    with pytest.raises(RuntimeError):
+        atomic_write(p, boom)
+    assert p.read_text() == "old" and sorted(x.name for x in tmp_path.iterdir()) == ["f.txt"]
+
+
+def test_predictions_file_round_trip_with_missing_joints(tmp_path):
+    poses = np.arange(2 * 15 * 3, dtype=np.float64).reshape(2, 15, 3)
+    valid = np.ones((2, 15), bool)
+    valid[1, 4] = False
+    preds = [FramePrediction(7, poses, np.array([0.9, 0.4]), valid), FramePrediction.empty(8)]
+    write_predictions(tmp_path / "p.json", preds, "test")
+    doc = json.loads((tmp_path / "p.json").read_text())
+    assert doc["units"] == "mm" and len(doc["joint_names"]) == 15
+    assert doc["frames"][0]["people"][1]["joints"][4] is None
+    back = read_predictions(tmp_path / "p.json")
+    assert back[0].frame == 7 and np.allclose(back[0].poses[valid], poses[valid]) and not back[0].valid[1, 4]
+    assert back[1].poses.shape == (0, 15, 3)
+    doc["version"] = 99
+    (tmp_path / "q.json").write_text(json.dumps(doc))
+    with pytest.raises(DisposeInputError, match="version"):
+        read_predictions(tmp_path / "q.json")

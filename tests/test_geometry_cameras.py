@@ -1,0 +1,112 @@
+"""Cameras: projection and back-projection against OpenCV, centres, masks, construction."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from dispose.errors import ShapeError
+from dispose.geometry import Cameras
+
+DIST = np.array([-0.25, 0.12, 1e-3, -5e-4, -0.02, 0.01, 0.005, 0.002])  # k1 k2 p1 p2 k3 k4 k5 k6
+
+
+def _rig(dist=DIST) -> Cameras:
+    eye = torch.tensor([[4000.0, 0, 1500], [0, 4000, 1800], [-4000, 500, 1200]], dtype=torch.float64)
+    cams = Cameras.from_lookat(eye, torch.tensor([[0.0, 0, 1000]]).expand(3, 3), 1100.0, (1280, 960))
+    return Cameras(K=cams.K, R=cams.R, t=cams.t, dist=torch.as_tensor(dist).expand(3, 8).clone(),
+                   image_size=cams.image_size, names=("a", "b", "c"))
+
+
+def _points(n=50, seed=0):
+    rng = np.random.default_rng(seed)
+    return torch.as_tensor(rng.uniform([-1000, -1000, 0], [1000, 1000, 2000], (n, 3)))
+
+
+def test_projection_matches_opencv_with_rational_distortion():
+    cams, X = _rig(), _points()
+    uv, depth = cams.project(X)
+    for v in range(3):
+        rvec, _ = cv2.Rodrigues(cams.R[v].numpy())
+        ref, _ = cv2.projectPoints(X.numpy(), rvec, cams.t[v].numpy(), cams.K[v].numpy(), cams.dist[v].numpy())
+        assert np.abs(uv[v].numpy() - ref[:, 0]).max() < 1e-6
+    assert (depth > 0).all()
+
+
+def test_undistortion_matches_opencv_and_inverts_projection():
+    cams, X = _rig(), _points()
+    uv, _ = cams.project(X)
+    xy = cams.pixels_to_normalized(uv)
+    for v in range(3):
+        ref = cv2.undistortPointsIter(uv[v].numpy()[:, None], cams.K[v].numpy(), cams.dist[v].numpy(), np.eye(3),
+                                      np.eye(3), (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14))[:, 0]
+        assert np.abs(xy[v].numpy() - ref).max() < 1e-6
+    # the ray through each projection passes through the point
+    d = cams.pixels_to_rays(uv)
+    C = cams.centers()
+    w = (X[None] - C[:, None])
+    off = w - (w * d).sum(-1, keepdim=True) * d
+    assert off.norm(dim=-1).max() < 1e-3  # mm
+    # undistort_pixels is what the same camera without distortion sees
+    plain = Cameras(K=cams.K, R=cams.R, t=cams.t, dist=torch.zeros(3, 8, dtype=torch.float64),
+                    image_size=cams.image_size)
+    assert torch.allclose(cams.undistort_pixels(uv), plain.project(X)[0], atol=1e-5)
+
+
+def test_centers_lookat_and_projection_matrices():
+    cams = _rig(np.zeros(8))
+    assert torch.allclose(cams.centers(), torch.tensor([[4000.0, 0, 1500], [0, 4000, 1800], [-4000, 500, 1200]],
+                                                       dtype=torch.float64), atol=1e-9)
+    uv, _ = cams.project(torch.tensor([[0.0, 0, 1000]]))
+    centre = (cams.image_size - 1) / 2
+    assert torch.allclose(uv[:, 0], centre, atol=1e-9)  # every camera looks at the target
+    X = _points(5)
+    P = cams.projection_matrices()
+    h = torch.einsum("vij,pj->vpi", P, torch.cat([X, torch.ones(5, 1, dtype=X.dtype)], -1))
+    assert torch.allclose(h[..., :2] / h[..., 2:], cams.project(X)[0], atol=1e-8)
+    assert torch.allclose(cams.R @ cams.R.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(3, 3, 3))
+
+
+def test_visibility_mask_behind_and_outside():
+    cams = _rig(np.zeros(8))
+    X = torch.tensor([[0.0, 0, 1000], [8000.0, 0, 1500], [0, 0, 1e5]])
+    vis = cams.visible_mask(X)
+    assert vis[:, 0].all()
+    assert not vis[0, 1]  # behind camera 0 (which sits at x = 4000 looking at -x)
+    assert not vis[:, 2].any()  # far above: outside every image
+
+
+def test_batch_shapes_subset_and_dtype():
+    cams = _rig()
+    X = _points(12).reshape(3, 4, 3)
+    uv, depth = cams.project(X)
+    assert uv.shape == (3, 3, 4, 2) and depth.shape == (3, 3, 4)
+    uv_pv, _ = cams.project_per_view(X)
+    assert torch.allclose(uv_pv[1], uv[1, 1])
+    sub = cams.subset([2, 0])
+    assert sub.names == ("c", "a") and torch.allclose(sub.project(X)[0][0], uv[2])
+    f32 = cams.to(dtype=torch.float32)
+    assert f32.K.dtype == torch.float32 and torch.allclose(f32.project(X.float())[0], uv.float(), atol=1e-2)
+
+
+def test_projection_is_differentiable():
+    cams = _rig()
+    X = _points(4).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p: cams.project(p)[0], (X,), eps=1e-4, atol=1e-4)
+
+
+def test_bad_shapes_are_reported():
+    cams = _rig()
+    with pytest.raises(ShapeError, match="K"):
+        Cameras(K=cams.K[:, :2], R=cams.R, t=cams.t, dist=cams.dist, image_size=cams.image_size)
+    with pytest.raises(ShapeError, match="t"):
+        Cameras(K=cams.K, R=cams.R, t=cams.t[:2], dist=cams.dist, image_size=cams.image_size)
+    with pytest.raises(ValueError, match="coefficients"):
+        Cameras.create(cams.K, cams.R, cams.t, dist=np.zeros((3, 6)))
+
+
+def test_create_maps_five_coefficients():
+    cams = _rig()
+    c5 = Cameras.create(cams.K, cams.R, cams.t, dist=cams.dist[:, :5], image_size=cams.image_size)
+    assert torch.equal(c5.dist[:, :5], cams.dist[:, :5]) and (c5.dist[:, 5:] == 0).all()

@@ -1,0 +1,126 @@
+"""Triangulation: DLT against a per-point numpy SVD oracle, weights, residuals, dropout, midpoint, gradients."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dispose.geometry import (Cameras, reprojection_error, triangulate, triangulate_midpoint,
+                              triangulate_robust)
+
+
+def _rig(V=4) -> Cameras:
+    a = torch.arange(V, dtype=torch.float64) * (2 * torch.pi / V)
+    eye = torch.stack([4000 * torch.cos(a), 4000 * torch.sin(a), 1500 + 200 * torch.sin(3 * a)], -1)
+    cams = Cameras.from_lookat(eye, torch.tensor([[0.0, 0, 1000]]).expand(V, 3), 1000.0, (1000, 800))
+    dist = torch.tensor([-0.2, 0.05, 1e-3, 1e-3, 0, 0, 0, 0], dtype=torch.float64).expand(V, 8).clone()
+    return Cameras(K=cams.K, R=cams.R, t=cams.t, dist=dist, image_size=cams.image_size)
+
+
+def _oracle(cams: Cameras, uv: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Per-point weighted DLT on undistorted normalised coordinates with numpy's SVD, in the
+    documented normalised world frame (centred on the cameras, unit mean distance)."""
+    xy = cams.pixels_to_normalized(torch.as_tensor(uv)).numpy()
+    C = cams.centers().numpy()
+    c = C.mean(0)
+    s = np.linalg.norm(C - c, axis=1).mean()
+    R, t = cams.R.numpy(), cams.t.numpy()
+    P = np.concatenate([R, ((R @ c + t) / s)[..., None]], -1)
+    out = []
+    for p in range(uv.shape[1]):
+        rows = []
+        for v in range(uv.shape[0]):
+            rows.append(w[v, p] * (xy[v, p, 0] * P[v, 2] - P[v, 0]))
+            rows.append(w[v, p] * (xy[v, p, 1] * P[v, 2] - P[v, 1]))
+        A = np.stack(rows)
+        A = A / np.abs(A).max()
+        h = np.linalg.svd(A)[2][-1]
+        out.append(h[:3] / h[3] * s + c)
+    return np.stack(out)
+
+
+def test_exact_without_noise_and_zero_residual():
+    cams = _rig()
+    X = torch.randn(6, 15, 3, dtype=torch.float64) * 300 + torch.tensor([0.0, 0, 1000])
+    uv, _ = cams.project(X)
+    res = triangulate(cams, uv)
+    assert res.points.shape == (6, 15, 3) and res.valid.all()
+    assert (res.points - X).abs().max() < 1e-6
+    assert res.residual.max() < 1e-8
+
+
+def test_matches_numpy_oracle_with_noise_and_weights(rng):
+    cams = _rig()
+    X = torch.as_tensor(rng.normal([0, 0, 1000], 300, (20, 3)))
+    uv = cams.project(X)[0] + torch.as_tensor(rng.normal(0, 2.0, (4, 20, 2)))
+    w = torch.as_tensor(rng.uniform(0.2, 1.0, (4, 20)))
+    ours = triangulate(cams, uv, w).points.numpy()
+    ref = _oracle(cams, uv.numpy(), w.numpy())
+    assert np.abs(ours - ref).max() < 1e-6
+    assert triangulate(cams, uv, w).residual.min() > 0
+
+
+def test_zero_weight_drops_a_view_and_single_view_is_invalid():
+    cams = _rig()
+    X = torch.tensor([[100.0, -200, 900]], dtype=torch.float64)
+    uv = cams.project(X)[0]
+    bad = uv.clone()
+    bad[0] += 80.0  # a wrong view
+    w = torch.ones(4, 1, dtype=torch.float64)
+    w[0] = 0
+    assert (triangulate(cams, bad, w).points - X).abs().max() < 1e-6
+    w1 = torch.zeros(4, 1, dtype=torch.float64)
+    w1[2] = 1
+    r = triangulate(cams, uv, w1)
+    assert not r.valid.any() and (r.points == 0).all()
+
+
+def test_reprojection_error_and_robust_dropout():
+    cams = _rig()
+    X = torch.tensor([[100.0, -200, 900], [-300.0, 250, 1300]], dtype=torch.float64)
+    uv = cams.project(X)[0]
+    assert reprojection_error(cams, X, uv).max() < 1e-6
+    bad = uv.clone()
+    bad[1, 0] += 120.0  # view 1 of point 0 is an outlier
+    w = torch.ones(4, 2, dtype=torch.float64)
+    plain = triangulate(cams, bad, w)
+    robust = triangulate_robust(cams, bad, w, max_error_px=16.0)
+    assert (plain.points[0] - X[0]).norm() > 20
+    assert (robust.points - X).abs().max() < 1e-6
+    # never drops below min_views
+    w2 = torch.zeros(4, 2, dtype=torch.float64)
+    w2[:2] = 1
+    two = triangulate_robust(cams, bad, w2, max_error_px=16.0)
+    assert two.valid.all()
+
+
+def test_midpoint_matches_dlt_without_noise():
+    cams = _rig(3)
+    X = torch.randn(7, 3, dtype=torch.float64) * 400 + torch.tensor([0.0, 0, 1000])
+    uv = cams.project(X)[0]
+    mid = triangulate_midpoint(cams.centers(), cams.pixels_to_rays(uv), torch.ones(3, 7, dtype=torch.float64))
+    assert (mid - X).abs().max() < 1e-2
+
+
+def test_gradients_finite_and_correct(rng):
+    cams = _rig()
+    X = torch.as_tensor(rng.normal([0, 0, 1000], 300, (3, 3)))
+    uv = (cams.project(X)[0] + torch.as_tensor(rng.normal(0, 1.0, (4, 3, 2)))).requires_grad_(True)
+    w = torch.as_tensor(rng.uniform(0.3, 1.0, (4, 3))).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda a, b: triangulate(cams, a, b).points, (uv, w), eps=1e-5, atol=1e-4)
+    # exactly consistent views: the residual's gradient stays finite
+    exact = cams.project(X)[0].requires_grad_(True)
+    triangulate(cams, exact).residual.sum().backward()
+    assert torch.isfinite(exact.grad).all()
+
+
+def test_float32_and_shape_errors():
+    cams = _rig()
+    X = torch.randn(5, 3, dtype=torch.float64) * 300 + torch.tensor([0.0, 0, 1000])
+    uv = cams.project(X)[0].float()
+    r = triangulate(cams, uv)
+    assert r.points.dtype == torch.float32 and (r.points.double() - X).abs().max() < 0.5
+    with pytest.raises(ValueError, match="uv"):
+        triangulate(cams, uv[:2])
+    with pytest.raises(ValueError, match="weights"):
+        triangulate(cams, uv, torch.ones(4, 3))
