@@ -1,13 +1,13 @@
-"""Tests of dispose.evaluation.stage2_eval (the Stage II / full-pipeline experiments) and `<solver>+stage2`."""
+"""Tests of dispose.evaluation.stage2_eval, the Stage II experiment driver (dispose.experiments.stage2) and `<solver>+stage2`."""
 import numpy as np
 import pytest
 
 from dispose.data.skeletons import PANOPTIC15, SHELF14
 from dispose.errors import DisposeInputError
 from dispose.evaluation.joints14 import PANOPTIC15_TO_14_LIMBS
-from dispose.evaluation.stage2_eval import (Row, Shelf14ToPanopticConfig, gt_identity_edges, gt_root_method,
-                                            gt_root_slots, pcp_table, pose_table, run_rows,
+from dispose.evaluation.stage2_eval import (Shelf14ToPanopticConfig, gt_identity_edges, gt_root_slots,
                                             shelf14_to_panoptic15, shelf_training_pose_frames, synthetic_eval_frames)
+from dispose.experiments.stage2 import Row, gt_root_method, pcp_table, pose_table, run_rows
 
 
 @pytest.fixture(scope="module")
