@@ -112,6 +112,17 @@ class Stage1Config:
         return cls(node_features=_cpu_node_features(width), denoiser=_cpu_denoiser(width))
 
     @classmethod
+    def fast(cls, width: int = 32) -> "Stage1Config":
+        """Ours, for CPU latency: width-``width`` node features and ``DenoiserConfig.fast(width, width)``
+        (FFN ratio 2, separable cacheable cue conditioning), with the CPU run's hypergraph pruning
+        (32 px RMS, "scaled" pre-filter). Diffusion (10 DDIM steps), Sinkhorn and decoding stay the
+        release's. Reproduced by ``configs/stage1_fast.yaml`` (docs/stage1.md, "Fast preset")."""
+        # ours: COMPOSE's Shelf/Panoptic threshold, as the shipped CPU run (training/stage1.py)
+        graph = HypergraphConfig(pixel_threshold=1024.0, pairwise_mode="scaled")
+        return cls(hypergraph=graph, node_features=_cpu_node_features(width),
+                   denoiser=DenoiserConfig.fast(node_in_dim=width, d_model=width))
+
+    @classmethod
     def release(cls) -> "Stage1Config":
         """The release's sizes: width 192, 2 layers, 8 heads x 8 points in the node attention."""
         nf = NodeFeatureConfig(d_model=192, feature_source="heatmaps", half_pixel=True)

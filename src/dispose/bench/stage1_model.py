@@ -25,11 +25,11 @@ def bench_stage1_model_rows(quick: bool = False, checkpoint=None, solvers=("mvpo
     rows = []
     for V in views:
         for K in people:
-            frames = _frames(V, K, n if V < 31 else max(2, n // 4))
+            frames = _frames(V, K, n if V < 10 else max(2, n // 4))
             edges = sum(prepare_frame(f, model.cfg).graph.edges.shape[0] for f in frames) / len(frames)
             for batch in (1, len(frames)):
                 best = None
-                for _ in range(REPEATS if V < 31 else 1):
+                for _ in range(REPEATS if V < 10 else 1):
                     t = Stage1Timing()
                     model.associate(frames, batch_size=batch, timing=t)
                     ms = t.ms_per_frame()
@@ -37,8 +37,8 @@ def bench_stage1_model_rows(quick: bool = False, checkpoint=None, solvers=("mvpo
                 rows.append({"bench": "stage1", "V": V, "K": K, "frames": len(frames), "batch": batch,
                              "edges_per_frame": edges, **{f"{k}_ms": v for k, v in best.items()}})
             for name in solvers:
-                if name == "compose" and V > 10:
-                    continue  # the J = 15 pose hypergraph on 31 views takes seconds per frame
+                if name == "compose" and V * K > 40:
+                    continue  # seconds per frame on the J = 15 pose hypergraph: see `dispose bench solvers`
                 solve = make_solver(name, PipelineConfig())
                 t0 = time.perf_counter()
                 for f in frames:

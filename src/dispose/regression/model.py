@@ -36,6 +36,7 @@ from dispose.geometry import Cameras
 from dispose.regression.anchors import gather_anchors
 from dispose.regression.decoder import RELEASE_HG_MODES, DecoderConfig, HypergraphPoseDecoder, LayerOutput
 from dispose.regression.encoder import KeypointEncoderConfig, KeypointHeatmapEncoder
+from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 
 NUM_JOINTS = 15
 # Hip joints (Panoptic-15 l_hip, r_hip): their midpoint stands in for a missing mid-hip root.
@@ -322,12 +323,26 @@ class Stage2Refiner:
     triangulate take the input pose's joint (also an imputed one) when ``roots_like`` carries poses
     (``fallback_to_input``),
     else they keep the prior; ``valid`` marks the triangulated ones only.
+
+    With anchors and input poses, a joint counts as triangulated only when at least
+    ``min_anchored_views`` of the person's associated detections have it (score >= the decoder's
+    ``anchor.min_score``): the decoder also "triangulates" joints seen in one associated view, from
+    unanchored heatmap evidence, and such points are worse than the input's (e.g. the pipeline's
+    single-view completion on the ray, :mod:`dispose.solvers.completion`). A joint with exactly one
+    associated view is re-placed on that view's ray at bone length from its parent (the solution nearer
+    Stage II's point; ``complete_single_view``); the other joints keep the input.
     """
 
-    def __init__(self, model: Stage2Model, threads: int | None = None, fallback_to_input: bool = True):
+    def __init__(self, model: Stage2Model, threads: int | None = None, fallback_to_input: bool = True,
+                 min_anchored_views: int = 2, complete_single_view: bool = True):
         self.model = model.eval()
         self.threads = threads
         self.fallback_to_input = fallback_to_input
+        # ours: the base triangulation's (and the decoder's) two-view minimum, applied to the associated
+        # detections; 0 = trust every joint the decoder triangulated (the behaviour before)
+        self.min_anchored_views = min_anchored_views
+        # ours: joints of exactly one associated view: re-place on that view's ray at bone length
+        self.complete_single_view = complete_single_view
 
     def __call__(self, frame: Frame | Stage2Inputs, roots_like: Any) -> RefinedPeople:
         slots = _roots_like(roots_like)
@@ -342,9 +357,40 @@ class Stage2Refiner:
         poses = out.poses.detach().cpu().numpy().astype(np.float64)
         valid = out.valid.cpu().numpy()
         if self.fallback_to_input and slots.poses is not None:
-            use_input = ~valid & np.isfinite(slots.poses[ok]).all(-1)
-            poses = np.where(use_input[..., None], slots.poses[ok], poses)
+            inputs = slots.poses[ok]
+            filled = valid
+            if anchors is not None and self.min_anchored_views > 0:
+                poses, valid, filled = self._anchored_joints_only(frame.cameras, anchors, poses, valid, inputs)
+            use_input = ~filled & np.isfinite(inputs).all(-1)
+            poses = np.where(use_input[..., None], inputs, poses)
         return RefinedPeople(poses, valid, scores)
+
+    def _anchored_joints_only(self, cams: Cameras, anchors: torch.Tensor, poses: np.ndarray, valid: np.ndarray,
+                              inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Keep Stage II's joints triangulated from >= ``min_anchored_views`` associated detections.
+
+        A joint seen in one associated view lies on that view's ray, but its depth along it is
+        not measured: it is re-placed on the ray at bone length from its (Stage II) parent, the
+        solution nearer Stage II's point (:func:`complete_single_view_joints`), as the pipeline does.
+        Returns (P, J, 3) poses, (P, J) ``valid`` (the kept triangulated joints) and (P, J) ``filled``
+        (valid or completed: not valid, but placed); the joints not filled are left to the input fallback.
+        """
+        min_score = self.model.cfg.decoder.anchor.min_score
+        det = torch.as_tensor(anchors).detach().cpu().double().numpy()  # (V, P, J, 3)
+        seen = anchored_views(det, min_score)  # (P, J)
+        known = valid & (seen >= self.min_anchored_views)
+        if not self.complete_single_view:
+            return poses, known, known
+        start = np.where(known[..., None], poses, np.nan_to_num(inputs))
+        completed_poses, completed = complete_single_view_joints(
+            cams, det, start, known, poses, CompletionConfig(min_score=min_score), eligible=(seen == 1))
+        return np.where(completed[..., None], completed_poses, poses), known, known | completed
+
+
+def anchored_views(anchors: torch.Tensor | np.ndarray, min_score: float) -> np.ndarray:
+    """(P, J) int: how many views' associated detections have each joint, from (V, P, J, 3) anchors."""
+    scores = torch.as_tensor(anchors)[..., 2].detach().cpu().numpy()
+    return (scores >= min_score).sum(0)
 
 
 def make_stage2_refiner(checkpoint: str | Path | None = None, threads: int | None = None) -> Stage2Refiner:

@@ -1,0 +1,107 @@
+"""Stage II on top of a base method: which joints Stage II may replace (pipeline.refine + Stage2Refiner)."""
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from dispose.data.frames import Frame, ViewDetections
+from dispose.geometry import Cameras
+from dispose.pipeline.output import FramePrediction
+from dispose.pipeline.refine import refine_prediction, with_stage2
+from dispose.regression.model import Stage2Config, Stage2Model, Stage2Refiner, anchored_views, with_decoder
+from dispose.regression.prior import place_prior
+from dispose.solvers.anatomy import PANOPTIC15_BONES
+
+torch.set_num_threads(1)
+
+L_ELBOW, L_WRIST, L_KNEE, L_ANKLE = 4, 5, 7, 8
+
+
+def _model() -> Stage2Model:
+    """An untrained fast Stage II whose heads are zero: every layer is the score-weighted DLT of the anchors."""
+    torch.manual_seed(0)
+    model = Stage2Model(with_decoder(Stage2Config.fast(), dropout=0.0))
+    for layer in model.decoder.layers:
+        for lin in (layer.head.offset, layer.head.logit):
+            nn.init.zeros_(lin.weight)
+        nn.init.zeros_(layer.head.offset.bias)
+    return model.eval()
+
+
+def _frame(V=4, P=2, seed=0):
+    """Frame whose person 0 has its left wrist in view 0 only and its left ankle in no view; base prediction."""
+    g = torch.Generator().manual_seed(seed)
+    ang = torch.arange(V, dtype=torch.float64) * (2 * math.pi / V)
+    eye = torch.stack([4000 * ang.cos(), 4000 * ang.sin(), torch.full_like(ang, 1500.0)], -1)
+    cams = Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 900.0]]).expand(V, 3), 500.0, (640, 480))
+    roots = torch.tensor([[-600.0, 0.0, 900.0], [600.0, 100.0, 900.0]], dtype=torch.float64)[:P]
+    poses = place_prior(roots) + 30 * torch.randn(P, 15, 3, generator=g, dtype=torch.float64)
+    uv, _ = cams.project(poses)
+    score = torch.full((V, P, 15), 0.9, dtype=torch.float64)
+    score[1:, 0, L_WRIST] = 0.0
+    score[:, 0, L_ANKLE] = 0.0
+    det = torch.cat([uv, score[..., None]], -1).numpy()  # (V, P, 15, 3)
+    frame = Frame(0, cams, tuple(ViewDetections(det[v]) for v in range(V)))
+    edges = np.tile(np.arange(P)[:, None], (1, V))
+    base_poses = poses.numpy() + 15.0  # the base method's (slightly off) poses
+    valid = np.ones((P, 15), bool)
+    valid[0, [L_WRIST, L_ANKLE]] = False  # completed / imputed by the base pipeline
+    base = FramePrediction(0, base_poses, np.array([0.9, 0.8]), valid, edges)
+    return frame, base, det
+
+
+def test_anchored_views_counts_scores_above_threshold():
+    a = np.zeros((3, 1, 15, 3))
+    a[:, 0, 0, 2] = [0.9, 0.3, 0.29]
+    a[0, 0, 1, 2] = 1.0
+    n = anchored_views(torch.as_tensor(a), 0.3)
+    assert n.shape == (1, 15) and n[0, 0] == 2 and n[0, 1] == 1 and n[0, 2:].sum() == 0
+
+
+def test_stage2_keeps_only_multi_view_joints_and_recompletes_single_view_ones():
+    frame, base, det = _frame()
+    model = _model()
+    out = Stage2Refiner(model)(frame, base)
+    old = Stage2Refiner(model, min_anchored_views=0)(frame, base)
+    # joints of >= 2 associated views: Stage II's own points, triangulated
+    two = np.ones((2, 15), bool)
+    two[0, [L_WRIST, L_ANKLE]] = False
+    np.testing.assert_allclose(out.poses[two], old.poses[two])
+    assert out.valid[two].all()
+    # no associated view: the base pose, not triangulated
+    np.testing.assert_allclose(out.poses[0, L_ANKLE], base.poses[0, L_ANKLE])
+    assert not out.valid[0, L_ANKLE] and not out.valid[0, L_WRIST]
+    # one associated view: on that view's ray, at the mean bone length from Stage II's elbow
+    c = frame.cameras.centers().numpy()[0]
+    ray = frame.cameras.pixels_to_rays(torch.as_tensor(det[0, 0, L_WRIST, :2])[None, None].expand(4, 1, 2))
+    d = ray.numpy()[0, 0]
+    x = out.poses[0, L_WRIST]
+    assert np.linalg.norm(np.cross(x - c, d)) < 1e-6
+    bone = next(b for b in PANOPTIC15_BONES if (b.a, b.b) == (L_ELBOW, L_WRIST))
+    elbow = out.poses[0, L_ELBOW]
+    off = np.linalg.norm(np.cross(elbow - c, d))  # the ray passes this far from the elbow
+    assert off < bone.mean_mm and abs(np.linalg.norm(x - elbow) - bone.mean_mm) < 1e-6
+    assert not np.allclose(x, base.poses[0, L_WRIST])
+
+
+def test_without_single_view_completion_the_base_joint_is_kept():
+    frame, base, _ = _frame()
+    out = Stage2Refiner(_model(), complete_single_view=False)(frame, base)
+    np.testing.assert_allclose(out.poses[0, [L_WRIST, L_ANKLE]], base.poses[0, [L_WRIST, L_ANKLE]])
+
+
+def test_refine_prediction_keeps_scores_edges_and_rootless_people():
+    frame, base, _ = _frame()
+    refiner = Stage2Refiner(_model())
+    valid = base.valid.copy()
+    valid[1, [2, 6, 12]] = False  # person 1: no mid-hip, no hips -> no root
+    pred = FramePrediction(0, base.poses, base.scores, valid, base.edges)
+    out = refine_prediction(frame, pred, refiner)
+    np.testing.assert_array_equal(out.scores, pred.scores)
+    np.testing.assert_array_equal(out.edges, pred.edges)
+    np.testing.assert_allclose(out.poses[1], pred.poses[1])  # no root: the base pose
+    direct = refiner(frame, FramePrediction(0, pred.poses[:1], pred.scores[:1], valid[:1], pred.edges[:1]))
+    np.testing.assert_allclose(out.poses[0], direct.poses[0])
+    np.testing.assert_array_equal(out.valid[0], valid[0] | direct.valid[0])
+    assert with_stage2(lambda f: pred, refiner)(frame).poses.shape == (2, 15, 3)
