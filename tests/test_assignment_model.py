@@ -158,3 +158,18 @@ def test_shipped_checkpoint_associates_synthetic_scene():
     r = ev.result()
     assert r.num_edges >= 0.9 * 4 * 36  # finds (nearly) every person
     assert r.correct_edge_rate >= 0.95
+
+
+def test_fast_preset_builds_and_runs_on_five_views():
+    """``Stage1Config.fast()`` = width-32 node features + ``DenoiserConfig.fast(32, 32)`` (separable,
+    cacheable), the release's 10 DDIM steps; it runs on a 5-view frame and round-trips a checkpoint."""
+    cfg = Stage1Config.fast()
+    assert cfg.denoiser.cue_conditioning == "separable" and cfg.denoiser.d_model == 32
+    assert cfg.node_features.d_model == cfg.denoiser.node_in_dim == 32
+    assert cfg.diffusion.sampling_steps == Stage1Config().diffusion.sampling_steps
+    torch.manual_seed(0)
+    model = Stage1Model(cfg).eval()
+    f = frames(5, 3, 1, seed=5)
+    out = model.associate(f)[0]
+    assert out.association.edges.shape[1] == 5
+    assert sum(p.numel() for p in model.parameters()) < sum(p.numel() for p in Stage1Model(Stage1Config()).parameters()) / 4

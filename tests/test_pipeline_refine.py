@@ -105,3 +105,4 @@ def test_refine_prediction_keeps_scores_edges_and_rootless_people():
     np.testing.assert_allclose(out.poses[0], direct.poses[0])
     np.testing.assert_array_equal(out.valid[0], valid[0] | direct.valid[0])
     assert with_stage2(lambda f: pred, refiner)(frame).poses.shape == (2, 15, 3)
+

@@ -329,8 +329,9 @@ class Stage2Refiner:
     ``anchor.min_score``): the decoder also "triangulates" joints seen in one associated view, from
     unanchored heatmap evidence, and such points are worse than the input's (e.g. the pipeline's
     single-view completion on the ray, :mod:`dispose.solvers.completion`). A joint with exactly one
-    associated view is re-placed on that view's ray at bone length from its parent (the solution nearer
-    Stage II's point; ``complete_single_view``); the other joints keep the input.
+    associated view is re-placed on that view's ray at the mean bone length from its trusted parent
+    (the solution nearer Stage II's point; ``complete_single_view``), or keeps Stage II's point when
+    no parent is trusted; joints of no associated view keep the input.
     """
 
     def __init__(self, model: Stage2Model, threads: int | None = None, fallback_to_input: bool = True,
@@ -372,8 +373,9 @@ class Stage2Refiner:
         A joint seen in one associated view lies on that view's ray, but its depth along it is
         not measured: it is re-placed on the ray at bone length from its (Stage II) parent, the
         solution nearer Stage II's point (:func:`complete_single_view_joints`), as the pipeline does.
-        Returns (P, J, 3) poses, (P, J) ``valid`` (the kept triangulated joints) and (P, J) ``filled``
-        (valid or completed: not valid, but placed); the joints not filled are left to the input fallback.
+        A single-view joint without a trusted parent keeps Stage II's point. Returns (P, J, 3) poses, (P, J) ``valid`` (the kept joints of
+        >= ``min_anchored_views`` views) and (P, J) ``filled`` (valid or single-view: not valid, but
+        placed); the joints not filled (no associated view) are left to the input fallback.
         """
         min_score = self.model.cfg.decoder.anchor.min_score
         det = torch.as_tensor(anchors).detach().cpu().double().numpy()  # (V, P, J, 3)
@@ -381,10 +383,12 @@ class Stage2Refiner:
         known = valid & (seen >= self.min_anchored_views)
         if not self.complete_single_view:
             return poses, known, known
+        single = valid & (seen == 1)
         start = np.where(known[..., None], poses, np.nan_to_num(inputs))
         completed_poses, completed = complete_single_view_joints(
-            cams, det, start, known, poses, CompletionConfig(min_score=min_score), eligible=(seen == 1))
-        return np.where(completed[..., None], completed_poses, poses), known, known | completed
+            cams, det, start, known, poses, CompletionConfig(min_score=min_score), eligible=single)
+        # single-view joints without a trusted parent cannot be re-placed: Stage II's point stands
+        return np.where(completed[..., None], completed_poses, poses), known, known | single
 
 
 def anchored_views(anchors: torch.Tensor | np.ndarray, min_score: float) -> np.ndarray:
