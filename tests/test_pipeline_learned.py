@@ -67,6 +67,14 @@ def test_dispose_runs_both_stages_and_keeps_stage1_association():
     assert (d.min(0) < 150).all()
 
 
+def test_batched_dispose_equals_per_frame():
+    frames = generate_frames(SceneConfig(num_people=(2, 3), num_views=5, seed=4), 2)
+    m = make_learned_method("dispose")
+    for f, b in zip(frames, m.predict_batch(frames)):
+        a = m(f)
+        assert np.array_equal(a.edges, b.edges) and np.allclose(a.poses, b.poses, atol=1e-2)
+
+
 def test_batched_stage1_equals_per_frame():
     frames = generate_frames(SceneConfig(num_people=(2, 3), num_views=5, seed=2), 3)
     m = make_learned_method("dispose-stage1")

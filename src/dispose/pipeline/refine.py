@@ -8,6 +8,7 @@ and face points. People whose root cannot be found keep the base pose.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Sequence
 
 import numpy as np
 
@@ -32,8 +33,25 @@ def refine_prediction(frame: Frame, pred: FramePrediction, refiner: Stage2Refine
     return replace(pred, poses=poses, valid=valid)
 
 
+class Stage2On:
+    """A method that runs ``base`` and refines its people with Stage II.
+
+    When ``base`` has ``predict_batch`` (Stage I associates many frames in one batched run),
+    so does this method; Stage II then refines frame by frame.
+    """
+
+    def __init__(self, base: Method, refiner: Stage2Refiner):
+        self.base, self.refiner = base, refiner
+        if hasattr(base, "predict_batch"):
+            self.predict_batch = self._predict_batch
+
+    def __call__(self, frame: Frame) -> FramePrediction:
+        return refine_prediction(frame, self.base(frame), self.refiner)
+
+    def _predict_batch(self, frames: Sequence[Frame]) -> list[FramePrediction]:
+        return [refine_prediction(f, p, self.refiner) for f, p in zip(frames, self.base.predict_batch(frames))]
+
+
 def with_stage2(base: Method, refiner: Stage2Refiner) -> Method:
-    """A method that runs ``base`` and refines its people with Stage II."""
-    def predict(frame: Frame) -> FramePrediction:
-        return refine_prediction(frame, base(frame), refiner)
-    return predict
+    """``base`` followed by Stage II refinement (see :class:`Stage2On`)."""
+    return Stage2On(base, refiner)
