@@ -6,22 +6,13 @@ import json
 import numpy as np
 import pytest
 
+from coco_helpers import p15_to_coco
+
 from dispose.cli.main import build_parser, main
 from dispose.data.calibration import write_native_calibration
 from dispose.data.coco import write_coco_detections
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.pipeline.output import read_predictions
-
-# Panoptic-15 index of each COCO-17 joint (None: not in Panoptic-15 -> written with score 0).
-_P15_OF_COCO = (1, None, None, None, None, 3, 9, 4, 10, 5, 11, 6, 12, 7, 13, 8, 14)
-
-
-def _p15_to_coco(p15: np.ndarray) -> np.ndarray:
-    out = np.zeros(p15.shape[:-2] + (17, 3))
-    for c, p in enumerate(_P15_OF_COCO):
-        if p is not None:
-            out[..., c, :] = p15[..., p, :]
-    return out
 
 
 def test_every_command_has_help(capsys):
@@ -49,7 +40,7 @@ def test_predict_on_coco_folder_recovers_synthetic_people(tmp_path):
     cams = frames[0].cameras
     write_native_calibration(cams, tmp_path / "calib.json")
     write_coco_detections(tmp_path / "dets", cams.names,
-                          {f.index: [_p15_to_coco(v.poses) for v in f.views] for f in frames})
+                          {f.index: [p15_to_coco(v.poses) for v in f.views] for f in frames})
     out = tmp_path / "poses.json"
     assert main(["predict", "--calibration", str(tmp_path / "calib.json"), "--detections", str(tmp_path / "dets"),
                  "--out", str(out), "--method", "mvpose"]) == 0

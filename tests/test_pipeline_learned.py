@@ -5,6 +5,8 @@ import numpy as np
 import pytest
 import torch
 
+from coco_helpers import p15_to_coco
+
 from dispose.cli.main import main
 from dispose.data.calibration import write_native_calibration
 from dispose.data.coco import write_coco_detections
@@ -13,9 +15,6 @@ from dispose.errors import DisposeInputError
 from dispose.pipeline.learned import make_learned_method, resolve_checkpoint
 from dispose.pipeline.methods import make_method
 from dispose.pipeline.output import read_predictions
-
-# Panoptic-15 index of each COCO-17 joint (None: not in Panoptic-15 -> written with score 0).
-_P15_OF_COCO = (1, None, None, None, None, 3, 9, 4, 10, 5, 11, 6, 12, 7, 13, 8, 14)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -26,21 +25,13 @@ def _one_thread():
     torch.set_num_threads(before)
 
 
-def _p15_to_coco(p15: np.ndarray) -> np.ndarray:
-    out = np.zeros(p15.shape[:-2] + (17, 3))
-    for c, p in enumerate(_P15_OF_COCO):
-        if p is not None:
-            out[..., c, :] = p15[..., p, :]
-    return out
-
-
 @pytest.mark.parametrize("views", [5, 7])
 def test_predict_with_the_shipped_stage1_on_a_random_rig(tmp_path, views):
     frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=views, rig="random", seed=views), 2)
     cams = frames[0].cameras
     write_native_calibration(cams, tmp_path / "calib.json")
     write_coco_detections(tmp_path / "dets", cams.names,
-                          {f.index: [_p15_to_coco(v.poses) for v in f.views] for f in frames})
+                          {f.index: [p15_to_coco(v.poses) for v in f.views] for f in frames})
     out = tmp_path / "poses.json"
     assert main(["predict", "--calibration", str(tmp_path / "calib.json"), "--detections", str(tmp_path / "dets"),
                  "--out", str(out), "--method", "dispose-stage1"]) == 0

@@ -14,6 +14,7 @@ Conventions (stated once for the whole project, see docs/conventions.md):
 from dispose.geometry.cameras import Cameras, project_points, world_to_camera
 from dispose.geometry.distortion import distort_normalized, undistort_normalized
 from dispose.geometry.triangulation import (
+    RobustTriangulation,
     TriangulationResult,
     reprojection_error,
     triangulate,
@@ -28,6 +29,7 @@ __all__ = [
     "distort_normalized",
     "undistort_normalized",
     "TriangulationResult",
+    "RobustTriangulation",
     "triangulate",
     "triangulate_robust",
     "triangulate_midpoint",

@@ -95,6 +95,16 @@ def triangulate(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor | None = 
                                valid.reshape(batch))
 
 
+class RobustTriangulation(NamedTuple):
+    """Result of :func:`triangulate_robust`: as :class:`TriangulationResult`, plus the final
+    per-view weights (V, *) after the dropout (0 = view not used)."""
+
+    points: torch.Tensor
+    residual: torch.Tensor
+    valid: torch.Tensor
+    weights: torch.Tensor
+
+
 def reprojection_error(cams: Cameras, points_world: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """Pixel distance (V, *) between projections of (*, 3) world points and observations (V, *, 2).
 
@@ -106,7 +116,7 @@ def reprojection_error(cams: Cameras, points_world: torch.Tensor, uv: torch.Tens
 
 
 def triangulate_robust(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor, max_error_px: float,
-                       min_views: int = 2, max_drops: int = 1) -> TriangulationResult:
+                       min_views: int = 2, max_drops: int = 1) -> RobustTriangulation:
     """DLT, then drop the worst view of each point while its error exceeds ``max_error_px``.
 
     A view is only dropped when more than ``min_views`` views remain, so the point stays
@@ -117,6 +127,9 @@ def triangulate_robust(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor, m
         max_error_px: reprojection error (pixels) above which the worst view is dropped.
         min_views: never go below this many views.
         max_drops: maximum number of views dropped per point.
+
+    Returns:
+        :class:`RobustTriangulation`; ``valid`` also requires ``min_views`` views left.
     """
     w = weights.clone()
     res = triangulate(cams, uv, w)
@@ -131,7 +144,8 @@ def triangulate_robust(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor, m
         onehot = torch.nn.functional.one_hot(worst, cams.num_views).movedim(-1, 0).bool()
         w = torch.where(onehot & drop.unsqueeze(0), torch.zeros_like(w), w)
         res = triangulate(cams, uv, w)
-    return res
+    valid = res.valid & ((w > MIN_WEIGHT).sum(0) >= min_views)
+    return RobustTriangulation(res.points, res.residual, valid, w)
 
 
 def triangulate_midpoint(centers: torch.Tensor, dirs: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:

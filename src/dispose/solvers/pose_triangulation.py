@@ -7,9 +7,9 @@ joint of every person is triangulated at once by a confidence-weighted DLT
 at least ``confidence_threshold`` (weight = score). Then, as the release's
 ``triangulate_final_poses_with_worst_view_dropout``, the view with the largest reprojection
 error is dropped when that error exceeds ``dropout_threshold_px`` and more than
-``min_views`` views remain, and the joint is re-triangulated. This is the loop of
-:func:`dispose.geometry.triangulate_robust`, written out here because the per-view
-weights that survive the dropout are needed for ``joint_conf`` and ``num_views``.
+``min_views`` views remain, and the joint is re-triangulated
+(:func:`dispose.geometry.triangulate_robust`, whose surviving per-view weights give
+``joint_conf`` and ``num_views``).
 
 When every view that has detections also carries face keypoints
 (:attr:`~dispose.data.frames.ViewDetections.face`, FACE5: nose, eyes, ears), they are
@@ -33,7 +33,7 @@ import torch
 from dispose.data.frames import ViewDetections
 from dispose.data.skeletons import FACE5
 from dispose.errors import DisposeInputError
-from dispose.geometry import Cameras, reprojection_error, triangulate
+from dispose.geometry import Cameras, reprojection_error, triangulate_robust
 from dispose.solvers.association import Association
 
 
@@ -127,20 +127,8 @@ def triangulate_weighted(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor,
     Returns:
         points (*, 3) mm, valid (*,), the final weights (V, *).
     """
-    w = weights.clone()
-    res = triangulate(cams, uv, w)
-    for _ in range(cfg.max_drops):
-        active = w > 0
-        err = torch.where(active, reprojection_error(cams, res.points, uv), torch.zeros_like(w))
-        worst_err, worst = err.max(dim=0)
-        drop = (worst_err > cfg.dropout_threshold_px) & (active.sum(0) > cfg.min_views) & res.valid
-        if not bool(drop.any()):
-            break
-        onehot = torch.nn.functional.one_hot(worst, cams.num_views).movedim(-1, 0).bool()
-        w = torch.where(onehot & drop.unsqueeze(0), torch.zeros_like(w), w)
-        res = triangulate(cams, uv, w)
-    valid = res.valid & ((w > 0).sum(0) >= cfg.min_views)
-    return res.points, valid, w
+    res = triangulate_robust(cams, uv, weights, cfg.dropout_threshold_px, cfg.min_views, cfg.max_drops)
+    return res.points, res.valid, res.weights
 
 
 def triangulate_people(cams: Cameras, views: Sequence[ViewDetections], association: Association,
