@@ -14,3 +14,20 @@ def p15_to_coco(p15: np.ndarray) -> np.ndarray:
         if p is not None:
             out[..., c, :] = p15[..., p, :]
     return out
+
+
+def predict_from_coco_folder(tmp_path, frames, method: str) -> int:
+    """Write ``frames``' calibration and detections as a user would, run ``dispose predict``; the exit code.
+
+    Files: ``tmp_path/calib.json`` (native format), ``tmp_path/dets/<camera>.json`` (COCO results),
+    output ``tmp_path/poses.json``.
+    """
+    from dispose.cli.main import main
+    from dispose.data.calibration import write_native_calibration
+    from dispose.data.coco import write_coco_detections
+    cams = frames[0].cameras
+    write_native_calibration(cams, tmp_path / "calib.json")
+    write_coco_detections(tmp_path / "dets", cams.names,
+                          {f.index: [p15_to_coco(v.poses) for v in f.views] for f in frames})
+    return main(["predict", "--calibration", str(tmp_path / "calib.json"), "--detections", str(tmp_path / "dets"),
+                 "--out", str(tmp_path / "poses.json"), "--method", method])

@@ -28,6 +28,17 @@ def _seed():
     torch.manual_seed(0)
 
 
+@pytest.fixture(scope="module")
+def one_thread():
+    """One torch thread for a module (<= the suite's 2): small graphs gain nothing from more, and on a
+    loaded 2-core machine two OpenMP threads per process can make these tests 20x slower.
+    Use with ``pytestmark = pytest.mark.usefixtures("one_thread")``."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture
 def ring_cameras():
     """Five cameras on a 4 m ring, 1.5 m high, looking at (0, 0, 1 m); 1000x800 px, f = 1000 px."""

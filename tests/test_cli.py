@@ -6,11 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from coco_helpers import p15_to_coco
+from coco_helpers import predict_from_coco_folder
 
 from dispose.cli.main import build_parser, main
 from dispose.data.calibration import write_native_calibration
-from dispose.data.coco import write_coco_detections
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.pipeline.output import read_predictions
 
@@ -37,13 +36,8 @@ def test_demo_writes_predictions_and_png(tmp_path, capsys):
 
 def test_predict_on_coco_folder_recovers_synthetic_people(tmp_path):
     frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=4, seed=3), 2)
-    cams = frames[0].cameras
-    write_native_calibration(cams, tmp_path / "calib.json")
-    write_coco_detections(tmp_path / "dets", cams.names,
-                          {f.index: [p15_to_coco(v.poses) for v in f.views] for f in frames})
+    assert predict_from_coco_folder(tmp_path, frames, "mvpose") == 0
     out = tmp_path / "poses.json"
-    assert main(["predict", "--calibration", str(tmp_path / "calib.json"), "--detections", str(tmp_path / "dets"),
-                 "--out", str(out), "--method", "mvpose"]) == 0
     doc = json.loads(out.read_text())
     assert doc["units"] == "mm" and doc["joint_names"][2] == "mid_hip"
     preds = read_predictions(out)

@@ -3,13 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
-from coco_helpers import p15_to_coco
+from coco_helpers import predict_from_coco_folder
 
-from dispose.cli.main import main
-from dispose.data.calibration import write_native_calibration
-from dispose.data.coco import write_coco_detections
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
 from dispose.pipeline.learned import make_learned_method, resolve_checkpoint
@@ -17,24 +13,14 @@ from dispose.pipeline.methods import make_method
 from dispose.pipeline.output import read_predictions
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.mark.parametrize("views", [5, 7])
 def test_predict_with_the_shipped_stage1_on_a_random_rig(tmp_path, views):
     frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=views, rig="random", seed=views), 2)
-    cams = frames[0].cameras
-    write_native_calibration(cams, tmp_path / "calib.json")
-    write_coco_detections(tmp_path / "dets", cams.names,
-                          {f.index: [p15_to_coco(v.poses) for v in f.views] for f in frames})
+    assert predict_from_coco_folder(tmp_path, frames, "dispose-stage1") == 0
     out = tmp_path / "poses.json"
-    assert main(["predict", "--calibration", str(tmp_path / "calib.json"), "--detections", str(tmp_path / "dets"),
-                 "--out", str(out), "--method", "dispose-stage1"]) == 0
     for f, p in zip(frames, read_predictions(out)):
         assert p.poses.shape[0] >= 1
         d = np.linalg.norm(p.poses[:, None, 2] - f.gt.poses[None, :, 2], axis=-1)

@@ -26,14 +26,7 @@ MODEL = replace(Stage1Config.cpu(width=32), hypergraph=HypergraphConfig(pixel_th
 
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One torch thread (<= the suite's 2): small graphs gain nothing from more, and on a loaded
-    2-core machine two OpenMP threads per process can make these tests 20x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 def frame(V=4, K=3, seed=0):
     return generate_frames(SceneConfig(num_people=(K, K), num_views=V, seed=seed), 1)[0]

@@ -119,6 +119,15 @@ def _select(available: Sequence[str], wanted: Sequence[str] | None, path: Path) 
     return [str(c) for c in wanted]
 
 
+def _camera_entries(path: Path, camera_ids: Sequence[str] | None, layout: str) -> tuple[dict, list[str]]:
+    """The JSON object of camera entries keyed by name, and the selected names (numeric keys in numeric order)."""
+    data = _load_json(path)
+    if not isinstance(data, dict) or not data:
+        raise DisposeInputError("expected an object of camera entries", file=path, field="<root>", fix=f"use {layout}")
+    keys = sorted(data, key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
+    return data, _select(keys, camera_ids, path)
+
+
 def _make(path: Path, K, R, t, dist, sizes, names) -> Cameras:
     if not names:
         raise DisposeInputError("no cameras", file=path, field="cameras", fix="list at least one camera")
@@ -163,12 +172,7 @@ def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Se
         Cameras in mm, named by their keys.
     """
     path = Path(path)
-    data = _load_json(path)
-    if not isinstance(data, dict) or not data:
-        raise DisposeInputError("expected an object of camera entries", file=path, field="<root>",
-                                fix="use the VoxelPose layout {'0': {R, T, fx, ...}, ...}")
-    keys = sorted(data, key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
-    names = _select(keys, camera_ids, path)
+    data, names = _camera_entries(path, camera_ids, "the VoxelPose layout {'0': {R, T, fx, ...}, ...}")
     Ks, Rs, ts, dists, sizes = [], [], [], [], []
     for index, name in enumerate(names):
         entry = data[name]
@@ -246,12 +250,7 @@ def read_4da_calibration(path: str | Path, camera_ids: Sequence[str] | None = No
     """Read a 4D Association calibration: per camera ``K`` (9, row-major), ``RT`` (12, row-major
     3x4 world to camera, metres), ``imgSize`` ``(W, H)``; optional ``distCoeff`` (OpenCV order)."""
     path = Path(path)
-    data = _load_json(path)
-    if not isinstance(data, dict) or not data:
-        raise DisposeInputError("expected an object of camera entries", file=path, field="<root>",
-                                fix="use the 4D Association layout {'0': {K, RT, imgSize}, ...}")
-    keys = sorted(data, key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
-    names = _select(keys, camera_ids, path)
+    data, names = _camera_entries(path, camera_ids, "the 4D Association layout {'0': {K, RT, imgSize}, ...}")
     Ks, Rs, ts, dists, sizes = [], [], [], [], []
     for name in names:
         entry = data[name]
