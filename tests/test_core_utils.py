@@ -83,3 +83,13 @@ def test_predictions_file_round_trip_with_missing_joints(tmp_path):
     (tmp_path / "q.json").write_text(json.dumps(doc))
     with pytest.raises(DisposeInputError, match="version"):
         read_predictions(tmp_path / "q.json")
+
+
+def test_torch_threads_restores_the_callers_setting():
+    from dispose.threads import torch_threads
+    before = torch.get_num_threads()
+    with torch_threads(1):
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+    with torch_threads(None):
+        assert torch.get_num_threads() == before

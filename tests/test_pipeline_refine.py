@@ -106,3 +106,14 @@ def test_refine_prediction_keeps_scores_edges_and_rootless_people():
     np.testing.assert_array_equal(out.valid[0], valid[0] | direct.valid[0])
     assert with_stage2(lambda f: pred, refiner)(frame).poses.shape == (2, 15, 3)
 
+
+
+def test_refiner_leaves_the_callers_thread_count():
+    import torch
+
+    from dispose.regression.model import make_stage2_refiner
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    f = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=2), 1)[0]
+    before = torch.get_num_threads()
+    make_stage2_refiner(threads=1)(f, f.gt.poses)
+    assert torch.get_num_threads() == before

@@ -71,7 +71,8 @@ def _with_edges(results: list[FrameResult], edges: list[np.ndarray]) -> list[Fra
 
 def run_solver(name: str, frames: Sequence[Frame]):
     """(raw associations, predictions, ms/frame) of a training-free solver + the shared pipeline."""
-    from dispose.pipeline.methods import PipelineConfig, make_solver, poses_from_association, torch_threads
+    from dispose.pipeline.methods import PipelineConfig, make_solver, poses_from_association
+    from dispose.threads import torch_threads
     cfg = PipelineConfig()
     solve = make_solver(name, cfg)
     assocs, preds = [], []

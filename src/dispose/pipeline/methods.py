@@ -10,19 +10,18 @@ reference, not a method: it associates with the frame's ground truth
 """
 from __future__ import annotations
 
-from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import torch
 
 from dispose.data.frames import Frame, ViewDetections
 from dispose.errors import DisposeInputError
 from dispose.evaluation.oracle import OracleConfig, oracle_association
 from dispose.geometry import Cameras
 from dispose.pipeline.output import FramePrediction
+from dispose.threads import torch_threads
 from dispose.regression.prior import MEAN_POSE_P15_MM
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
 from dispose.solvers.association import Association
@@ -153,19 +152,6 @@ def oracle_method(cfg: PipelineConfig) -> Method:
         conf = np.where(tri.valid, np.maximum(tri.joint_conf, np.finfo(float).tiny), 0.0)
         return _prediction(tri, conf, np.ones(tri.num_people, bool), assoc, frame.index)
     return predict
-
-
-@contextmanager
-def torch_threads(n: int):
-    """Run a block with ``n`` torch intra-op threads (0: unchanged), restoring the previous count."""
-    before = torch.get_num_threads()
-    if n > 0:
-        torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        if n > 0:
-            torch.set_num_threads(before)
 
 
 def solver_method(solve: Solver, cfg: PipelineConfig) -> Method:

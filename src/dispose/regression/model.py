@@ -32,6 +32,7 @@ from dispose.configio import load_config
 from dispose.data.frames import Frame
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
+from dispose.threads import torch_threads
 from dispose.geometry import Cameras
 from dispose.regression.anchors import gather_anchors
 from dispose.regression.decoder import RELEASE_HG_MODES, DecoderConfig, HypergraphPoseDecoder, LayerOutput
@@ -352,9 +353,8 @@ class Stage2Refiner:
         anchors = None
         if slots.edges is not None and isinstance(frame, Frame) and self.model.cfg.decoder.anchor_mode != "none":
             anchors = gather_anchors([v.poses for v in frame.views], slots.edges[ok], NUM_JOINTS)
-        if self.threads:
-            torch.set_num_threads(self.threads)
-        out = self.model.refine(frame, roots, anchors=anchors)
+        with torch_threads(self.threads):
+            out = self.model.refine(frame, roots, anchors=anchors)
         poses = out.poses.detach().cpu().numpy().astype(np.float64)
         valid = out.valid.cpu().numpy()
         if self.fallback_to_input and slots.poses is not None:
