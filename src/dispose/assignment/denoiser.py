@@ -71,6 +71,16 @@ class DenoiserConfig:
     output_clip: float = 30.0  # release: u-space clip +-30
     uniform_mass: float = 0.1  # release: capacity marginal 1/N, N = 10 slots (direct regression input)
     cue_conditioning: str = "joint"  # release: edge AdaLN on time + cue; "separable" (ours, cacheable)
+    # ours (denoiser_split.py): the first static_layers layers see neither x_t nor t and run once per
+    # sampling run; 0 = the release's network, where every layer runs at every DDIM step
+    static_layers: int = 0
+    step_d_model: int = 0  # ours: width of the per-step layers when static_layers > 0 (0 = d_model)
+    step_heads: int = 4  # ours: attention heads of the per-step layers
+
+    @property
+    def step_width(self) -> int:
+        """Width of the layers that run at every step (``d_model`` unless split)."""
+        return self.step_d_model or self.d_model
 
     @classmethod
     def paper(cls, node_in_dim: int = 192) -> "DenoiserConfig":
@@ -90,7 +100,22 @@ class DenoiserConfig:
         return cls(node_in_dim=node_in_dim, d_model=d_model, num_layers=2, heads=4, global_heads=4,
                    ffn_ratio=2, global_edge_attention=False, cue_conditioning="separable")
 
+    @classmethod
+    def split(cls, node_in_dim: int = 96, d_model: int = 96, static_layers: int = 2, step_layers: int = 1,
+              step_d_model: int = 32) -> "DenoiserConfig":
+        """Ours, for CPU latency: ``static_layers`` trunk layers of width ``d_model`` run once per
+        sampling run, then ``step_layers`` layers of width ``step_d_model`` per DDIM step
+        (:class:`~dispose.assignment.denoiser_split.SplitHypergraphDenoiser`); no global attention."""
+        return cls(node_in_dim=node_in_dim, d_model=d_model, num_layers=static_layers + step_layers,
+                   global_edge_attention=False, static_layers=static_layers, step_d_model=step_d_model)
+
     def __post_init__(self):
+        if self.static_layers < 0 or self.step_d_model < 0:
+            raise DisposeInputError("static_layers and step_d_model must be >= 0", field="denoiser.static_layers",
+                                    fix="use 0 for the release's denoiser")
+        if self.step_width % self.step_heads:
+            raise DisposeInputError(f"step width {self.step_width} is not divisible by step_heads={self.step_heads}",
+                                    field="denoiser.step_heads", fix="choose a head count dividing step_d_model")
         if self.cue_conditioning not in CUE_CONDITIONING:
             raise DisposeInputError(f"unknown cue_conditioning {self.cue_conditioning!r}", field="cue_conditioning",
                                     fix=f"use one of {CUE_CONDITIONING}")
@@ -137,6 +162,10 @@ class HypergraphDenoiser(nn.Module):
 
     def __init__(self, cfg: DenoiserConfig = DenoiserConfig()):
         super().__init__()
+        if cfg.static_layers:
+            raise DisposeInputError(f"static_layers={cfg.static_layers} needs the static-trunk network",
+                                    field="denoiser.static_layers",
+                                    fix="build it with dispose.assignment.denoiser_split.make_denoiser")
         self.cfg = cfg
         d = cfg.d_model
         self.time_mlp = mlp(d, d, d)

@@ -39,7 +39,8 @@ from torch import nn
 
 from dispose.assignment.candidates import DetectionCandidates, candidates_from_detections
 from dispose.assignment.decode import DecodeConfig, RootDecoding, decode_roots
-from dispose.assignment.denoiser import DenoiserConfig, HypergraphDenoiser, HypergraphLayout
+from dispose.assignment.denoiser import DenoiserConfig, HypergraphLayout
+from dispose.assignment.denoiser_split import make_denoiser
 from dispose.assignment.diffusion import DiffusionConfig, cosine_alpha_bar, ddim_sample
 from dispose.assignment.hypergraph import HypergraphConfig, build_hypergraph
 from dispose.assignment.node_features import (NodeFeatureConfig, NodeFeatureEncoder, NodeInputs,
@@ -121,6 +122,17 @@ class Stage1Config:
         graph = HypergraphConfig(pixel_threshold=1024.0, pairwise_mode="scaled")
         return cls(hypergraph=graph, node_features=_cpu_node_features(width),
                    denoiser=DenoiserConfig.fast(node_in_dim=width, d_model=width))
+
+    @classmethod
+    def split(cls, width: int = 96, step_width: int = 32, step_layers: int = 1) -> "Stage1Config":
+        """Ours, for CPU latency: the CPU preset's node features and a static-trunk denoiser
+        (``DenoiserConfig.split``: 2 trunk layers of width ``width`` once per frame, ``step_layers``
+        layers of width ``step_width`` per DDIM step), with the CPU run's hypergraph pruning. Reproduced by
+        ``configs/stage1_split.yaml`` (docs/stage1.md)."""
+        graph = HypergraphConfig(pixel_threshold=1024.0, pairwise_mode="scaled")
+        return cls(hypergraph=graph, node_features=_cpu_node_features(width),
+                   denoiser=DenoiserConfig.split(node_in_dim=width, d_model=width, step_layers=step_layers,
+                                                 step_d_model=step_width))
 
     @classmethod
     def release(cls) -> "Stage1Config":
@@ -328,7 +340,7 @@ class Stage1Model(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.node_encoder = NodeFeatureEncoder(cfg.node_features)
-        self.denoiser = HypergraphDenoiser(cfg.denoiser)
+        self.denoiser = make_denoiser(cfg.denoiser)
         d = cfg.diffusion
         self.register_buffer("alpha_bar", cosine_alpha_bar(d.num_train_steps, d.schedule_s, d.alpha_bar_min).float(),
                              persistent=False)
