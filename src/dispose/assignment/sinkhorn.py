@@ -33,6 +33,15 @@ grouped log-sum-exp uses a detached per-group max shift and clamps the summed
 exponentials at >= ``SUM_FLOOR`` before the log, so for finite inputs neither the
 output nor its gradient is ever NaN or Inf.
 Input log-scores of ``-inf`` mark excluded edges; they stay ``-inf``.
+
+Kernels (``run_sinkhorn(kernel=...)``): the default ``"log"`` is the log-domain
+sweep above. Opt-in (ours, for CPU latency; docs/benchmarks.md): ``"auto"`` / ``"torch"``
+run the sweeps in the exp domain (:mod:`dispose.assignment.sinkhorn_exp`: 4 array
+calls per view update; numpy for float64 on the CPU with ``"auto"``) and keep the
+result only when a per-call bound proves every mass stayed a normal float, which
+makes it equal to the log-domain sweep up to rounding; otherwise (extreme scores)
+the log-domain sweep runs. The default stays in the log domain, as the project's
+numerics rule asks. Plans are built with numpy on the host.
 """
 from __future__ import annotations
 
@@ -40,12 +49,21 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
+import numpy as np
 import torch
 
+from dispose.assignment.sinkhorn_exp import (
+    ExpTables,
+    build_exp_tables,
+    exp_domain_projection,
+)
 from dispose.assignment.types import DUSTBIN, Hypergraph
 from dispose.errors import DisposeInputError
 
 MARGINAL_MODES = ("capacity", "unit")
+# run_sinkhorn kernels: "log" (default) = log domain only; opt-in (ours): "auto" = exp domain where
+# provably exact (numpy on CPU float64, else torch), else log domain; "torch" = the same, torch only.
+KERNELS = ("auto", "torch", "log")
 # Output log-score of edges that cannot carry mass (frames with < 2 non-empty views);
 # exp(LOG_ZERO) == 0 in float32 and float64.
 LOG_ZERO = -1.0e4
@@ -93,7 +111,7 @@ class SinkhornConfig:
             raise DisposeInputError("capacity must be >= 1", field="capacity", fix="use 10")
 
     @classmethod
-    def paper(cls) -> "SinkhornConfig":
+    def paper(cls) -> SinkhornConfig:
         """Paper settings: unit marginals, free dustbins, L = 4 everywhere, no dustbin prior."""
         return cls(num_iters=4, num_iters_step=4, marginals="unit", dustbin_prior=0.0)
 
@@ -115,7 +133,7 @@ class EdgeSupport:
 
     @staticmethod
     def create(edges: torch.Tensor, num_nodes: Sequence[int] | torch.Tensor,
-               edge_batch: torch.Tensor | None = None) -> "EdgeSupport":
+               edge_batch: torch.Tensor | None = None) -> EdgeSupport:
         """Validate and build a support.
 
         Args:
@@ -138,7 +156,8 @@ class EdgeSupport:
             raise DisposeInputError(f"num_nodes must have V={edges.shape[1]} entries per frame, "
                                     f"got shape {tuple(counts.shape)}", field="num_nodes",
                                     fix="give one count per view (pad missing views with 0)")
-        if bool((counts < 0).any()):
+        counts_np = counts.cpu().numpy()  # the checks run on host copies (numpy: cheap on small arrays)
+        if (counts_np < 0).any():
             raise DisposeInputError("node counts must be >= 0", field="num_nodes", fix="count real nodes")
         B = counts.shape[0]
         if edge_batch is None:
@@ -150,21 +169,23 @@ class EdgeSupport:
         if edge_batch.shape != (edges.shape[0],):
             raise DisposeInputError(f"edge_batch must have shape ({edges.shape[0]},), got "
                                     f"{tuple(edge_batch.shape)}", field="edge_batch", fix="one frame per edge")
-        if edges.shape[0] and bool(((edge_batch < 0) | (edge_batch >= B)).any()):
-            raise DisposeInputError(f"edge_batch must lie in 0..{B - 1}", field="edge_batch",
-                                    fix="index the rows of num_nodes")
         if edges.shape[0]:
-            limit = counts[edge_batch]  # (E, V)
-            bad = (edges < DUSTBIN) | (edges >= limit)
-            if bool(bad.any()):
-                e, v = (int(i) for i in torch.nonzero(bad)[0])
+            batch_np, edges_np = edge_batch.cpu().numpy(), edges.detach().cpu().numpy()
+            if ((batch_np < 0) | (batch_np >= B)).any():
+                raise DisposeInputError(f"edge_batch must lie in 0..{B - 1}", field="edge_batch",
+                                        fix="index the rows of num_nodes")
+            limit = counts_np[batch_np] if B > 1 else counts_np  # (E, V) or (1, V)
+            bad = (edges_np < DUSTBIN) | (edges_np >= limit)
+            if bad.any():
+                e, v = (int(i) for i in np.argwhere(bad)[0])
                 raise DisposeInputError(
-                    f"edge {e} has node {int(edges[e, v])} in view {v}, which has {int(limit[e, v])} nodes",
+                    f"edge {e} has node {int(edges_np[e, v])} in view {v}, which has "
+                    f"{int(counts_np[batch_np[e], v])} nodes",
                     field="edges", fix="use indices 0..num_nodes[v]-1 or -1 for the dustbin")
         return EdgeSupport(edges, counts, edge_batch)
 
     @staticmethod
-    def from_hypergraphs(graphs: Sequence[Hypergraph]) -> "EdgeSupport":
+    def from_hypergraphs(graphs: Sequence[Hypergraph]) -> EdgeSupport:
         """Stack the supports of several frames (padding missing views with dustbins)."""
         if not graphs:
             raise DisposeInputError("no hypergraphs given", field="graphs", fix="pass at least one frame")
@@ -206,6 +227,7 @@ class SinkhornPlan:
         prior: (E',) float64, dustbin prior added to the edges' log-scores.
         dead: (E',) bool, edges that carry no mass (a real node in a frame with
             fewer than two non-empty views).
+        exp: tables of the exp-domain kernel (:mod:`dispose.assignment.sinkhorn_exp`).
     """
 
     num_edges: int
@@ -215,49 +237,59 @@ class SinkhornPlan:
     mask: torch.Tensor
     prior: torch.Tensor
     dead: torch.Tensor
+    exp: ExpTables
 
 
 def build_plan(support: EdgeSupport, cfg: SinkhornConfig = SinkhornConfig()) -> SinkhornPlan:
-    """Precompute everything of the projection that does not depend on the scores."""
-    edges, counts, batch = support.edges, support.num_nodes, support.edge_batch
-    device = edges.device
+    """Precompute everything of the projection that does not depend on the scores.
+
+    Built with numpy on the host (a few dozen calls on small integer arrays, much cheaper
+    than eager ATen), then moved to the support's device.
+    """
+    device = support.edges.device
+    edges, counts, batch = (t.detach().cpu().numpy() for t in (support.edges, support.num_nodes, support.edge_batch))
     B, V = counts.shape
-    f64 = torch.float64
-    max_n = int(counts.max()) if counts.numel() else 0
+    max_n = int(counts.max()) if counts.size else 0
     if cfg.marginals == "capacity" and max_n > cfg.capacity:
         raise DisposeInputError(f"a view has {max_n} nodes but capacity is {cfg.capacity}",
                                 field="capacity", fix="raise SinkhornConfig.capacity to the max nodes per view")
     alive = (counts > 0).sum(1) >= MIN_NONEMPTY_VIEWS  # (B,)
-    n_dust = (edges == DUSTBIN).sum(1)  # (E,); (a sum is much faster than .all(1) on CPU)
+    n_dust = (edges == DUSTBIN).sum(1)  # (E,)
     if cfg.fallback_edge:
-        has_dust_edge = torch.zeros(B, dtype=torch.bool, device=device)
+        has_dust_edge = np.zeros(B, dtype=bool)
         has_dust_edge[batch[n_dust == V]] = True
-        fb_frames = torch.nonzero(~has_dust_edge).flatten()
-        F = fb_frames.numel()
-        edges = torch.cat([edges, torch.full((F, V), DUSTBIN, dtype=torch.long, device=device)])
-        batch = torch.cat([batch, fb_frames])
-        n_dust = torch.cat([n_dust, torch.full((F,), V, dtype=n_dust.dtype, device=device)])
-    is_dust = edges == DUSTBIN  # (E', V)
-    prior = cfg.dustbin_prior * n_dust.to(f64)
-    dead = ~alive[batch] & (n_dust < V)
+        fb_frames = np.flatnonzero(~has_dust_edge)
+        F = fb_frames.size
+        edges = np.concatenate([edges, np.full((F, V), DUSTBIN, dtype=edges.dtype)])
+        batch = np.concatenate([batch, fb_frames.astype(batch.dtype)])
+        n_dust = np.concatenate([n_dust, np.full(F, V, dtype=n_dust.dtype)])
+    prior = cfg.dustbin_prior * n_dust.astype(np.float64)  # (E',)
+    dead = ~alive[batch] & (n_dust < V)  # (E',)
 
     S = max_n + 1
-    slots = torch.where(is_dust, S - 1, edges)
-    groups = tuple((batch[:, None] * S + slots).T.contiguous())  # V x (E',)
+    slots = np.where(edges == DUSTBIN, S - 1, edges)
+    groups = np.ascontiguousarray((batch[:, None] * S + slots).T)  # (V, E')
     # per-group tables (B, V, S): slots 0..n-1 real nodes, S - 1 the dustbin (never a real slot)
-    real = torch.arange(S, device=device) < counts[..., None]
-    live = (real & alive[:, None, None]).to(f64)
+    real = np.arange(S) < counts[..., None]
+    live = (real & alive[:, None, None]).astype(np.float64)
     if cfg.marginals == "capacity":
         N = float(cfg.capacity)
         target = live * -math.log(N)
-        dust_t = torch.log((N - counts.to(f64) + cfg.dustbin_eps_mass) / N)
-        target[..., S - 1] = torch.where(alive[:, None], dust_t, 0.0)  # dead frame: all mass (log 1) to the dustbin
+        dust_t = np.log((N - counts + cfg.dustbin_eps_mass) / N)
+        target[..., S - 1] = np.where(alive[:, None], dust_t, 0.0)  # dead frame: all mass (log 1) to the dustbin
         live[..., S - 1] = 1.0
     else:  # unit: real nodes log 1, free dustbins
-        target = torch.zeros_like(live)
-    return SinkhornPlan(num_edges=support.num_edges, groups=groups, num_groups=B * S,
-                        target=target.transpose(0, 1).reshape(V, B * S),
-                        mask=live.transpose(0, 1).reshape(V, B * S), prior=prior, dead=dead)
+        target = np.zeros_like(live)
+    target = np.ascontiguousarray(target.transpose(1, 0, 2).reshape(V, B * S))
+    mask = np.ascontiguousarray(live.transpose(1, 0, 2).reshape(V, B * S))
+    exp = build_exp_tables(groups, B * S, target, mask, prior, dead, support.num_edges, device,
+                           normalises_all_first=cfg.marginals == "capacity", log_zero=LOG_ZERO)
+
+    def dev(a: np.ndarray) -> torch.Tensor:
+        t = torch.from_numpy(a)
+        return t if device.type == "cpu" else t.to(device)
+    return SinkhornPlan(num_edges=support.num_edges, groups=tuple(dev(groups).unbind(0)), num_groups=B * S,
+                        target=dev(target), mask=dev(mask), prior=dev(prior), dead=dev(dead), exp=exp)
 
 
 def group_logsumexp(x: torch.Tensor, index: torch.Tensor, num_groups: int,
@@ -278,18 +310,41 @@ def group_logsumexp(x: torch.Tensor, index: torch.Tensor, num_groups: int,
 
 
 def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
-                 dtype: torch.dtype = torch.float64) -> torch.Tensor:
-    """Project log-scores (E,) with ``num_iters`` sweeps; returns projected log-scores (E,) in ``dtype``."""
+                 dtype: torch.dtype = torch.float64, kernel: str = "log") -> torch.Tensor:
+    """Project log-scores (E,) with ``num_iters`` sweeps; returns projected log-scores (E,) in ``dtype``.
+
+    ``kernel="log"`` (default): the log-domain sweeps. Opt-in: ``"auto"`` runs the exp-domain
+    kernel (numpy for float64 on CPU, else torch; ``"torch"``: torch always) and keeps its result
+    where the bound of :mod:`dispose.assignment.sinkhorn_exp` proves it equal (up to rounding) to
+    the log-domain sweep, else runs the log domain. Same values and gradients.
+    """
+    if kernel not in KERNELS:
+        raise DisposeInputError(f"unknown kernel {kernel!r}", field="kernel", fix=f"use one of {KERNELS}")
     if log_scores.shape != (plan.num_edges,):
         raise DisposeInputError(f"log_scores must have shape ({plan.num_edges},), got {tuple(log_scores.shape)}",
                                 field="log_scores", fix="one score per hyperedge")
+    out = None if kernel == "log" else exp_domain_projection(plan.exp, log_scores, num_iters, dtype,
+                                                              allow_numpy=kernel == "auto")
+    if out is not None:
+        return out
+    u = log_domain_sweeps(plan, start_scores(plan, log_scores, dtype), num_iters)
+    return u[: plan.num_edges].masked_fill(plan.dead[: plan.num_edges], LOG_ZERO)
+
+
+def start_scores(plan: SinkhornPlan, log_scores: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """Validated start log-scores (E',): clamped inputs, fallback edges, dustbin prior, dead edges -inf."""
     if bool((torch.isnan(log_scores) | (log_scores == math.inf)).any()):
         raise DisposeInputError("log_scores contain NaN or +inf", field="log_scores",
                                 fix="pass finite scores (-inf excludes an edge)")
     E_all = plan.prior.shape[0]
     u = log_scores.to(dtype).clamp(-SCORE_LIMIT, SCORE_LIMIT).masked_fill(log_scores == -math.inf, -math.inf)
     u = torch.cat([u, log_scores.new_zeros(E_all - plan.num_edges, dtype=dtype)])
-    u = (u + plan.prior.to(dtype)).masked_fill(plan.dead, -math.inf)
+    return (u + plan.prior.to(dtype)).masked_fill(plan.dead, -math.inf)
+
+
+def log_domain_sweeps(plan: SinkhornPlan, u: torch.Tensor, num_iters: int) -> torch.Tensor:
+    """``num_iters`` log-domain sweeps from start scores u (E',), one view at a time (Gauss-Seidel)."""
+    dtype = u.dtype
     target, mask = plan.target.to(dtype).unbind(0), plan.mask.to(dtype).unbind(0)  # V x (G,)
     buffers = (torch.full((plan.num_groups,), -math.inf, dtype=dtype, device=u.device),
                torch.zeros(plan.num_groups, dtype=dtype, device=u.device))
@@ -299,7 +354,7 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
             lse = group_logsumexp(u, g, plan.num_groups, buffers)
             delta = torch.addcmul(target[v], lse, mask[v], value=-1.0)
             u = u + delta.index_select(0, g)
-    return u[: plan.num_edges].masked_fill(plan.dead[: plan.num_edges], LOG_ZERO)
+    return u
 
 
 def sparse_sinkhorn(log_scores: torch.Tensor, edges: torch.Tensor, num_nodes: Sequence[int] | torch.Tensor,
