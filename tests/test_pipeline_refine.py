@@ -1,5 +1,6 @@
 """Stage II on top of a base method: which joints Stage II may replace (pipeline.refine + Stage2Refiner)."""
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -8,7 +9,7 @@ from torch import nn
 from dispose.data.frames import Frame, ViewDetections
 from dispose.geometry import Cameras
 from dispose.pipeline.output import FramePrediction
-from dispose.pipeline.refine import refine_prediction, with_stage2
+from dispose.pipeline.refine import refine_prediction, refine_predictions, with_stage2
 from dispose.regression.model import Stage2Config, Stage2Model, Stage2Refiner, anchored_views, with_decoder
 from dispose.regression.prior import place_prior
 from dispose.solvers.anatomy import PANOPTIC15_BONES
@@ -117,3 +118,22 @@ def test_refiner_leaves_the_callers_thread_count():
     before = torch.get_num_threads()
     make_stage2_refiner(threads=1)(f, f.gt.poses)
     assert torch.get_num_threads() == before
+
+
+def test_batched_refinement_equals_frame_by_frame():
+    """Frames of two rigs, an empty prediction and a rootless person: refine_predictions == per frame."""
+    (f0, b0, _), (f1, b1, _), (f2, b2, _) = _frame(4, seed=0), _frame(3, seed=1), _frame(4, seed=2)
+    valid = b2.valid.copy()
+    valid[1, [2, 6, 12]] = False  # no root
+    b2 = FramePrediction(0, b2.poses, b2.scores, valid, b2.edges)
+    empty = FramePrediction(0, np.zeros((0, 15, 3)), np.zeros(0), np.zeros((0, 15), bool), np.zeros((0, 4), int))
+    frames, preds = [f0, f1, f0, f2], [b0, b1, empty, b2]
+    refiner = Stage2Refiner(_model(), batch_frames=3)
+    batch = refine_predictions(frames, preds, refiner)
+    assert batch[2] is empty
+    for f, p, out in zip(frames, preds, batch):
+        one = refine_prediction(f, p, refiner)
+        assert np.abs(out.poses - one.poses).max() < 1e-2 if len(p.poses) else out.poses.shape == (0, 15, 3)
+        np.testing.assert_array_equal(out.valid, one.valid)
+    method = with_stage2(SimpleNamespace(predict_batch=lambda fs: preds), refiner)
+    assert [o.poses.shape for o in method.predict_batch(frames)] == [o.poses.shape for o in batch]

@@ -158,3 +158,27 @@ def test_residual_gradient_is_finite_for_exactly_consistent_views(decoder):
     sum(o.residual.sum() for o in outs).backward()
     grads = [p.grad for p in dec.parameters() if p.grad is not None]
     assert grads and all(torch.isfinite(g).all() for g in grads)
+
+
+def test_forward_batch_equals_each_frame_alone(decoder):
+    """B frames of one rig, padded to P slots with invalid ones: each frame's slots as if decoded alone."""
+    gen = torch.Generator().manual_seed(5)
+    V, P, counts = 3, 3, (3, 1, 2)
+    cams = _ring(V)
+    maps = [_maps(V, gen=gen) for _ in counts]
+    roots = [_roots(n, gen) for n in counts]
+    pad = torch.zeros(len(counts), P, 3)
+    valid = torch.zeros(len(counts), P, dtype=torch.bool)
+    for b, r in enumerate(roots):
+        pad[b, :len(r)], valid[b, :len(r)] = r, True
+    batched_maps = [torch.cat([m[lv] for m in maps]) for lv in range(3)]
+    with torch.no_grad():
+        outs = decoder.forward_batch(cams, batched_maps, pad, valid)
+        for b, n in enumerate(counts):
+            alone = decoder(cams, maps[b], roots[b])
+            for t, (o, a) in enumerate(zip(outs, alone)):
+                rows = slice(b * P, b * P + n)
+                assert torch.allclose(o.points[rows], a.points, atol=1e-3), (b, t)
+                assert torch.allclose(o.weights[:, rows], a.weights, atol=1e-5)
+                assert torch.equal(o.view_valid[:, rows], a.view_valid)
+        assert not outs[-1].view_valid[:, 1 * P + 1:2 * P].any()  # padding slots are never used

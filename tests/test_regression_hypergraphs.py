@@ -62,3 +62,20 @@ def test_person_part_incidence_matches_loop():
 def test_every_panoptic_joint_is_in_exactly_one_part():
     members = sorted(j for part in PANOPTIC15_PART_GROUPS for j in part)
     assert members == list(range(15))
+
+
+def test_instance_slots_of_concatenated_frames():
+    valid = torch.ones(2, 4, 15, dtype=torch.bool)  # 2 views; 2 frames x 2 people concatenated along N
+    inst = torch.tensor([0, 1, 0, 1])
+    g1 = multiview_incidence(valid, inst)
+    ref = multiview_incidence(valid)
+    assert torch.equal(g1.index, ref.index) and torch.equal(g1.kind, ref.kind)
+    person = g1.kind == KIND_PERSON
+    assert g1.slot[person].tolist() == [0, 1, 0, 1] * 2
+    g2 = person_part_incidence(valid[0], instance=inst)
+    assert g2.slot[g2.kind == KIND_PERSON].tolist() == [0, 1, 0, 1]
+    # every hyperedge joins nodes of one person: frames (persons 0-1 vs 2-3) never share one
+    for g, per_person in ((g1, 15), (g2, 15)):
+        node_person = (g.index[0] // per_person) % 4
+        for e in g.index[1].unique():
+            assert node_person[g.index[1] == e].unique().numel() == 1

@@ -157,3 +157,86 @@ def test_refiner_accepts_prediction_like(model, tmp_path):
     np.testing.assert_allclose(direct.poses, out.poses)
     with pytest.raises(DisposeInputError):
         refiner(Stage2Inputs(cams, kp), np.zeros((3, 4)))
+
+
+# ----------------------------------------------------------------------------- batched refinement
+
+def _batch_case(model, dtype=torch.float32):
+    """Frames of two rigs (3 and 4 views, interleaved), 0..3 people, with anchors and an invalid root."""
+    cases = []
+    for k, (V, P) in enumerate([(3, 2), (4, 3), (3, 0), (3, 1), (4, 1), (3, 3)]):
+        cams, kp, roots, poses = _scene(V, max(P, 1), seed=k, image=(320, 240) if V == 3 else (400, 300))
+        roots, poses = roots[:P], poses[:P]
+        uv, _ = cams.project(poses)
+        anchors = torch.cat([uv, torch.full((V, P, 15, 1), 0.8, dtype=uv.dtype)], -1)
+        valid = torch.ones(P, dtype=torch.bool)
+        if P == 3:
+            valid[1] = False
+        cases.append((Stage2Inputs(cams.to(dtype=dtype), kp), roots.to(dtype), valid, anchors.to(dtype)))
+    return cases
+
+
+@pytest.mark.parametrize("dtype,tol_mm", [(torch.float32, 1e-2), (torch.float64, 1e-4)])
+def test_refine_batch_equals_refine_per_frame(model, dtype, tol_mm):
+    m = Stage2Model(model.cfg).eval()
+    m.load_state_dict(model.state_dict())
+    m = m.to(dtype)
+    cases = _batch_case(m, dtype)
+    batch = m.refine_batch(*map(list, zip(*cases)))
+    for (inputs, roots, valid, anchors), out in zip(cases, batch):
+        one = m.refine(inputs, roots, valid, anchors)
+        assert out.poses.dtype == dtype and out.poses.shape == one.poses.shape == (len(roots), 15, 3)
+        assert torch.equal(out.valid, one.valid) and len(out.layers) == len(one.layers)
+        if len(roots):
+            assert float((out.poses - one.poses).abs().max()) < tol_mm
+            for a, b in zip(out.layers, one.layers):
+                assert a.weights.shape == b.weights.shape and torch.equal(a.view_valid, b.view_valid)
+    assert float((batch[0].poses - batch[0].layers[0].points).abs().max()) > 0  # the layers did move the joints
+
+
+def test_refine_batch_chunks_and_different_rigs_match_per_frame():
+    torch.manual_seed(1)
+    m = Stage2Model(with_decoder(_tiny_config(), max_instances=2)).eval()
+    cases = [(Stage2Inputs(*_scene(V, P, seed=P)[:2]), _scene(V, P, seed=P)[2]) for V, P in [(3, 5), (4, 2), (3, 3)]]
+    batch = m.refine_batch([c[0] for c in cases], [c[1] for c in cases])
+    for (inputs, roots), out in zip(cases, batch):
+        one = m.refine(inputs, roots)
+        assert out.layers[-1].reprojected.shape == (inputs.cameras.num_views, len(roots), 15, 2)
+        assert float((out.poses - one.poses).abs().max()) < 1e-2
+
+
+def test_camera_groups_by_equal_rigs():
+    from dispose.regression.model import camera_groups, same_cameras
+    a, b = _scene(3, 1)[0], _scene(4, 1)[0]
+    a2 = Cameras.create(a.K.clone(), a.R.clone(), a.t.clone(), a.dist.clone(), a.image_size.clone())
+    moved = Cameras.create(a.K, a.R, a.t + 1.0, a.dist, a.image_size)
+    assert same_cameras(a, a2) and not same_cameras(a, moved) and not same_cameras(a, b)
+    assert camera_groups([a, b, a2, moved, b]) == [[0, 2], [1, 4], [3]]
+
+
+def test_refine_does_not_toggle_an_eval_model(model, monkeypatch):
+    cams, kp, roots, _ = _scene(3, 2)
+    monkeypatch.setattr(model, "train", lambda mode=True: pytest.fail("train() called on an eval model"))
+    model.refine(Stage2Inputs(cams, kp), roots)
+
+
+def test_refine_batch_length_mismatch_raises(model):
+    cams, kp, roots, _ = _scene(3, 2)
+    with pytest.raises(DisposeInputError):
+        model.refine_batch([Stage2Inputs(cams, kp)], [roots, roots])
+
+
+def test_shipped_refiner_batch_equals_per_frame_on_shelf(data_root):
+    from dispose.data.shelf import load_shelf_campus
+    from dispose.pipeline.methods import make_method
+    frames = load_shelf_campus(data_root / "shelf", "shelf", split="test", frames=range(300, 306))
+    oracle = make_method("oracle")
+    preds = [oracle(f) for f in frames]
+    refiner = make_stage2_refiner()
+    batch = refiner.refine_batch(frames, preds)
+    assert sum(len(p.poses) for p in preds) >= 6
+    for f, p, out in zip(frames, preds, batch):
+        one = refiner(f, p)
+        assert out.poses.shape == one.poses.shape and np.array_equal(out.valid, one.valid)
+        if len(one.poses):
+            assert np.abs(out.poses - one.poses).max() < 1e-2

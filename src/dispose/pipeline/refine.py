@@ -15,21 +15,32 @@ import numpy as np
 from dispose.data.frames import Frame
 from dispose.pipeline.methods import Method
 from dispose.pipeline.output import FramePrediction
-from dispose.regression.model import Stage2Refiner, roots_from_poses
+from dispose.regression.model import RefinedPeople, Stage2Refiner, roots_from_poses
 
 
 def refine_prediction(frame: Frame, pred: FramePrediction, refiner: Stage2Refiner) -> FramePrediction:
     """``pred`` with its poses replaced by Stage II's, for every person with a usable root."""
-    if pred.poses.shape[0] == 0:
-        return pred
+    return refine_predictions([frame], [pred], refiner)[0]
+
+
+def refine_predictions(frames: Sequence[Frame], preds: Sequence[FramePrediction],
+                       refiner: Stage2Refiner) -> list[FramePrediction]:
+    """:func:`refine_prediction` of many frames, refined in batches (:meth:`Stage2Refiner.refine_batch`)."""
+    todo = [i for i, p in enumerate(preds) if p.poses.shape[0] and roots_from_poses(p.poses, p.valid)[1].any()]
+    out = list(preds)
+    refined = refiner.refine_batch([frames[i] for i in todo], [preds[i] for i in todo])
+    for i, r in zip(todo, refined):
+        out[i] = _merge(preds[i], r)
+    return out
+
+
+def _merge(pred: FramePrediction, refined: RefinedPeople) -> FramePrediction:
+    """``pred`` with Stage II's poses for its people of usable roots (valid: either one's)."""
     _, ok = roots_from_poses(pred.poses, pred.valid)
-    if not ok.any():
-        return pred
-    out = refiner(frame, pred)
     poses = pred.poses.copy()
     valid = (pred.valid.copy() if pred.valid is not None else np.ones(poses.shape[:2], bool))
-    poses[ok] = out.poses
-    valid[ok] = valid[ok] | out.valid
+    poses[ok] = refined.poses
+    valid[ok] = valid[ok] | refined.valid
     return replace(pred, poses=poses, valid=valid)
 
 
@@ -37,7 +48,8 @@ class Stage2On:
     """A method that runs ``base`` and refines its people with Stage II.
 
     When ``base`` has ``predict_batch`` (Stage I associates many frames in one batched run),
-    so does this method; Stage II then refines frame by frame.
+    so does this method; Stage II then refines the frames in batches too (one encoder and one
+    decoder call per ``refiner.batch_frames`` frames of one rig).
     """
 
     def __init__(self, base: Method, refiner: Stage2Refiner):
@@ -49,7 +61,7 @@ class Stage2On:
         return refine_prediction(frame, self.base(frame), self.refiner)
 
     def _predict_batch(self, frames: Sequence[Frame]) -> list[FramePrediction]:
-        return [refine_prediction(f, p, self.refiner) for f, p in zip(frames, self.base.predict_batch(frames))]
+        return refine_predictions(frames, self.base.predict_batch(frames), self.refiner)
 
 
 def with_stage2(base: Method, refiner: Stage2Refiner) -> Method:

@@ -22,6 +22,13 @@ Each of the T layers maps poses (P, J, 3) to refined poses:
 
 No parameter depends on V or P (P <= ``max_instances``). The input 3D of every layer
 is detached (release); every layer's output is returned for deep supervision.
+
+Batches of frames (:meth:`HypergraphPoseDecoder.forward_batch`): B frames seen by the same V
+cameras, each with P slots, are decoded at once. Their people are concatenated along the
+person dimension (frame-major, B*P slots) for every per-node step; only the deformable
+sampling reads frame b's maps (B*V maps, frame-major), and each slot keeps its instance
+query ``p``. Every hyperedge joins the nodes of one person, so frames never share one, and
+invalid (padding) slots are isolated: frame b's poses are those of decoding it alone.
 """
 from __future__ import annotations
 
@@ -38,8 +45,8 @@ from dispose.geometry import Cameras, triangulate
 from dispose.geometry.cameras import MIN_DEPTH_MM, world_to_camera
 from dispose.regression.anchors import (ANCHOR_MODES, AnchorConfig, AnchorEmbedding, anchor_box_size,
                                         anchor_features, anchor_prior_logit)
-from dispose.regression.blocks import (FeedForward, GeometricFeedback, HypergraphBlock, OffsetHead, RayEmbedding,
-                                       masked_softmax)
+from dispose.regression.blocks import (FeedForward, GeometricFeedback, HypergraphBlock, OffsetHead, PointMaps,
+                                       RayEmbedding, deformable_attention, masked_softmax, prepare_point_maps)
 from dispose.regression.encoder import FeatureMaps
 from dispose.regression.hypergraphs import (KIND_JOINT, KIND_PART, KIND_PERSON, PANOPTIC15_PART_GROUPS,
                                             multiview_incidence, person_part_incidence)
@@ -122,9 +129,11 @@ class LayerOutput(NamedTuple):
 
 
 class _Queries(NamedTuple):
-    pos: torch.Tensor  # (P, J, d)
+    pos: torch.Tensor  # (B*P, J, d)
     attr_table: torch.Tensor  # (max_instances + J + G, d) hyperedge attributes
     attr_offset: torch.Tensor  # (3,) long, first row in attr_table of each hyperedge KIND_*
+    instance: torch.Tensor  # (B*P,) long, each slot's instance query (its index within its frame)
+    frames: int  # B, the frames the B*P slots belong to (frame-major)
 
 
 class DecoderLayer(nn.Module):
@@ -152,11 +161,26 @@ class DecoderLayer(nn.Module):
         s = torch.tensor(self.cfg.space_size, dtype=xyz.dtype, device=xyz.device)
         return ((xyz - c) / s + 0.5).clamp(0, 1)
 
-    def forward(self, cams: Cameras, maps: Sequence[torch.Tensor], X: torch.Tensor, person_valid: torch.Tensor,
+    def _attend(self, maps: Sequence[PointMaps], points_norm: torch.Tensor, query: torch.Tensor,
+                frames: int) -> torch.Tensor:
+        """Deformable sampling of each frame's maps at its own slots' points.
+
+        maps: L prepared maps of B*V images, frame-major; points_norm: (V, B*P, J, 2); query: (B*P, J, d)
+        -> (V, B*P, J, d).
+        """
+        V, BP, J, _ = points_norm.shape
+        n = BP // frames * J  # nodes of one frame in one view
+        pts = points_norm.reshape(V, frames, n, 2).transpose(0, 1).reshape(frames * V, n, 2)
+        q = query.reshape(frames, 1, n, -1).expand(frames, V, n, -1).reshape(frames * V, n, -1)
+        out = deformable_attention(self.attention, maps, pts, q)  # (B*V, n, d)
+        return out.reshape(frames, V, n, -1).transpose(0, 1).reshape(V, BP, J, -1)
+
+    def forward(self, cams: Cameras, maps: Sequence[PointMaps], X: torch.Tensor, person_valid: torch.Tensor,
                 target: torch.Tensor, queries: _Queries,
                 anchors: torch.Tensor | None = None) -> tuple[LayerOutput, torch.Tensor]:
-        """X: (P, J, 3) input joints (cams dtype), target: (P, J, d), anchors: (V, P, J, 3) or None
-        -> (LayerOutput, new target)."""
+        """X: (B*P, J, 3) input joints (cams dtype), person_valid: (B*P,), target: (B*P, J, d), anchors:
+        (V, B*P, J, 3) or None, maps: L prepared maps (:func:`prepare_point_maps`) of B*V images (B =
+        ``queries.frames``, frame-major) -> (LayerOutput, new target)."""
         cfg = self.cfg
         V = cams.num_views
         P, J, _ = X.shape
@@ -172,10 +196,10 @@ class DecoderLayer(nn.Module):
             valid = (depth > MIN_DEPTH_MM) & cams.inside_image(uv) & person_valid[None, :, None]
         size = cams.image_size.to(uv.dtype)[:, None, None, :]  # (V, 1, 1, 2)
         uv_in = torch.minimum(uv.clamp(min=-0.5), size - 0.5)
-        points_norm = pixels_to_norm(uv_in, size, cfg.half_pixel).reshape(V, P * J, 2).to(dt)
+        points_norm = pixels_to_norm(uv_in, size, cfg.half_pixel).to(dt)  # (V, P, J, 2)
         # 2. deformable sampling + embeddings
-        query = self.query_norm(target + queries.pos).reshape(1, P * J, -1).expand(V, -1, -1)
-        feats = self.attention(maps, points_norm, query).reshape(V, P, J, -1) * valid[..., None].to(dt)
+        query = self.query_norm(target + queries.pos)  # (B*P, J, d)
+        feats = self._attend(maps, points_norm.reshape(V, P, J, 2), query, queries.frames) * valid[..., None].to(dt)
         x_cam = world_to_camera(X.reshape(-1, 3).to(cams.dtype), cams.R, cams.t).reshape(V, P, J, 3)
         rays = nn.functional.normalize(x_cam, dim=-1).to(dt)
         feats = (feats + self.pos_embed(self._normalise_xyz(X.to(dt))) + self.joint_embed.weight
@@ -184,7 +208,7 @@ class DecoderLayer(nn.Module):
             a_in = anchor_features(anchors.to(uv.dtype), uv, box, cfg.anchor).to(dt)
             feats = feats + self.anchor_embed(a_in) * valid[..., None].to(dt)
         # 3. stage-1 multi-view hypergraph
-        g1 = multiview_incidence(valid)
+        g1 = multiview_incidence(valid, queries.instance)
         attr1 = queries.attr_table[queries.attr_offset[g1.kind] + g1.slot]  # (E1, d)
         feats = self.views_graph(feats.reshape(V * P * J, -1), g1, attr1).reshape(V, P, J, -1)
         # 4. offsets, confidences, triangulation weights
@@ -212,7 +236,7 @@ class DecoderLayer(nn.Module):
             weights.detach().clamp(min=cfg.residual_clamp[0]))
         agg = (masked_softmax(agg_logit, valid, dim=0)[..., None] * gated).sum(0)  # (P, J, d)
         # 7. stage-2 person-part hypergraph
-        g2 = person_part_incidence(person_valid[:, None].expand(P, J))
+        g2 = person_part_incidence(person_valid[:, None].expand(P, J), instance=queries.instance)
         attr2 = queries.attr_table[queries.attr_offset[g2.kind] + g2.slot]  # (E2, d)
         agg = self.parts_graph(agg.reshape(P * J, -1), g2, attr2).reshape(P, J, -1)
         # 8. feature update
@@ -241,7 +265,8 @@ class HypergraphPoseDecoder(nn.Module):
         self.part_query = nn.Embedding(G, 2 * d)
         self.layers = nn.ModuleList([DecoderLayer(cfg, tuple(m)) for m in cfg.hg_modes])
 
-    def _queries(self, P: int) -> tuple[_Queries, torch.Tensor]:
+    def _queries(self, P: int, frames: int = 1) -> tuple[_Queries, torch.Tensor]:
+        """Queries of ``frames`` frames of P slots each (frame-major) and their (B*P, J, d) content targets."""
         d = self.cfg.d_model
         q = self.joint_query.weight[None] + self.instance_query.weight[:P, None]  # (P, J, 2d)
         pos, target = q[..., :d], q[..., d:]
@@ -250,12 +275,15 @@ class HypergraphPoseDecoder(nn.Module):
         first = {KIND_PERSON: 0, KIND_JOINT: self.cfg.max_instances,
                  KIND_PART: self.cfg.max_instances + self.cfg.num_joints}
         offsets = torch.tensor([first[k] for k in sorted(first)], dtype=torch.long, device=table.device)
-        return _Queries(pos, table, offsets), target
+        instance = torch.arange(P, device=table.device).repeat(frames)
+        if frames > 1:
+            pos, target = pos.repeat(frames, 1, 1), target.repeat(frames, 1, 1)
+        return _Queries(pos, table, offsets, instance, frames), target
 
     def forward(self, cams: Cameras, features: FeatureMaps | Sequence[torch.Tensor], roots: torch.Tensor,
                 root_valid: torch.Tensor | None = None, prior: torch.Tensor | None = None,
                 anchors: torch.Tensor | None = None) -> list[LayerOutput]:
-        """Refine poses initialised from a prior at the roots.
+        """Refine poses initialised from a prior at the roots (one frame).
 
         Args:
             cams: V cameras (the pixel frame of the features; augmented cameras for augmented views).
@@ -269,34 +297,58 @@ class HypergraphPoseDecoder(nn.Module):
         Returns:
             ``num_layers`` :class:`LayerOutput`, first layer first.
         """
+        check_shape(roots, "P 3", name="roots")
+        return self.forward_batch(cams, features, roots[None], None if root_valid is None else root_valid[None],
+                                  prior, None if anchors is None else anchors[:, None])
+
+    def forward_batch(self, cams: Cameras, features: FeatureMaps | Sequence[torch.Tensor], roots: torch.Tensor,
+                      root_valid: torch.Tensor | None = None, prior: torch.Tensor | None = None,
+                      anchors: torch.Tensor | None = None) -> list[LayerOutput]:
+        """Refine the slots of B frames seen by the same cameras at once (see the module docstring).
+
+        Args:
+            cams: the V cameras of every frame.
+            features: ``n_levels`` maps (B*V, d_model, H_l, W_l), frame-major (frame b's views at b*V..b*V+V-1).
+            roots: (B, P, 3) world mm, P <= ``max_instances`` slots per frame; root_valid: (B, P) bool
+                (default all; pad frames with fewer people with invalid slots).
+            prior: (J, 3) root-relative initial pose (default the release mean pose).
+            anchors: (V, B, P, J, 3) px + score (0 = none), or None.
+
+        Returns:
+            ``num_layers`` :class:`LayerOutput` whose person dimension holds the B*P slots, frame-major
+            (e.g. points (B*P, J, 3), weights (V, B*P, J)); frame b's slots are rows b*P..b*P+P-1.
+        """
         cfg = self.cfg
         maps = tuple(features.maps if isinstance(features, FeatureMaps) else features)
         dims = {"V": cams.num_views}
-        check_shape(roots, "P 3", dims, "roots")
-        P = dims["P"]
+        check_shape(roots, "B P 3", dims, "roots")
+        B, P = dims["B"], dims["P"]
         if P > cfg.max_instances:
             raise DisposeInputError(f"{P} person slots, but the decoder has {cfg.max_instances} instance queries",
                                     field="roots", fix=f"pass at most {cfg.max_instances} roots (keep the best)")
         if len(maps) != cfg.n_levels:
             raise DisposeInputError(f"{len(maps)} feature levels, expected {cfg.n_levels}", field="features",
                                     fix="use an encoder with DecoderConfig.n_levels levels")
+        dims["BV"] = B * cams.num_views
         for i, m in enumerate(maps):
-            check_shape(m, f"V {cfg.d_model} H{i} W{i}", dims, f"features[{i}]")
+            check_shape(m, f"BV {cfg.d_model} H{i} W{i}", dims, f"features[{i}]")
         if root_valid is None:
-            root_valid = torch.ones(P, dtype=torch.bool, device=roots.device)
-        check_shape(root_valid, "P", dims, "root_valid")
-        root_valid = root_valid.bool()
+            root_valid = torch.ones(B, P, dtype=torch.bool, device=roots.device)
+        check_shape(root_valid, "B P", dims, "root_valid")
+        root_valid = root_valid.bool().reshape(B * P)
+        roots = roots.reshape(B * P, 3)
         roots = torch.where(root_valid[:, None], roots.detach(), torch.zeros_like(roots)).to(cams.dtype)
         if cfg.anchor_mode == "detections":
             if anchors is None:
-                anchors = roots.new_zeros(cams.num_views, P, cfg.num_joints, 3)
-            check_shape(anchors, f"V P {cfg.num_joints} 3", dims, "anchors")
-            anchors = torch.nan_to_num(anchors.detach().to(cams.dtype))
+                anchors = roots.new_zeros(cams.num_views, B, P, cfg.num_joints, 3)
+            check_shape(anchors, f"V B P {cfg.num_joints} 3", dims, "anchors")
+            anchors = torch.nan_to_num(anchors.detach().to(cams.dtype)).reshape(cams.num_views, B * P, -1, 3)
         X = place_prior(roots, prior)
-        queries, target = self._queries(P)
+        queries, target = self._queries(P, B)
+        point_maps = [prepare_point_maps(m) for m in maps]  # laid out once for all layers
         outputs = []
         for layer in self.layers:
-            out, target = layer(cams, maps, X, root_valid, target, queries, anchors)
+            out, target = layer(cams, point_maps, X, root_valid, target, queries, anchors)
             outputs.append(out)
             X = out.points.detach() if cfg.detach_between_layers else out.points
         return outputs

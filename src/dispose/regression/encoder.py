@@ -92,8 +92,11 @@ class KeypointHeatmapEncoder(FeatureEncoder):
                                     for _ in range(cfg.num_levels)])
 
     def forward(self, inputs: torch.Tensor) -> FeatureMaps:
-        """inputs: (V, J, H, W) heatmaps -> :class:`FeatureMaps` of (V, out_channels, H/2^l, W/2^l)."""
+        """inputs: (V, J, H, W) heatmaps -> :class:`FeatureMaps` of (V, out_channels, H/2^l, W/2^l)
+        (channels-last memory format)."""
         check_shape(inputs, f"V {self.cfg.num_joints} H W", name="heatmaps")
+        # channels-last: the fast layout of the CPU convolutions for these few channels
+        inputs = inputs.contiguous(memory_format=torch.channels_last)
         x = self.stem(inputs)
         skip = inputs
         maps = []
@@ -116,9 +119,12 @@ class KeypointHeatmapEncoder(FeatureEncoder):
         A slot whose scores are all 0 is padding. The canvas has stride ``canvas_stride`` w.r.t. the
         largest view; a smaller view is stretched onto the whole canvas, so that every map covers its
         whole image (the decoder samples at coordinates normalised by each view's own size).
+        The leading dimension may hold the views of several frames (B*V, frame-major) seen by
+        the same cameras, with ``image_size`` repeated accordingly: every view is rendered and
+        encoded on its own.
         """
         check_shape(keypoints, f"V M {self.cfg.num_joints} 3", {"V": int(image_size.shape[0])}, "keypoints")
-        keypoints = keypoints.float()
+        keypoints = keypoints.to(self.heads[0].weight.dtype)  # float32 as shipped; float64 for a double model
         size = image_size.to(keypoints.dtype)
         stretch = (size.max(dim=0).values / size)[:, None, None, :]  # (V, 1, 1, 2)
         keypoints = torch.cat([(keypoints[..., :2] + 0.5) * stretch - 0.5, keypoints[..., 2:]], dim=-1)

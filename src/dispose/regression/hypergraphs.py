@@ -17,6 +17,11 @@ Hyperedges:
 - ``n`` (kind :data:`KIND_PERSON`, slot n): all joints of person n;
 - ``N + n * G + g`` (kind :data:`KIND_PART`, slot g): part g of person n (G parts).
 
+Every hyperedge joins nodes of ONE person, so the people of several frames can be
+concatenated along N (a batch of frames): no hyperedge crosses frames. ``instance``
+(N,) then gives each person's slot within its frame (the ``slot`` of its person
+hyperedges, i.e. which instance embedding is its attribute; default ``n``).
+
 Invalid nodes are left out of ``index`` (they stay isolated); the numbering of
 nodes and hyperedges does not depend on validity, so features can be reshaped
 back to ``(V, N, J, d)`` / ``(N, J, d)``. Cost: nnz <= 2 V N J and N J (1 + parts
@@ -60,11 +65,20 @@ class Incidence(NamedTuple):
     num_edges: int
 
 
-def multiview_incidence(valid: torch.Tensor) -> Incidence:
+def _instances(instance: torch.Tensor | None, N: int, device) -> torch.Tensor:
+    """(N,) long instance slot of each person (default ``arange(N)``)."""
+    if instance is None:
+        return torch.arange(N, device=device)
+    check_shape(instance, "N", {"N": N}, "instance")
+    return instance.to(device=device, dtype=torch.long)
+
+
+def multiview_incidence(valid: torch.Tensor, instance: torch.Tensor | None = None) -> Incidence:
     """Stage-1 hypergraph over projected joints.
 
     Args:
         valid: (V, N, J) bool, True where joint j of person n projects validly into view v.
+        instance: optional (N,) long, each person's instance slot (default ``n``; see the module docstring).
 
     Returns:
         :class:`Incidence` with V*N*J nodes and V*N + N*J hyperedges.
@@ -79,7 +93,7 @@ def multiview_incidence(valid: torch.Tensor) -> Incidence:
     joint_edge = (V * N + n * J + j)[valid]
     index = torch.stack([torch.cat([node, node]), torch.cat([person_edge, joint_edge])])
     kind = torch.cat([torch.full((V * N,), KIND_PERSON, device=dev), torch.full((N * J,), KIND_JOINT, device=dev)])
-    slot = torch.cat([torch.arange(N, device=dev).repeat(V), torch.arange(J, device=dev).repeat(N)])
+    slot = torch.cat([_instances(instance, N, dev).repeat(V), torch.arange(J, device=dev).repeat(N)])
     return Incidence(index, kind, slot, V * N * J, V * N + N * J)
 
 
@@ -96,13 +110,14 @@ def _part_table(J: int, parts: Sequence[Sequence[int]], device) -> tuple[torch.T
             torch.tensor(groups, dtype=torch.long, device=device))
 
 
-def person_part_incidence(valid: torch.Tensor,
-                          parts: Sequence[Sequence[int]] = PANOPTIC15_PART_GROUPS) -> Incidence:
+def person_part_incidence(valid: torch.Tensor, parts: Sequence[Sequence[int]] = PANOPTIC15_PART_GROUPS,
+                          instance: torch.Tensor | None = None) -> Incidence:
     """Stage-2 hypergraph over the joints of each person.
 
     Args:
         valid: (N, J) bool, True for joints of valid persons (nodes to keep).
         parts: G groups of joint indices (default Panoptic-15 torso/head/arms/legs).
+        instance: optional (N,) long, each person's instance slot (default ``n``; see the module docstring).
 
     Returns:
         :class:`Incidence` with N*J nodes and N + N*G hyperedges.
@@ -121,5 +136,5 @@ def person_part_incidence(valid: torch.Tensor,
     part_edge = (N + pn * G + pg[None])[keep]
     index = torch.stack([torch.cat([node, part_node]), torch.cat([person_edge, part_edge])])
     kind = torch.cat([torch.full((N,), KIND_PERSON, device=dev), torch.full((N * G,), KIND_PART, device=dev)])
-    slot = torch.cat([torch.arange(N, device=dev), torch.arange(G, device=dev).repeat(N)])
+    slot = torch.cat([_instances(instance, N, dev), torch.arange(G, device=dev).repeat(N)])
     return Incidence(index, kind, slot, N * J, N + N * G)

@@ -18,6 +18,7 @@ turns it into ``refiner(frame, roots_like) -> RefinedPeople``.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple, Sequence
@@ -128,16 +129,8 @@ def inputs_from_frame(frame: Frame) -> Stage2Inputs:
     return Stage2Inputs(frame.cameras, stack_detections(frame.views))
 
 
-# LayerOutput fields with a leading view dimension (concatenated over chunks along dim 1).
+# LayerOutput fields with a leading view dimension (person dimension 1).
 _VIEW_FIELDS = ("reprojected", "reprojected_valid", "refined_uv", "view_valid", "weights")
-
-
-def _cat_chunks(outs: Sequence[LayerOutput]) -> LayerOutput:
-    """One layer's outputs of person-slot chunks, concatenated over the person dimension."""
-    if len(outs) == 1:
-        return outs[0]
-    return LayerOutput(*(torch.cat(vals, dim=1 if name in _VIEW_FIELDS else 0)
-                         for name, vals in zip(LayerOutput._fields, zip(*outs))))
 
 
 class Stage2Model(nn.Module):
@@ -170,17 +163,69 @@ class Stage2Model(nn.Module):
         check_shape(keypoints, f"V M {self.cfg.encoder.num_joints} 3", {"V": cams.num_views}, "keypoints")
         if roots.shape[0] == 0:
             return []
-        features = self.encoder.encode_keypoints(keypoints.to(torch.float32), cams.image_size)
+        features = self.encoder.encode_keypoints(keypoints.to(self.dtype), cams.image_size)
         return self.decoder(cams, features, roots.to(cams.dtype), root_valid, anchors=anchors)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """The network's floating dtype (float32 as shipped; heatmaps are rendered in it)."""
+        return self.decoder.joint_query.weight.dtype
+
+    @contextmanager
+    def _inference(self):
+        """Eval mode and ``torch.inference_mode`` for a block; switches modes only when training."""
+        was_training = self.training
+        if was_training:
+            self.eval()
+        try:
+            with torch.inference_mode():
+                yield
+        finally:
+            if was_training:
+                self.train()
 
     def refine(self, frame_or_inputs: Frame | Stage2Inputs, roots: torch.Tensor | np.ndarray,
                root_valid: torch.Tensor | np.ndarray | None = None,
                anchors: torch.Tensor | np.ndarray | None = None) -> Refinement:
         """Inference: refine poses from roots (eval mode, ``torch.inference_mode``).
 
-        ``anchors`` (V, P, J, 3): each slot's associated detection per view (:func:`gather_anchors`).
-        P may exceed ``max_instances``: the slots are then decoded in chunks over shared features.
+        ``roots`` (P, 3) world mm; ``root_valid`` (P,) bool; ``anchors`` (V, P, J, 3): each slot's
+        associated detection per view (:func:`gather_anchors`). P may exceed ``max_instances``: the
+        slots are then decoded in chunks over shared features. Same as :meth:`refine_batch` of one frame.
         """
+        return self.refine_batch([frame_or_inputs], [roots], [root_valid], [anchors])[0]
+
+    def refine_batch(self, frames: Sequence[Frame | Stage2Inputs], roots: Sequence[torch.Tensor | np.ndarray],
+                     root_valid: Sequence[torch.Tensor | np.ndarray | None] | None = None,
+                     anchors: Sequence[torch.Tensor | np.ndarray | None] | None = None) -> list[Refinement]:
+        """:meth:`refine` of many frames at once: one encoder call and one decoder run per camera rig.
+
+        Args:
+            frames: F frames (or :class:`Stage2Inputs`); frames whose cameras are equal are batched
+                together (:func:`camera_groups`), so a batch may mix rigs.
+            roots: F arrays (P_f, 3) world mm; root_valid: F (P_f,) bool or None (default all).
+            anchors: F (V_f, P_f, J, 3) or None, as for :meth:`refine`.
+
+        Returns:
+            F :class:`Refinement`, as :meth:`refine` of each frame alone gives (equal up to float rounding).
+        """
+        F = len(frames)
+        root_valid = [None] * F if root_valid is None else list(root_valid)
+        anchors = [None] * F if anchors is None else list(anchors)
+        if not len(roots) == len(root_valid) == len(anchors) == F:
+            raise DisposeInputError(f"{F} frames but {len(roots)} roots, {len(root_valid)} root_valid and "
+                                    f"{len(anchors)} anchors", field="roots", fix="pass one entry per frame")
+        items = [self._slots(*args) for args in zip(frames, roots, root_valid, anchors)]
+        out: list[Refinement | None] = [None] * F
+        with self._inference():
+            for group in camera_groups([it.inputs.cameras for it in items]):
+                for k, ref in zip(group, self._refine_group([items[k] for k in group])):
+                    out[k] = ref
+        return out
+
+    def _slots(self, frame_or_inputs: Frame | Stage2Inputs, roots: torch.Tensor | np.ndarray,
+               root_valid: torch.Tensor | np.ndarray | None, anchors: torch.Tensor | np.ndarray | None) -> _FrameSlots:
+        """Checked inputs of one frame (invalid or non-finite roots zeroed and marked invalid)."""
         inputs = inputs_from_frame(frame_or_inputs) if isinstance(frame_or_inputs, Frame) else frame_or_inputs
         cams = inputs.cameras
         roots = torch.as_tensor(np.asarray(roots, dtype=np.float64) if not torch.is_tensor(roots) else roots)
@@ -193,23 +238,96 @@ class Stage2Model(nn.Module):
         if anchors is not None:
             anchors = torch.as_tensor(anchors).to(cams.dtype)
             check_shape(anchors, f"V P {NUM_JOINTS} 3", {"V": cams.num_views, "P": P}, "anchors")
-        was_training = self.training
-        self.eval()
-        try:
-            with torch.inference_mode():
-                features = self.encoder.encode_keypoints(inputs.keypoints.to(torch.float32), cams.image_size)
-                chunks = [self.decoder(cams, features, roots[s:s + self.max_instances], rv[s:s + self.max_instances],
-                                       anchors=None if anchors is None else anchors[:, s:s + self.max_instances])
-                          for s in range(0, P, self.max_instances)]
-        finally:
-            self.train(was_training)
+        return _FrameSlots(inputs, roots, rv, anchors)
+
+    def _refine_group(self, items: Sequence[_FrameSlots]) -> list[Refinement]:
+        """Frames of one camera rig: their slots in chunks of <= ``max_instances`` (one chunk per batch
+        entry, padded with invalid slots to the largest chunk), decoded in one batched run."""
+        cams = items[0].inputs.cameras
+        V, cap = cams.num_views, self.max_instances
+        # (frame, first slot, slot count) of every chunk
+        chunks = [(k, s, min(cap, len(it.roots) - s))
+                  for k, it in enumerate(items) for s in range(0, len(it.roots), cap)]
         if not chunks:
-            return Refinement(roots.new_zeros(0, NUM_JOINTS, 3), torch.zeros(0, NUM_JOINTS, dtype=torch.bool), [])
-        layers = [_cat_chunks([c[t] for c in chunks]) for t in range(len(chunks[0]))]
-        valid = torch.stack([out.triangulated for out in layers]).any(0) & rv[:, None]
-        return Refinement(layers[-1].points, valid, layers)
+            return [_empty_refinement(it.roots) for it in items]
+        coded = sorted({k for k, _, _ in chunks})  # frames with slots: their views are encoded
+        keypoints = _pad_cat([items[k].inputs.keypoints for k in coded], dim=1).to(self.dtype)  # (F', V, M, J, 3)
+        features = self.encoder.encode_keypoints(keypoints.flatten(0, 1), cams.image_size.repeat(len(coded), 1))
+        maps = features.maps
+        entry_frame = [coded.index(k) for k, _, _ in chunks]
+        if entry_frame != list(range(len(coded))):  # frames of > max_instances slots: repeat their maps
+            idx = torch.as_tensor(entry_frame)
+            maps = tuple(m.unflatten(0, (len(coded), V))[idx].flatten(0, 1) for m in maps)
+        E, Pe = len(chunks), max(n for _, _, n in chunks)
+        roots = items[0].roots.new_zeros(E, Pe, 3)
+        rv = torch.zeros(E, Pe, dtype=torch.bool)
+        use_anchors = any(it.anchors is not None for it in items)
+        anchors = roots.new_zeros(V, E, Pe, NUM_JOINTS, 3) if use_anchors else None
+        for e, (k, s, n) in enumerate(chunks):
+            roots[e, :n], rv[e, :n] = items[k].roots[s:s + n], items[k].valid[s:s + n]
+            if use_anchors and items[k].anchors is not None:
+                anchors[:, e, :n] = items[k].anchors[:, s:s + n]
+        layers = self.decoder.forward_batch(cams, maps, roots, rv, anchors=anchors)
+        rv = rv.reshape(E * Pe)
+        valid = torch.stack([out.triangulated for out in layers]).any(0) & rv[:, None]  # (E*Pe, J)
+        # rows of every frame's slots, frame after frame, in slot order
+        rows = torch.cat([e * Pe + torch.arange(n) for e, (_, _, n) in enumerate(chunks)])
+        sizes = [len(it.roots) for it in items]
+        per_frame = [_split_layer(out, rows, sizes) for out in layers]
+        valid = valid[rows].split(sizes)
+        return [Refinement(per_frame[-1][k].points, valid[k], [lay[k] for lay in per_frame]) if sizes[k] else
+                _empty_refinement(items[k].roots) for k in range(len(items))]
 
 
+class _FrameSlots(NamedTuple):
+    """Checked inputs of one frame for :meth:`Stage2Model.refine_batch`."""
+
+    inputs: Stage2Inputs
+    roots: torch.Tensor  # (P, 3) cams dtype, zeros where not valid
+    valid: torch.Tensor  # (P,) bool
+    anchors: torch.Tensor | None  # (V, P, J, 3)
+
+
+def _empty_refinement(roots: torch.Tensor) -> Refinement:
+    return Refinement(roots.new_zeros(0, NUM_JOINTS, 3), torch.zeros(0, NUM_JOINTS, dtype=torch.bool), [])
+
+
+def _pad_cat(tensors: Sequence[torch.Tensor], dim: int) -> torch.Tensor:
+    """Stack tensors of equal shape except along ``dim``, zero-padded there to the largest (new dim 0)."""
+    size = max(t.shape[dim] for t in tensors)
+    out = tensors[0].new_zeros(len(tensors), *tensors[0].shape[:dim], size, *tensors[0].shape[dim + 1:])
+    for i, t in enumerate(tensors):
+        out[i].narrow(dim, 0, t.shape[dim]).copy_(t)
+    return out
+
+
+def _split_layer(out: LayerOutput, rows: torch.Tensor, sizes: Sequence[int]) -> list[LayerOutput]:
+    """One layer's batched outputs (person dim = padded batch slots) -> per-frame outputs (``rows`` picked)."""
+    fields = [(v.index_select(1, rows).split(sizes, dim=1) if name in _VIEW_FIELDS else v[rows].split(sizes))
+              for name, v in zip(LayerOutput._fields, out)]
+    return [LayerOutput(*vals) for vals in zip(*fields)]
+
+
+def same_cameras(a: Cameras, b: Cameras) -> bool:
+    """True when two rigs are the same cameras (same object, or equal K, R, t, dist and image sizes)."""
+    if a is b:
+        return True
+    pairs = zip((a.K, a.R, a.t, a.dist, a.image_size), (b.K, b.R, b.t, b.dist, b.image_size))
+    return a.num_views == b.num_views and a.dtype == b.dtype and all(
+        x.device == y.device and torch.equal(x, y) for x, y in pairs)
+
+
+def camera_groups(cameras: Sequence[Cameras]) -> list[list[int]]:
+    """Indices of frames grouped by rig (:func:`same_cameras`), in first-seen order."""
+    groups: list[list[int]] = []
+    for i, cams in enumerate(cameras):
+        for g in groups:
+            if same_cameras(cameras[g[0]], cams):
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    return groups
 
 
 def roots_from_poses(poses: np.ndarray, valid: np.ndarray | None = None,
@@ -336,7 +454,7 @@ class Stage2Refiner:
     """
 
     def __init__(self, model: Stage2Model, threads: int | None = None, fallback_to_input: bool = True,
-                 min_anchored_views: int = 2, complete_single_view: bool = True):
+                 min_anchored_views: int = 2, complete_single_view: bool = True, batch_frames: int = 32):
         self.model = model.eval()
         self.threads = threads
         self.fallback_to_input = fallback_to_input
@@ -345,16 +463,38 @@ class Stage2Refiner:
         self.min_anchored_views = min_anchored_views
         # ours: joints of exactly one associated view: re-place on that view's ray at bone length
         self.complete_single_view = complete_single_view
+        # ours: frames per batched model call in refine_batch (bounds the memory of the feature maps)
+        self.batch_frames = max(1, int(batch_frames))
 
     def __call__(self, frame: Frame | Stage2Inputs, roots_like: Any) -> RefinedPeople:
-        slots = _roots_like(roots_like)
-        ok = slots.ok
-        roots, scores = slots.roots[ok], slots.scores[ok]
-        anchors = None
-        if slots.edges is not None and isinstance(frame, Frame) and self.model.cfg.decoder.anchor_mode != "none":
-            anchors = gather_anchors([v.poses for v in frame.views], slots.edges[ok], NUM_JOINTS)
+        return self.refine_batch([frame], [roots_like])[0]
+
+    def refine_batch(self, frames: Sequence[Frame | Stage2Inputs], roots_likes: Sequence[Any]) -> list[RefinedPeople]:
+        """``[self(f, r) for f, r in zip(frames, roots_likes)]``, with the model run on ``batch_frames``
+        frames at a time (:meth:`Stage2Model.refine_batch`: one encoder and one decoder call per rig)."""
+        if len(frames) != len(roots_likes):
+            raise DisposeInputError(f"{len(frames)} frames but {len(roots_likes)} roots", field="roots_likes",
+                                    fix="pass one roots-like (e.g. a FramePrediction) per frame")
+        slots = [_roots_like(r) for r in roots_likes]
+        anchors = [self._anchors(f, sl) for f, sl in zip(frames, slots)]
+        outs: list[Refinement] = []
         with torch_threads(self.threads):
-            out = self.model.refine(frame, roots, anchors=anchors)
+            for s in range(0, len(frames), self.batch_frames):
+                e = s + self.batch_frames
+                outs += self.model.refine_batch(frames[s:e], [sl.roots[sl.ok] for sl in slots[s:e]],
+                                                anchors=anchors[s:e])
+        return [self._finish(f, sl, a, o) for f, sl, a, o in zip(frames, slots, anchors, outs)]
+
+    def _anchors(self, frame: Frame | Stage2Inputs, slots: _Slots) -> torch.Tensor | None:
+        """(V, P_ok, J, 3) associated detections of the usable slots, or None (no edges / no Frame / no anchors)."""
+        if slots.edges is None or not isinstance(frame, Frame) or self.model.cfg.decoder.anchor_mode == "none":
+            return None
+        return gather_anchors([v.poses for v in frame.views], slots.edges[slots.ok], NUM_JOINTS)
+
+    def _finish(self, frame: Frame | Stage2Inputs, slots: _Slots, anchors: torch.Tensor | None,
+                out: Refinement) -> RefinedPeople:
+        """The model's refinement of one frame's usable slots, with the input fallbacks applied."""
+        ok = slots.ok
         poses = out.poses.detach().cpu().numpy().astype(np.float64)
         valid = out.valid.cpu().numpy()
         if self.fallback_to_input and slots.poses is not None:
@@ -364,7 +504,7 @@ class Stage2Refiner:
                 poses, valid, filled = self._anchored_joints_only(frame.cameras, anchors, poses, valid, inputs)
             use_input = ~filled & np.isfinite(inputs).all(-1)
             poses = np.where(use_input[..., None], inputs, poses)
-        return RefinedPeople(poses, valid, scores)
+        return RefinedPeople(poses, valid, slots.scores[ok])
 
     def _anchored_joints_only(self, cams: Cameras, anchors: torch.Tensor, poses: np.ndarray, valid: np.ndarray,
                               inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
