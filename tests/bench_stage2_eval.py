@@ -29,7 +29,7 @@ from dispose.data.synthetic import SceneConfig, generate_frames, simulate_detect
 from dispose.pipeline.methods import PipelineConfig, impute_missing_joints, poses_from_association
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.run import score_panoptic15, score_pcp
-from dispose.regression.model import make_stage2_refiner
+from dispose.regression.refiner import make_stage2_refiner
 from dispose.solvers.association import Association
 from dispose.solvers.mvpose import solve_mvpose
 from dispose.solvers.pose_triangulation import triangulate_people

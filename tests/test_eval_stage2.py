@@ -17,7 +17,7 @@ def frames():
 
 @pytest.fixture(scope="module")
 def refiner():
-    from dispose.regression.model import make_stage2_refiner
+    from dispose.regression.refiner import make_stage2_refiner
     return make_stage2_refiner(threads=2)
 
 

@@ -10,7 +10,8 @@ from dispose.data.frames import Frame, ViewDetections
 from dispose.geometry import Cameras
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.refine import refine_prediction, refine_predictions, with_stage2
-from dispose.regression.model import Stage2Config, Stage2Model, Stage2Refiner, anchored_views, with_decoder
+from dispose.regression.model import Stage2Config, Stage2Model, with_decoder
+from dispose.regression.refiner import Stage2Refiner, anchored_views
 from dispose.regression.prior import place_prior
 from dispose.solvers.anatomy import PANOPTIC15_BONES
 
@@ -112,7 +113,7 @@ def test_refine_prediction_keeps_scores_edges_and_rootless_people():
 def test_refiner_leaves_the_callers_thread_count():
     import torch
 
-    from dispose.regression.model import make_stage2_refiner
+    from dispose.regression.refiner import make_stage2_refiner
     from dispose.data.synthetic import SceneConfig, generate_frames
     f = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=2), 1)[0]
     before = torch.get_num_threads()

@@ -12,7 +12,8 @@ from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate
 from dispose.regression.anchors import (AnchorConfig, anchor_box_size, anchor_features, anchor_prior_logit,
                                         gather_anchors)
-from dispose.regression.model import Stage2Config, Stage2Inputs, Stage2Model, Stage2Refiner, with_decoder
+from dispose.regression.model import Stage2Config, Stage2Inputs, Stage2Model, with_decoder
+from dispose.regression.refiner import Stage2Refiner
 from dispose.regression.prior import place_prior
 
 torch.set_num_threads(1)

@@ -9,9 +9,8 @@ import torch
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 from dispose.regression.encoder import KeypointEncoderConfig
-from dispose.regression.model import (DEFAULT_CHECKPOINT_DIR, DEFAULT_WEIGHTS_NAME, Stage2Config, Stage2Inputs,
-                                      Stage2Model, load_stage2, make_stage2_refiner, roots_from_poses,
-                                      stack_detections, with_decoder)
+from dispose.regression.model import DEFAULT_CHECKPOINT_DIR, DEFAULT_WEIGHTS_NAME, Stage2Config, Stage2Inputs, Stage2Model, load_stage2, roots_from_poses, stack_detections, with_decoder
+from dispose.regression.refiner import make_stage2_refiner
 from dispose.regression.prior import place_prior
 
 torch.set_num_threads(1)  # faster than 2 on the shared 2-core machine

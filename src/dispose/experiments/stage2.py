@@ -61,7 +61,7 @@ class Row(NamedTuple):
 
 
 def _refiner(checkpoint):
-    from dispose.regression.model import make_stage2_refiner
+    from dispose.regression.refiner import make_stage2_refiner
     return make_stage2_refiner(checkpoint, threads=1)
 
 

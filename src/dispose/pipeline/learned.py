@@ -28,7 +28,7 @@ from dispose.errors import DisposeInputError
 from dispose.pipeline.methods import Method, PipelineConfig, poses_from_association
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.refine import with_stage2
-from dispose.regression.model import make_stage2_refiner
+from dispose.regression.refiner import make_stage2_refiner
 from dispose.training.checkpoint import exported_config_path, latest_checkpoint, load_model_weights
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "stage1"

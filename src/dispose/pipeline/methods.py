@@ -178,7 +178,7 @@ def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: s
         return solver_method(make_solver(name, cfg), cfg)
     if name in STAGE2_ON:
         from dispose.pipeline.refine import with_stage2
-        from dispose.regression.model import make_stage2_refiner
+        from dispose.regression.refiner import make_stage2_refiner
         base = solver_method(make_solver(name[: -len(STAGE2_SUFFIX)], cfg), cfg)
         return with_stage2(base, make_stage2_refiner(checkpoint, threads=cfg.torch_threads or None))
     if name in ORACLE:

@@ -15,7 +15,8 @@ import numpy as np
 from dispose.data.frames import Frame
 from dispose.pipeline.methods import Method
 from dispose.pipeline.output import FramePrediction
-from dispose.regression.model import RefinedPeople, Stage2Refiner, roots_from_poses
+from dispose.regression.model import roots_from_poses
+from dispose.regression.refiner import RefinedPeople, Stage2Refiner
 
 
 def refine_prediction(frame: Frame, pred: FramePrediction, refiner: Stage2Refiner) -> FramePrediction:

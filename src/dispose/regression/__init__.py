@@ -5,6 +5,8 @@
 - :mod:`~dispose.regression.hypergraphs`: incidence lists of the two hypergraphs;
 - :mod:`~dispose.regression.anchors`: detection anchors (``anchor_mode="detections"``, keypoint mode);
 - :mod:`~dispose.regression.decoder`: :class:`HypergraphPoseDecoder`;
+- :mod:`~dispose.regression.model`: :class:`Stage2Model` (encoder + decoder), loading checkpoints;
+- :mod:`~dispose.regression.refiner`: :class:`Stage2Refiner`, Stage II on any association's output;
 - :mod:`~dispose.regression.losses`: the Stage II loss terms;
 - :mod:`~dispose.regression.augment`: affine view augmentation folded into the cameras.
 

@@ -18,10 +18,11 @@ turns it into ``refiner(frame, roots_like) -> RefinedPeople``.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 import safetensors.torch
@@ -33,12 +34,14 @@ from dispose.configio import load_config
 from dispose.data.frames import Frame
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
-from dispose.threads import torch_threads
 from dispose.geometry import Cameras
-from dispose.regression.anchors import gather_anchors
-from dispose.regression.decoder import RELEASE_HG_MODES, DecoderConfig, HypergraphPoseDecoder, LayerOutput
+from dispose.regression.decoder import (
+    RELEASE_HG_MODES,
+    DecoderConfig,
+    HypergraphPoseDecoder,
+    LayerOutput,
+)
 from dispose.regression.encoder import KeypointEncoderConfig, KeypointHeatmapEncoder
-from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 
 NUM_JOINTS = 15
 # Hip joints (Panoptic-15 l_hip, r_hip): their midpoint stands in for a missing mid-hip root.
@@ -70,12 +73,12 @@ class Stage2Config:
                                     fix="use the same number of feature levels for both")
 
     @staticmethod
-    def small() -> "Stage2Config":
+    def small() -> Stage2Config:
         """CPU training preset of the regression layer (d 64, 3 layers, stride-8 canvas)."""
         return Stage2Config(KeypointEncoderConfig.small(), DecoderConfig.small())
 
     @staticmethod
-    def fast() -> "Stage2Config":
+    def fast() -> Stage2Config:
         """The shipped preset: d 32, 2 layers, 2 levels on a stride-16 canvas, detection anchors (speed at
         Shelf scale: ~20 ms per frame of 5 views and 4 people on one core)."""
         enc = KeypointEncoderConfig(out_channels=32, hidden_channels=16, num_levels=2, canvas_stride=16, sigma=1.5)
@@ -385,161 +388,6 @@ def load_stage2(checkpoint: str | Path | None = None) -> Stage2Model:
                                 fix="use the .yaml written together with these weights")
     model.load_state_dict(state)
     return model.eval()
-
-
-class RefinedPeople(NamedTuple):
-    """Refiner output for one frame: poses (P, 15, 3) mm, valid (P, 15) bool, scores (P,)."""
-
-    poses: np.ndarray
-    valid: np.ndarray
-    scores: np.ndarray
-
-
-class _Slots(NamedTuple):
-    roots: np.ndarray  # (P, 3) mm
-    ok: np.ndarray  # (P,) bool, usable root
-    scores: np.ndarray  # (P,)
-    poses: np.ndarray | None  # (P, 15, 3) input poses (fallback for joints Stage II cannot triangulate)
-    edges: np.ndarray | None  # (P, V) detection per view, -1 = none
-
-
-def _roots_like(roots_like: Any) -> _Slots:
-    """Roots, validity, scores (+ poses and edges when given) of roots, poses or a FramePrediction-like object."""
-    scores = getattr(roots_like, "scores", None)
-    edges = getattr(roots_like, "edges", None)
-    if hasattr(roots_like, "roots"):
-        arr, valid = np.asarray(roots_like.roots, dtype=np.float64).reshape(-1, 3), None
-    elif hasattr(roots_like, "poses"):
-        arr, valid = np.asarray(roots_like.poses, dtype=np.float64), getattr(roots_like, "valid", None)
-    else:
-        arr, valid = np.asarray(roots_like, dtype=np.float64), None
-    if arr.ndim == 3:
-        roots, ok = roots_from_poses(arr, valid)
-    elif arr.ndim == 2 and arr.shape[1] == 3:
-        roots, ok = np.nan_to_num(arr), np.isfinite(arr).all(-1)
-    else:
-        raise DisposeInputError(f"roots must be (P, 3) or poses (P, 15, 3), got {arr.shape}", field="roots",
-                                fix="pass Stage I roots, a FramePrediction or (P, 15, 3) poses")
-    sc = np.ones(len(roots)) if scores is None else np.asarray(scores, dtype=np.float64).reshape(-1)
-    poses = arr if arr.ndim == 3 else None
-    if edges is not None:
-        edges = np.asarray(edges, dtype=np.int64)
-        if edges.ndim != 2 or edges.shape[0] != len(roots):
-            raise DisposeInputError(f"edges must be (P={len(roots)}, V), got {edges.shape}", field="edges",
-                                    fix="pass the association's (P, V) detection indices, -1 = none")
-    return _Slots(roots, ok, sc, poses, edges)
-
-
-class Stage2Refiner:
-    """``refiner(frame, roots_like) -> RefinedPeople``: Stage II poses from any roots.
-
-    ``roots_like``: (P, 3) roots, (P, 15, 3) poses (mid-hip taken) or an object with ``roots`` or
-    ``poses`` (+ optional ``valid``, ``scores``, ``edges``), e.g. a FramePrediction of Stage I or a
-    solver. Scores are passed through (1 when absent); slots without a usable root are dropped.
-
-    With ``edges`` (P, V) (detection index per view, -1 = none) and a :class:`Frame`, the associated
-    detections are the decoder's anchors (``anchor_mode="detections"``). Joints that no layer could
-    triangulate take the input pose's joint (also an imputed one) when ``roots_like`` carries poses
-    (``fallback_to_input``),
-    else they keep the prior; ``valid`` marks the triangulated ones only.
-
-    With anchors and input poses, a joint counts as triangulated only when at least
-    ``min_anchored_views`` of the person's associated detections have it (score >= the decoder's
-    ``anchor.min_score``): the decoder also "triangulates" joints seen in one associated view, from
-    unanchored heatmap evidence, and such points are worse than the input's (e.g. the pipeline's
-    single-view completion on the ray, :mod:`dispose.solvers.completion`). A joint with exactly one
-    associated view is re-placed on that view's ray at the mean bone length from its trusted parent
-    (the solution nearer Stage II's point; ``complete_single_view``), or keeps Stage II's point when
-    no parent is trusted; joints of no associated view keep the input.
-    """
-
-    def __init__(self, model: Stage2Model, threads: int | None = None, fallback_to_input: bool = True,
-                 min_anchored_views: int = 2, complete_single_view: bool = True, batch_frames: int = 32):
-        self.model = model.eval()
-        self.threads = threads
-        self.fallback_to_input = fallback_to_input
-        # ours: the base triangulation's (and the decoder's) two-view minimum, applied to the associated
-        # detections; 0 = trust every joint the decoder triangulated (the behaviour before)
-        self.min_anchored_views = min_anchored_views
-        # ours: joints of exactly one associated view: re-place on that view's ray at bone length
-        self.complete_single_view = complete_single_view
-        # ours: frames per batched model call in refine_batch (bounds the memory of the feature maps)
-        self.batch_frames = max(1, int(batch_frames))
-
-    def __call__(self, frame: Frame | Stage2Inputs, roots_like: Any) -> RefinedPeople:
-        return self.refine_batch([frame], [roots_like])[0]
-
-    def refine_batch(self, frames: Sequence[Frame | Stage2Inputs], roots_likes: Sequence[Any]) -> list[RefinedPeople]:
-        """``[self(f, r) for f, r in zip(frames, roots_likes)]``, with the model run on ``batch_frames``
-        frames at a time (:meth:`Stage2Model.refine_batch`: one encoder and one decoder call per rig)."""
-        if len(frames) != len(roots_likes):
-            raise DisposeInputError(f"{len(frames)} frames but {len(roots_likes)} roots", field="roots_likes",
-                                    fix="pass one roots-like (e.g. a FramePrediction) per frame")
-        slots = [_roots_like(r) for r in roots_likes]
-        anchors = [self._anchors(f, sl) for f, sl in zip(frames, slots)]
-        outs: list[Refinement] = []
-        with torch_threads(self.threads):
-            for s in range(0, len(frames), self.batch_frames):
-                e = s + self.batch_frames
-                outs += self.model.refine_batch(frames[s:e], [sl.roots[sl.ok] for sl in slots[s:e]],
-                                                anchors=anchors[s:e])
-        return [self._finish(f, sl, a, o) for f, sl, a, o in zip(frames, slots, anchors, outs)]
-
-    def _anchors(self, frame: Frame | Stage2Inputs, slots: _Slots) -> torch.Tensor | None:
-        """(V, P_ok, J, 3) associated detections of the usable slots, or None (no edges / no Frame / no anchors)."""
-        if slots.edges is None or not isinstance(frame, Frame) or self.model.cfg.decoder.anchor_mode == "none":
-            return None
-        return gather_anchors([v.poses for v in frame.views], slots.edges[slots.ok], NUM_JOINTS)
-
-    def _finish(self, frame: Frame | Stage2Inputs, slots: _Slots, anchors: torch.Tensor | None,
-                out: Refinement) -> RefinedPeople:
-        """The model's refinement of one frame's usable slots, with the input fallbacks applied."""
-        ok = slots.ok
-        poses = out.poses.detach().cpu().numpy().astype(np.float64)
-        valid = out.valid.cpu().numpy()
-        if self.fallback_to_input and slots.poses is not None:
-            inputs = slots.poses[ok]
-            filled = valid
-            if anchors is not None and self.min_anchored_views > 0:
-                poses, valid, filled = self._anchored_joints_only(frame.cameras, anchors, poses, valid, inputs)
-            use_input = ~filled & np.isfinite(inputs).all(-1)
-            poses = np.where(use_input[..., None], inputs, poses)
-        return RefinedPeople(poses, valid, slots.scores[ok])
-
-    def _anchored_joints_only(self, cams: Cameras, anchors: torch.Tensor, poses: np.ndarray, valid: np.ndarray,
-                              inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Keep Stage II's joints triangulated from >= ``min_anchored_views`` associated detections.
-
-        A joint seen in one associated view lies on that view's ray, but its depth along it is
-        not measured: it is re-placed on the ray at bone length from its (Stage II) parent, the
-        solution nearer Stage II's point (:func:`complete_single_view_joints`), as the pipeline does.
-        A single-view joint without a trusted parent keeps Stage II's point. Returns (P, J, 3) poses, (P, J) ``valid`` (the kept joints of
-        >= ``min_anchored_views`` views) and (P, J) ``filled`` (valid or single-view: not valid, but
-        placed); the joints not filled (no associated view) are left to the input fallback.
-        """
-        min_score = self.model.cfg.decoder.anchor.min_score
-        det = torch.as_tensor(anchors).detach().cpu().double().numpy()  # (V, P, J, 3)
-        seen = anchored_views(det, min_score)  # (P, J)
-        known = valid & (seen >= self.min_anchored_views)
-        if not self.complete_single_view:
-            return poses, known, known
-        single = valid & (seen == 1)
-        start = np.where(known[..., None], poses, np.nan_to_num(inputs))
-        completed_poses, completed = complete_single_view_joints(
-            cams, det, start, known, poses, CompletionConfig(min_score=min_score), eligible=single)
-        # single-view joints without a trusted parent cannot be re-placed: Stage II's point stands
-        return np.where(completed[..., None], completed_poses, poses), known, known | single
-
-
-def anchored_views(anchors: torch.Tensor | np.ndarray, min_score: float) -> np.ndarray:
-    """(P, J) int: how many views' associated detections have each joint, from (V, P, J, 3) anchors."""
-    scores = torch.as_tensor(anchors)[..., 2].detach().cpu().numpy()
-    return (scores >= min_score).sum(0)
-
-
-def make_stage2_refiner(checkpoint: str | Path | None = None, threads: int | None = None) -> Stage2Refiner:
-    """A :class:`Stage2Refiner` of the checkpoint (default: the shipped one); see :func:`load_stage2`."""
-    return Stage2Refiner(load_stage2(checkpoint), threads)
 
 
 def with_decoder(cfg: Stage2Config, **overrides) -> Stage2Config:
