@@ -124,3 +124,14 @@ def test_stage1_model_samples_with_split_denoiser(ring_cameras):
     assert x0.shape == (batch.support.num_edges,) and torch.isfinite(x0).all()
     out = model.associate(frames)
     assert len(out) == 2 and all(o.association.edges.shape[1] == 4 for o in out)
+
+
+@pytest.mark.parametrize("name, preset", [("stage1_split.yaml", Stage1Config.split()),
+                                          ("stage1_fast.yaml", Stage1Config.fast())])
+def test_config_files_resolve_to_their_presets(name, preset):
+    from pathlib import Path
+
+    from dispose.cli.train import load_overrides
+    from dispose.training.stage1 import Stage1TrainConfig
+    path = Path(__file__).resolve().parents[1] / "configs" / name
+    assert load_overrides(Stage1TrainConfig, str(path)).model == preset

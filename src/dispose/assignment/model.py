@@ -124,7 +124,7 @@ class Stage1Config:
                    denoiser=DenoiserConfig.fast(node_in_dim=width, d_model=width))
 
     @classmethod
-    def split(cls, width: int = 96, step_width: int = 32, step_layers: int = 1) -> "Stage1Config":
+    def split(cls, width: int = 96, step_width: int = 32, step_layers: int = 2) -> "Stage1Config":
         """Ours, for CPU latency: the CPU preset's node features and a static-trunk denoiser
         (``DenoiserConfig.split``: 2 trunk layers of width ``width`` once per frame, ``step_layers``
         layers of width ``step_width`` per DDIM step), with the CPU run's hypergraph pruning. Reproduced by
