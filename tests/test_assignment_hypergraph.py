@@ -8,9 +8,18 @@ import pytest
 import torch
 
 from dispose.assignment import hypergraph as H
+from dispose.assignment import hypergraph_growth
 from dispose.assignment.cues import geometric_cue
-from dispose.assignment.hypergraph import HypergraphConfig, build_hypergraph, weighted_midpoint
-from dispose.assignment.hypergraph_bench import bench_hypergraph, bench_scene, full_edges_found
+from dispose.assignment.hypergraph import (
+    HypergraphConfig,
+    build_hypergraph,
+    weighted_midpoint,
+)
+from dispose.assignment.hypergraph_bench import (
+    bench_hypergraph,
+    bench_scene,
+    full_edges_found,
+)
 from dispose.assignment.types import DUSTBIN
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate_midpoint
@@ -143,7 +152,7 @@ def test_prefilter_is_safe(seed, V, P, J, mode):
 
 def test_scaled_prefilter_prunes_more_than_release():
     cams, uv, w = _scene(3, 4, 3, 1, outliers=2)
-    nodes = H._prepare_nodes(cams, uv, w)
+    nodes = H._prepare_nodes(cams, [uv], [w])
     loose = H.pairwise_compatibility(cams, nodes, HypergraphConfig().pairwise_threshold(4)).compat
     tight = H.pairwise_compatibility(cams, nodes,
                                      HypergraphConfig(pairwise_mode="scaled").pairwise_threshold(4)).compat
@@ -192,7 +201,7 @@ def test_bitmask_and_bool_growth_agree(monkeypatch):
     cams, uv, w = _scene(2, 4, 3, 1, outliers=2)
     cfg = HypergraphConfig()
     fast = build_hypergraph(cams, uv, w, cfg)
-    monkeypatch.setattr(H, "MAX_BITMASK_NODES", 0)
+    monkeypatch.setattr(hypergraph_growth, "MAX_BITMASK_NODES", 0)
     slow = build_hypergraph(cams, uv, w, cfg)
     assert torch.equal(fast.edges, slow.edges)
 

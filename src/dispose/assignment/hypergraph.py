@@ -1,4 +1,4 @@
-"""Build the pruned multi-view correspondence hypergraph of one frame.
+"""Build the pruned multi-view correspondence hypergraph of one frame (or of many frames of one rig).
 
 Nodes are 2D candidates: root candidates (J = 1) or whole 2D poses (J = 15), in
 original-image pixels with per-joint confidences. A hyperedge is a V-tuple with
@@ -15,15 +15,16 @@ The Cartesian product over views is never enumerated (release:
    mode: ``pixel_threshold * pairwise_scale``). A pair that shares no confident
    joint cannot be refuted and counts as compatible. Cost O(V^2 N^2 J).
 2. **Growth**: partial tuples over views ``0..v-1`` are extended with the dustbin
-   or with any node of view ``v`` compatible with *all* their real members
-   (bitmask gathers), so only pairwise-consistent tuples ever exist.
+   or with any node of view ``v`` compatible with *all* their real members, so
+   only pairwise-consistent tuples ever exist (:mod:`~dispose.assignment.hypergraph_growth`).
 3. **Full test** of every tuple with >= 2 real nodes: weighted midpoint of all
    its rays per joint, reprojection into its views, per-view squared errors with
    weights zeroed behind the camera, ``d_geom = sum w e / sum w`` over views and
    joints; kept if ``d_geom <= pixel_threshold``.
 
 Every node also gets a singleton edge (always kept); singletons come first, in
-global node order, so edge ``i < M`` is the singleton of global node ``i``.
+global node order, so edge ``i < M`` is the singleton of global node ``i``; the
+multi-view edges follow in growth order (see the growth module).
 Nodes whose scores are all zero (or not finite) take part in no multi-view edge.
 
 The support is exponential in V by nature: a person seen in ``m`` views has
@@ -37,28 +38,37 @@ exactly. Each person then yields about one edge per choice of its first two
 views, grown to every later view that sees it, so the support is O(M^2) for M
 nodes instead of exponential; if it still exceeds ``max_edges``, the tuples with
 the lowest mean pairwise error are kept (those with <= 1 real node always).
+
+Speed: all frames given to :func:`build_hypergraphs` are processed together (nodes
+flat over frames, one geometry call per stage), the pair and full tests only touch
+the real members of each tuple, and the growth bookkeeping runs in numpy.
 """
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
+import numpy as np
 import torch
 
+from dispose.assignment import hypergraph_growth as growth
 from dispose.assignment.cues import CueConfig, edge_cues
 from dispose.assignment.types import DUSTBIN, Hypergraph
 from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
-from dispose.geometry import Cameras, project_points
+from dispose.geometry import Cameras
 from dispose.geometry.cameras import MIN_DEPTH_MM
 from dispose.geometry.triangulation import MIDPOINT_TIKHONOV
 
 PAIRWISE_MODES = ("release", "scaled")
-# Bitmask growth packs one view's nodes into an int64 (sign bit unused).
-MAX_BITMASK_NODES = 62
 # Elements (rays x joints) processed per chunk in the pairwise and full tests.
 CHUNK_ELEMENTS = 1 << 18
+# Guard of the weighted-mean denominators (their positive values are sums of scores).
+MIN_WEIGHT_SUM = 1e-12
+# ours: the full test projects each triangulated edge into every view (no grouping by view) when
+# that is at most this many times the number of (edge, member) pairs; measured ~1.7x faster at V = 5.
+DENSE_PROJECTION_RATIO = 2.0
 
 
 @dataclass(frozen=True)
@@ -85,17 +95,12 @@ class HypergraphConfig:
 
 @dataclass(frozen=True)
 class _Nodes:
-    """Nodes padded per view; slot ``N`` (the last) is the dustbin with zero weight."""
+    """Nodes of B frames, flat (G nodes: frame-major, then view-major, then detection order)."""
 
-    uv: torch.Tensor  # (V, N+1, J, 2) px
-    w: torch.Tensor  # (V, N+1, J) scores, 0 where missing
-    rays: torch.Tensor  # (V, N+1, J, 3) unit world directions
-    valid: torch.Tensor  # (V, N+1) bool, node may join multi-view edges
-    counts: tuple[int, ...]
-
-    @property
-    def dust(self) -> int:
-        return int(self.uv.shape[1]) - 1
+    uv: torch.Tensor  # (G, J, 2) px, 0 where missing
+    w: torch.Tensor  # (G, J) scores, 0 where missing
+    rays: torch.Tensor  # (G, J, 3) unit world directions
+    layout: growth.NodeLayout
 
 
 def weighted_midpoint(origins: torch.Tensor, dirs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -118,187 +123,130 @@ def weighted_midpoint(origins: torch.Tensor, dirs: torch.Tensor, w: torch.Tensor
     return torch.linalg.solve(A, b[..., None])[..., 0]
 
 
-def _prepare_nodes(cams: Cameras, node_uv: Sequence, node_score: Sequence) -> _Nodes:
+def _frame_arrays(cams: Cameras, node_uv: Sequence, node_score: Sequence, dims: dict, where: str
+                  ) -> tuple[list, list]:
+    """One frame's V (N_v, J, 2) and (N_v, J) tensors, shape-checked (J shared through ``dims``)."""
     V = cams.num_views
     if len(node_uv) != V or len(node_score) != V:
-        raise DisposeInputError(f"got {len(node_uv)} node_uv and {len(node_score)} node_score lists for {V} cameras",
-                                field="node_uv", fix="pass one (N_v, J, 2) array and one (N_v, J) array per camera")
-    dims: dict[str, int] = {}
-    uvs, ws = [], []
+        raise DisposeInputError(f"got {len(node_uv)} {where}node_uv and {len(node_score)} node_score lists for "
+                                f"{V} cameras", field=f"{where}node_uv",
+                                fix="pass one (N_v, J, 2) array and one (N_v, J) array per camera")
+    uvs, ss = [], []
     for v in range(V):
         uv = torch.as_tensor(node_uv[v], dtype=cams.dtype)
         s = torch.as_tensor(node_score[v], dtype=cams.dtype)
-        shared = {"J": dims["J"]} if "J" in dims else {}
-        check_shape(uv, "N J 2", shared, f"node_uv[{v}]")
-        dims["J"] = shared["J"]
-        check_shape(s, f"{uv.shape[0]} J", dims, f"node_score[{v}]")
-        ok = torch.isfinite(uv).all(-1) & torch.isfinite(s)
-        uvs.append(torch.where(ok[..., None], uv, torch.zeros_like(uv)))
-        ws.append(torch.where(ok, s.clamp(min=0), torch.zeros_like(s)))
+        J = dims.get("J", uv.shape[1] if uv.dim() == 3 else -1)
+        if uv.dim() != 3 or tuple(uv.shape[1:]) != (J, 2) or tuple(s.shape) != (uv.shape[0], J):
+            shared = {"J": dims["J"]} if "J" in dims else {}  # slow path: let check_shape word the error
+            check_shape(uv, "N J 2", shared, f"{where}node_uv[{v}]")
+            check_shape(s, f"{uv.shape[0]} J", shared, f"{where}node_score[{v}]")
+        dims["J"] = J
+        uvs.append(uv)
+        ss.append(s)
+    return uvs, ss
+
+
+def _prepare_nodes(cams: Cameras, frames_uv: Sequence, frames_score: Sequence, batched: bool = True) -> _Nodes:
+    """Flat nodes of B frames (``frames_uv[b][v]`` (N, J, 2) px, ``frames_score[b][v]`` (N, J))."""
+    V = cams.num_views
+    if len(frames_uv) != len(frames_score):
+        raise DisposeInputError(f"got {len(frames_uv)} frames of node_uv and {len(frames_score)} of node_score",
+                                field="node_uv", fix="pass one node_uv and one node_score list per frame")
+    dims: dict[str, int] = {}
+    uvs, ss = [], []
+    for b, (fu, fs) in enumerate(zip(frames_uv, frames_score)):
+        u, s = _frame_arrays(cams, fu, fs, dims, f"frame {b} " if batched else "")
+        uvs += u
+        ss += s
     J = dims.get("J", 1)
-    counts = tuple(int(u.shape[0]) for u in uvs)
-    n = max(counts, default=0)
-    uv_pad = torch.zeros(V, n + 1, J, 2, dtype=cams.dtype)
-    w_pad = torch.zeros(V, n + 1, J, dtype=cams.dtype)
-    for v in range(V):
-        uv_pad[v, : counts[v]] = uvs[v]
-        w_pad[v, : counts[v]] = ws[v]
-    rays = cams.pixels_to_rays(uv_pad)
-    return _Nodes(uv=uv_pad, w=w_pad, rays=rays, valid=w_pad.sum(-1) > 0, counts=counts)
+    counts = np.array([int(u.shape[0]) for u in uvs], dtype=np.int64).reshape(len(frames_uv), V)
+    uv = torch.cat(uvs) if uvs else torch.zeros(0, J, 2, dtype=cams.dtype)
+    s = torch.cat(ss) if ss else torch.zeros(0, J, dtype=cams.dtype)
+    ok = torch.isfinite(uv).all(-1) & torch.isfinite(s)
+    uv = torch.where(ok[..., None], uv, torch.zeros_like(uv))
+    w = torch.where(ok, s.clamp(min=0), torch.zeros_like(s))
+    layout = growth.NodeLayout.from_counts(counts, (w.sum(-1) > 0).numpy())
+    view_t, slot_t, width = _view_slots(layout.view, V)
+    pad = torch.zeros(V, width, J, 2, dtype=cams.dtype)
+    pad[view_t, slot_t] = uv
+    rays = cams.pixels_to_rays(pad)[view_t, slot_t]
+    return _Nodes(uv=uv, w=w, rays=rays, layout=layout)
 
 
-def _pair_errors(cams: Cameras, nodes: _Nodes, ia: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
-    """(Q, N, N) score-weighted mean squared 2-view error (px^2) of every node pair of view pairs (ia, ib).
+def _view_slots(views: np.ndarray, num_views: int) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """Views (P,), each entry's rank among the entries of its view (P,), and the largest rank + 1 (>= 1)."""
+    per_view = np.bincount(views, minlength=num_views)
+    by_view = np.argsort(views, kind="stable")
+    slot = np.empty_like(by_view)
+    slot[by_view] = np.arange(views.size) - (np.cumsum(per_view) - per_view)[views[by_view]]
+    return torch.from_numpy(views), torch.from_numpy(slot), max(int(per_view.max(initial=0)), 1)
+
+
+def _project_by_view(cams: Cameras, X: torch.Tensor, views: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """Project points X (P, J, 3) mm, entry p into camera ``views[p]``: uv (P, J, 2) px, depth (P, J) mm.
+
+    Entries are grouped per view (padded to (V, L, J, 3)) so each camera's parameters broadcast.
+    """
+    view_t, slot_t, width = _view_slots(views, cams.num_views)
+    pad = torch.zeros(cams.num_views, width, *X.shape[1:], dtype=X.dtype)
+    pad[view_t, slot_t] = X
+    uv, depth = cams.project_per_view(pad)
+    return uv[view_t, slot_t], depth[view_t, slot_t]
+
+
+def _node_pairs(layout: growth.NodeLayout) -> tuple[np.ndarray, np.ndarray]:
+    """All pairs (a, b) of nodes of one frame with ``view(a) < view(b)``, a-major."""
+    per_frame = layout.counts.sum(1)
+    end = np.repeat(np.cumsum(per_frame), per_frame)  # (G,) one past the last node of each node's frame
+    later = end - np.arange(layout.num_nodes) - 1
+    a = np.repeat(np.arange(layout.num_nodes), later)
+    b = a + 1 + np.arange(a.size) - np.repeat(np.cumsum(later) - later, later)
+    keep = layout.view[a] != layout.view[b]
+    return a[keep], b[keep]
+
+
+def _pair_errors(cams: Cameras, nodes: _Nodes, a_np: np.ndarray, b_np: np.ndarray) -> torch.Tensor:
+    """(Q,) score-weighted mean squared 2-view error (px^2) of node pairs ``(a, b)`` (Q,).
 
     0 where the two nodes share no confident joint (cannot be refuted).
     """
-    n = nodes.dust
-    J = nodes.uv.shape[2]
-    Q = ia.numel()
-    C = cams.centers()
-    da = nodes.rays[ia, :n, None].expand(Q, n, n, J, 3)
-    db = nodes.rays[ib, None, :n].expand(Q, n, n, J, 3)
-    wa = nodes.w[ia, :n, None].expand(Q, n, n, J)
-    wb = nodes.w[ib, None, :n].expand(Q, n, n, J)
+    a, b = torch.from_numpy(a_np), torch.from_numpy(b_np)
+    view = torch.from_numpy(nodes.layout.view)
+    va, vb = view[a], view[b]
+    Q, J = a.numel(), nodes.uv.shape[1]
+    wa, wb = nodes.w[a], nodes.w[b]
     both = (wa > 0) & (wb > 0)
     wa, wb = wa * both, wb * both
-    origins = torch.stack([C[ia], C[ib]])[:, :, None, None, None, :]  # (2, Q, 1, 1, 1, 3)
-    X = weighted_midpoint(origins.expand(2, Q, n, n, J, 3).reshape(2, -1, 3),
-                          torch.stack([da, db]).reshape(2, -1, 3),
-                          torch.stack([wa, wb]).reshape(2, -1) + (~both).reshape(1, -1))  # (Q*n*n*J, 3)
-    X = X.reshape(Q, -1, 3)
-    err = []
-    for idx, side in ((ia, 0), (ib, 1)):
-        proj, _ = project_points(X, cams.K[idx], cams.R[idx], cams.t[idx], cams.dist[idx])
-        obs = nodes.uv[idx, :n, None] if side == 0 else nodes.uv[idx, None, :n]
-        err.append(((proj.reshape(Q, n, n, J, 2) - obs) ** 2).sum(-1))
-    num = (wa * err[0] + wb * err[1]).sum(-1)
+    C = cams.centers()
+    origins = torch.stack([C[va], C[vb]])[:, :, None, :].expand(2, Q, J, 3).reshape(2, -1, 3)
+    X = weighted_midpoint(origins, torch.stack([nodes.rays[a], nodes.rays[b]]).reshape(2, -1, 3),
+                          torch.stack([wa, wb]).reshape(2, -1) + (~both).reshape(1, -1)).reshape(Q, J, 3)
+    proj, _ = _project_by_view(cams, torch.cat([X, X]), np.concatenate([nodes.layout.view[a_np], nodes.layout.view[b_np]]))
+    err = ((proj - nodes.uv[torch.cat([a, b])]) ** 2).sum(-1)
+    num = (wa * err[:Q] + wb * err[Q:]).sum(-1)
     den = (wa + wb).sum(-1)
-    return torch.where(den > 0, num / den.clamp(min=1e-12), torch.zeros_like(num))
+    return torch.where(den > 0, num / den.clamp(min=MIN_WEIGHT_SUM), torch.zeros_like(num))
 
 
 @dataclass(frozen=True)
 class _Pairwise:
-    """Pairwise pre-filter, ``[u, v, i, j]`` for node i of view u and node j of view v, u < v.
+    """Pairwise pre-filter of node pairs ``(a, b)`` (Q,) of one frame, ``view(a) < view(b)``."""
 
-    Row ``N`` (the dustbin) is compatible with everything at error 0; invalid nodes with nothing.
-    """
-
-    compat: torch.Tensor  # (V, V, N+1, N) bool
-    error: torch.Tensor  # (V, V, N+1, N) px^2
+    a: np.ndarray
+    b: np.ndarray
+    error: np.ndarray  # (Q,) px^2
+    compat: np.ndarray  # (Q,) bool: error <= threshold and both nodes valid
 
 
 def pairwise_compatibility(cams: Cameras, nodes: _Nodes, threshold: float) -> _Pairwise:
     """2-view midpoint test of every node pair of every view pair ``u < v`` (see the module docstring)."""
-    V, n = cams.num_views, nodes.dust
-    compat = torch.zeros(V, V, n + 1, n, dtype=torch.bool)
-    compat[:, :, n] = True
-    error = torch.zeros(V, V, n + 1, n, dtype=cams.dtype)
-    if n == 0 or V < 2:
-        return _Pairwise(compat, error)
-    ia, ib = torch.triu_indices(V, V, offset=1)
-    per_pair = max(1, CHUNK_ELEMENTS // (n * n * nodes.uv.shape[2]))
-    for s in range(0, ia.numel(), per_pair):
-        a, b = ia[s:s + per_pair], ib[s:s + per_pair]
-        err = _pair_errors(cams, nodes, a, b)
-        ok = (err <= threshold) & nodes.valid[a, :n, None] & nodes.valid[b, None, :n]
-        compat[a, b, :n] = ok
-        error[a, b, :n] = err
-    return _Pairwise(compat, error)
-
-
-def _extension_ok(T: torch.Tensor, compat: torch.Tensor, v: int, dust: int) -> torch.Tensor:
-    """(P, N) bool: node j of view v is compatible with every real member of partial tuples T (P, v)."""
-    P, n = T.shape[0], compat.shape[-1]
-    idx = torch.where(T < 0, torch.full_like(T, dust), T)
-    if n <= MAX_BITMASK_NODES:
-        bits = (compat[:v, v].long() << torch.arange(n)).sum(-1)  # (v, N+1) int64 bitmasks
-        acc = torch.full((P,), (1 << n) - 1, dtype=torch.long)
-        for u in range(v):
-            acc &= bits[u][idx[:, u]]
-        return ((acc[:, None] >> torch.arange(n)) & 1).bool()
-    rows = compat[torch.arange(v)[None, :], v, idx]  # (P, v, N)
-    return rows.all(1)
-
-
-def _added_error(T: torch.Tensor, error: torch.Tensor, v: int, n_v: int, dust: int) -> torch.Tensor:
-    """(P, n_v): sum over the real members of tuples T (P, v) of their pair error with each node of view v."""
-    idx = torch.where(T < 0, torch.full_like(T, dust), T)
-    err_v = error[:v, v, :, :n_v]  # (v, N+1, n_v)
-    out = torch.zeros(T.shape[0], n_v, dtype=error.dtype)
-    for u in range(v):
-        out += err_v[u][idx[:, u]]
-    return out
-
-
-def _grow_exact(pw: _Pairwise, nodes: _Nodes, max_edges: int) -> torch.Tensor | None:
-    """Every pairwise-consistent partial tuple (P, V), or None as soon as there would be more than ``max_edges``."""
-    V, dust = pw.compat.shape[0], nodes.dust
-    first = torch.nonzero(nodes.valid[0, : nodes.counts[0]])[:, 0]
-    T = torch.cat([torch.full((1, 1), DUSTBIN, dtype=torch.long), first[:, None]])
-    for v in range(1, V):
-        ok = _extension_ok(T, pw.compat, v, dust)[:, : nodes.counts[v]]
-        if T.shape[0] + int(ok.sum()) > max_edges:
-            return None
-        p, j = torch.nonzero(ok, as_tuple=True)
-        T = torch.cat([torch.cat([T, torch.full((T.shape[0], 1), DUSTBIN)], 1), torch.cat([T[p], j[:, None]], 1)])
-    return T
-
-
-def _grow_dominant(pw: _Pairwise, nodes: _Nodes, max_edges: int, confident: float) -> torch.Tensor:
-    """Truncated growth: tuples with >= 2 real nodes take their best compatible node of each view, if its
-    mean pair error with the members is <= ``confident`` (px^2), else the dustbin.
-
-    Tuples with <= 1 real node branch exactly (dustbin and every compatible node). When the partial
-    tuples exceed ``max_edges``, the ones with the lowest mean pair error are kept (<= 1 real node first).
-    """
-    V, dust = pw.compat.shape[0], nodes.dust
-    first = torch.nonzero(nodes.valid[0, : nodes.counts[0]])[:, 0]
-    T = torch.cat([torch.full((1, 1), DUSTBIN, dtype=torch.long), first[:, None]])
-    err_sum = torch.zeros(T.shape[0], dtype=pw.error.dtype)
-    for v in range(1, V):
-        n_v = nodes.counts[v]
-        if n_v == 0:
-            T = torch.cat([T, torch.full((T.shape[0], 1), DUSTBIN)], 1)
-            continue
-        n_real = (T >= 0).sum(1)
-        ok = _extension_ok(T, pw.compat, v, dust)[:, :n_v]
-        added = _added_error(T, pw.error, v, n_v, dust)
-        mean_added = added / n_real.clamp(min=1)[:, None]
-        cand = ok & (mean_added <= confident)
-        grown = (n_real >= 2) & cand.any(1)
-        best = torch.where(cand, added, torch.full_like(added, float("inf"))).argmin(1)
-        one = torch.nn.functional.one_hot(best, n_v).bool() & grown[:, None]
-        ok = torch.where((n_real >= 2)[:, None], one, ok)
-        p, j = torch.nonzero(ok, as_tuple=True)
-        keep_dust = ~grown
-        T = torch.cat([torch.cat([T[keep_dust], torch.full((int(keep_dust.sum()), 1), DUSTBIN)], 1),
-                       torch.cat([T[p], j[:, None]], 1)])
-        err_sum = torch.cat([err_sum[keep_dust], err_sum[p] + added[p, j]])
-        if T.shape[0] > max_edges:
-            n_real = (T >= 0).sum(1)
-            pairs = (n_real * (n_real - 1) // 2).clamp(min=1)
-            mean_err = torch.where(n_real <= 1, torch.full_like(err_sum, -1.0), err_sum / pairs)
-            keep = torch.argsort(mean_err, stable=True)[:max_edges].sort().values
-            T, err_sum = T[keep], err_sum[keep]
-    return T
-
-
-def grow_tuples(pw: _Pairwise, nodes: _Nodes, max_edges: int, confident: float) -> tuple[torch.Tensor, bool]:
-    """Pairwise-consistent V-tuples with >= 2 real nodes, (E, V) long with DUSTBIN, and a truncation flag.
-
-    Exact (every pairwise-consistent tuple) unless the partial tuples would exceed ``max_edges``;
-    then the dominant growth of the module docstring (``truncated`` = True).
-    """
-    if pw.compat.shape[0] == 0:
-        return torch.zeros(0, 0, dtype=torch.long), False
-    dominant = _grow_dominant(pw, nodes, max_edges, confident)
-    # every subset of a pairwise-consistent tuple with m real nodes is one: 2^m partial tuples at least
-    largest = int((dominant >= 0).sum(1).max()) if dominant.shape[0] else 0
-    T = _grow_exact(pw, nodes, max_edges) if 2 ** largest <= max_edges else None
-    truncated = T is None
-    T = dominant if truncated else T
-    return T[(T >= 0).sum(1) >= 2], truncated
+    a, b = _node_pairs(nodes.layout)
+    J = nodes.uv.shape[1]
+    per_chunk = max(1, CHUNK_ELEMENTS // J)
+    parts = [_pair_errors(cams, nodes, a[s:s + per_chunk], b[s:s + per_chunk]) for s in range(0, a.size, per_chunk)]
+    err = torch.cat(parts).numpy() if parts else np.zeros(0, dtype=torch.empty(0, dtype=cams.dtype).numpy().dtype)
+    valid = nodes.layout.valid
+    return _Pairwise(a=a, b=b, error=err, compat=(err <= threshold) & valid[a] & valid[b])
 
 
 @dataclass(frozen=True)
@@ -311,43 +259,50 @@ class _FullTest:
 def _node_normal_equations(cams: Cameras, nodes: _Nodes) -> tuple[torch.Tensor, torch.Tensor]:
     """Each node's term of the weighted midpoint system ``sum w (I - d d^T) X = sum w (I - d d^T) C``.
 
-    Returns (V, N+1, J, 3, 3) and (V, N+1, J, 3); the dustbin slot has weight 0, so its terms vanish.
+    Returns (G, J, 3, 3) and (G, J, 3).
     """
     d, w = nodes.rays, nodes.w
     eye = torch.eye(3, dtype=d.dtype)
     A = w[..., None, None] * (eye - d[..., :, None] * d[..., None, :])
-    b = (A @ cams.centers()[:, None, None, :, None])[..., 0]
+    C = cams.centers()[torch.from_numpy(nodes.layout.view)]
+    b = (A @ C[:, None, :, None])[..., 0]
     return A, b
 
 
-def _full_test_chunk(cams: Cameras, nodes: _Nodes, normal: tuple[torch.Tensor, torch.Tensor], edges: torch.Tensor
+def _full_test_chunk(cams: Cameras, nodes: _Nodes, normal: tuple[torch.Tensor, torch.Tensor], edges: np.ndarray
                      ) -> _FullTest:
-    """:func:`full_test` of a chunk of edges (e, V), dense over views (dustbins have weight 0)."""
-    V = cams.num_views
-    idx = torch.where(edges < 0, torch.full_like(edges, nodes.dust), edges).T  # (V, e)
-    views = torch.arange(V)[:, None]
-    w = nodes.w[views, idx]  # (V, e, J)
-    joint_ok = (w > 0).sum(0) >= 2  # (e, J)
-    A = sum(normal[0][v, idx[v]] for v in range(V))  # (e, J, 3, 3)
-    b = sum(normal[1][v, idx[v]] for v in range(V))
+    """:func:`full_test` of a chunk of edges (e, V) of global ids, over their real members only."""
+    e, J = edges.shape[0], nodes.uv.shape[1]
+    rows_np, views_np = np.nonzero(edges >= 0)  # members, edge-major in view order
+    rows, g = torch.from_numpy(rows_np), torch.from_numpy(edges[rows_np, views_np])
+    w = nodes.w[g]  # (nnz, J)
+    joint_ok = torch.zeros(e, J, dtype=torch.long).index_add_(0, rows, (w > 0).long()) >= 2
+    A = torch.zeros(e, J, 3, 3, dtype=w.dtype).index_add_(0, rows, normal[0][g])
+    b = torch.zeros(e, J, 3, dtype=w.dtype).index_add_(0, rows, normal[1][g])
     X = torch.linalg.solve(A + MIDPOINT_TIKHONOV * torch.eye(3, dtype=A.dtype), b[..., None])[..., 0]
     X = torch.where(joint_ok[..., None], X, torch.zeros_like(X))
-    proj, depth = cams.project(X)  # (V, e, J, 2), (V, e, J)
-    w = torch.where((depth > MIN_DEPTH_MM) & joint_ok, w, torch.zeros_like(w))
-    err = ((proj - nodes.uv[views, idx]) ** 2).sum(-1)
-    num, den = (w * err).sum((0, 2)), w.sum((0, 2))
-    d_geom = torch.where(den > 0, num / den.clamp(min=1e-12), torch.full_like(num, float("inf")))
-    return _FullTest(d_geom, X, (w.sum(2) > 0).sum(0))
+    if cams.num_views * e <= DENSE_PROJECTION_RATIO * rows_np.size:
+        views = torch.from_numpy(views_np)
+        proj, depth = (x[views, rows] for x in cams.project(X))
+    else:
+        proj, depth = _project_by_view(cams, X[rows], views_np)
+    w = torch.where((depth > MIN_DEPTH_MM) & joint_ok[rows], w, torch.zeros_like(w))
+    err = ((proj - nodes.uv[g]) ** 2).sum(-1)
+    num = torch.zeros(e, dtype=w.dtype).index_add_(0, rows, (w * err).sum(-1))
+    den = torch.zeros(e, dtype=w.dtype).index_add_(0, rows, w.sum(-1))
+    d_geom = torch.where(den > 0, num / den.clamp(min=MIN_WEIGHT_SUM), torch.full_like(num, float("inf")))
+    m_eff = torch.zeros(e, dtype=torch.long).index_add_(0, rows, (w.sum(-1) > 0).long())
+    return _FullTest(d_geom, X, m_eff)
 
 
-def full_test(cams: Cameras, nodes: _Nodes, edges: torch.Tensor) -> _FullTest:
-    """Triangulate each edge (E, V) from all its real views and measure its reprojection error.
+def full_test(cams: Cameras, nodes: _Nodes, edges: np.ndarray) -> _FullTest:
+    """Triangulate each edge (E, V) of global node ids from all its real views and measure its reprojection error.
 
     Per joint seen in >= 2 of the edge's views: weighted midpoint of its rays (weights = scores);
     reprojection into those views; ``d_geom = sum w e / sum w`` over (view, joint) with ``e`` the
     squared error in px^2 and ``w`` zeroed behind the camera (``inf`` if no weight is left).
     """
-    V, J = cams.num_views, nodes.uv.shape[2]
+    V, J = cams.num_views, nodes.uv.shape[1]
     chunk = max(1, CHUNK_ELEMENTS // (V * J))
     normal = _node_normal_equations(cams, nodes)
     parts = [_full_test_chunk(cams, nodes, normal, edges[s:s + chunk]) for s in range(0, edges.shape[0], chunk)]
@@ -357,14 +312,50 @@ def full_test(cams: Cameras, nodes: _Nodes, edges: torch.Tensor) -> _FullTest:
     return _FullTest(*(torch.cat(x) for x in zip(*((p.d_geom, p.points, p.m_eff) for p in parts))))
 
 
-def _singletons(counts: tuple[int, ...]) -> torch.Tensor:
-    """(M, V) one edge per node, view-major, dustbin elsewhere."""
-    V, M = len(counts), sum(counts)
-    edges = torch.full((M, V), DUSTBIN, dtype=torch.long)
-    view = torch.repeat_interleave(torch.arange(V), torch.tensor(counts, dtype=torch.long))
-    local = torch.cat([torch.arange(c) for c in counts]) if M else torch.zeros(0, dtype=torch.long)
-    edges[torch.arange(M), view] = local
-    return edges
+def _assemble(cams: Cameras, nodes: _Nodes, T: np.ndarray, tf: np.ndarray, test: _FullTest, truncated: np.ndarray,
+              cfg: HypergraphConfig) -> list[Hypergraph]:
+    """Per frame: its singletons, then its tuples that pass the full test (local ids)."""
+    lay = nodes.layout
+    (B, V), G, J = lay.counts.shape, lay.num_nodes, nodes.uv.shape[1]
+    keep = (test.d_geom <= cfg.pixel_threshold).numpy()
+    multi, mf = T[keep], tf[keep]
+    multi = np.where(multi >= 0, multi - lay.offsets[mf], DUSTBIN)
+    single = np.full((G, V), DUSTBIN, dtype=np.int64)
+    single[np.arange(G), lay.view] = lay.local
+    frame = np.concatenate([lay.frame, mf])
+    order = torch.from_numpy(np.argsort(frame, kind="stable"))
+    edges = torch.from_numpy(np.concatenate([single, multi]))[order]
+    num_real = (edges >= 0).sum(1)
+    keep_t = torch.from_numpy(keep)
+    d_geom = torch.cat([torch.zeros(G, dtype=cams.dtype), test.d_geom[keep_t]])[order]
+    m_eff = torch.cat([torch.ones(G, dtype=torch.long), test.m_eff[keep_t]])[order]
+    points = torch.cat([torch.zeros(G, J, 3, dtype=cams.dtype), test.points[keep_t]])[order]
+    cue = edge_cues(d_geom, m_eff, num_real, V, CueConfig(lam=cfg.lam, singleton_cue=cfg.singleton_cue))
+    sizes = np.bincount(frame, minlength=B).tolist()
+    per_edge = [x.split(sizes) for x in (edges, cue, d_geom, points, num_real)]
+    node_sizes = lay.counts.sum(1).tolist()
+    view = torch.from_numpy(lay.view)
+    per_node = [x.split(node_sizes) for x in (nodes.uv, nodes.w, view)]
+    return [Hypergraph(edges=per_edge[0][f], num_nodes=tuple(lay.counts[f].tolist()), node_uv=per_node[0][f],
+                       node_score=per_node[1][f], node_view=per_node[2][f], cue=per_edge[1][f], d_geom=per_edge[2][f],
+                       points=per_edge[3][f], num_real=per_edge[4][f], truncated=bool(truncated[f]))
+            for f in range(B)]
+
+
+def _build(cams: Cameras, frames_uv: Sequence, frames_score: Sequence, cfg: HypergraphConfig, batched: bool
+           ) -> list[Hypergraph]:
+    nodes = _prepare_nodes(cams, frames_uv, frames_score, batched)
+    V = cams.num_views
+    pw = pairwise_compatibility(cams, nodes, cfg.pairwise_threshold(V))
+    T, tf, truncated = growth.grow_tuples(nodes.layout, pw.a, pw.b, pw.error, pw.compat, cfg.max_edges,
+                                          cfg.dominant_scale * cfg.pixel_threshold)
+    if truncated.any():
+        where = f"frames {np.nonzero(truncated)[0].tolist()}, " if batched else ""
+        counts = tuple(nodes.layout.counts[int(np.argmax(truncated))].tolist())
+        warnings.warn(f"hypergraph support capped at max_edges={cfg.max_edges} partial tuples "
+                      f"({where}V={V}, nodes={counts}); some consistent hyperedges were dropped", stacklevel=3)
+    test = full_test(cams, nodes, T)
+    return _assemble(cams, nodes, T, tf, test, truncated, cfg)
 
 
 def build_hypergraph(cams: Cameras, node_uv: Sequence, node_score: Sequence,
@@ -381,26 +372,21 @@ def build_hypergraph(cams: Cameras, node_uv: Sequence, node_score: Sequence,
         :class:`Hypergraph`: M singletons (first) plus every multi-view edge that passes
         the pairwise pre-filter and has ``d_geom <= cfg.pixel_threshold``.
     """
-    nodes = _prepare_nodes(cams, node_uv, node_score)
-    V = cams.num_views
-    pw = pairwise_compatibility(cams, nodes, cfg.pairwise_threshold(V))
-    multi, truncated = grow_tuples(pw, nodes, cfg.max_edges, cfg.dominant_scale * cfg.pixel_threshold)
-    if truncated:
-        warnings.warn(f"hypergraph support capped at max_edges={cfg.max_edges} partial tuples "
-                      f"(V={V}, nodes={nodes.counts}); some consistent hyperedges were dropped", stacklevel=2)
-    test = full_test(cams, nodes, multi)
-    keep = test.d_geom <= cfg.pixel_threshold
-    single = _singletons(nodes.counts)
-    M, J = single.shape[0], nodes.uv.shape[2]
-    edges = torch.cat([single, multi[keep]])
-    num_real = (edges >= 0).sum(1)
-    d_geom = torch.cat([torch.zeros(M, dtype=cams.dtype), test.d_geom[keep]])
-    m_eff = torch.cat([torch.ones(M, dtype=torch.long), test.m_eff[keep]])
-    cue = edge_cues(d_geom, m_eff, num_real, V, CueConfig(lam=cfg.lam, singleton_cue=cfg.singleton_cue))
-    points = torch.cat([torch.zeros(M, J, 3, dtype=cams.dtype), test.points[keep]])
-    node_view = torch.repeat_interleave(torch.arange(V), torch.tensor(nodes.counts, dtype=torch.long))
-    flat = torch.cat([torch.arange(c) for c in nodes.counts]) if M else torch.zeros(0, dtype=torch.long)
-    return Hypergraph(edges=edges, num_nodes=nodes.counts, node_uv=nodes.uv[node_view, flat],
-                      node_score=nodes.w[node_view, flat], node_view=node_view, cue=cue, d_geom=d_geom,
-                      points=points, num_real=num_real, truncated=truncated)
+    return _build(cams, [node_uv], [node_score], cfg, batched=False)[0]
 
+
+def build_hypergraphs(cams: Cameras, node_uv: Sequence[Sequence], node_score: Sequence[Sequence],
+                      cfg: HypergraphConfig = HypergraphConfig()) -> list[Hypergraph]:
+    """:func:`build_hypergraph` of B frames of one rig at once (same result per frame, much less overhead).
+
+    Args:
+        cams: V cameras shared by all frames.
+        node_uv: B lists of V arrays (N_bv, J, 2) px (one J for the whole batch).
+        node_score: B lists of V arrays (N_bv, J).
+        cfg: thresholds.
+
+    Returns:
+        B :class:`Hypergraph`, each equal to ``build_hypergraph(cams, node_uv[b], node_score[b], cfg)``;
+        one warning lists the frames whose support was capped.
+    """
+    return _build(cams, node_uv, node_score, cfg, batched=True)
