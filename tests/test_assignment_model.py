@@ -166,3 +166,17 @@ def test_fast_preset_builds_and_runs_on_five_views():
     out = model.associate(f)[0]
     assert out.association.edges.shape[1] == 5
     assert sum(p.numel() for p in model.parameters()) < sum(p.numel() for p in Stage1Model(Stage1Config()).parameters()) / 4
+
+
+def test_prepare_frames_equals_prepare_frame_over_two_rigs():
+    """The batched support build gives every frame exactly its own prepare_frame result."""
+    from dispose.assignment.model import prepare_frame, prepare_frames
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    a = generate_frames(SceneConfig(num_people=(1, 4), num_views=5, seed=3), 3)
+    b = generate_frames(SceneConfig(num_people=(2, 3), num_views=4, seed=4), 2)
+    frames = [a[0], b[0], a[1], b[1], a[2]]
+    for one, many in zip([prepare_frame(f) for f in frames], prepare_frames(frames)):
+        assert torch.equal(one.graph.edges, many.graph.edges)
+        assert torch.allclose(one.graph.cue, many.graph.cue, atol=1e-9, rtol=0)
+        assert one.graph.num_nodes == many.graph.num_nodes
+        assert all(torch.equal(x, y) for x, y in zip(one.det_index, many.det_index))

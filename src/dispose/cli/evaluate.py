@@ -6,8 +6,9 @@ from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.evaluation import (format_association_table, format_bone_group_table, format_pcp_table,
                                 format_pose_table, format_root_table)
-from dispose.pipeline.methods import PipelineConfig, make_method
-from dispose.pipeline.run import run_method, score_panoptic15, score_pcp
+from dispose.pipeline.methods import PipelineConfig
+from dispose.pipeline.parallel import MethodSpec
+from dispose.pipeline.run import run_spec, score_panoptic15, score_pcp
 
 ORACLE_NOTE = ("ORACLE reference: detections are associated with the ground truth, then plain weighted DLT; "
                "a ceiling for these detections, not a method")
@@ -17,8 +18,9 @@ def run(args) -> int:
     frames, info = load_dataset_frames(args.dataset, args.data, parse_range(args.frames), args.simulate_detections,
                                        args.setup, split="test")
     cfg = PipelineConfig()
-    method = make_method(args.method, cfg, args.checkpoint)
-    preds, timing = run_method(method, frames, desc=f"{args.dataset} / {args.method}")
+    spec = MethodSpec(args.method, cfg, args.checkpoint)
+    preds, timing = run_spec(spec, frames, args.workers, desc=f"{args.dataset} / {args.method}",
+                             batch_frames=args.batch_frames)
     out = {"method": args.method, **info, "frames": len(frames), "ms_per_frame": timing.ms_per_frame,
            "pipeline_config": config_to_dict(cfg)}
     if args.method == "oracle":

@@ -26,6 +26,14 @@ def _add_method(p: argparse.ArgumentParser, default: str) -> None:
                         "<solver>+stage2 (default: the shipped one)")
 
 
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes of one torch thread each, frames split between them (default 1; "
+                        "2 uses both cores of a 2-core machine, see docs/benchmarks.md)")
+    p.add_argument("--batch-frames", type=int, default=32,
+                   help="frames per batched Stage I / Stage II call (default 32; 1 = frame by frame)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dispose", description="Multi-view multi-person 3D human pose estimation without 3D labels.",
@@ -54,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--first-frame", type=int, default=0,
                    help="BODY25 text files: the frame index of the file's first frame (default 0)")
     _add_method(p, "compose")
+    _add_run_options(p)
 
     p = sub.add_parser("eval", help="run a method on a dataset's test split and print the paper's table rows")
     p.add_argument("dataset", choices=("shelf", "campus", "panoptic", "synthetic"))
@@ -66,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--head", default="both", choices=("voxelpose", "dispose_release", "both"),
                    help="Shelf/Campus head-joint convention for PCP")
     _add_method(p, "compose")
+    _add_run_options(p)
 
     p = sub.add_parser("pseudo-label", help="make 2D/3D pseudo-labels with a training-free solver")
     p.add_argument("--data", required=True, help="dataset folder (shelf, campus or a panoptic sequence) or 'synthetic'")

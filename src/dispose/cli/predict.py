@@ -4,9 +4,10 @@ from __future__ import annotations
 from dispose.data.calibration import load_calibration
 from dispose.data.user_detections import load_user_frames
 from dispose.errors import DisposeInputError
-from dispose.pipeline.methods import PipelineConfig, make_method
+from dispose.pipeline.methods import PipelineConfig
 from dispose.pipeline.output import write_predictions
-from dispose.pipeline.run import run_method
+from dispose.pipeline.parallel import MethodSpec
+from dispose.pipeline.run import run_spec
 
 
 def _calibration_options(args) -> dict:
@@ -34,8 +35,8 @@ def run(args) -> int:
         cams = cams.subset([cams.names.index(c) for c in wanted])
     frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame)
     print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
-    method = make_method(args.method, PipelineConfig(), args.checkpoint)
-    preds, timing = run_method(method, frames, desc=args.method)
+    spec = MethodSpec(args.method, PipelineConfig(), args.checkpoint)
+    preds, timing = run_spec(spec, frames, args.workers, desc=args.method, batch_frames=args.batch_frames)
     write_predictions(args.out, preds, args.method)
     people = sum(p.poses.shape[0] for p in preds)
     print(f"wrote {args.out}: {people} people in {len(preds)} frames ({timing.ms_per_frame:.1f} ms per frame)")

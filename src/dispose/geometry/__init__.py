@@ -11,7 +11,7 @@ Conventions (stated once for the whole project, see docs/conventions.md):
   the first five.
 - Dimension letters: V views, P points/persons, J joints, N detections per view, E hyperedges.
 """
-from dispose.geometry.cameras import Cameras, project_points, world_to_camera
+from dispose.geometry.cameras import Cameras, camera_groups, project_points, same_cameras, world_to_camera
 from dispose.geometry.distortion import distort_normalized, undistort_normalized
 from dispose.geometry.triangulation import (
     RobustTriangulation,
@@ -24,6 +24,8 @@ from dispose.geometry.triangulation import (
 
 __all__ = [
     "Cameras",
+    "camera_groups",
+    "same_cameras",
     "project_points",
     "world_to_camera",
     "distort_normalized",

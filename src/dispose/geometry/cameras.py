@@ -246,3 +246,25 @@ class Cameras:
         d_world = torch.einsum("vji,vpj->vpi", self.R, d_cam)
         d_world = torch.nn.functional.normalize(d_world, dim=-1)
         return d_world.reshape(*uv.shape[:-1], 3)
+
+
+def same_cameras(a: Cameras, b: Cameras) -> bool:
+    """True when two rigs are the same cameras (same object, or equal K, R, t, dist and image sizes)."""
+    if a is b:
+        return True
+    pairs = zip((a.K, a.R, a.t, a.dist, a.image_size), (b.K, b.R, b.t, b.dist, b.image_size))
+    return a.num_views == b.num_views and a.dtype == b.dtype and all(
+        x.device == y.device and torch.equal(x, y) for x, y in pairs)
+
+
+def camera_groups(cameras: Sequence[Cameras]) -> list[list[int]]:
+    """Indices of frames grouped by rig (:func:`same_cameras`), in first-seen order."""
+    groups: list[list[int]] = []
+    for i, cams in enumerate(cameras):
+        for g in groups:
+            if same_cameras(cameras[g[0]], cams):
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    return groups

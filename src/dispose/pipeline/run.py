@@ -9,10 +9,12 @@ import numpy as np
 from tqdm import tqdm
 
 from dispose.data.frames import Frame
+from dispose.errors import DisposeInputError
 from dispose.evaluation import (AssociationEvaluator, AssociationResult, DualPcpEvaluator, PcpBothResult,
                                 PoseEvalResult, PoseEvaluator, RootEvalResult, RootEvaluator)
 from dispose.pipeline.methods import Method
 from dispose.pipeline.output import FramePrediction
+from dispose.pipeline.parallel import DEFAULT_BATCH_FRAMES, MethodSpec, ParallelRunner, predict_frames
 
 
 @dataclass(frozen=True)
@@ -27,13 +29,33 @@ class RunTiming:
         return 1000.0 * self.seconds / max(self.frames, 1)
 
 
-def run_method(method: Method, frames: Sequence[Frame], progress: bool = True,
-               desc: str = "frames") -> tuple[list[FramePrediction], RunTiming]:
-    """Predict every frame, showing a progress bar."""
-    out = []
+def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, desc: str = "frames",
+               batch_frames: int = DEFAULT_BATCH_FRAMES) -> tuple[list[FramePrediction], RunTiming]:
+    """Predict every frame, showing a progress bar; methods with ``predict_batch`` get chunks of
+    ``batch_frames`` frames (1 = frame by frame)."""
+    out: list[FramePrediction] = []
     t0 = time.perf_counter()
-    for frame in tqdm(frames, desc=desc, disable=not progress, unit="frame"):
-        out.append(method(frame))
+    step = batch_frames if hasattr(method, "predict_batch") and batch_frames > 1 else 1
+    with tqdm(total=len(frames), desc=desc, disable=not progress, unit="frame") as bar:
+        for s in range(0, len(frames), step):
+            chunk = list(frames[s: s + step])
+            out += predict_frames(method, chunk, batch_frames)
+            bar.update(len(chunk))
+    return out, RunTiming(time.perf_counter() - t0, len(frames))
+
+
+def run_spec(spec: MethodSpec, frames: Sequence[Frame], workers: int = 1, progress: bool = True,
+             desc: str = "frames", batch_frames: int = DEFAULT_BATCH_FRAMES) -> tuple[list[FramePrediction], RunTiming]:
+    """Build the method of ``spec`` and run it: in this process (``workers`` = 1) or in a pool of
+    ``workers`` single-thread processes (:mod:`dispose.pipeline.parallel`; start-up is timed too)."""
+    if workers < 1 or batch_frames < 1:
+        raise DisposeInputError(f"workers={workers}, batch_frames={batch_frames}", field="--workers / --batch-frames",
+                                fix="use at least 1 of each")
+    if workers == 1:
+        return run_method(spec.build(), frames, progress, desc, batch_frames)
+    t0 = time.perf_counter()
+    with ParallelRunner(spec, workers, batch_frames) as runner:
+        out = runner.predict(frames, progress, desc)
     return out, RunTiming(time.perf_counter() - t0, len(frames))
 
 

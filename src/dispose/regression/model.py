@@ -34,7 +34,7 @@ from dispose.configio import load_config
 from dispose.data.frames import Frame
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
-from dispose.geometry import Cameras
+from dispose.geometry import Cameras, camera_groups, same_cameras  # noqa: F401 (re-exported)
 from dispose.regression.decoder import (
     RELEASE_HG_MODES,
     DecoderConfig,
@@ -309,28 +309,6 @@ def _split_layer(out: LayerOutput, rows: torch.Tensor, sizes: Sequence[int]) -> 
     fields = [(v.index_select(1, rows).split(sizes, dim=1) if name in _VIEW_FIELDS else v[rows].split(sizes))
               for name, v in zip(LayerOutput._fields, out)]
     return [LayerOutput(*vals) for vals in zip(*fields)]
-
-
-def same_cameras(a: Cameras, b: Cameras) -> bool:
-    """True when two rigs are the same cameras (same object, or equal K, R, t, dist and image sizes)."""
-    if a is b:
-        return True
-    pairs = zip((a.K, a.R, a.t, a.dist, a.image_size), (b.K, b.R, b.t, b.dist, b.image_size))
-    return a.num_views == b.num_views and a.dtype == b.dtype and all(
-        x.device == y.device and torch.equal(x, y) for x, y in pairs)
-
-
-def camera_groups(cameras: Sequence[Cameras]) -> list[list[int]]:
-    """Indices of frames grouped by rig (:func:`same_cameras`), in first-seen order."""
-    groups: list[list[int]] = []
-    for i, cams in enumerate(cameras):
-        for g in groups:
-            if same_cameras(cameras[g[0]], cams):
-                g.append(i)
-                break
-        else:
-            groups.append([i])
-    return groups
 
 
 def roots_from_poses(poses: np.ndarray, valid: np.ndarray | None = None,

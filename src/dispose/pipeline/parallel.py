@@ -1,0 +1,129 @@
+"""Data-parallel inference over frames: ``workers`` processes, each running the method on 1 thread.
+
+Frames are independent, and the per-frame tensors of the keypoint pipeline hold a few
+hundred numbers, so a second torch intra-op thread on a 2-core machine mostly waits at
+barriers (docs/benchmarks.md). Two processes of one thread each use both cores fully.
+
+:class:`ParallelRunner` starts a ``spawn`` process pool whose workers each build the
+method once (:class:`MethodSpec`, by name, like ``dispose predict``) and run one warm-up
+frame; :meth:`ParallelRunner.predict` then sends contiguous chunks of frames
+(``predict_batch`` inside each worker when the method has it) and returns the predictions
+in frame order. The results equal a single-process run (each frame is computed the same
+way; Stage I batches are independent per frame).
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Sequence
+
+from tqdm import tqdm
+
+from dispose.data.frames import Frame
+from dispose.errors import DisposeInputError
+from dispose.pipeline.methods import Method, PipelineConfig, make_method
+from dispose.pipeline.output import FramePrediction
+
+# ours: frames per Stage I / Stage II batch (the batched benchmarks' size; docs/benchmarks.md)
+DEFAULT_BATCH_FRAMES = 32
+# ours: how long a start-up probe task holds its worker, so that the probes spread over all workers
+PROBE_SECONDS = 0.05
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """How a worker builds its method: ``make_method(name, cfg, checkpoint)``."""
+
+    name: str
+    cfg: PipelineConfig = field(default_factory=PipelineConfig)
+    checkpoint: str | None = None
+
+    def build(self) -> Method:
+        return make_method(self.name, self.cfg, self.checkpoint)
+
+
+def predict_frames(method: Method, frames: Sequence[Frame], batch_frames: int = DEFAULT_BATCH_FRAMES
+                   ) -> list[FramePrediction]:
+    """Predictions of ``frames`` in order: ``predict_batch`` on chunks when the method has it, else frame by frame."""
+    batched = getattr(method, "predict_batch", None)
+    if batched is None or batch_frames <= 1:
+        return [method(f) for f in frames]
+    out: list[FramePrediction] = []
+    for s in range(0, len(frames), batch_frames):
+        out += batched(list(frames[s: s + batch_frames]))
+    return out
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(spec: MethodSpec, warmup: Frame | None, batch_frames: int) -> None:
+    import torch
+    torch.set_num_threads(1)
+    _WORKER["method"] = spec.build()
+    _WORKER["batch_frames"] = batch_frames
+    if warmup is not None:
+        predict_frames(_WORKER["method"], [warmup], batch_frames)
+
+
+def _predict_chunk(frames: Sequence[Frame]) -> list[FramePrediction]:
+    return predict_frames(_WORKER["method"], frames, _WORKER["batch_frames"])
+
+
+class ParallelRunner:
+    """A pool of ``workers`` processes running one method; use as a context manager.
+
+    Args:
+        spec: the method to build in every worker.
+        workers: processes (>= 1).
+        batch_frames: frames per batched call inside a worker.
+        warmup: a frame every worker predicts once at start-up (imports, allocator), or None.
+    Attributes:
+        startup_seconds: wall-clock of starting the pool and building + warming every worker.
+    """
+
+    def __init__(self, spec: MethodSpec, workers: int, batch_frames: int = DEFAULT_BATCH_FRAMES,
+                 warmup: Frame | None = None):
+        if workers < 1:
+            raise DisposeInputError(f"workers must be >= 1, got {workers}", field="--workers", fix="use 1 or 2")
+        self.spec, self.workers, self.batch_frames = spec, int(workers), max(int(batch_frames), 1)
+        t0 = time.perf_counter()
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
+                                         initializer=_init_worker, initargs=(spec, warmup, self.batch_frames))
+        # start and warm every worker now (the pool starts them lazily), so start-up is not timed as work
+        seen: set[int] = set()
+        while len(seen) < self.workers:
+            seen |= set(self._pool.map(_worker_pid, range(self.workers)))
+        self.startup_seconds = time.perf_counter() - t0
+
+    def predict(self, frames: Sequence[Frame], progress: bool = False, desc: str = "frames") -> list[FramePrediction]:
+        """Predictions of ``frames``, in order; contiguous chunks of at most ``batch_frames`` per task."""
+        frames = list(frames)
+        if not frames:
+            return []
+        size = min(self.batch_frames, max(1, math.ceil(len(frames) / self.workers)))
+        chunks = [frames[s: s + size] for s in range(0, len(frames), size)]
+        out: list[FramePrediction] = []
+        with tqdm(total=len(frames), desc=desc, disable=not progress, unit="frame") as bar:
+            for preds in self._pool.map(_predict_chunk, chunks):
+                out += preds
+                bar.update(len(preds))
+        return out
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> "ParallelRunner":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _worker_pid(_: int) -> int:
+    import os
+    time.sleep(PROBE_SECONDS)
+    return os.getpid()

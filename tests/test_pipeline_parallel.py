@@ -1,0 +1,50 @@
+"""Data-parallel inference: worker processes and batched chunks give the single-process predictions."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dispose.data.synthetic import SceneConfig, generate_frames
+from dispose.errors import DisposeInputError
+from dispose.pipeline.methods import make_method
+from dispose.pipeline.parallel import MethodSpec, ParallelRunner, predict_frames
+from dispose.pipeline.run import run_method, run_spec
+
+
+def frames(n=7):
+    return generate_frames(SceneConfig(num_people=(1, 3), num_views=4, seed=11), n)
+
+
+def same(a, b, atol=1e-6):
+    assert len(a) == len(b)
+    for p, q in zip(a, b):
+        assert p.frame == q.frame and p.poses.shape == q.poses.shape
+        np.testing.assert_allclose(np.nan_to_num(p.poses), np.nan_to_num(q.poses), atol=atol)
+        np.testing.assert_array_equal(p.edges, q.edges)
+
+
+def test_batched_run_equals_frame_by_frame():
+    fs = frames()
+    method = make_method("dispose")
+    one, _ = run_method(method, fs, progress=False, batch_frames=1)
+    chunked, timing = run_method(method, fs, progress=False, batch_frames=3)
+    same(one, chunked, atol=1e-3)
+    assert timing.frames == len(fs)
+    same(predict_frames(method, fs, 4), chunked, atol=1e-3)
+
+
+def test_two_workers_equal_one_process_in_frame_order():
+    fs = frames()
+    ref, _ = run_spec(MethodSpec("dispose"), fs, workers=1, progress=False, batch_frames=2)
+    with ParallelRunner(MethodSpec("dispose"), 2, batch_frames=2, warmup=fs[0]) as runner:
+        assert runner.startup_seconds > 0
+        got = runner.predict(fs)
+        assert runner.predict([]) == []
+    same(ref, got, atol=1e-3)
+
+
+def test_bad_worker_count_is_refused():
+    with pytest.raises(DisposeInputError, match="workers"):
+        ParallelRunner(MethodSpec("compose"), 0)
+    with pytest.raises(DisposeInputError, match="batch_frames"):
+        run_spec(MethodSpec("compose"), frames(1), workers=1, batch_frames=0)
