@@ -26,8 +26,9 @@ def _frames(n: int):
     return generate_frames(SceneConfig(num_people=(4, 4), num_views=5, seed=0), n), "synthetic"
 
 
-def measure(method_name: str, num_frames: int, threads: int) -> dict:
-    """Run one method over ``num_frames`` frames in this process; time and peak memory."""
+def measure(method_name: str, num_frames: int, threads: int, workers: int = 2) -> dict:
+    """Run one method over ``num_frames`` frames in this process (batch 1, then batched), then in
+    ``workers`` single-thread worker processes; time and peak memory."""
     import torch
 
     from dispose.errors import DisposeInputError
@@ -55,14 +56,32 @@ def measure(method_name: str, num_frames: int, threads: int) -> dict:
         dt = time.perf_counter() - t0
         row.update(batched_fps=len(frames) / dt, batched_ms_per_frame=1000 * dt / len(frames),
                    peak_rss_mib=peak_rss_mib())
+    row.update(_parallel_row(method_name, frames, workers))
     return row
 
 
-def bench_pipeline_rows(quick: bool = False, threads: int = 2, methods=METHODS) -> list[dict]:
+def _parallel_row(method_name: str, frames, workers: int) -> dict:
+    """Throughput of ``workers`` single-thread worker processes (batched inside each); start-up not timed."""
+    import resource
+
+    from dispose.pipeline.parallel import MethodSpec, ParallelRunner
+    if workers < 2:
+        return {}
+    with ParallelRunner(MethodSpec(method_name), workers, warmup=frames[0]) as runner:
+        t0 = time.perf_counter()
+        runner.predict(frames)
+        dt = time.perf_counter() - t0
+        startup = runner.startup_seconds
+    child_mib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    return {"workers": workers, "workers_fps": len(frames) / dt, "workers_ms_per_frame": 1000 * dt / len(frames),
+            "workers_startup_s": startup, "worker_peak_rss_mib": child_mib}
+
+
+def bench_pipeline_rows(quick: bool = False, threads: int = 2, methods=METHODS, workers: int = 2) -> list[dict]:
     n = 10 if quick else 100
     rows = []
     for m in methods:
-        out = subprocess.run([sys.executable, "-m", "dispose.bench.pipeline", m, str(n), str(threads)],
+        out = subprocess.run([sys.executable, "-m", "dispose.bench.pipeline", m, str(n), str(threads), str(workers)],
                              capture_output=True, text=True)
         lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
         rows.append(json.loads(lines[-1]) if lines else
@@ -71,4 +90,5 @@ def bench_pipeline_rows(quick: bool = False, threads: int = 2, methods=METHODS) 
 
 
 if __name__ == "__main__":
-    print(json.dumps(measure(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]))))
+    print(json.dumps(measure(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]),
+                             int(sys.argv[4]) if len(sys.argv) > 4 else 2)))

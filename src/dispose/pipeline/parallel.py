@@ -100,11 +100,13 @@ class ParallelRunner:
         self.startup_seconds = time.perf_counter() - t0
 
     def predict(self, frames: Sequence[Frame], progress: bool = False, desc: str = "frames") -> list[FramePrediction]:
-        """Predictions of ``frames``, in order; contiguous chunks of at most ``batch_frames`` per task."""
+        """Predictions of ``frames``, in order; equal contiguous chunks of at most ``batch_frames`` per task."""
         frames = list(frames)
         if not frames:
             return []
-        size = min(self.batch_frames, max(1, math.ceil(len(frames) / self.workers)))
+        # equal chunks of at most batch_frames, a multiple of the worker count, so no worker idles at the end
+        count = self.workers * math.ceil(len(frames) / (self.workers * self.batch_frames))
+        size = math.ceil(len(frames) / count)
         chunks = [frames[s: s + size] for s in range(0, len(frames), size)]
         out: list[FramePrediction] = []
         with tqdm(total=len(frames), desc=desc, disable=not progress, unit="frame") as bar:
