@@ -11,6 +11,7 @@ from dispose.assignment.denoiser import (
     HypergraphDenoiser,
     HypergraphLayout,
 )
+from dispose.assignment.denoiser_split import make_denoiser
 from dispose.assignment.types import DUSTBIN, Hypergraph
 from dispose.errors import DisposeInputError
 
@@ -44,7 +45,7 @@ def perturb_(model: torch.nn.Module, gen: torch.Generator, std: float = 0.2) -> 
 
 def make_model(cfg=SMALL, seed=0, std=0.2):
     gen = torch.Generator().manual_seed(seed)
-    model = HypergraphDenoiser(cfg).double()
+    model = make_denoiser(cfg).double()  # the release network, or the static-trunk one when cfg.static_layers
     perturb_(model, gen, std)
     return model.eval()
 

@@ -3,26 +3,23 @@ from __future__ import annotations
 
 import pytest
 import torch
+from test_assignment_denoiser import call, inputs, make_model, random_graph
+from test_assignment_denoiser_fast import two_graphs
 
 from dispose.assignment.denoiser import DenoiserConfig, HypergraphDenoiser
-from dispose.assignment.denoiser_split import SplitHypergraphDenoiser, TrunkCache, make_denoiser
+from dispose.assignment.denoiser_split import (
+    SplitHypergraphDenoiser,
+    TrunkCache,
+    make_denoiser,
+)
 from dispose.assignment.model import Stage1Config, Stage1Model
 from dispose.errors import DisposeInputError
-from test_assignment_denoiser import inputs, perturb_, random_graph
-from test_assignment_denoiser_fast import two_graphs
 
 SPLIT = DenoiserConfig.split(node_in_dim=12, d_model=32, static_layers=2, step_layers=1, step_d_model=16)
 
 
 def split_model(cfg=SPLIT, seed=0, std=0.1):
-    gen = torch.Generator().manual_seed(seed)
-    model = make_denoiser(cfg).double()
-    perturb_(model, gen, std)
-    return model.eval()
-
-
-def call(model, feat, graph, x, z, t=torch.tensor([500]), ab=torch.tensor([0.3]), **kw):
-    return model(feat.double(), graph, x.double(), z.double(), t, alpha_bar_t=ab.double(), **kw)
+    return make_model(cfg, seed, std)
 
 
 def test_factory_and_config_checks():
