@@ -13,7 +13,6 @@ from dispose.assignment.cues import geometric_cue
 from dispose.assignment.hypergraph import (
     HypergraphConfig,
     build_hypergraph,
-    weighted_midpoint,
 )
 from dispose.assignment.hypergraph_bench import (
     bench_hypergraph,
@@ -187,14 +186,6 @@ def test_zero_score_node_only_singleton():
     assert not bool(has.any())
     assert int(((hg.edges[:, 1] == 0) & (hg.num_real == 1)).sum()) == 1
     assert bool(torch.isfinite(hg.node_uv).all())
-
-
-def test_weighted_midpoint_matches_geometry(ring_cameras):
-    g = torch.Generator().manual_seed(0)
-    dirs = torch.nn.functional.normalize(torch.randn(5, 7, 3, generator=g, dtype=torch.float64), dim=-1)
-    w = torch.rand(5, 7, generator=g, dtype=torch.float64)
-    C = ring_cameras.centers()
-    torch.testing.assert_close(weighted_midpoint(C[:, None, :], dirs, w), triangulate_midpoint(C, dirs, w))
 
 
 def test_bitmask_and_bool_growth_agree(monkeypatch):

@@ -21,10 +21,10 @@ from dispose.assignment.hypergraph import (
     HypergraphConfig,
     build_hypergraph,
     build_hypergraphs,
-    weighted_midpoint,
 )
 from dispose.assignment.hypergraph_bench import bench_scene
 from dispose.assignment.types import DUSTBIN
+from dispose.geometry import triangulate_midpoint
 from dispose.geometry.cameras import MIN_DEPTH_MM
 from dispose.geometry.triangulation import MIDPOINT_TIKHONOV
 
@@ -57,7 +57,7 @@ def _ref_pairwise(cams, uv, w, rays, valid, threshold):
             both = (wa > 0) & (wb > 0)
             wa, wb = wa * both, wb * both
             d = torch.stack([rays[a, :n, None].expand(n, n, -1, 3), rays[b, None, :n].expand(n, n, -1, 3)])
-            X = weighted_midpoint(torch.stack([C[a], C[b]])[:, None, :], d.reshape(2, -1, 3),
+            X = triangulate_midpoint(torch.stack([C[a], C[b]])[:, None, :], d.reshape(2, -1, 3),
                                   torch.stack([wa, wb]).reshape(2, -1) + (~both).reshape(1, -1)).reshape(n, n, -1, 3)
             pa, _ = cams.subset([a]).project(X)
             pb, _ = cams.subset([b]).project(X)

@@ -5,8 +5,13 @@ import numpy as np
 import pytest
 import torch
 
-from dispose.geometry import (Cameras, reprojection_error, triangulate, triangulate_midpoint,
-                              triangulate_robust)
+from dispose.geometry import (
+    Cameras,
+    reprojection_error,
+    triangulate,
+    triangulate_midpoint,
+    triangulate_robust,
+)
 
 
 def _rig(V=4) -> Cameras:
@@ -124,3 +129,19 @@ def test_float32_and_shape_errors():
         triangulate(cams, uv[:2])
     with pytest.raises(ValueError, match="weights"):
         triangulate(cams, uv, torch.ones(4, 3))
+
+
+def test_midpoint_normal_equations_and_per_ray_origins(ring_cameras):
+    """Oracle: the projector-matrix form sum_v w_v (I - d d^T) (X - C_v) = 0; per-ray origins = shared centres."""
+    from dispose.geometry.triangulation import MIDPOINT_TIKHONOV
+    g = torch.Generator().manual_seed(0)
+    dirs = torch.nn.functional.normalize(torch.randn(5, 7, 3, generator=g, dtype=torch.float64), dim=-1)
+    w = torch.rand(5, 7, generator=g, dtype=torch.float64)
+    C = ring_cameras.centers()
+    eye = torch.eye(3, dtype=torch.float64)
+    proj = eye - dirs[..., :, None] * dirs[..., None, :]  # (V, P, 3, 3)
+    A = (w[..., None, None] * proj).sum(0) + MIDPOINT_TIKHONOV * eye
+    b = (w[..., None, None] * proj @ C[:, None, :, None]).sum(0)
+    ref = torch.linalg.solve(A, b)[..., 0]
+    torch.testing.assert_close(triangulate_midpoint(C, dirs, w), ref)
+    torch.testing.assert_close(triangulate_midpoint(C[:, None, :].expand(5, 7, 3), dirs, w), ref)

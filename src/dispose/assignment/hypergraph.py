@@ -57,7 +57,7 @@ from dispose.assignment.cues import CueConfig, edge_cues
 from dispose.assignment.types import DUSTBIN, Hypergraph
 from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
-from dispose.geometry import Cameras
+from dispose.geometry import Cameras, triangulate_midpoint
 from dispose.geometry.cameras import MIN_DEPTH_MM
 from dispose.geometry.triangulation import MIDPOINT_TIKHONOV
 
@@ -101,26 +101,6 @@ class _Nodes:
     w: torch.Tensor  # (G, J) scores, 0 where missing
     rays: torch.Tensor  # (G, J, 3) unit world directions
     layout: growth.NodeLayout
-
-
-def weighted_midpoint(origins: torch.Tensor, dirs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """Weighted least-squares point closest to R rays, for a batch B of ray bundles.
-
-    Same objective as :func:`dispose.geometry.triangulate_midpoint` (Tikhonov 1e-6), but
-    with per-ray origins and without (R, B, 3, 3) temporaries.
-
-    Args:
-        origins: (R, B, 3) mm (broadcastable); dirs: (R, B, 3) unit; w: (R, B) >= 0.
-
-    Returns:
-        (B, 3) mm.
-    """
-    origins = origins.expand_as(dirs)
-    wd = w[..., None] * dirs
-    eye = torch.eye(3, dtype=dirs.dtype, device=dirs.device)
-    A = (w.sum(0) + MIDPOINT_TIKHONOV)[:, None, None] * eye - torch.einsum("rbi,rbj->bij", wd, dirs)
-    b = (w[..., None] * origins).sum(0) - (wd * (dirs * origins).sum(-1, keepdim=True)).sum(0)
-    return torch.linalg.solve(A, b[..., None])[..., 0]
 
 
 def _frame_arrays(cams: Cameras, node_uv: Sequence, node_score: Sequence, dims: dict, where: str
@@ -219,7 +199,7 @@ def _pair_errors(cams: Cameras, nodes: _Nodes, a_np: np.ndarray, b_np: np.ndarra
     wa, wb = wa * both, wb * both
     C = cams.centers()
     origins = torch.stack([C[va], C[vb]])[:, :, None, :].expand(2, Q, J, 3).reshape(2, -1, 3)
-    X = weighted_midpoint(origins, torch.stack([nodes.rays[a], nodes.rays[b]]).reshape(2, -1, 3),
+    X = triangulate_midpoint(origins, torch.stack([nodes.rays[a], nodes.rays[b]]).reshape(2, -1, 3),
                           torch.stack([wa, wb]).reshape(2, -1) + (~both).reshape(1, -1)).reshape(Q, J, 3)
     proj, _ = _project_by_view(cams, torch.cat([X, X]), np.concatenate([nodes.layout.view[a_np], nodes.layout.view[b_np]]))
     err = ((proj - nodes.uv[torch.cat([a, b])]) ** 2).sum(-1)

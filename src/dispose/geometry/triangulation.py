@@ -152,20 +152,23 @@ def triangulate_midpoint(centers: torch.Tensor, dirs: torch.Tensor, weights: tor
     """Weighted least-squares point closest to V rays (the release's pairwise pre-filter).
 
     Args:
-        centers: (V, 3) ray origins in mm (camera centres).
+        centers: (V, 3) ray origins in mm (camera centres), or (V, *, 3) per-ray origins.
         dirs: (V, *, 3) unit ray directions.
         weights: (V, *) non-negative weights.
 
     Returns:
-        (*, 3) the point minimising ``sum_v w_v |(I - d d^T)(X - C_v)|^2``.
+        (*, 3) the point minimising ``sum_v w_v |(I - d d^T)(X - C_v)|^2 + eps |X|^2`` (eps =
+        ``MIDPOINT_TIKHONOV``), from the 3x3 normal equations without (V, *, 3, 3) temporaries.
     """
-    V = centers.shape[0]
+    V = dirs.shape[0]
     batch = dirs.shape[1:-1]
     d = dirs.reshape(V, -1, 3)
-    w = weights.reshape(V, -1, 1, 1)
+    c = centers.to(d.dtype)
+    c = (c[:, None, :] if c.dim() == 2 else c.reshape(V, -1, 3)).expand_as(d)
+    w = weights.to(d.dtype).reshape(V, -1)
+    wd = w[..., None] * d
     eye = torch.eye(3, dtype=d.dtype, device=d.device)
-    proj = eye - d[..., :, None] * d[..., None, :]  # (V, P, 3, 3)
-    A = (w * proj).sum(0) + MIDPOINT_TIKHONOV * eye
-    b = (w * proj @ centers[:, None, :, None].to(d.dtype)).sum(0)
-    X = torch.linalg.solve(A, b)[..., 0]
+    A = (w.sum(0) + MIDPOINT_TIKHONOV)[:, None, None] * eye - torch.einsum("vpi,vpj->pij", wd, d)
+    b = (w[..., None] * c).sum(0) - (wd * (d * c).sum(-1, keepdim=True)).sum(0)
+    X = torch.linalg.solve(A, b[..., None])[..., 0]
     return X.reshape(*batch, 3)
