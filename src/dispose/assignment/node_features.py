@@ -35,6 +35,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from dispose.assignment.candidates import RootCandidates
+from dispose.assignment.point_sampling import (
+    PointMaps,
+    prepare_point_maps,
+    sample_points,
+)
 from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
 
@@ -171,31 +176,37 @@ class ProjectiveDeformableAttention(nn.Module):
         if len(feature_maps) != self.n_levels:
             raise DisposeInputError(f"got {len(feature_maps)} feature levels, module has {self.n_levels}",
                                     field="feature_maps", fix="pass one map per level")
-        V, M, _ = points_norm.shape
-        nh, npt, dh, L = self.n_heads, self.n_points, self.d_model // self.n_heads, self.n_levels
-        # raw maps with a ones channel: sampling it gives sum(bilinear weights), so the
-        # affine projections can be applied to samples instead of to whole maps (exact)
-        maps = [torch.cat([f, f.new_ones(f.shape[0], 1, *f.shape[2:])], 1) for f in feature_maps]
-        affine = [self._level_affine(lvl) for lvl in range(L)]
-        ref = points_norm[:, :, None]  # (V, M, 1, 2)
-        q = torch.stack([torch.einsum("vcm,dc->vmd", _grid_sample_points(f, ref)[..., 0], a_in)
-                         for f, (a_in, _) in zip(maps, affine)], 2)  # (V, M, L, d)
+        return self.forward_prepared([prepare_point_maps(f) for f in feature_maps], points_norm, query)
+
+    def forward_prepared(self, maps: Sequence[PointMaps], points_norm: torch.Tensor,
+                         query: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`forward` on maps laid out once by :func:`prepare_point_maps` (reuse them across calls).
+
+        The maps carry a ones channel: its samples are the sums of the bilinear weights, so the
+        affine projections apply to samples instead of to whole maps (exact). Shapes as :meth:`forward`
+        (N = V, or B*V images).
+        """
+        N, M, _ = points_norm.shape
+        nh, npt, L = self.n_heads, self.n_points, self.n_levels
+        dh = self.d_model // nh
         if query is not None:
-            check_shape(query, "V M D", {"V": V, "M": M, "D": self.d_model}, "query")
+            check_shape(query, "N M D", {"N": N, "M": M, "D": self.d_model}, "query")
+        affine = [self._level_affine(lvl) for lvl in range(L)]
+        ones = points_norm.new_ones(N, M, 1)
+        q = torch.stack([sample_points(m, points_norm[:, :, None], ones) @ a_in.t()
+                         for m, (a_in, _) in zip(maps, affine)], 2)  # (N, M, L, d)
+        if query is not None:
             q = q + query[:, :, None]
-        off = self.sampling_offsets(q).view(V, M, L, nh, npt, 2)
-        logits = self.attention_weights(q).view(V, M, L, nh, npt)
-        attn = logits.permute(0, 1, 3, 2, 4).reshape(V, M, nh, L * npt).softmax(-1)
-        attn = attn.view(V, M, nh, L, npt)
-        out = q.new_zeros(V, M, nh, dh)
-        for lvl, (f, (_, a_val)) in enumerate(zip(maps, affine)):
-            Hl, Wl = f.shape[-2:]
-            norm = torch.tensor([Wl, Hl], dtype=off.dtype, device=off.device)
-            loc = ref[:, :, None] + off[:, :, lvl] / norm  # (V, M, nh, P, 2)
-            smp = _grid_sample_points(f, loc.reshape(V, M, nh * npt, 2)).view(V, -1, M, nh, npt)
-            pooled = torch.einsum("vcmhp,vmhp->vmhc", smp, attn[:, :, :, lvl])  # weights sum before projecting
-            out = out + torch.einsum("vmhc,hdc->vmhd", pooled, a_val.view(nh, dh, -1))
-        return self.output_proj(out.reshape(V, M, self.d_model))
+        off = self.sampling_offsets(q).view(N, M, L, nh, npt, 2)
+        logits = self.attention_weights(q).view(N, M, L, nh, npt)
+        attn = logits.permute(0, 1, 3, 2, 4).reshape(N, M, nh, L * npt).softmax(-1).view(N, M, nh, L, npt)
+        out = q.new_zeros(N, M, nh, dh)
+        for lvl, (m, (_, a_val)) in enumerate(zip(maps, affine)):
+            norm = torch.tensor([m.width, m.height], dtype=off.dtype, device=off.device)
+            loc = points_norm[:, :, None, None] + off[:, :, lvl] / norm  # (N, M, nh, npt, 2)
+            pooled = sample_points(m, loc.reshape(N, M * nh, npt, 2), attn[:, :, :, lvl].reshape(N, M * nh, npt))
+            out = out + torch.einsum("nmhc,hdc->nmhd", pooled.view(N, M, nh, -1), a_val.view(nh, dh, -1))
+        return self.output_proj(out.reshape(N, M, self.d_model))
 
     def _level_affine(self, lvl: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Level l's input projection and value projection as (d, C_l + 1) matrices ``[W | b]``."""

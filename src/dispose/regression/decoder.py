@@ -38,18 +38,40 @@ from typing import NamedTuple, Sequence
 import torch
 from torch import nn
 
-from dispose.assignment.node_features import ProjectiveDeformableAttention, pixels_to_norm
+from dispose.assignment.node_features import (
+    ProjectiveDeformableAttention,
+    pixels_to_norm,
+)
+from dispose.assignment.point_sampling import PointMaps, prepare_point_maps
 from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate
 from dispose.geometry.cameras import MIN_DEPTH_MM, world_to_camera
-from dispose.regression.anchors import (ANCHOR_MODES, AnchorConfig, AnchorEmbedding, anchor_box_size,
-                                        anchor_features, anchor_prior_logit)
-from dispose.regression.blocks import (FeedForward, GeometricFeedback, HypergraphBlock, OffsetHead, PointMaps,
-                                       RayEmbedding, deformable_attention, masked_softmax, prepare_point_maps)
+from dispose.regression.anchors import (
+    ANCHOR_MODES,
+    AnchorConfig,
+    AnchorEmbedding,
+    anchor_box_size,
+    anchor_features,
+    anchor_prior_logit,
+)
+from dispose.regression.blocks import (
+    FeedForward,
+    GeometricFeedback,
+    HypergraphBlock,
+    OffsetHead,
+    RayEmbedding,
+    masked_softmax,
+)
 from dispose.regression.encoder import FeatureMaps
-from dispose.regression.hypergraphs import (KIND_JOINT, KIND_PART, KIND_PERSON, PANOPTIC15_PART_GROUPS,
-                                            multiview_incidence, person_part_incidence)
+from dispose.regression.hypergraphs import (
+    KIND_JOINT,
+    KIND_PART,
+    KIND_PERSON,
+    PANOPTIC15_PART_GROUPS,
+    multiview_incidence,
+    person_part_incidence,
+)
 from dispose.regression.prior import place_prior
 
 RELEASE_HG_MODES = (("node", "node"), ("edge", "edge"), ("node", "node"), ("edge", "edge"))
@@ -172,7 +194,7 @@ class DecoderLayer(nn.Module):
         n = BP // frames * J  # nodes of one frame in one view
         pts = points_norm.reshape(V, frames, n, 2).transpose(0, 1).reshape(frames * V, n, 2)
         q = query.reshape(frames, 1, n, -1).expand(frames, V, n, -1).reshape(frames * V, n, -1)
-        out = deformable_attention(self.attention, maps, pts, q)  # (B*V, n, d)
+        out = self.attention.forward_prepared(maps, pts, q)  # (B*V, n, d)
         return out.reshape(frames, V, n, -1).transpose(0, 1).reshape(V, BP, J, -1)
 
     def forward(self, cams: Cameras, maps: Sequence[PointMaps], X: torch.Tensor, person_valid: torch.Tensor,
