@@ -100,3 +100,18 @@ def test_pseudo_label_resumes(tmp_path, capsys):
 def test_bad_frame_range_is_reported(capsys):
     assert main(["eval", "synthetic", "--frames", "abc"]) == 2
     assert "START:STOP" in capsys.readouterr().err
+
+
+def test_eval_with_workers_equals_one_process(data_root, tmp_path):
+    """`--workers 2` splits the frames between worker processes and gives the same figures."""
+    one, two = tmp_path / "one.json", tmp_path / "two.json"
+    args = ["eval", "shelf", "--data", str(data_root / "shelf"), "--method", "mvpose", "--frames", "300:308"]
+    assert main(args + ["--json", str(one)]) == 0
+    assert main(args + ["--json", str(two), "--workers", "2", "--batch-frames", "3"]) == 0
+    a, b = json.loads(one.read_text()), json.loads(two.read_text())
+    assert a["pcp_voxelpose"] == b["pcp_voxelpose"] and a["frames"] == b["frames"] == 8
+
+
+def test_bad_worker_count_is_a_clear_error(capsys):
+    assert main(["eval", "synthetic", "--frames", "0:2", "--workers", "0"]) == 2
+    assert "--workers" in capsys.readouterr().err
