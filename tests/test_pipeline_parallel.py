@@ -43,6 +43,11 @@ def test_two_workers_equal_one_process_in_frame_order():
     same(ref, got, atol=1e-3)
 
 
+def test_bad_checkpoint_is_a_clear_error_before_any_worker_starts(tmp_path):
+    with pytest.raises(DisposeInputError, match="checkpoint"):
+        ParallelRunner(MethodSpec("dispose", checkpoint=str(tmp_path / "missing")), 2)
+
+
 def test_bad_worker_count_is_refused():
     with pytest.raises(DisposeInputError, match="workers"):
         ParallelRunner(MethodSpec("compose"), 0)

@@ -17,6 +17,7 @@ import math
 import multiprocessing as mp
 import time
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -91,12 +92,18 @@ class ParallelRunner:
             raise DisposeInputError(f"workers must be >= 1, got {workers}", field="--workers", fix="use 1 or 2")
         self.spec, self.workers, self.batch_frames = spec, int(workers), max(int(batch_frames), 1)
         t0 = time.perf_counter()
+        spec.build()  # here first, so that a bad method name or checkpoint is a clear error, not a broken pool
         self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
                                          initializer=_init_worker, initargs=(spec, warmup, self.batch_frames))
         # start and warm every worker now (the pool starts them lazily), so start-up is not timed as work
         seen: set[int] = set()
-        while len(seen) < self.workers:
-            seen |= set(self._pool.map(_worker_pid, range(self.workers)))
+        try:
+            while len(seen) < self.workers:
+                seen |= set(self._pool.map(_worker_pid, range(self.workers)))
+        except BrokenProcessPool as e:
+            self._pool.shutdown(cancel_futures=True)
+            raise DisposeInputError(f"a worker process failed to start ({e})", field="--workers",
+                                    fix="see the worker's traceback above; run with --workers 1 to debug") from None
         self.startup_seconds = time.perf_counter() - t0
 
     def predict(self, frames: Sequence[Frame], progress: bool = False, desc: str = "frames") -> list[FramePrediction]:
