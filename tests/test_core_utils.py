@@ -93,3 +93,13 @@ def test_torch_threads_restores_the_callers_setting():
     assert torch.get_num_threads() == before
     with torch_threads(None):
         assert torch.get_num_threads() == before
+
+
+def test_check_equal_fields_names_the_field_and_fix():
+    import pytest
+
+    from dispose.checks import check_equal_fields
+    from dispose.errors import DisposeInputError
+    check_equal_fields("a.width", 4, "b.width", 4, "make them equal")
+    with pytest.raises(DisposeInputError, match=r"a\.width=4 but b\.width=8.*make them equal"):
+        check_equal_fields("a.width", 4, "b.width", 8, "make them equal")

@@ -47,3 +47,10 @@ def check_shape(x: Any, spec: str, dims: dict[str, int] | None = None, name: str
             if bound != size:
                 raise ShapeError(
                     f"{name} has {tok}={size} but {tok}={bound} elsewhere (shape ({spec}), got {tuple(x.shape)})")
+
+
+def check_equal_fields(name_a: str, value_a: Any, name_b: str, value_b: Any, fix: str) -> None:
+    """Raise :class:`DisposeInputError` naming field ``name_a`` when two config fields that must agree differ."""
+    from dispose.errors import DisposeInputError
+    if value_a != value_b:
+        raise DisposeInputError(f"{name_a}={value_a} but {name_b}={value_b}", field=name_a, fix=fix)

@@ -10,6 +10,7 @@ from dispose.assignment.diffusion import DiffusionConfig
 from dispose.assignment.hypergraph import HypergraphConfig
 from dispose.assignment.node_features import NodeFeatureConfig
 from dispose.assignment.sinkhorn import SinkhornConfig
+from dispose.checks import check_equal_fields
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 
@@ -53,10 +54,8 @@ class Stage1Config:
     decode: DecodeConfig = field(default_factory=DecodeConfig)
 
     def __post_init__(self) -> None:
-        if self.denoiser.node_in_dim != self.node_features.d_model:
-            raise DisposeInputError(f"denoiser.node_in_dim={self.denoiser.node_in_dim} but node_features.d_model="
-                                    f"{self.node_features.d_model}", field="denoiser.node_in_dim",
-                                    fix="make them equal")
+        check_equal_fields("denoiser.node_in_dim", self.denoiser.node_in_dim, "node_features.d_model",
+                           self.node_features.d_model, "make them equal")
         if self.nodes.max_nodes_per_view > self.sinkhorn.capacity:
             raise DisposeInputError(f"max_nodes_per_view={self.nodes.max_nodes_per_view} exceeds the Sinkhorn "
                                     f"capacity {self.sinkhorn.capacity}", field="nodes.max_nodes_per_view",

@@ -29,7 +29,7 @@ import safetensors.torch
 import torch
 from torch import nn
 
-from dispose.checks import check_shape
+from dispose.checks import check_equal_fields, check_shape
 from dispose.configio import load_config
 from dispose.data.frames import Frame
 from dispose.data.skeletons import PANOPTIC15
@@ -63,14 +63,10 @@ class Stage2Config:
     decoder: DecoderConfig = field(default_factory=DecoderConfig)
 
     def __post_init__(self) -> None:
-        if self.encoder.out_channels != self.decoder.d_model:
-            raise DisposeInputError(f"encoder.out_channels={self.encoder.out_channels} but decoder.d_model="
-                                    f"{self.decoder.d_model}", field="encoder.out_channels",
-                                    fix="use the same width for both")
-        if self.encoder.num_levels != self.decoder.n_levels:
-            raise DisposeInputError(f"encoder.num_levels={self.encoder.num_levels} but decoder.n_levels="
-                                    f"{self.decoder.n_levels}", field="encoder.num_levels",
-                                    fix="use the same number of feature levels for both")
+        check_equal_fields("encoder.out_channels", self.encoder.out_channels, "decoder.d_model", self.decoder.d_model,
+                           "use the same width for both")
+        check_equal_fields("encoder.num_levels", self.encoder.num_levels, "decoder.n_levels", self.decoder.n_levels,
+                           "use the same number of feature levels for both")
 
     @staticmethod
     def small() -> Stage2Config:
