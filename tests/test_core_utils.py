@@ -103,3 +103,13 @@ def test_check_equal_fields_names_the_field_and_fix():
     check_equal_fields("a.width", 4, "b.width", 4, "make them equal")
     with pytest.raises(DisposeInputError, match=r"a\.width=4 but b\.width=8.*make them equal"):
         check_equal_fields("a.width", 4, "b.width", 8, "make them equal")
+
+
+def test_check_choice_returns_the_value_or_names_field_and_choices():
+    import pytest
+
+    from dispose.checks import check_choice
+    from dispose.errors import DisposeInputError
+    assert check_choice("b", ("a", "b"), "mode") == "b"
+    with pytest.raises(DisposeInputError, match=r"field 'cfg.mode': unknown mode 'c'.*use one of \['a', 'b'\]"):
+        check_choice("c", ("a", "b"), "cfg.mode", "mode")

@@ -13,9 +13,9 @@ different V. A leading ``*`` accepts any number of batch dimensions.
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
-from dispose.errors import ShapeError
+from dispose.errors import DisposeInputError, ShapeError
 
 
 def check_shape(x: Any, spec: str, dims: dict[str, int] | None = None, name: str = "tensor") -> None:
@@ -51,6 +51,13 @@ def check_shape(x: Any, spec: str, dims: dict[str, int] | None = None, name: str
 
 def check_equal_fields(name_a: str, value_a: Any, name_b: str, value_b: Any, fix: str) -> None:
     """Raise :class:`DisposeInputError` naming field ``name_a`` when two config fields that must agree differ."""
-    from dispose.errors import DisposeInputError
     if value_a != value_b:
         raise DisposeInputError(f"{name_a}={value_a} but {name_b}={value_b}", field=name_a, fix=fix)
+
+
+def check_choice(value: Any, allowed: Sequence[Any], field: str, what: str | None = None) -> Any:
+    """``value`` if it is one of ``allowed``, else a :class:`DisposeInputError` naming ``field`` and the valid
+    values (message ``unknown <what> <value>``; ``what`` defaults to the field name)."""
+    if value not in allowed:
+        raise DisposeInputError(f"unknown {what or field} {value!r}", field=field, fix=f"use one of {list(allowed)}")
+    return value

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from dispose.checks import check_shape
+from dispose.checks import check_choice, check_shape
 from dispose.data.frames import ViewDetections
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
@@ -58,9 +58,7 @@ class CandidateConfig:
     centre_aligned: bool = False  # release: x_input = x_heatmap * stride
 
     def __post_init__(self):
-        if self.refine not in REFINE_MODES:
-            raise DisposeInputError(f"unknown refine mode {self.refine!r}", field="refine",
-                                    fix=f"use one of {REFINE_MODES}")
+        check_choice(self.refine, REFINE_MODES, "refine", "refine mode")
         if self.nms_kernel < 1 or self.nms_kernel % 2 == 0:
             raise DisposeInputError(f"nms_kernel must be odd and >= 1, got {self.nms_kernel}",
                                     field="nms_kernel", fix="use 5 (release)")

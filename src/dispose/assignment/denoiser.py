@@ -45,7 +45,7 @@ from torch import nn
 from dispose.assignment.denoiser_layers import (GlobalEdgeAttention, HypergraphAttentionLayer,
                                                 SetToEdgeHead, _zero, mlp, timestep_embedding)
 from dispose.assignment.hypergraph_layout import HypergraphLayout
-from dispose.checks import check_shape
+from dispose.checks import check_choice, check_shape
 from dispose.errors import DisposeInputError
 
 CUE_CONDITIONING = ("joint", "separable")
@@ -116,9 +116,7 @@ class DenoiserConfig:
         if self.step_width % self.step_heads:
             raise DisposeInputError(f"step width {self.step_width} is not divisible by step_heads={self.step_heads}",
                                     field="denoiser.step_heads", fix="choose a head count dividing step_d_model")
-        if self.cue_conditioning not in CUE_CONDITIONING:
-            raise DisposeInputError(f"unknown cue_conditioning {self.cue_conditioning!r}", field="cue_conditioning",
-                                    fix=f"use one of {CUE_CONDITIONING}")
+        check_choice(self.cue_conditioning, CUE_CONDITIONING, "cue_conditioning")
         for name, heads in (("heads", self.heads), ("global_heads", self.global_heads)):
             if self.d_model % heads:
                 raise DisposeInputError(f"d_model={self.d_model} is not divisible by {name}={heads}",

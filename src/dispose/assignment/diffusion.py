@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from dispose.assignment.sinkhorn import EdgeSupport, SinkhornConfig, SinkhornPlan, build_plan, run_sinkhorn
+from dispose.checks import check_choice
 from dispose.errors import DisposeInputError
 
 START_MODES = ("zeros", "gaussian")
@@ -62,8 +63,7 @@ class DiffusionConfig:
     def __post_init__(self) -> None:
         for name, value, options in (("start", self.start, START_MODES), ("gt_target", self.gt_target, GT_TARGETS),
                                      ("loss_mode", self.loss_mode, LOSS_MODES)):
-            if value not in options:
-                raise DisposeInputError(f"unknown value {value!r}", field=name, fix=f"use one of {options}")
+            check_choice(value, options, name, "value")
         if self.sampling_steps < 1 or self.num_train_steps < 2 or not 0 <= self.eta <= 1:
             raise DisposeInputError("need sampling_steps >= 1, num_train_steps >= 2, 0 <= eta <= 1",
                                     field="sampling_steps", fix="use the release values 10, 1000, 0")

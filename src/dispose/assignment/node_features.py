@@ -40,7 +40,7 @@ from dispose.assignment.point_sampling import (
     prepare_point_maps,
     sample_points,
 )
-from dispose.checks import check_shape
+from dispose.checks import check_choice, check_shape
 from dispose.errors import DisposeInputError
 
 FEATURE_SOURCES = ("backbone", "heatmaps", "none")
@@ -260,9 +260,7 @@ class NodeFeatureConfig:
     pose_gain: float = 4.0  # ours: root-relative offsets are divided by max(W, H) / pose_gain
 
     def __post_init__(self):
-        if self.feature_source not in FEATURE_SOURCES:
-            raise DisposeInputError(f"unknown feature_source {self.feature_source!r}", field="feature_source",
-                                    fix=f"use one of {FEATURE_SOURCES}")
+        check_choice(self.feature_source, FEATURE_SOURCES, "feature_source")
 
 
 class NodeInputs(NamedTuple):

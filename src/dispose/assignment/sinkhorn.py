@@ -58,6 +58,7 @@ from dispose.assignment.sinkhorn_exp import (
     exp_domain_projection,
 )
 from dispose.assignment.types import DUSTBIN, Hypergraph
+from dispose.checks import check_choice
 from dispose.errors import DisposeInputError
 
 MARGINAL_MODES = ("capacity", "unit")
@@ -102,9 +103,7 @@ class SinkhornConfig:
     fallback_edge: bool = True  # release
 
     def __post_init__(self) -> None:
-        if self.marginals not in MARGINAL_MODES:
-            raise DisposeInputError(f"unknown marginal mode {self.marginals!r}", field="marginals",
-                                    fix=f"use one of {MARGINAL_MODES}")
+        check_choice(self.marginals, MARGINAL_MODES, "marginals", "marginal mode")
         if self.num_iters < 0 or self.num_iters_step < 0:
             raise DisposeInputError("iteration counts must be >= 0", field="num_iters", fix="use 4 and 2")
         if self.capacity < 1:
@@ -318,8 +317,7 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
     where the bound of :mod:`dispose.assignment.sinkhorn_exp` proves it equal (up to rounding) to
     the log-domain sweep, else runs the log domain. Same values and gradients.
     """
-    if kernel not in KERNELS:
-        raise DisposeInputError(f"unknown kernel {kernel!r}", field="kernel", fix=f"use one of {KERNELS}")
+    check_choice(kernel, KERNELS, "kernel")
     if log_scores.shape != (plan.num_edges,):
         raise DisposeInputError(f"log_scores must have shape ({plan.num_edges},), got {tuple(log_scores.shape)}",
                                 field="log_scores", fix="one score per hyperedge")

@@ -26,6 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from dispose.checks import check_choice
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 
@@ -213,9 +214,7 @@ def read_panoptic_calibration(path: str | Path, cameras: Sequence[str] | None = 
         raise DisposeInputError("give either cameras or setup, not both", field="setup",
                                 fix="drop one of the two arguments")
     if setup is not None:
-        if setup not in PANOPTIC_SETUPS:
-            raise DisposeInputError(f"unknown Panoptic camera setup '{setup}'", field="setup",
-                                    fix=f"use one of {list(PANOPTIC_SETUPS)}")
+        check_choice(setup, PANOPTIC_SETUPS, "setup", "Panoptic camera setup")
         cameras = PANOPTIC_SETUPS[setup]
     data = _load_json(path)
     entries = data.get("cameras") if isinstance(data, dict) else None

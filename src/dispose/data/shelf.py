@@ -18,6 +18,7 @@ from typing import Iterable, Sequence
 import numpy as np
 import scipy.io
 
+from dispose.checks import check_choice
 from dispose.data.body25 import read_body25
 from dispose.data.calibration import M_TO_MM, read_voxelpose_calibration
 from dispose.data.frames import Frame, GroundTruth, ViewDetections
@@ -56,8 +57,7 @@ DETECTION_SOURCES = ("auto", "body25", "voxelpose", "none")
 
 
 def get_spec(dataset: str) -> ShelfCampusSpec:
-    if dataset not in SPECS:
-        raise DisposeInputError(f"unknown dataset '{dataset}'", field="dataset", fix=f"use one of {list(SPECS)}")
+    check_choice(dataset, SPECS, "dataset")
     return SPECS[dataset]
 
 
@@ -121,9 +121,7 @@ def read_actors_gt(path: str | Path) -> list[GroundTruth]:
 
 # ----------------------------------------------------------------------------- detections
 def _detect_source(data_dir: Path, spec: ShelfCampusSpec, detections: str) -> str:
-    if detections not in DETECTION_SOURCES:
-        raise DisposeInputError(f"unknown detection source '{detections}'", field="detections",
-                                fix=f"use one of {list(DETECTION_SOURCES)}")
+    check_choice(detections, DETECTION_SOURCES, "detections", "detection source")
     if detections != "auto":
         return detections
     if all((data_dir / "openpose_body25" / f"{v}.txt").is_file() for v in range(spec.num_views)):

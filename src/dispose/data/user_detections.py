@@ -14,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
+from dispose.checks import check_choice
 from dispose.data.body25 import read_body25
 from dispose.data.coco import read_coco_detections
 from dispose.data.frames import Frame, ViewDetections
@@ -59,8 +60,7 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
     A frame index present for some cameras only gets empty views for the others.
     """
     directory = Path(directory)
-    if layout not in LAYOUTS:
-        raise DisposeInputError(f"unknown detection layout '{layout}'", field="layout", fix=f"use one of {LAYOUTS}")
+    check_choice(layout, LAYOUTS, "layout", "detection layout")
     if layout == "auto":
         layout = detect_layout(directory, cams)
     V = cams.num_views

@@ -37,6 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from dispose.checks import check_choice
 from dispose.errors import DisposeInputError
 
 # Panoptic-15 index of each of the 12 Shelf/Campus limb joints (SelfPose3d `panoptic2shelf`, release `panoptic2campus`)
@@ -86,13 +87,6 @@ class HeadConstants:
 
 
 HEAD_CONSTANTS = HeadConstants()
-
-
-def check_choice(value: str, allowed: tuple[str, ...], field: str) -> str:
-    """``value`` if it is one of ``allowed``, else a :class:`DisposeInputError` listing the valid ones."""
-    if value not in allowed:
-        raise DisposeInputError(f"unknown {field} '{value}'", field=field, fix=f"use one of {list(allowed)}")
-    return value
 
 
 def _check_poses(poses, num_joints: int, name: str) -> np.ndarray:

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dispose.checks import check_shape
+from dispose.checks import check_choice, check_shape
 from dispose.errors import DisposeInputError
-from dispose.evaluation.joints14 import (CONVENTIONS, DATASETS, HEAD_CONSTANTS, TOP_HEAD, HeadConstants, check_choice,
+from dispose.evaluation.joints14 import (CONVENTIONS, DATASETS, HEAD_CONSTANTS, TOP_HEAD, HeadConstants,
                                          coco17_to_14, panoptic15_face_to_14, panoptic15_to_14, release_shelf_base,
                                          release_shelf_top_head)
 from dispose.evaluation.pose_metrics import json_float

@@ -39,6 +39,7 @@ from dispose.assignment.diffusion import embed, time_grid
 from dispose.assignment.model import (METHOD_NAME, PreparedFrame, Stage1Batch, Stage1Model, Stage1Output, collate,
                                       nodes_to_detections)
 from dispose.assignment.sinkhorn import build_plan, run_sinkhorn
+from dispose.checks import check_choice
 from dispose.data.frames import Frame, GroundTruth
 from dispose.data.skeletons import PANOPTIC15, SHELF14
 from dispose.errors import DisposeInputError
@@ -225,8 +226,7 @@ def with_sampling(model: Stage1Model, steps: int | None = None, sinkhorn_iters: 
 @torch.inference_mode()
 def sample_variant(model: Stage1Model, batch: Stage1Batch, variant: str = "projected") -> torch.Tensor:
     """x0 (E,) float64 of a batch with one of :data:`VARIANTS` (same weights for all)."""
-    if variant not in VARIANTS:
-        raise DisposeInputError(f"unknown variant {variant!r}", field="variant", fix=f"use one of {VARIANTS}")
+    check_choice(variant, VARIANTS, "variant")
     if batch.support.num_edges == 0:
         return torch.zeros(0, dtype=torch.float64)
     if variant == "projected":

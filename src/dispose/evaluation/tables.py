@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from typing import Mapping, Sequence
 
-from dispose.errors import DisposeInputError
+from dispose.checks import check_choice
 from dispose.evaluation.association import AssociationResult
 from dispose.evaluation.pcp import PcpResult
 from dispose.evaluation.pose_metrics import PoseEvalResult
@@ -34,8 +34,7 @@ def _fmt(value: float | None, decimals: int, scale: float = 1.0) -> str:
 
 def render_table(header: Sequence[str], rows: Sequence[Sequence[str]], style: str = "markdown") -> str:
     """Render a header and rows of strings as a markdown table or as space-aligned plain text."""
-    if style not in STYLES:
-        raise DisposeInputError(f"unknown table style '{style}'", field="style", fix=f"use one of {list(STYLES)}")
+    check_choice(style, STYLES, "style", "table style")
     if style == "markdown":
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(r) + " |" for r in rows]

@@ -29,8 +29,7 @@ from dataclasses import dataclass, replace
 import torch
 from torch.nn import functional as F
 
-from dispose.checks import check_shape
-from dispose.errors import DisposeInputError
+from dispose.checks import check_choice, check_shape
 from dispose.geometry import Cameras
 
 AUGMENT_MODES = ("release", "paper")
@@ -52,9 +51,7 @@ class AugmentConfig:
     max_retries: int = 100  # release: resample until a labelled person stays visible
 
     def __post_init__(self) -> None:
-        if self.mode not in AUGMENT_MODES:
-            raise DisposeInputError(f"unknown augmentation mode {self.mode!r}", field="mode",
-                                    fix=f"use one of {AUGMENT_MODES}")
+        check_choice(self.mode, AUGMENT_MODES, "mode", "augmentation mode")
 
 
 def similarity_about(center: torch.Tensor, angle_rad: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:

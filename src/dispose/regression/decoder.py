@@ -43,7 +43,7 @@ from dispose.assignment.node_features import (
     pixels_to_norm,
 )
 from dispose.assignment.point_sampling import PointMaps, prepare_point_maps
-from dispose.checks import check_shape
+from dispose.checks import check_choice, check_shape
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate
 from dispose.geometry.cameras import MIN_DEPTH_MM, world_to_camera
@@ -110,9 +110,7 @@ class DecoderConfig:
     anchor: AnchorConfig = field(default_factory=AnchorConfig)
 
     def __post_init__(self) -> None:
-        if self.anchor_mode not in ANCHOR_MODES:
-            raise DisposeInputError(f"unknown anchor mode {self.anchor_mode!r}", field="anchor_mode",
-                                    fix=f"use one of {ANCHOR_MODES}")
+        check_choice(self.anchor_mode, ANCHOR_MODES, "anchor_mode", "anchor mode")
         if len(self.hg_modes) != self.num_layers:
             raise DisposeInputError(f"{len(self.hg_modes)} hypergraph modes for {self.num_layers} layers",
                                     field="hg_modes", fix="give one (stage-1, stage-2) pair per layer")

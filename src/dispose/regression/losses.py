@@ -28,8 +28,7 @@ from typing import NamedTuple, Sequence
 
 import torch
 
-from dispose.checks import check_shape
-from dispose.errors import DisposeInputError
+from dispose.checks import check_choice, check_shape
 from dispose.regression.decoder import LayerOutput
 
 HEATMAP_CANVAS_MODES = ("actual", "release")
@@ -54,9 +53,7 @@ class LossConfig:
     residual_squared: bool = False  # release: sigma_min; paper: sigma_min^2
 
     def __post_init__(self) -> None:
-        if self.heatmap_canvas not in HEATMAP_CANVAS_MODES:
-            raise DisposeInputError(f"unknown heatmap canvas {self.heatmap_canvas!r}", field="heatmap_canvas",
-                                    fix=f"use one of {HEATMAP_CANVAS_MODES}")
+        check_choice(self.heatmap_canvas, HEATMAP_CANVAS_MODES, "heatmap_canvas", "heatmap canvas")
 
 
 @dataclass(frozen=True)

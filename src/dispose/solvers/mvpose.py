@@ -41,6 +41,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
+from dispose.checks import check_choice
 from dispose.data.frames import ViewDetections
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
@@ -325,9 +326,7 @@ def solve_mvpose(cams: Cameras, views: Sequence[ViewDetections], cfg: MvPoseConf
         :class:`Association` with ``method="mvpose"``; ``scores`` = mean fused affinity over the
         person's detection pairs; people sorted by descending score.
     """
-    if cfg.affinity_normalisation not in _NORMALISATIONS:
-        raise DisposeInputError(f"unknown affinity_normalisation '{cfg.affinity_normalisation}'",
-                                field="affinity_normalisation", fix=f"use one of {_NORMALISATIONS}")
+    check_choice(cfg.affinity_normalisation, _NORMALISATIONS, "affinity_normalisation")
     _check_views(cams, views)
     V = cams.num_views
     counts = [det.num_detections for det in views]

@@ -27,6 +27,7 @@ import torch
 import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 
+from dispose.checks import check_choice
 from dispose.errors import DisposeInputError
 from dispose.training.seeding import step_rng
 
@@ -167,8 +168,7 @@ def _env_int(name: str, default: int) -> int:
 
 def pick_device(choice: str, local_rank: int = 0) -> torch.device:
     """``"auto"``: ``cuda:<local_rank>`` when a GPU is present, else the CPU; or ``"cpu"`` / ``"cuda"``."""
-    if choice not in DEVICE_CHOICES:
-        raise DisposeInputError(f"unknown device {choice!r}", field="device", fix=f"use one of {DEVICE_CHOICES}")
+    check_choice(choice, DEVICE_CHOICES, "device")
     if choice == "cuda" and not torch.cuda.is_available():
         raise DisposeInputError("device 'cuda' asked for but no GPU is visible", field="device",
                                 fix="use device 'auto' or 'cpu'")

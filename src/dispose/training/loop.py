@@ -36,6 +36,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 import torch
 
+from dispose.checks import check_choice
 from dispose.configio import config_to_dict
 from dispose.errors import DisposeInputError
 from dispose.training.checkpoint import (apply_weights, checkpoint_name, export_weights, list_checkpoints,
@@ -107,9 +108,7 @@ class TrainConfig:
                 raise DisposeInputError(f"{name} must be >= 1, got {getattr(self, name)}", field=f"train.{name}")
         if self.keep_last < 0 or self.eval_every < 0 or self.seed < 0:
             raise DisposeInputError("keep_last, eval_every and seed must be >= 0", field="train")
-        if self.monitor_mode not in MONITOR_MODES:
-            raise DisposeInputError(f"unknown monitor_mode {self.monitor_mode!r}", field="train.monitor_mode",
-                                    fix=f"use one of {MONITOR_MODES}")
+        check_choice(self.monitor_mode, MONITOR_MODES, "train.monitor_mode", "monitor_mode")
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from typing import Iterable
 
 import torch
 
+from dispose.checks import check_choice
 from dispose.errors import DisposeInputError
 
 COSINE_SPANS = ("max_steps", "after_warmup")
@@ -66,9 +67,7 @@ class OptimConfig:
     grad_clip_norm: float = 1.1  # release: trainer gradient_clip_val
 
     def __post_init__(self) -> None:
-        if self.cosine_span not in COSINE_SPANS:
-            raise DisposeInputError(f"unknown cosine span {self.cosine_span!r}", field="optim.cosine_span",
-                                    fix=f"use one of {COSINE_SPANS}")
+        check_choice(self.cosine_span, COSINE_SPANS, "optim.cosine_span", "cosine span")
         if not self.lr > 0:
             raise DisposeInputError(f"lr must be > 0, got {self.lr}", field="optim.lr", fix="use 3e-4")
         if self.warmup_steps < 0:

@@ -37,6 +37,7 @@ from dispose.assignment.hypergraph import HypergraphConfig
 from dispose.assignment.model import (FrameGraph, PreparedFrame, Stage1Batch, Stage1Config, Stage1Model, collate,
                                       prepare_frame)
 from dispose.assignment.types import DUSTBIN
+from dispose.checks import check_choice
 from dispose.configio import config_to_dict
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
@@ -78,9 +79,7 @@ class Stage1DataConfig:
     def __post_init__(self) -> None:
         if self.labels not in LABEL_MODES:
             raise DisposeInputError(f"unknown labels {self.labels!r}", field="data.labels", fix=f"use {LABEL_MODES}")
-        if self.pose_source not in POSE_SOURCES:
-            raise DisposeInputError(f"unknown pose source {self.pose_source!r}", field="data.pose_source",
-                                    fix=f"use one of {POSE_SOURCES}")
+        check_choice(self.pose_source, POSE_SOURCES, "data.pose_source", "pose source")
         if not 1 <= self.views[0] <= self.views[1] or not 1 <= self.people[0] <= self.people[1]:
             raise DisposeInputError("views and people must be (min, max) ranges >= 1", field="data.views",
                                     fix="e.g. views=(3, 8), people=(1, 5)")

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from dispose.checks import check_choice
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
 from dispose.data.synthetic import DetectionNoiseConfig, PoseBank, SceneConfig, generate_frames
@@ -96,8 +97,7 @@ class Stage2DataConfig:
         if not 2 <= self.views[0] <= self.views[1]:
             raise DisposeInputError(f"views must be (min, max) with 2 <= min <= max, got {self.views}",
                                     field="data.views", fix="e.g. (3, 8)")
-        if self.solver not in SOLVERS:
-            raise DisposeInputError(f"unknown solver {self.solver!r}", field="data.solver", fix=f"use one of {SOLVERS}")
+        check_choice(self.solver, SOLVERS, "data.solver", "solver")
 
 
 def _default_train() -> TrainConfig:
@@ -133,9 +133,7 @@ class Stage2TrainConfig:
     threads: int = 1  # ours: 1 thread is much faster than 2 on a shared 2-core machine
 
     def __post_init__(self) -> None:
-        if self.root_source not in ROOT_SOURCES:
-            raise DisposeInputError(f"unknown root source {self.root_source!r}", field="root_source",
-                                    fix=f"use one of {ROOT_SOURCES}")
+        check_choice(self.root_source, ROOT_SOURCES, "root_source", "root source")
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
+from dispose.checks import check_choice
 from dispose.data.frames import Frame, GroundTruth
 from dispose.data.synthetic.bank import PoseBank
 from dispose.data.synthetic.detection import DetectionNoiseConfig, synthesize_detections
@@ -82,11 +83,8 @@ class SceneConfig:
         if not 0 <= lo <= hi:
             raise DisposeInputError(f"num_people must be (min, max) with 0 <= min <= max, got {self.num_people}",
                                     field="num_people", fix="e.g. num_people=(1, 4)")
-        if self.rig not in RIGS:
-            raise DisposeInputError(f"unknown rig '{self.rig}'", field="rig", fix=f"use one of {list(RIGS)}")
-        if self.pose_source not in POSE_SOURCES:
-            raise DisposeInputError(f"unknown pose source '{self.pose_source}'", field="pose_source",
-                                    fix=f"use one of {list(POSE_SOURCES)}")
+        check_choice(self.rig, RIGS, "rig")
+        check_choice(self.pose_source, POSE_SOURCES, "pose_source", "pose source")
         unknown = sorted(set(self.activities) - set(ACTIVITIES))
         if unknown or not self.activities:
             raise DisposeInputError(f"unknown or no activities {unknown}", field="activities",
