@@ -5,26 +5,23 @@ Shelf scale: 5 views of 1032 x 776 px, 4 people, ``DecoderConfig.small()`` /
 ``KeypointEncoderConfig.small()``. Prints median milliseconds of encoder and decoder
 forward (eval, no grad) and of one training step's forward + backward.
 """
-import math
 import statistics
 import sys
 import time
 
 import torch
 
-from dispose.geometry import Cameras
 from dispose.regression import (DecoderConfig, HypergraphPoseDecoder, KeypointEncoderConfig, KeypointHeatmapEncoder,
                                 Stage2Targets, stack_slots, stage2_losses)
 from dispose.regression.prior import place_prior
+from ring_rigs import ring_cams
 
 
 def main(threads: int = 2, repeats: int = 10) -> None:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     V, P = 5, 4
-    ang = torch.arange(V, dtype=torch.float64) * (2 * math.pi / V)
-    eye = torch.stack([4000 * ang.cos(), 4000 * ang.sin(), torch.full_like(ang, 1500.0)], -1)
-    cams = Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 1000.0]]).expand(V, 3), 1000.0, (1032, 776))
+    cams = ring_cams(V, 1000.0, (1032, 776))
     roots = torch.cat([(torch.rand(P, 2) - 0.5) * 1600, torch.full((P, 1), 900.0)], -1)
     gt = place_prior(roots.double()) + torch.randn(P, 15, 3, dtype=torch.float64) * 40
     uv, _ = cams.project(gt)

@@ -42,7 +42,5 @@ def one_thread():
 @pytest.fixture
 def ring_cameras():
     """Five cameras on a 4 m ring, 1.5 m high, looking at (0, 0, 1 m); 1000x800 px, f = 1000 px."""
-    from dispose.geometry import Cameras
-    angles = torch.arange(5, dtype=torch.float64) * (2 * torch.pi / 5)
-    eye = torch.stack([4000 * torch.cos(angles), 4000 * torch.sin(angles), torch.full_like(angles, 1500.0)], -1)
-    return Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 1000.0]]).expand(5, 3), 1000.0, (1000, 800))
+    from ring_rigs import ring_cams
+    return ring_cams(5)

@@ -22,6 +22,7 @@ from dispose.assignment.hypergraph_bench import (
 from dispose.assignment.types import DUSTBIN
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate_midpoint
+from ring_rigs import ring_cams
 
 
 # ----------------------------------------------------------------------------- brute-force reference
@@ -90,9 +91,7 @@ def _multi(hg):
 
 # ----------------------------------------------------------------------------- scenes
 def _distorted_ring(V):
-    angles = torch.arange(V, dtype=torch.float64) * (2 * torch.pi / V) + 0.3
-    eye = torch.stack([4000 * angles.cos(), 4000 * angles.sin(), torch.full_like(angles, 1500.0)], -1)
-    base = Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 1000.0]]).expand(V, 3), 1000.0, (1000, 800))
+    base = ring_cams(V, phase=0.3)
     dist = torch.tensor([[-0.2, 0.05, 1e-3, -1e-3, 0.0]]).expand(V, 5)
     return Cameras.create(base.K, base.R, base.t, dist, base.image_size)
 

@@ -1,5 +1,4 @@
 """Stage II on top of a base method: which joints Stage II may replace (pipeline.refine + Stage2Refiner)."""
-import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -7,13 +6,13 @@ import torch
 from torch import nn
 
 from dispose.data.frames import Frame, ViewDetections
-from dispose.geometry import Cameras
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.refine import refine_prediction, refine_predictions, with_stage2
 from dispose.regression.model import Stage2Config, Stage2Model, with_decoder
 from dispose.regression.refiner import Stage2Refiner, anchored_views
 from dispose.regression.prior import place_prior
 from dispose.solvers.anatomy import PANOPTIC15_BONES
+from ring_rigs import ring_cams
 
 torch.set_num_threads(1)
 
@@ -34,9 +33,7 @@ def _model() -> Stage2Model:
 def _frame(V=4, P=2, seed=0):
     """Frame whose person 0 has its left wrist in view 0 only and its left ankle in no view; base prediction."""
     g = torch.Generator().manual_seed(seed)
-    ang = torch.arange(V, dtype=torch.float64) * (2 * math.pi / V)
-    eye = torch.stack([4000 * ang.cos(), 4000 * ang.sin(), torch.full_like(ang, 1500.0)], -1)
-    cams = Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 900.0]]).expand(V, 3), 500.0, (640, 480))
+    cams = ring_cams(V, 500.0, (640, 480), 900.0)
     roots = torch.tensor([[-600.0, 0.0, 900.0], [600.0, 100.0, 900.0]], dtype=torch.float64)[:P]
     poses = place_prior(roots) + 30 * torch.randn(P, 15, 3, generator=g, dtype=torch.float64)
     uv, _ = cams.project(poses)

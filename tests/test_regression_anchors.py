@@ -9,21 +9,20 @@ from torch import nn
 
 from dispose.data.frames import Frame, ViewDetections
 from dispose.errors import DisposeInputError
-from dispose.geometry import Cameras, triangulate
+from dispose.geometry import triangulate
 from dispose.regression.anchors import (AnchorConfig, anchor_box_size, anchor_features, anchor_prior_logit,
                                         gather_anchors)
 from dispose.regression.model import Stage2Config, Stage2Inputs, Stage2Model, with_decoder
 from dispose.regression.refiner import Stage2Refiner
 from dispose.regression.prior import place_prior
+from ring_rigs import ring_cams
 
 torch.set_num_threads(1)
 
 
 def _scene(V=4, P=2, seed=0, image=(640, 480)):
     g = torch.Generator().manual_seed(seed)
-    ang = torch.arange(V, dtype=torch.float64) * (2 * math.pi / V)
-    eye = torch.stack([4000 * ang.cos(), 4000 * ang.sin(), torch.full_like(ang, 1500.0)], -1)
-    cams = Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 900.0]]).expand(V, 3), 500.0, image)
+    cams = ring_cams(V, 500.0, image, 900.0)
     roots = torch.cat([(torch.rand(P, 2, generator=g, dtype=torch.float64) - 0.5) * 1500,
                        torch.full((P, 1), 900.0, dtype=torch.float64)], -1)
     poses = place_prior(roots) + 60 * torch.randn(P, 15, 3, generator=g, dtype=torch.float64)

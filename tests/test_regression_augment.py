@@ -9,12 +9,11 @@ from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate
 from dispose.regression.augment import (AugmentConfig, augment_cameras, augment_keypoints, sample_affine,
                                         sample_slot_affines, similarity_about, transform_points, warp_maps)
+from ring_rigs import ring_cams
 
 
 def _distorted_ring(V=4):
-    ang = torch.arange(V, dtype=torch.float64) * (2 * math.pi / V)
-    eye = torch.stack([4000 * ang.cos(), 4000 * ang.sin(), torch.full_like(ang, 1500.0)], -1)
-    cams = Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 1000.0]]).expand(V, 3), 900.0, (800, 600))
+    cams = ring_cams(V, 900.0, (800, 600))
     dist = torch.tensor([[-0.2, 0.05, 1e-3, -2e-3, 0.01, 0.0, 0.0, 0.0]], dtype=torch.float64).expand(V, 8)
     K = cams.K.clone()
     K[:, 1, 1] *= 1.05  # non-square pixels

@@ -1,5 +1,4 @@
 """Stage II hypergraph pose decoder."""
-import math
 
 import pytest
 import torch
@@ -11,12 +10,11 @@ from dispose.regression.blocks import masked_softmax
 from dispose.regression.decoder import DecoderConfig, HypergraphPoseDecoder
 from dispose.regression.losses import Stage2Targets, stack_slots, stage2_losses
 from dispose.regression.prior import place_prior
+from ring_rigs import ring_cams
 
 
 def _ring(V, size=(640, 480)):
-    ang = torch.arange(V, dtype=torch.float64) * (2 * math.pi / V)
-    eye = torch.stack([4000 * ang.cos(), 4000 * ang.sin(), torch.full_like(ang, 1500.0)], -1)
-    return Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 1000.0]]).expand(V, 3), 600.0, size)
+    return ring_cams(V, 600.0, size)
 
 
 def _maps(V, d=64, gen=None):

@@ -1,5 +1,4 @@
 """Stage II model: forward shapes, refine, roots, checkpoint round trip, the shipped checkpoint."""
-import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -12,6 +11,7 @@ from dispose.regression.encoder import KeypointEncoderConfig
 from dispose.regression.model import DEFAULT_CHECKPOINT_DIR, DEFAULT_WEIGHTS_NAME, Stage2Config, Stage2Inputs, Stage2Model, load_stage2, roots_from_poses, stack_detections, with_decoder
 from dispose.regression.refiner import make_stage2_refiner
 from dispose.regression.prior import place_prior
+from ring_rigs import ring_cams
 
 torch.set_num_threads(1)  # faster than 2 on the shared 2-core machine
 
@@ -22,9 +22,7 @@ def _tiny_config() -> Stage2Config:
 
 def _scene(V: int, P: int, seed: int = 0, image=(320, 240)):
     g = torch.Generator().manual_seed(seed)
-    ang = torch.arange(V, dtype=torch.float64) * (2 * math.pi / V)
-    eye = torch.stack([4000 * ang.cos(), 4000 * ang.sin(), torch.full_like(ang, 1500.0)], -1)
-    cams = Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 900.0]]).expand(V, 3), 300.0, image)
+    cams = ring_cams(V, 300.0, image, 900.0)
     roots = torch.cat([(torch.rand(P, 2, generator=g, dtype=torch.float64) - 0.5) * 1500,
                        torch.full((P, 1), 900.0, dtype=torch.float64)], -1)
     poses = place_prior(roots) + 30 * torch.randn(P, 15, 3, generator=g, dtype=torch.float64)

@@ -12,6 +12,7 @@ from dispose.solvers.association import Association
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, _masked_median, drop_outlier_views)
 from solvers_scene import make_views, random_people
+from ring_rigs import ring_cams
 
 L_WRIST, L_ELBOW = 5, 4
 FOREARM = next(b for b in PANOPTIC15_BONES if (b.a, b.b) == (L_ELBOW, L_WRIST))
@@ -47,11 +48,8 @@ def test_wrist_seen_once_is_recovered_at_bone_length(ring_cameras, rng):
 @settings(max_examples=25, deadline=None)
 @given(length=st.floats(100.0, 400.0), seed=st.integers(0, 10_000))
 def test_completed_joint_lies_on_the_ray_within_bone_length(length, seed):
-    from dispose.geometry import Cameras
     rng = np.random.default_rng(seed)
-    angles = torch.arange(5, dtype=torch.float64) * (2 * torch.pi / 5)
-    eye = torch.stack([4000 * torch.cos(angles), 4000 * torch.sin(angles), torch.full_like(angles, 1500.0)], -1)
-    cams = Cameras.from_lookat(eye, torch.tensor([[0.0, 0.0, 1000.0]]).expand(5, 3), 1000.0, (1000, 800))
+    cams = ring_cams(5)
     people = _person_with_forearm_length(rng, length)
     det = np.stack([v.poses for v in make_views(cams, people, rng, noise_px=0.0, shuffle=False)])
     det[:4, 0, L_WRIST, 2] = 0.0  # seen in view 4 only
