@@ -125,6 +125,18 @@ class DenoiserConfig:
 
 
 
+def noise_gate(cfg: DenoiserConfig, alpha_bar_t: torch.Tensor | None, dtype: torch.dtype) -> torch.Tensor | None:
+    """(B, 1) release noise gate ``floor + (1 - floor) sqrt(1 - alpha_bar_t)`` of (B,) signal levels
+    (static conditioning fades as t -> 0), or None when ``cfg.noise_gate`` is off."""
+    if not cfg.noise_gate:
+        return None
+    if alpha_bar_t is None:
+        raise DisposeInputError("noise_gate=True needs alpha_bar_t", field="alpha_bar_t",
+                                fix="pass the schedule's alpha_bar at t, or set noise_gate=False")
+    a = alpha_bar_t.reshape(-1).to(dtype)
+    return (cfg.noise_gate_floor + (1.0 - cfg.noise_gate_floor) * (1.0 - a).clamp_min(0).sqrt())[:, None]
+
+
 def _shared_time(t: torch.Tensor, alpha_bar_t: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
     """(B,) t and alpha_bar -> (1,) when every graph has the same values (else unchanged)."""
     t = t.reshape(-1)
@@ -192,15 +204,10 @@ class HypergraphDenoiser(nn.Module):
         t = t.reshape(-1).expand(dims["B"]) if t.numel() == 1 else t
         check_shape(t, "B", dims, "t")
         temb = self.time_mlp(timestep_embedding(t, cfg.d_model, cfg.time_max_period).to(dtype))  # (B, d)
-        if not cfg.noise_gate:
-            return temb, None
-        if alpha_bar_t is None:
-            raise DisposeInputError("noise_gate=True needs alpha_bar_t", field="alpha_bar_t",
-                                    fix="pass the schedule's alpha_bar at t, or set noise_gate=False")
-        a = alpha_bar_t.reshape(-1).to(dtype).expand(dims["B"]) if alpha_bar_t.numel() == 1 \
-            else alpha_bar_t.to(dtype)
-        check_shape(a, "B", dims, "alpha_bar_t")
-        return temb, (cfg.noise_gate_floor + (1.0 - cfg.noise_gate_floor) * (1.0 - a).clamp_min(0).sqrt())[:, None]
+        if cfg.noise_gate and alpha_bar_t is not None:
+            alpha_bar_t = alpha_bar_t.reshape(-1).expand(dims["B"]) if alpha_bar_t.numel() == 1 else alpha_bar_t
+            check_shape(alpha_bar_t, "B", dims, "alpha_bar_t")
+        return temb, noise_gate(cfg, alpha_bar_t, dtype)
 
     def precompute(self, node_feat: torch.Tensor, graph: torch.Tensor | HypergraphLayout, cue: torch.Tensor,
                    edge_batch: torch.Tensor | None = None, node_batch: torch.Tensor | None = None,

@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dispose.assignment.denoiser import DenoiserConfig, HypergraphDenoiser, _shared_time
+from dispose.assignment.denoiser import DenoiserConfig, HypergraphDenoiser, _shared_time, noise_gate
 from dispose.assignment.denoiser_layers import HypergraphAttentionLayer, SetToEdgeHead, _zero, mlp, timestep_embedding
 from dispose.assignment.hypergraph_layout import HypergraphLayout
 from dispose.checks import check_shape
@@ -106,13 +106,7 @@ class SplitHypergraphDenoiser(nn.Module):
         """(B', ds) time embedding and (B', 1) noise gate (None when ``noise_gate`` is off)."""
         cfg = self.cfg
         temb = self.time_mlp(timestep_embedding(t, cfg.step_width, cfg.time_max_period).to(dtype))
-        if not cfg.noise_gate:
-            return temb, None
-        if alpha_bar_t is None:
-            raise DisposeInputError("noise_gate=True needs alpha_bar_t", field="alpha_bar_t",
-                                    fix="pass the schedule's alpha_bar at t, or set noise_gate=False")
-        a = alpha_bar_t.reshape(-1).to(dtype)
-        return temb, (cfg.noise_gate_floor + (1.0 - cfg.noise_gate_floor) * (1.0 - a).clamp_min(0).sqrt())[:, None]
+        return temb, noise_gate(cfg, alpha_bar_t, dtype)
 
     def forward(self, node_feat: torch.Tensor | None, graph: torch.Tensor | HypergraphLayout | None,
                 x_t: torch.Tensor, cue: torch.Tensor | None, t: torch.Tensor, edge_batch: torch.Tensor | None = None,
