@@ -64,8 +64,12 @@ _WORKER: dict = {}
 def _init_worker(spec: MethodSpec, warmup: Frame | None, batch_frames: int) -> None:
     import torch
     torch.set_num_threads(1)
-    _WORKER["method"] = spec.build()
     _WORKER["batch_frames"] = batch_frames
+    try:
+        _WORKER["method"] = spec.build()
+    except DisposeInputError as e:  # reported by the start-up probe, so the parent raises it by name
+        _WORKER["error"] = str(e)
+        return
     if warmup is not None:
         predict_frames(_WORKER["method"], [warmup], batch_frames)
 
@@ -92,14 +96,17 @@ class ParallelRunner:
             raise DisposeInputError(f"workers must be >= 1, got {workers}", field="--workers", fix="use 1 or 2")
         self.spec, self.workers, self.batch_frames = spec, int(workers), max(int(batch_frames), 1)
         t0 = time.perf_counter()
-        spec.build()  # here first, so that a bad method name or checkpoint is a clear error, not a broken pool
         self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
                                          initializer=_init_worker, initargs=(spec, warmup, self.batch_frames))
         # start and warm every worker now (the pool starts them lazily), so start-up is not timed as work
         seen: set[int] = set()
         try:
             while len(seen) < self.workers:
-                seen |= set(self._pool.map(_worker_pid, range(self.workers)))
+                for pid, error in self._pool.map(_worker_probe, range(self.workers)):
+                    if error is not None:  # the method could not be built (bad name, checkpoint, ...)
+                        self._pool.shutdown(cancel_futures=True)
+                        raise DisposeInputError(error)
+                    seen.add(pid)
         except BrokenProcessPool as e:
             self._pool.shutdown(cancel_futures=True)
             raise DisposeInputError(f"a worker process failed to start ({e})", field="--workers",
@@ -132,7 +139,8 @@ class ParallelRunner:
         self.close()
 
 
-def _worker_pid(_: int) -> int:
+def _worker_probe(_: int) -> tuple[int, str | None]:
+    """(pid, the worker's start-up error or None)."""
     import os
     time.sleep(PROBE_SECONDS)
-    return os.getpid()
+    return os.getpid(), _WORKER.get("error")
