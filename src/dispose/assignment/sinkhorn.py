@@ -35,7 +35,9 @@ output nor its gradient is ever NaN or Inf.
 Input log-scores of ``-inf`` mark excluded edges; they stay ``-inf``.
 
 Kernels (``run_sinkhorn(kernel=...)``): the default ``"log"`` is the log-domain
-sweep above. Opt-in (ours, for CPU latency; docs/benchmarks.md): ``"auto"`` / ``"torch"``
+sweep above, run in numpy over pre-sorted group segments for CPU scores that need no
+gradient (:mod:`dispose.assignment.sinkhorn_host`: the same shifts, floor and order,
+~3x less dispatch than eager ATen) and in torch otherwise. Opt-in (ours, for CPU latency; docs/benchmarks.md): ``"auto"`` / ``"torch"``
 run the sweeps in the exp domain (:mod:`dispose.assignment.sinkhorn_exp`: 4 array
 calls per view update; numpy for float64 on the CPU with ``"auto"``) and keep the
 result only when a per-call bound proves every mass stayed a normal float, which
@@ -47,6 +49,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Sequence
 
 import numpy as np
@@ -57,13 +60,15 @@ from dispose.assignment.sinkhorn_exp import (
     build_exp_tables,
     exp_domain_projection,
 )
+from dispose.assignment.sinkhorn_host import SegmentTables, build_segment_tables, host_log_sweeps
 from dispose.assignment.types import DUSTBIN, Hypergraph
 from dispose.checks import check_choice
 from dispose.errors import DisposeInputError
 
 MARGINAL_MODES = ("capacity", "unit")
-# run_sinkhorn kernels: "log" (default) = log domain only; opt-in (ours): "auto" = exp domain where
-# provably exact (numpy on CPU float64, else torch), else log domain; "torch" = the same, torch only.
+# run_sinkhorn kernels: "log" (default) = log domain only (numpy on CPU without autograd, else torch);
+# opt-in (ours): "auto" = exp domain where provably exact (numpy on CPU float64, else torch), else
+# log domain; "torch" = the same, torch only.
 KERNELS = ("auto", "torch", "log")
 # Output log-score of edges that cannot carry mass (frames with < 2 non-empty views);
 # exp(LOG_ZERO) == 0 in float32 and float64.
@@ -226,7 +231,12 @@ class SinkhornPlan:
         prior: (E',) float64, dustbin prior added to the edges' log-scores.
         dead: (E',) bool, edges that carry no mass (a real node in a frame with
             fewer than two non-empty views).
-        exp: tables of the exp-domain kernel (:mod:`dispose.assignment.sinkhorn_exp`).
+        normalises_all_first: every live edge lies in an enforced group of view 0 (capacity mode).
+
+    Built on first use (score-independent, cached): ``exp``, the tables of the opt-in
+    exp-domain kernel (:mod:`dispose.assignment.sinkhorn_exp`), and ``host``, the segment
+    tables of the numpy log-domain sweep (:mod:`dispose.assignment.sinkhorn_host`;
+    ``None`` for a plan off the CPU).
     """
 
     num_edges: int
@@ -236,7 +246,22 @@ class SinkhornPlan:
     mask: torch.Tensor
     prior: torch.Tensor
     dead: torch.Tensor
-    exp: ExpTables
+    normalises_all_first: bool
+
+    def _host_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(groups (V, E'), target (V, G), mask (V, G)) as host numpy arrays."""
+        return (torch.stack(self.groups).cpu().numpy(), self.target.cpu().numpy(), self.mask.cpu().numpy())
+
+    @cached_property
+    def exp(self) -> ExpTables:
+        groups, target, mask = self._host_arrays()
+        return build_exp_tables(groups, self.num_groups, target, mask, self.prior.cpu().numpy(),
+                                self.dead.cpu().numpy(), self.num_edges, self.target.device,
+                                normalises_all_first=self.normalises_all_first, log_zero=LOG_ZERO)
+
+    @cached_property
+    def host(self) -> SegmentTables | None:
+        return build_segment_tables(*self._host_arrays()) if self.target.device.type == "cpu" else None
 
 
 def build_plan(support: EdgeSupport, cfg: SinkhornConfig = SinkhornConfig()) -> SinkhornPlan:
@@ -281,14 +306,13 @@ def build_plan(support: EdgeSupport, cfg: SinkhornConfig = SinkhornConfig()) -> 
         target = np.zeros_like(live)
     target = np.ascontiguousarray(target.transpose(1, 0, 2).reshape(V, B * S))
     mask = np.ascontiguousarray(live.transpose(1, 0, 2).reshape(V, B * S))
-    exp = build_exp_tables(groups, B * S, target, mask, prior, dead, support.num_edges, device,
-                           normalises_all_first=cfg.marginals == "capacity", log_zero=LOG_ZERO)
 
     def dev(a: np.ndarray) -> torch.Tensor:
         t = torch.from_numpy(a)
         return t if device.type == "cpu" else t.to(device)
     return SinkhornPlan(num_edges=support.num_edges, groups=tuple(dev(groups).unbind(0)), num_groups=B * S,
-                        target=dev(target), mask=dev(mask), prior=dev(prior), dead=dev(dead), exp=exp)
+                        target=dev(target), mask=dev(mask), prior=dev(prior), dead=dev(dead),
+                        normalises_all_first=cfg.marginals == "capacity")
 
 
 def group_logsumexp(x: torch.Tensor, index: torch.Tensor, num_groups: int,
@@ -312,7 +336,9 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
                  dtype: torch.dtype = torch.float64, kernel: str = "log") -> torch.Tensor:
     """Project log-scores (E,) with ``num_iters`` sweeps; returns projected log-scores (E,) in ``dtype``.
 
-    ``kernel="log"`` (default): the log-domain sweeps. Opt-in: ``"auto"`` runs the exp-domain
+    ``kernel="log"`` (default): the log-domain sweeps; they run in numpy
+    (:mod:`dispose.assignment.sinkhorn_host`, same values up to rounding) for CPU scores that
+    need no gradient, else in torch. Opt-in: ``"auto"`` runs the exp-domain
     kernel (numpy for float64 on CPU, else torch; ``"torch"``: torch always) and keeps its result
     where the bound of :mod:`dispose.assignment.sinkhorn_exp` proves it equal (up to rounding) to
     the log-domain sweep, else runs the log domain. Same values and gradients.
@@ -325,7 +351,13 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
                                                               allow_numpy=kernel == "auto")
     if out is not None:
         return out
-    u = log_domain_sweeps(plan, start_scores(plan, log_scores, dtype), num_iters)
+    u0 = start_scores(plan, log_scores, dtype)
+    on_host = (plan.host is not None and kernel != "torch" and not u0.requires_grad
+               and u0.device.type == "cpu")
+    if on_host:
+        u = torch.from_numpy(host_log_sweeps(plan.host, u0.numpy(), num_iters, SUM_FLOOR))
+    else:
+        u = log_domain_sweeps(plan, u0, num_iters)
     return u[: plan.num_edges].masked_fill(plan.dead[: plan.num_edges], LOG_ZERO)
 
 

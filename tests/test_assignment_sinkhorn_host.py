@@ -1,0 +1,112 @@
+"""Host (numpy) log-domain Sinkhorn sweep: equal to the torch sweep, never NaN/Inf, used only without autograd."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from sinkhorn_problems import batched_problem
+
+import dispose.assignment.sinkhorn as skh
+from dispose.assignment.sinkhorn import LOG_ZERO, EdgeSupport, SinkhornConfig, build_plan, run_sinkhorn
+from dispose.assignment.sinkhorn_host import build_segment_tables
+
+HYP = settings(max_examples=60, deadline=None)
+
+
+def torch_sweep(plan, scores, iters, dtype=torch.float64):
+    """The reference: run_sinkhorn's torch log-domain path (forced by a score that requires grad)."""
+    return run_sinkhorn(plan, scores.clone().requires_grad_(True), iters, dtype=dtype).detach()
+
+
+def assert_same(out, ref, atol):
+    assert torch.equal(out == -math.inf, ref == -math.inf) and torch.equal(out == LOG_ZERO, ref == LOG_ZERO)
+    finite = torch.isfinite(ref)
+    assert torch.isfinite(out[finite]).all()
+    torch.testing.assert_close(out[finite], ref[finite], atol=atol, rtol=0)
+
+
+@pytest.mark.parametrize("marg", ["capacity", "unit"])
+@pytest.mark.parametrize("sizes", [[(4, 3, 5)], [(10, 10, 10, 10, 10)], [(3, 0, 2), (1, 0, 0), (6, 6, 6, 6, 6, 6)],
+                                   [(2, 5), (7, 7, 7, 7)]])
+def test_host_sweep_equals_torch_sweep(sizes, marg):
+    plan, scores = batched_problem(len(sizes), sizes, marg)
+    scores[::7] = -math.inf  # excluded edges
+    for iters in (0, 1, 4):
+        assert_same(run_sinkhorn(plan, scores, iters), torch_sweep(plan, scores, iters), atol=1e-12)
+
+
+def test_float32_host_sweep_matches_and_keeps_dtype():
+    plan, scores = batched_problem(5, [(5, 5, 5, 5, 5)])
+    out = run_sinkhorn(plan, scores.float(), 4, dtype=torch.float32)
+    assert out.dtype == torch.float32
+    assert_same(out, torch_sweep(plan, scores.float(), 4, torch.float32), atol=1e-4)
+
+
+def test_dispatch_host_without_autograd_torch_with_it(monkeypatch):
+    plan, scores = batched_problem(3, [(4, 4, 4)])
+    calls = []
+    real = skh.log_domain_sweeps
+    monkeypatch.setattr(skh, "log_domain_sweeps", lambda *a: calls.append(1) or real(*a))
+    run_sinkhorn(plan, scores, 2)
+    with torch.no_grad():
+        run_sinkhorn(plan, scores.clone().requires_grad_(True), 2)
+    assert calls == []  # both ran on the host
+    out = run_sinkhorn(plan, scores.clone().requires_grad_(True), 2)
+    assert calls == [1] and out.requires_grad  # training: torch, differentiable
+    run_sinkhorn(plan, scores, 2, kernel="torch")  # "torch" = torch only (exp domain, log fallback)
+    assert plan.host is not None
+
+
+def test_segment_tables_group_every_view():
+    plan, _ = batched_problem(4, [(3, 2, 4), (5, 5, 0)])
+    groups = torch.stack(plan.groups).numpy()
+    tab = plan.host
+    for v in range(groups.shape[0]):
+        g = groups[v]
+        sorted_g = g[tab.order[v]]
+        assert (np.diff(sorted_g) >= 0).all()
+        assert np.array_equal(sorted_g[tab.starts[v]], np.unique(g))
+        assert np.array_equal(tab.segment_of_edge[v], np.searchsorted(np.unique(g), g))
+        assert np.array_equal(tab.segment_of_sorted[v], tab.segment_of_edge[v][tab.order[v]])
+        np.testing.assert_array_equal(tab.target[v], plan.target[v].numpy()[np.unique(g)])
+        np.testing.assert_array_equal(tab.mask[v], plan.mask[v].numpy()[np.unique(g)])
+    empty = build_segment_tables(np.zeros((3, 0), dtype=np.int64), np.zeros((3, 4)), np.zeros((3, 4)))
+    assert all(o.size == 0 and s.size == 0 for o, s in zip(empty.order, empty.starts))
+
+
+def test_empty_support():
+    empty = build_plan(EdgeSupport.create(torch.zeros((0, 2), dtype=torch.long), [1, 1]),
+                       SinkhornConfig(fallback_edge=False))
+    assert run_sinkhorn(empty, torch.zeros(0, dtype=torch.float64), 4).shape == (0,)
+
+
+@st.composite
+def extreme_problems(draw):
+    V = draw(st.integers(1, 6))
+    num_nodes = [draw(st.integers(0, 6)) for _ in range(V)]
+    E = draw(st.integers(0, 25))
+    rows = [[draw(st.integers(-1, n - 1)) if n else -1 for n in num_nodes] for _ in range(E)]
+    big = st.sampled_from([1e4, -1e4, 700.0, -745.0, 0.0, 1.7e308, -1.7e308, 1e-300, -math.inf])
+    vals = draw(st.lists(st.one_of(st.floats(-50, 50), big), min_size=E, max_size=E))
+    return (torch.tensor(rows, dtype=torch.long).reshape(E, V), num_nodes,
+            torch.tensor(vals, dtype=torch.float64).reshape(E), draw(st.sampled_from(["capacity", "unit"])),
+            draw(st.integers(0, 4)), draw(st.booleans()))
+
+
+@HYP
+@given(extreme_problems())
+def test_host_sweep_never_nan_or_inf_and_equals_torch(problem):
+    edges, num_nodes, scores, marg, iters, fallback = problem
+    plan = build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg, fallback_edge=fallback))
+    out = run_sinkhorn(plan, scores, iters)
+    assert not torch.isnan(out).any() and not (out == math.inf).any()
+    live_excluded = (scores == -math.inf) & ~plan.dead[: scores.numel()]  # dead edges give LOG_ZERO
+    assert torch.equal(out == -math.inf, live_excluded)  # only excluded edges are -inf
+    ref = torch_sweep(plan, scores, iters)
+    finite = torch.isfinite(ref)
+    # scores near the +-1e6 clamp lose absolute precision in both sweeps alike
+    torch.testing.assert_close(out[finite], ref[finite], atol=1e-9, rtol=1e-12)
