@@ -61,20 +61,21 @@ def test_dispatch_host_without_autograd_torch_with_it(monkeypatch):
     assert plan.host is not None
 
 
-def test_segment_tables_group_every_view():
-    plan, _ = batched_problem(4, [(3, 2, 4), (5, 5, 0)])
+def test_segment_tables_group_the_enforced_edges_of_every_view():
+    plan, _ = batched_problem(4, [(3, 2, 4), (5, 5, 0)], marg="unit")  # unit: dustbin groups unenforced
     groups = torch.stack(plan.groups).numpy()
     tab = plan.host
     for v in range(groups.shape[0]):
-        g = groups[v]
-        sorted_g = g[tab.order[v]]
+        enforced = plan.mask[v].numpy()[groups[v]] > 0
+        assert 0 < enforced.sum() < enforced.size
+        assert np.array_equal(np.sort(tab.order[v]), np.flatnonzero(enforced))
+        sorted_g = groups[v][tab.order[v]]
         assert (np.diff(sorted_g) >= 0).all()
-        assert np.array_equal(sorted_g[tab.starts[v]], np.unique(g))
-        assert np.array_equal(tab.segment_of_edge[v], np.searchsorted(np.unique(g), g))
-        assert np.array_equal(tab.segment_of_sorted[v], tab.segment_of_edge[v][tab.order[v]])
-        np.testing.assert_array_equal(tab.target[v], plan.target[v].numpy()[np.unique(g)])
-        np.testing.assert_array_equal(tab.mask[v], plan.mask[v].numpy()[np.unique(g)])
-    empty = build_segment_tables(np.zeros((3, 0), dtype=np.int64), np.zeros((3, 4)), np.zeros((3, 4)))
+        ids = np.unique(groups[v][enforced])
+        assert np.array_equal(sorted_g[tab.starts[v]], ids)
+        assert np.array_equal(tab.segment[v], np.searchsorted(ids, sorted_g))
+        np.testing.assert_array_equal(tab.target[v], plan.target[v].numpy()[ids])
+    empty = build_segment_tables(np.zeros((3, 0), dtype=np.int64), np.zeros((3, 4)), np.ones((3, 4)))
     assert all(o.size == 0 and s.size == 0 for o, s in zip(empty.order, empty.starts))
 
 

@@ -30,68 +30,69 @@ EMPTY_SHIFT = -1.0e300
 class SegmentTables:
     """Per-view segment layout of one plan's groups (numpy, score-independent).
 
-    For view v, the E' edges sorted by group form K_v contiguous segments (one per non-empty
-    group).
+    For view v, the edges in enforced groups, sorted by group, form K_v contiguous segments
+    (one per non-empty enforced group); edges of unenforced groups are not touched in view v.
 
     Attributes:
-        order: V arrays (E',) int64, the edges sorted by their group in view v (stable).
+        order: V arrays (P_v,) int64, the edges of enforced groups sorted by group (stable).
         starts: V arrays (K_v,) int64, the first sorted position of every segment.
-        segment_of_sorted: V arrays (E',) int64, the segment of every sorted position.
-        segment_of_edge: V arrays (E',) int64, the segment of every edge (original order).
-        target: V arrays (K_v,) float, the segments' log target masses (0 where unconstrained).
-        mask: V arrays (K_v,) float, 1 where a segment's marginal is enforced, else 0.
+        segment: V arrays (P_v,) int64, the segment of every sorted position.
+        target: V arrays (K_v,) float, the segments' log target masses.
     """
 
     order: tuple[np.ndarray, ...]
     starts: tuple[np.ndarray, ...]
-    segment_of_sorted: tuple[np.ndarray, ...]
-    segment_of_edge: tuple[np.ndarray, ...]
+    segment: tuple[np.ndarray, ...]
     target: tuple[np.ndarray, ...]
-    mask: tuple[np.ndarray, ...]
 
 
 def build_segment_tables(groups: np.ndarray, target: np.ndarray, mask: np.ndarray) -> SegmentTables:
     """Segments of a plan: ``groups`` (V, E') group ids, ``target`` / ``mask`` (V, G) per group.
 
-    One stable sort of the (view, group) keys of all views at once; view v's rows are then the
-    sorted positions v * E' .. (v + 1) * E' - 1 and its segments the ones starting there.
+    One stable sort of the (view, group) keys of all views at once, over the edges whose group is
+    enforced (the others are not rescaled in that view); view v's entries are then a contiguous
+    run of the sorted keys, and its segments the ones starting there.
     """
     V, E_all = groups.shape
-    keys = (groups + (np.arange(V) * target.shape[1])[:, None]).ravel()  # (V * E',) unique over views
+    G = target.shape[1]
+    keys = (groups + (np.arange(V) * G)[:, None]).ravel()  # (V * E',) unique over views
+    flat_edge = np.tile(np.arange(E_all), V)
+    on = mask.ravel()[keys] > 0
+    keys, flat_edge = keys[on], flat_edge[on]
     order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]
     new = np.empty(sorted_keys.shape, dtype=bool)
     new[:1] = True
     np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=new[1:])
     starts = np.flatnonzero(new)
-    segment_of_sorted = np.cumsum(new) - 1
-    segment_of_flat = np.empty_like(segment_of_sorted)
-    segment_of_flat[order] = segment_of_sorted
-    seg_target, seg_mask = target.ravel()[sorted_keys[starts]], mask.ravel()[sorted_keys[starts]]
-    first = np.searchsorted(starts, np.arange(V + 1) * E_all)  # (V + 1,) first segment of each view
-    rows = [slice(v * E_all, (v + 1) * E_all) for v in range(V)]
+    segment = np.cumsum(new) - 1
+    bounds = np.searchsorted(sorted_keys, np.arange(V + 1) * G)  # (V + 1,) first entry of each view
+    first = np.searchsorted(starts, bounds)  # (V + 1,) first segment of each view
+    seg_target = target.ravel()[sorted_keys[starts]]
+    rows = [slice(bounds[v], bounds[v + 1]) for v in range(V)]
     segs = [slice(first[v], first[v + 1]) for v in range(V)]
     return SegmentTables(
-        order=tuple(order[r] - v * E_all for v, r in enumerate(rows)),
-        starts=tuple(starts[k] - v * E_all for v, k in enumerate(segs)),
-        segment_of_sorted=tuple(segment_of_sorted[r] - first[v] for v, r in enumerate(rows)),
-        segment_of_edge=tuple(segment_of_flat[r] - first[v] for v, r in enumerate(rows)),
-        target=tuple(seg_target[k] for k in segs), mask=tuple(seg_mask[k] for k in segs))
+        order=tuple(flat_edge[order[r]] for r in rows),
+        starts=tuple(starts[k] - bounds[v] for v, k in enumerate(segs)),
+        segment=tuple(segment[r] - first[v] for v, r in enumerate(rows)),
+        target=tuple(seg_target[k] for k in segs))
 
 
 def host_log_sweeps(tab: SegmentTables, u: np.ndarray, num_iters: int, sum_floor: float) -> np.ndarray:
-    """``num_iters`` log-domain sweeps of start scores ``u`` (E',) -> new (E',) array (``u`` is kept)."""
+    """``num_iters`` log-domain sweeps of start scores ``u`` (E',) -> new (E',) array (``u`` is kept).
+
+    Per view: ``y = u - shift`` per group, ``u = y + target - log(sum exp y)`` on the view's
+    enforced edges (the same map as ``u += target - logsumexp``, without re-adding the shift).
+    """
     u = u.copy()
-    if u.size == 0:
-        return u
-    views = tuple(zip(tab.order, tab.starts, tab.segment_of_sorted, tab.segment_of_edge, tab.target, tab.mask))
+    views = tuple((o, s, g, t) for o, s, g, t in zip(tab.order, tab.starts, tab.segment, tab.target) if o.size)
     for _ in range(num_iters):
-        for order, starts, seg_sorted, seg_edge, target, mask in views:
+        for order, starts, segment, target in views:
             xs = u.take(order)
             # per-group max shift; a group of -inf edges only gets the finite EMPTY_SHIFT (its edges
             # stay -inf whatever its update, so this matches the torch sweep's shift of 0 there)
             shift = np.maximum(np.maximum.reduceat(xs, starts), EMPTY_SHIFT)
-            sums = np.add.reduceat(np.exp(xs - shift.take(seg_sorted)), starts)
-            lse = np.log(np.maximum(sums, sum_floor)) + shift
-            u += (target - mask * lse).take(seg_edge)
+            y = xs - shift.take(segment)
+            sums = np.add.reduceat(np.exp(y), starts)
+            u[order] = y + (target - np.log(np.maximum(sums, sum_floor))).take(segment)
     return u
