@@ -16,7 +16,7 @@ def p15_to_coco(p15: np.ndarray) -> np.ndarray:
     return out
 
 
-def predict_from_coco_folder(tmp_path, frames, method: str) -> int:
+def predict_from_coco_folder(tmp_path, frames, method: str, extra: tuple[str, ...] = ()) -> int:
     """Write ``frames``' calibration and detections as a user would, run ``dispose predict``; the exit code.
 
     Files: ``tmp_path/calib.json`` (native format), ``tmp_path/dets/<camera>.json`` (COCO results),
@@ -30,4 +30,4 @@ def predict_from_coco_folder(tmp_path, frames, method: str) -> int:
     write_coco_detections(tmp_path / "dets", cams.names,
                           {f.index: [p15_to_coco(v.poses) for v in f.views] for f in frames})
     return main(["predict", "--calibration", str(tmp_path / "calib.json"), "--detections", str(tmp_path / "dets"),
-                 "--out", str(tmp_path / "poses.json"), "--method", method])
+                 "--out", str(tmp_path / "poses.json"), "--method", method, *extra])

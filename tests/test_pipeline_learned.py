@@ -16,10 +16,10 @@ from dispose.pipeline.output import read_predictions
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-@pytest.mark.parametrize("views", [5, 7])
-def test_predict_with_the_shipped_stage1_on_a_random_rig(tmp_path, views):
+@pytest.mark.parametrize("views,precision", [(5, "float32"), (7, "float32"), (5, "bfloat16")])
+def test_predict_with_the_shipped_stage1_on_a_random_rig(tmp_path, views, precision):
     frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=views, rig="random", seed=views), 2)
-    assert predict_from_coco_folder(tmp_path, frames, "dispose-stage1") == 0
+    assert predict_from_coco_folder(tmp_path, frames, "dispose-stage1", ("--precision", precision)) == 0
     out = tmp_path / "poses.json"
     for f, p in zip(frames, read_predictions(out)):
         assert p.poses.shape[0] >= 1

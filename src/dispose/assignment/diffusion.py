@@ -29,6 +29,7 @@ import torch
 
 from dispose.assignment.sinkhorn import EdgeSupport, SinkhornConfig, SinkhornPlan, build_plan, run_sinkhorn
 from dispose.checks import check_choice
+from dispose.precision import PRECISIONS
 from dispose.errors import DisposeInputError
 
 START_MODES = ("zeros", "gaussian")
@@ -59,10 +60,14 @@ class DiffusionConfig:
     x_loss_weight: float = 0.5  # release configs/model/Pose.yaml X_Loss
     u_loss_weight: float = 0.25  # release configs/model/Pose.yaml U_Loss
     min_train_t: int = 1  # release: t ~ U{1, ..., T-1}
+    # ours: dtype of the denoiser's sampling calls, "float32" or opt-in "bfloat16" (dispose.precision;
+    # faster on CPUs with avx512_bf16; docs/benchmarks.md); projections and updates stay float64
+    sampling_precision: str = "float32"
 
     def __post_init__(self) -> None:
         for name, value, options in (("start", self.start, START_MODES), ("gt_target", self.gt_target, GT_TARGETS),
-                                     ("loss_mode", self.loss_mode, LOSS_MODES)):
+                                     ("loss_mode", self.loss_mode, LOSS_MODES),
+                                     ("sampling_precision", self.sampling_precision, PRECISIONS)):
             check_choice(value, options, name, "value")
         if self.sampling_steps < 1 or self.num_train_steps < 2 or not 0 <= self.eta <= 1:
             raise DisposeInputError("need sampling_steps >= 1, num_train_steps >= 2, 0 <= eta <= 1",

@@ -31,6 +31,7 @@ Python loop runs over edges or nodes (loops run over frames and views only).
 """
 from __future__ import annotations
 
+import functools
 import time
 from typing import NamedTuple, Sequence
 
@@ -53,6 +54,7 @@ from dispose.assignment.inputs import (  # noqa: F401 (re-exported)
 from dispose.assignment.node_features import NodeFeatureEncoder
 from dispose.assignment.types import DUSTBIN
 from dispose.data.frames import Frame
+from dispose.precision import call_in_precision, cast_floating, cast_state, precision_dtype, warn_if_emulated
 from dispose.solvers.association import Association
 
 METHOD_NAME = "dispose-stage1"
@@ -126,13 +128,20 @@ class Stage1Model(nn.Module):
         t0 = time.perf_counter()
         feat = self.encode_nodes(batch)
         t1 = time.perf_counter()
-        cache = self.denoiser.precompute(feat, batch.layout, batch.cue)  # (x_t, t)-independent part, once
+        # (x_t, t)-independent part, once, in float32 (it takes the logit of cues near 1)
+        cache = self.denoiser.precompute(feat, batch.layout, batch.cue)
+        dtype = precision_dtype(self.cfg.diffusion.sampling_precision, "diffusion.sampling_precision")
+        denoiser, alpha_bar = self.denoiser, self.alpha_bar
+        if dtype != torch.float32:  # opt-in: the step calls in bfloat16 (module untouched)
+            warn_if_emulated(dtype, feat.device)
+            state, cache, alpha_bar = cast_state(self.denoiser, dtype), cast_floating(cache, dtype), alpha_bar.to(dtype)
+            denoiser = functools.partial(call_in_precision, self.denoiser, state)
         spent = [time.perf_counter() - t1]
 
         def denoise_fn(x_t: torch.Tensor, t: int) -> torch.Tensor:
             s = time.perf_counter()
             tt = torch.full((batch.num_frames,), int(t), dtype=torch.long)
-            out = self.denoiser(None, None, x_t.float(), None, tt, alpha_bar_t=self.alpha_bar[tt], cache=cache)
+            out = denoiser(None, None, x_t.to(dtype), None, tt, alpha_bar_t=alpha_bar[tt], cache=cache).float()
             spent[0] += time.perf_counter() - s
             return out
 

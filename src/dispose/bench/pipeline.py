@@ -13,7 +13,9 @@ import time
 
 from dispose.bench.timing import peak_rss_mib
 
-METHODS = ("mvpose", "compose", "dispose-stage1", "dispose")
+# (method, Stage I sampling precision) pairs that `dispose bench pipeline` runs
+RUNS = (("mvpose", "float32"), ("compose", "float32"), ("dispose-stage1", "float32"), ("dispose-stage1", "bfloat16"),
+        ("dispose", "float32"), ("dispose", "bfloat16"))
 
 
 def _frames(n: int):
@@ -26,26 +28,28 @@ def _frames(n: int):
     return generate_frames(SceneConfig(num_people=(4, 4), num_views=5, seed=0), n), "synthetic"
 
 
-def measure(method_name: str, num_frames: int, threads: int, workers: int = 2) -> dict:
+def measure(method_name: str, num_frames: int, threads: int, workers: int = 2, precision: str = "float32") -> dict:
     """Run one method over ``num_frames`` frames in this process (batch 1, then batched), then in
-    ``workers`` single-thread worker processes; time and peak memory."""
+    ``workers`` single-thread worker processes; time and peak memory. ``precision``: the Stage I
+    sampling precision of the learned methods (``PipelineConfig.stage1_precision``)."""
     import torch
 
     from dispose.errors import DisposeInputError
-    from dispose.pipeline.methods import make_method
+    from dispose.pipeline.methods import PipelineConfig, make_method
     torch.set_num_threads(threads)
     frames, source = _frames(num_frames)
     base = peak_rss_mib()
+    cfg = PipelineConfig(stage1_precision=precision)
     try:
-        method = make_method(method_name)
+        method = make_method(method_name, cfg)
     except DisposeInputError as e:
-        return {"bench": "pipeline", "method": method_name, "error": str(e)}
+        return {"bench": "pipeline", "method": method_name, "precision": precision, "error": str(e)}
     method(frames[0])  # warm-up (lazy imports, allocator)
     t0 = time.perf_counter()
     for f in frames:
         method(f)
     dt = time.perf_counter() - t0
-    row = {"bench": "pipeline", "method": method_name, "data": source, "frames": len(frames), "threads": threads,
+    row = {"bench": "pipeline", "method": method_name, "precision": precision, "data": source, "frames": len(frames), "threads": threads,
            "batch": 1, "fps": len(frames) / dt, "ms_per_frame": 1000 * dt / len(frames),
            "peak_rss_mib": peak_rss_mib(), "rss_before_method_mib": base}
     batched = getattr(method, "predict_batch", None)
@@ -56,18 +60,18 @@ def measure(method_name: str, num_frames: int, threads: int, workers: int = 2) -
         dt = time.perf_counter() - t0
         row.update(batched_fps=len(frames) / dt, batched_ms_per_frame=1000 * dt / len(frames),
                    peak_rss_mib=peak_rss_mib())
-    row.update(_parallel_row(method_name, frames, workers))
+    row.update(_parallel_row(method_name, cfg, frames, workers))
     return row
 
 
-def _parallel_row(method_name: str, frames, workers: int) -> dict:
+def _parallel_row(method_name: str, cfg, frames, workers: int) -> dict:
     """Throughput of ``workers`` single-thread worker processes (batched inside each); start-up not timed."""
     import resource
 
     from dispose.pipeline.parallel import MethodSpec, ParallelRunner
     if workers < 2:
         return {}
-    with ParallelRunner(MethodSpec(method_name), workers, warmup=frames[0]) as runner:
+    with ParallelRunner(MethodSpec(method_name, cfg), workers, warmup=frames[0]) as runner:
         t0 = time.perf_counter()
         runner.predict(frames)
         dt = time.perf_counter() - t0
@@ -77,18 +81,21 @@ def _parallel_row(method_name: str, frames, workers: int) -> dict:
             "workers_startup_s": startup, "worker_peak_rss_mib": child_mib}
 
 
-def bench_pipeline_rows(quick: bool = False, threads: int = 2, methods=METHODS, workers: int = 2) -> list[dict]:
+def bench_pipeline_rows(quick: bool = False, threads: int = 2, runs=RUNS, workers: int = 2) -> list[dict]:
+    """One fresh process per (method, precision) of ``runs``."""
     n = 10 if quick else 100
     rows = []
-    for m in methods:
-        out = subprocess.run([sys.executable, "-m", "dispose.bench.pipeline", m, str(n), str(threads), str(workers)],
-                             capture_output=True, text=True)
+    for m, precision in runs:
+        out = subprocess.run([sys.executable, "-m", "dispose.bench.pipeline", m, str(n), str(threads), str(workers),
+                              precision], capture_output=True, text=True)
         lines = [ln for ln in out.stdout.splitlines() if ln.startswith("{")]
         rows.append(json.loads(lines[-1]) if lines else
-                    {"bench": "pipeline", "method": m, "error": (out.stderr or out.stdout)[-300:]})
+                    {"bench": "pipeline", "method": m, "precision": precision,
+                     "error": (out.stderr or out.stdout)[-300:]})
     return rows
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # python -m dispose.bench.pipeline METHOD FRAMES THREADS [WORKERS [PRECISION]]
     print(json.dumps(measure(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]),
-                             int(sys.argv[4]) if len(sys.argv) > 4 else 2)))
+                             int(sys.argv[4]) if len(sys.argv) > 4 else 2,
+                             sys.argv[5] if len(sys.argv) > 5 else "float32")))

@@ -18,24 +18,34 @@ def _frames(V: int, K: int, n: int):
     return generate_frames(scene, n)
 
 
-def bench_stage1_model_rows(quick: bool = False, checkpoint=None, solvers=("mvpose", "compose")) -> list[dict]:
-    """Per-frame Stage I latency at batch 1 and batch = all frames, plus solver latency on the same frames."""
-    model = load_stage1(checkpoint)
+def _latency_row(model, frames, V: int, K: int, batch: int, edges: float, precision: str) -> dict:
+    best = None
+    for _ in range(REPEATS if V < 10 else 1):
+        t = Stage1Timing()
+        model.associate(frames, batch_size=batch, timing=t)
+        ms = t.ms_per_frame()
+        best = ms if best is None or ms["total"] < best["total"] else best
+    return {"bench": "stage1", "V": V, "K": K, "frames": len(frames), "batch": batch, "precision": precision,
+            "edges_per_frame": edges, **{f"{k}_ms": v for k, v in best.items()}}
+
+
+def bench_stage1_model_rows(quick: bool = False, checkpoint=None, solvers=("mvpose", "compose"),
+                            precisions=("float32", "bfloat16")) -> list[dict]:
+    """Per-frame Stage I latency at batch 1 and batch = all frames (every sampling precision up to
+    10 views, float32 on the 31-camera dome), plus solver latency on the same frames."""
+    models = {p: load_stage1(checkpoint, p) for p in precisions}
     views, people, n = ((3, 5), (1, 4), 4) if quick else ((3, 5, 7, 10, 31), (1, 4, 10), 16)
     rows = []
     for V in views:
         for K in people:
             frames = _frames(V, K, n if V < 10 else max(2, n // 4))
-            edges = sum(prepare_frame(f, model.cfg).graph.edges.shape[0] for f in frames) / len(frames)
-            for batch in (1, len(frames)):
-                best = None
-                for _ in range(REPEATS if V < 10 else 1):
-                    t = Stage1Timing()
-                    model.associate(frames, batch_size=batch, timing=t)
-                    ms = t.ms_per_frame()
-                    best = ms if best is None or ms["total"] < best["total"] else best
-                rows.append({"bench": "stage1", "V": V, "K": K, "frames": len(frames), "batch": batch,
-                             "edges_per_frame": edges, **{f"{k}_ms": v for k, v in best.items()}})
+            first = next(iter(models.values()))
+            edges = sum(prepare_frame(f, first.cfg).graph.edges.shape[0] for f in frames) / len(frames)
+            for precision, model in models.items():
+                if V > 10 and precision != precisions[0]:
+                    continue
+                for batch in (1, len(frames)):
+                    rows.append(_latency_row(model, frames, V, K, batch, edges, precision))
             for name in solvers:
                 if name == "compose" and V * K > 40:
                     continue  # seconds per frame on the J = 15 pose hypergraph: see `dispose bench solvers`

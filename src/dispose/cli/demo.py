@@ -19,7 +19,7 @@ def run(args) -> int:
     scene = SceneConfig(num_people=(1, args.people), num_views=args.views, seed=args.seed)
     frames = generate_frames(scene, args.frames)
     print(f"synthetic scene: {len(frames)} frames, {args.views} cameras, up to {args.people} people (seed {args.seed})")
-    cfg = PipelineConfig()
+    cfg = PipelineConfig(stage1_precision=args.precision)
     method = make_method(args.method, cfg, args.checkpoint)
     preds, timing = run_method(method, frames, desc=args.method)
     scores = score_panoptic15(frames, preds)

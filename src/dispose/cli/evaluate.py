@@ -17,7 +17,7 @@ ORACLE_NOTE = ("ORACLE reference: detections are associated with the ground trut
 def run(args) -> int:
     frames, info = load_dataset_frames(args.dataset, args.data, parse_range(args.frames), args.simulate_detections,
                                        args.setup, split="test")
-    cfg = PipelineConfig()
+    cfg = PipelineConfig(stage1_precision=args.precision)
     spec = MethodSpec(args.method, cfg, args.checkpoint)
     preds, timing = run_spec(spec, frames, args.workers, desc=f"{args.dataset} / {args.method}",
                              batch_frames=args.batch_frames)

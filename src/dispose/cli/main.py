@@ -16,6 +16,8 @@ from dispose.errors import DisposeInputError
 # "<solver>+stage2": the training-free association refined by Stage II (--checkpoint = Stage II checkpoint)
 METHODS = ("triangulate", "compose", "mvpose", "dispose-stage1", "dispose", "compose+stage2", "mvpose+stage2",
            "oracle")
+# = dispose.precision.PRECISIONS, literal so that `dispose --help` does not import torch (tested)
+PRECISIONS = ("float32", "bfloat16")
 
 
 def _add_method(p: argparse.ArgumentParser, default: str) -> None:
@@ -24,6 +26,9 @@ def _add_method(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument("--checkpoint", default=None,
                    help="Stage I checkpoint for dispose / dispose-stage1, Stage II checkpoint for "
                         "<solver>+stage2 (default: the shipped one)")
+    p.add_argument("--precision", default="float32", choices=PRECISIONS,
+                   help="dtype of the Stage I denoiser's sampling calls for dispose / dispose-stage1 (default "
+                        "float32; bfloat16 is faster on CPUs with avx512_bf16, see docs/benchmarks.md)")
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:

@@ -16,6 +16,7 @@ or a run folder / ``checkpoints`` folder (its latest step).
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
@@ -76,10 +77,16 @@ def read_stage1_config(path: Path) -> Stage1Config:
         raise DisposeInputError(str(e), file=path, fix="use a config written by `dispose train stage1`") from None
 
 
-def load_stage1(checkpoint: str | Path | None = None) -> Stage1Model:
-    """The Stage I model of a checkpoint, in eval mode (``None`` = the shipped one)."""
+def load_stage1(checkpoint: str | Path | None = None, precision: str | None = None) -> Stage1Model:
+    """The Stage I model of a checkpoint, in eval mode (``None`` = the shipped one).
+
+    ``precision`` replaces the checkpoint's ``diffusion.sampling_precision`` (``None``: keep it).
+    """
     weights, cfg_path = resolve_checkpoint(checkpoint)
-    model = Stage1Model(read_stage1_config(cfg_path))
+    cfg = read_stage1_config(cfg_path)
+    if precision is not None:
+        cfg = replace(cfg, diffusion=replace(cfg.diffusion, sampling_precision=precision))
+    model = Stage1Model(cfg)
     load_model_weights(weights, model, strict=True)
     return model.eval()
 
@@ -109,7 +116,7 @@ def make_learned_method(name: str, cfg: PipelineConfig = PipelineConfig(),
     if name not in ("dispose-stage1", "dispose"):
         raise DisposeInputError(f"unknown learned method '{name}'", field="--method",
                                 fix="use dispose-stage1 or dispose")
-    first = Stage1Method(load_stage1(checkpoint), cfg)
+    first = Stage1Method(load_stage1(checkpoint, cfg.stage1_precision), cfg)
     if name == "dispose":
         return with_stage2(first, make_stage2_refiner(stage2_checkpoint))
     return first

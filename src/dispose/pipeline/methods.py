@@ -16,11 +16,13 @@ from typing import Callable
 
 import numpy as np
 
+from dispose.checks import check_choice
 from dispose.data.frames import Frame, ViewDetections
 from dispose.errors import DisposeInputError
 from dispose.evaluation.oracle import OracleConfig, oracle_association
 from dispose.geometry import Cameras
 from dispose.pipeline.output import FramePrediction
+from dispose.precision import PRECISIONS
 from dispose.threads import torch_threads
 from dispose.regression.prior import MEAN_POSE_P15_MM
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
@@ -60,6 +62,12 @@ class PipelineConfig:
     # ours: per-frame tensors are tiny; torch intra-op threads cost more than they save (0 = leave as is)
     torch_threads: int = 1
     oracle: OracleConfig = field(default_factory=OracleConfig)  # only for the "oracle" reference
+    # ours: dtype of the Stage I denoiser's sampling calls for dispose / dispose-stage1 (replaces the
+    # checkpoint's diffusion.sampling_precision): "float32" or opt-in "bfloat16" (docs/benchmarks.md)
+    stage1_precision: str = "float32"
+
+    def __post_init__(self) -> None:
+        check_choice(self.stage1_precision, PRECISIONS, "stage1_precision", "precision")
 
 
 def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
