@@ -8,8 +8,8 @@ import time
 
 import torch
 
-from dispose.assignment.node_features import (NodeFeatureConfig, NodeFeatureEncoder, NodeInputs, pixels_to_norm,
-                                              render_heatmaps)
+from dispose.assignment.node_features import NodeFeatureConfig, NodeFeatureEncoder, NodeInputs, pixels_to_norm
+from dispose.data.heatmaps import render_heatmaps
 
 
 def main():

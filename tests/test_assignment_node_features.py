@@ -16,10 +16,10 @@ from dispose.assignment.node_features import (
     node_inputs_from_detections,
     node_inputs_from_peaks,
     pixels_to_norm,
-    render_heatmaps,
     sample_features,
 )
 from dispose.data.frames import ViewDetections
+from dispose.data.heatmaps import render_heatmaps
 from dispose.errors import DisposeInputError
 
 
@@ -113,19 +113,6 @@ def test_deformable_attention_query_channels_and_grad():
         mod(maps[:1], pts)
     with pytest.raises(DisposeInputError):
         ProjectiveDeformableAttention(10, 1, n_heads=4)
-
-
-def test_render_heatmaps_peak_and_score():
-    poses = torch.zeros(1, 2, 15, 3)
-    poses[0, 0, 2] = torch.tensor([41.5, 21.5, 0.8])  # heatmap px (10, 5) at stride 4
-    poses[0, 1, 2] = torch.tensor([81.5, 61.5, 0.6])
-    valid = torch.tensor([[True, False]])
-    hm = render_heatmaps(poses, valid, (32, 24), stride=4.0, sigma=2.0)
-    assert hm.shape == (1, 15, 24, 32)
-    assert hm[0, 2, 5, 10].item() == pytest.approx(0.8)
-    assert hm[0, 2].argmax().item() == 5 * 32 + 10
-    assert hm[0, 2, 15, 20].item() < 1e-6  # the invalid person is not drawn
-    assert hm[0, 0].max() == 0  # missing joint
 
 
 def _frame_inputs():

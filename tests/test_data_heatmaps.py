@@ -1,70 +1,73 @@
-"""Gaussian heatmap rendering: peak location/value, max over people, candidate lists, batching."""
+"""The one heatmap renderer: peak location/value, pixel-centre convention, sum over people (clamped),
+invalid people and missing joints, against the per-pixel formula."""
 from __future__ import annotations
 
-import numpy as np
+import math
+
 import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dispose.data.heatmaps import HeatmapConfig, heatmap_size, render_heatmaps, render_heatmaps_views
+from dispose.data.heatmaps import render_heatmaps
 from dispose.errors import DisposeInputError
 
 
-def test_defaults_follow_the_release():
-    assert HeatmapConfig() == HeatmapConfig(stride=4, sigma=3.0)
-    assert heatmap_size((1032, 776), 4) == (258, 194)
-    assert heatmap_size((1030, 777), 4) == (258, 195)
+def direct(poses, valid, size, stride, sigma):
+    """Oracle: every heatmap pixel from the formula, one by one."""
+    V, N, J, _ = poses.shape
+    W, H = size
+    out = torch.zeros(V, J, H, W, dtype=torch.float64)
+    for v in range(V):
+        for j in range(J):
+            for y in range(H):
+                for x in range(W):
+                    total = 0.0
+                    for n in range(N):
+                        px, py, s = (float(t) for t in poses[v, n, j])
+                        if not valid[v, n]:
+                            continue
+                        cx, cy = (px + 0.5) / stride - 0.5, (py + 0.5) / stride - 0.5
+                        d2 = (x - cx) ** 2 + (y - cy) ** 2
+                        total += min(max(s, 0.0), 1.0) * math.exp(-d2 / (2 * sigma**2))
+                    out[v, j, y, x] = min(total, 1.0)
+    return out
+
+
+def test_equals_the_per_pixel_formula():
+    g = torch.Generator().manual_seed(0)
+    poses = torch.rand(2, 3, 2, 3, generator=g, dtype=torch.float64) * torch.tensor([40.0, 30.0, 1.3])
+    valid = torch.tensor([[True, True, False], [True, False, True]])
+    got = render_heatmaps(poses, valid, (10, 8), stride=4.0, sigma=1.5)
+    torch.testing.assert_close(got, direct(poses, valid, (10, 8), 4.0, 1.5), atol=1e-12, rtol=0)
 
 
 @settings(max_examples=30, deadline=None)
-@given(x=st.integers(0, 63), y=st.integers(0, 47), score=st.floats(0.05, 1.0))
+@given(x=st.integers(0, 31), y=st.integers(0, 23), score=st.floats(0.05, 1.0))
 def test_peak_location_and_value(x, y, score):
-    pts = np.zeros((1, 2, 3))
-    pts[0, 1] = (4.0 * x, 4.0 * y, score)  # joint 0 missing (score 0)
-    hm = render_heatmaps(pts, image_size=(256, 192), dtype=torch.float64)
-    assert hm.shape == (2, 48, 64)
-    assert float(hm[0].abs().max()) == 0.0
-    flat = int(hm[1].argmax())
-    assert (flat % 64, flat // 64) == (x, y)
-    assert float(hm[1].max()) == pytest.approx(score, abs=1e-12)
+    """A keypoint at image px (x + 0.5) * stride - 0.5 peaks at heatmap px (x, y) with its score."""
+    stride = 4.0
+    poses = torch.zeros(1, 1, 2, 3, dtype=torch.float64)
+    poses[0, 0, 1] = torch.tensor([(x + 0.5) * stride - 0.5, (y + 0.5) * stride - 0.5, score], dtype=torch.float64)
+    hm = render_heatmaps(poses, torch.tensor([[True]]), (32, 24), stride=stride, sigma=2.0)
+    assert hm.shape == (1, 2, 24, 32)
+    assert float(hm[0, 0].abs().max()) == 0.0  # the missing joint (score 0) draws nothing
+    flat = int(hm[0, 1].argmax())
+    assert (flat % 32, flat // 32) == (x, y)
+    assert float(hm[0, 1].max()) == pytest.approx(score, abs=1e-12)
 
 
-def test_gaussian_profile_and_max_over_people():
-    sigma = 2.0
-    pts = np.array([[[40.0, 40.0, 1.0]], [[44.0, 40.0, 0.5]]])  # second person one heatmap px to the right
-    hm = render_heatmaps(pts, (128, 96), stride=4, sigma=sigma, dtype=torch.float64)[0]
-    gx = lambda d: np.exp(-d ** 2 / (2 * sigma ** 2))  # noqa: E731
-    for col in range(6, 16):
-        expected = max(gx(col - 10), 0.5 * gx(col - 11))
-        assert float(hm[10, col]) == pytest.approx(expected, rel=1e-9)
-    assert float(hm[12, 10]) == pytest.approx(gx(2.0), rel=1e-9)
-    # sub-pixel centre: the two neighbours of x = 10.5 heatmap px are equal
-    sub = render_heatmaps(np.array([[[42.0, 40.0, 1.0]]]), (128, 96), dtype=torch.float64)[0]
-    assert float(sub[10, 10]) == pytest.approx(float(sub[10, 11]))
+def test_people_add_and_clamp_at_one_invalid_people_draw_nothing():
+    poses = torch.zeros(1, 3, 1, 3)
+    poses[0, :, 0] = torch.tensor([[41.5, 21.5, 0.7], [41.5, 21.5, 0.6], [81.5, 61.5, 0.9]])
+    hm = render_heatmaps(poses, torch.tensor([[True, True, False]]), (32, 24), stride=4.0, sigma=2.0)
+    assert float(hm[0, 0, 5, 10]) == 1.0  # 0.7 + 0.6 clamped
+    assert float(hm[0, 0, 15, 20]) < 1e-6  # the invalid person
+    one = render_heatmaps(poses[:, :1], torch.tensor([[True]]), (32, 24), stride=4.0, sigma=2.0)
+    assert float(one[0, 0, 5, 10]) == pytest.approx(0.7)
+    assert hm.dtype == torch.float32
 
 
-def test_candidate_lists_equal_people_form():
-    cands = [np.array([[10.0, 10.0, 0.9], [60.0, 30.0, 0.4]]), np.zeros((0, 3)), np.array([[20.0, 50.0, 0.7]])]
-    people = np.zeros((2, 3, 3))
-    people[0, 0], people[1, 0], people[0, 2] = cands[0][0], cands[0][1], cands[2][0]
-    a = render_heatmaps(cands, (80, 64))
-    b = render_heatmaps(people, (80, 64))
-    assert a.shape == (3, 16, 20) and torch.allclose(a, b)
-    assert float(a[1].max()) == 0.0
-
-
-def test_views_batch_and_errors():
-    v0 = np.array([[[8.0, 8.0, 1.0]]])
-    v1 = np.array([[[16.0, 4.0, 0.3]], [[0.0, 0.0, 0.0]]])
-    out = render_heatmaps_views([v0, v1], (32, 24))
-    assert out.shape == (2, 1, 6, 8)
-    assert torch.allclose(out[1], render_heatmaps(v1, (32, 24)))
-    with pytest.raises(DisposeInputError, match="different heatmap sizes"):
-        render_heatmaps_views([v0, v1], [(32, 24), (64, 24)])
-    with pytest.raises(DisposeInputError, match="NaN"):
-        render_heatmaps(np.full((1, 1, 3), np.nan), (32, 24))
-    with pytest.raises(DisposeInputError, match=r"\(N, J, 3\)"):
-        render_heatmaps(np.zeros((4, 3)), (32, 24))
-    with pytest.raises(DisposeInputError, match="positive"):
-        render_heatmaps(v0, (32, 24), sigma=0.0)
+def test_bad_shape_names_the_field():
+    with pytest.raises(DisposeInputError, match="poses"):
+        render_heatmaps(torch.zeros(2, 15, 3), torch.ones(2, 2, dtype=torch.bool), (8, 8), 4.0, 2.0)

@@ -4,7 +4,7 @@ import math
 import pytest
 import torch
 
-from dispose.assignment.node_features import render_heatmaps
+from dispose.data.heatmaps import render_heatmaps
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate
 from dispose.regression.augment import (AugmentConfig, augment_cameras, augment_keypoints, sample_affine,

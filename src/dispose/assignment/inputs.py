@@ -15,14 +15,11 @@ from dispose.assignment.candidates import (
 from dispose.assignment.config import DetectionNodeConfig, Stage1Config
 from dispose.assignment.denoiser import HypergraphLayout
 from dispose.assignment.hypergraph import build_hypergraph, build_hypergraphs
-from dispose.assignment.node_features import (
-    NodeInputs,
-    node_inputs_from_detections,
-    render_heatmaps,
-)
+from dispose.assignment.node_features import NodeInputs, node_inputs_from_detections
 from dispose.assignment.sinkhorn import EdgeSupport
 from dispose.assignment.types import DUSTBIN, Hypergraph
 from dispose.data.frames import Frame
+from dispose.data.heatmaps import render_heatmaps
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, camera_groups

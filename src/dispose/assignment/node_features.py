@@ -15,7 +15,7 @@ up-left of the candidate; ``half_pixel=False``, the default of
 A node's feature (release facts 1.4) is the output of a multi-scale deformable
 attention (:class:`ProjectiveDeformableAttention`, Deformable-DETR style, pure
 PyTorch) on backbone features. Without images, the maps are instead encoded from
-heatmaps rendered from all detections (:func:`render_heatmaps`,
+heatmaps rendered from all detections (:func:`dispose.data.heatmaps.render_heatmaps`,
 :class:`HeatmapEncoder`). Two optional terms are ours, not the release's: an
 embedding of the candidate's confidence and an MLP on its detection's
 root-relative 2D pose.
@@ -85,35 +85,6 @@ def sample_features(feature_maps: Sequence[torch.Tensor], points_norm: torch.Ten
         check_shape(fmap, "V C H W", {"V": dims["V"]}, f"feature_maps[{lvl}]")
         out.append(_grid_sample_points(fmap, points_norm[:, :, None])[..., 0].transpose(1, 2))
     return torch.cat(out, dim=-1)
-
-
-def render_heatmaps(poses: torch.Tensor, valid: torch.Tensor, heatmap_size: tuple[int, int],
-                    stride: float, sigma: float) -> torch.Tensor:
-    """Render detections as per-joint Gaussian heatmaps (sum over persons, clamped to 1).
-
-    The Gaussians are separable, so the per-person sum is one batched matrix product
-    ``(H, N) @ (N, W)`` per view and joint; where people overlap the blobs add
-    (clamped to 1) instead of taking a max.
-
-    Args:
-        poses: (V, N, J, 3) ``(x_px, y_px, score)`` in original-image px; score 0 = missing.
-        valid: (V, N) bool, real detections.
-        heatmap_size: (W_hm, H_hm).
-        stride: image px per heatmap px (heatmap pixel i is centred at ``(i + 0.5) * stride - 0.5``).
-        sigma: Gaussian std in heatmap px.
-
-    Returns:
-        (V, J, H_hm, W_hm) in [0, 1].
-    """
-    check_shape(poses, "V N J 3", None, "poses")
-    W, H = heatmap_size
-    xy = (poses[..., :2] + 0.5) / stride - 0.5  # heatmap px
-    score = (poses[..., 2] * valid[..., None].to(poses.dtype)).clamp(0, 1)  # (V, N, J)
-    gx = torch.arange(W, dtype=poses.dtype, device=poses.device)
-    gy = torch.arange(H, dtype=poses.dtype, device=poses.device)
-    ex = torch.exp(-(gx - xy[..., 0, None]) ** 2 / (2 * sigma**2))  # (V, N, J, W)
-    ey = torch.exp(-(gy - xy[..., 1, None]) ** 2 / (2 * sigma**2)) * score[..., None]  # (V, N, J, H)
-    return torch.einsum("vnjh,vnjw->vjhw", ey, ex).clamp(max=1.0)
 
 
 class ProjectiveDeformableAttention(nn.Module):
@@ -362,7 +333,7 @@ class NodeFeatureEncoder(nn.Module):
             inputs: :class:`NodeInputs` (V, N) padded candidates.
             feature_maps: L backbone maps (V, C_l, H_l, W_l) (``feature_source="backbone"``).
             heatmaps: (V, J, H, W) heatmaps (``feature_source="heatmaps"``), e.g. from
-                :func:`render_heatmaps` or the backbone's heatmap head.
+                :func:`dispose.data.heatmaps.render_heatmaps` or the backbone's heatmap head.
 
         Returns:
             (M, d), M = ``inputs.valid.sum()``; row order = ``inputs.valid.nonzero()``.

@@ -6,7 +6,7 @@ level in original-image pixels. The decoder samples them at normalised image
 coordinates, so the maps' resolution is free.
 
 Keypoint mode (this module): the inputs are heatmaps rendered from 2D detections
-or candidates (:func:`dispose.assignment.node_features.render_heatmaps`), and
+or candidates (:func:`dispose.data.heatmaps.render_heatmaps`), and
 :class:`KeypointHeatmapEncoder` is a tiny CNN, cheap enough to train on a CPU.
 Image backbones (release: a frozen SimpleBaseline ResNet-50 returning its three
 deconv outputs at strides 4/8/16) implement the same :class:`FeatureEncoder`
@@ -20,7 +20,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from dispose.assignment.node_features import render_heatmaps
+from dispose.data.heatmaps import render_heatmaps
 from dispose.checks import check_shape
 
 
