@@ -240,6 +240,7 @@ def test_bench_runs_and_support_is_realistic():
     assert 250 <= edges.shape[0] <= 300 and ((edges >= 0).sum(1) >= 2).all()
     res = bench_sinkhorn(V=3, N=4, num_edges=40, repeats=1)
     assert res.dense_entries == 125 and res.sparse_s > 0 and res.dense_s > 0
+    assert res.sparse_planned_s > 0 and res.sparse_planned_torch_s > 0 and res.sparse_planned_exp_s > 0
 
 
 def test_support_from_hypergraphs_pads_views():

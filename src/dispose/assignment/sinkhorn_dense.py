@@ -17,8 +17,8 @@ from typing import NamedTuple, Sequence
 
 import torch
 
-from dispose.assignment.sinkhorn import (MIN_NONEMPTY_VIEWS, EdgeSupport, SinkhornConfig, build_plan, run_sinkhorn,
-                                         sparse_sinkhorn)
+from dispose.assignment.sinkhorn import (MIN_NONEMPTY_VIEWS, EdgeSupport, SinkhornConfig, build_plan,
+                                         log_domain_sweeps, run_sinkhorn, sparse_sinkhorn, start_scores)
 from dispose.assignment.types import DUSTBIN
 
 
@@ -96,12 +96,17 @@ def dense_index(edges: torch.Tensor, num_nodes: Sequence[int]) -> tuple[torch.Te
 class BenchResult(NamedTuple):
     """Best-of-``repeats`` wall-clock seconds of one projection.
 
-    ``sparse_s`` includes validating the support and building the plan; ``sparse_planned_s``
-    reuses a plan (as the sampler does for its 22 projections); ``speedup`` = dense_s / sparse_s.
+    ``sparse_s`` includes validating the support and building the plan; the ``planned`` times
+    reuse a plan (as the sampler does for its 22 projections): ``sparse_planned_s`` the default
+    log-domain kernel (numpy on the host without autograd), ``sparse_planned_torch_s`` the same
+    log-domain sweeps in torch (the training path), ``sparse_planned_exp_s`` the opt-in
+    exp-domain kernel (``kernel="auto"``); ``speedup`` = dense_s / sparse_s.
     """
 
     sparse_s: float
     sparse_planned_s: float
+    sparse_planned_torch_s: float
+    sparse_planned_exp_s: float
     dense_s: float
     speedup: float
     num_edges: int
@@ -139,20 +144,23 @@ def bench_sinkhorn(V: int = 5, N: int = 10, num_edges: int = 300, num_iters: int
     plan = build_plan(EdgeSupport.create(edges, [N] * V), cfg)
     sync = torch.cuda.synchronize if edges.is_cuda else (lambda: None)
 
+    start = start_scores(plan, scores, torch.float64)
     fns = (lambda: sparse_sinkhorn(scores, edges, [N] * V, num_iters, capacity=N),
            lambda: run_sinkhorn(plan, scores, num_iters),
+           lambda: log_domain_sweeps(plan, start, num_iters),
+           lambda: run_sinkhorn(plan, scores, num_iters, kernel="auto"),
            lambda: dense_sinkhorn(dense, num_iters, cfg))
     best = [math.inf] * len(fns)
-    for _ in range(repeats + 1):  # interleaved, so that all three see the same machine load
+    for _ in range(repeats + 1):  # interleaved, so that all of them see the same machine load
         for k, fn in enumerate(fns):
             sync()
             t0 = time.perf_counter()
             fn()
             sync()
             best[k] = min(best[k], time.perf_counter() - t0)
-    sparse_s, planned_s, dense_s = best
-    return BenchResult(sparse_s, planned_s, dense_s, dense_s / sparse_s, int(edges.shape[0]), dense.numel())
-
+    sparse_s, planned_s, torch_s, exp_s, dense_s = best
+    return BenchResult(sparse_s, planned_s, torch_s, exp_s, dense_s, dense_s / sparse_s, int(edges.shape[0]),
+                       dense.numel())
 
 if __name__ == "__main__":  # python -m dispose.assignment.sinkhorn_dense [num_threads] [device]
     import sys

@@ -1,18 +1,10 @@
 """``dispose bench stage1`` / ``sinkhorn``: Stage I latency split and sparse vs dense Sinkhorn."""
 from __future__ import annotations
 
-import torch
 
 from dispose.assignment.hypergraph import HypergraphConfig
 from dispose.assignment.hypergraph_bench import bench_hypergraph
-from dispose.assignment.sinkhorn import (
-    EdgeSupport,
-    SinkhornConfig,
-    build_plan,
-    run_sinkhorn,
-)
-from dispose.assignment.sinkhorn_dense import bench_sinkhorn, random_support
-from dispose.bench.timing import time_call
+from dispose.assignment.sinkhorn_dense import bench_sinkhorn
 
 # Dense tensors above this many entries are not built (memory grows as (N+1)^V).
 MAX_DENSE_ENTRIES = 2_000_000
@@ -22,8 +14,9 @@ BYTES_PER_SCORE = 8  # float64
 def bench_sinkhorn_rows(quick: bool = False) -> list[dict]:
     """Sparse (on a pruned support) vs dense (full tensor) Sinkhorn, 4 sweeps, N = 10 slots per view.
 
-    The sparse columns use the default log-domain kernel; ``sparse_planned_exp_ms`` is the opt-in
-    exp-domain kernel (``run_sinkhorn(kernel="auto")``) on the same support, scores and plan.
+    ``sparse_ms``: the default log-domain kernel end to end (support checks + plan); the planned
+    columns reuse one plan: the default kernel (numpy on the host), the same sweeps in torch (the
+    training path) and the opt-in exp-domain kernel (``run_sinkhorn(kernel="auto")``).
     """
     rows = []
     cases = ((5, 300),) if quick else ((3, 100), (4, 200), (5, 300), (5, 1000), (6, 600))
@@ -33,24 +26,15 @@ def bench_sinkhorn_rows(quick: bool = False) -> list[dict]:
         if dense_entries > MAX_DENSE_ENTRIES:
             continue
         r = bench_sinkhorn(V=V, N=N, num_edges=E, num_iters=4, repeats=5 if quick else 20)
-        exp_s = _exp_kernel_seconds(V, N, E, repeats=5 if quick else 20)
         rows.append({"bench": "sinkhorn", "V": V, "N": N, "edges": r.num_edges, "dense_entries": r.dense_entries,
                      "sparse_ms": 1000 * r.sparse_s, "sparse_planned_ms": 1000 * r.sparse_planned_s,
-                     "sparse_planned_exp_ms": 1000 * exp_s, "speedup_planned_exp": r.dense_s / exp_s,
-                     "dense_ms": 1000 * r.dense_s, "speedup": r.dense_s / r.sparse_s,
-                     "speedup_planned": r.dense_s / r.sparse_planned_s,
+                     "sparse_planned_torch_ms": 1000 * r.sparse_planned_torch_s,
+                     "sparse_planned_exp_ms": 1000 * r.sparse_planned_exp_s, "dense_ms": 1000 * r.dense_s,
+                     "speedup": r.dense_s / r.sparse_s, "speedup_planned": r.dense_s / r.sparse_planned_s,
+                     "speedup_planned_exp": r.dense_s / r.sparse_planned_exp_s,
                      "sparse_mib": r.num_edges * (V + 1) * BYTES_PER_SCORE / 2**20,
                      "dense_mib": r.dense_entries * BYTES_PER_SCORE / 2**20})
     return rows
-
-
-def _exp_kernel_seconds(V: int, N: int, num_edges: int, repeats: int) -> float:
-    """Best-of-``repeats`` seconds of the opt-in exp-domain kernel on ``bench_sinkhorn``'s support and scores."""
-    gen = torch.Generator().manual_seed(0)
-    edges = random_support(V, N, num_edges, gen)
-    scores = torch.randn(edges.shape[0], generator=gen, dtype=torch.float64)
-    plan = build_plan(EdgeSupport.create(edges, [N] * V), SinkhornConfig(capacity=N))
-    return time_call(lambda: run_sinkhorn(plan, scores, 4, kernel="auto"), repeats)["min_ms"] / 1000.0
 
 
 def bench_hypergraph_rows(quick: bool = False) -> list[dict]:
