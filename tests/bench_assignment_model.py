@@ -1,6 +1,6 @@
 """Stage I latency at Shelf scale (5 views, 4 people): graph / node features / denoiser / Sinkhorn / decode.
 
-Usage: ``python tests/bench_assignment_model.py [THREADS] [FRAMES] [CHECKPOINT]``. Prints ms per frame
+Usage: ``python tests/bench_assignment_model.py [THREADS] [FRAMES] [CHECKPOINT|shipped] [PRECISION]``. Prints ms per frame
 for batches of 1 and of all FRAMES frames (one denoising batch), best of 3 runs each.
 """
 from __future__ import annotations
@@ -18,11 +18,13 @@ def main() -> None:
     threads = int(sys.argv[1]) if len(sys.argv) > 1 else 1
     n = int(sys.argv[2]) if len(sys.argv) > 2 else 32
     torch.set_num_threads(threads)
-    model = load_stage1(sys.argv[3] if len(sys.argv) > 3 else None)
+    ckpt = sys.argv[3] if len(sys.argv) > 3 and sys.argv[3] != "shipped" else None
+    precision = sys.argv[4] if len(sys.argv) > 4 else "float32"
+    model = load_stage1(ckpt, precision)
     frames = generate_frames(SceneConfig(num_people=(4, 4), num_views=5, seed=7), n)
     prepared = [prepare_frame(f, model.cfg) for f in frames]
     edges = sum(p.graph.edges.shape[0] for p in prepared) / n
-    print(f"threads {threads}, {n} frames, 5 views, 4 people, {edges:.0f} hyperedges per frame")
+    print(f"threads {threads}, {n} frames, 5 views, 4 people, {edges:.0f} hyperedges per frame, {precision}")
     for batch in (1, n):
         best = None
         for _ in range(3):
