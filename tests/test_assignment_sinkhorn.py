@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 from hypothesis import given, settings
-from hypothesis import strategies as st
+from sinkhorn_problems import FINITE_EXTREME_SCORES, support_problems
 
 from dispose.assignment.sinkhorn import (LOG_ZERO, EdgeSupport, SinkhornConfig, build_plan, run_sinkhorn,
                                          sparse_sinkhorn)
@@ -186,28 +186,12 @@ def test_gradcheck():
         assert torch.autograd.gradcheck(lambda x: sparse_sinkhorn(x, edges, [2, 2, 1], 3, marginals=marg), (s,))
 
 
-@st.composite
-def random_problem(draw):
-    V = draw(st.integers(1, 6))
-    num_nodes = [draw(st.integers(0, 6)) for _ in range(V)]
-    E = draw(st.integers(0, 25))
-    rows = []
-    for _ in range(E):
-        rows.append([draw(st.integers(-1, n - 1)) if n else -1 for n in num_nodes])
-    edges = torch.tensor(rows, dtype=torch.long).reshape(E, V)
-    big = st.sampled_from([1e4, -1e4, 700.0, -745.0, 0.0, 1.7e308, -1.7e308, 1e-300])
-    vals = draw(st.lists(st.one_of(st.floats(-50, 50), big), min_size=E, max_size=E))
-    marg = draw(st.sampled_from(["capacity", "unit"]))
-    iters = draw(st.integers(0, 4))
-    return edges, num_nodes, torch.tensor(vals, dtype=torch.float64).reshape(E), marg, iters
-
-
 @HYP
-@given(random_problem())
+@given(support_problems(special=FINITE_EXTREME_SCORES))
 def test_never_nan_or_inf(problem):
-    edges, num_nodes, scores, marg, iters = problem
+    edges, num_nodes, scores, marg, iters, fallback = problem
     scores = scores.clone().requires_grad_(True)
-    out = sparse_sinkhorn(scores, edges, num_nodes, iters, marginals=marg)
+    out = sparse_sinkhorn(scores, edges, num_nodes, iters, marginals=marg, fallback_edge=fallback)
     assert out.shape == scores.shape and torch.isfinite(out).all()
     if marg == "capacity" and iters > 0:  # no edge holds more than a view's total mass
         assert (out <= math.log(1 + 1e-3 / 10) + 1e-9).all()
@@ -218,17 +202,17 @@ def test_never_nan_or_inf(problem):
     # finite through exp() too (the diffusion loss uses the mass); unit-mode all-dust edges are free
     if iters > 0:
         scores.grad = None
-        out = sparse_sinkhorn(scores, edges, num_nodes, iters, marginals=marg)
+        out = sparse_sinkhorn(scores, edges, num_nodes, iters, marginals=marg, fallback_edge=fallback)
         free = (edges < 0).all(1) if marg == "unit" else torch.zeros(out.shape, dtype=torch.bool)
         out[~free].exp().sum().backward()
         assert torch.isfinite(scores.grad).all()
 
 
 @HYP
-@given(random_problem())
+@given(support_problems(special=FINITE_EXTREME_SCORES))
 def test_batched_plan_reuse_is_pure(problem):
-    edges, num_nodes, scores, marg, iters = problem
-    plan = build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg))
+    edges, num_nodes, scores, marg, iters, fallback = problem
+    plan = build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg, fallback_edge=fallback))
     a = run_sinkhorn(plan, scores, iters)
     b = run_sinkhorn(plan, scores, iters)
     assert torch.equal(a, b)

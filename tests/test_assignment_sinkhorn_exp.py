@@ -6,7 +6,6 @@ import math
 import pytest
 import torch
 from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from dispose.assignment.sinkhorn import (
     LOG_ZERO,
@@ -16,7 +15,7 @@ from dispose.assignment.sinkhorn import (
     run_sinkhorn,
 )
 from dispose.assignment.sinkhorn_exp import exp_domain_projection
-from sinkhorn_problems import batched_problem
+from sinkhorn_problems import batched_problem, support_problems
 
 HYP = settings(max_examples=40, deadline=None)
 
@@ -89,21 +88,9 @@ def test_zero_iterations_and_empty_support():
     assert run_sinkhorn(empty, torch.zeros(0, dtype=torch.float64), 4, kernel="auto").shape == (0,)
 
 
-@st.composite
-def problems(draw):
-    V = draw(st.integers(1, 5))
-    num_nodes = [draw(st.integers(0, 5)) for _ in range(V)]
-    E = draw(st.integers(0, 20))
-    rows = [[draw(st.integers(-1, n - 1)) if n else -1 for n in num_nodes] for _ in range(E)]
-    vals = draw(st.lists(st.one_of(st.floats(-40, 40), st.sampled_from([-math.inf, -745.0, 700.0])),
-                         min_size=E, max_size=E))
-    return (torch.tensor(rows, dtype=torch.long).reshape(E, V), num_nodes,
-            torch.tensor(vals, dtype=torch.float64).reshape(E), draw(st.sampled_from(["capacity", "unit"])),
-            draw(st.integers(1, 4)), draw(st.booleans()))
-
-
 @HYP
-@given(problems())
+@given(support_problems(max_views=5, max_nodes=5, max_edges=20, spread=40.0,
+                        special=(-math.inf, -745.0, 700.0), min_iters=1))
 def test_auto_equals_log_domain_property(problem):
     edges, num_nodes, scores, marg, iters, fallback = problem
     plan = build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg, fallback_edge=fallback))

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
-from hypothesis import strategies as st
-from sinkhorn_problems import batched_problem
+from sinkhorn_problems import batched_problem, support_problems
 
 import dispose.assignment.sinkhorn as skh
 from dispose.assignment.sinkhorn import LOG_ZERO, EdgeSupport, SinkhornConfig, build_plan, run_sinkhorn
@@ -85,21 +84,8 @@ def test_empty_support():
     assert run_sinkhorn(empty, torch.zeros(0, dtype=torch.float64), 4).shape == (0,)
 
 
-@st.composite
-def extreme_problems(draw):
-    V = draw(st.integers(1, 6))
-    num_nodes = [draw(st.integers(0, 6)) for _ in range(V)]
-    E = draw(st.integers(0, 25))
-    rows = [[draw(st.integers(-1, n - 1)) if n else -1 for n in num_nodes] for _ in range(E)]
-    big = st.sampled_from([1e4, -1e4, 700.0, -745.0, 0.0, 1.7e308, -1.7e308, 1e-300, -math.inf])
-    vals = draw(st.lists(st.one_of(st.floats(-50, 50), big), min_size=E, max_size=E))
-    return (torch.tensor(rows, dtype=torch.long).reshape(E, V), num_nodes,
-            torch.tensor(vals, dtype=torch.float64).reshape(E), draw(st.sampled_from(["capacity", "unit"])),
-            draw(st.integers(0, 4)), draw(st.booleans()))
-
-
 @HYP
-@given(extreme_problems())
+@given(support_problems())
 def test_host_sweep_never_nan_or_inf_and_equals_torch(problem):
     edges, num_nodes, scores, marg, iters, fallback = problem
     plan = build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg, fallback_edge=fallback))
