@@ -37,8 +37,8 @@ Input log-scores of ``-inf`` mark excluded edges; they stay ``-inf``.
 Kernels (``run_sinkhorn(kernel=...)``): the default ``"log"`` is the log-domain
 sweep above, run in numpy over pre-sorted group segments for CPU scores that need no
 gradient (:mod:`dispose.assignment.sinkhorn_host`: the same shifts, floor and order,
-~3x less dispatch than eager ATen) and in torch otherwise. Opt-in (ours, for CPU latency; docs/benchmarks.md): ``"auto"`` / ``"torch"``
-run the sweeps in the exp domain (:mod:`dispose.assignment.sinkhorn_exp`: 4 array
+~3x less dispatch than eager ATen) and in torch otherwise. Opt-in (ours, for CPU
+latency; docs/benchmarks.md): ``"auto"`` / ``"torch"`` run the sweeps in the exp domain (:mod:`dispose.assignment.sinkhorn_exp`: 4 array
 calls per view update; numpy for float64 on the CPU with ``"auto"``) and keep the
 result only when a per-call bound proves every mass stayed a normal float, which
 makes it equal to the log-domain sweep up to rounding; otherwise (extreme scores)
