@@ -1,7 +1,9 @@
 """Stage I latency at Shelf scale (5 views, 4 people): graph / node features / denoiser / Sinkhorn / decode.
 
-Usage: ``python tests/bench_assignment_model.py [THREADS] [FRAMES] [CHECKPOINT|shipped] [PRECISION]``. Prints ms per frame
-for batches of 1 and of all FRAMES frames (one denoising batch), best of 3 runs each.
+Usage: ``python tests/bench_assignment_model.py [THREADS] [FRAMES] [CHECKPOINT|shipped] [PRECISION] [synthetic|shelf]``.
+Frames: synthetic 5-view ring scenes with 4 people (default), or Shelf's real test frames (BODY25
+detections; FRAMES = 0 for all 301). Prints ms per frame for batches of 1 and of all FRAMES frames
+(one denoising batch; Shelf: batches of 32), best of 3 runs each.
 """
 from __future__ import annotations
 
@@ -13,19 +15,31 @@ from dispose.assignment.model import Stage1Timing, prepare_frame
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.pipeline.learned import load_stage1
 
+SHELF_BATCH = 32  # = the CLI's default --batch-frames
+
+
+def _frames(source: str, n: int):
+    if source == "shelf":
+        from dispose.data.paths import default_data_root
+        from dispose.data.shelf import load_shelf_campus
+        frames = load_shelf_campus(default_data_root() / "shelf", "shelf", split="test")
+        return frames[:n] if n else frames
+    return generate_frames(SceneConfig(num_people=(4, 4), num_views=5, seed=7), n)
+
 
 def main() -> None:
     threads = int(sys.argv[1]) if len(sys.argv) > 1 else 1
     n = int(sys.argv[2]) if len(sys.argv) > 2 else 32
-    torch.set_num_threads(threads)
     ckpt = sys.argv[3] if len(sys.argv) > 3 and sys.argv[3] != "shipped" else None
     precision = sys.argv[4] if len(sys.argv) > 4 else "float32"
+    source = sys.argv[5] if len(sys.argv) > 5 else "synthetic"
+    torch.set_num_threads(threads)
     model = load_stage1(ckpt, precision)
-    frames = generate_frames(SceneConfig(num_people=(4, 4), num_views=5, seed=7), n)
+    frames = _frames(source, n)
     prepared = [prepare_frame(f, model.cfg) for f in frames]
-    edges = sum(p.graph.edges.shape[0] for p in prepared) / n
-    print(f"threads {threads}, {n} frames, 5 views, 4 people, {edges:.0f} hyperedges per frame, {precision}")
-    for batch in (1, n):
+    edges = sum(p.graph.edges.shape[0] for p in prepared) / len(frames)
+    print(f"threads {threads}, {len(frames)} {source} frames, {edges:.0f} hyperedges per frame, {precision}")
+    for batch in (1, SHELF_BATCH if source == "shelf" else len(frames)):
         best = None
         for _ in range(3):
             t = Stage1Timing()
