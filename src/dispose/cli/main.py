@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=20, help="number of synthetic frames")
     p.add_argument("--views", type=int, default=5, help="number of cameras")
     p.add_argument("--people", type=int, default=4, help="maximum number of people")
-    _add_method(p, "compose")
+    _add_method(p, "dispose")
 
     p = sub.add_parser("predict", help="3D poses for every frame of your own calibrated data")
     p.add_argument("--calibration", required=True, help="calibration file (native, VoxelPose, Panoptic or 4DA)")
@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-score", type=float, default=0.0, help="drop 2D detections below this score")
     p.add_argument("--first-frame", type=int, default=0,
                    help="BODY25 text files: the frame index of the file's first frame (default 0)")
-    _add_method(p, "compose")
+    _add_method(p, "dispose")
     _add_run_options(p)
 
     p = sub.add_parser("eval", help="run a method on a dataset's test split and print the paper's table rows")
@@ -79,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", default=None, help="frame range START:STOP (default: the test split)")
     p.add_argument("--head", default="both", choices=("voxelpose", "dispose_release", "both"),
                    help="Shelf/Campus head-joint convention for PCP")
-    _add_method(p, "compose")
+    _add_method(p, "dispose")
     _add_run_options(p)
 
     p = sub.add_parser("pseudo-label", help="make 2D/3D pseudo-labels with a training-free solver")
