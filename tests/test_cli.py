@@ -115,3 +115,12 @@ def test_eval_with_workers_equals_one_process(data_root, tmp_path):
 def test_bad_worker_count_is_a_clear_error(capsys):
     assert main(["eval", "synthetic", "--frames", "0:2", "--workers", "0"]) == 2
     assert "--workers" in capsys.readouterr().err
+
+
+def test_help_does_not_import_torch():
+    """`dispose --help` stays instant: the parser module imports no torch (choices are literal copies)."""
+    import subprocess
+    import sys
+    code = "import sys, dispose.cli.main as m; m.build_parser(); print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
