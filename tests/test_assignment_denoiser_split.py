@@ -124,6 +124,7 @@ def test_stage1_model_samples_with_split_denoiser(ring_cameras):
 
 
 @pytest.mark.parametrize("name, preset", [("stage1_split.yaml", Stage1Config.split()),
+                                          ("stage1_split64.yaml", Stage1Config.split(step_width=64)),
                                           ("stage1_fast.yaml", Stage1Config.fast())])
 def test_config_files_resolve_to_their_presets(name, preset):
     from pathlib import Path
