@@ -37,3 +37,22 @@ def test_bench_sinkhorn_quick_writes_json(tmp_path, capsys):
     assert row["sparse_mib"] < row["dense_mib"]
     assert doc["meta"]["threads"] == 1
     assert "speedup" in capsys.readouterr().out
+
+
+def test_stage1_bench_has_real_shelf_rows(monkeypatch):
+    """`dispose bench stage1` adds Stage I rows on Shelf's real frames (here stood in by 3 synthetic
+    frames) for every precision and both batch sizes; none without the data."""
+    import dispose.bench.stage1_model as sm
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    from dispose.pipeline.learned import load_stage1
+    frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=5, seed=0), 3)
+    monkeypatch.setattr(sm, "REPEATS", 1)
+    monkeypatch.setattr(sm, "SHELF_BATCH", 2)
+    models = {"float32": load_stage1(), "bfloat16": load_stage1(precision="bfloat16")}
+    monkeypatch.setattr(sm, "_shelf_frames", lambda: frames)
+    rows = sm._shelf_rows(models, quick=False)
+    assert [(r["precision"], r["batch"]) for r in rows] == [("float32", 1), ("float32", 2), ("bfloat16", 1),
+                                                            ("bfloat16", 2)]
+    assert all(r["data"] == "shelf" and r["frames"] == 3 and r["total_ms"] > 0 for r in rows)
+    monkeypatch.setattr(sm, "_shelf_frames", lambda: None)
+    assert sm._shelf_rows(models, quick=False) == []

@@ -10,12 +10,23 @@ from dispose.pipeline.learned import load_stage1
 from dispose.pipeline.methods import PipelineConfig, make_solver
 
 REPEATS = 3  # best of
+SHELF_BATCH = 32  # frames per Stage I batch on Shelf (= the CLI's default --batch-frames)
 
 
 def _frames(V: int, K: int, n: int):
     scene = SceneConfig(num_people=(K, K), num_views=V, rig="dome" if V > 10 else "ring", seed=7,
                         area_mm=(6000.0, 6000.0) if K > 6 else (4000.0, 4000.0))
     return generate_frames(scene, n)
+
+
+def _shelf_frames():
+    """Shelf's real test frames (BODY25 detections), or ``None`` when the data is not there."""
+    from dispose.data.paths import default_data_root
+    shelf = default_data_root() / "shelf"
+    if not shelf.is_dir():
+        return None
+    from dispose.data.shelf import load_shelf_campus
+    return load_shelf_campus(shelf, "shelf", split="test")
 
 
 def _latency_row(model, frames, V: int, K: int, batch: int, edges: float, precision: str) -> dict:
@@ -25,8 +36,8 @@ def _latency_row(model, frames, V: int, K: int, batch: int, edges: float, precis
         model.associate(frames, batch_size=batch, timing=t)
         ms = t.ms_per_frame()
         best = ms if best is None or ms["total"] < best["total"] else best
-    return {"bench": "stage1", "V": V, "K": K, "frames": len(frames), "batch": batch, "precision": precision,
-            "edges_per_frame": edges, **{f"{k}_ms": v for k, v in best.items()}}
+    return {"bench": "stage1", "data": "synthetic", "V": V, "K": K, "frames": len(frames), "batch": batch,
+            "precision": precision, "edges_per_frame": edges, **{f"{k}_ms": v for k, v in best.items()}}
 
 
 def bench_stage1_model_rows(quick: bool = False, checkpoint=None, solvers=("mvpose", "compose"),
@@ -55,4 +66,21 @@ def bench_stage1_model_rows(quick: bool = False, checkpoint=None, solvers=("mvpo
                     solve(f.cameras, f.views)
                 rows.append({"bench": "stage1", "V": V, "K": K, "frames": len(frames), "solver": name,
                              "total_ms": 1000 * (time.perf_counter() - t0) / len(frames)})
+    return rows + _shelf_rows(models, quick)
+
+
+def _shelf_rows(models: dict, quick: bool) -> list[dict]:
+    """Stage I on Shelf's real test frames (the issue's "Shelf scale" on real detections), batches of
+    1 and of ``SHELF_BATCH``; nothing when the data is not there."""
+    frames = _shelf_frames()
+    if frames is None:
+        return []
+    frames = frames[:SHELF_BATCH] if quick else frames
+    first = next(iter(models.values()))
+    edges = sum(prepare_frame(f, first.cfg).graph.edges.shape[0] for f in frames) / len(frames)
+    rows = []
+    for precision, model in models.items():
+        for batch in (1, SHELF_BATCH):
+            row = _latency_row(model, frames, 5, 4, batch, edges, precision)
+            rows.append({**row, "data": "shelf"})
     return rows
