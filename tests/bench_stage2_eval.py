@@ -30,7 +30,7 @@ from dispose.pipeline.methods import PipelineConfig, impute_missing_joints, pose
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.run import score_panoptic15, score_pcp
 from dispose.regression.refiner import make_stage2_refiner
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 from dispose.solvers.mvpose import solve_mvpose
 from dispose.solvers.pose_triangulation import triangulate_people
 

@@ -17,7 +17,7 @@ from dispose.evaluation.joints14 import (coco17_to_14, panoptic15_face_to_14, pa
                                          panoptic15_to_14)
 from dispose.evaluation.pcp import PcpEvaluator
 from dispose.pipeline.output import FramePrediction, read_predictions, write_predictions
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 from dispose.solvers.pose_triangulation import has_face, triangulate_people
 from solvers_scene import make_views, random_people
 

@@ -6,7 +6,7 @@ import torch
 
 from dispose.data.frames import ViewDetections
 from dispose.pipeline.methods import PipelineConfig, impute_missing_joints, poses_from_association, torch_threads
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 from solvers_scene import make_views, random_people
 
 

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dispose.solvers.anatomy import PANOPTIC15_BONES
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, _masked_median, drop_outlier_views)
 from solvers_scene import make_views, random_people

@@ -8,7 +8,7 @@ import torch
 from dispose.data.frames import ViewDetections
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, gather_person_detections,
                                                 retriangulate_without_worst_view, triangulate_people)
 from solvers_scene import make_views, random_people

@@ -55,7 +55,7 @@ def test_pseudo_labels_use_the_solver_not_the_truth():
     calls = []
 
     def fake_solver(cams, views):
-        from dispose.solvers.association import Association
+        from dispose.assignment.types import Association
         calls.append(len(views))
         return Association(edges=torch.tensor([[0, 0, -1, -1]]), scores=torch.ones(1), method="fake")
 

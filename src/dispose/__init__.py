@@ -1,13 +1,18 @@
 """dispose: multi-view multi-person 3D human pose estimation without 3D labels.
 
-Layers, lowest first (a layer imports only layers below it):
+Layers, lowest first (a module imports only its own package and lower layers; enforced by
+``tests/test_layering.py``):
 
+0. cross-cutting helpers: :mod:`dispose.errors`, :mod:`dispose.checks`, :mod:`dispose.configio`,
+   :mod:`dispose.fileio`, :mod:`dispose.threads`, :mod:`dispose.precision`.
 1. :mod:`dispose.geometry` - cameras, distortion, triangulation (pure torch).
-2. :mod:`dispose.data` - skeletons, frame structure, readers, synthetic scenes.
-3. :mod:`dispose.assignment` - Stage I (hypergraph, sparse Sinkhorn, projected diffusion)
-   and :mod:`dispose.solvers` - training-free association solvers (COMPOSE-style, MvPose-style).
+2. :mod:`dispose.data` - skeletons, frame structure, readers, heatmaps, synthetic scenes.
+3. :mod:`dispose.assignment` - Stage I (hypergraph, sparse Sinkhorn, projected diffusion) and the
+   ``Association`` result type; then :mod:`dispose.solvers` - training-free association solvers
+   (COMPOSE-style, MvPose-style) built on its hypergraph.
 4. :mod:`dispose.regression` - Stage II (hypergraph pose decoder).
-5. :mod:`dispose.training`, :mod:`dispose.evaluation` - training loops, metrics.
-6. :mod:`dispose.pipeline`, :mod:`dispose.cli` - end-to-end methods and the command line.
+5. :mod:`dispose.evaluation` (metrics), then :mod:`dispose.training` (loops; validates with the metrics).
+6. :mod:`dispose.pipeline` - end-to-end methods; then :mod:`dispose.bench`, :mod:`dispose.cli`,
+   :mod:`dispose.experiments`.
 """
 __version__ = "0.1.0"

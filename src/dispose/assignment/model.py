@@ -52,10 +52,9 @@ from dispose.assignment.inputs import (  # noqa: F401 (re-exported)
     render_canvas,
 )
 from dispose.assignment.node_features import NodeFeatureEncoder
-from dispose.assignment.types import DUSTBIN
+from dispose.assignment.types import DUSTBIN, Association
 from dispose.data.frames import Frame
 from dispose.precision import call_in_precision, cast_floating, cast_state, precision_dtype, warn_if_emulated
-from dispose.solvers.association import Association
 
 METHOD_NAME = "dispose-stage1"
 

@@ -30,7 +30,7 @@ from scipy.optimize import linear_sum_assignment
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
 from dispose.evaluation.joints14 import PANOPTIC15_TO_14_LIMBS
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 from dispose.solvers.pose_triangulation import PoseTriangulationConfig
 
 

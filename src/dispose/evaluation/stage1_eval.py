@@ -46,7 +46,7 @@ from dispose.errors import DisposeInputError
 from dispose.evaluation.association import AssociationEvaluator, AssociationResult
 from dispose.evaluation.oracle import OracleConfig, detection_gt_costs
 from dispose.evaluation.root_metrics import RootEvalResult, RootEvaluator
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 
 VARIANTS = ("projected", "unconstrained", "direct", "direct-open-gate")
 SHELF_HIPS = (SHELF14.joints.index("r_hip"), SHELF14.joints.index("l_hip"))

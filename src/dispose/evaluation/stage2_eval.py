@@ -72,14 +72,6 @@ def shelf_training_pose_frames(data_dir: str | Path, seed: int = 0, noise=None,
     return simulate_detections(conv, noise if noise is not None else DetectionNoiseConfig(), seed=seed)
 
 
-def train_on_shelf_poses(out_dir: str | Path, data_dir: str | Path, steps: int = 1000, seed: int = 0) -> Path:
-    """Train Stage II (shipped ``fast()`` config, pseudo-labels) on :func:`shelf_training_pose_frames`."""
-    from dispose.training.stage2 import train_stage2
-    frames = shelf_training_pose_frames(data_dir, seed=seed)
-    train_stage2(out_dir, steps=steps, seed=seed, progress=False, frames=frames)
-    return Path(out_dir)
-
-
 # ----------------------------------------------------------------------------- data sets
 
 EVAL_SEED = 20260  # the held-out seed of tests/bench_stage2_eval.py (training draws other seeds)

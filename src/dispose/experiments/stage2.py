@@ -32,8 +32,16 @@ import numpy as np
 from dispose.data.frames import Frame
 
 from dispose.evaluation.stage2_eval import (CAMERA_SETUPS, EVAL_SEED, ROOT_NOISE_MM, GtSlots, gt_root_slots,
-                                            panoptic_eval_frames, shelf_test_frames, synthetic_eval_frames,
-                                            train_on_shelf_poses)
+                                            panoptic_eval_frames, shelf_test_frames, shelf_training_pose_frames,
+                                            synthetic_eval_frames)
+from dispose.training.stage2 import train_stage2
+
+
+def train_on_shelf_poses(out_dir: str | Path, data_dir: str | Path, steps: int = 1000, seed: int = 0) -> Path:
+    """Train Stage II (shipped ``fast()`` config, pseudo-labels) on :func:`shelf_training_pose_frames`."""
+    frames = shelf_training_pose_frames(data_dir, seed=seed)
+    train_stage2(out_dir, steps=steps, seed=seed, progress=False, frames=frames)
+    return Path(out_dir)
 
 
 def gt_root_method(refiner, sigma_mm: float, seed: int = EVAL_SEED, with_edges: bool = True):

@@ -26,7 +26,7 @@ from dispose.precision import PRECISIONS
 from dispose.threads import torch_threads
 from dispose.regression.prior import MEAN_POSE_P15_MM
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 from dispose.solvers import registry
 from dispose.solvers.registry import Solver
 from dispose.solvers.mvpose import MvPoseConfig

@@ -30,12 +30,11 @@ from scipy.optimize import Bounds, LinearConstraint, milp
 from scipy.sparse import coo_matrix
 
 from dispose.assignment.hypergraph import HypergraphConfig, build_hypergraph
-from dispose.assignment.types import DUSTBIN, Hypergraph
+from dispose.assignment.types import DUSTBIN, Association, Hypergraph
 from dispose.data.frames import ViewDetections
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
-from dispose.solvers.association import Association
 
 @dataclass(frozen=True)
 class ComposeConfig:

@@ -45,7 +45,7 @@ from dispose.checks import check_choice
 from dispose.data.frames import ViewDetections
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 
 AppearanceFn = Callable[[Sequence[ViewDetections]], np.ndarray]
 _EPS = 1e-12

@@ -1,6 +1,6 @@
 """Triangulate the full 3D pose of every associated person.
 
-Given an :class:`~dispose.solvers.association.Association` (which detection of each view
+Given an :class:`~dispose.assignment.types.Association` (which detection of each view
 belongs to which person) the 2D detections are gathered into ``(V, P, J, 2)`` and every
 joint of every person is triangulated at once by a confidence-weighted DLT
 (:func:`dispose.geometry.triangulate`): a view takes part in a joint when its 2D score is
@@ -34,7 +34,7 @@ from dispose.data.frames import ViewDetections
 from dispose.data.skeletons import FACE5
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, reprojection_error, triangulate_robust
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from typing import Callable
 from dispose.data.frames import ViewDetections
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
-from dispose.solvers.association import Association
+from dispose.assignment.types import Association
 from dispose.solvers.compose import ComposeConfig, solve_compose
 from dispose.solvers.mvpose import MvPoseConfig, solve_mvpose
 
