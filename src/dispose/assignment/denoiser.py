@@ -197,8 +197,8 @@ class HypergraphDenoiser(nn.Module):
         return graph if isinstance(graph, HypergraphLayout) else HypergraphLayout.build(
             graph, int(node_feat.shape[0]), edge_batch, node_batch, num_graphs)
 
-    def _time_and_gate(self, t: torch.Tensor, alpha_bar_t: torch.Tensor | None, layout: HypergraphLayout,
-                       dtype: torch.dtype, dims: dict[str, int]) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _time_and_gate(self, t: torch.Tensor, alpha_bar_t: torch.Tensor | None, dtype: torch.dtype,
+                       dims: dict[str, int]) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(B, d) time embedding and (B, 1) noise gate (None when ``noise_gate`` is off)."""
         cfg = self.cfg
         t = t.reshape(-1).expand(dims["B"]) if t.numel() == 1 else t
@@ -260,7 +260,7 @@ class HypergraphDenoiser(nn.Module):
         check_shape(x_t, "E", dims, "x_t")
         check_shape(cue, "E", dims, "cue")
         dtype = node_feat.dtype
-        temb, gate = self._time_and_gate(t, alpha_bar_t, layout, dtype, dims)
+        temb, gate = self._time_and_gate(t, alpha_bar_t, dtype, dims)
         if gate is None:
             gate = torch.ones(layout.num_graphs, 1, dtype=dtype, device=node_feat.device)
         z = cue.to(dtype).clamp(cfg.cue_eps, 1.0 - cfg.cue_eps)
@@ -282,7 +282,7 @@ class HypergraphDenoiser(nn.Module):
         t, alpha_bar_t = _shared_time(t, alpha_bar_t)
         if t.shape[0] == 1:  # one (t, alpha_bar) for all graphs (as in ddim_sample): (1, ...) rows broadcast
             dims["B"] = 1
-        temb, gate = self._time_and_gate(t, alpha_bar_t, layout, dtype, dims)
+        temb, gate = self._time_and_gate(t, alpha_bar_t, dtype, dims)
         temb_e = layout.per_edge(temb)
         state = torch.addcmul(self.state_proj.bias, x_t.to(dtype)[:, None], self.state_proj.weight[:, 0])  # (E, d)
         if gate is None:
