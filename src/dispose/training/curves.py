@@ -66,7 +66,8 @@ def read_train_log(log_jsonl: str | Path) -> list[dict]:
         try:
             rec = json.loads(line)
         except json.JSONDecodeError:
-            raise DisposeInputError(f"line {n} is not JSON", file=path, fix="the log is written by dispose training")
+            raise DisposeInputError(f"line {n} is not JSON", file=path,
+                                    fix="the log is written by dispose training") from None
         if rec.get("kind", "train") == "train":
             records.append(rec)
     return records
