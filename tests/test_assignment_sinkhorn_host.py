@@ -11,7 +11,7 @@ from sinkhorn_problems import batched_problem, support_problems
 
 import dispose.assignment.sinkhorn as skh
 from dispose.assignment.sinkhorn import LOG_ZERO, EdgeSupport, SinkhornConfig, build_plan, run_sinkhorn
-from dispose.assignment.sinkhorn_host import build_segment_tables
+from dispose.assignment.sinkhorn_host import build_segment_tables, empty_shift
 
 HYP = settings(max_examples=60, deadline=None)
 
@@ -97,3 +97,24 @@ def test_host_sweep_never_nan_or_inf_and_equals_torch(problem):
     finite = torch.isfinite(ref)
     # scores near the +-1e6 clamp lose absolute precision in both sweeps alike
     torch.testing.assert_close(out[finite], ref[finite], atol=1e-9, rtol=1e-12)
+
+
+@HYP
+@given(support_problems(spread=30.0, special=(1e4, -1e4, 700.0, -745.0, 0.0, -math.inf)))
+def test_float32_host_sweep_never_nan_or_inf_and_equals_torch(problem):
+    """float32 scores (the sampler may use them) with excluded edges and groups of -inf edges only."""
+    edges, num_nodes, scores, marg, iters, fallback = problem
+    plan = build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg, fallback_edge=fallback))
+    s32 = scores.float()
+    out = run_sinkhorn(plan, s32, iters, dtype=torch.float32)
+    assert out.dtype == torch.float32 and not torch.isnan(out).any() and not (out == math.inf).any()
+    ref = torch_sweep(plan, s32, iters, torch.float32)
+    assert torch.equal(out == -math.inf, ref == -math.inf)
+    finite = torch.isfinite(ref)
+    torch.testing.assert_close(out[finite], ref[finite], atol=2e-3, rtol=1e-5)
+
+
+def test_empty_shift_is_finite_in_every_dtype():
+    for dtype in (np.float32, np.float64):
+        shift = dtype(empty_shift(dtype))
+        assert np.isfinite(shift) and shift < -1e37 and np.isneginf(dtype(-np.inf) - shift)

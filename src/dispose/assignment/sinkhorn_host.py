@@ -21,9 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 
 
-# Shift of a group whose edges are all -inf: finite, below any finite score (they are clamped to
-# +-1e6, sinkhorn.SCORE_LIMIT), so that -inf - shift stays -inf and no inf - inf occurs.
-EMPTY_SHIFT = -1.0e300
+def empty_shift(dtype: np.dtype) -> float:
+    """Shift of a group whose edges are all -inf: finite in ``dtype`` and far below any finite score
+    (they are clamped to +-1e6, ``sinkhorn.SCORE_LIMIT``), so that -inf - shift stays -inf and no
+    inf - inf occurs (half the dtype's most negative value: -1.7e38 in float32, -9e307 in float64)."""
+    return float(np.finfo(dtype).min) / 2
 
 
 @dataclass(frozen=True)
@@ -85,13 +87,14 @@ def host_log_sweeps(tab: SegmentTables, u: np.ndarray, num_iters: int, sum_floor
     enforced edges (the same map as ``u += target - logsumexp``, without re-adding the shift).
     """
     u = u.copy()
+    floor_shift = u.dtype.type(empty_shift(u.dtype))
     views = tuple((o, s, g, t) for o, s, g, t in zip(tab.order, tab.starts, tab.segment, tab.target) if o.size)
     for _ in range(num_iters):
         for order, starts, segment, target in views:
             xs = u.take(order)
-            # per-group max shift; a group of -inf edges only gets the finite EMPTY_SHIFT (its edges
+            # per-group max shift; a group of -inf edges only gets the finite floor_shift (its edges
             # stay -inf whatever its update, so this matches the torch sweep's shift of 0 there)
-            shift = np.maximum(np.maximum.reduceat(xs, starts), EMPTY_SHIFT)
+            shift = np.maximum(np.maximum.reduceat(xs, starts), floor_shift)
             y = xs - shift.take(segment)
             sums = np.add.reduceat(np.exp(y), starts)
             u[order] = y + (target - np.log(np.maximum(sums, sum_floor))).take(segment)
