@@ -12,6 +12,7 @@ from sinkhorn_problems import batched_problem, support_problems
 import dispose.assignment.sinkhorn as skh
 from dispose.assignment.sinkhorn import LOG_ZERO, EdgeSupport, SinkhornConfig, build_plan, run_sinkhorn
 from dispose.assignment.sinkhorn_host import build_segment_tables, empty_shift
+from dispose.errors import DisposeInputError
 
 HYP = settings(max_examples=60, deadline=None)
 
@@ -118,3 +119,11 @@ def test_empty_shift_is_finite_in_every_dtype():
     for dtype in (np.float32, np.float64):
         shift = dtype(empty_shift(dtype))
         assert np.isfinite(shift) and shift < -1e37 and np.isneginf(dtype(-np.inf) - shift)
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_low_precision_compute_dtype_is_refused_clearly(dtype):
+    plan, scores = batched_problem(3, [(3, 2, 4)])
+    with pytest.raises(DisposeInputError, match="float32 or float64"):
+        run_sinkhorn(plan, scores, 4, dtype=dtype)
+    assert run_sinkhorn(plan, scores.to(dtype), 4).dtype == torch.float64  # low-precision *scores* are fine

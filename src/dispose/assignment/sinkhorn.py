@@ -70,6 +70,8 @@ MARGINAL_MODES = ("capacity", "unit")
 # opt-in (ours): "auto" = exp domain where provably exact (numpy on CPU float64, else torch), else
 # log domain; "torch" = the same, torch only.
 KERNELS = ("auto", "torch", "log")
+# Dtypes the projection computes in: the +-SCORE_LIMIT clamp and the log-domain floors need at least float32.
+COMPUTE_DTYPES = (torch.float32, torch.float64)
 # Output log-score of edges that cannot carry mass (frames with < 2 non-empty views);
 # exp(LOG_ZERO) == 0 in float32 and float64.
 LOG_ZERO = -1.0e4
@@ -344,6 +346,9 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
     the log-domain sweep, else runs the log domain. Same values and gradients.
     """
     check_choice(kernel, KERNELS, "kernel")
+    if dtype not in COMPUTE_DTYPES:
+        raise DisposeInputError(f"the Sinkhorn projection runs in float32 or float64, not {dtype}", field="dtype",
+                                fix="pass dtype=torch.float64 (the default) or torch.float32")
     if log_scores.shape != (plan.num_edges,):
         raise DisposeInputError(f"log_scores must have shape ({plan.num_edges},), got {tuple(log_scores.shape)}",
                                 field="log_scores", fix="one score per hyperedge")
