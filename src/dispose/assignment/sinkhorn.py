@@ -38,8 +38,9 @@ Kernels (``run_sinkhorn(kernel=...)``): the default ``"log"`` is the log-domain
 sweep above, run in numpy over pre-sorted group segments for CPU scores that need no
 gradient (:mod:`dispose.assignment.sinkhorn_host`: the same shifts, floor and order,
 ~3x less dispatch than eager ATen) and in torch otherwise. Opt-in (ours, for CPU
-latency; docs/benchmarks.md): ``"auto"`` / ``"torch"`` run the sweeps in the exp domain (:mod:`dispose.assignment.sinkhorn_exp`: 4 array
-calls per view update; numpy for float64 on the CPU with ``"auto"``) and keep the
+latency; docs/benchmarks.md): ``"auto"`` / ``"torch"`` run the sweeps in the exp domain
+(:mod:`dispose.assignment.sinkhorn_exp`: 4 array calls per view update; numpy for float64
+on the CPU with ``"auto"``) and keep the
 result only when a per-call bound proves every mass stayed a normal float, which
 makes it equal to the log-domain sweep up to rounding; otherwise (extreme scores)
 the log-domain sweep runs. The default stays in the log domain, as the project's
@@ -357,8 +358,9 @@ def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
     if out is not None:
         return out
     u0 = start_scores(plan, log_scores, dtype)
-    on_host = (plan.host is not None and kernel != "torch" and not u0.requires_grad
-               and u0.device.type == "cpu")
+    # cheap tests first: plan.host builds its tables on first use, which training never needs
+    on_host = (kernel != "torch" and not u0.requires_grad and u0.device.type == "cpu"
+               and plan.host is not None)
     if on_host:
         u = torch.from_numpy(host_log_sweeps(plan.host, u0.numpy(), num_iters, SUM_FLOOR))
     else:

@@ -162,6 +162,7 @@ def bench_sinkhorn(V: int = 5, N: int = 10, num_edges: int = 300, num_iters: int
     return BenchResult(sparse_s, planned_s, torch_s, exp_s, dense_s, dense_s / sparse_s, int(edges.shape[0]),
                        dense.numel())
 
+
 if __name__ == "__main__":  # python -m dispose.assignment.sinkhorn_dense [num_threads] [device]
     import sys
     torch.set_num_threads(int(sys.argv[1]) if len(sys.argv) > 1 else 1)

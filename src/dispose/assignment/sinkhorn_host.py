@@ -7,9 +7,9 @@ The log-domain update of view v (:func:`dispose.assignment.sinkhorn.log_domain_s
 costs ~12 eager ATen calls, each with a few microseconds of dispatch that dwarf the
 arithmetic on a few hundred hyperedges. Here the same update runs on numpy arrays
 with the edges of every view pre-sorted by group (``np.ufunc.reduceat`` over
-contiguous segments): the same per-group max shift (a finite one where a group holds only
-``-inf``, whose edges stay ``-inf``), the same ``SUM_FLOOR`` before the log, the same Gauss-Seidel order, so
-the result equals the torch sweep up to float rounding (tested to 1e-12) and stays
+contiguous segments): the same per-group max shift (a finite one where a group holds
+only ``-inf``, whose edges stay ``-inf``), the same ``SUM_FLOOR`` before the log, the
+same Gauss-Seidel order, so the result equals the torch sweep up to float rounding (tested to 1e-12) and stays
 in the log domain: no exp of an unshifted score, never NaN or Inf for finite input.
 
 Only used without autograd (inference, benchmarks); training keeps the torch sweep.
