@@ -147,6 +147,26 @@ def _shared_time(t: torch.Tensor, alpha_bar_t: torch.Tensor | None) -> tuple[tor
     return (t[:1], None if a is None else a[:1]) if same else (t, a)
 
 
+def graph_layout(node_feat: torch.Tensor, graph: torch.Tensor | HypergraphLayout, edge_batch: torch.Tensor | None,
+                 node_batch: torch.Tensor | None, num_graphs: int | None) -> HypergraphLayout:
+    """``graph`` when it is a layout already, else the layout of (E, V) global node ids over node_feat's M nodes."""
+    return graph if isinstance(graph, HypergraphLayout) else HypergraphLayout.build(
+        graph, int(node_feat.shape[0]), edge_batch, node_batch, num_graphs)
+
+
+def per_graph(x: torch.Tensor, dims: dict[str, int], name: str) -> torch.Tensor:
+    """(B,) values, one per graph: a single value is broadcast to ``dims["B"]``; shape-checked."""
+    x = x.reshape(-1).expand(dims["B"]) if x.numel() == 1 else x
+    check_shape(x, "B", dims, name)
+    return x
+
+
+def embed_cue(cue_mlp: nn.Module, cue: torch.Tensor, cfg: DenoiserConfig, dtype: torch.dtype) -> torch.Tensor:
+    """(E, d) embedding ``cue_mlp(logit(z))`` of cues z (E,) in [0, 1], clamped to [cue_eps, 1 - cue_eps]."""
+    z = cue.to(dtype).clamp(cfg.cue_eps, 1.0 - cfg.cue_eps)
+    return cue_mlp(torch.logit(z)[:, None])
+
+
 class StaticCache(NamedTuple):
     """What a denoiser call computes from (node features, graph, cues) alone; reuse it for
     every step of one sampling run (:meth:`HypergraphDenoiser.precompute`). Ungated:
@@ -192,21 +212,14 @@ class HypergraphDenoiser(nn.Module):
                                  if cfg.global_edge_attention else None)
         self.head = SetToEdgeHead(d, cfg.dropout, cfg.head_init_std)
 
-    def _layout(self, node_feat: torch.Tensor, graph: torch.Tensor | HypergraphLayout, edge_batch: torch.Tensor | None,
-                node_batch: torch.Tensor | None, num_graphs: int | None) -> HypergraphLayout:
-        return graph if isinstance(graph, HypergraphLayout) else HypergraphLayout.build(
-            graph, int(node_feat.shape[0]), edge_batch, node_batch, num_graphs)
-
     def _time_and_gate(self, t: torch.Tensor, alpha_bar_t: torch.Tensor | None, dtype: torch.dtype,
                        dims: dict[str, int]) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(B, d) time embedding and (B, 1) noise gate (None when ``noise_gate`` is off)."""
         cfg = self.cfg
-        t = t.reshape(-1).expand(dims["B"]) if t.numel() == 1 else t
-        check_shape(t, "B", dims, "t")
+        t = per_graph(t, dims, "t")
         temb = self.time_mlp(timestep_embedding(t, cfg.d_model, cfg.time_max_period).to(dtype))  # (B, d)
         if cfg.noise_gate and alpha_bar_t is not None:
-            alpha_bar_t = alpha_bar_t.reshape(-1).expand(dims["B"]) if alpha_bar_t.numel() == 1 else alpha_bar_t
-            check_shape(alpha_bar_t, "B", dims, "alpha_bar_t")
+            alpha_bar_t = per_graph(alpha_bar_t, dims, "alpha_bar_t")
         return temb, noise_gate(cfg, alpha_bar_t, dtype)
 
     def precompute(self, node_feat: torch.Tensor, graph: torch.Tensor | HypergraphLayout, cue: torch.Tensor,
@@ -214,12 +227,11 @@ class HypergraphDenoiser(nn.Module):
                    num_graphs: int | None = None) -> StaticCache:
         """The :class:`StaticCache` of node features (M, node_in_dim), graph and cues (E,)."""
         cfg = self.cfg
-        layout = self._layout(node_feat, graph, edge_batch, node_batch, num_graphs)
+        layout = graph_layout(node_feat, graph, edge_batch, node_batch, num_graphs)
         dims = {"M": layout.num_nodes, "E": layout.num_edges}
         check_shape(node_feat, f"M {cfg.node_in_dim}", dims, "node_feat")
         check_shape(cue, "E", dims, "cue")
-        z = cue.to(node_feat.dtype).clamp(cfg.cue_eps, 1.0 - cfg.cue_eps)
-        cue_emb = self.cue_mlp(torch.logit(z)[:, None])  # (E, d)
+        cue_emb = embed_cue(self.cue_mlp, cue, cfg, node_feat.dtype)  # (E, d)
         edge_mod = tuple(layer.ada_edge(cue_emb) for layer in self.layers) \
             if cfg.cue_conditioning == "separable" else ()
         return StaticCache(layout, self.node_proj(node_feat), cue_emb, F.linear(cue_emb, self.cue_film.weight),
@@ -254,7 +266,7 @@ class HypergraphDenoiser(nn.Module):
         if cfg.cue_conditioning == "separable":
             cache = self.precompute(node_feat, graph, cue, edge_batch, node_batch, int(t.reshape(-1).shape[0]))
             return self._step(cache, x_t, t, alpha_bar_t)
-        layout = self._layout(node_feat, graph, edge_batch, node_batch, int(t.reshape(-1).shape[0]))
+        layout = graph_layout(node_feat, graph, edge_batch, node_batch, int(t.reshape(-1).shape[0]))
         dims = {"M": layout.num_nodes, "E": layout.num_edges, "B": layout.num_graphs}
         check_shape(node_feat, f"M {cfg.node_in_dim}", dims, "node_feat")
         check_shape(x_t, "E", dims, "x_t")
@@ -263,8 +275,7 @@ class HypergraphDenoiser(nn.Module):
         temb, gate = self._time_and_gate(t, alpha_bar_t, dtype, dims)
         if gate is None:
             gate = torch.ones(layout.num_graphs, 1, dtype=dtype, device=node_feat.device)
-        z = cue.to(dtype).clamp(cfg.cue_eps, 1.0 - cfg.cue_eps)
-        cue_emb = self.cue_mlp(torch.logit(z)[:, None]) * layout.per_edge(gate)  # (E, d)
+        cue_emb = embed_cue(self.cue_mlp, cue, cfg, dtype) * layout.per_edge(gate)  # (E, d)
         h_n = self.node_proj(node_feat) * layout.per_node(gate) + layout.per_node(temb)
         state = self.state_proj(x_t.to(dtype)[:, None])  # (E, d)
         gamma, beta = self.cue_film(cue_emb).chunk(2, -1)

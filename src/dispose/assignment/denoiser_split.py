@@ -30,7 +30,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dispose.assignment.denoiser import DenoiserConfig, HypergraphDenoiser, _shared_time, noise_gate
+from dispose.assignment.denoiser import (
+    DenoiserConfig,
+    HypergraphDenoiser,
+    _shared_time,
+    embed_cue,
+    graph_layout,
+    noise_gate,
+    per_graph,
+)
 from dispose.assignment.denoiser_layers import HypergraphAttentionLayer, SetToEdgeHead, _zero, mlp, timestep_embedding
 from dispose.assignment.hypergraph_layout import HypergraphLayout
 from dispose.checks import check_shape
@@ -88,13 +96,11 @@ class SplitHypergraphDenoiser(nn.Module):
                    num_graphs: int | None = None) -> TrunkCache:
         """The trunk on node features (M, node_in_dim), a graph and cues (E,) in [0, 1]."""
         cfg = self.cfg
-        layout = graph if isinstance(graph, HypergraphLayout) else HypergraphLayout.build(
-            graph, int(node_feat.shape[0]), edge_batch, node_batch, num_graphs)
+        layout = graph_layout(node_feat, graph, edge_batch, node_batch, num_graphs)
         dims = {"M": layout.num_nodes, "E": layout.num_edges}
         check_shape(node_feat, f"M {cfg.node_in_dim}", dims, "node_feat")
         check_shape(cue, "E", dims, "cue")
-        z = cue.to(node_feat.dtype).clamp(cfg.cue_eps, 1.0 - cfg.cue_eps)
-        cue_emb = self.cue_mlp(torch.logit(z)[:, None])  # (E, d)
+        cue_emb = embed_cue(self.cue_mlp, cue, cfg, node_feat.dtype)  # (E, d)
         h_n, h_e = self.node_proj(node_feat), cue_emb
         for layer in self.trunk:
             h_n, h_e = layer(h_n, h_e, self.trunk_cond, cue_emb, layout)
@@ -122,14 +128,9 @@ class SplitHypergraphDenoiser(nn.Module):
         layout = cache.layout
         dims = {"E": layout.num_edges, "B": layout.num_graphs}
         check_shape(x_t, "E", dims, "x_t")
-        t = t.reshape(-1)
-        if t.numel() == 1:
-            t = t.expand(layout.num_graphs)
-        check_shape(t, "B", dims, "t")
+        t = per_graph(t, dims, "t")
         if alpha_bar_t is not None:
-            alpha_bar_t = alpha_bar_t.reshape(-1).expand(layout.num_graphs) if alpha_bar_t.numel() == 1 \
-                else alpha_bar_t
-            check_shape(alpha_bar_t, "B", dims, "alpha_bar_t")
+            alpha_bar_t = per_graph(alpha_bar_t, dims, "alpha_bar_t")
         t, alpha_bar_t = _shared_time(t, alpha_bar_t)  # (1,) rows broadcast when all graphs share t
         dtype = cache.node.dtype
         temb, gate = self._time_and_gate(t, alpha_bar_t, dtype)
