@@ -26,6 +26,13 @@ class DetectionNodeConfig:
     canvas_sigma: float = 1.0  # ours: Gaussian std of the rendered joints, canvas px
 
 
+def cpu_hypergraph() -> HypergraphConfig:
+    """The pruning of the shipped CPU run and its presets. Ours: COMPOSE's Panoptic/Shelf threshold
+    (32 px RMS) keeps the support ~3x smaller than the release's 64 px on 1080p synthetic views; the
+    "scaled" pre-filter gives the same support, faster."""
+    return HypergraphConfig(pixel_threshold=1024.0, pairwise_mode="scaled")
+
+
 def _cpu_denoiser(width: int) -> DenoiserConfig:
     # ours: no global hyperedge self-attention (quadratic in E per frame; the paper has none)
     return DenoiserConfig(node_in_dim=width, d_model=width, global_edge_attention=False)
@@ -75,9 +82,7 @@ class Stage1Config:
         (FFN ratio 2, separable cacheable cue conditioning), with the CPU run's hypergraph pruning
         (32 px RMS, "scaled" pre-filter). Diffusion (10 DDIM steps), Sinkhorn and decoding stay the
         release's. Reproduced by ``configs/stage1_fast.yaml`` (docs/stage1.md, "Fast preset")."""
-        # ours: COMPOSE's Shelf/Panoptic threshold, as the shipped CPU run (training/stage1.py)
-        graph = HypergraphConfig(pixel_threshold=1024.0, pairwise_mode="scaled")
-        return cls(hypergraph=graph, node_features=_cpu_node_features(width),
+        return cls(hypergraph=cpu_hypergraph(), node_features=_cpu_node_features(width),
                    denoiser=DenoiserConfig.fast(node_in_dim=width, d_model=width))
 
     @classmethod
@@ -86,8 +91,7 @@ class Stage1Config:
         (``DenoiserConfig.split``: 2 trunk layers of width ``width`` once per frame, ``step_layers``
         layers of width ``step_width`` per DDIM step), with the CPU run's hypergraph pruning. Reproduced by
         ``configs/stage1_split.yaml`` (docs/stage1.md)."""
-        graph = HypergraphConfig(pixel_threshold=1024.0, pairwise_mode="scaled")
-        return cls(hypergraph=graph, node_features=_cpu_node_features(width),
+        return cls(hypergraph=cpu_hypergraph(), node_features=_cpu_node_features(width),
                    denoiser=DenoiserConfig.split(node_in_dim=width, d_model=width, step_layers=step_layers,
                                                  step_d_model=step_width))
 

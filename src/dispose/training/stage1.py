@@ -33,7 +33,7 @@ import safetensors.torch
 import torch
 
 from dispose.assignment.diffusion import corrupt, diffusion_loss, encode_gt_assignment, step_projection
-from dispose.assignment.hypergraph import HypergraphConfig
+from dispose.assignment.config import cpu_hypergraph
 from dispose.assignment.model import (FrameGraph, PreparedFrame, Stage1Batch, Stage1Config, Stage1Model, collate,
                                       prepare_frame)
 from dispose.assignment.types import DUSTBIN
@@ -88,9 +88,7 @@ class Stage1DataConfig:
 
 
 def _cpu_model() -> Stage1Config:
-    # ours: COMPOSE's Panoptic/Shelf threshold (32 px RMS) keeps the support ~3x smaller than the
-    # release's 64 px on 1080p synthetic views; "scaled" pre-filter (same support, faster)
-    return Stage1Config(hypergraph=HypergraphConfig(pixel_threshold=1024.0, pairwise_mode="scaled"))
+    return Stage1Config(hypergraph=cpu_hypergraph())  # the shipped run's pruning (assignment.config)
 
 
 def _cpu_train() -> TrainConfig:
