@@ -14,7 +14,7 @@ from dispose.assignment.candidates import (
 )
 from dispose.assignment.config import DetectionNodeConfig, Stage1Config
 from dispose.assignment.denoiser import HypergraphLayout
-from dispose.assignment.hypergraph import build_hypergraph, build_hypergraphs
+from dispose.assignment.hypergraph import build_hypergraphs
 from dispose.assignment.node_features import NodeInputs, node_inputs_from_detections
 from dispose.assignment.sinkhorn import EdgeSupport
 from dispose.assignment.types import DUSTBIN, Hypergraph
@@ -93,10 +93,7 @@ def _prepared(cams: Cameras, cand: DetectionCandidates, hg: Hypergraph) -> Prepa
 
 def prepare_frame(frame: Frame, cfg: Stage1Config = Stage1Config()) -> PreparedFrame:
     """Candidates (detection mid-hips) and the pruned root hypergraph of one frame."""
-    cand = _frame_candidates(frame, cfg)
-    hg = build_hypergraph(frame.cameras, [xy[:, None] for xy in cand.xy], [s[:, None] for s in cand.score],
-                          cfg.hypergraph)
-    return _prepared(frame.cameras, cand, hg)
+    return prepare_frames([frame], cfg)[0]
 
 
 def prepare_frames(frames: Sequence[Frame], cfg: Stage1Config = Stage1Config()) -> list[PreparedFrame]:
