@@ -27,17 +27,17 @@ def refine_prediction(frame: Frame, pred: FramePrediction, refiner: Stage2Refine
 def refine_predictions(frames: Sequence[Frame], preds: Sequence[FramePrediction],
                        refiner: Stage2Refiner) -> list[FramePrediction]:
     """:func:`refine_prediction` of many frames, refined in batches (:meth:`Stage2Refiner.refine_batch`)."""
-    todo = [i for i, p in enumerate(preds) if p.poses.shape[0] and roots_from_poses(p.poses, p.valid)[1].any()]
+    usable = [roots_from_poses(p.poses, p.valid)[1] if p.poses.shape[0] else None for p in preds]  # (P,) each
+    todo = [i for i, ok in enumerate(usable) if ok is not None and ok.any()]
     out = list(preds)
     refined = refiner.refine_batch([frames[i] for i in todo], [preds[i] for i in todo])
     for i, r in zip(todo, refined):
-        out[i] = _merge(preds[i], r)
+        out[i] = _merge(preds[i], usable[i], r)
     return out
 
 
-def _merge(pred: FramePrediction, refined: RefinedPeople) -> FramePrediction:
-    """``pred`` with Stage II's poses for its people of usable roots (valid: either one's)."""
-    _, ok = roots_from_poses(pred.poses, pred.valid)
+def _merge(pred: FramePrediction, ok: np.ndarray, refined: RefinedPeople) -> FramePrediction:
+    """``pred`` with Stage II's poses for its people of usable roots ``ok`` (P,) (valid: either one's)."""
     poses = pred.poses.copy()
     valid = (pred.valid.copy() if pred.valid is not None else np.ones(poses.shape[:2], bool))
     poses[ok] = refined.poses

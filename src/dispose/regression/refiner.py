@@ -156,8 +156,8 @@ class Stage2Refiner:
         A joint seen in one associated view lies on that view's ray, but its depth along it is
         not measured: it is re-placed on the ray at bone length from its (Stage II) parent, the
         solution nearer Stage II's point (:func:`complete_single_view_joints`), as the pipeline does.
-        A single-view joint without a trusted parent keeps Stage II's point. Returns (P, J, 3) poses, (P, J) ``valid`` (the kept joints of
-        >= ``min_anchored_views`` views) and (P, J) ``filled`` (valid or single-view: not valid, but
+        A single-view joint without a trusted parent keeps Stage II's point. Returns (P, J, 3)
+        poses, (P, J) ``valid`` (the kept joints of >= ``min_anchored_views`` views) and (P, J) ``filled`` (valid or single-view: not valid, but
         placed); the joints not filled (no associated view) are left to the input fallback.
         """
         min_score = self.model.cfg.decoder.anchor.min_score
