@@ -156,15 +156,22 @@ def test_zero_init_layers_are_identity_and_output_small():
     assert out.abs().max() < 0.1  # N(0, 1e-3) head init
 
 
+def assert_static_inputs_gated(model, gen, feat, edges, x, z, t):
+    """alpha_bar = 1 closes the noise gate: other node features and cues give the same prediction
+    (the node projection and the cue embedding are gated to 0). Returns that prediction."""
+    one = torch.tensor([1.0])
+    a = call(model, feat, edges, x, z, t, one)
+    b = call(model, torch.randn(feat.shape, generator=gen), edges, x, torch.rand(z.shape, generator=gen), t, one)
+    assert torch.allclose(a, b, atol=1e-10)
+    return a
+
+
 def test_noise_gate_silences_static_inputs_at_t0():
     gen = torch.Generator().manual_seed(6)
     edges, M = random_graph(gen, 4, 4, 40)
     feat, x, z = inputs(gen, M, 40)
     model = make_model()
-    one = torch.tensor([1.0])
-    a = call(model, feat, edges, x, z, ab=one)
-    b = call(model, torch.randn(M, 12, generator=gen), edges, x, torch.rand(40, generator=gen), ab=one)
-    assert torch.allclose(a, b, atol=1e-10)  # alpha_bar = 1: node projection and cue embedding gated to 0
+    a = assert_static_inputs_gated(model, gen, feat, edges, x, z, torch.tensor([500]))
     c = call(model, feat, edges, x, torch.rand(40, generator=gen), ab=torch.tensor([0.5]))
     assert not torch.allclose(a, c)
     with pytest.raises(DisposeInputError, match="alpha_bar"):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_assignment_denoiser import call, inputs, make_model, random_graph
+from test_assignment_denoiser import assert_static_inputs_gated, call, inputs, make_model, random_graph
 from test_assignment_denoiser_fast import two_graphs
 
 from dispose.assignment.denoiser import DenoiserConfig, HypergraphDenoiser
@@ -90,10 +90,7 @@ def test_noise_gate_removes_static_evidence_at_t0():
     edges, M = random_graph(gen, 3, 4, 40)
     feat, x, z = inputs(gen, M, 40)
     model = split_model()
-    one = torch.tensor([1.0])
-    a = call(model, feat, edges, x, z, torch.tensor([0]), one)
-    b = call(model, feat + torch.randn(feat.shape, generator=gen, dtype=feat.dtype), edges, x, torch.rand(40), torch.tensor([0]), one)
-    assert torch.allclose(a, b, atol=1e-10)
+    assert_static_inputs_gated(model, gen, feat, edges, x, z, torch.tensor([0]))
     c = call(model, feat, edges, x, torch.rand(40, generator=gen), torch.tensor([500]), torch.tensor([0.3]))
     assert not torch.allclose(c, call(model, feat, edges, x, z, torch.tensor([500]), torch.tensor([0.3])))
 

@@ -118,24 +118,22 @@ def test_static_trunk_denoiser_samples_in_bfloat16():
 def test_bfloat16_denoiser_steps_are_finite(seed, cue_edge, t, static):
     """Steps of the release and static-trunk denoisers with bfloat16 state on float32 caches: finite
     for any cue in [0, 1] (including exactly 0 and 1), timestep and random weights."""
+    from test_assignment_denoiser import perturb_, random_graph
+
     from dispose.assignment.denoiser import DenoiserConfig, HypergraphLayout
     from dispose.assignment.denoiser_split import make_denoiser
     gen = torch.Generator().manual_seed(seed)
     cfg = DenoiserConfig(node_in_dim=12, d_model=32, num_layers=3, heads=4, global_heads=4,
                          global_edge_attention=not static, static_layers=2 if static else 0, step_d_model=16,
                          step_heads=2)
-    model = make_denoiser(cfg).eval()
-    with torch.no_grad():
-        for p in model.parameters():
-            p.add_(torch.randn(p.shape, generator=gen) * 0.3)
-    local = torch.randint(-1, 4, (40, 5), generator=gen)
-    local[(local < 0).all(1), 0] = 0
-    edges = torch.where(local >= 0, local + torch.arange(5) * 4, torch.full_like(local, -1))
+    model = make_denoiser(cfg).eval()  # float32, unlike the float64 test models
+    perturb_(model, gen, 0.3)
+    edges, M = random_graph(gen, 5, 4, 40)
     cue = torch.rand(40, generator=gen)
     cue[0] = cue_edge
     with torch.inference_mode():
-        layout = HypergraphLayout.build(edges, 20)
-        cache = prec.cast_floating(model.precompute(torch.randn(20, 12, generator=gen), layout, cue), torch.bfloat16)
+        layout = HypergraphLayout.build(edges, M)
+        cache = prec.cast_floating(model.precompute(torch.randn(M, 12, generator=gen), layout, cue), torch.bfloat16)
         state = prec.cast_state(model, torch.bfloat16)
         x = torch.rand(40, generator=gen).bfloat16()
         ab = torch.tensor([0.5], dtype=torch.bfloat16)
