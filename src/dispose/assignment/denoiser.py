@@ -167,6 +167,18 @@ def embed_cue(cue_mlp: nn.Module, cue: torch.Tensor, cfg: DenoiserConfig, dtype:
     return cue_mlp(torch.logit(z)[:, None])
 
 
+def static_inputs(cue_mlp: nn.Module, cfg: DenoiserConfig, node_feat: torch.Tensor,
+                  graph: torch.Tensor | HypergraphLayout, cue: torch.Tensor, edge_batch: torch.Tensor | None,
+                  node_batch: torch.Tensor | None, num_graphs: int | None) -> tuple[HypergraphLayout, torch.Tensor]:
+    """The layout and the (E, d) cue embedding of a precompute call, node features (M, node_in_dim)
+    and cues (E,) shape-checked against the graph."""
+    layout = graph_layout(node_feat, graph, edge_batch, node_batch, num_graphs)
+    dims = {"M": layout.num_nodes, "E": layout.num_edges}
+    check_shape(node_feat, f"M {cfg.node_in_dim}", dims, "node_feat")
+    check_shape(cue, "E", dims, "cue")
+    return layout, embed_cue(cue_mlp, cue, cfg, node_feat.dtype)
+
+
 class StaticCache(NamedTuple):
     """What a denoiser call computes from (node features, graph, cues) alone; reuse it for
     every step of one sampling run (:meth:`HypergraphDenoiser.precompute`). Ungated:
@@ -227,11 +239,7 @@ class HypergraphDenoiser(nn.Module):
                    num_graphs: int | None = None) -> StaticCache:
         """The :class:`StaticCache` of node features (M, node_in_dim), graph and cues (E,)."""
         cfg = self.cfg
-        layout = graph_layout(node_feat, graph, edge_batch, node_batch, num_graphs)
-        dims = {"M": layout.num_nodes, "E": layout.num_edges}
-        check_shape(node_feat, f"M {cfg.node_in_dim}", dims, "node_feat")
-        check_shape(cue, "E", dims, "cue")
-        cue_emb = embed_cue(self.cue_mlp, cue, cfg, node_feat.dtype)  # (E, d)
+        layout, cue_emb = static_inputs(self.cue_mlp, cfg, node_feat, graph, cue, edge_batch, node_batch, num_graphs)
         edge_mod = tuple(layer.ada_edge(cue_emb) for layer in self.layers) \
             if cfg.cue_conditioning == "separable" else ()
         return StaticCache(layout, self.node_proj(node_feat), cue_emb, F.linear(cue_emb, self.cue_film.weight),

@@ -34,10 +34,9 @@ from dispose.assignment.denoiser import (
     DenoiserConfig,
     HypergraphDenoiser,
     _shared_time,
-    embed_cue,
-    graph_layout,
     noise_gate,
     per_graph,
+    static_inputs,
 )
 from dispose.assignment.denoiser_layers import HypergraphAttentionLayer, SetToEdgeHead, _zero, mlp, timestep_embedding
 from dispose.assignment.hypergraph_layout import HypergraphLayout
@@ -96,11 +95,7 @@ class SplitHypergraphDenoiser(nn.Module):
                    num_graphs: int | None = None) -> TrunkCache:
         """The trunk on node features (M, node_in_dim), a graph and cues (E,) in [0, 1]."""
         cfg = self.cfg
-        layout = graph_layout(node_feat, graph, edge_batch, node_batch, num_graphs)
-        dims = {"M": layout.num_nodes, "E": layout.num_edges}
-        check_shape(node_feat, f"M {cfg.node_in_dim}", dims, "node_feat")
-        check_shape(cue, "E", dims, "cue")
-        cue_emb = embed_cue(self.cue_mlp, cue, cfg, node_feat.dtype)  # (E, d)
+        layout, cue_emb = static_inputs(self.cue_mlp, cfg, node_feat, graph, cue, edge_batch, node_batch, num_graphs)
         h_n, h_e = self.node_proj(node_feat), cue_emb
         for layer in self.trunk:
             h_n, h_e = layer(h_n, h_e, self.trunk_cond, cue_emb, layout)
