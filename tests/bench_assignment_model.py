@@ -20,9 +20,10 @@ SHELF_BATCH = 32  # = the CLI's default --batch-frames
 
 def _frames(source: str, n: int):
     if source == "shelf":
-        from dispose.data.paths import default_data_root
-        from dispose.data.shelf import load_shelf_campus
-        frames = load_shelf_campus(default_data_root() / "shelf", "shelf", split="test")
+        from dispose.bench.shelf import shelf_test_frames
+        frames = shelf_test_frames()
+        if frames is None:
+            sys.exit("Shelf data not found under the data root (set DISPOSE_DATA)")
         return frames[:n] if n else frames
     return generate_frames(SceneConfig(num_people=(4, 4), num_views=5, seed=7), n)
 

@@ -49,10 +49,10 @@ def test_stage1_bench_has_real_shelf_rows(monkeypatch):
     monkeypatch.setattr(sm, "REPEATS", 1)
     monkeypatch.setattr(sm, "SHELF_BATCH", 2)
     models = {"float32": load_stage1(), "bfloat16": load_stage1(precision="bfloat16")}
-    monkeypatch.setattr(sm, "_shelf_frames", lambda: frames)
+    monkeypatch.setattr(sm, "shelf_test_frames", lambda: frames)
     rows = sm._shelf_rows(models, quick=False)
     assert [(r["precision"], r["batch"]) for r in rows] == [("float32", 1), ("float32", 2), ("bfloat16", 1),
                                                             ("bfloat16", 2)]
     assert all(r["data"] == "shelf" and r["frames"] == 3 and r["total_ms"] > 0 for r in rows)
-    monkeypatch.setattr(sm, "_shelf_frames", lambda: None)
+    monkeypatch.setattr(sm, "shelf_test_frames", lambda: None)
     assert sm._shelf_rows(models, quick=False) == []

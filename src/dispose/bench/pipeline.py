@@ -19,11 +19,10 @@ RUNS = (("mvpose", "float32"), ("compose", "float32"), ("dispose-stage1", "float
 
 
 def _frames(n: int):
-    from dispose.data.paths import default_data_root
-    shelf = default_data_root() / "shelf"
-    if shelf.is_dir():
-        from dispose.data.shelf import load_shelf_campus
-        return load_shelf_campus(shelf, "shelf", split="test")[:n], "shelf"
+    from dispose.bench.shelf import shelf_test_frames
+    shelf = shelf_test_frames()
+    if shelf is not None:
+        return shelf[:n], "shelf"
     from dispose.data.synthetic import SceneConfig, generate_frames
     return generate_frames(SceneConfig(num_people=(4, 4), num_views=5, seed=0), n), "synthetic"
 

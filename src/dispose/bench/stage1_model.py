@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import time
 
-from dispose.assignment.model import Stage1Timing, prepare_frame
+from dispose.assignment.model import Stage1Timing, prepare_frames
+from dispose.bench.shelf import shelf_test_frames
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.pipeline.learned import load_stage1
 from dispose.pipeline.methods import PipelineConfig, make_solver
@@ -19,24 +20,20 @@ def _frames(V: int, K: int, n: int):
     return generate_frames(scene, n)
 
 
-def _shelf_frames():
-    """Shelf's real test frames (BODY25 detections), or ``None`` when the data is not there."""
-    from dispose.data.paths import default_data_root
-    shelf = default_data_root() / "shelf"
-    if not shelf.is_dir():
-        return None
-    from dispose.data.shelf import load_shelf_campus
-    return load_shelf_campus(shelf, "shelf", split="test")
+def _mean_edges(frames, cfg) -> float:
+    """Hyperedges per frame of the Stage I supports of ``frames``."""
+    return sum(p.graph.edges.shape[0] for p in prepare_frames(frames, cfg)) / len(frames)
 
 
-def _latency_row(model, frames, V: int, K: int, batch: int, edges: float, precision: str) -> dict:
+def _latency_row(model, frames, V: int, K: int, batch: int, edges: float, precision: str,
+                 data: str = "synthetic") -> dict:
     best = None
     for _ in range(REPEATS if V < 10 else 1):
         t = Stage1Timing()
         model.associate(frames, batch_size=batch, timing=t)
         ms = t.ms_per_frame()
         best = ms if best is None or ms["total"] < best["total"] else best
-    return {"bench": "stage1", "data": "synthetic", "V": V, "K": K, "frames": len(frames), "batch": batch,
+    return {"bench": "stage1", "data": data, "V": V, "K": K, "frames": len(frames), "batch": batch,
             "precision": precision, "edges_per_frame": edges, **{f"{k}_ms": v for k, v in best.items()}}
 
 
@@ -50,8 +47,7 @@ def bench_stage1_model_rows(quick: bool = False, checkpoint=None, solvers=("mvpo
     for V in views:
         for K in people:
             frames = _frames(V, K, n if V < 10 else max(2, n // 4))
-            first = next(iter(models.values()))
-            edges = sum(prepare_frame(f, first.cfg).graph.edges.shape[0] for f in frames) / len(frames)
+            edges = _mean_edges(frames, next(iter(models.values())).cfg)
             for precision, model in models.items():
                 if V > 10 and precision != precisions[0]:
                     continue
@@ -72,15 +68,10 @@ def bench_stage1_model_rows(quick: bool = False, checkpoint=None, solvers=("mvpo
 def _shelf_rows(models: dict, quick: bool) -> list[dict]:
     """Stage I on Shelf's real test frames (the issue's "Shelf scale" on real detections), batches of
     1 and of ``SHELF_BATCH``; nothing when the data is not there."""
-    frames = _shelf_frames()
+    frames = shelf_test_frames()
     if frames is None:
         return []
     frames = frames[:SHELF_BATCH] if quick else frames
-    first = next(iter(models.values()))
-    edges = sum(prepare_frame(f, first.cfg).graph.edges.shape[0] for f in frames) / len(frames)
-    rows = []
-    for precision, model in models.items():
-        for batch in (1, SHELF_BATCH):
-            row = _latency_row(model, frames, 5, 4, batch, edges, precision)
-            rows.append({**row, "data": "shelf"})
-    return rows
+    edges = _mean_edges(frames, next(iter(models.values())).cfg)
+    return [_latency_row(model, frames, 5, 4, batch, edges, precision, data="shelf")
+            for precision, model in models.items() for batch in (1, SHELF_BATCH)]
