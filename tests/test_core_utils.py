@@ -113,3 +113,31 @@ def test_check_choice_returns_the_value_or_names_field_and_choices():
     assert check_choice("b", ("a", "b"), "mode") == "b"
     with pytest.raises(DisposeInputError, match=r"field 'cfg.mode': unknown mode 'c'.*use one of \['a', 'b'\]"):
         check_choice("c", ("a", "b"), "cfg.mode", "mode")
+
+
+def test_map_tensors_rebuilds_containers_and_routes_objects_with_to():
+    import dataclasses
+    from typing import NamedTuple
+
+    from dispose.nested import map_tensors
+
+    class Pair(NamedTuple):
+        a: torch.Tensor
+        b: list
+
+    @dataclasses.dataclass(frozen=True)
+    class Box:
+        x: torch.Tensor
+        n: int
+
+    class Movable:
+        def to(self, where):
+            return ("moved", where)
+
+    x = torch.ones(2)
+    obj = {"p": Pair(x, [x, "s"]), "box": Box(x, 3), "m": Movable(), "cls": Box}
+    out = map_tensors(obj, lambda t: t * 2, lambda o: o.to("dev"))
+    assert torch.equal(out["p"].a, 2 * x) and torch.equal(out["p"].b[0], 2 * x) and out["p"].b[1] == "s"
+    assert isinstance(out["box"], Box) and torch.equal(out["box"].x, 2 * x) and out["box"].n == 3
+    assert out["m"] == ("moved", "dev") and out["cls"] is Box and torch.equal(x, torch.ones(2))
+    assert isinstance(map_tensors(Movable(), lambda t: t), Movable)  # no object hook: returned as is

@@ -12,7 +12,6 @@ runs a module with its parameters and buffers cast, without touching the module 
 """
 from __future__ import annotations
 
-import dataclasses
 import warnings
 from typing import Any
 
@@ -21,6 +20,7 @@ from torch import nn
 from torch.func import functional_call
 
 from dispose.checks import check_choice
+from dispose.nested import map_tensors
 
 PRECISIONS = ("float32", "bfloat16")
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
@@ -54,18 +54,7 @@ def warn_if_emulated(dtype: torch.dtype, device: torch.device | str = "cpu") -> 
 def cast_floating(obj: Any, dtype: torch.dtype) -> Any:
     """``obj`` with every floating tensor cast to ``dtype``: tensors, tuples, NamedTuples, lists,
     dicts and dataclasses (rebuilt, never modified in place); everything else is returned as is."""
-    if isinstance(obj, torch.Tensor):
-        return obj.to(dtype) if obj.is_floating_point() else obj
-    if isinstance(obj, tuple) and hasattr(obj, "_fields"):  # NamedTuple
-        return type(obj)(*(cast_floating(x, dtype) for x in obj))
-    if isinstance(obj, (tuple, list)):
-        return type(obj)(cast_floating(x, dtype) for x in obj)
-    if isinstance(obj, dict):
-        return {k: cast_floating(v, dtype) for k, v in obj.items()}
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        changes = {f.name: cast_floating(getattr(obj, f.name), dtype) for f in dataclasses.fields(obj) if f.init}
-        return dataclasses.replace(obj, **changes)
-    return obj
+    return map_tensors(obj, lambda t: t.to(dtype) if t.is_floating_point() else t)
 
 
 def cast_state(module: nn.Module, dtype: torch.dtype) -> dict[str, torch.Tensor]:

@@ -29,6 +29,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from dispose.checks import check_choice
 from dispose.errors import DisposeInputError
+from dispose.nested import map_tensors
 from dispose.training.seeding import step_rng
 
 ENV_VARS = ("RANK", "WORLD_SIZE", "LOCAL_RANK")
@@ -139,20 +140,7 @@ def batch_source(batches: Iterable | Callable, seed: int, shard: Shard) -> Calla
 
 def move_to(batch: Any, device: torch.device) -> Any:
     """Move tensors (inside tuples, lists, dicts, dataclasses, or objects with ``.to``) to ``device``."""
-    if isinstance(batch, torch.Tensor):
-        return batch.to(device, non_blocking=True)
-    if isinstance(batch, tuple) and hasattr(batch, "_fields"):
-        return type(batch)(*(move_to(x, device) for x in batch))
-    if isinstance(batch, (tuple, list)):
-        return type(batch)(move_to(x, device) for x in batch)
-    if isinstance(batch, dict):
-        return {k: move_to(v, device) for k, v in batch.items()}
-    if hasattr(batch, "to") and callable(batch.to) and not isinstance(batch, type):
-        return batch.to(device)
-    if dataclasses.is_dataclass(batch) and not isinstance(batch, type):
-        return dataclasses.replace(batch, **{f.name: move_to(getattr(batch, f.name), device)
-                                             for f in dataclasses.fields(batch) if f.init})
-    return batch
+    return map_tensors(batch, lambda t: t.to(device, non_blocking=True), lambda o: o.to(device))
 
 
 def _env_int(name: str, default: int) -> int:
