@@ -91,8 +91,9 @@ def test_torch_threads_restores_the_callers_setting():
     with torch_threads(1):
         assert torch.get_num_threads() == 1
     assert torch.get_num_threads() == before
-    with torch_threads(None):
-        assert torch.get_num_threads() == before
+    for unchanged in (None, 0):
+        with torch_threads(unchanged):
+            assert torch.get_num_threads() == before
 
 
 def test_check_equal_fields_names_the_field_and_fix():

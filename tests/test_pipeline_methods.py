@@ -5,18 +5,9 @@ import numpy as np
 import torch
 
 from dispose.data.frames import ViewDetections
-from dispose.pipeline.methods import PipelineConfig, impute_missing_joints, poses_from_association, torch_threads
+from dispose.pipeline.methods import PipelineConfig, impute_missing_joints, poses_from_association
 from dispose.assignment.types import Association
 from solvers_scene import make_views, random_people
-
-
-def test_torch_threads_is_restored():
-    before = torch.get_num_threads()
-    with torch_threads(1):
-        assert torch.get_num_threads() == 1
-    assert torch.get_num_threads() == before
-    with torch_threads(0):
-        assert torch.get_num_threads() == before
 
 
 def test_pipeline_completes_single_view_joint_and_keeps_faces(ring_cameras, rng):
