@@ -11,7 +11,8 @@ import sys
 
 import torch
 
-from dispose.assignment.model import Stage1Timing, prepare_frame
+from dispose.assignment.model import prepare_frame
+from dispose.bench.stage1_model import best_stage1_timing
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.pipeline.learned import load_stage1
 
@@ -41,12 +42,7 @@ def main() -> None:
     edges = sum(p.graph.edges.shape[0] for p in prepared) / len(frames)
     print(f"threads {threads}, {len(frames)} {source} frames, {edges:.0f} hyperedges per frame, {precision}")
     for batch in (1, SHELF_BATCH if source == "shelf" else len(frames)):
-        best = None
-        for _ in range(3):
-            t = Stage1Timing()
-            model.associate(frames, batch_size=batch, timing=t)
-            ms = t.ms_per_frame()
-            best = ms if best is None or ms["total"] < best["total"] else best
+        best = best_stage1_timing(model, frames, batch, repeats=3)
         print(f"batch {batch:3d}: " + ", ".join(f"{k} {v:.2f}" for k, v in best.items()) + " ms/frame")
 
 

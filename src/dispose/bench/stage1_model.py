@@ -25,14 +25,20 @@ def _mean_edges(frames, cfg) -> float:
     return sum(p.graph.edges.shape[0] for p in prepare_frames(frames, cfg)) / len(frames)
 
 
-def _latency_row(model, frames, V: int, K: int, batch: int, edges: float, precision: str,
-                 data: str = "synthetic") -> dict:
+def best_stage1_timing(model, frames, batch: int, repeats: int = REPEATS) -> dict[str, float]:
+    """ms per frame of each Stage I part (:class:`Stage1Timing`) in the fastest of ``repeats`` runs."""
     best = None
-    for _ in range(REPEATS if V < 10 else 1):
+    for _ in range(repeats):
         t = Stage1Timing()
         model.associate(frames, batch_size=batch, timing=t)
         ms = t.ms_per_frame()
         best = ms if best is None or ms["total"] < best["total"] else best
+    return best
+
+
+def _latency_row(model, frames, V: int, K: int, batch: int, edges: float, precision: str,
+                 data: str = "synthetic") -> dict:
+    best = best_stage1_timing(model, frames, batch, REPEATS if V < 10 else 1)
     return {"bench": "stage1", "data": data, "V": V, "K": K, "frames": len(frames), "batch": batch,
             "precision": precision, "edges_per_frame": edges, **{f"{k}_ms": v for k, v in best.items()}}
 
