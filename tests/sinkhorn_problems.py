@@ -47,3 +47,9 @@ def support_problems(draw, max_views: int = 6, max_nodes: int = 6, max_edges: in
     return (torch.tensor(rows, dtype=torch.long).reshape(E, V), num_nodes,
             torch.tensor(vals, dtype=torch.float64).reshape(E), draw(st.sampled_from(["capacity", "unit"])),
             draw(st.integers(min_iters, 4)), draw(st.booleans()))
+
+
+def problem_plan(problem):
+    """The Sinkhorn plan of a drawn :func:`support_problems` problem (its marginal mode and fallback)."""
+    edges, num_nodes, _scores, marg, _iters, fallback = problem
+    return build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg, fallback_edge=fallback))

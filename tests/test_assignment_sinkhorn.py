@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 from hypothesis import given, settings
-from sinkhorn_problems import FINITE_EXTREME_SCORES, support_problems
+from sinkhorn_problems import FINITE_EXTREME_SCORES, problem_plan, support_problems
 
 from dispose.assignment.sinkhorn import (LOG_ZERO, EdgeSupport, SinkhornConfig, build_plan, run_sinkhorn,
                                          sparse_sinkhorn)
@@ -212,7 +212,7 @@ def test_never_nan_or_inf(problem):
 @given(support_problems(special=FINITE_EXTREME_SCORES))
 def test_batched_plan_reuse_is_pure(problem):
     edges, num_nodes, scores, marg, iters, fallback = problem
-    plan = build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg, fallback_edge=fallback))
+    plan = problem_plan(problem)
     a = run_sinkhorn(plan, scores, iters)
     b = run_sinkhorn(plan, scores, iters)
     assert torch.equal(a, b)

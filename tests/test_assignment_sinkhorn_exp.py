@@ -15,7 +15,7 @@ from dispose.assignment.sinkhorn import (
     run_sinkhorn,
 )
 from dispose.assignment.sinkhorn_exp import exp_domain_projection
-from sinkhorn_problems import batched_problem, support_problems
+from sinkhorn_problems import batched_problem, problem_plan, support_problems
 
 HYP = settings(max_examples=40, deadline=None)
 
@@ -93,7 +93,7 @@ def test_zero_iterations_and_empty_support():
                         special=(-math.inf, -745.0, 700.0), min_iters=1))
 def test_auto_equals_log_domain_property(problem):
     edges, num_nodes, scores, marg, iters, fallback = problem
-    plan = build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg, fallback_edge=fallback))
+    plan = problem_plan(problem)
     for kernel in ("auto", "torch"):
         out, grad = value_and_grad(plan, scores, iters, kernel)
         ref, ref_grad = value_and_grad(plan, scores, iters, "log")

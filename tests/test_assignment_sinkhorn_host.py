@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
-from sinkhorn_problems import batched_problem, support_problems
+from sinkhorn_problems import batched_problem, problem_plan, support_problems
 
 import dispose.assignment.sinkhorn as skh
 from dispose.assignment.sinkhorn import LOG_ZERO, EdgeSupport, SinkhornConfig, build_plan, run_sinkhorn
@@ -89,7 +89,7 @@ def test_empty_support():
 @given(support_problems())
 def test_host_sweep_never_nan_or_inf_and_equals_torch(problem):
     edges, num_nodes, scores, marg, iters, fallback = problem
-    plan = build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg, fallback_edge=fallback))
+    plan = problem_plan(problem)
     out = run_sinkhorn(plan, scores, iters)
     assert not torch.isnan(out).any() and not (out == math.inf).any()
     live_excluded = (scores == -math.inf) & ~plan.dead[: scores.numel()]  # dead edges give LOG_ZERO
@@ -105,7 +105,7 @@ def test_host_sweep_never_nan_or_inf_and_equals_torch(problem):
 def test_float32_host_sweep_never_nan_or_inf_and_equals_torch(problem):
     """float32 scores (the sampler may use them) with excluded edges and groups of -inf edges only."""
     edges, num_nodes, scores, marg, iters, fallback = problem
-    plan = build_plan(EdgeSupport.create(edges, num_nodes), SinkhornConfig(marginals=marg, fallback_edge=fallback))
+    plan = problem_plan(problem)
     s32 = scores.float()
     out = run_sinkhorn(plan, s32, iters, dtype=torch.float32)
     assert out.dtype == torch.float32 and not torch.isnan(out).any() and not (out == math.inf).any()

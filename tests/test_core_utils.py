@@ -142,3 +142,28 @@ def test_map_tensors_rebuilds_containers_and_routes_objects_with_to():
     assert isinstance(out["box"], Box) and torch.equal(out["box"].x, 2 * x) and out["box"].n == 3
     assert out["m"] == ("moved", "dev") and out["cls"] is Box and torch.equal(x, torch.ones(2))
     assert isinstance(map_tensors(Movable(), lambda t: t), Movable)  # no object hook: returned as is
+
+
+def test_weights_read_and_apply_errors_name_file_and_keys(tmp_path):
+    import safetensors.torch
+    import torch
+
+    from dispose.weights import apply_weights, read_safetensors
+
+    net = torch.nn.Linear(3, 2)
+    path = tmp_path / "w.safetensors"
+    safetensors.torch.save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(path))
+    state = read_safetensors(path)
+    other = torch.nn.Linear(3, 2)
+    assert apply_weights(state, other, source=path) == ([], [])
+    assert torch.equal(other.weight, net.weight)
+    with pytest.raises(DisposeInputError, match="weights file not found"):
+        read_safetensors(tmp_path / "missing.safetensors")
+    (tmp_path / "bad.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(DisposeInputError, match="bad.safetensors"):
+        read_safetensors(tmp_path / "bad.safetensors")
+    with pytest.raises(DisposeInputError, match=r"shape mismatch: bias \(2,\) vs model \(4,\), weight \(2, 3\) vs model \(4, 3\)"):
+        apply_weights(state, torch.nn.Linear(3, 4), source=path)
+    with pytest.raises(DisposeInputError, match=r"missing keys \[bias\]"):
+        apply_weights({"weight": state["weight"]}, torch.nn.Linear(3, 2), source=path)
+    assert apply_weights({"weight": state["weight"]}, torch.nn.Linear(3, 2), strict=False) == (["bias"], [])

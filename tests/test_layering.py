@@ -15,7 +15,7 @@ import pytest
 import dispose
 
 LAYERS = (
-    ("__init__", "errors", "checks", "configio", "fileio", "threads", "nested", "precision"),
+    ("__init__", "errors", "checks", "configio", "fileio", "threads", "nested", "precision", "weights"),
     ("geometry",),
     ("data",),
     ("assignment",),

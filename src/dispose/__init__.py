@@ -4,7 +4,8 @@ Layers, lowest first (a module imports only its own package and lower layers; en
 ``tests/test_layering.py``):
 
 0. cross-cutting helpers: :mod:`dispose.errors`, :mod:`dispose.checks`, :mod:`dispose.configio`,
-   :mod:`dispose.fileio`, :mod:`dispose.threads`, :mod:`dispose.nested`, :mod:`dispose.precision`.
+   :mod:`dispose.fileio`, :mod:`dispose.threads`, :mod:`dispose.nested`, :mod:`dispose.precision`,
+   :mod:`dispose.weights`.
 1. :mod:`dispose.geometry` - cameras, distortion, triangulation (pure torch).
 2. :mod:`dispose.data` - skeletons, frame structure, readers, heatmaps, synthetic scenes.
 3. :mod:`dispose.assignment` - Stage I (hypergraph, sparse Sinkhorn, projected diffusion) and the

@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-import safetensors.torch
 import torch
 from torch import nn
 
@@ -42,6 +41,7 @@ from dispose.regression.decoder import (
     LayerOutput,
 )
 from dispose.regression.encoder import KeypointEncoderConfig, KeypointHeatmapEncoder
+from dispose.weights import apply_weights, read_safetensors
 
 NUM_JOINTS = 15
 # Hip joints (Panoptic-15 l_hip, r_hip): their midpoint stands in for a missing mid-hip root.
@@ -351,16 +351,8 @@ def load_stage2(checkpoint: str | Path | None = None) -> Stage2Model:
         raise DisposeInputError("the model config is missing beside the weights", file=cfg_path,
                                 fix="keep the .yaml written with the .safetensors")
     model = Stage2Model(load_config(Stage2Config, cfg_path))
-    try:
-        state = safetensors.torch.load_file(str(weights))
-    except Exception as e:  # safetensors raises its own error types on corrupt files
-        raise DisposeInputError(f"cannot read weights: {e}", file=weights, fix="re-export the checkpoint") from None
-    own = model.state_dict()
-    bad = sorted(set(own) ^ set(state)) + sorted(k for k in own if k in state and own[k].shape != state[k].shape)
-    if bad:
-        raise DisposeInputError(f"weights do not match the config ({len(bad)} keys, e.g. {bad[:3]})", file=weights,
-                                fix="use the .yaml written together with these weights")
-    model.load_state_dict(state)
+    apply_weights(read_safetensors(weights, fix="re-export the checkpoint"), model, strict=True, source=weights,
+                  fix="use the .yaml written together with these weights")
     return model.eval()
 
 

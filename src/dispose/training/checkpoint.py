@@ -41,6 +41,8 @@ from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write, atomic_write_text
 from dispose.training.distributed import unwrap_model
 from dispose.training.seeding import capture_rng_state
+from dispose.weights import apply_weights as load_into
+from dispose.weights import read_safetensors
 
 FORMAT_VERSION = 1
 LATEST_FILE = "latest"
@@ -49,8 +51,6 @@ STATE_TENSORS_FILE = "state.safetensors"
 STATE_JSON_FILE = "state.json"
 CONFIG_FILE = "config.yaml"
 STEP_DIGITS = 8
-# How many missing / unexpected keys an error message lists before "... and N more".
-MAX_KEYS_SHOWN = 10
 
 
 @dataclass
@@ -217,14 +217,6 @@ def list_checkpoints(directory: str | Path) -> list[Path]:
 
 # ----------------------------------------------------------------------------- reading
 
-def _read_safetensors(path: Path) -> dict[str, torch.Tensor]:
-    try:
-        return safetensors.torch.load_file(str(path))
-    except Exception as e:  # safetensors raises its own error types for corrupt files
-        raise DisposeInputError(f"cannot read weights: {e}", file=path,
-                                fix="point to a model.safetensors written by dispose") from None
-
-
 def load_checkpoint(path: str | Path) -> CheckpointState:
     """Read one checkpoint directory written by :func:`save_checkpoint`."""
     path = Path(path)
@@ -239,12 +231,12 @@ def load_checkpoint(path: str | Path) -> CheckpointState:
         raise DisposeInputError(f"unsupported checkpoint format {state.get('format_version')!r}",
                                 file=path / STATE_JSON_FILE, field="format_version",
                                 fix=f"this dispose reads format {FORMAT_VERSION}")
-    tensors = _read_safetensors(path / STATE_TENSORS_FILE)
+    tensors = read_safetensors(path / STATE_TENSORS_FILE)
     config: dict = {}
     if (path / CONFIG_FILE).is_file():
         config = yaml.safe_load((path / CONFIG_FILE).read_text()) or {}
     return CheckpointState(
-        path=path, step=int(state["step"]), model_state=_read_safetensors(path / MODEL_FILE),
+        path=path, step=int(state["step"]), model_state=read_safetensors(path / MODEL_FILE),
         optimizer_state=decode_state(state["optimizer"], tensors),
         scheduler_state=decode_state(state["scheduler"], tensors),
         rng_state=decode_state(state["rng"], tensors), extra=decode_state(state["extra"], tensors),
@@ -300,12 +292,6 @@ def migrate_keys(state: Mapping[str, torch.Tensor], renames: Mapping[str, str] |
     return out
 
 
-def _key_list(keys: Sequence[str]) -> str:
-    keys = sorted(keys)
-    shown = ", ".join(keys[:MAX_KEYS_SHOWN])
-    return shown + (f" ... and {len(keys) - MAX_KEYS_SHOWN} more" if len(keys) > MAX_KEYS_SHOWN else "")
-
-
 def _weights_file(path: Path) -> Path:
     if path.is_file():
         return path
@@ -320,29 +306,13 @@ def _weights_file(path: Path) -> Path:
 
 def apply_weights(state: Mapping[str, torch.Tensor], model: torch.nn.Module, strict: bool = True,
                   source: str | Path | None = None) -> tuple[list[str], list[str]]:
-    """Copy a state dict into ``model`` (in place); returns ``(missing_keys, unexpected_keys)``.
+    """:func:`dispose.weights.apply_weights` into the bare module of ``model`` (DDP-wrapped or not).
 
-    Shape mismatches always raise :class:`DisposeInputError`, naming the keys and both
-    shapes; with ``strict`` missing or unexpected keys raise too, naming them.
-    ``source`` (the file the weights came from) is named in the message.
+    With ``strict``, missing or unexpected keys raise, and the message tells how to migrate them.
     """
-    inner = unwrap_model(model)
-    own = inner.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    bad_shape = [f"{k} {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
-                 for k in own if k in state and state[k].shape != own[k].shape]
-    if bad_shape:
-        raise DisposeInputError(f"weights do not fit the model, shape mismatch: {_key_list(bad_shape)}",
-                                file=source, fix="build the model with the config saved beside the weights")
-    if strict and (missing or unexpected):
-        raise DisposeInputError(
-            f"weights do not match the model: missing keys [{_key_list(missing)}], "
-            f"unexpected keys [{_key_list(unexpected)}]", file=source,
-            fix="migrate old key names with renames={'old.prefix': 'new.prefix'} / drop=['prefix'], "
-                "or load with strict=False")
-    inner.load_state_dict({k: v for k, v in state.items() if k in own}, strict=False)
-    return missing, unexpected
+    return load_into(state, unwrap_model(model), strict, source=source,
+                     fix="migrate old key names with renames={'old.prefix': 'new.prefix'} / drop=['prefix'], "
+                         "or load with strict=False; or build the model with the config saved beside the weights")
 
 
 def load_model_weights(path: str | Path, model: torch.nn.Module, strict: bool = True,
@@ -357,7 +327,7 @@ def load_model_weights(path: str | Path, model: torch.nn.Module, strict: bool = 
         renames / drop: key migration, see :func:`migrate_keys`.
     """
     file = _weights_file(Path(path))
-    return apply_weights(migrate_keys(_read_safetensors(file), renames, drop), model, strict, source=file)
+    return apply_weights(migrate_keys(read_safetensors(file), renames, drop), model, strict, source=file)
 
 
 def exported_config_path(weights_path: str | Path) -> Path:
