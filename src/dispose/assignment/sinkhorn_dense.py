@@ -100,7 +100,8 @@ class BenchResult(NamedTuple):
     reuse a plan (as the sampler does for its 22 projections): ``sparse_planned_s`` the default
     log-domain kernel (numpy on the host without autograd), ``sparse_planned_torch_s`` the same
     log-domain sweeps in torch (the training path), ``sparse_planned_exp_s`` the opt-in
-    exp-domain kernel (``kernel="auto"``); ``speedup`` = dense_s / sparse_s.
+    exp-domain kernel (``kernel="auto"``), each from the raw scores (start scores included);
+    ``speedup`` = dense_s / sparse_s.
     """
 
     sparse_s: float
@@ -144,10 +145,9 @@ def bench_sinkhorn(V: int = 5, N: int = 10, num_edges: int = 300, num_iters: int
     plan = build_plan(EdgeSupport.create(edges, [N] * V), cfg)
     sync = torch.cuda.synchronize if edges.is_cuda else (lambda: None)
 
-    start = start_scores(plan, scores, torch.float64)
     fns = (lambda: sparse_sinkhorn(scores, edges, [N] * V, num_iters, capacity=N),
            lambda: run_sinkhorn(plan, scores, num_iters),
-           lambda: log_domain_sweeps(plan, start, num_iters),
+           lambda: log_domain_sweeps(plan, start_scores(plan, scores, torch.float64), num_iters),
            lambda: run_sinkhorn(plan, scores, num_iters, kernel="auto"),
            lambda: dense_sinkhorn(dense, num_iters, cfg))
     best = [math.inf] * len(fns)
