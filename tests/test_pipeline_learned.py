@@ -68,3 +68,47 @@ def test_bad_checkpoint_paths(tmp_path):
     (tmp_path / "w.safetensors").write_bytes(b"")
     with pytest.raises(DisposeInputError, match="no config YAML"):
         resolve_checkpoint(tmp_path / "w.safetensors")
+
+
+def _exported_stage2(tmp_path, scale: float):
+    """The shipped Stage II model with its offset heads scaled by ``scale``, exported to ``tmp_path``."""
+    import torch
+
+    from dispose.regression.model import load_stage2
+    from dispose.training.checkpoint import export_weights
+    model = load_stage2()
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            if "offset" in name:
+                p.mul_(scale)
+    return export_weights(model, model.cfg, tmp_path / "mine.safetensors"), model
+
+
+@pytest.mark.parametrize("method", ["dispose", "mvpose+stage2"])
+def test_stage2_checkpoint_is_the_one_used(tmp_path, method):
+    path, model = _exported_stage2(tmp_path, 0.0)
+    m = make_method(method, stage2_checkpoint=path)
+    for k, v in model.state_dict().items():
+        assert np.array_equal(m.refiner.model.state_dict()[k].numpy(), v.numpy()), k
+    f = generate_frames(SceneConfig(num_people=(2, 2), num_views=5, seed=1), 1)[0]
+    assert not np.allclose(m(f).poses, make_method(method)(f).poses)  # not the shipped one
+
+
+def test_dispose_predict_takes_a_stage2_checkpoint(tmp_path):
+    path, _ = _exported_stage2(tmp_path, 0.5)
+    frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=5, seed=3), 1)
+    assert predict_from_coco_folder(tmp_path, frames, "dispose", ("--stage2-checkpoint", str(path))) == 0
+    assert read_predictions(tmp_path / "poses.json")[0].poses.shape[0] >= 1
+
+
+@pytest.mark.parametrize("method,kw,field", [
+    ("compose", {"checkpoint": "x"}, "--checkpoint"),
+    ("oracle", {"stage2_checkpoint": "x"}, "--stage2-checkpoint"),
+    ("dispose-stage1", {"stage2_checkpoint": "x"}, "--stage2-checkpoint"),
+    ("compose+stage2", {"checkpoint": "x", "stage2_checkpoint": "y"}, "--checkpoint"),
+    ("nonsense", {}, "--method"),
+])
+def test_checkpoints_a_method_cannot_use_are_errors(method, kw, field):
+    with pytest.raises(DisposeInputError) as e:
+        make_method(method, **kw)
+    assert e.value.field == field

@@ -20,7 +20,7 @@ def run(args) -> int:
     frames = generate_frames(scene, args.frames)
     print(f"synthetic scene: {len(frames)} frames, {args.views} cameras, up to {args.people} people (seed {args.seed})")
     cfg = PipelineConfig(stage1_precision=args.precision)
-    method = make_method(args.method, cfg, args.checkpoint)
+    method = make_method(args.method, cfg, args.checkpoint, args.stage2_checkpoint)
     preds, timing = run_method(method, frames, desc=args.method)
     scores = score_panoptic15(frames, preds)
     print(f"\nmethod {args.method}: {timing.ms_per_frame:.1f} ms per frame\n")

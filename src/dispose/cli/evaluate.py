@@ -18,7 +18,7 @@ def run(args) -> int:
     frames, info = load_dataset_frames(args.dataset, args.data, parse_range(args.frames), args.simulate_detections,
                                        args.setup, split="test")
     cfg = PipelineConfig(stage1_precision=args.precision)
-    spec = MethodSpec(args.method, cfg, args.checkpoint)
+    spec = MethodSpec(args.method, cfg, args.checkpoint, args.stage2_checkpoint)
     preds, timing = run_spec(spec, frames, args.workers, desc=f"{args.dataset} / {args.method}",
                              batch_frames=args.batch_frames)
     out = {"method": args.method, **info, "frames": len(frames), "ms_per_frame": timing.ms_per_frame,

@@ -13,7 +13,7 @@ import sys
 from dispose.errors import DisposeInputError
 
 # "oracle" is an evaluation reference (ground-truth association + plain DLT), only for `dispose eval`
-# "<solver>+stage2": the training-free association refined by Stage II (--checkpoint = Stage II checkpoint)
+# "<solver>+stage2": the training-free association refined by Stage II (its Stage II checkpoint: either flag)
 METHODS = ("triangulate", "compose", "mvpose", "dispose-stage1", "dispose", "compose+stage2", "mvpose+stage2",
            "oracle")
 # = dispose.precision.PRECISIONS, literal so that `dispose --help` does not import torch (tested)
@@ -24,8 +24,12 @@ def _add_method(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument("--method", default=default, choices=METHODS,
                    help=f"association / estimation method (default: {default})")
     p.add_argument("--checkpoint", default=None,
-                   help="Stage I checkpoint for dispose / dispose-stage1, Stage II checkpoint for "
-                        "<solver>+stage2 (default: the shipped one)")
+                   help="Stage I checkpoint for dispose / dispose-stage1 (a `dispose train stage1` run folder "
+                        "or its .safetensors), Stage II checkpoint for <solver>+stage2 (default: the shipped one)")
+    p.add_argument("--stage2-checkpoint", default=None,
+                   help="Stage II checkpoint for dispose / <solver>+stage2 (a `dispose train stage2` run folder "
+                        "or its .safetensors; default: the shipped one). After `dispose train all --out RUN`: "
+                        "--checkpoint RUN/stage1 --stage2-checkpoint RUN/stage2")
     p.add_argument("--precision", default="float32", choices=PRECISIONS,
                    help="dtype of the Stage I denoiser's sampling calls for dispose / dispose-stage1 (default "
                         "float32; bfloat16 is faster on CPUs with avx512_bf16, see docs/benchmarks.md)")

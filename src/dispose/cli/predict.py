@@ -35,7 +35,8 @@ def run(args) -> int:
         cams = cams.subset([cams.names.index(c) for c in wanted])
     frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame)
     print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
-    spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint)
+    spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
+                      args.stage2_checkpoint)
     preds, timing = run_spec(spec, frames, args.workers, desc=args.method, batch_frames=args.batch_frames)
     write_predictions(args.out, preds, args.method)
     people = sum(p.poses.shape[0] for p in preds)

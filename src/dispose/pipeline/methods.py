@@ -176,22 +176,43 @@ def make_solver(name: str, cfg: PipelineConfig = PipelineConfig()) -> Solver:
     return registry.make_solver(name, mvpose=cfg.mvpose)
 
 
-def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: str | Path | None = None) -> Method:
+def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: str | Path | None = None,
+                stage2_checkpoint: str | Path | None = None) -> Method:
     """The method called ``name`` (one of :data:`METHOD_NAMES`).
 
-    ``checkpoint``: the Stage I checkpoint for ``dispose*``, the Stage II one for ``<solver>+stage2``
-    (``None`` = the shipped one).
+    Args:
+        checkpoint: the Stage I checkpoint for ``dispose*``; for ``<solver>+stage2`` (no Stage I)
+            the Stage II one, as ``stage2_checkpoint``; ``None`` = the shipped one.
+        stage2_checkpoint: the Stage II checkpoint for ``dispose`` and ``<solver>+stage2``.
+
+    A checkpoint that the method would not use is an error (never silently ignored).
     """
+    check_choice(name, METHOD_NAMES, "--method", "method")
+    _check_checkpoints(name, checkpoint, stage2_checkpoint)
     if name in TRAINING_FREE:
         return solver_method(make_solver(name, cfg), cfg)
     if name in STAGE2_ON:
         from dispose.pipeline.refine import with_stage2
         from dispose.regression.refiner import make_stage2_refiner
         base = solver_method(make_solver(name[: -len(STAGE2_SUFFIX)], cfg), cfg)
-        return with_stage2(base, make_stage2_refiner(checkpoint, threads=cfg.torch_threads or None))
+        return with_stage2(base, make_stage2_refiner(stage2_checkpoint or checkpoint,
+                                                     threads=cfg.torch_threads or None))
     if name in ORACLE:
         return oracle_method(cfg)
-    if name in LEARNED:
-        from dispose.pipeline.learned import make_learned_method
-        return make_learned_method(name, cfg, checkpoint)
-    raise DisposeInputError(f"unknown method '{name}'", field="--method", fix=f"use one of {list(METHOD_NAMES)}")
+    from dispose.pipeline.learned import make_learned_method
+    return make_learned_method(name, cfg, checkpoint, stage2_checkpoint)
+
+
+def _check_checkpoints(name: str, checkpoint, stage2_checkpoint) -> None:
+    if name in TRAINING_FREE + ORACLE and (checkpoint is not None or stage2_checkpoint is not None):
+        flag = "--checkpoint" if checkpoint is not None else "--stage2-checkpoint"
+        raise DisposeInputError(f"method '{name}' is training-free and takes no checkpoint", field=flag,
+                                fix="drop the checkpoint, or choose a learned method (dispose, dispose-stage1, "
+                                    "<solver>+stage2)")
+    if name == "dispose-stage1" and stage2_checkpoint is not None:
+        raise DisposeInputError("method 'dispose-stage1' has no Stage II", field="--stage2-checkpoint",
+                                fix="use --method dispose to refine with a Stage II checkpoint")
+    if name in STAGE2_ON and checkpoint is not None and stage2_checkpoint is not None:
+        raise DisposeInputError(f"method '{name}' has no Stage I checkpoint; got both --checkpoint and "
+                                "--stage2-checkpoint", field="--checkpoint",
+                                fix="give the Stage II checkpoint once (either flag)")

@@ -36,14 +36,15 @@ PROBE_SECONDS = 0.05
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """How a worker builds its method: ``make_method(name, cfg, checkpoint)``."""
+    """How a worker builds its method: ``make_method(name, cfg, checkpoint, stage2_checkpoint)``."""
 
     name: str
     cfg: PipelineConfig = field(default_factory=PipelineConfig)
     checkpoint: str | None = None
+    stage2_checkpoint: str | None = None
 
     def build(self) -> Method:
-        return make_method(self.name, self.cfg, self.checkpoint)
+        return make_method(self.name, self.cfg, self.checkpoint, self.stage2_checkpoint)
 
 
 def predict_frames(method: Method, frames: Sequence[Frame], batch_frames: int = DEFAULT_BATCH_FRAMES
