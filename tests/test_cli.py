@@ -124,3 +124,24 @@ def test_help_does_not_import_torch():
     code = "import sys, dispose.cli.main as m; m.build_parser(); print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_predict_warns_plainly_when_translations_are_not_mm(tmp_path, capsys):
+    """A calibration in metres: a one-line warning about units, and one that no person was found."""
+    from dispose.data.coco import write_coco_detections
+    from coco_helpers import p15_to_coco
+    frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=4, seed=3), 2)
+    cams = frames[0].cameras
+    write_native_calibration(cams, tmp_path / "calib.json")
+    doc = json.loads((tmp_path / "calib.json").read_text())
+    for c in doc["cameras"]:
+        c["t"] = [x / 1000 for x in c["t"]]
+    (tmp_path / "calib.json").write_text(json.dumps(doc))
+    write_coco_detections(tmp_path / "dets", cams.names,
+                          {f.index: [p15_to_coco(v.poses) for v in f.views] for f in frames})
+    assert main(["predict", "--calibration", str(tmp_path / "calib.json"), "--detections", str(tmp_path / "dets"),
+                 "--out", str(tmp_path / "poses.json"), "--method", "triangulate"]) == 0
+    err = capsys.readouterr().err
+    assert "dispose predict: warning: " in err and "are the translations in metres" in err
+    assert "no person found" in err
+    assert "UserWarning" not in err and "return " not in err  # no Python warning format, no source line

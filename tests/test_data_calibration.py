@@ -165,3 +165,56 @@ def test_no_warning_with_explicit_size(shelf_json):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         read_voxelpose_calibration(shelf_json, image_size=[SHELF_SIZE] * 5)
+
+
+@pytest.fixture
+def native_json(tmp_path, shelf_json):
+    path = tmp_path / "rig.json"
+    write_native_calibration(read_voxelpose_calibration(shelf_json, image_size=SHELF_SIZE), path)
+    return path
+
+
+def _set(cam: int, key: str, value):
+    return lambda d: d["cameras"][cam].__setitem__(key, value)
+
+
+@pytest.mark.parametrize("edit, field, message", [
+    (lambda d: d["cameras"][1]["K"][2].__setitem__(2, 2.0), "cameras[1].K", "not an intrinsic matrix"),
+    (lambda d: d["cameras"][1]["K"][1].__setitem__(0, 5.0), "cameras[1].K", "not an intrinsic matrix"),
+    (lambda d: d["cameras"][2]["K"][0].__setitem__(0, -1000.0), "cameras[2].K", "focal lengths must be positive"),
+    (lambda d: d["cameras"][2]["K"][1].__setitem__(1, 0.0), "cameras[2].K", "focal lengths must be positive"),
+    (_set(3, "image_size", [0, 776]), "cameras[3].image_size", "image size must be positive"),
+    (_set(3, "image_size", [-1032, 776]), "cameras[3].image_size", "image size must be positive"),
+    (_set(4, "name", "0"), "cameras", r"camera name\(s\) \['0'\] appear more than once"),
+    (lambda d: d.pop("format"), "format", "not a 'dispose.cameras' file"),  # not taken for Panoptic
+])
+def test_native_errors_name_file_field_and_fix(tmp_path, native_json, edit, field, message):
+    bad = _edited(tmp_path, native_json, edit)
+    with pytest.raises(DisposeInputError, match=message) as info:
+        load_calibration(bad)
+    assert info.value.field == field and "bad.json" in str(info.value) and info.value.fix
+
+
+def test_other_formats_share_the_checks(tmp_path, shelf_json, data_root):
+    bad = _edited(tmp_path, shelf_json, lambda d: d["2"].__setitem__("fx", -5.0))
+    with pytest.raises(DisposeInputError, match="focal lengths") as info:
+        read_voxelpose_calibration(bad, image_size=SHELF_SIZE)
+    assert info.value.field == "2.K"
+    panoptic = data_root / "panoptic" / "160906_band1" / "calibration_160906_band1.json"
+    dup = _edited(tmp_path, panoptic, lambda d: d["cameras"][1].__setitem__("name", d["cameras"][0]["name"]))
+    with pytest.raises(DisposeInputError, match="more than once"):
+        read_panoptic_calibration(dup)
+    small = _edited(tmp_path, panoptic, lambda d: [c.__setitem__("resolution", [0, 1080]) for c in d["cameras"]])
+    with pytest.raises(DisposeInputError) as info:
+        read_panoptic_calibration(small, setup="CMU0")
+    assert info.value.field == "cameras[00_03].resolution"
+
+
+def test_translations_not_in_mm_warn(tmp_path, native_json):
+    metres = _edited(tmp_path, native_json,
+                     lambda d: [c.__setitem__("t", [x / 1000 for x in c["t"]]) for c in d["cameras"]])
+    with pytest.warns(UserWarning, match="are the translations in metres"):
+        load_calibration(metres)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_calibration(native_json)

@@ -9,6 +9,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
+from contextlib import contextmanager
+from pathlib import Path
 
 from dispose.errors import DisposeInputError
 
@@ -125,6 +128,28 @@ _HANDLERS = {
 }
 
 
+_PACKAGE_DIR = str(Path(__file__).resolve().parent.parent)
+
+
+@contextmanager
+def _plain_warnings(command: str):
+    """Show dispose's own warnings as ``dispose COMMAND: warning: ...`` lines (no source line);
+    warnings of other packages keep Python's format."""
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, UserWarning) and str(Path(filename).resolve()).startswith(_PACKAGE_DIR):
+            print(f"dispose {command}: warning: {message}", file=sys.stderr)
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = default
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -137,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     module = importlib.import_module(_HANDLERS[args.command])
     try:
-        return int(module.run(args) or 0)
+        with _plain_warnings(args.command):
+            return int(module.run(args) or 0)
     except DisposeInputError as e:
         print(f"dispose {args.command}: error: {e}", file=sys.stderr)
         return 2

@@ -1,6 +1,8 @@
 """``dispose predict``: 3D poses for every frame of a user's calibrated data."""
 from __future__ import annotations
 
+import sys
+
 from dispose.data.calibration import load_calibration
 from dispose.data.user_detections import load_user_frames
 from dispose.errors import DisposeInputError
@@ -41,4 +43,9 @@ def run(args) -> int:
     write_predictions(args.out, preds, args.method)
     people = sum(p.poses.shape[0] for p in preds)
     print(f"wrote {args.out}: {people} people in {len(preds)} frames ({timing.ms_per_frame:.1f} ms per frame)")
+    seen = sum(sum(len(v.poses) > 0 for v in f.views) >= 2 for f in frames)
+    if people == 0 and seen:
+        print(f"dispose predict: warning: no person found, although {seen} frames have detections in two or more "
+              "cameras: check that the calibration fits the detections (camera names, world-to-camera R and t, "
+              "t in millimetres, image size) and --min-score", file=sys.stderr)
     return 0

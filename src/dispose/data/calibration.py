@@ -41,6 +41,14 @@ M_TO_MM = 1000.0  # 4D Association RT and Shelf/Campus actorsGT.mat are in metre
 # with 6 decimals, so its orthogonality error is ~1e-6.
 ROTATION_TOLERANCE = 1e-3
 
+# Intrinsics must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0; entries meant to be 0 or 1
+# may deviate by this much (files store them as printed floats).
+INTRINSICS_TOLERANCE = 1e-6
+
+# ours: camera centres of a real multi-view rig lie further apart than this; closer ones mean the
+# translations are not in millimetres (e.g. metres), and a warning says so.
+MIN_CAMERA_SPREAD_MM = 20.0
+
 # CMU Panoptic world is y-down (floor at y = 0, people at negative y). The
 # release remaps (x, y, z) -> (x, z, -y) so that z is up: X_new = M X_old.
 PANOPTIC_TO_ZUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -55,6 +63,10 @@ PANOPTIC_SETUPS: dict[str, tuple[str, ...]] = {
     "CMU3": tuple(f"00_{n:02d}" for n in (10, 12, 16, 18)),
     "CMU4": tuple(f"00_{n:02d}" for n in (6, 7, 10, 12)),
 }
+
+# Camera-entry keys that only one of the two {"cameras": [...]} layouts uses (format detection).
+NATIVE_ONLY_KEYS = ("image_size", "dist")
+PANOPTIC_ONLY_KEYS = ("resolution", "distCoef", "type", "panel", "node")
 
 SUPPORTED_FORMATS = (
     f"native ({{'format': '{NATIVE_FORMAT}', ...}})",
@@ -129,9 +141,51 @@ def _camera_entries(path: Path, camera_ids: Sequence[str] | None, layout: str) -
     return data, _select(keys, camera_ids, path)
 
 
-def _make(path: Path, K, R, t, dist, sizes, names) -> Cameras:
+def _check_intrinsics(K: np.ndarray, path: Path, field: str) -> None:
+    """``K`` (3, 3) must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0."""
+    zero_one = np.abs(K[[1, 2, 2, 2], [0, 0, 1, 2]] - (0.0, 0.0, 0.0, 1.0)).max()
+    if zero_one > INTRINSICS_TOLERANCE:
+        raise DisposeInputError(f"is not an intrinsic matrix: the bottom row is {K[2].tolist()} and K[1][0] is "
+                                f"{K[1, 0]:g}", file=path, field=field,
+                                fix="write K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] in pixels")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise DisposeInputError(f"focal lengths must be positive, got fx = {K[0, 0]:g}, fy = {K[1, 1]:g}",
+                                file=path, field=field, fix="write the focal lengths in pixels (> 0)")
+
+
+def _check_unique(names: Sequence[str], path: Path, field: str) -> None:
+    seen, dup = set(), []
+    for n in names:
+        (dup.append(n) if n in seen else seen.add(n))
+    if dup:
+        raise DisposeInputError(f"camera name(s) {sorted(set(dup))} appear more than once", file=path, field=field,
+                                fix="give every camera its own name")
+
+
+def _warn_if_not_mm(t: np.ndarray, R: np.ndarray, path: Path) -> None:
+    centres = -np.einsum("vji,vj->vi", R, t)  # C = -R^T t, mm
+    spread = float(np.linalg.norm(centres - centres.mean(0), axis=1).max()) if len(t) > 1 else np.inf
+    if spread < MIN_CAMERA_SPREAD_MM:
+        warnings.warn(f"{path}: the camera centres lie within {spread:.3g} mm of their mean: are the translations "
+                      "in metres or centimetres? dispose expects millimetres (docs/formats.md)", stacklevel=3)
+
+
+def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[{name}]",
+          size_key: str = "image_size") -> Cameras:
+    """Cameras from per-camera arrays, after the checks every format shares.
+
+    ``where(name)`` is the field prefix of a camera in the file and ``size_key`` the name of its
+    image-size field, for error messages.
+    """
     if not names:
         raise DisposeInputError("no cameras", file=path, field="cameras", fix="list at least one camera")
+    _check_unique(names, path, "cameras")
+    for name, k, size in zip(names, K, sizes):
+        _check_intrinsics(k, path, f"{where(name)}.K")
+        if not (size > 0).all():
+            raise DisposeInputError(f"image size must be positive, got {size.tolist()}", file=path,
+                                    field=f"{where(name)}.{size_key}", fix="write (width, height) in pixels")
+    _warn_if_not_mm(np.stack(t), np.stack(R), path)
     return Cameras.create(np.stack(K), np.stack(R), np.stack(t), np.stack(dist), np.stack(sizes), names=names)
 
 
@@ -189,7 +243,7 @@ def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Se
         ts.append(-R @ T)
         dists.append(np.array([k[0], k[1], p[0], p[1], k[2], 0.0, 0.0, 0.0]))
         sizes.append(_voxelpose_size(image_size, name, index, entry, path, K))
-    return _make(path, Ks, Rs, ts, dists, sizes, names)
+    return _make(path, Ks, Rs, ts, dists, sizes, names, where=str, size_key="width/height")
 
 
 # ----------------------------------------------------------------------------- CMU Panoptic
@@ -221,6 +275,7 @@ def read_panoptic_calibration(path: str | Path, cameras: Sequence[str] | None = 
     if not isinstance(entries, list):
         raise DisposeInputError("missing camera list", file=path, field="cameras",
                                 fix="use the Panoptic layout {'cameras': [...]}")
+    _check_unique([str(e.get("name")) for e in entries if isinstance(e, dict)], path, "cameras")
     by_name = {str(e.get("name")): e for e in entries if isinstance(e, dict)}
     if cameras is None:
         cameras = [n for n, e in by_name.items() if e.get("type", "hd") == "hd"]
@@ -241,7 +296,7 @@ def read_panoptic_calibration(path: str | Path, cameras: Sequence[str] | None = 
             warnings.warn(f"{path}: camera '{name}' has no resolution; estimating from the principal point",
                           stacklevel=2)
             sizes.append(np.round(2 * Ks[-1][:2, 2]))
-    return _make(path, Ks, Rs, ts, dists, sizes, names)
+    return _make(path, Ks, Rs, ts, dists, sizes, names, size_key="resolution")
 
 
 # ----------------------------------------------------------------------------- 4D Association
@@ -263,7 +318,7 @@ def read_4da_calibration(path: str | Path, camera_ids: Sequence[str] | None = No
             dist[: min(8, d.size)] = _array(d[:8], (min(8, d.size),), path, f"{name}.distCoeff")
         dists.append(dist)
         sizes.append(_array(_get(entry, "imgSize", path, name), (2,), path, f"{name}.imgSize"))
-    return _make(path, Ks, Rs, ts, dists, sizes, names)
+    return _make(path, Ks, Rs, ts, dists, sizes, names, where=str, size_key="imgSize")
 
 
 # ----------------------------------------------------------------------------- native
@@ -299,7 +354,9 @@ def read_native_calibration(path: str | Path, camera_ids: Sequence[str] | None =
     entries = data.get("cameras")
     if not isinstance(entries, list):
         raise DisposeInputError("missing camera list", file=path, field="cameras", fix="add a 'cameras' list")
-    by_name = {str(_get(e, "name", path, f"cameras[{i}]")): e for i, e in enumerate(entries)}
+    listed = [str(_get(e, "name", path, f"cameras[{i}]")) for i, e in enumerate(entries)]
+    _check_unique(listed, path, "cameras")
+    by_name = dict(zip(listed, entries))
     names = _select(list(by_name), camera_ids, path)
     Ks, Rs, ts, dists, sizes = [], [], [], [], []
     for name in names:
@@ -324,7 +381,11 @@ def detect_calibration_format(data: Any) -> str | None:
     if data.get("format") == NATIVE_FORMAT:
         return "native"
     if isinstance(data.get("cameras"), list):
-        return "panoptic"
+        entries = [e for e in data["cameras"] if isinstance(e, dict)]
+        native_keys = any(k in e for e in entries for k in NATIVE_ONLY_KEYS)
+        panoptic_keys = any(k in e for e in entries for k in PANOPTIC_ONLY_KEYS)
+        # a native file that lost its "format" field: the native reader says what is missing
+        return "native" if native_keys and not panoptic_keys else "panoptic"
     entries = [v for v in data.values() if isinstance(v, dict)]
     if entries and len(entries) == len(data):
         if all("RT" in e and "K" in e for e in entries):
