@@ -63,3 +63,53 @@ def test_missing_camera_file(tmp_path):
         read_coco_detections(tmp_path, ["0", "1"])
     with pytest.raises(DisposeInputError, match="not found"):
         read_coco_detections(tmp_path / "missing", ["0"])
+
+
+def test_all_entries_of_another_category_warn(tmp_path):
+    kps = [10.0, 20.0, 0.9] * 17
+    (tmp_path / "0.json").write_text(json.dumps([{"image_id": 0, "category_id": 2, "keypoints": kps}] * 3))
+    with pytest.warns(UserWarning, match="all 3 entries have a category_id other than 1"):
+        assert read_coco_detections(tmp_path, ["0"]) == {}
+
+
+def _user_folder(tmp_path, transform):
+    """Two ring cameras (1000 x 800) and one COCO file each, keypoints passed through ``transform``."""
+    from ring_rigs import ring_cams
+    cams = ring_cams(2)
+    rng = np.random.default_rng(0)
+    poses = _poses(rng, 2)
+    poses[..., 0] *= 1000 / 1920
+    poses[..., 1] *= 800 / 1080
+    write_coco_detections(tmp_path, cams.names, {0: [transform(poses.copy()), transform(poses.copy())]})
+    return cams
+
+
+@pytest.mark.parametrize("transform, match", [
+    (lambda p: p / np.array([1000.0, 800.0, 1.0]), "normalised coordinates"),
+    (lambda p: p * np.array([1.0, 1.0, 100.0]), "scores reach"),
+    (lambda p: p + np.array([3000.0, 0.0, 0.0]), "far outside"),
+])
+def test_user_detections_in_another_convention_warn(tmp_path, transform, match):
+    from dispose.data.user_detections import load_user_frames
+    cams = _user_folder(tmp_path, transform)
+    with pytest.warns(UserWarning, match=match):
+        load_user_frames(tmp_path, cams)
+
+
+def test_user_detections_in_pixels_do_not_warn(tmp_path):
+    import warnings
+
+    from dispose.data.user_detections import load_user_frames
+    cams = _user_folder(tmp_path, lambda p: p)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert len(load_user_frames(tmp_path, cams)) == 1
+
+
+def test_missing_user_file_is_named(tmp_path):
+    from dispose.data.user_detections import load_user_frames
+    cams = _user_folder(tmp_path, lambda p: p)
+    (tmp_path / f"{cams.names[1]}.json").unlink()
+    with pytest.raises(DisposeInputError, match=rf"missing detection file\(s\) \['{cams.names[1]}.json'\]") as e:
+        load_user_frames(tmp_path, cams)
+    assert e.value.field == "--detections"

@@ -36,6 +36,9 @@ def run(args) -> int:
                                     field="--cameras", fix=f"choose among {list(cams.names)}")
         cams = cams.subset([cams.names.index(c) for c in wanted])
     frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame)
+    if not frames:
+        print(f"dispose predict: warning: {args.detections} holds no detections (above --min-score) for any "
+              "frame; the output will be empty", file=sys.stderr)
     print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
     spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
                       args.stage2_checkpoint)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -52,11 +53,13 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[np.ndarray]]:
         raise DisposeInputError("expected a list of detections", file=path, field="<root>",
                                 fix="write a COCO results list [{image_id, keypoints, score}, ...]")
     by_frame: dict[int, list[np.ndarray]] = {}
+    other_category = 0
     for n, entry in enumerate(entries):
         if not isinstance(entry, dict) or "image_id" not in entry or "keypoints" not in entry:
             raise DisposeInputError("entry without image_id or keypoints", file=path, field=f"[{n}]",
                                     fix="each entry needs image_id, keypoints and score")
         if entry.get("category_id", PERSON_CATEGORY) != PERSON_CATEGORY:
+            other_category += 1
             continue
         frame = _frame_index(entry["image_id"], path, n)
         try:
@@ -74,6 +77,9 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[np.ndarray]]:
         if score < min_score:
             continue
         by_frame.setdefault(frame, []).append(kps.reshape(COCO17.num_joints, 3))
+    if entries and other_category == len(entries):
+        warnings.warn(f"{path}: all {len(entries)} entries have a category_id other than {PERSON_CATEGORY} (person) "
+                      "and were skipped", stacklevel=3)
     return by_frame
 
 

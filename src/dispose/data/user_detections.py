@@ -11,8 +11,11 @@ Supported layouts (see docs/formats.md), detected from the folder's content:
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Sequence
+
+import numpy as np
 
 from dispose.checks import check_choice
 from dispose.data.body25 import read_body25
@@ -46,10 +49,62 @@ def detect_layout(directory: Path, cams: Cameras) -> str:
         return "coco"
     if _per_camera_files(directory, cams, ".txt"):
         return "body25"
-    raise DisposeInputError(
-        f"no detection files for cameras {list(cams.names)}", file=directory, field="--detections",
-        fix="put one COCO JSON (<camera>.json) or BODY25 text file (<camera>.txt) per camera there, "
-            "or a VoxelPose pred_*.pkl")
+    raise DisposeInputError(_missing_files_message(directory, cams), file=directory, field="--detections",
+                            fix="put one COCO JSON (<camera>.json) or BODY25 text file (<camera>.txt) per camera "
+                                "there (named after the calibration's cameras or 0, 1, ...), or a VoxelPose pred_*.pkl")
+
+
+def _missing_files_message(directory: Path, cams: Cameras) -> str:
+    """Which per-camera files are missing, for the naming and suffix that came closest."""
+    best = None
+    for suffix in (".json", ".txt"):
+        for names in (list(cams.names), [str(v) for v in range(cams.num_views)]):
+            missing = [f"{n}{suffix}" for n in names if not (directory / f"{n}{suffix}").is_file()]
+            if best is None or len(missing) < len(best):
+                best = missing
+    if best is not None and len(best) < cams.num_views:
+        return f"missing detection file(s) {best} (the calibration has cameras {list(cams.names)})"
+    return f"no detection files for cameras {list(cams.names)}"
+
+
+# ours: detections whose keypoints all lie within this many pixels of the origin look normalised to [0, 1]
+NORMALISED_COORD_LIMIT = 1.5
+# ours: keypoints further than this fraction of the image size outside it mean the wrong camera or image size
+OUTSIDE_IMAGE_FRACTION = 0.5
+# ours: confidences above this are not in [0, 1] (heatmap maxima may overshoot 1 a little)
+MAX_SCORE = 1.5
+
+
+def check_detection_ranges(frames: Sequence[Frame], cams: Cameras, source: Path) -> None:
+    """Warn when a camera's detections look like another convention than pixels and [0, 1] scores.
+
+    Per camera, over all frames: keypoints (score > 0) that never exceed
+    :data:`NORMALISED_COORD_LIMIT` are normalised coordinates; keypoints far outside the image
+    (:data:`OUTSIDE_IMAGE_FRACTION`) mean swapped camera files or a wrong image size; scores above
+    :data:`MAX_SCORE` are percentages or logits. Each is a warning naming the camera, not an error (a detector may
+    legitimately report a few such points).
+    """
+    for v, name in enumerate(cams.names):
+        pts = [f.views[v].poses.reshape(-1, 3) for f in frames if len(f.views[v].poses)]
+        if not pts:
+            continue
+        pts = np.concatenate(pts)
+        seen = pts[pts[:, 2] > 0]
+        if not len(seen):
+            continue
+        W, H = cams.image_size[v].tolist()
+        if np.abs(seen[:, :2]).max() <= NORMALISED_COORD_LIMIT < min(W, H):
+            warnings.warn(f"{source}: camera '{name}': every keypoint lies within {NORMALISED_COORD_LIMIT} px of "
+                          "the image origin: normalised coordinates? dispose expects pixels of the original image",
+                          stacklevel=3)
+        margin = OUTSIDE_IMAGE_FRACTION * np.array([W, H])
+        outside = ((seen[:, :2] < -margin) | (seen[:, :2] > np.array([W, H]) + margin)).any(1).mean()
+        if outside > OUTSIDE_IMAGE_FRACTION:
+            warnings.warn(f"{source}: camera '{name}': {100 * outside:.0f} % of the keypoints lie far outside its "
+                          f"{W:g} x {H:g} image: wrong camera order, camera names or image size?", stacklevel=3)
+        if seen[:, 2].max() > MAX_SCORE:
+            warnings.warn(f"{source}: camera '{name}': keypoint scores reach {seen[:, 2].max():g}; dispose expects "
+                          "confidences in [0, 1] (divide percentages by 100)", stacklevel=3)
 
 
 def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto", min_score: float = 0.0,
@@ -94,8 +149,10 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
     if missing:
         raise DisposeInputError(f"frame(s) {missing[:5]} have no detections", file=directory, field="frames",
                                 fix=f"ask for frames among {sorted(per_frame)[:3]}...{sorted(per_frame)[-3:]}")
-    return [Frame(index=int(f), cameras=cams, views=_min_score(per_frame[f], min_score),
-                  meta={"detections": layout}) for f in wanted]
+    out = [Frame(index=int(f), cameras=cams, views=_min_score(per_frame[f], min_score),
+                 meta={"detections": layout}) for f in wanted]
+    check_detection_ranges(out, cams, directory)
+    return out
 
 
 def _coco_names(directory: Path, cams: Cameras) -> list[str]:
