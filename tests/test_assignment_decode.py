@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dispose.assignment.decode import (DecodeConfig, decode_roots, edge_scores, greedy_round, make_heatmap_sampler,
-                                       root_confidence, triangulate_roots)
+                                       merge_complementary, root_confidence, triangulate_roots)
 from dispose.assignment.types import Hypergraph
 from dispose.errors import DisposeInputError
 
@@ -169,3 +169,38 @@ def test_decode_with_real_heatmaps(ring_cameras):
     out = decode_roots(graph, x0, ring_cameras, heatmap_sampler=sampler)
     # bilinear sampling of a sigma = 2 cell Gaussian off its peak loses a few percent
     assert ((out.scores <= 0.3) & (out.scores > 0.3 * 0.95)).all()
+
+
+def test_merge_complementary_hand_case():
+    """(0, 0, -, -) and (-, -, 0, 0) are one person when (0, 0, 0, 0) is retained; (1, 1, -, -) and
+    (-, -, 1, -) have no retained union and stay apart; (2, -, 2, -) shares view 2 with nothing chosen."""
+    edges = torch.tensor([[0, 0, -1, -1], [-1, -1, 0, 0], [0, 0, 0, 0], [1, 1, -1, -1], [-1, -1, 1, -1]])
+    score = torch.tensor([0.3, 0.2, 0.01, 0.25, 0.1], dtype=torch.float64)
+    sel, merged = merge_complementary(torch.tensor([0, 1, 3, 4]), edges, score)
+    assert sel.tolist() == [2, 3, 4]  # the union first: 0.3 + 0.2
+    torch.testing.assert_close(merged, torch.tensor([0.5, 0.25, 0.1], dtype=torch.float64))
+    none, _ = merge_complementary(torch.zeros(0, dtype=torch.long), edges, score)
+    assert none.numel() == 0
+
+
+def test_merge_chains_three_parts():
+    edges = torch.tensor([[0, -1, -1], [-1, 0, -1], [-1, -1, 0], [0, 0, -1], [0, 0, 0]])
+    score = torch.tensor([0.1, 0.1, 0.1, 0.0, 0.0], dtype=torch.float64)
+    sel, merged = merge_complementary(torch.tensor([0, 1, 2]), edges, score)
+    assert sel.tolist() == [4] and float(merged[0]) == pytest.approx(0.3)
+
+
+def test_decode_merges_a_split_person_unless_disabled(ring_cameras):
+    graph, gt = hand_graph(ring_cameras, missing=())
+    full = (graph.edges == gt[0]).all(1)
+    first = (graph.edges[:, :2] == gt[0, :2]).all(1) & (graph.edges[:, 2:] == -1).all(1)
+    rest = (graph.edges[:, :2] == -1).all(1) & (graph.edges[:, 2:] == gt[0, 2:]).all(1)
+    assert int(full.sum()) == int(first.sum()) == int(rest.sum()) == 1
+    x0 = torch.full((graph.edges.shape[0],), 0.0005, dtype=torch.float64)
+    x0[first], x0[rest] = 0.09, 0.08  # person 0 split in two parts that outscore its full edge
+    for p in (1, 2):
+        x0[(graph.edges == gt[p]).all(1)] = 0.07
+    merged = decode_roots(graph, x0, ring_cameras)
+    assert {tuple(r) for r in merged.edges.tolist()} == {tuple(r) for r in gt.tolist()}
+    split = decode_roots(graph, x0, ring_cameras, DecodeConfig(merge_complementary=False))
+    assert split.edges.shape[0] == 4  # the release decoding outputs person 0 twice

@@ -5,6 +5,8 @@
    real views; sort descending (stable: ties keep the lower edge index first).
 3. Accept an edge when none of its nodes is used yet, up to ``max_people``; mark its
    nodes used (this is the paper's "suppress collinear entries").
+3b. (ours, ``merge_complementary``) Merge accepted edges with no view in common whose union is
+   a retained hyperedge: one person split in two (:func:`merge_complementary`).
 4. Triangulate the accepted edges' root pixels with the weighted DLT of
    :func:`dispose.geometry.triangulate` (weights = node scores; the release uses a
    ray-space DLT with the same weights).
@@ -36,6 +38,9 @@ class DecodeConfig:
     matcher_threshold: float = 1e-3  # release: matcher_threshold
     min_real_views: int = 2  # release: edges with < 2 real views are dropped
     max_people: int = 10  # release: N = 10 slots
+    # ours (not in paper or release): accepted edges with no view in common whose union is itself a
+    # retained hyperedge (so it passed the geometric pruning) are one person split in two; merge them
+    merge_complementary: bool = True
 
 
 @dataclass(frozen=True)
@@ -97,6 +102,45 @@ def greedy_round(x0_hat: torch.Tensor, cue: torch.Tensor, edges: torch.Tensor, n
     return torch.tensor(chosen, dtype=torch.long, device=edges.device)
 
 
+def merge_complementary(chosen: torch.Tensor, edges: torch.Tensor, score: torch.Tensor
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Merge accepted edges that are parts of one retained hyperedge.
+
+    Greedy rounding can accept two edges with no view in common, e.g. ``(a, b, -, -)`` and
+    ``(-, -, c, d)``, when the support also holds their union ``(a, b, c, d)``: one person whose
+    mass the projection spread over sub-edges, who would otherwise be output twice. Pairs are merged
+    while one exists (highest combined score first); the union takes the sum of the parts' scores.
+
+    Args:
+        chosen: (P,) accepted edge indices (``greedy_round``). edges: (E, V) node index or DUSTBIN.
+        score: (E,) edge scores (``edge_scores``).
+
+    Returns:
+        (P',) edge indices (P' <= P) and their (P',) scores, in descending score order.
+    """
+    rows = edges.detach().cpu().numpy()
+    index = {tuple(r): e for e, r in enumerate(rows.tolist())}
+    people = [(int(e), float(score[e])) for e in chosen.tolist()]
+    while True:
+        best = None
+        for i in range(len(people)):
+            for j in range(i + 1, len(people)):
+                a, b = rows[people[i][0]], rows[people[j][0]]
+                if ((a != DUSTBIN) & (b != DUSTBIN)).any():
+                    continue
+                union = index.get(tuple(np.where(a != DUSTBIN, a, b).tolist()))
+                total = people[i][1] + people[j][1]
+                if union is not None and (best is None or total > best[2]):
+                    best = (i, j, total, union)
+        if best is None:
+            break
+        i, j, total, union = best
+        people = [p for k, p in enumerate(people) if k not in (i, j)] + [(union, total)]
+    people.sort(key=lambda p: -p[1])
+    return (torch.tensor([p[0] for p in people], dtype=torch.long, device=edges.device),
+            torch.tensor([p[1] for p in people], dtype=score.dtype))
+
+
 def triangulate_roots(cams: Cameras, node_uv: torch.Tensor, node_score: torch.Tensor,
                       edges_global: torch.Tensor) -> torch.Tensor:
     """Weighted DLT of the selected edges' root pixels.
@@ -145,11 +189,16 @@ def decode_roots(graph: Hypergraph, x0_hat: torch.Tensor, cams: Cameras, cfg: De
         root_joint: index into the J axis of ``graph.node_uv`` (0 for root-only graphs).
     """
     sel = greedy_round(x0_hat, graph.cue, graph.edges, graph.num_real, cfg)
+    escore = edge_scores(x0_hat.detach().double(), graph.cue.detach()).cpu()
+    if cfg.merge_complementary:
+        sel, sel_score = merge_complementary(sel, graph.edges, escore)
+    else:
+        sel_score = escore[sel.cpu()]
     g_edges = graph.global_edges()[sel]
     uv, score = graph.node_uv[:, root_joint], graph.node_score[:, root_joint]
     roots = triangulate_roots(cams, uv, score, g_edges)
-    conf = root_confidence(edge_scores(x0_hat[sel].double(), graph.cue[sel]).to(roots.dtype), roots, score,
-                           g_edges, cams, heatmap_sampler)
+    conf = root_confidence(sel_score.to(device=roots.device, dtype=roots.dtype), roots, score, g_edges, cams,
+                           heatmap_sampler)
     return RootDecoding(edges=graph.edges[sel], roots=roots, scores=conf, edge_index=sel)
 
 
