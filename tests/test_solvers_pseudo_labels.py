@@ -12,6 +12,7 @@ from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 from dispose.solvers.mvpose import solve_mvpose
+from dispose.solvers.pseudo_label_format import NOT_RECORDED, config_differences
 from dispose.solvers.pseudo_labels import (FORMAT_VERSION, CurationConfig, PseudoLabelConfig, PseudoLabelFrame,
                                            PseudoLabelWriter, curate_pseudo_2d, generate_pseudo_labels,
                                            read_pseudo_labels)
@@ -86,6 +87,19 @@ def test_version_and_format_mismatch(tmp_path, rng):
         read_pseudo_labels(tmp_path)
     with pytest.raises(DisposeInputError, match="index"):
         read_pseudo_labels(tmp_path / "nowhere")
+
+
+def test_config_differences_lists_dotted_keys():
+    old = {"a": 1, "b": {"c": [1, 2], "d": "x"}}
+    assert config_differences(old, old) == []
+    assert config_differences(old, {"a": 1, "b": {"c": [1, 3]}, "e": 0}) == [
+        ("config.b.c", [1, 2], [1, 3]), ("config.b.d", "x", NOT_RECORDED), ("config.e", NOT_RECORDED, 0)]
+
+
+def test_writer_refuses_a_file_as_directory(tmp_path):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(DisposeInputError, match="not a directory"):
+        PseudoLabelWriter(tmp_path / "f", 3)
 
 
 def test_corrupted_chunk_is_reported(tmp_path, rng):
@@ -194,6 +208,18 @@ def test_resume_after_interruption(tmp_path, ring_cameras, rng):
                                progress=False)
     again = generate_pseudo_labels(frames, solve_mvpose, tmp_path / "pl", cfg, resume=False, progress=False)
     assert again.num_skipped == 0 and len(read_pseudo_labels(tmp_path / "pl")) == 6
+
+
+def test_resume_with_other_run_settings_is_refused(tmp_path, ring_cameras, rng):
+    frames = _frames(ring_cameras, rng, 2, people=1)
+    generate_pseudo_labels(frames[:1], solve_mvpose, tmp_path / "pl", progress=False, run={"solver": "mvpose"})
+    with pytest.raises(DisposeInputError, match="config.run.solver was 'mvpose', now 'compose'") as e:
+        generate_pseudo_labels(frames, solve_mvpose, tmp_path / "pl", progress=False, run={"solver": "compose"})
+    assert e.value.field == "config.run.solver"
+    with pytest.raises(DisposeInputError, match="config.run was"):  # labelled with a run, resumed without
+        generate_pseudo_labels(frames, solve_mvpose, tmp_path / "pl", progress=False)
+    summary = generate_pseudo_labels(frames, solve_mvpose, tmp_path / "pl", progress=False, run={"solver": "mvpose"})
+    assert summary.num_skipped == 1 and read_pseudo_labels(tmp_path / "pl").config["run"] == {"solver": "mvpose"}
 
 
 def test_generate_input_errors(tmp_path, ring_cameras, rng):

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -16,14 +18,60 @@ def set_threads(n: int | None) -> None:
 
 
 def parse_range(text: str | None, flag: str = "--frames") -> range | None:
-    """``"300:601"`` -> range(300, 601); None -> None."""
+    """``"300:601"`` -> range(300, 601); None -> None. The range must be non-empty and start at >= 0."""
     if text is None:
         return None
     try:
         a, b = text.split(":")
-        return range(int(a), int(b))
+        out = range(int(a), int(b))
     except ValueError:
         raise DisposeInputError(f"bad frame range '{text}'", field=flag, fix="write START:STOP, e.g. 300:601") from None
+    if out.start < 0 or len(out) == 0:
+        raise DisposeInputError(f"frame range '{text}' is empty or starts below 0", field=flag,
+                                fix="write START:STOP with 0 <= START < STOP (STOP excluded), e.g. 300:601")
+    return out
+
+
+def check_positive(value: int, flag: str, what: str) -> int:
+    """``value`` if >= 1, else an error naming ``flag``."""
+    if value < 1:
+        raise DisposeInputError(f"{what} must be >= 1, got {value}", field=flag, fix=f"pass {flag} 1 or more")
+    return value
+
+
+def check_output_file(path: str | Path, flag: str, inputs: Sequence[str | Path] = ()) -> Path:
+    """An output file path that can be written and would not replace an input.
+
+    ``inputs``: files or folders the command reads; the output may be none of them, nor inside one
+    of the folders.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise DisposeInputError("is a folder", file=path, field=flag, fix="give a file name, e.g. out/poses.json")
+    target = path.resolve()
+    for given in inputs:
+        src = Path(given).resolve()
+        if target == src or (src.is_dir() and src in target.parents):
+            raise DisposeInputError(f"would overwrite the input {given}", file=path, field=flag,
+                                    fix="write the output somewhere else")
+    parent = next((p for p in target.parents if p.exists()), None)
+    if parent is None or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise DisposeInputError("cannot be written here (no writable folder)", file=path, field=flag,
+                                fix="choose a location you can write to")
+    return path
+
+
+def check_output_dir(path: str | Path, flag: str) -> Path:
+    """An output folder path: an existing folder or a new one in a writable place."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise DisposeInputError("exists and is not a folder", file=path, field=flag,
+                                fix="give a folder name (it is created if missing)")
+    parent = next((p for p in path.resolve().parents if p.exists()), None)
+    if not path.exists() and (parent is None or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK)):
+        raise DisposeInputError("cannot be created here (no writable folder)", file=path, field=flag,
+                                fix="choose a location you can write to")
+    return path
 
 
 def write_json(path: str | Path | None, data: dict) -> None:

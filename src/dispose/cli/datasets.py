@@ -9,6 +9,10 @@ from dispose.data.paths import default_data_root
 from dispose.errors import DisposeInputError
 
 
+DEFAULT_SETUP = "CMU0"  # = the --setup default of `dispose eval` (the paper's training rig)
+DEFAULT_SYNTHETIC_FRAMES = 100  # ours: frames of `dispose eval synthetic` without --frames
+
+
 def _data_dir(dataset: str, data: str | None) -> Path:
     d = Path(data) if data else default_data_root() / dataset
     if not d.is_dir():
@@ -18,10 +22,17 @@ def _data_dir(dataset: str, data: str | None) -> Path:
 
 
 def load_dataset_frames(dataset: str, data: str | None, frames_range: range | None, simulate_seed: int | None,
-                        setup: str = "CMU0", split: str = "test") -> tuple[list[Frame], dict]:
+                        setup: str = DEFAULT_SETUP, split: str = "test") -> tuple[list[Frame], dict]:
     """Frames of ``dataset`` (shelf, campus, panoptic, synthetic) and a description of where they came from."""
     info: dict = {"dataset": dataset}
+    if simulate_seed is not None and simulate_seed < 0:
+        raise DisposeInputError(f"the seed must be >= 0, got {simulate_seed}", field="--simulate-detections",
+                                fix="pass a non-negative integer seed")
     if dataset in ("shelf", "campus"):
+        if simulate_seed is not None or setup != DEFAULT_SETUP:
+            flag = "--simulate-detections" if simulate_seed is not None else "--setup"
+            raise DisposeInputError(f"{flag} does not apply to {dataset} (it has real detections and one rig)",
+                                    field=flag, fix=f"drop {flag}")
         from dispose.data.shelf import load_shelf_campus
         frames = load_shelf_campus(_data_dir(dataset, data), dataset, split=split, frames=frames_range)
         info["detections"] = frames[0].meta.get("detections") if frames else None
@@ -38,6 +49,11 @@ def load_dataset_frames(dataset: str, data: str | None, frames_range: range | No
         root = _data_dir(dataset, data)
         seqs = [root] if (root / "hdPose3d_stage1_coco19").is_dir() else sorted(
             p for p in root.iterdir() if (p / "hdPose3d_stage1_coco19").is_dir())
+        if len(seqs) > 1 and frames_range is not None:
+            raise DisposeInputError(f"{root} holds {len(seqs)} sequences with their own frame numbers; --frames "
+                                    "applies to one sequence", file=root, field="--frames",
+                                    fix=f"pass --data {root / seqs[0].name} (one sequence) with --frames, or drop "
+                                        "--frames to evaluate every frame of every sequence")
         frames = []
         for s in seqs:
             frames += load_panoptic(s, setup=setup, frames=frames_range)
@@ -50,6 +66,7 @@ def load_dataset_frames(dataset: str, data: str | None, frames_range: range | No
     from dispose.data.synthetic import SceneConfig, generate_frames
     seed = simulate_seed or 0
     scene = SceneConfig(num_people=(1, 4), num_views=5, seed=seed)
-    frames = generate_frames(scene, len(frames_range) if frames_range else 100)
+    frames = (generate_frames(scene, len(frames_range), first_frame=frames_range.start) if frames_range
+              else generate_frames(scene, DEFAULT_SYNTHETIC_FRAMES))
     info.update(scene=config_to_dict(scene))
     return frames, info

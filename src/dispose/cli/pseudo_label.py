@@ -1,12 +1,24 @@
 """``dispose pseudo-label``: 2D pseudo-poses, correspondences and pseudo-3D with a training-free solver."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from dispose.cli.common import parse_range
 from dispose.cli.datasets import load_dataset_frames
+from dispose.configio import config_to_dict
+from dispose.errors import DisposeInputError
 from dispose.pipeline.methods import PipelineConfig, make_solver
-from dispose.solvers.pseudo_labels import PseudoLabelConfig, generate_pseudo_labels
+from dispose.solvers.compose import ComposeConfig
+from dispose.solvers.pseudo_label_format import INDEX_FILE, config_differences, read_index, short_repr
+from dispose.solvers.pseudo_labels import PseudoLabelConfig, generate_pseudo_labels, labelling_config
+
+# The run settings stored in index.json["config"]["run"] (besides PseudoLabelConfig), each with the
+# flag that sets it: a resume whose settings differ is refused, naming that flag.
+RUN_FLAGS = {"solver": "--solver", "solver_config": "--solver", "dataset": "--dataset", "data": "--data",
+             "simulate_detections": "--simulate-detections", "source": "--data"}
+RESUME_FIX = "resume with the same settings, write to another --out, or pass --no-resume to label it again"
+PANOPTIC_POSES = "hdPose3d_stage1_coco19"  # the ground-truth folder of a Panoptic sequence (dispose.data.panoptic)
 
 
 def _guess_dataset(data: str) -> str:
@@ -17,17 +29,88 @@ def _guess_dataset(data: str) -> str:
         return "shelf"
     if (d / "calibration_campus.json").is_file():
         return "campus"
-    return "panoptic"
+    if (d / PANOPTIC_POSES).is_dir() or any((p / PANOPTIC_POSES).is_dir() for p in d.iterdir()):
+        return "panoptic"
+    raise DisposeInputError("not a Shelf, Campus or Panoptic folder", file=d, field="--data",
+                            fix="point --data at the dataset folder (or a Panoptic sequence), or pass --dataset")
+
+
+def _check_args(args, frames: range | None) -> str:
+    """The dataset kind, after refusing flags that cannot work together (before loading anything)."""
+    if args.data != "synthetic" and not Path(args.data).is_dir():
+        raise DisposeInputError("data folder not found", file=args.data, field="--data",
+                                fix="pass an existing Shelf, Campus or Panoptic folder, or 'synthetic'")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise DisposeInputError("exists and is not a folder", file=args.out, field="--out",
+                                fix="pass a new or existing pseudo-label folder")
+    dataset = args.dataset or _guess_dataset(args.data)
+    if (dataset == "synthetic") != (args.data == "synthetic"):
+        raise DisposeInputError(f"--dataset {dataset} with --data {args.data}", field="--dataset",
+                                fix="synthetic frames need --data synthetic (and a folder needs another --dataset)")
+    if frames is not None and (len(frames) == 0 or frames.start < 0):
+        raise DisposeInputError(f"empty or negative frame range '{args.frames}'", field="--frames",
+                                fix="write START:STOP with 0 <= START < STOP, e.g. 300:306")
+    seed = args.simulate_detections
+    if seed is not None and dataset in ("shelf", "campus"):
+        raise DisposeInputError(f"{dataset} has its own 2D detections", field="--simulate-detections",
+                                fix="leave --simulate-detections out for Shelf and Campus")
+    if seed is not None and seed < 0:
+        raise DisposeInputError(f"negative seed {seed}", field="--simulate-detections", fix="pass a seed >= 0")
+    return dataset
+
+
+def _load_frames(args, dataset: str, frames: range | None) -> tuple[list, dict]:
+    if dataset != "synthetic":
+        split = "all" if dataset in ("shelf", "campus") and frames else "test"
+        return load_dataset_frames(dataset, args.data, frames, args.simulate_detections, split=split)
+    return load_dataset_frames(dataset, None, frames, args.simulate_detections)  # frames a..b keep their indices
+
+
+def _run_settings(args, dataset: str, pipeline: PipelineConfig, info: dict) -> dict:
+    """Everything besides PseudoLabelConfig that changes the labels (JSON form, as stored)."""
+    solver_cfg = pipeline.mvpose if args.solver == "mvpose" else ComposeConfig()  # = dispose.solvers.registry
+    seed = args.simulate_detections if dataset != "synthetic" else args.simulate_detections or 0  # = the loader
+    run = {"solver": args.solver, "solver_config": config_to_dict(solver_cfg), "dataset": dataset,
+           "data": "synthetic" if dataset == "synthetic" else str(Path(args.data).resolve()),
+           "simulate_detections": seed, "source": info}
+    return json.loads(json.dumps(run))
+
+
+def _check_resume(out: Path, config: dict) -> None:
+    """Refuse to add frames to a folder labelled with other settings (or with unrecorded ones)."""
+    if not (out / INDEX_FILE).is_file():
+        return
+    index = read_index(out)
+    diffs = config_differences(index.get("config", {}), config) if index["chunks"] else []
+    if not diffs:
+        return
+    key, was, now = diffs[0]
+    if "run" not in index.get("config", {}):
+        raise DisposeInputError("these pseudo-labels do not record their solver, data and detection seed (written "
+                                "by an older dispose), so resuming them could mix settings", file=out / INDEX_FILE,
+                                field="--out", fix="write to another --out, or pass --no-resume to label it again")
+    parts = key.split(".")  # config.run.<setting>... or config.pseudo_labels...
+    flag = RUN_FLAGS.get(parts[2], "--out") if parts[1] == "run" else "--out"
+    raise DisposeInputError(f"the existing frames were labelled with other settings: {key} was {short_repr(was)}, "
+                            f"this run has {short_repr(now)}", file=out / INDEX_FILE, field=flag, fix=RESUME_FIX)
 
 
 def run(args) -> int:
-    dataset = args.dataset or _guess_dataset(args.data)
-    frames, info = load_dataset_frames(dataset, None if args.data == "synthetic" else args.data,
-                                       parse_range(args.frames), args.simulate_detections, split="all"
-                                       if dataset in ("shelf", "campus") and args.frames else "test")
+    frames_range = parse_range(args.frames)
+    dataset = _check_args(args, frames_range)
+    frames, info = _load_frames(args, dataset, frames_range)
+    if not frames:
+        where = f" in --frames {args.frames}" if args.frames else ""
+        raise DisposeInputError(f"{dataset} has no frames{where}", file=args.data,
+                                field="--frames" if args.frames else "--data",
+                                fix="pick frames the dataset has (START:STOP, STOP exclusive)")
+    pipeline, cfg = PipelineConfig(), PseudoLabelConfig()
+    settings = _run_settings(args, dataset, pipeline, info)
+    if not args.no_resume:
+        _check_resume(Path(args.out), labelling_config(cfg, settings))
     print(f"{dataset}: {len(frames)} frames; solver {args.solver}; writing {args.out}")
-    solve = make_solver(args.solver, PipelineConfig())
-    summary = generate_pseudo_labels(frames, solve, args.out, PseudoLabelConfig(), resume=not args.no_resume)
+    solve = make_solver(args.solver, pipeline)
+    summary = generate_pseudo_labels(frames, solve, args.out, cfg, resume=not args.no_resume, run=settings)
     print(f"labelled {summary.num_frames} frames ({summary.num_skipped} already done) in {summary.seconds:.1f} s")
     print(f"people: {summary.num_people} accepted, {summary.rejected_skeletons} skeletons rejected")
     print("people per frame:", dict(sorted(summary.people_per_frame.items())))

@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -101,8 +101,29 @@ class PseudoLabels:
 
 
 # --------------------------------------------------------------------------- writing
-def _read_index(path: Path) -> dict:
-    index_path = path / INDEX_FILE
+NOT_RECORDED = "(not recorded)"  # how config_differences shows a key that one side lacks
+MAX_LISTED = 3  # ours: differences named in the writer's error message
+SHORT_REPR = 60  # ours: characters of a value shown in that message
+
+
+def config_differences(old: Any, new: Any, path: str = "config") -> list[tuple[str, Any, Any]]:
+    """``(dotted key, old value, new value)`` for every leaf where two JSON configs differ."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        keys = list(old) + [k for k in new if k not in old]
+        return [d for k in keys
+                for d in config_differences(old.get(k, NOT_RECORDED), new.get(k, NOT_RECORDED), f"{path}.{k}")]
+    return [] if old == new else [(path, old, new)]
+
+
+def short_repr(value: Any) -> str:
+    """``repr(value)``, cut to :data:`SHORT_REPR` characters (for error messages)."""
+    text = repr(value)
+    return text if len(text) <= SHORT_REPR else text[:SHORT_REPR] + "..."
+
+
+def read_index(path: str | Path) -> dict:
+    """The validated ``index.json`` of a pseudo-label directory (without reading the chunks)."""
+    index_path = Path(path) / INDEX_FILE
     try:
         index = json.loads(index_path.read_text())
     except FileNotFoundError:
@@ -141,9 +162,12 @@ class PseudoLabelWriter:
         self.path = Path(path)
         self.chunk_size = chunk_size
         self._buffer: list[PseudoLabelFrame] = []
+        if self.path.exists() and not self.path.is_dir():
+            raise DisposeInputError("exists and is not a directory", file=self.path, field="path",
+                                    fix="write the pseudo-labels to a directory")
         self.path.mkdir(parents=True, exist_ok=True)
         if (self.path / INDEX_FILE).exists():
-            index = _read_index(self.path)
+            index = read_index(self.path)
             if index["num_views"] != num_views:
                 raise DisposeInputError(f"existing pseudo-labels have {index['num_views']} views, not {num_views}",
                                         file=self.path / INDEX_FILE, field="num_views",
@@ -155,12 +179,15 @@ class PseudoLabelWriter:
         else:
             index = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "joint_set": "panoptic15",
                      "num_joints": NUM_JOINTS, "num_views": num_views, "chunks": []}
-        if config is not None and index["chunks"] and index.get("config") != json.loads(json.dumps(config)):
-            raise DisposeInputError("existing pseudo-labels were generated with other settings",
-                                    file=self.path / INDEX_FILE, field="config",
+        new_config = json.loads(json.dumps(config)) if config is not None else index.get("config", {})
+        diffs = config_differences(index.get("config", {}), new_config)
+        if index["chunks"] and diffs:
+            listed = "; ".join(f"{k} was {short_repr(a)}, now {short_repr(b)}" for k, a, b in diffs[:MAX_LISTED])
+            raise DisposeInputError(f"existing pseudo-labels were generated with other settings ({listed})",
+                                    file=self.path / INDEX_FILE, field=diffs[0][0],
                                     fix="resume with the same settings, write elsewhere, or pass resume=False")
         index["camera_names"] = list(camera_names) or index.get("camera_names", [])
-        index["config"] = config if config is not None else index.get("config", {})
+        index["config"] = new_config
         self._index = index
         self.written: set[int] = set()
         for chunk in index["chunks"]:
@@ -271,7 +298,7 @@ def _check_chunk(z: dict[str, np.ndarray], file: Path, V: int) -> None:
 def read_pseudo_labels(path: str | Path) -> PseudoLabels:
     """Read and validate a pseudo-label directory (raises :class:`DisposeInputError` on bad files)."""
     path = Path(path)
-    index = _read_index(path)
+    index = read_index(path)
     V = int(index["num_views"])
     if index["num_joints"] != NUM_JOINTS:
         raise DisposeInputError(f"num_joints {index['num_joints']}, expected {NUM_JOINTS}", file=path / INDEX_FILE,

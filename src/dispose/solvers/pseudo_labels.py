@@ -25,7 +25,7 @@ from dispose.solvers.registry import Solver
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "PseudoLabelFrame", "PseudoLabels", "PseudoLabelWriter",
            "read_pseudo_labels", "CurationConfig", "curate_pseudo_2d", "PseudoLabelConfig", "PseudoLabelSummary",
-           "label_frame", "generate_pseudo_labels"]
+           "label_frame", "labelling_config", "generate_pseudo_labels"]
 
 
 # --------------------------------------------------------------------------- curation
@@ -144,22 +144,31 @@ def _histogram(values: Iterable[int]) -> dict[int, int]:
     return {int(v): int(c) for v, c in zip(vals, counts)}
 
 
+def labelling_config(cfg: PseudoLabelConfig = PseudoLabelConfig(), run: dict | None = None) -> dict:
+    """The settings stored in ``index.json["config"]``, compared on resume: ``cfg`` (less ``chunk_size``)
+    and, when given, ``run`` (the solver and where the frames and detections came from)."""
+    settings = asdict(cfg)
+    settings.pop("chunk_size")  # storage only: resuming with another chunk size is fine
+    return {"pseudo_labels": settings} if run is None else {"pseudo_labels": settings, "run": run}
+
+
 def generate_pseudo_labels(frames: Sequence[Frame], solve: Solver, out_path: str | Path,
                            cfg: PseudoLabelConfig = PseudoLabelConfig(), resume: bool = True,
-                           progress: bool = True) -> PseudoLabelSummary:
+                           progress: bool = True, run: dict | None = None) -> PseudoLabelSummary:
     """Label ``frames`` with ``solve`` (e.g. ``functools.partial(solve_mvpose, cfg=...)``) into ``out_path``.
 
     Frames whose index the directory already holds are skipped when ``resume`` (an interrupted
     run loses at most its last unflushed chunk). All frames must share one camera rig size V.
+    ``run``: a JSON-serialisable description of the other settings that change the labels (the
+    solver and its settings, the data, the detection seed); ``solve`` itself cannot be compared,
+    so pass ``run`` to have a resume with another solver or data refused.
     """
     if not frames:
         raise DisposeInputError("no frames to label", field="frames", fix="pass at least one Frame")
     V = frames[0].num_views
     start = time.perf_counter()
     people, views_pp, rejected, skipped = [], [], 0, 0
-    settings = asdict(cfg)
-    settings.pop("chunk_size")  # storage only: resuming with another chunk size is fine
-    writer = PseudoLabelWriter(out_path, V, frames[0].cameras.names, {"pseudo_labels": settings},
+    writer = PseudoLabelWriter(out_path, V, frames[0].cameras.names, labelling_config(cfg, run),
                                cfg.chunk_size, resume)
     with writer:
         for frame in tqdm(frames, desc="pseudo-labels", disable=not progress):

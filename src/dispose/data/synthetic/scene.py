@@ -135,12 +135,14 @@ def _area_center(cfg: SceneConfig, cameras: Cameras) -> tuple[float, float]:
 
 
 def generate_frames(cfg: SceneConfig, num_frames: int, cameras: Cameras | None = None,
-                    bank: PoseBank | None = None) -> list[Frame]:
+                    bank: PoseBank | None = None, first_frame: int = 0) -> list[Frame]:
     """``num_frames`` synthetic frames with ground truth and simulated detections.
 
     Args:
         cfg: what to draw.
         num_frames: how many frames.
+        first_frame: index of the first frame; frame ``i`` depends only on ``cfg`` and ``i``, so
+            frames ``a..b`` equal those of a run from 0.
         cameras: the rig for ``cfg.rig == "real"`` (required then, refused otherwise).
         bank: the pose bank for ``pose_source`` ``bank``/``mixed``.
 
@@ -160,7 +162,10 @@ def generate_frames(cfg: SceneConfig, num_frames: int, cameras: Cameras | None =
     frames: list[Frame] = []
     rig = cameras
     center = _area_center(cfg, rig) if rig is not None else None
-    for i in range(int(num_frames)):
+    if first_frame < 0:
+        raise DisposeInputError(f"first_frame must be >= 0, got {first_frame}", field="first_frame",
+                                fix="frame indices start at 0")
+    for i in range(int(first_frame), int(first_frame) + int(num_frames)):
         if cfg.rig != "real" and (rig is None or cfg.rig_per_frame):
             rig = make_rig(cfg.rig, _frame_rng(cfg.seed, i if cfg.rig_per_frame else 0, RIG_STREAM),
                            cfg.num_views, cfg.rig_config)

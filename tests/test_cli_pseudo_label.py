@@ -1,0 +1,109 @@
+"""`dispose pseudo-label`: resuming only with the same settings, frame ranges, and its input errors."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from dispose.cli.main import main
+from dispose.data.synthetic import SceneConfig, generate_frames
+from dispose.solvers.pseudo_labels import read_pseudo_labels
+
+
+def _label(out, *extra: str) -> int:
+    return main(["pseudo-label", "--data", "synthetic", "--solver", "mvpose", "--out", str(out), *extra])
+
+
+def _error(capsys) -> str:
+    return capsys.readouterr().err
+
+
+@pytest.mark.parametrize("changed, flag", [(["--solver", "compose"], "--solver"),
+                                           (["--simulate-detections", "2"], "--simulate-detections")])
+def test_resume_with_other_settings_is_refused(tmp_path, capsys, changed, flag):
+    out = tmp_path / "pl"
+    assert _label(out, "--frames", "0:2", "--simulate-detections", "1") == 0
+    # argparse keeps a repeated flag's last value: `changed` overrides the first run's setting
+    assert _label(out, "--frames", "0:3", "--simulate-detections", "1", *changed) == 2
+    err = _error(capsys)
+    assert f"field '{flag}'" in err and "--no-resume" in err and "another --out" in err
+    assert read_pseudo_labels(out).frame_index.tolist() == [0, 1]  # nothing was added
+    assert _label(out, "--frames", "0:3", "--simulate-detections", "1", "--no-resume", *changed) == 0
+    assert read_pseudo_labels(out).frame_index.tolist() == [0, 1, 2]
+
+
+def test_resume_records_the_run_settings(tmp_path, capsys):
+    out = tmp_path / "pl"
+    assert _label(out, "--frames", "0:2", "--simulate-detections", "0") == 0
+    assert _label(out, "--frames", "0:3") == 0  # the default synthetic seed is 0: same labels, resumed
+    assert "2 already done" in capsys.readouterr().out
+    run = read_pseudo_labels(out).config["run"]
+    assert run["solver"] == "mvpose" and run["dataset"] == "synthetic" and run["simulate_detections"] == 0
+    assert run["solver_config"] and run["source"]["scene"]["seed"] == 0
+
+
+def test_resume_of_a_folder_without_run_settings_is_refused(tmp_path, capsys):
+    out = tmp_path / "pl"
+    assert _label(out, "--frames", "0:2") == 0
+    index = json.loads((out / "index.json").read_text())
+    del index["config"]["run"]  # as written before the run settings were recorded
+    (out / "index.json").write_text(json.dumps(index))
+    assert _label(out, "--frames", "0:3") == 2
+    err = _error(capsys)
+    assert "field '--out'" in err and "older dispose" in err and "--no-resume" in err
+    assert _label(out, "--frames", "0:3", "--no-resume") == 0
+
+
+def test_synthetic_frames_are_frame_indices(tmp_path):
+    out = tmp_path / "pl"
+    assert _label(out, "--frames", "100:103") == 0
+    labels = read_pseudo_labels(out)
+    assert labels.frame_index.tolist() == [100, 101, 102]
+    drawn = generate_frames(SceneConfig(num_people=(1, 4), num_views=5, seed=0), 103)[100:]
+    assert labels.det_count.tolist() == [[len(v.poses) for v in f.views] for f in drawn]
+
+
+@pytest.mark.parametrize("frames", ["5:0", "3:3", "-2:3"])
+def test_empty_or_negative_range_names_frames(tmp_path, capsys, frames):
+    assert _label(tmp_path / "pl", f"--frames={frames}") == 2
+    assert "field '--frames'" in _error(capsys)
+    assert not (tmp_path / "pl").exists()
+
+
+def test_missing_data_folder_names_data(tmp_path, capsys):
+    assert main(["pseudo-label", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "pl")]) == 2
+    err = _error(capsys)
+    assert "field '--data'" in err and "not found" in err and "--simulate-detections" not in err
+
+
+def test_folder_of_unknown_kind_names_data(tmp_path, capsys):
+    assert main(["pseudo-label", "--data", str(tmp_path), "--out", str(tmp_path / "pl")]) == 2
+    assert "field '--data'" in _error(capsys)
+
+
+def test_no_frames_gives_the_cli_message(tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["pseudo-label", "--data", str(empty), "--dataset", "panoptic", "--simulate-detections", "1",
+                 "--out", str(tmp_path / "pl")]) == 2
+    err = _error(capsys)
+    assert "no frames" in err and "field '--data'" in err and "pass at least one Frame" not in err
+
+
+@pytest.mark.parametrize("extra, field", [(["--dataset", "shelf"], "--dataset"),
+                                          (["--simulate-detections", "-1"], "--simulate-detections")])
+def test_inconsistent_flags_are_refused(tmp_path, capsys, extra, field):
+    assert _label(tmp_path / "pl", "--frames", "0:2", *extra) == 2
+    assert f"field '{field}'" in _error(capsys)
+
+
+def test_simulated_detections_on_shelf_are_refused(data_root, tmp_path, capsys):
+    assert main(["pseudo-label", "--data", str(data_root / "shelf"), "--simulate-detections", "1",
+                 "--frames", "300:302", "--out", str(tmp_path / "pl")]) == 2
+    assert "field '--simulate-detections'" in _error(capsys)
+
+
+def test_out_is_a_file(tmp_path, capsys):
+    (tmp_path / "f.json").write_text("{}")
+    assert _label(tmp_path / "f.json", "--frames", "0:2", "--no-resume") == 2
+    assert "field '--out'" in _error(capsys)
