@@ -145,3 +145,99 @@ def test_predict_warns_plainly_when_translations_are_not_mm(tmp_path, capsys):
     assert "dispose predict: warning: " in err and "are the translations in metres" in err
     assert "no person found" in err
     assert "UserWarning" not in err and "return " not in err  # no Python warning format, no source line
+
+
+def _coco_rig(tmp_path, views=4, index_names=False):
+    """A synthetic rig written as a user would: native calibration + one COCO file per camera."""
+    from coco_helpers import p15_to_coco
+    from dispose.data.coco import write_coco_detections
+    frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=views, seed=3), 2)
+    cams = frames[0].cameras
+    write_native_calibration(cams, tmp_path / "calib.json")
+    names = [str(v) for v in range(views)] if index_names else cams.names
+    write_coco_detections(tmp_path / "dets", names, {f.index: [p15_to_coco(v.poses) for v in f.views] for f in frames})
+    return frames, cams
+
+
+def _predict(tmp_path, *extra):
+    return main(["predict", "--calibration", str(tmp_path / "calib.json"), "--detections", str(tmp_path / "dets"),
+                 "--method", "triangulate", *extra])
+
+
+@pytest.mark.parametrize("index_names", [False, True])
+def test_predict_camera_subset_reads_each_cameras_own_file(tmp_path, index_names):
+    """--cameras with files named by camera or by rig index: the subset's detections are its own."""
+    frames, cams = _coco_rig(tmp_path, index_names=index_names)
+    subset = ",".join(cams.names[1:])
+    assert _predict(tmp_path, "--cameras", subset, "--out", str(tmp_path / "p.json")) == 0
+    for f, p in zip(frames, read_predictions(tmp_path / "p.json")):
+        d = np.linalg.norm(p.poses[:, None, 2] - f.gt.poses[None, :, 2], axis=-1)
+        assert p.poses.shape[0] >= 1 and (d.min(1) < 50).all()  # other cameras' files would give no such fit
+
+
+def test_predict_refuses_bad_flags_and_outputs(tmp_path, capsys):
+    _coco_rig(tmp_path)
+    out = str(tmp_path / "p.json")
+    cases = [(("--cameras", "0,0", "--out", out), "--cameras"),
+             (("--out", str(tmp_path / "calib.json")), "would overwrite the input"),
+             (("--out", str(tmp_path / "dets" / "x.json")), "would overwrite the input"),
+             (("--out", str(tmp_path)), "is a folder"),
+             (("--min-score", "2", "--out", out), "--min-score"),
+             (("--first-frame", "-3", "--out", out), "--first-frame"),
+             (("--image-size", "640x480", "--out", out), "does not apply to a native calibration"),
+             (("--workers", "0", "--out", out), "--workers")]
+    for extra, message in cases:
+        if extra[:2] == ("--cameras", "0,0"):
+            extra = ("--cameras", f"{read_cam_names(tmp_path)[0]},{read_cam_names(tmp_path)[0]}", *extra[2:])
+        assert _predict(tmp_path, *extra) == 2, extra
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, (extra, err)
+    assert not (tmp_path / "p.json").exists()
+    assert json.loads((tmp_path / "calib.json").read_text())["format"] == "dispose.cameras"  # untouched
+
+
+def read_cam_names(tmp_path):
+    return [c["name"] for c in json.loads((tmp_path / "calib.json").read_text())["cameras"]]
+
+
+def test_body25_without_image_size_is_an_error(tmp_path, data_root, capsys):
+    shelf = data_root / "shelf"
+    code = main(["predict", "--calibration", str(shelf / "calibration_shelf.json"), "--detections",
+                 str(shelf / "openpose_body25"), "--out", str(tmp_path / "p.json"), "--method", "triangulate"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--image-size" in err and "BODY25" in err
+
+
+def test_commands_check_their_numbers_and_paths_first(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    cases = [(["demo", "--out", str(tmp_path / "d"), "--frames", "0"], "--frames"),
+             (["demo", "--out", str(tmp_path / "d"), "--views", "1"], "--views"),
+             (["demo", "--out", str(tmp_path / "file")], "is not a folder"),
+             (["eval", "synthetic", "--frames", "5:0", "--method", "triangulate"], "--frames"),
+             (["eval", "synthetic", "--frames", "0:2", "--method", "triangulate", "--json", str(tmp_path)],
+              "is a folder"),
+             (["eval", "shelf", "--setup", "CMU1", "--method", "triangulate"], "--setup"),
+             (["eval", "panoptic", "--simulate-detections", "-1"], "--simulate-detections")]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, (argv, err)
+
+
+def test_eval_synthetic_frames_keep_their_indices(tmp_path):
+    from dispose.cli.datasets import load_dataset_frames
+    frames, _ = load_dataset_frames("synthetic", None, range(7, 9), None)
+    assert [f.index for f in frames] == [7, 8]
+    ref = generate_frames(SceneConfig(num_people=(1, 4), num_views=5, seed=0), 9)
+    assert np.array_equal(frames[1].gt.poses, ref[8].gt.poses)
+
+
+def test_os_errors_are_one_line(tmp_path, capsys, monkeypatch):
+    import dispose.cli.demo as demo
+
+    def fail(args):
+        raise PermissionError(13, "Permission denied", str(tmp_path / "x"))
+    monkeypatch.setattr(demo, "run", fail)
+    assert main(["demo", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dispose demo: error: ") and "Permission denied" in err and str(tmp_path / "x") in err

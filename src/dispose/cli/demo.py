@@ -4,17 +4,25 @@ from __future__ import annotations
 from pathlib import Path
 
 from dispose.configio import config_to_dict
+from dispose.errors import DisposeInputError
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.evaluation import format_association_table, format_pose_table, format_root_table
 from dispose.pipeline.methods import PipelineConfig, make_method
 from dispose.pipeline.output import write_predictions
 from dispose.pipeline.run import run_method, score_panoptic15
 from dispose.pipeline.visualize import plot_frame
-from dispose.cli.common import write_json
+from dispose.cli.common import check_output_dir, check_positive, write_json
 
 
 def run(args) -> int:
-    out = Path(args.out)
+    for flag, value, what in (("--frames", args.frames, "the number of frames"),
+                              ("--views", args.views, "the number of cameras"),
+                              ("--people", args.people, "the number of people")):
+        check_positive(value, flag, what)
+    if args.views < 2:
+        raise DisposeInputError(f"a multi-view scene needs at least 2 cameras, got {args.views}", field="--views",
+                                fix="pass --views 2 or more")
+    out = check_output_dir(args.out, "--out")
     out.mkdir(parents=True, exist_ok=True)
     scene = SceneConfig(num_people=(1, args.people), num_views=args.views, seed=args.seed)
     frames = generate_frames(scene, args.frames)

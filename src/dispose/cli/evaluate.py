@@ -1,7 +1,7 @@
 """``dispose eval``: a method on a dataset's test split, printed as the paper's table rows."""
 from __future__ import annotations
 
-from dispose.cli.common import parse_range, write_json
+from dispose.cli.common import check_output_file, check_positive, parse_range, write_json
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.evaluation import (format_association_table, format_bone_group_table, format_pcp_table,
@@ -15,6 +15,10 @@ ORACLE_NOTE = ("ORACLE reference: detections are associated with the ground trut
 
 
 def run(args) -> int:
+    check_positive(args.workers, "--workers", "the number of workers")
+    check_positive(args.batch_frames, "--batch-frames", "the batch size")
+    if args.json:
+        check_output_file(args.json, "--json")  # before the evaluation, not after it
     frames, info = load_dataset_frames(args.dataset, args.data, parse_range(args.frames), args.simulate_detections,
                                        args.setup, split="test")
     cfg = PipelineConfig(stage1_precision=args.precision)

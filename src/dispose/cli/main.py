@@ -167,6 +167,11 @@ def main(argv: list[str] | None = None) -> int:
     except DisposeInputError as e:
         print(f"dispose {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # a file the command reads or writes: name it instead of a traceback
+        where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f)
+        print(f"dispose {args.command}: error: {where + ': ' if where else ''}{e.strerror or e} "
+              "(fix: check the path, its permissions and the free disk space)", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"dispose {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -2,14 +2,21 @@
 from __future__ import annotations
 
 import sys
+import warnings
+from pathlib import Path
 
-from dispose.data.calibration import load_calibration
-from dispose.data.user_detections import load_user_frames
+from dispose.cli.common import check_output_file, check_positive
+from dispose.data.calibration import ImageSizeEstimatedWarning, calibration_format, load_calibration
+from dispose.data.user_detections import detect_layout, load_user_frames
 from dispose.errors import DisposeInputError
+from dispose.geometry import Cameras
 from dispose.pipeline.methods import PipelineConfig
 from dispose.pipeline.output import write_predictions
 from dispose.pipeline.parallel import MethodSpec
 from dispose.pipeline.run import run_spec
+
+# the command-line flag of each calibration reader option, and the formats that take it
+_CALIBRATION_FLAGS = {"image_size": ("--image-size", ("voxelpose",)), "setup": ("--setup", ("panoptic",))}
 
 
 def _calibration_options(args) -> dict:
@@ -22,30 +29,71 @@ def _calibration_options(args) -> dict:
         except ValueError:
             raise DisposeInputError(f"bad image size '{args.image_size}'", field="--image-size",
                                     fix="write WIDTHxHEIGHT, e.g. 1920x1080") from None
+        if w < 1 or h < 1:
+            raise DisposeInputError(f"image size '{args.image_size}' is not positive", field="--image-size",
+                                    fix="write WIDTHxHEIGHT in pixels, e.g. 1920x1080")
         kw["image_size"] = (w, h)
     return kw
 
 
+def _load_cameras(args) -> tuple[Cameras, bool]:
+    """The calibration, and whether its image sizes were estimated (the file has none)."""
+    kw = _calibration_options(args)
+    path = Path(args.calibration)
+    if kw and path.is_file():
+        fmt = calibration_format(path)
+        for key in kw:
+            flag, formats = _CALIBRATION_FLAGS[key]
+            if fmt is not None and fmt not in formats:
+                raise DisposeInputError(f"{flag} does not apply to a {fmt} calibration (only to {', '.join(formats)})",
+                                        file=path, field=flag, fix=f"drop {flag}")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cams = load_calibration(path, **kw)
+    for w in caught:  # shown again, now that we know which ones they are
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return cams, any(issubclass(w.category, ImageSizeEstimatedWarning) for w in caught)
+
+
+def _select_cameras(cams: Cameras, text: str | None, calibration: str) -> tuple[Cameras, list[int] | None]:
+    """The ``--cameras`` subset and each chosen camera's index in the full calibration."""
+    if not text:
+        return cams, None
+    wanted = [c.strip() for c in text.split(",") if c.strip()]
+    unknown = [c for c in wanted if c not in cams.names]
+    if unknown:
+        raise DisposeInputError(f"cameras {unknown} are not in the calibration", file=calibration,
+                                field="--cameras", fix=f"choose among {list(cams.names)}")
+    twice = sorted({c for c in wanted if wanted.count(c) > 1})
+    if twice or not wanted:
+        raise DisposeInputError(f"cameras {twice} are listed more than once" if twice else "no camera given",
+                                field="--cameras", fix="list each camera once, separated by commas")
+    ids = [cams.names.index(c) for c in wanted]
+    return cams.subset(ids), ids
+
+
 def run(args) -> int:
-    cams = load_calibration(args.calibration, **_calibration_options(args))
-    if args.cameras:
-        wanted = [c.strip() for c in args.cameras.split(",") if c.strip()]
-        unknown = [c for c in wanted if c not in cams.names]
-        if unknown:
-            raise DisposeInputError(f"cameras {unknown} are not in the calibration", file=args.calibration,
-                                    field="--cameras", fix=f"choose among {list(cams.names)}")
-        cams = cams.subset([cams.names.index(c) for c in wanted])
-    frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame)
+    check_positive(args.workers, "--workers", "the number of workers")
+    check_positive(args.batch_frames, "--batch-frames", "the batch size")
+    out = check_output_file(args.out, "--out", inputs=(args.calibration, args.detections))
+    cams, size_estimated = _load_cameras(args)
+    cams, view_ids = _select_cameras(cams, args.cameras, args.calibration)
+    if size_estimated and detect_layout(Path(args.detections), cams, view_ids) == "body25":
+        raise DisposeInputError("BODY25 files store coordinates divided by the image size, which this calibration "
+                                "does not give", file=args.calibration, field="--image-size",
+                                fix="pass the cameras' real image size, e.g. --image-size 1032x776 for Shelf")
+    frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame,
+                              view_ids=view_ids)
     if not frames:
-        print(f"dispose predict: warning: {args.detections} holds no detections (above --min-score) for any "
-              "frame; the output will be empty", file=sys.stderr)
+        print(f"dispose predict: warning: {args.detections} holds no detections for any frame; the output will be "
+              "empty", file=sys.stderr)
     print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
     spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
                       args.stage2_checkpoint)
     preds, timing = run_spec(spec, frames, args.workers, desc=args.method, batch_frames=args.batch_frames)
-    write_predictions(args.out, preds, args.method)
+    write_predictions(out, preds, args.method)
     people = sum(p.poses.shape[0] for p in preds)
-    print(f"wrote {args.out}: {people} people in {len(preds)} frames ({timing.ms_per_frame:.1f} ms per frame)")
+    print(f"wrote {out}: {people} people in {len(preds)} frames ({timing.ms_per_frame:.1f} ms per frame)")
     seen = sum(sum(len(v.poses) > 0 for v in f.views) >= 2 for f in frames)
     if people == 0 and seen:
         print(f"dispose predict: warning: no person found, although {seen} frames have detections in two or more "

@@ -76,8 +76,14 @@ SUPPORTED_FORMATS = (
 )
 
 
+class ImageSizeEstimatedWarning(UserWarning):
+    """A calibration without image sizes: they were estimated as twice the principal point."""
+
+
 # ----------------------------------------------------------------------------- helpers
 def _load_json(path: Path) -> Any:
+    if path.is_dir():
+        raise DisposeInputError("is a folder, not a calibration file", file=path, fix="pass the calibration JSON file")
     if not path.is_file():
         raise DisposeInputError("calibration file not found", file=path, fix="pass an existing JSON file")
     try:
@@ -204,7 +210,7 @@ def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, 
             size = arr if arr.shape == (2,) else arr.reshape(-1, 2)[index]
         return _array(size, (2,), path, "image_size")
     warnings.warn(f"{path}: camera '{name}' has no image size; estimating it as twice the principal point "
-                  "(pass image_size=(W, H))", stacklevel=3)
+                  "(pass image_size=(W, H); on the command line --image-size WxH)", ImageSizeEstimatedWarning, stacklevel=3)
     return np.round(2 * K[:2, 2])
 
 
@@ -294,7 +300,7 @@ def read_panoptic_calibration(path: str | Path, cameras: Sequence[str] | None = 
             sizes.append(_array(entry["resolution"], (2,), path, f"{where}.resolution"))
         else:
             warnings.warn(f"{path}: camera '{name}' has no resolution; estimating from the principal point",
-                          stacklevel=2)
+                          ImageSizeEstimatedWarning, stacklevel=2)
             sizes.append(np.round(2 * Ks[-1][:2, 2]))
     return _make(path, Ks, Rs, ts, dists, sizes, names, size_key="resolution")
 
@@ -390,9 +396,14 @@ def detect_calibration_format(data: Any) -> str | None:
     if entries and len(entries) == len(data):
         if all("RT" in e and "K" in e for e in entries):
             return "4da"
-        if all("T" in e and "fx" in e for e in entries):
+        if all("T" in e and "R" in e for e in entries):  # the VoxelPose reader names a missing fx, fy, ...
             return "voxelpose"
     return None
+
+
+def calibration_format(path: str | Path) -> str | None:
+    """The format of a calibration file (see :func:`detect_calibration_format`); errors if it cannot be read."""
+    return detect_calibration_format(_load_json(Path(path)))
 
 
 def load_calibration(path: str | Path, **kwargs) -> Cameras:

@@ -71,12 +71,15 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[np.ndarray]]:
             raise DisposeInputError(f"expected {KEYPOINT_LENGTH} numbers (17 x (x, y, score)), got {kps.size}",
                                     file=path, field=f"[{n}].keypoints", fix="write COCO-17 keypoints")
         score = entry.get("score", float(kps[2::3].mean()))
-        if not np.isfinite(kps).all() or not isinstance(score, (int, float)) or not math.isfinite(score):
+        if isinstance(score, bool) or not isinstance(score, (int, float)):
+            raise DisposeInputError(f"score is not a number: {score!r:.40}", file=path, field=f"[{n}].score",
+                                    fix="write the detection confidence as a number in [0, 1]")
+        if not np.isfinite(kps).all() or not math.isfinite(score):
             raise DisposeInputError("NaN or inf in keypoints or score", file=path, field=f"[{n}]",
                                     fix="drop or repair that detection")
-        if score < min_score:
-            continue
-        by_frame.setdefault(frame, []).append(kps.reshape(COCO17.num_joints, 3))
+        kept = by_frame.setdefault(frame, [])  # a frame stays, with no people, when all fall below min_score
+        if score >= min_score:
+            kept.append(kps.reshape(COCO17.num_joints, 3))
     if entries and other_category == len(entries):
         warnings.warn(f"{path}: all {len(entries)} entries have a category_id other than {PERSON_CATEGORY} (person) "
                       "and were skipped", stacklevel=3)
@@ -106,7 +109,7 @@ def read_coco_detections(directory: str | Path, camera_names: Sequence[str], min
     for f in frames:
         views = []
         for cam in per_cam:
-            coco = np.stack(cam[f]) if f in cam else np.zeros((0, COCO17.num_joints, 3))
+            coco = np.stack(cam[f]) if cam.get(f) else np.zeros((0, COCO17.num_joints, 3))
             views.append(ViewDetections(poses=to_panoptic15(coco, "coco17"), source_joint_set="coco17",
                                         face=to_face5(coco, "coco17")))
         out[f] = tuple(views)

@@ -30,35 +30,56 @@ from dispose.geometry import Cameras
 LAYOUTS = ("auto", "coco", "body25", "voxelpose")
 
 
-def _per_camera_files(directory: Path, cams: Cameras, suffix: str) -> list[Path] | None:
-    for names in (list(cams.names), [str(v) for v in range(cams.num_views)]):
+def _view_ids(cams: Cameras, view_ids: Sequence[int] | None) -> list[int]:
+    """Each camera's index in the full rig (``view_ids``; default 0..V-1): the names of index-named files."""
+    ids = list(range(cams.num_views)) if view_ids is None else [int(v) for v in view_ids]
+    if len(ids) != cams.num_views:
+        raise DisposeInputError(f"{len(ids)} view ids for {cams.num_views} cameras", field="view_ids",
+                                fix="give one rig index per camera")
+    return ids
+
+
+def _file_namings(cams: Cameras, view_ids: Sequence[int] | None) -> tuple[list[str], list[str]]:
+    """The two per-camera file namings: by camera name, and by the camera's index in the full rig."""
+    return list(cams.names), [str(v) for v in _view_ids(cams, view_ids)]
+
+
+def _per_camera_files(directory: Path, cams: Cameras, suffix: str, view_ids: Sequence[int] | None = None
+                      ) -> list[Path] | None:
+    for names in _file_namings(cams, view_ids):
         files = [directory / f"{n}{suffix}" for n in names]
         if all(f.is_file() for f in files):
             return files
     return None
 
 
-def detect_layout(directory: Path, cams: Cameras) -> str:
+def detect_layout(directory: Path, cams: Cameras, view_ids: Sequence[int] | None = None) -> str:
     """The layout of a detection folder (one of :data:`LAYOUTS` except ``auto``)."""
     if not directory.is_dir():
-        raise DisposeInputError("detections folder does not exist", file=directory, field="--detections",
+        what = "is a file, not a folder" if directory.exists() else "does not exist"
+        raise DisposeInputError(f"detections folder {what}", file=directory, field="--detections",
                                 fix="pass the folder holding one detection file per camera")
     if sorted(directory.glob("pred_*.pkl")):
         return "voxelpose"
-    if _per_camera_files(directory, cams, ".json"):
+    coco, body25 = (_per_camera_files(directory, cams, s, view_ids) for s in (".json", ".txt"))
+    if coco and body25:
+        raise DisposeInputError("the folder holds both COCO (.json) and BODY25 (.txt) files for every camera",
+                                file=directory, field="--detections",
+                                fix="keep one detector's files per folder")
+    if coco:
         return "coco"
-    if _per_camera_files(directory, cams, ".txt"):
+    if body25:
         return "body25"
-    raise DisposeInputError(_missing_files_message(directory, cams), file=directory, field="--detections",
+    raise DisposeInputError(_missing_files_message(directory, cams, view_ids), file=directory, field="--detections",
                             fix="put one COCO JSON (<camera>.json) or BODY25 text file (<camera>.txt) per camera "
                                 "there (named after the calibration's cameras or 0, 1, ...), or a VoxelPose pred_*.pkl")
 
 
-def _missing_files_message(directory: Path, cams: Cameras) -> str:
+def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[int] | None) -> str:
     """Which per-camera files are missing, for the naming and suffix that came closest."""
     best = None
     for suffix in (".json", ".txt"):
-        for names in (list(cams.names), [str(v) for v in range(cams.num_views)]):
+        for names in _file_namings(cams, view_ids):
             missing = [f"{n}{suffix}" for n in names if not (directory / f"{n}{suffix}").is_file()]
             if best is None or len(missing) < len(best):
                 best = missing
@@ -109,23 +130,34 @@ def check_detection_ranges(frames: Sequence[Frame], cams: Cameras, source: Path)
 
 def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto", min_score: float = 0.0,
                      frames: Sequence[int] | None = None, first_frame: int = 0,
-                     grouping: PafGroupingConfig = PafGroupingConfig()) -> list[Frame]:
+                     grouping: PafGroupingConfig = PafGroupingConfig(),
+                     view_ids: Sequence[int] | None = None) -> list[Frame]:
     """Frames (sorted by index) of a detection folder for the rig ``cams``.
 
     A frame index present for some cameras only gets empty views for the others.
+    ``view_ids``: each camera's index in the full calibration when ``cams`` is a subset of it
+    (files named ``<index>.json`` / ``<index>.txt`` and VoxelPose keys use that index); default
+    ``0..V-1``.
     """
     directory = Path(directory)
     check_choice(layout, LAYOUTS, "layout", "detection layout")
+    if not 0.0 <= min_score <= 1.0:
+        raise DisposeInputError(f"the minimum score must lie in [0, 1], got {min_score:g}", field="--min-score",
+                                fix="give a detection confidence threshold between 0 and 1")
+    if first_frame < 0:
+        raise DisposeInputError(f"the first frame index must be >= 0, got {first_frame}", field="--first-frame",
+                                fix="give the dataset frame index of the files' first frame")
     if layout == "auto":
-        layout = detect_layout(directory, cams)
-    V = cams.num_views
+        layout = detect_layout(directory, cams, view_ids)
     if layout == "coco":
-        per_frame = read_coco_detections(directory, _coco_names(directory, cams), min_score=min_score)
+        names = next((n for n in _file_namings(cams, view_ids)
+                      if all((directory / f"{c}.json").is_file() for c in n)), _file_namings(cams, view_ids)[1])
+        per_frame = read_coco_detections(directory, names, min_score=min_score)
     elif layout == "voxelpose":
         pkl = sorted(directory.glob("pred_*.pkl"))[0]
-        per_frame = read_voxelpose_predictions(pkl, V, frames)
+        per_frame = read_voxelpose_predictions(pkl, _view_ids(cams, view_ids), frames)
     else:
-        files = _per_camera_files(directory, cams, ".txt")
+        files = _per_camera_files(directory, cams, ".txt", view_ids)
         if files is None:
             raise DisposeInputError("missing BODY25 files", file=directory, field="--detections",
                                     fix=f"one <camera>.txt per camera {list(cams.names)}")
@@ -153,12 +185,6 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
                  meta={"detections": layout}) for f in wanted]
     check_detection_ranges(out, cams, directory)
     return out
-
-
-def _coco_names(directory: Path, cams: Cameras) -> list[str]:
-    if all((directory / f"{n}.json").is_file() for n in cams.names):
-        return list(cams.names)
-    return [str(v) for v in range(cams.num_views)]
 
 
 def _min_score(views: tuple[ViewDetections, ...], min_score: float) -> tuple[ViewDetections, ...]:

@@ -16,7 +16,7 @@ import io
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -89,13 +89,14 @@ def _coco_poses(entries, path: Path, key: str) -> np.ndarray:
     return np.stack(poses) if poses else np.zeros((0, COCO17.num_joints, 3))
 
 
-def read_voxelpose_predictions(path: str | Path, num_views: int, frames: Iterable[int] | None = None
+def read_voxelpose_predictions(path: str | Path, num_views: int | Sequence[int], frames: Iterable[int] | None = None
                                ) -> dict[int, tuple[ViewDetections, ...]]:
     """Read ``pred_*_maskrcnn_hrnet_coco.pkl`` into per-frame, per-view Panoptic-15 detections.
 
     Args:
         path: the pickle.
-        num_views: cameras ``0..num_views-1`` are read (a missing ``"{camera}_{frame}"`` key is an error).
+        num_views: an int V reads cameras ``0..V-1``; a sequence of camera ids reads those, in that
+            view order (a subset of the rig). A missing ``"{camera}_{frame}"`` key is an error.
         frames: frame indices to read (default: every frame present in the file's keys).
 
     Returns:
@@ -113,7 +114,7 @@ def read_voxelpose_predictions(path: str | Path, num_views: int, frames: Iterabl
     out: dict[int, tuple[ViewDetections, ...]] = {}
     for frame in wanted:
         views = []
-        for cam in range(num_views):
+        for cam in (range(num_views) if isinstance(num_views, int) else num_views):
             key = keys.get((cam, frame))
             if key is None:
                 span = f"{available[0]}..{available[-1]}" if available else "none"

@@ -1,7 +1,9 @@
 """Running a method over frames, with progress, and scoring the result."""
 from __future__ import annotations
 
+import os
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -51,6 +53,11 @@ def run_spec(spec: MethodSpec, frames: Sequence[Frame], workers: int = 1, progre
     if workers < 1 or batch_frames < 1:
         raise DisposeInputError(f"workers={workers}, batch_frames={batch_frames}", field="--workers / --batch-frames",
                                 fix="use at least 1 of each")
+    usable = max(1, min(len(frames), os.cpu_count() or 1))
+    if workers > usable:
+        warnings.warn(f"{workers} workers for {len(frames)} frames on {os.cpu_count()} CPUs: using {usable} "
+                      "(each worker is one single-thread process)", stacklevel=2)
+        workers = usable
     if workers == 1:
         return run_method(spec.build(), frames, progress, desc, batch_frames)
     t0 = time.perf_counter()
