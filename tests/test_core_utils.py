@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from typing import Literal, Optional
 
 import numpy as np
 import pytest
@@ -167,3 +168,84 @@ def test_weights_read_and_apply_errors_name_file_and_keys(tmp_path):
     with pytest.raises(DisposeInputError, match=r"missing keys \[bias\]"):
         apply_weights({"weight": state["weight"]}, torch.nn.Linear(3, 2), source=path)
     assert apply_weights({"weight": state["weight"]}, torch.nn.Linear(3, 2), strict=False) == (["bias"], [])
+
+
+@dataclass(frozen=True)
+class _Typed:
+    steps: int = 3
+    rate: float = 0.5
+    on: bool = False
+    pair: tuple[float, float] = (0.0, 1.0)
+    sizes: tuple[int, ...] = (1,)
+    modes: tuple[tuple[str, str], ...] = (("a", "b"),)
+    limit: Optional[int] = None
+    kind: Literal["x", "y"] = "x"
+    inner: _Inner = field(default_factory=_Inner)
+
+
+def test_config_from_dict_converts_yaml_values_to_the_annotations():
+    cfg = config_from_dict(_Typed, {"rate": 2, "pair": [1, 2], "sizes": [4, 5], "modes": [["c", "d"]], "limit": 7,
+                                    "kind": "y", "inner": {"pair": [3, 4]}})
+    assert cfg == _Typed(rate=2.0, pair=(1.0, 2.0), sizes=(4, 5), modes=(("c", "d"),), limit=7, kind="y",
+                         inner=_Inner(pair=(3.0, 4.0)))
+    assert type(cfg.rate) is float and type(cfg.pair[0]) is float and type(cfg.modes[0]) is tuple
+    assert config_from_dict(_Typed, {"limit": None, "rate": "1e-4"}) == _Typed(rate=1e-4)  # PyYAML: 1e-4 is a str
+
+
+@pytest.mark.parametrize("data, path, expected", [
+    ({"steps": "ten"}, "steps", "an integer"),
+    ({"steps": True}, "steps", "an integer"),  # bool is a subclass of int, not a config int
+    ({"steps": 2.0}, "steps", "an integer"),
+    ({"steps": None}, "steps", "an integer"),
+    ({"rate": "fast"}, "rate", "a number"),
+    ({"rate": False}, "rate", "a number"),
+    ({"on": 1}, "on", "true or false"),
+    ({"on": "yes please"}, "on", "true or false"),
+    ({"pair": [1]}, "pair", "a list of 2 numbers"),
+    ({"pair": 1.0}, "pair", "a list of 2 numbers"),
+    ({"sizes": [1, "2"]}, "sizes", "a list of integers"),
+    ({"modes": [["a"]]}, "modes", "a list of lists of 2 strings"),
+    ({"limit": "none"}, "limit", "an integer or null"),
+    ({"kind": "z"}, "kind", "one of ['x', 'y']"),
+    ({"inner": {"a": "1"}}, "inner.a", "an integer"),
+    ({"inner": 5}, "inner", "mapping"),
+])
+def test_config_from_dict_names_key_path_value_and_type(data, path, expected):
+    with pytest.raises(DisposeInputError) as info:
+        config_from_dict(_Typed, data, "run")
+    assert info.value.field == f"run.{path}" and expected in str(info.value) and info.value.fix
+
+
+def test_load_config_type_errors_name_file_and_key(tmp_path):
+    from dispose.training.loop import TrainConfig
+    (tmp_path / "t.yaml").write_text('max_steps: "ten"\n')
+    with pytest.raises(DisposeInputError, match=r"t\.yaml.*'ten'.*e\.g\. max_steps: 25000") as info:
+        load_config(TrainConfig, tmp_path / "t.yaml")
+    assert info.value.field == "max_steps" and info.value.file == str(tmp_path / "t.yaml")
+    (tmp_path / "z.yaml").write_text("max_steps: 0\n")  # a __post_init__ check also names the file
+    with pytest.raises(DisposeInputError, match=r"z\.yaml.*max_steps must be >= 1") as info:
+        load_config(TrainConfig, tmp_path / "z.yaml")
+    assert info.value.field == "train.max_steps"
+
+
+def test_every_shipped_config_loads():
+    from pathlib import Path
+
+    import dispose
+    from dispose.assignment.config import Stage1Config
+    from dispose.cli.train import load_overrides
+    from dispose.regression.model import Stage2Config
+    from dispose.training.stage1 import Stage1TrainConfig
+    from dispose.training.stage2 import Stage2TrainConfig
+    package = Path(dispose.__file__).resolve().parent
+    checkpoints = sorted((package / "checkpoints").glob("*/*.yaml"))
+    presets = sorted((package.parents[1] / "configs").glob("*.yaml"))
+    assert len(checkpoints) >= 2 and len(presets) >= 3
+    for path in checkpoints:
+        cls = {"stage1": Stage1Config, "stage2": Stage2Config}[path.parent.name]
+        cfg = load_config(cls, path)
+        assert config_from_dict(cls, config_to_dict(cfg)) == cfg
+    for path in presets:
+        cls = {"stage1": Stage1TrainConfig, "stage2": Stage2TrainConfig}[path.name.split("_")[0]]
+        cfg = load_overrides(cls, str(path))
+        assert config_from_dict(cls, config_to_dict(cfg)) == cfg

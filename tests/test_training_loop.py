@@ -232,4 +232,8 @@ def test_config_validation():
         TrainConfig(max_steps=0)
     with pytest.raises(DisposeInputError, match="monitor_mode"):
         TrainConfig(monitor_mode="up")
+    for name in ("seed", "keep_last", "eval_every"):
+        with pytest.raises(DisposeInputError, match=f"{name} must be >= 0, got -1") as info:
+            TrainConfig(**{name: -1})
+        assert info.value.field == f"train.{name}" and info.value.fix == f"e.g. {name}: {getattr(TrainConfig(), name)}"
     assert TrainConfig().seed == 925 and TrainConfig().optim == OptimConfig()

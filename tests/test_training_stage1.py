@@ -148,7 +148,7 @@ def test_cli_config_overrides(tmp_path):
         cli_run(_args(tmp_path, stage="stage2", oracle_labels=True))
 
 
-def test_cli_train_records_oracle_labels_and_resumes(tmp_path):
+def test_cli_train_records_oracle_labels_and_resumes(tmp_path, capsys):
     data = Stage1DataConfig(views=(3, 3), people=(1, 2), cache_frames=3, val_frames=1)
     cfg = {"model": {"node_features": {"d_model": 32}, "denoiser": {"node_in_dim": 32, "d_model": 32}},
            "data": {k: getattr(data, k) for k in ("views", "people", "cache_frames", "val_frames")},
@@ -164,7 +164,9 @@ def test_cli_train_records_oracle_labels_and_resumes(tmp_path):
     assert (run / "stage1.safetensors").is_file() and (run / "loss_curves.png").is_file()
     assert load_stage1(run).cfg.denoiser.d_model == 32
     args.steps, args.resume = 3, True
+    capsys.readouterr()
     assert cli_run(args) == 0
+    assert "trained 1 new step (3 in total)" in capsys.readouterr().out
     assert (run / "checkpoints" / "step_00000003").is_dir() and (run / "stage1_data_cache.safetensors").is_file()
 
 
@@ -176,3 +178,43 @@ def test_cli_train_stage2_runs_and_exports(tmp_path):
     path.write_text(yaml.safe_dump(cfg))
     assert cli_run(_args(tmp_path, stage="stage2", config=str(path), steps=2)) == 0
     assert (tmp_path / "run" / "model.safetensors").is_file()
+
+
+def test_cli_flag_and_config_errors_name_the_flag_or_key(tmp_path):
+    with pytest.raises(DisposeInputError, match="unknown rig 'BAD'") as info:
+        stage1_config(_args(tmp_path, rig="BAD"))
+    assert info.value.field == "--rig" and "'random', 'CMU0'" in info.value.fix
+    with pytest.raises(DisposeInputError, match="--seed must be >= 0") as info:
+        stage1_config(_args(tmp_path, seed=-1))
+    assert info.value.field == "--seed" and "--seed" in info.value.fix
+    path = tmp_path / "typ.yaml"
+    path.write_text('train:\n  max_steps: "ten"\n')
+    with pytest.raises(DisposeInputError, match="expected an integer, got 'ten'") as info:
+        stage1_config(_args(tmp_path, config=str(path), steps=2))
+    assert info.value.field == "train.max_steps" and info.value.file == str(path)
+    path.write_text("data:\n  rig: CMU9\n")
+    with pytest.raises(DisposeInputError, match="unknown rig 'CMU9'") as info:
+        stage1_config(_args(tmp_path, config=str(path), rig=None))
+    assert info.value.field == "data.rig"
+    path.write_text("data:\n  rig: CMU1\n")  # without --rig the config's rig stays
+    assert stage1_config(_args(tmp_path, config=str(path), rig=None)).data.rig == "CMU1"
+
+
+def test_cli_checks_run_folder_and_flags_before_training(tmp_path):
+    step = tmp_path / "run" / "checkpoints" / "step_00000002"
+    step.mkdir(parents=True)
+    (step / "state.json").write_text("{}")
+    with pytest.raises(DisposeInputError, match="already holds checkpoints") as info:
+        cli_run(_args(tmp_path))
+    assert info.value.field == "--out" and "--resume" in info.value.fix
+    with pytest.raises(DisposeInputError, match="Stage I only"):  # `all` refuses before Stage I trains
+        cli_run(_args(tmp_path, stage="all", out=str(tmp_path / "all"), oracle_labels=True))
+    assert not (tmp_path / "all").exists()
+
+
+def test_trained_text_counts_the_new_steps_of_a_resumed_run():
+    from types import SimpleNamespace
+
+    from dispose.cli.train import trained_text
+    assert trained_text(SimpleNamespace(steps=40, start_step=0)) == "trained 40 steps"
+    assert trained_text(SimpleNamespace(steps=60, start_step=40)) == "trained 20 new steps (60 in total)"

@@ -3,12 +3,17 @@
 Every config in the project is a dataclass of ints, floats, strings, bools,
 tuples and nested config dataclasses, defined next to the code that uses it.
 :func:`config_to_dict` / :func:`config_from_dict` convert them losslessly, and
-:func:`config_from_dict` rejects unknown keys by name so that a typo in a YAML
-file is an error, not a silently ignored setting.
+:func:`config_from_dict` rejects unknown keys and values of the wrong type by their
+key path, so that a typo in a YAML file is an error, not a silently ignored setting
+or a traceback from deep inside training.
 """
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import json
+import re
+import types
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
@@ -30,27 +35,130 @@ def config_to_dict(cfg: Any) -> Any:
     return cfg
 
 
-def config_from_dict(cls: type[T], data: dict, where: str = "config") -> T:
-    """Build ``cls`` from ``data``; missing keys take defaults, unknown keys raise."""
+def config_from_dict(cls: type[T], data: dict, where: str = "", file: str | Path | None = None) -> T:
+    """Build ``cls`` from ``data``; missing keys take defaults, unknown keys and wrong types raise.
+
+    Every value is checked against its field's annotation (int, float, bool, str, Literal, Optional,
+    tuples / lists of those, nested config dataclasses): ints are accepted (and converted) for floats and
+    lists for tuples, but a bool is no int and an int no bool. Errors name ``file`` and the key path
+    (``where`` is the path of ``data`` itself, e.g. ``"train"``).
+    """
     if not isinstance(data, dict):
-        raise DisposeInputError(f"expected a mapping for {cls.__name__}, got {type(data).__name__}", field=where)
+        raise DisposeInputError(f"expected a mapping for {cls.__name__}, got {data!r}", file=file,
+                                field=where or None, fix="write `key: value` lines")
+    prefix = f"{where}." if where else ""
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields), key=str)
     if unknown:
-        raise DisposeInputError(f"unknown keys {unknown} for {cls.__name__}", field=where,
-                                fix=f"valid keys: {sorted(names)}")
+        close = difflib.get_close_matches(str(unknown[0]), fields, n=1)
+        guess = f"did you mean {close[0]!r}? " if close else ""
+        raise DisposeInputError(f"unknown key(s) {unknown} for {cls.__name__}", file=file,
+                                field=", ".join(f"{prefix}{k}" for k in unknown),
+                                fix=f"{guess}valid keys: {sorted(fields)}")
     kwargs = {}
-    for f in dataclasses.fields(cls):
-        if f.name not in data:
-            continue
-        value, hint = data[f.name], hints[f.name]
+    for name, value in data.items():
+        path, hint = prefix + name, hints[name]
         if dataclasses.is_dataclass(hint):
-            value = config_from_dict(hint, value, f"{where}.{f.name}")
-        elif isinstance(value, list):
-            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
-        kwargs[f.name] = value
-    return cls(**kwargs)
+            kwargs[name] = config_from_dict(hint, value, path, file)
+            continue
+        try:
+            kwargs[name] = _typed(value, hint)
+        except _Mismatch as e:
+            default = fields[name].default  # the example of the fix (YAML flow syntax = JSON)
+            example = "" if default is dataclasses.MISSING else f", e.g. {name}: {json.dumps(default, default=str)}"
+            raise DisposeInputError(f"expected {_describe(hint)}, got {value!r}{e.detail}", file=file, field=path,
+                                    fix=f"write {_describe(hint)}{example}") from None
+    try:
+        return cls(**kwargs)
+    except DisposeInputError as e:  # a __post_init__ check: add the file it came from
+        if file is None or e.file is not None:
+            raise
+        out = DisposeInputError(str(e), file=file)
+        out.field, out.fix = e.field, e.fix
+        raise out from None
+
+
+class _Mismatch(Exception):
+    """A value does not fit an annotation (``detail``: where inside it, e.g. " (item 2)")."""
+
+    def __init__(self, detail: str = ""):
+        super().__init__(detail)
+        self.detail = detail
+
+
+# PyYAML (YAML 1.1) reads 1e-4 (no dot) as a string; accept it for float fields.
+_EXPONENT_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def _typed(value: Any, hint: Any) -> Any:
+    """``value`` as annotation ``hint`` (int -> float, list -> tuple), or raise :class:`_Mismatch`."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        for arg in (a for a in args if a is not type(None)):
+            try:
+                return _typed(value, arg)
+            except _Mismatch:
+                pass
+        raise _Mismatch()
+    if origin is typing.Literal:
+        if any(value == a and type(value) is type(a) for a in args):
+            return value
+        raise _Mismatch()
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            raise _Mismatch()
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise _Mismatch(f" ({len(value)} given)")
+            items = list(zip(value, args))
+        else:
+            items = [(v, args[0] if args else Any) for v in value]
+        out = []
+        for i, (v, arg) in enumerate(items):
+            try:
+                out.append(_typed(v, arg))
+            except _Mismatch:
+                raise _Mismatch(f" (item {i}: {v!r})") from None
+        return tuple(out) if origin is tuple else out
+    if hint is float:
+        if isinstance(value, str) and _EXPONENT_FLOAT.fullmatch(value):
+            return float(value)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise _Mismatch()
+    if hint in (int, bool, str):
+        if type(value) is not hint:  # not isinstance: True is an int to Python, not to a config
+            raise _Mismatch()
+        return value
+    if dataclasses.is_dataclass(hint):
+        raise _Mismatch()  # a dataclass inside a tuple / union: not a config shape
+    return value  # other annotations (dict, Any, ...) are not checked
+
+
+_NAMES = {int: ("an integer", "integers"), float: ("a number", "numbers"), bool: ("true or false", "true/false"),
+          str: ("a string", "strings")}
+
+
+def _describe(hint: Any, plural: bool = False) -> str:
+    """What annotation ``hint`` asks for, in words ("a list of 2 numbers")."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join("null" if a is type(None) else _describe(a, plural) for a in args)
+    if origin is typing.Literal:
+        return f"one of {list(args)}"
+    if origin in (tuple, list):
+        head = "lists" if plural else "a list"
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(set(args)) > 1:
+                return f"{head} [{', '.join(_describe(a) for a in args)}]"
+            return f"{head} of {len(args)} {_describe(args[0], True)}"
+        return f"{head} of {_describe(args[0], True)}" if args else head
+    if dataclasses.is_dataclass(hint):
+        return "mappings" if plural else "a mapping"
+    return _NAMES[hint][plural] if hint in _NAMES else getattr(hint, "__name__", str(hint))
 
 
 def save_config(cfg: Any, path: str | Path) -> None:
@@ -65,7 +173,4 @@ def load_config(cls: type[T], path: str | Path) -> T:
         data = yaml.safe_load(path.read_text()) or {}
     except (OSError, yaml.YAMLError) as e:
         raise DisposeInputError(f"cannot read config: {e}", file=path) from None
-    try:
-        return config_from_dict(cls, data)
-    except DisposeInputError as e:
-        raise DisposeInputError(str(e), file=path) from None
+    return config_from_dict(cls, data, file=path)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import yaml
 
+from dispose.checks import check_choice
 from dispose.configio import config_from_dict, config_to_dict
 from dispose.errors import DisposeInputError
 
@@ -30,23 +31,47 @@ def load_overrides(cls, path: str | None):
         raise DisposeInputError(f"cannot read config: {e}", file=path, field="--config") from None
     if not isinstance(data, dict):
         raise DisposeInputError("the config must be a YAML mapping", file=path, field="--config")
-    try:
-        return config_from_dict(cls, merge(config_to_dict(cls()), data))
-    except DisposeInputError as e:
-        raise DisposeInputError(str(e), file=path, field="--config") from None
+    return config_from_dict(cls, merge(config_to_dict(cls()), data), file=path)  # errors name the key path
+
+
+def check_flags(args) -> None:
+    """``--steps`` / ``--seed`` / ``--rig`` errors name the flag (the config checks would name the config key)."""
+    from dispose.training.stage1 import RIGS
+    if args.steps is not None and args.steps < 1:
+        raise DisposeInputError(f"--steps must be >= 1, got {args.steps}", field="--steps", fix="e.g. --steps 1500")
+    if args.seed is not None and args.seed < 0:
+        raise DisposeInputError(f"--seed must be >= 0, got {args.seed}", field="--seed", fix="e.g. --seed 925")
+    if args.rig is not None:
+        check_choice(args.rig, RIGS, "--rig", "rig")
+
+
+def check_out(out: Path, resume: bool) -> None:
+    """A run folder with checkpoints needs ``--resume`` (checked before any data is generated)."""
+    from dispose.training.checkpoint import list_checkpoints
+    from dispose.training.loop import CHECKPOINT_DIR
+    if not resume and list_checkpoints(out / CHECKPOINT_DIR):
+        raise DisposeInputError("the run folder already holds checkpoints", file=out, field="--out",
+                                fix="pass --resume to continue that run, or use another --out")
+
+
+def trained_text(summary) -> str:
+    """What a run did: ``trained N steps``, after a resume ``trained N new steps (M in total)``."""
+    if summary.start_step == 0:
+        return f"trained {summary.steps} steps"
+    new = summary.steps - summary.start_step
+    return f"trained {new} new step{'' if new == 1 else 's'} ({summary.steps} in total)"
 
 
 def stage1_config(args):
     """The Stage I run config: the defaults, then ``--config`` YAML values, then the command-line flags."""
     from dispose.training.stage1 import Stage1TrainConfig
+    check_flags(args)
     cfg = load_overrides(Stage1TrainConfig, args.config)
-    data = replace(cfg.data, rig=args.rig or RANDOM_RIG)
+    data = cfg.data if args.rig is None else replace(cfg.data, rig=args.rig)
     if args.oracle_labels:
         data = replace(data, labels="oracle")
     train = cfg.train
     if args.steps is not None:
-        if args.steps < 1:
-            raise DisposeInputError(f"--steps must be >= 1, got {args.steps}", field="--steps", fix="e.g. --steps 1500")
         train = replace(train, max_steps=args.steps,
                         optim=replace(train.optim, warmup_steps=min(train.optim.warmup_steps, max(args.steps // 10, 1))))
     if args.seed is not None:
@@ -61,22 +86,26 @@ def _run_stage1(args, out: Path) -> None:
     if cfg.data.labels == "oracle":
         print("ABLATION: training on the simulator's true correspondences (--oracle-labels)")
     summary = train_stage1(cfg, out, resume=bool(args.resume))
-    print(f"stage1: trained {summary.steps} steps ({summary.wall_s:.0f} s); final loss {summary.final_loss}; "
+    print(f"stage1: {trained_text(summary)} ({summary.wall_s:.0f} s); final loss {summary.final_loss}; "
           f"best val_correct_edge_rate {summary.best_metric}")
     print(f"weights: {out / EXPORT_NAME}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
 
 
-def _run_stage2(args, out: Path) -> None:
-    from dispose.training.stage2 import Stage2TrainConfig, train_stage2
+def check_stage2_flags(args) -> None:
+    """The flags Stage II refuses (checked before ``train all`` starts Stage I)."""
     if args.oracle_labels:
         raise DisposeInputError("--oracle-labels applies to Stage I only", field="--oracle-labels",
                                 fix="Stage II always trains from 2D pseudo-labels")
     if args.rig not in (None, RANDOM_RIG):
         raise DisposeInputError(f"--rig {args.rig} is not supported for Stage II", field="--rig",
                                 fix="Stage II trains on random rigs (--rig random)")
+
+
+def _run_stage2(args, out: Path) -> None:
+    from dispose.training.stage2 import Stage2TrainConfig, train_stage2
     cfg = load_overrides(Stage2TrainConfig, args.config)
     summary = train_stage2(out, cfg, steps=args.steps, seed=args.seed, resume=bool(args.resume))
-    print(f"stage2: trained {summary.steps} steps ({summary.wall_s:.0f} s); final loss {summary.final_loss}")
+    print(f"stage2: {trained_text(summary)} ({summary.wall_s:.0f} s); final loss {summary.final_loss}")
     print(f"weights: {out / 'model.safetensors'}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
 
 
@@ -85,8 +114,15 @@ def run(args) -> int:
     if args.stage == "all" and args.config is not None:
         raise DisposeInputError("--config holds one stage's config", field="--config",
                                 fix="train the stages separately to give each its own config")
-    if args.stage in ("stage1", "all"):
-        _run_stage1(args, out / "stage1" if args.stage == "all" else out)
+    # every check before any stage runs: `train all` must not fail after a finished Stage I
+    check_flags(args)
     if args.stage in ("stage2", "all"):
-        _run_stage2(args, out / "stage2" if args.stage == "all" else out)
+        check_stage2_flags(args)
+    outs = {"stage1": out / "stage1", "stage2": out / "stage2"} if args.stage == "all" else {args.stage: out}
+    for folder in outs.values():
+        check_out(folder, bool(args.resume))
+    if "stage1" in outs:
+        _run_stage1(args, outs["stage1"])
+    if "stage2" in outs:
+        _run_stage2(args, outs["stage2"])
     return 0

@@ -103,11 +103,12 @@ class TrainConfig:
     plot_curves: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("max_steps", "batch_size", "log_every", "ckpt_every", "max_consecutive_skips"):
-            if getattr(self, name) < 1:
-                raise DisposeInputError(f"{name} must be >= 1, got {getattr(self, name)}", field=f"train.{name}")
-        if self.keep_last < 0 or self.eval_every < 0 or self.seed < 0:
-            raise DisposeInputError("keep_last, eval_every and seed must be >= 0", field="train")
+        minimum = {"max_steps": 1, "batch_size": 1, "log_every": 1, "ckpt_every": 1, "max_consecutive_skips": 1,
+                   "keep_last": 0, "eval_every": 0, "seed": 0}
+        for name, low in minimum.items():
+            if getattr(self, name) < low:
+                raise DisposeInputError(f"{name} must be >= {low}, got {getattr(self, name)}", field=f"train.{name}",
+                                        fix=f"e.g. {name}: {getattr(TrainConfig, name)}")
         check_choice(self.monitor_mode, MONITOR_MODES, "train.monitor_mode", "monitor_mode")
 
 
@@ -237,7 +238,7 @@ class _Run:
         if not resume:
             if list_checkpoints(self.ckpt_dir):
                 raise DisposeInputError("the output folder already holds checkpoints", file=self.ckpt_dir,
-                                        fix="resume (resume=True), or choose a new output folder")
+                                        fix="pass resume=True to continue that run, or choose a new output folder")
             if self.ctx.is_main and self.log_path.exists():
                 self.log_path.unlink()
             return 0

@@ -39,6 +39,7 @@ from dispose.assignment.model import (FrameGraph, PreparedFrame, Stage1Batch, St
 from dispose.assignment.types import DUSTBIN
 from dispose.checks import check_choice
 from dispose.configio import config_to_dict
+from dispose.data.calibration import PANOPTIC_SETUPS
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
 from dispose.data.synthetic import PoseBank, SceneConfig, generate_frames
@@ -52,6 +53,7 @@ from dispose.training.loop import TrainConfig, TrainSummary, train
 from dispose.training.schedule import OptimConfig
 
 LABEL_MODES = ("pseudo", "oracle")
+RIGS = ("random", *PANOPTIC_SETUPS)  # random ring/dome rigs, or a Panoptic camera setup
 POSE_SOURCES = ("procedural", "bank", "mixed")
 EXPORT_NAME = "stage1.safetensors"
 CACHE_NAME = "stage1_data_cache.safetensors"
@@ -80,6 +82,9 @@ class Stage1DataConfig:
         if self.labels not in LABEL_MODES:
             raise DisposeInputError(f"unknown labels {self.labels!r}", field="data.labels", fix=f"use {LABEL_MODES}")
         check_choice(self.pose_source, POSE_SOURCES, "data.pose_source", "pose source")
+        check_choice(self.rig, RIGS, "data.rig", "rig")
+        if self.seed < 0:
+            raise DisposeInputError(f"seed must be >= 0, got {self.seed}", field="data.seed", fix="e.g. seed: 0")
         if not 1 <= self.views[0] <= self.views[1] or not 1 <= self.people[0] <= self.people[1]:
             raise DisposeInputError("views and people must be (min, max) ranges >= 1", field="data.views",
                                     fix="e.g. views=(3, 8), people=(1, 5)")
