@@ -105,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, help="YAML training config (default: built-in defaults)")
     p.add_argument("--steps", type=int, default=None, help="override the number of steps")
     p.add_argument("--seed", type=int, default=None, help="override the seed")
-    p.add_argument("--rig", default="random", help="camera rigs: random, or a Panoptic setup like CMU0")
+    p.add_argument("--rig", default=None, help="camera rigs: random, or a Panoptic setup like CMU0 (default: the "
+                   "config's data.rig, else random)")
     p.add_argument("--resume", action="store_true", help="resume from the run folder's last checkpoint")
     p.add_argument("--oracle-labels", action="store_true",
                    help="ABLATION: train on the simulator's true correspondences instead of pseudo-labels")
