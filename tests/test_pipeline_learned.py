@@ -112,3 +112,17 @@ def test_checkpoints_a_method_cannot_use_are_errors(method, kw, field):
     with pytest.raises(DisposeInputError) as e:
         make_method(method, **kw)
     assert e.value.field == field
+
+
+def test_shipped_stage1_warns_outside_its_training_rigs():
+    import warnings
+
+    from dispose.pipeline.learned import SHIPPED_STAGE1_VIEWS
+    m = make_learned_method("dispose-stage1")
+    big = generate_frames(SceneConfig(num_people=(1, 1), num_views=SHIPPED_STAGE1_VIEWS[1] + 1, seed=0), 1)
+    with pytest.warns(UserWarning, match="trained on 3-8 cameras"):
+        m.predict_batch(big)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per camera count, and never inside the range
+        m.predict_batch(big)
+        m(generate_frames(SceneConfig(num_people=(1, 1), num_views=5, seed=0), 1)[0])

@@ -7,7 +7,7 @@ detections are triangulated and filtered exactly as for the training-free method
 
 ``dispose``: Stage I as above, then the Stage II pose decoder refines every person from its
 Stage I pose, anchored on its associated detections (:mod:`dispose.pipeline.refine`).
-``--checkpoint`` names the Stage I checkpoint; Stage II uses the shipped one.
+``--checkpoint`` names the Stage I checkpoint, ``--stage2-checkpoint`` the Stage II one.
 
 Checkpoints (``checkpoint=None`` = the shipped one in ``dispose/checkpoints/stage1``):
 a ``.safetensors`` file with its YAML beside it, a folder holding ``model.safetensors``
@@ -16,6 +16,7 @@ or a run folder / ``checkpoints`` folder (its latest step).
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
@@ -33,6 +34,9 @@ from dispose.regression.refiner import make_stage2_refiner
 from dispose.training.checkpoint import exported_config_path, latest_checkpoint, load_model_weights
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "stage1"
+# the camera counts the shipped Stage I checkpoint was trained on (Stage1DataConfig.views of its run,
+# docs/stage1.md); beyond them it misses people (measured on 12-camera synthetic rigs, docs/results.md)
+SHIPPED_STAGE1_VIEWS = (3, 8)
 WEIGHT_NAMES = ("model.safetensors", "stage1.safetensors")
 CONFIG_NAMES = ("model.yaml", "config.yaml")
 
@@ -97,16 +101,31 @@ class Stage1Method:
     :meth:`predict_batch` associates many frames in one batched diffusion run (faster per frame).
     """
 
-    def __init__(self, model: Stage1Model, cfg: PipelineConfig):
+    def __init__(self, model: Stage1Model, cfg: PipelineConfig, shipped: bool = False):
         self.model, self.cfg = model, cfg
+        self.trained_views = SHIPPED_STAGE1_VIEWS if shipped else None  # a user's checkpoint: not known here
+        self.views_seen: set[int] = set()  # warn once per camera count
 
     def _poses(self, frame: Frame, out) -> FramePrediction:
         return poses_from_association(frame.cameras, frame.views, out.association, self.cfg, frame.index)
 
+    def _check_rig(self, frames: Sequence[Frame]) -> None:
+        if self.trained_views is None:
+            return
+        lo, hi = self.trained_views
+        for V in sorted({f.num_views for f in frames} - self.views_seen):
+            self.views_seen.add(V)
+            if not lo <= V <= hi:
+                warnings.warn(f"the shipped Stage I checkpoint was trained on {lo}-{hi} cameras; with {V} it may "
+                              "miss people: for this rig use --method mvpose (or mvpose+stage2), or train Stage I "
+                              f"on {V}-camera rigs (dispose train stage1 --config with data.views)", stacklevel=3)
+
     def __call__(self, frame: Frame) -> FramePrediction:
+        self._check_rig([frame])
         return self._poses(frame, self.model.associate([frame])[0])
 
     def predict_batch(self, frames: Sequence[Frame]) -> list[FramePrediction]:
+        self._check_rig(frames)
         return [self._poses(f, o) for f, o in zip(frames, self.model.associate(list(frames)))]
 
 
@@ -116,7 +135,7 @@ def make_learned_method(name: str, cfg: PipelineConfig = PipelineConfig(),
     if name not in ("dispose-stage1", "dispose"):
         raise DisposeInputError(f"unknown learned method '{name}'", field="--method",
                                 fix="use dispose-stage1 or dispose")
-    first = Stage1Method(load_stage1(checkpoint, cfg.stage1_precision), cfg)
+    first = Stage1Method(load_stage1(checkpoint, cfg.stage1_precision), cfg, shipped=checkpoint is None)
     if name == "dispose":
         return with_stage2(first, make_stage2_refiner(stage2_checkpoint, threads=cfg.torch_threads or None))
     return first
