@@ -35,3 +35,20 @@ def test_rezero_blocks_are_identity_at_init():
     fb = GeometricFeedback(32, 16, 8, 0.0)
     out = fb(torch.randn(2, 15, 32), torch.rand(2, 15, 3), torch.zeros(2, 15), torch.full((2, 15), 3))
     assert out.shape == (2, 15, 32)
+
+
+def test_pyg_generated_module_file_is_removed_and_conv_still_works():
+    import os
+    import sys
+
+    from dispose.regression.blocks import HypergraphBlock, remove_generated_propagate_files
+    block = HypergraphBlock(8, "node", 2, 0.0)
+    files = [m.__file__ for n, m in sys.modules.items() if n.startswith("torch_geometric.") and "_propagate" in n]
+    remove_generated_propagate_files()
+    assert files and not any(os.path.exists(f) for f in files)
+    index = torch.tensor([[0, 1, 2, 1], [0, 0, 1, 1]])
+    from dispose.regression.hypergraphs import Incidence
+    graph = Incidence(index=index, kind=torch.zeros(2, dtype=torch.long), slot=torch.zeros(2, dtype=torch.long),
+                      num_nodes=3, num_edges=2)
+    out = block(torch.randn(3, 8), graph, torch.randn(2, 8))
+    assert out.shape == (3, 8) and torch.isfinite(out).all()

@@ -4,7 +4,11 @@ Small modules only; the layer's data flow lives in :mod:`dispose.regression.deco
 """
 from __future__ import annotations
 
+import atexit
 import math
+import os
+import sys
+import tempfile
 
 import torch
 from torch import nn
@@ -30,6 +34,27 @@ def sinusoidal_embedding(x: torch.Tensor, dim: int, max_period: float = 10000.0)
     freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32, device=x.device) / half)
     ang = x.to(torch.float32)[..., None] * freqs
     return torch.cat([ang.sin(), ang.cos()], dim=-1)
+
+
+def remove_generated_propagate_files() -> None:
+    """Delete the module files PyG writes into the temp folder for each process's ``propagate``.
+
+    ``torch_geometric.template.module_from_template`` renders ``HypergraphConv.propagate`` into a
+    ``NamedTemporaryFile(delete=False)`` once per process and never removes it, so every run
+    would leave one file in /tmp. Registered with :mod:`atexit`; the module stays loaded.
+    """
+    tmp = os.path.realpath(tempfile.gettempdir())
+    for name, module in list(sys.modules.items()):
+        path = getattr(module, "__file__", None) or ""
+        if name.startswith("torch_geometric.") and "_propagate" in name and \
+                os.path.realpath(os.path.dirname(path)) == tmp and os.path.isfile(path):
+            try:
+                os.unlink(path)
+            except OSError:
+                pass  # another process or a cleaner got there first
+
+
+atexit.register(remove_generated_propagate_files)
 
 
 class HypergraphBlock(nn.Module):
