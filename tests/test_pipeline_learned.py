@@ -126,3 +126,19 @@ def test_shipped_stage1_warns_outside_its_training_rigs():
         warnings.simplefilter("error")  # once per camera count, and never inside the range
         m.predict_batch(big)
         m(generate_frames(SceneConfig(num_people=(1, 1), num_views=5, seed=0), 1)[0])
+
+
+def test_bad_checkpoint_config_names_file_and_key(tmp_path):
+    import shutil
+
+    import yaml
+
+    from dispose.pipeline.learned import DEFAULT_CHECKPOINT, load_stage1
+    ckpt = tmp_path / "ckpt"
+    shutil.copytree(DEFAULT_CHECKPOINT, ckpt)
+    cfg = yaml.safe_load((ckpt / "model.yaml").read_text())
+    cfg["denoiser"]["d_model"] = "wide"
+    (ckpt / "model.yaml").write_text(yaml.safe_dump(cfg))
+    with pytest.raises(DisposeInputError, match="expected an integer") as e:
+        load_stage1(ckpt)
+    assert e.value.field == "denoiser.d_model" and e.value.file.endswith("model.yaml")

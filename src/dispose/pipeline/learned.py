@@ -75,10 +75,7 @@ def read_stage1_config(path: Path) -> Stage1Config:
         raise DisposeInputError(f"cannot read the checkpoint config: {e}", file=path) from None
     if isinstance(data, dict) and "model" in data and isinstance(data["model"], dict):
         data = data["model"]
-    try:
-        return config_from_dict(Stage1Config, data, "stage1")
-    except DisposeInputError as e:
-        raise DisposeInputError(str(e), file=path, fix="use a config written by `dispose train stage1`") from None
+    return config_from_dict(Stage1Config, data, file=path)  # errors name the file and the key path
 
 
 def load_stage1(checkpoint: str | Path | None = None, precision: str | None = None) -> Stage1Model:
