@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dispose.assignment.decode import (DecodeConfig, decode_roots, edge_scores, greedy_round, make_heatmap_sampler,
-                                       merge_complementary, root_confidence, triangulate_roots)
+                                       merge_complementary, root_confidence, score_threshold, triangulate_roots)
 from dispose.assignment.types import Hypergraph
 from dispose.errors import DisposeInputError
 
@@ -48,16 +48,18 @@ def test_greedy_properties(V, n, E, rnd):
     cfg = DecodeConfig(max_people=rnd.randrange(1, 6))
     chosen = greedy_round(x, cue, edges, num_real, cfg).tolist()
     score = edge_scores(x.double(), cue)
+    threshold = score_threshold(score, cfg)
+    assert threshold <= cfg.matcher_threshold
     used = set()
     for e in chosen:
         nodes = {(v, int(i)) for v, i in enumerate(edges[e]) if i >= 0}
-        assert not nodes & used and score[e] > cfg.matcher_threshold and num_real[e] >= 2
+        assert not nodes & used and score[e] > threshold and num_real[e] >= 2
         used |= nodes
     assert [float(score[e]) for e in chosen] == sorted((float(score[e]) for e in chosen), reverse=True)
     assert len(chosen) <= cfg.max_people
     if len(chosen) < cfg.max_people:
         for e in range(E):
-            if e not in chosen and score[e] > cfg.matcher_threshold and num_real[e] >= 2:
+            if e not in chosen and score[e] > threshold and num_real[e] >= 2:
                 assert {(v, int(i)) for v, i in enumerate(edges[e]) if i >= 0} & used
 
 
@@ -204,3 +206,16 @@ def test_decode_merges_a_split_person_unless_disabled(ring_cameras):
     assert {tuple(r) for r in merged.edges.tolist()} == {tuple(r) for r in gt.tolist()}
     split = decode_roots(graph, x0, ring_cameras, DecodeConfig(merge_complementary=False))
     assert split.edges.shape[0] == 4  # the release decoding outputs person 0 twice
+
+
+def test_relative_threshold_decodes_frames_whose_masses_are_all_small():
+    """Large supports spread a node's mass over many edges: every score below the release's 1e-3."""
+    edges = torch.tensor([[0, 0, 0], [1, 1, 1], [0, 1, -1]])
+    num_real = (edges >= 0).sum(1)
+    x = torch.tensor([4e-4, 3e-4, 1e-6], dtype=torch.float64)
+    release = DecodeConfig(relative_threshold=0.0)
+    assert greedy_round(x, torch.ones(3), edges, num_real, release).tolist() == []
+    assert greedy_round(x, torch.ones(3), edges, num_real).tolist() == [0, 1]  # 1e-6 < 0.01 * 4e-4
+    big = x * 1000  # a usual frame: the absolute threshold binds, as in the release
+    assert greedy_round(big, torch.ones(3), edges, num_real).tolist() == \
+        greedy_round(big, torch.ones(3), edges, num_real, release).tolist() == [0, 1]

@@ -1,7 +1,8 @@
 """Greedy rounding of the soft assignment, root triangulation and root confidence (release decode.py).
 
 1. Edge score = max(x0_hat, 0) * max(z_e, 0) (x0_hat <= 1/N in capacity mode).
-2. Drop scores <= ``matcher_threshold`` and edges with fewer than ``min_real_views``
+2. Drop scores <= the threshold (``matcher_threshold``; ours: at most ``relative_threshold`` x the
+   frame's best score, :func:`score_threshold`) and edges with fewer than ``min_real_views``
    real views; sort descending (stable: ties keep the lower edge index first).
 3. Accept an edge when none of its nodes is used yet, up to ``max_people``; mark its
    nodes used (this is the paper's "suppress collinear entries").
@@ -41,6 +42,10 @@ class DecodeConfig:
     # ours (not in paper or release): accepted edges with no view in common whose union is itself a
     # retained hyperedge (so it passed the geometric pruning) are one person split in two; merge them
     merge_complementary: bool = True
+    # ours: with > 0, the score threshold is min(matcher_threshold, relative_threshold * the frame's best
+    # score), so that frames whose support is large (many cameras: each node's mass spreads over
+    # thousands of sub-tuples) still decode; 0 = the release's absolute threshold only
+    relative_threshold: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -65,6 +70,14 @@ def edge_scores(x0_hat: torch.Tensor, cue: torch.Tensor) -> torch.Tensor:
     return x0_hat.clamp(min=0) * cue.to(x0_hat.dtype).clamp(min=0)
 
 
+def score_threshold(score: torch.Tensor, cfg: DecodeConfig = DecodeConfig()) -> float:
+    """The frame's edge-score threshold: ``min(matcher_threshold, relative_threshold * max score)``
+    (just ``matcher_threshold``, the release's, when ``relative_threshold`` is 0). ``score``: (E,)."""
+    if cfg.relative_threshold > 0 and score.numel():
+        return min(cfg.matcher_threshold, cfg.relative_threshold * float(score.max()))
+    return cfg.matcher_threshold
+
+
 def greedy_round(x0_hat: torch.Tensor, cue: torch.Tensor, edges: torch.Tensor, num_real: torch.Tensor,
                  cfg: DecodeConfig = DecodeConfig()) -> torch.Tensor:
     """Disjoint hyperedges of one frame, greedily by descending score.
@@ -82,7 +95,7 @@ def greedy_round(x0_hat: torch.Tensor, cue: torch.Tensor, edges: torch.Tensor, n
             raise DisposeInputError(f"{name} must have shape ({E},), got {tuple(x.shape)}", field=name,
                                     fix="one value per hyperedge")
     score = edge_scores(x0_hat.detach().double(), cue.detach()).cpu()
-    ok = (score > cfg.matcher_threshold) & (num_real.cpu() >= cfg.min_real_views)
+    ok = (score > score_threshold(score, cfg)) & (num_real.cpu() >= cfg.min_real_views)
     cand = torch.nonzero(ok).flatten()
     cand = cand[torch.argsort(score[cand], descending=True, stable=True)].numpy()
     rows = edges.detach().cpu().numpy()
