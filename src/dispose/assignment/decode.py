@@ -132,8 +132,11 @@ def merge_complementary(chosen: torch.Tensor, edges: torch.Tensor, score: torch.
         (P',) edge indices (P' <= P) and their (P',) scores, in descending score order.
     """
     rows = edges.detach().cpu().numpy()
-    index = {tuple(r): e for e, r in enumerate(rows.tolist())}
     people = [(int(e), float(score[e])) for e in chosen.tolist()]
+    real = rows[chosen.cpu().numpy()] != DUSTBIN  # (P, V)
+    if not (~(real[:, None] & real[None]).any(-1) & ~np.eye(len(real), dtype=bool)).any():
+        return chosen, torch.tensor([p[1] for p in people], dtype=score.dtype)  # no complementary pair
+    index = {tuple(r): e for e, r in enumerate(rows.tolist())}
     while True:
         best = None
         for i in range(len(people)):
