@@ -107,6 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="override the seed")
     p.add_argument("--rig", default=None, help="camera rigs: random, or a Panoptic setup like CMU0 (default: the "
                    "config's data.rig, else random)")
+    p.add_argument("--calibration", default=None,
+                   help="stage1: train on your own recording: its calibration (any format predict reads)")
+    p.add_argument("--detections", default=None,
+                   help="stage1: the recording's 2D detections folder (as for predict; no ground truth needed)")
     p.add_argument("--resume", action="store_true", help="resume from the run folder's last checkpoint")
     p.add_argument("--oracle-labels", action="store_true",
                    help="ABLATION: train on the simulator's true correspondences instead of pseudo-labels")

@@ -70,6 +70,16 @@ def stage1_config(args):
     data = cfg.data if args.rig is None else replace(cfg.data, rig=args.rig)
     if args.oracle_labels:
         data = replace(data, labels="oracle")
+    if args.calibration or args.detections:
+        if not (args.calibration and args.detections):
+            flag = "--detections" if args.calibration else "--calibration"
+            raise DisposeInputError(f"training on a recording needs {flag} too", field=flag,
+                                    fix="give --calibration FILE and --detections DIR together")
+        for flag, path in (("--calibration", args.calibration), ("--detections", args.detections)):
+            if not Path(path).exists():
+                raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
+        data = replace(data, calibration=str(Path(args.calibration).resolve()),
+                       detections=str(Path(args.detections).resolve()))
     train = cfg.train
     if args.steps is not None:
         train = replace(train, max_steps=args.steps,
@@ -85,6 +95,9 @@ def _run_stage1(args, out: Path) -> None:
     cfg = stage1_config(args)
     if cfg.data.labels == "oracle":
         print("ABLATION: training on the simulator's true correspondences (--oracle-labels)")
+    if cfg.data.recorded:
+        print(f"training on the recording {cfg.data.detections} ({cfg.data.calibration}), pseudo labels from "
+              f"{cfg.data.pseudo_solver}; validation on synthetic frames")
     summary = train_stage1(cfg, out, resume=bool(args.resume))
     print(f"stage1: {trained_text(summary)} ({summary.wall_s:.0f} s); final loss {summary.final_loss}; "
           f"best val_correct_edge_rate {summary.best_metric}")
@@ -99,6 +112,10 @@ def check_stage2_flags(args) -> None:
     if args.rig not in (None, RANDOM_RIG):
         raise DisposeInputError(f"--rig {args.rig} is not supported for Stage II", field="--rig",
                                 fix="Stage II trains on random rigs (--rig random)")
+    if args.calibration or args.detections:
+        raise DisposeInputError("training on a recording is implemented for Stage I only",
+                                field="--calibration" if args.calibration else "--detections",
+                                fix="use `dispose train stage1` with them; Stage II trains on synthetic scenes")
 
 
 def _run_stage2(args, out: Path) -> None:

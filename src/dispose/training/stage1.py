@@ -77,6 +77,11 @@ class Stage1DataConfig:
     cache_frames: int = 384  # ours: prepared frames generated once, drawn with replacement
     val_frames: int = 24  # ours: fixed 5-view synthetic frames for the validation metric
     seed: int = 0
+    # ours: train on your own recordings instead of synthetic scenes: a calibration file and a detection
+    # folder in any format `dispose predict` reads (no ground truth needed: the solver labels them);
+    # both empty = synthetic scenes. Validation stays on synthetic frames (it needs true identities).
+    calibration: str = ""
+    detections: str = ""
 
     def __post_init__(self) -> None:
         if self.labels not in LABEL_MODES:
@@ -90,6 +95,18 @@ class Stage1DataConfig:
                                     fix="e.g. views=(3, 8), people=(1, 5)")
         if self.cache_frames < 1:
             raise DisposeInputError("cache_frames must be >= 1", field="data.cache_frames", fix="use 768")
+        if bool(self.calibration) != bool(self.detections):
+            raise DisposeInputError("training on recordings needs both a calibration and detections",
+                                    field="data.calibration" if not self.calibration else "data.detections",
+                                    fix="give both (--calibration FILE --detections DIR), or neither")
+        if self.calibration and self.labels == "oracle":
+            raise DisposeInputError("recordings have no true correspondences", field="data.labels",
+                                    fix="train on recordings with pseudo labels")
+
+    @property
+    def recorded(self) -> bool:
+        """True when the training frames come from a recording (calibration + detections)."""
+        return bool(self.calibration)
 
 
 def _cpu_model() -> Stage1Config:
@@ -206,12 +223,28 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
     """The training cache and the name of the solver that labelled it (``"oracle"`` for the ablation)."""
     from tqdm.auto import tqdm
     d = cfg.data
+    solve, name = (None, "oracle") if d.labels == "oracle" else make_solver(d.pseudo_solver)
+    if d.recorded:
+        frames = recorded_frames(d)
+        return [make_sample(f, cfg.model, d.labels, solve)
+                for f in tqdm(frames, desc="stage1 data (recording)", disable=not progress)], name
     cams = None if d.rig == "random" else panoptic_rig(d, data_root)
     bank = PoseBank.from_panoptic(data_root or default_data_root()) if d.pose_source != "procedural" else None
-    solve, name = (None, "oracle") if d.labels == "oracle" else make_solver(d.pseudo_solver)
     cache = [make_sample(scene_frame(d, i, CACHE_STREAM, cams, bank), cfg.model, d.labels, solve)
              for i in tqdm(range(d.cache_frames), desc="stage1 data", disable=not progress)]
     return cache, name
+
+
+def recorded_frames(d: Stage1DataConfig) -> list[Frame]:
+    """Up to ``cache_frames`` frames of a recording (evenly spaced over it), in the rig's own cameras."""
+    from dispose.data.calibration import load_calibration
+    from dispose.data.user_detections import load_user_frames
+    frames = load_user_frames(d.detections, load_calibration(d.calibration))
+    if not frames:
+        raise DisposeInputError("the recording holds no frames with detections", file=d.detections,
+                                field="--detections", fix="point to a folder of detections")
+    keep = np.unique(np.linspace(0, len(frames) - 1, min(d.cache_frames, len(frames))).round().astype(int))
+    return [frames[i] for i in keep]
 
 
 def cache_key(cfg: Stage1TrainConfig) -> str:
