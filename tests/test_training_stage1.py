@@ -261,3 +261,12 @@ def test_cli_recording_flag_errors(tmp_path, kw, field):
     with pytest.raises(DisposeInputError) as e:
         cli_run(_args(tmp_path, steps=1, **kw))
     assert e.value.field == field
+
+
+def test_recording_without_image_sizes_is_refused(tmp_path, data_root):
+    from dispose.training.stage1 import recorded_frames
+    shelf = data_root / "shelf"
+    data = Stage1DataConfig(calibration=str(shelf / "calibration_shelf.json"), detections=str(shelf / "openpose_body25"))
+    with pytest.raises(DisposeInputError, match="no image sizes") as e:
+        recorded_frames(data)
+    assert e.value.field == "--calibration"

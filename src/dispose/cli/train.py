@@ -57,7 +57,7 @@ def check_out(out: Path, resume: bool) -> None:
 def trained_text(summary) -> str:
     """What a run did: ``trained N steps``, after a resume ``trained N new steps (M in total)``."""
     if summary.start_step == 0:
-        return f"trained {summary.steps} steps"
+        return f"trained {summary.steps} step{'' if summary.steps == 1 else 's'}"
     new = summary.steps - summary.start_step
     return f"trained {new} new step{'' if new == 1 else 's'} ({summary.steps} in total)"
 

@@ -237,9 +237,21 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
 
 def recorded_frames(d: Stage1DataConfig) -> list[Frame]:
     """Up to ``cache_frames`` frames of a recording (evenly spaced over it), in the rig's own cameras."""
-    from dispose.data.calibration import load_calibration
-    from dispose.data.user_detections import load_user_frames
-    frames = load_user_frames(d.detections, load_calibration(d.calibration))
+    import warnings
+
+    from dispose.data.calibration import ImageSizeEstimatedWarning, load_calibration
+    from dispose.data.user_detections import detect_layout, load_user_frames
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ImageSizeEstimatedWarning)
+        try:
+            cams = load_calibration(d.calibration)
+        except ImageSizeEstimatedWarning:  # BODY25 needs it, and the node features use it
+            raise DisposeInputError("the calibration gives no image sizes", file=d.calibration,
+                                    field="--calibration",
+                                    fix="use a calibration with image sizes (native, Panoptic or 4D Association)"
+                                    ) from None
+    detect_layout(Path(d.detections), cams)  # a clear error for a missing or incomplete folder
+    frames = load_user_frames(d.detections, cams)
     if not frames:
         raise DisposeInputError("the recording holds no frames with detections", file=d.detections,
                                 field="--detections", fix="point to a folder of detections")
