@@ -4,14 +4,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from dispose.cli.common import parse_range
+from dispose.cli.common import check_output_dir, parse_range
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.errors import DisposeInputError
 from dispose.pipeline.methods import PipelineConfig, make_solver
-from dispose.solvers.compose import ComposeConfig
 from dispose.solvers.pseudo_label_format import INDEX_FILE, config_differences, read_index, short_repr
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, generate_pseudo_labels, labelling_config
+from dispose.solvers.registry import solver_config
 
 # The run settings stored in index.json["config"]["run"] (besides PseudoLabelConfig), each with the
 # flag that sets it: a resume whose settings differ is refused, naming that flag.
@@ -35,27 +35,17 @@ def _guess_dataset(data: str) -> str:
                             fix="point --data at the dataset folder (or a Panoptic sequence), or pass --dataset")
 
 
-def _check_args(args, frames: range | None) -> str:
+def _check_args(args) -> str:
     """The dataset kind, after refusing flags that cannot work together (before loading anything)."""
     if args.data != "synthetic" and not Path(args.data).is_dir():
         raise DisposeInputError("data folder not found", file=args.data, field="--data",
                                 fix="pass an existing Shelf, Campus or Panoptic folder, or 'synthetic'")
-    if Path(args.out).exists() and not Path(args.out).is_dir():
-        raise DisposeInputError("exists and is not a folder", file=args.out, field="--out",
-                                fix="pass a new or existing pseudo-label folder")
+    check_output_dir(args.out, "--out")
     dataset = args.dataset or _guess_dataset(args.data)
     if (dataset == "synthetic") != (args.data == "synthetic"):
         raise DisposeInputError(f"--dataset {dataset} with --data {args.data}", field="--dataset",
                                 fix="synthetic frames need --data synthetic (and a folder needs another --dataset)")
-    if frames is not None and (len(frames) == 0 or frames.start < 0):
-        raise DisposeInputError(f"empty or negative frame range '{args.frames}'", field="--frames",
-                                fix="write START:STOP with 0 <= START < STOP, e.g. 300:306")
-    seed = args.simulate_detections
-    if seed is not None and dataset in ("shelf", "campus"):
-        raise DisposeInputError(f"{dataset} has its own 2D detections", field="--simulate-detections",
-                                fix="leave --simulate-detections out for Shelf and Campus")
-    if seed is not None and seed < 0:
-        raise DisposeInputError(f"negative seed {seed}", field="--simulate-detections", fix="pass a seed >= 0")
+    # empty ranges (parse_range), negative seeds and seeds for Shelf/Campus (load_dataset_frames) fail there
     return dataset
 
 
@@ -68,7 +58,7 @@ def _load_frames(args, dataset: str, frames: range | None) -> tuple[list, dict]:
 
 def _run_settings(args, dataset: str, pipeline: PipelineConfig, info: dict) -> dict:
     """Everything besides PseudoLabelConfig that changes the labels (JSON form, as stored)."""
-    solver_cfg = pipeline.mvpose if args.solver == "mvpose" else ComposeConfig()  # = dispose.solvers.registry
+    solver_cfg = solver_config(args.solver, mvpose=pipeline.mvpose)  # the config make_solver runs it with
     seed = args.simulate_detections if dataset != "synthetic" else args.simulate_detections or 0  # = the loader
     run = {"solver": args.solver, "solver_config": config_to_dict(solver_cfg), "dataset": dataset,
            "data": "synthetic" if dataset == "synthetic" else str(Path(args.data).resolve()),
@@ -97,7 +87,7 @@ def _check_resume(out: Path, config: dict) -> None:
 
 def run(args) -> int:
     frames_range = parse_range(args.frames)
-    dataset = _check_args(args, frames_range)
+    dataset = _check_args(args)
     frames, info = _load_frames(args, dataset, frames_range)
     if not frames:
         where = f" in --frames {args.frames}" if args.frames else ""
