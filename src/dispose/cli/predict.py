@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 import sys
-import warnings
 from pathlib import Path
 
 from dispose.cli.common import check_output_file, check_positive
-from dispose.data.calibration import ImageSizeEstimatedWarning, calibration_format, load_calibration
+from dispose.data.calibration import calibration_format, load_calibration_with_sizes
 from dispose.data.user_detections import detect_layout, load_user_frames
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
@@ -47,12 +46,8 @@ def _load_cameras(args) -> tuple[Cameras, bool]:
             if fmt is not None and fmt not in formats:
                 raise DisposeInputError(f"{flag} does not apply to a {fmt} calibration (only to {', '.join(formats)})",
                                         file=path, field=flag, fix=f"drop {flag}")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        cams = load_calibration(path, **kw)
-    for w in caught:  # shown again, now that we know which ones they are
-        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    return cams, any(issubclass(w.category, ImageSizeEstimatedWarning) for w in caught)
+    cams, sizes_known = load_calibration_with_sizes(path, **kw)
+    return cams, not sizes_known
 
 
 def _select_cameras(cams: Cameras, text: str | None, calibration: str) -> tuple[Cameras, list[int] | None]:

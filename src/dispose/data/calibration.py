@@ -406,6 +406,17 @@ def calibration_format(path: str | Path) -> str | None:
     return detect_calibration_format(_load_json(Path(path)))
 
 
+def load_calibration_with_sizes(path: str | Path, **kwargs) -> tuple[Cameras, bool]:
+    """:func:`load_calibration`, and whether every image size came from the file or ``kwargs``
+    (False when any was estimated from the principal point; that warning is still shown)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cams = load_calibration(path, **kwargs)
+    for w in caught:  # shown again, as load_calibration alone would
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return cams, not any(issubclass(w.category, ImageSizeEstimatedWarning) for w in caught)
+
+
 def load_calibration(path: str | Path, **kwargs) -> Cameras:
     """Read any supported calibration file, detecting its format from its content.
 

@@ -150,8 +150,8 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
     if layout == "auto":
         layout = detect_layout(directory, cams, view_ids)
     if layout == "coco":
-        names = next((n for n in _file_namings(cams, view_ids)
-                      if all((directory / f"{c}.json").is_file() for c in n)), _file_namings(cams, view_ids)[1])
+        files = _per_camera_files(directory, cams, ".json", view_ids)
+        names = [f.stem for f in files] if files else _file_namings(cams, view_ids)[1]  # reader names the missing
         per_frame = read_coco_detections(directory, names, min_score=min_score)
     elif layout == "voxelpose":
         pkl = sorted(directory.glob("pred_*.pkl"))[0]

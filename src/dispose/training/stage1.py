@@ -237,20 +237,12 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
 
 def recorded_frames(d: Stage1DataConfig) -> list[Frame]:
     """Up to ``cache_frames`` frames of a recording (evenly spaced over it), in the rig's own cameras."""
-    import warnings
-
-    from dispose.data.calibration import ImageSizeEstimatedWarning, load_calibration
-    from dispose.data.user_detections import detect_layout, load_user_frames
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", ImageSizeEstimatedWarning)
-        try:
-            cams = load_calibration(d.calibration)
-        except ImageSizeEstimatedWarning:  # BODY25 needs it, and the node features use it
-            raise DisposeInputError("the calibration gives no image sizes", file=d.calibration,
-                                    field="--calibration",
-                                    fix="use a calibration with image sizes (native, Panoptic or 4D Association)"
-                                    ) from None
-    detect_layout(Path(d.detections), cams)  # a clear error for a missing or incomplete folder
+    from dispose.data.calibration import load_calibration_with_sizes
+    from dispose.data.user_detections import load_user_frames
+    cams, sizes_known = load_calibration_with_sizes(d.calibration)
+    if not sizes_known:  # BODY25 needs them, and the node features use them
+        raise DisposeInputError("the calibration gives no image sizes", file=d.calibration, field="--calibration",
+                                fix="use a calibration with image sizes (native, Panoptic or 4D Association)")
     frames = load_user_frames(d.detections, cams)
     if not frames:
         raise DisposeInputError("the recording holds no frames with detections", file=d.detections,
