@@ -89,12 +89,24 @@ def greedy_round(x0_hat: torch.Tensor, cue: torch.Tensor, edges: torch.Tensor, n
     Returns:
         (P,) long indices into ``edges``, in acceptance order (descending score).
     """
+    return _greedy_on_scores(_checked_scores(x0_hat, cue, edges, num_real), edges, num_real, cfg)
+
+
+def _checked_scores(x0_hat: torch.Tensor, cue: torch.Tensor, edges: torch.Tensor, num_real: torch.Tensor
+                    ) -> torch.Tensor:
+    """(E,) float64 CPU edge scores, after checking that every input has one value per hyperedge."""
     E = edges.shape[0]
     for name, x in (("x0_hat", x0_hat), ("cue", cue), ("num_real", num_real)):
         if x.shape != (E,):
             raise DisposeInputError(f"{name} must have shape ({E},), got {tuple(x.shape)}", field=name,
                                     fix="one value per hyperedge")
-    score = edge_scores(x0_hat.detach().double(), cue.detach()).cpu()
+    return edge_scores(x0_hat.detach().double(), cue.detach()).cpu()
+
+
+def _greedy_on_scores(score: torch.Tensor, edges: torch.Tensor, num_real: torch.Tensor, cfg: DecodeConfig
+                      ) -> torch.Tensor:
+    """:func:`greedy_round` on precomputed (E,) CPU scores."""
+    E = edges.shape[0]
     ok = (score > score_threshold(score, cfg)) & (num_real.cpu() >= cfg.min_real_views)
     cand = torch.nonzero(ok).flatten()
     cand = cand[torch.argsort(score[cand], descending=True, stable=True)].numpy()
@@ -204,8 +216,8 @@ def decode_roots(graph: Hypergraph, x0_hat: torch.Tensor, cams: Cameras, cfg: De
         cams: the frame's V cameras.
         root_joint: index into the J axis of ``graph.node_uv`` (0 for root-only graphs).
     """
-    sel = greedy_round(x0_hat, graph.cue, graph.edges, graph.num_real, cfg)
-    escore = edge_scores(x0_hat.detach().double(), graph.cue.detach()).cpu()
+    escore = _checked_scores(x0_hat, graph.cue, graph.edges, graph.num_real)
+    sel = _greedy_on_scores(escore, graph.edges, graph.num_real, cfg)
     if cfg.merge_complementary:
         sel, sel_score = merge_complementary(sel, graph.edges, escore)
     else:
