@@ -54,11 +54,16 @@ def check_output_file(path: str | Path, flag: str, inputs: Sequence[str | Path] 
         if target == src or (src.is_dir() and src in target.parents):
             raise DisposeInputError(f"would overwrite the input {given}", file=path, field=flag,
                                     fix="write the output somewhere else")
-    parent = next((p for p in target.parents if p.exists()), None)
-    if parent is None or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+    if not _writable_parent(target):
         raise DisposeInputError("cannot be written here (no writable folder)", file=path, field=flag,
                                 fix="choose a location you can write to")
     return path
+
+
+def _writable_parent(target: Path) -> bool:
+    """Whether the nearest existing folder above the absolute ``target`` lets us create entries."""
+    parent = next((p for p in target.parents if p.exists()), None)
+    return parent is not None and parent.is_dir() and os.access(parent, os.W_OK | os.X_OK)
 
 
 def check_output_dir(path: str | Path, flag: str) -> Path:
@@ -67,8 +72,7 @@ def check_output_dir(path: str | Path, flag: str) -> Path:
     if path.exists() and not path.is_dir():
         raise DisposeInputError("exists and is not a folder", file=path, field=flag,
                                 fix="give a folder name (it is created if missing)")
-    parent = next((p for p in path.resolve().parents if p.exists()), None)
-    if not path.exists() and (parent is None or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK)):
+    if not path.exists() and not _writable_parent(path.resolve()):
         raise DisposeInputError("cannot be created here (no writable folder)", file=path, field=flag,
                                 fix="choose a location you can write to")
     return path
