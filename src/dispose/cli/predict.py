@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 from dispose.cli.common import check_output_file, check_positive
-from dispose.data.calibration import calibration_format, load_calibration_with_sizes
+from dispose.data.calibration import CALIBRATION_FORMATS, calibration_format, load_calibration_with_sizes, reader_options
 from dispose.data.user_detections import detect_layout, load_user_frames
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
@@ -14,8 +14,8 @@ from dispose.pipeline.output import write_predictions
 from dispose.pipeline.parallel import MethodSpec
 from dispose.pipeline.run import run_spec
 
-# the command-line flag of each calibration reader option, and the formats that take it
-_CALIBRATION_FLAGS = {"image_size": ("--image-size", ("voxelpose",)), "setup": ("--setup", ("panoptic",))}
+# the command-line flag of each calibration reader option
+_CALIBRATION_FLAGS = {"image_size": "--image-size", "setup": "--setup"}
 
 
 def _calibration_options(args) -> dict:
@@ -42,9 +42,10 @@ def _load_cameras(args) -> tuple[Cameras, bool]:
     if kw and path.is_file():
         fmt = calibration_format(path)
         for key in kw:
-            flag, formats = _CALIBRATION_FLAGS[key]
-            if fmt is not None and fmt not in formats:
-                raise DisposeInputError(f"{flag} does not apply to a {fmt} calibration (only to {', '.join(formats)})",
+            if fmt is not None and key not in reader_options(fmt):
+                flag = _CALIBRATION_FLAGS[key]
+                takers = [f for f in CALIBRATION_FORMATS if key in reader_options(f)]
+                raise DisposeInputError(f"{flag} does not apply to a {fmt} calibration (only to {', '.join(takers)})",
                                         file=path, field=flag, fix=f"drop {flag}")
     cams, sizes_known = load_calibration_with_sizes(path, **kw)
     return cams, not sizes_known

@@ -417,21 +417,29 @@ def load_calibration_with_sizes(path: str | Path, **kwargs) -> tuple[Cameras, bo
     return cams, not any(issubclass(w.category, ImageSizeEstimatedWarning) for w in caught)
 
 
+_READERS = {"native": read_native_calibration, "panoptic": read_panoptic_calibration,
+            "4da": read_4da_calibration, "voxelpose": read_voxelpose_calibration}
+CALIBRATION_FORMATS = tuple(_READERS)  # what detect_calibration_format returns
+
+
+def reader_options(fmt: str) -> frozenset[str]:
+    """The keyword options the reader of format ``fmt`` takes (what :func:`load_calibration` passes on)."""
+    return frozenset(inspect.signature(_READERS[fmt]).parameters) - {"path"}
+
+
 def load_calibration(path: str | Path, **kwargs) -> Cameras:
     """Read any supported calibration file, detecting its format from its content.
 
     Keyword arguments go to the format's reader (e.g. ``image_size`` for VoxelPose,
-    ``setup``/``cameras`` for Panoptic).
+    ``setup``/``cameras`` for Panoptic; :func:`reader_options`).
     """
     path = Path(path)
     fmt = detect_calibration_format(_load_json(path))
-    readers = {"native": read_native_calibration, "panoptic": read_panoptic_calibration,
-               "4da": read_4da_calibration, "voxelpose": read_voxelpose_calibration}
     if fmt is None:
         raise DisposeInputError("unknown calibration format", file=path, field="<root>",
                                 fix="use one of: " + "; ".join(SUPPORTED_FORMATS))
-    reader = readers[fmt]
-    allowed = set(inspect.signature(reader).parameters) - {"path"}
+    reader = _READERS[fmt]
+    allowed = reader_options(fmt)
     unknown = sorted(set(kwargs) - allowed)
     if unknown:
         raise DisposeInputError(f"option(s) {unknown} do not apply to the {fmt} format", file=path,
