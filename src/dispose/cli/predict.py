@@ -5,7 +5,8 @@ import sys
 from pathlib import Path
 
 from dispose.cli.common import check_output_file, check_positive
-from dispose.data.calibration import CALIBRATION_FORMATS, calibration_format, load_calibration_with_sizes, reader_options
+from dispose.data.calibration import (CALIBRATION_FORMATS, calibration_format, load_calibration_with_sizes,
+                                      reader_options)
 from dispose.data.user_detections import detect_layout, load_user_frames
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
