@@ -210,7 +210,8 @@ def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, 
             size = arr if arr.shape == (2,) else arr.reshape(-1, 2)[index]
         return _array(size, (2,), path, "image_size")
     warnings.warn(f"{path}: camera '{name}' has no image size; estimating it as twice the principal point "
-                  "(pass image_size=(W, H); on the command line --image-size WxH)", ImageSizeEstimatedWarning, stacklevel=3)
+                  "(pass image_size=(W, H); on the command line --image-size WxH)", ImageSizeEstimatedWarning,
+                  stacklevel=3)
     return np.round(2 * K[:2, 2])
 
 
