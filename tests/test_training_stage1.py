@@ -129,7 +129,7 @@ def test_training_steps_reduce_the_loss():
 
 def _args(tmp_path, **kw):
     base = dict(stage="stage1", out=str(tmp_path / "run"), config=None, steps=None, seed=None, rig="random",
-                resume=False, oracle_labels=False, calibration=None, detections=None)
+                resume=False, oracle_labels=False, calibration=None, detections=None, frames=None, init=None)
     return argparse.Namespace(**{**base, **kw})
 
 
@@ -218,55 +218,3 @@ def test_trained_text_counts_the_new_steps_of_a_resumed_run():
     from dispose.cli.train import trained_text
     assert trained_text(SimpleNamespace(steps=40, start_step=0)) == "trained 40 steps"
     assert trained_text(SimpleNamespace(steps=60, start_step=40)) == "trained 20 new steps (60 in total)"
-
-
-def _recording(tmp_path, frames=4):
-    """A user's recording: native calibration + COCO files of synthetic frames (no ground truth kept)."""
-    from coco_helpers import p15_to_coco
-    from dispose.data.calibration import write_native_calibration
-    from dispose.data.coco import write_coco_detections
-    fr = generate_frames(SceneConfig(num_people=(2, 2), num_views=4, seed=5), frames)
-    write_native_calibration(fr[0].cameras, tmp_path / "calib.json")
-    write_coco_detections(tmp_path / "dets", fr[0].cameras.names,
-                          {f.index: [p15_to_coco(v.poses) for v in f.views] for f in fr})
-    return tmp_path / "calib.json", tmp_path / "dets"
-
-
-def test_cli_train_stage1_on_a_recording(tmp_path, capsys):
-    calib, dets = _recording(tmp_path)
-    cfg = {"model": {"node_features": {"d_model": 32}, "denoiser": {"node_in_dim": 32, "d_model": 32}},
-           "data": {"cache_frames": 3, "val_frames": 1},
-           "train": {"batch_size": 2, "log_every": 1, "ckpt_every": 2, "eval_every": 2}}
-    path = tmp_path / "cfg.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    args = _args(tmp_path, config=str(path), steps=2, calibration=str(calib), detections=str(dets))
-    assert cli_run(args) == 0
-    assert "training on the recording" in capsys.readouterr().out
-    saved = yaml.safe_load((tmp_path / "run" / "checkpoints" / "step_00000002" / "config.yaml").read_text())
-    assert saved["data"]["calibration"] == str(calib.resolve()) and saved["data"]["detections"] == str(dets.resolve())
-    from dispose.training.stage1 import recorded_frames
-    frames = recorded_frames(stage1_config(args).data)
-    assert len(frames) == 3 and frames[0].cameras.names == tuple(
-        c["name"] for c in yaml.safe_load(calib.read_text())["cameras"])  # evenly spaced, the rig's own cameras
-
-
-@pytest.mark.parametrize("kw, field", [
-    ({"calibration": "calib.json"}, "--detections"),
-    ({"calibration": "missing.json", "detections": "dets"}, "--calibration"),
-    ({"stage": "stage2", "calibration": "calib.json", "detections": "dets"}, "--calibration"),
-])
-def test_cli_recording_flag_errors(tmp_path, kw, field):
-    calib, dets = _recording(tmp_path, frames=1)
-    kw = {k: (str(tmp_path / v) if k in ("calibration", "detections") else v) for k, v in kw.items()}
-    with pytest.raises(DisposeInputError) as e:
-        cli_run(_args(tmp_path, steps=1, **kw))
-    assert e.value.field == field
-
-
-def test_recording_without_image_sizes_is_refused(tmp_path, data_root):
-    from dispose.training.stage1 import recorded_frames
-    shelf = data_root / "shelf"
-    data = Stage1DataConfig(calibration=str(shelf / "calibration_shelf.json"), detections=str(shelf / "openpose_body25"))
-    with pytest.raises(DisposeInputError, match="no image sizes") as e:
-        recorded_frames(data)
-    assert e.value.field == "--calibration"

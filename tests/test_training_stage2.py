@@ -14,7 +14,7 @@ from dispose.solvers.pseudo_labels import label_frame
 from dispose.training.loop import TrainConfig
 from dispose.training.schedule import OptimConfig
 from dispose.regression.anchors import gather_anchors
-from dispose.training.stage2 import (Stage2DataConfig, select_pseudo_people, Stage2TrainConfig, SyntheticPseudoLabelSource, make_sample,
+from dispose.training.stage2 import (Stage2DataConfig, select_pseudo_people, Stage2TrainConfig, PseudoLabelSource, make_sample,
                                      match_roots, stage2_loss, strip_ground_truth, train_stage2)
 
 torch.set_num_threads(1)  # faster than 2 on the shared 2-core machine
@@ -47,7 +47,7 @@ def test_strip_ground_truth_removes_gt_and_identities():
 
 
 def test_synthetic_source_frames_have_no_gt():
-    src = SyntheticPseudoLabelSource(_cfg())
+    src = PseudoLabelSource(_cfg())
     f = src.synthetic_frame(3, 4)
     assert f.gt is None and f.num_views == 4 and all(v.person_ids is None for v in f.views)
 

@@ -108,9 +108,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rig", default=None, help="camera rigs: random, or a Panoptic setup like CMU0 (default: the "
                    "config's data.rig, else random)")
     p.add_argument("--calibration", default=None,
-                   help="stage1: train on your own recording: its calibration (any format predict reads)")
+                   help="train on your own recording: its calibration (any format predict reads, with image sizes)")
     p.add_argument("--detections", default=None,
-                   help="stage1: the recording's 2D detections folder (as for predict; no ground truth needed)")
+                   help="the recording's 2D detections folder (as for predict; no ground truth needed)")
+    p.add_argument("--frames", default=None,
+                   help="the recording's frames START:STOP to train on (the detection files' own frame "
+                        "indices; BODY25 text: 0 = the files' first frame; default: all)")
+    p.add_argument("--init", default=None, metavar="CHECKPOINT",
+                   help="fine-tune from a checkpoint ('shipped', a run folder or its .safetensors; `all`: a "
+                        "`train all` folder); its model config replaces the run's")
     p.add_argument("--resume", action="store_true", help="resume from the run folder's last checkpoint")
     p.add_argument("--oracle-labels", action="store_true",
                    help="ABLATION: train on the simulator's true correspondences instead of pseudo-labels")

@@ -8,9 +8,11 @@ import yaml
 
 from dispose.checks import check_choice
 from dispose.configio import config_from_dict, config_to_dict
+from dispose.data.recording import TO_THE_END
 from dispose.errors import DisposeInputError
 
 RANDOM_RIG = "random"
+SHIPPED = "shipped"  # --init shipped: fine-tune the checkpoints that ship with dispose
 
 
 def merge(base: dict, override: dict) -> dict:
@@ -62,6 +64,63 @@ def trained_text(summary) -> str:
     return f"trained {new} new step{'' if new == 1 else 's'} ({summary.steps} in total)"
 
 
+def recording_config(args, base):
+    """``base`` (a :class:`~dispose.data.recording.RecordingConfig`) with ``--calibration`` /
+    ``--detections`` / ``--frames`` (absolute paths); None when no recording flag is given."""
+    from dispose.cli.common import parse_range
+    frames = parse_range(getattr(args, "frames", None))
+    if not (args.calibration or args.detections):
+        if frames is not None:
+            raise DisposeInputError("--frames selects frames of a recording", field="--frames",
+                                    fix="give --calibration FILE --detections DIR with it, or drop --frames")
+        return None
+    if not (args.calibration and args.detections):
+        flag = "--detections" if args.calibration else "--calibration"
+        raise DisposeInputError(f"training on a recording needs {flag} too", field=flag,
+                                fix="give --calibration FILE and --detections DIR together")
+    for flag, path in (("--calibration", args.calibration), ("--detections", args.detections)):
+        if not Path(path).exists():
+            raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
+    out = replace(base, calibration=str(Path(args.calibration).resolve()),
+                  detections=str(Path(args.detections).resolve()))
+    return out if frames is None else replace(out, frames=(frames.start, frames.stop))
+
+
+def recording_text(recording, solver: str) -> str:
+    """The line a run on a recording prints first."""
+    start, stop = recording.frames
+    span = "" if (start, stop) == (0, TO_THE_END) else f", frames {start}:{stop if stop != TO_THE_END else 'end'}"
+    return (f"training on the recording {recording.detections} ({recording.calibration}{span}), "
+            f"pseudo labels from {solver}")
+
+
+def init_path(args, stage: str) -> str | None:
+    """The checkpoint ``--init`` names for ``stage`` (None = shipped; ``train all``: RUN/stage1, RUN/stage2)."""
+    if args.init == SHIPPED:
+        return None
+    return str(Path(args.init) / stage) if args.stage == "all" else args.init
+
+
+def init_source(args, stage: str):
+    """(weights file, model config) of the checkpoint ``--init`` names for ``stage``."""
+    path = init_path(args, stage)
+    if stage == "stage1":
+        from dispose.pipeline.learned import read_stage1_config, resolve_checkpoint
+        weights, cfg_path = resolve_checkpoint(path, flag="--init")
+        return weights, read_stage1_config(cfg_path)
+    from dispose.regression.model import load_stage2, resolve_stage2_weights
+    weights = resolve_stage2_weights(path, flag="--init")
+    return weights, load_stage2(weights).cfg  # also checks that the weights fit their config
+
+
+def with_init(cfg, args, stage: str):
+    """``cfg`` fine-tuning from ``--init``: the checkpoint's weights and its model config."""
+    if getattr(args, "init", None) is None:
+        return cfg
+    weights, model = init_source(args, stage)
+    return replace(cfg, model=model, init_weights=str(weights.resolve()))
+
+
 def stage1_config(args):
     """The Stage I run config: the defaults, then ``--config`` YAML values, then the command-line flags."""
     from dispose.training.stage1 import Stage1TrainConfig
@@ -70,16 +129,9 @@ def stage1_config(args):
     data = cfg.data if args.rig is None else replace(cfg.data, rig=args.rig)
     if args.oracle_labels:
         data = replace(data, labels="oracle")
-    if args.calibration or args.detections:
-        if not (args.calibration and args.detections):
-            flag = "--detections" if args.calibration else "--calibration"
-            raise DisposeInputError(f"training on a recording needs {flag} too", field=flag,
-                                    fix="give --calibration FILE and --detections DIR together")
-        for flag, path in (("--calibration", args.calibration), ("--detections", args.detections)):
-            if not Path(path).exists():
-                raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
-        data = replace(data, calibration=str(Path(args.calibration).resolve()),
-                       detections=str(Path(args.detections).resolve()))
+    recording = recording_config(args, data.recording)
+    if recording is not None:
+        data = replace(data, recording=recording)
     train = cfg.train
     if args.steps is not None:
         train = replace(train, max_steps=args.steps,
@@ -87,7 +139,7 @@ def stage1_config(args):
     if args.seed is not None:
         train = replace(train, seed=args.seed)
         data = replace(data, seed=args.seed)
-    return replace(cfg, data=data, train=train)
+    return with_init(replace(cfg, data=data, train=train), args, "stage1")
 
 
 def _run_stage1(args, out: Path) -> None:
@@ -95,9 +147,10 @@ def _run_stage1(args, out: Path) -> None:
     cfg = stage1_config(args)
     if cfg.data.labels == "oracle":
         print("ABLATION: training on the simulator's true correspondences (--oracle-labels)")
-    if cfg.data.recorded:
-        print(f"training on the recording {cfg.data.detections} ({cfg.data.calibration}), pseudo labels from "
-              f"{cfg.data.pseudo_solver}; validation on synthetic frames")
+    if cfg.data.recording.enabled:
+        print(recording_text(cfg.data.recording, cfg.data.pseudo_solver) + "; validation on synthetic frames")
+    if cfg.init_weights:
+        print(f"fine-tuning from {cfg.init_weights} (its model config replaces the run's)")
     summary = train_stage1(cfg, out, resume=bool(args.resume))
     print(f"stage1: {trained_text(summary)} ({summary.wall_s:.0f} s); final loss {summary.final_loss}; "
           f"best val_correct_edge_rate {summary.best_metric}")
@@ -112,15 +165,25 @@ def check_stage2_flags(args) -> None:
     if args.rig not in (None, RANDOM_RIG):
         raise DisposeInputError(f"--rig {args.rig} is not supported for Stage II", field="--rig",
                                 fix="Stage II trains on random rigs (--rig random)")
-    if args.calibration or args.detections:
-        raise DisposeInputError("training on a recording is implemented for Stage I only",
-                                field="--calibration" if args.calibration else "--detections",
-                                fix="use `dispose train stage1` with them; Stage II trains on synthetic scenes")
+
+
+def stage2_config(args):
+    """The Stage II run config: the defaults, then ``--config`` YAML values, then the recording flags."""
+    from dispose.training.stage2 import Stage2TrainConfig
+    cfg = load_overrides(Stage2TrainConfig, args.config)
+    recording = recording_config(args, cfg.data.recording)
+    if recording is not None:
+        cfg = replace(cfg, data=replace(cfg.data, recording=recording))
+    return with_init(cfg, args, "stage2")
 
 
 def _run_stage2(args, out: Path) -> None:
-    from dispose.training.stage2 import Stage2TrainConfig, train_stage2
-    cfg = load_overrides(Stage2TrainConfig, args.config)
+    from dispose.training.stage2 import train_stage2
+    cfg = stage2_config(args)
+    if cfg.data.recording.enabled:
+        print(recording_text(cfg.data.recording, cfg.data.solver))
+    if cfg.init_weights:
+        print(f"fine-tuning from {cfg.init_weights} (its model config replaces the run's)")
     summary = train_stage2(out, cfg, steps=args.steps, seed=args.seed, resume=bool(args.resume))
     print(f"stage2: {trained_text(summary)} ({summary.wall_s:.0f} s); final loss {summary.final_loss}")
     print(f"weights: {out / 'model.safetensors'}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
@@ -135,6 +198,9 @@ def run(args) -> int:
     check_flags(args)
     if args.stage in ("stage2", "all"):
         check_stage2_flags(args)
+    if getattr(args, "init", None) is not None:  # a bad --init fails before any stage trains
+        for stage in (("stage1", "stage2") if args.stage == "all" else (args.stage,)):
+            init_source(args, stage)
     outs = {"stage1": out / "stage1", "stage2": out / "stage2"} if args.stage == "all" else {args.stage: out}
     for folder in outs.values():
         check_out(folder, bool(args.resume))

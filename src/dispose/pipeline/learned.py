@@ -41,8 +41,11 @@ WEIGHT_NAMES = ("model.safetensors", "stage1.safetensors")
 CONFIG_NAMES = ("model.yaml", "config.yaml")
 
 
-def resolve_checkpoint(path: str | Path | None) -> tuple[Path, Path]:
-    """(weights file, config YAML) of a Stage I checkpoint given in any of the module's forms."""
+def resolve_checkpoint(path: str | Path | None, flag: str = "--checkpoint") -> tuple[Path, Path]:
+    """(weights file, config YAML) of a Stage I checkpoint given in any of the module's forms.
+
+    ``flag``: the command-line flag that named ``path`` (in the errors).
+    """
     p = DEFAULT_CHECKPOINT if path is None else Path(path)
     if p.is_file():
         cfg = exported_config_path(p)
@@ -50,7 +53,7 @@ def resolve_checkpoint(path: str | Path | None) -> tuple[Path, Path]:
             cfg = p.parent / "config.yaml"
         if cfg.is_file():
             return p, cfg
-        raise DisposeInputError("no config YAML beside the weights", file=p, field="--checkpoint",
+        raise DisposeInputError("no config YAML beside the weights", file=p, field=flag,
                                 fix=f"put {exported_config_path(p).name} (the Stage1Config) next to it")
     if p.is_dir():
         for w in WEIGHT_NAMES:
@@ -62,9 +65,9 @@ def resolve_checkpoint(path: str | Path | None) -> tuple[Path, Path]:
             step = latest_checkpoint(folder) if folder.is_dir() else None
             if step is not None:
                 return step / WEIGHT_NAMES[0], step / CONFIG_NAMES[1]
-    raise DisposeInputError("no Stage I checkpoint found", file=p, field="--checkpoint",
+    raise DisposeInputError("no Stage I checkpoint found", file=p, field=flag,
                             fix="pass a run folder of `dispose train stage1`, its stage1.safetensors, "
-                                "or leave --checkpoint out for the shipped model")
+                                f"or leave {flag} out for the shipped model")
 
 
 def read_stage1_config(path: Path) -> Stage1Config:

@@ -326,14 +326,19 @@ def roots_from_poses(poses: np.ndarray, valid: np.ndarray | None = None,
 
 # ----------------------------------------------------------------------------- loading and the refiner
 
-def _resolve_weights(path: Path) -> Path:
+def resolve_stage2_weights(checkpoint: str | Path | None = None, flag: str = "--stage2-checkpoint") -> Path:
+    """The weights file of a Stage II checkpoint (file or folder, as :func:`load_stage2`; None = shipped).
+
+    ``flag``: the command-line flag that named ``checkpoint`` (in the error).
+    """
+    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT_DIR
     if path.is_file():
         return path
     if path.is_dir():
         for name in (DEFAULT_WEIGHTS_NAME, "model.safetensors"):
             if (path / name).is_file():
                 return path / name
-    raise DisposeInputError("no Stage II weights found", file=path,
+    raise DisposeInputError("no Stage II weights found", file=path, field=flag,
                             fix=f"pass a .safetensors file (with its .yaml config beside it) or a folder holding "
                                 f"{DEFAULT_WEIGHTS_NAME} or model.safetensors (a `dispose train stage2` output)")
 
@@ -345,7 +350,7 @@ def load_stage2(checkpoint: str | Path | None = None) -> Stage2Model:
         checkpoint: a ``.safetensors`` file, or a folder holding ``stage2.safetensors`` (shipped) or
             ``model.safetensors`` (a training run's output folder); default: the shipped checkpoint.
     """
-    weights = _resolve_weights(Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT_DIR)
+    weights = resolve_stage2_weights(checkpoint)
     cfg_path = weights.with_suffix(".yaml")
     if not cfg_path.is_file():
         raise DisposeInputError("the model config is missing beside the weights", file=cfg_path,

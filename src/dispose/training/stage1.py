@@ -3,7 +3,8 @@
 Data (:class:`Stage1DataConfig`): frames of synthetic people (procedural poses, or the
 Panoptic ground-truth bank) seen by random rigs of ``views`` cameras (a new rig per
 frame), or by a real Panoptic rig (``rig="CMU0"`` etc.). Their 2D detections come
-from the scene generator's detector model.
+from the scene generator's detector model. Or (``data.recording``) the frames of a user's
+own recording (:mod:`dispose.data.recording`): its calibration and detections, no ground truth.
 
 Labels: the training-free solver (``solve_compose``; ``solve_mvpose`` if it is missing)
 runs on the same detections; a hyperedge is positive iff its tuple of detections equals
@@ -42,13 +43,14 @@ from dispose.configio import config_to_dict
 from dispose.data.calibration import PANOPTIC_SETUPS
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
+from dispose.data.recording import RecordingConfig, load_recording
 from dispose.data.synthetic import PoseBank, SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write
 from dispose.solvers import registry
 from dispose.evaluation import AssociationEvaluator
 from dispose.geometry import Cameras
-from dispose.training.checkpoint import export_weights
+from dispose.training.checkpoint import export_weights, load_model_weights
 from dispose.training.loop import TrainConfig, TrainSummary, train
 from dispose.training.schedule import OptimConfig
 
@@ -77,11 +79,9 @@ class Stage1DataConfig:
     cache_frames: int = 384  # ours: prepared frames generated once, drawn with replacement
     val_frames: int = 24  # ours: fixed 5-view synthetic frames for the validation metric
     seed: int = 0
-    # ours: train on your own recordings instead of synthetic scenes: a calibration file and a detection
-    # folder in any format `dispose predict` reads (no ground truth needed: the solver labels them);
-    # both empty = synthetic scenes. Validation stays on synthetic frames (it needs true identities).
-    calibration: str = ""
-    detections: str = ""
+    # ours: train on your own recording instead of synthetic scenes (no ground truth needed: the solver
+    # labels it); empty = synthetic scenes. Validation stays on synthetic frames (it needs true identities).
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
 
     def __post_init__(self) -> None:
         if self.labels not in LABEL_MODES:
@@ -95,18 +95,9 @@ class Stage1DataConfig:
                                     fix="e.g. views=(3, 8), people=(1, 5)")
         if self.cache_frames < 1:
             raise DisposeInputError("cache_frames must be >= 1", field="data.cache_frames", fix="use 768")
-        if bool(self.calibration) != bool(self.detections):
-            raise DisposeInputError("training on recordings needs both a calibration and detections",
-                                    field="data.calibration" if not self.calibration else "data.detections",
-                                    fix="give both (--calibration FILE --detections DIR), or neither")
-        if self.calibration and self.labels == "oracle":
+        if self.recording.enabled and self.labels == "oracle":
             raise DisposeInputError("recordings have no true correspondences", field="data.labels",
                                     fix="train on recordings with pseudo labels")
-
-    @property
-    def recorded(self) -> bool:
-        """True when the training frames come from a recording (calibration + detections)."""
-        return bool(self.calibration)
 
 
 def _cpu_model() -> Stage1Config:
@@ -127,6 +118,9 @@ class Stage1TrainConfig:
     model: Stage1Config = field(default_factory=_cpu_model)
     data: Stage1DataConfig = field(default_factory=Stage1DataConfig)
     train: TrainConfig = field(default_factory=_cpu_train)
+    # ours: fine-tune from these weights (a .safetensors of this ``model`` config); "" = random init.
+    # A resumed run continues from its own checkpoint instead.
+    init_weights: str = ""
 
 
 @dataclass(frozen=True)
@@ -224,8 +218,8 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
     from tqdm.auto import tqdm
     d = cfg.data
     solve, name = (None, "oracle") if d.labels == "oracle" else make_solver(d.pseudo_solver)
-    if d.recorded:
-        frames = recorded_frames(d)
+    if d.recording.enabled:
+        frames = load_recording(d.recording)
         return [make_sample(f, cfg.model, d.labels, solve)
                 for f in tqdm(frames, desc="stage1 data (recording)", disable=not progress)], name
     cams = None if d.rig == "random" else panoptic_rig(d, data_root)
@@ -233,22 +227,6 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
     cache = [make_sample(scene_frame(d, i, CACHE_STREAM, cams, bank), cfg.model, d.labels, solve)
              for i in tqdm(range(d.cache_frames), desc="stage1 data", disable=not progress)]
     return cache, name
-
-
-def recorded_frames(d: Stage1DataConfig) -> list[Frame]:
-    """Up to ``cache_frames`` frames of a recording (evenly spaced over it), in the rig's own cameras."""
-    from dispose.data.calibration import load_calibration_with_sizes
-    from dispose.data.user_detections import load_user_frames
-    cams, sizes_known = load_calibration_with_sizes(d.calibration)
-    if not sizes_known:  # BODY25 needs them, and the node features use them
-        raise DisposeInputError("the calibration gives no image sizes", file=d.calibration, field="--calibration",
-                                fix="use a calibration with image sizes (native, Panoptic or 4D Association)")
-    frames = load_user_frames(d.detections, cams)
-    if not frames:
-        raise DisposeInputError("the recording holds no frames with detections", file=d.detections,
-                                field="--detections", fix="point to a folder of detections")
-    keep = np.unique(np.linspace(0, len(frames) - 1, min(d.cache_frames, len(frames))).round().astype(int))
-    return [frames[i] for i in keep]
 
 
 def cache_key(cfg: Stage1TrainConfig) -> str:
@@ -405,6 +383,8 @@ def train_stage1(cfg: Stage1TrainConfig, out_dir: str | Path, resume: bool = Fal
     val = validation_frames(cfg)
     torch.manual_seed(cfg.train.seed)
     model = Stage1Model(cfg.model)
+    if cfg.init_weights:
+        load_model_weights(cfg.init_weights, model, strict=True)
     model_cfg = cfg.model
     summary = train(model, lambda m, b: stage1_loss(m, b, model_cfg), batch_fn(cache, cfg), cfg.train, out_dir,
                     config_to_save=cfg, resume=resume, progress=progress,

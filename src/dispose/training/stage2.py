@@ -4,10 +4,12 @@ Dimension legend: A augmentation slots (slot 0 = identity), V views, M detection
 view (padded), P person slots (aligned with the pseudo persons), J = 15 joints.
 World mm; image pixels of each slot's (augmented) view.
 
-Data, per training sample (:class:`SyntheticPseudoLabelSource`):
+Data, per training sample (:class:`PseudoLabelSource`):
 
 1. a synthetic frame: a random rig of ``views`` cameras, procedural people and people from
    the Panoptic ground-truth pose bank, detections from the scene generator's noise model;
+   or (``data.recording``) a frame of a user's own recording (:mod:`dispose.data.recording`:
+   its calibration and real detections, no ground truth);
 2. its ground truth is removed at once (:func:`strip_ground_truth`: ``gt=None`` and no
    detection identities), so nothing below can read it;
 3. pseudo-labels from a training-free solver (:func:`dispose.solvers.pseudo_labels.label_frame`
@@ -40,6 +42,7 @@ from scipy.optimize import linear_sum_assignment
 from dispose.checks import check_choice
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
+from dispose.data.recording import RecordingConfig, load_recording
 from dispose.data.synthetic import DetectionNoiseConfig, PoseBank, SceneConfig, generate_frames
 from dispose.data.synthetic.bank import PANOPTIC_GT_GLOB
 from dispose.errors import DisposeInputError
@@ -51,7 +54,7 @@ from dispose.regression.model import (Stage2Config, Stage2Model, load_stage2, ro
                                       stack_detections)
 from dispose.solvers.mvpose import solve_mvpose
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, PseudoLabelFrame, label_frame
-from dispose.training.checkpoint import export_weights
+from dispose.training.checkpoint import export_weights, load_model_weights
 from dispose.training.loop import TrainConfig, TrainSummary, train
 from dispose.training.schedule import OptimConfig
 from dispose.training.seeding import seed_everything
@@ -64,7 +67,7 @@ RootsFn = Callable[[Frame], np.ndarray]
 
 @dataclass(frozen=True)
 class Stage2DataConfig:
-    """Synthetic training frames and pseudo-label selection.
+    """Training frames (synthetic scenes or a recording) and pseudo-label selection.
 
     Attributes:
         views: (min, max) cameras per random rig, inclusive.
@@ -79,6 +82,7 @@ class Stage2DataConfig:
         solver: pseudo-label association: ``auto`` (COMPOSE if available, else MvPose).
         min_person_joints: pseudo persons need this many confident 3D joints (release: 12).
         max_resamples: frames drawn per sample until one has a usable pseudo person.
+        recording: train on this recording's frames instead of synthetic scenes (empty = synthetic).
     """
 
     views: tuple[int, int] = (3, 8)
@@ -92,6 +96,7 @@ class Stage2DataConfig:
     solver: str = "auto"
     min_person_joints: int = 12  # release: PseudoGTDataLoader min_visible_joints
     max_resamples: int = 20
+    recording: RecordingConfig = field(default_factory=RecordingConfig)  # ours
 
     def __post_init__(self) -> None:
         if not 2 <= self.views[0] <= self.views[1]:
@@ -118,6 +123,8 @@ class Stage2TrainConfig:
         root_jitter_mm: std of the per-coordinate root jitter (release: PSEUDO_REF_JITTER_MM = 64).
         stage1_match_mm: Stage I roots farther than this from every pseudo person are unused.
         threads: torch CPU threads.
+        init_weights: fine-tune from these weights (a ``.safetensors`` of this ``model`` config);
+            "" = random init. A resumed run continues from its own checkpoint instead.
     """
 
     model: Stage2Config = field(default_factory=Stage2Config.fast)
@@ -131,6 +138,7 @@ class Stage2TrainConfig:
     root_jitter_mm: float = 64.0  # release: dispose_module.py PSEUDO_REF_JITTER_MM
     stage1_match_mm: float = 500.0  # ours
     threads: int = 1  # ours: 1 thread is much faster than 2 on a shared 2-core machine
+    init_weights: str = ""  # ours
 
     def __post_init__(self) -> None:
         check_choice(self.root_source, ROOT_SOURCES, "root_source", "root source")
@@ -257,19 +265,21 @@ def make_sample(frame: Frame, label: PseudoLabelFrame, cfg: Stage2TrainConfig, r
     return Stage2Sample(cams, affines, kp_slots, torch.from_numpy(roots), ok_t, targets, anchors)
 
 
-class SyntheticPseudoLabelSource:
-    """``source(step, rng) -> [Stage2Sample] * batch_size`` from synthetic frames (or given frames).
+class PseudoLabelSource:
+    """``source(step, rng) -> [Stage2Sample] * batch_size`` from synthetic frames, a recording or given frames.
 
     Args:
-        cfg: the run's config.
-        frames: optional frames to draw from instead of synthetic scenes (their ``gt`` is never
-            read; pseudo-labels are computed once per frame and cached).
+        cfg: the run's config (``cfg.data.recording`` set: that recording's frames).
+        frames: optional frames to draw from instead of synthetic scenes or the recording (their
+            ``gt`` is never read); pseudo-labels of fixed frames are computed once per frame and cached.
         stage1_roots: Stage I root callable for ``root_source="stage1"``.
     """
 
     def __init__(self, cfg: Stage2TrainConfig, frames: Sequence[Frame] | None = None,
                  stage1_roots: RootsFn | None = None):
         self.cfg = cfg
+        if frames is None and cfg.data.recording.enabled:
+            frames = load_recording(cfg.data.recording)
         self.frames = None if frames is None else [strip_ground_truth(f) for f in frames]
         self.stage1_roots = stage1_roots
         self.solve = make_solver(cfg.data.solver)
@@ -352,7 +362,8 @@ def train_stage2(out_dir: str | Path, cfg: Stage2TrainConfig = Stage2TrainConfig
         cfg: the run's config; ``steps`` / ``seed`` override ``cfg.train.max_steps`` / ``seed``.
         resume: continue from ``out_dir/checkpoints``.
         progress: tqdm bar.
-        frames: optional frames (detections + cameras; ground truth ignored) instead of synthetic scenes.
+        frames: optional frames (detections + cameras; ground truth ignored) instead of synthetic scenes
+            or ``cfg.data.recording``.
         stage1_roots: Stage I roots for ``cfg.root_source == "stage1"``.
 
     Returns:
@@ -368,12 +379,14 @@ def train_stage2(out_dir: str | Path, cfg: Stage2TrainConfig = Stage2TrainConfig
     torch.set_num_threads(cfg.threads)
     seed_everything(tcfg.seed)
     model = Stage2Model(cfg.model)
-    source = SyntheticPseudoLabelSource(cfg, frames, stage1_roots)
+    if cfg.init_weights:
+        load_model_weights(cfg.init_weights, model, strict=True)
+    source = PseudoLabelSource(cfg, frames, stage1_roots)
     summary = train(model, partial(stage2_loss, loss_cfg=cfg.loss), source, tcfg, out_dir, config_to_save=cfg,
                     resume=resume, progress=progress)
     export_weights(model.cpu(), cfg.model, Path(out_dir) / EXPORTED_WEIGHTS)
     return summary
 
 
-__all__ = ["Stage2DataConfig", "Stage2TrainConfig", "Stage2Sample", "SyntheticPseudoLabelSource", "make_sample",
+__all__ = ["Stage2DataConfig", "Stage2TrainConfig", "Stage2Sample", "PseudoLabelSource", "make_sample",
            "strip_ground_truth", "stage2_loss", "train_stage2", "load_stage2", "match_roots"]

@@ -1,0 +1,84 @@
+"""A user's own recording as training data: calibration + 2D detections, no ground truth.
+
+Both trainers (``dispose train stage1|stage2 --calibration FILE --detections DIR``) read it
+through :func:`load_recording`; the formats are those of ``dispose predict`` (docs/formats.md).
+Frame indices are the detection files' own (BODY25 text: 0 = the file's first frame).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dispose.data.frames import Frame
+from dispose.errors import DisposeInputError
+
+TO_THE_END = -1  # RecordingConfig.frames stop: every frame from start on
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    """Which recording to train on; both paths empty = synthetic scenes.
+
+    Attributes:
+        calibration: calibration file (native, VoxelPose, Panoptic or 4D Association, with image sizes).
+        detections: detection folder (COCO JSON per camera, BODY25 text per camera, VoxelPose pkl).
+        frames: [start, stop) of the frame indices to use; stop -1 = to the end (ours).
+        max_frames: at most this many of them, evenly spaced (ours; 384 = Stage I's cache size).
+    """
+
+    calibration: str = ""
+    detections: str = ""
+    frames: tuple[int, int] = (0, TO_THE_END)
+    max_frames: int = 384
+
+    def __post_init__(self) -> None:
+        if bool(self.calibration) != bool(self.detections):
+            raise DisposeInputError("training on a recording needs both a calibration and detections",
+                                    field="data.recording.calibration" if not self.calibration
+                                    else "data.recording.detections",
+                                    fix="give both (--calibration FILE --detections DIR), or neither")
+        start, stop = self.frames
+        if start < 0 or (stop != TO_THE_END and stop <= start):
+            raise DisposeInputError(f"bad recording frame range {list(self.frames)}", field="data.recording.frames",
+                                    fix="give [start, stop) with 0 <= start < stop, or stop -1 for all frames")
+        if self.max_frames < 1:
+            raise DisposeInputError(f"max_frames must be >= 1, got {self.max_frames}",
+                                    field="data.recording.max_frames", fix="e.g. 384")
+
+    @property
+    def enabled(self) -> bool:
+        """True when the training frames come from this recording instead of synthetic scenes."""
+        return bool(self.calibration)
+
+
+def evenly_spaced(count: int, limit: int) -> np.ndarray:
+    """Indices of at most ``limit`` of ``count`` items, evenly spaced, first and last included."""
+    return np.unique(np.linspace(0, count - 1, min(limit, count)).round().astype(int))
+
+
+def load_recording(cfg: RecordingConfig) -> list[Frame]:
+    """The recording's frames in ``cfg.frames``, at most ``cfg.max_frames`` evenly spaced, in the rig's cameras.
+
+    Raises :class:`DisposeInputError` when the calibration gives no image sizes (BODY25 coordinates
+    and the models' inputs need them) or when no frame with detections lies in the range.
+    """
+    from dispose.data.calibration import load_calibration_with_sizes
+    from dispose.data.user_detections import load_user_frames
+    if not cfg.enabled:
+        raise DisposeInputError("no recording given", field="data.recording", fix="set calibration and detections")
+    cams, sizes_known = load_calibration_with_sizes(cfg.calibration)
+    if not sizes_known:
+        raise DisposeInputError("the calibration gives no image sizes", file=cfg.calibration, field="--calibration",
+                                fix="use a calibration with image sizes (native, Panoptic or 4D Association)")
+    frames = load_user_frames(cfg.detections, cams)
+    start, stop = cfg.frames
+    frames = [f for f in frames if f.index >= start and (stop == TO_THE_END or f.index < stop)]
+    if not frames:
+        where = f" in frames {start}:{'end' if stop == TO_THE_END else stop}"
+        raise DisposeInputError(f"the recording holds no frames with detections{where}", file=cfg.detections,
+                                field="--detections", fix="point to a folder of detections / check --frames")
+    return [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
+
+
+__all__ = ["RecordingConfig", "load_recording", "evenly_spaced", "TO_THE_END"]
