@@ -148,3 +148,57 @@ def test_candidates_from_detections_bad_input():
     bad[0, 3, 0] = np.nan
     with pytest.raises(DisposeInputError, match="NaN"):
         candidates_from_detections((ViewDetections(poses=bad),))
+
+
+def test_single_hip_root_estimate_rules():
+    p = np.zeros((1, 15, 3))
+    p[0, 6] = (100.0, 200.0, 0.8)  # l_hip only
+    p[0, 3], p[0, 9] = (110.0, 100.0, 0.9), (50.0, 100.0, 0.6)  # l_shoulder, r_shoulder
+    view = ViewDetections(poses=p)
+    assert candidates_from_detections((view,)).num_nodes == (0,)  # release: no node
+    c = candidates_from_detections((view,), shoulder_joints=(3, 9), hip_shoulder_ratio=0.5)
+    # hip + 0.5 * 0.5 * (r_sh - l_sh) = (100, 200) + 0.25 * (-60, 0)
+    assert c.xy[0].tolist() == [[85.0, 200.0]] and c.score[0].tolist() == [0.6]
+    q = p.copy()
+    q[0, 6], q[0, 12] = 0.0, (100.0, 200.0, 0.8)  # the right hip alone: towards the left shoulder
+    c = candidates_from_detections((ViewDetections(poses=q),), shoulder_joints=(3, 9), hip_shoulder_ratio=0.5)
+    assert c.xy[0].tolist() == [[115.0, 200.0]]
+    q[0, 9, 2] = 0.0  # one shoulder missing: no estimate
+    assert candidates_from_detections((ViewDetections(poses=q),), shoulder_joints=(3, 9)).num_nodes == (0,)
+    r = p.copy()
+    r[0, 2] = (1.0, 2.0, 0.7)  # a detected root is kept as it is
+    c = candidates_from_detections((ViewDetections(poses=r),), shoulder_joints=(3, 9))
+    assert c.xy[0].tolist() == [[1.0, 2.0]]
+
+
+def test_single_hip_root_estimate_is_near_the_projected_mid_hip(data_root):
+    """Oracle: Panoptic GT people seen by a ring rig; the estimate from one hip + shoulders lies much
+    nearer the true projected mid-hip than the lone hip does."""
+    from dispose.assignment.config import DetectionNodeConfig
+    from dispose.assignment.inputs import SHOULDERS
+    from dispose.data.skeletons import PANOPTIC15
+    from dispose.data.synthetic import PoseBank
+    from dispose.data.synthetic.rigs import ring_rig
+    bank = PoseBank.from_panoptic(data_root)
+    X = torch.tensor(np.array(bank.poses)[:, :, :3], dtype=torch.float64)  # (P, 15, 3) mm
+    X = X - X[:, PANOPTIC15.root:PANOPTIC15.root + 1] * torch.tensor([1.0, 1.0, 0.0])  # roots at the centre
+    cams = ring_rig(np.random.default_rng(0), 6)
+    uv, depth = cams.project(X)  # (V, P, 15, 2)
+    lh, rh = PANOPTIC15.index("l_hip"), PANOPTIC15.index("r_hip")
+    ratio = DetectionNodeConfig().hip_shoulder_ratio
+    est_err, hip_err = [], []
+    for v in range(cams.num_views):
+        poses = torch.cat([uv[v], torch.ones_like(uv[v][..., :1])], -1).numpy().copy()
+        truth = poses[:, PANOPTIC15.root, :2].copy()
+        for hidden, seen in ((rh, lh), (lh, rh)):
+            q = poses.copy()
+            q[:, PANOPTIC15.root, 2] = 0.0
+            q[:, hidden, 2] = 0.0
+            c = candidates_from_detections((ViewDetections(poses=q),), shoulder_joints=SHOULDERS,
+                                           hip_shoulder_ratio=ratio)
+            assert c.num_nodes == (len(q),)
+            est_err.append(np.linalg.norm(c.xy[0].numpy() - truth, axis=-1))
+            hip_err.append(np.linalg.norm(q[:, seen, :2] - truth, axis=-1))
+    est_err, hip_err = np.concatenate(est_err), np.concatenate(hip_err)
+    assert np.median(est_err) < 0.25 * np.median(hip_err)  # measured: 1.5 vs 10.0 px
+    assert np.percentile(est_err, 90) < np.percentile(hip_err, 90)

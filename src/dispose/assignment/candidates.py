@@ -10,7 +10,10 @@ Two sources:
   log-Gaussian Taylor step (exact for a Gaussian blob), offered as a third
   choice; it is in neither.
 - :func:`candidates_from_detections` takes the root joint (mid-hip) of every
-  per-person 2D detection, with the detection's whole pose.
+  per-person 2D detection, with the detection's whole pose. A detection without it
+  gets the hips' midpoint, or (ours) with only one hip the point half a hip width
+  towards the other side, the hip width estimated from the shoulders
+  (:func:`detection_roots`).
 
 Pixel convention: ``(x, y)`` with the origin at the centre of the top-left
 pixel (OpenCV). Heatmap pixel ``(i, j)`` has coordinate ``(j, i)``.
@@ -229,11 +232,18 @@ class DetectionCandidates(NamedTuple):
         return tuple(int(s.shape[0]) for s in self.score)
 
 
-def detection_roots(poses: np.ndarray, root_joint: int, hip_joints: tuple[int, int] | None) -> np.ndarray:
-    """(N, 3) root ``(x, y, score)`` of (N, J, 3) detections.
+def detection_roots(poses: np.ndarray, root_joint: int, hip_joints: tuple[int, int] | None,
+                    shoulder_joints: tuple[int, int] | None = None,
+                    hip_shoulder_ratio: float = 0.63) -> np.ndarray:
+    """(N, 3) root ``(x, y, score)`` of (N, J, 3) detections (px, score 0 = missing).
 
     A missing root (score 0) with both hips present becomes the hips' mean position
     with the *minimum* hip score (the convention of :mod:`dispose.data.skeletons`).
+    With ``shoulder_joints`` (left, right; ours), a missing root with ONE hip and both
+    shoulders becomes ``hip + 0.5 * hip_shoulder_ratio * (other shoulder - same-side
+    shoulder)``: the hip and shoulder lines of a person are nearly parallel in 3D, so
+    their images are too, with the length ratio of the two widths. Its score is the
+    minimum of the three joints' scores.
     """
     root = poses[:, root_joint, :].astype(np.float64, copy=True)
     if hip_joints is None or poses.shape[0] == 0:
@@ -242,6 +252,16 @@ def detection_roots(poses: np.ndarray, root_joint: int, hip_joints: tuple[int, i
     fill = (root[:, 2] <= 0) & (a[:, 2] > 0) & (b[:, 2] > 0)
     root[fill, :2] = 0.5 * (a[fill, :2] + b[fill, :2])
     root[fill, 2] = np.minimum(a[fill, 2], b[fill, 2])
+    if shoulder_joints is None:
+        return root
+    sl, sr = poses[:, shoulder_joints[0]], poses[:, shoulder_joints[1]]
+    shoulders = (sl[:, 2] > 0) & (sr[:, 2] > 0)
+    half = 0.5 * hip_shoulder_ratio
+    for hip, same, other, alone in ((a, sl, sr, (a[:, 2] > 0) & (b[:, 2] <= 0)),
+                                    (b, sr, sl, (b[:, 2] > 0) & (a[:, 2] <= 0))):
+        one = (root[:, 2] <= 0) & alone & shoulders
+        root[one, :2] = hip[one, :2] + half * (other[one, :2] - same[one, :2])
+        root[one, 2] = np.minimum(hip[one, 2], np.minimum(same[one, 2], other[one, 2]))
     return root
 
 
@@ -249,7 +269,9 @@ def candidates_from_detections(views: Sequence[ViewDetections], root_joint: int 
                                min_score: float = 0.0,
                                hip_joints: tuple[int, int] | None = (PANOPTIC15.index("l_hip"),
                                                                      PANOPTIC15.index("r_hip")),
-                               dtype: torch.dtype = torch.float64) -> DetectionCandidates:
+                               dtype: torch.dtype = torch.float64,
+                               shoulder_joints: tuple[int, int] | None = None,
+                               hip_shoulder_ratio: float = 0.63) -> DetectionCandidates:
     """Root candidates of every view from its per-person detections.
 
     Args:
@@ -258,6 +280,8 @@ def candidates_from_detections(views: Sequence[ViewDetections], root_joint: int 
         min_score: a detection is kept when its root score is strictly above this.
         hip_joints: (left, right) hip indices used when the root is missing; None disables.
         dtype: floating dtype of the returned tensors.
+        shoulder_joints / hip_shoulder_ratio: the single-hip estimate of :func:`detection_roots`
+            (None: a detection with one hip and no root is no candidate, as the release).
 
     Returns:
         :class:`DetectionCandidates`, detections in their original order.
@@ -265,13 +289,14 @@ def candidates_from_detections(views: Sequence[ViewDetections], root_joint: int 
     xy, score, pose, index = [], [], [], []
     for v, view in enumerate(views):
         p = np.asarray(view.poses, dtype=np.float64)
-        if p.ndim != 3 or p.shape[2] != 3 or p.shape[1] <= max(root_joint, *(hip_joints or (0,))):
+        if p.ndim != 3 or p.shape[2] != 3 or p.shape[1] <= max(root_joint, *(hip_joints or (0,)),
+                                                                   *(shoulder_joints or (0,))):
             raise DisposeInputError(f"view {v} poses have shape {p.shape}, expected (N, 15, 3)",
                                     field="ViewDetections.poses", fix="convert detections with to_panoptic15")
         if not np.isfinite(p).all():
             raise DisposeInputError(f"view {v} poses contain NaN/inf", field="ViewDetections.poses",
                                     fix="mark missing joints with score 0 instead of NaN")
-        root = detection_roots(p, root_joint, hip_joints)
+        root = detection_roots(p, root_joint, hip_joints, shoulder_joints, hip_shoulder_ratio)
         keep = np.nonzero(root[:, 2] > min_score)[0]
         xy.append(torch.as_tensor(root[keep, :2], dtype=dtype))
         score.append(torch.as_tensor(root[keep, 2], dtype=dtype))

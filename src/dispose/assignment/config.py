@@ -21,6 +21,12 @@ class DetectionNodeConfig:
 
     root_joint: int = PANOPTIC15.root  # release: root_idx 2 (mid-hip), configs/model/Backbone/ResNet.yaml
     min_score: float = 0.0  # a detection is a node when its root score is above this
+    # ours: a detection without the root and with one hip becomes a node at the hips' estimated
+    # midpoint (candidates.detection_roots); False = the release (such a person is no node in that view)
+    single_hip_fallback: bool = True
+    # ours: |l_hip - r_hip| / |l_shoulder - r_shoulder|, median over the 87 persons of the Panoptic
+    # 160906_band1 ground-truth bank (mean 0.630, std 0.036; the two lines' median cosine 0.996)
+    hip_shoulder_ratio: float = 0.63
     max_nodes_per_view: int = 10  # release: top-K = max_num_people = 10 slots per view
     canvas_size: tuple[int, int] = (64, 48)  # ours: (W, H) of the rendered keypoint canvas
     canvas_sigma: float = 1.0  # ours: Gaussian std of the rendered joints, canvas px

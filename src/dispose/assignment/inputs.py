@@ -24,6 +24,8 @@ from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, camera_groups
 
+SHOULDERS = (PANOPTIC15.index("l_shoulder"), PANOPTIC15.index("r_shoulder"))  # (left, right) of the hips' order
+
 
 @dataclass(frozen=True)
 class FrameGraph:
@@ -77,7 +79,10 @@ def _frame_candidates(frame: Frame, cfg: Stage1Config) -> DetectionCandidates:
     if len(frame.views) != cams.num_views:
         raise DisposeInputError(f"frame {frame.index} has {len(frame.views)} views but {cams.num_views} cameras",
                                 field="Frame.views", fix="give one ViewDetections per camera")
-    cand = candidates_from_detections(frame.views, cfg.nodes.root_joint, cfg.nodes.min_score)
+    nodes = cfg.nodes
+    shoulders = SHOULDERS if nodes.single_hip_fallback else None
+    cand = candidates_from_detections(frame.views, nodes.root_joint, nodes.min_score, shoulder_joints=shoulders,
+                                      hip_shoulder_ratio=nodes.hip_shoulder_ratio)
     return _top_candidates(cand, cfg.nodes.max_nodes_per_view)
 
 
