@@ -25,7 +25,7 @@ STAGE2_CFG = {"augment": {"num_slots": 2},
 
 def _args(tmp_path, **kw):
     base = dict(stage="stage1", out=str(tmp_path / "run"), config=None, steps=None, seed=None, rig=None,
-                resume=False, oracle_labels=False, calibration=None, detections=None, frames=None, init=None)
+                resume=False, oracle_labels=False, calibration=None, detections=None, frames=None, init=None, roots=None)
     return argparse.Namespace(**{**base, **kw})
 
 
@@ -179,3 +179,30 @@ def test_cli_bad_init_is_refused_before_training(tmp_path, stage):
         cli_run(_args(tmp_path, stage=stage, steps=1, init=str(tmp_path / "nowhere")))
     assert e.value.field == "--init"
     assert not (tmp_path / "run").exists()
+
+
+def test_cli_stage2_roots_from_stage1(tmp_path, capsys):
+    """``--roots stage1`` (the paper's coupling) trains Stage II on the shipped Stage I's roots."""
+    from dispose.pipeline.learned import resolve_checkpoint
+    cfg = dict(STAGE2_CFG, data={"views": [3, 3], "num_people": [1, 2]})
+    args = _args(tmp_path, stage="stage2", config=_config_file(tmp_path, cfg, "cfg2.yaml"), steps=1, roots="stage1")
+    assert stage2_config(args).root_source == "stage1"
+    assert cli_run(args) == 0
+    assert "Stage II roots from Stage I" in capsys.readouterr().out
+    saved = yaml.safe_load((tmp_path / "run" / "checkpoints" / "step_00000001" / "config.yaml").read_text())
+    assert saved["root_source"] == "stage1"
+    assert saved["stage1_checkpoint"] == str(resolve_checkpoint(None)[0].resolve())
+    with pytest.raises(DisposeInputError) as e:
+        cli_run(_args(tmp_path, stage="stage1", out=str(tmp_path / "s1"), steps=1, roots="stage1"))
+    assert e.value.field == "--roots"
+
+
+def test_stage1_roots_fn_gives_finite_roots_near_the_people():
+    import numpy as np
+    from dispose.pipeline.learned import stage1_roots_fn
+    frame = generate_frames(SceneConfig(num_people=(3, 3), num_views=5, seed=3), 1)[0]
+    roots = stage1_roots_fn(None)(frame)
+    assert roots.ndim == 2 and roots.shape[1] == 3 and np.isfinite(roots).all()
+    gt = frame.gt.poses[:, 2, :3]  # Panoptic-15 mid-hip, mm
+    dist = np.linalg.norm(gt[:, None] - roots[None], axis=-1).min(1)
+    assert len(roots) >= 2 and (dist < 200).sum() >= 2

@@ -45,6 +45,9 @@ def check_flags(args) -> None:
         raise DisposeInputError(f"--seed must be >= 0, got {args.seed}", field="--seed", fix="e.g. --seed 925")
     if args.rig is not None:
         check_choice(args.rig, RIGS, "--rig", "rig")
+    if getattr(args, "roots", None) is not None and args.stage == "stage1":
+        raise DisposeInputError("--roots sets Stage II's training roots", field="--roots",
+                                fix="use it with `train stage2` or `train all`")
 
 
 def check_out(out: Path, resume: bool) -> None:
@@ -174,17 +177,30 @@ def stage2_config(args):
     recording = recording_config(args, cfg.data.recording)
     if recording is not None:
         cfg = replace(cfg, data=replace(cfg.data, recording=recording))
+    if getattr(args, "roots", None) is not None:
+        cfg = replace(cfg, root_source=args.roots)
     return with_init(cfg, args, "stage2")
 
 
-def _run_stage2(args, out: Path) -> None:
+def _run_stage2(args, out: Path, stage1_run: Path | None = None) -> None:
+    """Train Stage II; ``stage1_run``: the Stage I that ``train all`` just trained (its roots for
+    ``root_source: stage1``)."""
     from dispose.training.stage2 import train_stage2
     cfg = stage2_config(args)
     if cfg.data.recording.enabled:
         print(recording_text(cfg.data.recording, cfg.data.solver))
     if cfg.init_weights:
         print(f"fine-tuning from {cfg.init_weights} (its model config replaces the run's)")
-    summary = train_stage2(out, cfg, steps=args.steps, seed=args.seed, resume=bool(args.resume))
+    roots = None
+    if cfg.root_source == "stage1":  # the paper's coupling: Stage II learns from Stage I's roots
+        from dispose.pipeline.learned import resolve_checkpoint, stage1_roots_fn
+        source = stage1_run if stage1_run is not None else (cfg.stage1_checkpoint or None)
+        weights, _ = resolve_checkpoint(source, flag="stage1_checkpoint")
+        cfg = replace(cfg, stage1_checkpoint=str(weights.resolve()))
+        roots = stage1_roots_fn(weights)
+        print(f"Stage II roots from Stage I ({weights})")
+    summary = train_stage2(out, cfg, steps=args.steps, seed=args.seed, resume=bool(args.resume),
+                           stage1_roots=roots)
     print(f"stage2: {trained_text(summary)} ({summary.wall_s:.0f} s); final loss {summary.final_loss}")
     print(f"weights: {out / 'model.safetensors'}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
 
@@ -207,5 +223,5 @@ def run(args) -> int:
     if "stage1" in outs:
         _run_stage1(args, outs["stage1"])
     if "stage2" in outs:
-        _run_stage2(args, outs["stage2"])
+        _run_stage2(args, outs["stage2"], outs.get("stage1"))
     return 0

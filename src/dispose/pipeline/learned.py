@@ -19,8 +19,9 @@ from __future__ import annotations
 import warnings
 from dataclasses import replace
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
+import numpy as np
 import yaml
 
 from dispose.assignment.model import Stage1Config, Stage1Model
@@ -127,6 +128,17 @@ class Stage1Method:
     def predict_batch(self, frames: Sequence[Frame]) -> list[FramePrediction]:
         self._check_rig(frames)
         return [self._poses(f, o) for f, o in zip(frames, self.model.associate(list(frames)))]
+
+
+def stage1_roots_fn(checkpoint: str | Path | None = None) -> Callable[[Frame], np.ndarray]:
+    """``frame -> (K, 3)`` the Stage I roots (mm) of a checkpoint (None = shipped), e.g. for Stage II
+    training with ``root_source="stage1"`` (the paper's coupling); untriangulable roots are dropped."""
+    model = load_stage1(checkpoint)
+
+    def roots(frame: Frame) -> np.ndarray:
+        found = model.associate([frame])[0].decoding.roots.detach().cpu().double().numpy().reshape(-1, 3)
+        return found[np.isfinite(found).all(1) & (np.abs(found).sum(1) > 0)]
+    return roots
 
 
 def make_learned_method(name: str, cfg: PipelineConfig = PipelineConfig(),

@@ -123,6 +123,8 @@ class Stage2TrainConfig:
         root_jitter_mm: std of the per-coordinate root jitter (release: PSEUDO_REF_JITTER_MM = 64).
         stage1_match_mm: Stage I roots farther than this from every pseudo person are unused.
         threads: torch CPU threads.
+        stage1_checkpoint: the Stage I checkpoint whose roots ``root_source="stage1"`` uses (the CLI
+            builds the callable; "" = the shipped one, ``train all`` = the Stage I it just trained).
         init_weights: fine-tune from these weights (a ``.safetensors`` of this ``model`` config);
             "" = random init. A resumed run continues from its own checkpoint instead.
     """
@@ -139,6 +141,7 @@ class Stage2TrainConfig:
     stage1_match_mm: float = 500.0  # ours
     threads: int = 1  # ours: 1 thread is much faster than 2 on a shared 2-core machine
     init_weights: str = ""  # ours
+    stage1_checkpoint: str = ""  # ours: the Stage I of root_source "stage1" ("" = shipped; `train all`: its own)
 
     def __post_init__(self) -> None:
         check_choice(self.root_source, ROOT_SOURCES, "root_source", "root source")
