@@ -126,7 +126,7 @@ def test_stage1_model_samples_with_split_denoiser(ring_cameras):
 def test_config_files_resolve_to_their_presets(name, preset):
     from pathlib import Path
 
-    from dispose.cli.train import load_overrides
+    from dispose.cli.train_config import load_overrides
     from dispose.training.stage1 import Stage1TrainConfig
     path = Path(__file__).resolve().parents[1] / "configs" / name
     assert load_overrides(Stage1TrainConfig, str(path)).model == preset

@@ -233,7 +233,7 @@ def test_every_shipped_config_loads():
 
     import dispose
     from dispose.assignment.config import Stage1Config
-    from dispose.cli.train import load_overrides
+    from dispose.cli.train_config import load_overrides
     from dispose.regression.model import Stage2Config
     from dispose.training.stage1 import Stage1TrainConfig
     from dispose.training.stage2 import Stage2TrainConfig

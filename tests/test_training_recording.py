@@ -206,3 +206,104 @@ def test_stage1_roots_fn_gives_finite_roots_near_the_people():
     gt = frame.gt.poses[:, 2, :3]  # Panoptic-15 mid-hip, mm
     dist = np.linalg.norm(gt[:, None] - roots[None], axis=-1).min(1)
     assert len(roots) >= 2 and (dist < 200).sum() >= 2
+
+
+# --------------------------------------------------------------------------- resume keeps the run's settings
+
+def test_resume_keeps_the_recording_and_refuses_changed_settings(tmp_path, capsys):
+    calib, dets = _recording(tmp_path, frames=4)
+    cfg = _config_file(tmp_path, STAGE1_CFG, "cfg1.yaml")
+    rec = dict(calibration=str(calib), detections=str(dets))
+    assert cli_run(_args(tmp_path, config=cfg, steps=2, frames="0:3", **rec)) == 0
+    # flags left out: the saved recording, frames and model are kept
+    resumed = stage1_config(_args(tmp_path, steps=3, resume=True))
+    assert resumed.data.recording.detections == str(dets.resolve()) and resumed.data.recording.frames == (0, 3)
+    assert resumed.model.denoiser.d_model == 32 and resumed.train.max_steps == 3
+    assert cli_run(_args(tmp_path, steps=3, resume=True)) == 0
+    assert "trained 1 new step (3 in total)" in capsys.readouterr().out
+    for kw, key in (({"frames": "1:3"}, "data.recording.frames"), ({"seed": 5}, "data.seed"),
+                    ({"init": "shipped"}, "init_weights")):
+        with pytest.raises(DisposeInputError, match="would change the run's settings") as e:
+            stage1_config(_args(tmp_path, steps=4, resume=True, **kw))
+        assert e.value.field.startswith(key.split(".")[0]) and key in str(e.value)
+    # the same command again with --resume is fine
+    assert stage1_config(_args(tmp_path, config=cfg, steps=4, frames="0:3", resume=True, **rec)).train.max_steps == 4
+
+
+def test_resume_of_a_fine_tuned_run_needs_no_init(tmp_path):
+    args = _args(tmp_path, stage="stage2", config=_config_file(tmp_path, STAGE2_CFG, "cfg2.yaml"), steps=1,
+                 init="shipped")
+    assert cli_run(args) == 0
+    resumed = stage2_config(_args(tmp_path, stage="stage2", steps=2, resume=True))
+    assert resumed.init_weights == stage2_config(args).init_weights and resumed.model == stage2_config(args).model
+    assert cli_run(_args(tmp_path, stage="stage2", steps=2, resume=True)) == 0
+
+
+def test_trained_text_for_a_run_with_nothing_left():
+    from types import SimpleNamespace
+
+    from dispose.cli.train import trained_text
+    assert "nothing to train" in trained_text(SimpleNamespace(steps=4, start_step=4))
+
+
+def test_stage1_cache_notices_changed_recording_files(tmp_path):
+    import os
+
+    from dispose.training.stage1 import Stage1TrainConfig, cache_key
+    calib, dets = _recording(tmp_path, frames=2)
+    cfg = stage1_config(_args(tmp_path, calibration=str(calib), detections=str(dets)))
+    assert isinstance(cfg, Stage1TrainConfig)
+    before = cache_key(cfg)
+    f = sorted(dets.iterdir())[0]
+    st = f.stat()
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert cache_key(cfg) != before
+
+
+def test_train_all_checks_stage2_data_before_stage1(tmp_path):
+    """A recording Stage II cannot use (scores too low for any pseudo person) fails before Stage I trains."""
+    import json
+    calib, dets = _recording(tmp_path, frames=2)
+    for f in dets.iterdir():
+        data = json.loads(f.read_text())
+        for d in data:
+            kp = d["keypoints"]
+            d["keypoints"] = [v * 0.01 if i % 3 == 2 else v for i, v in enumerate(kp)]
+        f.write_text(json.dumps(data))
+    with pytest.raises(DisposeInputError, match="Stage II could not use this recording") as e:
+        cli_run(_args(tmp_path, stage="all", steps=1, calibration=str(calib), detections=str(dets)))
+    assert "separately" in e.value.fix
+    assert not (tmp_path / "run" / "stage1" / "checkpoints").exists()
+
+
+def test_init_checks_weights_and_stage_before_any_data(tmp_path):
+    from dispose.pipeline.learned import resolve_checkpoint
+    from dispose.regression.model import resolve_stage2_weights
+    bad = tmp_path / "rnd.safetensors"
+    bad.write_bytes(b"\x00" * 64)
+    _, stage1_yaml = resolve_checkpoint(None)
+    (tmp_path / "rnd.yaml").write_text(stage1_yaml.read_text())
+    with pytest.raises(DisposeInputError) as e:
+        cli_run(_args(tmp_path, steps=1, init=str(bad)))
+    assert e.value.field == "--init" and not (tmp_path / "run").exists()
+    with pytest.raises(DisposeInputError, match="Stage II checkpoint") as e:  # a Stage II file for Stage I
+        cli_run(_args(tmp_path, steps=1, init=str(resolve_stage2_weights(None))))
+    assert e.value.field == "--init"
+    with pytest.raises(DisposeInputError, match="Stage I checkpoint"):  # and the other way round
+        cli_run(_args(tmp_path, stage="stage2", steps=1, init=str(resolve_checkpoint(None)[0])))
+    with pytest.raises(DisposeInputError) as e:
+        cli_run(_args(tmp_path, stage="all", steps=1, init=str(tmp_path)))
+    assert "`dispose train all` folder" in e.value.fix
+
+
+def test_recording_text_counts_the_frames_used(tmp_path):
+    from dispose.cli.train import recording_text
+    from dispose.data.recording import RecordingConfig
+    calib, dets = _recording(tmp_path, frames=4)
+    text = recording_text(RecordingConfig(str(calib), str(dets), frames=(3, 10)), "compose")
+    assert "--frames 3:10, 1 frame (3..3)" in text
+
+
+def test_changed_keys_names_leaves():
+    from dispose.configio import changed_keys
+    assert changed_keys({"a": {"b": 1, "c": [1, 2]}, "d": 0}, {"a": {"b": 2, "c": [1, 2]}, "d": 0}) == [("a.b", 1, 2)]

@@ -35,6 +35,16 @@ def config_to_dict(cfg: Any) -> Any:
     return cfg
 
 
+def changed_keys(before: Any, after: Any, where: str = "") -> list[tuple[str, Any, Any]]:
+    """``(dotted key path, before, after)`` of every leaf that differs between two config dicts."""
+    if isinstance(before, dict) and isinstance(after, dict):
+        out = []
+        for k in sorted(set(before) | set(after), key=str):
+            out += changed_keys(before.get(k), after.get(k), f"{where}.{k}" if where else str(k))
+        return out
+    return [] if before == after else [(where, before, after)]
+
+
 def config_from_dict(cls: type[T], data: dict, where: str = "", file: str | Path | None = None) -> T:
     """Build ``cls`` from ``data``; missing keys take defaults, unknown keys and wrong types raise.
 

@@ -7,6 +7,7 @@ Frame indices are the detection files' own (BODY25 text: 0 = the file's first fr
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -52,6 +53,19 @@ class RecordingConfig:
         return bool(self.calibration)
 
 
+def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
+    """``[name, size, mtime_ns]`` of the calibration and of every file in the detection folder
+    (recursively; the folder itself when it is a file), so that caches notice changed files."""
+    files = [Path(cfg.calibration)]
+    det = Path(cfg.detections)
+    files += sorted(p for p in det.rglob("*") if p.is_file()) if det.is_dir() else [det]
+    out = []
+    for f in files:
+        st = f.stat()
+        out.append([str(f), st.st_size, st.st_mtime_ns])
+    return out
+
+
 def evenly_spaced(count: int, limit: int) -> np.ndarray:
     """Indices of at most ``limit`` of ``count`` items, evenly spaced, first and last included."""
     return np.unique(np.linspace(0, count - 1, min(limit, count)).round().astype(int))
@@ -81,4 +95,4 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     return [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
 
 
-__all__ = ["RecordingConfig", "load_recording", "evenly_spaced", "TO_THE_END"]
+__all__ = ["RecordingConfig", "load_recording", "evenly_spaced", "recording_fingerprint", "TO_THE_END"]

@@ -79,6 +79,10 @@ def read_stage1_config(path: Path) -> Stage1Config:
         raise DisposeInputError(f"cannot read the checkpoint config: {e}", file=path) from None
     if isinstance(data, dict) and "model" in data and isinstance(data["model"], dict):
         data = data["model"]
+    if isinstance(data, dict) and {"encoder", "decoder"} & set(data):
+        raise DisposeInputError("this is a Stage II checkpoint (its config has encoder/decoder sections)", file=path,
+                                fix="give it to `--stage2-checkpoint` or `train stage2 --init`; Stage I needs a "
+                                    "`dispose train stage1` checkpoint")
     return config_from_dict(Stage1Config, data, file=path)  # errors name the file and the key path
 
 

@@ -26,6 +26,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch
+import yaml
 from torch import nn
 
 from dispose.checks import check_equal_fields, check_shape
@@ -343,6 +344,19 @@ def resolve_stage2_weights(checkpoint: str | Path | None = None, flag: str = "--
                                 f"{DEFAULT_WEIGHTS_NAME} or model.safetensors (a `dispose train stage2` output)")
 
 
+def check_not_stage1(cfg_path: Path) -> None:
+    """A clear error when a Stage II loader is given a Stage I checkpoint's config."""
+    try:
+        data = yaml.safe_load(cfg_path.read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return  # load_config reports it
+    data = data.get("model", data) if isinstance(data, dict) else data
+    if isinstance(data, dict) and {"denoiser", "diffusion", "hypergraph"} & set(data):
+        raise DisposeInputError("this is a Stage I checkpoint (its config has denoiser/diffusion sections)",
+                                file=cfg_path, fix="give it to `--checkpoint` or `train stage1 --init`; Stage II "
+                                                   "needs a `dispose train stage2` checkpoint")
+
+
 def load_stage2(checkpoint: str | Path | None = None) -> Stage2Model:
     """Load a Stage II model (eval mode) from ``<weights>.safetensors`` + ``<weights>.yaml``.
 
@@ -355,6 +369,7 @@ def load_stage2(checkpoint: str | Path | None = None) -> Stage2Model:
     if not cfg_path.is_file():
         raise DisposeInputError("the model config is missing beside the weights", file=cfg_path,
                                 fix="keep the .yaml written with the .safetensors")
+    check_not_stage1(cfg_path)
     model = Stage2Model(load_config(Stage2Config, cfg_path))
     apply_weights(read_safetensors(weights, fix="re-export the checkpoint"), model, strict=True, source=weights,
                   fix="use the .yaml written together with these weights")

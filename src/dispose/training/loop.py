@@ -37,7 +37,7 @@ from typing import Any, Callable, Iterable, Mapping
 import torch
 
 from dispose.checks import check_choice
-from dispose.configio import config_to_dict
+from dispose.configio import changed_keys, config_to_dict
 from dispose.errors import DisposeInputError
 from dispose.training.checkpoint import (apply_weights, checkpoint_name, export_weights, list_checkpoints,
                                          load_latest, save_checkpoint)
@@ -256,10 +256,11 @@ class _Run:
         self.skipped = int(state.extra.get("skipped_steps", 0))
         self.best = state.extra.get("best")
         self.last_saved, self.last_ckpt = state.step, state.path
-        if state.config and state.config != config_to_dict(self.config):
-            diff = sorted(k for k in set(state.config) | set(config_to_dict(self.config))
-                          if state.config.get(k) != config_to_dict(self.config).get(k))
-            logger.warning("resuming %s with a different config (keys %s differ)", state.path, diff)
+        if state.config:  # a longer run (max_steps) is the usual reason to resume: not reported
+            diff = [k for k, _, _ in changed_keys(state.config, config_to_dict(self.config))
+                    if k.rsplit(".", 1)[-1] != "max_steps"]
+            if diff:
+                logger.warning("resuming %s with a different config (%s differ)", state.path, ", ".join(diff))
         if self.ctx.is_main:
             truncate_log(self.log_path, state.step)
         logger.info("resumed from %s (step %d)", state.path, state.step)

@@ -43,7 +43,7 @@ from dispose.configio import config_to_dict
 from dispose.data.calibration import PANOPTIC_SETUPS
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
-from dispose.data.recording import RecordingConfig, load_recording
+from dispose.data.recording import RecordingConfig, load_recording, recording_fingerprint
 from dispose.data.synthetic import PoseBank, SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write
@@ -230,9 +230,13 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
 
 
 def cache_key(cfg: Stage1TrainConfig) -> str:
-    """What the cache depends on: the data config and the model's node / hypergraph settings."""
-    return json.dumps({"data": config_to_dict(cfg.data), "nodes": config_to_dict(cfg.model.nodes),
-                       "hypergraph": config_to_dict(cfg.model.hypergraph)}, sort_keys=True)
+    """What the cache depends on: the data config, the model's node / hypergraph settings and, for a
+    recording, its files' sizes and modification times."""
+    key = {"data": config_to_dict(cfg.data), "nodes": config_to_dict(cfg.model.nodes),
+           "hypergraph": config_to_dict(cfg.model.hypergraph)}
+    if cfg.data.recording.enabled:  # a recording's files may change under the same paths
+        key["files"] = recording_fingerprint(cfg.data.recording)
+    return json.dumps(key, sort_keys=True)
 
 
 def save_cache(path: Path, cache: Sequence[TrainSample], solver: str, key: str) -> None:

@@ -30,6 +30,7 @@ Optimisation, checkpoints, logs and curves: :func:`dispose.training.loop.train`.
 """
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
@@ -178,16 +179,22 @@ def strip_ground_truth(frame: Frame) -> Frame:
     return replace(frame, gt=None, views=views, meta=meta)
 
 
+def solver_name(name: str) -> str:
+    """The solver ``name`` stands for: ``auto`` = ``compose`` when its module exists, else ``mvpose``."""
+    if name != "auto":
+        return name
+    return "compose" if importlib.util.find_spec("dispose.solvers.compose") is not None else "mvpose"
+
+
 def make_solver(name: str) -> Callable:
-    """The pseudo-label association solver (``auto``: COMPOSE when its module exists, else MvPose)."""
-    if name in ("auto", "compose"):
+    """The pseudo-label association solver :func:`solver_name` picks."""
+    if solver_name(name) == "compose":
         try:
             from dispose.solvers.compose import solve_compose
             return solve_compose
         except ImportError:
-            if name == "compose":
-                raise DisposeInputError("the COMPOSE solver is not available", field="data.solver",
-                                        fix="use solver 'mvpose' or 'auto'") from None
+            raise DisposeInputError("the COMPOSE solver is not available", field="data.solver",
+                                    fix="use solver 'mvpose'") from None
     return solve_mvpose
 
 

@@ -1,0 +1,216 @@
+"""The run config of ``dispose train``: defaults, ``--config`` YAML, flags, ``--init``, ``--resume``.
+
+Order for a new run: the stage's defaults, then the YAML values, then the flags (``--rig``,
+``--oracle-labels``, the recording flags, ``--roots``, ``--steps``, ``--seed``), then ``--init``
+(the checkpoint's model config and weights). A resumed run (``--resume`` on a folder with
+checkpoints) starts from the config saved in its latest checkpoint instead of the defaults, so
+flags left out keep the run's settings; flags that would *change* a setting other than the step
+count are refused, naming the key (a run must not silently mix two sets of settings).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import yaml
+
+from dispose.checks import check_choice
+from dispose.configio import changed_keys, config_from_dict, config_to_dict
+from dispose.errors import DisposeInputError
+
+RANDOM_RIG = "random"
+SHIPPED = "shipped"  # --init shipped: fine-tune the checkpoints that ship with dispose
+RESUMABLE_CHANGES = ("train.max_steps",)  # what a resumed run may change: how long it runs
+
+
+def merge(base: dict, override: dict) -> dict:
+    """``base`` with the keys of ``override`` replaced, recursively for nested mappings."""
+    out = dict(base)
+    for k, v in override.items():
+        out[k] = merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
+
+
+def load_overrides(cls, path: str | None, base=None):
+    """``base`` (default ``cls()``) with a (partial) YAML file's values on top."""
+    base = cls() if base is None else base
+    if path is None:
+        return base
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as e:
+        raise DisposeInputError(f"cannot read config: {e}", file=path, field="--config") from None
+    if not isinstance(data, dict):
+        raise DisposeInputError("the config must be a YAML mapping", file=path, field="--config")
+    return config_from_dict(cls, merge(config_to_dict(base), data), file=path)  # errors name the key path
+
+
+def check_flags(args) -> None:
+    """``--steps`` / ``--seed`` / ``--rig`` / ``--roots`` errors name the flag."""
+    from dispose.training.stage1 import RIGS
+    if args.steps is not None and args.steps < 1:
+        raise DisposeInputError(f"--steps must be >= 1, got {args.steps}", field="--steps", fix="e.g. --steps 1500")
+    if args.seed is not None and args.seed < 0:
+        raise DisposeInputError(f"--seed must be >= 0, got {args.seed}", field="--seed", fix="e.g. --seed 925")
+    if args.rig is not None:
+        check_choice(args.rig, RIGS, "--rig", "rig")
+    if getattr(args, "roots", None) is not None and args.stage == "stage1":
+        raise DisposeInputError("--roots sets Stage II's training roots", field="--roots",
+                                fix="use it with `train stage2` or `train all`")
+
+
+def check_stage2_flags(args) -> None:
+    """The flags Stage II refuses (checked before ``train all`` starts Stage I)."""
+    if args.oracle_labels:
+        raise DisposeInputError("--oracle-labels applies to Stage I only", field="--oracle-labels",
+                                fix="Stage II always trains from 2D pseudo-labels")
+    if args.rig not in (None, RANDOM_RIG):
+        raise DisposeInputError(f"--rig {args.rig} is not supported for Stage II", field="--rig",
+                                fix="Stage II trains on random rigs (--rig random)")
+
+
+def recording_config(args, base):
+    """``base`` (a :class:`~dispose.data.recording.RecordingConfig`) with ``--calibration`` /
+    ``--detections`` / ``--frames`` (absolute paths); None when no recording flag is given."""
+    from dispose.cli.common import parse_range
+    frames = parse_range(getattr(args, "frames", None))
+    if not (args.calibration or args.detections):
+        if frames is not None and not base.enabled:
+            raise DisposeInputError("--frames selects frames of a recording", field="--frames",
+                                    fix="give --calibration FILE --detections DIR with it, or drop --frames")
+        return None if frames is None else replace(base, frames=(frames.start, frames.stop))
+    if not (args.calibration and args.detections):
+        flag = "--detections" if args.calibration else "--calibration"
+        raise DisposeInputError(f"training on a recording needs {flag} too", field=flag,
+                                fix="give --calibration FILE and --detections DIR together")
+    for flag, path in (("--calibration", args.calibration), ("--detections", args.detections)):
+        if not Path(path).exists():
+            raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
+    out = replace(base, calibration=str(Path(args.calibration).resolve()),
+                  detections=str(Path(args.detections).resolve()))
+    return out if frames is None else replace(out, frames=(frames.start, frames.stop))
+
+
+# ----------------------------------------------------------------------------- --init
+
+def init_path(args, stage: str) -> str | None:
+    """The checkpoint ``--init`` names for ``stage`` (None = shipped; ``train all``: RUN/stage1, RUN/stage2)."""
+    if args.init == SHIPPED:
+        return None
+    return str(Path(args.init) / stage) if args.stage == "all" else args.init
+
+
+def _init_fix(args, stage: str) -> str:
+    if args.stage == "all":
+        return "pass a `dispose train all` folder (holding stage1/ and stage2/), or --init shipped"
+    other = "stage2" if stage == "stage1" else "stage1"
+    return (f"pass a `dispose train {stage}` run folder or its weights, e.g. RUN/{stage} of a `train all` run, "
+            f"or --init shipped (a {other} checkpoint belongs to `train {other}`)")
+
+
+def init_source(args, stage: str):
+    """(weights file, model config) of the checkpoint ``--init`` names for ``stage``, the weights
+    checked against the config (so a bad ``--init`` fails before any data is made)."""
+    path = init_path(args, stage)
+    try:
+        if stage == "stage1":
+            from dispose.assignment.model import Stage1Model
+            from dispose.pipeline.learned import read_stage1_config, resolve_checkpoint
+            from dispose.training.checkpoint import load_model_weights
+            weights, cfg_path = resolve_checkpoint(path, flag="--init")
+            model_cfg = read_stage1_config(cfg_path)
+            load_model_weights(weights, Stage1Model(model_cfg), strict=True)
+            return weights, model_cfg
+        from dispose.regression.model import load_stage2, resolve_stage2_weights
+        weights = resolve_stage2_weights(path, flag="--init")
+        return weights, load_stage2(weights).cfg  # also checks that the weights fit their config
+    except DisposeInputError as e:
+        raise DisposeInputError(f"--init {args.init}: {e}", field="--init", fix=_init_fix(args, stage)) from None
+
+
+def with_init(cfg, args, stage: str):
+    """``cfg`` fine-tuning from ``--init``: the checkpoint's weights and its model config."""
+    if getattr(args, "init", None) is None:
+        return cfg
+    weights, model = init_source(args, stage)
+    return replace(cfg, model=model, init_weights=str(weights.resolve()))
+
+
+# ----------------------------------------------------------------------------- --resume
+
+def saved_run_config(cls, out: Path):
+    """The config saved in the latest checkpoint of the run folder ``out`` (None without one)."""
+    from dispose.configio import load_config
+    from dispose.training.checkpoint import latest_checkpoint
+    from dispose.training.loop import CHECKPOINT_DIR
+    folder = Path(out) / CHECKPOINT_DIR
+    step = latest_checkpoint(folder) if folder.is_dir() else None
+    return None if step is None else load_config(cls, step / "config.yaml")
+
+
+def check_resume(saved, cfg, out: Path) -> None:
+    """A resumed run may only run longer: any other changed setting is an error naming it."""
+    diff = [(k, a, b) for k, a, b in changed_keys(config_to_dict(saved), config_to_dict(cfg))
+            if k not in RESUMABLE_CHANGES]
+    if diff:
+        shown = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in diff[:4])
+        more = f" (and {len(diff) - 4} more)" if len(diff) > 4 else ""
+        raise DisposeInputError(f"the flags or --config would change the run's settings: {shown}{more}",
+                                file=out, field=diff[0][0],
+                                fix="leave those flags out (--resume keeps the run's settings; --steps may grow), "
+                                    "or start a new --out")
+
+
+# ----------------------------------------------------------------------------- the stages
+
+def _steps(train, steps: int | None, resuming: bool):
+    """``--steps``: a new run also shortens the warmup to <= 10 % of the steps; a resumed one keeps it."""
+    if steps is None:
+        return train
+    if resuming:
+        return replace(train, max_steps=steps)
+    warmup = min(train.optim.warmup_steps, max(steps // 10, 1))
+    return replace(train, max_steps=steps, optim=replace(train.optim, warmup_steps=warmup))
+
+
+def stage1_config(args, out: Path | None = None):
+    """The Stage I run config (module docstring); ``out`` = the run folder (default ``--out``)."""
+    from dispose.training.stage1 import Stage1TrainConfig
+    check_flags(args)
+    out = Path(args.out) if out is None else out
+    saved = saved_run_config(Stage1TrainConfig, out) if args.resume else None
+    cfg = load_overrides(Stage1TrainConfig, args.config, base=saved)
+    data = cfg.data if args.rig is None else replace(cfg.data, rig=args.rig)
+    if args.oracle_labels:
+        data = replace(data, labels="oracle")
+    recording = recording_config(args, data.recording)
+    if recording is not None:
+        data = replace(data, recording=recording)
+    train = _steps(cfg.train, args.steps, saved is not None)
+    if args.seed is not None:
+        train = replace(train, seed=args.seed)
+        data = replace(data, seed=args.seed)
+    cfg = with_init(replace(cfg, data=data, train=train), args, "stage1")
+    if saved is not None:
+        check_resume(saved, cfg, out)
+    return cfg
+
+
+def stage2_config(args, out: Path | None = None):
+    """The Stage II run config (module docstring); ``out`` = the run folder (default ``--out``)."""
+    from dispose.training.stage2 import Stage2TrainConfig
+    out = Path(args.out) if out is None else out
+    saved = saved_run_config(Stage2TrainConfig, out) if args.resume else None
+    cfg = load_overrides(Stage2TrainConfig, args.config, base=saved)
+    recording = recording_config(args, cfg.data.recording)
+    if recording is not None:
+        cfg = replace(cfg, data=replace(cfg.data, recording=recording))
+    if getattr(args, "roots", None) is not None:
+        cfg = replace(cfg, root_source=args.roots)
+    cfg = replace(cfg, train=_steps(cfg.train, args.steps, True))  # train_stage2 keeps the warmup too
+    if args.seed is not None:
+        cfg = replace(cfg, train=replace(cfg.train, seed=args.seed))
+    cfg = with_init(cfg, args, "stage2")
+    if saved is not None:
+        check_resume(saved, cfg, out)
+    return cfg
