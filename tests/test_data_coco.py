@@ -113,3 +113,26 @@ def test_missing_user_file_is_named(tmp_path):
     with pytest.raises(DisposeInputError, match=rf"missing detection file\(s\) \['{cams.names[1]}.json'\]") as e:
         load_user_frames(tmp_path, cams)
     assert e.value.field == "--detections"
+
+
+def test_index_named_files_beyond_the_calibration_warn(tmp_path, data_root):
+    """Shelf's five BODY25 files with a four-camera calibration: the fifth is named as unused."""
+    import shutil
+    import warnings
+
+    from dispose.data.calibration import load_calibration, write_native_calibration
+    from dispose.data.user_detections import load_user_frames
+    body25 = data_root / "shelf" / "openpose_body25"
+    for v in range(5):
+        shutil.copy(body25 / f"{v}.txt", tmp_path / f"{v}.txt")
+    cams = load_calibration(body25 / "calibration_4da.json")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert load_user_frames(tmp_path, cams, frames=[0])[0].num_views == 5  # all five: no warning
+    four = cams.subset([0, 1, 2, 3])
+    write_native_calibration(four, tmp_path / "calib4.json")
+    with pytest.warns(UserWarning, match=r"\['4.txt'\] have no camera in the calibration"):
+        load_user_frames(tmp_path, load_calibration(tmp_path / "calib4.json"), frames=[0])
+    with warnings.catch_warnings():  # an explicit subset (predict --cameras) is no mistake
+        warnings.simplefilter("error")
+        load_user_frames(tmp_path, four, frames=[0], view_ids=[0, 1, 2, 3])

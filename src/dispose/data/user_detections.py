@@ -53,6 +53,19 @@ def _per_camera_files(directory: Path, cams: Cameras, suffix: str, view_ids: Seq
     return None
 
 
+def warn_unused_index_files(directory: Path, files: Sequence[Path], num_views: int) -> None:
+    """Warn when index-named per-camera files (``0.txt``, ``1.txt``, ...) go beyond the calibration's
+    cameras: the rig and the detections may not belong together."""
+    suffix = files[0].suffix
+    if not all(f.stem.isdigit() for f in files):
+        return
+    extra = sorted(f.name for f in directory.glob(f"*{suffix}") if f.stem.isdigit() and int(f.stem) >= num_views)
+    if extra:
+        warnings.warn(f"{directory}: detection file(s) {extra[:5]} have no camera in the calibration "
+                      f"({num_views} cameras): they are not used; check that the calibration is the rig "
+                      "the detections were made with (predict: --cameras picks a subset)", stacklevel=3)
+
+
 def detect_layout(directory: Path, cams: Cameras, view_ids: Sequence[int] | None = None) -> str:
     """The layout of a detection folder (one of :data:`LAYOUTS` except ``auto``)."""
     if not directory.is_dir():
@@ -153,6 +166,8 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
         files = _per_camera_files(directory, cams, ".json", view_ids)
         names = [f.stem for f in files] if files else _file_namings(cams, view_ids)[1]  # reader names the missing
         per_frame = read_coco_detections(directory, names, min_score=min_score)
+        if files and view_ids is None:
+            warn_unused_index_files(directory, files, cams.num_views)
     elif layout == "voxelpose":
         pkl = sorted(directory.glob("pred_*.pkl"))[0]
         per_frame = read_voxelpose_predictions(pkl, _view_ids(cams, view_ids), frames)
@@ -161,6 +176,8 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
         if files is None:
             raise DisposeInputError("missing BODY25 files", file=directory, field="--detections",
                                     fix=f"one <camera>.txt per camera {list(cams.names)}")
+        if view_ids is None:
+            warn_unused_index_files(directory, files, cams.num_views)
         seqs = [read_body25(f, tuple(cams.image_size[v].tolist()), first_frame) for v, f in enumerate(files)]
         indices = sorted(set().union(*(set(s.frame_indices) for s in seqs)))
         per_frame = {}
