@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dispose.data.calibration import load_calibration_with_sizes
 from dispose.data.frames import Frame
+from dispose.data.user_detections import load_user_frames
 from dispose.errors import DisposeInputError
 
 TO_THE_END = -1  # RecordingConfig.frames stop: every frame from start on
@@ -77,8 +79,6 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     Raises :class:`DisposeInputError` when the calibration gives no image sizes (BODY25 coordinates
     and the models' inputs need them) or when no frame with detections lies in the range.
     """
-    from dispose.data.calibration import load_calibration_with_sizes
-    from dispose.data.user_detections import load_user_frames
     if not cfg.enabled:
         raise DisposeInputError("no recording given", field="data.recording", fix="set calibration and detections")
     cams, sizes_known = load_calibration_with_sizes(cfg.calibration)
