@@ -25,7 +25,7 @@ STAGE2_CFG = {"augment": {"num_slots": 2},
 
 def _args(tmp_path, **kw):
     base = dict(stage="stage1", out=str(tmp_path / "run"), config=None, steps=None, seed=None, rig=None,
-                resume=False, oracle_labels=False, calibration=None, detections=None, frames=None, init=None, roots=None)
+                resume=False, oracle_labels=False, calibration=None, detections=None, frames=None, init=None, roots=None, synthetic_share=None)
     return argparse.Namespace(**{**base, **kw})
 
 
@@ -307,3 +307,28 @@ def test_recording_text_counts_the_frames_used(tmp_path):
 def test_changed_keys_names_leaves():
     from dispose.configio import changed_keys
     assert changed_keys({"a": {"b": 1, "c": [1, 2]}, "d": 0}, {"a": {"b": 2, "c": [1, 2]}, "d": 0}) == [("a.b", 1, 2)]
+
+
+def test_synthetic_share_mixes_synthetic_frames_into_both_stages(tmp_path, rng):
+    from dispose.training.stage1 import build_cache
+    calib, dets = _recording(tmp_path, frames=3)
+    args = _args(tmp_path, config=_config_file(tmp_path, STAGE1_CFG, "cfg1.yaml"), calibration=str(calib),
+                 detections=str(dets), synthetic_share=0.5)
+    cfg = stage1_config(args)
+    assert cfg.data.recording.synthetic_share == 0.5
+    cache, _ = build_cache(cfg, progress=False)
+    assert len(cache) == 6  # 3 recorded + 3 synthetic
+    # Stage II: draws from the recording (4 cameras) and from synthetic rigs (3..8 cameras)
+    cfg2 = stage2_config(_args(tmp_path, stage="stage2", calibration=str(calib), detections=str(dets),
+                               synthetic_share=0.5))
+    source = PseudoLabelSource(cfg2)
+    drawn = [source._draw(rng)[0] for _ in range(12)]
+    recorded = [f for f in drawn if f.cameras.names == source.frames[0].cameras.names]
+    assert 0 < len(recorded) < len(drawn)
+    for bad in (1.0, -0.1):
+        with pytest.raises(DisposeInputError) as e:
+            stage1_config(_args(tmp_path, calibration=str(calib), detections=str(dets), synthetic_share=bad))
+        assert e.value.field == "--synthetic-share"
+    with pytest.raises(DisposeInputError) as e:
+        stage1_config(_args(tmp_path, synthetic_share=0.5))
+    assert e.value.field == "--synthetic-share"

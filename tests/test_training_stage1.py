@@ -129,7 +129,7 @@ def test_training_steps_reduce_the_loss():
 
 def _args(tmp_path, **kw):
     base = dict(stage="stage1", out=str(tmp_path / "run"), config=None, steps=None, seed=None, rig="random",
-                resume=False, oracle_labels=False, calibration=None, detections=None, frames=None, init=None, roots=None)
+                resume=False, oracle_labels=False, calibration=None, detections=None, frames=None, init=None, roots=None, synthetic_share=None)
     return argparse.Namespace(**{**base, **kw})
 
 

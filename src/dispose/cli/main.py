@@ -114,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", default=None,
                    help="the recording's frames START:STOP to train on (the detection files' own frame "
                         "indices; BODY25 text: 0 = the files' first frame; default: all)")
+    p.add_argument("--synthetic-share", type=float, default=None, metavar="S",
+                   help="with a recording: share S in [0, 1) of training frames from synthetic scenes (default 0)")
     p.add_argument("--roots", default=None, choices=("pseudo", "stage1"),
                    help="Stage II training roots: pseudo (release: pseudo-3D roots + jitter, the default) or "
                         "stage1 (paper: Stage I's roots; `all`: the Stage I it just trained)")

@@ -43,8 +43,9 @@ def recording_text(recording, solver: str) -> str:
     frames = load_recording(recording)
     start, stop = recording.frames
     span = "" if (start, stop) == (0, TO_THE_END) else f"--frames {start}:{stop if stop != TO_THE_END else 'end'}, "
+    mix = "" if recording.synthetic_share == 0 else f", plus {100 * recording.synthetic_share:g} % synthetic frames"
     return (f"training on the recording {recording.detections} ({recording.calibration}): {span}"
-            f"{len(frames)} frame{'' if len(frames) == 1 else 's'} ({frames[0].index}..{frames[-1].index}), "
+            f"{len(frames)} frame{'' if len(frames) == 1 else 's'} ({frames[0].index}..{frames[-1].index}){mix}, "
             f"pseudo labels from {solver}")
 
 

@@ -74,11 +74,15 @@ def recording_config(args, base):
     ``--detections`` / ``--frames`` (absolute paths); None when no recording flag is given."""
     from dispose.cli.common import parse_range
     frames = parse_range(getattr(args, "frames", None))
+    share = getattr(args, "synthetic_share", None)
     if not (args.calibration or args.detections):
-        if frames is not None and not base.enabled:
-            raise DisposeInputError("--frames selects frames of a recording", field="--frames",
-                                    fix="give --calibration FILE --detections DIR with it, or drop --frames")
-        return None if frames is None else replace(base, frames=(frames.start, frames.stop))
+        for flag, value in (("--frames", frames), ("--synthetic-share", share)):
+            if value is not None and not base.enabled:
+                raise DisposeInputError(f"{flag} applies to training on a recording", field=flag,
+                                        fix=f"give --calibration FILE --detections DIR with it, or drop {flag}")
+        if frames is None and share is None:
+            return None
+        return _with_range_and_share(base, frames, share)
     if not (args.calibration and args.detections):
         flag = "--detections" if args.calibration else "--calibration"
         raise DisposeInputError(f"training on a recording needs {flag} too", field=flag,
@@ -88,7 +92,18 @@ def recording_config(args, base):
             raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
     out = replace(base, calibration=str(Path(args.calibration).resolve()),
                   detections=str(Path(args.detections).resolve()))
-    return out if frames is None else replace(out, frames=(frames.start, frames.stop))
+    return _with_range_and_share(out, frames, share)
+
+
+def _with_range_and_share(rec, frames: range | None, share: float | None):
+    if frames is not None:
+        rec = replace(rec, frames=(frames.start, frames.stop))
+    if share is not None:
+        if not 0.0 <= share < 1.0:
+            raise DisposeInputError(f"--synthetic-share must lie in [0, 1), got {share:g}", field="--synthetic-share",
+                                    fix="e.g. --synthetic-share 0.5 (as many synthetic frames as recorded ones)")
+        rec = replace(rec, synthetic_share=float(share))
+    return rec
 
 
 # ----------------------------------------------------------------------------- --init

@@ -28,12 +28,16 @@ class RecordingConfig:
         detections: detection folder (COCO JSON per camera, BODY25 text per camera, VoxelPose pkl).
         frames: [start, stop) of the frame indices to use; stop -1 = to the end (ours).
         max_frames: at most this many of them, evenly spaced (ours; 384 = Stage I's cache size).
+        synthetic_share: share of the training frames drawn from the stage's synthetic scenes
+            besides the recording, in [0, 1) (ours; 0 = the recording only). A recording rarely
+            holds every crowd size and viewpoint the model will meet.
     """
 
     calibration: str = ""
     detections: str = ""
     frames: tuple[int, int] = (0, TO_THE_END)
     max_frames: int = 384
+    synthetic_share: float = 0.0
 
     def __post_init__(self) -> None:
         if bool(self.calibration) != bool(self.detections):
@@ -45,6 +49,9 @@ class RecordingConfig:
         if start < 0 or (stop != TO_THE_END and stop <= start):
             raise DisposeInputError(f"bad recording frame range {list(self.frames)}", field="data.recording.frames",
                                     fix="give [start, stop) with 0 <= start < stop, or stop -1 for all frames")
+        if not 0.0 <= self.synthetic_share < 1.0:
+            raise DisposeInputError(f"synthetic_share must lie in [0, 1), got {self.synthetic_share:g}",
+                                    field="data.recording.synthetic_share", fix="e.g. 0.5 (half synthetic frames)")
         if self.max_frames < 1:
             raise DisposeInputError(f"max_frames must be >= 1, got {self.max_frames}",
                                     field="data.recording.max_frames", fix="e.g. 384")
@@ -66,6 +73,11 @@ def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
         st = f.stat()
         out.append([str(f), st.st_size, st.st_mtime_ns])
     return out
+
+
+def synthetic_count(recorded: int, share: float) -> int:
+    """How many synthetic frames join ``recorded`` recording frames for a synthetic ``share``."""
+    return int(round(recorded * share / (1.0 - share)))
 
 
 def evenly_spaced(count: int, limit: int) -> np.ndarray:
@@ -95,4 +107,4 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     return [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
 
 
-__all__ = ["RecordingConfig", "load_recording", "evenly_spaced", "recording_fingerprint", "TO_THE_END"]
+__all__ = ["RecordingConfig", "load_recording", "evenly_spaced", "recording_fingerprint", "synthetic_count", "TO_THE_END"]

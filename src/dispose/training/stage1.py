@@ -43,7 +43,7 @@ from dispose.configio import config_to_dict
 from dispose.data.calibration import PANOPTIC_SETUPS
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
-from dispose.data.recording import RecordingConfig, load_recording, recording_fingerprint
+from dispose.data.recording import RecordingConfig, load_recording, recording_fingerprint, synthetic_count
 from dispose.data.synthetic import PoseBank, SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write
@@ -214,19 +214,28 @@ def make_sample(frame: Frame, model_cfg: Stage1Config, labels: str, solve: Calla
 
 def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path | None = None
                 ) -> tuple[list[TrainSample], str]:
-    """The training cache and the name of the solver that labelled it (``"oracle"`` for the ablation)."""
+    """The training cache and the name of the solver that labelled it (``"oracle"`` for the ablation).
+
+    ``cache_frames`` synthetic frames; or the recording's frames, plus
+    :func:`~dispose.data.recording.synthetic_count` synthetic ones for ``recording.synthetic_share``.
+    """
     from tqdm.auto import tqdm
     d = cfg.data
     solve, name = (None, "oracle") if d.labels == "oracle" else make_solver(d.pseudo_solver)
+    recorded: list[TrainSample] = []
+    synthetic = d.cache_frames
     if d.recording.enabled:
         frames = load_recording(d.recording)
-        return [make_sample(f, cfg.model, d.labels, solve)
-                for f in tqdm(frames, desc="stage1 data (recording)", disable=not progress)], name
+        recorded = [make_sample(f, cfg.model, d.labels, solve)
+                    for f in tqdm(frames, desc="stage1 data (recording)", disable=not progress)]
+        synthetic = synthetic_count(len(recorded), d.recording.synthetic_share)
+        if synthetic == 0:
+            return recorded, name
     cams = None if d.rig == "random" else panoptic_rig(d, data_root)
     bank = PoseBank.from_panoptic(data_root or default_data_root()) if d.pose_source != "procedural" else None
     cache = [make_sample(scene_frame(d, i, CACHE_STREAM, cams, bank), cfg.model, d.labels, solve)
-             for i in tqdm(range(d.cache_frames), desc="stage1 data", disable=not progress)]
-    return cache, name
+             for i in tqdm(range(synthetic), desc="stage1 data", disable=not progress)]
+    return recorded + cache, name
 
 
 def cache_key(cfg: Stage1TrainConfig) -> str:

@@ -319,7 +319,8 @@ class PseudoLabelSource:
         return strip_ground_truth(generate_frames(scene, 1, bank=self.bank())[0])
 
     def _draw(self, rng: np.random.Generator) -> tuple[Frame, PseudoLabelFrame]:
-        if self.frames is not None:
+        share = self.cfg.data.recording.synthetic_share if self.cfg.data.recording.enabled else 0.0
+        if self.frames is not None and not (share > 0 and rng.random() < share):
             k = int(rng.integers(len(self.frames)))
             if k not in self._labels:
                 self._labels[k] = label_frame(self.frames[k], self.solve, self.cfg.pseudo_labels)
