@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Train Stage I / Stage II on Shelf's real BODY25 detections of test frames 300-449 (no ground truth:
 # transductive self-supervision on the unlabelled detections), score on the disjoint frames 450-600.
-# Usage: bash docs/scripts/shelf_recording.sh [RUNS_DIR]   (~25 min on 2 cores; docs/results.md)
+# Usage: bash docs/scripts/shelf_recording.sh [RUNS_DIR]   (~35 min on 2 cores; docs/results.md)
 set -euo pipefail
 RUNS=${1:-runs}
 S=${DISPOSE_DATA:-../shared/data}/shelf/openpose_body25
@@ -11,14 +11,18 @@ dispose train stage1 --out "$RUNS/stage1_shelfreal_a" "${REC[@]}"
 dispose train stage1 --out "$RUNS/stage1_shelfreal_ft" --init shipped --steps 300 "${REC[@]}"
 dispose train stage2 --out "$RUNS/stage2_shelfreal_a" "${REC[@]}"
 dispose train stage2 --out "$RUNS/stage2_shelfreal_ft" --init shipped --steps 300 "${REC[@]}"
+dispose train stage1 --out "$RUNS/stage1_shelfreal_mix" --synthetic-share 0.5 "${REC[@]}"
+dispose train stage2 --out "$RUNS/stage2_shelfreal_mix" --synthetic-share 0.5 "${REC[@]}"
 OUT=$RUNS/shelf_recording_eval; mkdir -p "$OUT"
 ev() { name=$1; shift; dispose eval shelf --frames 450:601 --workers 2 --json "$OUT/$name.json" "$@" > "$OUT/$name.log"; }
 ev s1_shipped --method dispose-stage1
 ev s1_scratch --method dispose-stage1 --checkpoint "$RUNS/stage1_shelfreal_a"
 ev s1_ft --method dispose-stage1 --checkpoint "$RUNS/stage1_shelfreal_ft"
+ev s1_mix --method dispose-stage1 --checkpoint "$RUNS/stage1_shelfreal_mix"
 ev d_shipped --method dispose
 ev d_s2scratch --method dispose --stage2-checkpoint "$RUNS/stage2_shelfreal_a"
 ev d_s2ft --method dispose --stage2-checkpoint "$RUNS/stage2_shelfreal_ft"
+ev d_s2mix --method dispose --stage2-checkpoint "$RUNS/stage2_shelfreal_mix"
 ev d_both_scratch --method dispose --checkpoint "$RUNS/stage1_shelfreal_a" --stage2-checkpoint "$RUNS/stage2_shelfreal_a"
 ev d_both_ft --method dispose --checkpoint "$RUNS/stage1_shelfreal_ft" --stage2-checkpoint "$RUNS/stage2_shelfreal_ft"
 ev c_shipped --method compose+stage2
