@@ -81,8 +81,11 @@ def _parallel_row(method_name: str, cfg, frames, workers: int) -> dict:
 
 
 def bench_pipeline_rows(quick: bool = False, threads: int = 2, runs=RUNS, workers: int = 2) -> list[dict]:
-    """One fresh process per (method, precision) of ``runs``."""
+    """One fresh process per (method, precision) of ``runs``; ``quick``: 10 frames, float32 runs only
+    (each run's fixed cost, process start-up and model loading, dominates a smoke test)."""
     n = 10 if quick else 100
+    if quick:
+        runs = [r for r in runs if r[1] == "float32"]
     rows = []
     for m, precision in runs:
         out = subprocess.run([sys.executable, "-m", "dispose.bench.pipeline", m, str(n), str(threads), str(workers),
