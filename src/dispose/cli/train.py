@@ -49,9 +49,8 @@ def recording_text(recording, solver: str) -> str:
             f"pseudo labels from {solver}")
 
 
-def _run_stage1(args, out: Path) -> None:
+def _run_stage1(args, out: Path, cfg) -> None:
     from dispose.training.stage1 import EXPORT_NAME, train_stage1
-    cfg = stage1_config(args, out)
     if cfg.data.labels == "oracle":
         print("ABLATION: training on the simulator's true correspondences (--oracle-labels)")
     if cfg.data.recording.enabled:
@@ -87,11 +86,10 @@ def check_stage2_data(cfg) -> None:
                                     "data.min_person_joints), or use a recording with more people seen") from None
 
 
-def _run_stage2(args, out: Path, stage1_run: Path | None = None) -> None:
-    """Train Stage II; ``stage1_run``: the Stage I that ``train all`` just trained (its roots for
-    ``root_source: stage1``)."""
+def _run_stage2(args, out: Path, cfg, stage1_run: Path | None = None) -> None:
+    """Train Stage II with the run config ``cfg``; ``stage1_run``: the Stage I that ``train all`` just
+    trained (its roots for ``root_source: stage1``)."""
     from dispose.training.stage2 import solver_name, train_stage2
-    cfg = stage2_config(args, out)
     if cfg.data.recording.enabled:
         print(recording_text(cfg.data.recording, solver_name(cfg.data.solver)))
     if cfg.init_weights:
@@ -120,7 +118,7 @@ def run(args) -> int:
     if args.stage == "all" and built["stage2"].data.recording.enabled and not args.resume:
         check_stage2_data(built["stage2"])
     if "stage1" in outs:
-        _run_stage1(args, outs["stage1"])
+        _run_stage1(args, outs["stage1"], built["stage1"])
     if "stage2" in outs:
-        _run_stage2(args, outs["stage2"], outs.get("stage1"))
+        _run_stage2(args, outs["stage2"], built["stage2"], outs.get("stage1"))
     return 0
