@@ -332,3 +332,42 @@ def test_synthetic_share_mixes_synthetic_frames_into_both_stages(tmp_path, rng):
     with pytest.raises(DisposeInputError) as e:
         stage1_config(_args(tmp_path, synthetic_share=0.5))
     assert e.value.field == "--synthetic-share"
+
+
+def test_review_fixes_messages_caps_and_all_resume(tmp_path, capsys):
+    from dispose.cli.train import recording_text
+    from dispose.data.recording import RecordingConfig
+    from dispose.training.stage1 import build_cache
+    calib, dets = _recording(tmp_path, frames=3)
+    rec = RecordingConfig(str(calib), str(dets), synthetic_share=0.9999)
+    assert "plus 5 synthetic frames" in recording_text(rec, "compose", synthetic_cap=5)
+    assert "in 99.99 % of the draws" in recording_text(rec, "compose")
+    cfg = stage1_config(_args(tmp_path, config=_config_file(tmp_path, dict(STAGE1_CFG, data={
+        "val_frames": 1, "cache_frames": 4, "recording": {"max_frames": 3}}), "c.yaml"),
+        calibration=str(calib), detections=str(dets), synthetic_share=0.9999))
+    assert len(build_cache(cfg, progress=False)[0]) == 3 + 4  # synthetic capped at cache_frames
+    # one clean --init error, with train's own fix
+    with pytest.raises(DisposeInputError) as e:
+        cli_run(_args(tmp_path, steps=1, init=str(tmp_path / "nowhere")))
+    assert str(e.value).count("(fix:") == 1 and "leave --init out" not in str(e.value)
+    # a Stage I run folder where Stage II is expected
+    run1 = tmp_path / "r1"
+    small = dict(STAGE1_CFG, data={"val_frames": 1, "cache_frames": 2, "views": [3, 3], "people": [1, 2]})
+    assert cli_run(_args(tmp_path, out=str(run1), config=_config_file(tmp_path, small, "s1.yaml"), steps=1)) == 0
+    with pytest.raises(DisposeInputError, match="Stage I run folder"):
+        cli_run(_args(tmp_path, stage="stage2", out=str(tmp_path / "r2"), steps=1, init=str(run1)))
+
+
+def test_train_all_resume_keeps_the_recording_for_a_stage2_that_never_saved(tmp_path, capsys):
+    import shutil
+    calib, dets = _recording(tmp_path, frames=3)
+    run = tmp_path / "all"
+    args = _args(tmp_path, stage="all", out=str(run), steps=1, calibration=str(calib), detections=str(dets))
+    assert cli_run(args) == 0
+    shutil.rmtree(run / "stage2")  # as after a crash early in Stage II
+    capsys.readouterr()
+    assert cli_run(_args(tmp_path, stage="all", out=str(run), steps=2, resume=True)) == 0
+    out = capsys.readouterr().out
+    assert out.count("training on the recording") == 2
+    saved = yaml.safe_load((run / "stage2" / "checkpoints" / "step_00000002" / "config.yaml").read_text())
+    assert saved["data"]["recording"]["detections"] == str(dets.resolve())

@@ -24,6 +24,7 @@ class DisposeInputError(ValueError):
         if fix:
             text += f" (fix: {fix})"
         super().__init__(text)
+        self.message = message  # without the file / field / fix parts
         self.file = None if file is None else str(file)
         self.field = field
         self.fix = fix

@@ -5,6 +5,7 @@ trains, so that ``train all`` never fails after a finished Stage I.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from dispose.cli.train_config import (check_flags, check_stage2_flags, init_source, stage1_config,  # noqa: F401
@@ -13,11 +14,16 @@ from dispose.data.recording import TO_THE_END
 from dispose.errors import DisposeInputError
 
 
-def check_out(out: Path, resume: bool) -> None:
-    """A run folder with checkpoints needs ``--resume`` (checked before any data is generated)."""
+def has_checkpoints(out: Path) -> bool:
+    """True when the run folder ``out`` holds a checkpoint."""
     from dispose.training.checkpoint import list_checkpoints
     from dispose.training.loop import CHECKPOINT_DIR
-    if not resume and list_checkpoints(out / CHECKPOINT_DIR):
+    return bool(list_checkpoints(out / CHECKPOINT_DIR))
+
+
+def check_out(out: Path, resume: bool) -> None:
+    """A run folder with checkpoints needs ``--resume`` (checked before any data is generated)."""
+    if not resume and has_checkpoints(out):
         raise DisposeInputError("the run folder already holds checkpoints", file=out, field="--out",
                                 fix="pass --resume to continue that run, or use another --out")
 
@@ -28,8 +34,15 @@ def trained_text(summary) -> str:
         return f"trained {summary.steps} step{'' if summary.steps == 1 else 's'}"
     new = summary.steps - summary.start_step
     if new == 0:
-        return f"nothing to train: the run already has {summary.steps} steps (pass a larger --steps)"
+        n = summary.steps
+        return f"nothing to train: the run already has {n} step{'' if n == 1 else 's'} (pass --steps above {n})"
     return f"trained {new} new step{'' if new == 1 else 's'} ({summary.steps} in total)"
+
+
+def print_init(cfg, out: Path, args) -> None:
+    """Say where the weights start: the ``--init`` checkpoint for a new run (a resumed one continues)."""
+    if cfg.init_weights and not (args.resume and has_checkpoints(out)):
+        print(f"fine-tuning from {cfg.init_weights} (its model config replaces the run's)")
 
 
 def loss_text(summary) -> str:
@@ -37,13 +50,20 @@ def loss_text(summary) -> str:
     return "" if summary.final_loss is None else f"; final loss {summary.final_loss}"
 
 
-def recording_text(recording, solver: str) -> str:
-    """What a run on a recording trains on: the files, the range and the frames it keeps."""
-    from dispose.data.recording import load_recording
+def recording_text(recording, solver: str, synthetic_cap: int | None = None) -> str:
+    """What a run on a recording trains on: the files, the range, the frames it keeps and the
+    synthetic mix (Stage I: a frame count, at most ``synthetic_cap``; Stage II: a draw probability)."""
+    from dispose.data.recording import load_recording, synthetic_count
     frames = load_recording(recording)
     start, stop = recording.frames
     span = "" if (start, stop) == (0, TO_THE_END) else f"--frames {start}:{stop if stop != TO_THE_END else 'end'}, "
-    mix = "" if recording.synthetic_share == 0 else f", plus {100 * recording.synthetic_share:g} % synthetic frames"
+    share = recording.synthetic_share
+    if share == 0:
+        mix = ""
+    elif synthetic_cap is None:
+        mix = f", a synthetic frame in {100 * share:g} % of the draws"
+    else:
+        mix = f", plus {min(synthetic_count(len(frames), share), synthetic_cap)} synthetic frames"
     return (f"training on the recording {recording.detections} ({recording.calibration}): {span}"
             f"{len(frames)} frame{'' if len(frames) == 1 else 's'} ({frames[0].index}..{frames[-1].index}){mix}, "
             f"pseudo labels from {solver}")
@@ -54,9 +74,9 @@ def _run_stage1(args, out: Path, cfg) -> None:
     if cfg.data.labels == "oracle":
         print("ABLATION: training on the simulator's true correspondences (--oracle-labels)")
     if cfg.data.recording.enabled:
-        print(recording_text(cfg.data.recording, cfg.data.pseudo_solver) + "; validation on synthetic frames")
-    if cfg.init_weights:
-        print(f"fine-tuning from {cfg.init_weights} (its model config replaces the run's)")
+        print(recording_text(cfg.data.recording, cfg.data.pseudo_solver, cfg.data.cache_frames)
+              + "; validation on synthetic frames")
+    print_init(cfg, out, args)
     summary = train_stage1(cfg, out, resume=bool(args.resume))
     print(f"stage1: {trained_text(summary)} ({summary.wall_s:.0f} s){loss_text(summary)}; "
           f"best val_correct_edge_rate {summary.best_metric}")
@@ -92,8 +112,7 @@ def _run_stage2(args, out: Path, cfg, stage1_run: Path | None = None) -> None:
     from dispose.training.stage2 import solver_name, train_stage2
     if cfg.data.recording.enabled:
         print(recording_text(cfg.data.recording, solver_name(cfg.data.solver)))
-    if cfg.init_weights:
-        print(f"fine-tuning from {cfg.init_weights} (its model config replaces the run's)")
+    print_init(cfg, out, args)
     cfg, roots = stage2_roots(cfg, stage1_run)
     if roots is not None:
         print(f"Stage II roots from Stage I ({cfg.stage1_checkpoint})")
@@ -115,8 +134,12 @@ def run(args) -> int:
         check_out(folder, bool(args.resume))
     configs = {"stage1": stage1_config, "stage2": stage2_config}
     built = {stage: configs[stage](args, folder) for stage, folder in outs.items()}  # all config errors first
-    if args.stage == "all" and built["stage2"].data.recording.enabled and not args.resume:
-        check_stage2_data(built["stage2"])
+    if args.stage == "all" and not has_checkpoints(outs["stage2"]):
+        # a resumed `train all` whose Stage II never saved: it trains on Stage I's (saved) recording
+        rec = built["stage1"].data.recording
+        built["stage2"] = replace(built["stage2"], data=replace(built["stage2"].data, recording=rec))
+        if rec.enabled:
+            check_stage2_data(built["stage2"])
     if "stage1" in outs:
         _run_stage1(args, outs["stage1"], built["stage1"])
     if "stage2" in outs:

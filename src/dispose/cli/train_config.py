@@ -139,8 +139,8 @@ def init_source(args, stage: str):
         from dispose.regression.model import load_stage2, resolve_stage2_weights
         weights = resolve_stage2_weights(path, flag="--init")
         return weights, load_stage2(weights).cfg  # also checks that the weights fit their config
-    except DisposeInputError as e:
-        raise DisposeInputError(f"--init {args.init}: {e}", field="--init", fix=_init_fix(args, stage)) from None
+    except DisposeInputError as e:  # the loaders' own fixes speak of --checkpoint / the shipped model
+        raise DisposeInputError(e.message, file=e.file, field="--init", fix=_init_fix(args, stage)) from None
 
 
 def with_init(cfg, args, stage: str):

@@ -339,6 +339,10 @@ def resolve_stage2_weights(checkpoint: str | Path | None = None, flag: str = "--
         for name in (DEFAULT_WEIGHTS_NAME, "model.safetensors"):
             if (path / name).is_file():
                 return path / name
+    if path.is_dir() and any((path / n).is_file() for n in ("stage1.safetensors", "stage1.yaml")):
+        raise DisposeInputError("this is a Stage I run folder (it holds stage1.safetensors)", file=path, field=flag,
+                                fix="give it to `--checkpoint` or `train stage1 --init`; Stage II needs a "
+                                    "`dispose train stage2` run folder (RUN/stage2 of `train all`)")
     raise DisposeInputError("no Stage II weights found", file=path, field=flag,
                             fix=f"pass a .safetensors file (with its .yaml config beside it) or a folder holding "
                                 f"{DEFAULT_WEIGHTS_NAME} or model.safetensors (a `dispose train stage2` output)")

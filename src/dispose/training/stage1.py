@@ -217,7 +217,8 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
     """The training cache and the name of the solver that labelled it (``"oracle"`` for the ablation).
 
     ``cache_frames`` synthetic frames; or the recording's frames, plus
-    :func:`~dispose.data.recording.synthetic_count` synthetic ones for ``recording.synthetic_share``.
+    :func:`~dispose.data.recording.synthetic_count` synthetic ones for ``recording.synthetic_share``,
+    at most ``cache_frames`` of them.
     """
     from tqdm.auto import tqdm
     d = cfg.data
@@ -228,7 +229,7 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
         frames = load_recording(d.recording)
         recorded = [make_sample(f, cfg.model, d.labels, solve)
                     for f in tqdm(frames, desc="stage1 data (recording)", disable=not progress)]
-        synthetic = synthetic_count(len(recorded), d.recording.synthetic_share)
+        synthetic = min(synthetic_count(len(recorded), d.recording.synthetic_share), d.cache_frames)
         if synthetic == 0:
             return recorded, name
     cams = None if d.rig == "random" else panoptic_rig(d, data_root)
