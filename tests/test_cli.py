@@ -241,3 +241,16 @@ def test_os_errors_are_one_line(tmp_path, capsys, monkeypatch):
     assert main(["demo", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("dispose demo: error: ") and "Permission denied" in err and str(tmp_path / "x") in err
+
+
+def test_dispose_warnings_print_once_per_command(capsys):
+    import warnings
+
+    from dispose.cli.main import _plain_warnings
+    from dispose.data import user_detections  # a module inside the package: its warnings are dispose's
+    with _plain_warnings("predict"):
+        for _ in range(3):
+            warnings.warn_explicit("the same check", UserWarning, user_detections.__file__, 1)
+        warnings.warn_explicit("another check", UserWarning, user_detections.__file__, 2)
+    err = capsys.readouterr().err
+    assert err.count("dispose predict: warning: the same check") == 1 and "another check" in err

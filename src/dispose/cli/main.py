@@ -149,13 +149,17 @@ _PACKAGE_DIR = str(Path(__file__).resolve().parent.parent)
 
 @contextmanager
 def _plain_warnings(command: str):
-    """Show dispose's own warnings as ``dispose COMMAND: warning: ...`` lines (no source line);
+    """Show dispose's own warnings as ``dispose COMMAND: warning: ...`` lines (no source line), each
+    text once per command (e.g. a file check repeated when training reads a recording twice);
     warnings of other packages keep Python's format."""
     default = warnings.showwarning
+    shown: set[str] = set()
 
     def show(message, category, filename, lineno, file=None, line=None):
         if issubclass(category, UserWarning) and str(Path(filename).resolve()).startswith(_PACKAGE_DIR):
-            print(f"dispose {command}: warning: {message}", file=sys.stderr)
+            if str(message) not in shown:
+                shown.add(str(message))
+                print(f"dispose {command}: warning: {message}", file=sys.stderr)
         else:
             default(message, category, filename, lineno, file, line)
 
