@@ -254,3 +254,17 @@ def test_dispose_warnings_print_once_per_command(capsys):
         warnings.warn_explicit("another check", UserWarning, user_detections.__file__, 2)
     err = capsys.readouterr().err
     assert err.count("dispose predict: warning: the same check") == 1 and "another check" in err
+
+
+def test_predict_figures(tmp_path, capsys):
+    frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=3, seed=4), 5)
+    figs = tmp_path / "figs"
+    assert predict_from_coco_folder(tmp_path, frames, "mvpose", ("--figures", str(figs), "--max-figures", "2")) == 0
+    pngs = sorted(figs.glob("*.png"))
+    assert [p.name for p in pngs] == ["frame_000000.png", "frame_000004.png"]  # first and last
+    assert all(p.stat().st_size > 10_000 for p in pngs)
+    assert "wrote 2 figures" in capsys.readouterr().out
+    (tmp_path / "file").write_text("x")
+    assert predict_from_coco_folder(tmp_path, frames[:1], "mvpose", ("--figures", str(tmp_path / "file"))) == 2
+    assert "--figures" in capsys.readouterr().err
+    assert predict_from_coco_folder(tmp_path, frames[:1], "mvpose", ("--figures", str(figs), "--max-figures", "0")) == 2

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from dispose.cli.common import check_output_file, check_positive
+from dispose.cli.common import check_output_dir, check_output_file, check_positive
 from dispose.data.calibration import (CALIBRATION_FORMATS, calibration_format, load_calibration_with_sizes,
                                       reader_options)
 from dispose.data.user_detections import detect_layout, load_user_frames
@@ -73,6 +73,8 @@ def run(args) -> int:
     check_positive(args.workers, "--workers", "the number of workers")
     check_positive(args.batch_frames, "--batch-frames", "the batch size")
     out = check_output_file(args.out, "--out", inputs=(args.calibration, args.detections))
+    figures = check_output_dir(args.figures, "--figures") if args.figures else None
+    check_positive(args.max_figures, "--max-figures", "the number of figures")
     cams, size_estimated = _load_cameras(args)
     cams, view_ids = _select_cameras(cams, args.cameras, args.calibration)
     if size_estimated and detect_layout(Path(args.detections), cams, view_ids) == "body25":
@@ -91,6 +93,11 @@ def run(args) -> int:
     write_predictions(out, preds, args.method)
     people = sum(p.poses.shape[0] for p in preds)
     print(f"wrote {out}: {people} people in {len(preds)} frames ({timing.ms_per_frame:.1f} ms per frame)")
+    if figures is not None:
+        from dispose.pipeline.visualize import plot_frames
+        paths = plot_frames(frames, preds, figures, args.max_figures)
+        print(f"wrote {len(paths)} figure{'' if len(paths) == 1 else 's'} to {figures} (3D skeletons and their "
+              "reprojection over each camera's detections)")
     seen = sum(sum(len(v.poses) > 0 for v in f.views) >= 2 for f in frames)
     if people == 0 and seen:
         print(f"dispose predict: warning: no person found, although {seen} frames have detections in two or more "

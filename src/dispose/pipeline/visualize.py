@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import matplotlib
 
@@ -78,3 +79,17 @@ def plot_frame(frame: Frame, pred: FramePrediction, path: str | Path, title: str
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def plot_frames(frames: Sequence[Frame], preds: Sequence[FramePrediction], folder: str | Path,
+                max_figures: int = 10) -> list[Path]:
+    """:func:`plot_frame` for at most ``max_figures`` frames, evenly spaced over the sequence
+    (first and last included), as ``folder/frame_<index>.png``; returns the paths."""
+    from dispose.data.recording import evenly_spaced
+    folder = Path(folder)
+    paths = []
+    for i in (evenly_spaced(len(frames), max_figures) if frames else []):
+        path = folder / f"frame_{frames[i].index:06d}.png"
+        plot_frame(frames[i], preds[i], path)
+        paths.append(path)
+    return paths
