@@ -8,8 +8,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from dispose.cli.train_config import (check_flags, check_stage2_flags, init_source, stage1_config,  # noqa: F401
-                                      stage2_config)
+from dispose.cli.train_config import check_flags, check_stage2_flags, stage1_config, stage2_config
 from dispose.data.recording import TO_THE_END
 from dispose.errors import DisposeInputError
 
