@@ -1,7 +1,6 @@
 """``dispose demo``: a synthetic scene end to end, in well under two minutes on a laptop CPU."""
 from __future__ import annotations
 
-
 from dispose.configio import config_to_dict
 from dispose.errors import DisposeInputError
 from dispose.data.synthetic import SceneConfig, generate_frames
