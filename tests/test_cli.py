@@ -268,3 +268,12 @@ def test_predict_figures(tmp_path, capsys):
     assert predict_from_coco_folder(tmp_path, frames[:1], "mvpose", ("--figures", str(tmp_path / "file"))) == 2
     assert "--figures" in capsys.readouterr().err
     assert predict_from_coco_folder(tmp_path, frames[:1], "mvpose", ("--figures", str(figs), "--max-figures", "0")) == 2
+
+
+def test_predict_frames_range(tmp_path, capsys):
+    frames = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=2), 4)
+    assert predict_from_coco_folder(tmp_path, frames, "mvpose", ("--frames", "1:3")) == 0
+    assert [p.frame for p in read_predictions(tmp_path / "poses.json")] == [1, 2]
+    assert predict_from_coco_folder(tmp_path, frames, "mvpose", ("--frames", "10:20")) == 2
+    err = capsys.readouterr().err
+    assert "--frames" in err and "4 frames in the folder" in err

@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-score", type=float, default=0.0, help="drop 2D detections below this score")
     p.add_argument("--first-frame", type=int, default=0,
                    help="BODY25 text files: the frame index of the file's first frame (default 0)")
+    p.add_argument("--frames", default=None, metavar="START:STOP",
+                   help="only these frames (the detection files' frame indices, STOP excluded; default: all)")
     p.add_argument("--figures", default=None, metavar="DIR",
                    help="also write PNGs of some frames there: the 3D skeletons and their reprojection over "
                         "each camera's 2D detections")

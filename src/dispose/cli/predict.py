@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from dispose.cli.common import check_output_dir, check_output_file, check_positive
+from dispose.cli.common import check_output_dir, check_output_file, check_positive, parse_range
 from dispose.data.calibration import (CALIBRATION_FORMATS, calibration_format, load_calibration_with_sizes,
                                       reader_options)
 from dispose.data.user_detections import detect_layout, load_user_frames
@@ -83,6 +83,15 @@ def run(args) -> int:
                                 fix="pass the cameras' real image size, e.g. --image-size 1032x776 for Shelf")
     frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame,
                               view_ids=view_ids)
+    span = parse_range(args.frames)
+    if span is not None:
+        total = len(frames)
+        frames = [f for f in frames if f.index in span]
+        if not frames:
+            raise DisposeInputError(f"no frame with detections in --frames {args.frames} ({total} frames in the "
+                                    "folder)", file=args.detections, field="--frames",
+                                    fix="give a range of the detection files' frame indices (BODY25: 0 = the files' "
+                                        "first frame, or set --first-frame)")
     if not frames:
         print(f"dispose predict: warning: {args.detections} holds no detections for any frame; the output will be "
               "empty", file=sys.stderr)
