@@ -276,4 +276,4 @@ def test_predict_frames_range(tmp_path, capsys):
     assert [p.frame for p in read_predictions(tmp_path / "poses.json")] == [1, 2]
     assert predict_from_coco_folder(tmp_path, frames, "mvpose", ("--frames", "10:20")) == 2
     err = capsys.readouterr().err
-    assert "--frames" in err and "4 frames in the folder" in err
+    assert "--frames" in err and "no frame with detections" in err

@@ -136,3 +136,14 @@ def test_index_named_files_beyond_the_calibration_warn(tmp_path, data_root):
     with warnings.catch_warnings():  # an explicit subset (predict --cameras) is no mistake
         warnings.simplefilter("error")
         load_user_frames(tmp_path, four, frames=[0], view_ids=[0, 1, 2, 3])
+
+
+def test_index_range_groups_only_the_frames_asked_for(data_root):
+    from dispose.data.calibration import load_calibration
+    from dispose.data.user_detections import load_user_frames
+    body25 = data_root / "shelf" / "openpose_body25"
+    cams = load_calibration(body25 / "calibration_4da.json")
+    some = load_user_frames(body25, cams, index_range=range(10, 13))
+    assert [f.index for f in some] == [10, 11, 12]
+    full = load_user_frames(body25, cams, frames=[11])[0]
+    assert all(np.array_equal(a.poses, b.poses) for a, b in zip(some[1].views, full.views))

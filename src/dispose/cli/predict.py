@@ -81,17 +81,13 @@ def run(args) -> int:
         raise DisposeInputError("BODY25 files store coordinates divided by the image size, which this calibration "
                                 "does not give", file=args.calibration, field="--image-size",
                                 fix="pass the cameras' real image size, e.g. --image-size 1032x776 for Shelf")
-    frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame,
-                              view_ids=view_ids)
     span = parse_range(args.frames)
-    if span is not None:
-        total = len(frames)
-        frames = [f for f in frames if f.index in span]
-        if not frames:
-            raise DisposeInputError(f"no frame with detections in --frames {args.frames} ({total} frames in the "
-                                    "folder)", file=args.detections, field="--frames",
-                                    fix="give a range of the detection files' frame indices (BODY25: 0 = the files' "
-                                        "first frame, or set --first-frame)")
+    frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame,
+                              view_ids=view_ids, index_range=span)
+    if span is not None and not frames:
+        raise DisposeInputError(f"no frame with detections in --frames {args.frames}", file=args.detections,
+                                field="--frames", fix="give a range of the detection files' frame indices (BODY25: "
+                                                      "0 = the files' first frame, or set --first-frame)")
     if not frames:
         print(f"dispose predict: warning: {args.detections} holds no detections for any frame; the output will be "
               "empty", file=sys.stderr)

@@ -97,9 +97,8 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     if not sizes_known:
         raise DisposeInputError("the calibration gives no image sizes", file=cfg.calibration, field="--calibration",
                                 fix="use a calibration with image sizes (native, Panoptic or 4D Association)")
-    frames = load_user_frames(cfg.detections, cams)
     start, stop = cfg.frames
-    frames = [f for f in frames if f.index >= start and (stop == TO_THE_END or f.index < stop)]
+    frames = load_user_frames(cfg.detections, cams, index_range=range(start, stop if stop != TO_THE_END else 2**62))
     if not frames:
         where = f" in frames {start}:{'end' if stop == TO_THE_END else stop}"
         raise DisposeInputError(f"the recording holds no frames with detections{where}", file=cfg.detections,

@@ -144,10 +144,11 @@ def check_detection_ranges(frames: Sequence[Frame], cams: Cameras, source: Path)
 def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto", min_score: float = 0.0,
                      frames: Sequence[int] | None = None, first_frame: int = 0,
                      grouping: PafGroupingConfig = PafGroupingConfig(),
-                     view_ids: Sequence[int] | None = None) -> list[Frame]:
+                     view_ids: Sequence[int] | None = None, index_range: range | None = None) -> list[Frame]:
     """Frames (sorted by index) of a detection folder for the rig ``cams``.
 
     A frame index present for some cameras only gets empty views for the others.
+    ``index_range``: keep only frame indices in it (BODY25 people are grouped for those only).
     ``view_ids``: each camera's index in the full calibration when ``cams`` is a subset of it
     (files named ``<index>.json`` / ``<index>.txt`` and VoxelPose keys use that index); default
     ``0..V-1``.
@@ -180,6 +181,8 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
             warn_unused_index_files(directory, files, cams.num_views)
         seqs = [read_body25(f, tuple(cams.image_size[v].tolist()), first_frame) for v, f in enumerate(files)]
         indices = sorted(set().union(*(set(s.frame_indices) for s in seqs)))
+        if index_range is not None:
+            indices = [f for f in indices if f in index_range]
         per_frame = {}
         for f in indices:
             views = []
@@ -193,6 +196,8 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
                                             pafs=bf.pafs, source_joint_set="body25",
                                             face=to_face5(people, "body25")))
             per_frame[f] = tuple(views)
+    if index_range is not None:
+        per_frame = {f: v for f, v in per_frame.items() if f in index_range}
     wanted = sorted(per_frame) if frames is None else list(frames)
     missing = [f for f in wanted if f not in per_frame]
     if missing:
