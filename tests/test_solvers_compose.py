@@ -181,3 +181,27 @@ def test_bad_input(ring_cameras):
         solve_compose(ring_cameras, (ViewDetections.empty(),) * 4)
     with pytest.raises(DisposeInputError, match="poses"):
         solve_compose(ring_cameras, (ViewDetections(poses=np.zeros((2, 15))),) + (ViewDetections.empty(),) * 4)
+
+
+def test_people_with_one_hip_in_every_view_are_still_associated():
+    """COCO detections lose the (derived) mid-hip with either hip; COMPOSE still uses them through the
+    single-hip root estimate (the release ignores such detections)."""
+    from dataclasses import replace
+
+    from dispose.data.skeletons import PANOPTIC15
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    frame = generate_frames(SceneConfig(num_people=(3, 3), num_views=4, seed=11), 1)[0]
+    views = []
+    for v in frame.views:
+        p = np.asarray(v.poses).copy()
+        p[:, PANOPTIC15.root] = 0.0
+        p[::2, PANOPTIC15.index("l_hip")] = 0.0  # alternate sides
+        p[1::2, PANOPTIC15.index("r_hip")] = 0.0
+        views.append(replace(v, poses=p))
+    views = tuple(views)
+    full = compose_frame(frame.cameras, frame.views).association.edges
+    one_hip = compose_frame(frame.cameras, views).association.edges
+    release = compose_frame(frame.cameras, views, ComposeConfig(single_hip_fallback=False)).association.edges
+    multi = lambda e: int(((e >= 0).sum(1) >= 2).sum())
+    assert multi(one_hip) == multi(full) == 3
+    assert multi(release) == 0

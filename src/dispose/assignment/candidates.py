@@ -33,6 +33,11 @@ from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 
 REFINE_MODES = ("none", "soft_argmax", "quadratic")
+# ours: |l_hip - r_hip| / |l_shoulder - r_shoulder|, median over the 87 persons of the Panoptic
+# 160906_band1 ground-truth bank (mean 0.630, std 0.036; the two lines' median cosine 0.996)
+HIP_SHOULDER_RATIO = 0.63
+HIPS = (PANOPTIC15.index("l_hip"), PANOPTIC15.index("r_hip"))  # (left, right)
+SHOULDERS = (PANOPTIC15.index("l_shoulder"), PANOPTIC15.index("r_shoulder"))  # (left, right), the hips' order
 
 
 @dataclass(frozen=True)
@@ -234,7 +239,7 @@ class DetectionCandidates(NamedTuple):
 
 def detection_roots(poses: np.ndarray, root_joint: int, hip_joints: tuple[int, int] | None,
                     shoulder_joints: tuple[int, int] | None = None,
-                    hip_shoulder_ratio: float = 0.63) -> np.ndarray:
+                    hip_shoulder_ratio: float = HIP_SHOULDER_RATIO) -> np.ndarray:
     """(N, 3) root ``(x, y, score)`` of (N, J, 3) detections (px, score 0 = missing).
 
     A missing root (score 0) with both hips present becomes the hips' mean position
@@ -271,7 +276,7 @@ def candidates_from_detections(views: Sequence[ViewDetections], root_joint: int 
                                                                      PANOPTIC15.index("r_hip")),
                                dtype: torch.dtype = torch.float64,
                                shoulder_joints: tuple[int, int] | None = None,
-                               hip_shoulder_ratio: float = 0.63) -> DetectionCandidates:
+                               hip_shoulder_ratio: float = HIP_SHOULDER_RATIO) -> DetectionCandidates:
     """Root candidates of every view from its per-person detections.
 
     Args:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from dispose.assignment.candidates import HIP_SHOULDER_RATIO
 from dispose.assignment.decode import DecodeConfig
 from dispose.assignment.denoiser import DenoiserConfig
 from dispose.assignment.diffusion import DiffusionConfig
@@ -24,9 +25,7 @@ class DetectionNodeConfig:
     # ours: a detection without the root and with one hip becomes a node at the hips' estimated
     # midpoint (candidates.detection_roots); False = the release (such a person is no node in that view)
     single_hip_fallback: bool = True
-    # ours: |l_hip - r_hip| / |l_shoulder - r_shoulder|, median over the 87 persons of the Panoptic
-    # 160906_band1 ground-truth bank (mean 0.630, std 0.036; the two lines' median cosine 0.996)
-    hip_shoulder_ratio: float = 0.63
+    hip_shoulder_ratio: float = HIP_SHOULDER_RATIO  # ours: measured, see assignment.candidates
     max_nodes_per_view: int = 10  # release: top-K = max_num_people = 10 slots per view
     canvas_size: tuple[int, int] = (64, 48)  # ours: (W, H) of the rendered keypoint canvas
     canvas_sigma: float = 1.0  # ours: Gaussian std of the rendered joints, canvas px

@@ -8,10 +8,7 @@ from typing import Sequence
 
 import torch
 
-from dispose.assignment.candidates import (
-    DetectionCandidates,
-    candidates_from_detections,
-)
+from dispose.assignment.candidates import SHOULDERS, DetectionCandidates, candidates_from_detections
 from dispose.assignment.config import DetectionNodeConfig, Stage1Config
 from dispose.assignment.denoiser import HypergraphLayout
 from dispose.assignment.hypergraph import build_hypergraphs
@@ -24,7 +21,6 @@ from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, camera_groups
 
-SHOULDERS = (PANOPTIC15.index("l_shoulder"), PANOPTIC15.index("r_shoulder"))  # (left, right) of the hips' order
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ import torch
 from scipy.optimize import Bounds, LinearConstraint, milp
 from scipy.sparse import coo_matrix
 
+from dispose.assignment.candidates import HIP_SHOULDER_RATIO, HIPS, SHOULDERS, detection_roots
 from dispose.assignment.hypergraph import HypergraphConfig, build_hypergraph
 from dispose.assignment.types import DUSTBIN, Association, Hypergraph
 from dispose.data.frames import ViewDetections
@@ -49,6 +50,10 @@ class ComposeConfig:
     confidence_threshold: float = 0.3  # release: joints >= this score enter the geometric cue
     root_min_conf: float = 0.2  # release: detections whose root score is lower are ignored
     root_index: int = PANOPTIC15.root  # Panoptic-15 mid-hip
+    # ours, as Stage I's nodes: a detection without the root and with one hip (plus both shoulders) is
+    # usable, its root estimated by assignment.candidates.detection_roots; False = the release
+    single_hip_fallback: bool = True
+    hip_shoulder_ratio: float = HIP_SHOULDER_RATIO  # ours: measured, see assignment.candidates
     # ours: COMPOSE's pre-filter is unknown; "scaled" (4x pixel_threshold) is ~50x faster than the
     # DisPOSE release's pixel_threshold * V^2 on 2D poses, and loses no edge in our tests
     pairwise_mode: str = "scaled"
@@ -148,6 +153,12 @@ def solve_packing(edges: torch.Tensor, gains: torch.Tensor, num_nodes: int, cfg:
     return cand[torch.from_numpy(np.nonzero(x)[0])], "milp"
 
 
+def score_poses(poses: torch.Tensor, score: torch.Tensor) -> torch.Tensor:
+    """(N, J, 3) poses with non-finite points zeroed and scored 0."""
+    finite = (score > 0)[..., None]
+    return torch.where(finite, torch.cat([poses[..., :2], score[..., None]], -1), torch.zeros_like(poses))
+
+
 def _detections(views: tuple[ViewDetections, ...], cfg: ComposeConfig) -> tuple[list, list, list]:
     """Per view: usable detection indices (n_v,), uv (n_v, J, 2), cue weights (n_v, J)."""
     keep, uv, w = [], [], []
@@ -158,7 +169,9 @@ def _detections(views: tuple[ViewDetections, ...], cfg: ComposeConfig) -> tuple[
                                     f"{tuple(poses.shape)}", field="poses", fix="convert detections to Panoptic-15")
         finite = torch.isfinite(poses).all(-1)
         score = torch.where(finite, poses[..., 2], torch.zeros_like(poses[..., 2]))
-        idx = torch.nonzero(score[:, cfg.root_index] >= cfg.root_min_conf)[:, 0]
+        root = detection_roots(score_poses(poses, score).numpy(), cfg.root_index, HIPS,
+                               SHOULDERS if cfg.single_hip_fallback else None, cfg.hip_shoulder_ratio)
+        idx = torch.nonzero(torch.from_numpy(root[:, 2]) >= cfg.root_min_conf)[:, 0]
         keep.append(idx)
         uv.append(torch.where(finite[idx, :, None], poses[idx, :, :2], torch.zeros_like(poses[idx, :, :2])))
         s = score[idx]
