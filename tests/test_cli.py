@@ -268,6 +268,10 @@ def test_predict_figures(tmp_path, capsys):
     assert predict_from_coco_folder(tmp_path, frames[:1], "mvpose", ("--figures", str(tmp_path / "file"))) == 2
     assert "--figures" in capsys.readouterr().err
     assert predict_from_coco_folder(tmp_path, frames[:1], "mvpose", ("--figures", str(figs), "--max-figures", "0")) == 2
+    assert predict_from_coco_folder(tmp_path, frames[:1], "mvpose", ("--max-figures", "3")) == 2  # needs --figures
+    assert "--max-figures needs --figures" in capsys.readouterr().err
+    assert predict_from_coco_folder(tmp_path, frames[:1], "mvpose", ("--figures", str(tmp_path / "dets"))) == 2
+    assert "would write into the input" in capsys.readouterr().err
 
 
 def test_predict_frames_range(tmp_path, capsys):
@@ -277,3 +281,26 @@ def test_predict_frames_range(tmp_path, capsys):
     assert predict_from_coco_folder(tmp_path, frames, "mvpose", ("--frames", "10:20")) == 2
     err = capsys.readouterr().err
     assert "--frames" in err and "no frame with detections" in err
+
+
+def test_predict_warns_when_many_detections_have_no_root(tmp_path, capsys):
+    from dataclasses import replace as dc_replace
+
+    from dispose.data.skeletons import PANOPTIC15
+    frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=3, seed=6), 2)
+    hidden = []
+    for f in frames:
+        views = []
+        for v in f.views:
+            p = np.asarray(v.poses).copy()
+            for j in (PANOPTIC15.root, PANOPTIC15.index("l_hip"), PANOPTIC15.index("r_hip")):
+                p[:, j] = 0.0
+            views.append(dc_replace(v, poses=p))
+        hidden.append(dc_replace(f, views=tuple(views)))
+    assert predict_from_coco_folder(tmp_path, hidden, "compose") == 0
+    err = capsys.readouterr().err
+    assert "have no mid-hip, no hip" in err and "--method mvpose" in err
+    assert predict_from_coco_folder(tmp_path, hidden, "mvpose") == 0
+    assert "no mid-hip, no hip" not in capsys.readouterr().err
+    assert predict_from_coco_folder(tmp_path, frames, "compose") == 0  # intact files: no warning
+    assert "no mid-hip, no hip" not in capsys.readouterr().err

@@ -136,6 +136,10 @@ def test_index_named_files_beyond_the_calibration_warn(tmp_path, data_root):
     with warnings.catch_warnings():  # an explicit subset (predict --cameras) is no mistake
         warnings.simplefilter("error")
         load_user_frames(tmp_path, four, frames=[0], view_ids=[0, 1, 2, 3])
+    skip1 = cams.subset([0, 2, 3, 4])  # cameras named 0, 2, 3, 4: file 1.txt is the unused one
+    write_native_calibration(skip1, tmp_path / "calib4b.json")
+    with pytest.warns(UserWarning, match=r"\['1.txt'\] have no camera in the calibration"):
+        load_user_frames(tmp_path, load_calibration(tmp_path / "calib4b.json"), frames=[0])
 
 
 def test_index_range_groups_only_the_frames_asked_for(data_root):

@@ -66,12 +66,19 @@ def _writable_parent(target: Path) -> bool:
     return parent is not None and parent.is_dir() and os.access(parent, os.W_OK | os.X_OK)
 
 
-def check_output_dir(path: str | Path, flag: str) -> Path:
-    """An output folder path: an existing folder or a new one in a writable place."""
+def check_output_dir(path: str | Path, flag: str, inputs: Sequence[str | Path] = ()) -> Path:
+    """An output folder path: an existing folder or a new one in a writable place, not one of the
+    ``inputs`` (files or folders the command reads) and not inside an input folder."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise DisposeInputError("exists and is not a folder", file=path, field=flag,
                                 fix="give a folder name (it is created if missing)")
+    target = path.resolve()
+    for given in inputs:
+        src = Path(given).resolve()
+        if target == src or (src.is_dir() and src in target.parents):
+            raise DisposeInputError(f"would write into the input {given}", file=path, field=flag,
+                                    fix="write the output somewhere else")
     if not path.exists() and not _writable_parent(path.resolve()):
         raise DisposeInputError("cannot be created here (no writable folder)", file=path, field=flag,
                                 fix="choose a location you can write to")

@@ -23,8 +23,13 @@ METHODS = ("triangulate", "compose", "mvpose", "dispose-stage1", "dispose", "com
 PRECISIONS = ("float32", "bfloat16")
 
 
-def _add_method(p: argparse.ArgumentParser, default: str) -> None:
-    p.add_argument("--method", default=default, choices=METHODS,
+EVAL_ONLY = ("oracle",)  # needs the dataset's ground truth
+
+
+def _add_method(p: argparse.ArgumentParser, default: str, with_ground_truth: bool = False) -> None:
+    """``with_ground_truth``: the command has the dataset's ground truth (``eval``), so ``oracle`` is offered."""
+    choices = METHODS if with_ground_truth else tuple(m for m in METHODS if m not in EVAL_ONLY)
+    p.add_argument("--method", default=default, choices=choices,
                    help=f"association / estimation method (default: {default})")
     p.add_argument("--checkpoint", default=None,
                    help="Stage I checkpoint for dispose / dispose-stage1 (a `dispose train stage1` run folder "
@@ -59,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=20, help="number of synthetic frames")
     p.add_argument("--views", type=int, default=5, help="number of cameras")
     p.add_argument("--people", type=int, default=4, help="maximum number of people")
-    _add_method(p, "dispose")
+    _add_method(p, "dispose", with_ground_truth=True)
 
     p = sub.add_parser("predict", help="3D poses for every frame of your own calibrated data")
     p.add_argument("--calibration", required=True, help="calibration file (native, VoxelPose, Panoptic or 4DA)")
@@ -78,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figures", default=None, metavar="DIR",
                    help="also write PNGs of some frames there: the 3D skeletons and their reprojection over "
                         "each camera's 2D detections")
-    p.add_argument("--max-figures", type=int, default=10, metavar="N",
+    p.add_argument("--max-figures", type=int, default=None, metavar="N",
                    help="with --figures: at most N frames, evenly spaced (default 10)")
     _add_method(p, "dispose")
     _add_run_options(p)
@@ -93,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", default=None, help="frame range START:STOP (default: the test split)")
     p.add_argument("--head", default="both", choices=("voxelpose", "dispose_release", "both"),
                    help="Shelf/Campus head-joint convention for PCP")
-    _add_method(p, "dispose")
+    _add_method(p, "dispose", with_ground_truth=True)
     _add_run_options(p)
 
     p = sub.add_parser("pseudo-label", help="make 2D/3D pseudo-labels with a training-free solver")

@@ -69,12 +69,44 @@ def _select_cameras(cams: Cameras, text: str | None, calibration: str) -> tuple[
     return cams.subset(ids), ids
 
 
+DEFAULT_MAX_FIGURES = 10  # ours: --figures without --max-figures
+ROOTLESS_WARN_SHARE = 0.1  # ours: warn when more detections than this cannot be rooted (Shelf: 8.8 %)
+
+
+def warn_rootless(frames, method: str) -> None:
+    """Warn when many detections have no root estimate (no mid-hip, no hips, not one hip with both
+    shoulders): the root-based methods (Stage I, COMPOSE) cannot place them; MvPose uses every joint."""
+    import numpy as np
+
+    from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
+    from dispose.data.skeletons import PANOPTIC15
+    if method.startswith("mvpose"):
+        return
+    total = rootless = 0
+    for f in frames:
+        for v in f.views:
+            poses = np.asarray(v.poses, dtype=np.float64)
+            if len(poses):
+                total += len(poses)
+                rootless += int((detection_roots(poses, PANOPTIC15.root, HIPS, SHOULDERS)[:, 2] <= 0).sum())
+    if total and rootless > ROOTLESS_WARN_SHARE * total:
+        print(f"dispose predict: warning: {rootless} of {total} detections ({100 * rootless / total:.0f} %) have "
+              f"no mid-hip, no hip and not one hip with both shoulders: --method {method} roots people at the "
+              "mid-hip and cannot use them (people whose hips are hidden in most views may be missed); "
+              "--method mvpose (or mvpose+stage2) uses every joint", file=sys.stderr)
+
+
 def run(args) -> int:
     check_positive(args.workers, "--workers", "the number of workers")
     check_positive(args.batch_frames, "--batch-frames", "the batch size")
     out = check_output_file(args.out, "--out", inputs=(args.calibration, args.detections))
-    figures = check_output_dir(args.figures, "--figures") if args.figures else None
-    check_positive(args.max_figures, "--max-figures", "the number of figures")
+    figures = check_output_dir(args.figures, "--figures", inputs=(args.calibration, args.detections)) \
+        if args.figures else None
+    if args.max_figures is not None and figures is None:
+        raise DisposeInputError("--max-figures needs --figures", field="--max-figures",
+                                fix="add --figures DIR, or drop --max-figures")
+    max_figures = check_positive(args.max_figures if args.max_figures is not None else DEFAULT_MAX_FIGURES,
+                                 "--max-figures", "the number of figures")
     cams, size_estimated = _load_cameras(args)
     cams, view_ids = _select_cameras(cams, args.cameras, args.calibration)
     if size_estimated and detect_layout(Path(args.detections), cams, view_ids) == "body25":
@@ -92,6 +124,7 @@ def run(args) -> int:
         print(f"dispose predict: warning: {args.detections} holds no detections for any frame; the output will be "
               "empty", file=sys.stderr)
     print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
+    warn_rootless(frames, args.method)
     spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
                       args.stage2_checkpoint)
     preds, timing = run_spec(spec, frames, args.workers, desc=args.method, batch_frames=args.batch_frames)
@@ -100,7 +133,7 @@ def run(args) -> int:
     print(f"wrote {out}: {people} people in {len(preds)} frames ({timing.ms_per_frame:.1f} ms per frame)")
     if figures is not None:
         from dispose.pipeline.visualize import plot_frames
-        paths = plot_frames(frames, preds, figures, args.max_figures)
+        paths = plot_frames(frames, preds, figures, max_figures)
         print(f"wrote {len(paths)} figure{'' if len(paths) == 1 else 's'} to {figures} (3D skeletons and their "
               "reprojection over each camera's detections)")
     seen = sum(sum(len(v.poses) > 0 for v in f.views) >= 2 for f in frames)
