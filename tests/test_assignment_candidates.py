@@ -202,3 +202,21 @@ def test_single_hip_root_estimate_is_near_the_projected_mid_hip(data_root):
     est_err, hip_err = np.concatenate(est_err), np.concatenate(hip_err)
     assert np.median(est_err) < 0.25 * np.median(hip_err)  # measured: 1.5 vs 10.0 px
     assert np.percentile(est_err, 90) < np.percentile(hip_err, 90)
+
+
+def test_stage2_roots_use_the_single_hip_estimate_in_3d(data_root):
+    """3D oracle: Panoptic GT people with the mid-hip and one hip removed get a root near the true mid-hip."""
+    from dispose.data.skeletons import PANOPTIC15
+    from dispose.data.synthetic import PoseBank
+    from dispose.regression.model import roots_from_poses
+    X = np.array(PoseBank.from_panoptic(data_root).poses)[:, :, :3]
+    valid = np.ones(X.shape[:2], bool)
+    valid[:, PANOPTIC15.root] = False
+    valid[::2, PANOPTIC15.index("l_hip")] = False
+    valid[1::2, PANOPTIC15.index("r_hip")] = False
+    roots, ok = roots_from_poses(X, valid)
+    assert ok.all()
+    err = np.linalg.norm(roots - X[:, PANOPTIC15.root], axis=-1)
+    assert np.median(err) < 25.0  # mm; the lone hip is ~100 mm away
+    valid[:, PANOPTIC15.index("l_shoulder")] = False  # without both shoulders: no root, as before
+    assert not roots_from_poses(X, valid)[1].any()

@@ -84,17 +84,21 @@ def test_refine_training_mode_restored(model):
 
 
 def test_roots_from_poses_hand_case():
-    poses = np.zeros((3, 15, 3))
+    poses = np.zeros((4, 15, 3))
     poses[:, 2] = [100.0, 0.0, 900.0]
-    poses[:, 6] = [0.0, 100.0, 900.0]
-    poses[:, 12] = [0.0, 300.0, 1000.0]
-    valid = np.ones((3, 15), bool)
+    poses[:, 6] = [0.0, 100.0, 900.0]  # l_hip
+    poses[:, 12] = [0.0, 300.0, 1000.0]  # r_hip
+    poses[:, 3] = [0.0, 0.0, 1400.0]  # l_shoulder
+    poses[:, 9] = [0.0, 400.0, 1400.0]  # r_shoulder
+    valid = np.ones((4, 15), bool)
     valid[1, 2] = False  # root missing -> hip midpoint
-    valid[2, [2, 6]] = False  # root and a hip missing -> invalid
+    valid[2, [2, 6]] = False  # root and the left hip missing -> r_hip + 0.5 r (l_sh - r_sh)
+    valid[3, [2, 6, 3]] = False  # ... and a shoulder too -> invalid
     roots, ok = roots_from_poses(poses, valid)
     np.testing.assert_allclose(roots[0], [100.0, 0.0, 900.0])
     np.testing.assert_allclose(roots[1], [0.0, 200.0, 950.0])
-    assert ok.tolist() == [True, True, False]
+    np.testing.assert_allclose(roots[2], [0.0, 300.0 - 0.5 * 0.63 * 400.0, 1000.0])
+    assert ok.tolist() == [True, True, True, False]
 
 
 def test_stack_detections_pads_and_checks():

@@ -237,6 +237,14 @@ class DetectionCandidates(NamedTuple):
         return tuple(int(s.shape[0]) for s in self.score)
 
 
+def single_hip_midpoint(hip: np.ndarray, same_shoulder: np.ndarray, other_shoulder: np.ndarray,
+                        hip_shoulder_ratio: float = HIP_SHOULDER_RATIO) -> np.ndarray:
+    """The hips' midpoint from one hip and both shoulders, ``(..., D)`` in any space (2D px or 3D mm):
+    ``hip + 0.5 * ratio * (other shoulder - same-side shoulder)`` (hip and shoulder lines are nearly
+    parallel, with lengths in the ratio ``hip_shoulder_ratio``)."""
+    return hip + 0.5 * hip_shoulder_ratio * (other_shoulder - same_shoulder)
+
+
 def detection_roots(poses: np.ndarray, root_joint: int, hip_joints: tuple[int, int] | None,
                     shoulder_joints: tuple[int, int] | None = None,
                     hip_shoulder_ratio: float = HIP_SHOULDER_RATIO) -> np.ndarray:
@@ -261,11 +269,10 @@ def detection_roots(poses: np.ndarray, root_joint: int, hip_joints: tuple[int, i
         return root
     sl, sr = poses[:, shoulder_joints[0]], poses[:, shoulder_joints[1]]
     shoulders = (sl[:, 2] > 0) & (sr[:, 2] > 0)
-    half = 0.5 * hip_shoulder_ratio
     for hip, same, other, alone in ((a, sl, sr, (a[:, 2] > 0) & (b[:, 2] <= 0)),
                                     (b, sr, sl, (b[:, 2] > 0) & (a[:, 2] <= 0))):
         one = (root[:, 2] <= 0) & alone & shoulders
-        root[one, :2] = hip[one, :2] + half * (other[one, :2] - same[one, :2])
+        root[one, :2] = single_hip_midpoint(hip[one, :2], same[one, :2], other[one, :2], hip_shoulder_ratio)
         root[one, 2] = np.minimum(hip[one, 2], np.minimum(same[one, 2], other[one, 2]))
     return root
 

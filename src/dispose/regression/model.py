@@ -29,6 +29,7 @@ import torch
 import yaml
 from torch import nn
 
+from dispose.assignment.candidates import SHOULDERS, single_hip_midpoint
 from dispose.checks import check_equal_fields, check_shape
 from dispose.configio import load_config
 from dispose.data.frames import Frame
@@ -312,7 +313,9 @@ def roots_from_poses(poses: np.ndarray, valid: np.ndarray | None = None,
                      root: int = PANOPTIC15.root) -> tuple[np.ndarray, np.ndarray]:
     """(P, 3) mid-hip roots of (P, 15, 3) poses and (P,) validity.
 
-    The root joint when valid, else the midpoint of the hips when both are valid, else invalid.
+    The root joint when valid, else the midpoint of the hips when both are valid, else (ours) the
+    single-hip estimate from one hip and both shoulders
+    (:func:`dispose.assignment.candidates.single_hip_midpoint`), else invalid.
     """
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (NUM_JOINTS, 3):
@@ -322,7 +325,14 @@ def roots_from_poses(poses: np.ndarray, valid: np.ndarray | None = None,
     hips = v[:, list(HIP_JOINTS)].all(-1)
     mid = poses[:, list(HIP_JOINTS)].mean(1)
     roots = np.where(v[:, root, None], poses[:, root], np.where(hips[:, None], mid, 0.0))
-    return np.nan_to_num(roots), v[:, root] | hips
+    ok = v[:, root] | hips
+    (lh, rh), (ls, rs) = HIP_JOINTS, SHOULDERS
+    shoulders = v[:, ls] & v[:, rs]
+    for hip, same, other, alone in ((lh, ls, rs, v[:, lh] & ~v[:, rh]), (rh, rs, ls, v[:, rh] & ~v[:, lh])):
+        one = ~ok & alone & shoulders
+        roots[one] = single_hip_midpoint(poses[one, hip], poses[one, same], poses[one, other])
+        ok = ok | one
+    return np.nan_to_num(roots), ok
 
 
 # ----------------------------------------------------------------------------- loading and the refiner
