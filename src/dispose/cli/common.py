@@ -49,15 +49,21 @@ def check_output_file(path: str | Path, flag: str, inputs: Sequence[str | Path] 
     if path.is_dir():
         raise DisposeInputError("is a folder", file=path, field=flag, fix="give a file name, e.g. out/poses.json")
     target = path.resolve()
-    for given in inputs:
-        src = Path(given).resolve()
-        if target == src or (src.is_dir() and src in target.parents):
-            raise DisposeInputError(f"would overwrite the input {given}", file=path, field=flag,
-                                    fix="write the output somewhere else")
+    _check_outside_inputs(path, flag, inputs, "overwrite")
     if not _writable_parent(target):
         raise DisposeInputError("cannot be written here (no writable folder)", file=path, field=flag,
                                 fix="choose a location you can write to")
     return path
+
+
+def _check_outside_inputs(path: Path, flag: str, inputs: Sequence[str | Path], verb: str) -> None:
+    """Refuse an output ``path`` that is one of the ``inputs`` or lies inside an input folder."""
+    target = path.resolve()
+    for given in inputs:
+        src = Path(given).resolve()
+        if target == src or (src.is_dir() and src in target.parents):
+            raise DisposeInputError(f"would {verb} the input {given}", file=path, field=flag,
+                                    fix="write the output somewhere else")
 
 
 def _writable_parent(target: Path) -> bool:
@@ -73,12 +79,7 @@ def check_output_dir(path: str | Path, flag: str, inputs: Sequence[str | Path] =
     if path.exists() and not path.is_dir():
         raise DisposeInputError("exists and is not a folder", file=path, field=flag,
                                 fix="give a folder name (it is created if missing)")
-    target = path.resolve()
-    for given in inputs:
-        src = Path(given).resolve()
-        if target == src or (src.is_dir() and src in target.parents):
-            raise DisposeInputError(f"would write into the input {given}", file=path, field=flag,
-                                    fix="write the output somewhere else")
+    _check_outside_inputs(path, flag, inputs, "write into")
     if not path.exists() and not _writable_parent(path.resolve()):
         raise DisposeInputError("cannot be created here (no writable folder)", file=path, field=flag,
                                 fix="choose a location you can write to")
