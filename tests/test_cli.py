@@ -280,7 +280,9 @@ def test_predict_frames_range(tmp_path, capsys):
     assert [p.frame for p in read_predictions(tmp_path / "poses.json")] == [1, 2]
     assert predict_from_coco_folder(tmp_path, frames, "mvpose", ("--frames", "10:20")) == 2
     err = capsys.readouterr().err
-    assert "--frames" in err and "no frame with detections" in err
+    assert "--frames" in err and "no frame with detections" in err and "the files hold frames 0..3" in err
+    assert predict_from_coco_folder(tmp_path, frames, "mvpose", ("--frames", "2:9")) == 0
+    assert "--frames 2:9: 2 of its 7 frames have detections (2..3)" in capsys.readouterr().out
 
 
 def test_predict_warns_when_many_detections_have_no_root(tmp_path, capsys):

@@ -117,9 +117,14 @@ def run(args) -> int:
     frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame,
                               view_ids=view_ids, index_range=span)
     if span is not None and not frames:
-        raise DisposeInputError(f"no frame with detections in --frames {args.frames}", file=args.detections,
+        held = load_user_frames(args.detections, cams, first_frame=args.first_frame, view_ids=view_ids)
+        where = f" (the files hold frames {held[0].index}..{held[-1].index})" if held else ""
+        raise DisposeInputError(f"no frame with detections in --frames {args.frames}{where}", file=args.detections,
                                 field="--frames", fix="give a range of the detection files' frame indices (BODY25: "
                                                       "0 = the files' first frame, or set --first-frame)")
+    if span is not None and len(frames) < len(span):
+        print(f"--frames {args.frames}: {len(frames)} of its {len(span)} frames have detections "
+              f"({frames[0].index}..{frames[-1].index})")
     if not frames:
         print(f"dispose predict: warning: {args.detections} holds no detections for any frame; the output will be "
               "empty", file=sys.stderr)
