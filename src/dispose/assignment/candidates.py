@@ -237,12 +237,31 @@ class DetectionCandidates(NamedTuple):
         return tuple(int(s.shape[0]) for s in self.score)
 
 
-def single_hip_midpoint(hip: np.ndarray, same_shoulder: np.ndarray, other_shoulder: np.ndarray,
-                        hip_shoulder_ratio: float = HIP_SHOULDER_RATIO) -> np.ndarray:
-    """The hips' midpoint from one hip and both shoulders, ``(..., D)`` in any space (2D px or 3D mm):
-    ``hip + 0.5 * ratio * (other shoulder - same-side shoulder)`` (hip and shoulder lines are nearly
-    parallel, with lengths in the ratio ``hip_shoulder_ratio``)."""
-    return hip + 0.5 * hip_shoulder_ratio * (other_shoulder - same_shoulder)
+def single_hip_roots(points: np.ndarray, valid: np.ndarray, has_root: np.ndarray,
+                     hips: tuple[int, int] = HIPS, shoulders: tuple[int, int] = SHOULDERS,
+                     hip_shoulder_ratio: float = HIP_SHOULDER_RATIO) -> tuple[np.ndarray, np.ndarray]:
+    """The hips' midpoint of the people with no root, exactly one hip and both shoulders.
+
+    ``hip + 0.5 * ratio * (other shoulder - same-side shoulder)``: a person's hip and shoulder lines
+    are nearly parallel, with lengths in the ratio ``hip_shoulder_ratio``, in 3D and so in an image.
+
+    Args:
+        points: (N, J, D) joints in any space (2D px or 3D mm). valid: (N, J) bool.
+        has_root: (N,) bool, people whose root is known already (left out).
+        hips / shoulders: (left, right) joint indices.
+
+    Returns:
+        (N, D) estimates (zeros where not estimated) and the (N,) bool mask of the estimated people.
+    """
+    est = np.zeros((points.shape[0], points.shape[-1]))
+    done = np.zeros(points.shape[0], dtype=bool)
+    both_shoulders = valid[:, shoulders[0]] & valid[:, shoulders[1]]
+    for hip, other_hip, same, other in ((hips[0], hips[1], shoulders[0], shoulders[1]),
+                                        (hips[1], hips[0], shoulders[1], shoulders[0])):
+        one = ~has_root & valid[:, hip] & ~valid[:, other_hip] & both_shoulders
+        est[one] = points[one, hip] + 0.5 * hip_shoulder_ratio * (points[one, other] - points[one, same])
+        done |= one
+    return est, done
 
 
 def detection_roots(poses: np.ndarray, root_joint: int, hip_joints: tuple[int, int] | None,
@@ -267,20 +286,18 @@ def detection_roots(poses: np.ndarray, root_joint: int, hip_joints: tuple[int, i
     root[fill, 2] = np.minimum(a[fill, 2], b[fill, 2])
     if shoulder_joints is None:
         return root
-    sl, sr = poses[:, shoulder_joints[0]], poses[:, shoulder_joints[1]]
-    shoulders = (sl[:, 2] > 0) & (sr[:, 2] > 0)
-    for hip, same, other, alone in ((a, sl, sr, (a[:, 2] > 0) & (b[:, 2] <= 0)),
-                                    (b, sr, sl, (b[:, 2] > 0) & (a[:, 2] <= 0))):
-        one = (root[:, 2] <= 0) & alone & shoulders
-        root[one, :2] = single_hip_midpoint(hip[one, :2], same[one, :2], other[one, :2], hip_shoulder_ratio)
-        root[one, 2] = np.minimum(hip[one, 2], np.minimum(same[one, 2], other[one, 2]))
+    est, one = single_hip_roots(poses[..., :2], poses[..., 2] > 0, root[:, 2] > 0, hip_joints, shoulder_joints,
+                                hip_shoulder_ratio)
+    root[one, :2] = est[one]
+    # the one present hip's score (the absent one is 0) and the shoulders'
+    root[one, 2] = np.minimum(np.maximum(a[one, 2], b[one, 2]),
+                              np.minimum(poses[one, shoulder_joints[0], 2], poses[one, shoulder_joints[1], 2]))
     return root
 
 
 def candidates_from_detections(views: Sequence[ViewDetections], root_joint: int = PANOPTIC15.root,
                                min_score: float = 0.0,
-                               hip_joints: tuple[int, int] | None = (PANOPTIC15.index("l_hip"),
-                                                                     PANOPTIC15.index("r_hip")),
+                               hip_joints: tuple[int, int] | None = HIPS,
                                dtype: torch.dtype = torch.float64,
                                shoulder_joints: tuple[int, int] | None = None,
                                hip_shoulder_ratio: float = HIP_SHOULDER_RATIO) -> DetectionCandidates:

@@ -22,7 +22,6 @@ from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, camera_groups
 
 
-
 @dataclass(frozen=True)
 class FrameGraph:
     """The model's input for one frame: the root hypergraph and its nodes (all float64 on the CPU).

@@ -29,7 +29,7 @@ import torch
 import yaml
 from torch import nn
 
-from dispose.assignment.candidates import SHOULDERS, single_hip_midpoint
+from dispose.assignment.candidates import HIPS, single_hip_roots
 from dispose.checks import check_equal_fields, check_shape
 from dispose.configio import load_config
 from dispose.data.frames import Frame
@@ -47,7 +47,7 @@ from dispose.weights import apply_weights, read_safetensors
 
 NUM_JOINTS = 15
 # Hip joints (Panoptic-15 l_hip, r_hip): their midpoint stands in for a missing mid-hip root.
-HIP_JOINTS = (6, 12)
+HIP_JOINTS = HIPS  # (l_hip, r_hip) of Panoptic-15
 DEFAULT_CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints" / "stage2"
 DEFAULT_WEIGHTS_NAME = "stage2.safetensors"
 
@@ -315,7 +315,7 @@ def roots_from_poses(poses: np.ndarray, valid: np.ndarray | None = None,
 
     The root joint when valid, else the midpoint of the hips when both are valid, else (ours) the
     single-hip estimate from one hip and both shoulders
-    (:func:`dispose.assignment.candidates.single_hip_midpoint`), else invalid.
+    (:func:`dispose.assignment.candidates.single_hip_roots`), else invalid.
     """
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (NUM_JOINTS, 3):
@@ -326,13 +326,9 @@ def roots_from_poses(poses: np.ndarray, valid: np.ndarray | None = None,
     mid = poses[:, list(HIP_JOINTS)].mean(1)
     roots = np.where(v[:, root, None], poses[:, root], np.where(hips[:, None], mid, 0.0))
     ok = v[:, root] | hips
-    (lh, rh), (ls, rs) = HIP_JOINTS, SHOULDERS
-    shoulders = v[:, ls] & v[:, rs]
-    for hip, same, other, alone in ((lh, ls, rs, v[:, lh] & ~v[:, rh]), (rh, rs, ls, v[:, rh] & ~v[:, lh])):
-        one = ~ok & alone & shoulders
-        roots[one] = single_hip_midpoint(poses[one, hip], poses[one, same], poses[one, other])
-        ok = ok | one
-    return np.nan_to_num(roots), ok
+    est, one = single_hip_roots(np.nan_to_num(poses), v, ok, HIP_JOINTS)
+    roots[one] = est[one]
+    return np.nan_to_num(roots), ok | one
 
 
 # ----------------------------------------------------------------------------- loading and the refiner

@@ -153,12 +153,6 @@ def solve_packing(edges: torch.Tensor, gains: torch.Tensor, num_nodes: int, cfg:
     return cand[torch.from_numpy(np.nonzero(x)[0])], "milp"
 
 
-def score_poses(poses: torch.Tensor, score: torch.Tensor) -> torch.Tensor:
-    """(N, J, 3) poses with non-finite points zeroed and scored 0."""
-    finite = (score > 0)[..., None]
-    return torch.where(finite, torch.cat([poses[..., :2], score[..., None]], -1), torch.zeros_like(poses))
-
-
 def _detections(views: tuple[ViewDetections, ...], cfg: ComposeConfig) -> tuple[list, list, list]:
     """Per view: usable detection indices (n_v,), uv (n_v, J, 2), cue weights (n_v, J)."""
     keep, uv, w = [], [], []
@@ -169,8 +163,9 @@ def _detections(views: tuple[ViewDetections, ...], cfg: ComposeConfig) -> tuple[
                                     f"{tuple(poses.shape)}", field="poses", fix="convert detections to Panoptic-15")
         finite = torch.isfinite(poses).all(-1)
         score = torch.where(finite, poses[..., 2], torch.zeros_like(poses[..., 2]))
-        root = detection_roots(score_poses(poses, score).numpy(), cfg.root_index, HIPS,
-                               SHOULDERS if cfg.single_hip_fallback else None, cfg.hip_shoulder_ratio)
+        scored = torch.cat([poses[..., :2], score[..., None]], -1).numpy()  # non-finite joints: score 0
+        root = detection_roots(scored, cfg.root_index, HIPS, SHOULDERS if cfg.single_hip_fallback else None,
+                               cfg.hip_shoulder_ratio)
         idx = torch.nonzero(torch.from_numpy(root[:, 2]) >= cfg.root_min_conf)[:, 0]
         keep.append(idx)
         uv.append(torch.where(finite[idx, :, None], poses[idx, :, :2], torch.zeros_like(poses[idx, :, :2])))
