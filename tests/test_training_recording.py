@@ -300,7 +300,8 @@ def test_recording_text_counts_the_frames_used(tmp_path):
     from dispose.cli.train import recording_text
     from dispose.data.recording import RecordingConfig
     calib, dets = _recording(tmp_path, frames=4)
-    text = recording_text(RecordingConfig(str(calib), str(dets), frames=(3, 10)), "compose")
+    rec = RecordingConfig(str(calib), str(dets), frames=(3, 10))
+    text = recording_text(rec, load_recording(rec), "compose")
     assert "--frames 3:10, 1 frame (3..3)" in text
 
 
@@ -340,8 +341,8 @@ def test_review_fixes_messages_caps_and_all_resume(tmp_path, capsys):
     from dispose.training.stage1 import build_cache
     calib, dets = _recording(tmp_path, frames=3)
     rec = RecordingConfig(str(calib), str(dets), synthetic_share=0.9999)
-    assert "plus 5 synthetic frames" in recording_text(rec, "compose", synthetic_cap=5)
-    assert "in 99.99 % of the draws" in recording_text(rec, "compose")
+    assert "plus 5 synthetic frames" in recording_text(rec, load_recording(rec), "compose", synthetic_cap=5)
+    assert "in 99.99 % of the draws" in recording_text(rec, load_recording(rec), "compose")
     cfg = stage1_config(_args(tmp_path, config=_config_file(tmp_path, dict(STAGE1_CFG, data={
         "val_frames": 1, "cache_frames": 4, "recording": {"max_frames": 3}}), "c.yaml"),
         calibration=str(calib), detections=str(dets), synthetic_share=0.9999))

@@ -4,9 +4,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
 from dispose.cli.common import check_output_dir, check_output_file, check_positive, parse_range
 from dispose.data.calibration import (CALIBRATION_FORMATS, calibration_format, load_calibration_with_sizes,
                                       reader_options)
+from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import detect_layout, load_user_frames
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
@@ -76,10 +80,6 @@ ROOTLESS_WARN_SHARE = 0.1  # ours: warn when more detections than this cannot be
 def warn_rootless(frames, method: str) -> None:
     """Warn when many detections have no root estimate (no mid-hip, no hips, not one hip with both
     shoulders): the root-based methods (Stage I, COMPOSE) cannot place them; MvPose uses every joint."""
-    import numpy as np
-
-    from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
-    from dispose.data.skeletons import PANOPTIC15
     if method.startswith("mvpose"):
         return
     total = rootless = 0

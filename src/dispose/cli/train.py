@@ -49,11 +49,10 @@ def loss_text(summary) -> str:
     return "" if summary.final_loss is None else f"; final loss {summary.final_loss}"
 
 
-def recording_text(recording, solver: str, synthetic_cap: int | None = None) -> str:
-    """What a run on a recording trains on: the files, the range, the frames it keeps and the
+def recording_text(recording, frames, solver: str, synthetic_cap: int | None = None) -> str:
+    """What a run on a recording trains on: the files, the range, the ``frames`` it keeps and the
     synthetic mix (Stage I: a frame count, at most ``synthetic_cap``; Stage II: a draw probability)."""
-    from dispose.data.recording import load_recording, synthetic_count
-    frames = load_recording(recording)
+    from dispose.data.recording import synthetic_count
     start, stop = recording.frames
     span = "" if (start, stop) == (0, TO_THE_END) else f"--frames {start}:{stop if stop != TO_THE_END else 'end'}, "
     share = recording.synthetic_share
@@ -68,15 +67,16 @@ def recording_text(recording, solver: str, synthetic_cap: int | None = None) -> 
             f"pseudo labels from {solver}")
 
 
-def _run_stage1(args, out: Path, cfg) -> None:
+def _run_stage1(args, out: Path, cfg, frames) -> None:
+    """Train Stage I with the run config ``cfg``; ``frames``: its recording's frames (None: synthetic)."""
     from dispose.training.stage1 import EXPORT_NAME, train_stage1
     if cfg.data.labels == "oracle":
         print("ABLATION: training on the simulator's true correspondences (--oracle-labels)")
-    if cfg.data.recording.enabled:
-        print(recording_text(cfg.data.recording, cfg.data.pseudo_solver, cfg.data.cache_frames)
+    if frames is not None:
+        print(recording_text(cfg.data.recording, frames, cfg.data.pseudo_solver, cfg.data.cache_frames)
               + "; validation on synthetic frames")
     print_init(cfg, out, args)
-    summary = train_stage1(cfg, out, resume=bool(args.resume))
+    summary = train_stage1(cfg, out, resume=bool(args.resume), recorded=frames)
     print(f"stage1: {trained_text(summary)} ({summary.wall_s:.0f} s){loss_text(summary)}; "
           f"best val_correct_edge_rate {summary.best_metric}")
     print(f"weights: {out / EXPORT_NAME}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
@@ -93,29 +93,29 @@ def stage2_roots(cfg, stage1_run: Path | None):
     return replace(cfg, stage1_checkpoint=str(weights.resolve())), stage1_roots_fn(weights)
 
 
-def check_stage2_data(cfg) -> None:
-    """``train all`` on a recording: one Stage II sample must be possible before Stage I trains."""
+def check_stage2_data(cfg, frames) -> None:
+    """``train all`` on a recording (``frames``): one Stage II sample must be possible before Stage I trains."""
     import numpy as np
     from dispose.training.stage2 import PseudoLabelSource
     try:
-        PseudoLabelSource(cfg).sample(np.random.default_rng(0))
+        PseudoLabelSource(cfg, frames).sample(np.random.default_rng(0))
     except DisposeInputError as e:
         raise DisposeInputError(f"Stage II could not use this recording: {e}", field="--detections",
                                 fix="train the stages separately (`train stage2 --config` can lower "
                                     "data.min_person_joints), or use a recording with more people seen") from None
 
 
-def _run_stage2(args, out: Path, cfg, stage1_run: Path | None = None) -> None:
-    """Train Stage II with the run config ``cfg``; ``stage1_run``: the Stage I that ``train all`` just
-    trained (its roots for ``root_source: stage1``)."""
+def _run_stage2(args, out: Path, cfg, frames, stage1_run: Path | None = None) -> None:
+    """Train Stage II with the run config ``cfg``; ``frames``: its recording's frames (None: synthetic);
+    ``stage1_run``: the Stage I that ``train all`` just trained (its roots for ``root_source: stage1``)."""
     from dispose.training.stage2 import solver_name, train_stage2
-    if cfg.data.recording.enabled:
-        print(recording_text(cfg.data.recording, solver_name(cfg.data.solver)))
+    if frames is not None:
+        print(recording_text(cfg.data.recording, frames, solver_name(cfg.data.solver)))
     print_init(cfg, out, args)
     cfg, roots = stage2_roots(cfg, stage1_run)
     if roots is not None:
         print(f"Stage II roots from Stage I ({cfg.stage1_checkpoint})")
-    summary = train_stage2(out, cfg, resume=bool(args.resume), stage1_roots=roots)
+    summary = train_stage2(out, cfg, resume=bool(args.resume), frames=frames, stage1_roots=roots)
     print(f"stage2: {trained_text(summary)} ({summary.wall_s:.0f} s){loss_text(summary)}")
     print(f"weights: {out / 'model.safetensors'}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
 
@@ -137,10 +137,25 @@ def run(args) -> int:
         # a resumed `train all` whose Stage II never saved: it trains on Stage I's (saved) recording
         rec = built["stage1"].data.recording
         built["stage2"] = replace(built["stage2"], data=replace(built["stage2"].data, recording=rec))
-        if rec.enabled:
-            check_stage2_data(built["stage2"])
+    frames = recorded_frames(built)
+    if args.stage == "all" and frames["stage2"] is not None and not has_checkpoints(outs["stage2"]):
+        check_stage2_data(built["stage2"], frames["stage2"])
     if "stage1" in outs:
-        _run_stage1(args, outs["stage1"], built["stage1"])
+        _run_stage1(args, outs["stage1"], built["stage1"], frames["stage1"])
     if "stage2" in outs:
-        _run_stage2(args, outs["stage2"], built["stage2"], outs.get("stage1"))
+        _run_stage2(args, outs["stage2"], built["stage2"], frames["stage2"], outs.get("stage1"))
     return 0
+
+
+def recorded_frames(built: dict) -> dict:
+    """stage -> the frames of its run config's recording (None: synthetic scenes), each distinct
+    recording loaded once (`train all` shares one between the stages)."""
+    from dispose.data.recording import load_recording
+    loaded: dict = {}
+    out = {}
+    for stage, cfg in built.items():
+        rec = cfg.data.recording
+        if rec.enabled and rec not in loaded:
+            loaded[rec] = load_recording(rec)
+        out[stage] = loaded[rec] if rec.enabled else None
+    return out

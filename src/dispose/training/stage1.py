@@ -212,31 +212,32 @@ def make_sample(frame: Frame, model_cfg: Stage1Config, labels: str, solve: Calla
     return TrainSample(prepared.graph, rows_from_detections(det_rows, prepared))
 
 
-def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path | None = None
-                ) -> tuple[list[TrainSample], str]:
+def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path | None = None,
+                recorded: Sequence[Frame] | None = None) -> tuple[list[TrainSample], str]:
     """The training cache and the name of the solver that labelled it (``"oracle"`` for the ablation).
 
-    ``cache_frames`` synthetic frames; or the recording's frames, plus
+    ``cache_frames`` synthetic frames; or the recording's frames (``recorded`` when the caller has
+    loaded them already, else :func:`load_recording`), plus
     :func:`~dispose.data.recording.synthetic_count` synthetic ones for ``recording.synthetic_share``,
     at most ``cache_frames`` of them.
     """
     from tqdm.auto import tqdm
     d = cfg.data
     solve, name = (None, "oracle") if d.labels == "oracle" else make_solver(d.pseudo_solver)
-    recorded: list[TrainSample] = []
+    samples: list[TrainSample] = []
     synthetic = d.cache_frames
     if d.recording.enabled:
-        frames = load_recording(d.recording)
-        recorded = [make_sample(f, cfg.model, d.labels, solve)
-                    for f in tqdm(frames, desc="stage1 data (recording)", disable=not progress)]
-        synthetic = min(synthetic_count(len(recorded), d.recording.synthetic_share), d.cache_frames)
+        frames = load_recording(d.recording) if recorded is None else recorded
+        samples = [make_sample(f, cfg.model, d.labels, solve)
+                   for f in tqdm(frames, desc="stage1 data (recording)", disable=not progress)]
+        synthetic = min(synthetic_count(len(samples), d.recording.synthetic_share), d.cache_frames)
         if synthetic == 0:
-            return recorded, name
+            return samples, name
     cams = None if d.rig == "random" else panoptic_rig(d, data_root)
     bank = PoseBank.from_panoptic(data_root or default_data_root()) if d.pose_source != "procedural" else None
     cache = [make_sample(scene_frame(d, i, CACHE_STREAM, cams, bank), cfg.model, d.labels, solve)
              for i in tqdm(range(synthetic), desc="stage1 data", disable=not progress)]
-    return recorded + cache, name
+    return samples + cache, name
 
 
 def cache_key(cfg: Stage1TrainConfig) -> str:
@@ -383,13 +384,16 @@ def association_metrics(model: Stage1Model, val: Sequence[tuple[PreparedFrame, l
 
 # ----------------------------------------------------------------------------- entry point
 def train_stage1(cfg: Stage1TrainConfig, out_dir: str | Path, resume: bool = False, progress: bool = True,
-                 data_root: Path | None = None) -> TrainSummary:
-    """Train Stage I, write ``out_dir/checkpoints`` (resumable), curves, and ``out_dir/stage1.safetensors``."""
+                 data_root: Path | None = None, recorded: Sequence[Frame] | None = None) -> TrainSummary:
+    """Train Stage I, write ``out_dir/checkpoints`` (resumable), curves, and ``out_dir/stage1.safetensors``.
+
+    ``recorded``: the frames of ``cfg.data.recording`` when the caller has loaded them already.
+    """
     out_dir = Path(out_dir)
     key = cache_key(cfg)
     loaded = load_cache(out_dir / CACHE_NAME, key)
     if loaded is None:
-        loaded = build_cache(cfg, progress, data_root)
+        loaded = build_cache(cfg, progress, data_root, recorded)
         save_cache(out_dir / CACHE_NAME, *loaded, key)
     cache, solver = loaded
     if cfg.data.labels == "pseudo" and solver != cfg.data.pseudo_solver:
