@@ -53,7 +53,7 @@ from dispose.regression.augment import AugmentConfig, augment_cameras, augment_k
 from dispose.regression.losses import LossConfig, Stage2Targets, stack_slots, stage2_losses
 from dispose.regression.model import (Stage2Config, Stage2Model, load_stage2, roots_from_poses,
                                       stack_detections)
-from dispose.solvers.mvpose import solve_mvpose
+from dispose.solvers import registry
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, PseudoLabelFrame, label_frame
 from dispose.training.checkpoint import export_weights, load_model_weights
 from dispose.training.loop import TrainConfig, TrainSummary, train
@@ -187,15 +187,8 @@ def solver_name(name: str) -> str:
 
 
 def make_solver(name: str) -> Callable:
-    """The pseudo-label association solver :func:`solver_name` picks."""
-    if solver_name(name) == "compose":
-        try:
-            from dispose.solvers.compose import solve_compose
-            return solve_compose
-        except ImportError:
-            raise DisposeInputError("the COMPOSE solver is not available", field="data.solver",
-                                    fix="use solver 'mvpose'") from None
-    return solve_mvpose
+    """The pseudo-label association solver :func:`solver_name` picks (from :mod:`dispose.solvers.registry`)."""
+    return registry.make_solver(solver_name(name))
 
 
 def select_pseudo_people(label: PseudoLabelFrame, min_joints: int, max_people: int) -> np.ndarray:
