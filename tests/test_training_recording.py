@@ -25,7 +25,8 @@ STAGE2_CFG = {"augment": {"num_slots": 2},
 
 def _args(tmp_path, **kw):
     base = dict(stage="stage1", out=str(tmp_path / "run"), config=None, steps=None, seed=None, rig=None,
-                resume=False, oracle_labels=False, calibration=None, detections=None, frames=None, init=None, roots=None, synthetic_share=None)
+                resume=False, oracle_labels=False, calibration=None, detections=None, frames=None, init=None,
+                roots=None, synthetic_share=None, pseudo_labels=None)
     return argparse.Namespace(**{**base, **kw})
 
 

@@ -102,7 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p)
 
     p = sub.add_parser("pseudo-label", help="make 2D/3D pseudo-labels with a training-free solver")
-    p.add_argument("--data", required=True, help="dataset folder (shelf, campus or a panoptic sequence) or 'synthetic'")
+    p.add_argument("--data", default=None, help="dataset folder (shelf, campus or a panoptic sequence) or 'synthetic'")
+    p.add_argument("--calibration", default=None,
+                   help="instead of --data, your own recording: its calibration (with image sizes)")
+    p.add_argument("--detections", default=None, help="the recording's 2D detections folder (as for predict)")
     p.add_argument("--dataset", default=None, choices=("shelf", "campus", "panoptic", "synthetic"),
                    help="dataset kind (default: guessed from the folder)")
     p.add_argument("--solver", default="compose", choices=("compose", "mvpose"))
@@ -128,6 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "indices; BODY25 text: 0 = the files' first frame; default: all)")
     p.add_argument("--synthetic-share", type=float, default=None, metavar="S",
                    help="with a recording: share S in [0, 1) of training frames from synthetic scenes (default 0)")
+    p.add_argument("--pseudo-labels", default=None, metavar="DIR",
+                   help="with a recording: use the stored labels of `dispose pseudo-label --calibration FILE "
+                        "--detections DIR --out DIR` instead of labelling the frames again (its frames only)")
     p.add_argument("--roots", default=None, choices=("pseudo", "stage1"),
                    help="Stage II training roots: pseudo (release: pseudo-3D roots + jitter, the default) or "
                         "stage1 (paper: Stage I's roots; `all`: the Stage I it just trained)")

@@ -7,6 +7,7 @@ from pathlib import Path
 from dispose.cli.common import check_output_dir, parse_range
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
+from dispose.data.recording import load_recording_frames
 from dispose.errors import DisposeInputError
 from dispose.pipeline.methods import PipelineConfig, make_solver
 from dispose.solvers.pseudo_label_format import INDEX_FILE, config_differences, read_index, short_repr
@@ -19,6 +20,8 @@ RUN_FLAGS = {"solver": "--solver", "solver_config": "--solver", "dataset": "--da
              "simulate_detections": "--simulate-detections", "source": "--data"}
 RESUME_FIX = "resume with the same settings, write to another --out, or pass --no-resume to label it again"
 PANOPTIC_POSES = "hdPose3d_stage1_coco19"  # the ground-truth folder of a Panoptic sequence (dispose.data.panoptic)
+RECORDING = "recording"  # the dataset kind of --calibration FILE --detections DIR (a user's recording)
+RECORDING_FILES = ("calibration", "detections")
 
 
 def _guess_dataset(data: str) -> str:
@@ -35,8 +38,33 @@ def _guess_dataset(data: str) -> str:
                             fix="point --data at the dataset folder (or a Panoptic sequence), or pass --dataset")
 
 
+def _check_recording_args(args) -> str:
+    """``--calibration FILE --detections DIR``: a user's recording (dataset kind ``recording``)."""
+    if args.data is not None:
+        raise DisposeInputError("--data and --calibration/--detections name two sources", field="--data",
+                                fix="pass a dataset with --data, or a recording with --calibration and --detections")
+    if not (args.calibration and args.detections):
+        flag = "--detections" if args.calibration else "--calibration"
+        raise DisposeInputError(f"a recording needs {flag} too", field=flag,
+                                fix="give --calibration FILE and --detections DIR together")
+    for flag, value in (("--dataset", args.dataset), ("--simulate-detections", args.simulate_detections)):
+        if value is not None:
+            raise DisposeInputError(f"{flag} does not apply to a recording (it has its own detections)", field=flag,
+                                    fix=f"drop {flag}")
+    for flag, path in (("--calibration", args.calibration), ("--detections", args.detections)):
+        if not Path(path).exists():
+            raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
+    check_output_dir(args.out, "--out")
+    return RECORDING
+
+
 def _check_args(args) -> str:
     """The dataset kind, after refusing flags that cannot work together (before loading anything)."""
+    if args.calibration or args.detections:
+        return _check_recording_args(args)
+    if args.data is None:
+        raise DisposeInputError("nothing to label", field="--data",
+                                fix="pass --data DIR|synthetic, or --calibration FILE --detections DIR")
     if args.data != "synthetic" and not Path(args.data).is_dir():
         raise DisposeInputError("data folder not found", file=args.data, field="--data",
                                 fix="pass an existing Shelf, Campus or Panoptic folder, or 'synthetic'")
@@ -49,7 +77,15 @@ def _check_args(args) -> str:
     return dataset
 
 
+def _recording_files(args) -> dict:
+    return {"calibration": str(Path(args.calibration).resolve()), "detections": str(Path(args.detections).resolve())}
+
+
 def _load_frames(args, dataset: str, frames: range | None) -> tuple[list, dict]:
+    if dataset == RECORDING:  # every frame in the range, indices as the detection files give them
+        files = _recording_files(args)
+        frames = load_recording_frames(files["calibration"], files["detections"], frames or range(2**62))
+        return frames, {"dataset": RECORDING, **files}
     if dataset != "synthetic":
         split = "all" if dataset in ("shelf", "campus") and frames else "test"
         return load_dataset_frames(dataset, args.data, frames, args.simulate_detections, split=split)
@@ -60,9 +96,12 @@ def _run_settings(args, dataset: str, pipeline: PipelineConfig, info: dict) -> d
     """Everything besides PseudoLabelConfig that changes the labels (JSON form, as stored)."""
     solver_cfg = solver_config(args.solver, mvpose=pipeline.mvpose)  # the config make_solver runs it with
     seed = args.simulate_detections if dataset != "synthetic" else args.simulate_detections or 0  # = the loader
+    if dataset == RECORDING:
+        data = _recording_files(args)
+    else:
+        data = "synthetic" if dataset == "synthetic" else str(Path(args.data).resolve())
     run = {"solver": args.solver, "solver_config": config_to_dict(solver_cfg), "dataset": dataset,
-           "data": "synthetic" if dataset == "synthetic" else str(Path(args.data).resolve()),
-           "simulate_detections": seed, "source": info}
+           "data": data, "simulate_detections": seed, "source": info}
     return json.loads(json.dumps(run))
 
 
@@ -81,6 +120,8 @@ def _check_resume(out: Path, config: dict) -> None:
                                 field="--out", fix="write to another --out, or pass --no-resume to label it again")
     parts = key.split(".")  # config.run.<setting>... or config.pseudo_labels...
     flag = RUN_FLAGS.get(parts[2], "--out") if parts[1] == "run" else "--out"
+    if parts[1] == "run" and parts[2] in ("data", "source") and len(parts) > 3 and parts[3] in RECORDING_FILES:
+        flag = f"--{parts[3]}"  # config.run.data.calibration / .detections of a recording
     raise DisposeInputError(f"the existing frames were labelled with other settings: {key} was {short_repr(was)}, "
                             f"this run has {short_repr(now)}", file=out / INDEX_FILE, field=flag, fix=RESUME_FIX)
 
@@ -91,8 +132,9 @@ def run(args) -> int:
     frames, info = _load_frames(args, dataset, frames_range)
     if not frames:
         where = f" in --frames {args.frames}" if args.frames else ""
-        raise DisposeInputError(f"{dataset} has no frames{where}", file=args.data,
-                                field="--frames" if args.frames else "--data",
+        source, flag = (args.detections, "--detections") if dataset == RECORDING else (args.data, "--data")
+        raise DisposeInputError(f"{dataset} has no frames{where}", file=source,
+                                field="--frames" if args.frames else flag,
                                 fix="pick frames the dataset has (START:STOP, STOP exclusive)")
     pipeline, cfg = PipelineConfig(), PseudoLabelConfig()
     settings = _run_settings(args, dataset, pipeline, info)

@@ -49,9 +49,19 @@ def loss_text(summary) -> str:
     return "" if summary.final_loss is None else f"; final loss {summary.final_loss}"
 
 
+def labels_text(recording, solver: str) -> str:
+    """Where a recording's pseudo-labels come from: the stored folder (and its solver) or ``solver``."""
+    if not recording.pseudo_labels:
+        return f"pseudo labels from {solver}"
+    from dispose.training.recorded_labels import labels_solver, read_recording_labels
+    made_by = labels_solver(read_recording_labels(recording))
+    return f"stored pseudo labels from {recording.pseudo_labels} (made by {made_by})"
+
+
 def recording_text(recording, frames, solver: str, synthetic_cap: int | None = None) -> str:
-    """What a run on a recording trains on: the files, the range, the ``frames`` it keeps and the
-    synthetic mix (Stage I: a frame count, at most ``synthetic_cap``; Stage II: a draw probability)."""
+    """What a run on a recording trains on: the files, the range, the ``frames`` it keeps, the
+    labels and the synthetic mix (Stage I: a frame count, at most ``synthetic_cap``; Stage II: a
+    draw probability; its synthetic frames are labelled by ``solver``)."""
     from dispose.data.recording import synthetic_count
     start, stop = recording.frames
     span = "" if (start, stop) == (0, TO_THE_END) else f"--frames {start}:{stop if stop != TO_THE_END else 'end'}, "
@@ -64,7 +74,7 @@ def recording_text(recording, frames, solver: str, synthetic_cap: int | None = N
         mix = f", plus {min(synthetic_count(len(frames), share), synthetic_cap)} synthetic frames"
     return (f"training on the recording {recording.detections} ({recording.calibration}): {span}"
             f"{len(frames)} frame{'' if len(frames) == 1 else 's'} ({frames[0].index}..{frames[-1].index}){mix}, "
-            f"pseudo labels from {solver}")
+            f"{labels_text(recording, solver)}")
 
 
 def _run_stage1(args, out: Path, cfg, frames) -> None:
@@ -150,12 +160,12 @@ def run(args) -> int:
 def recorded_frames(built: dict) -> dict:
     """stage -> the frames of its run config's recording (None: synthetic scenes), each distinct
     recording loaded once (`train all` shares one between the stages)."""
-    from dispose.data.recording import load_recording
+    from dispose.training.recorded_labels import load_labelled_recording
     loaded: dict = {}
     out = {}
     for stage, cfg in built.items():
         rec = cfg.data.recording
         if rec.enabled and rec not in loaded:
-            loaded[rec] = load_recording(rec)
+            loaded[rec] = load_labelled_recording(rec)
         out[stage] = loaded[rec] if rec.enabled else None
     return out

@@ -1,7 +1,8 @@
 """The run config of ``dispose train``: defaults, ``--config`` YAML, flags, ``--init``, ``--resume``.
 
 Order for a new run: the stage's defaults, then the YAML values, then the flags (``--rig``,
-``--oracle-labels``, the recording flags, ``--roots``, ``--steps``, ``--seed``), then ``--init``
+``--oracle-labels``, the recording flags (``--pseudo-labels`` among them), ``--roots``, ``--steps``,
+``--seed``), then ``--init``
 (the checkpoint's model config and weights). A resumed run (``--resume`` on a folder with
 checkpoints) starts from the config saved in its latest checkpoint instead of the defaults, so
 flags left out keep the run's settings; flags that would *change* a setting other than the step
@@ -71,18 +72,20 @@ def check_stage2_flags(args) -> None:
 
 def recording_config(args, base):
     """``base`` (a :class:`~dispose.data.recording.RecordingConfig`) with ``--calibration`` /
-    ``--detections`` / ``--frames`` (absolute paths); None when no recording flag is given."""
+    ``--detections`` / ``--frames`` / ``--synthetic-share`` / ``--pseudo-labels`` (absolute paths);
+    None when no recording flag is given."""
     from dispose.cli.common import parse_range
     frames = parse_range(getattr(args, "frames", None))
     share = getattr(args, "synthetic_share", None)
+    labels = getattr(args, "pseudo_labels", None)
     if not (args.calibration or args.detections):
-        for flag, value in (("--frames", frames), ("--synthetic-share", share)):
+        for flag, value in (("--frames", frames), ("--synthetic-share", share), ("--pseudo-labels", labels)):
             if value is not None and not base.enabled:
                 raise DisposeInputError(f"{flag} applies to training on a recording", field=flag,
                                         fix=f"give --calibration FILE --detections DIR with it, or drop {flag}")
-        if frames is None and share is None:
+        if frames is None and share is None and labels is None:
             return None
-        return _with_range_and_share(base, frames, share)
+        return _with_extras(base, frames, share, labels)
     if not (args.calibration and args.detections):
         flag = "--detections" if args.calibration else "--calibration"
         raise DisposeInputError(f"training on a recording needs {flag} too", field=flag,
@@ -92,10 +95,10 @@ def recording_config(args, base):
             raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
     out = replace(base, calibration=str(Path(args.calibration).resolve()),
                   detections=str(Path(args.detections).resolve()))
-    return _with_range_and_share(out, frames, share)
+    return _with_extras(out, frames, share, labels)
 
 
-def _with_range_and_share(rec, frames: range | None, share: float | None):
+def _with_extras(rec, frames: range | None, share: float | None, labels: str | None):
     if frames is not None:
         rec = replace(rec, frames=(frames.start, frames.stop))
     if share is not None:
@@ -103,6 +106,14 @@ def _with_range_and_share(rec, frames: range | None, share: float | None):
             raise DisposeInputError(f"--synthetic-share must lie in [0, 1), got {share:g}", field="--synthetic-share",
                                     fix="e.g. --synthetic-share 0.5 (as many synthetic frames as recorded ones)")
         rec = replace(rec, synthetic_share=float(share))
+    if labels is not None:
+        from dispose.solvers.pseudo_label_format import INDEX_FILE
+        if not (Path(labels) / INDEX_FILE).is_file():
+            raise DisposeInputError(f"not a pseudo-label folder (no {INDEX_FILE})", file=labels,
+                                    field="--pseudo-labels",
+                                    fix="pass the --out folder of `dispose pseudo-label --calibration FILE "
+                                        "--detections DIR`")
+        rec = replace(rec, pseudo_labels=str(Path(labels).resolve()))
     return rec
 
 

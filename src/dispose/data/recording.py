@@ -3,9 +3,13 @@
 Both trainers (``dispose train stage1|stage2 --calibration FILE --detections DIR``) read it
 through :func:`load_recording`; the formats are those of ``dispose predict`` (docs/formats.md).
 Frame indices are the detection files' own (BODY25 text: 0 = the file's first frame).
+``RecordingConfig.pseudo_labels`` names a ``dispose pseudo-label`` folder of the same recording
+whose stored labels the trainers use instead of running the solver (read by
+:mod:`dispose.training.recorded_labels`; this module only keeps the path).
 """
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +35,8 @@ class RecordingConfig:
         synthetic_share: share of the training frames drawn from the stage's synthetic scenes
             besides the recording, in [0, 1) (ours; 0 = the recording only). A recording rarely
             holds every crowd size and viewpoint the model will meet.
+        pseudo_labels: a ``dispose pseudo-label`` folder of this recording (ours; "" = the trainer
+            labels the frames itself); only its labelled frames are used.
     """
 
     calibration: str = ""
@@ -38,6 +44,7 @@ class RecordingConfig:
     frames: tuple[int, int] = (0, TO_THE_END)
     max_frames: int = 384
     synthetic_share: float = 0.0
+    pseudo_labels: str = ""
 
     def __post_init__(self) -> None:
         if bool(self.calibration) != bool(self.detections):
@@ -52,6 +59,10 @@ class RecordingConfig:
         if not 0.0 <= self.synthetic_share < 1.0:
             raise DisposeInputError(f"synthetic_share must lie in [0, 1), got {self.synthetic_share:g}",
                                     field="data.recording.synthetic_share", fix="e.g. 0.5 (half synthetic frames)")
+        if self.pseudo_labels and not self.calibration:
+            raise DisposeInputError("stored pseudo-labels need the recording they label",
+                                    field="data.recording.pseudo_labels",
+                                    fix="give --calibration FILE --detections DIR with --pseudo-labels")
         if self.max_frames < 1:
             raise DisposeInputError(f"max_frames must be >= 1, got {self.max_frames}",
                                     field="data.recording.max_frames", fix="e.g. 384")
@@ -63,11 +74,14 @@ class RecordingConfig:
 
 
 def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
-    """``[name, size, mtime_ns]`` of the calibration and of every file in the detection folder
-    (recursively; the folder itself when it is a file), so that caches notice changed files."""
+    """``[name, size, mtime_ns]`` of the calibration and of every file in the detection folder and
+    in the pseudo-label folder (recursively; a folder that is a file: itself), so that caches notice
+    changed files."""
     files = [Path(cfg.calibration)]
-    det = Path(cfg.detections)
-    files += sorted(p for p in det.rglob("*") if p.is_file()) if det.is_dir() else [det]
+    for folder in (cfg.detections, cfg.pseudo_labels):
+        if folder:
+            d = Path(folder)
+            files += sorted(p for p in d.rglob("*") if p.is_file()) if d.is_dir() else [d]
     out = []
     for f in files:
         st = f.stat()
@@ -85,25 +99,50 @@ def evenly_spaced(count: int, limit: int) -> np.ndarray:
     return np.unique(np.linspace(0, count - 1, min(limit, count)).round().astype(int))
 
 
-def load_recording(cfg: RecordingConfig) -> list[Frame]:
+def load_recording_frames(calibration: str | Path, detections: str | Path, index_range: range) -> list[Frame]:
+    """Every frame of a recording whose index lies in ``index_range``, in the calibration's cameras.
+
+    Raises :class:`DisposeInputError` when the calibration gives no image sizes (BODY25 coordinates,
+    the models' inputs and the pseudo-labels' in-image tests need them).
+    """
+    cams, sizes_known = load_calibration_with_sizes(calibration)
+    if not sizes_known:
+        raise DisposeInputError("the calibration gives no image sizes", file=calibration, field="--calibration",
+                                fix="use a calibration with image sizes (native, Panoptic or 4D Association)")
+    return load_user_frames(detections, cams, index_range=index_range)
+
+
+def frame_range(cfg: RecordingConfig) -> range:
+    """``cfg.frames`` as a range (stop -1: to the end)."""
+    start, stop = cfg.frames
+    return range(start, stop if stop != TO_THE_END else 2**62)
+
+
+def load_recording(cfg: RecordingConfig, only: Collection[int] | None = None) -> list[Frame]:
     """The recording's frames in ``cfg.frames``, at most ``cfg.max_frames`` evenly spaced, in the rig's cameras.
 
-    Raises :class:`DisposeInputError` when the calibration gives no image sizes (BODY25 coordinates
-    and the models' inputs need them) or when no frame with detections lies in the range.
+    ``only``: keep just these frame indices before spacing them (e.g. the frames a pseudo-label
+    folder holds). Raises :class:`DisposeInputError` when the calibration gives no image sizes or
+    when no frame with detections lies in the range (and in ``only``).
     """
     if not cfg.enabled:
         raise DisposeInputError("no recording given", field="data.recording", fix="set calibration and detections")
-    cams, sizes_known = load_calibration_with_sizes(cfg.calibration)
-    if not sizes_known:
-        raise DisposeInputError("the calibration gives no image sizes", file=cfg.calibration, field="--calibration",
-                                fix="use a calibration with image sizes (native, Panoptic or 4D Association)")
-    start, stop = cfg.frames
-    frames = load_user_frames(cfg.detections, cams, index_range=range(start, stop if stop != TO_THE_END else 2**62))
+    frames = load_recording_frames(cfg.calibration, cfg.detections, frame_range(cfg))
+    if only is not None:
+        keep = set(int(i) for i in only)
+        frames = [f for f in frames if f.index in keep]
     if not frames:
+        start, stop = cfg.frames
         where = f" in frames {start}:{'end' if stop == TO_THE_END else stop}"
+        if only is not None:
+            raise DisposeInputError(f"no frame with detections{where} has stored pseudo-labels",
+                                    file=cfg.pseudo_labels or None, field="--pseudo-labels",
+                                    fix="label these frames first: dispose pseudo-label --calibration FILE "
+                                        "--detections DIR --frames START:STOP --out FOLDER")
         raise DisposeInputError(f"the recording holds no frames with detections{where}", file=cfg.detections,
                                 field="--detections", fix="point to a folder of detections / check --frames")
     return [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
 
 
-__all__ = ["RecordingConfig", "load_recording", "evenly_spaced", "recording_fingerprint", "synthetic_count", "TO_THE_END"]
+__all__ = ["RecordingConfig", "load_recording", "load_recording_frames", "frame_range", "evenly_spaced",
+           "recording_fingerprint", "synthetic_count", "TO_THE_END"]

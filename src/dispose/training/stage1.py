@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field, fields, replace
+from functools import partial
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -43,7 +44,7 @@ from dispose.configio import config_to_dict
 from dispose.data.calibration import PANOPTIC_SETUPS
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
-from dispose.data.recording import RecordingConfig, load_recording, recording_fingerprint, synthetic_count
+from dispose.data.recording import RecordingConfig, recording_fingerprint, synthetic_count
 from dispose.data.synthetic import PoseBank, SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write
@@ -52,6 +53,7 @@ from dispose.evaluation import AssociationEvaluator
 from dispose.geometry import Cameras
 from dispose.training.checkpoint import export_weights, load_model_weights
 from dispose.training.loop import TrainConfig, TrainSummary, train
+from dispose.training.recorded_labels import load_labelled_recording, stored_labels
 from dispose.training.schedule import OptimConfig
 
 LABEL_MODES = ("pseudo", "oracle")
@@ -205,11 +207,29 @@ def oracle_det_rows(frame: Frame) -> torch.Tensor:
     return rows
 
 
+def sample_from_rows(frame: Frame, model_cfg: Stage1Config, det_rows: torch.Tensor) -> TrainSample:
+    """Prepare one frame with its (P, V) labelled detection rows (DUSTBIN = not seen)."""
+    prepared = prepare_frame(frame, model_cfg)
+    return TrainSample(prepared.graph, rows_from_detections(det_rows, prepared))
+
+
 def make_sample(frame: Frame, model_cfg: Stage1Config, labels: str, solve: Callable | None) -> TrainSample:
     """Prepare one frame and label it (pseudo: ``solve(cams, views)``; oracle: simulator truth)."""
-    prepared = prepare_frame(frame, model_cfg)
     det_rows = oracle_det_rows(frame) if labels == "oracle" else solve(frame.cameras, frame.views).edges
-    return TrainSample(prepared.graph, rows_from_detections(det_rows, prepared))
+    return sample_from_rows(frame, model_cfg, det_rows)
+
+
+def recording_samples(cfg: Stage1TrainConfig, frames: Sequence[Frame], solve: Callable | None,
+                      progress: bool) -> list[TrainSample]:
+    """The recording's training samples: labelled by ``solve``, or from ``data.recording.pseudo_labels``."""
+    from tqdm.auto import tqdm
+    rec = cfg.data.recording
+    bar = partial(tqdm, desc="stage1 data (recording)", disable=not progress)
+    if not rec.pseudo_labels:
+        return [make_sample(f, cfg.model, cfg.data.labels, solve) for f in bar(frames)]
+    stored = stored_labels(rec, frames)
+    return [sample_from_rows(f, cfg.model, torch.as_tensor(lab.correspondences, dtype=torch.long))
+            for f, lab in bar(list(zip(frames, stored)))]
 
 
 def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path | None = None,
@@ -217,7 +237,8 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
     """The training cache and the name of the solver that labelled it (``"oracle"`` for the ablation).
 
     ``cache_frames`` synthetic frames; or the recording's frames (``recorded`` when the caller has
-    loaded them already, else :func:`load_recording`), plus
+    loaded them already, else :func:`load_labelled_recording`; labelled by the solver or from the
+    recording's ``pseudo_labels`` folder), plus
     :func:`~dispose.data.recording.synthetic_count` synthetic ones for ``recording.synthetic_share``,
     at most ``cache_frames`` of them.
     """
@@ -227,9 +248,8 @@ def build_cache(cfg: Stage1TrainConfig, progress: bool = True, data_root: Path |
     samples: list[TrainSample] = []
     synthetic = d.cache_frames
     if d.recording.enabled:
-        frames = load_recording(d.recording) if recorded is None else recorded
-        samples = [make_sample(f, cfg.model, d.labels, solve)
-                   for f in tqdm(frames, desc="stage1 data (recording)", disable=not progress)]
+        frames = load_labelled_recording(d.recording) if recorded is None else recorded
+        samples = recording_samples(cfg, frames, solve, progress)
         synthetic = min(synthetic_count(len(samples), d.recording.synthetic_share), d.cache_frames)
         if synthetic == 0:
             return samples, name

@@ -43,7 +43,7 @@ from scipy.optimize import linear_sum_assignment
 from dispose.checks import check_choice
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
-from dispose.data.recording import RecordingConfig, load_recording
+from dispose.data.recording import RecordingConfig
 from dispose.data.synthetic import DetectionNoiseConfig, PoseBank, SceneConfig, generate_frames
 from dispose.data.synthetic.bank import PANOPTIC_GT_GLOB
 from dispose.errors import DisposeInputError
@@ -57,6 +57,8 @@ from dispose.solvers import registry
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, PseudoLabelFrame, label_frame
 from dispose.training.checkpoint import export_weights, load_model_weights
 from dispose.training.loop import TrainConfig, TrainSummary, train
+from dispose.training.recorded_labels import (load_labelled_recording, read_recording_labels, stored_labels,
+                                              warn_other_settings)
 from dispose.training.schedule import OptimConfig
 from dispose.training.seeding import seed_everything
 
@@ -272,7 +274,8 @@ class PseudoLabelSource:
     """``source(step, rng) -> [Stage2Sample] * batch_size`` from synthetic frames, a recording or given frames.
 
     Args:
-        cfg: the run's config (``cfg.data.recording`` set: that recording's frames).
+        cfg: the run's config (``cfg.data.recording`` set: that recording's frames; with its
+            ``pseudo_labels`` folder, their stored labels instead of the solver's).
         frames: optional frames to draw from instead of synthetic scenes or the recording (their
             ``gt`` is never read); pseudo-labels of fixed frames are computed once per frame and cached.
         stage1_roots: Stage I root callable for ``root_source="stage1"``.
@@ -281,13 +284,17 @@ class PseudoLabelSource:
     def __init__(self, cfg: Stage2TrainConfig, frames: Sequence[Frame] | None = None,
                  stage1_roots: RootsFn | None = None):
         self.cfg = cfg
-        if frames is None and cfg.data.recording.enabled:
-            frames = load_recording(cfg.data.recording)
+        rec = cfg.data.recording
+        if frames is None and rec.enabled:
+            frames = load_labelled_recording(rec)
         self.frames = None if frames is None else [strip_ground_truth(f) for f in frames]
         self.stage1_roots = stage1_roots
         self.solve = make_solver(cfg.data.solver)
         self._bank: PoseBank | None = None
-        self._labels: dict[int, PseudoLabelFrame] = {}
+        self._labels: dict[int, PseudoLabelFrame] = {}  # position in self.frames -> its label
+        if rec.pseudo_labels and self.frames is not None:  # the recording's stored labels
+            warn_other_settings(read_recording_labels(rec), cfg.pseudo_labels)
+            self._labels = dict(enumerate(stored_labels(rec, self.frames)))
 
     def bank(self) -> PoseBank | None:
         """The Panoptic pose bank (built once), None for procedural poses."""
