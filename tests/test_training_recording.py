@@ -83,8 +83,11 @@ def test_load_recording_frame_range_and_limit(tmp_path):
 def test_recording_without_image_sizes_is_refused(data_root):
     shelf = data_root / "shelf"
     rec = RecordingConfig(calibration=str(shelf / "calibration_shelf.json"), detections=str(shelf / "openpose_body25"))
-    with pytest.raises(DisposeInputError, match="no image sizes") as e:
-        load_recording(rec)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "estimating it ... --image-size" warning before the refusal
+        with pytest.raises(DisposeInputError, match="no image sizes") as e:
+            load_recording(rec)
     assert e.value.field == "--calibration"
 
 

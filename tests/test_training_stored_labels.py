@@ -117,7 +117,8 @@ def test_stage2_labels_from_the_folder_equal_label_frame(tmp_path):
 def test_only_labelled_frames_are_trained_on(tmp_path):
     calib, dets = _recording(tmp_path, frames=6)
     labels = _label(tmp_path, calib, dets, "--frames", "2:5")
-    assert [f.index for f in load_labelled_recording(_rec(calib, dets, labels))] == [2, 3, 4]
+    with pytest.warns(UserWarning, match="3 of the 6 frames with detections in the range have no stored"):
+        assert [f.index for f in load_labelled_recording(_rec(calib, dets, labels))] == [2, 3, 4]
     assert [f.index for f in load_labelled_recording(_rec(calib, dets, labels, frames=(3, 6)))] == [3, 4]
     with pytest.raises(DisposeInputError, match="no frame with detections in frames 0:2 has stored") as e:
         load_labelled_recording(_rec(calib, dets, labels, frames=(0, 2)))
@@ -140,11 +141,17 @@ def test_labels_of_other_detections_or_another_rig_are_refused(tmp_path):
     write_coco_detections(other / "dets", fr[0].cameras.names,
                           {f.index: [p15_to_coco(v.poses) for v in f.views] for f in fr})
     rec = _rec(calib, other / "dets", labels)
-    with pytest.warns(UserWarning, match="were made from the detections"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no warning that the counts agree before the error that they do not
         with pytest.raises(DisposeInputError, match="frame 0, camera .*: the pseudo-labels hold 2 detections, "
                                                     "the recording 3") as e:
             stored_labels(rec, load_recording(rec))
     assert e.value.field == "--pseudo-labels"
+    import shutil
+    shutil.copytree(dets, other / "copy")  # same detections in another folder: counts agree, a warning
+    rec_copy = _rec(calib, other / "copy", labels)
+    with pytest.warns(UserWarning, match="were made from the detections"):
+        assert len(stored_labels(rec_copy, load_recording(rec_copy))) == 2
     fr3 = generate_frames(SceneConfig(num_people=(2, 2), num_views=3, seed=5), 1)
     write_native_calibration(fr3[0].cameras, other / "calib3.json")
     write_coco_detections(other / "dets3", fr3[0].cameras.names,
@@ -201,3 +208,146 @@ def test_stage2_warns_when_the_folder_used_other_label_settings(tmp_path):
     cfg = replace(cfg, pseudo_labels=replace(pl, triangulation=replace(pl.triangulation, dropout_threshold_px=64.0)))
     with pytest.warns(UserWarning, match="dropout_threshold_px = 16.0, the run's config has 64.0"):
         PseudoLabelSource(cfg)
+
+
+def test_detections_edited_after_labelling_warn_in_training_and_refuse_a_resume(tmp_path):
+    import json
+    import os
+    calib, dets = _recording(tmp_path, frames=2)
+    labels = _label(tmp_path, calib, dets, "--frames", "0:1")
+    rec = _rec(calib, dets, labels, frames=(0, 1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        stored_labels(rec, load_recording(rec))  # unchanged files: no warning
+    f = sorted(dets.glob("*.json"))[0]
+    data = json.loads(f.read_text())
+    for ann in data["annotations"] if isinstance(data, dict) else data:
+        ann["keypoints"] = [v + 80.0 if i % 3 == 0 else v for i, v in enumerate(ann["keypoints"])]
+    f.write_text(json.dumps(data))
+    os.utime(f, ns=(f.stat().st_atime_ns, f.stat().st_mtime_ns + 10**9))
+    with pytest.warns(UserWarning, match="files changed since"):
+        stored_labels(rec, load_recording(rec))
+    with pytest.raises(DisposeInputError, match="files changed since its frames were labelled") as e:
+        _label(tmp_path, calib, dets, "--frames", "0:2")
+    assert e.value.field == "--detections" and "--no-resume" in e.value.fix
+    assert read_pseudo_labels(_label(tmp_path, calib, dets, "--frames", "0:2", "--no-resume")).frame_index.size == 2
+
+
+def test_resume_refuses_labels_that_changed_or_vanished(tmp_path):
+    calib, dets = _recording(tmp_path, frames=3)
+    labels = _label(tmp_path, calib, dets, "--frames", "0:2")
+    args = _args(tmp_path, stage="stage2", config=_config_file(tmp_path, STAGE2_CFG, "c2.yaml"), steps=1,
+                 calibration=str(calib), detections=str(dets), pseudo_labels=str(labels))
+    assert train_run(args) == 0
+    saved = yaml.safe_load((tmp_path / "run" / "checkpoints" / "step_00000001" / "config.yaml").read_text())
+    assert len(saved["data"]["recording"]["pseudo_labels_digest"]) == 16
+    stage2_config(_args(tmp_path, stage="stage2", resume=True, steps=2))  # same labels: fine
+    _label(tmp_path, calib, dets, "--frames", "0:3")  # frame 2 added to the folder
+    with pytest.raises(DisposeInputError, match="changed since the run started") as e:
+        stage2_config(_args(tmp_path, stage="stage2", resume=True, steps=2))
+    assert e.value.field == "data.recording.pseudo_labels"
+    labels.rename(tmp_path / "moved")
+    with pytest.raises(DisposeInputError, match="which are gone") as e:
+        stage2_config(_args(tmp_path, stage="stage2", resume=True, steps=2))
+    assert "another --out" in e.value.fix
+
+
+def test_damaged_label_folders_are_clear_errors_and_no_resume_repairs_them(tmp_path):
+    calib, dets = _recording(tmp_path, frames=2)
+    labels = _label(tmp_path, calib, dets)
+    chunk = labels / "chunk_000000.npz"
+    assert oct(chunk.stat().st_mode & 0o777) == oct(0o666 & ~_umask())  # not owner-only
+    chunk.write_bytes(chunk.read_bytes()[:500])
+    for call in (lambda: read_pseudo_labels(labels), lambda: _label(tmp_path, calib, dets)):
+        with pytest.raises(DisposeInputError, match="unreadable chunk") as e:
+            call()
+        assert e.value.file == str(chunk) and "--no-resume" in e.value.fix
+    chunk.unlink()
+    with pytest.raises(DisposeInputError, match="missing") as e:
+        _label(tmp_path, calib, dets)
+    assert "--no-resume" in e.value.fix
+    assert read_pseudo_labels(_label(tmp_path, calib, dets, "--no-resume")).frame_index.size == 2
+
+
+def test_no_resume_relabels_a_folder_of_another_rig(tmp_path):
+    calib, dets = _recording(tmp_path, frames=1)
+    labels = _label(tmp_path, calib, dets)
+    other = tmp_path / "three"
+    other.mkdir()
+    from coco_helpers import p15_to_coco
+    from dispose.data.calibration import write_native_calibration
+    from dispose.data.coco import write_coco_detections
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    fr = generate_frames(SceneConfig(num_people=(2, 2), num_views=3, seed=5), 1)
+    write_native_calibration(fr[0].cameras, other / "calib.json")
+    write_coco_detections(other / "dets", fr[0].cameras.names, {0: [p15_to_coco(v.poses) for v in fr[0].views]})
+    with pytest.raises(DisposeInputError, match="--no-resume"):
+        _label(tmp_path, other / "calib.json", other / "dets")
+    assert read_pseudo_labels(_label(tmp_path, other / "calib.json", other / "dets", "--no-resume")).num_views == 3
+    assert labels.is_dir()
+
+
+def _umask() -> int:
+    import os
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_interrupted_labelling_keeps_its_frames_and_says_so(tmp_path):
+    from dispose.solvers.pseudo_labels import LabellingInterrupted, generate_pseudo_labels
+    from dispose.solvers.registry import make_solver as registry_solver
+    calib, dets = _recording(tmp_path, frames=4)
+    frames = load_recording(_rec(calib, dets))
+    solve, calls = registry_solver("mvpose"), []
+
+    def stop_at_third(cams, views):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return solve(cams, views)
+    with pytest.raises(LabellingInterrupted, match="2 labelled frames saved in .*run the same command"):
+        generate_pseudo_labels(frames, stop_at_third, tmp_path / "lab", progress=False)
+    assert read_pseudo_labels(tmp_path / "lab").frame_index.tolist() == [0, 1]
+
+
+def test_sigterm_stops_a_command_like_ctrl_c():
+    import os
+    import signal
+    import threading
+    from dispose.cli.main import _sigterm_as_interrupt
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signals need the main thread")
+    import time
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt):
+        with _sigterm_as_interrupt():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(2.0)  # the handler runs before this returns
+    assert signal.getsignal(signal.SIGTERM) == before
+
+
+def test_mixed_synthetic_frames_warn_about_another_solver(tmp_path):
+    calib, dets = _recording(tmp_path, frames=1)
+    labels = _label(tmp_path, calib, dets, "--solver", "mvpose")
+    base = dict(stage="stage2", calibration=str(calib), detections=str(dets), pseudo_labels=str(labels))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        PseudoLabelSource(stage2_config(_args(tmp_path, **base)))  # no synthetic frames: nothing to say
+    with pytest.warns(UserWarning, match="made by mvpose, the run's synthetic frames are labelled by compose"):
+        PseudoLabelSource(stage2_config(_args(tmp_path, synthetic_share=0.5, **base)))
+
+
+def test_pseudo_label_out_must_be_new_empty_or_labels_and_outside_the_inputs(tmp_path):
+    calib, dets = _recording(tmp_path, frames=1)
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "notes.txt").write_text("x")
+    with pytest.raises(DisposeInputError, match="holds other files") as e:
+        _label(tmp_path, calib, dets, out="busy")
+    assert e.value.field == "--out"
+    with pytest.raises(DisposeInputError, match="would write into the input"):
+        _label(tmp_path, calib, dets, out="dets/labels")
+    (tmp_path / "empty").mkdir()
+    _label(tmp_path, calib, dets, out="empty")
+    _label(tmp_path, calib, dets, out="empty")  # a pseudo-label folder: resumed

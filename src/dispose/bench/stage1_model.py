@@ -46,7 +46,9 @@ def _latency_row(model, frames, V: int, K: int, batch: int, edges: float, precis
 def bench_stage1_model_rows(quick: bool = False, checkpoint=None, solvers=("mvpose", "compose"),
                             precisions=("float32", "bfloat16")) -> list[dict]:
     """Per-frame Stage I latency at batch 1 and batch = all frames (every sampling precision up to
-    10 views, float32 on the 31-camera dome), plus solver latency on the same frames."""
+    10 views, float32 on the 31-camera dome; ``quick``: float32 only), plus solver latency on the
+    same frames."""
+    precisions = precisions[:1] if quick else precisions
     models = {p: load_stage1(checkpoint, p) for p in precisions}
     views, people, n = ((3, 5), (1, 4), 4) if quick else ((3, 5, 7, 10, 31), (1, 4, 10), 16)
     rows = []

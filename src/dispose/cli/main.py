@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 import warnings
 from contextlib import contextmanager
 from pathlib import Path
@@ -101,17 +103,24 @@ def build_parser() -> argparse.ArgumentParser:
     _add_method(p, "dispose", with_ground_truth=True)
     _add_run_options(p)
 
-    p = sub.add_parser("pseudo-label", help="make 2D/3D pseudo-labels with a training-free solver")
+    p = sub.add_parser("pseudo-label", help="make 2D/3D pseudo-labels with a training-free solver",
+                       description="Associate each frame's 2D detections across views with a training-free solver, "
+                                   "triangulate, filter and curate them, and store the result (resumable; "
+                                   "docs/pseudo_labels.md). `dispose train --pseudo-labels` reads a recording's.")
     p.add_argument("--data", default=None, help="dataset folder (shelf, campus or a panoptic sequence) or 'synthetic'")
     p.add_argument("--calibration", default=None,
                    help="instead of --data, your own recording: its calibration (with image sizes)")
     p.add_argument("--detections", default=None, help="the recording's 2D detections folder (as for predict)")
     p.add_argument("--dataset", default=None, choices=("shelf", "campus", "panoptic", "synthetic"),
                    help="dataset kind (default: guessed from the folder)")
-    p.add_argument("--solver", default="compose", choices=("compose", "mvpose"))
+    p.add_argument("--solver", default="compose", choices=("compose", "mvpose"),
+                   help="association solver: compose (exact cover, default) or mvpose (low-rank matching)")
     p.add_argument("--out", required=True, help="output pseudo-label folder (resumable)")
-    p.add_argument("--frames", default=None, help="frame range START:STOP")
-    p.add_argument("--simulate-detections", type=int, default=None, metavar="SEED")
+    p.add_argument("--frames", default=None, metavar="START:STOP",
+                   help="frame indices START <= i < STOP (a recording: the detection files' own indices; "
+                        "default: a dataset's test split, every frame of a recording, synthetic 0:100)")
+    p.add_argument("--simulate-detections", type=int, default=None, metavar="SEED",
+                   help="Panoptic (required) / synthetic: draw 2D detections with the noise model and this seed")
     p.add_argument("--no-resume", action="store_true", help="start over instead of resuming")
 
     p = sub.add_parser("train", help="train Stage I, Stage II or both (self-supervised)")
@@ -131,9 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "indices; BODY25 text: 0 = the files' first frame; default: all)")
     p.add_argument("--synthetic-share", type=float, default=None, metavar="S",
                    help="with a recording: share S in [0, 1) of training frames from synthetic scenes (default 0)")
-    p.add_argument("--pseudo-labels", default=None, metavar="DIR",
+    p.add_argument("--pseudo-labels", default=None, metavar="LABELS",
                    help="with a recording: use the stored labels of `dispose pseudo-label --calibration FILE "
-                        "--detections DIR --out DIR` instead of labelling the frames again (its frames only)")
+                        "--detections DIR --out LABELS` instead of labelling the frames again (its frames only)")
     p.add_argument("--roots", default=None, choices=("pseudo", "stage1"),
                    help="Stage II training roots: pseudo (release: pseudo-3D roots + jitter, the default) or "
                         "stage1 (paper: Stage I's roots; `all`: the Stage I it just trained)")
@@ -188,6 +197,22 @@ def _plain_warnings(command: str):
         warnings.showwarning = default
 
 
+@contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM (``kill``, a job scheduler) stops a command as Ctrl-C does, so that what is done is
+    saved (pseudo-labels flush their buffer; training saves a checkpoint)."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -200,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     module = importlib.import_module(_HANDLERS[args.command])
     try:
-        with _plain_warnings(args.command):
+        with _plain_warnings(args.command), _sigterm_as_interrupt():
             return int(module.run(args) or 0)
     except DisposeInputError as e:
         print(f"dispose {args.command}: error: {e}", file=sys.stderr)
@@ -210,8 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dispose {args.command}: error: {where + ': ' if where else ''}{e.strerror or e} "
               "(fix: check the path, its permissions and the free disk space)", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"dispose {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as e:  # training and labelling say what they saved and how to resume
+        print(f"dispose {args.command}: interrupted{': ' + str(e) if str(e) else ''}", file=sys.stderr)
         return 130
 
 

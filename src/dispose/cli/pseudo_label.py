@@ -7,7 +7,7 @@ from pathlib import Path
 from dispose.cli.common import check_output_dir, parse_range
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
-from dispose.data.recording import load_recording_frames
+from dispose.data.recording import load_recording_frames, source_fingerprint
 from dispose.errors import DisposeInputError
 from dispose.pipeline.methods import PipelineConfig, make_solver
 from dispose.solvers.pseudo_label_format import INDEX_FILE, config_differences, read_index, short_repr
@@ -47,15 +47,26 @@ def _check_recording_args(args) -> str:
         flag = "--detections" if args.calibration else "--calibration"
         raise DisposeInputError(f"a recording needs {flag} too", field=flag,
                                 fix="give --calibration FILE and --detections DIR together")
-    for flag, value in (("--dataset", args.dataset), ("--simulate-detections", args.simulate_detections)):
-        if value is not None:
-            raise DisposeInputError(f"{flag} does not apply to a recording (it has its own detections)", field=flag,
-                                    fix=f"drop {flag}")
+    if args.dataset is not None:
+        raise DisposeInputError("--dataset names a dataset kind; --calibration/--detections are a recording",
+                                field="--dataset", fix="drop --dataset (or use --data DIR for a dataset)")
+    if args.simulate_detections is not None:
+        raise DisposeInputError("--simulate-detections does not apply to a recording (it has its own detections)",
+                                field="--simulate-detections", fix="drop --simulate-detections")
     for flag, path in (("--calibration", args.calibration), ("--detections", args.detections)):
         if not Path(path).exists():
             raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
-    check_output_dir(args.out, "--out")
+    _check_out(args.out, (args.calibration, args.detections))
     return RECORDING
+
+
+def _check_out(out: str, inputs=()) -> None:
+    """``--out``: a new folder, an empty one or a pseudo-label folder, outside the inputs."""
+    check_output_dir(out, "--out", inputs)
+    path = Path(out)
+    if path.is_dir() and not (path / INDEX_FILE).is_file() and any(path.iterdir()):
+        raise DisposeInputError("holds other files and no pseudo-labels", file=path, field="--out",
+                                fix="write the pseudo-labels to a new or empty folder")
 
 
 def _check_args(args) -> str:
@@ -68,11 +79,11 @@ def _check_args(args) -> str:
     if args.data != "synthetic" and not Path(args.data).is_dir():
         raise DisposeInputError("data folder not found", file=args.data, field="--data",
                                 fix="pass an existing Shelf, Campus or Panoptic folder, or 'synthetic'")
-    check_output_dir(args.out, "--out")
     dataset = args.dataset or _guess_dataset(args.data)
     if (dataset == "synthetic") != (args.data == "synthetic"):
         raise DisposeInputError(f"--dataset {dataset} with --data {args.data}", field="--dataset",
                                 fix="synthetic frames need --data synthetic (and a folder needs another --dataset)")
+    _check_out(args.out, () if args.data == "synthetic" else (args.data,))
     # empty ranges (parse_range), negative seeds and seeds for Shelf/Campus (load_dataset_frames) fail there
     return dataset
 
@@ -98,11 +109,17 @@ def _run_settings(args, dataset: str, pipeline: PipelineConfig, info: dict) -> d
     seed = args.simulate_detections if dataset != "synthetic" else args.simulate_detections or 0  # = the loader
     if dataset == RECORDING:
         data = _recording_files(args)
+        data["files"] = source_fingerprint(data["calibration"], data["detections"])  # a resume notices edits
     else:
         data = "synthetic" if dataset == "synthetic" else str(Path(args.data).resolve())
     run = {"solver": args.solver, "solver_config": config_to_dict(solver_cfg), "dataset": dataset,
            "data": data, "simulate_detections": seed, "source": info}
     return json.loads(json.dumps(run))
+
+
+def args_detections(config: dict) -> str:
+    """The detection folder that the stored settings ``config`` name (for messages)."""
+    return config["run"]["data"]["detections"]
 
 
 def _check_resume(out: Path, config: dict) -> None:
@@ -122,6 +139,11 @@ def _check_resume(out: Path, config: dict) -> None:
     flag = RUN_FLAGS.get(parts[2], "--out") if parts[1] == "run" else "--out"
     if parts[1] == "run" and parts[2] in ("data", "source") and len(parts) > 3 and parts[3] in RECORDING_FILES:
         flag = f"--{parts[3]}"  # config.run.data.calibration / .detections of a recording
+    if key == "config.run.data.files":
+        raise DisposeInputError("the recording's files changed since its frames were labelled (sizes or "
+                                "modification times differ), so new labels would not match the old ones",
+                                file=args_detections(config), field="--detections",
+                                fix="pass --no-resume to label every frame again, or write to another --out")
     raise DisposeInputError(f"the existing frames were labelled with other settings: {key} was {short_repr(was)}, "
                             f"this run has {short_repr(now)}", file=out / INDEX_FILE, field=flag, fix=RESUME_FIX)
 
@@ -140,7 +162,7 @@ def run(args) -> int:
     settings = _run_settings(args, dataset, pipeline, info)
     if not args.no_resume:
         _check_resume(Path(args.out), labelling_config(cfg, settings))
-    print(f"{dataset}: {len(frames)} frames; solver {args.solver}; writing {args.out}")
+    print(f"{dataset}: {len(frames)} frame{'' if len(frames) == 1 else 's'}; solver {args.solver}; writing {args.out}")
     solve = make_solver(args.solver, pipeline)
     summary = generate_pseudo_labels(frames, solve, args.out, cfg, resume=not args.no_resume, run=settings)
     print(f"labelled {summary.num_frames} frames ({summary.num_skipped} already done) in {summary.seconds:.1f} s")

@@ -108,6 +108,9 @@ def _with_extras(rec, frames: range | None, share: float | None, labels: str | N
         rec = replace(rec, synthetic_share=float(share))
     if labels is not None:
         from dispose.solvers.pseudo_label_format import INDEX_FILE
+        if Path(labels).is_file():
+            raise DisposeInputError("is a file: pass the pseudo-label folder", file=labels, field="--pseudo-labels",
+                                    fix=f"pass {Path(labels).parent}")
         if not (Path(labels) / INDEX_FILE).is_file():
             raise DisposeInputError(f"not a pseudo-label folder (no {INDEX_FILE})", file=labels,
                                     field="--pseudo-labels",
@@ -187,6 +190,23 @@ def check_resume(saved, cfg, out: Path) -> None:
                                     "or start a new --out")
 
 
+def with_labels_digest(cfg, saved):
+    """A new run on stored pseudo-labels records their digest; a resumed one must find the same labels
+    (a changed folder path is left to :func:`check_resume`, which names the key)."""
+    rec = cfg.data.recording
+    if not rec.pseudo_labels:
+        return cfg
+    from dispose.training.recorded_labels import check_digest, labels_digest
+    if saved is not None:
+        old = saved.data.recording
+        if old.pseudo_labels == rec.pseudo_labels and old.pseudo_labels_digest:
+            check_digest(old)
+        return cfg if old.pseudo_labels != rec.pseudo_labels else replace(
+            cfg, data=replace(cfg.data, recording=replace(rec, pseudo_labels_digest=old.pseudo_labels_digest)))
+    return replace(cfg, data=replace(cfg.data, recording=replace(rec, pseudo_labels_digest=labels_digest(
+        rec.pseudo_labels))))
+
+
 # ----------------------------------------------------------------------------- the stages
 
 def _steps(train, steps: int | None, resuming: bool):
@@ -216,7 +236,7 @@ def stage1_config(args, out: Path | None = None):
     if args.seed is not None:
         train = replace(train, seed=args.seed)
         data = replace(data, seed=args.seed)
-    cfg = with_init(replace(cfg, data=data, train=train), args, "stage1")
+    cfg = with_labels_digest(with_init(replace(cfg, data=data, train=train), args, "stage1"), saved)
     if saved is not None:
         check_resume(saved, cfg, out)
     return cfg
@@ -236,7 +256,7 @@ def stage2_config(args, out: Path | None = None):
     cfg = replace(cfg, train=_steps(cfg.train, args.steps, True))  # train_stage2 keeps the warmup too
     if args.seed is not None:
         cfg = replace(cfg, train=replace(cfg.train, seed=args.seed))
-    cfg = with_init(cfg, args, "stage2")
+    cfg = with_labels_digest(with_init(cfg, args, "stage2"), saved)
     if saved is not None:
         check_resume(saved, cfg, out)
     return cfg

@@ -9,13 +9,13 @@ whose stored labels the trainers use instead of running the solver (read by
 """
 from __future__ import annotations
 
-from collections.abc import Collection
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from dispose.data.calibration import load_calibration_with_sizes
+from dispose.data.calibration import ImageSizeEstimatedWarning, load_calibration_with_sizes
 from dispose.data.frames import Frame
 from dispose.data.user_detections import load_user_frames
 from dispose.errors import DisposeInputError
@@ -37,6 +37,8 @@ class RecordingConfig:
             holds every crowd size and viewpoint the model will meet.
         pseudo_labels: a ``dispose pseudo-label`` folder of this recording (ours; "" = the trainer
             labels the frames itself); only its labelled frames are used.
+        pseudo_labels_digest: the digest of that folder's index when the run started ("" = not
+            recorded), so that a resumed run refuses labels that changed since.
     """
 
     calibration: str = ""
@@ -45,6 +47,7 @@ class RecordingConfig:
     max_frames: int = 384
     synthetic_share: float = 0.0
     pseudo_labels: str = ""
+    pseudo_labels_digest: str = ""
 
     def __post_init__(self) -> None:
         if bool(self.calibration) != bool(self.detections):
@@ -73,6 +76,20 @@ class RecordingConfig:
         return bool(self.calibration)
 
 
+def _files(path: str | Path) -> list[Path]:
+    """Every file under ``path`` (recursively, sorted); ``[path]`` when it is a file."""
+    d = Path(path)
+    return sorted(p for p in d.rglob("*") if p.is_file()) if d.is_dir() else [d]
+
+
+def _stats(files: list[Path], names: list[str]) -> list[list]:
+    out = []
+    for f, name in zip(files, names):
+        st = f.stat()
+        out.append([name, st.st_size, st.st_mtime_ns])
+    return out
+
+
 def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
     """``[name, size, mtime_ns]`` of the calibration and of every file in the detection folder and
     in the pseudo-label folder (recursively; a folder that is a file: itself), so that caches notice
@@ -80,13 +97,18 @@ def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
     files = [Path(cfg.calibration)]
     for folder in (cfg.detections, cfg.pseudo_labels):
         if folder:
-            d = Path(folder)
-            files += sorted(p for p in d.rglob("*") if p.is_file()) if d.is_dir() else [d]
-    out = []
-    for f in files:
-        st = f.stat()
-        out.append([str(f), st.st_size, st.st_mtime_ns])
-    return out
+            files += _files(folder)
+    return _stats(files, [str(f) for f in files])
+
+
+def source_fingerprint(calibration: str | Path, detections: str | Path) -> list[list]:
+    """``[name, size, mtime_ns]`` of a recording's calibration (name ``calibration``) and detection
+    files (names relative to the folder): what ``dispose pseudo-label`` stores to notice later that
+    the files it labelled have changed."""
+    det = _files(detections)
+    root = Path(detections)
+    names = ["calibration"] + [str(f.relative_to(root)) if root.is_dir() else f.name for f in det]
+    return _stats([Path(calibration)] + det, names)
 
 
 def synthetic_count(recorded: int, share: float) -> int:
@@ -105,7 +127,9 @@ def load_recording_frames(calibration: str | Path, detections: str | Path, index
     Raises :class:`DisposeInputError` when the calibration gives no image sizes (BODY25 coordinates,
     the models' inputs and the pseudo-labels' in-image tests need them).
     """
-    cams, sizes_known = load_calibration_with_sizes(calibration)
+    with warnings.catch_warnings():  # the estimate's warning (and its --image-size hint) would precede a refusal
+        warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
+        cams, sizes_known = load_calibration_with_sizes(calibration)
     if not sizes_known:
         raise DisposeInputError("the calibration gives no image sizes", file=calibration, field="--calibration",
                                 fix="use a calibration with image sizes (native, Panoptic or 4D Association)")
@@ -118,31 +142,22 @@ def frame_range(cfg: RecordingConfig) -> range:
     return range(start, stop if stop != TO_THE_END else 2**62)
 
 
-def load_recording(cfg: RecordingConfig, only: Collection[int] | None = None) -> list[Frame]:
+def load_recording(cfg: RecordingConfig) -> list[Frame]:
     """The recording's frames in ``cfg.frames``, at most ``cfg.max_frames`` evenly spaced, in the rig's cameras.
 
-    ``only``: keep just these frame indices before spacing them (e.g. the frames a pseudo-label
-    folder holds). Raises :class:`DisposeInputError` when the calibration gives no image sizes or
-    when no frame with detections lies in the range (and in ``only``).
+    Raises :class:`DisposeInputError` when the calibration gives no image sizes or when no frame
+    with detections lies in the range.
     """
     if not cfg.enabled:
         raise DisposeInputError("no recording given", field="data.recording", fix="set calibration and detections")
     frames = load_recording_frames(cfg.calibration, cfg.detections, frame_range(cfg))
-    if only is not None:
-        keep = set(int(i) for i in only)
-        frames = [f for f in frames if f.index in keep]
     if not frames:
         start, stop = cfg.frames
         where = f" in frames {start}:{'end' if stop == TO_THE_END else stop}"
-        if only is not None:
-            raise DisposeInputError(f"no frame with detections{where} has stored pseudo-labels",
-                                    file=cfg.pseudo_labels or None, field="--pseudo-labels",
-                                    fix="label these frames first: dispose pseudo-label --calibration FILE "
-                                        "--detections DIR --frames START:STOP --out FOLDER")
         raise DisposeInputError(f"the recording holds no frames with detections{where}", file=cfg.detections,
                                 field="--detections", fix="point to a folder of detections / check --frames")
     return [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
 
 
 __all__ = ["RecordingConfig", "load_recording", "load_recording_frames", "frame_range", "evenly_spaced",
-           "recording_fingerprint", "synthetic_count", "TO_THE_END"]
+           "recording_fingerprint", "source_fingerprint", "synthetic_count", "TO_THE_END"]

@@ -20,6 +20,7 @@ index is rewritten the same way, so an interrupted run leaves a consistent direc
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -168,14 +169,16 @@ class PseudoLabelWriter:
         self.path.mkdir(parents=True, exist_ok=True)
         if (self.path / INDEX_FILE).exists():
             index = read_index(self.path)
-            if index["num_views"] != num_views:
-                raise DisposeInputError(f"existing pseudo-labels have {index['num_views']} views, not {num_views}",
-                                        file=self.path / INDEX_FILE, field="num_views",
-                                        fix="write to another directory or pass resume=False")
-            if not resume:
+            if not resume:  # start over: whatever the old labels were (rig included)
                 for chunk in index["chunks"]:
                     (self.path / chunk["file"]).unlink(missing_ok=True)
                 index["chunks"] = []
+                index["num_views"] = num_views
+            if index["num_views"] != num_views:
+                raise DisposeInputError(f"existing pseudo-labels have {index['num_views']} views, not {num_views}",
+                                        file=self.path / INDEX_FILE, field="num_views",
+                                        fix="write to another directory, or start over (resume=False; "
+                                            "`dispose pseudo-label --no-resume`)")
         else:
             index = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "joint_set": "panoptic15",
                      "num_joints": NUM_JOINTS, "num_views": num_views, "chunks": []}
@@ -185,14 +188,14 @@ class PseudoLabelWriter:
             listed = "; ".join(f"{k} was {short_repr(a)}, now {short_repr(b)}" for k, a, b in diffs[:MAX_LISTED])
             raise DisposeInputError(f"existing pseudo-labels were generated with other settings ({listed})",
                                     file=self.path / INDEX_FILE, field=diffs[0][0],
-                                    fix="resume with the same settings, write elsewhere, or pass resume=False")
+                                    fix="resume with the same settings, write elsewhere, or start over "
+                                        "(resume=False; `dispose pseudo-label --no-resume`)")
         index["camera_names"] = list(camera_names) or index.get("camera_names", [])
         index["config"] = new_config
         self._index = index
         self.written: set[int] = set()
         for chunk in index["chunks"]:
-            with np.load(self.path / chunk["file"], allow_pickle=False) as z:
-                self.written.update(int(i) for i in z["frame_index"])
+            self.written.update(int(i) for i in load_chunk(self.path / chunk["file"])["frame_index"])
         self._write_index()
 
     @property
@@ -277,6 +280,21 @@ def _pack(frames: Sequence[PseudoLabelFrame], V: int) -> dict[str, np.ndarray]:
 
 
 # --------------------------------------------------------------------------- reading
+START_OVER_FIX = ("label the frames again from scratch (`dispose pseudo-label ... --no-resume`, or "
+                  "PseudoLabelWriter(resume=False)), or write them to another folder")
+
+
+def load_chunk(file: Path) -> dict[str, np.ndarray]:
+    """The arrays of one chunk file; a missing, truncated or foreign file is a :class:`DisposeInputError`."""
+    if not file.is_file():
+        raise DisposeInputError("chunk listed in the index is missing", file=file, fix=START_OVER_FIX)
+    try:
+        with np.load(file, allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:  # np.load's errors for a damaged file
+        raise DisposeInputError(f"unreadable chunk ({type(e).__name__}: {e})", file=file, fix=START_OVER_FIX) from None
+
+
 def _check_chunk(z: dict[str, np.ndarray], file: Path, V: int) -> None:
     missing = [k for k in _FIELDS if k not in z]
     if missing:
@@ -306,11 +324,7 @@ def read_pseudo_labels(path: str | Path) -> PseudoLabels:
     parts: dict[str, list[np.ndarray]] = {k: [] for k in _FIELDS}
     for chunk in index["chunks"]:
         file = path / chunk["file"]
-        if not file.is_file():
-            raise DisposeInputError("chunk listed in the index is missing", file=file,
-                                    fix="regenerate, or resume generation to rewrite it")
-        with np.load(file, allow_pickle=False) as npz:
-            z = {k: npz[k] for k in npz.files}
+        z = load_chunk(file)
         _check_chunk(z, file, V)
         for k in _FIELDS:
             parts[k].append(z[k])

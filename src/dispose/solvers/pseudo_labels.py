@@ -114,6 +114,16 @@ class PseudoLabelSummary:
     seconds: float
 
 
+class LabellingInterrupted(KeyboardInterrupt):
+    """Ctrl-C / SIGTERM during :func:`generate_pseudo_labels`; ``saved`` frames are in ``path``."""
+
+    def __init__(self, saved: int, path: Path):
+        super().__init__(f"{saved} labelled frame{'' if saved == 1 else 's'} saved in {path}; run the same "
+                         "command again to resume")
+        self.saved = saved
+        self.path = path
+
+
 def label_frame(frame: Frame, solve: Solver, cfg: PseudoLabelConfig = PseudoLabelConfig()) -> PseudoLabelFrame:
     """Associate, triangulate, filter and curate one frame."""
     cams, views = frame.cameras, tuple(frame.views)
@@ -170,19 +180,22 @@ def generate_pseudo_labels(frames: Sequence[Frame], solve: Solver, out_path: str
     people, views_pp, rejected, skipped = [], [], 0, 0
     writer = PseudoLabelWriter(out_path, V, frames[0].cameras.names, labelling_config(cfg, run),
                                cfg.chunk_size, resume)
-    with writer:
-        for frame in tqdm(frames, desc="pseudo-labels", disable=not progress):
-            if frame.num_views != V:
-                raise DisposeInputError(f"frame {frame.index} has {frame.num_views} views, the first has {V}",
-                                        field="views", fix="write each camera rig to its own directory")
-            if frame.index in writer:
-                skipped += 1
-                continue
-            rec = label_frame(frame, solve, cfg)
-            writer.add(rec)
-            people.append(int(rec.person_valid.sum()))
-            views_pp.extend((rec.correspondences[rec.person_valid] >= 0).sum(1).tolist())
-            rejected += int((~rec.person_valid).sum())
+    try:
+        with writer:
+            for frame in tqdm(frames, desc="pseudo-labels", disable=not progress):
+                if frame.num_views != V:
+                    raise DisposeInputError(f"frame {frame.index} has {frame.num_views} views, the first has {V}",
+                                            field="views", fix="write each camera rig to its own directory")
+                if frame.index in writer:
+                    skipped += 1
+                    continue
+                rec = label_frame(frame, solve, cfg)
+                writer.add(rec)
+                people.append(int(rec.person_valid.sum()))
+                views_pp.extend((rec.correspondences[rec.person_valid] >= 0).sum(1).tolist())
+                rejected += int((~rec.person_valid).sum())
+    except KeyboardInterrupt:  # leaving the with block flushed the buffered frames
+        raise LabellingInterrupted(len(writer.written), Path(out_path)) from None
     return PseudoLabelSummary(num_frames=len(people), num_skipped=skipped, people_per_frame=_histogram(people),
                               views_per_person=_histogram(views_pp), num_people=int(sum(people)),
                               rejected_skeletons=rejected, seconds=time.perf_counter() - start)

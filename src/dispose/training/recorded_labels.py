@@ -9,17 +9,20 @@ hold as many detections per camera as the labels (else the labels belong to othe
 """
 from __future__ import annotations
 
+import hashlib
 import warnings
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
 from dispose.data.frames import Frame
-from dispose.data.recording import RecordingConfig, load_recording
+from dispose.data.recording import TO_THE_END, RecordingConfig, evenly_spaced, load_recording, source_fingerprint
 from dispose.errors import DisposeInputError
 from dispose.solvers.pseudo_label_format import (INDEX_FILE, PseudoLabelFrame, PseudoLabels, config_differences,
                                                  read_pseudo_labels, short_repr)
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, labelling_config
 
+EVERY_FRAME = 2**62  # RecordingConfig.max_frames that keeps every frame of the range
 RELABEL_FIX = ("label this recording again: dispose pseudo-label --calibration FILE --detections DIR "
                "--out NEW_FOLDER, and pass --pseudo-labels NEW_FOLDER")
 
@@ -35,10 +38,35 @@ def read_recording_labels(rec: RecordingConfig) -> PseudoLabels:
 
 def load_labelled_recording(rec: RecordingConfig) -> list[Frame]:
     """:func:`~dispose.data.recording.load_recording`, keeping only the frames ``rec.pseudo_labels``
-    holds when it is set (before spacing them by ``rec.max_frames``)."""
+    holds when it is set (before spacing them by ``rec.max_frames``); warns when frames of the range
+    are left out for want of a label."""
     if not rec.pseudo_labels:
         return load_recording(rec)
-    return load_recording(rec, only=read_recording_labels(rec).frame_index.tolist())
+    labelled = set(read_recording_labels(rec).frame_index.tolist())
+    in_range = load_recording(replace(rec, max_frames=EVERY_FRAME))
+    frames = [f for f in in_range if f.index in labelled]
+    if not frames:
+        start, stop = rec.frames
+        raise DisposeInputError(f"no frame with detections in frames {start}:{'end' if stop == TO_THE_END else stop}"
+                                " has stored pseudo-labels", file=rec.pseudo_labels, field="--pseudo-labels",
+                                fix="label these frames first: dispose pseudo-label --calibration FILE "
+                                    "--detections DIR --frames START:STOP --out FOLDER")
+    if len(frames) < len(in_range):
+        warnings.warn(f"{len(in_range) - len(frames)} of the {len(in_range)} frames with detections in the range "
+                      f"have no stored pseudo-labels in {rec.pseudo_labels} and are not trained on (label them "
+                      "with `dispose pseudo-label ... --frames`)", stacklevel=2)
+    return [frames[i] for i in evenly_spaced(len(frames), rec.max_frames)]
+
+
+def warn_other_solver(rec: RecordingConfig, solver: str) -> None:
+    """With synthetic frames mixed in (``synthetic_share``), say when ``solver`` (the run's, for those
+    frames) is not the one that made the stored labels."""
+    if not rec.pseudo_labels or rec.synthetic_share == 0:
+        return
+    made_by = labels_solver(read_recording_labels(rec))
+    if made_by != solver:
+        warnings.warn(f"the stored pseudo-labels were made by {made_by}, the run's synthetic frames are labelled "
+                      f"by {solver} (the run's solver setting)", stacklevel=2)
 
 
 def labels_solver(labels: PseudoLabels) -> str:
@@ -67,11 +95,39 @@ def _check_frame(labels: PseudoLabels, label: PseudoLabelFrame, frame: Frame) ->
 
 
 def _warn_other_source(labels: PseudoLabels, rec: RecordingConfig) -> None:
+    """After the count checks passed: warn when the labels name other files, or the files changed since."""
     data = labels.config.get("run", {}).get("data")
-    if isinstance(data, dict) and data.get("detections") and \
-            Path(data["detections"]).resolve() != Path(rec.detections).resolve():
+    if not isinstance(data, dict) or not data.get("detections"):
+        return  # labels of a dataset (--data) or of an older dispose: only the counts could be checked
+    if Path(data["detections"]).resolve() != Path(rec.detections).resolve():
         warnings.warn(f"the pseudo-labels in {labels.path} were made from the detections {data['detections']}, "
                       f"training reads {rec.detections} (their detection counts agree)", stacklevel=3)
+    elif "files" in data and data["files"] != source_fingerprint(rec.calibration, rec.detections):
+        warnings.warn(f"the recording's files changed since {labels.path} was made (sizes or modification times "
+                      "differ): its labels may not match the detections any more (label again with "
+                      "`dispose pseudo-label ... --no-resume`)", stacklevel=3)
+
+
+def labels_digest(path: str | Path) -> str:
+    """A short digest of a pseudo-label folder's ``index.json``: it changes whenever frames are added
+    or labelled again (every write rewrites the index)."""
+    return hashlib.sha256((Path(path) / INDEX_FILE).read_bytes()).hexdigest()[:16]
+
+
+def check_digest(rec: RecordingConfig) -> None:
+    """A run that recorded its labels' digest must find the same labels (a resumed run trains on them)."""
+    if not rec.pseudo_labels_digest:
+        return
+    path = Path(rec.pseudo_labels)
+    if not (path / INDEX_FILE).is_file():
+        raise DisposeInputError("the run was trained on the pseudo-labels in this folder, which are gone",
+                                file=path, field="data.recording.pseudo_labels",
+                                fix="restore the folder there, or start a new run (another --out)")
+    if labels_digest(path) != rec.pseudo_labels_digest:
+        raise DisposeInputError("the pseudo-labels changed since the run started (frames added or labelled "
+                                "again), so a resumed run would train on other labels", file=path,
+                                field="data.recording.pseudo_labels",
+                                fix="start a new run (another --out) to train on the new labels")
 
 
 def stored_labels(rec: RecordingConfig, frames: Sequence[Frame]) -> list[PseudoLabelFrame]:
@@ -81,10 +137,10 @@ def stored_labels(rec: RecordingConfig, frames: Sequence[Frame]) -> list[PseudoL
     Raises :class:`DisposeInputError` naming the folder, the frame and the camera when a frame is
     not labelled, the rig differs, or a camera's detection count differs.
     """
+    check_digest(rec)
     labels = read_recording_labels(rec)
     if frames:
         _check_rig(labels, frames[0])
-    _warn_other_source(labels, rec)
     out = []
     for frame in frames:
         try:
@@ -95,6 +151,7 @@ def stored_labels(rec: RecordingConfig, frames: Sequence[Frame]) -> list[PseudoL
                                     "or train on the labelled frames (--frames)") from None
         _check_frame(labels, label, frame)
         out.append(label)
+    _warn_other_source(labels, rec)
     return out
 
 
@@ -111,4 +168,4 @@ def warn_other_settings(labels: PseudoLabels, cfg: PseudoLabelConfig) -> None:
 
 
 __all__ = ["load_labelled_recording", "stored_labels", "read_recording_labels", "labels_solver",
-           "warn_other_settings"]
+           "warn_other_settings", "warn_other_solver", "labels_digest", "check_digest"]

@@ -53,7 +53,7 @@ from dispose.evaluation import AssociationEvaluator
 from dispose.geometry import Cameras
 from dispose.training.checkpoint import export_weights, load_model_weights
 from dispose.training.loop import TrainConfig, TrainSummary, train
-from dispose.training.recorded_labels import load_labelled_recording, stored_labels
+from dispose.training.recorded_labels import load_labelled_recording, stored_labels, warn_other_solver
 from dispose.training.schedule import OptimConfig
 
 LABEL_MODES = ("pseudo", "oracle")
@@ -228,6 +228,7 @@ def recording_samples(cfg: Stage1TrainConfig, frames: Sequence[Frame], solve: Ca
     if not rec.pseudo_labels:
         return [make_sample(f, cfg.model, cfg.data.labels, solve) for f in bar(frames)]
     stored = stored_labels(rec, frames)
+    warn_other_solver(rec, cfg.data.pseudo_solver)
     return [sample_from_rows(f, cfg.model, torch.as_tensor(lab.correspondences, dtype=torch.long))
             for f, lab in bar(list(zip(frames, stored)))]
 

@@ -58,7 +58,7 @@ from dispose.solvers.pseudo_labels import PseudoLabelConfig, PseudoLabelFrame, l
 from dispose.training.checkpoint import export_weights, load_model_weights
 from dispose.training.loop import TrainConfig, TrainSummary, train
 from dispose.training.recorded_labels import (load_labelled_recording, read_recording_labels, stored_labels,
-                                              warn_other_settings)
+                                              warn_other_settings, warn_other_solver)
 from dispose.training.schedule import OptimConfig
 from dispose.training.seeding import seed_everything
 
@@ -294,6 +294,7 @@ class PseudoLabelSource:
         self._labels: dict[int, PseudoLabelFrame] = {}  # position in self.frames -> its label
         if rec.pseudo_labels and self.frames is not None:  # the recording's stored labels
             warn_other_settings(read_recording_labels(rec), cfg.pseudo_labels)
+            warn_other_solver(rec, solver_name(cfg.data.solver))
             self._labels = dict(enumerate(stored_labels(rec, self.frames)))
 
     def bank(self) -> PoseBank | None:
@@ -335,8 +336,11 @@ class PseudoLabelSource:
             s = make_sample(frame, label, self.cfg, rng, self.stage1_roots)
             if s is not None:
                 return s
-        raise DisposeInputError(f"no frame with a usable pseudo person in {self.cfg.data.max_resamples} draws",
-                                field="data", fix="check the detections / lower data.min_person_joints")
+        rec = self.cfg.data.recording
+        where = f" (stored pseudo-labels {rec.pseudo_labels})" if rec.pseudo_labels and self.frames else ""
+        raise DisposeInputError(f"no frame with a usable pseudo person in {self.cfg.data.max_resamples} draws{where}",
+                                field="data", fix="check the detections (and that the labels were made with this "
+                                                  "calibration) / lower data.min_person_joints")
 
     def __call__(self, step: int, rng: np.random.Generator) -> list[Stage2Sample]:
         return [self.sample(rng) for _ in range(self.cfg.train.batch_size)]
