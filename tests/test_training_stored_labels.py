@@ -351,3 +351,29 @@ def test_pseudo_label_out_must_be_new_empty_or_labels_and_outside_the_inputs(tmp
     (tmp_path / "empty").mkdir()
     _label(tmp_path, calib, dets, out="empty")
     _label(tmp_path, calib, dets, out="empty")  # a pseudo-label folder: resumed
+
+
+def test_an_index_that_does_not_describe_its_chunks_is_refused(tmp_path):
+    import json
+    calib, dets = _recording(tmp_path, frames=2)
+    labels = _label(tmp_path, calib, dets)
+    index = json.loads((labels / "index.json").read_text())
+    index["chunks"][0]["last_frame"] = 7
+    (labels / "index.json").write_text(json.dumps(index))
+    with pytest.raises(DisposeInputError, match="last_frame 7, the chunk holds 1") as e:
+        read_pseudo_labels(labels)
+    assert e.value.field == "chunks.last_frame"
+
+
+def test_dataset_labels_on_a_recording_and_an_unused_rig_warn(tmp_path):
+    calib, dets = _recording(tmp_path, frames=1)
+    labels = _label(tmp_path, calib, dets)
+    import json
+    index = json.loads((labels / "index.json").read_text())
+    index["config"]["run"]["data"], index["config"]["run"]["dataset"] = "/data/shelf", "shelf"
+    (labels / "index.json").write_text(json.dumps(index))
+    rec = _rec(calib, dets, labels)
+    with pytest.warns(UserWarning, match="label the shelf data /data/shelf"):
+        stored_labels(rec, load_recording(rec))
+    with pytest.warns(UserWarning, match="--rig CMU0 sets the rig of synthetic frames"):
+        stage1_config(_args(tmp_path, rig="CMU0", calibration=str(calib), detections=str(dets)))

@@ -10,6 +10,7 @@ count are refused, naming the key (a run must not silently mix two sets of setti
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -236,6 +237,9 @@ def stage1_config(args, out: Path | None = None):
     if args.seed is not None:
         train = replace(train, seed=args.seed)
         data = replace(data, seed=args.seed)
+    if args.rig is not None and data.recording.enabled and data.recording.synthetic_share == 0:
+        warnings.warn(f"--rig {args.rig} sets the rig of synthetic frames; this run trains on the recording's "
+                      "rig only (add --synthetic-share to mix synthetic frames in)", stacklevel=2)
     cfg = with_labels_digest(with_init(replace(cfg, data=data, train=train), args, "stage1"), saved)
     if saved is not None:
         check_resume(saved, cfg, out)

@@ -313,6 +313,17 @@ def _check_chunk(z: dict[str, np.ndarray], file: Path, V: int) -> None:
                                 fix="regenerate the pseudo-labels")
 
 
+def _check_listing(chunk: dict, frame_index: np.ndarray, index_file: Path) -> None:
+    """The index's entry of a chunk must describe the chunk (an edited or swapped file is refused)."""
+    held = {"num_frames": int(frame_index.shape[0]),
+            "first_frame": int(frame_index[0]) if frame_index.size else None,
+            "last_frame": int(frame_index[-1]) if frame_index.size else None}
+    for key, value in held.items():
+        if chunk.get(key) != value:
+            raise DisposeInputError(f"lists {chunk['file']} with {key} {chunk.get(key)!r}, the chunk holds {value!r}",
+                                    file=index_file, field=f"chunks.{key}", fix=START_OVER_FIX)
+
+
 def read_pseudo_labels(path: str | Path) -> PseudoLabels:
     """Read and validate a pseudo-label directory (raises :class:`DisposeInputError` on bad files)."""
     path = Path(path)
@@ -326,6 +337,7 @@ def read_pseudo_labels(path: str | Path) -> PseudoLabels:
         file = path / chunk["file"]
         z = load_chunk(file)
         _check_chunk(z, file, V)
+        _check_listing(chunk, z["frame_index"], path / INDEX_FILE)
         for k in _FIELDS:
             parts[k].append(z[k])
     empty = _pack([], V)

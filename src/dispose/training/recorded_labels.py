@@ -96,7 +96,12 @@ def _check_frame(labels: PseudoLabels, label: PseudoLabelFrame, frame: Frame) ->
 
 def _warn_other_source(labels: PseudoLabels, rec: RecordingConfig) -> None:
     """After the count checks passed: warn when the labels name other files, or the files changed since."""
-    data = labels.config.get("run", {}).get("data")
+    run = labels.config.get("run", {})
+    data = run.get("data")
+    if isinstance(data, str):
+        warnings.warn(f"the pseudo-labels in {labels.path} label the {run.get('dataset', 'dataset')} data {data} "
+                      "(`dispose pseudo-label --data`), not a recording: their frame indices may number other "
+                      "frames than the recording's (their detection counts agree)", stacklevel=3)
     if not isinstance(data, dict) or not data.get("detections"):
         return  # labels of a dataset (--data) or of an older dispose: only the counts could be checked
     if Path(data["detections"]).resolve() != Path(rec.detections).resolve():
