@@ -7,7 +7,7 @@ from pathlib import Path
 from dispose.cli.common import check_output_dir, parse_range
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
-from dispose.data.recording import load_recording_frames, source_fingerprint
+from dispose.data.recording import NO_LIMIT, load_recording_frames, source_fingerprint
 from dispose.errors import DisposeInputError
 from dispose.pipeline.methods import PipelineConfig, make_solver
 from dispose.solvers.pseudo_label_format import INDEX_FILE, config_differences, read_index, short_repr
@@ -95,7 +95,7 @@ def _recording_files(args) -> dict:
 def _load_frames(args, dataset: str, frames: range | None) -> tuple[list, dict]:
     if dataset == RECORDING:  # every frame in the range, indices as the detection files give them
         files = _recording_files(args)
-        frames = load_recording_frames(files["calibration"], files["detections"], frames or range(2**62))
+        frames = load_recording_frames(files["calibration"], files["detections"], frames or range(NO_LIMIT))
         return frames, {"dataset": RECORDING, **files}
     if dataset != "synthetic":
         split = "all" if dataset in ("shelf", "campus") and frames else "test"
@@ -115,11 +115,6 @@ def _run_settings(args, dataset: str, pipeline: PipelineConfig, info: dict) -> d
     run = {"solver": args.solver, "solver_config": config_to_dict(solver_cfg), "dataset": dataset,
            "data": data, "simulate_detections": seed, "source": info}
     return json.loads(json.dumps(run))
-
-
-def args_detections(config: dict) -> str:
-    """The detection folder that the stored settings ``config`` name (for messages)."""
-    return config["run"]["data"]["detections"]
 
 
 def _check_resume(out: Path, config: dict) -> None:
@@ -142,7 +137,7 @@ def _check_resume(out: Path, config: dict) -> None:
     if key == "config.run.data.files":
         raise DisposeInputError("the recording's files changed since its frames were labelled (sizes or "
                                 "modification times differ), so new labels would not match the old ones",
-                                file=args_detections(config), field="--detections",
+                                file=config["run"]["data"]["detections"], field="--detections",
                                 fix="pass --no-resume to label every frame again, or write to another --out")
     raise DisposeInputError(f"the existing frames were labelled with other settings: {key} was {short_repr(was)}, "
                             f"this run has {short_repr(now)}", file=out / INDEX_FILE, field=flag, fix=RESUME_FIX)

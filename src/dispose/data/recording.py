@@ -21,6 +21,7 @@ from dispose.data.user_detections import load_user_frames
 from dispose.errors import DisposeInputError
 
 TO_THE_END = -1  # RecordingConfig.frames stop: every frame from start on
+NO_LIMIT = 2**62  # a frame index and a frame count beyond any recording
 
 
 @dataclass(frozen=True)
@@ -139,7 +140,7 @@ def load_recording_frames(calibration: str | Path, detections: str | Path, index
 def frame_range(cfg: RecordingConfig) -> range:
     """``cfg.frames`` as a range (stop -1: to the end)."""
     start, stop = cfg.frames
-    return range(start, stop if stop != TO_THE_END else 2**62)
+    return range(start, stop if stop != TO_THE_END else NO_LIMIT)
 
 
 def load_recording(cfg: RecordingConfig) -> list[Frame]:
@@ -160,4 +161,4 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
 
 
 __all__ = ["RecordingConfig", "load_recording", "load_recording_frames", "frame_range", "evenly_spaced",
-           "recording_fingerprint", "source_fingerprint", "synthetic_count", "TO_THE_END"]
+           "recording_fingerprint", "source_fingerprint", "synthetic_count", "TO_THE_END", "NO_LIMIT"]

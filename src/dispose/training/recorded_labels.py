@@ -16,13 +16,13 @@ from pathlib import Path
 from typing import Sequence
 
 from dispose.data.frames import Frame
-from dispose.data.recording import TO_THE_END, RecordingConfig, evenly_spaced, load_recording, source_fingerprint
+from dispose.data.recording import (NO_LIMIT, TO_THE_END, RecordingConfig, evenly_spaced, load_recording,
+                                    source_fingerprint)
 from dispose.errors import DisposeInputError
 from dispose.solvers.pseudo_label_format import (INDEX_FILE, PseudoLabelFrame, PseudoLabels, config_differences,
                                                  read_pseudo_labels, short_repr)
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, labelling_config
 
-EVERY_FRAME = 2**62  # RecordingConfig.max_frames that keeps every frame of the range
 RELABEL_FIX = ("label this recording again: dispose pseudo-label --calibration FILE --detections DIR "
                "--out NEW_FOLDER, and pass --pseudo-labels NEW_FOLDER")
 
@@ -43,7 +43,7 @@ def load_labelled_recording(rec: RecordingConfig) -> list[Frame]:
     if not rec.pseudo_labels:
         return load_recording(rec)
     labelled = set(read_recording_labels(rec).frame_index.tolist())
-    in_range = load_recording(replace(rec, max_frames=EVERY_FRAME))
+    in_range = load_recording(replace(rec, max_frames=NO_LIMIT))
     frames = [f for f in in_range if f.index in labelled]
     if not frames:
         start, stop = rec.frames
