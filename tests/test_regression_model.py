@@ -207,7 +207,7 @@ def test_refine_batch_chunks_and_different_rigs_match_per_frame():
 
 
 def test_camera_groups_by_equal_rigs():
-    from dispose.regression.model import camera_groups, same_cameras
+    from dispose.geometry import camera_groups, same_cameras
     a, b = _scene(3, 1)[0], _scene(4, 1)[0]
     a2 = Cameras.create(a.K.clone(), a.R.clone(), a.t.clone(), a.dist.clone(), a.image_size.clone())
     moved = Cameras.create(a.K, a.R, a.t + 1.0, a.dist, a.image_size)

@@ -35,7 +35,7 @@ from dispose.configio import load_config
 from dispose.data.frames import Frame
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
-from dispose.geometry import Cameras, camera_groups, same_cameras  # noqa: F401 (re-exported)
+from dispose.geometry import Cameras, camera_groups
 from dispose.regression.decoder import (
     RELEASE_HG_MODES,
     DecoderConfig,
