@@ -218,3 +218,19 @@ def test_corrupt_files_raise_input_errors(tmp_path):
         ckpt.load_model_weights(tmp_path / "bad.safetensors", net)
     with pytest.raises(DisposeInputError, match="not a checkpoint"):
         ckpt.load_checkpoint(tmp_path / "nope")
+
+
+def test_checkpoints_and_atomic_writes_get_plain_permissions(tmp_path):
+    """Not the owner-only modes of the temporary files and folders they are written through."""
+    import os
+    from dispose.fileio import atomic_write_text
+    mask = os.umask(0o022)
+    try:
+        net, opt, sched = _trained()
+        path = ckpt.save_checkpoint(tmp_path, 1, net, opt, sched, _RunConfig())
+        atomic_write_text(tmp_path / "x.json", "{}")
+        assert path.stat().st_mode & 0o777 == 0o755
+        assert {(p.stat().st_mode & 0o777) for p in path.iterdir()} == {0o644}
+        assert (tmp_path / "x.json").stat().st_mode & 0o777 == 0o644
+    finally:
+        os.umask(mask)

@@ -237,3 +237,12 @@ def test_config_validation():
             TrainConfig(**{name: -1})
         assert info.value.field == f"train.{name}" and info.value.fix == f"e.g. {name}: {getattr(TrainConfig(), name)}"
     assert TrainConfig().seed == 925 and TrainConfig().optim == OptimConfig()
+
+
+def test_resume_without_any_checkpoint_starts_a_fresh_log(tmp_path):
+    """A run stopped before its first checkpoint, resumed: the old records must not stay in the log."""
+    _run(tmp_path, cfg=_cfg(max_steps=4, ckpt_every=100), resume=False)
+    import shutil
+    shutil.rmtree(tmp_path / "checkpoints")  # as if killed before the first save
+    _run(tmp_path, cfg=_cfg(max_steps=6, ckpt_every=100), resume=True)
+    assert [r["step"] for r in _train_records(tmp_path)] == [2, 4, 6]

@@ -377,3 +377,24 @@ def test_dataset_labels_on_a_recording_and_an_unused_rig_warn(tmp_path):
         stored_labels(rec, load_recording(rec))
     with pytest.warns(UserWarning, match="--rig CMU0 sets the rig of synthetic frames"):
         stage1_config(_args(tmp_path, rig="CMU0", calibration=str(calib), detections=str(dets)))
+
+
+def test_an_interrupted_stage2_run_exports_its_weights(tmp_path, monkeypatch):
+    from dispose.regression.model import load_stage2
+    from dispose.training import stage2 as s2
+    calib, dets = _recording(tmp_path, frames=2)
+    cfg = stage2_config(_args(tmp_path, stage="stage2", calibration=str(calib), detections=str(dets), steps=5,
+                              config=_config_file(tmp_path, STAGE2_CFG, "c2.yaml")))
+    calls = []
+    real = s2.stage2_loss
+
+    def loss_then_interrupt(model, batch, loss_cfg):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # as Ctrl-C inside the step
+        return real(model, batch, loss_cfg)
+    monkeypatch.setattr(s2, "stage2_loss", loss_then_interrupt)
+    from dispose.training.loop import TrainingInterrupted
+    with pytest.raises(TrainingInterrupted, match="weights are exported to .*model.safetensors"):
+        s2.train_stage2(tmp_path / "run", cfg, progress=False)
+    assert load_stage2(tmp_path / "run").cfg == cfg.model  # usable by predict at once

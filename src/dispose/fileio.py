@@ -25,6 +25,12 @@ def _umask() -> int:
     return mask
 
 
+def plain_permissions(path: str | Path) -> None:
+    """Give a temporary file or folder (``tempfile.mkstemp`` / ``mkdtemp``: owner only) the
+    permissions a plain ``open`` / ``mkdir`` would give it (0666 / 0777 less the umask)."""
+    os.chmod(path, (0o777 if os.path.isdir(path) else 0o666) & ~_umask())
+
+
 def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
     """Call ``write(tmp_path)`` on a temporary file beside ``path``, fsync it, then rename it over ``path``.
 
@@ -37,7 +43,7 @@ def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
     os.close(fd)
     try:
         write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())
+        plain_permissions(tmp)
         _fsync_file(tmp)
         os.replace(tmp, path)
     except BaseException:

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 import threading
 import warnings
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from pathlib import Path
 
 from dispose.errors import DisposeInputError
@@ -214,8 +215,21 @@ def _sigterm_as_interrupt():
 
 
 def main(argv: list[str] | None = None) -> int:
+    if os.environ.get("RANK", "0") != "0":  # under torchrun rank 0 speaks for the job
+        with open(os.devnull, "w") as quiet, redirect_stdout(quiet):
+            return _main(argv, quiet_errors=True)
+    return _main(argv)
+
+
+def _main(argv: list[str] | None, quiet_errors: bool = False) -> int:
+    """The command; ``quiet_errors`` (ranks > 0 of torchrun): usage and input errors are left to
+    rank 0, which reports the same ones (unexpected exceptions still print their traceback)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    if quiet_errors:
+        with open(os.devnull, "w") as quiet, redirect_stderr(quiet):
+            args = parser.parse_args(argv)
+    else:
+        args = parser.parse_args(argv)
     if args.version:
         from dispose import __version__
         print(__version__)
@@ -228,7 +242,8 @@ def main(argv: list[str] | None = None) -> int:
         with _plain_warnings(args.command), _sigterm_as_interrupt():
             return int(module.run(args) or 0)
     except DisposeInputError as e:
-        print(f"dispose {args.command}: error: {e}", file=sys.stderr)
+        if not quiet_errors:
+            print(f"dispose {args.command}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # a file the command reads or writes: name it instead of a traceback
         where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f)
@@ -236,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
               "(fix: check the path, its permissions and the free disk space)", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:  # training and labelling say what they saved and how to resume
-        print(f"dispose {args.command}: interrupted{': ' + str(e) if str(e) else ''}", file=sys.stderr)
+        if not quiet_errors:
+            print(f"dispose {args.command}: interrupted{': ' + str(e) if str(e) else ''}", file=sys.stderr)
         return 130
 
 

@@ -38,7 +38,7 @@ import yaml
 
 from dispose.configio import config_to_dict, save_config
 from dispose.errors import DisposeInputError
-from dispose.fileio import atomic_write, atomic_write_text
+from dispose.fileio import atomic_write, atomic_write_text, plain_permissions
 from dispose.training.distributed import unwrap_model
 from dispose.training.seeding import capture_rng_state
 from dispose.weights import apply_weights as load_into
@@ -169,6 +169,7 @@ def save_checkpoint(directory: str | Path, step: int, model: torch.nn.Module,
     directory.mkdir(parents=True, exist_ok=True)
     final = directory / checkpoint_name(step)
     tmp = Path(tempfile.mkdtemp(dir=directory, prefix=f".tmp-{final.name}-"))
+    plain_permissions(tmp)  # the checkpoint folder, once renamed, is readable like the rest of the run
     try:
         weights = model_state_dict(model)
         safetensors.torch.save_file(weights, str(tmp / MODEL_FILE), metadata={"step": str(step)})
@@ -186,6 +187,7 @@ def save_checkpoint(directory: str | Path, step: int, model: torch.nn.Module,
         if config is not None:
             save_config(config, tmp / CONFIG_FILE)
         for f in tmp.iterdir():
+            plain_permissions(f)  # safetensors writes owner-only files
             _fsync(f)
         if final.exists():  # re-saving the same step: move the old one aside first
             old = Path(tempfile.mkdtemp(dir=directory, prefix=f".old-{final.name}-"))

@@ -23,6 +23,7 @@ import os
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
@@ -111,6 +112,22 @@ class Shard:
             return dataclasses.replace(batch, **{f.name: self.take(getattr(batch, f.name))
                                                  for f in dataclasses.fields(batch) if f.init})
         return batch
+
+
+RANK_SEED_RANGE = 2**62  # ours: the shared draw that seeds each rank's generator
+
+
+def rank_rng(rng: np.random.Generator, shard: Shard | None) -> np.random.Generator:
+    """``rng`` itself in one process; under several ranks a generator of this rank's own, seeded from
+    one draw of the shared ``rng`` (so ranks draw different samples, reproducibly)."""
+    if shard is None or shard.world_size == 1:
+        return rng
+    return np.random.default_rng([int(rng.integers(0, 2**62)), shard.rank])
+
+
+def is_main_process() -> bool:
+    """Rank 0 of a torchrun job (``RANK`` unset: a single process), also outside :func:`train`."""
+    return os.environ.get("RANK", "0") == "0"
 
 
 def _takes_shard(fn: Callable) -> bool:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
+from contextlib import contextmanager
 import re
 import signal
 import threading
@@ -40,11 +41,11 @@ from dispose.checks import check_choice
 from dispose.configio import changed_keys, config_to_dict
 from dispose.errors import DisposeInputError
 from dispose.training.checkpoint import (apply_weights, checkpoint_name, export_weights, list_checkpoints,
-                                         load_latest, save_checkpoint)
+                                         load_checkpoint, load_latest, save_checkpoint)
 from dispose.training.curves import plot_loss_curves
 from dispose.training.distributed import (DistContext, Shard, all_reduce_max, barrier, batch_source, gather_objects,
-                                          init_distributed, move_to, shutdown_distributed, unwrap_model,
-                                          wrap_model)
+                                          init_distributed, is_main_process, move_to, shutdown_distributed,
+                                          unwrap_model, wrap_model)
 from dispose.training.logbook import LogWindow, append_record, truncate_log
 from dispose.training.schedule import OptimConfig, make_optimizer, make_scheduler
 from dispose.training.seeding import capture_rng_state, restore_rng_state, seed_step
@@ -147,6 +148,21 @@ class TrainingInterrupted(KeyboardInterrupt):
         self.checkpoint = checkpoint
 
 
+@contextmanager
+def export_when_interrupted(model: torch.nn.Module, model_config: Any, path: Path):
+    """Around :func:`train`: when it is interrupted, export the weights of the checkpoint it saved to
+    ``path`` as well (rank 0), so that an interrupted run can be used at once; the exception goes on."""
+    try:
+        yield
+    except TrainingInterrupted as e:
+        if e.checkpoint is not None and is_main_process():
+            state = load_checkpoint(e.checkpoint)
+            apply_weights(state.model_state, model, strict=True, source=e.checkpoint)
+            export_weights(model.cpu(), model_config, path)
+            e.args = (f"{e.args[0]}; its weights are exported to {path} (--resume continues the run)",)
+        raise
+
+
 class _BatchesExhausted(Exception):
     """The batch iterator raised StopIteration."""
 
@@ -243,7 +259,9 @@ class _Run:
                 self.log_path.unlink()
             return 0
         state = load_latest(self.ckpt_dir)
-        if state is None:
+        if state is None:  # nothing to resume (stopped before its first checkpoint): a fresh log
+            if self.ctx.is_main and self.log_path.exists():
+                self.log_path.unlink()
             return 0
         apply_weights(state.model_state, self.model, strict=True, source=state.path)
         try:

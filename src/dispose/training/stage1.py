@@ -52,7 +52,8 @@ from dispose.solvers import registry
 from dispose.evaluation import AssociationEvaluator
 from dispose.geometry import Cameras
 from dispose.training.checkpoint import export_weights, load_model_weights
-from dispose.training.loop import TrainConfig, TrainSummary, train
+from dispose.training.distributed import Shard, is_main_process, rank_rng
+from dispose.training.loop import TrainConfig, TrainSummary, export_when_interrupted, train
 from dispose.training.recorded_labels import load_labelled_recording, stored_labels, warn_other_solver
 from dispose.training.schedule import OptimConfig
 
@@ -363,9 +364,11 @@ def train_batch(samples: Sequence[TrainSample], cfg: Stage1TrainConfig, rng: np.
     return Stage1TrainBatch(batch, positive, t, noise)
 
 
-def batch_fn(cache: Sequence[TrainSample], cfg: Stage1TrainConfig) -> Callable[[int, np.random.Generator], Stage1TrainBatch]:
-    """``(step, rng) -> batch`` for :func:`train`: ``batch_size`` cached frames drawn with ``rng``."""
-    def get(step: int, rng: np.random.Generator) -> Stage1TrainBatch:
+def batch_fn(cache: Sequence[TrainSample], cfg: Stage1TrainConfig) -> Callable[..., Stage1TrainBatch]:
+    """``(step, rng, shard=None) -> batch`` for :func:`train`: ``batch_size`` cached frames drawn with
+    ``rng`` (under torchrun: each rank its own ``batch_size`` frames, :func:`rank_rng`)."""
+    def get(step: int, rng: np.random.Generator, shard: Shard | None = None) -> Stage1TrainBatch:
+        rng = rank_rng(rng, shard)
         idx = rng.integers(0, len(cache), cfg.train.batch_size)
         return train_batch([cache[int(i)] for i in idx], cfg, rng)
     return get
@@ -414,8 +417,9 @@ def train_stage1(cfg: Stage1TrainConfig, out_dir: str | Path, resume: bool = Fal
     key = cache_key(cfg)
     loaded = load_cache(out_dir / CACHE_NAME, key)
     if loaded is None:
-        loaded = build_cache(cfg, progress, data_root, recorded)
-        save_cache(out_dir / CACHE_NAME, *loaded, key)
+        loaded = build_cache(cfg, progress and is_main_process(), data_root, recorded)
+        if is_main_process():  # under torchrun every rank builds the same cache; rank 0 writes it
+            save_cache(out_dir / CACHE_NAME, *loaded, key)
     cache, solver = loaded
     if cfg.data.labels == "pseudo" and solver != cfg.data.pseudo_solver:
         cfg = replace(cfg, data=replace(cfg.data, pseudo_solver=solver))  # record what was used
@@ -425,8 +429,10 @@ def train_stage1(cfg: Stage1TrainConfig, out_dir: str | Path, resume: bool = Fal
     if cfg.init_weights:
         load_model_weights(cfg.init_weights, model, strict=True)
     model_cfg = cfg.model
-    summary = train(model, lambda m, b: stage1_loss(m, b, model_cfg), batch_fn(cache, cfg), cfg.train, out_dir,
-                    config_to_save=cfg, resume=resume, progress=progress,
-                    evaluate=lambda m, step: association_metrics(m, val))
-    export_weights(model, cfg.model, out_dir / EXPORT_NAME)
+    with export_when_interrupted(model, cfg.model, out_dir / EXPORT_NAME):
+        summary = train(model, lambda m, b: stage1_loss(m, b, model_cfg), batch_fn(cache, cfg), cfg.train, out_dir,
+                        config_to_save=cfg, resume=resume, progress=progress,
+                        evaluate=lambda m, step: association_metrics(m, val))
+    if is_main_process():
+        export_weights(model, cfg.model, out_dir / EXPORT_NAME)
     return summary

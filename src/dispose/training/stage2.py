@@ -56,7 +56,8 @@ from dispose.regression.model import (Stage2Config, Stage2Model, load_stage2, ro
 from dispose.solvers import registry
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, PseudoLabelFrame, label_frame
 from dispose.training.checkpoint import export_weights, load_model_weights
-from dispose.training.loop import TrainConfig, TrainSummary, train
+from dispose.training.distributed import Shard, is_main_process, rank_rng
+from dispose.training.loop import TrainConfig, TrainSummary, export_when_interrupted, train
 from dispose.training.recorded_labels import (load_labelled_recording, read_recording_labels, stored_labels,
                                               warn_other_settings, warn_other_solver)
 from dispose.training.schedule import OptimConfig
@@ -342,7 +343,9 @@ class PseudoLabelSource:
                                 field="data", fix="check the detections (and that the labels were made with this "
                                                   "calibration) / lower data.min_person_joints")
 
-    def __call__(self, step: int, rng: np.random.Generator) -> list[Stage2Sample]:
+    def __call__(self, step: int, rng: np.random.Generator, shard: Shard | None = None) -> list[Stage2Sample]:
+        """``batch_size`` samples drawn with ``rng`` (under torchrun: each rank its own, :func:`rank_rng`)."""
+        rng = rank_rng(rng, shard)
         return [self.sample(rng) for _ in range(self.cfg.train.batch_size)]
 
 
@@ -397,9 +400,11 @@ def train_stage2(out_dir: str | Path, cfg: Stage2TrainConfig = Stage2TrainConfig
     if cfg.init_weights:
         load_model_weights(cfg.init_weights, model, strict=True)
     source = PseudoLabelSource(cfg, frames, stage1_roots)
-    summary = train(model, partial(stage2_loss, loss_cfg=cfg.loss), source, tcfg, out_dir, config_to_save=cfg,
-                    resume=resume, progress=progress)
-    export_weights(model.cpu(), cfg.model, Path(out_dir) / EXPORTED_WEIGHTS)
+    with export_when_interrupted(model, cfg.model, Path(out_dir) / EXPORTED_WEIGHTS):
+        summary = train(model, partial(stage2_loss, loss_cfg=cfg.loss), source, tcfg, out_dir, config_to_save=cfg,
+                        resume=resume, progress=progress)
+    if is_main_process():  # under torchrun rank 0 writes the weights, as it writes the checkpoints
+        export_weights(model.cpu(), cfg.model, Path(out_dir) / EXPORTED_WEIGHTS)
     return summary
 
 
