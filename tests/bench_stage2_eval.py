@@ -26,7 +26,8 @@ from dispose.data.panoptic import load_panoptic
 from dispose.data.paths import default_data_root
 from dispose.data.shelf import load_shelf_campus
 from dispose.data.synthetic import SceneConfig, generate_frames, simulate_detections
-from dispose.pipeline.methods import PipelineConfig, impute_missing_joints, poses_from_association
+from dispose.pipeline.methods import PipelineConfig, poses_from_association
+from dispose.pipeline.output import impute_missing_joints
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.run import score_panoptic15, score_pcp
 from dispose.regression.refiner import make_stage2_refiner

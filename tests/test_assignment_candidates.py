@@ -142,12 +142,19 @@ def test_candidates_from_detections():
 
 
 def test_candidates_from_detections_bad_input():
-    with pytest.raises(DisposeInputError, match="poses"):
+    with pytest.raises(DisposeInputError, match="poses have shape") as e:  # refused where it is built
         candidates_from_detections((ViewDetections(poses=np.zeros((2, 15))),))
-    bad = np.stack([_pose()])
-    bad[0, 3, 0] = np.nan
-    with pytest.raises(DisposeInputError, match="NaN"):
-        candidates_from_detections((ViewDetections(poses=bad),))
+    assert "to_panoptic15" in e.value.fix
+    with pytest.raises(DisposeInputError, match=r"\(3, 17, 3\), expected \(N, 15, 3\)"):
+        ViewDetections(poses=np.zeros((3, 17, 3)))
+    nan = np.stack([_pose()])
+    nan[0, 3, 0] = np.nan  # a NaN joint is a missing joint, for every method
+    view = ViewDetections(poses=nan)
+    assert view.poses[0, 3].tolist() == [0.0, 0.0, 0.0] and np.isfinite(view.poses).all()
+    assert candidates_from_detections((view,)).xy[0].shape == (1, 2)
+    listed = ViewDetections(poses=_pose()[None].tolist())  # lists (and torch tensors) are converted
+    assert isinstance(listed.poses, np.ndarray) and listed.poses.shape == (1, 15, 3)
+    assert ViewDetections(poses=[]).poses.shape == (0, 15, 3)
 
 
 def test_single_hip_root_estimate_rules():

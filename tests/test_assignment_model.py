@@ -180,3 +180,11 @@ def test_prepare_frames_equals_prepare_frame_over_two_rigs():
         assert torch.allclose(one.graph.cue, many.graph.cue, atol=1e-9, rtol=0)
         assert one.graph.num_nodes == many.graph.num_nodes
         assert all(torch.equal(x, y) for x, y in zip(one.det_index, many.det_index))
+
+
+def test_more_people_per_view_than_node_slots_warn():
+    f = frames(3, 12, n=1, seed=4)[0]
+    assert max(v.num_detections for v in f.views) > 10
+    with pytest.warns(UserWarning, match="more than 10 root candidates; Stage I keeps the 10 highest"):
+        p = prepare_frame(f, TINY)
+    assert max(p.graph.num_nodes) == 10

@@ -306,3 +306,11 @@ def test_predict_warns_when_many_detections_have_no_root(tmp_path, capsys):
     assert "no mid-hip, no hip" not in capsys.readouterr().err
     assert predict_from_coco_folder(tmp_path, frames, "compose") == 0  # intact files: no warning
     assert "no mid-hip, no hip" not in capsys.readouterr().err
+
+
+def test_the_python_api_example_of_the_docs_runs(tmp_path, monkeypatch):
+    import runpy
+    from pathlib import Path
+    monkeypatch.chdir(tmp_path)
+    runpy.run_path(str(Path(__file__).resolve().parents[1] / "docs" / "scripts" / "api_example.py"))
+    assert (tmp_path / "predictions.json").is_file()

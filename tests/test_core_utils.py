@@ -79,6 +79,10 @@ def test_predictions_file_round_trip_with_missing_joints(tmp_path):
     assert doc["frames"][0]["people"][1]["joints"][4] is None
     back = read_predictions(tmp_path / "p.json")
     assert back[0].frame == 7 and np.allclose(back[0].poses[valid], poses[valid]) and not back[0].valid[1, 4]
+    from dispose.pipeline.output import impute_missing_joints
+    # a null joint comes back filled as the methods fill it (so metrics match in-process ones), not at 0
+    assert np.allclose(back[0].poses, impute_missing_joints(poses, valid))
+    assert np.linalg.norm(back[0].poses[1, 4]) > 100
     assert back[1].poses.shape == (0, 15, 3)
     doc["version"] = 99
     (tmp_path / "q.json").write_text(json.dumps(doc))

@@ -269,3 +269,15 @@ def test_ap_properties(records, num_gt, rnd):
         a = average_precision(d, s, ids, num_gt, 75)
         b = average_precision(d[perm], s[perm], ids[perm], num_gt, 75)
         assert a.ap == pytest.approx(b.ap, abs=1e-12) and a.recall == b.recall
+
+
+def test_ground_truth_in_metres_warns():
+    import warnings
+    from dispose.evaluation.pose_metrics import PoseEvaluator
+    rng = np.random.default_rng(0)
+    gt_mm = rng.normal(0.0, 300.0, (2, 15, 3)) + np.array([0.0, 0.0, 1000.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        PoseEvaluator().add_frame(gt_mm, np.ones(2), gt_mm)  # millimetres: quiet
+    with pytest.warns(UserWarning, match="metres or centimetres"):
+        PoseEvaluator().add_frame(gt_mm, np.ones(2), gt_mm / 1000.0)

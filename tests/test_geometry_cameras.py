@@ -110,3 +110,41 @@ def test_create_maps_five_coefficients():
     cams = _rig()
     c5 = Cameras.create(cams.K, cams.R, cams.t, dist=cams.dist[:, :5], image_size=cams.image_size)
     assert torch.equal(c5.dist[:, :5], cams.dist[:, :5]) and (c5.dist[:, 5:] == 0).all()
+
+
+def _rig_arrays(V=3):
+    cams = Cameras.from_lookat(eye=torch.tensor([[3000.0 * np.cos(a), 3000.0 * np.sin(a), 1500.0]
+                                                 for a in np.linspace(0, 2 * np.pi, V, endpoint=False)]),
+                               target=torch.zeros(V, 3), focal=1000.0, image_size=(1000, 800))
+    return cams.K.numpy(), cams.R.numpy(), cams.t.numpy()
+
+
+def test_create_checks_arrays_like_the_calibration_readers():
+    import warnings
+    from dispose.errors import DisposeInputError
+    K, R, t = _rig_arrays(4)
+    good = Cameras.create(K, R, t[..., None], image_size=(1000, 800))  # (V, 3, 1) t and one size for all
+    assert good.t.shape == (4, 3) and good.image_size.tolist() == [[1000.0, 800.0]] * 4
+    cases = [
+        (dict(K=K[0]), "K has shape (3, 3), expected (V, 3, 3)", "K"),
+        (dict(R=R.transpose(1, 2, 0)), "R has shape", "R"),
+        (dict(R=R * 1.1), "camera '0': R is not a rotation", "R[0]"),
+        (dict(t=t.T), "t has shape (3, 4), expected (V, 3)", "t"),
+        (dict(R=np.stack([R[0], -R[1], R[2], R[3]])), "camera '1': R is not a rotation", "R[1]"),
+        (dict(K=np.where(np.arange(4)[:, None, None] == 1, np.nan, K)), "camera '1': K contains NaN", "K[1]"),
+        (dict(K=K.transpose(0, 2, 1)), "K is not an intrinsic matrix", "K[0]"),
+        (dict(K=K * np.array([-1.0, 1.0, 1.0])[None, :, None]), "focal lengths must be positive", "K[0]"),
+        (dict(t=np.full((4, 3), np.inf)), "t contains NaN or inf", "t[0]"),
+    ]
+    for change, message, field in cases:
+        args = {"K": K, "R": R, "t": t, **change}
+        with pytest.raises(DisposeInputError, match=message.replace("(", r"\(").replace(")", r"\)")) as e:
+            Cameras.create(**args)
+        assert e.value.field == field, (message, e.value.field)
+    with pytest.warns(UserWarning, match="metres or centimetres"):
+        Cameras.create(K, R, t / 1000.0)
+    with pytest.raises(DisposeInputError, match="not a torch tensor"):
+        Cameras(K=K, R=R, t=t, dist=np.zeros((4, 8)), image_size=np.ones((4, 2)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Cameras.create(torch.as_tensor(K), R.tolist(), t.astype(np.float32))  # any array-like, no warning

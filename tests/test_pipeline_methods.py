@@ -5,7 +5,8 @@ import numpy as np
 import torch
 
 from dispose.data.frames import ViewDetections
-from dispose.pipeline.methods import PipelineConfig, impute_missing_joints, poses_from_association
+from dispose.pipeline.methods import PipelineConfig, poses_from_association
+from dispose.pipeline.output import impute_missing_joints
 from dispose.assignment.types import Association
 from solvers_scene import make_views, random_people
 

@@ -247,9 +247,8 @@ def test_bad_input_is_reported(ring_cameras, rng):
         solve_mvpose(ring_cameras, views[:3])
     with pytest.raises(DisposeInputError, match="affinity_normalisation"):
         solve_mvpose(ring_cameras, views, MvPoseConfig(affinity_normalisation="bogus"))
-    bad = (ViewDetections(poses=np.zeros((2, 15, 2))),) + views[1:]
-    with pytest.raises(DisposeInputError, match="poses"):
-        solve_mvpose(ring_cameras, bad)
+    with pytest.raises(DisposeInputError, match="poses"):  # refused where the view is built
+        solve_mvpose(ring_cameras, (ViewDetections(poses=np.zeros((2, 15, 2))),) + views[1:])
 
 
 def test_vectorised_block_projection_matches_per_block_loop(rng):

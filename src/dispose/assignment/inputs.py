@@ -3,6 +3,8 @@
 """
 from __future__ import annotations
 
+import warnings
+
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -61,7 +63,14 @@ class PreparedFrame:
 
 
 def _top_candidates(c: DetectionCandidates, k: int) -> DetectionCandidates:
-    """Keep at most ``k`` candidates per view (highest root scores), in detection order."""
+    """Keep at most ``k`` candidates per view (highest root scores), in detection order; warns when
+    a view has more (those people cannot be found in that view)."""
+    most = max((int(s.shape[0]) for s in c.score), default=0)
+    if most > k:
+        warnings.warn(f"a view has more than {k} root candidates; Stage I keeps the {k} highest-scoring per view "
+                      f"(nodes.max_nodes_per_view, the release's K = {k} slots), so people beyond {k} per view are "
+                      "missed there: for crowds use --method compose or mvpose (or drop low-score detections)",
+                      stacklevel=4)
     parts = []
     for xy, s, p, i in zip(c.xy, c.score, c.pose, c.index):
         keep = torch.sort(torch.topk(s, k).indices).values if s.shape[0] > k else torch.arange(s.shape[0])

@@ -25,10 +25,12 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+import torch
 
 from dispose.checks import check_choice
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
+from dispose.geometry.cameras import ROTATION_TOLERANCE, intrinsics_problem, rotation_error
 
 NATIVE_FORMAT = "dispose.cameras"
 NATIVE_VERSION = 1
@@ -36,18 +38,6 @@ NATIVE_VERSION = 1
 # Unit conversions to the project's millimetres.
 CM_TO_MM = 10.0  # CMU Panoptic calibrations and poses are in cm
 M_TO_MM = 1000.0  # 4D Association RT and Shelf/Campus actorsGT.mat are in metres
-
-# |R R^T - I| and |det R - 1| above this reject a rotation; Shelf's R is stored
-# with 6 decimals, so its orthogonality error is ~1e-6.
-ROTATION_TOLERANCE = 1e-3
-
-# Intrinsics must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0; entries meant to be 0 or 1
-# may deviate by this much (files store them as printed floats).
-INTRINSICS_TOLERANCE = 1e-6
-
-# ours: camera centres of a real multi-view rig lie further apart than this; closer ones mean the
-# translations are not in millimetres (e.g. metres), and a warning says so.
-MIN_CAMERA_SPREAD_MM = 20.0
 
 # CMU Panoptic world is y-down (floor at y = 0, people at negative y). The
 # release remaps (x, y, z) -> (x, z, -y) so that z is up: X_new = M X_old.
@@ -109,7 +99,7 @@ def _array(value: Any, shape: tuple[int, ...], path: Path, field: str) -> np.nda
 
 def _rotation(value: Any, path: Path, field: str) -> np.ndarray:
     R = _array(value, (3, 3), path, field)
-    err = max(float(np.abs(R @ R.T - np.eye(3)).max()), abs(float(np.linalg.det(R)) - 1.0))
+    err = float(rotation_error(torch.from_numpy(R)))
     if err > ROTATION_TOLERANCE:
         raise DisposeInputError(f"is not a rotation matrix (|R R^T - I|, |det R - 1| reach {err:.3g})",
                                 file=path, field=field,
@@ -149,14 +139,10 @@ def _camera_entries(path: Path, camera_ids: Sequence[str] | None, layout: str) -
 
 def _check_intrinsics(K: np.ndarray, path: Path, field: str) -> None:
     """``K`` (3, 3) must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0."""
-    zero_one = np.abs(K[[1, 2, 2, 2], [0, 0, 1, 2]] - (0.0, 0.0, 0.0, 1.0)).max()
-    if zero_one > INTRINSICS_TOLERANCE:
-        raise DisposeInputError(f"is not an intrinsic matrix: the bottom row is {K[2].tolist()} and K[1][0] is "
-                                f"{K[1, 0]:g}", file=path, field=field,
-                                fix="write K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] in pixels")
-    if not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise DisposeInputError(f"focal lengths must be positive, got fx = {K[0, 0]:g}, fy = {K[1, 1]:g}",
-                                file=path, field=field, fix="write the focal lengths in pixels (> 0)")
+    problem = intrinsics_problem(torch.from_numpy(np.asarray(K, dtype=np.float64)))
+    if problem is not None:
+        raise DisposeInputError(problem, file=path, field=field,
+                                fix="write K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] in pixels (fx, fy > 0)")
 
 
 def _check_unique(names: Sequence[str], path: Path, field: str) -> None:
@@ -166,14 +152,6 @@ def _check_unique(names: Sequence[str], path: Path, field: str) -> None:
     if dup:
         raise DisposeInputError(f"camera name(s) {sorted(set(dup))} appear more than once", file=path, field=field,
                                 fix="give every camera its own name")
-
-
-def _warn_if_not_mm(t: np.ndarray, R: np.ndarray, path: Path) -> None:
-    centres = -np.einsum("vji,vj->vi", R, t)  # C = -R^T t, mm
-    spread = float(np.linalg.norm(centres - centres.mean(0), axis=1).max()) if len(t) > 1 else np.inf
-    if spread < MIN_CAMERA_SPREAD_MM:
-        warnings.warn(f"{path}: the camera centres lie within {spread:.3g} mm of their mean: are the translations "
-                      "in metres or centimetres? dispose expects millimetres (docs/formats.md)", stacklevel=3)
 
 
 def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[{name}]",
@@ -191,8 +169,9 @@ def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[
         if not (size > 0).all():
             raise DisposeInputError(f"image size must be positive, got {size.tolist()}", file=path,
                                     field=f"{where(name)}.{size_key}", fix="write (width, height) in pixels")
-    _warn_if_not_mm(np.stack(t), np.stack(R), path)
-    return Cameras.create(np.stack(K), np.stack(R), np.stack(t), np.stack(dist), np.stack(sizes), names=names)
+    # Cameras.create repeats the checks on the stacked arrays and warns about non-mm translations
+    return Cameras.create(np.stack(K), np.stack(R), np.stack(t), np.stack(dist), np.stack(sizes), names=names,
+                          source=str(path))
 
 
 # ----------------------------------------------------------------------------- VoxelPose

@@ -14,7 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
+
+NUM_POSE_JOINTS = 15  # ViewDetections.poses are Panoptic-15 (dispose.data.skeletons.PANOPTIC15)
 
 
 @dataclass(frozen=True)
@@ -23,7 +26,7 @@ class ViewDetections:
 
     Attributes:
         poses: (N, 15, 3) Panoptic-15 detections ``(x_px, y_px, score)``; a joint with
-            score 0 is missing. N may be 0.
+            score 0 (or a NaN / inf value, stored as 0) is missing. N may be 0.
         candidates: optional, per joint type of ``source_joint_set``, an (n_j, 3) array of
             unassigned candidates ``(x_px, y_px, score)``.
         pafs: optional part-affinity matrices, one (n_A, n_B) array per limb of
@@ -43,6 +46,29 @@ class ViewDetections:
     source_joint_set: str = "panoptic15"
     person_ids: np.ndarray | None = None
     face: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        """``poses`` as a float array (lists, torch tensors and integer arrays are converted; no
+        detection may also be an empty array of any shape), checked to be (N, 15, 3); a joint with a
+        NaN or inf value is stored as missing (0, 0, 0), as every method reads NaN."""
+        poses = self.poses
+        if not isinstance(poses, np.ndarray) or not np.issubdtype(poses.dtype, np.floating):
+            try:
+                poses = np.asarray(poses.detach().cpu() if hasattr(poses, "detach") else poses, dtype=np.float64)
+            except (TypeError, ValueError) as e:
+                raise DisposeInputError(f"poses are not numeric ({e})", field="ViewDetections.poses",
+                                        fix="give an (N, 15, 3) array of (x px, y px, score)") from None
+        if poses.size == 0:
+            poses = poses.reshape(0, NUM_POSE_JOINTS, 3)
+        if poses.ndim != 3 or poses.shape[1:] != (NUM_POSE_JOINTS, 3):
+            raise DisposeInputError(f"poses have shape {poses.shape}, expected (N, {NUM_POSE_JOINTS}, 3) Panoptic-15 "
+                                    "(x px, y px, score)", field="ViewDetections.poses",
+                                    fix="convert COCO-17 / BODY25 keypoints with dispose.data.skeletons.to_panoptic15")
+        bad = ~np.isfinite(poses).all(axis=-1)
+        if bad.any():
+            poses = np.where(bad[..., None], 0.0, poses)
+        if poses is not self.poses:
+            object.__setattr__(self, "poses", poses)
 
     @property
     def num_detections(self) -> int:

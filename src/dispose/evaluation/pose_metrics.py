@@ -32,6 +32,7 @@ Protocol (see docs/metrics.md for the full statement):
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
@@ -275,6 +276,18 @@ def valid_prediction_mask(scores: np.ndarray, pred_valid, threshold: float, dims
     return valid
 
 
+MIN_PERSON_EXTENT_MM = 100.0  # ours: a person's visible joints span more than this; less means metres or cm
+
+
+def _warn_if_not_mm(gt: np.ndarray, vis: np.ndarray) -> None:
+    """Warn when every GT person's visible joints span under :data:`MIN_PERSON_EXTENT_MM` (not mm?)."""
+    spans = [np.ptp(g[v], axis=0).max() for g, v in zip(gt, vis) if v.sum() >= 2]
+    if spans and max(spans) < MIN_PERSON_EXTENT_MM:
+        warnings.warn(f"every ground-truth person spans under {MIN_PERSON_EXTENT_MM:g} (largest {max(spans):.3g}): "
+                      "are the ground-truth poses in metres or centimetres? The metrics expect millimetres",
+                      stacklevel=3)
+
+
 class PoseEvaluator:
     """Accumulates frames and computes :class:`PoseEvalResult` (VoxelPose / DisPOSE protocol).
 
@@ -321,6 +334,7 @@ class PoseEvaluator:
         if not np.all(np.isfinite(gt[vis])):
             raise DisposeInputError("a visible GT joint has NaN or inf coordinates", field="gt_poses",
                                     fix="mark missing GT joints as not visible")
+        _warn_if_not_mm(gt, vis)
         self._records.add(pose_distance_matrix(pred, gt, vis), scores)
 
     def result(self) -> PoseEvalResult:

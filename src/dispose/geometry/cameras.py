@@ -14,12 +14,15 @@ stored. See :mod:`dispose.geometry` for the conventions.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, replace
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from dispose.checks import check_shape
+from dispose.errors import DisposeInputError
 from dispose.geometry.distortion import distort_normalized, undistort_normalized
 
 # A point counts as in front of a camera when its depth exceeds this (mm); as the release.
@@ -65,6 +68,90 @@ def project_points(points_world: torch.Tensor, K: torch.Tensor, R_w2c: torch.Ten
     return uv, depth
 
 
+# |R R^T - I| and |det R - 1| above this reject a rotation; Shelf's R is stored with 6 decimals,
+# so its orthogonality error is ~1e-6.
+ROTATION_TOLERANCE = 1e-3
+# K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0; entries meant to be 0 or 1 may
+# deviate by this much (files store them as printed floats).
+INTRINSICS_TOLERANCE = 1e-6
+# ours: camera centres of a real multi-view rig lie further apart than this; closer ones mean the
+# translations are not in millimetres (e.g. metres), and a warning says so.
+MIN_CAMERA_SPREAD_MM = 20.0
+
+
+def rotation_error(R: torch.Tensor) -> torch.Tensor:
+    """(...) the larger of max |R R^T - I| and |det R - 1| of (..., 3, 3) matrices (0 for a rotation)."""
+    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    ortho = (R @ R.transpose(-1, -2) - eye).abs().amax(dim=(-1, -2))
+    return torch.maximum(ortho, (torch.linalg.det(R) - 1).abs())
+
+
+def intrinsics_problem(K: torch.Tensor) -> str | None:
+    """What is wrong with one (3, 3) intrinsic matrix, or None when it is [[fx, s, cx], [0, fy, cy], [0, 0, 1]]
+    with fx, fy > 0."""
+    zero_one = float((K[[1, 2, 2, 2], [0, 0, 1, 2]] - K.new_tensor([0.0, 0.0, 0.0, 1.0])).abs().max())
+    if zero_one > INTRINSICS_TOLERANCE:
+        return f"is not an intrinsic matrix: the bottom row is {K[2].tolist()} and K[1][0] is {float(K[1, 0]):g}"
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        return f"focal lengths must be positive, got fx = {float(K[0, 0]):g}, fy = {float(K[1, 1]):g}"
+    return None
+
+
+def camera_spread_mm(R: torch.Tensor, t: torch.Tensor) -> float:
+    """Largest distance (mm) of a camera centre from the centres' mean (inf for one camera)."""
+    if R.shape[0] < 2:
+        return float("inf")
+    centres = -torch.einsum("vji,vj->vi", R, t)  # C = -R^T t
+    return float((centres - centres.mean(0)).norm(dim=1).max())
+
+
+def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist: torch.Tensor,
+                        image_size: torch.Tensor, names: Sequence[str], source: str = "") -> None:
+    """The checks of :meth:`Cameras.create` on arrays of the right shapes (errors name the camera)."""
+    where = source or None
+    for field_name, arr in (("K", K), ("R", R), ("t", t), ("dist", dist), ("image_size", image_size)):
+        bad = ~torch.isfinite(arr.reshape(arr.shape[0], -1)).all(dim=1)
+        if bad.any():
+            v = int(torch.nonzero(bad)[0])
+            raise DisposeInputError(f"camera '{names[v]}': {field_name} contains NaN or inf", file=where,
+                                    field=f"{field_name}[{v}]", fix="give finite calibration values")
+    err = rotation_error(R)
+    for v in range(K.shape[0]):
+        problem = intrinsics_problem(K[v])
+        if problem is not None:
+            raise DisposeInputError(f"camera '{names[v]}': K {problem}", file=where, field=f"K[{v}]",
+                                    fix="give K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] in pixels")
+        if float(err[v]) > ROTATION_TOLERANCE:
+            raise DisposeInputError(f"camera '{names[v]}': R is not a rotation matrix (|R R^T - I|, |det R - 1| "
+                                    f"reach {float(err[v]):.3g})", file=where, field=f"R[{v}]",
+                                    fix="give a proper world-to-camera rotation (orthonormal, det +1)")
+        if not bool((image_size[v] > 0).all()):
+            raise DisposeInputError(f"camera '{names[v]}': image size must be positive, got {image_size[v].tolist()}",
+                                    file=where, field=f"image_size[{v}]", fix="give (width, height) in pixels")
+    spread = camera_spread_mm(R, t)
+    if spread < MIN_CAMERA_SPREAD_MM:
+        warnings.warn(f"{source + ': ' if source else ''}the camera centres lie within {spread:.3g} mm of their mean: "
+                      "are the translations in metres or centimetres? dispose expects millimetres "
+                      "(docs/formats.md)", stacklevel=3)
+
+
+def _as_tensor(value, name: str, dtype: torch.dtype, source: str) -> torch.Tensor:
+    try:
+        return torch.as_tensor(np.asarray(value, dtype=np.float64) if not isinstance(value, torch.Tensor) else value,
+                               dtype=dtype)
+    except (TypeError, ValueError) as e:
+        raise DisposeInputError(f"{name} is not numeric ({e})", file=source or None, field=name,
+                                fix="give numbers (numpy array, torch tensor or nested lists)") from None
+
+
+def _need_shape(arr: torch.Tensor, shape: tuple[int, ...], name: str, source: str, fix: str) -> None:
+    ok = arr.ndim == len(shape) and all(want in (-1, got) for want, got in zip(shape, arr.shape))
+    if not ok or (shape[0] == -1):
+        want = "(V, " + ", ".join(str(n) for n in shape[1:]) + ")"
+        raise DisposeInputError(f"{name} has shape {tuple(arr.shape)}, expected {want}", file=source or None,
+                                field=name, fix=fix)
+
+
 @dataclass(frozen=True)
 class Cameras:
     """V calibrated cameras.
@@ -86,6 +173,11 @@ class Cameras:
     names: tuple[str, ...] = field(default=())
 
     def __post_init__(self) -> None:
+        for name in ("K", "R", "t", "dist", "image_size"):
+            if not isinstance(getattr(self, name), torch.Tensor):
+                raise DisposeInputError(f"Cameras.{name} is a {type(getattr(self, name)).__name__}, not a torch tensor",
+                                        field=name, fix="build cameras from arrays with Cameras.create(K, R, t, dist, "
+                                                        "image_size, names), which converts and checks them")
         dims: dict[str, int] = {}
         check_shape(self.K, "V 3 3", dims, "K")
         check_shape(self.R, "V 3 3", dims, "R")
@@ -100,23 +192,47 @@ class Cameras:
     # ----------------------------------------------------------------- construction
     @staticmethod
     def create(K, R, t, dist=None, image_size=None, names: Sequence[str] = (),
-               dtype: torch.dtype = torch.float64) -> "Cameras":
-        """Build from array-likes; ``dist`` may have 4, 5, or 8 entries per view (OpenCV order)."""
-        K = torch.as_tensor(K, dtype=dtype)
-        V = K.shape[0]
+               dtype: torch.dtype = torch.float64, source: str = "") -> "Cameras":
+        """Build from array-likes (numpy, torch, nested lists), checked.
+
+        Args:
+            K: (V, 3, 3) intrinsics, pixels. R: (V, 3, 3) world-to-camera rotations.
+            t: (V, 3) (or (V, 3, 1)) world-to-camera translations, mm.
+            dist: (V, 4 | 5 | 8) OpenCV coefficients, or None (no distortion).
+            image_size: (V, 2) or one (2,) for all cameras, (width, height) px; None = twice the
+                principal point.
+            names: V camera names (default "0".."V-1"). source: where the arrays came from (a
+                file), named in errors and warnings.
+
+        Raises :class:`DisposeInputError` (naming the camera and the array) for wrong shapes,
+        NaN/inf, a K that is not ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` with fx, fy > 0, an R
+        that is not a rotation, or a non-positive image size; warns when the camera centres lie
+        within :data:`MIN_CAMERA_SPREAD_MM` of each other (translations in metres?).
+        """
+        K = _as_tensor(K, "K", dtype, source)
+        V = K.shape[0] if K.ndim == 3 else -1
+        _need_shape(K, (V, 3, 3), "K", source, "one 3x3 K per camera, stacked: np.stack([K0, K1, ...])")
+        R = _as_tensor(R, "R", dtype, source)
+        _need_shape(R, (V, 3, 3), "R", source, "one 3x3 world-to-camera rotation per camera, stacked")
+        t = _as_tensor(t, "t", dtype, source)
+        t = t.squeeze(-1) if t.ndim == 3 and t.shape[-1] == 1 else t
+        _need_shape(t, (V, 3), "t", source, "one world-to-camera translation (mm) per camera, stacked")
         d = torch.zeros(V, 8, dtype=dtype)
         if dist is not None:
-            dist = torch.as_tensor(dist, dtype=dtype).reshape(V, -1)
+            dist = _as_tensor(dist, "dist", dtype, source).reshape(V, -1)
             if dist.shape[1] not in (4, 5, 8):
-                raise ValueError(f"distortion must have 4, 5 or 8 coefficients per camera, got {dist.shape[1]}")
+                raise DisposeInputError(f"{dist.shape[1]} distortion coefficients per camera", file=source or None,
+                                        field="dist", fix="give 4, 5 or 8 OpenCV coefficients (k1 k2 p1 p2 [k3 ...])")
             d[:, : dist.shape[1]] = dist
         if image_size is None:
             # no size known: assume the principal point is at the centre
             image_size = torch.stack([2 * K[:, 0, 2], 2 * K[:, 1, 2]], dim=-1).round()
-        return Cameras(K=K, R=torch.as_tensor(R, dtype=dtype).reshape(V, 3, 3),
-                       t=torch.as_tensor(t, dtype=dtype).reshape(V, 3), dist=d,
-                       image_size=torch.as_tensor(image_size, dtype=dtype).reshape(V, 2),
-                       names=tuple(names))
+        size = _as_tensor(image_size, "image_size", dtype, source)
+        size = size.expand(V, 2) if size.shape == (2,) else size
+        _need_shape(size, (V, 2), "image_size", source, "(width, height) in pixels, per camera or one for all")
+        names = tuple(names) if names else tuple(str(i) for i in range(V))
+        check_camera_arrays(K, R, t, d, size, names, source)
+        return Cameras(K=K, R=R, t=t, dist=d, image_size=size, names=names)
 
     @staticmethod
     def from_lookat(eye: torch.Tensor, target: torch.Tensor, focal: float | torch.Tensor,

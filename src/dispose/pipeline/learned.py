@@ -121,9 +121,11 @@ class Stage1Method:
         for V in sorted({f.num_views for f in frames} - self.views_seen):
             self.views_seen.add(V)
             if not lo <= V <= hi:
+                slow = " and, above 10 cameras, takes seconds per frame on a CPU" if V > hi else ""
                 warnings.warn(f"the shipped Stage I checkpoint was trained on {lo}-{hi} cameras; with {V} it may "
-                              "miss people: for this rig use --method mvpose (or mvpose+stage2), or train Stage I "
-                              f"on {V}-camera rigs (dispose train stage1 --config with data.views)", stacklevel=3)
+                              f"miss people{slow}: for this rig use --method mvpose (or mvpose+stage2), or train "
+                              f"Stage I on {V}-camera rigs (dispose train stage1 --config with data.views)",
+                              stacklevel=3)
 
     def __call__(self, frame: Frame) -> FramePrediction:
         self._check_rig([frame])

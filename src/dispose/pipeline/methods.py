@@ -21,10 +21,9 @@ from dispose.data.frames import Frame, ViewDetections
 from dispose.errors import DisposeInputError
 from dispose.evaluation.oracle import OracleConfig, oracle_association
 from dispose.geometry import Cameras
-from dispose.pipeline.output import FramePrediction
+from dispose.pipeline.output import FramePrediction, impute_missing_joints
 from dispose.precision import PRECISIONS
 from dispose.threads import torch_threads
-from dispose.regression.prior import MEAN_POSE_P15_MM
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
 from dispose.assignment.types import Association
 from dispose.solvers import registry
@@ -68,27 +67,6 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         check_choice(self.stage1_precision, PRECISIONS, "stage1_precision", "precision")
-
-
-def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Fill joints that could not be triangulated, for evaluation only.
-
-    A missing joint is placed at its mean-pose offset (:data:`MEAN_POSE_P15_MM`) from the
-    person's valid joints: the offsets are aligned on the centroid of the valid joints.
-    The output file still marks these joints ``null``; metrics need a value for every joint.
-
-    Args:
-        poses: (P, 15, 3) mm; valid: (P, 15) bool (each person has >= 1 valid joint).
-
-    Returns:
-        (P, 15, 3) mm with every joint filled.
-    """
-    prior = np.asarray(MEAN_POSE_P15_MM)  # (15, 3)
-    w = valid.astype(np.float64)[..., None]  # (P, 15, 1)
-    n = np.maximum(w.sum(1), 1.0)  # (P, 1)
-    shift = ((poses - prior[None]) * w).sum(1) / n  # (P, 3) aligns the prior on the valid joints
-    filled = prior[None] + shift[:, None, :]
-    return np.where(valid[..., None], poses, filled)
 
 
 def _prediction(tri: TriangulatedPoses, conf: np.ndarray, keep: np.ndarray, assoc: Association,

@@ -25,6 +25,7 @@ import numpy as np
 from dispose.data.skeletons import FACE5, PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write_text
+from dispose.regression.prior import MEAN_POSE_P15_MM
 
 FORMAT_NAME = "dispose.predictions"
 FORMAT_VERSION = 1
@@ -38,7 +39,8 @@ class FramePrediction:
         frame: frame index.
         poses: (P, 15, 3) world mm, Panoptic-15.
         scores: (P,) confidences in [0, 1].
-        valid: (P, 15) bool, joints that were triangulated.
+        valid: (P, 15) bool, joints that were triangulated; the others hold a mean-pose estimate
+            (:func:`impute_missing_joints`) so that metrics can be computed, and are ``null`` in the file.
         edges: optional (P, V) detection index per view (-1 = not seen) behind each person.
         face: optional (P, 5, 3) world mm face keypoints (FACE5: nose, l_eye, r_eye, l_ear, r_ear),
             used for the standard Shelf/Campus head; None when the detector had none.
@@ -100,8 +102,31 @@ def write_predictions(path: str | Path, preds: list[FramePrediction], method: st
     atomic_write_text(path, json.dumps(predictions_to_json(preds, method)))
 
 
+def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Fill joints that could not be triangulated, for evaluation only.
+
+    A missing joint is placed at its mean-pose offset (:data:`MEAN_POSE_P15_MM`) from the
+    person's valid joints: the offsets are aligned on the centroid of the valid joints.
+    The output file still marks these joints ``null`` (:func:`read_predictions` fills them the
+    same way); metrics need a value for every joint.
+
+    Args:
+        poses: (P, 15, 3) mm; valid: (P, 15) bool (each person has >= 1 valid joint).
+
+    Returns:
+        (P, 15, 3) mm with every joint filled.
+    """
+    prior = np.asarray(MEAN_POSE_P15_MM)  # (15, 3)
+    w = valid.astype(np.float64)[..., None]  # (P, 15, 1)
+    n = np.maximum(w.sum(1), 1.0)  # (P, 1)
+    shift = ((poses - prior[None]) * w).sum(1) / n  # (P, 3) aligns the prior on the valid joints
+    filled = prior[None] + shift[:, None, :]
+    return np.where(valid[..., None], poses, filled)
+
+
 def read_predictions(path: str | Path) -> list[FramePrediction]:
-    """Read a file written by :func:`write_predictions` (validates format and shapes)."""
+    """Read a file written by :func:`write_predictions` (validates format and shapes); joints stored as
+    ``null`` are ``valid`` False and filled by :func:`impute_missing_joints`, as the methods fill them."""
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
@@ -127,6 +152,7 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
             if with_face:
                 face[i], face_valid[i] = _read_joints(person["face"], F, path, where + ".face")
         scores = np.array([p["score"] for p in people], dtype=np.float64)
+        poses = impute_missing_joints(poses, valid)  # as in-process predictions: metrics see no joint at 0
         out.append(FramePrediction(int(fr["frame"]), poses, scores, valid,
                                    face=face if with_face else None, face_valid=face_valid if with_face else None))
     return out
