@@ -145,8 +145,8 @@ def _as_tensor(value, name: str, dtype: torch.dtype, source: str) -> torch.Tenso
 
 
 def _need_shape(arr: torch.Tensor, shape: tuple[int, ...], name: str, source: str, fix: str) -> None:
-    ok = arr.ndim == len(shape) and all(want in (-1, got) for want, got in zip(shape, arr.shape))
-    if not ok or (shape[0] == -1):
+    """``arr`` must have ``shape`` = (V, ...); the error shows the expected shape with V."""
+    if tuple(arr.shape) != shape:
         want = "(V, " + ", ".join(str(n) for n in shape[1:]) + ")"
         raise DisposeInputError(f"{name} has shape {tuple(arr.shape)}, expected {want}", file=source or None,
                                 field=name, fix=fix)
@@ -210,7 +210,7 @@ class Cameras:
         within :data:`MIN_CAMERA_SPREAD_MM` of each other (translations in metres?).
         """
         K = _as_tensor(K, "K", dtype, source)
-        V = K.shape[0] if K.ndim == 3 else -1
+        V = K.shape[0] if K.ndim == 3 else 0  # V = 0 never matches: the shape error below
         _need_shape(K, (V, 3, 3), "K", source, "one 3x3 K per camera, stacked: np.stack([K0, K1, ...])")
         R = _as_tensor(R, "R", dtype, source)
         _need_shape(R, (V, 3, 3), "R", source, "one 3x3 world-to-camera rotation per camera, stacked")
@@ -228,7 +228,7 @@ class Cameras:
             # no size known: assume the principal point is at the centre
             image_size = torch.stack([2 * K[:, 0, 2], 2 * K[:, 1, 2]], dim=-1).round()
         size = _as_tensor(image_size, "image_size", dtype, source)
-        size = size.expand(V, 2) if size.shape == (2,) else size
+        size = size.expand(V, 2).clone() if size.shape == (2,) else size
         _need_shape(size, (V, 2), "image_size", source, "(width, height) in pixels, per camera or one for all")
         names = tuple(names) if names else tuple(str(i) for i in range(V))
         check_camera_arrays(K, R, t, d, size, names, source)
