@@ -314,3 +314,26 @@ def test_the_python_api_example_of_the_docs_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     runpy.run_path(str(Path(__file__).resolve().parents[1] / "docs" / "scripts" / "api_example.py"))
     assert (tmp_path / "predictions.json").is_file()
+
+
+def test_in_memory_frames_get_the_readers_range_warnings_and_an_empty_run_warns():
+    from dataclasses import replace as dc_replace
+    from dispose.data.frames import Frame, ViewDetections
+    from dispose.pipeline.methods import make_method
+    from dispose.pipeline.run import run_method
+    scene = generate_frames(SceneConfig(num_people=(2, 2), num_views=3, seed=3), 2)
+    size = scene[0].cameras.image_size.numpy()
+
+    def built(f, scale):
+        views = tuple(ViewDetections(poses=v.poses * np.array([scale / size[i][0], scale / size[i][1], 1.0]))
+                      for i, v in enumerate(f.views))
+        return Frame(index=f.index, cameras=f.cameras, views=views)  # meta empty: built in Python
+    normalised = [built(f, 1.0) for f in scene]
+    with pytest.warns(UserWarning, match="in-memory detections: camera .*normalised coordinates"):
+        with pytest.warns(UserWarning, match="no person found, although 2 frames have detections"):
+            preds, _ = run_method(make_method("triangulate"), normalised, progress=False)
+    assert all(p.poses.shape[0] == 0 for p in preds)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        run_method(make_method("triangulate"), [dc_replace(f, meta={}) for f in scene], progress=False)

@@ -141,9 +141,4 @@ def run(args) -> int:
         paths = plot_frames(frames, preds, figures, max_figures)
         print(f"wrote {len(paths)} figure{'' if len(paths) == 1 else 's'} to {figures} (3D skeletons and their "
               "reprojection over each camera's detections)")
-    seen = sum(sum(len(v.poses) > 0 for v in f.views) >= 2 for f in frames)
-    if people == 0 and seen:
-        print(f"dispose predict: warning: no person found, although {seen} frames have detections in two or more "
-              "cameras: check that the calibration fits the detections (camera names, world-to-camera R and t, "
-              "t in millimetres, image size) and --min-score", file=sys.stderr)
-    return 0
+    return 0  # run_spec warned if nobody was found although cameras see people

@@ -11,6 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from dispose.data.frames import Frame
+from dispose.data.user_detections import check_detection_ranges
 from dispose.errors import DisposeInputError
 from dispose.evaluation import (AssociationEvaluator, AssociationResult, DualPcpEvaluator, PcpBothResult,
                                 PoseEvalResult, PoseEvaluator, RootEvalResult, RootEvaluator)
@@ -31,10 +32,37 @@ class RunTiming:
         return 1000.0 * self.seconds / max(self.frames, 1)
 
 
+IN_MEMORY = "in-memory detections"  # how the range warnings name frames built in Python (empty Frame.meta)
+
+
+def check_in_memory_inputs(frames: Sequence[Frame]) -> None:
+    """The file readers' range warnings (normalised coordinates, points far outside the image,
+    percentage scores; :func:`~dispose.data.user_detections.check_detection_ranges`) for frames built
+    in Python, which no reader checked (their ``meta`` is empty), once per camera rig."""
+    rigs: dict[int, list[Frame]] = {}
+    for f in frames:
+        if not f.meta:
+            rigs.setdefault(id(f.cameras), []).append(f)
+    for group in rigs.values():
+        check_detection_ranges(group, group[0].cameras, IN_MEMORY)
+
+
+def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
+    """Warn when no frame has a person although some have detections in two or more cameras (the
+    usual sign of a calibration that does not fit the detections)."""
+    seen = sum(sum(len(v.poses) > 0 for v in f.views) >= 2 for f in frames)
+    if seen and not any(p.poses.shape[0] for p in preds):
+        warnings.warn(f"no person found, although {seen} frames have detections in two or more cameras: check that "
+                      "the calibration fits the detections (camera order and names, world-to-camera R and t, t in "
+                      "millimetres, image size) and the minimum detection score", stacklevel=3)
+
+
 def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, desc: str = "frames",
                batch_frames: int = DEFAULT_BATCH_FRAMES) -> tuple[list[FramePrediction], RunTiming]:
     """Predict every frame, showing a progress bar; methods with ``predict_batch`` get chunks of
-    ``batch_frames`` frames (1 = frame by frame)."""
+    ``batch_frames`` frames (1 = frame by frame). Frames built in Python get the readers' range
+    warnings first; a run that finds nobody although cameras see people warns."""
+    check_in_memory_inputs(frames)
     out: list[FramePrediction] = []
     t0 = time.perf_counter()
     step = batch_frames if hasattr(method, "predict_batch") and batch_frames > 1 else 1
@@ -43,6 +71,7 @@ def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, d
             chunk = list(frames[s: s + step])
             out += predict_frames(method, chunk, batch_frames)
             bar.update(len(chunk))
+    warn_if_nobody_found(frames, out)
     return out, RunTiming(time.perf_counter() - t0, len(frames))
 
 
@@ -60,9 +89,11 @@ def run_spec(spec: MethodSpec, frames: Sequence[Frame], workers: int = 1, progre
         workers = usable
     if workers == 1:
         return run_method(spec.build(), frames, progress, desc, batch_frames)
+    check_in_memory_inputs(frames)
     t0 = time.perf_counter()
     with ParallelRunner(spec, workers, batch_frames) as runner:
         out = runner.predict(frames, progress, desc)
+    warn_if_nobody_found(frames, out)
     return out, RunTiming(time.perf_counter() - t0, len(frames))
 
 
