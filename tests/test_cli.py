@@ -337,3 +337,14 @@ def test_in_memory_frames_get_the_readers_range_warnings_and_an_empty_run_warns(
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         run_method(make_method("triangulate"), [dc_replace(f, meta={}) for f in scene], progress=False)
+
+
+def test_in_memory_checks_leave_a_view_count_mismatch_to_the_method():
+    from dispose.data.frames import Frame
+    from dispose.errors import DisposeInputError
+    from dispose.pipeline.methods import make_method
+    from dispose.pipeline.run import run_method
+    f = generate_frames(SceneConfig(num_people=(2, 2), num_views=4, seed=3), 1)[0]
+    with pytest.raises(DisposeInputError, match="3 views but 4 cameras"):
+        run_method(make_method("dispose-stage1"), [Frame(index=0, cameras=f.cameras, views=f.views[:3])],
+                   progress=False)

@@ -279,5 +279,8 @@ def test_ground_truth_in_metres_warns():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         PoseEvaluator().add_frame(gt_mm, np.ones(2), gt_mm)  # millimetres: quiet
-    with pytest.warns(UserWarning, match="metres or centimetres"):
+    with pytest.warns(UserWarning, match="poses in metres"):
         PoseEvaluator().add_frame(gt_mm, np.ones(2), gt_mm / 1000.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        PoseEvaluator().add_frame(np.zeros((1, 15, 3)), np.ones(1), np.zeros((1, 15, 3)))  # degenerate: no hint

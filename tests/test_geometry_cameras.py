@@ -148,3 +148,17 @@ def test_create_checks_arrays_like_the_calibration_readers():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Cameras.create(torch.as_tensor(K), R.tolist(), t.astype(np.float32))  # any array-like, no warning
+
+
+def test_create_broadcasts_one_distortion_and_checks_names():
+    from dispose.errors import DisposeInputError
+    K, R, t = _rig_arrays(4)
+    cams = Cameras.create(K, R, t, dist=np.array([0.1, 0.0, 0.0, 0.0, 0.0]))
+    assert cams.dist.shape == (4, 8) and cams.dist[:, 0].tolist() == [0.1] * 4
+    with pytest.raises(DisposeInputError, match="dist has shape") as e:
+        Cameras.create(K, R, t, dist=np.zeros((4, 6)))
+    assert e.value.field == "dist"
+    for names, message in ((["a", "b"], "2 names for 4 cameras"), ("abcd", "a string for 4 cameras")):
+        with pytest.raises(DisposeInputError, match=message) as e:
+            Cameras.create(K, R, t, names=names)
+        assert e.value.field == "names"

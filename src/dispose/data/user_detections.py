@@ -111,7 +111,7 @@ OUTSIDE_IMAGE_FRACTION = 0.5
 MAX_SCORE = 1.5
 
 
-def check_detection_ranges(frames: Sequence[Frame], cams: Cameras, source: Path) -> None:
+def check_detection_ranges(frames: Sequence[Frame], cams: Cameras, source: Path | str, stacklevel: int = 3) -> None:
     """Warn when a camera's detections look like another convention than pixels and [0, 1] scores.
 
     Per camera, over all frames: keypoints (score > 0) that never exceed
@@ -132,15 +132,16 @@ def check_detection_ranges(frames: Sequence[Frame], cams: Cameras, source: Path)
         if np.abs(seen[:, :2]).max() <= NORMALISED_COORD_LIMIT < min(W, H):
             warnings.warn(f"{source}: camera '{name}': every keypoint lies within {NORMALISED_COORD_LIMIT} px of "
                           "the image origin: normalised coordinates? dispose expects pixels of the original image",
-                          stacklevel=3)
+                          stacklevel=stacklevel)
         margin = OUTSIDE_IMAGE_FRACTION * np.array([W, H])
         outside = ((seen[:, :2] < -margin) | (seen[:, :2] > np.array([W, H]) + margin)).any(1).mean()
         if outside > OUTSIDE_IMAGE_FRACTION:
             warnings.warn(f"{source}: camera '{name}': {100 * outside:.0f} % of the keypoints lie far outside its "
-                          f"{W:g} x {H:g} image: wrong camera order, camera names or image size?", stacklevel=3)
+                          f"{W:g} x {H:g} image: wrong camera order, camera names or image size?",
+                          stacklevel=stacklevel)
         if seen[:, 2].max() > MAX_SCORE:
             warnings.warn(f"{source}: camera '{name}': keypoint scores reach {seen[:, 2].max():g}; dispose expects "
-                          "confidences in [0, 1] (divide percentages by 100)", stacklevel=3)
+                          "confidences in [0, 1] (divide percentages by 100)", stacklevel=stacklevel)
 
 
 def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto", min_score: float = 0.0,

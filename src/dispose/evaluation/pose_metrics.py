@@ -276,16 +276,17 @@ def valid_prediction_mask(scores: np.ndarray, pred_valid, threshold: float, dims
     return valid
 
 
-MIN_PERSON_EXTENT_MM = 100.0  # ours: a person's visible joints span more than this; less means metres or cm
+MIN_PERSON_EXTENT_MM = 100.0  # ours: a person's visible joints span more than this; less means metres
 
 
 def _warn_if_not_mm(gt: np.ndarray, vis: np.ndarray) -> None:
-    """Warn when every GT person's visible joints span under :data:`MIN_PERSON_EXTENT_MM` (not mm?)."""
-    spans = [np.ptp(g[v], axis=0).max() for g, v in zip(gt, vis) if v.sum() >= 2]
+    """Warn when every GT person of the frame whose visible joints span anything spans under
+    :data:`MIN_PERSON_EXTENT_MM` (poses in metres?); one message text, so it shows once."""
+    spans = [float(np.ptp(g[v], axis=0).max()) for g, v in zip(gt, vis) if v.sum() >= 2]
+    spans = [x for x in spans if x > 0]  # a degenerate (all-equal) pose says nothing about units
     if spans and max(spans) < MIN_PERSON_EXTENT_MM:
-        warnings.warn(f"every ground-truth person spans under {MIN_PERSON_EXTENT_MM:g} (largest {max(spans):.3g}): "
-                      "are the ground-truth poses in metres or centimetres? The metrics expect millimetres",
-                      stacklevel=3)
+        warnings.warn(f"every ground-truth person of a frame spans under {MIN_PERSON_EXTENT_MM:g}: are the "
+                      "ground-truth poses in metres? The metrics expect millimetres", stacklevel=3)
 
 
 class PoseEvaluator:

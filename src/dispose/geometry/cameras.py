@@ -219,10 +219,13 @@ class Cameras:
         _need_shape(t, (V, 3), "t", source, "one world-to-camera translation (mm) per camera, stacked")
         d = torch.zeros(V, 8, dtype=dtype)
         if dist is not None:
-            dist = _as_tensor(dist, "dist", dtype, source).reshape(V, -1)
-            if dist.shape[1] not in (4, 5, 8):
-                raise DisposeInputError(f"{dist.shape[1]} distortion coefficients per camera", file=source or None,
-                                        field="dist", fix="give 4, 5 or 8 OpenCV coefficients (k1 k2 p1 p2 [k3 ...])")
+            dist = _as_tensor(dist, "dist", dtype, source)
+            dist = dist.expand(V, -1) if dist.ndim == 1 else dist  # one set for every camera
+            if dist.numel() % max(V, 1) or dist.shape[0] != V or dist.reshape(V, -1).shape[1] not in (4, 5, 8):
+                raise DisposeInputError(f"dist has shape {tuple(dist.shape)}", file=source or None, field="dist",
+                                        fix="give (V, 4 | 5 | 8) OpenCV coefficients (k1 k2 p1 p2 [k3 ...]), or one "
+                                            "set for all cameras")
+            dist = dist.reshape(V, -1)
             d[:, : dist.shape[1]] = dist
         if image_size is None:
             # no size known: assume the principal point is at the centre
@@ -230,7 +233,10 @@ class Cameras:
         size = _as_tensor(image_size, "image_size", dtype, source)
         size = size.expand(V, 2).clone() if size.shape == (2,) else size
         _need_shape(size, (V, 2), "image_size", source, "(width, height) in pixels, per camera or one for all")
-        names = tuple(names) if names else tuple(str(i) for i in range(V))
+        if isinstance(names, str) or (names and len(names) != V):
+            raise DisposeInputError(f"{'a string' if isinstance(names, str) else f'{len(names)} names'} for {V} "
+                                    "cameras", file=source or None, field="names", fix=f"give a list of {V} names")
+        names = tuple(str(n) for n in names) if names else tuple(str(i) for i in range(V))
         check_camera_arrays(K, R, t, d, size, names, source)
         return Cameras(K=K, R=R, t=t, dist=d, image_size=size, names=names)
 

@@ -39,8 +39,9 @@ class FramePrediction:
         frame: frame index.
         poses: (P, 15, 3) world mm, Panoptic-15.
         scores: (P,) confidences in [0, 1].
-        valid: (P, 15) bool, joints that were triangulated; the others hold a mean-pose estimate
-            (:func:`impute_missing_joints`) so that metrics can be computed, and are ``null`` in the file.
+        valid: (P, 15) bool, joints that were triangulated; the others hold an estimate (a single-view
+            completion, else :func:`impute_missing_joints`) so that metrics can be computed, and are
+            ``null`` in the file.
         edges: optional (P, V) detection index per view (-1 = not seen) behind each person.
         face: optional (P, 5, 3) world mm face keypoints (FACE5: nose, l_eye, r_eye, l_ear, r_ear),
             used for the standard Shelf/Campus head; None when the detector had none.
@@ -107,8 +108,8 @@ def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
     A missing joint is placed at its mean-pose offset (:data:`MEAN_POSE_P15_MM`) from the
     person's valid joints: the offsets are aligned on the centroid of the valid joints.
-    The output file still marks these joints ``null`` (:func:`read_predictions` fills them the
-    same way); metrics need a value for every joint.
+    The output file still marks these joints ``null`` (:func:`read_predictions` fills them with this
+    estimate); metrics need a value for every joint.
 
     Args:
         poses: (P, 15, 3) mm; valid: (P, 15) bool (each person has >= 1 valid joint).
@@ -126,7 +127,8 @@ def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def read_predictions(path: str | Path) -> list[FramePrediction]:
     """Read a file written by :func:`write_predictions` (validates format and shapes); joints stored as
-    ``null`` are ``valid`` False and filled by :func:`impute_missing_joints`, as the methods fill them."""
+    ``null`` are ``valid`` False and filled by :func:`impute_missing_joints` (the methods fill a joint that
+    one camera saw with its single-view completion instead, which the file does not keep)."""
     path = Path(path)
     try:
         doc = json.loads(path.read_text())

@@ -39,12 +39,12 @@ def check_in_memory_inputs(frames: Sequence[Frame]) -> None:
     """The file readers' range warnings (normalised coordinates, points far outside the image,
     percentage scores; :func:`~dispose.data.user_detections.check_detection_ranges`) for frames built
     in Python, which no reader checked (their ``meta`` is empty), once per camera rig."""
-    rigs: dict[int, list[Frame]] = {}
-    for f in frames:
-        if not f.meta:
-            rigs.setdefault(id(f.cameras), []).append(f)
+    rigs: dict[tuple[str, ...], list[Frame]] = {}
+    for f in frames:  # a frame whose views do not match its cameras is left to the method's clear error
+        if not f.meta and len(f.views) == f.cameras.num_views:
+            rigs.setdefault(tuple(f.cameras.names), []).append(f)  # cameras rebuilt per frame: one rig
     for group in rigs.values():
-        check_detection_ranges(group, group[0].cameras, IN_MEMORY)
+        check_detection_ranges(group, group[0].cameras, IN_MEMORY, stacklevel=4)
 
 
 def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
