@@ -26,6 +26,7 @@ import yaml
 
 from dispose.assignment.model import Stage1Config, Stage1Model
 from dispose.configio import config_from_dict
+from dispose.data.duplicates import without_duplicates
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
 from dispose.pipeline.methods import Method, PipelineConfig, poses_from_association
@@ -128,10 +129,12 @@ class Stage1Method:
                               stacklevel=3)
 
     def __call__(self, frame: Frame) -> FramePrediction:
+        frame = without_duplicates(frame, self.cfg.duplicates)
         self._check_rig([frame])
         return self._poses(frame, self.model.associate([frame])[0])
 
     def predict_batch(self, frames: Sequence[Frame]) -> list[FramePrediction]:
+        frames = [without_duplicates(f, self.cfg.duplicates) for f in frames]
         self._check_rig(frames)
         return [self._poses(f, o) for f, o in zip(frames, self.model.associate(list(frames)))]
 

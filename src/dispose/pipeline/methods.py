@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from dispose.checks import check_choice
+from dispose.data.duplicates import DuplicateConfig, without_duplicates
 from dispose.data.frames import Frame, ViewDetections
 from dispose.errors import DisposeInputError
 from dispose.evaluation.oracle import OracleConfig, oracle_association
@@ -64,6 +65,8 @@ class PipelineConfig:
     # ours: dtype of the Stage I denoiser's sampling calls for dispose / dispose-stage1 (replaces the
     # checkpoint's diffusion.sampling_precision): "float32" or opt-in "bfloat16" (docs/benchmarks.md)
     stage1_precision: str = "float32"
+    # ours: duplicate detections of one person in a view (a detector without NMS) are ignored
+    duplicates: DuplicateConfig = field(default_factory=DuplicateConfig)
 
     def __post_init__(self) -> None:
         check_choice(self.stage1_precision, PRECISIONS, "stage1_precision", "precision")
@@ -143,6 +146,7 @@ def oracle_method(cfg: PipelineConfig) -> Method:
 def solver_method(solve: Solver, cfg: PipelineConfig) -> Method:
     """A method from an association solver: associate, triangulate, filter."""
     def predict(frame: Frame) -> FramePrediction:
+        frame = without_duplicates(frame, cfg.duplicates)
         with torch_threads(cfg.torch_threads):
             assoc = solve(frame.cameras, frame.views)
             return poses_from_association(frame.cameras, frame.views, assoc, cfg, frame.index)

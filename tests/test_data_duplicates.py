@@ -1,0 +1,56 @@
+"""Duplicate detections of one person in a view (a detector without NMS) are ignored by every method."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dispose.data.duplicates import DuplicateConfig, duplicate_mask, without_duplicates
+from dispose.data.frames import ViewDetections
+from dispose.data.synthetic import DetectionNoiseConfig, SceneConfig, generate_frames
+from dispose.pipeline.methods import PipelineConfig, make_method
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _scene():
+    return generate_frames(SceneConfig(num_people=(3, 3), num_views=4, seed=2, noise=DetectionNoiseConfig.clean()), 1)[0]
+
+
+def _duplicated(frame, shift_px=0.5):
+    views = []
+    for v in frame.views:
+        dup = v.poses.copy()
+        dup[..., :2] += shift_px
+        dup[..., 2] *= 0.9
+        views.append(ViewDetections(poses=np.concatenate([v.poses, dup])))
+    return replace(frame, views=tuple(views))
+
+
+def test_duplicates_are_found_and_distinct_people_are_not():
+    frame = _scene()
+    for v in frame.views:
+        assert not duplicate_mask(v.poses).any()  # three different people: no duplicate
+    for v in _duplicated(frame).views:
+        n = v.poses.shape[0] // 2
+        assert duplicate_mask(v.poses).tolist() == [False] * n + [True] * n  # the lower-scoring copies
+    far = _duplicated(frame, shift_px=40.0)
+    assert not any(duplicate_mask(v.poses).any() for v in far.views)  # 40 px apart: two people
+
+
+@pytest.mark.parametrize("method", ["triangulate", "compose", "mvpose", "dispose-stage1", "dispose"])
+def test_every_method_finds_each_person_once_despite_duplicates(method):
+    frame, m = _scene(), make_method(method)
+    with pytest.warns(UserWarning, match="duplicate detections of one person"):
+        pred = m(_duplicated(frame))
+    assert pred.poses.shape[0] == m(frame).poses.shape[0] == 3
+    kept = make_method(method, PipelineConfig(duplicates=DuplicateConfig(enabled=False)))(_duplicated(frame))
+    assert kept.poses.shape[0] == 6  # without the rule every copy is a person of its own
+
+
+def test_without_duplicates_keeps_rows_and_returns_the_frame_when_clean():
+    frame = _scene()
+    assert without_duplicates(frame) is frame
+    dup = without_duplicates(_duplicated(frame))
+    assert [v.poses.shape[0] for v in dup.views] == [2 * v.poses.shape[0] for v in frame.views]
