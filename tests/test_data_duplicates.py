@@ -15,7 +15,8 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _scene():
-    return generate_frames(SceneConfig(num_people=(3, 3), num_views=4, seed=2, noise=DetectionNoiseConfig.clean()), 1)[0]
+    scene = SceneConfig(num_people=(3, 3), num_views=4, seed=2, noise=DetectionNoiseConfig.clean())
+    return generate_frames(scene, 1)[0]
 
 
 def _duplicated(frame, shift_px=0.5):
