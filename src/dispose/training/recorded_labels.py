@@ -9,6 +9,7 @@ hold as many detections per camera as the labels (else the labels belong to othe
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import warnings
 from dataclasses import replace
@@ -28,11 +29,19 @@ RELABEL_FIX = ("label this recording again: dispose pseudo-label --calibration F
 
 
 def read_recording_labels(rec: RecordingConfig) -> PseudoLabels:
-    """The pseudo-label folder ``rec.pseudo_labels`` (format checks by the reader)."""
+    """The pseudo-label folder ``rec.pseudo_labels`` (format checks by the reader). A run reads it
+    several times (frames, checks, messages): the last folders read are kept while their index is
+    unchanged (every write rewrites the index)."""
     path = Path(rec.pseudo_labels)
     if not (path / INDEX_FILE).is_file():
         raise DisposeInputError(f"no {INDEX_FILE}: not a pseudo-label folder", file=path, field="--pseudo-labels",
                                 fix="pass a folder written by `dispose pseudo-label`")
+    st = (path / INDEX_FILE).stat()
+    return _read_cached(str(path.resolve()), st.st_size, st.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=2)
+def _read_cached(path: str, index_size: int, index_mtime_ns: int) -> PseudoLabels:
     return read_pseudo_labels(path)
 
 
