@@ -328,6 +328,11 @@ def test_in_memory_frames_get_the_readers_range_warnings_and_an_empty_run_warns(
         views = tuple(ViewDetections(poses=v.poses * np.array([scale / size[i][0], scale / size[i][1], 1.0]))
                       for i, v in enumerate(f.views))
         return Frame(index=f.index, cameras=f.cameras, views=views)  # meta empty: built in Python
+    negative = [Frame(index=f.index, cameras=f.cameras,
+                      views=tuple(ViewDetections(poses=v.poses * np.array([1.0, 1.0, -1.0])) for v in f.views))
+                for f in scene]
+    with pytest.warns(UserWarning, match="scores are negative; dispose reads a score <= 0 as a missing joint"):
+        run_method(make_method("triangulate"), negative, progress=False)
     normalised = [built(f, 1.0) for f in scene]
     with pytest.warns(UserWarning, match="in-memory detections: camera .*normalised coordinates"):
         with pytest.warns(UserWarning, match="no person found, although 2 frames have detections"):

@@ -47,7 +47,7 @@ def test_min_score_and_categories(tmp_path):
     ({"image_id": 0, "keypoints": [1.0] * 50, "score": 1.0}, "51 numbers"),
     ({"image_id": 0.5, "keypoints": [1.0] * 51, "score": 1.0}, "image_id"),
     ({"image_id": "3", "keypoints": [1.0] * 51, "score": 1.0}, "image_id"),
-    ({"image_id": 0, "keypoints": [float("nan")] * 51, "score": 1.0}, "NaN"),
+    ({"image_id": 0, "keypoints": [1.0] * 51, "score": float("nan")}, "score is NaN"),
     ({"keypoints": [1.0] * 51}, "image_id or keypoints"),
 ])
 def test_malformed_entries(tmp_path, entry, match):
@@ -151,3 +151,13 @@ def test_index_range_groups_only_the_frames_asked_for(data_root):
     assert [f.index for f in some] == [10, 11, 12]
     full = load_user_frames(body25, cams, frames=[11])[0]
     assert all(np.array_equal(a.poses, b.poses) for a, b in zip(some[1].views, full.views))
+
+
+def test_nan_and_null_keypoints_are_missing_joints(tmp_path):
+    kps = [10.0, 20.0, 0.9] * 17
+    kps[3:6] = [float("nan"), 5.0, 0.8]  # joint 1 NaN
+    kps[6] = None  # joint 2 null (JSON null)
+    text = json.dumps([{"image_id": 0, "keypoints": kps, "score": 0.9}])
+    (tmp_path / "0.json").write_text(text.replace("NaN", "null"))
+    view = read_coco_detections(tmp_path, ["0"])[0][0]
+    assert view.num_detections == 1 and np.isfinite(view.poses).all()

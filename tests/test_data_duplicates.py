@@ -55,3 +55,13 @@ def test_without_duplicates_keeps_rows_and_returns_the_frame_when_clean():
     assert without_duplicates(frame) is frame
     dup = without_duplicates(_duplicated(frame))
     assert [v.poses.shape[0] for v in dup.views] == [2 * v.poses.shape[0] for v in frame.views]
+
+
+def test_stage2_reads_the_detections_without_the_duplicates():
+    frame = _scene()
+    dup = replace(frame, views=(ViewDetections(poses=np.concatenate([frame.views[0].poses,
+                                                                     frame.views[0].poses[:1]])),) + frame.views[1:])
+    m = make_method("compose+stage2")
+    with pytest.warns(UserWarning, match="duplicate detections"):
+        got = m(dup)
+    assert np.array_equal(got.poses, m(frame).poses)  # the exact copy changes nothing, Stage II included

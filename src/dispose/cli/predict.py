@@ -125,7 +125,7 @@ def run(args) -> int:
     if span is not None and len(frames) < len(span):
         print(f"--frames {args.frames}: {len(frames)} of its {len(span)} frames have detections "
               f"({frames[0].index}..{frames[-1].index})")
-    if not frames:
+    if not any(len(v.poses) for f in frames for v in f.views):  # no frame, or frames of empty views only
         print(f"dispose predict: warning: {args.detections} holds no detections for any frame; the output will be "
               "empty", file=sys.stderr)
     print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")

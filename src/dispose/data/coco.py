@@ -70,16 +70,18 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[np.ndarray]]:
         if kps.size != KEYPOINT_LENGTH:
             raise DisposeInputError(f"expected {KEYPOINT_LENGTH} numbers (17 x (x, y, score)), got {kps.size}",
                                     file=path, field=f"[{n}].keypoints", fix="write COCO-17 keypoints")
-        score = entry.get("score", float(kps[2::3].mean()))
+        joints = kps.reshape(COCO17.num_joints, 3)
+        joints[~np.isfinite(joints).all(1)] = 0.0  # a NaN / inf / null keypoint is a missing joint (score 0)
+        score = entry.get("score", float(joints[:, 2].mean()))
         if isinstance(score, bool) or not isinstance(score, (int, float)):
             raise DisposeInputError(f"score is not a number: {score!r:.40}", file=path, field=f"[{n}].score",
                                     fix="write the detection confidence as a number in [0, 1]")
-        if not np.isfinite(kps).all() or not math.isfinite(score):
-            raise DisposeInputError("NaN or inf in keypoints or score", file=path, field=f"[{n}]",
+        if not math.isfinite(score):
+            raise DisposeInputError("the detection score is NaN or inf", file=path, field=f"[{n}].score",
                                     fix="drop or repair that detection")
         kept = by_frame.setdefault(frame, [])  # a frame stays, with no people, when all fall below min_score
         if score >= min_score:
-            kept.append(kps.reshape(COCO17.num_joints, 3))
+            kept.append(joints)
     if entries and other_category == len(entries):
         warnings.warn(f"{path}: all {len(entries)} entries have a category_id other than {PERSON_CATEGORY} (person) "
                       "and were skipped", stacklevel=3)

@@ -117,14 +117,17 @@ def check_detection_ranges(frames: Sequence[Frame], cams: Cameras, source: Path 
     Per camera, over all frames: keypoints (score > 0) that never exceed
     :data:`NORMALISED_COORD_LIMIT` are normalised coordinates; keypoints far outside the image
     (:data:`OUTSIDE_IMAGE_FRACTION`) mean swapped camera files or a wrong image size; scores above
-    :data:`MAX_SCORE` are percentages or logits. Each is a warning naming the camera, not an error (a detector may
-    legitimately report a few such points).
+    :data:`MAX_SCORE` are percentages or logits; negative scores are read as missing joints. Each is a
+    warning naming the camera, not an error (a detector may legitimately report a few such points).
     """
     for v, name in enumerate(cams.names):
         pts = [f.views[v].poses.reshape(-1, 3) for f in frames if len(f.views[v].poses)]
         if not pts:
             continue
         pts = np.concatenate(pts)
+        if (pts[:, 2] < 0).any():
+            warnings.warn(f"{source}: camera '{name}': some keypoint scores are negative; dispose reads a score "
+                          "<= 0 as a missing joint (expected confidences in [0, 1])", stacklevel=stacklevel)
         seen = pts[pts[:, 2] > 0]
         if not len(seen):
             continue

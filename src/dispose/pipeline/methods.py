@@ -178,7 +178,7 @@ def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: s
         from dispose.regression.refiner import make_stage2_refiner
         base = solver_method(make_solver(name[: -len(STAGE2_SUFFIX)], cfg), cfg)
         return with_stage2(base, make_stage2_refiner(stage2_checkpoint or checkpoint,
-                                                     threads=cfg.torch_threads or None))
+                                                     threads=cfg.torch_threads or None), cfg.duplicates)
     if name in ORACLE:
         return oracle_method(cfg)
     from dispose.pipeline.learned import make_learned_method

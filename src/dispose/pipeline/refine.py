@@ -7,11 +7,13 @@ and face points. People whose root cannot be found keep the base pose.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
 
+from dispose.data.duplicates import DuplicateConfig, without_duplicates
 from dispose.data.frames import Frame
 from dispose.pipeline.methods import Method
 from dispose.pipeline.output import FramePrediction
@@ -53,18 +55,26 @@ class Stage2On:
     decoder call per ``refiner.batch_frames`` frames of one rig).
     """
 
-    def __init__(self, base: Method, refiner: Stage2Refiner):
-        self.base, self.refiner = base, refiner
+    def __init__(self, base: Method, refiner: Stage2Refiner, duplicates: DuplicateConfig = DuplicateConfig()):
+        self.base, self.refiner, self.duplicates = base, refiner, duplicates
         if hasattr(base, "predict_batch"):
             self.predict_batch = self._predict_batch
 
     def __call__(self, frame: Frame) -> FramePrediction:
-        return refine_prediction(frame, self.base(frame), self.refiner)
+        return refine_prediction(self._clean(frame), self.base(frame), self.refiner)
 
     def _predict_batch(self, frames: Sequence[Frame]) -> list[FramePrediction]:
-        return refine_predictions(frames, self.base.predict_batch(frames), self.refiner)
+        return refine_predictions([self._clean(f) for f in frames], self.base.predict_batch(frames), self.refiner)
+
+    def _clean(self, frame: Frame) -> Frame:
+        """The frame Stage II reads: without the duplicate detections the base method ignored (its
+        warning was given there)."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return without_duplicates(frame, self.duplicates)
 
 
-def with_stage2(base: Method, refiner: Stage2Refiner) -> Method:
-    """``base`` followed by Stage II refinement (see :class:`Stage2On`)."""
-    return Stage2On(base, refiner)
+def with_stage2(base: Method, refiner: Stage2Refiner, duplicates: DuplicateConfig = DuplicateConfig()) -> Method:
+    """``base`` followed by Stage II refinement (see :class:`Stage2On`); ``duplicates``: the base
+    method's duplicate rule (``PipelineConfig.duplicates``), so that Stage II reads the same detections."""
+    return Stage2On(base, refiner, duplicates)
