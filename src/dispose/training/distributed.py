@@ -122,7 +122,7 @@ def rank_rng(rng: np.random.Generator, shard: Shard | None) -> np.random.Generat
     one draw of the shared ``rng`` (so ranks draw different samples, reproducibly)."""
     if shard is None or shard.world_size == 1:
         return rng
-    return np.random.default_rng([int(rng.integers(0, 2**62)), shard.rank])
+    return np.random.default_rng([int(rng.integers(0, RANK_SEED_RANGE)), shard.rank])
 
 
 def is_main_process() -> bool:

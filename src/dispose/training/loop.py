@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import logging
 import math
-from contextlib import contextmanager
 import re
 import signal
 import threading
 import time
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
