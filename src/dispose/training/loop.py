@@ -251,15 +251,11 @@ class _Run:
 
     # ------------------------------------------------------------------ resume
     def _restore(self, resume: bool) -> int:
-        if not resume:
-            if list_checkpoints(self.ckpt_dir):
-                raise DisposeInputError("the output folder already holds checkpoints", file=self.ckpt_dir,
-                                        fix="pass resume=True to continue that run, or choose a new output folder")
-            if self.ctx.is_main and self.log_path.exists():
-                self.log_path.unlink()
-            return 0
-        state = load_latest(self.ckpt_dir)
-        if state is None:  # nothing to resume (stopped before its first checkpoint): a fresh log
+        if not resume and list_checkpoints(self.ckpt_dir):
+            raise DisposeInputError("the output folder already holds checkpoints", file=self.ckpt_dir,
+                                    fix="pass resume=True to continue that run, or choose a new output folder")
+        state = load_latest(self.ckpt_dir) if resume else None
+        if state is None:  # a new run, or nothing to resume (stopped before its first checkpoint): a fresh log
             if self.ctx.is_main and self.log_path.exists():
                 self.log_path.unlink()
             return 0
