@@ -7,7 +7,6 @@ and face points. People whose root cannot be found keep the base pose.
 """
 from __future__ import annotations
 
-import warnings
 from dataclasses import replace
 from typing import Sequence
 
@@ -61,17 +60,12 @@ class Stage2On:
             self.predict_batch = self._predict_batch
 
     def __call__(self, frame: Frame) -> FramePrediction:
-        return refine_prediction(self._clean(frame), self.base(frame), self.refiner)
+        frame = without_duplicates(frame, self.duplicates)  # base and Stage II read the same detections
+        return refine_prediction(frame, self.base(frame), self.refiner)
 
     def _predict_batch(self, frames: Sequence[Frame]) -> list[FramePrediction]:
-        return refine_predictions([self._clean(f) for f in frames], self.base.predict_batch(frames), self.refiner)
-
-    def _clean(self, frame: Frame) -> Frame:
-        """The frame Stage II reads: without the duplicate detections the base method ignored (its
-        warning was given there)."""
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return without_duplicates(frame, self.duplicates)
+        frames = [without_duplicates(f, self.duplicates) for f in frames]
+        return refine_predictions(frames, self.base.predict_batch(frames), self.refiner)
 
 
 def with_stage2(base: Method, refiner: Stage2Refiner, duplicates: DuplicateConfig = DuplicateConfig()) -> Method:
