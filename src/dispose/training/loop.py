@@ -149,9 +149,10 @@ class TrainingInterrupted(KeyboardInterrupt):
 
 
 @contextmanager
-def export_when_interrupted(model: torch.nn.Module, model_config: Any, path: Path):
-    """Around :func:`train`: when it is interrupted, export the weights of the checkpoint it saved to
-    ``path`` as well (rank 0), so that an interrupted run can be used at once; the exception goes on."""
+def exporting_weights(model: torch.nn.Module, model_config: Any, path: Path):
+    """Around :func:`train`: export ``model``'s weights (+ ``model_config``) to ``path`` when it ends
+    (rank 0 only); when it is interrupted, those of the checkpoint it saved, so that an interrupted
+    run can be used at once (the exception goes on)."""
     try:
         yield
     except TrainingInterrupted as e:
@@ -161,6 +162,8 @@ def export_when_interrupted(model: torch.nn.Module, model_config: Any, path: Pat
             export_weights(model.cpu(), model_config, path)
             e.args = (f"{e.args[0]}; its weights are exported to {path} (--resume continues the run)",)
         raise
+    if is_main_process():  # under torchrun rank 0 writes the weights, as it writes the checkpoints
+        export_weights(model.cpu(), model_config, path)
 
 
 class _BatchesExhausted(Exception):

@@ -51,9 +51,9 @@ from dispose.fileio import atomic_write
 from dispose.solvers import registry
 from dispose.evaluation import AssociationEvaluator
 from dispose.geometry import Cameras
-from dispose.training.checkpoint import export_weights, load_model_weights
+from dispose.training.checkpoint import load_model_weights
 from dispose.training.distributed import Shard, is_main_process, rank_rng
-from dispose.training.loop import TrainConfig, TrainSummary, export_when_interrupted, train
+from dispose.training.loop import TrainConfig, TrainSummary, exporting_weights, train
 from dispose.training.recorded_labels import load_labelled_recording, stored_labels, warn_other_solver
 from dispose.training.schedule import OptimConfig
 
@@ -429,10 +429,8 @@ def train_stage1(cfg: Stage1TrainConfig, out_dir: str | Path, resume: bool = Fal
     if cfg.init_weights:
         load_model_weights(cfg.init_weights, model, strict=True)
     model_cfg = cfg.model
-    with export_when_interrupted(model, cfg.model, out_dir / EXPORT_NAME):
+    with exporting_weights(model, cfg.model, out_dir / EXPORT_NAME):
         summary = train(model, lambda m, b: stage1_loss(m, b, model_cfg), batch_fn(cache, cfg), cfg.train, out_dir,
                         config_to_save=cfg, resume=resume, progress=progress,
                         evaluate=lambda m, step: association_metrics(m, val))
-    if is_main_process():
-        export_weights(model, cfg.model, out_dir / EXPORT_NAME)
     return summary

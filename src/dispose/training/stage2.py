@@ -55,9 +55,9 @@ from dispose.regression.model import (Stage2Config, Stage2Model, load_stage2, ro
                                       stack_detections)
 from dispose.solvers import registry
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, PseudoLabelFrame, label_frame
-from dispose.training.checkpoint import export_weights, load_model_weights
-from dispose.training.distributed import Shard, is_main_process, rank_rng
-from dispose.training.loop import TrainConfig, TrainSummary, export_when_interrupted, train
+from dispose.training.checkpoint import load_model_weights
+from dispose.training.distributed import Shard, rank_rng
+from dispose.training.loop import TrainConfig, TrainSummary, exporting_weights, train
 from dispose.training.recorded_labels import (load_labelled_recording, read_recording_labels, stored_labels,
                                               warn_other_settings, warn_other_solver)
 from dispose.training.schedule import OptimConfig
@@ -400,11 +400,9 @@ def train_stage2(out_dir: str | Path, cfg: Stage2TrainConfig = Stage2TrainConfig
     if cfg.init_weights:
         load_model_weights(cfg.init_weights, model, strict=True)
     source = PseudoLabelSource(cfg, frames, stage1_roots)
-    with export_when_interrupted(model, cfg.model, Path(out_dir) / EXPORTED_WEIGHTS):
+    with exporting_weights(model, cfg.model, Path(out_dir) / EXPORTED_WEIGHTS):
         summary = train(model, partial(stage2_loss, loss_cfg=cfg.loss), source, tcfg, out_dir, config_to_save=cfg,
                         resume=resume, progress=progress)
-    if is_main_process():  # under torchrun rank 0 writes the weights, as it writes the checkpoints
-        export_weights(model.cpu(), cfg.model, Path(out_dir) / EXPORTED_WEIGHTS)
     return summary
 
 
