@@ -108,16 +108,8 @@ def _with_extras(rec, frames: range | None, share: float | None, labels: str | N
                                     fix="e.g. --synthetic-share 0.5 (as many synthetic frames as recorded ones)")
         rec = replace(rec, synthetic_share=float(share))
     if labels is not None:
-        from dispose.solvers.pseudo_label_format import INDEX_FILE
-        if Path(labels).is_file():
-            raise DisposeInputError("is a file: pass the pseudo-label folder", file=labels, field="--pseudo-labels",
-                                    fix=f"pass {Path(labels).parent}")
-        if not (Path(labels) / INDEX_FILE).is_file():
-            raise DisposeInputError(f"not a pseudo-label folder (no {INDEX_FILE})", file=labels,
-                                    field="--pseudo-labels",
-                                    fix="pass the --out folder of `dispose pseudo-label --calibration FILE "
-                                        "--detections DIR`")
-        rec = replace(rec, pseudo_labels=str(Path(labels).resolve()))
+        from dispose.training.recorded_labels import labels_folder
+        rec = replace(rec, pseudo_labels=str(labels_folder(labels).resolve()))
     return rec
 
 

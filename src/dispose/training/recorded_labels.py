@@ -28,14 +28,24 @@ RELABEL_FIX = ("label this recording again: dispose pseudo-label --calibration F
                "--out NEW_FOLDER, and pass --pseudo-labels NEW_FOLDER")
 
 
+def labels_folder(path: str | Path) -> Path:
+    """``path`` (``--pseudo-labels``) checked to be a pseudo-label folder: a folder holding its index."""
+    path = Path(path)
+    if path.is_file():
+        raise DisposeInputError("is a file: pass the pseudo-label folder", file=path, field="--pseudo-labels",
+                                fix=f"pass {path.parent}")
+    if not (path / INDEX_FILE).is_file():
+        raise DisposeInputError(f"not a pseudo-label folder (no {INDEX_FILE})", file=path, field="--pseudo-labels",
+                                fix="pass the --out folder of `dispose pseudo-label --calibration FILE "
+                                    "--detections DIR`")
+    return path
+
+
 def read_recording_labels(rec: RecordingConfig) -> PseudoLabels:
     """The pseudo-label folder ``rec.pseudo_labels`` (format checks by the reader). A run reads it
     several times (frames, checks, messages): the last folders read are kept while their index is
     unchanged (every write rewrites the index)."""
-    path = Path(rec.pseudo_labels)
-    if not (path / INDEX_FILE).is_file():
-        raise DisposeInputError(f"no {INDEX_FILE}: not a pseudo-label folder", file=path, field="--pseudo-labels",
-                                fix="pass a folder written by `dispose pseudo-label`")
+    path = labels_folder(rec.pseudo_labels)
     st = (path / INDEX_FILE).stat()
     return _read_cached(str(path.resolve()), st.st_size, st.st_mtime_ns)
 
@@ -181,5 +191,5 @@ def warn_other_settings(labels: PseudoLabels, cfg: PseudoLabelConfig) -> None:
                       f"config has {short_repr(now)}{more}; the stored labels are used as they are", stacklevel=2)
 
 
-__all__ = ["load_labelled_recording", "stored_labels", "read_recording_labels", "labels_solver",
+__all__ = ["labels_folder", "load_labelled_recording", "stored_labels", "read_recording_labels", "labels_solver",
            "warn_other_settings", "warn_other_solver", "labels_digest", "check_digest"]
