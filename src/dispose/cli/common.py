@@ -72,6 +72,17 @@ def _writable_parent(target: Path) -> bool:
     return parent is not None and parent.is_dir() and os.access(parent, os.W_OK | os.X_OK)
 
 
+def check_recording_files(calibration: str | None, detections: str | None) -> None:
+    """``--calibration FILE --detections DIR`` name a recording: both are given and both exist."""
+    if not (calibration and detections):
+        flag = "--detections" if calibration else "--calibration"
+        raise DisposeInputError(f"a recording needs {flag} too", field=flag,
+                                fix="give --calibration FILE and --detections DIR together")
+    for flag, path in (("--calibration", calibration), ("--detections", detections)):
+        if not Path(path).exists():
+            raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
+
+
 def check_output_dir(path: str | Path, flag: str, inputs: Sequence[str | Path] = ()) -> Path:
     """An output folder path: an existing folder or a new one in a writable place, not one of the
     ``inputs`` (files or folders the command reads) and not inside an input folder."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from dispose.cli.common import check_output_dir, parse_range
+from dispose.cli.common import check_output_dir, check_recording_files, parse_range
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.data.recording import NO_LIMIT, load_recording_frames, source_fingerprint
@@ -43,19 +43,13 @@ def _check_recording_args(args) -> str:
     if args.data is not None:
         raise DisposeInputError("--data and --calibration/--detections name two sources", field="--data",
                                 fix="pass a dataset with --data, or a recording with --calibration and --detections")
-    if not (args.calibration and args.detections):
-        flag = "--detections" if args.calibration else "--calibration"
-        raise DisposeInputError(f"a recording needs {flag} too", field=flag,
-                                fix="give --calibration FILE and --detections DIR together")
+    check_recording_files(args.calibration, args.detections)
     if args.dataset is not None:
         raise DisposeInputError("--dataset names a dataset kind; --calibration/--detections are a recording",
                                 field="--dataset", fix="drop --dataset (or use --data DIR for a dataset)")
     if args.simulate_detections is not None:
         raise DisposeInputError("--simulate-detections does not apply to a recording (it has its own detections)",
                                 field="--simulate-detections", fix="drop --simulate-detections")
-    for flag, path in (("--calibration", args.calibration), ("--detections", args.detections)):
-        if not Path(path).exists():
-            raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
     _check_out(args.out, (args.calibration, args.detections))
     return RECORDING
 

@@ -75,7 +75,7 @@ def recording_config(args, base):
     """``base`` (a :class:`~dispose.data.recording.RecordingConfig`) with ``--calibration`` /
     ``--detections`` / ``--frames`` / ``--synthetic-share`` / ``--pseudo-labels`` (absolute paths);
     None when no recording flag is given."""
-    from dispose.cli.common import parse_range
+    from dispose.cli.common import check_recording_files, parse_range
     frames = parse_range(getattr(args, "frames", None))
     share = getattr(args, "synthetic_share", None)
     labels = getattr(args, "pseudo_labels", None)
@@ -87,13 +87,7 @@ def recording_config(args, base):
         if frames is None and share is None and labels is None:
             return None
         return _with_extras(base, frames, share, labels)
-    if not (args.calibration and args.detections):
-        flag = "--detections" if args.calibration else "--calibration"
-        raise DisposeInputError(f"training on a recording needs {flag} too", field=flag,
-                                fix="give --calibration FILE and --detections DIR together")
-    for flag, path in (("--calibration", args.calibration), ("--detections", args.detections)):
-        if not Path(path).exists():
-            raise DisposeInputError("not found", file=path, field=flag, fix="check the path")
+    check_recording_files(args.calibration, args.detections)
     out = replace(base, calibration=str(Path(args.calibration).resolve()),
                   detections=str(Path(args.detections).resolve()))
     return _with_extras(out, frames, share, labels)
