@@ -178,20 +178,19 @@ def check_resume(saved, cfg, out: Path) -> None:
 
 
 def with_labels_digest(cfg, saved):
-    """A new run on stored pseudo-labels records their digest; a resumed one must find the same labels
-    (a changed folder path is left to :func:`check_resume`, which names the key)."""
+    """A new run on stored pseudo-labels records their digest; a resumed one (whose config starts
+    from ``saved``, digest included) must find the same labels (a changed folder path is left to
+    :func:`check_resume`, which names the key)."""
     rec = cfg.data.recording
     if not rec.pseudo_labels:
         return cfg
     from dispose.training.recorded_labels import check_digest, labels_digest
     if saved is not None:
-        old = saved.data.recording
-        if old.pseudo_labels == rec.pseudo_labels and old.pseudo_labels_digest:
-            check_digest(old)
-        return cfg if old.pseudo_labels != rec.pseudo_labels else replace(
-            cfg, data=replace(cfg.data, recording=replace(rec, pseudo_labels_digest=old.pseudo_labels_digest)))
-    return replace(cfg, data=replace(cfg.data, recording=replace(rec, pseudo_labels_digest=labels_digest(
-        rec.pseudo_labels))))
+        if saved.data.recording.pseudo_labels == rec.pseudo_labels:
+            check_digest(saved.data.recording)
+        return cfg
+    digest = labels_digest(rec.pseudo_labels)
+    return replace(cfg, data=replace(cfg.data, recording=replace(rec, pseudo_labels_digest=digest)))
 
 
 # ----------------------------------------------------------------------------- the stages
