@@ -94,7 +94,6 @@ def _run_stage1(args, out: Path, cfg, frames) -> None:
 
 def stage2_roots(cfg, stage1_run: Path | None):
     """(cfg with the Stage I weights recorded, roots callable) for ``root_source: stage1``, else (cfg, None)."""
-    from dataclasses import replace
     if cfg.root_source != "stage1":
         return cfg, None
     from dispose.pipeline.learned import resolve_checkpoint, stage1_roots_fn
@@ -118,7 +117,7 @@ def check_stage2_data(cfg, frames) -> None:
 def _run_stage2(args, out: Path, cfg, frames, stage1_run: Path | None = None) -> None:
     """Train Stage II with the run config ``cfg``; ``frames``: its recording's frames (None: synthetic);
     ``stage1_run``: the Stage I that ``train all`` just trained (its roots for ``root_source: stage1``)."""
-    from dispose.training.stage2 import solver_name, train_stage2
+    from dispose.training.stage2 import EXPORTED_WEIGHTS, solver_name, train_stage2
     if frames is not None:
         print(recording_text(cfg.data.recording, frames, solver_name(cfg.data.solver)))
     print_init(cfg, out, args)
@@ -127,7 +126,7 @@ def _run_stage2(args, out: Path, cfg, frames, stage1_run: Path | None = None) ->
         print(f"Stage II roots from Stage I ({cfg.stage1_checkpoint})")
     summary = train_stage2(out, cfg, resume=bool(args.resume), frames=frames, stage1_roots=roots)
     print(f"stage2: {trained_text(summary)} ({summary.wall_s:.0f} s){loss_text(summary)}")
-    print(f"weights: {out / 'model.safetensors'}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
+    print(f"weights: {out / EXPORTED_WEIGHTS}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
 
 
 def run(args) -> int:

@@ -198,8 +198,7 @@ def experiment_cameras(data_root: Path, checkpoint: str | None, tag: str) -> tup
 def experiment_ablation(frames: Sequence[Frame], checkpoint: str | None, tag: str) -> tuple[str, dict]:
     from dispose.evaluation.oracle import oracle_association
     from dispose.pipeline.methods import PipelineConfig
-    from dispose.pipeline.output import impute_missing_joints
-    from dispose.pipeline.output import FramePrediction
+    from dispose.pipeline.output import FramePrediction, impute_missing_joints
     from dispose.pipeline.refine import with_stage2
     from dispose.solvers.pose_triangulation import triangulate_people
     ref, cfg = _refiner(checkpoint), PipelineConfig()
