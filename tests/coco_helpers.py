@@ -16,18 +16,25 @@ def p15_to_coco(p15: np.ndarray) -> np.ndarray:
     return out
 
 
-def predict_from_coco_folder(tmp_path, frames, method: str, extra: tuple[str, ...] = ()) -> int:
-    """Write ``frames``' calibration and detections as a user would, run ``dispose predict``; the exit code.
-
-    Files: ``tmp_path/calib.json`` (native format), ``tmp_path/dets/<camera>.json`` (COCO results),
-    output ``tmp_path/poses.json``.
-    """
-    from dispose.cli.main import main
+def write_coco_folder(tmp_path, frames) -> None:
+    """Write ``frames``' calibration and detections as a user would: ``tmp_path/calib.json`` (native
+    format) and ``tmp_path/dets/<camera>.json`` (COCO results)."""
     from dispose.data.calibration import write_native_calibration
     from dispose.data.coco import write_coco_detections
     cams = frames[0].cameras
     write_native_calibration(cams, tmp_path / "calib.json")
     write_coco_detections(tmp_path / "dets", cams.names,
                           {f.index: [p15_to_coco(v.poses) for v in f.views] for f in frames})
+
+
+def predict_on_coco_folder(tmp_path, method: str, extra: tuple[str, ...] = ()) -> int:
+    """``dispose predict`` on the files of :func:`write_coco_folder`, output ``tmp_path/poses.json``; the exit code."""
+    from dispose.cli.main import main
     return main(["predict", "--calibration", str(tmp_path / "calib.json"), "--detections", str(tmp_path / "dets"),
                  "--out", str(tmp_path / "poses.json"), "--method", method, *extra])
+
+
+def predict_from_coco_folder(tmp_path, frames, method: str, extra: tuple[str, ...] = ()) -> int:
+    """:func:`write_coco_folder`, then :func:`predict_on_coco_folder`; the exit code."""
+    write_coco_folder(tmp_path, frames)
+    return predict_on_coco_folder(tmp_path, method, extra)

@@ -35,12 +35,16 @@ def test_batched_run_equals_frame_by_frame():
 
 def test_two_workers_equal_one_process_in_frame_order():
     fs = frames()
-    ref, _ = run_spec(MethodSpec("dispose"), fs, workers=1, progress=False, batch_frames=2)
+    chunks_one, chunks_two = [], []
+    ref, _ = run_spec(MethodSpec("dispose"), fs, workers=1, progress=False, batch_frames=2, on_chunk=chunks_one.append)
     with ParallelRunner(MethodSpec("dispose"), 2, batch_frames=2, warmup=fs[0]) as runner:
         assert runner.startup_seconds > 0
-        got = runner.predict(fs)
+        got = runner.predict(fs, on_chunk=chunks_two.append)
         assert runner.predict([]) == []
     same(ref, got, atol=1e-3)
+    # every chunk reaches on_chunk as it is done, in frame order (what resumable predict runs save)
+    for chunks in (chunks_one, chunks_two):
+        assert len(chunks) > 1 and [p.frame for c in chunks for p in c] == [f.index for f in fs]
 
 
 def test_bad_checkpoint_is_a_clear_error_before_any_worker_starts(tmp_path):

@@ -63,3 +63,18 @@ def atomic_write_stream(path: str | Path, write: Callable[[BinaryIO], None]) -> 
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     atomic_write_stream(path, lambda f: f.write(text.encode("utf-8")))
+
+
+def files_below(path: str | Path) -> list[Path]:
+    """Every file under ``path`` (recursively, sorted); ``[path]`` when it is a file."""
+    d = Path(path)
+    return sorted(p for p in d.rglob("*") if p.is_file()) if d.is_dir() else [d]
+
+
+def file_stats(files: list[Path], names: list[str]) -> list[list]:
+    """``[name, size in bytes, mtime_ns]`` of each file: what runs store to notice later edits."""
+    out = []
+    for f, name in zip(files, names):
+        st = Path(f).stat()
+        out.append([name, st.st_size, st.st_mtime_ns])
+    return out

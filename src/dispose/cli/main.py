@@ -88,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "each camera's 2D detections")
     p.add_argument("--max-figures", type=int, default=None, metavar="N",
                    help="with --figures: at most N frames, evenly spaced (default 10)")
+    p.add_argument("--no-resume", action="store_true",
+                   help="predict every frame again instead of continuing an interrupted run (whose finished "
+                        "frames are kept in OUT.partial/)")
     _add_method(p, "dispose")
     _add_run_options(p)
 

@@ -8,15 +8,18 @@ import numpy as np
 
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
 from dispose.cli.common import check_output_dir, check_output_file, check_positive, parse_range
+from dispose import __version__
 from dispose.data.calibration import (CALIBRATION_FORMATS, calibration_format, load_calibration_with_sizes,
                                       reader_options)
+from dispose.data.recording import source_fingerprint
 from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import detect_layout, load_user_frames
 from dispose.errors import DisposeInputError
+from dispose.fileio import file_stats, files_below
 from dispose.geometry import Cameras
 from dispose.pipeline.methods import PipelineConfig
-from dispose.pipeline.output import write_predictions
 from dispose.pipeline.parallel import MethodSpec
+from dispose.pipeline.resumable import PredictionInterrupted, ResumableRun
 from dispose.pipeline.run import run_spec
 
 # the command-line flag of each calibration reader option
@@ -96,6 +99,46 @@ def warn_rootless(frames, method: str) -> None:
               "--method mvpose (or mvpose+stage2) uses every joint", file=sys.stderr)
 
 
+def _model_identity(checkpoint: str | None) -> object:
+    """How a run's settings name a checkpoint flag: None (shipped) or its path and files' stats."""
+    if checkpoint is None or checkpoint == "shipped":
+        return checkpoint
+    path = Path(checkpoint).resolve()
+    if not path.exists():
+        return str(path)  # the method's loader reports it
+    return {"path": str(path), "files": file_stats(files_below(path), [p.name for p in files_below(path)])}
+
+
+def run_settings(args) -> dict:
+    """Everything of a predict run that changes its predictions (a resume must have the same); the
+    frame range, workers and batch size do not (each frame is predicted the same way)."""
+    return {"dispose": __version__, "calibration": str(Path(args.calibration).resolve()),
+            "detections": str(Path(args.detections).resolve()),
+            "files": source_fingerprint(args.calibration, args.detections),
+            "checkpoint": _model_identity(args.checkpoint), "stage2_checkpoint": _model_identity(args.stage2_checkpoint),
+            "precision": args.precision, "min_score": args.min_score, "cameras": args.cameras, "setup": args.setup,
+            "image_size": args.image_size, "first_frame": args.first_frame}
+
+
+def _predict(spec: MethodSpec, todo: list, args, run: ResumableRun, total: int):
+    """Predict ``todo``, handing every finished chunk to ``run`` (saved in parts as it goes); on Ctrl-C
+    or SIGTERM the frames done are saved and :class:`PredictionInterrupted` says how to continue."""
+    if not todo:
+        return [], None
+    try:
+        preds, timing = run_spec(spec, todo, args.workers, desc=args.method, batch_frames=args.batch_frames,
+                                 on_chunk=run.add)
+    except KeyboardInterrupt:
+        run.flush()
+        raise PredictionInterrupted(run.saved, total, run.folder) from None
+    return preds, timing
+
+
+def _in_frame_order(frames: list, preds: list) -> list:
+    by_frame = {p.frame: p for p in preds}
+    return [by_frame[f.index] for f in frames]
+
+
 def run(args) -> int:
     check_positive(args.workers, "--workers", "the number of workers")
     check_positive(args.batch_frames, "--batch-frames", "the batch size")
@@ -132,10 +175,20 @@ def run(args) -> int:
     warn_rootless(frames, args.method)
     spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
                       args.stage2_checkpoint)
-    preds, timing = run_spec(spec, frames, args.workers, desc=args.method, batch_frames=args.batch_frames)
-    write_predictions(out, preds, args.method)
+    run = ResumableRun.open(out, args.method, run_settings(args), resume=not args.no_resume)
+    todo = run.todo(frames)
+    if len(todo) < len(frames):
+        print(f"resuming: {len(frames) - len(todo)} of {len(frames)} frames were saved by an interrupted run "
+              f"({run.folder}); predicting the other {len(todo)} (--no-resume starts over)")
+    preds, timing = _predict(spec, todo, args, run, len(frames))
+    kept = run.finish(out, frames)
+    preds = _in_frame_order(frames, preds + run.saved_predictions(frames, exclude=preds))
     people = sum(p.poses.shape[0] for p in preds)
-    print(f"wrote {out}: {people} people in {len(preds)} frames ({timing.ms_per_frame:.1f} ms per frame)")
+    speed = f" ({timing.ms_per_frame:.1f} ms per frame)" if todo else ""
+    print(f"wrote {out}: {people} people in {len(preds)} frames{speed}")
+    if kept:
+        print(f"kept {run.folder}: it holds {kept} saved frames outside --frames {args.frames}, which a later run "
+              "of this command over them will use (delete the folder if you do not need them)")
     if figures is not None:
         from dispose.pipeline.visualize import plot_frames
         paths = plot_frames(frames, preds, figures, max_figures)

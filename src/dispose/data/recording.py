@@ -19,6 +19,7 @@ from dispose.data.calibration import ImageSizeEstimatedWarning, load_calibration
 from dispose.data.frames import Frame
 from dispose.data.user_detections import load_user_frames
 from dispose.errors import DisposeInputError
+from dispose.fileio import file_stats, files_below
 
 TO_THE_END = -1  # RecordingConfig.frames stop: every frame from start on
 NO_LIMIT = 2**62  # a frame index and a frame count beyond any recording
@@ -77,20 +78,6 @@ class RecordingConfig:
         return bool(self.calibration)
 
 
-def _files(path: str | Path) -> list[Path]:
-    """Every file under ``path`` (recursively, sorted); ``[path]`` when it is a file."""
-    d = Path(path)
-    return sorted(p for p in d.rglob("*") if p.is_file()) if d.is_dir() else [d]
-
-
-def _stats(files: list[Path], names: list[str]) -> list[list]:
-    out = []
-    for f, name in zip(files, names):
-        st = f.stat()
-        out.append([name, st.st_size, st.st_mtime_ns])
-    return out
-
-
 def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
     """``[name, size, mtime_ns]`` of the calibration and of every file in the detection folder and
     in the pseudo-label folder (recursively; a folder that is a file: itself), so that caches notice
@@ -98,18 +85,18 @@ def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
     files = [Path(cfg.calibration)]
     for folder in (cfg.detections, cfg.pseudo_labels):
         if folder:
-            files += _files(folder)
-    return _stats(files, [str(f) for f in files])
+            files += files_below(folder)
+    return file_stats(files, [str(f) for f in files])
 
 
 def source_fingerprint(calibration: str | Path, detections: str | Path) -> list[list]:
     """``[name, size, mtime_ns]`` of a recording's calibration (name ``calibration``) and detection
     files (names relative to the folder): what ``dispose pseudo-label`` stores to notice later that
     the files it labelled have changed."""
-    det = _files(detections)
+    det = files_below(detections)
     root = Path(detections)
     names = ["calibration"] + [str(f.relative_to(root)) if root.is_dir() else f.name for f in det]
-    return _stats([Path(calibration)] + det, names)
+    return file_stats([Path(calibration)] + det, names)
 
 
 def synthetic_count(recorded: int, share: float) -> int:

@@ -67,21 +67,23 @@ def _joint_list(poses: np.ndarray, valid: np.ndarray) -> list:
     return [[round(float(c), 2) for c in poses[j]] if valid[j] else None for j in range(len(poses))]
 
 
-def predictions_to_json(preds: list[FramePrediction], method: str) -> dict:
-    frames, any_face = [], False
-    for p in preds:
-        valid = p.valid if p.valid is not None else np.ones(p.poses.shape[:2], bool)
-        people = []
-        for i in range(p.poses.shape[0]):
-            person = {"id": i, "score": round(float(p.scores[i]), 5), "joints": _joint_list(p.poses[i], valid[i])}
-            if p.face is not None:
-                person["face"] = _joint_list(p.face[i], p.face_valid[i])
-                any_face = True
-            people.append(person)
-        frames.append({"frame": int(p.frame), "people": people})
+def frame_entry(p: FramePrediction) -> dict:
+    """One frame of the file's ``frames`` list (joints that were not triangulated are ``null``)."""
+    valid = p.valid if p.valid is not None else np.ones(p.poses.shape[:2], bool)
+    people = []
+    for i in range(p.poses.shape[0]):
+        person = {"id": i, "score": round(float(p.scores[i]), 5), "joints": _joint_list(p.poses[i], valid[i])}
+        if p.face is not None:
+            person["face"] = _joint_list(p.face[i], p.face_valid[i])
+        people.append(person)
+    return {"frame": int(p.frame), "people": people}
+
+
+def predictions_document(entries: list[dict], method: str) -> dict:
+    """The whole file from its frame entries (:func:`frame_entry`), in the given order."""
     doc = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "method": method,
-           "joint_names": list(PANOPTIC15.joints), "units": "mm", "frames": frames}
-    if any_face:
+           "joint_names": list(PANOPTIC15.joints), "units": "mm", "frames": entries}
+    if any("face" in person for e in entries for person in e["people"]):
         doc["face_joint_names"] = list(FACE5.joints)
     return doc
 
@@ -100,7 +102,12 @@ def _read_joints(entries, n: int, path: Path, where: str) -> tuple[np.ndarray, n
 
 def write_predictions(path: str | Path, preds: list[FramePrediction], method: str) -> None:
     """Write predictions as JSON, atomically."""
-    atomic_write_text(path, json.dumps(predictions_to_json(preds, method)))
+    write_prediction_entries(path, [frame_entry(p) for p in preds], method)
+
+
+def write_prediction_entries(path: str | Path, entries: list[dict], method: str) -> None:
+    """Write the file of these frame entries (:func:`frame_entry`), atomically."""
+    atomic_write_text(path, json.dumps(predictions_document(entries, method)))
 
 
 def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -140,19 +147,29 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
     if doc.get("version") != FORMAT_VERSION:
         raise DisposeInputError(f"unsupported version {doc.get('version')}", file=path, field="version",
                                 fix=f"this dispose reads version {FORMAT_VERSION}")
+    return frames_from_entries(doc["frames"], path)
+
+
+def frames_from_entries(entries: list, path: str | Path, where: str = "frames") -> list[FramePrediction]:
+    """:class:`FramePrediction` of frame entries read from ``path`` (a predictions file's ``frames`` or a
+    part of a resumable run); ``null`` joints are filled as in :func:`read_predictions`."""
+    path = Path(path)
+    if not isinstance(entries, list):
+        raise DisposeInputError(f"{where} must be a list of frames", file=path, field=where,
+                                fix="write it with dispose predict")
     out = []
     F = FACE5.num_joints
-    for k, fr in enumerate(doc["frames"]):
+    for k, fr in enumerate(entries):
         people = fr["people"]
         poses = np.zeros((len(people), 15, 3))
         valid = np.zeros((len(people), 15), bool)
         with_face = bool(people) and all("face" in person for person in people)
         face, face_valid = np.zeros((len(people), F, 3)), np.zeros((len(people), F), bool)
         for i, person in enumerate(people):
-            where = f"frames[{k}].people[{i}]"
-            poses[i], valid[i] = _read_joints(person["joints"], 15, path, where + ".joints")
+            at = f"{where}[{k}].people[{i}]"
+            poses[i], valid[i] = _read_joints(person["joints"], 15, path, at + ".joints")
             if with_face:
-                face[i], face_valid[i] = _read_joints(person["face"], F, path, where + ".face")
+                face[i], face_valid[i] = _read_joints(person["face"], F, path, at + ".face")
         scores = np.array([p["score"] for p in people], dtype=np.float64)
         poses = impute_missing_joints(poses, valid)  # as in-process predictions: metrics see no joint at 0
         out.append(FramePrediction(int(fr["frame"]), poses, scores, valid,

@@ -19,7 +19,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 from tqdm import tqdm
 
@@ -30,6 +30,8 @@ from dispose.pipeline.output import FramePrediction
 
 # ours: frames per Stage I / Stage II batch (the batched benchmarks' size; docs/benchmarks.md)
 DEFAULT_BATCH_FRAMES = 32
+# receives the predictions of each finished chunk of frames, in frame order
+ChunkSink = Callable[[list[FramePrediction]], None]
 # ours: how long a start-up probe task holds its worker, so that the probes spread over all workers
 PROBE_SECONDS = 0.05
 
@@ -114,8 +116,10 @@ class ParallelRunner:
                                     fix="see the worker's traceback above; run with --workers 1 to debug") from None
         self.startup_seconds = time.perf_counter() - t0
 
-    def predict(self, frames: Sequence[Frame], progress: bool = False, desc: str = "frames") -> list[FramePrediction]:
-        """Predictions of ``frames``, in order; equal contiguous chunks of at most ``batch_frames`` per task."""
+    def predict(self, frames: Sequence[Frame], progress: bool = False, desc: str = "frames",
+                on_chunk: ChunkSink | None = None) -> list[FramePrediction]:
+        """Predictions of ``frames``, in order; equal contiguous chunks of at most ``batch_frames`` per
+        task; ``on_chunk`` receives each chunk's predictions in frame order as they arrive."""
         frames = list(frames)
         if not frames:
             return []
@@ -126,6 +130,8 @@ class ParallelRunner:
         out: list[FramePrediction] = []
         with tqdm(total=len(frames), desc=desc, disable=not progress, unit="frame") as bar:
             for preds in self._pool.map(_predict_chunk, chunks):
+                if on_chunk is not None:
+                    on_chunk(preds)
                 out += preds
                 bar.update(len(preds))
         return out

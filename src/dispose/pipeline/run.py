@@ -17,7 +17,7 @@ from dispose.evaluation import (AssociationEvaluator, AssociationResult, DualPcp
                                 PoseEvalResult, PoseEvaluator, RootEvalResult, RootEvaluator)
 from dispose.pipeline.methods import Method
 from dispose.pipeline.output import FramePrediction
-from dispose.pipeline.parallel import DEFAULT_BATCH_FRAMES, MethodSpec, ParallelRunner, predict_frames
+from dispose.pipeline.parallel import DEFAULT_BATCH_FRAMES, ChunkSink, MethodSpec, ParallelRunner, predict_frames
 
 
 @dataclass(frozen=True)
@@ -58,10 +58,12 @@ def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePredictio
 
 
 def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, desc: str = "frames",
-               batch_frames: int = DEFAULT_BATCH_FRAMES) -> tuple[list[FramePrediction], RunTiming]:
+               batch_frames: int = DEFAULT_BATCH_FRAMES, on_chunk: ChunkSink | None = None
+               ) -> tuple[list[FramePrediction], RunTiming]:
     """Predict every frame, showing a progress bar; methods with ``predict_batch`` get chunks of
     ``batch_frames`` frames (1 = frame by frame). Frames built in Python get the readers' range
-    warnings first; a run that finds nobody although cameras see people warns."""
+    warnings first; a run that finds nobody although cameras see people warns. ``on_chunk`` receives
+    each chunk's predictions, in frame order, as soon as they are done (to save them as a run goes)."""
     check_in_memory_inputs(frames)
     out: list[FramePrediction] = []
     t0 = time.perf_counter()
@@ -69,16 +71,21 @@ def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, d
     with tqdm(total=len(frames), desc=desc, disable=not progress, unit="frame") as bar:
         for s in range(0, len(frames), step):
             chunk = list(frames[s: s + step])
-            out += predict_frames(method, chunk, batch_frames)
+            preds = predict_frames(method, chunk, batch_frames)
+            if on_chunk is not None:
+                on_chunk(preds)
+            out += preds
             bar.update(len(chunk))
     warn_if_nobody_found(frames, out)
     return out, RunTiming(time.perf_counter() - t0, len(frames))
 
 
 def run_spec(spec: MethodSpec, frames: Sequence[Frame], workers: int = 1, progress: bool = True,
-             desc: str = "frames", batch_frames: int = DEFAULT_BATCH_FRAMES) -> tuple[list[FramePrediction], RunTiming]:
+             desc: str = "frames", batch_frames: int = DEFAULT_BATCH_FRAMES, on_chunk: ChunkSink | None = None
+             ) -> tuple[list[FramePrediction], RunTiming]:
     """Build the method of ``spec`` and run it: in this process (``workers`` = 1) or in a pool of
-    ``workers`` single-thread processes (:mod:`dispose.pipeline.parallel`; start-up is timed too)."""
+    ``workers`` single-thread processes (:mod:`dispose.pipeline.parallel`; start-up is timed too).
+    ``on_chunk``: as in :func:`run_method`."""
     if workers < 1 or batch_frames < 1:
         raise DisposeInputError(f"workers={workers}, batch_frames={batch_frames}", field="--workers / --batch-frames",
                                 fix="use at least 1 of each")
@@ -88,11 +95,11 @@ def run_spec(spec: MethodSpec, frames: Sequence[Frame], workers: int = 1, progre
                       "(each worker is one single-thread process)", stacklevel=2)
         workers = usable
     if workers == 1:
-        return run_method(spec.build(), frames, progress, desc, batch_frames)
+        return run_method(spec.build(), frames, progress, desc, batch_frames, on_chunk)
     check_in_memory_inputs(frames)
     t0 = time.perf_counter()
     with ParallelRunner(spec, workers, batch_frames) as runner:
-        out = runner.predict(frames, progress, desc)
+        out = runner.predict(frames, progress, desc, on_chunk)
     warn_if_nobody_found(frames, out)
     return out, RunTiming(time.perf_counter() - t0, len(frames))
 

@@ -1,0 +1,181 @@
+"""Prediction runs that survive an interruption: finished frames are saved in parts as they come.
+
+While ``dispose predict --out poses.json`` runs, it keeps a folder ``poses.json.partial/``
+beside the output::
+
+    run.json                      {"format": "dispose.predict-run", "version": 1, "method": "...",
+                                   "settings": {...}}
+    part_000000.json, ...         {"frames": [frame entries of the predictions format]}
+
+A part is written (atomically) once :data:`PART_FRAMES` frames have gathered or
+:data:`PART_SECONDS` seconds have passed since the last part, and when the run is stopped
+(Ctrl-C, SIGTERM). Running the same command again reads the parts, predicts only the frames
+they lack, writes the output file (atomically) from all parts in frame order and removes the
+folder. ``run.json`` holds everything that changes the predictions (method, checkpoints, flags,
+the sizes and modification times of the input files): a resume with other settings is refused,
+naming the setting. ``kill -9`` loses at most the frames since the last part.
+"""
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+from dispose.configio import changed_keys
+from dispose.data.frames import Frame
+from dispose.errors import DisposeInputError
+from dispose.fileio import atomic_write_text
+from dispose.pipeline.output import FramePrediction, frame_entry, frames_from_entries, write_prediction_entries
+
+RUN_FORMAT = "dispose.predict-run"
+RUN_VERSION = 1
+RUN_FILE = "run.json"
+PART_PATTERN = re.compile(r"part_(\d{6})\.json")
+PART_FRAMES = 1000  # ours: frames per part at most (about 0.3-1 MB of JSON at 4 people)
+PART_SECONDS = 30.0  # ours: while frames come in, a part is saved at least this often (so Ctrl-C loses none)
+PARTIAL_SUFFIX = ".partial"
+RESUME_FIX = "run with the same settings, write to another --out, or pass --no-resume to start over"
+
+
+def partial_folder(out: str | Path) -> Path:
+    """The folder where a run writing ``out`` keeps its finished frames: ``out`` + ``.partial``."""
+    out = Path(out)
+    return out.with_name(out.name + PARTIAL_SUFFIX)
+
+
+class PredictionInterrupted(KeyboardInterrupt):
+    """A resumable run was stopped; ``saved`` of ``total`` frames are kept in ``folder``."""
+
+    def __init__(self, saved: int, total: int, folder: Path):
+        super().__init__(f"{saved} of {total} frames are saved in {folder}; run the same command again to "
+                         "continue (--no-resume starts over)")
+        self.saved, self.total, self.folder = saved, total, folder
+
+
+def _read_json(path: Path, what: str) -> dict:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DisposeInputError(f"cannot read this {what}: {e}", file=path,
+                                fix="pass --no-resume to start over (or delete the folder)") from None
+    if not isinstance(doc, dict):
+        raise DisposeInputError(f"this {what} is not a JSON object", file=path,
+                                fix="pass --no-resume to start over (or delete the folder)")
+    return doc
+
+
+@dataclass
+class ResumableRun:
+    """The saved parts of one prediction run (see the module doc).
+
+    Attributes:
+        folder: the ``.partial`` folder.
+        method: the method's name (stored in the output file).
+        settings: JSON-able settings of the run; a resume must have the same.
+        done: frame index -> frame entry of every frame saved by earlier runs.
+    """
+
+    folder: Path
+    method: str
+    settings: dict
+    done: dict[int, dict] = field(default_factory=dict)
+    parts: int = 0
+    _buffer: list[dict] = field(default_factory=list)
+    _last_save: float = field(default_factory=time.monotonic)
+
+    @classmethod
+    def open(cls, out: str | Path, method: str, settings: dict, resume: bool = True) -> "ResumableRun":
+        """The run writing ``out``: the frames saved by an earlier run with the same ``settings``
+        (``resume``), else a fresh start (an earlier run's parts are deleted)."""
+        folder = partial_folder(out)
+        settings = json.loads(json.dumps(settings))  # the form it is stored in
+        if folder.exists() and not (folder / RUN_FILE).is_file():
+            raise DisposeInputError("exists and is not the folder of an interrupted dispose predict run", file=folder,
+                                    field="--out", fix="move it away, or write to another --out")
+        if not resume:
+            shutil.rmtree(folder, ignore_errors=True)
+        run = cls(folder, method, settings)
+        if folder.exists():
+            run._load()
+        return run
+
+    def _load(self) -> None:
+        doc = _read_json(self.folder / RUN_FILE, "run description")
+        if doc.get("format") != RUN_FORMAT or doc.get("version") != RUN_VERSION:
+            raise DisposeInputError(f"not a version-{RUN_VERSION} {RUN_FORMAT} file", file=self.folder / RUN_FILE,
+                                    field="format", fix="pass --no-resume to start over")
+        stored = {"method": doc.get("method"), **doc.get("settings", {})}
+        diffs = changed_keys(stored, {"method": self.method, **self.settings})
+        if diffs:
+            key, was, now = diffs[0]
+            if key.startswith("files"):
+                raise DisposeInputError("the input files changed since the saved frames were predicted (sizes or "
+                                        "modification times differ)", file=self.folder, field="--detections",
+                                        fix="pass --no-resume to predict every frame again, or write to another --out")
+            raise DisposeInputError(f"the saved frames were predicted with other settings: {key} was {was!r}, this "
+                                    f"run has {now!r}", file=self.folder / RUN_FILE, field="--out", fix=RESUME_FIX)
+        names = sorted(p.name for p in self.folder.iterdir() if PART_PATTERN.fullmatch(p.name))
+        for name in names:
+            entries = _read_json(self.folder / name, "saved part").get("frames")
+            frames_from_entries(entries, self.folder / name)  # validates every entry
+            for e in entries:
+                self.done[int(e["frame"])] = e
+        self.parts = 1 + max((int(PART_PATTERN.fullmatch(n).group(1)) for n in names), default=-1)
+
+    def todo(self, frames: Sequence[Frame]) -> list[Frame]:
+        """The frames no earlier run saved."""
+        return [f for f in frames if f.index not in self.done]
+
+    @property
+    def saved(self) -> int:
+        """Frames saved so far (earlier runs and this one)."""
+        return len(self.done)
+
+    def add(self, preds: Sequence[FramePrediction]) -> None:
+        """Take finished predictions; saves a part when :data:`PART_FRAMES` frames have gathered or
+        :data:`PART_SECONDS` seconds passed since the last part."""
+        self._buffer += [frame_entry(p) for p in preds]
+        if len(self._buffer) >= PART_FRAMES or time.monotonic() - self._last_save >= PART_SECONDS:
+            self.flush()
+
+    def flush(self) -> None:
+        """Save the frames taken since the last part (nothing when there are none)."""
+        self._last_save = time.monotonic()
+        if not self._buffer:
+            return
+        if not (self.folder / RUN_FILE).is_file():
+            self.folder.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(self.folder / RUN_FILE, json.dumps(
+                {"format": RUN_FORMAT, "version": RUN_VERSION, "method": self.method, "settings": self.settings},
+                indent=1))
+        atomic_write_text(self.folder / f"part_{self.parts:06d}.json", json.dumps({"frames": self._buffer}))
+        self.parts += 1
+        for e in self._buffer:
+            self.done[int(e["frame"])] = e
+        self._buffer = []
+
+    def saved_predictions(self, frames: Sequence[Frame], exclude: Sequence[FramePrediction] = ()
+                          ) -> list[FramePrediction]:
+        """The saved predictions of ``frames`` (read back as from the output file), in their order,
+        but for the frames of ``exclude`` (those this run predicted)."""
+        skip = {p.frame for p in exclude}
+        return frames_from_entries([self.done[f.index] for f in frames if f.index in self.done
+                                    and f.index not in skip], self.folder)
+
+    def finish(self, out: str | Path, frames: Sequence[Frame]) -> int:
+        """Write ``out`` with the predictions of ``frames`` (all taken or saved), then delete the folder,
+        unless it holds saved frames that are not among ``frames`` (another frame range): those are kept
+        for a later run. Returns how many saved frames were kept that way."""
+        self.flush()
+        missing = [f.index for f in frames if f.index not in self.done]
+        if missing:
+            raise RuntimeError(f"frames {missing[:5]} were neither predicted nor saved")
+        write_prediction_entries(out, [self.done[f.index] for f in frames], self.method)
+        kept = len(set(self.done) - {f.index for f in frames})
+        if not kept:
+            shutil.rmtree(self.folder, ignore_errors=True)
+        return kept
