@@ -90,6 +90,42 @@ def test_predictions_file_round_trip_with_missing_joints(tmp_path):
         read_predictions(tmp_path / "q.json")
 
 
+def test_single_view_completions_are_stored_apart_and_read_back(tmp_path):
+    poses = np.arange(15 * 3, dtype=np.float64).reshape(1, 15, 3) * 10
+    valid, completed = np.ones((1, 15), bool), np.zeros((1, 15), bool)
+    valid[0, 4:6] = False
+    completed[0, 4] = True  # joint 4: seen in one camera, placed on its ray; joint 5: seen by none
+    write_predictions(tmp_path / "p.json", [FramePrediction(0, poses, np.ones(1), valid, completed=completed)], "t")
+    person = json.loads((tmp_path / "p.json").read_text())["frames"][0]["people"][0]
+    assert person["joints"][4] is None and person["joints"][5] is None  # joints: triangulated only
+    assert person["completed"][4] == list(poses[0, 4]) and sum(x is not None for x in person["completed"]) == 1
+    back = read_predictions(tmp_path / "p.json")[0]
+    assert np.allclose(back.poses[0, :5], poses[0, :5]) and back.completed[0].tolist() == completed[0].tolist()
+    assert not back.valid[0, 4] and not np.allclose(back.poses[0, 5], poses[0, 5])  # 5 imputed from the mean pose
+    person["completed"][3] = [0, 0, 0]  # a triangulated joint cannot be a completion too
+    (tmp_path / "q.json").write_text(json.dumps({**json.loads((tmp_path / "p.json").read_text()),
+                                                 "frames": [{"frame": 0, "people": [person]}]}))
+    with pytest.raises(DisposeInputError, match="both in joints and in completed"):
+        read_predictions(tmp_path / "q.json")
+
+
+@pytest.mark.parametrize("method", ["mvpose", "compose+stage2"])
+def test_the_file_keeps_every_joint_the_cameras_saw(tmp_path, method):
+    """Read back, a prediction equals the in-process one on every triangulated and single-view joint."""
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    from dispose.pipeline.methods import make_method
+    from dispose.pipeline.run import run_method
+    frames = generate_frames(SceneConfig(num_people=(3, 4), num_views=3, seed=1), 8)
+    preds, _ = run_method(make_method(method), frames, progress=False)
+    assert sum(int(p.completed.sum()) for p in preds) > 5  # the scene has single-view joints
+    write_predictions(tmp_path / "p.json", preds, method)
+    for p, q in zip(preds, read_predictions(tmp_path / "p.json")):
+        seen = p.valid | p.completed
+        assert not (p.valid & p.completed).any()
+        assert (q.valid == p.valid).all() and (q.completed == p.completed).all()
+        np.testing.assert_allclose(q.poses[seen], p.poses[seen], atol=0.006)  # the file rounds to 0.01 mm
+
+
 def test_torch_threads_restores_the_callers_setting():
     from dispose.threads import torch_threads
     before = torch.get_num_threads()

@@ -91,7 +91,7 @@ def _prediction(tri: TriangulatedPoses, conf: np.ndarray, keep: np.ndarray, asso
         face, face_valid = tri.face[keep], tri.face_valid[keep]
     return FramePrediction(frame=frame_index, poses=impute_missing_joints(tri.poses[keep], filled[keep]),
                            scores=scores[keep], valid=valid[keep], edges=assoc.edges.cpu().numpy()[keep],
-                           face=face, face_valid=face_valid)
+                           face=face, face_valid=face_valid, completed=(filled & ~valid)[keep])
 
 
 def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], assoc: Association,

@@ -7,10 +7,13 @@ JSON::
      "face_joint_names": [5 FACE5 names],                      (only when faces were predicted)
      "frames": [{"frame": int, "people": [{"id": int, "score": float,
                                            "joints": [[x, y, z] or null, x 15],
+                                           "completed": [[x, y, z] or null, x 15],   (optional)
                                            "face": [[x, y, z] or null, x 5]}]}]}   ("face" optional)
 
 Coordinates are in the calibration's world frame, millimetres. A joint that
-could not be triangulated (fewer than two views) is ``null``, never a made-up value.
+could not be triangulated (fewer than two views) is ``null`` in ``joints``, never a made-up value;
+``completed`` (only for people that have one) holds the joints seen in a single camera, placed on
+its ray (:mod:`dispose.solvers.completion`), ``null`` elsewhere.
 ``face`` (nose, l_eye, r_eye, l_ear, r_ear) is written when the detector had face
 keypoints (BODY25, COCO-17); readers that do not know it may ignore it.
 """
@@ -41,11 +44,14 @@ class FramePrediction:
         scores: (P,) confidences in [0, 1].
         valid: (P, 15) bool, joints that were triangulated; the others hold an estimate (a single-view
             completion, else :func:`impute_missing_joints`) so that metrics can be computed, and are
-            ``null`` in the file.
+            ``null`` in the file's ``joints``.
         edges: optional (P, V) detection index per view (-1 = not seen) behind each person.
         face: optional (P, 5, 3) world mm face keypoints (FACE5: nose, l_eye, r_eye, l_ear, r_ear),
             used for the standard Shelf/Campus head; None when the detector had none.
         face_valid: optional (P, 5) bool, the face keypoints that were triangulated (required with ``face``).
+        completed: optional (P, 15) bool, joints not triangulated that hold a single-view completion
+            (seen in one camera, placed on its ray; :mod:`dispose.solvers.completion`), not ``valid``;
+            the file keeps them apart, in ``completed``.
     """
 
     frame: int
@@ -56,6 +62,7 @@ class FramePrediction:
     extra: dict = field(default_factory=dict)
     face: np.ndarray | None = None
     face_valid: np.ndarray | None = None
+    completed: np.ndarray | None = None
 
     @staticmethod
     def empty(frame: int) -> "FramePrediction":
@@ -75,6 +82,8 @@ def frame_entry(p: FramePrediction) -> dict:
         person = {"id": i, "score": round(float(p.scores[i]), 5), "joints": _joint_list(p.poses[i], valid[i])}
         if p.face is not None:
             person["face"] = _joint_list(p.face[i], p.face_valid[i])
+        if p.completed is not None and (p.completed[i] & ~valid[i]).any():
+            person["completed"] = _joint_list(p.poses[i], p.completed[i] & ~valid[i])
         people.append(person)
     return {"frame": int(p.frame), "people": people}
 
@@ -134,8 +143,8 @@ def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 def read_predictions(path: str | Path) -> list[FramePrediction]:
     """Read a file written by :func:`write_predictions` (validates format and shapes); joints stored as
-    ``null`` are ``valid`` False and filled by :func:`impute_missing_joints` (the methods fill a joint that
-    one camera saw with its single-view completion instead, which the file does not keep)."""
+    ``null`` are ``valid`` False and hold their single-view completion where the file has one
+    (``completed``, as in-process), else :func:`impute_missing_joints`'s estimate."""
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
@@ -165,13 +174,21 @@ def frames_from_entries(entries: list, path: str | Path, where: str = "frames") 
         valid = np.zeros((len(people), 15), bool)
         with_face = bool(people) and all("face" in person for person in people)
         face, face_valid = np.zeros((len(people), F, 3)), np.zeros((len(people), F), bool)
+        completed = np.zeros((len(people), 15), bool)
         for i, person in enumerate(people):
             at = f"{where}[{k}].people[{i}]"
             poses[i], valid[i] = _read_joints(person["joints"], 15, path, at + ".joints")
             if with_face:
                 face[i], face_valid[i] = _read_joints(person["face"], F, path, at + ".face")
+            if "completed" in person:
+                single, completed[i] = _read_joints(person["completed"], 15, path, at + ".completed")
+                if (completed[i] & valid[i]).any():
+                    raise DisposeInputError(f"{at}: a joint is both in joints and in completed", file=path,
+                                            field=at + ".completed", fix="completed holds only joints that are null")
+                poses[i][completed[i]] = single[completed[i]]
         scores = np.array([p["score"] for p in people], dtype=np.float64)
-        poses = impute_missing_joints(poses, valid)  # as in-process predictions: metrics see no joint at 0
+        poses = impute_missing_joints(poses, valid | completed)  # as in-process: metrics see no joint at 0
         out.append(FramePrediction(int(fr["frame"]), poses, scores, valid,
-                                   face=face if with_face else None, face_valid=face_valid if with_face else None))
+                                   face=face if with_face else None, face_valid=face_valid if with_face else None,
+                                   completed=completed))
     return out

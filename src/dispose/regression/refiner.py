@@ -31,11 +31,15 @@ from dispose.threads import torch_threads
 
 
 class RefinedPeople(NamedTuple):
-    """Refiner output for one frame: poses (P, 15, 3) mm, valid (P, 15) bool, scores (P,)."""
+    """Refiner output for one frame: poses (P, 15, 3) mm, valid (P, 15) bool (triangulated), scores (P,);
+    single_view (P, 15) bool: not valid, placed on the ray of the one view that saw them; from_input
+    (P, 15) bool: not valid, the input pose's joint kept (the fallback)."""
 
     poses: np.ndarray
     valid: np.ndarray
     scores: np.ndarray
+    single_view: np.ndarray | None = None
+    from_input: np.ndarray | None = None
 
 
 class _Slots(NamedTuple):
@@ -140,6 +144,7 @@ class Stage2Refiner:
         ok = slots.ok
         poses = out.poses.detach().cpu().numpy().astype(np.float64)
         valid = out.valid.cpu().numpy()
+        single = use_input = np.zeros_like(valid)
         if self.fallback_to_input and slots.poses is not None:
             inputs = slots.poses[ok]
             filled = valid
@@ -147,7 +152,8 @@ class Stage2Refiner:
                 poses, valid, filled = self._anchored_joints_only(frame.cameras, anchors, poses, valid, inputs)
             use_input = ~filled & np.isfinite(inputs).all(-1)
             poses = np.where(use_input[..., None], inputs, poses)
-        return RefinedPeople(poses, valid, slots.scores[ok])
+            single = filled & ~valid
+        return RefinedPeople(poses, valid, slots.scores[ok], single, use_input)
 
     def _anchored_joints_only(self, cams: Cameras, anchors: torch.Tensor, poses: np.ndarray, valid: np.ndarray,
                               inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
