@@ -35,12 +35,21 @@ def config_to_dict(cfg: Any) -> Any:
     return cfg
 
 
-def changed_keys(before: Any, after: Any, where: str = "") -> list[tuple[str, Any, Any]]:
-    """``(dotted key path, before, after)`` of every leaf that differs between two config dicts."""
+def changed_keys(before: Any, after: Any, where: str = "", missing: Any = None,
+                 stored_order: bool = False) -> list[tuple[str, Any, Any]]:
+    """``(dotted key path, before, after)`` of every leaf that differs between two config dicts.
+
+    A key that one side lacks reads as ``missing``. Keys come sorted, or with ``stored_order`` in
+    ``before``'s order followed by the keys only ``after`` has (so that an error names the first
+    stored setting that differs).
+    """
     if isinstance(before, dict) and isinstance(after, dict):
+        keys = (list(before) + [k for k in after if k not in before] if stored_order
+                else sorted(set(before) | set(after), key=str))
         out = []
-        for k in sorted(set(before) | set(after), key=str):
-            out += changed_keys(before.get(k), after.get(k), f"{where}.{k}" if where else str(k))
+        for k in keys:
+            out += changed_keys(before.get(k, missing), after.get(k, missing), f"{where}.{k}" if where else str(k),
+                                missing, stored_order)
         return out
     return [] if before == after else [(where, before, after)]
 

@@ -27,6 +27,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from dispose.configio import changed_keys
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write_stream, atomic_write_text
 
@@ -108,12 +109,9 @@ SHORT_REPR = 60  # ours: characters of a value shown in that message
 
 
 def config_differences(old: Any, new: Any, path: str = "config") -> list[tuple[str, Any, Any]]:
-    """``(dotted key, old value, new value)`` for every leaf where two JSON configs differ."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        keys = list(old) + [k for k in new if k not in old]
-        return [d for k in keys
-                for d in config_differences(old.get(k, NOT_RECORDED), new.get(k, NOT_RECORDED), f"{path}.{k}")]
-    return [] if old == new else [(path, old, new)]
+    """``(dotted key, old value, new value)`` for every leaf where two JSON configs differ, in the
+    stored (``old``) key order, a key that one side lacks shown as :data:`NOT_RECORDED`."""
+    return changed_keys(old, new, path, missing=NOT_RECORDED, stored_order=True)
 
 
 def short_repr(value: Any) -> str:
