@@ -1,5 +1,5 @@
 """Tests of single-view joint completion (dispose.solvers.completion) and of
-dispose.solvers.pose_triangulation.drop_outlier_views."""
+dispose.solvers.pose_triangulation.drop_outlier_views / attach_unassociated_detections."""
 from __future__ import annotations
 
 import numpy as np
@@ -10,7 +10,8 @@ from hypothesis import strategies as st
 from dispose.solvers.anatomy import PANOPTIC15_BONES
 from dispose.assignment.types import Association
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
-from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, _masked_median, drop_outlier_views)
+from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, _masked_median,
+                                                attach_unassociated_detections, drop_outlier_views)
 from solvers_scene import make_views, random_people
 from ring_rigs import ring_cams
 
@@ -86,3 +87,41 @@ def test_wrong_person_in_one_view_is_dropped(ring_cameras, rng):
     good = Association(edges=torch.tensor([[0] * 5, [1] * 5]), scores=torch.ones(2, dtype=torch.float64), method="t")
     assert drop_outlier_views(ring_cameras, views, good) is good
     assert drop_outlier_views(ring_cameras, views, assoc, PoseTriangulationConfig(view_outlier_px=0)) is assoc
+
+
+def _assoc(edges) -> Association:
+    return Association(edges=torch.tensor(edges), scores=torch.ones(len(edges), dtype=torch.float64), method="t")
+
+
+def test_left_over_detections_join_the_person_they_match(ring_cameras, rng):
+    people = random_people(rng, 2)
+    views = make_views(ring_cameras, people, rng, noise_px=1.0, shuffle=False)  # detection p of view v = person p
+    # the solver left both people out of view 4 and person 1 out of view 3 (e.g. their hips were hidden there)
+    assoc = _assoc([[0, 0, 0, 0, -1], [1, 1, 1, -1, -1]])
+    out = attach_unassociated_detections(ring_cameras, views, assoc)
+    assert out.edges.tolist() == [[0, 0, 0, 0, 0], [1, 1, 1, 1, 1]]  # each to its own person, one to one
+    assert out.method == "t" and torch.equal(out.scores, assoc.scores)
+    # nothing left over, or the step off: the association itself
+    full = _assoc([[0] * 5, [1] * 5])
+    assert attach_unassociated_detections(ring_cameras, views, full) is full
+    assert attach_unassociated_detections(ring_cameras, views, assoc, PoseTriangulationConfig(view_outlier_px=0)) \
+        is assoc
+
+
+def test_a_detection_that_does_not_match_stays_out(ring_cameras, rng):
+    people = random_people(rng, 2)
+    views = list(make_views(ring_cameras, people, rng, noise_px=1.0, shuffle=False))
+    # person 1 is not in the frame's association at all: its detections are no one's to take, and
+    # person 0 (already seen in view 4's detection 0) takes nothing
+    alone = _assoc([[0, 0, 0, 0, 0]])
+    assert attach_unassociated_detections(ring_cameras, views, alone) is alone
+    # a detection of person 0 shifted by 60 px in view 4 (beyond view_outlier_px = 32) is not attached,
+    # and neither is one with fewer than view_outlier_min_joints confident joints
+    shifted = views[4].poses.copy()
+    shifted[0, :, 0] += 60.0
+    views[4] = type(views[4])(poses=shifted, person_ids=views[4].person_ids)
+    few = views[3].poses.copy()
+    few[0, 2:, 2] = 0.1  # two joints above the 0.3 score threshold
+    views[3] = type(views[3])(poses=few, person_ids=views[3].person_ids)
+    assoc = _assoc([[0, 0, 0, -1, -1]])
+    assert attach_unassociated_detections(ring_cameras, views, assoc) is assoc

@@ -31,7 +31,8 @@ from dispose.solvers import registry
 from dispose.solvers.registry import Solver
 from dispose.solvers.mvpose import MvPoseConfig
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
-from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses, drop_outlier_views,
+from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses,
+                                                attach_unassociated_detections, drop_outlier_views,
                                                 gather_person_detections, retriangulate_without_worst_view,
                                                 triangulate_people)
 
@@ -58,6 +59,10 @@ class PipelineConfig:
     drop_implausible: bool = True
     # ours: implausible joints are first re-triangulated without their worst view (anatomy.py's repair step)
     anatomy_retriangulate: bool = True
+    # ours: a view's detection that no person uses joins the person without a detection there whose
+    # projection it matches (attach_unassociated_detections, triangulation.view_outlier_* test); e.g. the
+    # detections without a root, which the root-based associations (COMPOSE, Stage I) cannot place
+    attach_unassociated: bool = True
     completion: CompletionConfig = field(default_factory=CompletionConfig)
     # ours: per-frame tensors are tiny; torch intra-op threads cost more than they save (0 = leave as is)
     torch_threads: int = 1
@@ -98,15 +103,21 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
                            cfg: PipelineConfig, frame_index: int) -> FramePrediction:
     """Triangulate associated detections, repair or reject by anatomy, complete, package.
 
-    Steps: triangulation; a person's view that disagrees as a whole is dropped and the person
-    re-triangulated (:func:`drop_outlier_views`); anatomy filter, whose implausible joints are
-    first re-triangulated without their worst view; joints seen in one view only are completed
+    Steps: triangulation; a view's detection that no person uses joins the person whose
+    projection it matches (:func:`attach_unassociated_detections`, e.g. a detection without hips,
+    which root-based associations cannot place) and the person is re-triangulated; a person's
+    view that disagrees as a whole is dropped and the person re-triangulated
+    (:func:`drop_outlier_views`); anatomy filter, whose implausible joints are first
+    re-triangulated without their worst view; joints seen in one view only are completed
     on that view's ray (:mod:`dispose.solvers.completion`); the rest is imputed from the mean pose.
     """
     tcfg = cfg.triangulation
     tri = triangulate_people(cams, views, assoc, tcfg)
     if tri.num_people == 0:
         return FramePrediction.empty(frame_index)
+    attached = attach_unassociated_detections(cams, views, assoc, tcfg, tri) if cfg.attach_unassociated else assoc
+    if attached is not assoc:
+        assoc, tri = attached, triangulate_people(cams, views, attached, tcfg)
     refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
     if refined is not assoc:
         assoc, tri = refined, triangulate_people(cams, views, refined, tcfg)

@@ -29,12 +29,17 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from scipy.optimize import linear_sum_assignment
 
 from dispose.data.frames import ViewDetections
 from dispose.data.skeletons import FACE5
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, reprojection_error, triangulate_robust
 from dispose.assignment.types import Association
+
+# attach_unassociated_detections: the cost of a pair that does not match (px); larger than any sum of
+# matched costs, so that the one-to-one assignment keeps as many matching pairs as it can
+UNMATCHED_COST = 1e9
 
 
 @dataclass(frozen=True)
@@ -264,4 +269,53 @@ def drop_outlier_views(cams: Cameras, views: Sequence[ViewDetections], associati
         return association
     for p in np.nonzero(drop)[0]:
         edges[p, int(worst[p])] = -1
+    return Association(edges=edges, scores=association.scores, method=association.method)
+
+
+def attach_unassociated_detections(cams: Cameras, views: Sequence[ViewDetections], association: Association,
+                                   cfg: PoseTriangulationConfig = PoseTriangulationConfig(),
+                                   tri: TriangulatedPoses | None = None) -> Association:
+    """Give each person the left-over detection of a view that its projection matches.
+
+    Per view, the detections no person uses are matched one to one (Hungarian) to the people
+    without a detection in that view. The cost of a pair is the median reprojection error of the
+    person's triangulated joints over the detection's joints (score >= ``confidence_threshold``,
+    at least ``view_outlier_min_joints`` of them, in front of the camera), the statistic of
+    :func:`drop_outlier_views`; only pairs within ``view_outlier_px`` are assigned, so an attached
+    view passes the test that would drop it. Off when ``view_outlier_px`` <= 0.
+
+    Returns:
+        A new :class:`Association` (same people, scores and method), or ``association`` itself
+        when nothing was attached.
+    """
+    if cfg.view_outlier_px <= 0 or association.num_people == 0:
+        return association
+    if tri is None:
+        tri = triangulate_people(cams, views, association, cfg)
+    edges = association.edges.clone()
+    proj, depth = cams.project(torch.as_tensor(tri.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
+    proj, depth = proj.cpu().numpy(), depth.cpu().numpy()
+    changed = False
+    for v, det in enumerate(views):
+        used = edges[:, v].cpu().numpy()
+        free = np.ones(det.num_detections, bool)
+        free[used[used >= 0]] = False
+        people, cand = np.nonzero(used < 0)[0], np.nonzero(free)[0]
+        if not len(people) or not len(cand):
+            continue
+        d = np.asarray(det.poses)[cand]  # (C, J, 3)
+        err = np.linalg.norm(proj[v, people, None] - d[None, :, :, :2], axis=-1)  # (P', C, J)
+        ok = ((d[None, :, :, 2] >= cfg.confidence_threshold) & (d[None, :, :, 2] > 0)
+              & (tri.valid[people] & (depth[v, people] > 0))[:, None])
+        med = np.where(ok.sum(-1) >= cfg.view_outlier_min_joints, _masked_median(err, ok), np.inf)
+        match = med <= cfg.view_outlier_px
+        if not match.any():
+            continue
+        rows, cols = linear_sum_assignment(np.where(match, med, UNMATCHED_COST))
+        for r, c in zip(rows, cols):
+            if match[r, c]:
+                edges[people[r], v] = int(cand[c])
+                changed = True
+    if not changed:
+        return association
     return Association(edges=edges, scores=association.scores, method=association.method)
