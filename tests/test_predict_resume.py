@@ -78,9 +78,15 @@ def test_a_resume_with_other_settings_or_changed_files_is_refused(tmp_path, save
     assert "--no-resume" in str(e.value)
     with pytest.raises(DisposeInputError, match="method was 'm', this run has 'other'"):
         ResumableRun.open(out, "other", SETTINGS)
-    with pytest.raises(DisposeInputError, match="input files changed") as e:
-        ResumableRun.open(out, "m", {**SETTINGS, "files": [["calibration", 11, 1]]})
-    assert "--detections" in str(e.value)
+    with pytest.raises(DisposeInputError, match="calibration changed since the saved frames were predicted") as e:
+        ResumableRun.open(out, "m", {**SETTINGS, "files": [["calibration", 11, 1]]}, flags={"files": "--detections"})
+    assert "--detections" in str(e.value) and "--no-resume" in str(e.value)
+    with pytest.raises(DisposeInputError, match="a.json changed"):  # a file added
+        ResumableRun.open(out, "m", {**SETTINGS, "files": [["calibration", 10, 1], ["a.json", 1, 1]]})
+    stored = {**SETTINGS, "files": [["calibration", 10, 1], ["b.json", 1, 1]]}
+    ResumableRun.open(tmp_path / "c.json", "m", stored).add([_pred(0)])
+    with pytest.raises(DisposeInputError, match="b.json changed"):
+        ResumableRun.open(tmp_path / "c.json", "m", {**stored, "files": [["calibration", 10, 1], ["b.json", 2, 1]]})
     fresh = ResumableRun.open(out, "other", SETTINGS, resume=False)  # --no-resume: starts over
     assert fresh.saved == 0 and not partial_folder(out).exists()
 
@@ -147,7 +153,9 @@ def test_interrupted_predict_continues_where_it_stopped(tmp_path, monkeypatch, c
     write_coco_folder(tmp_path, frames)
     capsys.readouterr()
     assert predict_on_coco_folder(tmp_path, "mvpose") == 2
-    assert "input files changed since the saved frames were predicted" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "calibration, ring_00.json, ring_01.json and 1 more changed since the saved frames were predicted" in err
+    assert "--detections" in err
 
 
 def test_predict_refuses_to_resume_with_another_method(tmp_path, monkeypatch, capsys, save_every_chunk):

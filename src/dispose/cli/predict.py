@@ -95,7 +95,8 @@ def warn_rootless(frames, method: str) -> None:
     if total and rootless > ROOTLESS_WARN_SHARE * total:
         print(f"dispose predict: warning: {rootless} of {total} detections ({100 * rootless / total:.0f} %) have "
               f"no mid-hip, no hip and not one hip with both shoulders: --method {method} roots people at the "
-              "mid-hip and cannot use them (people whose hips are hidden in most views may be missed); "
+              "mid-hip and cannot associate them (they join a person found in other views, but people whose hips "
+              "are hidden in all views but one are missed); "
               "--method mvpose (or mvpose+stage2) uses every joint", file=sys.stderr)
 
 
@@ -107,6 +108,13 @@ def _model_identity(checkpoint: str | None) -> object:
     if not path.exists():
         return str(path)  # the method's loader reports it
     return {"path": str(path), "files": file_stats(files_below(path), [p.name for p in files_below(path)])}
+
+
+# the flag behind each setting of run_settings (named when a resume differs)
+SETTING_FLAGS = {"dispose": "--out", "calibration": "--calibration", "detections": "--detections",
+                 "files": "--detections", "checkpoint": "--checkpoint", "stage2_checkpoint": "--stage2-checkpoint",
+                 "precision": "--precision", "min_score": "--min-score", "cameras": "--cameras", "setup": "--setup",
+                 "image_size": "--image-size", "first_frame": "--first-frame"}
 
 
 def run_settings(args) -> dict:
@@ -175,7 +183,7 @@ def run(args) -> int:
     warn_rootless(frames, args.method)
     spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
                       args.stage2_checkpoint)
-    run = ResumableRun.open(out, args.method, run_settings(args), resume=not args.no_resume)
+    run = ResumableRun.open(out, args.method, run_settings(args), resume=not args.no_resume, flags=SETTING_FLAGS)
     todo = run.todo(frames)
     if len(todo) < len(frames):
         print(f"resuming: {len(frames) - len(todo)} of {len(frames)} frames were saved by an interrupted run "

@@ -30,6 +30,7 @@ from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write_text
 from dispose.pipeline.output import FramePrediction, frame_entry, frames_from_entries, write_prediction_entries
+from dispose.solvers.pseudo_label_format import MAX_LISTED, NOT_RECORDED, short_repr
 
 RUN_FORMAT = "dispose.predict-run"
 RUN_VERSION = 1
@@ -56,6 +57,22 @@ class PredictionInterrupted(KeyboardInterrupt):
         self.saved, self.total, self.folder = saved, total, folder
 
 
+def _file_stats_in(value) -> dict[str, list]:
+    """name -> [bytes, mtime_ns] of every file-stats list (``[[name, bytes, mtime_ns], ...]``) in a setting."""
+    if isinstance(value, dict):
+        return {k: v for item in value.values() for k, v in _file_stats_in(item).items()}
+    if isinstance(value, list) and value and all(isinstance(x, list) and len(x) == 3 and isinstance(x[0], str)
+                                                 for x in value):
+        return {x[0]: x[1:] for x in value}
+    return {}
+
+
+def _changed_files(was, now) -> list[str]:
+    """The files whose stats differ between two values of a setting (added or removed files too)."""
+    a, b = _file_stats_in(was), _file_stats_in(now)
+    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+
+
 def _read_json(path: Path, what: str) -> dict:
     try:
         doc = json.loads(path.read_text())
@@ -76,21 +93,27 @@ class ResumableRun:
         folder: the ``.partial`` folder.
         method: the method's name (stored in the output file).
         settings: JSON-able settings of the run; a resume must have the same.
+        flags: the command-line flag of each top-level setting (for error messages).
         done: frame index -> frame entry of every frame saved by earlier runs.
     """
 
     folder: Path
     method: str
     settings: dict
+    flags: dict[str, str] = field(default_factory=dict)
     done: dict[int, dict] = field(default_factory=dict)
     parts: int = 0
     _buffer: list[dict] = field(default_factory=list)
     _last_save: float = field(default_factory=time.monotonic)
 
     @classmethod
-    def open(cls, out: str | Path, method: str, settings: dict, resume: bool = True) -> "ResumableRun":
+    def open(cls, out: str | Path, method: str, settings: dict, resume: bool = True,
+             flags: dict[str, str] | None = None) -> "ResumableRun":
         """The run writing ``out``: the frames saved by an earlier run with the same ``settings``
-        (``resume``), else a fresh start (an earlier run's parts are deleted)."""
+        (``resume``), else a fresh start (an earlier run's parts are deleted). ``flags``: the
+        command-line flag of each top-level setting, named by the error when a resume differs.
+        A setting may hold file stats (lists of ``[name, bytes, mtime_ns]``, :func:`dispose.fileio.file_stats`):
+        the error then names the files that changed."""
         folder = partial_folder(out)
         settings = json.loads(json.dumps(settings))  # the form it is stored in
         if folder.exists() and not (folder / RUN_FILE).is_file():
@@ -98,7 +121,7 @@ class ResumableRun:
                                     field="--out", fix="move it away, or write to another --out")
         if not resume:
             shutil.rmtree(folder, ignore_errors=True)
-        run = cls(folder, method, settings)
+        run = cls(folder, method, settings, flags={"method": "--method", **(flags or {})})
         if folder.exists():
             run._load()
         return run
@@ -109,15 +132,22 @@ class ResumableRun:
             raise DisposeInputError(f"not a version-{RUN_VERSION} {RUN_FORMAT} file", file=self.folder / RUN_FILE,
                                     field="format", fix="pass --no-resume to start over")
         stored = {"method": doc.get("method"), **doc.get("settings", {})}
-        diffs = changed_keys(stored, {"method": self.method, **self.settings})
+        current = {"method": self.method, **self.settings}
+        diffs = changed_keys(stored, current, missing=NOT_RECORDED)
         if diffs:
             key, was, now = diffs[0]
-            if key.startswith("files"):
-                raise DisposeInputError("the input files changed since the saved frames were predicted (sizes or "
-                                        "modification times differ)", file=self.folder, field="--detections",
+            top = key.split(".")[0]
+            flag = self.flags.get(top, "--out")
+            changed = _changed_files(stored.get(top), current.get(top))
+            if changed:
+                listed = ", ".join(changed[:MAX_LISTED]) + (f" and {len(changed) - MAX_LISTED} more"
+                                                           if len(changed) > MAX_LISTED else "")
+                raise DisposeInputError(f"{listed} changed since the saved frames were predicted (size or "
+                                        "modification time)", file=self.folder, field=flag,
                                         fix="pass --no-resume to predict every frame again, or write to another --out")
-            raise DisposeInputError(f"the saved frames were predicted with other settings: {key} was {was!r}, this "
-                                    f"run has {now!r}", file=self.folder / RUN_FILE, field="--out", fix=RESUME_FIX)
+            raise DisposeInputError(f"the saved frames were predicted with other settings: {key} was "
+                                    f"{short_repr(was)}, this run has {short_repr(now)}", file=self.folder / RUN_FILE,
+                                    field=flag, fix=RESUME_FIX)
         names = sorted(p.name for p in self.folder.iterdir() if PART_PATTERN.fullmatch(p.name))
         for name in names:
             entries = _read_json(self.folder / name, "saved part").get("frames")

@@ -1,0 +1,34 @@
+"""Measure the pipeline's attachment of left-over detections (PipelineConfig.attach_unassociated), off vs on.
+
+Usage: ``python docs/scripts/attach_unassociated.py [METHODS]`` (default
+``compose,mvpose,dispose-stage1,dispose``; ~10 min on 2 cores). Data: Shelf test frames (real BODY25
+detections, PCP), ``dispose eval panoptic --simulate-detections 0`` frames and ``dispose eval synthetic``
+frames (mAP, Recall@500, MPJPE). Prints one row per dataset, method and setting (docs/results.md).
+"""
+import sys
+import warnings
+from dataclasses import replace
+
+import torch
+
+from dispose.cli.datasets import load_dataset_frames
+from dispose.pipeline.methods import PipelineConfig, make_method
+from dispose.pipeline.run import run_method, score_panoptic15, score_pcp
+
+warnings.filterwarnings("ignore")
+torch.set_num_threads(1)
+methods = (sys.argv[1] if len(sys.argv) > 1 else "compose,mvpose,dispose-stage1,dispose").split(",")
+print("| data | method | attach | score |\n|---|---|---|---|")
+for dataset, seed in (("shelf", None), ("panoptic", 0), ("synthetic", 0)):
+    frames, _ = load_dataset_frames(dataset, None, None, seed)
+    for name in methods:
+        for attach in (False, True):
+            method = make_method(name, replace(PipelineConfig(), attach_unassociated=attach))
+            preds, _ = run_method(method, frames, progress=False)
+            if dataset == "shelf":
+                r = score_pcp(frames, preds, dataset)
+                score = f"PCP {100 * r.voxelpose.average:.2f} / {100 * r.dispose_release.average:.2f} (std / release head)"
+            else:
+                p = score_panoptic15(frames, preds).pose
+                score = f"mAP {100 * p.map:.2f}, Recall@500 {100 * p.recall500:.2f}, MPJPE {p.mpjpe:.2f} mm"
+            print(f"| {dataset} ({len(frames)} frames) | {name} | {'on' if attach else 'off'} | {score} |", flush=True)
