@@ -37,58 +37,80 @@ def save_every_chunk(monkeypatch):
     monkeypatch.setattr(resumable, "PART_SECONDS", 0.0)
 
 
+def _saved(out, frames, settings=SETTINGS, method="m") -> None:
+    """An earlier run that saved the predictions of these frame indices and was stopped."""
+    with ResumableRun.open(out, method, settings) as run:
+        run.add([_pred(i) for i in frames])
+
+
 def test_saved_parts_resume_and_give_the_same_file(tmp_path, save_every_chunk):
     out = tmp_path / "poses.json"
-    run = ResumableRun.open(out, "m", SETTINGS)
-    assert run.saved == 0 and not partial_folder(out).exists()  # nothing written before a frame is done
-    run.add([_pred(0), _pred(1)])
-    run.add([_pred(2)])
-    assert sorted(p.name for p in partial_folder(out).iterdir()) == ["part_000000.json", "part_000001.json",
-                                                                     "run.json"]
-    again = ResumableRun.open(out, "m", SETTINGS)  # a later run of the same command
-    frames = _frames(range(5))
-    assert [f.index for f in again.todo(frames)] == [3, 4]
-    again.add([_pred(3), _pred(4)])
-    assert again.finish(out, frames) == 0
+    with ResumableRun.open(out, "m", SETTINGS) as run:
+        assert run.saved == 0 and sorted(p.name for p in partial_folder(out).iterdir()) == ["lock", "run.json"]
+        run.add([_pred(0), _pred(1)])
+        run.add([_pred(2)])
+        assert sorted(p.name for p in partial_folder(out).iterdir()) == ["lock", "part_000000.json",
+                                                                         "part_000001.json", "run.json"]
+    with ResumableRun.open(out, "m", SETTINGS) as again:  # a later run of the same command
+        frames = _frames(range(5))
+        assert [f.index for f in again.todo(frames)] == [3, 4]
+        again.add([_pred(3), _pred(4)])
+        back = again.saved_predictions(frames[:2])
+        assert again.finish(out, frames) == 0
     assert not partial_folder(out).exists()
     write_predictions(tmp_path / "ref.json", [_pred(i) for i in range(5)], "m")
     assert out.read_bytes() == (tmp_path / "ref.json").read_bytes()
-    back = again.saved_predictions(frames[:2])
     assert [p.frame for p in back] == [0, 1] and not back[1].valid[1, 7]
 
 
 def test_parts_are_saved_by_count_and_time(tmp_path, monkeypatch):
     out = tmp_path / "poses.json"
     monkeypatch.setattr(resumable, "PART_FRAMES", 3)
-    run = ResumableRun.open(out, "m", SETTINGS)
-    run.add([_pred(0), _pred(1)])  # fewer than PART_FRAMES, within PART_SECONDS: kept in memory
-    assert not partial_folder(out).exists()
-    run.add([_pred(2)])
-    assert (partial_folder(out) / "part_000000.json").is_file()
-    monkeypatch.setattr(resumable, "PART_SECONDS", 0.0)
-    run.add([_pred(3)])
-    assert (partial_folder(out) / "part_000001.json").is_file()
+    with ResumableRun.open(out, "m", SETTINGS) as run:
+        run.add([_pred(0), _pred(1)])  # fewer than PART_FRAMES, within PART_SECONDS: kept in memory
+        assert not (partial_folder(out) / "part_000000.json").exists()
+        run.add([_pred(2)])
+        assert (partial_folder(out) / "part_000000.json").is_file()
+        monkeypatch.setattr(resumable, "PART_SECONDS", 0.0)
+        run.add([_pred(3)])
+        assert (partial_folder(out) / "part_000001.json").is_file()
+
+
+def test_a_second_run_on_the_same_output_is_refused_while_one_runs(tmp_path, save_every_chunk):
+    out = tmp_path / "poses.json"
+    with ResumableRun.open(out, "m", SETTINGS) as first:
+        first.add([_pred(0)])
+        for resume in (True, False):  # --no-resume must not delete the running one's parts either
+            with pytest.raises(DisposeInputError, match="another dispose predict is writing this output"):
+                ResumableRun.open(out, "other", SETTINGS, resume=resume)
+        assert (partial_folder(out) / "part_000000.json").is_file()
+    with ResumableRun.open(out, "m", SETTINGS) as later:  # free again once the first one stopped
+        assert later.saved == 1
 
 
 def test_a_resume_with_other_settings_or_changed_files_is_refused(tmp_path, save_every_chunk):
     out = tmp_path / "poses.json"
-    ResumableRun.open(out, "m", SETTINGS).add([_pred(0)])
+    _saved(out, [0])
     with pytest.raises(DisposeInputError, match="min_score was 0.0, this run has 0.3") as e:
         ResumableRun.open(out, "m", {**SETTINGS, "min_score": 0.3})
     assert "--no-resume" in str(e.value)
     with pytest.raises(DisposeInputError, match="method was 'm', this run has 'other'"):
         ResumableRun.open(out, "other", SETTINGS)
-    with pytest.raises(DisposeInputError, match="calibration changed since the saved frames were predicted") as e:
-        ResumableRun.open(out, "m", {**SETTINGS, "files": [["calibration", 11, 1]]}, flags={"files": "--detections"})
-    assert "--detections" in str(e.value) and "--no-resume" in str(e.value)
-    with pytest.raises(DisposeInputError, match="a.json changed"):  # a file added
+    with pytest.raises(DisposeInputError, match="cameras was not set, this run has 'a,b'"):
+        ResumableRun.open(out, "m", {**SETTINGS, "cameras": "a,b"})
+    with pytest.raises(DisposeInputError, match="predicted from: calibration changed") as e:
+        ResumableRun.open(out, "m", {**SETTINGS, "files": [["calibration", 11, 1]]}, flags={"files": "--calibration"})
+    assert "--calibration" in str(e.value) and "--no-resume" in str(e.value)
+    with pytest.raises(DisposeInputError, match="a.json added"):
         ResumableRun.open(out, "m", {**SETTINGS, "files": [["calibration", 10, 1], ["a.json", 1, 1]]})
     stored = {**SETTINGS, "files": [["calibration", 10, 1], ["b.json", 1, 1]]}
-    ResumableRun.open(tmp_path / "c.json", "m", stored).add([_pred(0)])
+    _saved(tmp_path / "c.json", [0], stored)
     with pytest.raises(DisposeInputError, match="b.json changed"):
         ResumableRun.open(tmp_path / "c.json", "m", {**stored, "files": [["calibration", 10, 1], ["b.json", 2, 1]]})
-    fresh = ResumableRun.open(out, "other", SETTINGS, resume=False)  # --no-resume: starts over
-    assert fresh.saved == 0 and not partial_folder(out).exists()
+    with pytest.raises(DisposeInputError, match="b.json removed"):
+        ResumableRun.open(tmp_path / "c.json", "m", {**stored, "files": [["calibration", 10, 1]]})
+    with ResumableRun.open(out, "other", SETTINGS, resume=False) as fresh:  # --no-resume: starts over
+        assert fresh.saved == 0 and not (partial_folder(out) / "part_000000.json").exists()
 
 
 def test_foreign_or_damaged_folders_are_errors_that_name_the_file(tmp_path, save_every_chunk):
@@ -100,22 +122,53 @@ def test_foreign_or_damaged_folders_are_errors_that_name_the_file(tmp_path, save
             ResumableRun.open(out, "m", SETTINGS, resume=resume)
     assert (partial_folder(out) / "notes.txt").is_file()
     out2 = tmp_path / "b.json"
-    ResumableRun.open(out2, "m", SETTINGS).add([_pred(0)])
     part = partial_folder(out2) / "part_000000.json"
-    part.write_text(part.read_text()[:50])
-    with pytest.raises(DisposeInputError, match="part_000000.json") as e:
-        ResumableRun.open(out2, "m", SETTINGS)
-    assert "--no-resume" in str(e.value)
+    for damage in ("truncated", '{"frames": "x"}', "{}", '{"frames": [{"frame": 300}]}',
+                   '{"frames": [{"frame": "abc", "people": []}]}',
+                   '{"frames": [{"frame": 1, "people": [{"score": 1, "joints": [[1, 2]] + [null] * 14}]}]}'):
+        _saved(out2, [0])
+        part.write_text(part.read_text()[:50] if damage == "truncated" else damage)
+        with pytest.raises(DisposeInputError, match="part_000000.json") as e:
+            ResumableRun.open(out2, "m", SETTINGS)
+        assert "--no-resume" in str(e.value)
+        ResumableRun.open(out2, "m", SETTINGS, resume=False).close()
 
 
-def test_saved_frames_of_another_range_are_kept(tmp_path, save_every_chunk):
+def test_saved_frames_of_another_range_are_kept_and_user_files_too(tmp_path, save_every_chunk):
     out = tmp_path / "poses.json"
-    ResumableRun.open(out, "m", SETTINGS).add([_pred(i) for i in range(4)])
-    run = ResumableRun.open(out, "m", SETTINGS)
-    assert run.todo(_frames([1, 2])) == []
-    assert run.finish(out, _frames([1, 2])) == 2  # frames 0 and 3 stay for a run over them
+    _saved(out, range(4))
+    with ResumableRun.open(out, "m", SETTINGS) as run:
+        assert run.todo(_frames([1, 2])) == []
+        assert run.finish(out, _frames([1, 2])) == 2  # frames 0 and 3 stay for a run over them
     assert [p.frame for p in read_predictions(out)] == [1, 2]
-    assert ResumableRun.open(out, "m", SETTINGS).saved == 4
+    (partial_folder(out) / "notes.txt").write_text("mine")
+    with ResumableRun.open(out, "m", SETTINGS) as run:
+        assert run.saved == 4
+        assert run.finish(out, _frames(range(4))) == 0
+    assert [p.name for p in partial_folder(out).iterdir()] == ["notes.txt"]  # only the run's own files go
+
+
+def test_frames_stay_in_memory_when_parts_cannot_be_written(tmp_path, monkeypatch, save_every_chunk):
+    out = tmp_path / "poses.json"
+
+    def full_disk(path, text):
+        raise OSError(28, "No space left on device")
+    with ResumableRun.open(out, "m", SETTINGS) as run:
+        monkeypatch.setattr(resumable, "atomic_write_text", full_disk)
+        with pytest.warns(UserWarning, match=r"cannot save finished frames .*No space left"):
+            run.add([_pred(0)])
+        run.add([_pred(1)])  # warned once; kept in memory
+        monkeypatch.undo()
+        assert run.finish(out, _frames([0, 1])) == 0
+    assert [p.frame for p in read_predictions(out)] == [0, 1]
+
+
+def test_an_interruption_before_any_frame_leaves_nothing_behind(tmp_path):
+    out = tmp_path / "poses.json"
+    run = ResumableRun.open(out, "m", SETTINGS)
+    run.abandon()
+    assert not partial_folder(out).exists()
+    assert "nothing was saved" in str(resumable.PredictionInterrupted(0, 5, partial_folder(out)))
 
 
 def test_interrupted_predict_continues_where_it_stopped(tmp_path, monkeypatch, capsys, save_every_chunk):
@@ -154,8 +207,19 @@ def test_interrupted_predict_continues_where_it_stopped(tmp_path, monkeypatch, c
     capsys.readouterr()
     assert predict_on_coco_folder(tmp_path, "mvpose") == 2
     err = capsys.readouterr().err
-    assert "calibration, ring_00.json, ring_01.json and 1 more changed since the saved frames were predicted" in err
-    assert "--detections" in err
+    assert "differ from those the saved frames were predicted from: calib.json changed" in err
+    assert "--calibration" in err
+    (tmp_path / "poses.json.partial" / "run.json").unlink()  # (start over; now only a detection file is edited)
+    monkeypatch.setattr(predict_cli, "run_spec", interrupted_run_spec)
+    assert predict_on_coco_folder(tmp_path, "mvpose", ("--no-resume",)) == 130
+    monkeypatch.setattr(predict_cli, "run_spec", real_run_spec)
+    det = tmp_path / "dets" / "ring_01.json"
+    det.write_text(det.read_text() + " ")
+    (tmp_path / "dets" / "README.md").write_text("not read by dispose")  # files the reader ignores do not count
+    capsys.readouterr()
+    assert predict_on_coco_folder(tmp_path, "mvpose") == 2
+    err = capsys.readouterr().err
+    assert "predicted from: ring_01.json changed" in err and "--detections" in err
 
 
 def test_predict_refuses_to_resume_with_another_method(tmp_path, monkeypatch, capsys, save_every_chunk):
@@ -177,6 +241,23 @@ def test_predict_refuses_to_resume_with_another_method(tmp_path, monkeypatch, ca
     assert predict_on_coco_folder(tmp_path, "triangulate") == 2
     err = capsys.readouterr().err
     assert "method was 'mvpose', this run has 'triangulate'" in err and "--no-resume" in err
+    # the same settings spelled otherwise are the same run: every camera named, the shipped checkpoint
+    capsys.readouterr()
+    monkeypatch.setattr(predict_cli, "run_spec", interrupted_run_spec)
+    assert predict_on_coco_folder(tmp_path, "mvpose", ("--cameras", "ring_00,ring_01,ring_02")) == 130
+    assert "resuming: 1 of 3 frames" in capsys.readouterr().out
+    monkeypatch.setattr(predict_cli, "run_spec", real_run_spec)
     assert predict_on_coco_folder(tmp_path, "triangulate", ("--no-resume",)) == 0
     doc = json.loads((tmp_path / "poses.json").read_text())
     assert doc["method"] == "triangulate" and len(doc["frames"]) == 3
+
+
+def test_predict_interrupted_before_any_frame_says_so_and_leaves_nothing(tmp_path, monkeypatch, capsys):
+    frames = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=6), 2)
+
+    def stopped_at_once(*args, **kw):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(predict_cli, "run_spec", stopped_at_once)
+    assert predict_from_coco_folder(tmp_path, frames, "mvpose") == 130
+    assert "interrupted: before any frame was finished; nothing was saved" in capsys.readouterr().err
+    assert not partial_folder(tmp_path / "poses.json").exists()

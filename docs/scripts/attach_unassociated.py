@@ -3,17 +3,23 @@
 Usage: ``python docs/scripts/attach_unassociated.py [METHODS]`` (default
 ``compose,mvpose,dispose-stage1,dispose``; ~10 min on 2 cores). Data: Shelf test frames (real BODY25
 detections, PCP), ``dispose eval panoptic --simulate-detections 0`` frames and ``dispose eval synthetic``
-frames (mAP, Recall@500, MPJPE). Prints one row per dataset, method and setting (docs/results.md).
+frames (mAP, Recall@500, MPJPE). Prints one row per dataset, method and setting (docs/results.md),
+then, for Shelf and compose, how many detections have no root, how many confident joints they have
+and how many the step attaches.
 """
 import sys
 import warnings
 from dataclasses import replace
 
+import numpy as np
 import torch
 
+from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
 from dispose.cli.datasets import load_dataset_frames
-from dispose.pipeline.methods import PipelineConfig, make_method
+from dispose.data.skeletons import PANOPTIC15
+from dispose.pipeline.methods import PipelineConfig, make_method, make_solver
 from dispose.pipeline.run import run_method, score_panoptic15, score_pcp
+from dispose.solvers.pose_triangulation import attach_unassociated_detections
 
 warnings.filterwarnings("ignore")
 torch.set_num_threads(1)
@@ -32,3 +38,18 @@ for dataset, seed in (("shelf", None), ("panoptic", 0), ("synthetic", 0)):
                 p = score_panoptic15(frames, preds).pose
                 score = f"mAP {100 * p.map:.2f}, Recall@500 {100 * p.recall500:.2f}, MPJPE {p.mpjpe:.2f} mm"
             print(f"| {dataset} ({len(frames)} frames) | {name} | {'on' if attach else 'off'} | {score} |", flush=True)
+
+frames, _ = load_dataset_frames("shelf", None, None, None)
+cfg = PipelineConfig()
+solve = make_solver("compose", cfg)
+joints, attached = [], 0
+for f in frames:
+    for v in f.views:
+        poses = np.asarray(v.poses)
+        rootless = detection_roots(poses, PANOPTIC15.root, HIPS, SHOULDERS)[:, 2] <= 0
+        joints += list((poses[rootless, :, 2] >= cfg.triangulation.confidence_threshold).sum(-1))
+    assoc = solve(f.cameras, f.views)
+    after = attach_unassociated_detections(f.cameras, f.views, assoc, cfg.triangulation)
+    attached += int((after.edges >= 0).sum() - (assoc.edges >= 0).sum())
+print(f"Shelf: {len(joints)} detections without a root; confident joints (score >= 0.3) per such detection: "
+      f"{dict(enumerate(np.bincount(joints).tolist()))}; compose + attachment: {attached} detections attached")

@@ -5,6 +5,7 @@ only then renames it over the target (``os.replace`` is atomic on POSIX).
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -78,3 +79,14 @@ def file_stats(files: list[Path], names: list[str]) -> list[list]:
         st = Path(f).stat()
         out.append([name, st.st_size, st.st_mtime_ns])
     return out
+
+
+def tree_digest(root: str | Path, suffixes: tuple[str, ...]) -> str:
+    """SHA-256 over the relative paths and bytes of the files under ``root`` ending in ``suffixes``
+    (sorted): changes when any of them does."""
+    root = Path(root)
+    h = hashlib.sha256()
+    for f in sorted(p for p in root.rglob("*") if p.is_file() and p.name.endswith(suffixes)):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()

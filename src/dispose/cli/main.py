@@ -240,9 +240,9 @@ def _main(argv: list[str] | None, quiet_errors: bool = False) -> int:
     if not args.command:
         parser.print_help()
         return 0
-    module = importlib.import_module(_HANDLERS[args.command])
     try:
         with _plain_warnings(args.command), _sigterm_as_interrupt():
+            module = importlib.import_module(_HANDLERS[args.command])  # Ctrl-C during imports: a plain message
             return int(module.run(args) or 0)
     except DisposeInputError as e:
         if not quiet_errors:

@@ -1,21 +1,22 @@
 """``dispose predict``: 3D poses for every frame of a user's calibrated data."""
 from __future__ import annotations
 
+import functools
 import sys
 from pathlib import Path
 
 import numpy as np
 
+import dispose
+from dispose import __version__
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
 from dispose.cli.common import check_output_dir, check_output_file, check_positive, parse_range
-from dispose import __version__
 from dispose.data.calibration import (CALIBRATION_FORMATS, calibration_format, load_calibration_with_sizes,
                                       reader_options)
-from dispose.data.recording import source_fingerprint
 from dispose.data.skeletons import PANOPTIC15
-from dispose.data.user_detections import detect_layout, load_user_frames
+from dispose.data.user_detections import detect_layout, detection_files, load_user_frames
 from dispose.errors import DisposeInputError
-from dispose.fileio import file_stats, files_below
+from dispose.fileio import file_stats, files_below, tree_digest
 from dispose.geometry import Cameras
 from dispose.pipeline.methods import PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
@@ -101,31 +102,46 @@ def warn_rootless(frames, method: str) -> None:
 
 
 def _model_identity(checkpoint: str | None) -> object:
-    """How a run's settings name a checkpoint flag: None (shipped) or its path and files' stats."""
+    """How a run's settings name a checkpoint flag: None (the shipped one) or its path and files' stats."""
     if checkpoint is None or checkpoint == "shipped":
-        return checkpoint
+        return None
     path = Path(checkpoint).resolve()
     if not path.exists():
         return str(path)  # the method's loader reports it
-    return {"path": str(path), "files": file_stats(files_below(path), [p.name for p in files_below(path)])}
+    files = files_below(path)
+    return {"path": str(path), "files": file_stats(files, [str(f.relative_to(path)) if path.is_dir() else f.name
+                                                           for f in files])}
 
 
 # the flag behind each setting of run_settings (named when a resume differs)
-SETTING_FLAGS = {"dispose": "--out", "calibration": "--calibration", "detections": "--detections",
-                 "files": "--detections", "checkpoint": "--checkpoint", "stage2_checkpoint": "--stage2-checkpoint",
-                 "precision": "--precision", "min_score": "--min-score", "cameras": "--cameras", "setup": "--setup",
-                 "image_size": "--image-size", "first_frame": "--first-frame"}
+SETTING_FLAGS = {"dispose": "--out", "code": "--out", "calibration": "--calibration",
+                 "calibration_file": "--calibration", "detections": "--detections", "detection_files": "--detections",
+                 "checkpoint": "--checkpoint", "stage2_checkpoint": "--stage2-checkpoint", "precision": "--precision",
+                 "min_score": "--min-score", "cameras": "--cameras", "setup": "--setup", "image_size": "--image-size",
+                 "first_frame": "--first-frame"}
+CODE_SUFFIXES = (".py", ".safetensors", ".yaml")  # what the package's code digest covers (code, shipped checkpoints)
 
 
-def run_settings(args) -> dict:
-    """Everything of a predict run that changes its predictions (a resume must have the same); the
-    frame range, workers and batch size do not (each frame is predicted the same way)."""
-    return {"dispose": __version__, "calibration": str(Path(args.calibration).resolve()),
-            "detections": str(Path(args.detections).resolve()),
-            "files": source_fingerprint(args.calibration, args.detections),
+@functools.lru_cache(maxsize=1)
+def _code_digest() -> str:
+    return tree_digest(Path(dispose.__file__).parent, CODE_SUFFIXES)
+
+
+def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
+    """Everything of a predict run that changes its predictions, in a canonical form (a resume must
+    have the same): the dispose version and a digest of its code and shipped checkpoints, the input
+    files (the calibration and the detection files the reader uses: sizes and modification times),
+    the checkpoints, the cameras used and the flags; not the frame range, workers or batch size (each
+    frame is predicted the same way)."""
+    calibration, detections = Path(args.calibration).resolve(), Path(args.detections).resolve()
+    det_files = detection_files(detections, cams, view_ids)
+    size = _calibration_options(args).get("image_size")
+    return {"dispose": __version__, "code": _code_digest(), "calibration": str(calibration),
+            "calibration_file": file_stats([calibration], [calibration.name]), "detections": str(detections),
+            "detection_files": file_stats(det_files, [f.name for f in det_files]),
             "checkpoint": _model_identity(args.checkpoint), "stage2_checkpoint": _model_identity(args.stage2_checkpoint),
-            "precision": args.precision, "min_score": args.min_score, "cameras": args.cameras, "setup": args.setup,
-            "image_size": args.image_size, "first_frame": args.first_frame}
+            "precision": args.precision, "min_score": args.min_score, "cameras": list(cams.names),
+            "setup": args.setup, "image_size": list(size) if size else None, "first_frame": args.first_frame}
 
 
 def _predict(spec: MethodSpec, todo: list, args, run: ResumableRun, total: int):
@@ -138,6 +154,7 @@ def _predict(spec: MethodSpec, todo: list, args, run: ResumableRun, total: int):
                                  on_chunk=run.add)
     except KeyboardInterrupt:
         run.flush()
+        run.abandon()
         raise PredictionInterrupted(run.saved, total, run.folder) from None
     return preds, timing
 
@@ -183,14 +200,15 @@ def run(args) -> int:
     warn_rootless(frames, args.method)
     spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
                       args.stage2_checkpoint)
-    run = ResumableRun.open(out, args.method, run_settings(args), resume=not args.no_resume, flags=SETTING_FLAGS)
-    todo = run.todo(frames)
-    if len(todo) < len(frames):
-        print(f"resuming: {len(frames) - len(todo)} of {len(frames)} frames were saved by an interrupted run "
-              f"({run.folder}); predicting the other {len(todo)} (--no-resume starts over)")
-    preds, timing = _predict(spec, todo, args, run, len(frames))
-    kept = run.finish(out, frames)
-    preds = _in_frame_order(frames, preds + run.saved_predictions(frames, exclude=preds))
+    with ResumableRun.open(out, args.method, run_settings(args, cams, view_ids), resume=not args.no_resume,
+                           flags=SETTING_FLAGS) as run:
+        todo = run.todo(frames)
+        if len(todo) < len(frames):
+            print(f"resuming: {len(frames) - len(todo)} of {len(frames)} frames were saved by an interrupted run "
+                  f"({run.folder}); predicting the other {len(todo)} (--no-resume starts over)")
+        preds, timing = _predict(spec, todo, args, run, len(frames))
+        preds = _in_frame_order(frames, preds + run.saved_predictions(frames, exclude=preds))
+        kept = run.finish(out, frames)
     people = sum(p.poses.shape[0] for p in preds)
     speed = f" ({timing.ms_per_frame:.1f} ms per frame)" if todo else ""
     print(f"wrote {out}: {people} people in {len(preds)} frames{speed}")

@@ -90,6 +90,16 @@ def detect_layout(directory: Path, cams: Cameras, view_ids: Sequence[int] | None
                                 "there (named after the calibration's cameras or 0, 1, ...), or a VoxelPose pred_*.pkl")
 
 
+def detection_files(directory: str | Path, cams: Cameras, view_ids: Sequence[int] | None = None) -> list[Path]:
+    """The files of a detection folder that :func:`load_user_frames` reads for the rig ``cams``
+    (one per camera, or the VoxelPose pickle); other files in the folder are not read."""
+    directory = Path(directory)
+    layout = detect_layout(directory, cams, view_ids)
+    if layout == "voxelpose":
+        return sorted(directory.glob("pred_*.pkl"))[:1]
+    return _per_camera_files(directory, cams, ".json" if layout == "coco" else ".txt", view_ids) or []
+
+
 def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[int] | None) -> str:
     """Which per-camera files are missing, for the naming and suffix that came closest."""
     best = None

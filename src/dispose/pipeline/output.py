@@ -104,6 +104,11 @@ def _read_joints(entries, n: int, path: Path, where: str) -> tuple[np.ndarray, n
     poses, valid = np.zeros((n, 3)), np.zeros(n, bool)
     for j, xyz in enumerate(entries):
         if xyz is not None:
+            ok = isinstance(xyz, list) and len(xyz) == 3 and all(
+                isinstance(c, (int, float)) and not isinstance(c, bool) for c in xyz)
+            if not ok or not np.isfinite(xyz).all():
+                raise DisposeInputError(f"joint {j} is {xyz!r}", file=path, field=f"{where}[{j}]",
+                                        fix="each joint is [x, y, z] in mm (finite numbers) or null")
             poses[j] = xyz
             valid[j] = True
     return poses, valid
@@ -159,16 +164,31 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
     return frames_from_entries(doc["frames"], path)
 
 
+def _check_entry(fr, path: Path, where: str) -> None:
+    """A frame entry's structure: ``{"frame": int, "people": [{"score": number, "joints": [...]}, ...]}``."""
+    fix = "each frame is {\"frame\": int, \"people\": [{\"score\": number, \"joints\": [...]}]} (docs/formats.md)"
+    if not isinstance(fr, dict) or not isinstance(fr.get("frame"), int) or isinstance(fr.get("frame"), bool):
+        raise DisposeInputError("a frame entry needs an integer \"frame\"", file=path, field=where, fix=fix)
+    if not isinstance(fr.get("people"), list):
+        raise DisposeInputError("a frame entry needs a \"people\" list", file=path, field=where + ".people", fix=fix)
+    for i, person in enumerate(fr["people"]):
+        ok = isinstance(person, dict) and "joints" in person and isinstance(person.get("score"), (int, float))
+        if not ok or isinstance(person.get("score"), bool):
+            raise DisposeInputError("a person needs a numeric \"score\" and \"joints\"", file=path,
+                                    field=f"{where}.people[{i}]", fix=fix)
+
+
 def frames_from_entries(entries: list, path: str | Path, where: str = "frames") -> list[FramePrediction]:
     """:class:`FramePrediction` of frame entries read from ``path`` (a predictions file's ``frames`` or a
     part of a resumable run); ``null`` joints are filled as in :func:`read_predictions`."""
     path = Path(path)
     if not isinstance(entries, list):
         raise DisposeInputError(f"{where} must be a list of frames", file=path, field=where,
-                                fix="write it with dispose predict")
+                                fix="write it with dispose predict (format in docs/formats.md)")
     out = []
     F = FACE5.num_joints
     for k, fr in enumerate(entries):
+        _check_entry(fr, path, f"{where}[{k}]")
         people = fr["people"]
         poses = np.zeros((len(people), 15, 3))
         valid = np.zeros((len(people), 15), bool)

@@ -6,21 +6,27 @@ beside the output::
     run.json                      {"format": "dispose.predict-run", "version": 1, "method": "...",
                                    "settings": {...}}
     part_000000.json, ...         {"frames": [frame entries of the predictions format]}
+    lock                          held (``fcntl.flock``) by the run writing the folder
 
 A part is written (atomically) once :data:`PART_FRAMES` frames have gathered or
 :data:`PART_SECONDS` seconds have passed since the last part, and when the run is stopped
 (Ctrl-C, SIGTERM). Running the same command again reads the parts, predicts only the frames
-they lack, writes the output file (atomically) from all parts in frame order and removes the
-folder. ``run.json`` holds everything that changes the predictions (method, checkpoints, flags,
-the sizes and modification times of the input files): a resume with other settings is refused,
-naming the setting. ``kill -9`` loses at most the frames since the last part.
+they lack, writes the output file (atomically) from all parts in frame order and removes its
+files. ``run.json`` holds everything that changes the predictions (method, checkpoints, flags,
+the sizes and modification times of the input files, the code): a resume with other settings
+is refused, naming the setting. A second run on the same output while one is running is refused
+(the lock). ``kill -9`` loses at most the frames since the last part. When a part cannot be
+written (disk full, read-only folder), the run warns once and keeps its frames in memory, so
+the output is still written at the end.
 """
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import re
-import shutil
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -35,6 +41,7 @@ from dispose.solvers.pseudo_label_format import MAX_LISTED, NOT_RECORDED, short_
 RUN_FORMAT = "dispose.predict-run"
 RUN_VERSION = 1
 RUN_FILE = "run.json"
+LOCK_FILE = "lock"
 PART_PATTERN = re.compile(r"part_(\d{6})\.json")
 PART_FRAMES = 1000  # ours: frames per part at most (about 0.3-1 MB of JSON at 4 people)
 PART_SECONDS = 30.0  # ours: while frames come in, a part is saved at least this often (so Ctrl-C loses none)
@@ -52,8 +59,12 @@ class PredictionInterrupted(KeyboardInterrupt):
     """A resumable run was stopped; ``saved`` of ``total`` frames are kept in ``folder``."""
 
     def __init__(self, saved: int, total: int, folder: Path):
-        super().__init__(f"{saved} of {total} frames are saved in {folder}; run the same command again to "
-                         "continue (--no-resume starts over)")
+        if saved:
+            text = (f"{saved} of {total} frames are saved in {folder}; run the same command again to continue "
+                    "(--no-resume starts over)")
+        else:
+            text = "before any frame was finished; nothing was saved"
+        super().__init__(text)
         self.saved, self.total, self.folder = saved, total, folder
 
 
@@ -68,20 +79,30 @@ def _file_stats_in(value) -> dict[str, list]:
 
 
 def _changed_files(was, now) -> list[str]:
-    """The files whose stats differ between two values of a setting (added or removed files too)."""
+    """The files whose stats differ between two values of a setting: ``name changed|added|removed``."""
     a, b = _file_stats_in(was), _file_stats_in(now)
-    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if a.get(k) != b.get(k):
+            out.append(f"{k} {'added' if k not in a else 'removed' if k not in b else 'changed'}")
+    return out
+
+
+def _shown(value) -> str:
+    """A setting's value in a message (``None``: the flag was not given)."""
+    return "not set" if value is None or value == NOT_RECORDED else short_repr(value)
+
+
+START_OVER = "pass --no-resume to start over (or delete the folder)"
 
 
 def _read_json(path: Path, what: str) -> dict:
     try:
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
-        raise DisposeInputError(f"cannot read this {what}: {e}", file=path,
-                                fix="pass --no-resume to start over (or delete the folder)") from None
+        raise DisposeInputError(f"cannot read this {what}: {e}", file=path, fix=START_OVER) from None
     if not isinstance(doc, dict):
-        raise DisposeInputError(f"this {what} is not a JSON object", file=path,
-                                fix="pass --no-resume to start over (or delete the folder)")
+        raise DisposeInputError(f"this {what} is not a JSON object", file=path, fix=START_OVER)
     return doc
 
 
@@ -105,26 +126,76 @@ class ResumableRun:
     parts: int = 0
     _buffer: list[dict] = field(default_factory=list)
     _last_save: float = field(default_factory=time.monotonic)
+    _lock: int | None = None  # the held lock file's descriptor
+    _saving: bool = True  # False once a part could not be written (frames stay in memory)
 
     @classmethod
     def open(cls, out: str | Path, method: str, settings: dict, resume: bool = True,
              flags: dict[str, str] | None = None) -> "ResumableRun":
         """The run writing ``out``: the frames saved by an earlier run with the same ``settings``
-        (``resume``), else a fresh start (an earlier run's parts are deleted). ``flags``: the
-        command-line flag of each top-level setting, named by the error when a resume differs.
-        A setting may hold file stats (lists of ``[name, bytes, mtime_ns]``, :func:`dispose.fileio.file_stats`):
-        the error then names the files that changed."""
+        (``resume``), else a fresh start (an earlier run's parts are deleted). Takes the folder's
+        lock (release it with :meth:`close`, or use the run as a context manager). ``flags``: the
+        command-line flag of each top-level setting, named by the error when a resume differs. A
+        setting may hold file stats (lists of ``[name, bytes, mtime_ns]``,
+        :func:`dispose.fileio.file_stats`): the error then names the files that changed."""
         folder = partial_folder(out)
         settings = json.loads(json.dumps(settings))  # the form it is stored in
-        if folder.exists() and not (folder / RUN_FILE).is_file():
+        if folder.exists() and not (folder / RUN_FILE).is_file() and not (folder / LOCK_FILE).is_file():
             raise DisposeInputError("exists and is not the folder of an interrupted dispose predict run", file=folder,
                                     field="--out", fix="move it away, or write to another --out")
-        if not resume:
-            shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir(parents=True, exist_ok=True)
         run = cls(folder, method, settings, flags={"method": "--method", **(flags or {})})
-        if folder.exists():
-            run._load()
+        run._take_lock()
+        try:
+            if not resume:
+                run._remove_own_files(keep_lock=True)
+            if (folder / RUN_FILE).is_file():
+                run._load()
+            else:
+                atomic_write_text(folder / RUN_FILE, json.dumps(
+                    {"format": RUN_FORMAT, "version": RUN_VERSION, "method": method, "settings": settings}, indent=1))
+        except BaseException:
+            run.close()
+            raise
         return run
+
+    def _take_lock(self) -> None:
+        fd = os.open(self.folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise DisposeInputError("another dispose predict is writing this output now", file=self.folder,
+                                    field="--out", fix="wait until it has finished, or write to another --out") from None
+        self._lock = fd
+
+    def close(self) -> None:
+        """Release the folder's lock (the saved parts stay)."""
+        if self._lock is not None:
+            os.close(self._lock)
+            self._lock = None
+
+    def __enter__(self) -> "ResumableRun":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _own_files(self) -> list[Path]:
+        return [p for p in self.folder.iterdir() if p.name == RUN_FILE or PART_PATTERN.fullmatch(p.name)]
+
+    def _remove_own_files(self, keep_lock: bool = False) -> None:
+        """Delete this format's files (parts, run.json, and the lock unless ``keep_lock``), and the folder
+        when nothing else is in it; a user's own files there are left alone."""
+        for f in self._own_files() + ([] if keep_lock else [self.folder / LOCK_FILE]):
+            f.unlink(missing_ok=True)
+        if not keep_lock:
+            self.close()
+            try:
+                self.folder.rmdir()
+            except OSError:  # other files inside, or already gone
+                pass
+        self.done, self.parts = {}, 0
 
     def _load(self) -> None:
         doc = _read_json(self.folder / RUN_FILE, "run description")
@@ -142,18 +213,23 @@ class ResumableRun:
             if changed:
                 listed = ", ".join(changed[:MAX_LISTED]) + (f" and {len(changed) - MAX_LISTED} more"
                                                            if len(changed) > MAX_LISTED else "")
-                raise DisposeInputError(f"{listed} changed since the saved frames were predicted (size or "
-                                        "modification time)", file=self.folder, field=flag,
+                raise DisposeInputError("the input files differ from those the saved frames were predicted from: "
+                                        f"{listed} (size or modification time)", file=self.folder, field=flag,
                                         fix="pass --no-resume to predict every frame again, or write to another --out")
-            raise DisposeInputError(f"the saved frames were predicted with other settings: {key} was "
-                                    f"{short_repr(was)}, this run has {short_repr(now)}", file=self.folder / RUN_FILE,
-                                    field=flag, fix=RESUME_FIX)
+            raise DisposeInputError(f"the saved frames were predicted with other settings: {key} was {_shown(was)}, "
+                                    f"this run has {_shown(now)}", file=self.folder / RUN_FILE, field=flag,
+                                    fix=RESUME_FIX)
         names = sorted(p.name for p in self.folder.iterdir() if PART_PATTERN.fullmatch(p.name))
         for name in names:
-            entries = _read_json(self.folder / name, "saved part").get("frames")
-            frames_from_entries(entries, self.folder / name)  # validates every entry
-            for e in entries:
-                self.done[int(e["frame"])] = e
+            path = self.folder / name
+            entries = _read_json(path, "saved part").get("frames")
+            try:
+                frames_from_entries(entries, path)  # validates every entry
+                for e in entries:
+                    self.done[int(e["frame"])] = e
+            except DisposeInputError as e:
+                raise DisposeInputError(f"this saved part is damaged: {e.args[0] if e.args else e}", file=path,
+                                        fix=START_OVER) from None
         self.parts = 1 + max((int(PART_PATTERN.fullmatch(n).group(1)) for n in names), default=-1)
 
     def todo(self, frames: Sequence[Frame]) -> list[Frame]:
@@ -173,16 +249,18 @@ class ResumableRun:
             self.flush()
 
     def flush(self) -> None:
-        """Save the frames taken since the last part (nothing when there are none)."""
+        """Save the frames taken since the last part (nothing when there are none). When the part
+        cannot be written, warn once and keep the frames in memory (:meth:`finish` still writes them)."""
         self._last_save = time.monotonic()
-        if not self._buffer:
+        if not self._buffer or not self._saving:
             return
-        if not (self.folder / RUN_FILE).is_file():
-            self.folder.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(self.folder / RUN_FILE, json.dumps(
-                {"format": RUN_FORMAT, "version": RUN_VERSION, "method": self.method, "settings": self.settings},
-                indent=1))
-        atomic_write_text(self.folder / f"part_{self.parts:06d}.json", json.dumps({"frames": self._buffer}))
+        try:
+            atomic_write_text(self.folder / f"part_{self.parts:06d}.json", json.dumps({"frames": self._buffer}))
+        except OSError as e:
+            self._saving = False
+            warnings.warn(f"cannot save finished frames to {self.folder} ({e.strerror or e}): the run goes on "
+                          "with them in memory only, so an interruption would lose them", stacklevel=2)
+            return
         self.parts += 1
         for e in self._buffer:
             self.done[int(e["frame"])] = e
@@ -197,15 +275,35 @@ class ResumableRun:
                                     and f.index not in skip], self.folder)
 
     def finish(self, out: str | Path, frames: Sequence[Frame]) -> int:
-        """Write ``out`` with the predictions of ``frames`` (all taken or saved), then delete the folder,
-        unless it holds saved frames that are not among ``frames`` (another frame range): those are kept
-        for a later run. Returns how many saved frames were kept that way."""
+        """Write ``out`` with the predictions of ``frames`` (all taken or saved), then delete the folder's
+        files, unless it holds saved frames that are not among ``frames`` (another frame range): those
+        are kept for a later run. Releases the lock. Returns how many saved frames were kept that way."""
         self.flush()
-        missing = [f.index for f in frames if f.index not in self.done]
+        have = {**self.done, **{int(e["frame"]): e for e in self._buffer}}
+        missing = [f.index for f in frames if f.index not in have]
         if missing:
             raise RuntimeError(f"frames {missing[:5]} were neither predicted nor saved")
-        write_prediction_entries(out, [self.done[f.index] for f in frames], self.method)
+        write_prediction_entries(out, [have[f.index] for f in frames], self.method)
         kept = len(set(self.done) - {f.index for f in frames})
-        if not kept:
-            shutil.rmtree(self.folder, ignore_errors=True)
-        return kept
+        if kept:
+            self.close()
+            return kept
+        try:
+            self._remove_own_files()
+        except OSError as e:
+            warnings.warn(f"wrote {out}, but could not remove {self.folder} ({e.strerror or e}); delete it",
+                          stacklevel=2)
+        finally:
+            self.close()
+        return 0
+
+    def abandon(self) -> None:
+        """After an interruption: keep the saved parts (release the lock), or remove the folder's files
+        when nothing was saved."""
+        if self.done:
+            self.close()
+            return
+        try:
+            self._remove_own_files()
+        except OSError:
+            self.close()
