@@ -353,3 +353,15 @@ def test_in_memory_checks_leave_a_view_count_mismatch_to_the_method():
     with pytest.raises(DisposeInputError, match="3 views but 4 cameras"):
         run_method(make_method("dispose-stage1"), [Frame(index=0, cameras=f.cameras, views=f.views[:3])],
                    progress=False)
+
+
+def test_an_interrupt_wrapped_by_an_import_is_a_plain_interrupt():
+    from dispose.cli.main import _caused_by_interrupt
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as k:
+            raise RuntimeError("Error calling __set_name__") from k
+    except RuntimeError as e:
+        assert _caused_by_interrupt(e)
+    assert not _caused_by_interrupt(RuntimeError("other"))

@@ -88,6 +88,17 @@ def test_predictions_file_round_trip_with_missing_joints(tmp_path):
     (tmp_path / "q.json").write_text(json.dumps(doc))
     with pytest.raises(DisposeInputError, match="version"):
         read_predictions(tmp_path / "q.json")
+    good = json.loads((tmp_path / "p.json").read_text())
+    twice = {**good, "frames": good["frames"] + good["frames"][:1]}
+    nan_score = json.loads(json.dumps(good))
+    nan_score["frames"][0]["people"][0]["score"] = float("nan")
+    for bad, match in (([1], "not a dispose predictions file"), ({"format": "dispose.predictions"}, "frames"),
+                       ({**good, "version": "1"}, "unsupported version '1'"), (twice, "frame 7 appears twice"),
+                       (nan_score, "finite numeric"), ({**good, "frames": [{"frame": 1}]}, "people"),
+                       ({**good, "frames": [{"frame": "a", "people": []}]}, "integer")):
+        (tmp_path / "r.json").write_text(json.dumps(bad))
+        with pytest.raises(DisposeInputError, match=match):
+            read_predictions(tmp_path / "r.json")
 
 
 def test_single_view_completions_are_stored_apart_and_read_back(tmp_path):

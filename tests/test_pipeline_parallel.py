@@ -57,3 +57,31 @@ def test_bad_worker_count_is_refused():
         ParallelRunner(MethodSpec("compose"), 0)
     with pytest.raises(DisposeInputError, match="batch_frames"):
         run_spec(MethodSpec("compose"), frames(1), workers=1, batch_frames=0)
+
+
+def test_workers_exit_when_their_parent_is_killed(tmp_path):
+    """A pool worker's watchdog (kill -9 of the command would leave the workers running otherwise)."""
+    import os
+    import subprocess
+    import sys
+    import time
+    child = "from dispose.pipeline.parallel import _exit_when_orphaned; _exit_when_orphaned({})"
+    parent = (f"import os, subprocess, sys; p = subprocess.Popen([sys.executable, '-c', {child!r}.format(os.getpid())], "
+              "stdout=subprocess.DEVNULL); print(p.pid, flush=True)")  # exits at once, orphaning the child
+    pid = int(subprocess.run([sys.executable, "-c", parent], capture_output=True, text=True, check=True).stdout)
+    deadline = time.monotonic() + 60  # the child imports torch first
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.2)
+    os.kill(pid, 9)
+    raise AssertionError("the orphaned worker did not exit")
+
+
+def test_shipped_names_the_shipped_checkpoint():
+    from dispose.pipeline.methods import SHIPPED
+    assert make_method("dispose-stage1", checkpoint=SHIPPED) is not None
+    with pytest.raises(DisposeInputError, match="training-free"):
+        make_method("mvpose", checkpoint="runs/x")

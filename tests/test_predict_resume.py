@@ -91,12 +91,12 @@ def test_a_second_run_on_the_same_output_is_refused_while_one_runs(tmp_path, sav
 def test_a_resume_with_other_settings_or_changed_files_is_refused(tmp_path, save_every_chunk):
     out = tmp_path / "poses.json"
     _saved(out, [0])
-    with pytest.raises(DisposeInputError, match="min_score was 0.0, this run has 0.3") as e:
+    with pytest.raises(DisposeInputError, match="min_score 0.0 there, 0.3 now") as e:
         ResumableRun.open(out, "m", {**SETTINGS, "min_score": 0.3})
     assert "--no-resume" in str(e.value)
-    with pytest.raises(DisposeInputError, match="method was 'm', this run has 'other'"):
+    with pytest.raises(DisposeInputError, match="method 'm' there, 'other' now"):
         ResumableRun.open(out, "other", SETTINGS)
-    with pytest.raises(DisposeInputError, match="cameras was not set, this run has 'a,b'"):
+    with pytest.raises(DisposeInputError, match="cameras not set there, 'a,b' now"):
         ResumableRun.open(out, "m", {**SETTINGS, "cameras": "a,b"})
     with pytest.raises(DisposeInputError, match="predicted from: calibration changed") as e:
         ResumableRun.open(out, "m", {**SETTINGS, "files": [["calibration", 11, 1]]}, flags={"files": "--calibration"})
@@ -144,8 +144,12 @@ def test_saved_frames_of_another_range_are_kept_and_user_files_too(tmp_path, sav
     (partial_folder(out) / "notes.txt").write_text("mine")
     with ResumableRun.open(out, "m", SETTINGS) as run:
         assert run.saved == 4
-        assert run.finish(out, _frames(range(4))) == 0
-    assert [p.name for p in partial_folder(out).iterdir()] == ["notes.txt"]  # only the run's own files go
+        with pytest.warns(UserWarning, match=r"holds files that are not dispose's \(notes.txt\)"):
+            assert run.finish(out, _frames(range(4))) == 0
+    # only the run's own files go; the lock file stays as the folder's mark, so a later run may use it
+    assert sorted(p.name for p in partial_folder(out).iterdir()) == ["lock", "notes.txt"]
+    with ResumableRun.open(out, "other", SETTINGS) as later:
+        assert later.saved == 0
 
 
 def test_frames_stay_in_memory_when_parts_cannot_be_written(tmp_path, monkeypatch, save_every_chunk):
@@ -237,10 +241,10 @@ def test_predict_refuses_to_resume_with_another_method(tmp_path, monkeypatch, ca
     assert predict_on_coco_folder(tmp_path, "mvpose") == 130
     monkeypatch.setattr(predict_cli, "run_spec", real_run_spec)
     assert predict_on_coco_folder(tmp_path, "mvpose", ("--min-score", "0.1")) == 2
-    assert "min_score was 0.0, this run has 0.1" in capsys.readouterr().err
+    assert "min_score 0.0 there, 0.1 now" in capsys.readouterr().err
     assert predict_on_coco_folder(tmp_path, "triangulate") == 2
     err = capsys.readouterr().err
-    assert "method was 'mvpose', this run has 'triangulate'" in err and "--no-resume" in err
+    assert "method 'mvpose' there, 'triangulate' now" in err and "--no-resume" in err
     # the same settings spelled otherwise are the same run: every camera named, the shipped checkpoint
     capsys.readouterr()
     monkeypatch.setattr(predict_cli, "run_spec", interrupted_run_spec)
@@ -261,3 +265,36 @@ def test_predict_interrupted_before_any_frame_says_so_and_leaves_nothing(tmp_pat
     assert predict_from_coco_folder(tmp_path, frames, "mvpose") == 130
     assert "interrupted: before any frame was finished; nothing was saved" in capsys.readouterr().err
     assert not partial_folder(tmp_path / "poses.json").exists()
+
+
+def test_a_run_that_saved_nothing_does_not_block_the_next(tmp_path):
+    out = tmp_path / "poses.json"
+    with pytest.raises(RuntimeError):  # e.g. a checkpoint that does not load: nothing is left behind
+        with ResumableRun.open(out, "m", {**SETTINGS, "checkpoint": "/typo.safetensors"}):
+            raise RuntimeError("no such checkpoint")
+    assert not partial_folder(out).exists()
+    ResumableRun.open(out, "m", {**SETTINGS, "checkpoint": "/typo.safetensors"}).close()  # as after kill -9
+    with ResumableRun.open(out, "other", SETTINGS) as run:  # other settings, but no frame was saved: start over
+        assert run.saved == 0
+    assert '"other"' in (partial_folder(out) / "run.json").read_text()
+
+
+def test_damaged_run_descriptions_and_code_changes_are_named(tmp_path, save_every_chunk):
+    out = tmp_path / "poses.json"
+    _saved(out, [0], {**SETTINGS, "code": "abc"})
+    with pytest.raises(DisposeInputError, match="predicted by another version of dispose") as e:
+        ResumableRun.open(out, "m", {**SETTINGS, "code": "def"})
+    assert "--no-resume" in str(e.value) and "abc" not in str(e.value)
+    for settings in ('"x"', "null"):
+        doc = (partial_folder(out) / "run.json").read_text()
+        (partial_folder(out) / "run.json").write_text(doc.replace('"settings": {', f'"settings": {settings}, "x": {{'))
+        with pytest.raises(DisposeInputError, match="no settings or method") as e:
+            ResumableRun.open(out, "m", SETTINGS)
+        assert "--no-resume" in str(e.value)
+        ResumableRun.open(out, "m", SETTINGS, resume=False).close()
+        _saved(out, [0])
+
+
+def test_an_interruption_after_a_failed_save_says_frames_were_lost(tmp_path):
+    text = str(resumable.PredictionInterrupted(0, 5, tmp_path, unsaved=3))
+    assert "nothing was saved" in text and "3 finished frames could not be saved" in text

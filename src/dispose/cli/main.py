@@ -36,7 +36,7 @@ def _add_method(p: argparse.ArgumentParser, default: str, with_ground_truth: boo
                    help=f"association / estimation method (default: {default})")
     p.add_argument("--checkpoint", default=None,
                    help="Stage I checkpoint for dispose / dispose-stage1 (a `dispose train stage1` run folder "
-                        "or its .safetensors), Stage II checkpoint for <solver>+stage2 (default: the shipped one)")
+                        "or its .safetensors), Stage II checkpoint for <solver>+stage2 (default: the shipped one; 'shipped' names it too)")
     p.add_argument("--stage2-checkpoint", default=None,
                    help="Stage II checkpoint for dispose / <solver>+stage2 (a `dispose train stage2` run folder "
                         "or its .safetensors; default: the shipped one). After `dispose train all --out RUN`: "
@@ -257,6 +257,23 @@ def _main(argv: list[str] | None, quiet_errors: bool = False) -> int:
         if not quiet_errors:
             print(f"dispose {args.command}: interrupted{': ' + str(e) if str(e) else ''}", file=sys.stderr)
         return 130
+    except RuntimeError as e:  # Ctrl-C inside an import may surface wrapped (e.g. "Error calling __set_name__")
+        if not _caused_by_interrupt(e):
+            raise
+        if not quiet_errors:
+            print(f"dispose {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _caused_by_interrupt(e: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in the exception's cause / context chain."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
 
 
 if __name__ == "__main__":

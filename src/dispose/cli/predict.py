@@ -18,7 +18,7 @@ from dispose.data.user_detections import detect_layout, detection_files, load_us
 from dispose.errors import DisposeInputError
 from dispose.fileio import file_stats, files_below, tree_digest
 from dispose.geometry import Cameras
-from dispose.pipeline.methods import PipelineConfig
+from dispose.pipeline.methods import SHIPPED, PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
 from dispose.pipeline.resumable import PredictionInterrupted, ResumableRun
 from dispose.pipeline.run import run_spec
@@ -103,7 +103,7 @@ def warn_rootless(frames, method: str) -> None:
 
 def _model_identity(checkpoint: str | None) -> object:
     """How a run's settings name a checkpoint flag: None (the shipped one) or its path and files' stats."""
-    if checkpoint is None or checkpoint == "shipped":
+    if checkpoint is None or checkpoint == SHIPPED:
         return None
     path = Path(checkpoint).resolve()
     if not path.exists():
@@ -154,8 +154,9 @@ def _predict(spec: MethodSpec, todo: list, args, run: ResumableRun, total: int):
                                  on_chunk=run.add)
     except KeyboardInterrupt:
         run.flush()
+        saved, unsaved = run.saved, run.unsaved
         run.abandon()
-        raise PredictionInterrupted(run.saved, total, run.folder) from None
+        raise PredictionInterrupted(saved, total, run.folder, unsaved) from None
     return preds, timing
 
 

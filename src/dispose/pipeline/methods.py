@@ -45,6 +45,7 @@ STAGE2_SUFFIX = "+stage2"
 # a training-free association + Stage II refinement (``--checkpoint`` = the Stage II checkpoint)
 STAGE2_ON = tuple(f"{s}{STAGE2_SUFFIX}" for s in ("compose", "mvpose"))
 ORACLE = ("oracle",)  # evaluation reference: needs the frame's ground truth
+SHIPPED = "shipped"  # a checkpoint argument naming the shipped checkpoint (the same as None)
 METHOD_NAMES = TRAINING_FREE + LEARNED + STAGE2_ON + ORACLE
 
 
@@ -175,12 +176,13 @@ def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: s
 
     Args:
         checkpoint: the Stage I checkpoint for ``dispose*``; for ``<solver>+stage2`` (no Stage I)
-            the Stage II one, as ``stage2_checkpoint``; ``None`` = the shipped one.
+            the Stage II one, as ``stage2_checkpoint``; ``None`` or ``"shipped"`` = the shipped one.
         stage2_checkpoint: the Stage II checkpoint for ``dispose`` and ``<solver>+stage2``.
 
     A checkpoint that the method would not use is an error (never silently ignored).
     """
     check_choice(name, METHOD_NAMES, "--method", "method")
+    checkpoint, stage2_checkpoint = (None if c == SHIPPED else c for c in (checkpoint, stage2_checkpoint))
     _check_checkpoints(name, checkpoint, stage2_checkpoint)
     if name in TRAINING_FREE:
         return solver_method(make_solver(name, cfg), cfg)

@@ -155,12 +155,15 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise DisposeInputError(f"cannot read predictions: {e}", file=path) from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("frames"), list):
+        raise DisposeInputError("not a dispose predictions file (a JSON object with a \"frames\" list)", file=path,
+                                field="frames", fix="read a file written by dispose predict (docs/formats.md)")
     if doc.get("format") != FORMAT_NAME:
         raise DisposeInputError("not a dispose predictions file", file=path, field="format",
                                 fix=f"expected format '{FORMAT_NAME}'")
     if doc.get("version") != FORMAT_VERSION:
-        raise DisposeInputError(f"unsupported version {doc.get('version')}", file=path, field="version",
-                                fix=f"this dispose reads version {FORMAT_VERSION}")
+        raise DisposeInputError(f"unsupported version {doc.get('version')!r}", file=path, field="version",
+                                fix=f"this dispose reads version {FORMAT_VERSION} (the integer)")
     return frames_from_entries(doc["frames"], path)
 
 
@@ -172,9 +175,10 @@ def _check_entry(fr, path: Path, where: str) -> None:
     if not isinstance(fr.get("people"), list):
         raise DisposeInputError("a frame entry needs a \"people\" list", file=path, field=where + ".people", fix=fix)
     for i, person in enumerate(fr["people"]):
-        ok = isinstance(person, dict) and "joints" in person and isinstance(person.get("score"), (int, float))
-        if not ok or isinstance(person.get("score"), bool):
-            raise DisposeInputError("a person needs a numeric \"score\" and \"joints\"", file=path,
+        score = person.get("score") if isinstance(person, dict) else None
+        ok = isinstance(person, dict) and "joints" in person and isinstance(score, (int, float))
+        if not ok or isinstance(score, bool) or not np.isfinite(score):
+            raise DisposeInputError("a person needs a finite numeric \"score\" and \"joints\"", file=path,
                                     field=f"{where}.people[{i}]", fix=fix)
 
 
@@ -187,8 +191,13 @@ def frames_from_entries(entries: list, path: str | Path, where: str = "frames") 
                                 fix="write it with dispose predict (format in docs/formats.md)")
     out = []
     F = FACE5.num_joints
+    seen: set[int] = set()
     for k, fr in enumerate(entries):
         _check_entry(fr, path, f"{where}[{k}]")
+        if fr["frame"] in seen:
+            raise DisposeInputError(f"frame {fr['frame']} appears twice", file=path, field=f"{where}[{k}].frame",
+                                    fix="one entry per frame")
+        seen.add(fr["frame"])
         people = fr["people"]
         poses = np.zeros((len(people), 15, 3))
         valid = np.zeros((len(people), 15), bool)

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import os
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -32,6 +34,8 @@ from dispose.pipeline.output import FramePrediction
 DEFAULT_BATCH_FRAMES = 32
 # receives the predictions of each finished chunk of frames, in frame order
 ChunkSink = Callable[[list[FramePrediction]], None]
+# ours: how often a worker checks that the parent process is still alive (seconds)
+PARENT_POLL_SECONDS = 1.0
 # ours: how long a start-up probe task holds its worker, so that the probes spread over all workers
 PROBE_SECONDS = 0.05
 
@@ -64,8 +68,17 @@ def predict_frames(method: Method, frames: Sequence[Frame], batch_frames: int = 
 _WORKER: dict = {}
 
 
+def _exit_when_orphaned(parent: int) -> None:
+    """A worker's watchdog: exit once the parent process is gone (``kill -9`` of the command leaves the
+    pool's workers running otherwise, holding memory and the caller's output pipes)."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_SECONDS)
+    os._exit(1)
+
+
 def _init_worker(spec: MethodSpec, warmup: Frame | None, batch_frames: int) -> None:
     import torch
+    threading.Thread(target=_exit_when_orphaned, args=(os.getppid(),), daemon=True).start()
     torch.set_num_threads(1)
     _WORKER["batch_frames"] = batch_frames
     try:
@@ -148,6 +161,5 @@ class ParallelRunner:
 
 def _worker_probe(_: int) -> tuple[int, str | None]:
     """(pid, the worker's start-up error or None)."""
-    import os
     time.sleep(PROBE_SECONDS)
     return os.getpid(), _WORKER.get("error")

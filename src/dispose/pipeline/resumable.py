@@ -56,16 +56,19 @@ def partial_folder(out: str | Path) -> Path:
 
 
 class PredictionInterrupted(KeyboardInterrupt):
-    """A resumable run was stopped; ``saved`` of ``total`` frames are kept in ``folder``."""
+    """A resumable run was stopped; ``saved`` of ``total`` frames are kept in ``folder``; ``unsaved``
+    finished frames could not be written there (see :meth:`ResumableRun.flush`)."""
 
-    def __init__(self, saved: int, total: int, folder: Path):
+    def __init__(self, saved: int, total: int, folder: Path, unsaved: int = 0):
         if saved:
             text = (f"{saved} of {total} frames are saved in {folder}; run the same command again to continue "
                     "(--no-resume starts over)")
         else:
-            text = "before any frame was finished; nothing was saved"
+            text = "nothing was saved" if unsaved else "before any frame was finished; nothing was saved"
+        if unsaved:
+            text += f"; {unsaved} finished frames could not be saved (see the warning above)"
         super().__init__(text)
-        self.saved, self.total, self.folder = saved, total, folder
+        self.saved, self.total, self.folder, self.unsaved = saved, total, folder, unsaved
 
 
 def _file_stats_in(value) -> dict[str, list]:
@@ -91,6 +94,9 @@ def _changed_files(was, now) -> list[str]:
 def _shown(value) -> str:
     """A setting's value in a message (``None``: the flag was not given)."""
     return "not set" if value is None or value == NOT_RECORDED else short_repr(value)
+
+
+CODE_SETTINGS = ("dispose", "code")  # settings that name the dispose version / code (no flag changes them)
 
 
 START_OVER = "pass --no-resume to start over (or delete the folder)"
@@ -152,12 +158,15 @@ class ResumableRun:
             if (folder / RUN_FILE).is_file():
                 run._load()
             else:
-                atomic_write_text(folder / RUN_FILE, json.dumps(
-                    {"format": RUN_FORMAT, "version": RUN_VERSION, "method": method, "settings": settings}, indent=1))
+                run._write_run_file()
         except BaseException:
             run.close()
             raise
         return run
+
+    def _write_run_file(self) -> None:
+        atomic_write_text(self.folder / RUN_FILE, json.dumps(
+            {"format": RUN_FORMAT, "version": RUN_VERSION, "method": self.method, "settings": self.settings}, indent=1))
 
     def _take_lock(self) -> None:
         fd = os.open(self.folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
@@ -178,33 +187,47 @@ class ResumableRun:
     def __enter__(self) -> "ResumableRun":
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:  # failed or stopped: keep what was saved, or leave nothing behind
+            self.abandon()
         self.close()
 
     def _own_files(self) -> list[Path]:
         return [p for p in self.folder.iterdir() if p.name == RUN_FILE or PART_PATTERN.fullmatch(p.name)]
 
-    def _remove_own_files(self, keep_lock: bool = False) -> None:
+    def _remove_own_files(self, keep_lock: bool = False) -> list[str]:
         """Delete this format's files (parts, run.json, and the lock unless ``keep_lock``), and the folder
-        when nothing else is in it; a user's own files there are left alone."""
-        for f in self._own_files() + ([] if keep_lock else [self.folder / LOCK_FILE]):
+        when nothing else is in it. A user's own files there are left alone, and so is the lock file
+        then (it marks the folder as a run's, so that a later run may use it); returns their names."""
+        for f in self._own_files():
             f.unlink(missing_ok=True)
-        if not keep_lock:
-            self.close()
-            try:
-                self.folder.rmdir()
-            except OSError:  # other files inside, or already gone
-                pass
         self.done, self.parts = {}, 0
+        others = sorted(p.name for p in self.folder.iterdir() if p.name != LOCK_FILE)
+        if keep_lock or others:
+            return others
+        (self.folder / LOCK_FILE).unlink(missing_ok=True)
+        self.close()
+        try:
+            self.folder.rmdir()
+        except OSError:  # appeared meanwhile, or already gone
+            pass
+        return others
 
     def _load(self) -> None:
         doc = _read_json(self.folder / RUN_FILE, "run description")
         if doc.get("format") != RUN_FORMAT or doc.get("version") != RUN_VERSION:
             raise DisposeInputError(f"not a version-{RUN_VERSION} {RUN_FORMAT} file", file=self.folder / RUN_FILE,
-                                    field="format", fix="pass --no-resume to start over")
-        stored = {"method": doc.get("method"), **doc.get("settings", {})}
+                                    field="format", fix=START_OVER)
+        if not isinstance(doc.get("settings"), dict) or not isinstance(doc.get("method"), str):
+            raise DisposeInputError("the run description has no settings or method", file=self.folder / RUN_FILE,
+                                    field="settings", fix=START_OVER)
+        names = sorted(p.name for p in self.folder.iterdir() if PART_PATTERN.fullmatch(p.name))
+        stored = {"method": doc["method"], **doc["settings"]}
         current = {"method": self.method, **self.settings}
         diffs = changed_keys(stored, current, missing=NOT_RECORDED)
+        if diffs and not names:  # an earlier run that saved no frame (it failed or was killed early): start over
+            self._write_run_file()
+            return
         if diffs:
             key, was, now = diffs[0]
             top = key.split(".")[0]
@@ -216,10 +239,13 @@ class ResumableRun:
                 raise DisposeInputError("the input files differ from those the saved frames were predicted from: "
                                         f"{listed} (size or modification time)", file=self.folder, field=flag,
                                         fix="pass --no-resume to predict every frame again, or write to another --out")
-            raise DisposeInputError(f"the saved frames were predicted with other settings: {key} was {_shown(was)}, "
-                                    f"this run has {_shown(now)}", file=self.folder / RUN_FILE, field=flag,
+            if top in CODE_SETTINGS:
+                raise DisposeInputError("the saved frames were predicted by another version of dispose (its code or "
+                                        "shipped checkpoints differ)", file=self.folder, field="--out",
+                                        fix="pass --no-resume to predict every frame again, or write to another --out")
+            raise DisposeInputError(f"the saved frames were predicted with other settings: {key} {_shown(was)} "
+                                    f"there, {_shown(now)} now", file=self.folder / RUN_FILE, field=flag,
                                     fix=RESUME_FIX)
-        names = sorted(p.name for p in self.folder.iterdir() if PART_PATTERN.fullmatch(p.name))
         for name in names:
             path = self.folder / name
             entries = _read_json(path, "saved part").get("frames")
@@ -228,7 +254,8 @@ class ResumableRun:
                 for e in entries:
                     self.done[int(e["frame"])] = e
             except DisposeInputError as e:
-                raise DisposeInputError(f"this saved part is damaged: {e.args[0] if e.args else e}", file=path,
+                where = f" ({e.field})" if e.field else ""
+                raise DisposeInputError(f"this saved part is damaged{where}: {e.message}", file=path,
                                         fix=START_OVER) from None
         self.parts = 1 + max((int(PART_PATTERN.fullmatch(n).group(1)) for n in names), default=-1)
 
@@ -240,6 +267,11 @@ class ResumableRun:
     def saved(self) -> int:
         """Frames saved so far (earlier runs and this one)."""
         return len(self.done)
+
+    @property
+    def unsaved(self) -> int:
+        """Finished frames taken but not saved (only after a part could not be written)."""
+        return 0 if self._saving else len(self._buffer)
 
     def add(self, preds: Sequence[FramePrediction]) -> None:
         """Take finished predictions; saves a part when :data:`PART_FRAMES` frames have gathered or
@@ -289,7 +321,10 @@ class ResumableRun:
             self.close()
             return kept
         try:
-            self._remove_own_files()
+            others = self._remove_own_files()
+            if others:
+                warnings.warn(f"wrote {out}; left {self.folder}, which holds files that are not dispose's "
+                              f"({', '.join(others[:MAX_LISTED])})", stacklevel=2)
         except OSError as e:
             warnings.warn(f"wrote {out}, but could not remove {self.folder} ({e.strerror or e}); delete it",
                           stacklevel=2)
@@ -300,10 +335,10 @@ class ResumableRun:
     def abandon(self) -> None:
         """After an interruption: keep the saved parts (release the lock), or remove the folder's files
         when nothing was saved."""
-        if self.done:
-            self.close()
-            return
         try:
-            self._remove_own_files()
+            if not self.done and self.folder.is_dir():
+                self._remove_own_files()
         except OSError:
+            pass
+        finally:
             self.close()
