@@ -45,9 +45,7 @@ def _merge(pred: FramePrediction, ok: np.ndarray, refined: RefinedPeople) -> Fra
     valid[ok] = valid[ok] | refined.valid
     # single-view joints: Stage II's own, and the input's completions that Stage II kept as its fallback
     completed = pred.completed.copy() if pred.completed is not None else np.zeros(poses.shape[:2], bool)
-    completed[ok] = completed[ok] & refined.from_input if refined.from_input is not None else False
-    if refined.single_view is not None:
-        completed[ok] |= refined.single_view
+    completed[ok] = (completed[ok] & refined.from_input) | refined.single_view
     return replace(pred, poses=poses, valid=valid, completed=completed & ~valid)
 
 

@@ -38,8 +38,8 @@ class RefinedPeople(NamedTuple):
     poses: np.ndarray
     valid: np.ndarray
     scores: np.ndarray
-    single_view: np.ndarray | None = None
-    from_input: np.ndarray | None = None
+    single_view: np.ndarray
+    from_input: np.ndarray
 
 
 class _Slots(NamedTuple):
