@@ -233,6 +233,15 @@ def _masked_median(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return np.where(n > 0, 0.5 * (lo + hi), 0.0)
 
 
+def _median_view_error(err: np.ndarray, score: np.ndarray, joints_ok: np.ndarray, cfg: PoseTriangulationConfig,
+                       fill: float) -> np.ndarray:
+    """Median of ``err`` (..., J) px over a detection's confident joints (score >= ``confidence_threshold``
+    and > 0, where ``joints_ok``); ``fill`` where fewer than ``view_outlier_min_joints`` of them (the
+    statistic of :func:`drop_outlier_views` and :func:`attach_unassociated_detections`)."""
+    used = (score >= cfg.confidence_threshold) & (score > 0) & joints_ok
+    return np.where(used.sum(-1) >= cfg.view_outlier_min_joints, _masked_median(err, used), fill)
+
+
 def drop_outlier_views(cams: Cameras, views: Sequence[ViewDetections], association: Association,
                        cfg: PoseTriangulationConfig = PoseTriangulationConfig(),
                        tri: TriangulatedPoses | None = None) -> Association:
@@ -257,9 +266,7 @@ def drop_outlier_views(cams: Cameras, views: Sequence[ViewDetections], associati
     err = reprojection_error(cams, torch.as_tensor(tri.poses, dtype=cams.dtype),
                              torch.as_tensor(det[..., :2], dtype=cams.dtype)).cpu().numpy()  # (V, P, J)
     # every detected joint counts, also those the joint-level dropout removed
-    used = (det[..., 2] >= cfg.confidence_threshold) & (det[..., 2] > 0) & tri.valid[None]
-    enough = used.sum(-1) >= cfg.view_outlier_min_joints  # (V, P)
-    med = np.where(enough, _masked_median(err, used), -np.inf)
+    med = _median_view_error(err, det[..., 2], tri.valid[None], cfg, -np.inf)  # (V, P)
     edges = association.edges.clone()
     worst = np.argmax(med, axis=0)  # (P,)
     worst_med = med[worst, np.arange(med.shape[1])]
@@ -305,9 +312,8 @@ def attach_unassociated_detections(cams: Cameras, views: Sequence[ViewDetections
             continue
         d = np.asarray(det.poses)[cand]  # (C, J, 3)
         err = np.linalg.norm(proj[v, people, None] - d[None, :, :, :2], axis=-1)  # (P', C, J)
-        ok = ((d[None, :, :, 2] >= cfg.confidence_threshold) & (d[None, :, :, 2] > 0)
-              & (tri.valid[people] & (depth[v, people] > 0))[:, None])
-        med = np.where(ok.sum(-1) >= cfg.view_outlier_min_joints, _masked_median(err, ok), np.inf)
+        med = _median_view_error(err, d[None, :, :, 2], (tri.valid[people] & (depth[v, people] > 0))[:, None],
+                                 cfg, np.inf)
         match = med <= cfg.view_outlier_px
         if not match.any():
             continue
