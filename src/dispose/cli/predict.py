@@ -153,10 +153,8 @@ def _predict(spec: MethodSpec, todo: list, args, run: ResumableRun, total: int):
         preds, timing = run_spec(spec, todo, args.workers, desc=args.method, batch_frames=args.batch_frames,
                                  on_chunk=run.add)
     except KeyboardInterrupt:
-        run.flush()
-        saved, unsaved = run.saved, run.unsaved
-        run.abandon()
-        raise PredictionInterrupted(saved, total, run.folder, unsaved) from None
+        run.flush()  # the run's context then keeps the saved parts (or removes the folder if none)
+        raise PredictionInterrupted(run.saved, total, run.folder, run.unsaved) from None
     return preds, timing
 
 

@@ -100,6 +100,7 @@ CODE_SETTINGS = ("dispose", "code")  # settings that name the dispose version / 
 
 
 START_OVER = "pass --no-resume to start over (or delete the folder)"
+PREDICT_AGAIN = "pass --no-resume to predict every frame again, or write to another --out"
 
 
 def _read_json(path: Path, what: str) -> dict:
@@ -238,11 +239,11 @@ class ResumableRun:
                                                            if len(changed) > MAX_LISTED else "")
                 raise DisposeInputError("the input files differ from those the saved frames were predicted from: "
                                         f"{listed} (size or modification time)", file=self.folder, field=flag,
-                                        fix="pass --no-resume to predict every frame again, or write to another --out")
+                                        fix=PREDICT_AGAIN)
             if top in CODE_SETTINGS:
                 raise DisposeInputError("the saved frames were predicted by another version of dispose (its code or "
                                         "shipped checkpoints differ)", file=self.folder, field="--out",
-                                        fix="pass --no-resume to predict every frame again, or write to another --out")
+                                        fix=PREDICT_AGAIN)
             raise DisposeInputError(f"the saved frames were predicted with other settings: {key} {_shown(was)} "
                                     f"there, {_shown(now)} now", file=self.folder / RUN_FILE, field=flag,
                                     fix=RESUME_FIX)
