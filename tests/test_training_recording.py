@@ -258,7 +258,9 @@ def test_stage1_cache_notices_changed_recording_files(tmp_path):
     cfg = stage1_config(_args(tmp_path, calibration=str(calib), detections=str(dets)))
     assert isinstance(cfg, Stage1TrainConfig)
     before = cache_key(cfg)
-    f = sorted(dets.iterdir())[0]
+    (dets / "notes.md").write_text("a file the reader does not use")
+    assert cache_key(cfg) == before
+    f = sorted(dets.glob("*.json"))[0]
     st = f.stat()
     os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
     assert cache_key(cfg) != before

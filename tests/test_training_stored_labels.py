@@ -219,6 +219,10 @@ def test_detections_edited_after_labelling_warn_in_training_and_refuse_a_resume(
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         stored_labels(rec, load_recording(rec))  # unchanged files: no warning
+        (dets / "README.txt").write_text("notes of the recording: a file the reader does not use")
+        stored_labels(rec, load_recording(rec))  # ... also after a file that no camera reads was added
+    # the resume of the labelling too counts only the detection files it reads
+    assert read_pseudo_labels(_label(tmp_path, calib, dets, "--frames", "0:1")).frame_index.size == 1
     f = sorted(dets.glob("*.json"))[0]
     data = json.loads(f.read_text())
     for ann in data["annotations"] if isinstance(data, dict) else data:

@@ -17,7 +17,7 @@ import numpy as np
 
 from dispose.data.calibration import ImageSizeEstimatedWarning, load_calibration_with_sizes
 from dispose.data.frames import Frame
-from dispose.data.user_detections import load_user_frames
+from dispose.data.user_detections import detection_files, load_user_frames
 from dispose.errors import DisposeInputError
 from dispose.fileio import file_stats, files_below
 
@@ -79,24 +79,31 @@ class RecordingConfig:
 
 
 def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
-    """``[name, size, mtime_ns]`` of the calibration and of every file in the detection folder and
-    in the pseudo-label folder (recursively; a folder that is a file: itself), so that caches notice
-    changed files."""
-    files = [Path(cfg.calibration)]
-    for folder in (cfg.detections, cfg.pseudo_labels):
-        if folder:
-            files += files_below(folder)
+    """``[name, size, mtime_ns]`` of the calibration, of the detection files the reader uses
+    (:func:`_detection_files`) and of every file in the pseudo-label folder (recursively), so that
+    caches notice changed files."""
+    files = [Path(cfg.calibration)] + _detection_files(cfg.calibration, cfg.detections)
+    if cfg.pseudo_labels:
+        files += files_below(cfg.pseudo_labels)
     return file_stats(files, [str(f) for f in files])
 
 
+def _detection_files(calibration: str | Path, detections: str | Path) -> list[Path]:
+    """The files of the detection folder that the reader uses for the calibration's cameras
+    (:func:`~dispose.data.user_detections.detection_files`; other files there, e.g. a README, do not count)."""
+    with warnings.catch_warnings():  # the loaders warn once already when they read the recording
+        warnings.simplefilter("ignore")
+        cams, _ = load_calibration_with_sizes(calibration)
+    return detection_files(detections, cams)
+
+
 def source_fingerprint(calibration: str | Path, detections: str | Path) -> list[list]:
-    """``[name, size, mtime_ns]`` of a recording's calibration (name ``calibration``) and detection
-    files (names relative to the folder): what ``dispose pseudo-label`` stores to notice later that
-    the files it labelled have changed."""
-    det = files_below(detections)
-    root = Path(detections)
-    names = ["calibration"] + [str(f.relative_to(root)) if root.is_dir() else f.name for f in det]
-    return file_stats([Path(calibration)] + det, names)
+    """``[name, size, mtime_ns]`` of a recording's calibration (name ``calibration``) and of the
+    detection files the reader uses (:func:`_detection_files`, by file name): what ``dispose
+    pseudo-label`` stores to notice later that the files it labelled have changed (``dispose predict``
+    compares the same files)."""
+    det = _detection_files(calibration, detections)
+    return file_stats([Path(calibration)] + det, ["calibration"] + [f.name for f in det])
 
 
 def synthetic_count(recorded: int, share: float) -> int:
