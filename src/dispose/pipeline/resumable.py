@@ -131,6 +131,7 @@ class ResumableRun:
     flags: dict[str, str] = field(default_factory=dict)
     done: dict[int, dict] = field(default_factory=dict)
     parts: int = 0
+    _read: dict[int, FramePrediction] = field(default_factory=dict)  # ``done``'s earlier frames, read back
     _buffer: list[dict] = field(default_factory=list)
     _last_save: float = field(default_factory=time.monotonic)
     _lock: int | None = None  # the held lock file's descriptor
@@ -202,7 +203,7 @@ class ResumableRun:
         then (it marks the folder as a run's, so that a later run may use it); returns their names."""
         for f in self._own_files():
             f.unlink(missing_ok=True)
-        self.done, self.parts = {}, 0
+        self.done, self.parts, self._read = {}, 0, {}
         others = sorted(p.name for p in self.folder.iterdir() if p.name != LOCK_FILE)
         if keep_lock or others:
             return others
@@ -251,9 +252,9 @@ class ResumableRun:
             path = self.folder / name
             entries = _read_json(path, "saved part").get("frames")
             try:
-                frames_from_entries(entries, path)  # validates every entry
-                for e in entries:
+                for e, pred in zip(entries, frames_from_entries(entries, path)):  # validates every entry
                     self.done[int(e["frame"])] = e
+                    self._read[pred.frame] = pred
             except DisposeInputError as e:
                 where = f" ({e.field})" if e.field else ""
                 raise DisposeInputError(f"this saved part is damaged{where}: {e.message}", file=path,
@@ -304,8 +305,7 @@ class ResumableRun:
         """The saved predictions of ``frames`` (read back as from the output file), in their order,
         but for the frames of ``exclude`` (those this run predicted)."""
         skip = {p.frame for p in exclude}
-        return frames_from_entries([self.done[f.index] for f in frames if f.index in self.done
-                                    and f.index not in skip], self.folder)
+        return [self._read[f.index] for f in frames if f.index in self._read and f.index not in skip]
 
     def finish(self, out: str | Path, frames: Sequence[Frame]) -> int:
         """Write ``out`` with the predictions of ``frames`` (all taken or saved), then delete the folder's
