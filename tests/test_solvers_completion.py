@@ -125,3 +125,15 @@ def test_a_detection_that_does_not_match_stays_out(ring_cameras, rng):
     views[3] = type(views[3])(poses=few, person_ids=views[3].person_ids)
     assoc = _assoc([[0, 0, 0, -1, -1]])
     assert attach_unassociated_detections(ring_cameras, views, assoc) is assoc
+
+
+def test_a_detection_as_near_to_another_person_is_not_attached(ring_cameras, rng):
+    first = random_people(rng, 1)
+    people = np.concatenate([first, first + np.array([80.0, 0.0, 0.0])])  # two overlapping people, 8 cm apart
+    views = make_views(ring_cameras, people, rng, noise_px=1.0, shuffle=False)  # detection p of view v = person p
+    # person 0 took person 1's detection in view 4: its own detection there is left over, and matches
+    # person 1's projection within view_outlier_px too, but person 0's (an other person) better
+    assoc = _assoc([[0, 0, 0, 0, 1], [1, 1, 1, 1, -1]])
+    lenient = attach_unassociated_detections(ring_cameras, views, assoc, PoseTriangulationConfig(attach_ambiguity_ratio=0))
+    assert lenient.edges[1, 4] == 0  # without the test: attached to the wrong person
+    assert attach_unassociated_detections(ring_cameras, views, assoc) is assoc

@@ -58,6 +58,12 @@ class PoseTriangulationConfig:
     # wrong detection for that person and leaves it (2x dropout_threshold_px; 0 = off)
     view_outlier_px: float = 32.0
     view_outlier_min_joints: int = 3  # ours: the median needs at least this many joints of the view
+    # ours (attach_unassociated_detections): a left-over detection joins a person only when every other
+    # person's projection is more than this many times farther from it (median px; 0 = no such test):
+    # in crowds it is often the detection of an overlapping person whose association took another one.
+    # 1.5 removed the one wrong of 197 attachments on crowded synthetic frames (roots >= 35 cm apart)
+    # and changed no score on Shelf, Panoptic or the synthetic test set (docs/results.md)
+    attach_ambiguity_ratio: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -289,7 +295,9 @@ def attach_unassociated_detections(cams: Cameras, views: Sequence[ViewDetections
     person's triangulated joints over the detection's joints (score >= ``confidence_threshold``,
     at least ``view_outlier_min_joints`` of them, in front of the camera), the statistic of
     :func:`drop_outlier_views`; only pairs within ``view_outlier_px`` are assigned, so an attached
-    view passes the test that would drop it. Off when ``view_outlier_px`` <= 0.
+    view passes the test that would drop it, and only when every other person (also those with a
+    detection there) is more than ``attach_ambiguity_ratio`` times farther from the detection. Off
+    when ``view_outlier_px`` <= 0.
 
     Returns:
         A new :class:`Association` (same people, scores and method), or ``association`` itself
@@ -311,10 +319,16 @@ def attach_unassociated_detections(cams: Cameras, views: Sequence[ViewDetections
         if not len(people) or not len(cand):
             continue
         d = np.asarray(det.poses)[cand]  # (C, J, 3)
-        err = np.linalg.norm(proj[v, people, None] - d[None, :, :, :2], axis=-1)  # (P', C, J)
-        med = _median_view_error(err, d[None, :, :, 2], (tri.valid[people] & (depth[v, people] > 0))[:, None],
-                                 cfg, np.inf)
+        err = np.linalg.norm(proj[v, :, None] - d[None, :, :, :2], axis=-1)  # (P, C, J), every person
+        med_all = _median_view_error(err, d[None, :, :, 2], (tri.valid & (depth[v] > 0))[:, None], cfg, np.inf)
+        med = med_all[people]  # (P', C)
         match = med <= cfg.view_outlier_px
+        if cfg.attach_ambiguity_ratio > 0 and len(med_all) > 1:
+            # the nearest other person of each (person, detection) pair: the second smallest error of the
+            # detection when the person itself is the nearest, else the smallest
+            order = np.sort(med_all, axis=0)
+            nearest_other = np.where(med == order[0][None], order[1][None], order[0][None])
+            match &= nearest_other > cfg.attach_ambiguity_ratio * med
         if not match.any():
             continue
         rows, cols = linear_sum_assignment(np.where(match, med, UNMATCHED_COST))
