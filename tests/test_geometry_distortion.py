@@ -24,6 +24,13 @@ def test_zero_coefficients_are_the_identity():
     xy = torch.randn(10, 2, dtype=torch.float64)
     z = torch.zeros(8, dtype=torch.float64)
     assert torch.equal(distort_normalized(xy, z), xy) and torch.equal(undistort_normalized(xy, z), xy)
+    # coefficients that are being optimised keep their gradient at zero (d x_d / d k1 = x r^2)
+    zg = z.clone().requires_grad_(True)
+    distort_normalized(xy, zg).sum().backward()
+    assert torch.allclose(zg.grad[0], (xy.sum(-1) * (xy**2).sum(-1)).sum())
+    zg.grad = None
+    undistort_normalized(xy, zg).sum().backward()
+    assert torch.allclose(zg.grad[0], -(xy.sum(-1) * (xy**2).sum(-1)).sum())
 
 
 def test_far_points_stay_finite():

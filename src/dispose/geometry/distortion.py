@@ -47,8 +47,11 @@ def distort_normalized(xy: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
         dist: (*, 8) coefficients, broadcastable against ``xy[..., 0]``.
 
     Returns:
-        (*, 2) distorted normalised coordinates.
+        (*, 2) distorted normalised coordinates (``xy`` itself for all-zero coefficients that need
+        no gradient).
     """
+    if not dist.requires_grad and not bool((dist != 0).any()):
+        return xy
     radial, delta = _radial_tangential(xy, dist)
     return xy * radial.unsqueeze(-1) + delta
 
@@ -63,9 +66,10 @@ def undistort_normalized(xy_d: torch.Tensor, dist: torch.Tensor,
         num_iters: fixed-point iterations.
 
     Returns:
-        (*, 2) undistorted normalised coordinates.
+        (*, 2) undistorted normalised coordinates (``xy_d`` itself for all-zero coefficients that
+        need no gradient).
     """
-    if not bool((dist != 0).any()):
+    if not dist.requires_grad and not bool((dist != 0).any()):
         return xy_d
     xy = xy_d
     for _ in range(num_iters):
