@@ -1,6 +1,9 @@
 """Data-parallel inference: worker processes and batched chunks give the single-process predictions."""
 from __future__ import annotations
 
+import warnings
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -33,15 +36,33 @@ def test_batched_run_equals_frame_by_frame():
     same(predict_frames(method, fs, 4), chunked, atol=1e-3)
 
 
+def _with_duplicate(frame):
+    """``frame`` whose first view holds its first detection twice (a detector without NMS)."""
+    view = frame.views[0]
+    poses = np.concatenate([view.poses, view.poses[:1] + [1.0, 1.0, 0.0]])
+    ids = None if view.person_ids is None else np.concatenate([view.person_ids, view.person_ids[:1]])
+    return replace(frame, views=(replace(view, poses=poses, person_ids=ids),) + tuple(frame.views[1:]))
+
+
 def test_two_workers_equal_one_process_in_frame_order():
     fs = frames()
+    fs[3] = _with_duplicate(fs[3])
     chunks_one, chunks_two = [], []
-    ref, _ = run_spec(MethodSpec("dispose"), fs, workers=1, progress=False, batch_frames=2, on_chunk=chunks_one.append)
-    with ParallelRunner(MethodSpec("dispose"), 2, batch_frames=2, warmup=fs[0]) as runner:
-        assert runner.startup_seconds > 0
-        got = runner.predict(fs, on_chunk=chunks_two.append)
-        assert runner.predict([]) == []
+    with pytest.warns(UserWarning, match="duplicate detections"):
+        ref, _ = run_spec(MethodSpec("dispose"), fs, workers=1, progress=False, batch_frames=2,
+                          on_chunk=chunks_one.append)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with ParallelRunner(MethodSpec("dispose"), 2, batch_frames=2, warmup=fs[0]) as runner:
+            assert runner.startup_seconds > 0
+            got = runner.predict(fs, on_chunk=chunks_two.append)
+            got_again = runner.predict(fs[3:4])
+            assert runner.predict([]) == []
+    # a worker's warning reaches this process, once per runner, attributed to the dispose code that raised it
+    dup = [w for w in caught if "duplicate detections" in str(w.message)]
+    assert len(dup) == 1 and "dispose" in dup[0].filename
     same(ref, got, atol=1e-3)
+    same(ref[3:4], got_again, atol=1e-3)
     # every chunk reaches on_chunk as it is done, in frame order (what resumable predict runs save)
     for chunks in (chunks_one, chunks_two):
         assert len(chunks) > 1 and [p.frame for c in chunks for p in c] == [f.index for f in fs]
@@ -85,3 +106,19 @@ def test_shipped_names_the_shipped_checkpoint():
     assert make_method("dispose-stage1", checkpoint=SHIPPED) is not None
     with pytest.raises(DisposeInputError, match="training-free"):
         make_method("mvpose", checkpoint="runs/x")
+
+
+def test_a_camera_whose_detections_never_join_a_person_is_named():
+    from dispose.pipeline.run import unused_cameras
+    fs = generate_frames(SceneConfig(num_people=(2, 3), num_views=4, seed=11), 6)
+    method = make_method("compose")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a rig whose cameras fit: no warning
+        preds, _ = run_method(method, fs, progress=False)
+    assert unused_cameras(fs, preds) == []
+    # camera 2's detections shifted by 150 px (e.g. its K belongs to another image size): found without it
+    shifted = [replace(f, views=tuple(replace(v, poses=v.poses + [150.0, 0.0, 0.0]) if i == 2 else v
+                                      for i, v in enumerate(f.views))) for f in fs]
+    with pytest.warns(UserWarning, match=rf"camera\(s\) {fs[0].cameras.names[2]} \([01] of 6 frames\)"):
+        preds, _ = run_method(method, shifted, progress=False)
+    assert [name for name, _, _ in unused_cameras(shifted, preds)] == [fs[0].cameras.names[2]]

@@ -45,10 +45,12 @@ def has_native_bfloat16(device: torch.device | str = "cpu") -> bool:
 
 
 def warn_if_emulated(dtype: torch.dtype, device: torch.device | str = "cpu") -> None:
-    """Warn once per call site when bfloat16 is asked for on a device without native support."""
+    """Warn (attributed to the caller, so once per call site) when bfloat16 is asked for on a device
+    without native support."""
     if dtype == torch.bfloat16 and not has_native_bfloat16(device):
         warnings.warn(f"bfloat16 is emulated on this {torch.device(device).type} (no native bfloat16 matmuls): "
-                      "results are correct but slower than float32; use precision float32", stacklevel=3)
+                      "results are correct but much slower than float32; use precision float32",
+                      stacklevel=2)
 
 
 def cast_floating(obj: Any, dtype: torch.dtype) -> Any:

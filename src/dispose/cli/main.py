@@ -190,7 +190,8 @@ def _plain_warnings(command: str):
         if issubclass(category, UserWarning) and str(Path(filename).resolve()).startswith(_PACKAGE_DIR):
             if str(message) not in shown:
                 shown.add(str(message))
-                print(f"dispose {command}: warning: {message}", file=sys.stderr)
+                from tqdm import tqdm
+                tqdm.write(f"dispose {command}: warning: {message}", file=sys.stderr)  # not glued to a running bar
         else:
             default(message, category, filename, lineno, file, line)
 

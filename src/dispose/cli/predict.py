@@ -74,6 +74,9 @@ def _select_cameras(cams: Cameras, text: str | None, calibration: str) -> tuple[
         raise DisposeInputError(f"cameras {twice} are listed more than once" if twice else "no camera given",
                                 field="--cameras", fix="list each camera once, separated by commas")
     ids = [cams.names.index(c) for c in wanted]
+    if len(ids) < 2:
+        raise DisposeInputError(f"--cameras {text} leaves one camera; triangulating people needs at least 2",
+                                field="--cameras", fix=f"choose two or more of {list(cams.names)}")
     return cams.subset(ids), ids
 
 
@@ -175,6 +178,9 @@ def run(args) -> int:
     max_figures = check_positive(args.max_figures if args.max_figures is not None else DEFAULT_MAX_FIGURES,
                                  "--max-figures", "the number of figures")
     cams, size_estimated = _load_cameras(args)
+    if cams.num_views < 2:
+        raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
+                                file=args.calibration, field="cameras", fix="give a calibration of two or more cameras")
     cams, view_ids = _select_cameras(cams, args.cameras, args.calibration)
     if size_estimated and detect_layout(Path(args.detections), cams, view_ids) == "body25":
         raise DisposeInputError("BODY25 files store coordinates divided by the image size, which this calibration "
@@ -193,8 +199,12 @@ def run(args) -> int:
         print(f"--frames {args.frames}: {len(frames)} of its {len(span)} frames have detections "
               f"({frames[0].index}..{frames[-1].index})")
     if not any(len(v.poses) for f in frames for v in f.views):  # no frame, or frames of empty views only
-        print(f"dispose predict: warning: {args.detections} holds no detections for any frame; the output will be "
-              "empty", file=sys.stderr)
+        unfiltered = args.min_score > 0 and any(
+            len(v.poses) for f in load_user_frames(args.detections, cams, first_frame=args.first_frame,
+                                                   view_ids=view_ids, index_range=span) for v in f.views)
+        what = (f"no detection in {args.detections} reaches --min-score {args.min_score:g} (lower it)" if unfiltered
+                else f"{args.detections} holds no detections for any frame")
+        print(f"dispose predict: warning: {what}; the output will be empty", file=sys.stderr)
     print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
     warn_rootless(frames, args.method)
     spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,

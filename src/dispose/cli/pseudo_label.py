@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 from dispose.cli.common import check_output_dir, check_recording_files, parse_range
@@ -10,6 +11,7 @@ from dispose.configio import config_to_dict
 from dispose.data.recording import NO_LIMIT, load_recording_frames, source_fingerprint
 from dispose.errors import DisposeInputError
 from dispose.pipeline.methods import PipelineConfig, make_solver
+from dispose.pipeline.run import frames_seen_twice, nobody_found_text
 from dispose.solvers.pseudo_label_format import INDEX_FILE, config_differences, read_index, short_repr
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, generate_pseudo_labels, labelling_config
 from dispose.solvers.registry import solver_config
@@ -154,7 +156,14 @@ def run(args) -> int:
     print(f"{dataset}: {len(frames)} frame{'' if len(frames) == 1 else 's'}; solver {args.solver}; writing {args.out}")
     solve = make_solver(args.solver, pipeline)
     summary = generate_pseudo_labels(frames, solve, args.out, cfg, resume=not args.no_resume, run=settings)
+    if not summary.num_frames:
+        print(f"nothing to label: the {summary.num_skipped} frames are in {args.out} already (--no-resume labels "
+              "them again)")
+        return 0
     print(f"labelled {summary.num_frames} frames ({summary.num_skipped} already done) in {summary.seconds:.1f} s")
+    seen = frames_seen_twice(frames)
+    if not summary.num_people and seen:
+        warnings.warn(nobody_found_text(seen))
     print(f"people: {summary.num_people} accepted, {summary.rejected_skeletons} skeletons rejected")
     print("people per frame:", dict(sorted(summary.people_per_frame.items())))
     print("views per person:", dict(sorted(summary.views_per_person.items())))

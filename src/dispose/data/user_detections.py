@@ -157,6 +157,40 @@ def check_detection_ranges(frames: Sequence[Frame], cams: Cameras, source: Path 
                           "confidences in [0, 1] (divide percentages by 100)", stacklevel=stacklevel)
 
 
+# ours (check_camera_frames): a camera with detections in at least this many frames, less than half
+# of which also have detections in another camera, numbers its frames differently from the others
+FRAME_OVERLAP_MIN_FRAMES = 5
+FRAME_OVERLAP_SHARE = 0.5
+
+
+def _index_span(indices: Sequence[int]) -> str:
+    return f"{min(indices)}..{max(indices)}"
+
+
+def check_camera_frames(frames: Sequence[Frame], cams: Cameras, source: Path | str, stacklevel: int = 3) -> None:
+    """Warn when a camera has no detection in any frame while others have, and when a camera's
+    frames with detections mostly are frames no other camera has detections in (its file counts
+    frames from another start: frames are matched across cameras by their index alone)."""
+    if cams.num_views < 2 or not frames:
+        return
+    has = np.array([[len(v.poses) > 0 for v in f.views] for f in frames], bool)
+    if not has.any() or has.shape[1] != cams.num_views:
+        return
+    index = np.array([f.index for f in frames])
+    for v, name in enumerate(cams.names):
+        others = np.delete(has, v, axis=1).any(1)
+        if not has[:, v].any():
+            warnings.warn(f"{source}: camera '{name}' has no detection in any frame, the other cameras have some: "
+                          "is its file empty, or written for another camera?", stacklevel=stacklevel)
+        elif has[:, v].sum() >= FRAME_OVERLAP_MIN_FRAMES and \
+                (has[:, v] & others).sum() < FRAME_OVERLAP_SHARE * has[:, v].sum() and others.any():
+            warnings.warn(f"{source}: camera '{name}' has detections in frames {_index_span(index[has[:, v]])}, but "
+                          f"only {int((has[:, v] & others).sum())} of those {int(has[:, v].sum())} frames have "
+                          f"detections in another camera (frames {_index_span(index[others])}): frames are matched "
+                          "across cameras by index (COCO image_id, BODY25 line), so its file must number the same "
+                          "frames as the others'", stacklevel=stacklevel)
+
+
 def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto", min_score: float = 0.0,
                      frames: Sequence[int] | None = None, first_frame: int = 0,
                      grouping: PafGroupingConfig = PafGroupingConfig(),
@@ -222,6 +256,7 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
     out = [Frame(index=int(f), cameras=cams, views=_min_score(per_frame[f], min_score),
                  meta={"detections": layout}) for f in wanted]
     check_detection_ranges(out, cams, directory)
+    check_camera_frames(out, cams, directory)
     return out
 
 

@@ -18,6 +18,7 @@ import multiprocessing as mp
 import os
 import threading
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -76,22 +77,37 @@ def _exit_when_orphaned(parent: int) -> None:
     os._exit(1)
 
 
+# A warning raised in a worker, sent to the parent: (text, category, file name, line number).
+WorkerWarning = tuple[str, type, str, int]
+
+
+def _recorded(caught: Sequence[warnings.WarningMessage]) -> list[WorkerWarning]:
+    return [(str(w.message), w.category, w.filename, w.lineno) for w in caught]
+
+
 def _init_worker(spec: MethodSpec, warmup: Frame | None, batch_frames: int) -> None:
     import torch
     threading.Thread(target=_exit_when_orphaned, args=(os.getppid(),), daemon=True).start()
     torch.set_num_threads(1)
     _WORKER["batch_frames"] = batch_frames
-    try:
-        _WORKER["method"] = spec.build()
-    except DisposeInputError as e:  # reported by the start-up probe, so the parent raises it by name
-        _WORKER["error"] = str(e)
-        return
-    if warmup is not None:
-        predict_frames(_WORKER["method"], [warmup], batch_frames)
+    with warnings.catch_warnings(record=True) as caught:  # the parent shows them (_worker_probe)
+        warnings.simplefilter("always")
+        try:
+            _WORKER["method"] = spec.build()
+        except DisposeInputError as e:  # reported by the start-up probe, so the parent raises it by name
+            _WORKER["error"] = str(e)
+        else:
+            if warmup is not None:
+                predict_frames(_WORKER["method"], [warmup], batch_frames)
+    _WORKER["startup_warnings"] = _recorded(caught)
 
 
-def _predict_chunk(frames: Sequence[Frame]) -> list[FramePrediction]:
-    return predict_frames(_WORKER["method"], frames, _WORKER["batch_frames"])
+def _predict_chunk(frames: Sequence[Frame]) -> tuple[list[FramePrediction], list[WorkerWarning]]:
+    """The chunk's predictions and the warnings raised meanwhile (the parent shows them)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        preds = predict_frames(_WORKER["method"], frames, _WORKER["batch_frames"])
+    return preds, _recorded(caught)
 
 
 class ParallelRunner:
@@ -111,6 +127,7 @@ class ParallelRunner:
         if workers < 1:
             raise DisposeInputError(f"workers must be >= 1, got {workers}", field="--workers", fix="use 1 or 2")
         self.spec, self.workers, self.batch_frames = spec, int(workers), max(int(batch_frames), 1)
+        self._shown: set[tuple[str, type]] = set()
         t0 = time.perf_counter()
         self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
                                          initializer=_init_worker, initargs=(spec, warmup, self.batch_frames))
@@ -118,7 +135,8 @@ class ParallelRunner:
         seen: set[int] = set()
         try:
             while len(seen) < self.workers:
-                for pid, error in self._pool.map(_worker_probe, range(self.workers)):
+                for pid, error, raised in self._pool.map(_worker_probe, range(self.workers)):
+                    self._show(raised)
                     if error is not None:  # the method could not be built (bad name, checkpoint, ...)
                         self._pool.shutdown(cancel_futures=True)
                         raise DisposeInputError(error)
@@ -128,6 +146,14 @@ class ParallelRunner:
             raise DisposeInputError(f"a worker process failed to start ({e})", field="--workers",
                                     fix="see the worker's traceback above; run with --workers 1 to debug") from None
         self.startup_seconds = time.perf_counter() - t0
+
+    def _show(self, raised: Sequence[WorkerWarning]) -> None:
+        """Raise the workers' warnings in this process, each text once per runner (every worker
+        raises the same ones), attributed to where the worker raised them."""
+        for text, category, filename, lineno in raised:
+            if (text, category) not in self._shown:
+                self._shown.add((text, category))
+                warnings.warn_explicit(text, category, filename, lineno)
 
     def predict(self, frames: Sequence[Frame], progress: bool = False, desc: str = "frames",
                 on_chunk: ChunkSink | None = None) -> list[FramePrediction]:
@@ -142,7 +168,8 @@ class ParallelRunner:
         chunks = [frames[s: s + size] for s in range(0, len(frames), size)]
         out: list[FramePrediction] = []
         with tqdm(total=len(frames), desc=desc, disable=not progress, unit="frame") as bar:
-            for preds in self._pool.map(_predict_chunk, chunks):
+            for preds, raised in self._pool.map(_predict_chunk, chunks):
+                self._show(raised)
                 if on_chunk is not None:
                     on_chunk(preds)
                 out += preds
@@ -159,7 +186,8 @@ class ParallelRunner:
         self.close()
 
 
-def _worker_probe(_: int) -> tuple[int, str | None]:
-    """(pid, the worker's start-up error or None)."""
+def _worker_probe(_: int) -> tuple[int, str | None, list[WorkerWarning]]:
+    """(pid, the worker's start-up error or None, its start-up warnings: each probe of a worker
+    takes them, so they are shown once)."""
     time.sleep(PROBE_SECONDS)
-    return os.getpid(), _WORKER.get("error")
+    return os.getpid(), _WORKER.get("error"), _WORKER.pop("startup_warnings", [])

@@ -47,14 +47,62 @@ def check_in_memory_inputs(frames: Sequence[Frame]) -> None:
         check_detection_ranges(group, group[0].cameras, IN_MEMORY, stacklevel=4)
 
 
+def frames_seen_twice(frames: Sequence[Frame]) -> int:
+    """How many of ``frames`` have detections in two or more cameras."""
+    return sum(sum(len(v.poses) > 0 for v in f.views) >= 2 for f in frames)
+
+
+def nobody_found_text(seen: int) -> str:
+    """The warning when no person was found in frames of which ``seen`` have detections in two or more
+    cameras (the usual sign of a calibration that does not fit the detections)."""
+    return (f"no person found, although {seen} frames have detections in two or more cameras: check that the "
+            "calibration fits the detections (camera order and names, world-to-camera R and t, t in millimetres, "
+            "image size) and the minimum detection score")
+
+
 def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
-    """Warn when no frame has a person although some have detections in two or more cameras (the
-    usual sign of a calibration that does not fit the detections)."""
-    seen = sum(sum(len(v.poses) > 0 for v in f.views) >= 2 for f in frames)
+    """Warn (:func:`nobody_found_text`) when no frame has a person although some have detections in two
+    or more cameras."""
+    seen = frames_seen_twice(frames)
     if seen and not any(p.poses.shape[0] for p in preds):
-        warnings.warn(f"no person found, although {seen} frames have detections in two or more cameras: check that "
-                      "the calibration fits the detections (camera order and names, world-to-camera R and t, t in "
-                      "millimetres, image size) and the minimum detection score", stacklevel=3)
+        warnings.warn(nobody_found_text(seen), stacklevel=3)
+
+
+# ours (warn_unused_cameras): a camera whose detections join a person in fewer than this share of the
+# frames where it has detections and people were found does not fit the rest of the rig (a fitting
+# camera: 0.99-1.0 on Shelf and Panoptic; a rescaled K or two swapped detection files: 0.0)
+UNUSED_CAMERA_SHARE = 0.2
+UNUSED_CAMERA_MIN_FRAMES = 5  # ours: ... over at least this many such frames
+
+
+def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> list[tuple[str, int, int]]:
+    """``(camera name, frames used, frames it could have been used)`` of each camera whose detections
+    (almost) never join a person (:data:`UNUSED_CAMERA_SHARE`): the frames counted are those where
+    the camera has detections and at least one person was found. Cameras are told apart by name
+    within each rig (frames with the same camera names)."""
+    counts: dict[tuple[str, ...], np.ndarray] = {}
+    for f, p in zip(frames, preds):
+        if not p.poses.shape[0] or p.edges.shape[1] != f.num_views:
+            continue
+        c = counts.setdefault(tuple(f.cameras.names), np.zeros((2, f.num_views), np.int64))
+        has = np.array([len(v.poses) > 0 for v in f.views])
+        c[0] += has & (p.edges >= 0).any(0)
+        c[1] += has
+    return [(names[v], int(c[0, v]), int(c[1, v])) for names, c in counts.items() for v in range(len(names))
+            if c[1, v] >= UNUSED_CAMERA_MIN_FRAMES and c[0, v] < UNUSED_CAMERA_SHARE * c[1, v]]
+
+
+def warn_unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
+    """Warn about the cameras of :func:`unused_cameras`: their calibration or detection file does not
+    fit the other cameras', so the people were found without them."""
+    bad = unused_cameras(frames, preds)
+    if not bad:
+        return
+    listed = ", ".join(f"{name} ({used} of {n} frames)" for name, used, n in bad)
+    swapped = " (two cameras: are their files swapped?)" if len(bad) == 2 else ""
+    warnings.warn(f"the detections of camera(s) {listed} (almost) never join a person that the other cameras see, "
+                  "so the people are triangulated without them: check each such camera's calibration (K, R and t, "
+                  f"image size, distortion) and that its detection file is its own{swapped}", stacklevel=3)
 
 
 def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, desc: str = "frames",
@@ -77,6 +125,7 @@ def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, d
             out += preds
             bar.update(len(chunk))
     warn_if_nobody_found(frames, out)
+    warn_unused_cameras(frames, out)
     return out, RunTiming(time.perf_counter() - t0, len(frames))
 
 
@@ -101,6 +150,7 @@ def run_spec(spec: MethodSpec, frames: Sequence[Frame], workers: int = 1, progre
     with ParallelRunner(spec, workers, batch_frames) as runner:
         out = runner.predict(frames, progress, desc, on_chunk)
     warn_if_nobody_found(frames, out)
+    warn_unused_cameras(frames, out)
     return out, RunTiming(time.perf_counter() - t0, len(frames))
 
 

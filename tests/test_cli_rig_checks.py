@@ -1,0 +1,74 @@
+"""`dispose predict` / `pseudo-label` on a user's rig: the checks that a camera does not fit the others,
+a threshold that removes everything, a one-camera rig, a labelling that finds nobody."""
+from __future__ import annotations
+
+import json
+import warnings
+
+import pytest
+
+from dispose.cli.main import main
+from dispose.data.calibration import load_calibration_with_sizes
+from dispose.data.user_detections import load_user_frames
+from test_training_recording import _recording
+
+
+def _predict(calib, dets, out, *extra):
+    return main(["predict", "--calibration", str(calib), "--detections", str(dets), "--out", str(out),
+                 "--method", "compose", *extra])
+
+
+def _camera_files(dets):
+    return sorted(dets.glob("*.json"))
+
+
+def test_a_camera_numbering_other_frames_or_holding_none_warns(tmp_path):
+    calib, dets = _recording(tmp_path, frames=6)
+    cams, _ = load_calibration_with_sizes(calib)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # all cameras number the same frames
+        load_user_frames(dets, cams)
+    first = _camera_files(dets)[0]
+    entries = json.loads(first.read_text())
+    for e in entries:
+        e["image_id"] += 100  # this camera's file counts from 100
+    first.write_text(json.dumps(entries))
+    with pytest.warns(UserWarning, match=rf"camera '{first.stem}' has detections in frames 100..105, but only 0 of "
+                                         r"those 6 frames have detections in another camera \(frames 0..5\)"):
+        load_user_frames(dets, cams)
+    first.write_text("[]")
+    with pytest.warns(UserWarning, match=rf"camera '{first.stem}' has no detection in any frame"):
+        load_user_frames(dets, cams)
+
+
+def test_min_score_that_removes_every_detection_is_named(tmp_path, capsys):
+    calib, dets = _recording(tmp_path, frames=2)
+    assert _predict(calib, dets, tmp_path / "p.json", "--min-score", "1.0") == 0
+    err = capsys.readouterr().err
+    assert "reaches --min-score 1 (lower it); the output will be empty" in err and "holds no detections" not in err
+
+
+def test_one_camera_is_refused(tmp_path, capsys):
+    calib, dets = _recording(tmp_path, frames=1)
+    name = _camera_files(dets)[0].stem
+    assert _predict(calib, dets, tmp_path / "p.json", "--cameras", name) == 2
+    assert "--cameras" in capsys.readouterr().err
+    doc = json.loads(calib.read_text())
+    doc["cameras"] = doc["cameras"][:1]
+    calib.write_text(json.dumps(doc))
+    assert _predict(calib, dets, tmp_path / "p.json") == 2
+    assert "the calibration has one camera" in capsys.readouterr().err
+
+
+def test_pseudo_label_warns_when_nobody_is_found_and_says_when_nothing_is_left(tmp_path, capsys):
+    calib, dets = _recording(tmp_path, frames=2)
+    doc = json.loads(calib.read_text())
+    for c in doc["cameras"]:
+        c["t"] = [x + 5000.0 for x in c["t"]]  # a calibration that does not fit the detections
+    calib.write_text(json.dumps(doc))
+    args = ["pseudo-label", "--calibration", str(calib), "--detections", str(dets), "--out", str(tmp_path / "pl")]
+    assert main(args) == 0
+    out = capsys.readouterr()
+    assert "dispose pseudo-label: warning: no person found, although 2 frames" in out.err
+    assert main(args) == 0
+    assert "nothing to label: the 2 frames are in" in capsys.readouterr().out
