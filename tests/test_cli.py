@@ -217,6 +217,9 @@ def test_commands_check_their_numbers_and_paths_first(tmp_path, capsys):
              (["eval", "synthetic", "--frames", "0:2", "--method", "triangulate", "--json", str(tmp_path)],
               "is a folder"),
              (["eval", "shelf", "--setup", "CMU1", "--method", "triangulate"], "--setup"),
+             (["eval", "shelf", "--setup", "CMU0", "--method", "triangulate"], "--setup"),
+             (["eval", "synthetic", "--setup", "CMU3", "--method", "triangulate"], "--setup"),
+             (["eval", "synthetic", "--head", "both", "--method", "triangulate"], "--head"),
              (["eval", "panoptic", "--simulate-detections", "-1"], "--simulate-detections")]
     for argv, message in cases:
         assert main(argv) == 2, argv

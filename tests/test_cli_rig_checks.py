@@ -41,11 +41,25 @@ def test_a_camera_numbering_other_frames_or_holding_none_warns(tmp_path):
         load_user_frames(dets, cams)
 
 
+def test_a_camera_named_file_of_no_calibration_camera_warns(tmp_path):
+    calib, dets = _recording(tmp_path, frames=1)
+    cams, _ = load_calibration_with_sizes(calib)
+    (dets / "cam_99.json").write_text("[]")
+    with pytest.warns(UserWarning, match=r"detection file\(s\) \['cam_99.json'\] have no camera in the calibration"):
+        load_user_frames(dets, cams)
+
+
 def test_min_score_that_removes_every_detection_is_named(tmp_path, capsys):
     calib, dets = _recording(tmp_path, frames=2)
     assert _predict(calib, dets, tmp_path / "p.json", "--min-score", "1.0") == 0
     err = capsys.readouterr().err
     assert "reaches --min-score 1 (lower it); the output will be empty" in err and "holds no detections" not in err
+
+
+def test_first_frame_of_coco_files_is_refused(tmp_path, capsys):
+    calib, dets = _recording(tmp_path, frames=1)
+    assert _predict(calib, dets, tmp_path / "p.json", "--first-frame", "100") == 2
+    assert "field '--first-frame'" in capsys.readouterr().err
 
 
 def test_one_camera_is_refused(tmp_path, capsys):

@@ -22,17 +22,21 @@ def _data_dir(dataset: str, data: str | None) -> Path:
 
 
 def load_dataset_frames(dataset: str, data: str | None, frames_range: range | None, simulate_seed: int | None,
-                        setup: str = DEFAULT_SETUP, split: str = "test") -> tuple[list[Frame], dict]:
-    """Frames of ``dataset`` (shelf, campus, panoptic, synthetic) and a description of where they came from."""
+                        setup: str | None = None, split: str = "test") -> tuple[list[Frame], dict]:
+    """Frames of ``dataset`` (shelf, campus, panoptic, synthetic) and a description of where they came from.
+    ``setup``: the Panoptic camera setup (None = :data:`DEFAULT_SETUP`); given for another dataset, an error."""
     info: dict = {"dataset": dataset}
+    if setup is not None and dataset != "panoptic":
+        raise DisposeInputError(f"--setup chooses Panoptic cameras; {dataset} has its own", field="--setup",
+                                fix="drop --setup")
+    setup = DEFAULT_SETUP if setup is None else setup
     if simulate_seed is not None and simulate_seed < 0:
         raise DisposeInputError(f"the seed must be >= 0, got {simulate_seed}", field="--simulate-detections",
                                 fix="pass a non-negative integer seed")
     if dataset in ("shelf", "campus"):
-        if simulate_seed is not None or setup != DEFAULT_SETUP:
-            flag = "--simulate-detections" if simulate_seed is not None else "--setup"
-            raise DisposeInputError(f"{flag} does not apply to {dataset} (it has real detections and one rig)",
-                                    field=flag, fix=f"drop {flag}")
+        if simulate_seed is not None:
+            raise DisposeInputError(f"--simulate-detections does not apply to {dataset} (it has real detections)",
+                                    field="--simulate-detections", fix="drop --simulate-detections")
         from dispose.data.shelf import load_shelf_campus
         frames = load_shelf_campus(_data_dir(dataset, data), dataset, split=split, frames=frames_range)
         info["detections"] = frames[0].meta.get("detections") if frames else None

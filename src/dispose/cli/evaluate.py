@@ -4,6 +4,7 @@ from __future__ import annotations
 from dispose.cli.common import check_output_file, check_positive, parse_range, write_json
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
+from dispose.errors import DisposeInputError
 from dispose.evaluation import (format_association_table, format_bone_group_table, format_pcp_table,
                                 format_pose_table, format_root_table)
 from dispose.pipeline.methods import PipelineConfig
@@ -19,6 +20,9 @@ def run(args) -> int:
     check_positive(args.batch_frames, "--batch-frames", "the batch size")
     if args.json:
         check_output_file(args.json, "--json")  # before the evaluation, not after it
+    if args.head is not None and args.dataset not in ("shelf", "campus"):
+        raise DisposeInputError(f"--head chooses the head convention of Shelf/Campus PCP; {args.dataset} is scored "
+                                "by AP, recall and MPJPE", field="--head", fix="drop --head")
     frames, info = load_dataset_frames(args.dataset, args.data, parse_range(args.frames), args.simulate_detections,
                                        args.setup, split="test")
     cfg = PipelineConfig(stage1_precision=args.precision)
@@ -33,7 +37,7 @@ def run(args) -> int:
     print(f"\n{args.dataset}, {len(frames)} frames, method {args.method} ({timing.ms_per_frame:.1f} ms per frame)")
     if args.dataset in ("shelf", "campus"):
         both = score_pcp(frames, preds, args.dataset)
-        conventions = ("voxelpose", "dispose_release") if args.head == "both" else (args.head,)
+        conventions = ("voxelpose", "dispose_release") if args.head in (None, "both") else (args.head,)
         for conv in conventions:
             res = getattr(both, conv)
             print(f"\nPCP, head convention '{conv}':")

@@ -100,10 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, help="write the figures to this JSON file")
     p.add_argument("--simulate-detections", type=int, default=None, metavar="SEED",
                    help="Panoptic: draw 2D detections with the scene generator's noise model (seed)")
-    p.add_argument("--setup", default="CMU0", help="Panoptic camera setup (default CMU0)")
+    p.add_argument("--setup", default=None, help="Panoptic camera setup (default CMU0)")
     p.add_argument("--frames", default=None, help="frame range START:STOP (default: the test split)")
-    p.add_argument("--head", default="both", choices=("voxelpose", "dispose_release", "both"),
-                   help="Shelf/Campus head-joint convention for PCP")
+    p.add_argument("--head", default=None, choices=("voxelpose", "dispose_release", "both"),
+                   help="Shelf/Campus head-joint convention for PCP (default both)")
     _add_method(p, "dispose", with_ground_truth=True)
     _add_run_options(p)
 
@@ -133,8 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, help="YAML training config (default: built-in defaults)")
     p.add_argument("--steps", type=int, default=None, help="override the number of steps")
     p.add_argument("--seed", type=int, default=None, help="override the seed")
-    p.add_argument("--rig", default=None, help="camera rigs: random, or a Panoptic setup like CMU0 (default: the "
-                   "config's data.rig, else random)")
+    p.add_argument("--rig", default=None, help="camera rigs: random, or (Stage I) a Panoptic setup like CMU0 "
+                   "(default: the config's data.rig, else random)")
     p.add_argument("--calibration", default=None,
                    help="train on your own recording: its calibration (any format predict reads, with image sizes)")
     p.add_argument("--detections", default=None,

@@ -182,7 +182,12 @@ def run(args) -> int:
         raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
                                 file=args.calibration, field="cameras", fix="give a calibration of two or more cameras")
     cams, view_ids = _select_cameras(cams, args.cameras, args.calibration)
-    if size_estimated and detect_layout(Path(args.detections), cams, view_ids) == "body25":
+    layout = detect_layout(Path(args.detections), cams, view_ids)
+    if args.first_frame and layout != "body25":
+        raise DisposeInputError(f"--first-frame numbers the lines of BODY25 text files; these are {layout} files, "
+                                "which give each frame's index themselves", file=args.detections,
+                                field="--first-frame", fix="drop --first-frame")
+    if size_estimated and layout == "body25":
         raise DisposeInputError("BODY25 files store coordinates divided by the image size, which this calibration "
                                 "does not give", file=args.calibration, field="--image-size",
                                 fix="pass the cameras' real image size, e.g. --image-size 1032x776 for Shelf")

@@ -53,15 +53,15 @@ def _per_camera_files(directory: Path, cams: Cameras, suffix: str, view_ids: Seq
     return None
 
 
-def warn_unused_index_files(directory: Path, files: Sequence[Path]) -> None:
-    """Warn when the folder holds index-named per-camera files (``0.txt``, ``1.txt``, ...) that no camera
-    of the calibration reads: the rig and the detections may not belong together."""
+def warn_unused_files(directory: Path, files: Sequence[Path]) -> None:
+    """Warn when the folder holds per-camera files (of the used files' suffix) that no camera of the
+    calibration reads: the rig and the detections may not belong together. Beside index-named files
+    (``0.txt``, ``1.txt``, ...) only index-named ones count; beside camera-named ones, every file."""
     suffix = files[0].suffix
-    if not all(f.stem.isdigit() for f in files):
-        return
+    by_index = all(f.stem.isdigit() for f in files)
     used = {f.name for f in files}
-    extra = sorted((f.name for f in directory.glob(f"*{suffix}") if f.stem.isdigit() and f.name not in used),
-                   key=lambda name: int(name.split(".")[0]))
+    extra = [f.name for f in directory.glob(f"*{suffix}") if f.name not in used and (f.stem.isdigit() or not by_index)]
+    extra = sorted(extra, key=lambda name: (not name.split(".")[0].isdigit(), len(name), name))
     if extra:
         warnings.warn(f"{directory}: detection file(s) {extra[:5]} have no camera in the calibration "
                       f"({len(files)} cameras): they are not used; check that the calibration is the rig "
@@ -218,7 +218,7 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
         names = [f.stem for f in files] if files else _file_namings(cams, view_ids)[1]  # reader names the missing
         per_frame = read_coco_detections(directory, names, min_score=min_score)
         if files and view_ids is None:
-            warn_unused_index_files(directory, files)
+            warn_unused_files(directory, files)
     elif layout == "voxelpose":
         pkl = sorted(directory.glob("pred_*.pkl"))[0]
         per_frame = read_voxelpose_predictions(pkl, _view_ids(cams, view_ids), frames)
@@ -228,7 +228,7 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
             raise DisposeInputError("missing BODY25 files", file=directory, field="--detections",
                                     fix=f"one <camera>.txt per camera {list(cams.names)}")
         if view_ids is None:
-            warn_unused_index_files(directory, files)
+            warn_unused_files(directory, files)
         seqs = [read_body25(f, tuple(cams.image_size[v].tolist()), first_frame) for v, f in enumerate(files)]
         indices = sorted(set().union(*(set(s.frame_indices) for s in seqs)))
         if index_range is not None:
