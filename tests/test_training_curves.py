@@ -50,3 +50,14 @@ def test_empty_and_bad_logs(tmp_path):
         read_train_log(tmp_path / "bad.jsonl")
     with pytest.raises(DisposeInputError, match="cannot read"):
         read_train_log(tmp_path / "missing.jsonl")
+
+
+def test_a_single_record_plots_without_warnings(tmp_path):
+    import warnings
+    # the first record of a `dispose train stage2 --steps 1` run (its learning rate at the start of the warm-up)
+    rec = {"kind": "train", "step": 1, "loss": 8.231312924590645, "parts": {"affine": 1.47800107859102,
+           "heatmap": 2.2149429080620197e-05}, "grad_norm": 28.9, "lr": 1.0000000000000001e-11, "skipped": 0}
+    (tmp_path / "log.jsonl").write_text(json.dumps(rec) + "\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # matplotlib's "identical low and high ylims" of a flat axis included
+        assert plot_loss_curves(tmp_path / "log.jsonl", tmp_path / "c.png", CurvesConfig(dpi=30)).is_file()

@@ -378,3 +378,13 @@ def test_train_all_resume_keeps_the_recording_for_a_stage2_that_never_saved(tmp_
     assert out.count("training on the recording") == 2
     saved = yaml.safe_load((run / "stage2" / "checkpoints" / "step_00000002" / "config.yaml").read_text())
     assert saved["data"]["recording"]["detections"] == str(dets.resolve())
+
+
+def test_resume_of_a_missing_run_says_so_and_of_the_other_stage_is_refused(tmp_path, capsys):
+    from dispose.cli.train import check_out
+    check_out(tmp_path / "typo", resume=True)
+    assert "does not exist, so there is nothing to resume: starting a new run there" in capsys.readouterr().out
+    cli_run(_args(tmp_path, stage="stage2", config=_config_file(tmp_path, STAGE2_CFG, "c2.yaml"), steps=1))
+    with pytest.raises(DisposeInputError, match="this is a stage2 run, not a stage1 one") as e:
+        stage1_config(_args(tmp_path, resume=True))
+    assert e.value.field == "--out" and "dispose train stage2" in e.value.fix

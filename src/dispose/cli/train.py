@@ -21,10 +21,14 @@ def has_checkpoints(out: Path) -> bool:
 
 
 def check_out(out: Path, resume: bool) -> None:
-    """A run folder with checkpoints needs ``--resume`` (checked before any data is generated)."""
+    """A run folder with checkpoints needs ``--resume`` (checked before any data is generated); a
+    ``--resume`` of a folder without one says that it starts a new run (a mistyped ``--out``)."""
     if not resume and has_checkpoints(out):
         raise DisposeInputError("the run folder already holds checkpoints", file=out, field="--out",
                                 fix="pass --resume to continue that run, or use another --out")
+    if resume and not has_checkpoints(out):
+        what = "does not exist" if not out.exists() else "holds no checkpoint"
+        print(f"--resume: {out} {what}, so there is nothing to resume: starting a new run there")
 
 
 def trained_text(summary) -> str:

@@ -161,7 +161,32 @@ def saved_run_config(cls, out: Path):
     from dispose.training.loop import CHECKPOINT_DIR
     folder = Path(out) / CHECKPOINT_DIR
     step = latest_checkpoint(folder) if folder.is_dir() else None
-    return None if step is None else load_config(cls, step / "config.yaml")
+    if step is None:
+        return None
+    try:
+        return load_config(cls, step / "config.yaml")
+    except DisposeInputError:
+        _refuse_other_stage(cls, out, step / "config.yaml")
+        raise
+
+
+def _refuse_other_stage(cls, out: Path, path: Path) -> None:
+    """Raise a plain error when ``path`` (a checkpoint's config that ``cls`` cannot read) is the other
+    stage's run config."""
+    from dispose.configio import load_config
+    from dispose.training.stage1 import Stage1TrainConfig
+    from dispose.training.stage2 import Stage2TrainConfig
+    stages = {Stage1TrainConfig: "stage1", Stage2TrainConfig: "stage2"}
+    for other, name in stages.items():
+        if other is cls:
+            continue
+        try:
+            load_config(other, path)
+        except DisposeInputError:
+            continue
+        raise DisposeInputError(f"this is a {name} run, not a {stages[cls]} one", file=out, field="--out",
+                                fix=f"resume it with `dispose train {name} --out {out} --resume`, or use another "
+                                    "--out") from None
 
 
 def check_resume(saved, cfg, out: Path) -> None:

@@ -9,6 +9,7 @@ y-axis when all their values are positive, else a linear one.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,17 +108,19 @@ def plot_loss_curves(log_jsonl: str | Path, png_path: str | Path, cfg: CurvesCon
     steps, total, parts, lr = _series(records)
     fig = Figure(figsize=(cfg.width_in, cfg.height_in), dpi=cfg.dpi)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(1, 3)
-    _panel(axes[0], steps, total, "loss", cfg)
-    _panel(axes[1], steps, parts, "loss parts", cfg)
-    axes[2].plot(steps, lr, color="C0")
-    if np.isfinite(lr).any() and (lr[np.isfinite(lr)] > 0).all():
-        axes[2].set_yscale("log")
-    axes[2].set_title("learning rate")
-    axes[2].set_xlabel("step")
-    axes[2].grid(True, alpha=0.3)
-    if not records:
-        axes[0].text(0.5, 0.5, "no training records yet", ha="center", transform=axes[0].transAxes)
-    fig.tight_layout()
-    atomic_write(png_path, lambda tmp: fig.savefig(tmp, format="png"))
+    with warnings.catch_warnings():  # one record (or a constant series) makes matplotlib widen a flat axis, saying so
+        warnings.filterwarnings("ignore", message="Attempting to set identical", category=UserWarning)
+        axes = fig.subplots(1, 3)
+        _panel(axes[0], steps, total, "loss", cfg)
+        _panel(axes[1], steps, parts, "loss parts", cfg)
+        axes[2].plot(steps, lr, color="C0")
+        if np.isfinite(lr).any() and (lr[np.isfinite(lr)] > 0).all():
+            axes[2].set_yscale("log")
+        axes[2].set_title("learning rate")
+        axes[2].set_xlabel("step")
+        axes[2].grid(True, alpha=0.3)
+        if not records:
+            axes[0].text(0.5, 0.5, "no training records yet", ha="center", transform=axes[0].transAxes)
+        fig.tight_layout()
+        atomic_write(png_path, lambda tmp: fig.savefig(tmp, format="png"))
     return Path(png_path)

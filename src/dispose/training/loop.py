@@ -415,7 +415,9 @@ class _Run:
                         self._log(step)
                     if self.evaluate is not None and ((cfg.eval_every and step % cfg.eval_every == 0)
                                                       or step == cfg.max_steps):
+                        bar.set_postfix(loss=f"{loss:.4g}", status="validating", refresh=True)  # may take a while
                         self._eval(step)
+                        bar.set_postfix(loss=f"{loss:.4g}", refresh=True)
                     if step % cfg.ckpt_every == 0 or step == cfg.max_steps:
                         self._save(step)
                     if stop or (not self.ctx.is_distributed and signals.requested):
