@@ -58,9 +58,11 @@ def test_campus_loads(data_root):
     assert cams.num_views == 3
     assert cams.image_size.tolist() == [[360.0, 288.0]] * 3
     assert bool((cams.centers()[:, 2] > 1000).all())  # cameras above the ground, z up
-    with pytest.warns(UserWarning, match="image size"):
+    with pytest.warns(UserWarning, match="image size") as caught:
         guessed = read_voxelpose_calibration(data_root / "campus" / "calibration_campus.json")
     assert guessed.image_size.shape == (3, 2)
+    # one warning naming every camera (not one per camera)
+    assert [str(w.message).count("'") for w in caught if "image size" in str(w.message)] == [6]
 
 
 def test_panoptic_setups_match_readme():

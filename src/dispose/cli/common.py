@@ -101,3 +101,16 @@ def write_json(path: str | Path | None, data: dict) -> None:
     if path:
         atomic_write_text(path, json.dumps(data, indent=2, allow_nan=False, default=float))
         print(f"wrote {path}")
+
+
+def print_panoptic15_scores(method: str, scores) -> None:
+    """Print the pose, root and (when identities are known) association tables of
+    :func:`dispose.pipeline.run.score_panoptic15` ``scores``, each under a caption."""
+    from dispose.evaluation import format_association_table, format_pose_table, format_root_table
+    print("3D poses (AP at 25..150 mm of the mean per-joint error, VoxelPose protocol):")
+    print(format_pose_table({method: scores.pose}, include_map=True, style="text"))
+    print("\nroots (mid-hip position; AP at 25..150 mm, MDE = mean distance error):")
+    print(format_root_table({method: scores.root}, style="text"))
+    if scores.association is not None:
+        print("\ncross-view association (against the true identity of every detection):")
+        print(format_association_table(scores.association, style="text"))

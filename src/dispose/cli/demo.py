@@ -4,12 +4,11 @@ from __future__ import annotations
 from dispose.configio import config_to_dict
 from dispose.errors import DisposeInputError
 from dispose.data.synthetic import SceneConfig, generate_frames
-from dispose.evaluation import format_association_table, format_pose_table, format_root_table
 from dispose.pipeline.methods import PipelineConfig, make_method
 from dispose.pipeline.output import write_predictions
 from dispose.pipeline.run import run_method, score_panoptic15
 from dispose.pipeline.visualize import plot_frame
-from dispose.cli.common import check_output_dir, check_positive, write_json
+from dispose.cli.common import check_output_dir, check_positive, print_panoptic15_scores, write_json
 
 
 def run(args) -> int:
@@ -30,12 +29,7 @@ def run(args) -> int:
     preds, timing = run_method(method, frames, desc=args.method)
     scores = score_panoptic15(frames, preds)
     print(f"\nmethod {args.method}: {timing.ms_per_frame:.1f} ms per frame\n")
-    print(format_pose_table({args.method: scores.pose}, include_map=True, style="text"))
-    print()
-    print(format_root_table({args.method: scores.root}, style="text"))
-    if scores.association is not None:
-        print()
-        print(format_association_table(scores.association, style="text"))
+    print_panoptic15_scores(args.method, scores)
     write_predictions(out / "predictions.json", preds, args.method)
     busiest = max(range(len(frames)), key=lambda i: frames[i].gt.num_people if frames[i].gt is not None else 0)
     plot_frame(frames[busiest], preds[busiest], out / "scene.png",

@@ -1,12 +1,11 @@
 """``dispose eval``: a method on a dataset's test split, printed as the paper's table rows."""
 from __future__ import annotations
 
-from dispose.cli.common import check_output_file, check_positive, parse_range, write_json
+from dispose.cli.common import check_output_file, check_positive, parse_range, print_panoptic15_scores, write_json
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.errors import DisposeInputError
-from dispose.evaluation import (format_association_table, format_bone_group_table, format_pcp_table,
-                                format_pose_table, format_root_table)
+from dispose.evaluation import format_bone_group_table, format_pcp_table
 from dispose.pipeline.methods import PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
 from dispose.pipeline.run import run_spec, score_panoptic15, score_pcp
@@ -46,11 +45,9 @@ def run(args) -> int:
             out[f"pcp_{conv}"] = res.to_json_dict()
     else:
         scores = score_panoptic15(frames, preds)
-        print(format_pose_table({args.method: scores.pose}, include_map=True, style="text"))
-        print(format_root_table({args.method: scores.root}, style="text"))
+        print_panoptic15_scores(args.method, scores)
         out.update(pose=scores.pose.to_json_dict(), root=scores.root.to_json_dict())
         if scores.association is not None:
-            print(format_association_table(scores.association, style="text"))
             out["association"] = scores.association.to_json_dict()
     write_json(args.json, out)
     return 0

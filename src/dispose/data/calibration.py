@@ -175,7 +175,8 @@ def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[
 
 
 # ----------------------------------------------------------------------------- VoxelPose
-def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, K: np.ndarray) -> np.ndarray:
+def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, K: np.ndarray) -> np.ndarray | None:
+    """The camera's (W, H) from the file or ``image_size``; None when neither gives it."""
     if "width" in entry and "height" in entry:
         return _array([entry["width"], entry["height"]], (2,), path, f"{name}.width/height")
     if image_size is not None:
@@ -188,10 +189,7 @@ def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, 
             arr = np.asarray(image_size, dtype=np.float64)
             size = arr if arr.shape == (2,) else arr.reshape(-1, 2)[index]
         return _array(size, (2,), path, "image_size")
-    warnings.warn(f"{path}: camera '{name}' has no image size; estimating it as twice the principal point "
-                  "(pass image_size=(W, H); on the command line --image-size WxH)", ImageSizeEstimatedWarning,
-                  stacklevel=3)
-    return np.round(2 * K[:2, 2])
+    return None
 
 
 def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Sequence[str] | None = None
@@ -214,7 +212,7 @@ def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Se
     """
     path = Path(path)
     data, names = _camera_entries(path, camera_ids, "the VoxelPose layout {'0': {R, T, fx, ...}, ...}")
-    Ks, Rs, ts, dists, sizes = [], [], [], [], []
+    Ks, Rs, ts, dists, sizes, estimated = [], [], [], [], [], []
     for index, name in enumerate(names):
         entry = data[name]
         fx, fy, cx, cy = (float(_array(_get(entry, f, path, name), (1,), path, f"{name}.{f}")[0])
@@ -228,7 +226,16 @@ def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Se
         Rs.append(R)
         ts.append(-R @ T)
         dists.append(np.array([k[0], k[1], p[0], p[1], k[2], 0.0, 0.0, 0.0]))
-        sizes.append(_voxelpose_size(image_size, name, index, entry, path, K))
+        size = _voxelpose_size(image_size, name, index, entry, path, K)
+        if size is None:
+            estimated.append(name)
+            size = np.round(2 * K[:2, 2])
+        sizes.append(size)
+    if estimated:
+        listed = ", ".join(f"'{n}'" for n in estimated)
+        warnings.warn(f"{path}: camera(s) {listed} have no image size; estimating each as twice its principal point "
+                      "(pass image_size=(W, H); on the command line --image-size WxH)", ImageSizeEstimatedWarning,
+                      stacklevel=2)
     return _make(path, Ks, Rs, ts, dists, sizes, names, where=str, size_key="width/height")
 
 
