@@ -232,6 +232,22 @@ def test_resume_keeps_the_recording_and_refuses_changed_settings(tmp_path, capsy
         assert e.value.field.startswith(key.split(".")[0]) and key in str(e.value)
     # the same command again with --resume is fine
     assert stage1_config(_args(tmp_path, config=cfg, steps=4, frames="0:3", resume=True, **rec)).train.max_steps == 4
+    # another existing folder is another recording: refused; the same files moved (the saved path is gone): resumed
+    other = tmp_path / "copy"
+    other.mkdir()
+    (other / "dets").mkdir()
+    for f in dets.iterdir():
+        (other / "dets" / f.name).write_bytes(f.read_bytes())
+    with pytest.raises(DisposeInputError, match="data.recording.detections"):
+        stage1_config(_args(tmp_path, steps=4, resume=True, calibration=str(calib), detections=str(other / "dets")))
+    dets.rename(tmp_path / "moved")
+    moved = stage1_config(_args(tmp_path, steps=4, resume=True, calibration=str(calib),
+                                detections=str(tmp_path / "moved")))
+    assert moved.data.recording.detections == str((tmp_path / "moved").resolve())
+    assert "detections moved from" in capsys.readouterr().out
+    assert cli_run(_args(tmp_path, steps=4, resume=True, calibration=str(calib), detections=str(tmp_path / "moved"))) \
+        == 0
+    assert "trained 1 new step (4 in total)" in capsys.readouterr().out
 
 
 def test_resume_of_a_fine_tuned_run_needs_no_init(tmp_path):

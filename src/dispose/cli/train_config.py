@@ -23,6 +23,14 @@ from dispose.errors import DisposeInputError
 RANDOM_RIG = "random"
 SHIPPED = "shipped"  # --init shipped: fine-tune the checkpoints that ship with dispose
 RESUMABLE_CHANGES = ("train.max_steps",)  # what a resumed run may change: how long it runs
+# the recording's paths, which a resumed run may change when the files moved: the saved path is gone, the new one exists
+RELOCATABLE_PATHS = ("data.recording.calibration", "data.recording.detections", "data.recording.pseudo_labels")
+
+
+def _moved(key: str, was, now) -> bool:
+    """True when ``key`` is a recording path whose saved value no longer exists while the new one does."""
+    return (key in RELOCATABLE_PATHS and isinstance(was, str) and isinstance(now, str) and bool(was) and bool(now)
+            and not Path(was).exists() and Path(now).exists())
 
 
 def merge(base: dict, override: dict) -> dict:
@@ -193,6 +201,10 @@ def check_resume(saved, cfg, out: Path) -> None:
     """A resumed run may only run longer: any other changed setting is an error naming it."""
     diff = [(k, a, b) for k, a, b in changed_keys(config_to_dict(saved), config_to_dict(cfg))
             if k not in RESUMABLE_CHANGES]
+    for k, a, b in diff:
+        if _moved(k, a, b):
+            print(f"--resume: {k.split('.')[-1]} moved from {a} (gone) to {b}")
+    diff = [(k, a, b) for k, a, b in diff if not _moved(k, a, b)]
     if diff:
         shown = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in diff[:4])
         more = f" (and {len(diff) - 4} more)" if len(diff) > 4 else ""
@@ -211,8 +223,11 @@ def with_labels_digest(cfg, saved):
         return cfg
     from dispose.training.recorded_labels import check_digest, labels_digest
     if saved is not None:
-        if saved.data.recording.pseudo_labels == rec.pseudo_labels:
+        was = saved.data.recording.pseudo_labels
+        if was == rec.pseudo_labels:
             check_digest(saved.data.recording)
+        elif _moved("data.recording.pseudo_labels", was, rec.pseudo_labels):  # the moved folder: the same labels?
+            check_digest(replace(rec, pseudo_labels_digest=saved.data.recording.pseudo_labels_digest))
         return cfg
     digest = labels_digest(rec.pseudo_labels)
     return replace(cfg, data=replace(cfg.data, recording=replace(rec, pseudo_labels_digest=digest)))
