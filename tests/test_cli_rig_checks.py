@@ -3,6 +3,7 @@ a threshold that removes everything, a one-camera rig, a labelling that finds no
 from __future__ import annotations
 
 import json
+import re
 import warnings
 
 import pytest
@@ -86,3 +87,16 @@ def test_pseudo_label_warns_when_nobody_is_found_and_says_when_nothing_is_left(t
     assert "dispose pseudo-label: warning: no person found, although 2 frames" in out.err
     assert main(args) == 0
     assert "nothing to label: the 2 frames are in" in capsys.readouterr().out
+
+
+def test_pseudo_label_names_a_camera_whose_detections_never_join_a_person(tmp_path, capsys):
+    calib, dets = _recording(tmp_path, frames=6)
+    files = _camera_files(dets)
+    a, b = files[0].read_text(), files[1].read_text()
+    files[0].write_text(b)  # two cameras' files swapped
+    files[1].write_text(a)
+    assert main(["pseudo-label", "--calibration", str(calib), "--detections", str(dets),
+                 "--out", str(tmp_path / "pl")]) == 0
+    err = capsys.readouterr().err
+    assert re.search(rf"camera\(s\) {files[0].stem} \(0 of [56] frames\), {files[1].stem} \(0 of [56] frames\)", err)
+    assert "people are labelled without them" in err and "are their files swapped?" in err

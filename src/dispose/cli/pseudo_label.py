@@ -9,6 +9,7 @@ from dispose.cli.common import check_output_dir, check_recording_files, parse_ra
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.data.recording import NO_LIMIT, load_recording_frames, source_fingerprint
+from dispose.data.user_detections import poorly_used_cameras, unused_cameras_text
 from dispose.errors import DisposeInputError
 from dispose.pipeline.methods import PipelineConfig, make_solver
 from dispose.pipeline.run import frames_seen_twice, nobody_found_text
@@ -164,6 +165,9 @@ def run(args) -> int:
     seen = frames_seen_twice(frames)
     if not summary.num_people and seen:
         warnings.warn(nobody_found_text(seen))
+    bad = poorly_used_cameras(frames[0].cameras.names, *summary.camera_use)
+    if bad:
+        warnings.warn(unused_cameras_text(bad, done="labelled"))
     print(f"people: {summary.num_people} accepted, {summary.rejected_skeletons} skeletons rejected")
     print("people per frame:", dict(sorted(summary.people_per_frame.items())))
     print("views per person:", dict(sorted(summary.views_per_person.items())))

@@ -191,6 +191,30 @@ def check_camera_frames(frames: Sequence[Frame], cams: Cameras, source: Path | s
                           "frames as the others'", stacklevel=stacklevel)
 
 
+# ours (poorly_used_cameras): a camera whose detections join a person in fewer than this share of the
+# frames where it has detections and people were found does not fit the rest of the rig (a fitting
+# camera: 0.99-1.0 on Shelf and Panoptic; a rescaled K or two swapped detection files: 0.0)
+UNUSED_CAMERA_SHARE = 0.2
+UNUSED_CAMERA_MIN_FRAMES = 5  # ours: ... over at least this many such frames
+
+
+def poorly_used_cameras(names: Sequence[str], used: np.ndarray, chances: np.ndarray) -> list[tuple[str, int, int]]:
+    """``(name, used, chances)`` of each camera whose detections joined a person in ``used`` of the
+    ``chances`` frames where it had detections and people were found (both (V,) counts), when that is
+    below :data:`UNUSED_CAMERA_SHARE` of at least :data:`UNUSED_CAMERA_MIN_FRAMES` frames."""
+    return [(n, int(u), int(c)) for n, u, c in zip(names, used, chances)
+            if c >= UNUSED_CAMERA_MIN_FRAMES and u < UNUSED_CAMERA_SHARE * c]
+
+
+def unused_cameras_text(bad: Sequence[tuple[str, int, int]], done: str = "triangulated") -> str:
+    """The warning about the cameras of :func:`poorly_used_cameras` (``done``: what became of the people)."""
+    listed = ", ".join(f"{name} ({used} of {n} frames)" for name, used, n in bad)
+    swapped = " (two cameras: are their files swapped?)" if len(bad) == 2 else ""
+    return (f"the detections of camera(s) {listed} (almost) never join a person that the other cameras see, so the "
+            f"people are {done} without them: check each such camera's calibration (K, R and t, image size, "
+            f"distortion) and that its detection file is its own{swapped}")
+
+
 def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto", min_score: float = 0.0,
                      frames: Sequence[int] | None = None, first_frame: int = 0,
                      grouping: PafGroupingConfig = PafGroupingConfig(),

@@ -11,7 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from dispose.data.frames import Frame
-from dispose.data.user_detections import check_detection_ranges
+from dispose.data.user_detections import check_detection_ranges, poorly_used_cameras, unused_cameras_text
 from dispose.errors import DisposeInputError
 from dispose.evaluation import (AssociationEvaluator, AssociationResult, DualPcpEvaluator, PcpBothResult,
                                 PoseEvalResult, PoseEvaluator, RootEvalResult, RootEvaluator)
@@ -68,18 +68,11 @@ def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePredictio
         warnings.warn(nobody_found_text(seen), stacklevel=3)
 
 
-# ours (warn_unused_cameras): a camera whose detections join a person in fewer than this share of the
-# frames where it has detections and people were found does not fit the rest of the rig (a fitting
-# camera: 0.99-1.0 on Shelf and Panoptic; a rescaled K or two swapped detection files: 0.0)
-UNUSED_CAMERA_SHARE = 0.2
-UNUSED_CAMERA_MIN_FRAMES = 5  # ours: ... over at least this many such frames
-
-
 def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> list[tuple[str, int, int]]:
     """``(camera name, frames used, frames it could have been used)`` of each camera whose detections
-    (almost) never join a person (:data:`UNUSED_CAMERA_SHARE`): the frames counted are those where
-    the camera has detections and at least one person was found. Cameras are told apart by name
-    within each rig (frames with the same camera names)."""
+    (almost) never join a person (:func:`~dispose.data.user_detections.poorly_used_cameras`): the frames
+    counted are those where the camera has detections and at least one person was found. Cameras are
+    told apart by name within each rig (frames with the same camera names)."""
     counts: dict[tuple[str, ...], np.ndarray] = {}
     for f, p in zip(frames, preds):
         if not p.poses.shape[0] or p.edges.shape[1] != f.num_views:
@@ -88,21 +81,15 @@ def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) ->
         has = np.array([len(v.poses) > 0 for v in f.views])
         c[0] += has & (p.edges >= 0).any(0)
         c[1] += has
-    return [(names[v], int(c[0, v]), int(c[1, v])) for names, c in counts.items() for v in range(len(names))
-            if c[1, v] >= UNUSED_CAMERA_MIN_FRAMES and c[0, v] < UNUSED_CAMERA_SHARE * c[1, v]]
+    return [bad for names, c in counts.items() for bad in poorly_used_cameras(names, c[0], c[1])]
 
 
 def warn_unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
     """Warn about the cameras of :func:`unused_cameras`: their calibration or detection file does not
     fit the other cameras', so the people were found without them."""
     bad = unused_cameras(frames, preds)
-    if not bad:
-        return
-    listed = ", ".join(f"{name} ({used} of {n} frames)" for name, used, n in bad)
-    swapped = " (two cameras: are their files swapped?)" if len(bad) == 2 else ""
-    warnings.warn(f"the detections of camera(s) {listed} (almost) never join a person that the other cameras see, "
-                  "so the people are triangulated without them: check each such camera's calibration (K, R and t, "
-                  f"image size, distortion) and that its detection file is its own{swapped}", stacklevel=3)
+    if bad:
+        warnings.warn(unused_cameras_text(bad), stacklevel=3)
 
 
 def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, desc: str = "frames",
