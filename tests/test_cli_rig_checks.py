@@ -98,5 +98,5 @@ def test_pseudo_label_names_a_camera_whose_detections_never_join_a_person(tmp_pa
     assert main(["pseudo-label", "--calibration", str(calib), "--detections", str(dets),
                  "--out", str(tmp_path / "pl")]) == 0
     err = capsys.readouterr().err
-    assert re.search(rf"camera\(s\) {files[0].stem} \(0 of [56] frames\), {files[1].stem} \(0 of [56] frames\)", err)
-    assert "people are labelled without them" in err and "are their files swapped?" in err
+    assert re.search(rf"camera\(s\) {files[0].stem} \(0 of its \d+ detections\), {files[1].stem} \(0 of its", err)
+    assert "people are labelled (mostly) without them" in err and "are their files swapped?" in err

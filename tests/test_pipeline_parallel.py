@@ -119,6 +119,24 @@ def test_a_camera_whose_detections_never_join_a_person_is_named():
     # camera 2's detections shifted by 150 px (e.g. its K belongs to another image size): found without it
     shifted = [replace(f, views=tuple(replace(v, poses=v.poses + [150.0, 0.0, 0.0]) if i == 2 else v
                                       for i, v in enumerate(f.views))) for f in fs]
-    with pytest.warns(UserWarning, match=rf"camera\(s\) {fs[0].cameras.names[2]} \([01] of 6 frames\)"):
+    with pytest.warns(UserWarning, match=rf"few detections of camera\(s\) {fs[0].cameras.names[2]} \([0-2] of its "):
         preds, _ = run_method(method, shifted, progress=False)
-    assert [name for name, _, _ in unused_cameras(shifted, preds)] == [fs[0].cameras.names[2]]
+    assert [bad[0] for bad in unused_cameras(shifted, preds)] == [fs[0].cameras.names[2]]
+
+
+def test_people_seen_from_the_waist_up_are_kept():
+    """Knees and ankles unseen in every view (people at a desk): 11 joints, fewer than the release's training
+    filter of 12 visible joints, which prediction does not apply (PREDICTION_MIN_VISIBLE_JOINTS)."""
+    fs = generate_frames(SceneConfig(num_people=(2, 2), num_views=4, seed=11), 3)
+    legs = [7, 8, 13, 14]  # Panoptic-15 knees and ankles
+    waist_up = []
+    for f in fs:
+        views = []
+        for v in f.views:
+            poses = v.poses.copy()
+            poses[:, legs] = 0.0
+            views.append(replace(v, poses=poses))
+        waist_up.append(replace(f, views=tuple(views)))
+    for name in ("compose", "dispose"):
+        preds, _ = run_method(make_method(name), waist_up, progress=False)
+        assert [p.poses.shape[0] for p in preds] == [2, 2, 2], name

@@ -49,7 +49,7 @@ def warn_if_emulated(dtype: torch.dtype, device: torch.device | str = "cpu") -> 
     without native support."""
     if dtype == torch.bfloat16 and not has_native_bfloat16(device):
         warnings.warn(f"bfloat16 is emulated on this {torch.device(device).type} (no native bfloat16 matmuls): "
-                      "results are correct but much slower than float32; use precision float32",
+                      "results are correct but much slower than float32; use float32 (--precision float32)",
                       stacklevel=2)
 
 

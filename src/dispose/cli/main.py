@@ -78,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cameras", default=None, help="comma-separated camera names to use (default: all)")
     p.add_argument("--setup", default=None, help="Panoptic camera setup (CMU0, CMU0(3)..CMU0(7), CMU1..CMU4)")
     p.add_argument("--image-size", default=None, help="WxH when the calibration does not give it")
-    p.add_argument("--min-score", type=float, default=0.0, help="drop 2D detections below this score")
+    p.add_argument("--min-score", type=float, default=0.0, help="treat 2D keypoints scoring below this as missing (a detection left with none is "
+                   "dropped; COCO files: also detections whose score is below it; default 0)")
     p.add_argument("--first-frame", type=int, default=0,
                    help="BODY25 text files: the frame index of the file's first frame (default 0)")
     p.add_argument("--frames", default=None, metavar="START:STOP",

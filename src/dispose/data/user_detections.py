@@ -191,28 +191,37 @@ def check_camera_frames(frames: Sequence[Frame], cams: Cameras, source: Path | s
                           "frames as the others'", stacklevel=stacklevel)
 
 
-# ours (poorly_used_cameras): a camera whose detections join a person in fewer than this share of the
-# frames where it has detections and people were found does not fit the rest of the rig (a fitting
-# camera: 0.99-1.0 on Shelf and Panoptic; a rescaled K or two swapped detection files: 0.0)
-UNUSED_CAMERA_SHARE = 0.2
-UNUSED_CAMERA_MIN_FRAMES = 5  # ours: ... over at least this many such frames
+# ours (poorly_used_cameras): a camera of which people use a share of the detections (in the frames
+# where people were found) below this fraction of the median camera's share does not fit the rest of
+# the rig (fitting cameras on Shelf: 0.76-0.90 of their detections, on Panoptic 0.96-1.0; a rescaled K or
+# swapped detection files: 0.0-0.2)
+UNUSED_CAMERA_RATIO = 0.5
+UNUSED_CAMERA_MIN_FRAMES = 5  # ours: ... over at least this many frames with its detections and people found
 
 
-def poorly_used_cameras(names: Sequence[str], used: np.ndarray, chances: np.ndarray) -> list[tuple[str, int, int]]:
-    """``(name, used, chances)`` of each camera whose detections joined a person in ``used`` of the
-    ``chances`` frames where it had detections and people were found (both (V,) counts), when that is
-    below :data:`UNUSED_CAMERA_SHARE` of at least :data:`UNUSED_CAMERA_MIN_FRAMES` frames."""
-    return [(n, int(u), int(c)) for n, u, c in zip(names, used, chances)
-            if c >= UNUSED_CAMERA_MIN_FRAMES and u < UNUSED_CAMERA_SHARE * c]
+def poorly_used_cameras(names: Sequence[str], used: np.ndarray, detections: np.ndarray, frames: np.ndarray
+                        ) -> list[tuple[str, int, int, float]]:
+    """``(name, used, detections, median share)`` of each camera whose detections people use much less
+    than the other cameras': ``used`` of its ``detections`` (V,) in the ``frames`` (V,) where it had
+    detections and people were found, a share below :data:`UNUSED_CAMERA_RATIO` x the median
+    camera's share, over at least :data:`UNUSED_CAMERA_MIN_FRAMES` frames."""
+    share = np.asarray(used, float) / np.maximum(np.asarray(detections, float), 1.0)
+    counted = np.asarray(frames) >= UNUSED_CAMERA_MIN_FRAMES
+    if counted.sum() < 2:
+        return []
+    median = float(np.median(share[counted]))
+    return [(n, int(u), int(d), median) for n, u, d, r, c in zip(names, used, detections, share, counted)
+            if c and r < UNUSED_CAMERA_RATIO * median]
 
 
-def unused_cameras_text(bad: Sequence[tuple[str, int, int]], done: str = "triangulated") -> str:
+def unused_cameras_text(bad: Sequence[tuple[str, int, int, float]], done: str = "triangulated") -> str:
     """The warning about the cameras of :func:`poorly_used_cameras` (``done``: what became of the people)."""
-    listed = ", ".join(f"{name} ({used} of {n} frames)" for name, used, n in bad)
+    listed = ", ".join(f"{name} ({used} of its {n} detections)" for name, used, n, _ in bad)
     swapped = " (two cameras: are their files swapped?)" if len(bad) == 2 else ""
-    return (f"the detections of camera(s) {listed} (almost) never join a person that the other cameras see, so the "
-            f"people are {done} without them: check each such camera's calibration (K, R and t, image size, "
-            f"distortion) and that its detection file is its own{swapped}")
+    return (f"people use few detections of camera(s) {listed}, where a typical camera of this rig has "
+            f"{100 * bad[0][3]:.0f} % of its detections used, so the people are {done} (mostly) without them: check "
+            "each such camera's calibration (K, R and t, image size, distortion) and that its detection file is its "
+            f"own{swapped}")
 
 
 def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto", min_score: float = 0.0,

@@ -49,13 +49,24 @@ SHIPPED = "shipped"  # a checkpoint argument naming the shipped checkpoint (the 
 METHOD_NAMES = TRAINING_FREE + LEARNED + STAGE2_ON + ORACLE
 
 
+# ours: a predicted person needs this many visible joints (the release's 12 is its training filter, which
+# the pseudo-labels keep): upper-body framing (people at a desk or an operating table, knees and ankles
+# unseen) leaves 8-11. Against 12: Shelf PCP and Panoptic mAP identical, synthetic `dispose` mAP
+# 91.93 -> 91.83 (docs/results.md, "Upper-body framing")
+PREDICTION_MIN_VISIBLE_JOINTS = 8
+
+
+def _prediction_anatomy() -> AnatomyConfig:
+    return AnatomyConfig(min_visible_joints=PREDICTION_MIN_VISIBLE_JOINTS)
+
+
 @dataclass(frozen=True)
 class PipelineConfig:
     """The configuration of every training-free method (saved with every result)."""
 
     mvpose: MvPoseConfig = field(default_factory=MvPoseConfig)
     triangulation: PoseTriangulationConfig = field(default_factory=PoseTriangulationConfig)
-    anatomy: AnatomyConfig = field(default_factory=AnatomyConfig)
+    anatomy: AnatomyConfig = field(default_factory=_prediction_anatomy)
     # People whose anatomy check fails are dropped (True) or kept as they are (False).
     drop_implausible: bool = True
     # ours: implausible joints are first re-triangulated without their worst view (anatomy.py's repair step)

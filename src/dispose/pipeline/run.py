@@ -68,20 +68,19 @@ def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePredictio
         warnings.warn(nobody_found_text(seen), stacklevel=3)
 
 
-def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> list[tuple[str, int, int]]:
-    """``(camera name, frames used, frames it could have been used)`` of each camera whose detections
-    (almost) never join a person (:func:`~dispose.data.user_detections.poorly_used_cameras`): the frames
-    counted are those where the camera has detections and at least one person was found. Cameras are
-    told apart by name within each rig (frames with the same camera names)."""
+def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> list[tuple[str, int, int, float]]:
+    """The cameras whose detections people use much less than the other cameras'
+    (:func:`~dispose.data.user_detections.poorly_used_cameras`), counted over the frames where at
+    least one person was found. Cameras are told apart by name within each rig (frames with the
+    same camera names)."""
     counts: dict[tuple[str, ...], np.ndarray] = {}
     for f, p in zip(frames, preds):
         if not p.poses.shape[0] or p.edges.shape[1] != f.num_views:
             continue
-        c = counts.setdefault(tuple(f.cameras.names), np.zeros((2, f.num_views), np.int64))
-        has = np.array([len(v.poses) > 0 for v in f.views])
-        c[0] += has & (p.edges >= 0).any(0)
-        c[1] += has
-    return [bad for names, c in counts.items() for bad in poorly_used_cameras(names, c[0], c[1])]
+        c = counts.setdefault(tuple(f.cameras.names), np.zeros((3, f.num_views), np.int64))
+        n = np.array([len(v.poses) for v in f.views])
+        c += np.stack([(p.edges >= 0).sum(0), n, n > 0])
+    return [bad for names, c in counts.items() for bad in poorly_used_cameras(names, *c)]
 
 
 def warn_unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:

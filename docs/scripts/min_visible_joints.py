@@ -1,0 +1,35 @@
+"""Score methods with the pipeline's minimum number of visible joints per predicted person.
+
+Usage: ``python docs/scripts/min_visible_joints.py METHODS KS DATASETS`` (e.g. ``compose,dispose 12,8,6
+shelf,panoptic,synthetic``; ~6 min on 2 cores). Shelf = `dispose eval shelf`'s 301 test frames (PCP,
+standard / release head), Panoptic = `dispose eval panoptic --simulate-detections 0`'s 41 frames, synthetic =
+`dispose eval synthetic`'s 100 (mAP, Recall@500, MPJPE); ``PipelineConfig.anatomy.min_visible_joints`` = each K.
+"""
+import sys
+import warnings
+from dataclasses import replace
+
+import torch
+
+from dispose.cli.datasets import load_dataset_frames
+from dispose.pipeline.methods import PipelineConfig, make_method
+from dispose.pipeline.run import run_method, score_panoptic15, score_pcp
+
+warnings.filterwarnings("ignore")
+torch.set_num_threads(1)
+methods, ks, datasets = sys.argv[1].split(","), [int(k) for k in sys.argv[2].split(",")], sys.argv[3].split(",")
+print("| data | method | min visible joints | score |\n|---|---|---|---|")
+for dataset in datasets:
+    frames, _ = load_dataset_frames(dataset, None, None, None if dataset == "shelf" else 0)
+    for name in methods:
+        for k in ks:
+            base = PipelineConfig()
+            cfg = replace(base, anatomy=replace(base.anatomy, min_visible_joints=k))
+            preds, _ = run_method(make_method(name, cfg), frames, progress=False)
+            if dataset == "shelf":
+                r = score_pcp(frames, preds, dataset)
+                score = f"PCP {100 * r.voxelpose.average:.2f} / {100 * r.dispose_release.average:.2f}"
+            else:
+                p = score_panoptic15(frames, preds).pose
+                score = f"mAP {100 * p.map:.2f}, Recall@500 {100 * p.recall500:.2f}, MPJPE {p.mpjpe:.2f} mm"
+            print(f"| {dataset} | {name} | {k} | {score} |", flush=True)
