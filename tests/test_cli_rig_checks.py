@@ -38,8 +38,11 @@ def test_a_camera_numbering_other_frames_or_holding_none_warns(tmp_path):
                                          r"those 6 frames have detections in another camera \(frames 0..5\)"):
         load_user_frames(dets, cams)
     first.write_text("[]")
-    with pytest.warns(UserWarning, match=rf"camera '{first.stem}' has no detection in any frame"):
+    with pytest.warns(UserWarning, match=rf"camera '{first.stem}' has no detection in any frame") as caught:
         load_user_frames(dets, cams)
+    assert not any("--min-score" in str(w.message) for w in caught)
+    with pytest.warns(UserWarning, match=r"written for another camera \(or did --frames / --min-score remove them\?\)"):
+        load_user_frames(dets, cams, index_range=range(0, 3))  # a chosen range: it may be the cause
 
 
 def test_a_camera_named_file_of_no_calibration_camera_warns(tmp_path):

@@ -404,3 +404,5 @@ def test_resume_of_a_missing_run_says_so_and_of_the_other_stage_is_refused(tmp_p
     with pytest.raises(DisposeInputError, match="this is a stage2 run, not a stage1 one") as e:
         stage1_config(_args(tmp_path, resume=True))
     assert e.value.field == "--out" and "dispose train stage2" in e.value.fix
+    with pytest.raises(DisposeInputError, match="one-stage run folder"):  # would nest stage1/ and stage2/ inside it
+        cli_run(_args(tmp_path, stage="all", resume=True))

@@ -235,6 +235,11 @@ def test_detections_edited_after_labelling_warn_in_training_and_refuse_a_resume(
         _label(tmp_path, calib, dets, "--frames", "0:2")
     assert e.value.field == "--detections" and "--no-resume" in e.value.fix
     assert read_pseudo_labels(_label(tmp_path, calib, dets, "--frames", "0:2", "--no-resume")).frame_index.size == 2
+    # a changed calibration is named as such
+    calib.write_text(calib.read_text() + " ")
+    with pytest.raises(DisposeInputError, match="calibration changed") as e:
+        _label(tmp_path, calib, dets, "--frames", "0:2")
+    assert e.value.field == "--calibration"
 
 
 def test_resume_refuses_labels_that_changed_or_vanished(tmp_path):

@@ -81,6 +81,27 @@ def file_stats(files: list[Path], names: list[str]) -> list[list]:
     return out
 
 
+def file_stats_in(value) -> dict[str, list]:
+    """name -> [bytes, mtime_ns] of every file-stats list (``[[name, bytes, mtime_ns], ...]``) in a setting."""
+    if isinstance(value, dict):
+        return {k: v for item in value.values() for k, v in file_stats_in(item).items()}
+    if isinstance(value, list) and value and all(isinstance(x, list) and len(x) == 3 and isinstance(x[0], str)
+                                                 for x in value):
+        return {x[0]: x[1:] for x in value}
+    return {}
+
+
+def changed_files(was, now) -> list[str]:
+    """The files whose stats differ between two values of a setting (lists of :func:`file_stats`, possibly
+    nested in dicts): ``name changed|added|removed``."""
+    a, b = file_stats_in(was), file_stats_in(now)
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if a.get(k) != b.get(k):
+            out.append(f"{k} {'added' if k not in a else 'removed' if k not in b else 'changed'}")
+    return out
+
+
 def tree_digest(root: str | Path, suffixes: tuple[str, ...]) -> str:
     """SHA-256 over the relative paths and bytes of the files under ``root`` ending in ``suffixes``
     (sorted): changes when any of them does."""

@@ -11,6 +11,7 @@ from dispose.configio import config_to_dict
 from dispose.data.recording import NO_LIMIT, load_recording_frames, source_fingerprint
 from dispose.data.user_detections import poorly_used_cameras, unused_cameras_text
 from dispose.errors import DisposeInputError
+from dispose.fileio import changed_files
 from dispose.pipeline.methods import PipelineConfig, make_solver
 from dispose.pipeline.run import frames_seen_twice, nobody_found_text
 from dispose.solvers.pseudo_label_format import INDEX_FILE, config_differences, read_index, short_repr
@@ -132,9 +133,12 @@ def _check_resume(out: Path, config: dict) -> None:
     if parts[1] == "run" and parts[2] in ("data", "source") and len(parts) > 3 and parts[3] in RECORDING_FILES:
         flag = f"--{parts[3]}"  # config.run.data.calibration / .detections of a recording
     if key == "config.run.data.files":
-        raise DisposeInputError("the recording's files changed since its frames were labelled (sizes or "
-                                "modification times differ), so new labels would not match the old ones",
-                                file=config["run"]["data"]["detections"], field="--detections",
+        changed = changed_files(was, now)
+        calibration = any(c.startswith("calibration ") for c in changed)
+        what = "calibration" if calibration else "detections"
+        raise DisposeInputError(f"the recording's files changed since its frames were labelled ({', '.join(changed)}: "
+                                "size or modification time), so new labels would not match the old ones",
+                                file=config["run"]["data"][what], field=f"--{what}",
                                 fix="pass --no-resume to label every frame again, or write to another --out")
     raise DisposeInputError(f"the existing frames were labelled with other settings: {key} was {short_repr(was)}, "
                             f"this run has {short_repr(now)}", file=out / INDEX_FILE, field=flag, fix=RESUME_FIX)

@@ -25,7 +25,8 @@ def check_out(out: Path, resume: bool) -> None:
     ``--resume`` of a folder without one says that it starts a new run (a mistyped ``--out``)."""
     if not resume and has_checkpoints(out):
         raise DisposeInputError("the run folder already holds checkpoints", file=out, field="--out",
-                                fix="pass --resume to continue that run, or use another --out")
+                                fix="pass --resume to continue that run (with the stage that made it), or use "
+                                    "another --out")
     if resume and not has_checkpoints(out):
         what = "does not exist" if not out.exists() else "holds no checkpoint"
         print(f"--resume: {out} {what}, so there is nothing to resume: starting a new run there")
@@ -141,6 +142,11 @@ def run(args) -> int:
     check_flags(args)
     if args.stage in ("stage2", "all"):
         check_stage2_flags(args)
+    if args.stage == "all" and has_checkpoints(out):
+        raise DisposeInputError("this is a one-stage run folder (it holds checkpoints itself); `train all` writes "
+                                "DIR/stage1 and DIR/stage2", file=out, field="--out",
+                                fix="resume it with the stage that made it (`dispose train stage1|stage2 --resume`), "
+                                    "or give `train all` another --out")
     outs = {"stage1": out / "stage1", "stage2": out / "stage2"} if args.stage == "all" else {args.stage: out}
     for folder in outs.values():
         check_out(folder, bool(args.resume))

@@ -167,10 +167,12 @@ def _index_span(indices: Sequence[int]) -> str:
     return f"{min(indices)}..{max(indices)}"
 
 
-def check_camera_frames(frames: Sequence[Frame], cams: Cameras, source: Path | str, stacklevel: int = 3) -> None:
+def check_camera_frames(frames: Sequence[Frame], cams: Cameras, source: Path | str, stacklevel: int = 3,
+                        filtered: bool = False) -> None:
     """Warn when a camera has no detection in any frame while others have, and when a camera's
     frames with detections mostly are frames no other camera has detections in (its file counts
-    frames from another start: frames are matched across cameras by their index alone)."""
+    frames from another start: frames are matched across cameras by their index alone).
+    ``filtered``: the frames are a chosen range or score-thresholded (the warning says they may be why)."""
     if cams.num_views < 2 or not frames:
         return
     has = np.array([[len(v.poses) > 0 for v in f.views] for f in frames], bool)
@@ -180,8 +182,9 @@ def check_camera_frames(frames: Sequence[Frame], cams: Cameras, source: Path | s
     for v, name in enumerate(cams.names):
         others = np.delete(has, v, axis=1).any(1)
         if not has[:, v].any():
+            cause = " (or did --frames / --min-score remove them?)" if filtered else ""
             warnings.warn(f"{source}: camera '{name}' has no detection in any frame, the other cameras have some: "
-                          "is its file empty, or written for another camera?", stacklevel=stacklevel)
+                          f"is its file empty, or written for another camera{cause}?", stacklevel=stacklevel)
         elif has[:, v].sum() >= FRAME_OVERLAP_MIN_FRAMES and \
                 (has[:, v] & others).sum() < FRAME_OVERLAP_SHARE * has[:, v].sum() and others.any():
             warnings.warn(f"{source}: camera '{name}' has detections in frames {_index_span(index[has[:, v]])}, but "
@@ -289,7 +292,7 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
     out = [Frame(index=int(f), cameras=cams, views=_min_score(per_frame[f], min_score),
                  meta={"detections": layout}) for f in wanted]
     check_detection_ranges(out, cams, directory)
-    check_camera_frames(out, cams, directory)
+    check_camera_frames(out, cams, directory, filtered=index_range is not None or frames is not None or min_score > 0)
     return out
 
 

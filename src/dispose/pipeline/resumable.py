@@ -34,7 +34,7 @@ from typing import Sequence
 from dispose.configio import changed_keys
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
-from dispose.fileio import atomic_write_text
+from dispose.fileio import atomic_write_text, changed_files
 from dispose.pipeline.output import FramePrediction, frame_entry, frames_from_entries, write_prediction_entries
 from dispose.solvers.pseudo_label_format import MAX_LISTED, NOT_RECORDED, short_repr
 
@@ -69,26 +69,6 @@ class PredictionInterrupted(KeyboardInterrupt):
             text += f"; {unsaved} finished frames could not be saved (see the warning above)"
         super().__init__(text)
         self.saved, self.total, self.folder, self.unsaved = saved, total, folder, unsaved
-
-
-def _file_stats_in(value) -> dict[str, list]:
-    """name -> [bytes, mtime_ns] of every file-stats list (``[[name, bytes, mtime_ns], ...]``) in a setting."""
-    if isinstance(value, dict):
-        return {k: v for item in value.values() for k, v in _file_stats_in(item).items()}
-    if isinstance(value, list) and value and all(isinstance(x, list) and len(x) == 3 and isinstance(x[0], str)
-                                                 for x in value):
-        return {x[0]: x[1:] for x in value}
-    return {}
-
-
-def _changed_files(was, now) -> list[str]:
-    """The files whose stats differ between two values of a setting: ``name changed|added|removed``."""
-    a, b = _file_stats_in(was), _file_stats_in(now)
-    out = []
-    for k in sorted(set(a) | set(b)):
-        if a.get(k) != b.get(k):
-            out.append(f"{k} {'added' if k not in a else 'removed' if k not in b else 'changed'}")
-    return out
 
 
 def _shown(value) -> str:
@@ -234,7 +214,7 @@ class ResumableRun:
             key, was, now = diffs[0]
             top = key.split(".")[0]
             flag = self.flags.get(top, "--out")
-            changed = _changed_files(stored.get(top), current.get(top))
+            changed = changed_files(stored.get(top), current.get(top))
             if changed:
                 listed = ", ".join(changed[:MAX_LISTED]) + (f" and {len(changed) - MAX_LISTED} more"
                                                            if len(changed) > MAX_LISTED else "")
