@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
+import pickle
 import threading
 import time
 import warnings
@@ -81,8 +82,17 @@ def _exit_when_orphaned(parent: int) -> None:
 WorkerWarning = tuple[str, type, str, int]
 
 
+def _picklable(category: type) -> type:
+    """``category``, or UserWarning for a class the parent could not unpickle (defined in a function)."""
+    try:
+        pickle.dumps(category)
+    except (pickle.PicklingError, AttributeError, TypeError):
+        return UserWarning
+    return category
+
+
 def _recorded(caught: Sequence[warnings.WarningMessage]) -> list[WorkerWarning]:
-    return [(str(w.message), w.category, w.filename, w.lineno) for w in caught]
+    return [(str(w.message), _picklable(w.category), w.filename, w.lineno) for w in caught]
 
 
 def _init_worker(spec: MethodSpec, warmup: Frame | None, batch_frames: int) -> None:
