@@ -49,6 +49,7 @@ def test_a_camera_named_file_of_no_calibration_camera_warns(tmp_path):
     calib, dets = _recording(tmp_path, frames=1)
     cams, _ = load_calibration_with_sizes(calib)
     (dets / "cam_99.json").write_text("[]")
+    (dets / "meta.json").write_text('{"recorded": "monday"}')  # not a detection file: not listed
     with pytest.warns(UserWarning, match=r"detection file\(s\) \['cam_99.json'\] have no camera in the calibration"):
         load_user_frames(dets, cams)
 

@@ -53,14 +53,27 @@ def _per_camera_files(directory: Path, cams: Cameras, suffix: str, view_ids: Seq
     return None
 
 
+def _looks_like_detections(path: Path) -> bool:
+    """Whether a file starts as a detection file does: a COCO results list (``[``), a BODY25 text file
+    (a number); e.g. a ``meta.json`` object or a README does not."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(64).lstrip()
+    except OSError:
+        return False
+    return head[:1] == b"[" if path.suffix == ".json" else head[:1].isdigit()
+
+
 def warn_unused_files(directory: Path, files: Sequence[Path]) -> None:
     """Warn when the folder holds per-camera files (of the used files' suffix) that no camera of the
     calibration reads: the rig and the detections may not belong together. Beside index-named files
-    (``0.txt``, ``1.txt``, ...) only index-named ones count; beside camera-named ones, every file."""
+    (``0.txt``, ``1.txt``, ...) only index-named ones count; beside camera-named ones, every file that
+    looks like a detection file (:func:`_looks_like_detections`)."""
     suffix = files[0].suffix
     by_index = all(f.stem.isdigit() for f in files)
     used = {f.name for f in files}
-    extra = [f.name for f in directory.glob(f"*{suffix}") if f.name not in used and (f.stem.isdigit() or not by_index)]
+    extra = [f.name for f in directory.glob(f"*{suffix}") if f.name not in used
+             and (f.stem.isdigit() or (not by_index and _looks_like_detections(f)))]
     extra = sorted(extra, key=lambda name: (not name.split(".")[0].isdigit(), len(name), name))
     if extra:
         warnings.warn(f"{directory}: detection file(s) {extra[:5]} have no camera in the calibration "
