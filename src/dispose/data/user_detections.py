@@ -235,9 +235,9 @@ def unused_cameras_text(bad: Sequence[tuple[str, int, int, float]], done: str = 
     listed = ", ".join(f"{name} ({used} of its {n} detections)" for name, used, n, _ in bad)
     swapped = " (two cameras: are their files swapped?)" if len(bad) == 2 else ""
     return (f"people use few detections of camera(s) {listed}, where a typical camera of this rig has "
-            f"{100 * bad[0][3]:.0f} % of its detections used, so the people are {done} (mostly) without them: check "
-            "each such camera's calibration (K, R and t, image size, distortion) and that its detection file is its "
-            f"own{swapped}")
+            f"{100 * bad[0][3]:.0f} % of its detections used, so the people are {done} (mostly) without them: unless "
+            "that camera sees many people the others do not (e.g. onlookers outside the capture area), check its "
+            f"calibration (K, R and t, image size, distortion) and that its detection file is its own{swapped}")
 
 
 def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto", min_score: float = 0.0,
