@@ -107,3 +107,16 @@ def test_out_is_a_file(tmp_path, capsys):
     (tmp_path / "f.json").write_text("{}")
     assert _label(tmp_path / "f.json", "--frames", "0:2", "--no-resume") == 2
     assert "field '--out'" in _error(capsys)
+
+
+def test_a_recording_whose_calibration_has_no_image_sizes_takes_image_size(data_root, tmp_path, capsys):
+    shelf = data_root / "shelf"
+    rec = ["--calibration", str(shelf / "calibration_shelf.json"), "--detections", str(shelf / "openpose_body25"),
+           "--frames", "0:2"]
+    assert main(["pseudo-label", *rec, "--out", str(tmp_path / "a")]) == 2
+    assert "field '--image-size'" in capsys.readouterr().err
+    assert main(["pseudo-label", *rec, "--image-size", "1032x776", "--out", str(tmp_path / "b")]) == 0
+    run = json.loads((tmp_path / "b" / "index.json").read_text())["config"]["run"]
+    assert run["data"]["image_size"] == [1032, 776]
+    assert main(["pseudo-label", "--data", "synthetic", "--image-size", "1032x776", "--out", str(tmp_path / "c")]) == 2
+    assert "--image-size applies to a recording" in capsys.readouterr().err

@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import pytest
 import yaml
 
 from dispose.cli.train import run as cli_run
 from dispose.cli.train import stage1_config, stage2_config
+from dispose.cli.train_config import recording_config
 from dispose.data.recording import TO_THE_END, RecordingConfig, evenly_spaced, load_recording
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.errors import DisposeInputError
@@ -24,7 +26,7 @@ STAGE2_CFG = {"augment": {"num_slots": 2},
 
 
 def _args(tmp_path, **kw):
-    base = dict(stage="stage1", out=str(tmp_path / "run"), config=None, steps=None, seed=None, rig=None,
+    base = dict(stage="stage1", out=str(tmp_path / "run") if tmp_path is not None else "run", config=None, steps=None, seed=None, rig=None,
                 resume=False, oracle_labels=False, calibration=None, detections=None, frames=None, init=None,
                 roots=None, synthetic_share=None, pseudo_labels=None)
     return argparse.Namespace(**{**base, **kw})
@@ -88,7 +90,18 @@ def test_recording_without_image_sizes_is_refused(data_root):
         warnings.simplefilter("error")  # no "estimating it ... --image-size" warning before the refusal
         with pytest.raises(DisposeInputError, match="no image sizes") as e:
             load_recording(rec)
-    assert e.value.field == "--calibration"
+    assert e.value.field == "--image-size" and "--image-size 1032x776" in e.value.fix
+    # with the cameras' size (--image-size) the recording loads, in that size
+    sized = replace(rec, frames=(0, 3), image_size=(1032, 776))
+    frames = load_recording(sized)
+    assert len(frames) == 3 and frames[0].cameras.image_size.tolist() == [[1032.0, 776.0]] * 5
+    args = _args(None, calibration=rec.calibration, detections=rec.detections, image_size="1032x776")
+    assert recording_config(args, RecordingConfig()).image_size == (1032, 776)
+    with pytest.raises(DisposeInputError, match="applies to training on a recording"):
+        recording_config(_args(None, image_size="1032x776"), RecordingConfig())
+    with pytest.raises(DisposeInputError, match="not positive"):
+        recording_config(_args(None, calibration=rec.calibration, detections=rec.detections, image_size="0x776"),
+                         RecordingConfig())
 
 
 def test_cli_train_stage1_on_a_recording(tmp_path, capsys):

@@ -114,3 +114,18 @@ def print_panoptic15_scores(method: str, scores) -> None:
     if scores.association is not None:
         print("\ncross-view association (against the true identity of every detection):")
         print(format_association_table(scores.association, style="text"))
+
+
+def parse_image_size(text: str | None) -> tuple[int, int] | None:
+    """``--image-size WxH`` as ``(W, H)`` pixels (None when not given)."""
+    if not text:
+        return None
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise DisposeInputError(f"bad image size '{text}'", field="--image-size",
+                                fix="write WIDTHxHEIGHT, e.g. 1920x1080") from None
+    if w < 1 or h < 1:
+        raise DisposeInputError(f"image size '{text}' is not positive", field="--image-size",
+                                fix="write WIDTHxHEIGHT in pixels, e.g. 1920x1080")
+    return w, h

@@ -116,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration", default=None,
                    help="instead of --data, your own recording: its calibration (with image sizes)")
     p.add_argument("--detections", default=None, help="the recording's 2D detections folder (as for predict)")
+    p.add_argument("--image-size", default=None, metavar="WxH",
+                   help="a recording whose calibration gives no image sizes (VoxelPose layout): every camera's size")
     p.add_argument("--dataset", default=None, choices=("shelf", "campus", "panoptic", "synthetic"),
                    help="dataset kind (default: guessed from the folder)")
     p.add_argument("--solver", default="compose", choices=("compose", "mvpose"),
@@ -140,6 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train on your own recording: its calibration (any format predict reads, with image sizes)")
     p.add_argument("--detections", default=None,
                    help="the recording's 2D detections folder (as for predict; no ground truth needed)")
+    p.add_argument("--image-size", default=None, metavar="WxH",
+                   help="with a recording whose calibration gives no image sizes (VoxelPose layout): every camera's size")
     p.add_argument("--frames", default=None,
                    help="the recording's frames START:STOP to train on (the detection files' own frame "
                         "indices; BODY25 text: 0 = the files' first frame; default: all)")

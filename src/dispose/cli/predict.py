@@ -10,7 +10,7 @@ import numpy as np
 import dispose
 from dispose import __version__
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
-from dispose.cli.common import check_output_dir, check_output_file, check_positive, parse_range
+from dispose.cli.common import check_output_dir, check_output_file, check_positive, parse_image_size, parse_range
 from dispose.data.calibration import (CALIBRATION_FORMATS, calibration_format, load_calibration_with_sizes,
                                       reader_options)
 from dispose.data.skeletons import PANOPTIC15
@@ -31,16 +31,9 @@ def _calibration_options(args) -> dict:
     kw = {}
     if args.setup:
         kw["setup"] = args.setup
-    if args.image_size:
-        try:
-            w, h = (int(x) for x in args.image_size.lower().split("x"))
-        except ValueError:
-            raise DisposeInputError(f"bad image size '{args.image_size}'", field="--image-size",
-                                    fix="write WIDTHxHEIGHT, e.g. 1920x1080") from None
-        if w < 1 or h < 1:
-            raise DisposeInputError(f"image size '{args.image_size}' is not positive", field="--image-size",
-                                    fix="write WIDTHxHEIGHT in pixels, e.g. 1920x1080")
-        kw["image_size"] = (w, h)
+    size = parse_image_size(args.image_size)
+    if size is not None:
+        kw["image_size"] = size
     return kw
 
 

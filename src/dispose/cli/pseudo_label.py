@@ -5,7 +5,7 @@ import json
 import warnings
 from pathlib import Path
 
-from dispose.cli.common import check_output_dir, check_recording_files, parse_range
+from dispose.cli.common import check_output_dir, check_recording_files, parse_image_size, parse_range
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.data.recording import NO_LIMIT, load_recording_frames, source_fingerprint
@@ -71,6 +71,9 @@ def _check_args(args) -> str:
     """The dataset kind, after refusing flags that cannot work together (before loading anything)."""
     if args.calibration or args.detections:
         return _check_recording_args(args)
+    if args.image_size is not None:
+        raise DisposeInputError("--image-size applies to a recording (--calibration FILE --detections DIR)",
+                                field="--image-size", fix="drop --image-size")
     if args.data is None:
         raise DisposeInputError("nothing to label", field="--data",
                                 fix="pass --data DIR|synthetic, or --calibration FILE --detections DIR")
@@ -87,13 +90,17 @@ def _check_args(args) -> str:
 
 
 def _recording_files(args) -> dict:
-    return {"calibration": str(Path(args.calibration).resolve()), "detections": str(Path(args.detections).resolve())}
+    """The recording's paths (absolute) and, when given, ``image_size`` [W, H] (``--image-size``)."""
+    files = {"calibration": str(Path(args.calibration).resolve()), "detections": str(Path(args.detections).resolve())}
+    size = parse_image_size(args.image_size)
+    return files if size is None else {**files, "image_size": list(size)}
 
 
 def _load_frames(args, dataset: str, frames: range | None) -> tuple[list, dict]:
     if dataset == RECORDING:  # every frame in the range, indices as the detection files give them
         files = _recording_files(args)
-        frames = load_recording_frames(files["calibration"], files["detections"], frames or range(NO_LIMIT))
+        frames = load_recording_frames(files["calibration"], files["detections"], frames or range(NO_LIMIT),
+                                       tuple(files.get("image_size", ())))
         return frames, {"dataset": RECORDING, **files}
     if dataset != "synthetic":
         split = "all" if dataset in ("shelf", "campus") and frames else "test"

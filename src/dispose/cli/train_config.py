@@ -83,16 +83,22 @@ def recording_config(args, base):
     """``base`` (a :class:`~dispose.data.recording.RecordingConfig`) with ``--calibration`` /
     ``--detections`` / ``--frames`` / ``--synthetic-share`` / ``--pseudo-labels`` (absolute paths);
     None when no recording flag is given."""
-    from dispose.cli.common import check_recording_files, parse_range
+    from dispose.cli.common import check_recording_files, parse_image_size, parse_range
     frames = parse_range(getattr(args, "frames", None))
     share = getattr(args, "synthetic_share", None)
     labels = getattr(args, "pseudo_labels", None)
+    size = parse_image_size(getattr(args, "image_size", None))
+    if size is not None:
+        base = replace(base, image_size=size)
     if not (args.calibration or args.detections):
+        if size is not None and not base.enabled:
+            raise DisposeInputError("--image-size applies to training on a recording", field="--image-size",
+                                    fix="give --calibration FILE --detections DIR with it, or drop --image-size")
         for flag, value in (("--frames", frames), ("--synthetic-share", share), ("--pseudo-labels", labels)):
             if value is not None and not base.enabled:
                 raise DisposeInputError(f"{flag} applies to training on a recording", field=flag,
                                         fix=f"give --calibration FILE --detections DIR with it, or drop {flag}")
-        if frames is None and share is None and labels is None:
+        if frames is None and share is None and labels is None and size is None:
             return None
         return _with_extras(base, frames, share, labels)
     check_recording_files(args.calibration, args.detections)

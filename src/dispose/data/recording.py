@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dispose.data.calibration import ImageSizeEstimatedWarning, load_calibration_with_sizes
+from dispose.data.calibration import (ImageSizeEstimatedWarning, calibration_format, load_calibration_with_sizes,
+                                      reader_options)
 from dispose.data.frames import Frame
 from dispose.data.user_detections import detection_files, load_user_frames
 from dispose.errors import DisposeInputError
@@ -41,6 +42,8 @@ class RecordingConfig:
             labels the frames itself); only its labelled frames are used.
         pseudo_labels_digest: the digest of that folder's index when the run started ("" = not
             recorded), so that a resumed run refuses labels that changed since.
+        image_size: (W, H) px of every camera, for a calibration that gives none (VoxelPose layout;
+            ours, ``--image-size``); () = the calibration's own.
     """
 
     calibration: str = ""
@@ -50,8 +53,12 @@ class RecordingConfig:
     synthetic_share: float = 0.0
     pseudo_labels: str = ""
     pseudo_labels_digest: str = ""
+    image_size: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        if self.image_size and (len(self.image_size) != 2 or min(self.image_size) < 1):
+            raise DisposeInputError(f"image_size must be (W, H) in pixels, got {list(self.image_size)}",
+                                    field="data.recording.image_size", fix="e.g. [1032, 776], or [] for the file's")
         if bool(self.calibration) != bool(self.detections):
             raise DisposeInputError("training on a recording needs both a calibration and detections",
                                     field="data.recording.calibration" if not self.calibration
@@ -116,18 +123,26 @@ def evenly_spaced(count: int, limit: int) -> np.ndarray:
     return np.unique(np.linspace(0, count - 1, min(limit, count)).round().astype(int))
 
 
-def load_recording_frames(calibration: str | Path, detections: str | Path, index_range: range) -> list[Frame]:
-    """Every frame of a recording whose index lies in ``index_range``, in the calibration's cameras.
+def load_recording_frames(calibration: str | Path, detections: str | Path, index_range: range,
+                          image_size: tuple[int, ...] = ()) -> list[Frame]:
+    """Every frame of a recording whose index lies in ``index_range``, in the calibration's cameras;
+    ``image_size``: (W, H) of every camera when the calibration gives none (VoxelPose layout).
 
-    Raises :class:`DisposeInputError` when the calibration gives no image sizes (BODY25 coordinates,
-    the models' inputs and the pseudo-labels' in-image tests need them).
+    Raises :class:`DisposeInputError` when neither gives image sizes (BODY25 coordinates, the models'
+    inputs and the pseudo-labels' in-image tests need them).
     """
+    size = {"image_size": tuple(image_size)} if image_size else {}
+    fmt = calibration_format(calibration) if size else None
+    if fmt is not None and "image_size" not in reader_options(fmt):
+        raise DisposeInputError(f"--image-size applies to a calibration without image sizes (VoxelPose layout), not "
+                                f"to a {fmt} one", file=calibration, field="--image-size", fix="drop --image-size")
     with warnings.catch_warnings():  # the estimate's warning (and its --image-size hint) would precede a refusal
         warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
-        cams, sizes_known = load_calibration_with_sizes(calibration)
+        cams, sizes_known = load_calibration_with_sizes(calibration, **size)
     if not sizes_known:
-        raise DisposeInputError("the calibration gives no image sizes", file=calibration, field="--calibration",
-                                fix="use a calibration with image sizes (native, Panoptic or 4D Association)")
+        raise DisposeInputError("the calibration gives no image sizes", file=calibration, field="--image-size",
+                                fix="pass the cameras' size, e.g. --image-size 1032x776 for Shelf, or use a "
+                                    "calibration with image sizes (native, Panoptic or 4D Association)")
     return load_user_frames(detections, cams, index_range=index_range)
 
 
@@ -145,7 +160,7 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     """
     if not cfg.enabled:
         raise DisposeInputError("no recording given", field="data.recording", fix="set calibration and detections")
-    frames = load_recording_frames(cfg.calibration, cfg.detections, frame_range(cfg))
+    frames = load_recording_frames(cfg.calibration, cfg.detections, frame_range(cfg), cfg.image_size)
     if not frames:
         start, stop = cfg.frames
         where = f" in frames {start}:{'end' if stop == TO_THE_END else stop}"
