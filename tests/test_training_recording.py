@@ -254,6 +254,10 @@ def test_resume_keeps_the_recording_and_refuses_changed_settings(tmp_path, capsy
     with pytest.raises(DisposeInputError, match="data.recording.detections"):
         stage1_config(_args(tmp_path, steps=4, resume=True, calibration=str(calib), detections=str(other / "dets")))
     dets.rename(tmp_path / "moved")
+    (tmp_path / "diff").mkdir()
+    _, different = _recording(tmp_path / "diff", frames=2)  # the saved path is gone, but these are other files
+    with pytest.raises(DisposeInputError, match="data.recording.detections"):
+        stage1_config(_args(tmp_path, steps=4, resume=True, calibration=str(calib), detections=str(different)))
     moved = stage1_config(_args(tmp_path, steps=4, resume=True, calibration=str(calib),
                                 detections=str(tmp_path / "moved")))
     assert moved.data.recording.detections == str((tmp_path / "moved").resolve())

@@ -27,10 +27,32 @@ RESUMABLE_CHANGES = ("train.max_steps",)  # what a resumed run may change: how l
 RELOCATABLE_PATHS = ("data.recording.calibration", "data.recording.detections", "data.recording.pseudo_labels")
 
 
-def _moved(key: str, was, now) -> bool:
-    """True when ``key`` is a recording path whose saved value no longer exists while the new one does."""
-    return (key in RELOCATABLE_PATHS and isinstance(was, str) and isinstance(now, str) and bool(was) and bool(now)
-            and not Path(was).exists() and Path(now).exists())
+def _moved(key: str, was, now, rec=None) -> bool:
+    """True when ``key`` is a recording path whose saved value no longer exists while the new one does,
+    and (``rec``: the resumed run's RecordingConfig, with the new paths and the saved digests) the files
+    there are the run's: the calibration and detections by :func:`recording_files_digest`, stored
+    pseudo-labels by their digest (checked by :func:`with_labels_digest`). A run that recorded no digest
+    cannot be moved."""
+    if not (key in RELOCATABLE_PATHS and isinstance(was, str) and isinstance(now, str) and was and now
+            and not Path(was).exists() and Path(now).exists()):
+        return False
+    if rec is None:
+        return True
+    if key.endswith("pseudo_labels"):
+        return bool(rec.pseudo_labels_digest)
+    from dispose.data.recording import recording_files_digest
+    return bool(rec.files_digest) and recording_files_digest(rec.calibration, rec.detections) == rec.files_digest
+
+
+def with_files_digest(cfg, saved):
+    """A new run on a recording records :func:`recording_files_digest` of its files; a resumed one keeps
+    the saved digest (its config starts from ``saved``)."""
+    rec = cfg.data.recording
+    if saved is not None or not rec.enabled:
+        return cfg
+    from dispose.data.recording import recording_files_digest
+    digest = recording_files_digest(rec.calibration, rec.detections)
+    return replace(cfg, data=replace(cfg.data, recording=replace(rec, files_digest=digest)))
 
 
 def merge(base: dict, override: dict) -> dict:
@@ -207,10 +229,12 @@ def check_resume(saved, cfg, out: Path) -> None:
     """A resumed run may only run longer: any other changed setting is an error naming it."""
     diff = [(k, a, b) for k, a, b in changed_keys(config_to_dict(saved), config_to_dict(cfg))
             if k not in RESUMABLE_CHANGES]
+    rec = cfg.data.recording
+    moved = {k for k, a, b in diff if _moved(k, a, b, rec)}
     for k, a, b in diff:
-        if _moved(k, a, b):
-            print(f"--resume: {k.split('.')[-1]} moved from {a} (gone) to {b}")
-    diff = [(k, a, b) for k, a, b in diff if not _moved(k, a, b)]
+        if k in moved:
+            print(f"--resume: {k.split('.')[-1]} moved from {a} (gone) to {b} (the same files)")
+    diff = [(k, a, b) for k, a, b in diff if k not in moved]
     if diff:
         shown = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in diff[:4])
         more = f" (and {len(diff) - 4} more)" if len(diff) > 4 else ""
@@ -271,7 +295,8 @@ def stage1_config(args, out: Path | None = None):
     if args.rig is not None and data.recording.enabled and data.recording.synthetic_share == 0:
         warnings.warn(f"--rig {args.rig} sets the rig of synthetic frames; this run trains on the recording's "
                       "rig only (add --synthetic-share to mix synthetic frames in)", stacklevel=2)
-    cfg = with_labels_digest(with_init(replace(cfg, data=data, train=train), args, "stage1"), saved)
+    cfg = with_files_digest(with_labels_digest(with_init(replace(cfg, data=data, train=train), args, "stage1"), saved),
+                            saved)
     if saved is not None:
         check_resume(saved, cfg, out)
     return cfg
@@ -291,7 +316,7 @@ def stage2_config(args, out: Path | None = None):
     cfg = replace(cfg, train=_steps(cfg.train, args.steps, True))  # train_stage2 keeps the warmup too
     if args.seed is not None:
         cfg = replace(cfg, train=replace(cfg.train, seed=args.seed))
-    cfg = with_labels_digest(with_init(cfg, args, "stage2"), saved)
+    cfg = with_files_digest(with_labels_digest(with_init(cfg, args, "stage2"), saved), saved)
     if saved is not None:
         check_resume(saved, cfg, out)
     return cfg

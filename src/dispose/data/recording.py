@@ -9,6 +9,8 @@ whose stored labels the trainers use instead of running the solver (read by
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +46,8 @@ class RecordingConfig:
             recorded), so that a resumed run refuses labels that changed since.
         image_size: (W, H) px of every camera, for a calibration that gives none (VoxelPose layout;
             ours, ``--image-size``); () = the calibration's own.
+        files_digest: :func:`recording_files_digest` of the calibration and detections when the run
+            started ("" = not recorded), so that a resumed run may find them moved, not changed.
     """
 
     calibration: str = ""
@@ -54,6 +58,7 @@ class RecordingConfig:
     pseudo_labels: str = ""
     pseudo_labels_digest: str = ""
     image_size: tuple[int, ...] = ()
+    files_digest: str = ""
 
     def __post_init__(self) -> None:
         if self.image_size and (len(self.image_size) != 2 or min(self.image_size) < 1):
@@ -113,6 +118,13 @@ def source_fingerprint(calibration: str | Path, detections: str | Path) -> list[
     return file_stats([Path(calibration)] + det, ["calibration"] + [f.name for f in det])
 
 
+def recording_files_digest(calibration: str | Path, detections: str | Path) -> str:
+    """A short digest of the names and sizes of a recording's calibration and of the detection files the
+    reader uses (not their paths or times: a moved or copied recording keeps it)."""
+    stats = [[name, size] for name, size, _ in source_fingerprint(calibration, detections)]
+    return hashlib.sha256(json.dumps(stats).encode()).hexdigest()[:16]
+
+
 def synthetic_count(recorded: int, share: float) -> int:
     """How many synthetic frames join ``recorded`` recording frames for a synthetic ``share``."""
     return int(round(recorded * share / (1.0 - share)))
@@ -170,4 +182,4 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
 
 
 __all__ = ["RecordingConfig", "load_recording", "load_recording_frames", "frame_range", "evenly_spaced",
-           "recording_fingerprint", "source_fingerprint", "synthetic_count", "TO_THE_END", "NO_LIMIT"]
+           "recording_fingerprint", "recording_files_digest", "source_fingerprint", "synthetic_count", "TO_THE_END", "NO_LIMIT"]
