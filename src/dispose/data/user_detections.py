@@ -215,19 +215,25 @@ UNUSED_CAMERA_RATIO = 0.5
 UNUSED_CAMERA_MIN_FRAMES = 5  # ours: ... over at least this many frames with its detections and people found
 
 
-def poorly_used_cameras(names: Sequence[str], used: np.ndarray, detections: np.ndarray, frames: np.ndarray
-                        ) -> list[tuple[str, int, int, float]]:
+def poorly_used_cameras(names: Sequence[str], used: np.ndarray, detections: np.ndarray, frames: np.ndarray,
+                        people: np.ndarray | None = None) -> list[tuple[str, int, int, float]]:
     """``(name, used, detections, median share)`` of each camera whose detections people use much less
     than the other cameras': ``used`` of its ``detections`` (V,) in the ``frames`` (V,) where it had
     detections and people were found, a share below :data:`UNUSED_CAMERA_RATIO` x the median
-    camera's share, over at least :data:`UNUSED_CAMERA_MIN_FRAMES` frames."""
-    share = np.asarray(used, float) / np.maximum(np.asarray(detections, float), 1.0)
+    camera's share, over at least :data:`UNUSED_CAMERA_MIN_FRAMES` frames. ``people``: how many
+    people were found in those frames (V,); a camera that most of them use (it sees onlookers the
+    others do not) is not named: its used detections are also below the ratio of the median share."""
+    used = np.asarray(used, float)
+    share = used / np.maximum(np.asarray(detections, float), 1.0)
     counted = np.asarray(frames) >= UNUSED_CAMERA_MIN_FRAMES
     if counted.sum() < 2:
         return []
     median = float(np.median(share[counted]))
-    return [(n, int(u), int(d), median) for n, u, d, r, c in zip(names, used, detections, share, counted)
-            if c and r < UNUSED_CAMERA_RATIO * median]
+    low = counted & (share < UNUSED_CAMERA_RATIO * median)
+    if people is not None:
+        reach = used / np.maximum(np.asarray(people, float), 1.0)  # share of the people that use the camera
+        low &= reach < UNUSED_CAMERA_RATIO * float(np.median(reach[counted]))
+    return [(n, int(u), int(d), median) for n, u, d, bad in zip(names, used, detections, low) if bad]
 
 
 def unused_cameras_text(bad: Sequence[tuple[str, int, int, float]], done: str = "triangulated") -> str:

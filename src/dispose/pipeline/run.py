@@ -77,9 +77,9 @@ def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) ->
     for f, p in zip(frames, preds):
         if not p.poses.shape[0] or p.edges.shape[1] != f.num_views:
             continue
-        c = counts.setdefault(tuple(f.cameras.names), np.zeros((3, f.num_views), np.int64))
+        c = counts.setdefault(tuple(f.cameras.names), np.zeros((4, f.num_views), np.int64))
         n = np.array([len(v.poses) for v in f.views])
-        c += np.stack([(p.edges >= 0).sum(0), n, n > 0])
+        c += np.stack([(p.edges >= 0).sum(0), n, n > 0, np.where(n > 0, p.poses.shape[0], 0)])
     return [bad for names, c in counts.items() for bad in poorly_used_cameras(names, *c)]
 
 

@@ -100,8 +100,9 @@ class PseudoLabelSummary:
     Attributes:
         num_frames: frames processed now; num_skipped: frames already in the directory.
         people_per_frame: histogram {number of accepted people: frames}.
-        camera_use: (3, V) per camera, over the frames where some person was accepted: its detections
-            that an accepted person uses, its detections, and the frames where it has detections.
+        camera_use: (4, V) per camera, over the frames where some person was accepted and it has
+            detections: its detections that an accepted person uses, its detections, those frames, and
+            the accepted people in them.
         views_per_person: histogram {views: accepted people}.
         num_people: accepted people; rejected_skeletons: people rejected by the anatomical filter.
         seconds: wall time.
@@ -114,7 +115,7 @@ class PseudoLabelSummary:
     num_people: int
     rejected_skeletons: int
     seconds: float
-    camera_use: np.ndarray = field(default_factory=lambda: np.zeros((3, 0), np.int64))
+    camera_use: np.ndarray = field(default_factory=lambda: np.zeros((4, 0), np.int64))
 
 
 class LabellingInterrupted(KeyboardInterrupt):
@@ -181,7 +182,7 @@ def generate_pseudo_labels(frames: Sequence[Frame], solve: Solver, out_path: str
     V = frames[0].num_views
     start = time.perf_counter()
     people, views_pp, rejected, skipped = [], [], 0, 0
-    camera_use = np.zeros((3, V), np.int64)
+    camera_use = np.zeros((4, V), np.int64)
     writer = PseudoLabelWriter(out_path, V, frames[0].cameras.names, labelling_config(cfg, run),
                                cfg.chunk_size, resume)
     try:
@@ -200,7 +201,9 @@ def generate_pseudo_labels(frames: Sequence[Frame], solve: Solver, out_path: str
                 rejected += int((~rec.person_valid).sum())
                 if rec.person_valid.any():
                     n = np.array([len(v.poses) for v in frame.views])
-                    camera_use += np.stack([(rec.correspondences[rec.person_valid] >= 0).sum(0), n, n > 0])
+                    people_now = int(rec.person_valid.sum())
+                    camera_use += np.stack([(rec.correspondences[rec.person_valid] >= 0).sum(0), n, n > 0,
+                                            np.where(n > 0, people_now, 0)])
     except KeyboardInterrupt:  # leaving the with block flushed the buffered frames
         raise LabellingInterrupted(len(writer.written), Path(out_path)) from None
     return PseudoLabelSummary(num_frames=len(people), num_skipped=skipped, people_per_frame=_histogram(people),
