@@ -11,8 +11,7 @@ import dispose
 from dispose import __version__
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
 from dispose.cli.common import check_output_dir, check_output_file, check_positive, parse_image_size, parse_range
-from dispose.data.calibration import (CALIBRATION_FORMATS, calibration_format, load_calibration_with_sizes,
-                                      reader_options)
+from dispose.data.calibration import check_reader_options, load_calibration_with_sizes
 from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import detect_layout, detection_files, load_user_frames
 from dispose.errors import DisposeInputError
@@ -24,9 +23,6 @@ from dispose.pipeline.resumable import PredictionInterrupted, ResumableRun
 from dispose.pipeline.run import run_spec
 
 # the command-line flag of each calibration reader option
-_CALIBRATION_FLAGS = {"image_size": "--image-size", "setup": "--setup"}
-
-
 def _calibration_options(args) -> dict:
     kw = {}
     if args.setup:
@@ -41,14 +37,7 @@ def _load_cameras(args) -> tuple[Cameras, bool]:
     """The calibration, and whether its image sizes were estimated (the file has none)."""
     kw = _calibration_options(args)
     path = Path(args.calibration)
-    if kw and path.is_file():
-        fmt = calibration_format(path)
-        for key in kw:
-            if fmt is not None and key not in reader_options(fmt):
-                flag = _CALIBRATION_FLAGS[key]
-                takers = [f for f in CALIBRATION_FORMATS if key in reader_options(f)]
-                raise DisposeInputError(f"{flag} does not apply to a {fmt} calibration (only to {', '.join(takers)})",
-                                        file=path, field=flag, fix=f"drop {flag}")
+    check_reader_options(path, kw)
     cams, sizes_known = load_calibration_with_sizes(path, **kw)
     return cams, not sizes_known
 
@@ -185,10 +174,10 @@ def run(args) -> int:
                                 "does not give", file=args.calibration, field="--image-size",
                                 fix="pass the cameras' real image size, e.g. --image-size 1032x776 for Shelf")
     span = parse_range(args.frames)
-    frames = load_user_frames(args.detections, cams, min_score=args.min_score, first_frame=args.first_frame,
+    frames = load_user_frames(args.detections, cams, layout, min_score=args.min_score, first_frame=args.first_frame,
                               view_ids=view_ids, index_range=span)
     if span is not None and not frames:
-        held = load_user_frames(args.detections, cams, first_frame=args.first_frame, view_ids=view_ids)
+        held = load_user_frames(args.detections, cams, layout, first_frame=args.first_frame, view_ids=view_ids)
         where = f" (the files hold frames {held[0].index}..{held[-1].index})" if held else ""
         raise DisposeInputError(f"no frame with detections in --frames {args.frames}{where}", file=args.detections,
                                 field="--frames", fix="give a range of the detection files' frame indices (BODY25: "
@@ -198,7 +187,7 @@ def run(args) -> int:
               f"({frames[0].index}..{frames[-1].index})")
     if not any(len(v.poses) for f in frames for v in f.views):  # no frame, or frames of empty views only
         unfiltered = args.min_score > 0 and any(
-            len(v.poses) for f in load_user_frames(args.detections, cams, first_frame=args.first_frame,
+            len(v.poses) for f in load_user_frames(args.detections, cams, layout, first_frame=args.first_frame,
                                                    view_ids=view_ids, index_range=span) for v in f.views)
         what = (f"no detection in {args.detections} reaches --min-score {args.min_score:g} (lower it)" if unfiltered
                 else f"{args.detections} holds no detections for any frame")

@@ -414,6 +414,23 @@ def reader_options(fmt: str) -> frozenset[str]:
     return frozenset(inspect.signature(_READERS[fmt]).parameters) - {"path"}
 
 
+# the command-line flag of each reader option, named by check_reader_options
+OPTION_FLAGS = {"image_size": "--image-size", "setup": "--setup"}
+
+
+def check_reader_options(path: str | Path, options: dict) -> None:
+    """Refuse reader ``options`` (e.g. ``image_size``, ``setup``) that the format of the calibration
+    ``path`` does not take, naming the option's flag (:data:`OPTION_FLAGS`) and the formats that do."""
+    path = Path(path)
+    fmt = calibration_format(path) if options and path.is_file() else None
+    for key in options if fmt is not None else ():
+        if key not in reader_options(fmt):
+            flag = OPTION_FLAGS.get(key, key)
+            takers = [f for f in CALIBRATION_FORMATS if key in reader_options(f)]
+            raise DisposeInputError(f"{flag} does not apply to a {fmt} calibration (only to {', '.join(takers)})",
+                                    file=path, field=flag, fix=f"drop {flag}")
+
+
 def load_calibration(path: str | Path, **kwargs) -> Cameras:
     """Read any supported calibration file, detecting its format from its content.
 

@@ -17,8 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dispose.data.calibration import (ImageSizeEstimatedWarning, calibration_format, load_calibration_with_sizes,
-                                      reader_options)
+from dispose.data.calibration import ImageSizeEstimatedWarning, check_reader_options, load_calibration_with_sizes
 from dispose.data.frames import Frame
 from dispose.data.user_detections import detection_files, load_user_frames
 from dispose.errors import DisposeInputError
@@ -144,10 +143,7 @@ def load_recording_frames(calibration: str | Path, detections: str | Path, index
     inputs and the pseudo-labels' in-image tests need them).
     """
     size = {"image_size": tuple(image_size)} if image_size else {}
-    fmt = calibration_format(calibration) if size else None
-    if fmt is not None and "image_size" not in reader_options(fmt):
-        raise DisposeInputError(f"--image-size applies to a calibration without image sizes (VoxelPose layout), not "
-                                f"to a {fmt} one", file=calibration, field="--image-size", fix="drop --image-size")
+    check_reader_options(calibration, size)
     with warnings.catch_warnings():  # the estimate's warning (and its --image-size hint) would precede a refusal
         warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
         cams, sizes_known = load_calibration_with_sizes(calibration, **size)
