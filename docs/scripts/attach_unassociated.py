@@ -18,8 +18,10 @@ from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
 from dispose.cli.datasets import load_dataset_frames
 from dispose.data.skeletons import PANOPTIC15
 from dispose.pipeline.methods import PipelineConfig, make_method, make_solver
-from dispose.pipeline.run import run_method, score_panoptic15, score_pcp
+from dispose.pipeline.run import run_method
 from dispose.solvers.pose_triangulation import attach_unassociated_detections
+
+from score_text import score_text  # docs/scripts/score_text.py
 
 warnings.filterwarnings("ignore")
 torch.set_num_threads(1)
@@ -31,12 +33,7 @@ for dataset, seed in (("shelf", None), ("panoptic", 0), ("synthetic", 0)):
         for attach in (False, True):
             method = make_method(name, replace(PipelineConfig(), attach_unassociated=attach))
             preds, _ = run_method(method, frames, progress=False)
-            if dataset == "shelf":
-                r = score_pcp(frames, preds, dataset)
-                score = f"PCP {100 * r.voxelpose.average:.2f} / {100 * r.dispose_release.average:.2f} (std / release head)"
-            else:
-                p = score_panoptic15(frames, preds).pose
-                score = f"mAP {100 * p.map:.2f}, Recall@500 {100 * p.recall500:.2f}, MPJPE {p.mpjpe:.2f} mm"
+            score = score_text(dataset, frames, preds)
             print(f"| {dataset} ({len(frames)} frames) | {name} | {'on' if attach else 'off'} | {score} |", flush=True)
 
 frames, _ = load_dataset_frames("shelf", None, None, None)

@@ -13,7 +13,9 @@ import torch
 
 from dispose.cli.datasets import load_dataset_frames
 from dispose.pipeline.methods import PipelineConfig, make_method
-from dispose.pipeline.run import run_method, score_panoptic15, score_pcp
+from dispose.pipeline.run import run_method
+
+from score_text import score_text  # docs/scripts/score_text.py
 
 warnings.filterwarnings("ignore")
 torch.set_num_threads(1)
@@ -26,10 +28,5 @@ for dataset in datasets:
             base = PipelineConfig()
             cfg = replace(base, anatomy=replace(base.anatomy, min_visible_joints=k))
             preds, _ = run_method(make_method(name, cfg), frames, progress=False)
-            if dataset == "shelf":
-                r = score_pcp(frames, preds, dataset)
-                score = f"PCP {100 * r.voxelpose.average:.2f} / {100 * r.dispose_release.average:.2f}"
-            else:
-                p = score_panoptic15(frames, preds).pose
-                score = f"mAP {100 * p.map:.2f}, Recall@500 {100 * p.recall500:.2f}, MPJPE {p.mpjpe:.2f} mm"
+            score = score_text(dataset, frames, preds)
             print(f"| {dataset} | {name} | {k} | {score} |", flush=True)
