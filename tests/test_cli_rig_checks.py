@@ -104,3 +104,39 @@ def test_pseudo_label_names_a_camera_whose_detections_never_join_a_person(tmp_pa
     err = capsys.readouterr().err
     assert re.search(rf"camera\(s\) {files[0].stem} \(0 of its \d+ detections\), {files[1].stem} \(0 of its", err)
     assert "people are labelled (mostly) without them" in err and "are their files swapped?" in err
+
+
+def test_a_resumed_predict_checks_the_cameras_over_its_saved_frames_too(tmp_path, monkeypatch, capsys):
+    import dispose.cli.predict as predict_cli
+    from dispose.pipeline import resumable
+    calib, dets = _recording(tmp_path, frames=6)
+    files = _camera_files(dets)
+    a, b = files[0].read_text(), files[1].read_text()
+    files[0].write_text(b)  # two cameras' files swapped
+    files[1].write_text(a)
+    assert _predict(calib, dets, tmp_path / "whole.json") == 0
+    whole = re.search(rf"{files[0].stem} \(0 of its (\d+) detections\)", capsys.readouterr().err)
+    assert whole
+    monkeypatch.setattr(resumable, "PART_SECONDS", 0.0)
+    real_run_spec = predict_cli.run_spec
+
+    def stop_after_four(*args, on_chunk, **kw):
+        seen = []
+
+        def chunk(preds):
+            on_chunk(preds)
+            seen.extend(preds)
+            if len(seen) >= 4:
+                raise KeyboardInterrupt
+        return real_run_spec(*args, on_chunk=chunk, **kw)
+
+    monkeypatch.setattr(predict_cli, "run_spec", stop_after_four)
+    assert _predict(calib, dets, tmp_path / "poses.json", "--batch-frames", "1") == 130
+    monkeypatch.setattr(predict_cli, "run_spec", real_run_spec)
+    capsys.readouterr()
+    assert _predict(calib, dets, tmp_path / "poses.json") == 0
+    captured = capsys.readouterr()
+    assert "resuming: 4 of 6 frames" in captured.out
+    resumed = re.search(rf"{files[0].stem} \(0 of its (\d+) detections\)", captured.err)
+    assert resumed and resumed.group(1) == whole.group(1)  # counted over all 6 frames, not the 2 predicted
+    assert (tmp_path / "poses.json").read_text() == (tmp_path / "whole.json").read_text()

@@ -58,7 +58,7 @@ def test_saved_parts_resume_and_give_the_same_file(tmp_path, save_every_chunk):
         back = again.saved_predictions(frames[:2])
         assert again.finish(out, frames) == 0
     assert not partial_folder(out).exists()
-    write_predictions(tmp_path / "ref.json", [_pred(i) for i in range(5)], "m")
+    write_predictions(tmp_path / "ref.json", [_pred(i) for i in range(5)], "m", frames[0].cameras.names)
     assert out.read_bytes() == (tmp_path / "ref.json").read_bytes()
     assert [p.frame for p in back] == [0, 1] and not back[1].valid[1, 7]
 

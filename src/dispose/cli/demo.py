@@ -30,7 +30,7 @@ def run(args) -> int:
     scores = score_panoptic15(frames, preds)
     print(f"\nmethod {args.method}: {timing.ms_per_frame:.1f} ms per frame\n")
     print_panoptic15_scores(args.method, scores)
-    write_predictions(out / "predictions.json", preds, args.method)
+    write_predictions(out / "predictions.json", preds, args.method, frames[0].cameras.names if frames else None)
     busiest = max(range(len(frames)), key=lambda i: frames[i].gt.num_people if frames[i].gt is not None else 0)
     plot_frame(frames[busiest], preds[busiest], out / "scene.png",
                title=f"{args.method}: frame {busiest} (dashed: ground truth)")

@@ -20,7 +20,7 @@ from dispose.geometry import Cameras
 from dispose.pipeline.methods import SHIPPED, PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
 from dispose.pipeline.resumable import PredictionInterrupted, ResumableRun
-from dispose.pipeline.run import run_spec
+from dispose.pipeline.run import run_spec, warn_about_result
 
 # the command-line flag of each calibration reader option
 def _calibration_options(args) -> dict:
@@ -136,7 +136,7 @@ def _predict(spec: MethodSpec, todo: list, args, run: ResumableRun, total: int):
         return [], None
     try:
         preds, timing = run_spec(spec, todo, args.workers, desc=args.method, batch_frames=args.batch_frames,
-                                 on_chunk=run.add)
+                                 on_chunk=run.add, check_result=False)  # run() checks all frames, saved ones too
     except KeyboardInterrupt:
         run.flush()  # the run's context then keeps the saved parts (or removes the folder if none)
         raise PredictionInterrupted(run.saved, total, run.folder, run.unsaved) from None
@@ -204,6 +204,7 @@ def run(args) -> int:
                   f"({run.folder}); predicting the other {len(todo)} (--no-resume starts over)")
         preds, timing = _predict(spec, todo, args, run, len(frames))
         preds = _in_frame_order(frames, preds + run.saved_predictions(frames, exclude=preds))
+        warn_about_result(frames, preds)
         kept = run.finish(out, frames)
     people = sum(p.poses.shape[0] for p in preds)
     speed = f" ({timing.ms_per_frame:.1f} ms per frame)" if todo else ""
@@ -216,4 +217,4 @@ def run(args) -> int:
         paths = plot_frames(frames, preds, figures, max_figures)
         print(f"wrote {len(paths)} figure{'' if len(paths) == 1 else 's'} to {figures} (3D skeletons and their "
               "reprojection over each camera's detections)")
-    return 0  # run_spec warned if nobody was found although cameras see people
+    return 0

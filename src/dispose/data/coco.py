@@ -44,7 +44,8 @@ def _frame_index(value, path: Path, n: int) -> int:
     return int(value)
 
 
-def _read_camera(path: Path, min_score: float) -> dict[int, list[np.ndarray]]:
+def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.ndarray]]]:
+    """``{frame: [(the entry's index in the file's list, (17, 3) keypoints), ...]}``, file order."""
     try:
         entries = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -52,7 +53,7 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[np.ndarray]]:
     if not isinstance(entries, list):
         raise DisposeInputError("expected a list of detections", file=path, field="<root>",
                                 fix="write a COCO results list [{image_id, keypoints, score}, ...]")
-    by_frame: dict[int, list[np.ndarray]] = {}
+    by_frame: dict[int, list[tuple[int, np.ndarray]]] = {}
     other_category = 0
     for n, entry in enumerate(entries):
         if not isinstance(entry, dict) or "image_id" not in entry or "keypoints" not in entry:
@@ -81,7 +82,7 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[np.ndarray]]:
                                     fix="drop or repair that detection")
         kept = by_frame.setdefault(frame, [])  # a frame stays, with no people, when all fall below min_score
         if score >= min_score:
-            kept.append(joints)
+            kept.append((n, joints))
     if entries and other_category == len(entries):
         warnings.warn(f"{path}: all {len(entries)} entries have a category_id other than {PERSON_CATEGORY} (person) "
                       "and were skipped", stacklevel=3)
@@ -100,7 +101,8 @@ def read_coco_detections(directory: str | Path, camera_names: Sequence[str], min
     Returns:
         ``{frame: (ViewDetections per view)}`` for every frame any camera has; a view without
         detections in that frame gets an empty one. Poses (N, 15, 3) px + score; ``face``
-        (N, 5, 3) the COCO nose, eyes and ears.
+        (N, 5, 3) the COCO nose, eyes and ears; ``source_index`` (N,) each entry's index in its
+        camera's list.
     """
     directory = Path(directory)
     if not directory.is_dir():
@@ -111,9 +113,11 @@ def read_coco_detections(directory: str | Path, camera_names: Sequence[str], min
     for f in frames:
         views = []
         for cam in per_cam:
-            coco = np.stack(cam[f]) if cam.get(f) else np.zeros((0, COCO17.num_joints, 3))
+            kept = cam.get(f, [])
+            coco = np.stack([j for _, j in kept]) if kept else np.zeros((0, COCO17.num_joints, 3))
             views.append(ViewDetections(poses=to_panoptic15(coco, "coco17"), source_joint_set="coco17",
-                                        face=to_face5(coco, "coco17")))
+                                        face=to_face5(coco, "coco17"),
+                                        source_index=np.array([n for n, _ in kept], dtype=np.int64)))
         out[f] = tuple(views)
     return out
 

@@ -38,6 +38,10 @@ class ViewDetections:
             :data:`~dispose.data.skeletons.FACE5` order (nose, l_eye, r_eye, l_ear, r_ear); score 0 =
             missing. Filled by readers whose detector has them (BODY25, COCO-17); None otherwise.
             Used for the standard Shelf/Campus head conversion (mid-ear), never for association.
+        source_index: optional (N,) int, each detection's number in the file it was read from (COCO:
+            the entry's index in the camera's JSON list; VoxelPose: its index in the key's list), kept
+            when a reader drops detections (``--min-score``); None = the row order is the numbering.
+            Only written to the prediction file (its ``detections``), never used by methods.
     """
 
     poses: np.ndarray
@@ -46,6 +50,7 @@ class ViewDetections:
     source_joint_set: str = "panoptic15"
     person_ids: np.ndarray | None = None
     face: np.ndarray | None = None
+    source_index: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         """``poses`` as a float array (lists, torch tensors and integer arrays are converted; no
@@ -69,6 +74,19 @@ class ViewDetections:
             poses = np.where(bad[..., None], 0.0, poses)
         if poses is not self.poses:
             object.__setattr__(self, "poses", poses)
+        if self.source_index is not None:
+            index = np.asarray(self.source_index)
+            if index.shape != (poses.shape[0],) or (index.size and not np.issubdtype(index.dtype, np.integer)):
+                raise DisposeInputError(f"source_index has shape {index.shape} ({index.dtype}), expected "
+                                        f"({poses.shape[0]},) integers, one per detection",
+                                        field="ViewDetections.source_index",
+                                        fix="give each detection's number in its file, or None")
+            object.__setattr__(self, "source_index", index.astype(np.int64))
+
+    @property
+    def detection_numbers(self) -> np.ndarray:
+        """(N,) int64: each detection's number in its file (:attr:`source_index`, else the row order)."""
+        return self.source_index if self.source_index is not None else np.arange(self.num_detections)
 
     @property
     def num_detections(self) -> int:

@@ -329,5 +329,6 @@ def _min_score(views: tuple[ViewDetections, ...], min_score: float) -> tuple[Vie
             face[face[..., 2] < min_score] = 0.0
             face = face[keep]
         out.append(ViewDetections(poses=poses[keep], candidates=v.candidates, pafs=v.pafs,
-                                  source_joint_set=v.source_joint_set, face=face))
+                                  source_joint_set=v.source_joint_set, face=face,
+                                  source_index=v.detection_numbers[keep]))
     return tuple(out)

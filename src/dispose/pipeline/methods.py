@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -89,13 +89,25 @@ class PipelineConfig:
         check_choice(self.stage1_precision, PRECISIONS, "stage1_precision", "precision")
 
 
+def detection_numbers(edges: np.ndarray, views: Sequence[ViewDetections]) -> np.ndarray:
+    """(P, V) association ``edges`` (row of each person's detection per view, -1 = none) in the detection
+    files' numbering (:attr:`ViewDetections.detection_numbers`; -1 stays -1)."""
+    out = np.full(edges.shape, -1, dtype=np.int64)
+    for v, view in enumerate(views):
+        has = edges[:, v] >= 0
+        out[has, v] = view.detection_numbers[edges[has, v]]
+    return out
+
+
 def _prediction(tri: TriangulatedPoses, conf: np.ndarray, keep: np.ndarray, assoc: Association,
-                frame_index: int, completed: np.ndarray | None = None) -> FramePrediction:
+                views: Sequence[ViewDetections], frame_index: int, completed: np.ndarray | None = None
+                ) -> FramePrediction:
     """Package triangulated people.
 
     Args:
         tri: the triangulation (``tri.poses`` as returned to the caller: repaired, completed).
         conf: (P, 15) joint confidences (0 = missing); keep: (P,) bool.
+        views: the frame's detections that ``assoc`` indexes.
         completed: optional (P, 15) bool, missing joints that ``tri.poses`` already fills (kept
             instead of the mean-pose imputation; still ``valid=False``).
     """
@@ -106,9 +118,11 @@ def _prediction(tri: TriangulatedPoses, conf: np.ndarray, keep: np.ndarray, asso
     face = face_valid = None
     if tri.face is not None:
         face, face_valid = tri.face[keep], tri.face_valid[keep]
+    edges = assoc.edges.cpu().numpy()[keep]
     return FramePrediction(frame=frame_index, poses=impute_missing_joints(tri.poses[keep], filled[keep]),
-                           scores=scores[keep], valid=valid[keep], edges=assoc.edges.cpu().numpy()[keep],
-                           face=face, face_valid=face_valid, completed=(filled & ~valid)[keep])
+                           scores=scores[keep], valid=valid[keep], edges=edges,
+                           face=face, face_valid=face_valid, completed=(filled & ~valid)[keep],
+                           detections=detection_numbers(edges, views))
 
 
 def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], assoc: Association,
@@ -147,7 +161,7 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     det = gather_person_detections(views, assoc, poses.shape[1])
     poses, completed = complete_single_view_joints(cams, det, poses, valid, impute_missing_joints(poses, valid),
                                                    cfg.completion, eligible=~tri.valid)
-    return _prediction(replace(tri, poses=poses), conf, keep, assoc, frame_index, completed)
+    return _prediction(replace(tri, poses=poses), conf, keep, assoc, views, frame_index, completed)
 
 
 def oracle_method(cfg: PipelineConfig) -> Method:
@@ -162,7 +176,7 @@ def oracle_method(cfg: PipelineConfig) -> Method:
         if tri.num_people == 0:
             return FramePrediction.empty(frame.index)
         conf = np.where(tri.valid, np.maximum(tri.joint_conf, np.finfo(float).tiny), 0.0)
-        return _prediction(tri, conf, np.ones(tri.num_people, bool), assoc, frame.index)
+        return _prediction(tri, conf, np.ones(tri.num_people, bool), assoc, frame.views, frame.index)
     return predict
 
 

@@ -5,10 +5,12 @@ JSON::
     {"format": "dispose.predictions", "version": 1, "method": "...",
      "joint_names": [15 Panoptic-15 names], "units": "mm",
      "face_joint_names": [5 FACE5 names],                      (only when faces were predicted)
+     "cameras": [V camera names],                              (when known)
      "frames": [{"frame": int, "people": [{"id": int, "score": float,
                                            "joints": [[x, y, z] or null, x 15],
                                            "completed": [[x, y, z] or null, x 15],   (optional)
-                                           "face": [[x, y, z] or null, x 5]}]}]}   ("face" optional)
+                                           "face": [[x, y, z] or null, x 5],         (optional)
+                                           "detections": [int or null, x V]}]}]}     (optional)
 
 Coordinates are in the calibration's world frame, millimetres. A joint that
 could not be triangulated (fewer than two views) is ``null`` in ``joints``, never a made-up value;
@@ -16,12 +18,17 @@ could not be triangulated (fewer than two views) is ``null`` in ``joints``, neve
 its ray (:mod:`dispose.solvers.completion`), ``null`` elsewhere.
 ``face`` (nose, l_eye, r_eye, l_ear, r_ear) is written when the detector had face
 keypoints (BODY25, COCO-17); readers that do not know it may ignore it.
+``detections`` names, per camera (in ``cameras`` order), the 2D detection the person was
+triangulated from, by its number in the detection file (COCO: the entry's index in
+``<camera>.json``; VoxelPose: its index in the ``"<camera>_<frame>"`` list; BODY25: the order of
+the people dispose groups from the frame's candidates), ``null`` where the person has none.
 """
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -29,6 +36,7 @@ from dispose.data.skeletons import FACE5, PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write_text
 from dispose.regression.prior import MEAN_POSE_P15_MM
+from dispose.solvers.pseudo_label_format import short_repr
 
 FORMAT_NAME = "dispose.predictions"
 FORMAT_VERSION = 1
@@ -52,6 +60,9 @@ class FramePrediction:
         completed: optional (P, 15) bool, joints not triangulated that hold a single-view completion
             (seen in one camera, placed on its ray; :mod:`dispose.solvers.completion`), not ``valid``;
             the file keeps them apart, in ``completed``.
+        detections: optional (P, V) int, the number of each person's detection per view in its detection
+            file (:attr:`~dispose.data.frames.ViewDetections.detection_numbers`; -1 = none): ``edges``
+            in the files' numbering, written as the file's ``detections``.
     """
 
     frame: int
@@ -63,6 +74,7 @@ class FramePrediction:
     face: np.ndarray | None = None
     face_valid: np.ndarray | None = None
     completed: np.ndarray | None = None
+    detections: np.ndarray | None = None
 
     @staticmethod
     def empty(frame: int) -> "FramePrediction":
@@ -84,14 +96,20 @@ def frame_entry(p: FramePrediction) -> dict:
             person["face"] = _joint_list(p.face[i], p.face_valid[i])
         if p.completed is not None and (p.completed[i] & ~valid[i]).any():
             person["completed"] = _joint_list(p.poses[i], p.completed[i] & ~valid[i])
+        if p.detections is not None:
+            person["detections"] = [int(n) if n >= 0 else None for n in p.detections[i]]
         people.append(person)
     return {"frame": int(p.frame), "people": people}
 
 
-def predictions_document(entries: list[dict], method: str) -> dict:
-    """The whole file from its frame entries (:func:`frame_entry`), in the given order."""
+def predictions_document(entries: list[dict], method: str, cameras: Sequence[str] | None = None) -> dict:
+    """The whole file from its frame entries (:func:`frame_entry`), in the given order; ``cameras``: the
+    rig's camera names in view order (the order of each person's ``detections``)."""
     doc = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "method": method,
-           "joint_names": list(PANOPTIC15.joints), "units": "mm", "frames": entries}
+           "joint_names": list(PANOPTIC15.joints), "units": "mm"}
+    if cameras is not None:
+        doc["cameras"] = [str(c) for c in cameras]
+    doc["frames"] = entries
     if any("face" in person for e in entries for person in e["people"]):
         doc["face_joint_names"] = list(FACE5.joints)
     return doc
@@ -114,14 +132,27 @@ def _read_joints(entries, n: int, path: Path, where: str) -> tuple[np.ndarray, n
     return poses, valid
 
 
-def write_predictions(path: str | Path, preds: list[FramePrediction], method: str) -> None:
-    """Write predictions as JSON, atomically."""
-    write_prediction_entries(path, [frame_entry(p) for p in preds], method)
+def _read_detections(value, path: Path, where: str) -> list[int]:
+    """A person's ``detections``: a list of detection numbers (int >= 0) or null, one per camera; -1 for null."""
+    ok = isinstance(value, list) and all(
+        n is None or (isinstance(n, int) and not isinstance(n, bool) and n >= 0) for n in value)
+    if not ok:
+        raise DisposeInputError(f"detections is {short_repr(value)}", file=path, field=where,
+                                fix="one entry per camera: the detection's number in its file (an integer >= 0) "
+                                    "or null")
+    return [-1 if n is None else n for n in value]
 
 
-def write_prediction_entries(path: str | Path, entries: list[dict], method: str) -> None:
+def write_predictions(path: str | Path, preds: list[FramePrediction], method: str,
+                      cameras: Sequence[str] | None = None) -> None:
+    """Write predictions as JSON, atomically (``cameras`` as :func:`predictions_document`)."""
+    write_prediction_entries(path, [frame_entry(p) for p in preds], method, cameras)
+
+
+def write_prediction_entries(path: str | Path, entries: list[dict], method: str,
+                             cameras: Sequence[str] | None = None) -> None:
     """Write the file of these frame entries (:func:`frame_entry`), atomically."""
-    atomic_write_text(path, json.dumps(predictions_document(entries, method)))
+    atomic_write_text(path, json.dumps(predictions_document(entries, method, cameras)))
 
 
 def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -164,7 +195,18 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
     if doc.get("version") != FORMAT_VERSION:
         raise DisposeInputError(f"unsupported version {doc.get('version')!r}", file=path, field="version",
                                 fix=f"this dispose reads version {FORMAT_VERSION} (the integer)")
-    return frames_from_entries(doc["frames"], path)
+    preds = frames_from_entries(doc["frames"], path)
+    cameras = doc.get("cameras")
+    if cameras is not None:
+        if not isinstance(cameras, list) or not all(isinstance(c, str) for c in cameras):
+            raise DisposeInputError("cameras must be a list of camera names", file=path, field="cameras",
+                                    fix="write the rig's camera names in view order")
+        wrong = next((p for p in preds if p.detections is not None and p.detections.shape[1] != len(cameras)), None)
+        if wrong is not None:
+            raise DisposeInputError(f"frame {wrong.frame}: detections has {wrong.detections.shape[1]} entries per "
+                                    f"person for {len(cameras)} cameras", file=path, field="frames[].people[].detections",
+                                    fix="one entry per camera of \"cameras\"")
+    return preds
 
 
 def _check_entry(fr, path: Path, where: str) -> None:
@@ -204,6 +246,11 @@ def frames_from_entries(entries: list, path: str | Path, where: str = "frames") 
         with_face = bool(people) and all("face" in person for person in people)
         face, face_valid = np.zeros((len(people), F, 3)), np.zeros((len(people), F), bool)
         completed = np.zeros((len(people), 15), bool)
+        numbers = [_read_detections(person["detections"], path, f"{where}[{k}].people[{i}].detections")
+                   for i, person in enumerate(people) if "detections" in person]
+        if numbers and (len(numbers) != len(people) or len({len(n) for n in numbers}) != 1):
+            raise DisposeInputError("the people of a frame must all have detections of the same length", file=path,
+                                    field=f"{where}[{k}].people", fix="one entry per camera for every person")
         for i, person in enumerate(people):
             at = f"{where}[{k}].people[{i}]"
             poses[i], valid[i] = _read_joints(person["joints"], 15, path, at + ".joints")
@@ -219,5 +266,6 @@ def frames_from_entries(entries: list, path: str | Path, where: str = "frames") 
         poses = impute_missing_joints(poses, valid | completed)  # as in-process: metrics see no joint at 0
         out.append(FramePrediction(int(fr["frame"]), poses, scores, valid,
                                    face=face if with_face else None, face_valid=face_valid if with_face else None,
-                                   completed=completed))
+                                   completed=completed,
+                                   detections=np.array(numbers, dtype=np.int64) if numbers else None))
     return out

@@ -296,7 +296,8 @@ class ResumableRun:
         missing = [f.index for f in frames if f.index not in have]
         if missing:
             raise RuntimeError(f"frames {missing[:5]} were neither predicted nor saved")
-        write_prediction_entries(out, [have[f.index] for f in frames], self.method)
+        cameras = list(frames[0].cameras.names) if frames else None
+        write_prediction_entries(out, [have[f.index] for f in frames], self.method, cameras)
         kept = len(set(self.done) - {f.index for f in frames})
         if kept:
             self.close()

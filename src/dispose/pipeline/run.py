@@ -65,21 +65,22 @@ def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePredictio
     or more cameras."""
     seen = frames_seen_twice(frames)
     if seen and not any(p.poses.shape[0] for p in preds):
-        warnings.warn(nobody_found_text(seen), stacklevel=3)
+        warnings.warn(nobody_found_text(seen), stacklevel=4)
 
 
 def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> list[tuple[str, int, int, float]]:
     """The cameras whose detections people use much less than the other cameras'
     (:func:`~dispose.data.user_detections.poorly_used_cameras`), counted over the frames where at
-    least one person was found. Cameras are told apart by name within each rig (frames with the
-    same camera names)."""
+    least one person was found (predictions without ``edges`` or ``detections`` are not counted).
+    Cameras are told apart by name within each rig (frames with the same camera names)."""
     counts: dict[tuple[str, ...], np.ndarray] = {}
     for f, p in zip(frames, preds):
-        if not p.poses.shape[0] or p.edges.shape[1] != f.num_views:
+        used = p.edges if p.edges is not None else p.detections  # a prediction read back from a file has the latter
+        if not p.poses.shape[0] or used is None or used.shape[1] != f.num_views:
             continue
         c = counts.setdefault(tuple(f.cameras.names), np.zeros((4, f.num_views), np.int64))
         n = np.array([len(v.poses) for v in f.views])
-        c += np.stack([(p.edges >= 0).sum(0), n, n > 0, np.where(n > 0, p.poses.shape[0], 0)])
+        c += np.stack([(used >= 0).sum(0), n, n > 0, np.where(n > 0, p.poses.shape[0], 0)])
     return [bad for names, c in counts.items() for bad in poorly_used_cameras(names, *c)]
 
 
@@ -88,16 +89,23 @@ def warn_unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction
     fit the other cameras', so the people were found without them."""
     bad = unused_cameras(frames, preds)
     if bad:
-        warnings.warn(unused_cameras_text(bad), stacklevel=3)
+        warnings.warn(unused_cameras_text(bad), stacklevel=4)
+
+
+def warn_about_result(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
+    """The checks of a finished run: nobody found although cameras see people
+    (:func:`warn_if_nobody_found`), cameras whose detections went unused (:func:`warn_unused_cameras`)."""
+    warn_if_nobody_found(frames, preds)
+    warn_unused_cameras(frames, preds)
 
 
 def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, desc: str = "frames",
-               batch_frames: int = DEFAULT_BATCH_FRAMES, on_chunk: ChunkSink | None = None
-               ) -> tuple[list[FramePrediction], RunTiming]:
+               batch_frames: int = DEFAULT_BATCH_FRAMES, on_chunk: ChunkSink | None = None,
+               check_result: bool = True) -> tuple[list[FramePrediction], RunTiming]:
     """Predict every frame, showing a progress bar; methods with ``predict_batch`` get chunks of
     ``batch_frames`` frames (1 = frame by frame). Frames built in Python get the readers' range
-    warnings first; a run that finds nobody although cameras see people warns. ``on_chunk`` receives
-    each chunk's predictions, in frame order, as soon as they are done (to save them as a run goes)."""
+    warnings first; then (``check_result``) :func:`warn_about_result`. ``on_chunk`` receives each
+    chunk's predictions, in frame order, as soon as they are done (to save them as a run goes)."""
     check_in_memory_inputs(frames)
     out: list[FramePrediction] = []
     t0 = time.perf_counter()
@@ -110,17 +118,18 @@ def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, d
                 on_chunk(preds)
             out += preds
             bar.update(len(chunk))
-    warn_if_nobody_found(frames, out)
-    warn_unused_cameras(frames, out)
+    if check_result:
+        warn_about_result(frames, out)
     return out, RunTiming(time.perf_counter() - t0, len(frames))
 
 
 def run_spec(spec: MethodSpec, frames: Sequence[Frame], workers: int = 1, progress: bool = True,
-             desc: str = "frames", batch_frames: int = DEFAULT_BATCH_FRAMES, on_chunk: ChunkSink | None = None
-             ) -> tuple[list[FramePrediction], RunTiming]:
+             desc: str = "frames", batch_frames: int = DEFAULT_BATCH_FRAMES, on_chunk: ChunkSink | None = None,
+             check_result: bool = True) -> tuple[list[FramePrediction], RunTiming]:
     """Build the method of ``spec`` and run it: in this process (``workers`` = 1) or in a pool of
     ``workers`` single-thread processes (:mod:`dispose.pipeline.parallel`; start-up is timed too).
-    ``on_chunk``: as in :func:`run_method`."""
+    ``on_chunk``: as in :func:`run_method`; ``check_result``: warn when nobody was found or a camera
+    went unused (:func:`warn_about_result`; False: the caller does, e.g. over more frames)."""
     if workers < 1 or batch_frames < 1:
         raise DisposeInputError(f"workers={workers}, batch_frames={batch_frames}", field="--workers / --batch-frames",
                                 fix="use at least 1 of each")
@@ -130,13 +139,13 @@ def run_spec(spec: MethodSpec, frames: Sequence[Frame], workers: int = 1, progre
                       "(each worker is one single-thread process)", stacklevel=2)
         workers = usable
     if workers == 1:
-        return run_method(spec.build(), frames, progress, desc, batch_frames, on_chunk)
+        return run_method(spec.build(), frames, progress, desc, batch_frames, on_chunk, check_result)
     check_in_memory_inputs(frames)
     t0 = time.perf_counter()
     with ParallelRunner(spec, workers, batch_frames) as runner:
         out = runner.predict(frames, progress, desc, on_chunk)
-    warn_if_nobody_found(frames, out)
-    warn_unused_cameras(frames, out)
+    if check_result:
+        warn_about_result(frames, out)
     return out, RunTiming(time.perf_counter() - t0, len(frames))
 
 
