@@ -32,7 +32,8 @@ from dispose.solvers.registry import Solver
 from dispose.solvers.mvpose import MvPoseConfig
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses,
-                                                attach_unassociated_detections, drop_outlier_views,
+                                                attach_unassociated_detections, drop_inconsistent_pairs,
+                                                drop_outlier_views, merge_split_people,
                                                 gather_person_detections, retriangulate_without_worst_view,
                                                 triangulate_people)
 
@@ -129,7 +130,9 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
                            cfg: PipelineConfig, frame_index: int) -> FramePrediction:
     """Triangulate associated detections, repair or reject by anatomy, complete, package.
 
-    Steps: triangulation; a view's detection that no person uses joins the person whose
+    Steps: triangulation; people whose views the association split are joined
+    (:func:`merge_split_people`); a person of two views that is not one person (two people's
+    detections, or one that a nearer person explains) is removed (:func:`drop_inconsistent_pairs`); a view's detection that no person uses joins the person whose
     projection it matches (:func:`attach_unassociated_detections`, e.g. a detection without hips,
     which root-based associations cannot place) and the person is re-triangulated; a person's
     view that disagrees as a whole is dropped and the person re-triangulated
@@ -139,6 +142,12 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     """
     tcfg = cfg.triangulation
     tri = triangulate_people(cams, views, assoc, tcfg)
+    merged = merge_split_people(assoc, tri, tcfg)
+    if merged is not assoc:
+        assoc, tri = merged, triangulate_people(cams, views, merged, tcfg)
+    pairs_checked = drop_inconsistent_pairs(cams, views, assoc, tri, tcfg)
+    if pairs_checked is not assoc:
+        assoc, tri = pairs_checked, triangulate_people(cams, views, pairs_checked, tcfg)
     if tri.num_people == 0:
         return FramePrediction.empty(frame_index)
     attached = attach_unassociated_detections(cams, views, assoc, tcfg, tri) if cfg.attach_unassociated else assoc
@@ -147,6 +156,11 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
     if refined is not assoc:
         assoc, tri = refined, triangulate_people(cams, views, refined, tcfg)
+        pairs_checked = drop_inconsistent_pairs(cams, views, assoc, tri, tcfg)  # people left with two views
+        if pairs_checked is not assoc:
+            assoc, tri = pairs_checked, triangulate_people(cams, views, pairs_checked, tcfg)
+            if tri.num_people == 0:
+                return FramePrediction.empty(frame_index)
     conf = np.where(tri.valid, tri.joint_conf, 0.0)
 
     def retriangulate(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,115 @@
+"""drop_inconsistent_pairs: people of two views that are not one person (two people's detections, or an
+onlooker's detection paired with a detection that a nearer person of more views explains)."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from dispose.assignment.types import Association
+from dispose.pipeline.methods import PipelineConfig, poses_from_association
+from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, drop_inconsistent_pairs, merge_split_people,
+                                                triangulate_people)
+from solvers_scene import make_views, random_people
+
+CFG = PoseTriangulationConfig()
+VIEW = 1  # the view whose detection of person 0 the ghost pair takes
+
+
+def _association(rows) -> Association:
+    edges = torch.as_tensor(rows, dtype=torch.long)
+    return Association(edges=edges, scores=torch.ones(len(rows), dtype=torch.float64), method="test")
+
+
+def _row(views, person: int, used) -> list[int]:
+    """Person ``person``'s detection row in each view of ``used`` (-1 elsewhere)."""
+    return [int(np.nonzero(v.person_ids == person)[0][0]) if k in used else -1 for k, v in enumerate(views)]
+
+
+def _drop(cams, views, rows, cfg=CFG) -> list[list[int]]:
+    assoc = _association(rows)
+    out = drop_inconsistent_pairs(cams, views, assoc, triangulate_people(cams, views, assoc, cfg), cfg)
+    return out.edges.tolist()
+
+
+def test_two_peoples_detections_paired_are_removed_and_real_pairs_kept(ring_cameras, rng):
+    views = make_views(ring_cameras, random_people(rng, 2), rng)
+    real = _row(views, 0, (0, 1))
+    mixed = [a if k == 0 else b for k, (a, b) in enumerate(zip(_row(views, 1, (0,)), _row(views, 0, (2,))))]
+    full = _row(views, 1, (1, 2, 3, 4))
+    assert _drop(ring_cameras, views, [real, mixed, full]) == [real, full]
+    assert _drop(ring_cameras, views, [real, mixed], replace(CFG, pair_outlier_px=0.0, pair_reclaim=False)) == \
+        [real, mixed]
+
+
+def _ghost_scene(cams, rng, depth_scale: float):
+    """Two people seen everywhere and, in view 0 only, an 'onlooker' whose joints lie on the rays of
+    camera ``VIEW`` through person 0's joints, ``depth_scale`` times as far: the pair (onlooker in view
+    0, person 0 in ``VIEW``) triangulates exactly, to the onlooker."""
+    people = random_people(rng, 2)
+    centre = cams.centers()[VIEW].numpy()
+    onlooker = centre + depth_scale * (people[0] - centre)
+    views = make_views(cams, np.concatenate([people, onlooker[None]]), rng, noise_px=0.0,
+                       hidden={v: [2] for v in range(1, cams.num_views)})
+    ghost = [int(np.nonzero(views[0].person_ids == 2)[0][0])] + [-1] * (cams.num_views - 1)
+    ghost[VIEW] = _row(views, 0, (VIEW,))[VIEW]
+    others = set(range(cams.num_views)) - {VIEW}
+    return views, [_row(views, 0, others), _row(views, 1, range(cams.num_views)), ghost]
+
+
+def test_a_pair_explained_by_a_nearer_person_is_removed(ring_cameras, rng):
+    views, (person, other, ghost) = _ghost_scene(ring_cameras, rng, depth_scale=1.3)  # onlooker behind person 0
+    assert _drop(ring_cameras, views, [person, other, ghost]) == [person, other]
+    assert _drop(ring_cameras, views, [person, other, ghost], replace(CFG, pair_reclaim=False)) == \
+        [person, other, ghost]  # it fits one pose: only the reclaim finds it
+
+
+def test_a_pair_in_front_of_the_person_stays_unless_asked(ring_cameras, rng):
+    views, (person, other, ghost) = _ghost_scene(ring_cameras, rng, depth_scale=0.7)  # onlooker in front
+    assert _drop(ring_cameras, views, [person, other, ghost]) == [person, other, ghost]
+    assert _drop(ring_cameras, views, [person, other, ghost], replace(CFG, pair_reclaim_nearer_only=False)) == \
+        [person, other]
+
+
+def test_people_of_more_views_are_never_removed(ring_cameras, rng):
+    views, (person, other, ghost) = _ghost_scene(ring_cameras, rng, depth_scale=1.3)
+    mixed = list(ghost)
+    mixed[3] = _row(views, 1, (3,))[3]  # three views of three people: not a pair
+    assoc = _association([person, other, mixed])
+    tri = triangulate_people(ring_cameras, views, assoc, CFG)
+    assert drop_inconsistent_pairs(ring_cameras, views, assoc, tri, CFG) is assoc
+
+
+def test_the_pipeline_gives_the_reclaimed_detection_back(ring_cameras, rng):
+    views, (person, other, ghost) = _ghost_scene(ring_cameras, rng, depth_scale=1.3)
+    pred = poses_from_association(ring_cameras, views, _association([person, other, ghost]), PipelineConfig(), 0)
+    full = _row(views, 0, range(ring_cameras.num_views))
+    assert pred.edges.tolist() == [full, other]  # the ghost is gone and person 0 has its view back
+    kept = replace(PipelineConfig().triangulation, pair_outlier_px=0.0, pair_reclaim=False)
+    pred = poses_from_association(ring_cameras, views, _association([person, other, ghost]),
+                                  replace(PipelineConfig(), triangulation=kept), 0)
+    assert pred.poses.shape[0] == 3
+
+
+def test_no_person_left_is_an_empty_prediction(ring_cameras, rng):
+    views = make_views(ring_cameras, random_people(rng, 2), rng)
+    mixed = [a if k == 0 else b for k, (a, b) in enumerate(zip(_row(views, 1, (0,)), _row(views, 0, (2,))))]
+    pred = poses_from_association(ring_cameras, views, _association([mixed]), PipelineConfig(), 7)
+    assert pred.frame == 7 and pred.poses.shape == (0, 15, 3)
+
+
+def _merge(cams, views, rows, cfg=CFG) -> list[list[int]]:
+    assoc = _association(rows)
+    return merge_split_people(assoc, triangulate_people(cams, views, assoc, cfg), cfg).edges.tolist()
+
+
+def test_a_person_split_over_disjoint_views_is_joined(ring_cameras, rng):
+    views = make_views(ring_cameras, random_people(rng, 2), rng)
+    first, second = _row(views, 0, (0, 1, 2)), _row(views, 0, (3, 4))
+    other = _row(views, 1, (3, 4))  # another person on the same views as the second half
+    assert _merge(ring_cameras, views, [second, other, first]) == [other, _row(views, 0, range(5))]
+    assert _merge(ring_cameras, views, [first, _row(views, 1, (3, 4))]) == [first, _row(views, 1, (3, 4))]
+    overlapping = _row(views, 0, (2, 3, 4))  # shares view 2 with the first half: not a split
+    assert _merge(ring_cameras, views, [first, overlapping]) == [first, overlapping]
+    assert _merge(ring_cameras, views, [first, second], replace(CFG, split_merge_mm=0.0)) == [first, second]
