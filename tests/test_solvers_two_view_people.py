@@ -1,5 +1,5 @@
 """drop_inconsistent_pairs: people of two views that are not one person (two people's detections, or an
-onlooker's detection paired with a detection that a nearer person of more views explains)."""
+onlooker's detection paired with a detection that a person of more views explains)."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -9,8 +9,7 @@ import torch
 
 from dispose.assignment.types import Association
 from dispose.pipeline.methods import PipelineConfig, poses_from_association
-from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, drop_inconsistent_pairs, merge_split_people,
-                                                triangulate_people)
+from dispose.solvers.pose_triangulation import PoseTriangulationConfig, drop_inconsistent_pairs, triangulate_people
 from solvers_scene import make_views, random_people
 
 CFG = PoseTriangulationConfig()
@@ -61,15 +60,17 @@ def _ghost_scene(cams, rng, depth_scale: float):
 def test_a_pair_explained_by_a_nearer_person_is_removed(ring_cameras, rng):
     views, (person, other, ghost) = _ghost_scene(ring_cameras, rng, depth_scale=1.3)  # onlooker behind person 0
     assert _drop(ring_cameras, views, [person, other, ghost]) == [person, other]
+    assert _drop(ring_cameras, views, [person, other, ghost], replace(CFG, pair_reclaim_nearer_only=True)) == \
+        [person, other]
     assert _drop(ring_cameras, views, [person, other, ghost], replace(CFG, pair_reclaim=False)) == \
         [person, other, ghost]  # it fits one pose: only the reclaim finds it
 
 
-def test_a_pair_in_front_of_the_person_stays_unless_asked(ring_cameras, rng):
+def test_a_pair_in_front_of_the_person_stays_only_when_asked(ring_cameras, rng):
     views, (person, other, ghost) = _ghost_scene(ring_cameras, rng, depth_scale=0.7)  # onlooker in front
-    assert _drop(ring_cameras, views, [person, other, ghost]) == [person, other, ghost]
-    assert _drop(ring_cameras, views, [person, other, ghost], replace(CFG, pair_reclaim_nearer_only=False)) == \
-        [person, other]
+    assert _drop(ring_cameras, views, [person, other, ghost]) == [person, other]
+    assert _drop(ring_cameras, views, [person, other, ghost], replace(CFG, pair_reclaim_nearer_only=True)) == \
+        [person, other, ghost]
 
 
 def test_people_of_more_views_are_never_removed(ring_cameras, rng):
@@ -98,18 +99,3 @@ def test_no_person_left_is_an_empty_prediction(ring_cameras, rng):
     pred = poses_from_association(ring_cameras, views, _association([mixed]), PipelineConfig(), 7)
     assert pred.frame == 7 and pred.poses.shape == (0, 15, 3)
 
-
-def _merge(cams, views, rows, cfg=CFG) -> list[list[int]]:
-    assoc = _association(rows)
-    return merge_split_people(assoc, triangulate_people(cams, views, assoc, cfg), cfg).edges.tolist()
-
-
-def test_a_person_split_over_disjoint_views_is_joined(ring_cameras, rng):
-    views = make_views(ring_cameras, random_people(rng, 2), rng)
-    first, second = _row(views, 0, (0, 1, 2)), _row(views, 0, (3, 4))
-    other = _row(views, 1, (3, 4))  # another person on the same views as the second half
-    assert _merge(ring_cameras, views, [second, other, first]) == [other, _row(views, 0, range(5))]
-    assert _merge(ring_cameras, views, [first, _row(views, 1, (3, 4))]) == [first, _row(views, 1, (3, 4))]
-    overlapping = _row(views, 0, (2, 3, 4))  # shares view 2 with the first half: not a split
-    assert _merge(ring_cameras, views, [first, overlapping]) == [first, overlapping]
-    assert _merge(ring_cameras, views, [first, second], replace(CFG, split_merge_mm=0.0)) == [first, second]

@@ -1,12 +1,11 @@
-"""Measure the pipeline's join of split people and check of two-view people, off vs on.
+"""Measure the pipeline's check of two-view people (PoseTriangulationConfig.pair_*), off vs on.
 
 Usage: ``python docs/scripts/two_view_people.py [METHODS [SETTINGS]]`` (default methods
-``compose,mvpose,dispose-stage1,dispose``, settings ``off,error,pairs,on,farther``; ~20 min on 2 cores).
-Settings (``PoseTriangulationConfig``): ``off`` (neither), ``error`` (only the two-view
-reprojection-error test, ``pair_outlier_px``), ``pairs`` (that test and the reclaim by a nearer
-person, ``pair_reclaim``; no join), ``on`` (the shipped steps: the join of split people,
-``split_merge_mm``, and both tests), ``farther`` (as ``on``, the reclaim also by a farther person,
-``pair_reclaim_nearer_only=False``). Data: Shelf test frames (real BODY25, PCP),
+``compose,mvpose,dispose-stage1,dispose``, settings ``off,error,nearer,on``; ~15 min on 2 cores).
+Settings: ``off`` (no check), ``error`` (only the reprojection-error test, ``pair_outlier_px``),
+``nearer`` (that test and the reclaim by a person of more views only when it is nearer to the
+camera, ``pair_reclaim_nearer_only=True``), ``on`` (the shipped check: the reclaim by any such person).
+Data: Shelf test frames (real BODY25, PCP),
 ``dispose eval panoptic --simulate-detections 0`` and ``dispose eval synthetic`` frames (mAP, Recall@500,
 MPJPE), a synthetic crowd (150 frames, 4-6 people >= 35 cm apart on 2.5 x 2.5 m, seed 77) and
 synthetic frames (60, 2-4 people, seed 11) where camera 0 also sees 3 onlookers that no other camera
@@ -78,9 +77,8 @@ def counts_text(frames, preds) -> str:
     return f"{predicted} for {true} true, {ghosts} ghosts, {missed} missed"
 
 
-SETTINGS = {"off": dict(pair_outlier_px=0.0, pair_reclaim=False, split_merge_mm=0.0),
-            "error": dict(pair_reclaim=False, split_merge_mm=0.0), "pairs": dict(split_merge_mm=0.0), "on": {},
-            "farther": dict(pair_reclaim_nearer_only=False)}
+SETTINGS = {"off": dict(pair_outlier_px=0.0, pair_reclaim=False), "error": dict(pair_reclaim=False),
+            "nearer": dict(pair_reclaim_nearer_only=True), "on": {}}
 methods = (sys.argv[1] if len(sys.argv) > 1 else "compose,mvpose,dispose-stage1,dispose").split(",")
 settings = (sys.argv[2] if len(sys.argv) > 2 else ",".join(SETTINGS)).split(",")
 

@@ -33,7 +33,7 @@ from dispose.solvers.mvpose import MvPoseConfig
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses,
                                                 attach_unassociated_detections, drop_inconsistent_pairs,
-                                                drop_outlier_views, merge_split_people,
+                                                drop_outlier_views,
                                                 gather_person_detections, retriangulate_without_worst_view,
                                                 triangulate_people)
 
@@ -130,9 +130,8 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
                            cfg: PipelineConfig, frame_index: int) -> FramePrediction:
     """Triangulate associated detections, repair or reject by anatomy, complete, package.
 
-    Steps: triangulation; people whose views the association split are joined
-    (:func:`merge_split_people`); a person of two views that is not one person (two people's
-    detections, or one that a nearer person explains) is removed (:func:`drop_inconsistent_pairs`); a view's detection that no person uses joins the person whose
+    Steps: triangulation; a person of two views that is not one person (two people's detections, or
+    one that a person of more views explains) is removed (:func:`drop_inconsistent_pairs`); a view's detection that no person uses joins the person whose
     projection it matches (:func:`attach_unassociated_detections`, e.g. a detection without hips,
     which root-based associations cannot place) and the person is re-triangulated; a person's
     view that disagrees as a whole is dropped and the person re-triangulated
@@ -142,9 +141,6 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     """
     tcfg = cfg.triangulation
     tri = triangulate_people(cams, views, assoc, tcfg)
-    merged = merge_split_people(assoc, tri, tcfg)
-    if merged is not assoc:
-        assoc, tri = merged, triangulate_people(cams, views, merged, tcfg)
     pairs_checked = drop_inconsistent_pairs(cams, views, assoc, tri, tcfg)
     if pairs_checked is not assoc:
         assoc, tri = pairs_checked, triangulate_people(cams, views, pairs_checked, tcfg)

@@ -20,7 +20,7 @@ threshold ``face_confidence_threshold``; they are used only to synthesize the Sh
 disagrees with the person's triangulation (median joint reprojection error above
 ``view_outlier_px``): an association error rather than a joint-level 2D error.
 :func:`drop_inconsistent_pairs` removes the people of two views that are not one person (their
-detections do not fit one pose, or one of them is a nearer person's), e.g. an onlooker whom one
+detections do not fit one pose, or one of them is another person's), e.g. an onlooker whom one
 camera alone sees, paired with another person's detection; :func:`attach_unassociated_detections`
 gives a view's left-over detection to the person whose projection it matches.
 
@@ -73,18 +73,13 @@ class PoseTriangulationConfig:
     # error exceeds this is two people's detections (e.g. an onlooker that one camera alone sees, with
     # another person's detection) and is removed (px; 0 = off). Real two-view people on Shelf: <= 10.2 px
     pair_outlier_px: float = 16.0
-    # ours (drop_inconsistent_pairs): such a person is also removed when a nearer person of more views,
-    # without a detection in that view, matches one of its detections (it is that person's)
+    # ours (drop_inconsistent_pairs): such a person is also removed when a person of more views, without
+    # a detection in that view, matches one of its detections (it is that person's)
     pair_reclaim: bool = True
-    # ours: ... only when that person is nearer to the camera than the pair's point (which it would hide
-    # there); False also when it is farther (more ghosts removed, but a real two-view person in front
-    # of another may go: docs/results.md "Two-view people")
-    pair_reclaim_nearer_only: bool = True
-    # ours (merge_split_people): two people with no view in common whose poses lie closer than this
-    # (mean distance over the joints both have, mm) are one person whose views the association split;
-    # two people's poses are never that close (0 = off)
-    split_merge_mm: float = 150.0
-    split_merge_min_joints: int = 3  # ours: joints both must have for the distance
+    # ours: ... only when that person is nearer to the camera than the pair's point (it would hide the
+    # point there). Off: fewer ghosts and no true person lost on any measured set, but a real two-view
+    # person right in front of another one may go (docs/results.md, "Two-view people")
+    pair_reclaim_nearer_only: bool = False
 
 
 @dataclass(frozen=True)
@@ -306,42 +301,6 @@ def drop_outlier_views(cams: Cameras, views: Sequence[ViewDetections], associati
     return Association(edges=edges, scores=association.scores, method=association.method)
 
 
-def merge_split_people(association: Association, tri: TriangulatedPoses,
-                       cfg: PoseTriangulationConfig = PoseTriangulationConfig()) -> Association:
-    """Join the people whose views the association split: no view in common, poses within ``split_merge_mm``.
-
-    The distance of two people is the mean 3D distance over the joints valid in both (at least
-    ``split_merge_min_joints``). Pairs are joined closest first, each into the person of more views
-    (its score kept), while the joined views stay disjoint. Off when ``split_merge_mm`` <= 0.
-
-    Returns:
-        A new :class:`Association` with one row per joined person, or ``association`` itself.
-    """
-    P = association.num_people
-    if cfg.split_merge_mm <= 0 or P < 2:
-        return association
-    edges = association.edges.cpu().numpy().copy()
-    both = tri.valid[:, None] & tri.valid[None]  # (P, P, J)
-    n = both.sum(-1)
-    dist = np.linalg.norm(tri.poses[:, None] - tri.poses[None], axis=-1)  # (P, P, J) mm
-    mean = np.where(n >= cfg.split_merge_min_joints, (dist * both).sum(-1) / np.maximum(n, 1), np.inf)
-    seen = edges >= 0
-    disjoint = ~(seen[:, None] & seen[None]).any(-1)
-    close = np.triu(disjoint & (mean < cfg.split_merge_mm), 1)
-    if not close.any():
-        return association
-    alive = np.ones(P, bool)
-    for a, b in sorted(zip(*np.nonzero(close)), key=lambda ab: mean[ab]):
-        if not (alive[a] and alive[b]) or ((edges[a] >= 0) & (edges[b] >= 0)).any():
-            continue
-        keep, gone = (a, b) if (edges[a] >= 0).sum() >= (edges[b] >= 0).sum() else (b, a)
-        edges[keep] = np.where(edges[gone] >= 0, edges[gone], edges[keep])
-        alive[gone] = False
-    rows = torch.as_tensor(np.nonzero(alive)[0])
-    return Association(edges=torch.as_tensor(edges[alive], dtype=association.edges.dtype),
-                       scores=association.scores[rows], method=association.method)
-
-
 def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], association: Association,
                             tri: TriangulatedPoses, cfg: PoseTriangulationConfig = PoseTriangulationConfig()
                             ) -> Association:
@@ -357,8 +316,8 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
     - (``pair_reclaim``) one of its detections belongs to a person of more views who has none in
       that view: that person's projection matches it (median joint error within ``view_outlier_px``,
       every other person ``attach_ambiguity_ratio`` times farther, as
-      :func:`attach_unassociated_detections`) and, with ``pair_reclaim_nearer_only``, lies nearer to
-      that camera (the pair's point would be hidden behind it).
+      :func:`attach_unassociated_detections`); with ``pair_reclaim_nearer_only``, only when that
+      person lies nearer to that camera (the pair's point would be hidden behind it).
 
     The removed people's detections are left over; :func:`attach_unassociated_detections` may give
     them to people without that view.
@@ -389,8 +348,9 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
 
 def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], edges: np.ndarray,
                                tri: TriangulatedPoses, pair: np.ndarray, cfg: PoseTriangulationConfig) -> np.ndarray:
-    """(P,) bool: the people of ``pair`` with a detection that a nearer person of more views, without a
-    detection in that view, matches unambiguously (:func:`drop_inconsistent_pairs`)."""
+    """(P,) bool: the people of ``pair`` with a detection that a person of more views (a nearer one with
+    ``pair_reclaim_nearer_only``), without a detection in that view, matches unambiguously
+    (:func:`drop_inconsistent_pairs`)."""
     P = len(edges)
     n_views = (edges >= 0).sum(1)
     proj, depth = cams.project(torch.as_tensor(tri.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
