@@ -1,18 +1,22 @@
 #!/usr/bin/env bash
 # Train Stage I / Stage II on Shelf's real BODY25 detections of test frames 300-449 (no ground truth:
 # transductive self-supervision on the unlabelled detections), score on the disjoint frames 450-600.
-# Usage: bash docs/scripts/shelf_recording.sh [RUNS_DIR]   (~35 min on 2 cores; docs/results.md)
+# Usage: bash docs/scripts/shelf_recording.sh [RUNS_DIR [score]]   (~35 min on 2 cores; docs/results.md)
+# "score": only score the runs RUNS_DIR already holds (~12 min), e.g. after a change of the pipeline.
 set -euo pipefail
 RUNS=${1:-runs}
+ONLY_SCORE=${2:-}
 S=${DISPOSE_DATA:-../shared/data}/shelf/openpose_body25
 REC=(--calibration "$S/calibration_4da.json" --detections "$S" --frames 0:150)  # file frames 0-149 = Shelf 300-449
 export OMP_NUM_THREADS=1
+if [ "$ONLY_SCORE" != score ]; then
 dispose train stage1 --out "$RUNS/stage1_shelfreal_a" "${REC[@]}"
 dispose train stage1 --out "$RUNS/stage1_shelfreal_ft" --init shipped --steps 300 "${REC[@]}"
 dispose train stage2 --out "$RUNS/stage2_shelfreal_a" "${REC[@]}"
 dispose train stage2 --out "$RUNS/stage2_shelfreal_ft" --init shipped --steps 300 "${REC[@]}"
 dispose train stage1 --out "$RUNS/stage1_shelfreal_mix" --synthetic-share 0.5 "${REC[@]}"
 dispose train stage2 --out "$RUNS/stage2_shelfreal_mix" --synthetic-share 0.5 "${REC[@]}"
+fi
 OUT=$RUNS/shelf_recording_eval; mkdir -p "$OUT"
 ev() { name=$1; shift; dispose eval shelf --frames 450:601 --workers 2 --json "$OUT/$name.json" "$@" > "$OUT/$name.log"; }
 ev s1_shipped --method dispose-stage1
