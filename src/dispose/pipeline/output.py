@@ -204,7 +204,8 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
         wrong = next((p for p in preds if p.detections is not None and p.detections.shape[1] != len(cameras)), None)
         if wrong is not None:
             raise DisposeInputError(f"frame {wrong.frame}: detections has {wrong.detections.shape[1]} entries per "
-                                    f"person for {len(cameras)} cameras", file=path, field="frames[].people[].detections",
+                                    f"person for {len(cameras)} cameras", file=path,
+                                    field="frames[].people[].detections",
                                     fix="one entry per camera of \"cameras\"")
     return preds
 
