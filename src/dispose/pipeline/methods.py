@@ -134,9 +134,9 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     one that a person of more views explains) is removed (:func:`drop_inconsistent_pairs`); a view's
     detection that no person uses joins the person whose projection it matches
     (:func:`attach_unassociated_detections`, e.g. a detection without hips, which root-based
-    associations cannot place) and the person is re-triangulated; a person's
-    view that disagrees as a whole is dropped and the person re-triangulated
-    (:func:`drop_outlier_views`; a person it leaves with two views is checked as above); anatomy filter, whose implausible joints are first
+    associations cannot place) and the person is re-triangulated; a person's view that disagrees as
+    a whole is dropped and the person re-triangulated (:func:`drop_outlier_views`; a person it leaves
+    with two views is checked as above); anatomy filter, whose implausible joints are first
     re-triangulated without their worst view; joints seen in one view only are completed
     on that view's ray (:mod:`dispose.solvers.completion`); the rest is imputed from the mean pose.
     """
