@@ -143,3 +143,14 @@ def test_unused_cameras_counts_predictions_read_back_from_a_file():
         preds.append(FramePrediction(f.index, np.ones((P, 15, 3)), np.ones(P), detections=edges))
     assert [bad[0] for bad in unused_cameras(frames, preds)] == [frames[0].cameras.names[3]]
     assert unused_cameras(frames, [FramePrediction(p.frame, p.poses, p.scores) for p in preds]) == []
+
+
+def test_detections_of_some_people_only_are_refused(tmp_path):
+    path = tmp_path / "p.json"
+    two = FramePrediction(0, np.ones((2, 15, 3)), np.ones(2), np.ones((2, 15), bool), detections=np.array([[0, 1]] * 2))
+    write_predictions(path, [two], "mvpose", ["a", "b"])
+    doc = json.loads(path.read_text())
+    del doc["frames"][0]["people"][1]["detections"]
+    path.write_text(json.dumps(doc))
+    with pytest.raises(DisposeInputError, match="every person of a frame has detections"):
+        read_predictions(path)

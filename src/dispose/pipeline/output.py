@@ -250,8 +250,9 @@ def frames_from_entries(entries: list, path: str | Path, where: str = "frames") 
         numbers = [_read_detections(person["detections"], path, f"{where}[{k}].people[{i}].detections")
                    for i, person in enumerate(people) if "detections" in person]
         if numbers and (len(numbers) != len(people) or len({len(n) for n in numbers}) != 1):
-            raise DisposeInputError("the people of a frame must all have detections of the same length", file=path,
-                                    field=f"{where}[{k}].people", fix="one entry per camera for every person")
+            raise DisposeInputError("either every person of a frame has detections, of one length, or none has",
+                                    file=path, field=f"{where}[{k}].people",
+                                    fix="one entry per camera for every person (or drop detections everywhere)")
         for i, person in enumerate(people):
             at = f"{where}[{k}].people[{i}]"
             poses[i], valid[i] = _read_joints(person["joints"], 15, path, at + ".joints")
