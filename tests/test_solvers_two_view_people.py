@@ -9,7 +9,9 @@ import torch
 
 from dispose.assignment.types import Association
 from dispose.pipeline.methods import PipelineConfig, poses_from_association
-from dispose.solvers.pose_triangulation import PoseTriangulationConfig, drop_inconsistent_pairs, triangulate_people
+from dispose.data.frames import ViewDetections
+from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, drop_inconsistent_pairs, drop_unused_views,
+                                                triangulate_people)
 from solvers_scene import make_views, random_people
 
 CFG = PoseTriangulationConfig()
@@ -42,16 +44,16 @@ def test_two_peoples_detections_paired_are_removed_and_real_pairs_kept(ring_came
         [real, mixed]
 
 
-def _ghost_scene(cams, rng, depth_scale: float):
-    """Two people seen everywhere and, in view 0 only, an 'onlooker' whose joints lie on the rays of
-    camera ``VIEW`` through person 0's joints, ``depth_scale`` times as far: the pair (onlooker in view
-    0, person 0 in ``VIEW``) triangulates exactly, to the onlooker."""
+def _ghost_scene(cams, rng, depth_scale: float, onlooker_views=(0,)):
+    """Two people seen everywhere and, in ``onlooker_views`` only, an 'onlooker' whose joints lie on the
+    rays of camera ``VIEW`` through person 0's joints, ``depth_scale`` times as far: the onlooker's
+    detections with person 0's in ``VIEW`` triangulate exactly, to the onlooker."""
     people = random_people(rng, 2)
     centre = cams.centers()[VIEW].numpy()
     onlooker = centre + depth_scale * (people[0] - centre)
     views = make_views(cams, np.concatenate([people, onlooker[None]]), rng, noise_px=0.0,
-                       hidden={v: [2] for v in range(1, cams.num_views)})
-    ghost = [int(np.nonzero(views[0].person_ids == 2)[0][0])] + [-1] * (cams.num_views - 1)
+                       hidden={v: [2] for v in range(cams.num_views) if v not in onlooker_views})
+    ghost = _row(views, 2, onlooker_views)
     ghost[VIEW] = _row(views, 0, (VIEW,))[VIEW]
     others = set(range(cams.num_views)) - {VIEW}
     return views, [_row(views, 0, others), _row(views, 1, range(cams.num_views)), ghost]
@@ -74,10 +76,9 @@ def test_a_pair_in_front_of_the_person_stays_only_when_asked(ring_cameras, rng):
 
 
 def test_people_of_more_views_are_never_removed(ring_cameras, rng):
-    views, (person, other, ghost) = _ghost_scene(ring_cameras, rng, depth_scale=1.3)
-    mixed = list(ghost)
-    mixed[3] = _row(views, 1, (3,))[3]  # three views of three people: not a pair
-    assoc = _association([person, other, mixed])
+    # the onlooker seen by cameras 0 and 3 too: three views that fit one pose, of which one is person 0's
+    views, (person, other, triple) = _ghost_scene(ring_cameras, rng, depth_scale=1.3, onlooker_views=(0, 3))
+    assoc = _association([person, other, triple])
     tri = triangulate_people(ring_cameras, views, assoc, CFG)
     assert drop_inconsistent_pairs(ring_cameras, views, assoc, tri, CFG) is assoc
 
@@ -99,3 +100,26 @@ def test_no_person_left_is_an_empty_prediction(ring_cameras, rng):
     pred = poses_from_association(ring_cameras, views, _association([mixed]), PipelineConfig(), 7)
     assert pred.frame == 7 and pred.poses.shape == (0, 15, 3)
 
+
+
+def test_a_detection_of_which_no_joint_is_used_leaves_its_person(ring_cameras, rng):
+    views = make_views(ring_cameras, random_people(rng, 2), rng)
+    faint = ViewDetections(poses=views[3].poses * np.array([1.0, 1.0, 0.1]), person_ids=views[3].person_ids)
+    views = views[:3] + (faint,) + views[4:]  # every joint of camera 3 below confidence_threshold (0.3)
+    rows = [_row(views, 0, range(5)), _row(views, 1, range(5))]
+    assoc = _association(rows)
+    out = drop_unused_views(assoc, triangulate_people(ring_cameras, views, assoc, CFG))
+    assert out.edges.tolist() == [[e if v != 3 else -1 for v, e in enumerate(r)] for r in rows]
+    assoc = _association([_row(views, 0, (0, 1, 2, 4))])
+    assert drop_unused_views(assoc, triangulate_people(ring_cameras, views, assoc, CFG)) is assoc
+
+
+def test_every_disagreeing_view_is_dropped_not_only_the_worst(ring_cameras, rng):
+    views = make_views(ring_cameras, random_people(rng, 2), rng)
+    wrong = [a if v < 3 else b for v, (a, b) in enumerate(zip(_row(views, 0, range(5)), _row(views, 1, range(5))))]
+    rest = _row(views, 1, (0, 1, 2))  # person 1 without the two views person 0 took
+    pred = poses_from_association(ring_cameras, views, _association([wrong, rest]), PipelineConfig(), 0)
+    # camera 4: person 1's detection, which no joint of person 0 used, leaves it; the left-over step then gives
+    # both people their own. Camera 3: person 1's detection fails person 0's view test only once camera 4's is
+    # gone (the second round), after the left-over step, so neither has camera 3.
+    assert pred.edges.tolist() == [_row(views, 0, (0, 1, 2, 4)), _row(views, 1, (0, 1, 2, 4))]

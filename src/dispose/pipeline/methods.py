@@ -33,7 +33,7 @@ from dispose.solvers.mvpose import MvPoseConfig
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses,
                                                 attach_unassociated_detections, drop_inconsistent_pairs,
-                                                drop_outlier_views,
+                                                drop_outlier_views, drop_unused_views,
                                                 gather_person_detections, retriangulate_without_worst_view,
                                                 triangulate_people)
 
@@ -130,18 +130,22 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
                            cfg: PipelineConfig, frame_index: int) -> FramePrediction:
     """Triangulate associated detections, repair or reject by anatomy, complete, package.
 
-    Steps: triangulation; a person of two views that is not one person (two people's detections, or
+    Steps: triangulation; detections of which no joint was used leave their person
+    (:func:`drop_unused_views`); a person of two views that is not one person (two people's detections, or
     one that a person of more views explains) is removed (:func:`drop_inconsistent_pairs`); a view's
     detection that no person uses joins the person whose projection it matches
     (:func:`attach_unassociated_detections`, e.g. a detection without hips, which root-based
     associations cannot place) and the person is re-triangulated; a person's view that disagrees as
-    a whole is dropped and the person re-triangulated (:func:`drop_outlier_views`; a person it leaves
-    with two views is checked as above); anatomy filter, whose implausible joints are first
+    a whole is dropped and the person re-triangulated, again until every view fits
+    (:func:`drop_outlier_views`; a person it leaves with two views is checked as above); anatomy filter, whose implausible joints are first
     re-triangulated without their worst view; joints seen in one view only are completed
     on that view's ray (:mod:`dispose.solvers.completion`); the rest is imputed from the mean pose.
     """
     tcfg = cfg.triangulation
     tri = triangulate_people(cams, views, assoc, tcfg)
+    cleaned = drop_unused_views(assoc, tri)
+    if cleaned is not assoc:
+        assoc, tri = cleaned, triangulate_people(cams, views, cleaned, tcfg)
     pairs_checked = drop_inconsistent_pairs(cams, views, assoc, tri, tcfg)
     if pairs_checked is not assoc:
         assoc, tri = pairs_checked, triangulate_people(cams, views, pairs_checked, tcfg)
@@ -152,7 +156,9 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
         assoc, tri = attached, triangulate_people(cams, views, attached, tcfg)
     refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
     if refined is not assoc:
-        assoc, tri = refined, triangulate_people(cams, views, refined, tcfg)
+        while refined is not assoc:  # one view per person per call, until every view fits (each round drops one)
+            assoc, tri = refined, triangulate_people(cams, views, refined, tcfg)
+            refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
         pairs_checked = drop_inconsistent_pairs(cams, views, assoc, tri, tcfg)  # people left with two views
         if pairs_checked is not assoc:
             assoc, tri = pairs_checked, triangulate_people(cams, views, pairs_checked, tcfg)

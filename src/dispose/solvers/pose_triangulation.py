@@ -301,10 +301,33 @@ def drop_outlier_views(cams: Cameras, views: Sequence[ViewDetections], associati
     return Association(edges=edges, scores=association.scores, method=association.method)
 
 
+def used_views(tri: TriangulatedPoses) -> np.ndarray:
+    """(P, V) bool: the views whose detection gave at least one of the person's body joints a weight (a
+    detection whose joints all lie below ``confidence_threshold`` is associated but not used)."""
+    return (tri.weights > 0).any(-1).T
+
+
+def drop_unused_views(association: Association, tri: TriangulatedPoses) -> Association:
+    """Take from each person the detections of which its triangulation used no body joint
+    (:func:`used_views`: all their joints below ``confidence_threshold``, e.g. a detector's
+    low-score false positive that an association joined): they carry no evidence for the person, so
+    that view counts as unseen (a left-over detection may then fill it).
+
+    Returns:
+        A new :class:`Association` (same people, scores and method), or ``association`` itself.
+    """
+    edges = association.edges.cpu().numpy()
+    unused = (edges >= 0) & ~used_views(tri)
+    if not unused.any():
+        return association
+    return Association(edges=torch.as_tensor(np.where(unused, -1, edges), dtype=association.edges.dtype),
+                       scores=association.scores, method=association.method)
+
+
 def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], association: Association,
                             tri: TriangulatedPoses, cfg: PoseTriangulationConfig = PoseTriangulationConfig()
                             ) -> Association:
-    """Remove the people of only ``min_views`` views that are not one person.
+    """Remove the people of only ``min_views`` used views (:func:`used_views`) that are not one person.
 
     With more views, :func:`drop_outlier_views` removes a disagreeing view; with ``min_views`` views
     none can go, and every pair of detections triangulates to *some* point: e.g. an onlooker whom
@@ -331,7 +354,7 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
     if association.num_people == 0:
         return association
     edges = association.edges.cpu().numpy()
-    n_views = (edges >= 0).sum(1)
+    n_views = used_views(tri).sum(1)  # a detection none of whose joints the triangulation used does not count
     pair = n_views <= cfg.min_views
     if not pair.any():
         return association
@@ -352,7 +375,8 @@ def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], e
     ``pair_reclaim_nearer_only``), without a detection in that view, matches unambiguously
     (:func:`drop_inconsistent_pairs`)."""
     P = len(edges)
-    n_views = (edges >= 0).sum(1)
+    used = used_views(tri)
+    n_views = used.sum(1)
     proj, depth = cams.project(torch.as_tensor(tri.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
     proj, depth = proj.cpu().numpy(), depth.cpu().numpy()
     joint_depth = np.where(tri.valid[None], depth, np.nan)  # (V, P, J): a person's depth = its joints' median
@@ -370,7 +394,7 @@ def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], e
             others = np.delete(med, [g, q])
             unambiguous = cfg.attach_ambiguity_ratio <= 0 or not len(others) or \
                 others.min() > cfg.attach_ambiguity_ratio * med[q]
-            if (med[q] <= cfg.view_outlier_px and edges[q, v] < 0 and n_views[q] > n_views[g] and unambiguous
+            if (med[q] <= cfg.view_outlier_px and not used[q, v] and n_views[q] > n_views[g] and unambiguous
                     and (person_depth[v, q] < person_depth[v, g] or not cfg.pair_reclaim_nearer_only)):
                 out[g] = True
                 break
