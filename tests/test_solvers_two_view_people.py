@@ -120,6 +120,9 @@ def test_every_disagreeing_view_is_dropped_not_only_the_worst(ring_cameras, rng)
     rest = _row(views, 1, (0, 1, 2))  # person 1 without the two views person 0 took
     pred = poses_from_association(ring_cameras, views, _association([wrong, rest]), PipelineConfig(), 0)
     # camera 4: person 1's detection, which no joint of person 0 used, leaves it; the left-over step then gives
-    # both people their own. Camera 3: person 1's detection fails person 0's view test only once camera 4's is
-    # gone (the second round), after the left-over step, so neither has camera 3.
-    assert pred.edges.tolist() == [_row(views, 0, (0, 1, 2, 4)), _row(views, 1, (0, 1, 2, 4))]
+    # both people their own. Camera 3: person 1's detection fails person 0's view test (once camera 4's is
+    # gone); the left-over step after the view test gives both people their own there too.
+    assert pred.edges.tolist() == [_row(views, 0, range(5)), _row(views, 1, range(5))]
+    no_attach = replace(PipelineConfig(), attach_unassociated=False)
+    pred = poses_from_association(ring_cameras, views, _association([wrong, rest]), no_attach, 0)
+    assert pred.edges.tolist() == [_row(views, 0, (0, 1, 2)), _row(views, 1, (0, 1, 2))]

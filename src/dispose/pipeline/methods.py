@@ -137,33 +137,36 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     (:func:`attach_unassociated_detections`, e.g. a detection without hips, which root-based
     associations cannot place) and the person is re-triangulated; a person's view that disagrees as
     a whole is dropped and the person re-triangulated, again until every view fits
-    (:func:`drop_outlier_views`; a person it leaves with two views is checked as above); anatomy filter, whose implausible joints are first
+    (:func:`drop_outlier_views`), then the detections it freed join the people they match (as above)
+    and a person it left with two views is checked as above; anatomy filter, whose implausible joints are first
     re-triangulated without their worst view; joints seen in one view only are completed
     on that view's ray (:mod:`dispose.solvers.completion`); the rest is imputed from the mean pose.
     """
     tcfg = cfg.triangulation
+
+    def step(new: Association, tri: TriangulatedPoses) -> tuple[Association, TriangulatedPoses]:
+        """``new`` and its triangulation (``tri`` when the step changed nothing)."""
+        return (assoc, tri) if new is assoc else (new, triangulate_people(cams, views, new, tcfg))
+
     tri = triangulate_people(cams, views, assoc, tcfg)
-    cleaned = drop_unused_views(assoc, tri)
-    if cleaned is not assoc:
-        assoc, tri = cleaned, triangulate_people(cams, views, cleaned, tcfg)
-    pairs_checked = drop_inconsistent_pairs(cams, views, assoc, tri, tcfg)
-    if pairs_checked is not assoc:
-        assoc, tri = pairs_checked, triangulate_people(cams, views, pairs_checked, tcfg)
+    assoc, tri = step(drop_unused_views(assoc, tri), tri)
+    assoc, tri = step(drop_inconsistent_pairs(cams, views, assoc, tri, tcfg), tri)
     if tri.num_people == 0:
         return FramePrediction.empty(frame_index)
-    attached = attach_unassociated_detections(cams, views, assoc, tcfg, tri) if cfg.attach_unassociated else assoc
-    if attached is not assoc:
-        assoc, tri = attached, triangulate_people(cams, views, attached, tcfg)
-    refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
-    if refined is not assoc:
-        while refined is not assoc:  # one view per person per call, until every view fits (each round drops one)
-            assoc, tri = refined, triangulate_people(cams, views, refined, tcfg)
-            refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
-        pairs_checked = drop_inconsistent_pairs(cams, views, assoc, tri, tcfg)  # people left with two views
-        if pairs_checked is not assoc:
-            assoc, tri = pairs_checked, triangulate_people(cams, views, pairs_checked, tcfg)
-            if tri.num_people == 0:
-                return FramePrediction.empty(frame_index)
+    if cfg.attach_unassociated:
+        assoc, tri = step(attach_unassociated_detections(cams, views, assoc, tcfg, tri), tri)
+    before_view_test = assoc
+    while True:  # one view per person per call, until every view fits
+        refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
+        if refined is assoc:
+            break
+        assoc, tri = step(refined, tri)
+    if assoc is not before_view_test:
+        if cfg.attach_unassociated:  # the detections the view test freed, to the people they match
+            assoc, tri = step(attach_unassociated_detections(cams, views, assoc, tcfg, tri), tri)
+        assoc, tri = step(drop_inconsistent_pairs(cams, views, assoc, tri, tcfg), tri)  # people left with two views
+        if tri.num_people == 0:
+            return FramePrediction.empty(frame_index)
     conf = np.where(tri.valid, tri.joint_conf, 0.0)
 
     def retriangulate(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
