@@ -154,3 +154,12 @@ def test_detections_of_some_people_only_are_refused(tmp_path):
     path.write_text(json.dumps(doc))
     with pytest.raises(DisposeInputError, match="every person of a frame has detections"):
         read_predictions(path)
+
+
+def test_a_frame_without_people_reads_back_with_an_empty_detections_array(tmp_path):
+    path = tmp_path / "p.json"
+    write_predictions(path, [_one_person([0, 1]), FramePrediction.empty(1)], "mvpose", ["a", "b"])
+    back = read_predictions(path)
+    assert back[0].detections.tolist() == [[0, 1]] and back[1].detections.shape == (0, 2)
+    write_predictions(path, [_one_person(None), FramePrediction.empty(1)], "mvpose", ["a", "b"])
+    assert all(p.detections is None for p in read_predictions(path))

@@ -26,7 +26,7 @@ the people dispose groups from the frame's candidates), ``null`` where the perso
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -207,6 +207,9 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
                                     f"person for {len(cameras)} cameras", file=path,
                                     field="frames[].people[].detections",
                                     fix="one entry per camera of \"cameras\"")
+        if any(p.detections is not None for p in preds):  # a frame without people: (0, V), as the others' (P, V)
+            none = np.zeros((0, len(cameras)), dtype=np.int64)
+            preds = [replace(p, detections=none) if not p.poses.shape[0] else p for p in preds]
     return preds
 
 
