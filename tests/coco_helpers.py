@@ -38,3 +38,18 @@ def predict_from_coco_folder(tmp_path, frames, method: str, extra: tuple[str, ..
     """:func:`write_coco_folder`, then :func:`predict_on_coco_folder`; the exit code."""
     write_coco_folder(tmp_path, frames)
     return predict_on_coco_folder(tmp_path, method, extra)
+
+
+def run_spec_interrupted_after(run_spec, frames: int):
+    """A stand-in for ``dispose.cli.predict.run_spec`` that hands every finished chunk on as ``run_spec`` would,
+    then raises KeyboardInterrupt (as Ctrl-C) once ``frames`` frames are done."""
+    def interrupted(*args, on_chunk, **kw):
+        seen = []
+
+        def chunk(preds):
+            on_chunk(preds)
+            seen.extend(preds)
+            if len(seen) >= frames:
+                raise KeyboardInterrupt
+        return run_spec(*args, on_chunk=chunk, **kw)
+    return interrupted

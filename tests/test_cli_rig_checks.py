@@ -11,6 +11,7 @@ import pytest
 from dispose.cli.main import main
 from dispose.data.calibration import load_calibration_with_sizes
 from dispose.data.user_detections import load_user_frames
+from coco_helpers import run_spec_interrupted_after
 from test_training_recording import _recording
 
 
@@ -119,18 +120,7 @@ def test_a_resumed_predict_checks_the_cameras_over_its_saved_frames_too(tmp_path
     assert whole
     monkeypatch.setattr(resumable, "PART_SECONDS", 0.0)
     real_run_spec = predict_cli.run_spec
-
-    def stop_after_four(*args, on_chunk, **kw):
-        seen = []
-
-        def chunk(preds):
-            on_chunk(preds)
-            seen.extend(preds)
-            if len(seen) >= 4:
-                raise KeyboardInterrupt
-        return real_run_spec(*args, on_chunk=chunk, **kw)
-
-    monkeypatch.setattr(predict_cli, "run_spec", stop_after_four)
+    monkeypatch.setattr(predict_cli, "run_spec", run_spec_interrupted_after(real_run_spec, 4))
     assert _predict(calib, dets, tmp_path / "poses.json", "--batch-frames", "1") == 130
     monkeypatch.setattr(predict_cli, "run_spec", real_run_spec)
     capsys.readouterr()

@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from coco_helpers import predict_from_coco_folder, predict_on_coco_folder, write_coco_folder
+from coco_helpers import (predict_from_coco_folder, predict_on_coco_folder, run_spec_interrupted_after,
+                          write_coco_folder)
 
 import dispose.cli.predict as predict_cli
 from dispose.data.frames import Frame
@@ -181,17 +182,7 @@ def test_interrupted_predict_continues_where_it_stopped(tmp_path, monkeypatch, c
     ref.mkdir()
     assert predict_from_coco_folder(ref, frames, "mvpose") == 0
     real_run_spec = predict_cli.run_spec
-
-    def interrupted_run_spec(*args, on_chunk, **kw):
-        seen = []
-
-        def stop_after_two(preds):
-            on_chunk(preds)
-            seen.extend(preds)
-            if len(seen) >= 2:
-                raise KeyboardInterrupt
-        return real_run_spec(*args, on_chunk=stop_after_two, **kw)
-
+    interrupted_run_spec = run_spec_interrupted_after(real_run_spec, 2)
     monkeypatch.setattr(predict_cli, "run_spec", interrupted_run_spec)
     write_coco_folder(tmp_path, frames)
     assert predict_on_coco_folder(tmp_path, "mvpose") == 130
@@ -229,13 +220,7 @@ def test_interrupted_predict_continues_where_it_stopped(tmp_path, monkeypatch, c
 def test_predict_refuses_to_resume_with_another_method(tmp_path, monkeypatch, capsys, save_every_chunk):
     frames = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=5), 3)
     real_run_spec = predict_cli.run_spec
-
-    def interrupted_run_spec(*args, on_chunk, **kw):
-        def stop(preds):
-            on_chunk(preds)
-            raise KeyboardInterrupt
-        return real_run_spec(*args, on_chunk=stop, **kw)
-
+    interrupted_run_spec = run_spec_interrupted_after(real_run_spec, 1)  # after the first chunk
     monkeypatch.setattr(predict_cli, "run_spec", interrupted_run_spec)
     write_coco_folder(tmp_path, frames)
     assert predict_on_coco_folder(tmp_path, "mvpose") == 130
