@@ -354,15 +354,15 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
     if association.num_people == 0:
         return association
     edges = association.edges.cpu().numpy()
-    n_views = used_views(tri).sum(1)  # a detection none of whose joints the triangulation used does not count
-    pair = n_views <= cfg.min_views
+    used = used_views(tri)  # a detection none of whose joints the triangulation used does not count
+    pair = used.sum(1) <= cfg.min_views
     if not pair.any():
         return association
     drop = np.zeros_like(pair)
     if cfg.pair_outlier_px > 0:
         drop |= pair & (_masked_median(tri.reproj_error, tri.valid) > cfg.pair_outlier_px)
     if cfg.pair_reclaim and cfg.view_outlier_px > 0 and len(edges) > 1:
-        drop |= _pairs_explained_by_others(cams, views, edges, tri, pair & ~drop, cfg)
+        drop |= _pairs_explained_by_others(cams, views, edges, used, tri, pair & ~drop, cfg)
     if not drop.any():
         return association
     keep = torch.as_tensor(~drop)
@@ -370,12 +370,12 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
 
 
 def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], edges: np.ndarray,
-                               tri: TriangulatedPoses, pair: np.ndarray, cfg: PoseTriangulationConfig) -> np.ndarray:
+                               used: np.ndarray, tri: TriangulatedPoses, pair: np.ndarray,
+                               cfg: PoseTriangulationConfig) -> np.ndarray:
     """(P,) bool: the people of ``pair`` with a detection that a person of more views (a nearer one with
     ``pair_reclaim_nearer_only``), without a detection in that view, matches unambiguously
-    (:func:`drop_inconsistent_pairs`)."""
+    (:func:`drop_inconsistent_pairs`); ``used``: (P, V) :func:`used_views`."""
     P = len(edges)
-    used = used_views(tri)
     n_views = used.sum(1)
     proj, depth = cams.project(torch.as_tensor(tri.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
     proj, depth = proj.cpu().numpy(), depth.cpu().numpy()
