@@ -347,15 +347,12 @@ def test_in_memory_frames_get_the_readers_range_warnings_and_an_empty_run_warns(
         run_method(make_method("triangulate"), [dc_replace(f, meta={}) for f in scene], progress=False)
 
 
-def test_in_memory_checks_leave_a_view_count_mismatch_to_the_method():
+def test_a_frame_refuses_a_view_count_mismatch():
     from dispose.data.frames import Frame
     from dispose.errors import DisposeInputError
-    from dispose.pipeline.methods import make_method
-    from dispose.pipeline.run import run_method
     f = generate_frames(SceneConfig(num_people=(2, 2), num_views=4, seed=3), 1)[0]
-    with pytest.raises(DisposeInputError, match="3 views but 4 cameras"):
-        run_method(make_method("dispose-stage1"), [Frame(index=0, cameras=f.cameras, views=f.views[:3])],
-                   progress=False)
+    with pytest.raises(DisposeInputError, match="Frame.views.*3 views for 4 cameras"):
+        Frame(index=0, cameras=f.cameras, views=f.views[:3])
 
 
 def test_an_interrupt_wrapped_by_an_import_is_a_plain_interrupt():

@@ -126,3 +126,44 @@ def test_every_disagreeing_view_is_dropped_not_only_the_worst(ring_cameras, rng)
     no_attach = replace(PipelineConfig(), attach_unassociated=False)
     pred = poses_from_association(ring_cameras, views, _association([wrong, rest]), no_attach, 0)
     assert pred.edges.tolist() == [_row(views, 0, (0, 1, 2)), _row(views, 1, (0, 1, 2))]
+
+
+def _split_and_crossed(cams, rng):
+    """People 0 and 1 split by the association into ``(a0, a1, -)`` and ``(b0, -, b2)``, and a third
+    'person' ``(-, b1, a2)`` made of their missing detections (Stage I's failure on three neighbouring
+    cameras), on the first three views of ``cams``."""
+    views = make_views(cams, random_people(rng, 2), rng)
+    a, b = _row(views, 0, (0, 1)), _row(views, 1, (0, 2))
+    cross = [-1] * cams.num_views
+    cross[1], cross[2] = _row(views, 1, (1,))[1], _row(views, 0, (2,))[2]
+    return views, a, b, cross
+
+
+def test_a_pair_made_of_two_split_peoples_missing_detections_is_removed(ring_cameras, rng):
+    views, a, b, cross = _split_and_crossed(ring_cameras, rng)
+    no_error_test = replace(CFG, pair_outlier_px=0.0)  # it must not depend on the reprojection error
+    assert _drop(ring_cameras, views, [a, b, cross], no_error_test) == [a, b]
+    assert _drop(ring_cameras, views, [a, b, cross], replace(no_error_test, pair_cross_reclaim=False)) == [a, b, cross]
+
+
+def test_a_pair_with_one_detection_claimed_by_an_equal_person_stays(ring_cameras, rng):
+    views = make_views(ring_cameras, random_people(rng, 3), rng)
+    a, full = _row(views, 0, (0, 2)), _row(views, 2, range(ring_cameras.num_views))
+    half = [-1] * ring_cameras.num_views  # view 1: person 0's detection (a lacks view 1), view 3: person 1's
+    half[1], half[3] = _row(views, 0, (1,))[1], _row(views, 1, (3,))[3]  # (nobody in the association has it)
+    rows = [a, full, half]
+    no_error_test = replace(CFG, pair_outlier_px=0.0)
+    assert _drop(ring_cameras, views, rows, no_error_test) == rows  # only one of half's detections is a's
+
+
+def test_the_pipeline_rebuilds_the_two_split_people():
+    from ring_rigs import ring_cams
+    cams = ring_cams(3)
+    views, a, b, cross = _split_and_crossed(cams, np.random.default_rng(5))
+    tri = replace(PipelineConfig().triangulation, pair_outlier_px=0.0)
+    pred = poses_from_association(cams, views, _association([a, b, cross]),
+                                  replace(PipelineConfig(), triangulation=tri), 0)
+    assert sorted(pred.edges.tolist()) == sorted([_row(views, p, range(3)) for p in (0, 1)])
+    kept = replace(tri, pair_cross_reclaim=False)
+    pred = poses_from_association(cams, views, _association([a, b, cross]), replace(PipelineConfig(), triangulation=kept), 0)
+    assert pred.poses.shape[0] == 3

@@ -4,12 +4,15 @@ Usage: ``python docs/scripts/two_view_people.py [METHODS [SETTINGS]]`` (default 
 ``compose,mvpose,dispose-stage1,dispose``, settings ``off,error,nearer,on``; ~15 min on 2 cores).
 Settings: ``off`` (no check), ``error`` (only the reprojection-error test, ``pair_outlier_px``),
 ``nearer`` (that test and the reclaim by a person of more views only when it is nearer to the
-camera, ``pair_reclaim_nearer_only=True``), ``on`` (the shipped check: the reclaim by any such person).
+camera, ``pair_reclaim_nearer_only=True``), ``no-cross`` (all but the crossed-pair test,
+``pair_cross_reclaim=False``), ``on`` (the shipped check: the reclaim by any such person and the
+crossed-pair test).
 Data: Shelf test frames (real BODY25, PCP),
 ``dispose eval panoptic --simulate-detections 0`` and ``dispose eval synthetic`` frames (mAP, Recall@500,
 MPJPE), a synthetic crowd (150 frames, 4-6 people >= 35 cm apart on 2.5 x 2.5 m, seed 77) and
 synthetic frames (60, 2-4 people, seed 11) where camera 0 also sees 3 onlookers that no other camera
-sees (people 1.5-3 m from the scene centre, projected into camera 0 only). For the synthetic sets it
+sees (people 1.5-3 m from the scene centre, projected into camera 0 only), and synthetic 3-camera
+frames (100, 2-4 people, seed 13). For the synthetic sets it
 also counts the people predicted against the true ones, the ghosts (predicted roots > 500 mm from
 every true root) and the true people missed (no predicted root within 500 mm).
 """
@@ -77,8 +80,9 @@ def counts_text(frames, preds) -> str:
     return f"{predicted} for {true} true, {ghosts} ghosts, {missed} missed"
 
 
-SETTINGS = {"off": dict(pair_outlier_px=0.0, pair_reclaim=False), "error": dict(pair_reclaim=False),
-            "nearer": dict(pair_reclaim_nearer_only=True), "on": {}}
+SETTINGS = {"off": dict(pair_outlier_px=0.0, pair_reclaim=False, pair_cross_reclaim=False),
+            "error": dict(pair_reclaim=False, pair_cross_reclaim=False),
+            "nearer": dict(pair_reclaim_nearer_only=True), "no-cross": dict(pair_cross_reclaim=False), "on": {}}
 methods = (sys.argv[1] if len(sys.argv) > 1 else "compose,mvpose,dispose-stage1,dispose").split(",")
 settings = (sys.argv[2] if len(sys.argv) > 2 else ",".join(SETTINGS)).split(",")
 
@@ -91,6 +95,8 @@ def datasets():
     frames = generate_frames(SceneConfig(num_people=(2, 4), num_views=5, seed=11), 60)
     donors = generate_frames(SceneConfig(num_people=(3, 3), num_views=5, seed=12), 60)
     yield "onlookers (60 frames, 3 in camera 0)", "synthetic", with_onlookers(frames, donors, 3)
+    yield "3 cameras (100 frames, 2-4 people)", "synthetic", generate_frames(
+        SceneConfig(num_people=(2, 4), num_views=3, seed=13), 100)
 
 
 print("| data | method | two-view check | score | people |\n|---|---|---|---|---|")

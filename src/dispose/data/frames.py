@@ -9,11 +9,13 @@ in original-image pixels; 3D ground truth is in world mm.
 """
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from dispose.data.skeletons import FACE5, JOINT_SETS
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 
@@ -57,7 +59,7 @@ class ViewDetections:
         detection may also be an empty array of any shape), checked to be (N, 15, 3); a joint with a
         NaN or inf value is stored as missing (0, 0, 0), as every method reads NaN."""
         poses = self.poses
-        if not isinstance(poses, np.ndarray) or not np.issubdtype(poses.dtype, np.floating):
+        if not isinstance(poses, np.ndarray) or poses.dtype not in (np.float32, np.float64):
             try:
                 poses = np.asarray(poses.detach().cpu() if hasattr(poses, "detach") else poses, dtype=np.float64)
             except (TypeError, ValueError) as e:
@@ -74,6 +76,12 @@ class ViewDetections:
             poses = np.where(bad[..., None], 0.0, poses)
         if poses is not self.poses:
             object.__setattr__(self, "poses", poses)
+        if self.source_joint_set not in JOINT_SETS:
+            raise DisposeInputError(f"unknown source_joint_set {self.source_joint_set!r}",
+                                    field="ViewDetections.source_joint_set", fix=f"use one of {sorted(JOINT_SETS)}")
+        self._check_per_detection("face", (len(FACE5.joints), 3), "(x px, y px, score) face keypoints "
+                                  "in FACE5 order (dispose.data.skeletons.to_face5), or None")
+        self._check_per_detection("person_ids", (), "one identity per detection (-1 = false positive), or None")
         if self.source_index is not None:
             index = np.asarray(self.source_index)
             if index.shape != (poses.shape[0],) or (index.size and not np.issubdtype(index.dtype, np.integer)):
@@ -82,6 +90,20 @@ class ViewDetections:
                                         field="ViewDetections.source_index",
                                         fix="give each detection's number in its file, or None")
             object.__setattr__(self, "source_index", index.astype(np.int64))
+
+    def _check_per_detection(self, name: str, row_shape: tuple[int, ...], fix: str) -> None:
+        """Check that the optional field ``name`` holds one ``row_shape`` row per detection (as an array)."""
+        value = getattr(self, name)
+        if value is None:
+            return
+        try:
+            array = np.asarray(value, dtype=np.float64 if row_shape else None)
+        except (TypeError, ValueError) as e:
+            raise DisposeInputError(f"{name} is not numeric ({e})", field=f"ViewDetections.{name}", fix=fix) from None
+        expected = (self.poses.shape[0], *row_shape)
+        if array.shape != expected and not (array.size == 0 and expected[0] == 0):
+            raise DisposeInputError(f"{name} has shape {array.shape}, expected {expected}",
+                                    field=f"ViewDetections.{name}", fix=fix)
 
     @property
     def detection_numbers(self) -> np.ndarray:
@@ -128,6 +150,26 @@ class Frame:
     gt: GroundTruth | None = None
     image_paths: tuple[Path | None, ...] | None = None
     meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        """Check the types at the boundary: an integer index, :class:`Cameras`, one
+        :class:`ViewDetections` per camera (a list is stored as a tuple)."""
+        if isinstance(self.index, (bool, np.bool_)) or not isinstance(self.index, numbers.Integral):
+            raise DisposeInputError(f"frame index {self.index!r} is not an integer", field="Frame.index",
+                                    fix="number the frames with integers (e.g. the frame's position in the recording)")
+        if not isinstance(self.cameras, Cameras):
+            raise DisposeInputError(f"cameras is a {type(self.cameras).__name__}, not dispose.geometry.Cameras",
+                                    field="Frame.cameras", fix="build them with Cameras.create(K, R, t, dist, image_size)")
+        views = tuple(self.views) if isinstance(self.views, (list, tuple)) else None
+        if views is None or not all(isinstance(v, ViewDetections) for v in views):
+            raise DisposeInputError("views must be a tuple of ViewDetections, one per camera",
+                                    field="Frame.views", fix="wrap each camera's (N, 15, 3) array: ViewDetections(poses=...)")
+        if len(views) != self.cameras.num_views:
+            raise DisposeInputError(f"{len(views)} views for {self.cameras.num_views} cameras", field="Frame.views",
+                                    fix="give one ViewDetections per camera, in the cameras' order "
+                                        "(ViewDetections.empty() for a camera without detections)")
+        if views is not self.views:
+            object.__setattr__(self, "views", views)
 
     @property
     def num_views(self) -> int:

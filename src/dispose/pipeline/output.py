@@ -151,7 +151,14 @@ def write_predictions(path: str | Path, preds: list[FramePrediction], method: st
 
 def write_prediction_entries(path: str | Path, entries: list[dict], method: str,
                              cameras: Sequence[str] | None = None) -> None:
-    """Write the file of these frame entries (:func:`frame_entry`), atomically."""
+    """Write the file of these frame entries (:func:`frame_entry`), atomically; refuses a frame number
+    given twice (:func:`read_predictions` would refuse the file)."""
+    seen: set[int] = set()
+    for e in entries:
+        if e["frame"] in seen:
+            raise DisposeInputError(f"frame {e['frame']} is given twice (nothing written)", file=path, field="frames",
+                                    fix="give each frame its own index (Frame.index) before predicting")
+        seen.add(e["frame"])
     atomic_write_text(path, json.dumps(predictions_document(entries, method, cameras)))
 
 

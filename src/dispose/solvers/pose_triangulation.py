@@ -80,6 +80,11 @@ class PoseTriangulationConfig:
     # point there). Off: fewer ghosts and no true person lost on any measured set, but a real two-view
     # person right in front of another one may go (docs/results.md, "Two-view people")
     pair_reclaim_nearer_only: bool = False
+    # ours (drop_inconsistent_pairs): such a person is also removed when each of its detections matches a
+    # different person of at least as many views without a detection in that view: two people that the
+    # association split into pairs, crossed with a third pair made of their missing detections (Stage I
+    # on three neighbouring cameras; docs/results.md, "Two-view people")
+    pair_cross_reclaim: bool = True
 
 
 @dataclass(frozen=True)
@@ -340,7 +345,10 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
       that view: that person's projection matches it (median joint error within ``view_outlier_px``,
       every other person ``attach_ambiguity_ratio`` times farther, as
       :func:`attach_unassociated_detections`); with ``pair_reclaim_nearer_only``, only when that
-      person lies nearer to that camera (the pair's point would be hidden behind it).
+      person lies nearer to that camera (the pair's point would be hidden behind it), or
+    - (``pair_cross_reclaim``) each of its used detections belongs in that sense to a different
+      person of at least as many views: e.g. people ``(a0, a1, -)`` and ``(b0, -, b2)`` with the
+      "person" ``(-, b1, a2)`` made of their missing detections.
 
     The removed people's detections are left over; :func:`attach_unassociated_detections` may give
     them to people without that view.
@@ -361,7 +369,7 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
     drop = np.zeros_like(pair)
     if cfg.pair_outlier_px > 0:
         drop |= pair & (_masked_median(tri.reproj_error, tri.valid) > cfg.pair_outlier_px)
-    if cfg.pair_reclaim and cfg.view_outlier_px > 0 and len(edges) > 1:
+    if (cfg.pair_reclaim or cfg.pair_cross_reclaim) and cfg.view_outlier_px > 0 and len(edges) > 1:
         drop |= _pairs_explained_by_others(cams, views, edges, used, tri, pair & ~drop, cfg)
     if not drop.any():
         return association
@@ -373,8 +381,9 @@ def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], e
                                used: np.ndarray, tri: TriangulatedPoses, pair: np.ndarray,
                                cfg: PoseTriangulationConfig) -> np.ndarray:
     """(P,) bool: the people of ``pair`` with a detection that a person of more views (a nearer one with
-    ``pair_reclaim_nearer_only``), without a detection in that view, matches unambiguously
-    (:func:`drop_inconsistent_pairs`); ``used``: (P, V) :func:`used_views`."""
+    ``pair_reclaim_nearer_only``), without a detection in that view, matches unambiguously, or (with
+    ``pair_cross_reclaim``) each of whose used detections a different person of at least as many
+    views matches so (:func:`drop_inconsistent_pairs`); ``used``: (P, V) :func:`used_views`."""
     P = len(edges)
     n_views = used.sum(1)
     proj, depth = cams.project(torch.as_tensor(tri.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
@@ -385,6 +394,7 @@ def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], e
         person_depth = np.nanmedian(joint_depth, axis=-1)  # (V, P) mm
     out = np.zeros(P, bool)
     for g in np.nonzero(pair)[0]:
+        claimants = {}  # view -> the person that claims g's detection there
         for v in np.nonzero(edges[g] >= 0)[0]:
             d = np.asarray(views[v].poses)[edges[g, v]]  # (J, 3)
             err = np.linalg.norm(proj[v] - d[None, :, :2], axis=-1)  # (P, J)
@@ -394,10 +404,16 @@ def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], e
             others = np.delete(med, [g, q])
             unambiguous = cfg.attach_ambiguity_ratio <= 0 or not len(others) or \
                 others.min() > cfg.attach_ambiguity_ratio * med[q]
-            if (med[q] <= cfg.view_outlier_px and not used[q, v] and n_views[q] > n_views[g] and unambiguous
+            if (med[q] <= cfg.view_outlier_px and not used[q, v] and unambiguous
                     and (person_depth[v, q] < person_depth[v, g] or not cfg.pair_reclaim_nearer_only)):
-                out[g] = True
-                break
+                claimants[int(v)] = q
+        if cfg.pair_reclaim and any(n_views[q] > n_views[g] for q in claimants.values()):
+            out[g] = True
+        elif cfg.pair_cross_reclaim:
+            seen = np.nonzero(used[g])[0]
+            cross = [claimants.get(int(v)) for v in seen]
+            out[g] = (len(seen) > 1 and None not in cross and len(set(cross)) == len(cross)
+                      and all(n_views[q] >= n_views[g] for q in cross))
     return out
 
 

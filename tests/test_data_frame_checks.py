@@ -1,0 +1,68 @@
+"""The boundary checks of Frame and ViewDetections, and of the prediction writer: wrong types and shapes
+get a DisposeInputError that names the field (never an AttributeError deep inside a method)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dispose.data.frames import Frame, ViewDetections
+from dispose.data.synthetic import SceneConfig, generate_frames
+from dispose.errors import DisposeInputError
+from dispose.pipeline.output import FramePrediction, read_predictions, write_predictions
+
+
+@pytest.fixture(scope="module")
+def frame():
+    return generate_frames(SceneConfig(num_people=(2, 2), num_views=3, seed=4), 1)[0]
+
+
+@pytest.mark.parametrize("index", ["a", None, 1.5, True])
+def test_a_frame_index_must_be_an_integer(frame, index):
+    with pytest.raises(DisposeInputError, match="Frame.index"):
+        Frame(index=index, cameras=frame.cameras, views=frame.views)
+
+
+def test_numpy_integer_indices_and_view_lists_are_taken(frame):
+    f = Frame(index=np.int64(3), cameras=frame.cameras, views=list(frame.views))
+    assert f.index == 3 and isinstance(f.views, tuple)
+
+
+@pytest.mark.parametrize("views", [[np.zeros((1, 15, 3))] * 3, None, "views"])
+def test_views_must_be_view_detections(frame, views):
+    with pytest.raises(DisposeInputError, match="Frame.views.*ViewDetections"):
+        Frame(index=0, cameras=frame.cameras, views=views)
+
+
+@pytest.mark.parametrize("cameras", [None, {"K": 1}])
+def test_cameras_must_be_cameras(frame, cameras):
+    with pytest.raises(DisposeInputError, match="Frame.cameras"):
+        Frame(index=0, cameras=cameras, views=frame.views)
+
+
+def test_float16_detections_are_stored_as_float64():
+    poses = (np.random.default_rng(0).uniform(0, 1000, (2, 15, 3))).astype(np.float16)
+    det = ViewDetections(poses=poses)
+    assert det.poses.dtype == np.float64 and np.allclose(det.poses, poses.astype(np.float64))
+    assert ViewDetections(poses=poses.astype(np.float32)).poses.dtype == np.float32  # kept as given
+
+
+@pytest.mark.parametrize("field, value", [("face", np.zeros((2, 4, 3))), ("face", np.zeros((1, 5, 3))),
+                                          ("face", np.zeros((2, 5, 2))), ("person_ids", np.zeros(3, int)),
+                                          ("face", "nose")])
+def test_per_detection_fields_must_have_one_row_per_detection(field, value):
+    with pytest.raises(DisposeInputError, match=f"ViewDetections.{field}"):
+        ViewDetections(poses=np.zeros((2, 15, 3)), **{field: value})
+
+
+def test_an_unknown_joint_set_is_refused():
+    with pytest.raises(DisposeInputError, match="source_joint_set.*body25"):
+        ViewDetections(poses=np.zeros((1, 15, 3)), source_joint_set="bogus")
+
+
+def test_the_writer_refuses_a_frame_given_twice(tmp_path):
+    pred = FramePrediction(0, np.zeros((1, 15, 3)), np.ones(1), np.ones((1, 15), bool))
+    with pytest.raises(DisposeInputError, match="frame 0 is given twice"):
+        write_predictions(tmp_path / "p.json", [pred, pred], "test")
+    assert not (tmp_path / "p.json").exists()
+    write_predictions(tmp_path / "p.json", [pred], "test")
+    assert [p.frame for p in read_predictions(tmp_path / "p.json")] == [0]
