@@ -5,6 +5,7 @@ import itertools
 import math
 
 import pytest
+import numpy as np
 import torch
 from hypothesis import given, settings
 from sinkhorn_problems import FINITE_EXTREME_SCORES, problem_plan, support_problems
@@ -177,6 +178,28 @@ def test_bad_input_raises():
         sparse_sinkhorn(torch.zeros(1), torch.tensor([[0, 0]]), torch.ones(2, 2, dtype=torch.long), 1)
     with pytest.raises(DisposeInputError, match="marginal"):
         SinkhornConfig(marginals="exact")
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(dustbin_prior=math.nan), "dustbin_prior"), (dict(dustbin_prior=math.inf), "dustbin_prior"),
+    (dict(dustbin_eps_mass=math.nan), "dustbin_eps_mass"), (dict(dustbin_eps_mass=-0.5), "dustbin_eps_mass"),
+    (dict(num_iters=2.5), "num_iters"), (dict(capacity=3.0), "capacity"),
+    (dict(num_nodes=[2.9, 1]), "num_nodes"), (dict(num_nodes=["a", 1]), "num_nodes"),
+    (dict(log_scores=np.zeros(2)), "log_scores"), (dict(log_scores=[0.0, 0.0]), "log_scores"),
+    (dict(edge_batch=torch.tensor([0.7, 0.0])), "edge_batch"),
+    (dict(edges=torch.zeros(2, 0, dtype=torch.long), num_nodes=[]), "edges"),
+])
+def test_bad_arguments_name_their_field_instead_of_giving_nan(kwargs, field):
+    """Every argument that could make the projection NaN, or be truncated silently, is refused."""
+    args = dict(log_scores=torch.zeros(2), edges=torch.tensor([[0, 0], [1, -1]]), num_nodes=[2, 1], num_iters=4,
+                capacity=3)
+    args.update(kwargs)
+    with pytest.raises(DisposeInputError) as info:
+        sparse_sinkhorn(args.pop("log_scores"), args.pop("edges"), args.pop("num_nodes"), args.pop("num_iters"), **args)
+    assert info.value.field == field and info.value.fix
+    ok = sparse_sinkhorn(torch.zeros(2), torch.tensor([[0, 0], [1, -1]]), np.array([2, 1]), 4, capacity=3,
+                         dustbin_eps_mass=0.0)  # numpy integer counts and a zero epsilon are fine
+    assert torch.isfinite(ok).all()
 
 
 def test_gradcheck():

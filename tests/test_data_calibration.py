@@ -220,3 +220,47 @@ def test_translations_not_in_mm_warn(tmp_path, native_json):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_calibration(native_json)
+
+
+@pytest.mark.parametrize("value, message", [
+    ("-0.3 0.1 0.002 -0.001 0.004", "must be a list of numbers, got str"),
+    ({"k1": -0.3}, "must be a list of numbers, got dict"),
+    (None, "must be a list of numbers, got NoneType"),
+    ([[-0.3, 0.1], [0.002, -0.001, 0.004]], "must be a flat list of numbers"),
+    ([-0.3, 0.1, 0.0], "expected 0, 4, 5 or 8 coefficients, got 3"),
+    ([-0.3, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0], "got 12 \\(thin-prism"),
+    ([-0.3, float("nan"), 0.0, 0.0], "NaN"),
+])
+def test_malformed_distortion_names_file_field_and_fix(tmp_path, native_json, data_root, value, message):
+    bad = _edited(tmp_path, native_json, _set(2, "dist", value))
+    with pytest.raises(DisposeInputError, match=message) as info:
+        load_calibration(bad)
+    assert info.value.field == "cameras[2].dist" and info.value.fix
+    fda = _edited(tmp_path, data_root / "shelf" / "openpose_body25" / "calibration_4da.json",
+                  lambda d: d["2"].__setitem__("distCoeff", value))
+    with pytest.raises(DisposeInputError, match=message) as info:
+        read_4da_calibration(fda)
+    assert info.value.field == "2.distCoeff"
+
+
+def test_zero_thin_prism_terms_are_taken_and_nested_lists_flattened(tmp_path, native_json):
+    d8 = [-0.3, 0.1, 0.002, -0.001, 0.004, 0.0, 0.0, 0.0]
+    for value in (d8 + [0.0] * 6, [d8]):
+        cams = load_calibration(_edited(tmp_path, native_json, _set(2, "dist", value)))
+        assert cams.dist[2].tolist() == pytest.approx(d8)
+
+
+@pytest.mark.parametrize("fmt, key", [("native", "distortion"), ("4da", "distCoef")])
+def test_a_misnamed_distortion_field_warns(tmp_path, native_json, data_root, fmt, key):
+    d5 = [-0.3, 0.1, 0.002, -0.001, 0.004]
+    if fmt == "native":
+        path = _edited(tmp_path, native_json, lambda d: (d["cameras"][2].pop("dist"), _set(2, key, d5)(d)))
+    else:
+        path = _edited(tmp_path, data_root / "shelf" / "openpose_body25" / "calibration_4da.json",
+                       lambda d: (d["2"].pop("distCoeff", None), d["2"].__setitem__(key, d5)))
+    with pytest.warns(UserWarning, match=f"camera '2' has no .* but a field '{key}'.*WITHOUT lens distortion"):
+        cams = load_calibration(path)
+    assert not cams.dist[2].any()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_calibration(native_json)  # the correctly named fields: no warning

@@ -66,3 +66,19 @@ def test_the_writer_refuses_a_frame_given_twice(tmp_path):
     assert not (tmp_path / "p.json").exists()
     write_predictions(tmp_path / "p.json", [pred], "test")
     assert [p.frame for p in read_predictions(tmp_path / "p.json")] == [0]
+
+
+def test_run_method_names_a_single_frame_passed_for_a_list(frame):
+    from dispose.pipeline.methods import make_method
+    from dispose.pipeline.run import run_method
+    with pytest.raises(DisposeInputError, match="got one Frame.*run_method\\(method, \\[frame\\]\\)"):
+        run_method(make_method("triangulate"), frame, progress=False)
+
+
+def test_one_camera_is_said_to_be_too_few_for_any_method(frame):
+    from dispose.pipeline.methods import make_method
+    from dispose.pipeline.run import run_method
+    one = Frame(index=0, cameras=frame.cameras.subset([0]), views=frame.views[:1])
+    with pytest.warns(UserWarning, match="no method can triangulate a person from a single view"):
+        preds, _ = run_method(make_method("dispose-stage1"), [one], progress=False)
+    assert preds[0].poses.shape[0] == 0

@@ -162,3 +162,44 @@ def test_create_broadcasts_one_distortion_and_checks_names():
         with pytest.raises(DisposeInputError, match=message) as e:
             Cameras.create(K, R, t, names=names)
         assert e.value.field == "names"
+
+
+@pytest.mark.parametrize("world", ["y up", "z down"])
+def test_a_world_that_is_not_z_up_warns(world):
+    import warnings
+    from ring_rigs import ring_cams
+    cams = ring_cams(4)
+    # world' = M world: y up maps z to y, z down turns the world over; x_cam = R M^T X' + t
+    M = torch.tensor([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]] if world == "y up" else [[1.0, 0, 0], [0, -1, 0], [0, 0, -1]],
+                     dtype=torch.float64)
+    with pytest.warns(UserWarning, match="not along \\+z: dispose expects a z-up world"):
+        Cameras.create(cams.K, cams.R @ M.T, cams.t, None, image_size=cams.image_size)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Cameras.create(cams.K, cams.R, cams.t, None, image_size=cams.image_size)
+
+
+def test_cameras_looking_down_steeply_from_one_side_do_not_warn():
+    import warnings
+    eye = torch.tensor([[-4000.0, -500.0, 6000.0], [-4000.0, 500.0, 6000.0]], dtype=torch.float64)
+    target = torch.tensor([[-2500.0, 0.0, 0.0]], dtype=torch.float64).expand(2, 3)  # ~76 degrees down
+    cams = Cameras.from_lookat(eye, target, 1000.0, (1000, 800))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Cameras.create(cams.K, cams.R, cams.t, None, image_size=cams.image_size)
+
+
+def test_create_takes_reversed_arrays_and_refuses_complex_or_empty_input():
+    from dispose.errors import DisposeInputError
+    K = np.array([[[1000.0, 0, 500], [0, 1000.0, 400], [0, 0, 1]]] * 2)
+    R = np.stack([np.eye(3)] * 2)
+    t = np.array([[0, 0, 4000.0], [1000, 0, 4000.0]])
+    with pytest.warns(UserWarning, match="z-up"):  # these cameras look along +z
+        cams = Cameras.create(K, R, t, None, image_size=np.array([[800, 1000]] * 2)[:, ::-1])  # negative strides
+        assert cams.image_size[0].tolist() == [1000, 800]
+        with pytest.raises(DisposeInputError, match="K is not numeric \\(complex"):
+            Cameras.create(K.astype(complex), R, t, None)
+        with pytest.raises(DisposeInputError, match="dist has shape \\(3,\\)"):
+            Cameras.create(K, R, t, np.zeros(3))
+    with pytest.raises(DisposeInputError, match="no camera"):
+        Cameras.create(np.zeros((0, 3, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), None, image_size=np.zeros((0, 2)))

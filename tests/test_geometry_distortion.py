@@ -38,3 +38,36 @@ def test_far_points_stay_finite():
     dist = torch.tensor([-0.4, 0.2, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0], dtype=torch.float64)
     assert torch.isfinite(distort_normalized(xy, dist)).all()
     assert torch.isfinite(undistort_normalized(xy, dist)).all()
+
+
+def _wide_lens_grid():
+    """A 1920 x 1080 wide lens (f = 878 px, k1 = -0.31: an acceptance check's camera) and a grid of
+    its pixels up to the corners, as distorted normalised coordinates."""
+    import numpy as np
+    K = np.array([[878.0, 0, 960], [0, 878.0, 540], [0, 0, 1]])
+    d5 = np.array([-0.310, 0.106, 0.002, -0.001, 0.004])
+    u, v = np.meshgrid(np.linspace(0, 1919, 49), np.linspace(0, 1079, 28))
+    uv = np.stack([u.ravel(), v.ravel()], -1)
+    return K, d5, uv, torch.tensor((uv - K[:2, 2]) / K[0, 0])
+
+
+def test_undistortion_converges_at_the_corners_of_a_wide_lens():
+    import cv2
+    import numpy as np
+    K, d5, uv, xy_d = _wide_lens_grid()
+    dist = torch.tensor([*d5, 0.0, 0.0, 0.0], dtype=torch.float64)
+    xy = undistort_normalized(xy_d, dist)
+    # oracle: OpenCV's forward model maps the undistorted rays back onto the pixels
+    rays = np.concatenate([xy.numpy(), np.ones((len(xy), 1))], -1)
+    proj, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K, d5)
+    assert np.abs(proj[:, 0] - uv).max() < 1e-6
+    # the fixed point alone (the release's scheme) is far off there: the Newton steps do the work
+    alone = undistort_normalized(xy_d, dist, newton_steps=0)
+    assert float((distort_normalized(alone, dist) - xy_d).norm(dim=-1).max()) * K[0, 0] > 10
+
+
+def test_newton_steps_keep_the_gradient():
+    _, d5, _, xy_d = _wide_lens_grid()
+    dist = torch.tensor([*d5, 0.0, 0.0, 0.0], dtype=torch.float64, requires_grad=True)
+    xy_d = xy_d[::97].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda a, b: undistort_normalized(a, b), (xy_d, dist))

@@ -112,10 +112,21 @@ class SinkhornConfig:
 
     def __post_init__(self) -> None:
         check_choice(self.marginals, MARGINAL_MODES, "marginals", "marginal mode")
+        for name in ("num_iters", "num_iters_step", "capacity"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise DisposeInputError(f"{name} must be an integer, got {value!r}", field=name,
+                                        fix="use the release's 4 sweeps, 2 per step and capacity 10")
         if self.num_iters < 0 or self.num_iters_step < 0:
             raise DisposeInputError("iteration counts must be >= 0", field="num_iters", fix="use 4 and 2")
         if self.capacity < 1:
             raise DisposeInputError("capacity must be >= 1", field="capacity", fix="use 10")
+        if not math.isfinite(float(self.dustbin_prior)):
+            raise DisposeInputError(f"dustbin_prior must be finite, got {self.dustbin_prior!r}", field="dustbin_prior",
+                                    fix="use the release's 0.6607 (or 0 for none)")
+        if not (math.isfinite(float(self.dustbin_eps_mass)) and self.dustbin_eps_mass >= 0):
+            raise DisposeInputError(f"dustbin_eps_mass must be finite and >= 0, got {self.dustbin_eps_mass!r}",
+                                    field="dustbin_eps_mass", fix="use the release's 1e-3")
 
     @classmethod
     def paper(cls) -> SinkhornConfig:
@@ -156,7 +167,18 @@ class EdgeSupport:
                                     field="edges", fix="pass node indices per view with -1 for the dustbin")
         edges = edges.long()
         device = edges.device
-        counts = torch.as_tensor(num_nodes, dtype=torch.long, device=device)
+        if edges.shape[1] == 0:
+            raise DisposeInputError("edges have no view column (V = 0)", field="edges", fix="pass an (E, V) table, V >= 1")
+        try:
+            raw = np.asarray(num_nodes.cpu() if isinstance(num_nodes, torch.Tensor) else num_nodes)
+        except (TypeError, ValueError) as e:
+            raise DisposeInputError(f"num_nodes is not numeric ({e})", field="num_nodes",
+                                    fix="give one integer count per view") from None
+        if not np.issubdtype(raw.dtype, np.number) or np.issubdtype(raw.dtype, np.complexfloating) or \
+                (raw.size and not np.array_equal(raw, np.round(raw))):
+            raise DisposeInputError(f"num_nodes must be integer counts, got {raw.tolist()!r:.80}", field="num_nodes",
+                                    fix="give one integer count per view")
+        counts = torch.as_tensor(raw.astype(np.int64), device=device)
         if counts.dim() == 1:
             counts = counts[None]
         if counts.dim() != 2 or counts.shape[1] != edges.shape[1]:
@@ -172,7 +194,11 @@ class EdgeSupport:
                 raise DisposeInputError(f"{B} frames need an edge_batch", field="edge_batch",
                                         fix="pass the frame index of every edge")
             edge_batch = torch.zeros(edges.shape[0], dtype=torch.long, device=device)
-        edge_batch = torch.as_tensor(edge_batch, device=device).long()
+        edge_batch = torch.as_tensor(edge_batch, device=device)
+        if edge_batch.is_floating_point() or edge_batch.is_complex() or edge_batch.dtype == torch.bool:
+            raise DisposeInputError(f"edge_batch must hold integer frame indices, got {edge_batch.dtype}",
+                                    field="edge_batch", fix="pass a long tensor: the frame of every edge")
+        edge_batch = edge_batch.long()
         if edge_batch.shape != (edges.shape[0],):
             raise DisposeInputError(f"edge_batch must have shape ({edges.shape[0]},), got "
                                     f"{tuple(edge_batch.shape)}", field="edge_batch", fix="one frame per edge")
@@ -422,6 +448,9 @@ def sparse_sinkhorn(log_scores: torch.Tensor, edges: torch.Tensor, num_nodes: Se
     >>> [round(float(v), 3) for v in x]  # x1 + x2 = x1 + x3 = 1 with x = (ab, a, b): a = b = 0.618
     [0.382, 0.618, 0.618]
     """
+    if not isinstance(log_scores, torch.Tensor) or not log_scores.is_floating_point():
+        raise DisposeInputError(f"log_scores must be a float torch tensor, got {_describe(log_scores)}",
+                                field="log_scores", fix="pass torch.as_tensor(scores, dtype=torch.float64)")
     cfg = SinkhornConfig(num_iters=num_iters, capacity=SinkhornConfig.capacity if capacity is None else capacity,
                          dustbin_prior=dustbin_prior, dustbin_eps_mass=dustbin_eps_mass, marginals=marginals,
                          fallback_edge=fallback_edge)

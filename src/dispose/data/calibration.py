@@ -97,6 +97,45 @@ def _array(value: Any, shape: tuple[int, ...], path: Path, field: str) -> np.nda
     return arr.reshape(shape)
 
 
+def _warn_unread_distortion(entry: Any, read: Sequence[str], path: Path, where: str) -> None:
+    """Warn when a camera entry lacks the format's distortion fields ``read`` but holds a key that looks
+    like one (e.g. ``distortion`` or ``distCoef`` where the format reads ``dist``): it would be ignored and
+    the camera taken without distortion."""
+    if not isinstance(entry, dict) or all(k in entry for k in read):
+        return
+    odd = [k for k in entry if k not in read and "dist" in str(k).lower()]
+    if odd:
+        warnings.warn(f"{path}: camera '{where}' has no {' / '.join(read)} but a field {odd[0]!r}, which this "
+                      f"format does not read: the camera is taken WITHOUT lens distortion (rename the field to "
+                      f"{read[0]!r} if it holds the coefficients)", stacklevel=3)
+
+
+DIST_SIZES = (0, 4, 5, 8)  # OpenCV distortion vectors this project models (k1 k2 p1 p2 [k3 [k4 k5 k6]])
+DIST_FIX = "write a list of 4, 5 or 8 numbers in the OpenCV order k1 k2 p1 p2 k3 k4 k5 k6 (or leave it out: none)"
+
+
+def _dist_vector(value: Any, path: Path, field: str) -> np.ndarray:
+    """An OpenCV distortion list (flat or nested, e.g. ``[[k1, ...]]``) as the (8,) float64 vector.
+
+    12 or 14 coefficients (OpenCV's thin-prism and tilt terms) are taken when those extra terms are 0.
+    """
+    if not isinstance(value, (list, tuple)):
+        raise DisposeInputError(f"must be a list of numbers, got {type(value).__name__} {value!r:.60}", file=path,
+                                field=field, fix=DIST_FIX)
+    try:
+        d = np.asarray(value, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise DisposeInputError(f"must be a flat list of numbers, got {value!r:.80}", file=path, field=field,
+                                fix=DIST_FIX) from None
+    if d.size in (12, 14) and np.isfinite(d).all() and not d[8:].any():
+        d = d[:8]
+    if d.size not in DIST_SIZES:
+        extra = " (thin-prism and tilt terms are not modelled)" if d.size in (12, 14) else ""
+        raise DisposeInputError(f"expected 0, 4, 5 or 8 coefficients, got {d.size}{extra}", file=path, field=field,
+                                fix=DIST_FIX)
+    return np.concatenate([_array(d, (d.size,), path, field), np.zeros(8 - d.size)])
+
+
 def _rotation(value: Any, path: Path, field: str) -> np.ndarray:
     R = _array(value, (3, 3), path, field)
     err = float(rotation_error(torch.from_numpy(R)))
@@ -220,6 +259,7 @@ def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Se
         K = _intrinsics(fx, fy, cx, cy)
         R = _rotation(_get(entry, "R", path, name), path, f"{name}.R")
         T = _array(_get(entry, "T", path, name), (3,), path, f"{name}.T")
+        _warn_unread_distortion(entry, ("k", "p"), path, name)
         k = _array(entry.get("k", [0.0, 0.0, 0.0]), (3,), path, f"{name}.k")
         p = _array(entry.get("p", [0.0, 0.0]), (2,), path, f"{name}.p")
         Ks.append(K)
@@ -281,6 +321,7 @@ def read_panoptic_calibration(path: str | Path, cameras: Sequence[str] | None = 
         Ks.append(_array(_get(entry, "K", path, where), (3, 3), path, f"{where}.K"))
         Rs.append(_rotation(_get(entry, "R", path, where), path, f"{where}.R") @ M.T)
         ts.append(_array(_get(entry, "t", path, where), (3,), path, f"{where}.t") * CM_TO_MM)
+        _warn_unread_distortion(entry, ("distCoef",), path, name)
         d5 = _array(entry.get("distCoef", [0.0] * 5), (5,), path, f"{where}.distCoef")
         dists.append(np.concatenate([d5, np.zeros(3)]))
         if "resolution" in entry:
@@ -305,11 +346,9 @@ def read_4da_calibration(path: str | Path, camera_ids: Sequence[str] | None = No
         RT = _array(_get(entry, "RT", path, name), (3, 4), path, f"{name}.RT")
         Rs.append(_rotation(RT[:, :3], path, f"{name}.RT[:, :3]"))
         ts.append(RT[:, 3] * M_TO_MM)
-        dist = np.zeros(8)
-        if "distCoeff" in entry:
-            d = np.asarray(entry["distCoeff"], dtype=np.float64).ravel()
-            dist[: min(8, d.size)] = _array(d[:8], (min(8, d.size),), path, f"{name}.distCoeff")
-        dists.append(dist)
+        _warn_unread_distortion(entry, ("distCoeff",), path, name)
+        dists.append(_dist_vector(entry["distCoeff"], path, f"{name}.distCoeff") if "distCoeff" in entry
+                     else np.zeros(8))
         sizes.append(_array(_get(entry, "imgSize", path, name), (2,), path, f"{name}.imgSize"))
     return _make(path, Ks, Rs, ts, dists, sizes, names, where=str, size_key="imgSize")
 
@@ -357,11 +396,8 @@ def read_native_calibration(path: str | Path, camera_ids: Sequence[str] | None =
         Ks.append(_array(_get(e, "K", path, where), (3, 3), path, f"{where}.K"))
         Rs.append(_rotation(_get(e, "R", path, where), path, f"{where}.R"))
         ts.append(_array(_get(e, "t", path, where), (3,), path, f"{where}.t"))
-        d = np.asarray(e.get("dist", []), dtype=np.float64).ravel()
-        if d.size not in (0, 4, 5, 8):
-            raise DisposeInputError(f"expected 0, 4, 5 or 8 coefficients, got {d.size}", file=path,
-                                    field=f"{where}.dist", fix="use the OpenCV order k1 k2 p1 p2 k3 k4 k5 k6")
-        dists.append(np.concatenate([_array(d, (d.size,), path, f"{where}.dist"), np.zeros(8 - d.size)]))
+        _warn_unread_distortion(e, ("dist",), path, name)
+        dists.append(_dist_vector(e["dist"], path, f"{where}.dist") if "dist" in e else np.zeros(8))
         sizes.append(_array(_get(e, "image_size", path, where), (2,), path, f"{where}.image_size"))
     return _make(path, Ks, Rs, ts, dists, sizes, names)
 

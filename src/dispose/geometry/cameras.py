@@ -78,6 +78,12 @@ INTRINSICS_TOLERANCE = 1e-6
 # translations are not in millimetres (e.g. metres), and a warning says so.
 MIN_CAMERA_SPREAD_MM = 20.0
 
+# ours: the world is taken to be z up (docs/conventions.md). Upright cameras show it: the mean over cameras
+# of each image's up direction (-(row 1 of R)) in world coordinates is long (they agree) and points along +z;
+# when it is this long but within UP_MAX_Z_SHARE of its length from +z (y up, z down), a warning says so.
+UP_MIN_AGREEMENT = 0.7
+UP_MAX_Z_SHARE = 0.2
+
 
 def rotation_error(R: torch.Tensor) -> torch.Tensor:
     """(...) the larger of max |R R^T - I| and |det R - 1| of (..., 3, 3) matrices (0 for a rotation)."""
@@ -105,6 +111,12 @@ def camera_spread_mm(R: torch.Tensor, t: torch.Tensor) -> float:
     return float((centres - centres.mean(0)).norm(dim=1).max())
 
 
+def mean_image_up(R: torch.Tensor) -> torch.Tensor:
+    """(3,) mean over the (V, 3, 3) world-to-camera rotations of each image's up direction (-y of the
+    OpenCV camera axes) in world coordinates; about (0, 0, cos tilt) for upright cameras in a z-up world."""
+    return -R[:, 1, :].mean(0)
+
+
 def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist: torch.Tensor,
                         image_size: torch.Tensor, names: Sequence[str], source: str = "") -> None:
     """The checks of :meth:`Cameras.create` on arrays of the right shapes (errors name the camera)."""
@@ -128,6 +140,14 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
         if not bool((image_size[v] > 0).all()):
             raise DisposeInputError(f"camera '{names[v]}': image size must be positive, got {image_size[v].tolist()}",
                                     file=where, field=f"image_size[{v}]", fix="give (width, height) in pixels")
+    up = mean_image_up(R)
+    length = float(up.norm())
+    if length > UP_MIN_AGREEMENT and float(up[2]) < UP_MAX_Z_SHARE * length:
+        warnings.warn(f"{source + ': ' if source else ''}the cameras' images point up along "
+                      f"({', '.join(f'{float(x):+.2f}' for x in up / length)}) in world coordinates, not along +z: "
+                      "dispose expects a z-up world (the completion of joints seen in one view and the anatomy "
+                      "checks use it); rotate the calibration so that z points up (docs/conventions.md), "
+                      "unless these cameras look straight down", stacklevel=3)
     spread = camera_spread_mm(R, t)
     if spread < MIN_CAMERA_SPREAD_MM:
         warnings.warn(f"{source + ': ' if source else ''}the camera centres lie within {spread:.3g} mm of their mean: "
@@ -136,12 +156,20 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
 
 
 def _as_tensor(value, name: str, dtype: torch.dtype, source: str) -> torch.Tensor:
+    """``value`` (array, tensor or nested lists; any strides) as a ``dtype`` tensor; complex or
+    non-numeric input is an error naming ``name``."""
+    fix = "give real numbers (numpy array, torch tensor or nested lists)"
     try:
-        return torch.as_tensor(np.asarray(value, dtype=np.float64) if not isinstance(value, torch.Tensor) else value,
-                               dtype=dtype)
+        if isinstance(value, torch.Tensor):
+            if value.is_complex():
+                raise TypeError(f"complex {value.dtype}")
+            return value.to(dtype)
+        arr = np.asarray(value)
+        if np.iscomplexobj(arr):
+            raise TypeError(f"complex {arr.dtype}")
+        return torch.as_tensor(np.ascontiguousarray(arr, dtype=np.float64), dtype=dtype)
     except (TypeError, ValueError) as e:
-        raise DisposeInputError(f"{name} is not numeric ({e})", file=source or None, field=name,
-                                fix="give numbers (numpy array, torch tensor or nested lists)") from None
+        raise DisposeInputError(f"{name} is not numeric ({e})", file=source or None, field=name, fix=fix) from None
 
 
 def _need_shape(arr: torch.Tensor, shape: tuple[int, ...], name: str, source: str, fix: str) -> None:
@@ -212,6 +240,9 @@ class Cameras:
         K = _as_tensor(K, "K", dtype, source)
         V = K.shape[0] if K.ndim == 3 else 0  # V = 0 never matches: the shape error below
         _need_shape(K, (V, 3, 3), "K", source, "one 3x3 K per camera, stacked: np.stack([K0, K1, ...])")
+        if V == 0:
+            raise DisposeInputError("no camera (K has shape (0, 3, 3))", file=source or None, field="K",
+                                    fix="give at least one camera")
         R = _as_tensor(R, "R", dtype, source)
         _need_shape(R, (V, 3, 3), "R", source, "one 3x3 world-to-camera rotation per camera, stacked")
         t = _as_tensor(t, "t", dtype, source)
@@ -220,9 +251,10 @@ class Cameras:
         d = torch.zeros(V, 8, dtype=dtype)
         if dist is not None:
             dist = _as_tensor(dist, "dist", dtype, source)
+            given = tuple(dist.shape)
             dist = dist.expand(V, -1) if dist.ndim == 1 else dist  # one set for every camera
             if dist.numel() % max(V, 1) or dist.shape[0] != V or dist.reshape(V, -1).shape[1] not in (4, 5, 8):
-                raise DisposeInputError(f"dist has shape {tuple(dist.shape)}", file=source or None, field="dist",
+                raise DisposeInputError(f"dist has shape {given}", file=source or None, field="dist",
                                         fix="give (V, 4 | 5 | 8) OpenCV coefficients (k1 k2 p1 p2 [k3 ...]), or one "
                                             "set for all cameras")
             dist = dist.reshape(V, -1)

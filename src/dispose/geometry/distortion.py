@@ -24,19 +24,68 @@ MIN_DENOMINATOR = 1e-6  # guard for the rational denominator
 # cv2.undistortPoints default criteria also use 5). 10 costs little more and
 # converges to < 1e-3 px for the strong Panoptic distortions.
 DEFAULT_UNDISTORT_ITERS = 10
+# ours: Newton steps after the fixed-point iterations. Near the corners of a wide lens (k1 ~ -0.3,
+# f ~ 900 px at 1920 x 1080) the fixed point oscillates (100 px off after 200 iterations, as
+# cv2.undistortPoints); Newton on distort(x) = x_d converges there. A step is kept only where it
+# lowers the residual, so points it cannot improve keep the fixed-point estimate.
+DEFAULT_NEWTON_STEPS = 6
+CONVERGED_RESIDUAL = 1e-12  # normalised units (1e-9 px at f = 1000 px): no Newton step needed
 
 
 def _radial_tangential(xy: torch.Tensor, dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    radial, delta, _ = _radial_tangential_terms(xy, dist)
+    return radial, delta
+
+
+def _radial_tangential_terms(xy: torch.Tensor, dist: torch.Tensor
+                             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(radial (*,), tangential (*, 2), d radial / d r2 (*,), 0 where a guard clamps)."""
     x, y = xy[..., 0], xy[..., 1]
     k1, k2, p1, p2, k3, k4, k5, k6 = dist.unbind(-1)
-    r2 = (x * x + y * y).clamp(max=MAX_R2)
+    r2_raw = x * x + y * y
+    r2 = r2_raw.clamp(max=MAX_R2)
     num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-    den = torch.where(den.abs() < MIN_DENOMINATOR, torch.full_like(den, MIN_DENOMINATOR), den)
-    radial = (num / den).clamp(-MAX_RADIAL, MAX_RADIAL)
+    small = den.abs() < MIN_DENOMINATOR
+    den = torch.where(small, torch.full_like(den, MIN_DENOMINATOR), den)
+    ratio = num / den
+    radial = ratio.clamp(-MAX_RADIAL, MAX_RADIAL)
+    d_num = k1 + r2 * (2 * k2 + 3 * r2 * k3)
+    d_den = k4 + r2 * (2 * k5 + 3 * r2 * k6)
+    d_radial = (d_num - ratio * d_den) / den
+    guarded = small | (r2_raw > MAX_R2) | (ratio.abs() > MAX_RADIAL)
+    d_radial = torch.where(guarded, torch.zeros_like(d_radial), d_radial)
     dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return radial, torch.stack([dx, dy], dim=-1)
+    return radial, torch.stack([dx, dy], dim=-1), d_radial
+
+
+def _newton_step(xy: torch.Tensor, xy_d: torch.Tensor, dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """One Newton step on ``distort(xy) = xy_d``: (the new estimate, its residual norm (*,)).
+
+    Jacobian of the model (module docstring), with ``R' = d radial / d r2`` and ``d r2 = 2 (x dx + y dy)``::
+
+        J = [[R + 2 x^2 R' + 2 p1 y + 6 p2 x,  2 x y R' + 2 p1 x + 2 p2 y],
+             [2 x y R' + 2 p1 x + 2 p2 y,      R + 2 y^2 R' + 6 p1 y + 2 p2 x]]
+    """
+    x, y = xy[..., 0], xy[..., 1]
+    p1, p2 = dist[..., 2], dist[..., 3]
+    radial, delta, d_radial = _radial_tangential_terms(xy, dist)
+    res = xy * radial.unsqueeze(-1) + delta - xy_d  # (*, 2)
+    a = radial + 2 * x * x * d_radial + 2 * p1 * y + 6 * p2 * x
+    b = 2 * x * y * d_radial + 2 * p1 * x + 2 * p2 * y
+    d = radial + 2 * y * y * d_radial + 6 * p1 * y + 2 * p2 * x
+    det = a * d - b * b
+    ok = det.abs() > MIN_DENOMINATOR
+    det = torch.where(ok, det, torch.ones_like(det))
+    step = torch.stack([(d * res[..., 0] - b * res[..., 1]) / det, (a * res[..., 1] - b * res[..., 0]) / det], -1)
+    step = torch.where(ok.unsqueeze(-1), step, torch.zeros_like(step))
+    return xy - step, res.norm(dim=-1)
+
+
+def _residual(xy: torch.Tensor, xy_d: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+    radial, delta = _radial_tangential(xy, dist)
+    return (xy * radial.unsqueeze(-1) + delta - xy_d).norm(dim=-1)
 
 
 def distort_normalized(xy: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
@@ -57,13 +106,16 @@ def distort_normalized(xy: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
 
 
 def undistort_normalized(xy_d: torch.Tensor, dist: torch.Tensor,
-                         num_iters: int = DEFAULT_UNDISTORT_ITERS) -> torch.Tensor:
-    """Invert :func:`distort_normalized` by fixed-point iteration (as cv2.undistortPoints).
+                         num_iters: int = DEFAULT_UNDISTORT_ITERS,
+                         newton_steps: int = DEFAULT_NEWTON_STEPS) -> torch.Tensor:
+    """Invert :func:`distort_normalized`: fixed-point iteration (as cv2.undistortPoints), then
+    safeguarded Newton steps (each kept only where it lowers the residual ``|distort(x) - x_d|``).
 
     Args:
         xy_d: (*, 2) distorted normalised coordinates ``K^-1 [u v 1]``.
         dist: (*, 8) coefficients, broadcastable.
         num_iters: fixed-point iterations.
+        newton_steps: Newton steps after them (0 = the fixed point alone, as the release).
 
     Returns:
         (*, 2) undistorted normalised coordinates (``xy_d`` itself for all-zero coefficients that
@@ -75,4 +127,10 @@ def undistort_normalized(xy_d: torch.Tensor, dist: torch.Tensor,
     for _ in range(num_iters):
         radial, delta = _radial_tangential(xy, dist)
         xy = (xy_d - delta) / radial.unsqueeze(-1)
+    for _ in range(newton_steps):
+        new, res = _newton_step(xy, xy_d, dist)
+        if not res.numel() or float(res.max()) <= CONVERGED_RESIDUAL:
+            break
+        better = (_residual(new, xy_d, dist) < res) & torch.isfinite(new).all(-1)
+        xy = torch.where(better.unsqueeze(-1), new, xy)
     return xy

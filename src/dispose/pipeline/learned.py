@@ -121,7 +121,10 @@ class Stage1Method:
         lo, hi = self.trained_views
         for V in sorted({f.num_views for f in frames} - self.views_seen):
             self.views_seen.add(V)
-            if not lo <= V <= hi:
+            if V < 2:
+                warnings.warn(f"{V} camera: no method can triangulate a person from a single view (dispose needs "
+                              "at least two calibrated cameras that see the same people)", stacklevel=3)
+            elif not lo <= V <= hi:
                 slow = " and, above 10 cameras, takes seconds per frame on a CPU" if V > hi else ""
                 warnings.warn(f"the shipped Stage I checkpoint was trained on {lo}-{hi} cameras; with {V} it may "
                               f"miss people{slow}: for this rig use --method mvpose (or mvpose+stage2), or train "

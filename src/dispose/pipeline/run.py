@@ -106,6 +106,9 @@ def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, d
     ``batch_frames`` frames (1 = frame by frame). Frames built in Python get the readers' range
     warnings first; then (``check_result``) :func:`warn_about_result`. ``on_chunk`` receives each
     chunk's predictions, in frame order, as soon as they are done (to save them as a run goes)."""
+    if isinstance(frames, Frame):
+        raise DisposeInputError("frames must be a sequence of Frame, got one Frame", field="frames",
+                                fix="pass a list, e.g. run_method(method, [frame]), or call method(frame) for one")
     check_in_memory_inputs(frames)
     out: list[FramePrediction] = []
     t0 = time.perf_counter()
