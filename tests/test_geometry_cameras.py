@@ -203,3 +203,11 @@ def test_create_takes_reversed_arrays_and_refuses_complex_or_empty_input():
             Cameras.create(K, R, t, np.zeros(3))
     with pytest.raises(DisposeInputError, match="no camera"):
         Cameras.create(np.zeros((0, 3, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), None, image_size=np.zeros((0, 2)))
+
+
+def test_create_refuses_repeated_camera_names():
+    from dispose.errors import DisposeInputError
+    from ring_rigs import ring_cams
+    cams = ring_cams(3)
+    with pytest.raises(DisposeInputError, match="\\['a'\\] appear more than once"):
+        Cameras.create(cams.K, cams.R, cams.t, None, image_size=cams.image_size, names=["a", "b", "a"])

@@ -10,8 +10,8 @@ import torch
 from dispose.assignment.types import Association
 from dispose.pipeline.methods import PipelineConfig, poses_from_association
 from dispose.data.frames import ViewDetections
-from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, drop_inconsistent_pairs, drop_unused_views,
-                                                triangulate_people)
+from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, drop_inconsistent_pairs, drop_unseen_pairs,
+                                                drop_unused_views, triangulate_people)
 from solvers_scene import make_views, random_people
 
 CFG = PoseTriangulationConfig()
@@ -167,3 +167,28 @@ def test_the_pipeline_rebuilds_the_two_split_people():
     kept = replace(tri, pair_cross_reclaim=False)
     pred = poses_from_association(cams, views, _association([a, b, cross]), replace(PipelineConfig(), triangulation=kept), 0)
     assert pred.poses.shape[0] == 3
+
+
+UNSEEN = replace(CFG, pair_unseen_views=2)  # opt-in
+
+
+def _unseen(cams, views, rows, cfg=UNSEEN) -> list[list[int]]:
+    assoc = _association(rows)
+    return drop_unseen_pairs(cams, views, assoc, triangulate_people(cams, views, assoc, cfg), cfg).edges.tolist()
+
+
+def test_a_pair_that_no_other_camera_detects_is_removed(ring_cameras, rng):
+    # person 2 is detected by cameras 0 and 1 only, although cameras 2-4 see it: nothing is near its
+    # projection there (as for two cameras whose files were swapped)
+    views = make_views(ring_cameras, random_people(rng, 3), rng, hidden={v: [2] for v in (2, 3, 4)})
+    full, pair = _row(views, 0, range(5)), _row(views, 2, (0, 1))
+    assert _unseen(ring_cameras, views, [full, pair]) == [full]
+    assert _unseen(ring_cameras, views, [full, pair], CFG) == [full, pair]  # off by default
+    assert _unseen(ring_cameras, views, [full, pair], replace(CFG, pair_unseen_views=4)) == [full, pair]  # 3 unseen
+
+
+def test_a_pair_whose_other_cameras_have_a_detection_near_stays(ring_cameras, rng):
+    # its own detections in cameras 2-4 are there (left over: the attach step would give them): it is seen
+    views = make_views(ring_cameras, random_people(rng, 2), rng)
+    full, pair = _row(views, 0, range(5)), _row(views, 1, (0, 1))
+    assert _unseen(ring_cameras, views, [full, pair]) == [full, pair]

@@ -5,8 +5,9 @@ Usage: ``python docs/scripts/two_view_people.py [METHODS [SETTINGS]]`` (default 
 Settings: ``off`` (no check), ``error`` (only the reprojection-error test, ``pair_outlier_px``),
 ``nearer`` (that test and the reclaim by a person of more views only when it is nearer to the
 camera, ``pair_reclaim_nearer_only=True``), ``no-cross`` (all but the crossed-pair test,
-``pair_cross_reclaim=False``), ``on`` (the shipped check: the reclaim by any such person and the
-crossed-pair test).
+``pair_cross_reclaim=False``), ``unseen`` (the shipped checks and the opt-in final test of pairs that
+other cameras should see but do not detect, ``pair_unseen_views=2``), ``on`` (the shipped checks: the
+reclaim by any such person and the crossed-pair test).
 Data: Shelf test frames (real BODY25, PCP),
 ``dispose eval panoptic --simulate-detections 0`` and ``dispose eval synthetic`` frames (mAP, Recall@500,
 MPJPE), a synthetic crowd (150 frames, 4-6 people >= 35 cm apart on 2.5 x 2.5 m, seed 77) and
@@ -82,7 +83,8 @@ def counts_text(frames, preds) -> str:
 
 SETTINGS = {"off": dict(pair_outlier_px=0.0, pair_reclaim=False, pair_cross_reclaim=False),
             "error": dict(pair_reclaim=False, pair_cross_reclaim=False),
-            "nearer": dict(pair_reclaim_nearer_only=True), "no-cross": dict(pair_cross_reclaim=False), "on": {}}
+            "nearer": dict(pair_reclaim_nearer_only=True), "no-cross": dict(pair_cross_reclaim=False),
+            "unseen": dict(pair_unseen_views=2), "on": {}}
 methods = (sys.argv[1] if len(sys.argv) > 1 else "compose,mvpose,dispose-stage1,dispose").split(",")
 settings = (sys.argv[2] if len(sys.argv) > 2 else ",".join(SETTINGS)).split(",")
 

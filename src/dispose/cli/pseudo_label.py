@@ -9,7 +9,7 @@ from dispose.cli.common import check_output_dir, check_recording_files, parse_im
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.data.recording import NO_LIMIT, load_recording_frames, source_fingerprint
-from dispose.data.user_detections import poorly_used_cameras, unused_cameras_text
+from dispose.data.user_detections import poorly_used_cameras, scale_hint, torso_length_estimate, unused_cameras_text
 from dispose.errors import DisposeInputError
 from dispose.fileio import changed_files
 from dispose.pipeline.methods import PipelineConfig, make_solver
@@ -175,7 +175,7 @@ def run(args) -> int:
     print(f"labelled {summary.num_frames} frames ({summary.num_skipped} already done) in {summary.seconds:.1f} s")
     seen = frames_seen_twice(frames)
     if not summary.num_people and seen:
-        warnings.warn(nobody_found_text(seen))
+        warnings.warn(nobody_found_text(seen, scale_hint(torso_length_estimate(frames))))
     bad = poorly_used_cameras(frames[0].cameras.names, *summary.camera_use)
     if bad:
         warnings.warn(unused_cameras_text(bad, done="labelled"))

@@ -211,6 +211,59 @@ def check_camera_frames(frames: Sequence[Frame], cams: Cameras, source: Path | s
 # where people were found) below this fraction of the median camera's share does not fit the rest of
 # the rig (fitting cameras on Shelf: 0.76-0.90 of their detections, on Panoptic 0.96-1.0; a rescaled K or
 # swapped detection files: 0.0-0.2)
+# ours (torso_length_estimate): the scale check when nobody is found. A detection pair of two cameras
+# counts when its neck and mid-hip reproject within this many px in both views (a pair of two people
+# rarely fits both joints' epipolar lines), over at most this many frames and camera pairs
+SCALE_PAIR_MAX_PX = 8.0
+SCALE_MAX_FRAMES = 20
+SCALE_MAX_CAMERA_PAIRS = 10
+SCALE_MIN_PAIRS = 3
+TYPICAL_TORSO_MM = 500.0  # neck to mid-hip of an adult, roughly
+
+
+def torso_length_estimate(frames: Sequence[Frame]) -> float | None:
+    """Median neck-to-mid-hip distance, in the calibration's length unit, of the detection pairs of two
+    cameras that triangulate consistently (both joints within ``SCALE_PAIR_MAX_PX`` in both views);
+    None with fewer than ``SCALE_MIN_PAIRS`` such pairs. Triangulation is blind to the unit of ``t``
+    (scaling every ``t`` scales the whole reconstruction), so ~500 means millimetres, ~50 centimetres,
+    ~0.5 metres."""
+    from dispose.geometry import triangulate  # the geometry layer, below this one
+    import torch
+    lengths = []
+    for f in frames[:SCALE_MAX_FRAMES]:
+        seen = [v for v, d in enumerate(f.views) if d.num_detections]
+        pairs = [(a, b) for i, a in enumerate(seen) for b in seen[i + 1:]][:SCALE_MAX_CAMERA_PAIRS]
+        for a, b in pairs:
+            da, db = (np.asarray(f.views[v].poses)[:, [0, 2]] for v in (a, b))  # (N, 2, 3) neck, mid-hip
+            da, db = da[(da[..., 2] > 0).all(1)], db[(db[..., 2] > 0).all(1)]
+            if not len(da) or not len(db):
+                continue
+            uv = np.stack([np.repeat(da[:, None], len(db), 1), np.repeat(db[None], len(da), 0)])  # (2, Na, Nb, 2, 3)
+            cams = f.cameras.subset([a, b])
+            uv_t = torch.as_tensor(uv[..., :2], dtype=cams.dtype)
+            pts = triangulate(cams, uv_t).points  # (Na, Nb, 2, 3)
+            proj, depth = cams.project(pts)
+            err = (proj - uv_t).norm(dim=-1).amax(dim=(0, -1))  # (Na, Nb)
+            ok = (err < SCALE_PAIR_MAX_PX) & (depth > 0).all(0).all(-1)
+            lengths += (pts[..., 0, :] - pts[..., 1, :]).norm(dim=-1)[ok].tolist()
+    return float(np.median(lengths)) if len(lengths) >= SCALE_MIN_PAIRS else None
+
+
+def scale_hint(torso: float | None) -> str:
+    """A sentence for the "nobody found" warning when the people's size (:func:`torso_length_estimate`)
+    says that ``t`` is not in millimetres; "" otherwise."""
+    if torso is None or not torso > 0:
+        return ""
+    factor = TYPICAL_TORSO_MM / torso
+    if 1 / 3 < factor < 3:
+        return ""
+    power = 10.0 ** round(float(np.log10(factor)))
+    unit = {10.0: " (centimetres?)", 1000.0: " (metres?)"}.get(power, "")
+    return (f"; the detections triangulate to people {torso:.3g} calibration units from neck to hips, about "
+            f"{factor:.3g} times {'smaller' if factor > 1 else 'larger'} than a person's ~{TYPICAL_TORSO_MM:.0f} mm: "
+            f"the translations look like they are not in millimetres{unit}; multiply every t by about {power:g}")
+
+
 UNUSED_CAMERA_RATIO = 0.5
 UNUSED_CAMERA_MIN_FRAMES = 5  # ours: ... over at least this many frames with its detections and people found
 

@@ -269,6 +269,10 @@ class Cameras:
             raise DisposeInputError(f"{'a string' if isinstance(names, str) else f'{len(names)} names'} for {V} "
                                     "cameras", file=source or None, field="names", fix=f"give a list of {V} names")
         names = tuple(str(n) for n in names) if names else tuple(str(i) for i in range(V))
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise DisposeInputError(f"camera name(s) {repeated} appear more than once", file=source or None,
+                                    field="names", fix="give every camera its own name (detection files are found by it)")
         check_camera_arrays(K, R, t, d, size, names, source)
         return Cameras(K=K, R=R, t=t, dist=d, image_size=size, names=names)
 

@@ -32,7 +32,7 @@ from dispose.solvers.registry import Solver
 from dispose.solvers.mvpose import MvPoseConfig
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses,
-                                                attach_unassociated_detections, drop_inconsistent_pairs,
+                                                attach_unassociated_detections, drop_inconsistent_pairs, drop_unseen_pairs,
                                                 drop_outlier_views, drop_unused_views,
                                                 gather_person_detections, retriangulate_without_worst_view,
                                                 triangulate_people)
@@ -138,7 +138,8 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     associations cannot place) and the person is re-triangulated; a person's view that disagrees as
     a whole is dropped and the person re-triangulated, again until every view fits
     (:func:`drop_outlier_views`), then the detections it freed join the people they match (as above)
-    and a person it left with two views is checked as above; anatomy filter, whose implausible joints are first
+    and a person it left with two views is checked as above; a person still of two views whom other cameras
+    should see but none detects is removed (:func:`drop_unseen_pairs`); anatomy filter, whose implausible joints are first
     re-triangulated without their worst view; joints seen in one view only are completed
     on that view's ray (:mod:`dispose.solvers.completion`); the rest is imputed from the mean pose.
     """
@@ -165,8 +166,9 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
         if cfg.attach_unassociated:  # the detections the view test freed, to the people they match
             assoc, tri = step(attach_unassociated_detections(cams, views, assoc, tcfg, tri), tri)
         assoc, tri = step(drop_inconsistent_pairs(cams, views, assoc, tri, tcfg), tri)  # people left with two views
-        if tri.num_people == 0:
-            return FramePrediction.empty(frame_index)
+    assoc, tri = step(drop_unseen_pairs(cams, views, assoc, tri, tcfg), tri)
+    if tri.num_people == 0:
+        return FramePrediction.empty(frame_index)
     conf = np.where(tri.valid, tri.joint_conf, 0.0)
 
     def retriangulate(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -11,7 +11,8 @@ import numpy as np
 from tqdm import tqdm
 
 from dispose.data.frames import Frame
-from dispose.data.user_detections import check_detection_ranges, poorly_used_cameras, unused_cameras_text
+from dispose.data.user_detections import (check_detection_ranges, poorly_used_cameras, scale_hint,
+                                          torso_length_estimate, unused_cameras_text)
 from dispose.errors import DisposeInputError
 from dispose.evaluation import (AssociationEvaluator, AssociationResult, DualPcpEvaluator, PcpBothResult,
                                 PoseEvalResult, PoseEvaluator, RootEvalResult, RootEvaluator)
@@ -52,12 +53,13 @@ def frames_seen_twice(frames: Sequence[Frame]) -> int:
     return sum(sum(len(v.poses) > 0 for v in f.views) >= 2 for f in frames)
 
 
-def nobody_found_text(seen: int) -> str:
+def nobody_found_text(seen: int, hint: str = "") -> str:
     """The warning when no person was found in frames of which ``seen`` have detections in two or more
-    cameras (the usual sign of a calibration that does not fit the detections)."""
+    cameras (the usual sign of a calibration that does not fit the detections); ``hint``: the scale
+    check's sentence (:func:`~dispose.data.user_detections.scale_hint`) or ""."""
     return (f"no person found, although {seen} frames have detections in two or more cameras: check that the "
             "calibration fits the detections (camera order and names, world-to-camera R and t, t in millimetres, "
-            "image size) and the minimum detection score")
+            f"image size) and the minimum detection score{hint}")
 
 
 def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
@@ -65,7 +67,7 @@ def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePredictio
     or more cameras."""
     seen = frames_seen_twice(frames)
     if seen and not any(p.poses.shape[0] for p in preds):
-        warnings.warn(nobody_found_text(seen), stacklevel=4)
+        warnings.warn(nobody_found_text(seen, scale_hint(torso_length_estimate(frames))), stacklevel=4)
 
 
 def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> list[tuple[str, int, int, float]]:

@@ -85,6 +85,13 @@ class PoseTriangulationConfig:
     # association split into pairs, crossed with a third pair made of their missing detections (Stage I
     # on three neighbouring cameras; docs/results.md, "Two-view people")
     pair_cross_reclaim: bool = True
+    # ours, opt-in (drop_unseen_pairs, after the left-over steps): a person of min_views views is removed when
+    # it lies wholly inside the image, in front, of at least this many other cameras, none of which has a
+    # detection within view_outlier_px of its projection (median joint error): no camera that should see it
+    # does, e.g. the detections of two cameras whose files were swapped. Off (0) by default: a real person
+    # hidden by objects (shelves, equipment) from all but two cameras looks the same; with 2 it removed 4-11
+    # people of two views on Shelf, none near an annotated actor (docs/results.md, "Two-view people")
+    pair_unseen_views: int = 0
 
 
 @dataclass(frozen=True)
@@ -415,6 +422,51 @@ def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], e
             out[g] = (len(seen) > 1 and None not in cross and len(set(cross)) == len(cross)
                       and all(n_views[q] >= n_views[g] for q in cross))
     return out
+
+
+def drop_unseen_pairs(cams: Cameras, views: Sequence[ViewDetections], association: Association,
+                      tri: TriangulatedPoses, cfg: PoseTriangulationConfig = PoseTriangulationConfig()
+                      ) -> Association:
+    """Remove the people of only ``min_views`` used views whom at least ``pair_unseen_views`` other cameras
+    should see (all valid joints inside the image, in front) but none of them has a detection near
+    (:func:`_unseen_views`): a pair of detections that fits one pose by chance, e.g. of two cameras whose
+    detection files were swapped. Run it after the left-over steps, which may complete a real person.
+
+    Returns:
+        A new :class:`Association` without those people, or ``association`` itself.
+    """
+    if association.num_people == 0 or cfg.pair_unseen_views <= 0 or cfg.view_outlier_px <= 0:
+        return association
+    used = used_views(tri)
+    pair = used.sum(1) <= cfg.min_views
+    if not pair.any():
+        return association
+    drop = pair & (_unseen_views(cams, views, used, tri, cfg) >= cfg.pair_unseen_views)
+    if not drop.any():
+        return association
+    keep = torch.as_tensor(~drop)
+    return Association(edges=association.edges[keep], scores=association.scores[keep], method=association.method)
+
+
+def _unseen_views(cams: Cameras, views: Sequence[ViewDetections], used: np.ndarray, tri: TriangulatedPoses,
+                  cfg: PoseTriangulationConfig) -> np.ndarray:
+    """(P,) number of cameras a person does not use in whose image all its valid joints lie, in front of the
+    camera, while no detection of that camera is within ``view_outlier_px`` of its projection (median joint
+    error, the statistic of :func:`attach_unassociated_detections`); ``used``: (P, V) :func:`used_views`."""
+    proj, depth = cams.project(torch.as_tensor(tri.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
+    seen = (cams.inside_image(proj) & (depth > 0)).cpu().numpy() | ~tri.valid[None]  # (V, P, J)
+    seen = seen.all(-1) & tri.valid.any(-1)[None] & ~used.T  # (V, P): should see the person, does not use it
+    proj, depth = proj.cpu().numpy(), depth.cpu().numpy()
+    count = np.zeros(len(tri.poses), np.int64)
+    for v in np.nonzero(seen.any(1))[0]:
+        d = np.asarray(views[v].poses)  # (N, J, 3)
+        if not len(d):
+            count += seen[v]
+            continue
+        err = np.linalg.norm(proj[v][:, None] - d[None, :, :, :2], axis=-1)  # (P, N, J)
+        med = _median_view_error(err, d[None, :, :, 2], (tri.valid & (depth[v] > 0))[:, None], cfg, np.inf)
+        count += seen[v] & (med.min(1) > cfg.view_outlier_px)
+    return count
 
 
 def attach_unassociated_detections(cams: Cameras, views: Sequence[ViewDetections], association: Association,

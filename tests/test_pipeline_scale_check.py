@@ -1,0 +1,42 @@
+"""The scale check of the "no person found" warning: a rig whose translations are not in millimetres."""
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from dispose.data.synthetic import SceneConfig, generate_frames
+from dispose.data.user_detections import scale_hint, torso_length_estimate
+from dispose.geometry import Cameras
+from dispose.pipeline.methods import make_method
+from dispose.pipeline.run import run_method
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return generate_frames(SceneConfig(num_people=(2, 3), num_views=4, seed=3), 6)
+
+
+def _scaled(frames, factor: float):
+    out = []
+    for f in frames:
+        c = f.cameras
+        cams = Cameras.create(c.K, c.R, c.t * factor, c.dist, image_size=c.image_size, names=c.names)
+        out.append(dataclasses.replace(f, cameras=cams, meta={"reader": "test"}))
+    return out
+
+
+def test_the_torso_estimate_follows_the_unit_of_t(frames):
+    mm = torso_length_estimate(frames)
+    assert 350 < mm < 650  # adults, neck to mid-hip
+    assert torso_length_estimate(_scaled(frames, 0.1)) == pytest.approx(mm / 10, rel=1e-6)
+    assert scale_hint(mm) == ""
+    assert "(centimetres?); multiply every t by about 10" in scale_hint(mm / 10)
+    assert "(metres?); multiply every t by about 1000" in scale_hint(mm / 1000)
+    assert scale_hint(None) == ""
+
+
+def test_nobody_found_in_a_centimetre_rig_says_so(frames):
+    with pytest.warns(UserWarning, match="no person found.*not in millimetres \\(centimetres\\?\\)"):
+        preds, _ = run_method(make_method("triangulate"), _scaled(frames, 0.1), progress=False)
+    assert not any(p.poses.shape[0] for p in preds)
