@@ -185,6 +185,7 @@ def test_bad_input_raises():
     (dict(dustbin_eps_mass=math.nan), "dustbin_eps_mass"), (dict(dustbin_eps_mass=-0.5), "dustbin_eps_mass"),
     (dict(num_iters=2.5), "num_iters"), (dict(capacity=3.0), "capacity"),
     (dict(num_nodes=[2.9, 1]), "num_nodes"), (dict(num_nodes=["a", 1]), "num_nodes"),
+    (dict(num_nodes=[math.inf, 1]), "num_nodes"),
     (dict(log_scores=np.zeros(2)), "log_scores"), (dict(log_scores=[0.0, 0.0]), "log_scores"),
     (dict(edge_batch=torch.tensor([0.7, 0.0])), "edge_batch"),
     (dict(edges=torch.zeros(2, 0, dtype=torch.long), num_nodes=[]), "edges"),

@@ -71,3 +71,17 @@ def test_newton_steps_keep_the_gradient():
     dist = torch.tensor([*d5, 0.0, 0.0, 0.0], dtype=torch.float64, requires_grad=True)
     xy_d = xy_d[::97].clone().requires_grad_(True)
     assert torch.autograd.gradcheck(lambda a, b: undistort_normalized(a, b), (xy_d, dist))
+
+
+def test_differentiable_undistortion_warns_nothing_and_float32_stops_early():
+    import warnings
+    _, d5, _, xy_d = _wide_lens_grid()
+    dist = torch.tensor([*d5, 0.0, 0.0, 0.0], dtype=torch.float64, requires_grad=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "converting a tensor with requires_grad to a scalar"
+        undistort_normalized(xy_d[::50], dist).sum().backward()
+    # float32 on the lens centre: the fixed point is converged to float32 rounding, so the result is the
+    # fixed point's (no Newton step was needed or taken)
+    centre = (xy_d.norm(dim=-1) < 0.3)
+    x32, d32 = xy_d[centre].float(), dist.detach().float()
+    assert torch.equal(undistort_normalized(x32, d32), undistort_normalized(x32, d32, newton_steps=0))

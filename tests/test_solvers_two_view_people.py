@@ -192,3 +192,26 @@ def test_a_pair_whose_other_cameras_have_a_detection_near_stays(ring_cameras, rn
     views = make_views(ring_cameras, random_people(rng, 2), rng)
     full, pair = _row(views, 0, range(5)), _row(views, 1, (0, 1))
     assert _unseen(ring_cameras, views, [full, pair]) == [full, pair]
+
+
+def test_a_pair_removed_in_the_same_pass_claims_nothing(ring_cameras):
+    """A real pair R (cameras 0, 1) must not go because a bogus pair that the error test removes, or
+    another pair, lies on its rays: people that go claim no detection (an acceptance check's scene)."""
+    rng = np.random.default_rng(0)
+    real = random_people(rng, 1, area_mm=300.0)[0]
+    c0, c1 = ring_cameras.centers()[0].numpy(), ring_cameras.centers()[1].numpy()
+    behind_a, behind_b = c0 + 1.4 * (real - c0), c0 + 1.45 * (real - c0)  # on camera 0's rays through R
+    other = c1 + 1.4 * (real - c1)  # a real pair behind R as camera 1 sees it
+
+    def det(points, v):
+        uv, _ = ring_cameras.project(torch.as_tensor(points))
+        d = np.zeros((15, 3))
+        d[:, :2], d[:, 2] = uv[v].numpy(), 0.9
+        return d
+
+    content = {0: [det(real, 0)], 1: [det(real, 1)], 2: [det(behind_a, 2)], 3: [det(behind_b, 3), det(other, 3)],
+               4: [det(other, 4)]}
+    views = tuple(ViewDetections(poses=np.stack(content[v])) for v in range(5))
+    r, bogus, q = [0, 0, -1, -1, -1], [-1, -1, 0, 0, -1], [-1, -1, -1, 1, 0]
+    assert _drop(ring_cameras, views, [r, bogus, q]) == [r, q]  # only the bogus pair (17 px) goes
+    assert _drop(ring_cameras, views, [r, q]) == [r, q]

@@ -175,7 +175,7 @@ class EdgeSupport:
             raise DisposeInputError(f"num_nodes is not numeric ({e})", field="num_nodes",
                                     fix="give one integer count per view") from None
         if not np.issubdtype(raw.dtype, np.number) or np.issubdtype(raw.dtype, np.complexfloating) or \
-                (raw.size and not np.array_equal(raw, np.round(raw))):
+                (raw.size and not (np.isfinite(raw).all() and np.array_equal(raw, np.round(raw)))):
             raise DisposeInputError(f"num_nodes must be integer counts, got {raw.tolist()!r:.80}", field="num_nodes",
                                     fix="give one integer count per view")
         counts = torch.as_tensor(raw.astype(np.int64), device=device)

@@ -218,6 +218,7 @@ SCALE_PAIR_MAX_PX = 8.0
 SCALE_MAX_FRAMES = 20
 SCALE_MAX_CAMERA_PAIRS = 10
 SCALE_MIN_PAIRS = 3
+SCALE_MAX_DETECTIONS = 30  # per view, the highest-scoring (the pairs grow with its square; chance fits too)
 TYPICAL_TORSO_MM = 500.0  # neck to mid-hip of an adult, roughly
 
 
@@ -235,7 +236,8 @@ def torso_length_estimate(frames: Sequence[Frame]) -> float | None:
         pairs = [(a, b) for i, a in enumerate(seen) for b in seen[i + 1:]][:SCALE_MAX_CAMERA_PAIRS]
         for a, b in pairs:
             da, db = (np.asarray(f.views[v].poses)[:, [0, 2]] for v in (a, b))  # (N, 2, 3) neck, mid-hip
-            da, db = da[(da[..., 2] > 0).all(1)], db[(db[..., 2] > 0).all(1)]
+            da, db = (x[(x[..., 2] > 0).all(1)] for x in (da, db))
+            da, db = (x[np.argsort(-x[..., 2].min(1), kind="stable")[:SCALE_MAX_DETECTIONS]] for x in (da, db))
             if not len(da) or not len(db):
                 continue
             uv = np.stack([np.repeat(da[:, None], len(db), 1), np.repeat(db[None], len(da), 0)])  # (2, Na, Nb, 2, 3)

@@ -147,7 +147,7 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
                       f"({', '.join(f'{float(x):+.2f}' for x in up / length)}) in world coordinates, not along +z: "
                       "dispose expects a z-up world (the completion of joints seen in one view and the anatomy "
                       "checks use it); rotate the calibration so that z points up (docs/conventions.md), "
-                      "unless these cameras look straight down", stacklevel=3)
+                      "unless these cameras look straight down or are mounted on their side (portrait)", stacklevel=3)
     spread = camera_spread_mm(R, t)
     if spread < MIN_CAMERA_SPREAD_MM:
         warnings.warn(f"{source + ': ' if source else ''}the camera centres lie within {spread:.3g} mm of their mean: "

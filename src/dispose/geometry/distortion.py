@@ -30,6 +30,7 @@ DEFAULT_UNDISTORT_ITERS = 10
 # lowers the residual, so points it cannot improve keep the fixed-point estimate.
 DEFAULT_NEWTON_STEPS = 6
 CONVERGED_RESIDUAL = 1e-12  # normalised units (1e-9 px at f = 1000 px): no Newton step needed
+CONVERGED_EPS_FACTOR = 64  # ... or within this many units of the dtype's rounding (float32: 8e-6, ~8e-3 px at f = 1000 px)
 
 
 def _radial_tangential(xy: torch.Tensor, dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -127,9 +128,10 @@ def undistort_normalized(xy_d: torch.Tensor, dist: torch.Tensor,
     for _ in range(num_iters):
         radial, delta = _radial_tangential(xy, dist)
         xy = (xy_d - delta) / radial.unsqueeze(-1)
+    converged = max(CONVERGED_RESIDUAL, CONVERGED_EPS_FACTOR * torch.finfo(xy.dtype).eps)
     for _ in range(newton_steps):
         new, res = _newton_step(xy, xy_d, dist)
-        if not res.numel() or float(res.max()) <= CONVERGED_RESIDUAL:
+        if not res.numel() or float(res.detach().max()) <= converged:
             break
         better = (_residual(new, xy_d, dist) < res) & torch.isfinite(new).all(-1)
         xy = torch.where(better.unsqueeze(-1), new, xy)

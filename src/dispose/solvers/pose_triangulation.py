@@ -377,7 +377,7 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
     if cfg.pair_outlier_px > 0:
         drop |= pair & (_masked_median(tri.reproj_error, tri.valid) > cfg.pair_outlier_px)
     if (cfg.pair_reclaim or cfg.pair_cross_reclaim) and cfg.view_outlier_px > 0 and len(edges) > 1:
-        drop |= _pairs_explained_by_others(cams, views, edges, used, tri, pair & ~drop, cfg)
+        drop |= _pairs_explained_by_others(cams, views, edges, used, tri, pair & ~drop, drop, association.scores, cfg)
     if not drop.any():
         return association
     keep = torch.as_tensor(~drop)
@@ -385,12 +385,17 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
 
 
 def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], edges: np.ndarray,
-                               used: np.ndarray, tri: TriangulatedPoses, pair: np.ndarray,
-                               cfg: PoseTriangulationConfig) -> np.ndarray:
+                               used: np.ndarray, tri: TriangulatedPoses, pair: np.ndarray, removed: np.ndarray,
+                               scores: torch.Tensor, cfg: PoseTriangulationConfig) -> np.ndarray:
     """(P,) bool: the people of ``pair`` with a detection that a person of more views (a nearer one with
     ``pair_reclaim_nearer_only``), without a detection in that view, matches unambiguously, or (with
     ``pair_cross_reclaim``) each of whose used detections a different person of at least as many
-    views matches so (:func:`drop_inconsistent_pairs`); ``used``: (P, V) :func:`used_views`."""
+    views matches so (:func:`drop_inconsistent_pairs`); ``used``: (P, V) :func:`used_views`.
+
+    A person removed already (``removed``, by the error test) or by this test claims nothing: the pairs
+    are decided one at a time, lowest association score first, so that two pairs cannot remove each
+    other and a pair that goes cannot take a real one with it.
+    """
     P = len(edges)
     n_views = used.sum(1)
     proj, depth = cams.project(torch.as_tensor(tri.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
@@ -399,9 +404,9 @@ def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], e
     with warnings.catch_warnings():  # all-NaN rows (no valid joint) give NaN, which no comparison passes
         warnings.simplefilter("ignore", RuntimeWarning)
         person_depth = np.nanmedian(joint_depth, axis=-1)  # (V, P) mm
-    out = np.zeros(P, bool)
+    claims: dict[int, dict[int, int]] = {}  # pair -> view -> the person that matches its detection there
     for g in np.nonzero(pair)[0]:
-        claimants = {}  # view -> the person that claims g's detection there
+        claims[int(g)] = {}
         for v in np.nonzero(edges[g] >= 0)[0]:
             d = np.asarray(views[v].poses)[edges[g, v]]  # (J, 3)
             err = np.linalg.norm(proj[v] - d[None, :, :2], axis=-1)  # (P, J)
@@ -413,7 +418,11 @@ def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], e
                 others.min() > cfg.attach_ambiguity_ratio * med[q]
             if (med[q] <= cfg.view_outlier_px and not used[q, v] and unambiguous
                     and (person_depth[v, q] < person_depth[v, g] or not cfg.pair_reclaim_nearer_only)):
-                claimants[int(v)] = q
+                claims[int(g)][int(v)] = q
+    out = np.zeros(P, bool)
+    gone = removed.copy()
+    for g in sorted(claims, key=lambda g: (float(scores[g]), g)):
+        claimants = {v: q for v, q in claims[g].items() if not gone[q]}
         if cfg.pair_reclaim and any(n_views[q] > n_views[g] for q in claimants.values()):
             out[g] = True
         elif cfg.pair_cross_reclaim:
@@ -421,6 +430,7 @@ def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], e
             cross = [claimants.get(int(v)) for v in seen]
             out[g] = (len(seen) > 1 and None not in cross and len(set(cross)) == len(cross)
                       and all(n_views[q] >= n_views[g] for q in cross))
+        gone[g] |= out[g]
     return out
 
 
