@@ -82,3 +82,16 @@ def test_one_camera_is_said_to_be_too_few_for_any_method(frame):
     with pytest.warns(UserWarning, match="no method can triangulate a person from a single view"):
         preds, _ = run_method(make_method("dispose-stage1"), [one], progress=False)
     assert preds[0].poses.shape[0] == 0
+
+
+def test_compose_on_a_large_rig_warns_once_that_it_is_slow():
+    import warnings
+    from dispose.pipeline.methods import COMPOSE_SLOW_VIEWS, make_method
+    big = generate_frames(SceneConfig(num_people=(1, 1), num_views=COMPOSE_SLOW_VIEWS, seed=2), 2)
+    method = make_method("compose")
+    with pytest.warns(UserWarning, match=f"compose with {COMPOSE_SLOW_VIEWS} cameras takes seconds per frame"):
+        method(big[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        method(big[1])  # once per camera count
+        make_method("mvpose")(big[0])  # mvpose is not slow there

@@ -10,6 +10,7 @@ reference, not a method: it associates with the frame's ground truth
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
@@ -202,9 +203,24 @@ def oracle_method(cfg: PipelineConfig) -> Method:
     return predict
 
 
-def solver_method(solve: Solver, cfg: PipelineConfig) -> Method:
-    """A method from an association solver: associate, triangulate, filter."""
+# ours: COMPOSE's integer program grows fast with the cameras (docs/benchmarks.md, `dispose bench solvers`:
+# 1.9 s/frame at 8 cameras x 4 people, 13 s at 8 x 10 on this project's CPU); from this many cameras on, a
+# warning says so once per rig size
+COMPOSE_SLOW_VIEWS = 8
+
+
+def solver_method(solve: Solver, cfg: PipelineConfig, slow_from_views: int | None = None,
+                  name: str = "") -> Method:
+    """A method from an association solver: associate, triangulate, filter. ``slow_from_views``: warn
+    once per camera count from this many cameras on that the solver ``name`` takes seconds per frame."""
+    warned: set[int] = set()
+
     def predict(frame: Frame) -> FramePrediction:
+        if slow_from_views is not None and frame.num_views >= slow_from_views and frame.num_views not in warned:
+            warned.add(frame.num_views)
+            warnings.warn(f"{name} with {frame.num_views} cameras takes seconds per frame on a CPU (its integer "
+                          "program grows with the cameras and people; docs/benchmarks.md): --method mvpose is "
+                          "much faster there", stacklevel=2)
         frame = without_duplicates(frame, cfg.duplicates)
         with torch_threads(cfg.torch_threads):
             assoc = solve(frame.cameras, frame.views)
@@ -215,6 +231,11 @@ def solver_method(solve: Solver, cfg: PipelineConfig) -> Method:
 def make_solver(name: str, cfg: PipelineConfig = PipelineConfig()) -> Solver:
     """The association solver called ``name`` with this pipeline's solver settings."""
     return registry.make_solver(name, mvpose=cfg.mvpose)
+
+
+def _slowness(solver: str) -> tuple[int | None, str]:
+    """``(slow_from_views, name)`` of :func:`solver_method` for the solver called ``solver``."""
+    return (COMPOSE_SLOW_VIEWS if solver == "compose" else None), solver
 
 
 def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: str | Path | None = None,
@@ -232,11 +253,12 @@ def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: s
     checkpoint, stage2_checkpoint = (None if c == SHIPPED else c for c in (checkpoint, stage2_checkpoint))
     _check_checkpoints(name, checkpoint, stage2_checkpoint)
     if name in TRAINING_FREE:
-        return solver_method(make_solver(name, cfg), cfg)
+        return solver_method(make_solver(name, cfg), cfg, *_slowness(name))
     if name in STAGE2_ON:
         from dispose.pipeline.refine import with_stage2
         from dispose.regression.refiner import make_stage2_refiner
-        base = solver_method(make_solver(name[: -len(STAGE2_SUFFIX)], cfg), cfg)
+        solver = name[: -len(STAGE2_SUFFIX)]
+        base = solver_method(make_solver(solver, cfg), cfg, *_slowness(solver))
         return with_stage2(base, make_stage2_refiner(stage2_checkpoint or checkpoint,
                                                      threads=cfg.torch_threads or None), cfg.duplicates)
     if name in ORACLE:
