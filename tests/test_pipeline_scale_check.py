@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 import pytest
 
 from dispose.data.synthetic import SceneConfig, generate_frames
@@ -40,3 +42,23 @@ def test_nobody_found_in_a_centimetre_rig_says_so(frames):
     with pytest.warns(UserWarning, match="no person found.*not in millimetres \\(centimetres\\?\\)"):
         preds, _ = run_method(make_method("triangulate"), _scaled(frames, 0.1), progress=False)
     assert not any(p.poses.shape[0] for p in preds)
+
+
+def test_a_camera_whose_detections_fit_worse_than_the_others_is_named():
+    import warnings
+    from dispose.data.frames import ViewDetections
+    from dispose.pipeline.run import misfit_cameras
+    frames = generate_frames(SceneConfig(num_people=(2, 3), num_views=5, seed=8), 12)
+    shifted = []
+    for f in frames:  # camera 0's detections 25 px off, as with a calibration that does not fit it
+        v0 = f.views[0]
+        poses = v0.poses.copy()
+        poses[..., 0] += np.where(poses[..., 2] > 0, 25.0, 0.0)
+        views = (dataclasses.replace(v0, poses=poses), *f.views[1:])
+        shifted.append(dataclasses.replace(f, views=views))
+    method = make_method("mvpose")
+    with pytest.warns(UserWarning, match=r"camera\(s\) ring_00 .* px against .* lie far from the triangulated"):
+        preds, _ = run_method(method, shifted, progress=False)
+    assert [b[0] for b in misfit_cameras(shifted, preds)] == ["ring_00"]
+    preds, _ = run_method(method, frames, progress=False, check_result=False)
+    assert misfit_cameras(frames, preds) == []

@@ -94,11 +94,74 @@ def warn_unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction
         warnings.warn(unused_cameras_text(bad), stacklevel=4)
 
 
+# ours (warn_misfit_cameras): a camera whose used detections lie, in the median over the run, more than
+# MISFIT_RATIO times as far from the people's reprojection as the other cameras' (median) and more than
+# MISFIT_MIN_PX px, over at least MISFIT_MIN_DETECTIONS detections, has a calibration that does not fit
+# (e.g. its distortion left out); detections count with MISFIT_MIN_JOINTS confident joints (score >= 0.3)
+MISFIT_RATIO = 3.0
+MISFIT_MIN_PX = 3.0
+MISFIT_MIN_DETECTIONS = 10
+MISFIT_MIN_JOINTS = 3
+MISFIT_MIN_SCORE = 0.3
+
+
+def camera_reprojection_errors(frames: Sequence[Frame], preds: Sequence[FramePrediction]
+                               ) -> dict[tuple[str, ...], list[list[float]]]:
+    """Per rig (camera names), per camera, the median px distance between each used detection's confident
+    joints and the reprojection of its person's triangulated joints (predictions without ``edges``, e.g.
+    read back from a file, are not counted)."""
+    import torch
+    out: dict[tuple[str, ...], list[list[float]]] = {}
+    for f, p in zip(frames, preds):
+        P = p.poses.shape[0]
+        if not P or p.edges is None or p.edges.shape[1] != f.num_views:
+            continue
+        cams = f.cameras
+        uv, depth = cams.project(torch.as_tensor(p.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
+        uv, depth = uv.cpu().numpy(), depth.cpu().numpy()
+        valid = p.valid if p.valid is not None else np.ones(p.poses.shape[:2], bool)
+        rig = out.setdefault(tuple(cams.names), [[] for _ in range(f.num_views)])
+        for i, v in zip(*np.nonzero(p.edges >= 0)):
+            d = np.asarray(f.views[v].poses)[p.edges[i, v]]  # (J, 3)
+            ok = (d[:, 2] >= MISFIT_MIN_SCORE) & valid[i] & (depth[v, i] > 0)
+            if ok.sum() >= MISFIT_MIN_JOINTS:
+                rig[v].append(float(np.median(np.linalg.norm(uv[v, i] - d[:, :2], axis=-1)[ok])))
+    return out
+
+
+def misfit_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> list[tuple[str, float, float]]:
+    """``(camera name, its median px, the other cameras' median px)`` of the cameras whose detections fit
+    the people's reprojection much worse than the rest of their rig's (see :data:`MISFIT_RATIO`)."""
+    bad = []
+    for names, errors in camera_reprojection_errors(frames, preds).items():
+        medians = [float(np.median(e)) if len(e) >= MISFIT_MIN_DETECTIONS else None for e in errors]
+        for v, m in enumerate(medians):
+            others = [x for k, x in enumerate(medians) if k != v and x is not None]
+            if m is not None and others:
+                rest = float(np.median(others))
+                if m > MISFIT_MIN_PX and m > MISFIT_RATIO * rest:
+                    bad.append((names[v], m, rest))
+    return bad
+
+
+def warn_misfit_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
+    """Warn about the cameras of :func:`misfit_cameras`: people are found with them, but their detections lie
+    far from the people's reprojection, so their calibration (often the distortion) does not fit."""
+    bad = misfit_cameras(frames, preds)
+    if bad:
+        listed = ", ".join(f"{name} ({m:.1f} px against {rest:.1f} px for the other cameras)" for name, m, rest in bad)
+        warnings.warn(f"the detections of camera(s) {listed} lie far from the triangulated people's reprojection "
+                      "(median over the run): check that camera's calibration, above all its distortion "
+                      "coefficients (order k1 k2 p1 p2 k3; docs/formats.md) and image size", stacklevel=4)
+
+
 def warn_about_result(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
     """The checks of a finished run: nobody found although cameras see people
-    (:func:`warn_if_nobody_found`), cameras whose detections went unused (:func:`warn_unused_cameras`)."""
+    (:func:`warn_if_nobody_found`), cameras whose detections went unused (:func:`warn_unused_cameras`) or
+    fit the people's reprojection much worse than the others' (:func:`warn_misfit_cameras`)."""
     warn_if_nobody_found(frames, preds)
     warn_unused_cameras(frames, preds)
+    warn_misfit_cameras(frames, preds)
 
 
 def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, desc: str = "frames",
