@@ -103,16 +103,19 @@ MISFIT_MIN_PX = 3.0
 MISFIT_MIN_DETECTIONS = 10
 MISFIT_MIN_JOINTS = 3
 MISFIT_MIN_SCORE = 0.3
+MISFIT_MAX_FRAMES = 1000  # frames examined at most (evenly spaced over the run): the check stays well under a second
 
 
 def camera_reprojection_errors(frames: Sequence[Frame], preds: Sequence[FramePrediction]
                                ) -> dict[tuple[str, ...], list[list[float]]]:
     """Per rig (camera names), per camera, the median px distance between each used detection's confident
     joints and the reprojection of its person's triangulated joints (predictions without ``edges``, e.g.
-    read back from a file, are not counted)."""
+    read back from a file, are not counted; at most ``MISFIT_MAX_FRAMES`` frames, evenly spaced)."""
     import torch
     out: dict[tuple[str, ...], list[list[float]]] = {}
-    for f, p in zip(frames, preds):
+    step = max(1, -(-len(preds) // MISFIT_MAX_FRAMES))
+    for k in range(0, min(len(frames), len(preds)), step):
+        f, p = frames[k], preds[k]
         P = p.poses.shape[0]
         if not P or p.edges is None or p.edges.shape[1] != f.num_views:
             continue
