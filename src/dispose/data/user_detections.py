@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import torch
 
 from dispose.checks import check_choice
 from dispose.data.body25 import read_body25
@@ -25,7 +26,7 @@ from dispose.data.paf_grouping import PafGroupingConfig, group_body25
 from dispose.data.skeletons import to_face5, to_panoptic15
 from dispose.data.voxelpose_pkl import read_voxelpose_predictions
 from dispose.errors import DisposeInputError
-from dispose.geometry import Cameras
+from dispose.geometry import Cameras, triangulate
 
 LAYOUTS = ("auto", "coco", "body25", "voxelpose")
 
@@ -207,10 +208,6 @@ def check_camera_frames(frames: Sequence[Frame], cams: Cameras, source: Path | s
                           "frames as the others'", stacklevel=stacklevel)
 
 
-# ours (poorly_used_cameras): a camera of which people use a share of the detections (in the frames
-# where people were found) below this fraction of the median camera's share does not fit the rest of
-# the rig (fitting cameras on Shelf: 0.76-0.90 of their detections, on Panoptic 0.96-1.0; a rescaled K or
-# swapped detection files: 0.0-0.2)
 # ours (torso_length_estimate): the scale check when nobody is found. A detection pair of two cameras
 # counts when its neck and mid-hip reproject within this many px in both views (a pair of two people
 # rarely fits both joints' epipolar lines), over at most this many frames and camera pairs
@@ -228,8 +225,6 @@ def torso_length_estimate(frames: Sequence[Frame]) -> float | None:
     None with fewer than ``SCALE_MIN_PAIRS`` such pairs. Triangulation is blind to the unit of ``t``
     (scaling every ``t`` scales the whole reconstruction), so ~500 means millimetres, ~50 centimetres,
     ~0.5 metres."""
-    from dispose.geometry import triangulate  # the geometry layer, below this one
-    import torch
     lengths = []
     for f in frames[:SCALE_MAX_FRAMES]:
         seen = [v for v, d in enumerate(f.views) if d.num_detections]
@@ -266,6 +261,10 @@ def scale_hint(torso: float | None) -> str:
             f"the translations look like they are not in millimetres{unit}; multiply every t by about {power:g}")
 
 
+# ours (poorly_used_cameras): a camera of which people use a share of the detections (in the frames
+# where people were found) below this fraction of the median camera's share does not fit the rest of
+# the rig (fitting cameras on Shelf: 0.76-0.90 of their detections, on Panoptic 0.96-1.0; a rescaled K or
+# swapped detection files: 0.0-0.2)
 UNUSED_CAMERA_RATIO = 0.5
 UNUSED_CAMERA_MIN_FRAMES = 5  # ours: ... over at least this many frames with its detections and people found
 

@@ -84,11 +84,6 @@ def _newton_step(xy: torch.Tensor, xy_d: torch.Tensor, dist: torch.Tensor) -> tu
     return xy - step, res.norm(dim=-1)
 
 
-def _residual(xy: torch.Tensor, xy_d: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
-    radial, delta = _radial_tangential(xy, dist)
-    return (xy * radial.unsqueeze(-1) + delta - xy_d).norm(dim=-1)
-
-
 def distort_normalized(xy: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
     """Apply distortion to undistorted normalised coordinates.
 
@@ -133,6 +128,6 @@ def undistort_normalized(xy_d: torch.Tensor, dist: torch.Tensor,
         new, res = _newton_step(xy, xy_d, dist)
         if not res.numel() or float(res.detach().max()) <= converged:
             break
-        better = (_residual(new, xy_d, dist) < res) & torch.isfinite(new).all(-1)
+        better = ((distort_normalized(new, dist) - xy_d).norm(dim=-1) < res) & torch.isfinite(new).all(-1)
         xy = torch.where(better.unsqueeze(-1), new, xy)
     return xy

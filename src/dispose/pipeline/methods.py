@@ -209,11 +209,12 @@ def oracle_method(cfg: PipelineConfig) -> Method:
 COMPOSE_SLOW_VIEWS = 8
 
 
-def solver_method(solve: Solver, cfg: PipelineConfig, slow_from_views: int | None = None,
-                  name: str = "") -> Method:
-    """A method from an association solver: associate, triangulate, filter. ``slow_from_views``: warn
-    once per camera count from this many cameras on that the solver ``name`` takes seconds per frame."""
+def solver_method(solve: Solver, cfg: PipelineConfig, name: str = "") -> Method:
+    """A method from an association solver: associate, triangulate, filter. ``name``: the solver's; for
+    ``compose`` a warning says once per camera count from ``COMPOSE_SLOW_VIEWS`` cameras on that it takes
+    seconds per frame."""
     warned: set[int] = set()
+    slow_from_views = COMPOSE_SLOW_VIEWS if name == "compose" else None
 
     def predict(frame: Frame) -> FramePrediction:
         if slow_from_views is not None and frame.num_views >= slow_from_views and frame.num_views not in warned:
@@ -233,11 +234,6 @@ def make_solver(name: str, cfg: PipelineConfig = PipelineConfig()) -> Solver:
     return registry.make_solver(name, mvpose=cfg.mvpose)
 
 
-def _slowness(solver: str) -> tuple[int | None, str]:
-    """``(slow_from_views, name)`` of :func:`solver_method` for the solver called ``solver``."""
-    return (COMPOSE_SLOW_VIEWS if solver == "compose" else None), solver
-
-
 def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: str | Path | None = None,
                 stage2_checkpoint: str | Path | None = None) -> Method:
     """The method called ``name`` (one of :data:`METHOD_NAMES`).
@@ -253,12 +249,12 @@ def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: s
     checkpoint, stage2_checkpoint = (None if c == SHIPPED else c for c in (checkpoint, stage2_checkpoint))
     _check_checkpoints(name, checkpoint, stage2_checkpoint)
     if name in TRAINING_FREE:
-        return solver_method(make_solver(name, cfg), cfg, *_slowness(name))
+        return solver_method(make_solver(name, cfg), cfg, name)
     if name in STAGE2_ON:
         from dispose.pipeline.refine import with_stage2
         from dispose.regression.refiner import make_stage2_refiner
         solver = name[: -len(STAGE2_SUFFIX)]
-        base = solver_method(make_solver(solver, cfg), cfg, *_slowness(solver))
+        base = solver_method(make_solver(solver, cfg), cfg, solver)
         return with_stage2(base, make_stage2_refiner(stage2_checkpoint or checkpoint,
                                                      threads=cfg.torch_threads or None), cfg.duplicates)
     if name in ORACLE:

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from dispose.data.frames import Frame
@@ -111,7 +112,6 @@ def camera_reprojection_errors(frames: Sequence[Frame], preds: Sequence[FramePre
     """Per rig (camera names), per camera, the median px distance between each used detection's confident
     joints and the reprojection of its person's triangulated joints (predictions without ``edges``, e.g.
     read back from a file, are not counted; at most ``MISFIT_MAX_FRAMES`` frames, evenly spaced)."""
-    import torch
     out: dict[tuple[str, ...], list[list[float]]] = {}
     step = max(1, -(-len(preds) // MISFIT_MAX_FRAMES))
     for k in range(0, min(len(frames), len(preds)), step):

@@ -369,8 +369,7 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
     if association.num_people == 0:
         return association
     edges = association.edges.cpu().numpy()
-    used = used_views(tri)  # a detection none of whose joints the triangulation used does not count
-    pair = used.sum(1) <= cfg.min_views
+    used, pair = _two_view_people(tri, cfg)
     if not pair.any():
         return association
     drop = np.zeros_like(pair)
@@ -378,6 +377,18 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
         drop |= pair & (_masked_median(tri.reproj_error, tri.valid) > cfg.pair_outlier_px)
     if (cfg.pair_reclaim or cfg.pair_cross_reclaim) and cfg.view_outlier_px > 0 and len(edges) > 1:
         drop |= _pairs_explained_by_others(cams, views, edges, used, tri, pair & ~drop, drop, association.scores, cfg)
+    return _without_people(association, drop)
+
+
+def _two_view_people(tri: TriangulatedPoses, cfg: PoseTriangulationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(P, V) :func:`used_views` (a detection none of whose joints the triangulation used does not count)
+    and (P,) bool: the people of at most ``min_views`` such views."""
+    used = used_views(tri)
+    return used, used.sum(1) <= cfg.min_views
+
+
+def _without_people(association: Association, drop: np.ndarray) -> Association:
+    """``association`` without the people of (P,) bool ``drop`` (their scores too), or itself when none is."""
     if not drop.any():
         return association
     keep = torch.as_tensor(~drop)
@@ -447,15 +458,10 @@ def drop_unseen_pairs(cams: Cameras, views: Sequence[ViewDetections], associatio
     """
     if association.num_people == 0 or cfg.pair_unseen_views <= 0 or cfg.view_outlier_px <= 0:
         return association
-    used = used_views(tri)
-    pair = used.sum(1) <= cfg.min_views
+    used, pair = _two_view_people(tri, cfg)
     if not pair.any():
         return association
-    drop = pair & (_unseen_views(cams, views, used, tri, cfg) >= cfg.pair_unseen_views)
-    if not drop.any():
-        return association
-    keep = torch.as_tensor(~drop)
-    return Association(edges=association.edges[keep], scores=association.scores[keep], method=association.method)
+    return _without_people(association, pair & (_unseen_views(cams, views, used, tri, cfg) >= cfg.pair_unseen_views))
 
 
 def _unseen_views(cams: Cameras, views: Sequence[ViewDetections], used: np.ndarray, tri: TriangulatedPoses,
