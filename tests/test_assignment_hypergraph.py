@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 
 import pytest
 import torch
@@ -198,12 +199,12 @@ def test_bitmask_and_bool_growth_agree(monkeypatch):
 
 def test_truncation_warns_and_keeps_full_edges():
     cams, uv, sc, person = bench_scene(12, 3, seed=1)
-    cfg = HypergraphConfig(pairwise_mode="scaled", max_edges=500)
+    cfg = HypergraphConfig(pairwise_mode="scaled", max_edges=500, max_exact_clique=0)
     with pytest.warns(UserWarning, match="max_edges"):
         hg = build_hypergraph(cams, uv, sc, cfg)
-    assert hg.truncated
+    assert hg.truncated and hg.dominant
     assert full_edges_found(hg, person, 3) == 3
-    exact = build_hypergraph(cams, uv, sc, HypergraphConfig(pairwise_mode="scaled"))
+    exact = build_hypergraph(cams, uv, sc, HypergraphConfig(pairwise_mode="scaled", max_exact_clique=0))
     assert not exact.truncated and exact.num_edges > hg.num_edges
     assert set(map(tuple, hg.edges.tolist())) <= set(map(tuple, exact.edges.tolist()))
 
@@ -212,9 +213,13 @@ def test_truncation_warns_and_keeps_full_edges():
 def test_large_rig_is_truncated_but_finds_everyone(mode):
     cams, uv, sc, person = bench_scene(24, 4, seed=0)
     with pytest.warns(UserWarning):
-        hg = build_hypergraph(cams, uv, sc, HypergraphConfig(pairwise_mode=mode, max_edges=20_000))
+        hg = build_hypergraph(cams, uv, sc, HypergraphConfig(pairwise_mode=mode, max_edges=20_000, max_exact_clique=0))
     assert hg.truncated and full_edges_found(hg, person, 4) == 4
     assert hg.num_edges < 20_000 + sum(hg.num_nodes)
+    with warnings.catch_warnings():  # by default a rig this large grows dominantly by design: no cap, no warning
+        warnings.simplefilter("error")
+        dom = build_hypergraph(cams, uv, sc, HypergraphConfig(pairwise_mode=mode, max_edges=20_000))
+    assert dom.dominant and not dom.truncated and torch.equal(dom.edges, hg.edges)
 
 
 def test_empty_and_single_view(ring_cameras):

@@ -8,6 +8,7 @@ hyperedges in the same order, the same truncation flag, and the same per-edge va
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ from dispose.assignment.hypergraph import (
     build_hypergraph,
     build_hypergraphs,
 )
-from dispose.assignment.hypergraph_bench import bench_scene
+from dispose.assignment.hypergraph_bench import bench_scene, full_edges_found
 from dispose.assignment.types import DUSTBIN
 from dispose.geometry import triangulate_midpoint
 from dispose.geometry.cameras import MIN_DEPTH_MM
@@ -127,16 +128,18 @@ def _ref_full_test(cams, uv, w, rays, edges):
     return torch.where(den > 0, num / den, torch.full_like(num, float("inf"))), X, (ww.sum(2) > 0).sum(0)
 
 
-def _reference(cams, node_uv, node_score, cfg):
-    """(multi-view edges (E, V) local ids in order, d_geom, points, m_eff, truncated) of the old builder."""
+def _reference(cams, node_uv, node_score, cfg, dominant=False):
+    """(multi-view edges (E, V) local ids in order, d_geom, points, m_eff, truncated) of the old builder
+    (no ``max_exact_clique`` rule; ``dominant=True``: the dominant growth whatever the cap)."""
     uv, w, rays, valid, counts = _ref_nodes(cams, node_uv, node_score)
     compat, error = _ref_pairwise(cams, uv, w, rays, valid, cfg.pairwise_threshold(cams.num_views))
     confident = cfg.dominant_scale * cfg.pixel_threshold
     dom = _ref_grow(compat, error, valid, counts, cfg.max_edges, confident, dominant=True)
     largest = int((dom >= 0).sum(1).max()) if dom.shape[0] else 0
-    T = _ref_grow(compat, error, valid, counts, cfg.max_edges, confident, False) if 2 ** largest <= cfg.max_edges else None
-    truncated = T is None
-    T = dom if truncated else T
+    exact = not dominant and 2 ** largest <= cfg.max_edges
+    T = _ref_grow(compat, error, valid, counts, cfg.max_edges, confident, False) if exact else None
+    truncated = T is None and not dominant
+    T = dom if T is None else T
     T = T[(T >= 0).sum(1) >= 2]
     d, X, m = _ref_full_test(cams, uv, w, rays, T)
     keep = d <= cfg.pixel_threshold
@@ -184,7 +187,7 @@ TRUNCATED = [(12, 3, 1, 500), (10, 6, 0, 300), (20, 4, 0, 200_000), (5, 4, 0, 60
 def test_truncated_support_matches_reference(V, K, seed, max_edges, mode):
     """Dominant growth, including the cap that drops chains (and, at max_edges=10 < nodes, 1-node tuples)."""
     cams, uv, sc, _ = bench_scene(V, K, seed)
-    cfg = HypergraphConfig(pairwise_mode=mode, max_edges=max_edges)
+    cfg = HypergraphConfig(pairwise_mode=mode, max_edges=max_edges, max_exact_clique=0)
     with pytest.warns(UserWarning, match="max_edges"):
         hg = build_hypergraph(cams, uv, sc, cfg)
     _assert_matches_reference(hg, _reference(cams, uv, sc, cfg), V)
@@ -218,7 +221,7 @@ def test_batched_warning_names_frames():
     cams, uv, sc, _ = bench_scene(10, 4, 0)
     _, uv2, sc2, _ = bench_scene(10, 1, 1)
     with pytest.warns(UserWarning, match=r"frames \[0\]"):
-        build_hypergraphs(cams, [uv, uv2], [sc, sc2], HypergraphConfig(max_edges=2000))
+        build_hypergraphs(cams, [uv, uv2], [sc, sc2], HypergraphConfig(max_edges=2000, max_exact_clique=0))
 
 
 def _tables(seed, V, P, mode="release"):
@@ -256,3 +259,30 @@ def test_exact_growth_drops_only_frames_over_the_cap():
     assert not failed.any() and np.array_equal(T2, T) and (tf == 0).all()
     T3, _, failed = growth.grow_exact(tables, layout, np.array([0]), n - 1)
     assert failed[0] and T3.shape[0] == 0
+
+
+@pytest.mark.parametrize("V,K,seed", [(10, 3, 0), (12, 4, 1), (9, 2, 2)])
+def test_frames_with_more_cameras_than_max_exact_clique_grow_dominantly(V, K, seed):
+    """Someone seen by more than ``max_exact_clique`` cameras: the dominant growth, without cap or warning."""
+    cams, uv, sc, person = bench_scene(V, K, seed)
+    cfg = HypergraphConfig(pairwise_mode="scaled")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        hg = build_hypergraph(cams, uv, sc, cfg)
+    assert hg.dominant and not hg.truncated
+    _assert_matches_reference(hg, _reference(cams, uv, sc, cfg, dominant=True), V)
+    assert full_edges_found(hg, person, K) == K
+    exact = build_hypergraph(cams, uv, sc, replace(cfg, max_exact_clique=0, max_edges=10 ** 7))
+    assert not exact.dominant and not exact.truncated and exact.num_edges > 4 * hg.num_edges
+    assert set(map(tuple, hg.edges.tolist())) <= set(map(tuple, exact.edges.tolist()))
+
+
+@pytest.mark.parametrize("V,K,seed", [(5, 4, 0), (8, 3, 1)])
+def test_max_exact_clique_changes_nothing_up_to_its_size(V, K, seed):
+    cams, uv, sc, _ = bench_scene(V, K, seed)
+    hg = build_hypergraph(cams, uv, sc, HypergraphConfig(max_exact_clique=V))
+    assert not hg.dominant
+    off = build_hypergraph(cams, uv, sc, HypergraphConfig(max_exact_clique=0))
+    assert torch.equal(hg.edges, off.edges)
+    low = build_hypergraph(cams, uv, sc, HypergraphConfig(max_exact_clique=V - 1))  # everyone is seen by all V
+    assert low.dominant and low.num_edges < off.num_edges

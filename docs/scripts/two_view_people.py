@@ -31,10 +31,9 @@ from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.pipeline.methods import PipelineConfig, make_method
 from dispose.pipeline.run import run_method
 
-from score_text import score_text  # docs/scripts/score_text.py
+from score_text import counts_text, score_text  # docs/scripts/score_text.py
 
 ONLOOKER_SCORE = 0.8  # keypoint score of the onlookers' detections
-GHOST_MM = 500.0  # the Recall@500 radius
 
 warnings.filterwarnings("ignore")
 torch.set_num_threads(1)
@@ -64,21 +63,6 @@ def with_onlookers(frames, donors, count: int, seed: int = 0):
                  *f.views[1:])
         out.append(dataclasses.replace(f, views=views))
     return out
-
-
-def counts_text(frames, preds) -> str:
-    """Predicted / true people, ghosts and misses (root distances against the simulator's people)."""
-    predicted = ghosts = missed = 0
-    for f, p in zip(frames, preds):
-        predicted += p.poses.shape[0]
-        if not p.poses.shape[0]:
-            missed += f.gt.num_people
-            continue
-        d = np.linalg.norm(p.poses[:, None, 2] - f.gt.poses[None, :, 2], axis=-1)  # (P, G) mm
-        ghosts += int((d.min(1) > GHOST_MM).sum())
-        missed += int((d.min(0) > GHOST_MM).sum())
-    true = sum(f.gt.num_people for f in frames)
-    return f"{predicted} for {true} true, {ghosts} ghosts, {missed} missed"
 
 
 SETTINGS = {"off": dict(pair_outlier_px=0.0, pair_reclaim=False, pair_cross_reclaim=False),

@@ -29,8 +29,11 @@ Nodes whose scores are all zero (or not finite) take part in no multi-view edge.
 
 The support is exponential in V by nature: a person seen in ``m`` views has
 ``2^m - m - 1`` consistent multi-view sub-edges (2^31 for the 31-camera dome).
-When the partial tuples would exceed ``max_edges`` the builder warns, sets
-``truncated`` and regrows with *dominant extension*: a partial tuple with >= 2
+A frame is grown with *dominant extension* (``Hypergraph.dominant``) when it holds a
+pairwise-compatible node set larger than ``max_exact_clique`` (a greedy lower bound;
+someone seen by more cameras than the Stage I model was trained on), or when its
+partial tuples would exceed ``max_edges`` (then the builder also warns and sets
+``truncated``). Dominant extension: a partial tuple with >= 2
 real nodes takes, in each later view, only its best compatible node (lowest
 summed pair error) if that node's mean pair error with the members is at most
 ``dominant_scale * pixel_threshold``, else the dustbin; tuples with <= 1 real node branch
@@ -79,7 +82,11 @@ class HypergraphConfig:
     pairwise_mode: str = "release"  # release: pairwise threshold pixel_threshold * V^2; "scaled": * pairwise_scale
     pairwise_scale: float = 4.0  # ours: scaled pre-filter = 2x the RMS of the full test
     max_edges: int = 200_000  # ours: cap on partial tuples (multi-view edges), warn + truncated when hit
-    dominant_scale: float = 0.25  # ours: truncated growth only adds nodes with mean pair error <= this * pixel_threshold
+    dominant_scale: float = 0.25  # ours: dominant growth only adds nodes with mean pair error <= this * pixel_threshold
+    # ours: frames with a pairwise-compatible node set larger than this (someone seen by more cameras) grow
+    # dominantly; 8 = the most cameras in the shipped Stage I's training rigs (12 cameras: exact supports of
+    # 4000-34000 edges decoded 74 % of the people, dominant ones 96 %; docs/results.md); 0 = always exact
+    max_exact_clique: int = 8
     lam: float = CueConfig.lam  # release: edge_cues.py
     singleton_cue: float = CueConfig.singleton_cue  # release: edge_cues.py
 
@@ -293,7 +300,7 @@ def full_test(cams: Cameras, nodes: _Nodes, edges: np.ndarray) -> _FullTest:
 
 
 def _assemble(cams: Cameras, nodes: _Nodes, T: np.ndarray, tf: np.ndarray, test: _FullTest, truncated: np.ndarray,
-              cfg: HypergraphConfig) -> list[Hypergraph]:
+              dominant: np.ndarray, cfg: HypergraphConfig) -> list[Hypergraph]:
     """Per frame: its singletons, then its tuples that pass the full test (local ids)."""
     lay = nodes.layout
     (B, V), G, J = lay.counts.shape, lay.num_nodes, nodes.uv.shape[1]
@@ -318,7 +325,8 @@ def _assemble(cams: Cameras, nodes: _Nodes, T: np.ndarray, tf: np.ndarray, test:
     per_node = [x.split(node_sizes) for x in (nodes.uv, nodes.w, view)]
     return [Hypergraph(edges=per_edge[0][f], num_nodes=tuple(lay.counts[f].tolist()), node_uv=per_node[0][f],
                        node_score=per_node[1][f], node_view=per_node[2][f], cue=per_edge[1][f], d_geom=per_edge[2][f],
-                       points=per_edge[3][f], num_real=per_edge[4][f], truncated=bool(truncated[f]))
+                       points=per_edge[3][f], num_real=per_edge[4][f], truncated=bool(truncated[f]),
+                       dominant=bool(dominant[f]))
             for f in range(B)]
 
 
@@ -327,15 +335,15 @@ def _build(cams: Cameras, frames_uv: Sequence, frames_score: Sequence, cfg: Hype
     nodes = _prepare_nodes(cams, frames_uv, frames_score, batched)
     V = cams.num_views
     pw = pairwise_compatibility(cams, nodes, cfg.pairwise_threshold(V))
-    T, tf, truncated = growth.grow_tuples(nodes.layout, pw.a, pw.b, pw.error, pw.compat, cfg.max_edges,
-                                          cfg.dominant_scale * cfg.pixel_threshold)
+    T, tf, truncated, dominant = growth.grow_tuples(nodes.layout, pw.a, pw.b, pw.error, pw.compat, cfg.max_edges,
+                                                    cfg.dominant_scale * cfg.pixel_threshold, cfg.max_exact_clique)
     if truncated.any():
         where = f"frames {np.nonzero(truncated)[0].tolist()}, " if batched else ""
         counts = tuple(nodes.layout.counts[int(np.argmax(truncated))].tolist())
         warnings.warn(f"hypergraph support capped at max_edges={cfg.max_edges} partial tuples "
                       f"({where}V={V}, nodes={counts}); some consistent hyperedges were dropped", stacklevel=3)
     test = full_test(cams, nodes, T)
-    return _assemble(cams, nodes, T, tf, test, truncated, cfg)
+    return _assemble(cams, nodes, T, tf, test, truncated, dominant, cfg)
 
 
 def build_hypergraph(cams: Cameras, node_uv: Sequence, node_score: Sequence,

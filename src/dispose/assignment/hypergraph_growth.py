@@ -311,8 +311,9 @@ def _to_local(T: np.ndarray, offsets: np.ndarray) -> np.ndarray:
 
 
 def grow_dominant(tables: CompatTables, layout: NodeLayout, frame: int, max_edges: int, confident: float
-                  ) -> np.ndarray:
-    """Truncated growth of one frame: (C, V) global ids of its tuples with >= 2 real nodes, in growth order.
+                  ) -> tuple[np.ndarray, bool]:
+    """Dominant growth of one frame: (C, V) global ids of its tuples with >= 2 real nodes, in growth order,
+    and whether the cap dropped some.
 
     Tuples with <= 1 real node branch exactly (dustbin and every compatible node); the others take,
     in each later view, their compatible node of lowest summed pair error if its mean pair error with
@@ -324,7 +325,7 @@ def grow_dominant(tables: CompatTables, layout: NodeLayout, frame: int, max_edge
     lo = int(offsets[0])
     low = np.zeros(int(counts.sum()), dtype=bool)  # whether each node's 1-node tuple exists
     low[: counts[0]] = layout.valid[lo: lo + counts[0]]
-    empty = True
+    empty, capped = True, False
     for v in range(1, counts.size):
         if counts[v] == 0:
             continue
@@ -333,17 +334,19 @@ def grow_dominant(tables: CompatTables, layout: NodeLayout, frame: int, max_edge
         if empty:
             low[offsets[v] - lo: offsets[v] - lo + counts[v]] = True
         if int(empty) + int(low.sum()) + int(ch.alive[: ch.start[v + 1]].sum()) > max_edges:
-            empty = _cap(ch, layout, frame, low, empty, v, max_edges)
+            empty, capped = _cap(ch, layout, frame, low, empty, v, max_edges), True
     T = ch.members[ch.alive]
-    return T[tuple_order(_to_local(T, offsets))]
+    return T[tuple_order(_to_local(T, offsets))], capped
 
 
 def grow_tuples(layout: NodeLayout, a: np.ndarray, b: np.ndarray, error: np.ndarray, compat: np.ndarray,
-                max_edges: int, confident: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pairwise-consistent V-tuples with >= 2 real nodes of every frame, and truncation flags.
+                max_edges: int, confident: float, max_exact_clique: int = 0
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pairwise-consistent V-tuples with >= 2 real nodes of every frame, and how each frame was grown.
 
-    Per frame: exact (every pairwise-consistent tuple) unless its partial tuples would exceed
-    ``max_edges``; then :func:`grow_dominant` (truncated).
+    Per frame: exact (every pairwise-consistent tuple), unless the frame holds a pairwise-compatible
+    set of more than ``max_exact_clique`` nodes (0: no such limit; :func:`greedy_clique_sizes`) or its
+    partial tuples would exceed ``max_edges``; then :func:`grow_dominant`.
 
     Args:
         layout: the nodes of B frames.
@@ -351,27 +354,38 @@ def grow_tuples(layout: NodeLayout, a: np.ndarray, b: np.ndarray, error: np.ndar
             px^2; compat: (Q,) bool, they pass the pre-filter.
         max_edges: cap on partial tuples per frame.
         confident: px^2, the dominant growth's mean pair error bound.
+        max_exact_clique: largest compatible node set grown exactly (0: any).
 
     Returns:
-        ``(T, tf, truncated)``: T (E, V) global node ids or DUSTBIN, frame-major and each frame's
-        tuples in growth order; tf (E,) their frames; truncated (B,) bool.
+        ``(T, tf, truncated, dominant)``: T (E, V) global node ids or DUSTBIN, frame-major and each
+        frame's tuples in growth order; tf (E,) their frames; truncated (B,) bool, the frames where
+        ``max_edges`` dropped tuples; dominant (B,) bool, the frames grown by :func:`grow_dominant`.
     """
     B, V = layout.counts.shape
     tables = compat_tables(layout, a, b, error, compat)
     truncated = np.zeros(B, dtype=bool)
-    if 2 ** V > max_edges:  # a clique of m nodes proves >= 2^m partial tuples: skip the exact growth
-        truncated = greedy_clique_sizes(tables, layout) >= int(max_edges).bit_length()
+    dominant = np.zeros(B, dtype=bool)
+    by_clique = 0 < max_exact_clique < V
+    if 2 ** V > max_edges or by_clique:
+        size = greedy_clique_sizes(tables, layout)
+        dominant = size > max_exact_clique if by_clique else dominant
+        if 2 ** V > max_edges:  # a clique of m nodes proves >= 2^m partial tuples: the exact growth would fail
+            truncated = (size >= int(max_edges).bit_length()) & ~dominant
+            dominant = dominant | truncated
     parts, frames = [], []
-    if not truncated.all():
-        T, tf, failed = grow_exact(tables, layout, np.nonzero(~truncated)[0], max_edges)
+    if not dominant.all():
+        T, tf, failed = grow_exact(tables, layout, np.nonzero(~dominant)[0], max_edges)
         truncated |= failed
+        dominant |= failed
         multi = (T >= 0).sum(1) >= 2
         parts, frames = [T[multi]], [tf[multi]]
-    for f in np.nonzero(truncated)[0]:
-        parts.append(grow_dominant(tables, layout, int(f), max_edges, confident))
-        frames.append(np.full(parts[-1].shape[0], f, dtype=np.int64))
+    for f in np.nonzero(dominant)[0]:
+        T_f, capped = grow_dominant(tables, layout, int(f), max_edges, confident)
+        truncated[f] |= capped
+        parts.append(T_f)
+        frames.append(np.full(T_f.shape[0], f, dtype=np.int64))
     if not parts:
-        return np.zeros((0, V), dtype=np.int64), np.zeros(0, dtype=np.int64), truncated
+        return np.zeros((0, V), dtype=np.int64), np.zeros(0, dtype=np.int64), truncated, dominant
     T, tf = np.concatenate(parts), np.concatenate(frames)
     order = np.argsort(tf, kind="stable")
-    return T[order], tf[order], truncated
+    return T[order], tf[order], truncated, dominant

@@ -43,6 +43,8 @@ class Hypergraph:
         points: (E, J, 3) world mm, triangulation of each multi-view edge (0 for single-view).
         num_real: (E,) long, number of non-dustbin entries.
         truncated: True when the support was capped (a warning was issued).
+        dominant: True when the support was grown by dominant extension (not every sub-edge of a
+            person; :mod:`dispose.assignment.hypergraph`).
     """
 
     edges: torch.Tensor
@@ -55,6 +57,7 @@ class Hypergraph:
     points: torch.Tensor
     num_real: torch.Tensor
     truncated: bool = False
+    dominant: bool = False
 
     @property
     def num_views(self) -> int:

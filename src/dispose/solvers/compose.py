@@ -58,6 +58,9 @@ class ComposeConfig:
     # DisPOSE release's pixel_threshold * V^2 on 2D poses, and loses no edge in our tests
     pairwise_mode: str = "scaled"
     max_edges: int = 200_000  # ours: hypergraph cap
+    # ours: people seen by more cameras than this get the dominant sub-edges only (assignment.hypergraph;
+    # 12 cameras: 2.0 s -> 36 ms per frame, same poses, docs/results.md); 0 = every sub-edge
+    max_exact_clique: int = 8
     force_greedy: bool = False  # ours: greedy packing instead of the exact milp
     max_milp_edges: int = 50_000  # ours: above this many candidate edges use greedy
     milp_time_limit_s: float = 30.0  # ours
@@ -189,7 +192,8 @@ def compose_frame(cams: Cameras, views: tuple[ViewDetections, ...], cfg: Compose
                                 fix="pass one ViewDetections per camera (ViewDetections.empty() if none)")
     keep, uv, w = _detections(views, cfg)
     hg = build_hypergraph(cams, uv, w, HypergraphConfig(pixel_threshold=cfg.pixel_threshold, lam=cfg.cue_lambda,
-                                                        pairwise_mode=cfg.pairwise_mode, max_edges=cfg.max_edges))
+                                                        pairwise_mode=cfg.pairwise_mode, max_edges=cfg.max_edges,
+                                                        max_exact_clique=cfg.max_exact_clique))
     gains = packing_gains(hg, cfg)
     M = sum(hg.num_nodes)
     chosen, method = solve_packing(hg.global_edges(), gains, M, cfg)
