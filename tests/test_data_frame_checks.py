@@ -89,7 +89,7 @@ def test_compose_on_a_large_rig_warns_once_that_it_is_slow():
     from dispose.pipeline.methods import COMPOSE_SLOW_VIEWS, make_method
     big = generate_frames(SceneConfig(num_people=(1, 1), num_views=COMPOSE_SLOW_VIEWS, seed=2), 2)
     method = make_method("compose")
-    with pytest.warns(UserWarning, match=f"compose with {COMPOSE_SLOW_VIEWS} cameras takes seconds per frame"):
+    with pytest.warns(UserWarning, match=f"compose with {COMPOSE_SLOW_VIEWS} cameras can take seconds per frame"):
         method(big[0])
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -125,9 +125,8 @@ class Stage1Method:
                 warnings.warn(f"{V} camera: no method can triangulate a person from a single view (dispose needs "
                               "at least two calibrated cameras that see the same people)", stacklevel=3)
             elif not lo <= V <= hi:
-                slow = " and, above 10 cameras, takes seconds per frame on a CPU" if V > hi else ""
                 warnings.warn(f"the shipped Stage I checkpoint was trained on {lo}-{hi} cameras; with {V} it may "
-                              f"miss people{slow}: for this rig use --method mvpose (or mvpose+stage2), or train "
+                              f"miss people: for this rig use --method mvpose (or mvpose+stage2), or train "
                               f"Stage I on {V}-camera rigs (dispose train stage1 --config with data.views)",
                               stacklevel=3)
 

@@ -219,7 +219,7 @@ def solver_method(solve: Solver, cfg: PipelineConfig, name: str = "") -> Method:
     def predict(frame: Frame) -> FramePrediction:
         if slow_from_views is not None and frame.num_views >= slow_from_views and frame.num_views not in warned:
             warned.add(frame.num_views)
-            warnings.warn(f"{name} with {frame.num_views} cameras takes seconds per frame on a CPU (its integer "
+            warnings.warn(f"{name} with {frame.num_views} cameras can take seconds per frame on a CPU (its integer "
                           "program grows with the cameras and people; docs/benchmarks.md): --method mvpose is "
                           "much faster there", stacklevel=2)
         frame = without_duplicates(frame, cfg.duplicates)
