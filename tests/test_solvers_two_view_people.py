@@ -97,7 +97,8 @@ def test_the_pipeline_gives_the_reclaimed_detection_back(ring_cameras, rng):
 def test_no_person_left_is_an_empty_prediction(ring_cameras, rng):
     views = make_views(ring_cameras, random_people(rng, 2), rng)
     mixed = [a if k == 0 else b for k, (a, b) in enumerate(zip(_row(views, 1, (0,)), _row(views, 0, (2,))))]
-    pred = poses_from_association(ring_cameras, views, _association([mixed]), PipelineConfig(), 7)
+    cfg = PipelineConfig(associate_leftovers=False)  # (which would find the two people in the detections)
+    pred = poses_from_association(ring_cameras, views, _association([mixed]), cfg, 7)
     assert pred.frame == 7 and pred.poses.shape == (0, 15, 3)
 
 

@@ -69,10 +69,6 @@ SETTINGS = {"off": dict(pair_outlier_px=0.0, pair_reclaim=False, pair_cross_recl
             "error": dict(pair_reclaim=False, pair_cross_reclaim=False),
             "nearer": dict(pair_reclaim_nearer_only=True), "no-cross": dict(pair_cross_reclaim=False),
             "unseen": dict(pair_unseen_views=2), "on": {}}
-methods = (sys.argv[1] if len(sys.argv) > 1 else "compose,mvpose,dispose-stage1,dispose").split(",")
-settings = (sys.argv[2] if len(sys.argv) > 2 else ",".join(SETTINGS)).split(",")
-
-
 def datasets():
     for name, seed in (("shelf", None), ("panoptic", 0), ("synthetic", 0)):
         yield name, name, load_dataset_frames(name, None, None, seed)[0]
@@ -85,13 +81,16 @@ def datasets():
         SceneConfig(num_people=(2, 4), num_views=3, seed=13), 100)
 
 
-print("| data | method | two-view check | score | people |\n|---|---|---|---|---|")
-for label, kind, frames in datasets():
-    for name in methods:
-        for setting in settings:
-            cfg = PipelineConfig()
-            cfg = replace(cfg, triangulation=replace(cfg.triangulation, **SETTINGS[setting]))
-            preds, _ = run_method(make_method(name, cfg), frames, progress=False)
-            people = (counts_text(frames, preds) if kind != "shelf"  # Shelf's truth is Shelf-14, partial
-                      else f"{sum(p.poses.shape[0] for p in preds)} predicted")
-            print(f"| {label} | {name} | {setting} | {score_text(kind, frames, preds)} | {people} |", flush=True)
+if __name__ == "__main__":
+    methods = (sys.argv[1] if len(sys.argv) > 1 else "compose,mvpose,dispose-stage1,dispose").split(",")
+    settings = (sys.argv[2] if len(sys.argv) > 2 else ",".join(SETTINGS)).split(",")
+    print("| data | method | two-view check | score | people |\n|---|---|---|---|---|")
+    for label, kind, frames in datasets():
+        for name in methods:
+            for setting in settings:
+                cfg = PipelineConfig()
+                cfg = replace(cfg, triangulation=replace(cfg.triangulation, **SETTINGS[setting]))
+                preds, _ = run_method(make_method(name, cfg), frames, progress=False)
+                people = (counts_text(frames, preds) if kind != "shelf"  # Shelf's truth is Shelf-14, partial
+                          else f"{sum(p.poses.shape[0] for p in preds)} predicted")
+                print(f"| {label} | {name} | {setting} | {score_text(kind, frames, preds)} | {people} |", flush=True)

@@ -114,6 +114,18 @@ class ViewDetections:
     def num_detections(self) -> int:
         return int(self.poses.shape[0])
 
+    def take(self, rows: np.ndarray) -> "ViewDetections":
+        """The detections at ``rows`` (M,) int, in that order. The per-detection fields follow (each keeps
+        its file number in ``source_index``); the view's joint candidates and PAFs belong to no detection
+        and are left out."""
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+
+        def pick(a):
+            return None if a is None else np.asarray(a)[rows]
+        return ViewDetections(poses=self.poses[rows], source_joint_set=self.source_joint_set,
+                              person_ids=pick(self.person_ids), face=pick(self.face),
+                              source_index=self.detection_numbers[rows])
+
     @staticmethod
     def empty() -> "ViewDetections":
         return ViewDetections(poses=np.zeros((0, 15, 3)))

@@ -30,6 +30,7 @@ from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
 from dispose.assignment.types import Association
 from dispose.solvers import registry
 from dispose.solvers.registry import Solver
+from dispose.solvers.leftovers import associate_leftovers
 from dispose.solvers.mvpose import MvPoseConfig
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses,
@@ -77,6 +78,15 @@ class PipelineConfig:
     # projection it matches (attach_unassociated_detections, triangulation.view_outlier_* test); e.g. the
     # detections without a root, which the root-based associations (COMPOSE, Stage I) cannot place
     attach_unassociated: bool = True
+    # ours: after that, the MvPose matching runs on the detections no person uses and its people of
+    # leftover_min_views or more views join (solvers.leftovers): people whose lower body is hidden in all cameras but one or in all
+    # (a desk, an operating table), which the root-based associations cannot find; then checked as the rest
+    associate_leftovers: bool = True
+    # ours: a left-over person within this median joint distance of a found person is that person (mm)
+    leftover_duplicate_mm: float = 150.0
+    # ours: ... and needs at least this many views: left-overs of two views (a false positive, a misfit
+    # camera's detection) met by chance in synthetic tests, while a hidden person is usually seen by more
+    leftover_min_views: int = 3
     completion: CompletionConfig = field(default_factory=CompletionConfig)
     # ours: per-frame tensors are tiny; torch intra-op threads cost more than they save (0 = leave as is)
     torch_threads: int = 1
@@ -136,7 +146,9 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     one that a person of more views explains) is removed (:func:`drop_inconsistent_pairs`); a view's
     detection that no person uses joins the person whose projection it matches
     (:func:`attach_unassociated_detections`, e.g. a detection without hips, which root-based
-    associations cannot place) and the person is re-triangulated; a person's view that disagrees as
+    associations cannot place) and the person is re-triangulated; the MvPose matching of the detections
+    still unused adds the people it finds there (:func:`associate_leftovers`, e.g. people hidden below the
+    waist), checked and given their left-over detections as above; a person's view that disagrees as
     a whole is dropped and the person re-triangulated, again until every view fits
     (:func:`drop_outlier_views`), then the detections it freed join the people they match (as above)
     and a person it left with two views is checked as above; a person still of two views whom other cameras
@@ -153,10 +165,19 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     tri = triangulate_people(cams, views, assoc, tcfg)
     assoc, tri = step(drop_unused_views(assoc, tri), tri)
     assoc, tri = step(drop_inconsistent_pairs(cams, views, assoc, tri, tcfg), tri)
+    if cfg.attach_unassociated and tri.num_people:
+        assoc, tri = step(attach_unassociated_detections(cams, views, assoc, tcfg, tri), tri)
+    if cfg.associate_leftovers:
+        found = assoc
+        assoc, tri = step(associate_leftovers(cams, views, assoc, cfg.mvpose, tcfg, cfg.leftover_duplicate_mm,
+                                              cfg.leftover_min_views, tri), tri)
+        if assoc is not found:  # the new people, checked and completed as the others were
+            assoc, tri = step(drop_unused_views(assoc, tri), tri)
+            assoc, tri = step(drop_inconsistent_pairs(cams, views, assoc, tri, tcfg), tri)
+            if cfg.attach_unassociated and tri.num_people:
+                assoc, tri = step(attach_unassociated_detections(cams, views, assoc, tcfg, tri), tri)
     if tri.num_people == 0:
         return FramePrediction.empty(frame_index)
-    if cfg.attach_unassociated:
-        assoc, tri = step(attach_unassociated_detections(cams, views, assoc, tcfg, tri), tri)
     before_view_test = assoc
     while True:  # one view per person per call, until every view fits
         refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
