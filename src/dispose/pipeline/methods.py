@@ -79,10 +79,12 @@ class PipelineConfig:
     # detections without a root, which the root-based associations (COMPOSE, Stage I) cannot place
     attach_unassociated: bool = True
     # ours: after that, the MvPose matching runs on the detections no person uses and its people of
-    # leftover_min_views or more views join (solvers.leftovers): people whose lower body is hidden in all cameras but one or in all
-    # (a desk, an operating table), which the root-based associations cannot find; then checked as the rest
+    # leftover_min_views or more views join (solvers.leftovers): people whose lower body is hidden in all
+    # cameras but one or in all (a desk, an operating table), which the root-based associations cannot find;
+    # then checked as the rest (docs/results.md, "People hidden below the waist")
     associate_leftovers: bool = True
-    # ours: a left-over person within this median joint distance of a found person is that person (mm)
+    # ours: a left-over person within this median joint distance of a found person is that person, and two
+    # left-over clusters without a common view this near each other are one (mm; 0 = neither test)
     leftover_duplicate_mm: float = 150.0
     # ours: ... and needs at least this many views: left-overs of two views (a false positive, a misfit
     # camera's detection) met by chance in synthetic tests, while a hidden person is usually seen by more
