@@ -92,3 +92,36 @@ def test_association_function_contract(ring_cameras, rng):
     assert associate_leftovers(ring_cameras, views, none).num_people == 2
     strict = MvPoseConfig(min_cluster_views=6)  # more views than the rig has: nothing can be added
     assert associate_leftovers(ring_cameras, views, found, strict) is found
+
+
+def test_merge_split_people(ring_cameras, rng):
+    from dispose.solvers.pose_triangulation import PoseTriangulationConfig, merge_split_people
+    people = random_people(rng, 2)
+    views = make_views(ring_cameras, people, rng, noise_px=1.0, shuffle=False)
+    halves = Association(edges=torch.tensor([[0, 0, -1, -1, -1], [-1, -1, 0, 0, 0], [1, 1, 1, 1, 1]]),
+                         scores=torch.tensor([0.2, 0.7, 0.9], dtype=torch.float64), method="t")
+    out = merge_split_people(ring_cameras, views, halves)
+    assert out.edges.tolist() == [[0, 0, 0, 0, 0], [1, 1, 1, 1, 1]] and out.scores.tolist() == [0.7, 0.9]
+    off = PoseTriangulationConfig(merge_split_mm=0.0)
+    assert merge_split_people(ring_cameras, views, halves, off) is halves
+    apart = Association(edges=torch.tensor([[0, 0, -1, -1, -1], [-1, -1, 1, 1, 1]]),  # two people, no common view
+                        scores=torch.ones(2, dtype=torch.float64), method="t")
+    assert merge_split_people(ring_cameras, views, apart) is apart
+    shared = Association(edges=torch.tensor([[0, 0, 0, -1, -1], [-1, -1, 0, 0, 0]]),  # one view in common
+                         scores=torch.ones(2, dtype=torch.float64), method="t")
+    assert merge_split_people(ring_cameras, views, shared) is shared
+
+
+def test_a_lone_person_that_mvpose_splits_is_one_person(ring_cameras):
+    """MvPose's z-scored affinity has no other person to compare with: seed 3 splits the five views in two."""
+    from dispose.solvers.mvpose import solve_mvpose
+    from dispose.solvers.pose_triangulation import PoseTriangulationConfig
+    rng = np.random.default_rng(3)
+    people = random_people(rng, 1)
+    views = make_views(ring_cameras, people, rng, noise_px=1.0, shuffle=False)
+    assert solve_mvpose(ring_cameras, views).num_people == 2
+    frame = Frame(index=0, cameras=ring_cameras, views=views)
+    pred = make_method("mvpose")(frame)
+    assert pred.edges.tolist() == [[0, 0, 0, 0, 0]]
+    off = PipelineConfig(triangulation=PoseTriangulationConfig(merge_split_mm=0.0))
+    assert make_method("mvpose", off)(frame).poses.shape[0] == 2

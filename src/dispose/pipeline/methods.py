@@ -33,7 +33,7 @@ from dispose.solvers.registry import Solver
 from dispose.solvers.leftovers import associate_leftovers
 from dispose.solvers.mvpose import MvPoseConfig
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
-from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses,
+from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses, merge_split_people,
                                                 attach_unassociated_detections, drop_inconsistent_pairs, drop_unseen_pairs,
                                                 drop_outlier_views, drop_unused_views,
                                                 gather_person_detections, retriangulate_without_worst_view,
@@ -144,7 +144,8 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     """Triangulate associated detections, repair or reject by anatomy, complete, package.
 
     Steps: triangulation; detections of which no joint was used leave their person
-    (:func:`drop_unused_views`); a person of two views that is not one person (two people's detections, or
+    (:func:`drop_unused_views`); people without a common view whose poses coincide are merged (one person
+    that the association split, :func:`merge_split_people`); a person of two views that is not one person (two people's detections, or
     one that a person of more views explains) is removed (:func:`drop_inconsistent_pairs`); a view's
     detection that no person uses joins the person whose projection it matches
     (:func:`attach_unassociated_detections`, e.g. a detection without hips, which root-based
@@ -166,6 +167,7 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
 
     tri = triangulate_people(cams, views, assoc, tcfg)
     assoc, tri = step(drop_unused_views(assoc, tri), tri)
+    assoc, tri = step(merge_split_people(cams, views, assoc, tcfg, tri), tri)
     assoc, tri = step(drop_inconsistent_pairs(cams, views, assoc, tri, tcfg), tri)
     if cfg.attach_unassociated and tri.num_people:
         assoc, tri = step(attach_unassociated_detections(cams, views, assoc, tcfg, tri), tri)

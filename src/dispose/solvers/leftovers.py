@@ -13,6 +13,7 @@ Legend: V views, P people, J joints (15, Panoptic). World mm, image px.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
@@ -22,7 +23,8 @@ from dispose.assignment.types import DUSTBIN, Association
 from dispose.data.frames import ViewDetections
 from dispose.geometry import Cameras
 from dispose.solvers.mvpose import MvPoseConfig, solve_mvpose
-from dispose.solvers.pose_triangulation import PoseTriangulationConfig, TriangulatedPoses, triangulate_people
+from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses, merge_split_people,
+                                                pose_distances, triangulate_people)
 
 # the association whose left-overs are not re-associated: MvPose itself already matched every detection
 MVPOSE_METHOD = "mvpose"
@@ -37,44 +39,6 @@ def _unused_rows(association: Association, views: Sequence[ViewDetections]) -> l
         free[used[used >= 0]] = False
         out.append(np.nonzero(free)[0])
     return out
-
-
-def _near_found(new: TriangulatedPoses, old: TriangulatedPoses, duplicate_mm: float) -> np.ndarray:
-    """(P_new,) bool: the new person's median joint distance to some found person (joints valid in both)
-    is below ``duplicate_mm``."""
-    if old.poses.shape[0] == 0:
-        return np.zeros(new.poses.shape[0], bool)
-    d = np.linalg.norm(new.poses[:, None] - old.poses[None], axis=-1)  # (P_new, P_old, J) mm
-    both = new.valid[:, None] & old.valid[None]
-    med = np.array([[np.median(d[i, j][both[i, j]]) if both[i, j].any() else np.inf
-                     for j in range(d.shape[1])] for i in range(d.shape[0])])
-    return (med < duplicate_mm).any(1)
-
-
-def _merge_split(cams: Cameras, views: Sequence[ViewDetections], edges: np.ndarray, scores: np.ndarray,
-                 triangulation: PoseTriangulationConfig, duplicate_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Merge new people (P, V) without a view in common whose poses lie within ``duplicate_mm`` (the
-    matching can split one person's few detections into two clusters), nearest pair first."""
-    while edges.shape[0] > 1:
-        assoc = Association(edges=torch.from_numpy(edges), scores=torch.from_numpy(scores), method="leftovers")
-        tri = triangulate_people(cams, views, assoc, triangulation)
-        best, pair = duplicate_mm, None
-        for i in range(edges.shape[0]):
-            for j in range(i + 1, edges.shape[0]):
-                if ((edges[i] >= 0) & (edges[j] >= 0)).any():
-                    continue
-                both = tri.valid[i] & tri.valid[j]
-                if both.any():
-                    d = float(np.median(np.linalg.norm(tri.poses[i, both] - tri.poses[j, both], axis=-1)))
-                    if d < best:
-                        best, pair = d, (i, j)
-        if pair is None:
-            break
-        i, j = pair
-        edges[i] = np.maximum(edges[i], edges[j])  # disjoint views: DUSTBIN (-1) gives way
-        scores[i] = max(scores[i], scores[j])
-        edges, scores = np.delete(edges, j, 0), np.delete(scores, j)
-    return edges, scores
 
 
 def associate_leftovers(cams: Cameras, views: Sequence[ViewDetections], association: Association,
@@ -115,17 +79,20 @@ def associate_leftovers(cams: Cameras, views: Sequence[ViewDetections], associat
     for v, r in enumerate(rows):
         has = extra_edges[:, v] >= 0
         edges[has, v] = r[extra_edges[has, v]]
+    new = Association(edges=torch.from_numpy(edges), scores=torch.from_numpy(extra_scores), method=association.method)
     if duplicate_mm > 0:
-        edges, extra_scores = _merge_split(cams, views, edges, extra_scores, triangulation, duplicate_mm)
+        new = merge_split_people(cams, views, new, replace(triangulation, merge_split_mm=duplicate_mm))
+    edges, extra_scores = new.edges.numpy(), new.scores.numpy()
     keep = (edges >= 0).sum(1) >= min_views
     if not keep.any():
         return association
     edges, extra_scores = edges[keep], extra_scores[keep]
-    new = Association(edges=torch.from_numpy(edges), scores=torch.zeros(edges.shape[0], dtype=torch.float64),
-                      method=association.method)
     if duplicate_mm > 0 and association.num_people:
         old_tri = tri if tri is not None else triangulate_people(cams, views, association, triangulation)
-        fresh = ~_near_found(triangulate_people(cams, views, new, triangulation), old_tri, duplicate_mm)
+        new_tri = triangulate_people(cams, views, Association(edges=torch.from_numpy(edges),
+                                                              scores=torch.from_numpy(extra_scores),
+                                                              method=association.method), triangulation)
+        fresh = ~(pose_distances(new_tri, old_tri) < duplicate_mm).any(1)
         edges, extra_scores = edges[fresh], extra_scores[fresh]
         if not fresh.any():
             return association

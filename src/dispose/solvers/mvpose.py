@@ -17,7 +17,9 @@ view v, N = sum_v N_v detections stacked view by view, J = 15 Panoptic joints.
    single person every true match sits at or above the mean (e.g. 2 views: z = +1, A ~ 0.007),
    or, after the std < 5 px rule, the z-scores are noise, so lone people are found only by
    chance. ``"fixed"`` maps ``sigmoid(-slope * (D - fixed_center_px) /
-   fixed_scale_px)`` instead and works for any number of people.
+   fixed_scale_px)`` instead and works for any number of people. (The pipeline repairs the
+   default's lone-person output: views it leaves out are attached, and the two clusters it can
+   split a person into are merged, ``PoseTriangulationConfig.merge_split_mm``.)
 2. **Fusion** with an optional appearance affinity (N, N) in [0, 1]: geometric mean,
    NaN -> 0 (MvPose's default "geometry mean" metric).
 3. **Matching** (:func:`match_svt`): ADMM on ``min <alpha - W, X> + lambda ||X||_*`` over

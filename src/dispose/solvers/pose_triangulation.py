@@ -92,6 +92,10 @@ class PoseTriangulationConfig:
     # hidden by objects (shelves, equipment) from all but two cameras looks the same; with 2 it removed 4-11
     # people of two views on Shelf, none near an annotated actor (docs/results.md, "Two-view people")
     pair_unseen_views: int = 0
+    # ours (merge_split_people): two people without a view in common whose poses lie within this median joint
+    # distance are one person whose detections the association split (MvPose's z-scored affinity does so
+    # with a lone person: two clusters of its views) and are merged (mm; 0 = off)
+    merge_split_mm: float = 150.0
 
 
 @dataclass(frozen=True)
@@ -393,6 +397,46 @@ def _without_people(association: Association, drop: np.ndarray) -> Association:
         return association
     keep = torch.as_tensor(~drop)
     return Association(edges=association.edges[keep], scores=association.scores[keep], method=association.method)
+
+
+def pose_distances(a: TriangulatedPoses, b: TriangulatedPoses) -> np.ndarray:
+    """(P_a, P_b) median distance (mm) between the joints valid in both of each pair of people (inf when none)."""
+    d = np.linalg.norm(a.poses[:, None] - b.poses[None], axis=-1)  # (P_a, P_b, J)
+    both = a.valid[:, None] & b.valid[None]
+    return np.where(both.any(-1), _masked_median(d, both), np.inf)
+
+
+def merge_split_people(cams: Cameras, views: Sequence[ViewDetections], association: Association,
+                       cfg: PoseTriangulationConfig = PoseTriangulationConfig(),
+                       tri: TriangulatedPoses | None = None) -> Association:
+    """Merge people without a view in common whose poses lie within ``cfg.merge_split_mm`` (median joint
+    distance, :func:`pose_distances`): one person whose detections the association split. Nearest pair
+    first, one merge at a time (re-triangulated); the merged person keeps the higher score.
+
+    Returns:
+        A new :class:`Association`, or ``association`` itself when nothing was merged (or the test is off).
+    """
+    if cfg.merge_split_mm <= 0 or association.num_people < 2:
+        return association
+    current = association
+    while current.num_people > 1:
+        if tri is None:
+            tri = triangulate_people(cams, views, current, cfg)
+        edges = current.edges.cpu().numpy()
+        d = pose_distances(tri, tri)
+        shared = ((edges[:, None] >= 0) & (edges[None] >= 0)).any(-1)
+        d[shared | np.tri(len(d), dtype=bool)] = np.inf  # pairs i < j without a common view
+        if not (d < cfg.merge_split_mm).any():
+            break
+        i, j = np.unravel_index(np.argmin(d), d.shape)
+        merged = edges.copy()
+        merged[i] = np.maximum(edges[i], edges[j])  # disjoint views: the dustbin (-1) gives way
+        scores = current.scores.clone()
+        scores[i] = torch.maximum(scores[i], scores[j])
+        keep = torch.as_tensor(np.arange(len(edges)) != j)
+        current = Association(edges=torch.from_numpy(merged)[keep], scores=scores[keep], method=current.method)
+        tri = None
+    return current
 
 
 def _pairs_explained_by_others(cams: Cameras, views: Sequence[ViewDetections], edges: np.ndarray,
