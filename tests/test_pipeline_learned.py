@@ -142,3 +142,20 @@ def test_bad_checkpoint_config_names_file_and_key(tmp_path):
     with pytest.raises(DisposeInputError, match="expected an integer") as e:
         load_stage1(ckpt)
     assert e.value.field == "denoiser.d_model" and e.value.file.endswith("model.yaml")
+
+
+def test_shipped_stage1_finds_everyone_on_a_12_camera_rig():
+    """People seen by 12 cameras: the dominant sub-edges (max_exact_clique), not 4000+ exact ones per person.
+    Frame 4 of this scene decoded nobody with every sub-edge (docs/results.md, "Rigs with more cameras")."""
+    import warnings
+
+    from dispose.assignment.inputs import prepare_frames
+    frame = generate_frames(SceneConfig(num_people=(1, 4), num_views=12, seed=0), 6)[4]
+    m = make_learned_method("dispose-stage1")
+    graph = prepare_frames([frame], m.model.cfg)[0].hypergraph
+    assert graph.dominant and not graph.truncated and graph.num_edges < 1000
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the out-of-range rig warning
+        pred = m(frame)
+    d = np.linalg.norm(pred.poses[:, None, 2] - frame.gt.poses[None, :, 2], axis=-1)  # (P, G) root mm
+    assert pred.poses.shape[0] == frame.gt.num_people == 3 and (d.min(0) < 100).all()
