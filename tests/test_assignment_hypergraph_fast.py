@@ -277,6 +277,17 @@ def test_frames_with_more_cameras_than_max_exact_clique_grow_dominantly(V, K, se
     assert set(map(tuple, hg.edges.tolist())) <= set(map(tuple, exact.edges.tolist()))
 
 
+@pytest.mark.parametrize("size,dominant", [(8, False), (9, True)])
+def test_max_exact_clique_boundary(monkeypatch, size, dominant):
+    """A frame whose compatible set has exactly max_exact_clique nodes grows exactly, one more dominantly."""
+    cams, uv, sc, _ = bench_scene(10, 2, 0)
+    monkeypatch.setattr(growth, "greedy_clique_sizes", lambda tables, layout: np.array([size]))
+    hg = build_hypergraph(cams, uv, sc, HypergraphConfig(max_exact_clique=8))
+    assert hg.dominant == dominant and not hg.truncated
+    exact = build_hypergraph(cams, uv, sc, HypergraphConfig(max_exact_clique=0))
+    assert torch.equal(hg.edges, exact.edges) != dominant
+
+
 @pytest.mark.parametrize("V,K,seed", [(5, 4, 0), (8, 3, 1)])
 def test_max_exact_clique_changes_nothing_up_to_its_size(V, K, seed):
     cams, uv, sc, _ = bench_scene(V, K, seed)

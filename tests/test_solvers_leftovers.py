@@ -71,8 +71,9 @@ def test_left_over_detections_of_a_found_person_make_no_second_person(ring_camer
     edges = torch.tensor([[0, -1, -1, -1, 0], [1, 1, 1, 1, 1]])
     found = Association(edges=edges, scores=torch.ones(2, dtype=torch.float64), method="compose")
     assert associate_leftovers(ring_cameras, views, found) is found
+    assert associate_leftovers(ring_cameras, views, found, min_views=2) is found  # (not only min_views)
     dup = associate_leftovers(ring_cameras, views, found, duplicate_mm=0.0, min_views=2)
-    assert dup.num_people == 3 and (dup.edges[2, 1:4] == 0).any()  # the test is what keeps it out
+    assert dup.num_people == 3 and (dup.edges[2, 1:4] == 0).any()  # the duplicate test is what keeps it out
 
 
 def test_association_function_contract(ring_cameras, rng):
@@ -80,9 +81,9 @@ def test_association_function_contract(ring_cameras, rng):
     views = _hide_lower_body(make_views(ring_cameras, people, rng, noise_px=1.0, shuffle=False), 1, range(5))
     found = Association(edges=torch.zeros((1, 5), dtype=torch.long), scores=torch.tensor([0.5], dtype=torch.float64),
                         method="compose")
-    out = associate_leftovers(ring_cameras, views, found)  # MvPose splits person 1's five detections in two
+    out = associate_leftovers(ring_cameras, views, found, MvPoseConfig())  # z-scored: splits person 1 in two
     assert out.num_people == 2 and out.edges[0].tolist() == [0] * 5 and out.edges[1].tolist() == [1] * 5
-    split = associate_leftovers(ring_cameras, views, found, duplicate_mm=0.0, min_views=2)
+    split = associate_leftovers(ring_cameras, views, found, MvPoseConfig(), duplicate_mm=0.0, min_views=2)
     assert split.num_people == 3 and set(map(tuple, split.edges[1:].tolist())) == {(-1, -1, -1, 1, 1),
                                                                                    (1, 1, 1, -1, -1)}
     assert 0 < float(out.scores[1]) <= 0.5 and out.method == "compose"

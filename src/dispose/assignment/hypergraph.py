@@ -30,10 +30,12 @@ Nodes whose scores are all zero (or not finite) take part in no multi-view edge.
 The support is exponential in V by nature: a person seen in ``m`` views has
 ``2^m - m - 1`` consistent multi-view sub-edges (2^31 for the 31-camera dome).
 A frame is grown with *dominant extension* (``Hypergraph.dominant``) when it holds a
-pairwise-compatible node set larger than ``max_exact_clique`` (a greedy lower bound;
-someone seen by more cameras than the Stage I model was trained on), or when its
-partial tuples would exceed ``max_edges`` (then the builder also warns and sets
-``truncated``). Dominant extension: a partial tuple with >= 2
+pairwise-compatible node set larger than ``max_exact_clique`` (found greedily from the 2-view
+pre-filter: someone seen by more cameras than the Stage I model was trained on, or, on crowded
+rigs of more cameras, compatible nodes of several people), or when its partial tuples would
+exceed ``max_edges`` (then the builder also warns and sets ``truncated``; a frame that the
+``max_exact_clique`` rule already grows dominantly is only ``truncated`` when the dominant
+growth itself hits ``max_edges``). Dominant extension: a partial tuple with >= 2
 real nodes takes, in each later view, only its best compatible node (lowest
 summed pair error) if that node's mean pair error with the members is at most
 ``dominant_scale * pixel_threshold``, else the dustbin; tuples with <= 1 real node branch
@@ -83,9 +85,10 @@ class HypergraphConfig:
     pairwise_scale: float = 4.0  # ours: scaled pre-filter = 2x the RMS of the full test
     max_edges: int = 200_000  # ours: cap on partial tuples (multi-view edges), warn + truncated when hit
     dominant_scale: float = 0.25  # ours: dominant growth only adds nodes with mean pair error <= this * pixel_threshold
-    # ours: frames with a pairwise-compatible node set larger than this (someone seen by more cameras) grow
-    # dominantly; 8 = the most cameras in the shipped Stage I's training rigs (12 cameras: exact supports of
-    # 4000-34000 edges decoded 74 % of the people, dominant ones 96 %; docs/results.md); 0 = always exact
+    # ours: frames with a pairwise-compatible node set larger than this (greedy; someone seen by more cameras,
+    # or on crowded rigs of more cameras nodes of several people) grow dominantly; 8 = the most cameras in the
+    # shipped Stage I's training rigs (12 cameras: Stage I found 81 % of the people with every sub-edge, up to
+    # 34000 edges per frame, 100 % with the dominant ones; docs/results.md); 0 = always exact
     max_exact_clique: int = 8
     lam: float = CueConfig.lam  # release: edge_cues.py
     singleton_cue: float = CueConfig.singleton_cue  # release: edge_cues.py

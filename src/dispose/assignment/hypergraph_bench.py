@@ -72,7 +72,7 @@ def bench_hypergraph(views: Sequence[int] = (3, 5, 7, 10, 31), people: Sequence[
     """Time :func:`build_hypergraph` on :func:`bench_scene` rigs.
 
     Returns one dict per (V, K) with keys ``views, people, nodes, edges, multi_view_edges,
-    full_edges_found`` (people whose all-views edge is in the support), ``truncated, best_ms,
+    full_edges_found`` (people whose all-views edge is in the support), ``truncated, dominant, best_ms,
     median_ms`` (wall-clock ms of the whole build, best / median of ``repeats``).
     """
     rows = []
@@ -89,6 +89,6 @@ def bench_hypergraph(views: Sequence[int] = (3, 5, 7, 10, 31), people: Sequence[
             times.sort()
             M = sum(hg.num_nodes)
             rows.append(dict(views=V, people=K, nodes=M, edges=hg.num_edges, multi_view_edges=hg.num_edges - M,
-                             full_edges_found=full_edges_found(hg, person, K), truncated=hg.truncated,
+                             full_edges_found=full_edges_found(hg, person, K), truncated=hg.truncated, dominant=hg.dominant,
                              best_ms=round(times[0], 2), median_ms=round(times[len(times) // 2], 2)))
     return rows

@@ -42,7 +42,8 @@ class Hypergraph:
         d_geom: (E,) weighted mean squared reprojection error, px^2 (0 for single-view edges).
         points: (E, J, 3) world mm, triangulation of each multi-view edge (0 for single-view).
         num_real: (E,) long, number of non-dustbin entries.
-        truncated: True when the support was capped (a warning was issued).
+        truncated: True when ``max_edges`` limited the support (a warning was issued): the exact growth
+            would have exceeded it, or the dominant growth dropped tuples to meet it.
         dominant: True when the support was grown by dominant extension (not every sub-edge of a
             person; :mod:`dispose.assignment.hypergraph`).
     """

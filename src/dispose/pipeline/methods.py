@@ -31,7 +31,7 @@ from dispose.assignment.types import Association
 from dispose.solvers import registry
 from dispose.solvers.registry import Solver
 from dispose.solvers.leftovers import associate_leftovers
-from dispose.solvers.mvpose import MvPoseConfig
+from dispose.solvers.mvpose import AFFINITY_NORMALISATIONS, MvPoseConfig
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses, merge_split_people,
                                                 attach_unassociated_detections, drop_inconsistent_pairs, drop_unseen_pairs,
@@ -89,6 +89,10 @@ class PipelineConfig:
     # ours: ... and needs at least this many views: left-overs of two views (a false positive, a misfit
     # camera's detection) met by chance in synthetic tests, while a hidden person is usually seen by more
     leftover_min_views: int = 3
+    # ours: MvPose affinity normalisation of the left-over matching: "fixed" (absolute epipolar distances);
+    # MvPose's "zscore" compares with the frame's other pairs, and the left-overs are often one person alone
+    # (it then kept all 5 views of a hidden person in 4 of 30 test frames, "fixed" in 30 of 30)
+    leftover_affinity: str = "fixed"
     completion: CompletionConfig = field(default_factory=CompletionConfig)
     # ours: per-frame tensors are tiny; torch intra-op threads cost more than they save (0 = leave as is)
     torch_threads: int = 1
@@ -101,6 +105,7 @@ class PipelineConfig:
 
     def __post_init__(self) -> None:
         check_choice(self.stage1_precision, PRECISIONS, "stage1_precision", "precision")
+        check_choice(self.leftover_affinity, AFFINITY_NORMALISATIONS, "leftover_affinity", "affinity normalisation")
 
 
 def detection_numbers(edges: np.ndarray, views: Sequence[ViewDetections]) -> np.ndarray:
@@ -173,7 +178,8 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
         assoc, tri = step(attach_unassociated_detections(cams, views, assoc, tcfg, tri), tri)
     if cfg.associate_leftovers:
         found = assoc
-        assoc, tri = step(associate_leftovers(cams, views, assoc, cfg.mvpose, tcfg, cfg.leftover_duplicate_mm,
+        matching = replace(cfg.mvpose, affinity_normalisation=cfg.leftover_affinity)
+        assoc, tri = step(associate_leftovers(cams, views, assoc, matching, tcfg, cfg.leftover_duplicate_mm,
                                               cfg.leftover_min_views, tri), tri)
         if assoc is not found:  # the new people, checked and completed as the others were
             assoc, tri = step(drop_unused_views(assoc, tri), tri)
@@ -236,7 +242,7 @@ COMPOSE_SLOW_VIEWS = 8
 
 def solver_method(solve: Solver, cfg: PipelineConfig, name: str = "") -> Method:
     """A method from an association solver: associate, triangulate, filter. ``name``: the solver's; for
-    ``compose`` a warning says once per camera count from ``COMPOSE_SLOW_VIEWS`` cameras on that it takes
+    ``compose`` a warning says once per camera count from ``COMPOSE_SLOW_VIEWS`` cameras on that it can take
     seconds per frame."""
     warned: set[int] = set()
     slow_from_views = COMPOSE_SLOW_VIEWS if name == "compose" else None

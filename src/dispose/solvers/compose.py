@@ -58,8 +58,9 @@ class ComposeConfig:
     # DisPOSE release's pixel_threshold * V^2 on 2D poses, and loses no edge in our tests
     pairwise_mode: str = "scaled"
     max_edges: int = 200_000  # ours: hypergraph cap
-    # ours: people seen by more cameras than this get the dominant sub-edges only (assignment.hypergraph;
-    # 12 cameras: 2.0 s -> 36 ms per frame, same poses, docs/results.md); 0 = every sub-edge
+    # ours: a frame holding a pairwise-compatible set of more detections than this (someone seen by more
+    # cameras, or in a crowd several people) is grown by dominant extension (assignment.hypergraph; 12 cameras:
+    # 3.9 s -> 43 ms per frame, mAP 99.92 -> 100.0, docs/results.md); 0 = every sub-edge
     max_exact_clique: int = 8
     force_greedy: bool = False  # ours: greedy packing instead of the exact milp
     max_milp_edges: int = 50_000  # ours: above this many candidate edges use greedy
@@ -79,6 +80,7 @@ class ComposeResult:
         objective: sum of the gains.
         num_candidates: multi-view edges offered to the solver.
         truncated: the hypergraph support was capped.
+        dominant: the hypergraph support was grown by dominant extension (``max_exact_clique``, or the cap).
     """
 
     association: Association
@@ -88,6 +90,7 @@ class ComposeResult:
     objective: float
     num_candidates: int
     truncated: bool
+    dominant: bool
 
 
 def packing_gains(hg: Hypergraph, cfg: ComposeConfig) -> torch.Tensor:
@@ -212,7 +215,8 @@ def compose_frame(cams: Cameras, views: tuple[ViewDetections, ...], cfg: Compose
     assoc = Association(edges=edges, scores=scores, method=f"compose-{method}")
     return ComposeResult(association=assoc, cues=hg.cue[order].to(torch.float64), d_geom=hg.d_geom[order],
                          singles=singles, objective=float(scores.sum()),
-                         num_candidates=int(torch.isfinite(gains).sum()), truncated=hg.truncated)
+                         num_candidates=int(torch.isfinite(gains).sum()), truncated=hg.truncated,
+                         dominant=hg.dominant)
 
 
 def solve_compose(cams: Cameras, views: tuple[ViewDetections, ...], cfg: ComposeConfig = ComposeConfig()

@@ -73,7 +73,6 @@ def associate_leftovers(cams: Cameras, views: Sequence[ViewDetections], associat
     if sum(r.size > 0 for r in rows) < max(mvpose.min_cluster_views, min_views, 2):
         return association
     extra = solve_mvpose(cams, [det.take(r) for det, r in zip(views, rows)], mvpose)
-    extra_edges = extra.edges.cpu().numpy()
     extra_edges, extra_scores = extra.edges.cpu().numpy(), extra.scores.cpu().numpy().astype(np.float64)
     edges = np.full(extra_edges.shape, DUSTBIN, dtype=np.int64)
     for v, r in enumerate(rows):

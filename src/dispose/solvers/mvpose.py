@@ -77,7 +77,7 @@ class MvPoseConfig:
     fixed_scale_px: float = 25.0  # ours, "fixed" mode: distance scale of the logistic
 
 
-_NORMALISATIONS = ("zscore", "fixed")
+AFFINITY_NORMALISATIONS = ("zscore", "fixed")
 
 
 @dataclass(frozen=True)
@@ -328,7 +328,7 @@ def solve_mvpose(cams: Cameras, views: Sequence[ViewDetections], cfg: MvPoseConf
         :class:`Association` with ``method="mvpose"``; ``scores`` = mean fused affinity over the
         person's detection pairs; people sorted by descending score.
     """
-    check_choice(cfg.affinity_normalisation, _NORMALISATIONS, "affinity_normalisation")
+    check_choice(cfg.affinity_normalisation, AFFINITY_NORMALISATIONS, "affinity_normalisation")
     _check_views(cams, views)
     V = cams.num_views
     counts = [det.num_detections for det in views]

@@ -42,6 +42,9 @@ from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, reprojection_error, triangulate_robust
 from dispose.assignment.types import Association
 
+# pose_distances: fewer joints valid in both people than this give no distance (inf): one or two joints
+# cannot say that two partial poses are one person
+MIN_COMMON_JOINTS = 3
 # attach_unassociated_detections: the cost of a pair that does not match (px); larger than any sum of
 # matched costs, so that the one-to-one assignment keeps as many matching pairs as it can
 UNMATCHED_COST = 1e9
@@ -400,10 +403,11 @@ def _without_people(association: Association, drop: np.ndarray) -> Association:
 
 
 def pose_distances(a: TriangulatedPoses, b: TriangulatedPoses) -> np.ndarray:
-    """(P_a, P_b) median distance (mm) between the joints valid in both of each pair of people (inf when none)."""
+    """(P_a, P_b) median distance (mm) between the joints valid in both of each pair of people (inf when
+    fewer than ``MIN_COMMON_JOINTS`` are)."""
     d = np.linalg.norm(a.poses[:, None] - b.poses[None], axis=-1)  # (P_a, P_b, J)
     both = a.valid[:, None] & b.valid[None]
-    return np.where(both.any(-1), _masked_median(d, both), np.inf)
+    return np.where(both.sum(-1) >= MIN_COMMON_JOINTS, _masked_median(d, both), np.inf)
 
 
 def merge_split_people(cams: Cameras, views: Sequence[ViewDetections], association: Association,
