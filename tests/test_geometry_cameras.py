@@ -189,6 +189,28 @@ def test_cameras_looking_down_steeply_from_one_side_do_not_warn():
         Cameras.create(cams.K, cams.R, cams.t, None, image_size=cams.image_size)
 
 
+@pytest.mark.parametrize("world", ["z up", "y up"])
+def test_ceiling_cameras_looking_straight_down_warn_only_in_a_world_that_is_not_z_up(world):
+    """Four ceiling cameras with the same yaw: their image-up vectors agree but are horizontal. In a z-up world
+    (optical axes along -z) that is no sign of a wrong world; in a y-up one the axes are along -y and it is."""
+    import warnings
+    R = torch.tensor([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]], dtype=torch.float64).expand(4, 3, 3)
+    C = torch.tensor([[-1000.0, -1000, 3000], [1000, -1000, 3000], [-1000, 1000, 3000], [1000, 1000, 3000]],
+                     dtype=torch.float64)
+    if world == "y up":  # world' = M world, M maps z to y
+        M = torch.tensor([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]], dtype=torch.float64)
+        R, C = R @ M.T, C @ M.T
+    t = -torch.einsum("vij,vj->vi", R, C)
+    K = torch.tensor([[1000.0, 0, 500], [0, 1000, 400], [0, 0, 1]], dtype=torch.float64).expand(4, 3, 3)
+    if world == "y up":
+        with pytest.warns(UserWarning, match="not along \\+z"):
+            Cameras.create(K, R, t, None, image_size=(1000, 800))
+        return
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Cameras.create(K, R, t, None, image_size=(1000, 800))
+
+
 def test_create_takes_reversed_arrays_and_refuses_complex_or_empty_input():
     from dispose.errors import DisposeInputError
     K = np.array([[[1000.0, 0, 500], [0, 1000.0, 400], [0, 0, 1]]] * 2)

@@ -83,6 +83,9 @@ MIN_CAMERA_SPREAD_MM = 20.0
 # when it is this long but within UP_MAX_Z_SHARE of its length from +z (y up, z down), a warning says so.
 UP_MIN_AGREEMENT = 0.7
 UP_MAX_Z_SHARE = 0.2
+# ours: a camera whose optical axis is within ~25 degrees of -z looks down from above (a ceiling camera): its
+# image's up direction is horizontal and says nothing about the world's, so it is left out of that vote
+DOWN_LOOKING_COS = 0.9
 
 
 def rotation_error(R: torch.Tensor) -> torch.Tensor:
@@ -140,14 +143,15 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
         if not bool((image_size[v] > 0).all()):
             raise DisposeInputError(f"camera '{names[v]}': image size must be positive, got {image_size[v].tolist()}",
                                     file=where, field=f"image_size[{v}]", fix="give (width, height) in pixels")
-    up = mean_image_up(R)
+    upright = R[:, 2, 2] >= -DOWN_LOOKING_COS  # row 2 of R: the optical axis in world coordinates
+    up = mean_image_up(R[upright]) if bool(upright.any()) else R.new_tensor([0.0, 0.0, 1.0])
     length = float(up.norm())
     if length > UP_MIN_AGREEMENT and float(up[2]) < UP_MAX_Z_SHARE * length:
         warnings.warn(f"{source + ': ' if source else ''}the cameras' images point up along "
                       f"({', '.join(f'{float(x):+.2f}' for x in up / length)}) in world coordinates, not along +z: "
                       "dispose expects a z-up world (the completion of joints seen in one view and the anatomy "
                       "checks use it); rotate the calibration so that z points up (docs/conventions.md), "
-                      "unless these cameras look straight down or are mounted on their side (portrait)", stacklevel=3)
+                      "unless these cameras are mounted on their side (portrait)", stacklevel=3)
     spread = camera_spread_mm(R, t)
     if spread < MIN_CAMERA_SPREAD_MM:
         warnings.warn(f"{source + ': ' if source else ''}the camera centres lie within {spread:.3g} mm of their mean: "
