@@ -126,3 +126,16 @@ def test_a_lone_person_that_mvpose_splits_is_one_person(ring_cameras):
     assert pred.edges.tolist() == [[0, 0, 0, 0, 0]]
     off = PipelineConfig(triangulation=PoseTriangulationConfig(merge_split_mm=0.0))
     assert make_method("mvpose", off)(frame).poses.shape[0] == 2
+
+
+def test_pseudo_labels_of_a_lone_person_that_mvpose_splits(ring_cameras):
+    from dispose.solvers.mvpose import solve_mvpose
+    from dispose.solvers.pseudo_labels import PseudoLabelConfig, label_frame
+    rng = np.random.default_rng(3)
+    views = make_views(ring_cameras, random_people(rng, 1), rng, noise_px=1.0, shuffle=False)
+    frame = Frame(index=0, cameras=ring_cameras, views=views)
+    label = label_frame(frame, lambda cams, v: solve_mvpose(cams, v))
+    assert label.correspondences.tolist() == [[0, 0, 0, -1, 0]]  # the two clusters (0, 1) and (2, 4), merged
+    cfg = PseudoLabelConfig()
+    off = replace(cfg, triangulation=replace(cfg.triangulation, merge_split_mm=0.0))
+    assert label_frame(frame, lambda cams, v: solve_mvpose(cams, v), off).correspondences.shape[0] == 2

@@ -17,8 +17,8 @@ from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
-from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, retriangulate_without_worst_view,
-                                                triangulate_people)
+from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, merge_split_people,
+                                                retriangulate_without_worst_view, triangulate_people)
 from dispose.solvers.pseudo_label_format import (FORMAT_NAME, FORMAT_VERSION, NUM_JOINTS, PseudoLabelFrame,
                                                  PseudoLabels, PseudoLabelWriter, read_pseudo_labels)
 from dispose.solvers.registry import Solver
@@ -135,7 +135,9 @@ def label_frame(frame: Frame, solve: Solver, cfg: PseudoLabelConfig = PseudoLabe
         if det.poses.ndim != 3 or det.poses.shape[1:] != (NUM_JOINTS, 3):
             raise DisposeInputError(f"frame {frame.index} view {v}: poses have shape {det.poses.shape}",
                                     field="poses", fix="convert detections to Panoptic-15 (N, 15, 3) first")
-    assoc = solve(cams, views)
+    # one person that the solver split into clusters of disjoint views is one person (MvPose's z-scored
+    # affinity does so with a lone person; PoseTriangulationConfig.merge_split_mm)
+    assoc = merge_split_people(cams, views, solve(cams, views), cfg.triangulation)
     tri = triangulate_people(cams, views, assoc, cfg.triangulation)
     poses, conf = tri.poses, tri.joint_conf * tri.valid
     keep = np.ones(assoc.num_people, dtype=bool)
