@@ -137,8 +137,11 @@ def label_frame(frame: Frame, solve: Solver, cfg: PseudoLabelConfig = PseudoLabe
                                     field="poses", fix="convert detections to Panoptic-15 (N, 15, 3) first")
     # one person that the solver split into clusters of disjoint views is one person (MvPose's z-scored
     # affinity does so with a lone person; PoseTriangulationConfig.merge_split_mm)
-    assoc = merge_split_people(cams, views, solve(cams, views), cfg.triangulation)
-    tri = triangulate_people(cams, views, assoc, cfg.triangulation)
+    found = solve(cams, views)
+    tri = triangulate_people(cams, views, found, cfg.triangulation)
+    assoc = merge_split_people(cams, views, found, cfg.triangulation, tri)
+    if assoc is not found:
+        tri = triangulate_people(cams, views, assoc, cfg.triangulation)
     poses, conf = tri.poses, tri.joint_conf * tri.valid
     keep = np.ones(assoc.num_people, dtype=bool)
     if cfg.anatomical_filter and assoc.num_people:
