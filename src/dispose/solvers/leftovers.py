@@ -24,21 +24,11 @@ from dispose.data.frames import ViewDetections
 from dispose.geometry import Cameras
 from dispose.solvers.mvpose import MvPoseConfig, solve_mvpose
 from dispose.solvers.pose_triangulation import (PoseTriangulationConfig, TriangulatedPoses, merge_split_people,
-                                                pose_distances, triangulate_people)
+                                                pose_distances, triangulate_people, unused_detections,
+                                                without_people)
 
 # the association whose left-overs are not re-associated: MvPose itself already matched every detection
 MVPOSE_METHOD = "mvpose"
-
-
-def _unused_rows(association: Association, views: Sequence[ViewDetections]) -> list[np.ndarray]:
-    """Per view, the detection rows that no person of ``association`` uses."""
-    out = []
-    for v, det in enumerate(views):
-        free = np.ones(det.num_detections, bool)
-        used = association.edges[:, v].cpu().numpy()
-        free[used[used >= 0]] = False
-        out.append(np.nonzero(free)[0])
-    return out
 
 
 def associate_leftovers(cams: Cameras, views: Sequence[ViewDetections], association: Association,
@@ -69,7 +59,7 @@ def associate_leftovers(cams: Cameras, views: Sequence[ViewDetections], associat
     """
     if association.method == MVPOSE_METHOD:
         return association
-    rows = _unused_rows(association, views)
+    rows = unused_detections(association, views)
     if sum(r.size > 0 for r in rows) < max(mvpose.min_cluster_views, min_views, 2):
         return association
     extra = solve_mvpose(cams, [det.take(r) for det, r in zip(views, rows)], mvpose)
@@ -81,20 +71,14 @@ def associate_leftovers(cams: Cameras, views: Sequence[ViewDetections], associat
     new = Association(edges=torch.from_numpy(edges), scores=torch.from_numpy(extra_scores), method=association.method)
     if duplicate_mm > 0:
         new = merge_split_people(cams, views, new, replace(triangulation, merge_split_mm=duplicate_mm))
-    edges, extra_scores = new.edges.numpy(), new.scores.numpy()
-    keep = (edges >= 0).sum(1) >= min_views
-    if not keep.any():
-        return association
-    edges, extra_scores = edges[keep], extra_scores[keep]
-    if duplicate_mm > 0 and association.num_people:
+    new = without_people(new, new.views_per_person().numpy() < min_views)
+    if duplicate_mm > 0 and association.num_people and new.num_people:
         old_tri = tri if tri is not None else triangulate_people(cams, views, association, triangulation)
-        new_tri = triangulate_people(cams, views, Association(edges=torch.from_numpy(edges),
-                                                              scores=torch.from_numpy(extra_scores),
-                                                              method=association.method), triangulation)
-        fresh = ~(pose_distances(new_tri, old_tri) < duplicate_mm).any(1)
-        edges, extra_scores = edges[fresh], extra_scores[fresh]
-        if not fresh.any():
-            return association
+        new_tri = triangulate_people(cams, views, new, triangulation)
+        new = without_people(new, (pose_distances(new_tri, old_tri) < duplicate_mm).any(1))
+    if not new.num_people:
+        return association
+    edges, extra_scores = new.edges.numpy(), new.scores.numpy()
     scores = association.scores.double().cpu()
     floor = float(scores.min()) if scores.numel() else 1.0
     # affinities are in [0, 1]: below every found person, in their order

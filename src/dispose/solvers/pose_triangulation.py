@@ -384,7 +384,7 @@ def drop_inconsistent_pairs(cams: Cameras, views: Sequence[ViewDetections], asso
         drop |= pair & (_masked_median(tri.reproj_error, tri.valid) > cfg.pair_outlier_px)
     if (cfg.pair_reclaim or cfg.pair_cross_reclaim) and cfg.view_outlier_px > 0 and len(edges) > 1:
         drop |= _pairs_explained_by_others(cams, views, edges, used, tri, pair & ~drop, drop, association.scores, cfg)
-    return _without_people(association, drop)
+    return without_people(association, drop)
 
 
 def _two_view_people(tri: TriangulatedPoses, cfg: PoseTriangulationConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -394,7 +394,18 @@ def _two_view_people(tri: TriangulatedPoses, cfg: PoseTriangulationConfig) -> tu
     return used, used.sum(1) <= cfg.min_views
 
 
-def _without_people(association: Association, drop: np.ndarray) -> Association:
+def unused_detections(association: Association, views: Sequence[ViewDetections]) -> list[np.ndarray]:
+    """Per view, the detection rows that no person of ``association`` uses (ascending)."""
+    out = []
+    for v, det in enumerate(views):
+        free = np.ones(det.num_detections, bool)
+        used = association.edges[:, v].cpu().numpy()
+        free[used[used >= 0]] = False
+        out.append(np.nonzero(free)[0])
+    return out
+
+
+def without_people(association: Association, drop: np.ndarray) -> Association:
     """``association`` without the people of (P,) bool ``drop`` (their scores too), or itself when none is."""
     if not drop.any():
         return association
@@ -509,7 +520,7 @@ def drop_unseen_pairs(cams: Cameras, views: Sequence[ViewDetections], associatio
     used, pair = _two_view_people(tri, cfg)
     if not pair.any():
         return association
-    return _without_people(association, pair & (_unseen_views(cams, views, used, tri, cfg) >= cfg.pair_unseen_views))
+    return without_people(association, pair & (_unseen_views(cams, views, used, tri, cfg) >= cfg.pair_unseen_views))
 
 
 def _unseen_views(cams: Cameras, views: Sequence[ViewDetections], used: np.ndarray, tri: TriangulatedPoses,
@@ -559,11 +570,9 @@ def attach_unassociated_detections(cams: Cameras, views: Sequence[ViewDetections
     proj, depth = cams.project(torch.as_tensor(tri.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
     proj, depth = proj.cpu().numpy(), depth.cpu().numpy()
     changed = False
-    for v, det in enumerate(views):
-        used = edges[:, v].cpu().numpy()
-        free = np.ones(det.num_detections, bool)
-        free[used[used >= 0]] = False
-        people, cand = np.nonzero(used < 0)[0], np.nonzero(free)[0]
+    # each view's step changes only that view's column, so the left-overs can be listed up front
+    for v, (det, cand) in enumerate(zip(views, unused_detections(association, views))):
+        people = np.nonzero(edges[:, v].cpu().numpy() < 0)[0]
         if not len(people) or not len(cand):
             continue
         d = np.asarray(det.poses)[cand]  # (C, J, 3)
