@@ -169,6 +169,17 @@ def test_no_warning_with_explicit_size(shelf_json):
         read_voxelpose_calibration(shelf_json, image_size=[SHELF_SIZE] * 5)
 
 
+def test_an_image_size_that_contradicts_the_files_width_height_is_refused(tmp_path, shelf_json):
+    def add_size(d):
+        for entry in d.values():
+            entry.update(width=SHELF_SIZE[0], height=SHELF_SIZE[1])
+    sized = _edited(tmp_path, shelf_json, add_size)
+    cams = read_voxelpose_calibration(sized, image_size=SHELF_SIZE)  # the same size: fine
+    assert cams.image_size[0].tolist() == list(SHELF_SIZE)
+    with pytest.raises(DisposeInputError, match=r"1920x1080\) differs from the file's width/height \(1032x776"):
+        read_voxelpose_calibration(sized, image_size=(1920, 1080))
+
+
 @pytest.fixture
 def native_json(tmp_path, shelf_json):
     path = tmp_path / "rig.json"

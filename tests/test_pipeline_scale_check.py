@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dispose.data.synthetic import SceneConfig, generate_frames
-from dispose.data.user_detections import scale_hint, torso_length_estimate
+from dispose.data.user_detections import TYPICAL_TORSO_MM, scale_hint, torso_length_estimate
 from dispose.geometry import Cameras
 from dispose.pipeline.methods import make_method
 from dispose.pipeline.run import run_method
@@ -35,7 +35,16 @@ def test_the_torso_estimate_follows_the_unit_of_t(frames):
     assert scale_hint(mm) == ""
     assert "(centimetres?); multiply every t by about 10" in scale_hint(mm / 10)
     assert "(metres?); multiply every t by about 1000" in scale_hint(mm / 1000)
+    assert "about 10 times smaller" in scale_hint(TYPICAL_TORSO_MM / 10)
+    assert "about 1000 times larger" in scale_hint(TYPICAL_TORSO_MM * 1000)  # t in mm where metres were meant
+    assert "multiply every t by about 0.001" in scale_hint(TYPICAL_TORSO_MM * 1000)
     assert scale_hint(None) == ""
+
+
+def test_a_factor_far_from_a_power_of_ten_is_given_as_it_is():
+    hint = scale_hint(TYPICAL_TORSO_MM / 3.93)  # e.g. keypoints at half the calibration's resolution
+    assert "about 3.93 times smaller" in hint and "multiply every t by about 3.93" in hint
+    assert "centimetres" not in hint and "another image resolution" in hint
 
 
 def test_nobody_found_in_a_centimetre_rig_says_so(frames):
@@ -62,3 +71,38 @@ def test_a_camera_whose_detections_fit_worse_than_the_others_is_named():
     assert [b[0] for b in misfit_cameras(shifted, preds)] == ["ring_00"]
     preds, _ = run_method(method, frames, progress=False, check_result=False)
     assert misfit_cameras(frames, preds) == []
+
+
+def test_expected_people_is_the_second_largest_count_of_full_detections():
+    from dispose.data.frames import ViewDetections
+    from dispose.pipeline.run import FEW_PEOPLE_MIN_JOINTS, expected_people
+    f = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=1), 1)[0]
+    full = np.ones((1, 15, 3))
+    partial = full.copy()
+    partial[0, FEW_PEOPLE_MIN_JOINTS - 1:, 2] = 0  # FEW_PEOPLE_MIN_JOINTS - 1 joints: not counted
+    views = (ViewDetections(np.concatenate([full] * 4)), ViewDetections(np.concatenate([full, full, partial])),
+             ViewDetections(np.zeros((0, 15, 3))))
+    assert expected_people([dataclasses.replace(f, views=views)]) == 2
+    assert expected_people([dataclasses.replace(f, views=(views[0], views[2], views[2]))]) == 0  # one camera
+
+
+def test_far_fewer_people_than_the_detections_suggest_warns(frames):
+    import warnings
+    from dispose.pipeline.output import FramePrediction
+    from dispose.pipeline.run import expected_people, few_people_text, warn_about_result
+    frames = generate_frames(SceneConfig(num_people=(3, 4), num_views=4, seed=5), 12)
+    expected = expected_people(frames)
+    assert expected >= 30
+    assert few_people_text(expected, 0) is None  # the "no person found" warning's case
+    assert few_people_text(expected, expected // 2) is None
+    assert "t = -R C, not the camera centre C" in few_people_text(expected, expected // 2 - 1)
+    preds, _ = run_method(make_method("mvpose"), frames, progress=False)  # a fitting rig: no warning
+    one = [FramePrediction.empty(f.index) for f in frames]
+    one[0] = preds[0]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        warn_about_result(frames, preds)
+    assert not [w for w in caught if "people found" in str(w.message)]
+    with pytest.warns(UserWarning, match=f"only {preds[0].poses.shape[0]} people found, although the detections "
+                                         f"suggest about {expected}"):
+        warn_about_result(frames, one)

@@ -216,8 +216,7 @@ def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[
 # ----------------------------------------------------------------------------- VoxelPose
 def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, K: np.ndarray) -> np.ndarray | None:
     """The camera's (W, H) from the file or ``image_size``; None when neither gives it."""
-    if "width" in entry and "height" in entry:
-        return _array([entry["width"], entry["height"]], (2,), path, f"{name}.width/height")
+    given = None
     if image_size is not None:
         if isinstance(image_size, dict):
             if name not in image_size:
@@ -227,8 +226,16 @@ def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, 
         else:
             arr = np.asarray(image_size, dtype=np.float64)
             size = arr if arr.shape == (2,) else arr.reshape(-1, 2)[index]
-        return _array(size, (2,), path, "image_size")
-    return None
+        given = _array(size, (2,), path, "image_size")
+    if "width" in entry and "height" in entry:
+        own = _array([entry["width"], entry["height"]], (2,), path, f"{name}.width/height")
+        if given is not None and not np.allclose(given, own):
+            raise DisposeInputError(
+                f"camera '{name}': the image size given ({given[0]:g}x{given[1]:g}) differs from the file's "
+                f"width/height ({own[0]:g}x{own[1]:g})", file=path, field=f"{name}.width/height",
+                fix="drop --image-size (the file gives each camera's size) or correct the file's width/height")
+        return own
+    return given
 
 
 def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Sequence[str] | None = None
@@ -242,8 +249,8 @@ def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Se
     Args:
         path: the JSON file.
         image_size: ``(W, H)`` for all cameras, a (V, 2) list, or ``{name: (W, H)}``; used
-            when the file has no ``width``/``height``. Without either, the size is estimated
-            from the principal point, with a warning.
+            when the file has no ``width``/``height`` (a size that differs from the file's is an
+            error). Without either, the size is estimated from the principal point, with a warning.
         camera_ids: cameras to read, in this order (default: all, sorted numerically).
 
     Returns:

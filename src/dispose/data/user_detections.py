@@ -217,6 +217,8 @@ SCALE_MAX_CAMERA_PAIRS = 10
 SCALE_MIN_PAIRS = 3
 SCALE_MAX_DETECTIONS = 30  # per view, the highest-scoring (the pairs grow with its square; chance fits too)
 TYPICAL_TORSO_MM = 500.0  # neck to mid-hip of an adult, roughly
+# ours (scale_hint): a size factor within this ratio of a power of 10 is read as a unit mix-up (cm, m)
+SCALE_UNIT_TOLERANCE = 1.5
 
 
 def torso_length_estimate(frames: Sequence[Frame]) -> float | None:
@@ -246,19 +248,28 @@ def torso_length_estimate(frames: Sequence[Frame]) -> float | None:
     return float(np.median(lengths)) if len(lengths) >= SCALE_MIN_PAIRS else None
 
 
+def _number(x: float) -> str:
+    """``x`` for a sentence: 3 significant digits, whole numbers from 100 on (1090, not 1.09e+03)."""
+    return f"{x:.0f}" if x >= 100 else f"{x:.3g}"
+
+
 def scale_hint(torso: float | None) -> str:
     """A sentence for the "nobody found" warning when the people's size (:func:`torso_length_estimate`)
-    says that ``t`` is not in millimetres; "" otherwise."""
+    says that ``t`` is not in millimetres (or the keypoints not in the calibration's pixels); ""
+    otherwise. The unit is named when the factor is within :data:`SCALE_UNIT_TOLERANCE` of a power of 10."""
     if torso is None or not torso > 0:
         return ""
-    factor = TYPICAL_TORSO_MM / torso
+    factor = TYPICAL_TORSO_MM / torso  # what t must be multiplied by
     if 1 / 3 < factor < 3:
         return ""
+    size = f"{_number(factor)} times smaller" if factor > 1 else f"{_number(1 / factor)} times larger"
     power = 10.0 ** round(float(np.log10(factor)))
-    unit = {10.0: " (centimetres?)", 1000.0: " (metres?)"}.get(power, "")
+    near_power = abs(float(np.log10(factor / power))) < np.log10(SCALE_UNIT_TOLERANCE)
+    unit = {10.0: " (centimetres?)", 1000.0: " (metres?)"}.get(power, "") if near_power else ""
     return (f"; the detections triangulate to people {torso:.3g} calibration units from neck to hips, about "
-            f"{factor:.3g} times {'smaller' if factor > 1 else 'larger'} than a person's ~{TYPICAL_TORSO_MM:.0f} mm: "
-            f"the translations look like they are not in millimetres{unit}; multiply every t by about {power:g}")
+            f"{size} than a person's ~{TYPICAL_TORSO_MM:.0f} mm: the translations look like they are not in "
+            f"millimetres{unit}; multiply every t by about {_number(power if near_power else factor)} (or, if t is in "
+            "mm, the keypoints are not in the pixels of the calibration's K: another image resolution?)")
 
 
 # ours (poorly_used_cameras): a camera of which people use a share of the detections (in the frames

@@ -71,6 +71,46 @@ def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePredictio
         warnings.warn(nobody_found_text(seen, scale_hint(torso_length_estimate(frames))), stacklevel=4)
 
 
+# ours (warn_if_few_people_found): a run warns when it found fewer than FEW_PEOPLE_RATIO of the people
+# that its detections suggest (per frame seen by two or more cameras, the second-largest count of
+# detections with FEW_PEOPLE_MIN_JOINTS joints over its cameras), from FEW_PEOPLE_MIN_EXPECTED on.
+# Measured (docs/results.md, "Too few people found"): fitting rigs 0.98-1.01 (Shelf, Panoptic, synthetic);
+# BODY25 read with a wrong --image-size 0.00-0.43; a camera centre given as t 0.00 on Shelf, 0.05 on a
+# Panoptic rig. Cameras that see different people (little overlap) can fall below it too: the text says so.
+FEW_PEOPLE_RATIO = 0.5
+FEW_PEOPLE_MIN_EXPECTED = 20
+FEW_PEOPLE_MIN_JOINTS = 6
+
+
+def expected_people(frames: Sequence[Frame]) -> int:
+    """How many people the detections suggest: over the frames that two or more cameras see, the
+    second-largest number of detections (with :data:`FEW_PEOPLE_MIN_JOINTS` joints) of a camera."""
+    total = 0
+    for f in frames:
+        counts = sorted((int(((np.asarray(v.poses)[..., 2] > 0).sum(-1) >= FEW_PEOPLE_MIN_JOINTS).sum())
+                         if v.num_detections else 0 for v in f.views), reverse=True)
+        total += counts[1] if len(counts) > 1 else 0
+    return total
+
+
+def few_people_text(expected: int, found: int, hint: str = "") -> str | None:
+    """The warning when ``found`` people (> 0) are far fewer than the ``expected`` ones
+    (:func:`expected_people`), else None; ``hint`` as :func:`nobody_found_text`."""
+    if found == 0 or expected < FEW_PEOPLE_MIN_EXPECTED or found >= FEW_PEOPLE_RATIO * expected:
+        return None
+    return (f"only {found} people found, although the detections suggest about {expected} (per frame, the "
+            "second-largest number of people one camera detects): check that the calibration fits the detections "
+            "(camera order and names, world-to-camera R and t: t = -R C, not the camera centre C; t in "
+            f"millimetres; image size, for BODY25 files --image-size) and that the cameras see the same people{hint}")
+
+
+def warn_if_few_people_found(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
+    """Warn (:func:`few_people_text`) when far fewer people were found than the detections suggest."""
+    expected, found = expected_people(frames), sum(int(p.poses.shape[0]) for p in preds)
+    if few_people_text(expected, found) is not None:  # the scale check only then (it triangulates)
+        warnings.warn(few_people_text(expected, found, scale_hint(torso_length_estimate(frames))), stacklevel=4)
+
+
 def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> list[tuple[str, int, int, float]]:
     """The cameras whose detections people use much less than the other cameras'
     (:func:`~dispose.data.user_detections.poorly_used_cameras`), counted over the frames where at
@@ -160,9 +200,11 @@ def warn_misfit_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction
 
 def warn_about_result(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
     """The checks of a finished run: nobody found although cameras see people
-    (:func:`warn_if_nobody_found`), cameras whose detections went unused (:func:`warn_unused_cameras`) or
+    (:func:`warn_if_nobody_found`), far fewer people found than the detections suggest
+    (:func:`warn_if_few_people_found`), cameras whose detections went unused (:func:`warn_unused_cameras`) or
     fit the people's reprojection much worse than the others' (:func:`warn_misfit_cameras`)."""
     warn_if_nobody_found(frames, preds)
+    warn_if_few_people_found(frames, preds)
     warn_unused_cameras(frames, preds)
     warn_misfit_cameras(frames, preds)
 
