@@ -179,6 +179,7 @@ def test_predict_refuses_bad_flags_and_outputs(tmp_path, capsys):
     _coco_rig(tmp_path)
     out = str(tmp_path / "p.json")
     cases = [(("--cameras", "0,0", "--out", out), "--cameras"),
+             (("--cameras", "a,,b", "--out", out), "camera name 2 of 3 is empty"),
              (("--out", str(tmp_path / "calib.json")), "would overwrite the input"),
              (("--out", str(tmp_path / "dets" / "x.json")), "would overwrite the input"),
              (("--out", str(tmp_path)), "is a folder"),
@@ -189,6 +190,8 @@ def test_predict_refuses_bad_flags_and_outputs(tmp_path, capsys):
     for extra, message in cases:
         if extra[:2] == ("--cameras", "0,0"):
             extra = ("--cameras", f"{read_cam_names(tmp_path)[0]},{read_cam_names(tmp_path)[0]}", *extra[2:])
+        if extra[:2] == ("--cameras", "a,,b"):  # an empty name between two commas: refused, not dropped
+            extra = ("--cameras", f"{read_cam_names(tmp_path)[0]},,{read_cam_names(tmp_path)[1]}", *extra[2:])
         assert _predict(tmp_path, *extra) == 2, extra
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err, (extra, err)

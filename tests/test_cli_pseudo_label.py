@@ -120,3 +120,6 @@ def test_a_recording_whose_calibration_has_no_image_sizes_takes_image_size(data_
     assert run["data"]["image_size"] == [1032, 776]
     assert main(["pseudo-label", "--data", "synthetic", "--image-size", "1032x776", "--out", str(tmp_path / "c")]) == 2
     assert "--image-size applies to a recording" in capsys.readouterr().err
+    for flag, value in (("--first-frame", "300"), ("--cameras", "0,1"), ("--min-score", "0.3"), ("--setup", "CMU0")):
+        assert main(["pseudo-label", "--data", "synthetic", flag, value, "--out", str(tmp_path / "d")]) == 2
+        assert f"{flag} applies to a recording" in capsys.readouterr().err

@@ -99,6 +99,11 @@ def test_recording_without_image_sizes_is_refused(data_root):
     assert recording_config(args, RecordingConfig()).image_size == (1032, 776)
     with pytest.raises(DisposeInputError, match="applies to training on a recording"):
         recording_config(_args(None, image_size="1032x776"), RecordingConfig())
+    with pytest.raises(DisposeInputError, match="--first-frame applies to training on a recording"):
+        recording_config(_args(None, first_frame=300), RecordingConfig())
+    numbered = recording_config(argparse.Namespace(**{**vars(args), "first_frame": 300}), RecordingConfig())
+    assert numbered.first_frame == 300 and [f.index for f in load_recording(replace(numbered, frames=(300, 302)))] \
+        == [300, 301]
     with pytest.raises(DisposeInputError, match="not positive"):
         recording_config(_args(None, calibration=rec.calibration, detections=rec.detections, image_size="0x776"),
                          RecordingConfig())

@@ -407,3 +407,32 @@ def test_an_interrupted_stage2_run_exports_its_weights(tmp_path, monkeypatch):
     with pytest.raises(TrainingInterrupted, match="weights are exported to .*model.safetensors"):
         s2.train_stage2(tmp_path / "run", cfg, progress=False)
     assert load_stage2(tmp_path / "run").cfg == cfg.model  # usable by predict at once
+
+
+def test_pseudo_label_and_train_read_a_recording_as_predict_does(tmp_path, data_root):
+    """--cameras, --min-score and --first-frame (BODY25 numbering) read the recording in pseudo-label
+    and train as in predict; training on labels made with other reading flags is refused by name."""
+    calib, dets = _recording(tmp_path, frames=3)
+    names = [c["name"] for c in yaml.safe_load(calib.read_text())["cameras"]]
+    labels = read_pseudo_labels(_label(tmp_path, calib, dets, "--cameras", ",".join(names[:3]), "--min-score", "0.2"))
+    assert list(labels.camera_names) == names[:3]
+    assert labels.config["run"]["data"]["cameras"] == names[:3] and labels.config["run"]["data"]["min_score"] == 0.2
+    rec = _rec(calib, dets, labels.path, cameras=tuple(names[:3]), min_score=0.2)
+    frames = load_labelled_recording(rec)
+    assert frames[0].cameras.names == tuple(names[:3]) and len(stored_labels(rec, frames)) == len(frames)
+    for other, flag in ((replace(rec, min_score=0.0), "--min-score"), (replace(rec, cameras=()), "--cameras")):
+        with pytest.raises(DisposeInputError, match=f"made with {flag}") as e:
+            stored_labels(other, load_recording(replace(other, pseudo_labels="")))
+        assert e.value.field.startswith("run.data.")
+    args = _args(tmp_path, calibration=str(calib), detections=str(dets), cameras=",".join(names[:3]), min_score=0.2,
+                 setup=None, first_frame=0)
+    assert stage1_config(args).data.recording.cameras == tuple(names[:3])
+    # BODY25 text files: --first-frame numbers their lines as in `dispose predict --first-frame`
+    shelf = data_root / "shelf"
+    numbered = read_pseudo_labels(_label(tmp_path, shelf / "calibration_shelf.json", shelf / "openpose_body25",
+                                         "--image-size", "1032x776", "--first-frame", "300", "--frames", "300:302",
+                                         out="shelf"))
+    assert numbered.frame_index.tolist() == [300, 301]
+    with pytest.raises(DisposeInputError, match="--first-frame numbers the lines of BODY25") as e:
+        _label(tmp_path, calib, dets, "--first-frame", "3", out="coco")
+    assert e.value.field == "--first-frame"

@@ -116,6 +116,12 @@ def print_panoptic15_scores(method: str, scores) -> None:
         print(format_association_table(scores.association, style="text"))
 
 
+def camera_names(text: str | None) -> tuple[str, ...]:
+    """``--cameras a,b,c`` as names (blank ones kept, for :func:`~dispose.data.calibration.select_cameras`
+    to refuse); () when not given."""
+    return tuple(text.split(",")) if text else ()
+
+
 def parse_image_size(text: str | None) -> tuple[int, int] | None:
     """``--image-size WxH`` as ``(W, H)`` pixels (None when not given)."""
     if not text:

@@ -54,6 +54,18 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="frames per batched Stage I / Stage II call (default 32; 1 = frame by frame)")
 
 
+def _add_reading_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
+    """How the detections of a calibrated recording are read: the same flags for predict, pseudo-label and train."""
+    p.add_argument("--cameras", default=None, help=f"{prefix}comma-separated camera names to use (default: all)")
+    p.add_argument("--setup", default=None,
+                   help=f"{prefix}Panoptic camera setup (CMU0, CMU0(3)..CMU0(7), CMU1..CMU4; default: every camera)")
+    p.add_argument("--min-score", type=float, default=0.0,
+                   help=f"{prefix}treat 2D keypoints scoring below this as missing (a detection left with none is "
+                        "dropped; COCO files: also detections whose score is below it; default 0)")
+    p.add_argument("--first-frame", type=int, default=0,
+                   help=f"{prefix}BODY25 text files: the frame index of the file's first frame (default 0)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dispose", description="Multi-view multi-person 3D human pose estimation without 3D labels.",
@@ -75,13 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder of 2D detections: COCO keypoint JSON per camera, BODY25 text per camera, "
                         "or a VoxelPose-layout pred_*.pkl")
     p.add_argument("--out", required=True, help="output JSON file (format in docs/formats.md)")
-    p.add_argument("--cameras", default=None, help="comma-separated camera names to use (default: all)")
-    p.add_argument("--setup", default=None, help="Panoptic camera setup (CMU0, CMU0(3)..CMU0(7), CMU1..CMU4)")
     p.add_argument("--image-size", default=None, help="WxH when the calibration does not give it")
-    p.add_argument("--min-score", type=float, default=0.0, help="treat 2D keypoints scoring below this as missing (a detection left with none is "
-                   "dropped; COCO files: also detections whose score is below it; default 0)")
-    p.add_argument("--first-frame", type=int, default=0,
-                   help="BODY25 text files: the frame index of the file's first frame (default 0)")
+    _add_reading_options(p)
     p.add_argument("--frames", default=None, metavar="START:STOP",
                    help="only these frames (the detection files' frame indices, STOP excluded; default: all)")
     p.add_argument("--figures", default=None, metavar="DIR",
@@ -118,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--detections", default=None, help="the recording's 2D detections folder (as for predict)")
     p.add_argument("--image-size", default=None, metavar="WxH",
                    help="a recording whose calibration gives no image sizes (VoxelPose layout): every camera's size")
+    _add_reading_options(p, "a recording: ")
     p.add_argument("--dataset", default=None, choices=("shelf", "campus", "panoptic", "synthetic"),
                    help="dataset kind (default: guessed from the folder)")
     p.add_argument("--solver", default="compose", choices=("compose", "mvpose"),
@@ -144,6 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the recording's 2D detections folder (as for predict; no ground truth needed)")
     p.add_argument("--image-size", default=None, metavar="WxH",
                    help="with a recording whose calibration gives no image sizes (VoxelPose layout): every camera's size")
+    _add_reading_options(p, "with a recording: ")
     p.add_argument("--frames", default=None,
                    help="the recording's frames START:STOP to train on (the detection files' own frame "
                         "indices; BODY25 text: 0 = the files' first frame; default: all)")

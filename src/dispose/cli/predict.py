@@ -10,8 +10,9 @@ import numpy as np
 import dispose
 from dispose import __version__
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
-from dispose.cli.common import check_output_dir, check_output_file, check_positive, parse_image_size, parse_range
-from dispose.data.calibration import check_reader_options, load_calibration_with_sizes
+from dispose.cli.common import (camera_names, check_output_dir, check_output_file, check_positive, parse_image_size,
+                                parse_range)
+from dispose.data.calibration import check_reader_options, load_calibration_with_sizes, select_cameras
 from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import detect_layout, detection_files, load_user_frames
 from dispose.errors import DisposeInputError
@@ -40,26 +41,6 @@ def _load_cameras(args) -> tuple[Cameras, bool]:
     check_reader_options(path, kw)
     cams, sizes_known = load_calibration_with_sizes(path, **kw)
     return cams, not sizes_known
-
-
-def _select_cameras(cams: Cameras, text: str | None, calibration: str) -> tuple[Cameras, list[int] | None]:
-    """The ``--cameras`` subset and each chosen camera's index in the full calibration."""
-    if not text:
-        return cams, None
-    wanted = [c.strip() for c in text.split(",") if c.strip()]
-    unknown = [c for c in wanted if c not in cams.names]
-    if unknown:
-        raise DisposeInputError(f"cameras {unknown} are not in the calibration", file=calibration,
-                                field="--cameras", fix=f"choose among {list(cams.names)}")
-    twice = sorted({c for c in wanted if wanted.count(c) > 1})
-    if twice or not wanted:
-        raise DisposeInputError(f"cameras {twice} are listed more than once" if twice else "no camera given",
-                                field="--cameras", fix="list each camera once, separated by commas")
-    ids = [cams.names.index(c) for c in wanted]
-    if len(ids) < 2:
-        raise DisposeInputError(f"--cameras {text} leaves one camera; triangulating people needs at least 2",
-                                field="--cameras", fix=f"choose two or more of {list(cams.names)}")
-    return cams.subset(ids), ids
 
 
 DEFAULT_MAX_FIGURES = 10  # ours: --figures without --max-figures
@@ -163,7 +144,7 @@ def run(args) -> int:
     if cams.num_views < 2:
         raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
                                 file=args.calibration, field="cameras", fix="give a calibration of two or more cameras")
-    cams, view_ids = _select_cameras(cams, args.cameras, args.calibration)
+    cams, view_ids = select_cameras(cams, camera_names(args.cameras), args.calibration)
     layout = detect_layout(Path(args.detections), cams, view_ids)
     if args.first_frame and layout != "body25":
         raise DisposeInputError(f"--first-frame numbers the lines of BODY25 text files; these are {layout} files, "

@@ -5,7 +5,7 @@ import json
 import warnings
 from pathlib import Path
 
-from dispose.cli.common import check_output_dir, check_recording_files, parse_image_size, parse_range
+from dispose.cli.common import camera_names, check_output_dir, check_recording_files, parse_image_size, parse_range
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.data.recording import NO_LIMIT, load_recording_frames, source_fingerprint
@@ -71,9 +71,12 @@ def _check_args(args) -> str:
     """The dataset kind, after refusing flags that cannot work together (before loading anything)."""
     if args.calibration or args.detections:
         return _check_recording_args(args)
-    if args.image_size is not None:
-        raise DisposeInputError("--image-size applies to a recording (--calibration FILE --detections DIR)",
-                                field="--image-size", fix="drop --image-size")
+    for flag, given in (("--image-size", args.image_size is not None), ("--cameras", bool(args.cameras)),
+                        ("--setup", bool(args.setup)), ("--min-score", args.min_score != 0.0),
+                        ("--first-frame", args.first_frame != 0)):
+        if given:
+            raise DisposeInputError(f"{flag} applies to a recording (--calibration FILE --detections DIR)",
+                                    field=flag, fix=f"drop {flag}")
     if args.data is None:
         raise DisposeInputError("nothing to label", field="--data",
                                 fix="pass --data DIR|synthetic, or --calibration FILE --detections DIR")
@@ -90,8 +93,12 @@ def _check_args(args) -> str:
 
 
 def _recording_files(args) -> dict:
-    """The recording's paths (absolute) and, when given, ``image_size`` [W, H] (``--image-size``)."""
-    files = {"calibration": str(Path(args.calibration).resolve()), "detections": str(Path(args.detections).resolve())}
+    """The recording's paths (absolute), how it is read (``--cameras``, ``--setup``, ``--min-score``,
+    ``--first-frame``; stored so that training with ``--pseudo-labels`` reads it the same way) and, when
+    given, ``image_size`` [W, H] (``--image-size``)."""
+    files = {"calibration": str(Path(args.calibration).resolve()), "detections": str(Path(args.detections).resolve()),
+             "cameras": [c.strip() for c in camera_names(args.cameras)], "setup": args.setup or "",
+             "min_score": args.min_score, "first_frame": args.first_frame}
     size = parse_image_size(args.image_size)
     return files if size is None else {**files, "image_size": list(size)}
 
@@ -100,7 +107,8 @@ def _load_frames(args, dataset: str, frames: range | None) -> tuple[list, dict]:
     if dataset == RECORDING:  # every frame in the range, indices as the detection files give them
         files = _recording_files(args)
         frames = load_recording_frames(files["calibration"], files["detections"], frames or range(NO_LIMIT),
-                                       tuple(files.get("image_size", ())))
+                                       tuple(files.get("image_size", ())), camera_names(args.cameras),
+                                       files["setup"], files["min_score"], files["first_frame"])
         return frames, {"dataset": RECORDING, **files}
     if dataset != "synthetic":
         split = "all" if dataset in ("shelf", "campus") and frames else "test"
@@ -114,7 +122,8 @@ def _run_settings(args, dataset: str, pipeline: PipelineConfig, info: dict) -> d
     seed = args.simulate_detections if dataset != "synthetic" else args.simulate_detections or 0  # = the loader
     if dataset == RECORDING:
         data = _recording_files(args)
-        data["files"] = source_fingerprint(data["calibration"], data["detections"])  # a resume notices edits
+        data["files"] = source_fingerprint(data["calibration"], data["detections"], data["cameras"],
+                                           data["setup"])  # a resume notices edits
     else:
         data = "synthetic" if dataset == "synthetic" else str(Path(args.data).resolve())
     run = {"solver": args.solver, "solver_config": config_to_dict(solver_cfg), "dataset": dataset,

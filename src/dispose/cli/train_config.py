@@ -41,7 +41,8 @@ def _moved(key: str, was, now, rec=None) -> bool:
     if key.endswith("pseudo_labels"):
         return bool(rec.pseudo_labels_digest)
     from dispose.data.recording import recording_files_digest
-    return bool(rec.files_digest) and recording_files_digest(rec.calibration, rec.detections) == rec.files_digest
+    return bool(rec.files_digest) and recording_files_digest(rec.calibration, rec.detections, rec.cameras,
+                                                          rec.setup) == rec.files_digest
 
 
 def with_files_digest(cfg, saved):
@@ -51,7 +52,7 @@ def with_files_digest(cfg, saved):
     if saved is not None or not rec.enabled:
         return cfg
     from dispose.data.recording import recording_files_digest
-    digest = recording_files_digest(rec.calibration, rec.detections)
+    digest = recording_files_digest(rec.calibration, rec.detections, rec.cameras, rec.setup)
     return replace(cfg, data=replace(cfg.data, recording=replace(rec, files_digest=digest)))
 
 
@@ -112,21 +113,36 @@ def recording_config(args, base):
     size = parse_image_size(getattr(args, "image_size", None))
     if size is not None:
         base = replace(base, image_size=size)
+    reading = reading_flags(args)
+    base = replace(base, **{key: value for key, (_, value) in reading.items()})
     if not (args.calibration or args.detections):
         if size is not None and not base.enabled:
             raise DisposeInputError("--image-size applies to training on a recording", field="--image-size",
                                     fix="give --calibration FILE --detections DIR with it, or drop --image-size")
-        for flag, value in (("--frames", frames), ("--synthetic-share", share), ("--pseudo-labels", labels)):
+        for flag, value in (("--frames", frames), ("--synthetic-share", share), ("--pseudo-labels", labels),
+                            *reading.values()):
             if value is not None and not base.enabled:
                 raise DisposeInputError(f"{flag} applies to training on a recording", field=flag,
                                         fix=f"give --calibration FILE --detections DIR with it, or drop {flag}")
-        if frames is None and share is None and labels is None and size is None:
+        if frames is None and share is None and labels is None and size is None and not reading:
             return None
         return _with_extras(base, frames, share, labels)
     check_recording_files(args.calibration, args.detections)
     out = replace(base, calibration=str(Path(args.calibration).resolve()),
                   detections=str(Path(args.detections).resolve()))
     return _with_extras(out, frames, share, labels)
+
+
+def reading_flags(args) -> dict:
+    """The recording-reading flags given on the command line (``--cameras``, ``--setup``, ``--min-score``,
+    ``--first-frame``, as ``dispose predict``'s), as ``{RecordingConfig field: (flag, value)}``; a flag at
+    its default counts as not given (the config's value stays)."""
+    from dispose.cli.common import camera_names
+    given = {"cameras": ("--cameras", tuple(c.strip() for c in camera_names(getattr(args, "cameras", None)))),
+             "setup": ("--setup", getattr(args, "setup", None) or ""),
+             "min_score": ("--min-score", float(getattr(args, "min_score", 0.0) or 0.0)),
+             "first_frame": ("--first-frame", int(getattr(args, "first_frame", 0) or 0))}
+    return {key: item for key, item in given.items() if item[1]}
 
 
 def _with_extras(rec, frames: range | None, share: float | None, labels: str | None):

@@ -492,3 +492,29 @@ def load_calibration(path: str | Path, **kwargs) -> Cameras:
         raise DisposeInputError(f"option(s) {unknown} do not apply to the {fmt} format", file=path,
                                 field="kwargs", fix=f"use only {sorted(allowed)}")
     return reader(path, **kwargs)
+
+
+def select_cameras(cams: Cameras, wanted: Sequence[str], source: str | Path, field: str = "--cameras"
+                   ) -> tuple[Cameras, list[int] | None]:
+    """The cameras ``wanted`` (names, in that order) of a calibration read from ``source``, and each
+    one's index in it; ``wanted`` empty = all cameras, with ``None`` for the indices."""
+    if not wanted:
+        return cams, None
+    blank = [i for i, c in enumerate(wanted) if not c.strip()]
+    if blank:
+        raise DisposeInputError(f"camera name {blank[0] + 1} of {len(wanted)} is empty", field=field,
+                                fix="list camera names separated by single commas, e.g. 00_03,00_06")
+    wanted = [c.strip() for c in wanted]
+    unknown = [c for c in wanted if c not in cams.names]
+    if unknown:
+        raise DisposeInputError(f"cameras {unknown} are not in the calibration", file=source, field=field,
+                                fix=f"choose among {list(cams.names)}")
+    twice = sorted({c for c in wanted if wanted.count(c) > 1})
+    if twice:
+        raise DisposeInputError(f"cameras {twice} are listed more than once", field=field,
+                                fix="list each camera once, separated by commas")
+    if len(wanted) < 2:
+        raise DisposeInputError(f"{field} {','.join(wanted)} leaves one camera; triangulating people needs at least 2",
+                                field=field, fix=f"choose two or more of {list(cams.names)}")
+    ids = [cams.names.index(c) for c in wanted]
+    return cams.subset(ids), ids

@@ -14,12 +14,15 @@ import json
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
-from dispose.data.calibration import ImageSizeEstimatedWarning, check_reader_options, load_calibration_with_sizes
+from dispose.data.calibration import (ImageSizeEstimatedWarning, check_reader_options, load_calibration_with_sizes,
+                                      select_cameras)
 from dispose.data.frames import Frame
-from dispose.data.user_detections import detection_files, load_user_frames
+from dispose.data.user_detections import detect_layout, detection_files, load_user_frames
+from dispose.geometry import Cameras
 from dispose.errors import DisposeInputError
 from dispose.fileio import file_stats, files_below
 
@@ -47,6 +50,10 @@ class RecordingConfig:
             ours, ``--image-size``); () = the calibration's own.
         files_digest: :func:`recording_files_digest` of the calibration and detections when the run
             started ("" = not recorded), so that a resumed run may find them moved, not changed.
+        cameras: the calibration's cameras to use, in this order (``--cameras``; () = all).
+        setup: a Panoptic camera setup such as CMU0 (``--setup``; "" = every camera of the file).
+        min_score: 2D keypoints scoring below it are missing (``--min-score``, as ``dispose predict``).
+        first_frame: BODY25 text files: the frame index of the files' first line (``--first-frame``).
     """
 
     calibration: str = ""
@@ -58,6 +65,10 @@ class RecordingConfig:
     pseudo_labels_digest: str = ""
     image_size: tuple[int, ...] = ()
     files_digest: str = ""
+    cameras: tuple[str, ...] = ()
+    setup: str = ""
+    min_score: float = 0.0
+    first_frame: int = 0
 
     def __post_init__(self) -> None:
         if self.image_size and (len(self.image_size) != 2 or min(self.image_size) < 1):
@@ -93,34 +104,53 @@ def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
     """``[name, size, mtime_ns]`` of the calibration, of the detection files the reader uses
     (:func:`_detection_files`) and of every file in the pseudo-label folder (recursively), so that
     caches notice changed files."""
-    files = [Path(cfg.calibration)] + _detection_files(cfg.calibration, cfg.detections)
+    files = [Path(cfg.calibration)] + _detection_files(cfg.calibration, cfg.detections, cfg.cameras, cfg.setup)
     if cfg.pseudo_labels:
         files += files_below(cfg.pseudo_labels)
     return file_stats(files, [str(f) for f in files])
 
 
-def _detection_files(calibration: str | Path, detections: str | Path) -> list[Path]:
-    """The files of the detection folder that the reader uses for the calibration's cameras
+def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (), setup: str = "",
+                      cameras: Sequence[str] = ()) -> tuple[Cameras, list[int] | None, bool]:
+    """The recording's cameras (the calibration, its Panoptic ``setup``, then the ``cameras`` subset),
+    each one's index in the file (None = all, in order) and whether the image sizes are known (given by
+    the file or ``image_size``, not estimated)."""
+    options = {"image_size": tuple(image_size)} if image_size else {}
+    if setup:
+        options["setup"] = setup
+    check_reader_options(calibration, options)
+    with warnings.catch_warnings():  # the estimate's warning (and its --image-size hint) would precede a refusal
+        warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
+        cams, sizes_known = load_calibration_with_sizes(calibration, **options)
+    cams, view_ids = select_cameras(cams, cameras, calibration)
+    return cams, view_ids, sizes_known
+
+
+def _detection_files(calibration: str | Path, detections: str | Path, cameras: Sequence[str] = (),
+                     setup: str = "") -> list[Path]:
+    """The files of the detection folder that the reader uses for the recording's cameras
     (:func:`~dispose.data.user_detections.detection_files`; other files there, e.g. a README, do not count)."""
     with warnings.catch_warnings():  # the loaders warn once already when they read the recording
         warnings.simplefilter("ignore")
-        cams, _ = load_calibration_with_sizes(calibration)
-    return detection_files(detections, cams)
+        cams, view_ids, _ = recording_cameras(calibration, setup=setup, cameras=cameras)
+    return detection_files(detections, cams, view_ids)
 
 
-def source_fingerprint(calibration: str | Path, detections: str | Path) -> list[list]:
+def source_fingerprint(calibration: str | Path, detections: str | Path, cameras: Sequence[str] = (),
+                       setup: str = "") -> list[list]:
     """``[name, size, mtime_ns]`` of a recording's calibration (name ``calibration``) and of the
     detection files the reader uses (:func:`_detection_files`, by file name): what ``dispose
     pseudo-label`` stores to notice later that the files it labelled have changed (``dispose predict``
     compares the same files)."""
-    det = _detection_files(calibration, detections)
+    det = _detection_files(calibration, detections, cameras, setup)
     return file_stats([Path(calibration)] + det, ["calibration"] + [f.name for f in det])
 
 
-def recording_files_digest(calibration: str | Path, detections: str | Path) -> str:
+def recording_files_digest(calibration: str | Path, detections: str | Path, cameras: Sequence[str] = (),
+                           setup: str = "") -> str:
     """A short digest of the names and sizes of a recording's calibration and of the detection files the
     reader uses (not their paths or times: a moved or copied recording keeps it)."""
-    stats = [[name, size] for name, size, _ in source_fingerprint(calibration, detections)]
+    stats = [[name, size] for name, size, _ in source_fingerprint(calibration, detections, cameras, setup)]
     return hashlib.sha256(json.dumps(stats).encode()).hexdigest()[:16]
 
 
@@ -135,23 +165,28 @@ def evenly_spaced(count: int, limit: int) -> np.ndarray:
 
 
 def load_recording_frames(calibration: str | Path, detections: str | Path, index_range: range,
-                          image_size: tuple[int, ...] = ()) -> list[Frame]:
-    """Every frame of a recording whose index lies in ``index_range``, in the calibration's cameras;
-    ``image_size``: (W, H) of every camera when the calibration gives none (VoxelPose layout).
+                          image_size: tuple[int, ...] = (), cameras: Sequence[str] = (), setup: str = "",
+                          min_score: float = 0.0, first_frame: int = 0) -> list[Frame]:
+    """Every frame of a recording whose index lies in ``index_range``, in the recording's cameras
+    (:func:`recording_cameras`); ``image_size``: (W, H) of every camera when the calibration gives none
+    (VoxelPose layout); ``min_score`` and ``first_frame`` as ``dispose predict``'s flags.
 
     Raises :class:`DisposeInputError` when neither gives image sizes (BODY25 coordinates, the models'
-    inputs and the pseudo-labels' in-image tests need them).
+    inputs and the pseudo-labels' in-image tests need them), or ``first_frame`` is given for files that
+    number their frames themselves.
     """
-    size = {"image_size": tuple(image_size)} if image_size else {}
-    check_reader_options(calibration, size)
-    with warnings.catch_warnings():  # the estimate's warning (and its --image-size hint) would precede a refusal
-        warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
-        cams, sizes_known = load_calibration_with_sizes(calibration, **size)
+    cams, view_ids, sizes_known = recording_cameras(calibration, image_size, setup, cameras)
     if not sizes_known:
         raise DisposeInputError("the calibration gives no image sizes", file=calibration, field="--image-size",
                                 fix="pass the cameras' size, e.g. --image-size 1032x776 for Shelf, or use a "
                                     "calibration with image sizes (native, Panoptic or 4D Association)")
-    return load_user_frames(detections, cams, index_range=index_range)
+    layout = detect_layout(Path(detections), cams, view_ids)
+    if first_frame and layout != "body25":
+        raise DisposeInputError(f"--first-frame numbers the lines of BODY25 text files; these are {layout} files, "
+                                "which give each frame's index themselves", file=detections,
+                                field="--first-frame", fix="drop --first-frame")
+    return load_user_frames(detections, cams, layout, min_score=min_score, first_frame=first_frame,
+                            view_ids=view_ids, index_range=index_range)
 
 
 def frame_range(cfg: RecordingConfig) -> range:
@@ -168,7 +203,8 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     """
     if not cfg.enabled:
         raise DisposeInputError("no recording given", field="data.recording", fix="set calibration and detections")
-    frames = load_recording_frames(cfg.calibration, cfg.detections, frame_range(cfg), cfg.image_size)
+    frames = load_recording_frames(cfg.calibration, cfg.detections, frame_range(cfg), cfg.image_size, cfg.cameras,
+                                   cfg.setup, cfg.min_score, cfg.first_frame)
     if not frames:
         start, stop = cfg.frames
         where = f" in frames {start}:{'end' if stop == TO_THE_END else stop}"

@@ -104,6 +104,29 @@ def _check_rig(labels: PseudoLabels, frame: Frame) -> None:
                                 f"{list(names)}", file=index, field="camera_names", fix=RELABEL_FIX)
 
 
+# how `dispose pseudo-label` stores each reading flag of a recording (run.data), its default for labels
+# made before it was stored, and the flag
+READING_FLAGS = (("cameras", [], "--cameras"), ("setup", "", "--setup"), ("min_score", 0.0, "--min-score"),
+                 ("first_frame", 0, "--first-frame"))
+
+
+def _check_reading(labels: PseudoLabels, rec: RecordingConfig) -> None:
+    """The labels must come from the recording read as training reads it (the same cameras, setup,
+    minimum score and first frame): otherwise their frames or detections are other ones."""
+    data = labels.config.get("run", {}).get("data")
+    if not isinstance(data, dict):
+        return  # labels of a dataset: _warn_other_source says so
+    ours = {"cameras": list(rec.cameras), "setup": rec.setup, "min_score": rec.min_score,
+            "first_frame": rec.first_frame}
+    for key, default, flag in READING_FLAGS:
+        theirs = data.get(key, default)
+        if theirs != ours[key]:
+            raise DisposeInputError(f"the pseudo-labels were made with {flag} {theirs!r}, training reads the "
+                                    f"recording with {flag} {ours[key]!r}", file=labels.path / INDEX_FILE,
+                                    field=f"run.data.{key}",
+                                    fix=f"train with the labels' {flag}, or label the recording again with this one")
+
+
 def _check_frame(labels: PseudoLabels, label: PseudoLabelFrame, frame: Frame) -> None:
     for v, (stored, view) in enumerate(zip(label.poses2d, frame.views)):
         if stored.shape[0] != view.poses.shape[0]:
@@ -126,7 +149,8 @@ def _warn_other_source(labels: PseudoLabels, rec: RecordingConfig) -> None:
     if Path(data["detections"]).resolve() != Path(rec.detections).resolve():
         warnings.warn(f"the pseudo-labels in {labels.path} were made from the detections {data['detections']}, "
                       f"training reads {rec.detections} (their detection counts agree)", stacklevel=3)
-    elif "files" in data and data["files"] != source_fingerprint(rec.calibration, rec.detections):
+    elif "files" in data and data["files"] != source_fingerprint(rec.calibration, rec.detections, rec.cameras,
+                                                                 rec.setup):
         warnings.warn(f"the recording's files changed since {labels.path} was made (sizes or modification times "
                       "differ): its labels may not match the detections any more (label again with "
                       "`dispose pseudo-label ... --no-resume`)", stacklevel=3)
@@ -163,6 +187,7 @@ def stored_labels(rec: RecordingConfig, frames: Sequence[Frame]) -> list[PseudoL
     """
     check_digest(rec)
     labels = read_recording_labels(rec)
+    _check_reading(labels, rec)
     if frames:
         _check_rig(labels, frames[0])
     out = []
