@@ -368,3 +368,13 @@ def test_an_interrupt_wrapped_by_an_import_is_a_plain_interrupt():
     except RuntimeError as e:
         assert _caused_by_interrupt(e)
     assert not _caused_by_interrupt(RuntimeError("other"))
+
+
+def test_an_unknown_flag_shows_its_commands_usage(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["predict", "--calibration", "c.json", "--detections", "d", "--out", "o.json", "--bogus"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.startswith("usage: dispose predict") and "unrecognized arguments: --bogus" in err
+    with pytest.raises(SystemExit):
+        main(["--bogus"])
+    assert capsys.readouterr().err.startswith("usage: dispose [-h]")

@@ -112,7 +112,19 @@ def test_missing_user_file_is_named(tmp_path):
     (tmp_path / f"{cams.names[1]}.json").unlink()
     with pytest.raises(DisposeInputError, match=rf"missing detection file\(s\) \['{cams.names[1]}.json'\]") as e:
         load_user_frames(tmp_path, cams)
-    assert e.value.field == "--detections"
+    assert e.value.field == "--detections" and "--cameras" not in str(e.value)  # most cameras have files
+
+
+def test_files_for_a_few_of_many_cameras_suggest_cameras(tmp_path):
+    """A calibration of many cameras (a Panoptic dome) with files for a few: --cameras names those."""
+    from dispose.data.user_detections import load_user_frames
+    from dispose.geometry import Cameras
+    cams = _user_folder(tmp_path, lambda p: p)
+    extra = Cameras.create(cams.K.repeat(3, 1, 1), cams.R.repeat(3, 1, 1), cams.t.repeat(3, 1), cams.dist.repeat(3, 1),
+                           image_size=cams.image_size.repeat(3, 1),
+                           names=[*cams.names, *(f"{x}{i}" for x in "xy" for i in cams.names)])
+    with pytest.raises(DisposeInputError, match=rf"pass --cameras {','.join(cams.names)} \(or a Panoptic --setup"):
+        load_user_frames(tmp_path, extra)
 
 
 def test_index_named_files_beyond_the_calibration_warn(tmp_path, data_root):

@@ -176,6 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, help="write the results to this JSON file")
     p.add_argument("--quick", action="store_true", help="fewer repeats and sizes (for smoke tests)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    parser.set_defaults(command_parsers=sub.choices)  # _parse names the command in its usage errors
     return parser
 
 
@@ -245,9 +246,9 @@ def _main(argv: list[str] | None, quiet_errors: bool = False) -> int:
     parser = build_parser()
     if quiet_errors:
         with open(os.devnull, "w") as quiet, redirect_stderr(quiet):
-            args = parser.parse_args(argv)
+            args = _parse(parser, argv)
     else:
-        args = parser.parse_args(argv)
+        args = _parse(parser, argv)
     if args.version:
         from dispose import __version__
         print(__version__)
@@ -278,6 +279,17 @@ def _main(argv: list[str] | None, quiet_errors: bool = False) -> int:
         if not quiet_errors:
             print(f"dispose {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """``parser.parse_args``, but an unknown flag is reported with the usage of its command
+    (``usage: dispose predict ...``), not the top-level one."""
+    args, extra = parser.parse_known_args(argv)
+    parsers = vars(args).pop("command_parsers")  # not a setting: commands see only their flags
+    if extra:
+        (parsers.get(args.command, parser) if args.command else parser).error(
+            f"unrecognized arguments: {' '.join(extra)}")
+    return args
 
 
 def _caused_by_interrupt(e: BaseException) -> bool:

@@ -63,7 +63,8 @@ class Body25Sequence:
         if index not in rng:
             raise DisposeInputError(f"frame {index} is not in this file (it holds frames {rng.start}..{rng.stop - 1})",
                                     file=self.path, field="frame",
-                                    fix=f"ask for frames {rng.start}..{rng.stop - 1}")
+                                    fix=f"ask for frames in {rng.start}..{rng.stop - 1} (--frames "
+                                        f"{rng.start}:{rng.stop}: its stop is excluded)")
         return self.frames[index - self.first_frame]
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dispose.data.frames import Frame
+from dispose.errors import DisposeInputError
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,13 @@ def without_duplicates(frame: Frame, cfg: DuplicateConfig = DuplicateConfig()) -
     """``frame`` with the scores of duplicate detections set to 0 (rows kept); the same object when none.
 
     Warns (one text per call site) how many were found, so a detector without NMS is noticed.
+    Every method calls it first, so a method called with something else than one :class:`Frame` (e.g. a
+    list of frames) gets a clear error here.
     """
+    if not isinstance(frame, Frame):
+        raise DisposeInputError(f"a method takes one Frame, got {type(frame).__name__}", field="frame",
+                                fix="call method(frame) per frame, or method.predict_batch(frames) / "
+                                    "dispose.pipeline.run.run_method(method, frames) for several")
     if not cfg.enabled:
         return frame
     views, found = [], 0
