@@ -409,14 +409,18 @@ def test_an_interrupted_stage2_run_exports_its_weights(tmp_path, monkeypatch):
     assert load_stage2(tmp_path / "run").cfg == cfg.model  # usable by predict at once
 
 
-def test_pseudo_label_and_train_read_a_recording_as_predict_does(tmp_path, data_root):
+def test_pseudo_label_and_train_read_a_recording_as_predict_does(tmp_path, data_root, capsys):
     """--cameras, --min-score and --first-frame (BODY25 numbering) read the recording in pseudo-label
     and train as in predict; training on labels made with other reading flags is refused by name."""
     calib, dets = _recording(tmp_path, frames=3)
     names = [c["name"] for c in yaml.safe_load(calib.read_text())["cameras"]]
     labels = read_pseudo_labels(_label(tmp_path, calib, dets, "--cameras", ",".join(names[:3]), "--min-score", "0.2"))
     assert list(labels.camera_names) == names[:3]
-    assert labels.config["run"]["data"]["cameras"] == names[:3] and labels.config["run"]["data"]["min_score"] == 0.2
+    data = labels.config["run"]["data"]
+    assert data["cameras"] == names[:3] and data["min_score"] == 0.2 and "first_frame" not in data  # given ones only
+    with pytest.raises(DisposeInputError, match="other settings") as e:  # resumed with another reading: refused
+        _label(tmp_path, calib, dets, "--cameras", ",".join(names[:3]), "--min-score", "0.3")
+    assert e.value.field == "--min-score"
     rec = _rec(calib, dets, labels.path, cameras=tuple(names[:3]), min_score=0.2)
     frames = load_labelled_recording(rec)
     assert frames[0].cameras.names == tuple(names[:3]) and len(stored_labels(rec, frames)) == len(frames)
@@ -433,6 +437,8 @@ def test_pseudo_label_and_train_read_a_recording_as_predict_does(tmp_path, data_
                                          "--image-size", "1032x776", "--first-frame", "300", "--frames", "300:302",
                                          out="shelf"))
     assert numbered.frame_index.tolist() == [300, 301]
+    _label(tmp_path, calib, dets, "--frames", "0:10", out="ten")  # says how many of the range it has
+    assert "--frames 0:10: 3 of its 10 frames have detections (0..2)" in capsys.readouterr().out
     with pytest.raises(DisposeInputError, match="--first-frame numbers the lines of BODY25") as e:
         _label(tmp_path, calib, dets, "--first-frame", "3", out="coco")
     assert e.value.field == "--first-frame"

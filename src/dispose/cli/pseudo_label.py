@@ -26,6 +26,8 @@ RESUME_FIX = "resume with the same settings, write to another --out, or pass --n
 PANOPTIC_POSES = "hdPose3d_stage1_coco19"  # the ground-truth folder of a Panoptic sequence (dispose.data.panoptic)
 RECORDING = "recording"  # the dataset kind of --calibration FILE --detections DIR (a user's recording)
 RECORDING_FILES = ("calibration", "detections")
+# how a recording was read (config.run.data.<key>, stored only when given) and the flag behind each
+READING_FLAGS = {"cameras": "--cameras", "setup": "--setup", "min_score": "--min-score", "first_frame": "--first-frame"}
 
 
 def _guess_dataset(data: str) -> str:
@@ -96,9 +98,11 @@ def _recording_files(args) -> dict:
     """The recording's paths (absolute), how it is read (``--cameras``, ``--setup``, ``--min-score``,
     ``--first-frame``; stored so that training with ``--pseudo-labels`` reads it the same way) and, when
     given, ``image_size`` [W, H] (``--image-size``)."""
-    files = {"calibration": str(Path(args.calibration).resolve()), "detections": str(Path(args.detections).resolve()),
-             "cameras": [c.strip() for c in camera_names(args.cameras)], "setup": args.setup or "",
-             "min_score": args.min_score, "first_frame": args.first_frame}
+    files = {"calibration": str(Path(args.calibration).resolve()), "detections": str(Path(args.detections).resolve())}
+    reading = {"cameras": [c.strip() for c in camera_names(args.cameras)], "setup": args.setup or "",
+               "min_score": args.min_score, "first_frame": args.first_frame}
+    # only the flags given (labels made before they were stored, or without them, resume and train alike)
+    files.update({key: value for key, value in reading.items() if value})
     size = parse_image_size(args.image_size)
     return files if size is None else {**files, "image_size": list(size)}
 
@@ -108,7 +112,7 @@ def _load_frames(args, dataset: str, frames: range | None) -> tuple[list, dict]:
         files = _recording_files(args)
         frames = load_recording_frames(files["calibration"], files["detections"], frames or range(NO_LIMIT),
                                        tuple(files.get("image_size", ())), camera_names(args.cameras),
-                                       files["setup"], files["min_score"], files["first_frame"])
+                                       args.setup or "", args.min_score, args.first_frame)
         return frames, {"dataset": RECORDING, **files}
     if dataset != "synthetic":
         split = "all" if dataset in ("shelf", "campus") and frames else "test"
@@ -122,8 +126,8 @@ def _run_settings(args, dataset: str, pipeline: PipelineConfig, info: dict) -> d
     seed = args.simulate_detections if dataset != "synthetic" else args.simulate_detections or 0  # = the loader
     if dataset == RECORDING:
         data = _recording_files(args)
-        data["files"] = source_fingerprint(data["calibration"], data["detections"], data["cameras"],
-                                           data["setup"])  # a resume notices edits
+        data["files"] = source_fingerprint(data["calibration"], data["detections"], data.get("cameras", ()),
+                                           data.get("setup", ""))  # a resume notices edits
     else:
         data = "synthetic" if dataset == "synthetic" else str(Path(args.data).resolve())
     run = {"solver": args.solver, "solver_config": config_to_dict(solver_cfg), "dataset": dataset,
@@ -148,6 +152,8 @@ def _check_resume(out: Path, config: dict) -> None:
     flag = RUN_FLAGS.get(parts[2], "--out") if parts[1] == "run" else "--out"
     if parts[1] == "run" and parts[2] in ("data", "source") and len(parts) > 3 and parts[3] in RECORDING_FILES:
         flag = f"--{parts[3]}"  # config.run.data.calibration / .detections of a recording
+    if parts[1] == "run" and parts[2] in ("data", "source") and len(parts) > 3 and parts[3] in READING_FLAGS:
+        flag = READING_FLAGS[parts[3]]  # config.run.data.first_frame ... of a recording
     if key == "config.run.data.files":
         changed = changed_files(was, now)
         calibration = any(c.startswith("calibration ") for c in changed)
@@ -164,6 +170,9 @@ def run(args) -> int:
     frames_range = parse_range(args.frames)
     dataset = _check_args(args)
     frames, info = _load_frames(args, dataset, frames_range)
+    if frames and frames_range is not None and dataset == RECORDING and len(frames) < len(frames_range):
+        print(f"--frames {args.frames}: {len(frames)} of its {len(frames_range)} frames have detections "
+              f"({frames[0].index}..{frames[-1].index})")
     if not frames:
         where = f" in --frames {args.frames}" if args.frames else ""
         source, flag = (args.detections, "--detections") if dataset == RECORDING else (args.data, "--data")
