@@ -378,3 +378,20 @@ def test_an_unknown_flag_shows_its_commands_usage(capsys):
     with pytest.raises(SystemExit):
         main(["--bogus"])
     assert capsys.readouterr().err.startswith("usage: dispose [-h]")
+
+
+def test_a_wrong_checkpoint_is_refused_before_the_data_is_read(tmp_path, capsys):
+    """Checkpoint errors come first (the detections folder here does not even exist), for each flag."""
+    calib = tmp_path / "calib.json"
+    calib.write_text("{}")
+    base = ["predict", "--calibration", str(calib), "--detections", str(tmp_path / "none"), "--out",
+            str(tmp_path / "p.json")]
+    cases = [(["--checkpoint", str(calib)], "field '--checkpoint': not a checkpoint's weights"),
+             (["--stage2-checkpoint", str(tmp_path / "missing")], "field '--stage2-checkpoint': no Stage II weights"),
+             (["--method", "mvpose+stage2", "--checkpoint", str(calib)], "field '--checkpoint': not a checkpoint's"),
+             (["--method", "mvpose", "--checkpoint", str(calib)], "training-free and takes no checkpoint")]
+    for extra, message in cases:
+        assert main(base + extra) == 2
+        assert message in capsys.readouterr().err, extra
+    assert main(["eval", "shelf", "--data", str(tmp_path / "none"), "--checkpoint", str(calib)]) == 2
+    assert "not a checkpoint's weights" in capsys.readouterr().err

@@ -22,10 +22,10 @@ def run(args) -> int:
     if args.head is not None and args.dataset not in ("shelf", "campus"):
         raise DisposeInputError(f"--head chooses the head convention of Shelf/Campus PCP; {args.dataset} is scored "
                                 "by AP, recall and MPJPE", field="--head", fix="drop --head")
+    cfg = PipelineConfig(stage1_precision=args.precision)
+    spec = MethodSpec(args.method, cfg, args.checkpoint, args.stage2_checkpoint).check()  # before the data
     frames, info = load_dataset_frames(args.dataset, args.data, parse_range(args.frames), args.simulate_detections,
                                        args.setup, split="test")
-    cfg = PipelineConfig(stage1_precision=args.precision)
-    spec = MethodSpec(args.method, cfg, args.checkpoint, args.stage2_checkpoint)
     preds, timing = run_spec(spec, frames, args.workers, desc=f"{args.dataset} / {args.method}",
                              batch_frames=args.batch_frames)
     out = {"method": args.method, **info, "frames": len(frames), "ms_per_frame": timing.ms_per_frame,

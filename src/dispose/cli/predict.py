@@ -140,6 +140,8 @@ def run(args) -> int:
                                 fix="add --figures DIR, or drop --max-figures")
     max_figures = check_positive(args.max_figures if args.max_figures is not None else DEFAULT_MAX_FIGURES,
                                  "--max-figures", "the number of figures")
+    spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
+                      args.stage2_checkpoint).check()  # before reading the data
     cams, size_estimated = _load_cameras(args)
     if cams.num_views < 2:
         raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
@@ -175,8 +177,6 @@ def run(args) -> int:
         print(f"dispose predict: warning: {what}; the output will be empty", file=sys.stderr)
     print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
     warn_rootless(frames, args.method)
-    spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
-                      args.stage2_checkpoint)
     with ResumableRun.open(out, args.method, run_settings(args, cams, view_ids), resume=not args.no_resume,
                            flags=SETTING_FLAGS) as run:
         todo = run.todo(frames)

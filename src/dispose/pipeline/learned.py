@@ -49,6 +49,10 @@ def resolve_checkpoint(path: str | Path | None, flag: str = "--checkpoint") -> t
     ``flag``: the command-line flag that named ``path`` (in the errors).
     """
     p = DEFAULT_CHECKPOINT if path is None else Path(path)
+    if p.is_file() and p.suffix != ".safetensors":
+        raise DisposeInputError("not a checkpoint's weights (.safetensors)", file=p, field=flag,
+                                fix="pass a run folder of `dispose train stage1` or its stage1.safetensors, "
+                                    f"or leave {flag} out for the shipped model")
     if p.is_file():
         cfg = exported_config_path(p)
         if not cfg.is_file():

@@ -294,6 +294,24 @@ def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: s
     return make_learned_method(name, cfg, checkpoint, stage2_checkpoint)
 
 
+def check_method_checkpoints(name: str, checkpoint: str | Path | None = None,
+                             stage2_checkpoint: str | Path | None = None) -> None:
+    """The checks of :func:`make_method` on the method and its checkpoints, and that each checkpoint
+    file or folder holds weights, without loading any model (a command runs it before reading its data)."""
+    check_choice(name, METHOD_NAMES, "--method", "method")
+    checkpoint, stage2_checkpoint = (None if c == SHIPPED else c for c in (checkpoint, stage2_checkpoint))
+    _check_checkpoints(name, checkpoint, stage2_checkpoint)
+    from dispose.regression.model import resolve_stage2_weights
+    if name in STAGE2_ON:
+        flag = "--stage2-checkpoint" if stage2_checkpoint is not None else "--checkpoint"
+        resolve_stage2_weights(stage2_checkpoint or checkpoint, flag)
+    elif name in ("dispose", "dispose-stage1"):
+        from dispose.pipeline.learned import resolve_checkpoint
+        resolve_checkpoint(checkpoint)
+        if name == "dispose":
+            resolve_stage2_weights(stage2_checkpoint)
+
+
 def _check_checkpoints(name: str, checkpoint, stage2_checkpoint) -> None:
     if name in TRAINING_FREE + ORACLE and (checkpoint is not None or stage2_checkpoint is not None):
         flag = "--checkpoint" if checkpoint is not None else "--stage2-checkpoint"

@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
-from dispose.pipeline.methods import Method, PipelineConfig, make_method
+from dispose.pipeline.methods import Method, PipelineConfig, check_method_checkpoints, make_method
 from dispose.pipeline.output import FramePrediction
 
 # ours: frames per Stage I / Stage II batch (the batched benchmarks' size; docs/benchmarks.md)
@@ -53,6 +53,12 @@ class MethodSpec:
 
     def build(self) -> Method:
         return make_method(self.name, self.cfg, self.checkpoint, self.stage2_checkpoint)
+
+    def check(self) -> "MethodSpec":
+        """The method's checkpoint checks (:func:`~dispose.pipeline.methods.check_method_checkpoints`),
+        before any data is read; returns the spec."""
+        check_method_checkpoints(self.name, self.checkpoint, self.stage2_checkpoint)
+        return self
 
 
 def predict_frames(method: Method, frames: Sequence[Frame], batch_frames: int = DEFAULT_BATCH_FRAMES

@@ -339,6 +339,10 @@ def resolve_stage2_weights(checkpoint: str | Path | None = None, flag: str = "--
     ``flag``: the command-line flag that named ``checkpoint`` (in the error).
     """
     path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT_DIR
+    if path.is_file() and path.suffix != ".safetensors":
+        raise DisposeInputError("not a checkpoint's weights (.safetensors)", file=path, field=flag,
+                                fix=f"pass a .safetensors file (with its .yaml config beside it) or a folder holding "
+                                    f"{DEFAULT_WEIGHTS_NAME} or model.safetensors (a `dispose train stage2` output)")
     if path.is_file():
         return path
     if path.is_dir():
