@@ -178,6 +178,9 @@ def test_an_image_size_that_contradicts_the_files_width_height_is_refused(tmp_pa
     assert cams.image_size[0].tolist() == list(SHELF_SIZE)
     with pytest.raises(DisposeInputError, match=r"1920x1080\) differs from the file's width/height \(1032x776"):
         read_voxelpose_calibration(sized, image_size=(1920, 1080))
+    # a per-camera size that leaves out a camera with its own width/height: the file's size for it
+    cams = read_voxelpose_calibration(sized, image_size={"0": SHELF_SIZE})
+    assert cams.image_size.tolist() == [list(SHELF_SIZE)] * cams.num_views
 
 
 @pytest.fixture

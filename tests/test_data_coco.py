@@ -123,7 +123,7 @@ def test_files_for_a_few_of_many_cameras_suggest_cameras(tmp_path):
     extra = Cameras.create(cams.K.repeat(3, 1, 1), cams.R.repeat(3, 1, 1), cams.t.repeat(3, 1), cams.dist.repeat(3, 1),
                            image_size=cams.image_size.repeat(3, 1),
                            names=[*cams.names, *(f"{x}{i}" for x in "xy" for i in cams.names)])
-    with pytest.raises(DisposeInputError, match=rf"pass --cameras {','.join(cams.names)} \(or a Panoptic --setup"):
+    with pytest.raises(DisposeInputError, match=rf"pass --cameras {','.join(cams.names)} \(fix: "):
         load_user_frames(tmp_path, extra)
 
 

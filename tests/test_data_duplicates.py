@@ -67,11 +67,11 @@ def test_stage2_reads_the_detections_without_the_duplicates():
     assert np.array_equal(got.poses, m(frame).poses)  # the exact copy changes nothing, Stage II included
 
 
-@pytest.mark.parametrize("method", ["triangulate", "mvpose", "dispose-stage1"])
+@pytest.mark.parametrize("method", ["triangulate", "mvpose", "dispose-stage1", "oracle"])
 def test_a_method_called_with_a_list_of_frames_says_what_it_takes(method):
     from dispose.errors import DisposeInputError
     from dispose.pipeline.methods import make_method
     frame = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=0), 1)[0]
-    with pytest.raises(DisposeInputError, match="a method takes one Frame, got list") as e:
+    with pytest.raises(DisposeInputError, match="expected one Frame, got list") as e:
         make_method(method)([frame])
     assert "predict_batch" in e.value.fix

@@ -77,25 +77,32 @@ def test_expected_people_is_the_second_largest_count_of_full_detections():
     from dispose.data.frames import ViewDetections
     from dispose.pipeline.run import FEW_PEOPLE_MIN_JOINTS, expected_people
     f = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=1), 1)[0]
-    full = np.ones((1, 15, 3))
-    partial = full.copy()
+    person = f.views[0].poses[:1]  # a real detection (the duplicate test compares poses)
+
+    def people(n, shift_px=300.0):  # n distinct people side by side
+        return np.concatenate([person + np.array([k * shift_px, 0.0, 0.0]) for k in range(n)])
+    partial = people(1).copy()
     partial[0, FEW_PEOPLE_MIN_JOINTS - 1:, 2] = 0  # FEW_PEOPLE_MIN_JOINTS - 1 joints: not counted
-    views = (ViewDetections(np.concatenate([full] * 4)), ViewDetections(np.concatenate([full, full, partial])),
+    views = (ViewDetections(people(4)), ViewDetections(np.concatenate([people(2), partial])),
              ViewDetections(np.zeros((0, 15, 3))))
     assert expected_people([dataclasses.replace(f, views=views)]) == 2
     assert expected_people([dataclasses.replace(f, views=(views[0], views[2], views[2]))]) == 0  # one camera
+    doubled = ViewDetections(np.concatenate([people(2), people(2) + np.array([1.0, 1.0, 0.0])]))  # no NMS
+    assert expected_people([dataclasses.replace(f, views=(views[0], doubled, views[2]))]) == 2
 
 
-def test_far_fewer_people_than_the_detections_suggest_warns(frames):
+def test_far_fewer_people_than_the_detections_suggest_warns():
+    import math
     import warnings
     from dispose.pipeline.output import FramePrediction
-    from dispose.pipeline.run import expected_people, few_people_text, warn_about_result
+    from dispose.pipeline.run import FEW_PEOPLE_RATIO, expected_people, few_people_text, warn_about_result
     frames = generate_frames(SceneConfig(num_people=(3, 4), num_views=4, seed=5), 12)
     expected = expected_people(frames)
     assert expected >= 30
     assert few_people_text(expected, 0) is None  # the "no person found" warning's case
-    assert few_people_text(expected, expected // 2) is None
-    assert "t = -R C, not the camera centre C" in few_people_text(expected, expected // 2 - 1)
+    enough = math.ceil(FEW_PEOPLE_RATIO * expected)
+    assert few_people_text(expected, enough) is None
+    assert "t = -R C, not the camera centre C" in few_people_text(expected, enough - 1)
     preds, _ = run_method(make_method("mvpose"), frames, progress=False)  # a fitting rig: no warning
     one = [FramePrediction.empty(f.index) for f in frames]
     one[0] = preds[0]

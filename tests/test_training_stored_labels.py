@@ -421,6 +421,9 @@ def test_pseudo_label_and_train_read_a_recording_as_predict_does(tmp_path, data_
     with pytest.raises(DisposeInputError, match="other settings") as e:  # resumed with another reading: refused
         _label(tmp_path, calib, dets, "--cameras", ",".join(names[:3]), "--min-score", "0.3")
     assert e.value.field == "--min-score"
+    with pytest.raises(DisposeInputError, match="other settings") as e:  # named, not the file list it changes
+        _label(tmp_path, calib, dets, "--min-score", "0.2")
+    assert e.value.field == "--cameras"
     rec = _rec(calib, dets, labels.path, cameras=tuple(names[:3]), min_score=0.2)
     frames = load_labelled_recording(rec)
     assert frames[0].cameras.names == tuple(names[:3]) and len(stored_labels(rec, frames)) == len(frames)
@@ -437,6 +440,11 @@ def test_pseudo_label_and_train_read_a_recording_as_predict_does(tmp_path, data_
                                          "--image-size", "1032x776", "--first-frame", "300", "--frames", "300:302",
                                          out="shelf"))
     assert numbered.frame_index.tolist() == [300, 301]
+    shelf_rec = RecordingConfig(str(shelf / "calibration_shelf.json"), str(shelf / "openpose_body25"),
+                                pseudo_labels=str(numbered.path), image_size=(1032, 776), frames=(300, 302))
+    with pytest.raises(DisposeInputError, match="made with --first-frame 300"):  # not "no frame has labels"
+        load_labelled_recording(shelf_rec)
+    assert [f.index for f in load_labelled_recording(replace(shelf_rec, first_frame=300))] == [300, 301]
     _label(tmp_path, calib, dets, "--frames", "0:10", out="ten")  # says how many of the range it has
     assert "--frames 0:10: 3 of its 10 frames have detections (0..2)" in capsys.readouterr().out
     with pytest.raises(DisposeInputError, match="--first-frame numbers the lines of BODY25") as e:

@@ -8,7 +8,7 @@ from pathlib import Path
 from dispose.cli.common import camera_names, check_output_dir, check_recording_files, parse_image_size, parse_range
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
-from dispose.data.recording import NO_LIMIT, load_recording_frames, source_fingerprint
+from dispose.data.recording import NO_LIMIT, READING_FLAGS, load_recording_frames, source_fingerprint
 from dispose.data.user_detections import poorly_used_cameras, scale_hint, torso_length_estimate, unused_cameras_text
 from dispose.errors import DisposeInputError
 from dispose.fileio import changed_files
@@ -26,8 +26,6 @@ RESUME_FIX = "resume with the same settings, write to another --out, or pass --n
 PANOPTIC_POSES = "hdPose3d_stage1_coco19"  # the ground-truth folder of a Panoptic sequence (dispose.data.panoptic)
 RECORDING = "recording"  # the dataset kind of --calibration FILE --detections DIR (a user's recording)
 RECORDING_FILES = ("calibration", "detections")
-# how a recording was read (config.run.data.<key>, stored only when given) and the flag behind each
-READING_FLAGS = {"cameras": "--cameras", "setup": "--setup", "min_score": "--min-score", "first_frame": "--first-frame"}
 
 
 def _guess_dataset(data: str) -> str:
@@ -143,7 +141,10 @@ def _check_resume(out: Path, config: dict) -> None:
     diffs = config_differences(index.get("config", {}), config) if index["chunks"] else []
     if not diffs:
         return
-    key, was, now = diffs[0]
+    def reading(key: str) -> bool:  # config.run.data.<reading flag>...: named before the file list it changes
+        parts = key.split(".")
+        return len(parts) > 3 and parts[1] == "run" and parts[2] in ("data", "source") and parts[3] in READING_FLAGS
+    key, was, now = next((d for d in diffs if reading(d[0])), diffs[0])
     if "run" not in index.get("config", {}):
         raise DisposeInputError("these pseudo-labels do not record their solver, data and detection seed (written "
                                 "by an older dispose), so resuming them could mix settings", file=out / INDEX_FILE,

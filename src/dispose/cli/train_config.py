@@ -138,11 +138,11 @@ def reading_flags(args) -> dict:
     ``--first-frame``, as ``dispose predict``'s), as ``{RecordingConfig field: (flag, value)}``; a flag at
     its default counts as not given (the config's value stays)."""
     from dispose.cli.common import camera_names
-    given = {"cameras": ("--cameras", tuple(c.strip() for c in camera_names(getattr(args, "cameras", None)))),
-             "setup": ("--setup", getattr(args, "setup", None) or ""),
-             "min_score": ("--min-score", float(getattr(args, "min_score", 0.0) or 0.0)),
-             "first_frame": ("--first-frame", int(getattr(args, "first_frame", 0) or 0))}
-    return {key: item for key, item in given.items() if item[1]}
+    from dispose.data.recording import READING_FLAGS
+    values = {"cameras": tuple(c.strip() for c in camera_names(getattr(args, "cameras", None))),
+              "setup": getattr(args, "setup", None) or "", "min_score": float(getattr(args, "min_score", 0.0) or 0.0),
+              "first_frame": int(getattr(args, "first_frame", 0) or 0)}
+    return {key: (flag, values[key]) for key, flag in READING_FLAGS.items() if values[key]}
 
 
 def _with_extras(rec, frames: range | None, share: float | None, labels: str | None):

@@ -216,19 +216,20 @@ def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[
 # ----------------------------------------------------------------------------- VoxelPose
 def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, K: np.ndarray) -> np.ndarray | None:
     """The camera's (W, H) from the file or ``image_size``; None when neither gives it."""
+    own = (_array([entry["width"], entry["height"]], (2,), path, f"{name}.width/height")
+           if "width" in entry and "height" in entry else None)
     given = None
     if image_size is not None:
         if isinstance(image_size, dict):
-            if name not in image_size:
+            if name not in image_size and own is None:
                 raise DisposeInputError(f"no image size for camera '{name}'", file=path, field="image_size",
                                         fix="give a (W, H) for every camera")
-            size = image_size[name]
+            size = image_size.get(name)
         else:
             arr = np.asarray(image_size, dtype=np.float64)
             size = arr if arr.shape == (2,) else arr.reshape(-1, 2)[index]
-        given = _array(size, (2,), path, "image_size")
-    if "width" in entry and "height" in entry:
-        own = _array([entry["width"], entry["height"]], (2,), path, f"{name}.width/height")
+        given = None if size is None else _array(size, (2,), path, "image_size")
+    if own is not None:
         if given is not None and not np.allclose(given, own):
             raise DisposeInputError(
                 f"camera '{name}': the image size given ({given[0]:g}x{given[1]:g}) differs from the file's "

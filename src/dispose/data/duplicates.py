@@ -14,8 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from dispose.data.frames import Frame
-from dispose.errors import DisposeInputError
+from dispose.data.frames import Frame, check_frame
 
 
 @dataclass(frozen=True)
@@ -63,13 +62,9 @@ def without_duplicates(frame: Frame, cfg: DuplicateConfig = DuplicateConfig()) -
     """``frame`` with the scores of duplicate detections set to 0 (rows kept); the same object when none.
 
     Warns (one text per call site) how many were found, so a detector without NMS is noticed.
-    Every method calls it first, so a method called with something else than one :class:`Frame` (e.g. a
-    list of frames) gets a clear error here.
+    Something else than one :class:`Frame` is refused (:func:`~dispose.data.frames.check_frame`).
     """
-    if not isinstance(frame, Frame):
-        raise DisposeInputError(f"a method takes one Frame, got {type(frame).__name__}", field="frame",
-                                fix="call method(frame) per frame, or method.predict_batch(frames) / "
-                                    "dispose.pipeline.run.run_method(method, frames) for several")
+    check_frame(frame)
     if not cfg.enabled:
         return frame
     views, found = [], 0

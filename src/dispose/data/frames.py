@@ -186,3 +186,13 @@ class Frame:
     @property
     def num_views(self) -> int:
         return len(self.views)
+
+
+def check_frame(frame) -> Frame:
+    """``frame`` itself when it is one :class:`Frame`; else a clear error (e.g. a list of frames given
+    to a method, which takes one)."""
+    if not isinstance(frame, Frame):
+        raise DisposeInputError(f"expected one Frame, got {type(frame).__name__}", field="frame",
+                                fix="pass one Frame per call; for several, call once per frame or use the "
+                                    "method's predict_batch(frames) / dispose.pipeline.run.run_method(method, frames)")
+    return frame

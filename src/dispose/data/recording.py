@@ -27,6 +27,9 @@ from dispose.errors import DisposeInputError
 from dispose.fileio import file_stats, files_below
 
 TO_THE_END = -1  # RecordingConfig.frames stop: every frame from start on
+# how a recording's detections are read: RecordingConfig field -> the command-line flag of predict,
+# pseudo-label and train (stored in a pseudo-label folder's run.data when given)
+READING_FLAGS = {"cameras": "--cameras", "setup": "--setup", "min_score": "--min-score", "first_frame": "--first-frame"}
 NO_LIMIT = 2**62  # a frame index and a frame count beyond any recording
 
 
@@ -113,8 +116,9 @@ def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
 def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (), setup: str = "",
                       cameras: Sequence[str] = ()) -> tuple[Cameras, list[int] | None, bool]:
     """The recording's cameras (the calibration, its Panoptic ``setup``, then the ``cameras`` subset),
-    each one's index in the file (None = all, in order) and whether the image sizes are known (given by
-    the file or ``image_size``, not estimated)."""
+    each one's index among the cameras read (those of the setup when one is given; None = all, in order;
+    as ``dispose predict``) and whether the image sizes are known (given by the file or ``image_size``,
+    not estimated)."""
     options = {"image_size": tuple(image_size)} if image_size else {}
     if setup:
         options["setup"] = setup
@@ -213,5 +217,5 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     return [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
 
 
-__all__ = ["RecordingConfig", "load_recording", "load_recording_frames", "frame_range", "evenly_spaced",
+__all__ = ["READING_FLAGS", "RecordingConfig", "load_recording", "load_recording_frames", "frame_range", "evenly_spaced",
            "recording_fingerprint", "recording_files_digest", "source_fingerprint", "synthetic_count", "TO_THE_END", "NO_LIMIT"]

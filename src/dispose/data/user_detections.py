@@ -116,7 +116,7 @@ def detection_files(directory: str | Path, cams: Cameras, view_ids: Sequence[int
 
 def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[int] | None) -> str:
     """Which per-camera files are missing, for the naming and suffix that came closest; when most are
-    missing but two or more cameras have files, how to use only those (``--cameras``, ``--setup``)."""
+    missing but two or more cameras have files, how to use only those (``--cameras``)."""
     best = None
     for suffix in (".json", ".txt"):
         for names in _file_namings(cams, view_ids):
@@ -126,8 +126,8 @@ def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[in
     missing, names, suffix = best
     if len(missing) < cams.num_views:
         found = [cam for cam, n in zip(cams.names, names) if f"{n}{suffix}" not in missing]
-        hint = (f"; to use only the cameras that have files, pass --cameras {','.join(found)} (or a Panoptic "
-                "--setup such as CMU0)" if len(found) >= 2 and len(missing) > len(found) else "")
+        hint = (f"; to use only the cameras that have files, pass --cameras {','.join(found)}"
+                if len(found) >= 2 and len(missing) > len(found) else "")
         return f"missing detection file(s) {missing} (the calibration has cameras {list(cams.names)}){hint}"
     return f"no detection files for cameras {list(cams.names)}"
 

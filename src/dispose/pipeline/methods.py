@@ -19,7 +19,7 @@ import numpy as np
 
 from dispose.checks import check_choice
 from dispose.data.duplicates import DuplicateConfig, without_duplicates
-from dispose.data.frames import Frame, ViewDetections
+from dispose.data.frames import Frame, ViewDetections, check_frame
 from dispose.errors import DisposeInputError
 from dispose.evaluation.oracle import OracleConfig, oracle_association
 from dispose.geometry import Cameras
@@ -224,6 +224,7 @@ def oracle_method(cfg: PipelineConfig) -> Method:
     Raises :class:`DisposeInputError` on a frame without ground truth.
     """
     def predict(frame: Frame) -> FramePrediction:
+        check_frame(frame)  # the other methods check it in without_duplicates
         with torch_threads(cfg.torch_threads):
             assoc = oracle_association(frame, cfg.oracle)
             tri = triangulate_people(frame.cameras, frame.views, assoc, cfg.oracle.triangulation)

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from dispose.data.duplicates import DuplicateConfig, duplicate_mask
 from dispose.data.frames import Frame
 from dispose.data.user_detections import (check_detection_ranges, poorly_used_cameras, scale_hint,
                                           torso_length_estimate, unused_cameras_text)
@@ -74,21 +75,29 @@ def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePredictio
 # ours (warn_if_few_people_found): a run warns when it found fewer than FEW_PEOPLE_RATIO of the people
 # that its detections suggest (per frame seen by two or more cameras, the second-largest count of
 # detections with FEW_PEOPLE_MIN_JOINTS joints over its cameras), from FEW_PEOPLE_MIN_EXPECTED on.
-# Measured (docs/results.md, "Too few people found"): fitting rigs 0.98-1.01 (Shelf, Panoptic, synthetic);
+# Measured (docs/results.md, "Too few people found: a calibration check"): fitting rigs 0.98-1.01 (Shelf, Panoptic, synthetic);
 # BODY25 read with a wrong --image-size 0.00-0.43; a camera centre given as t 0.00 on Shelf, 0.05 on a
 # Panoptic rig. Cameras that see different people (little overlap) can fall below it too: the text says so.
 FEW_PEOPLE_RATIO = 0.5
 FEW_PEOPLE_MIN_EXPECTED = 20
 FEW_PEOPLE_MIN_JOINTS = 6
+FEW_PEOPLE_MAX_FRAMES = 1000  # frames examined at most (evenly spaced over the run), as MISFIT_MAX_FRAMES
 
 
-def expected_people(frames: Sequence[Frame]) -> int:
+def expected_people(frames: Sequence[Frame], duplicates: DuplicateConfig = DuplicateConfig()) -> int:
     """How many people the detections suggest: over the frames that two or more cameras see, the
-    second-largest number of detections (with :data:`FEW_PEOPLE_MIN_JOINTS` joints) of a camera."""
+    second-largest number of detections (with :data:`FEW_PEOPLE_MIN_JOINTS` joints, duplicates of one
+    person not counted: :func:`~dispose.data.duplicates.duplicate_mask`) of a camera."""
     total = 0
     for f in frames:
-        counts = sorted((int(((np.asarray(v.poses)[..., 2] > 0).sum(-1) >= FEW_PEOPLE_MIN_JOINTS).sum())
-                         if v.num_detections else 0 for v in f.views), reverse=True)
+        counts = []
+        for v in f.views:
+            poses = np.asarray(v.poses)
+            full = (poses[..., 2] > 0).sum(-1) >= FEW_PEOPLE_MIN_JOINTS if len(poses) else np.zeros(0, bool)
+            if full.any() and duplicates.enabled:
+                full &= ~duplicate_mask(poses, duplicates)
+            counts.append(int(full.sum()))
+        counts.sort(reverse=True)
         total += counts[1] if len(counts) > 1 else 0
     return total
 
@@ -105,8 +114,12 @@ def few_people_text(expected: int, found: int, hint: str = "") -> str | None:
 
 
 def warn_if_few_people_found(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
-    """Warn (:func:`few_people_text`) when far fewer people were found than the detections suggest."""
-    expected, found = expected_people(frames), sum(int(p.poses.shape[0]) for p in preds)
+    """Warn (:func:`few_people_text`) when far fewer people were found than the detections suggest, over at
+    most :data:`FEW_PEOPLE_MAX_FRAMES` frames evenly spaced over the run."""
+    n = min(len(frames), len(preds))
+    picked = np.unique(np.linspace(0, n - 1, min(n, FEW_PEOPLE_MAX_FRAMES)).round().astype(int)) if n else []
+    sample = [frames[k] for k in picked]
+    expected, found = expected_people(sample), sum(int(preds[k].poses.shape[0]) for k in picked)
     if few_people_text(expected, found) is not None:  # the scale check only then (it triangulates)
         warnings.warn(few_people_text(expected, found, scale_hint(torso_length_estimate(frames))), stacklevel=4)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Sequence
 
 from dispose.data.frames import Frame
-from dispose.data.recording import (NO_LIMIT, TO_THE_END, RecordingConfig, evenly_spaced, load_recording,
+from dispose.data.recording import (NO_LIMIT, READING_FLAGS, TO_THE_END, RecordingConfig, evenly_spaced, load_recording,
                                     source_fingerprint)
 from dispose.errors import DisposeInputError
 from dispose.solvers.pseudo_label_format import (INDEX_FILE, PseudoLabelFrame, PseudoLabels, config_differences,
@@ -61,7 +61,9 @@ def load_labelled_recording(rec: RecordingConfig) -> list[Frame]:
     are left out for want of a label."""
     if not rec.pseudo_labels:
         return load_recording(rec)
-    labelled = set(read_recording_labels(rec).frame_index.tolist())
+    labels = read_recording_labels(rec)
+    _check_reading(labels, rec)  # before the frames: labels of another numbering would match none of them
+    labelled = set(labels.frame_index.tolist())
     in_range = load_recording(replace(rec, max_frames=NO_LIMIT))
     frames = [f for f in in_range if f.index in labelled]
     if not frames:
@@ -104,25 +106,21 @@ def _check_rig(labels: PseudoLabels, frame: Frame) -> None:
                                 f"{list(names)}", file=index, field="camera_names", fix=RELABEL_FIX)
 
 
-# how `dispose pseudo-label` stores each reading flag of a recording (run.data), its default for labels
-# made before it was stored, and the flag
-READING_FLAGS = (("cameras", [], "--cameras"), ("setup", "", "--setup"), ("min_score", 0.0, "--min-score"),
-                 ("first_frame", 0, "--first-frame"))
-
-
 def _check_reading(labels: PseudoLabels, rec: RecordingConfig) -> None:
     """The labels must come from the recording read as training reads it (the same cameras, setup,
-    minimum score and first frame): otherwise their frames or detections are other ones."""
+    minimum score and first frame; `dispose pseudo-label` stores those given, absent = the default):
+    otherwise their frames or detections are other ones."""
     data = labels.config.get("run", {}).get("data")
     if not isinstance(data, dict):
         return  # labels of a dataset: _warn_other_source says so
-    ours = {"cameras": list(rec.cameras), "setup": rec.setup, "min_score": rec.min_score,
-            "first_frame": rec.first_frame}
-    for key, default, flag in READING_FLAGS:
+    defaults = RecordingConfig()
+    for key, flag in READING_FLAGS.items():
+        ours, default = getattr(rec, key), getattr(defaults, key)
+        ours, default = (list(ours), list(default)) if key == "cameras" else (ours, default)
         theirs = data.get(key, default)
-        if theirs != ours[key]:
+        if theirs != ours:
             raise DisposeInputError(f"the pseudo-labels were made with {flag} {theirs!r}, training reads the "
-                                    f"recording with {flag} {ours[key]!r}", file=labels.path / INDEX_FILE,
+                                    f"recording with {flag} {ours!r}", file=labels.path / INDEX_FILE,
                                     field=f"run.data.{key}",
                                     fix=f"train with the labels' {flag}, or label the recording again with this one")
 
