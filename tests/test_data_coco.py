@@ -173,3 +173,16 @@ def test_nan_and_null_keypoints_are_missing_joints(tmp_path):
     (tmp_path / "0.json").write_text(text.replace("NaN", "null"))
     view = read_coco_detections(tmp_path, ["0"])[0][0]
     assert view.num_detections == 1 and np.isfinite(view.poses).all()
+
+
+def test_files_in_other_case_are_pointed_out(tmp_path):
+    from dispose.data.user_detections import load_user_frames
+    (tmp_path / "probe").touch()
+    if (tmp_path / "PROBE").exists():
+        pytest.skip("case-insensitive file system: other case finds the files")
+    cams = _user_folder(tmp_path, lambda p: p)
+    for name in cams.names:
+        (tmp_path / f"{name}.json").rename(tmp_path / f"{name}.JSON")
+    with pytest.raises(DisposeInputError, match=r"in other upper/lower case: rename them"):
+        load_user_frames(tmp_path, cams)
+

@@ -129,7 +129,17 @@ def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[in
         hint = (f"; to use only the cameras that have files, pass --cameras {','.join(found)}"
                 if len(found) >= 2 and len(missing) > len(found) else "")
         return f"missing detection file(s) {missing} (the calibration has cameras {list(cams.names)}){hint}"
-    return f"no detection files for cameras {list(cams.names)}"
+    return f"no detection files for cameras {list(cams.names)}{_case_hint(directory, cams, view_ids)}"
+
+
+def _case_hint(directory: Path, cams: Cameras, view_ids: Sequence[int] | None) -> str:
+    """A sentence when the folder holds the cameras' files under other upper/lower case (``0.JSON``):
+    file names are matched exactly."""
+    wanted = {f"{n}{suffix}".lower() for names in _file_namings(cams, view_ids) for n in names
+              for suffix in (".json", ".txt")}
+    other = sorted(f.name for f in directory.iterdir() if f.is_file() and f.name.lower() in wanted)
+    return (f"; the folder has {other[:3]}{'...' if len(other) > 3 else ''} in other upper/lower case: rename them "
+            "(names and the .json / .txt suffix are matched exactly)" if other else "")
 
 
 # ours: detections whose keypoints all lie within this many pixels of the origin look normalised to [0, 1]
