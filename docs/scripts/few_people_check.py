@@ -1,5 +1,6 @@
 """Ratio of people found to people the detections suggest (pipeline.run.expected_people) on fitting rigs
-and on rigs with a calibration mistake, for the FEW_PEOPLE_RATIO warning (docs/results.md, "Too few people found: a calibration check").
+and on rigs with a calibration mistake, for the FEW_PEOPLE_RATIO warning (docs/results.md, "Too few
+people found: a calibration check").
 
     python docs/scripts/few_people_check.py
 """

@@ -217,5 +217,6 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     return [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
 
 
-__all__ = ["READING_FLAGS", "RecordingConfig", "load_recording", "load_recording_frames", "frame_range", "evenly_spaced",
-           "recording_fingerprint", "recording_files_digest", "source_fingerprint", "synthetic_count", "TO_THE_END", "NO_LIMIT"]
+__all__ = ["READING_FLAGS", "RecordingConfig", "load_recording", "load_recording_frames", "recording_cameras",
+           "frame_range", "evenly_spaced", "recording_fingerprint", "recording_files_digest", "source_fingerprint",
+           "synthetic_count", "TO_THE_END", "NO_LIMIT"]

@@ -75,9 +75,10 @@ def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePredictio
 # ours (warn_if_few_people_found): a run warns when it found fewer than FEW_PEOPLE_RATIO of the people
 # that its detections suggest (per frame seen by two or more cameras, the second-largest count of
 # detections with FEW_PEOPLE_MIN_JOINTS joints over its cameras), from FEW_PEOPLE_MIN_EXPECTED on.
-# Measured (docs/results.md, "Too few people found: a calibration check"): fitting rigs 0.98-1.01 (Shelf, Panoptic, synthetic);
-# BODY25 read with a wrong --image-size 0.00-0.43; a camera centre given as t 0.00 on Shelf, 0.05 on a
-# Panoptic rig. Cameras that see different people (little overlap) can fall below it too: the text says so.
+# Measured (docs/results.md, "Too few people found: a calibration check"): fitting rigs 0.98-1.01
+# (Shelf, Panoptic, synthetic); BODY25 read with a wrong --image-size 0.00-0.43; a camera centre given
+# as t 0.00 on Shelf, 0.05 on a hand-made Panoptic rig. Cameras that see different people (little
+# overlap) can fall below it too: the text says so.
 FEW_PEOPLE_RATIO = 0.5
 FEW_PEOPLE_MIN_EXPECTED = 20
 FEW_PEOPLE_MIN_JOINTS = 6
