@@ -13,7 +13,7 @@ from dispose.data.user_detections import poorly_used_cameras, scale_hint, torso_
 from dispose.errors import DisposeInputError
 from dispose.fileio import changed_files
 from dispose.pipeline.methods import PipelineConfig, make_solver
-from dispose.pipeline.run import frames_seen_twice, nobody_found_text
+from dispose.pipeline.run import expected_people, few_people_text, frames_seen_twice, nobody_found_text
 from dispose.solvers.pseudo_label_format import INDEX_FILE, config_differences, read_index, short_repr
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, generate_pseudo_labels, labelling_config
 from dispose.solvers.registry import solver_config
@@ -195,6 +195,10 @@ def run(args) -> int:
     seen = frames_seen_twice(frames)
     if not summary.num_people and seen:
         warnings.warn(nobody_found_text(seen, scale_hint(torso_length_estimate(frames))))
+    elif not summary.num_skipped:  # every frame labelled now: the people accepted against those the detections suggest
+        expected = expected_people(frames)
+        if few_people_text(expected, summary.num_people) is not None:
+            warnings.warn(few_people_text(expected, summary.num_people, scale_hint(torso_length_estimate(frames))))
     bad = poorly_used_cameras(frames[0].cameras.names, *summary.camera_use)
     if bad:
         warnings.warn(unused_cameras_text(bad, done="labelled"))
