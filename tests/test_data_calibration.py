@@ -183,6 +183,25 @@ def test_an_image_size_that_contradicts_the_files_width_height_is_refused(tmp_pa
     assert cams.image_size.tolist() == [list(SHELF_SIZE)] * cams.num_views
 
 
+def test_an_image_size_given_as_height_width_warns(tmp_path, data_root):
+    """Panoptic HD cameras (1920x1080) written with [1080, 1920]: warned; Shelf's 4:3 images are too close to
+    square for the test (their swapped size still puts the principal point near the centre)."""
+    panoptic = data_root / "panoptic" / "160906_band1" / "calibration_160906_band1.json"
+    cams = read_panoptic_calibration(panoptic, setup="CMU0")
+    path = tmp_path / "rig.json"
+    write_native_calibration(cams, path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # [W, H] as written: no warning
+        load_calibration(path)
+    data = json.loads(path.read_text())
+    for cam in data["cameras"]:
+        cam["image_size"] = cam["image_size"][::-1]
+    path.write_text(json.dumps(data))
+    names = ", ".join(f"'{n}'" for n in cams.names)
+    with pytest.warns(UserWarning, match=rf"camera\(s\) {names}: image_size .* given as \[height, width\]\?"):
+        load_calibration(path)
+
+
 @pytest.fixture
 def native_json(tmp_path, shelf_json):
     path = tmp_path / "rig.json"
