@@ -49,6 +49,8 @@ def test_min_score_and_categories(tmp_path):
     ({"image_id": "3", "keypoints": [1.0] * 51, "score": 1.0}, "image_id"),
     ({"image_id": 0, "keypoints": [1.0] * 51, "score": float("nan")}, "score is NaN"),
     ({"keypoints": [1.0] * 51}, "image_id or keypoints"),
+    ({"image_id": 0, "keypoints": [1.0] * 50 + ["12.5"], "score": 1.0}, "keypoint value 50 is '12.5', not a number"),
+    ({"image_id": 0, "keypoints": [1.0] * 50 + [True], "score": 1.0}, "keypoint value 50 is True"),
 ])
 def test_malformed_entries(tmp_path, entry, match):
     (tmp_path / "0.json").write_text(json.dumps([entry]))

@@ -63,8 +63,13 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
             other_category += 1
             continue
         frame = _frame_index(entry["image_id"], path, n)
+        raw = entry["keypoints"]
+        odd = next((k for k, x in enumerate(raw) if isinstance(x, (str, bool))), None) if isinstance(raw, list) else None
+        if odd is not None:  # numpy would read "12.5" as a number: as image_id, a quoted value is refused
+            raise DisposeInputError(f"keypoint value {odd} is {raw[odd]!r:.20}, not a number", file=path,
+                                    field=f"[{n}].keypoints", fix="write 51 numbers x, y, score (unquoted)")
         try:
-            kps = np.asarray(entry["keypoints"], dtype=np.float64).ravel()
+            kps = np.asarray(raw, dtype=np.float64).ravel()
         except (TypeError, ValueError):
             raise DisposeInputError("keypoints are not numbers", file=path, field=f"[{n}].keypoints",
                                     fix="write 51 numbers x, y, score") from None
