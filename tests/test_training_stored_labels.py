@@ -453,12 +453,12 @@ def test_pseudo_label_and_train_read_a_recording_as_predict_does(tmp_path, data_
 
 
 def test_pseudo_label_warns_when_far_fewer_people_are_accepted_than_detected(tmp_path, monkeypatch):
-    import dispose.cli.pseudo_label as pl
+    import dispose.pipeline.run as pipeline_run
     calib, dets = _recording(tmp_path, frames=3)
     with warnings.catch_warnings(record=True) as caught:  # a fitting recording: no such warning
         warnings.simplefilter("always")
         _label(tmp_path, calib, dets, out="fit")
     assert not [w for w in caught if "people found" in str(w.message)]
-    monkeypatch.setattr(pl, "expected_people", lambda frames: 100)  # as if the detections showed 100 people
+    monkeypatch.setattr(pipeline_run, "expected_people", lambda frames: 100)  # as if the detections showed 100 people
     with pytest.warns(UserWarning, match=r"only \d+ people found, although the detections suggest about 100"):
         _label(tmp_path, calib, dets, out="few")

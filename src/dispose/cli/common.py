@@ -122,6 +122,15 @@ def camera_names(text: str | None) -> tuple[str, ...]:
     return tuple(text.split(",")) if text else ()
 
 
+def reading_values(args) -> dict:
+    """The recording-reading flags of a command (``--cameras``, ``--setup``, ``--min-score``,
+    ``--first-frame``) as ``{RecordingConfig field: value}`` (camera names stripped; a flag the command
+    lacks, or left out, at its default: (), "", 0.0, 0)."""
+    return {"cameras": tuple(c.strip() for c in camera_names(getattr(args, "cameras", None))),
+            "setup": getattr(args, "setup", None) or "", "min_score": float(getattr(args, "min_score", 0.0) or 0.0),
+            "first_frame": int(getattr(args, "first_frame", 0) or 0)}
+
+
 def parse_image_size(text: str | None) -> tuple[int, int] | None:
     """``--image-size WxH`` as ``(W, H)`` pixels (None when not given)."""
     if not text:

@@ -14,7 +14,7 @@ from dispose.cli.common import (camera_names, check_output_dir, check_output_fil
                                 parse_range)
 from dispose.data.calibration import check_reader_options, load_calibration_with_sizes, select_cameras
 from dispose.data.skeletons import PANOPTIC15
-from dispose.data.user_detections import detect_layout, detection_files, load_user_frames
+from dispose.data.user_detections import check_first_frame, detect_layout, detection_files, load_user_frames
 from dispose.errors import DisposeInputError
 from dispose.fileio import file_stats, files_below, tree_digest
 from dispose.geometry import Cameras
@@ -148,10 +148,7 @@ def run(args) -> int:
                                 file=args.calibration, field="cameras", fix="give a calibration of two or more cameras")
     cams, view_ids = select_cameras(cams, camera_names(args.cameras), args.calibration)
     layout = detect_layout(Path(args.detections), cams, view_ids)
-    if args.first_frame and layout != "body25":
-        raise DisposeInputError(f"--first-frame numbers the lines of BODY25 text files; these are {layout} files, "
-                                "which give each frame's index themselves", file=args.detections,
-                                field="--first-frame", fix="drop --first-frame")
+    check_first_frame(args.first_frame, layout, args.detections)
     if size_estimated and layout == "body25":
         raise DisposeInputError("BODY25 files store coordinates divided by the image size, which this calibration "
                                 "does not give", file=args.calibration, field="--image-size",

@@ -5,7 +5,7 @@ import json
 import warnings
 from pathlib import Path
 
-from dispose.cli.common import camera_names, check_output_dir, check_recording_files, parse_image_size, parse_range
+from dispose.cli.common import check_output_dir, check_recording_files, parse_image_size, parse_range, reading_values
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.data.recording import NO_LIMIT, READING_FLAGS, load_recording_frames, source_fingerprint
@@ -13,7 +13,7 @@ from dispose.data.user_detections import poorly_used_cameras, scale_hint, torso_
 from dispose.errors import DisposeInputError
 from dispose.fileio import changed_files
 from dispose.pipeline.methods import PipelineConfig, make_solver
-from dispose.pipeline.run import expected_people, few_people_text, frames_seen_twice, nobody_found_text
+from dispose.pipeline.run import frames_seen_twice, nobody_found_text, warn_few_people
 from dispose.solvers.pseudo_label_format import INDEX_FILE, config_differences, read_index, short_repr
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, generate_pseudo_labels, labelling_config
 from dispose.solvers.registry import solver_config
@@ -71,12 +71,11 @@ def _check_args(args) -> str:
     """The dataset kind, after refusing flags that cannot work together (before loading anything)."""
     if args.calibration or args.detections:
         return _check_recording_args(args)
-    for flag, given in (("--image-size", args.image_size is not None), ("--cameras", bool(args.cameras)),
-                        ("--setup", bool(args.setup)), ("--min-score", args.min_score != 0.0),
-                        ("--first-frame", args.first_frame != 0)):
-        if given:
-            raise DisposeInputError(f"{flag} applies to a recording (--calibration FILE --detections DIR)",
-                                    field=flag, fix=f"drop {flag}")
+    given = ["--image-size"] if args.image_size is not None else []
+    given += [READING_FLAGS[key] for key, value in reading_values(args).items() if value]
+    if given:
+        raise DisposeInputError(f"{given[0]} applies to a recording (--calibration FILE --detections DIR)",
+                                field=given[0], fix=f"drop {given[0]}")
     if args.data is None:
         raise DisposeInputError("nothing to label", field="--data",
                                 fix="pass --data DIR|synthetic, or --calibration FILE --detections DIR")
@@ -97,10 +96,9 @@ def _recording_files(args) -> dict:
     ``--first-frame``; stored so that training with ``--pseudo-labels`` reads it the same way) and, when
     given, ``image_size`` [W, H] (``--image-size``)."""
     files = {"calibration": str(Path(args.calibration).resolve()), "detections": str(Path(args.detections).resolve())}
-    reading = {"cameras": [c.strip() for c in camera_names(args.cameras)], "setup": args.setup or "",
-               "min_score": args.min_score, "first_frame": args.first_frame}
     # only the flags given (labels made before they were stored, or without them, resume and train alike)
-    files.update({key: value for key, value in reading.items() if value})
+    files.update({key: list(value) if key == "cameras" else value
+                  for key, value in reading_values(args).items() if value})
     size = parse_image_size(args.image_size)
     return files if size is None else {**files, "image_size": list(size)}
 
@@ -109,8 +107,7 @@ def _load_frames(args, dataset: str, frames: range | None) -> tuple[list, dict]:
     if dataset == RECORDING:  # every frame in the range, indices as the detection files give them
         files = _recording_files(args)
         frames = load_recording_frames(files["calibration"], files["detections"], frames or range(NO_LIMIT),
-                                       tuple(files.get("image_size", ())), camera_names(args.cameras),
-                                       args.setup or "", args.min_score, args.first_frame)
+                                       tuple(files.get("image_size", ())), **reading_values(args))
         return frames, {"dataset": RECORDING, **files}
     if dataset != "synthetic":
         split = "all" if dataset in ("shelf", "campus") and frames else "test"
@@ -133,6 +130,12 @@ def _run_settings(args, dataset: str, pipeline: PipelineConfig, info: dict) -> d
     return json.loads(json.dumps(run))
 
 
+def _recording_key(key: str) -> str | None:
+    """X of a config difference ``config.run.data.X...`` (or ``config.run.source.X...``), else None."""
+    parts = key.split(".")
+    return parts[3] if len(parts) > 3 and parts[1] == "run" and parts[2] in ("data", "source") else None
+
+
 def _check_resume(out: Path, config: dict) -> None:
     """Refuse to add frames to a folder labelled with other settings (or with unrecorded ones)."""
     if not (out / INDEX_FILE).is_file():
@@ -141,19 +144,17 @@ def _check_resume(out: Path, config: dict) -> None:
     diffs = config_differences(index.get("config", {}), config) if index["chunks"] else []
     if not diffs:
         return
-    def reading(key: str) -> bool:  # config.run.data.<reading flag>...: named before the file list it changes
-        parts = key.split(".")
-        return len(parts) > 3 and parts[1] == "run" and parts[2] in ("data", "source") and parts[3] in READING_FLAGS
-    key, was, now = next((d for d in diffs if reading(d[0])), diffs[0])
+    # a reading flag is named before the file list it changes
+    key, was, now = next((d for d in diffs if _recording_key(d[0]) in READING_FLAGS), diffs[0])
     if "run" not in index.get("config", {}):
         raise DisposeInputError("these pseudo-labels do not record their solver, data and detection seed (written "
                                 "by an older dispose), so resuming them could mix settings", file=out / INDEX_FILE,
                                 field="--out", fix="write to another --out, or pass --no-resume to label it again")
     parts = key.split(".")  # config.run.<setting>... or config.pseudo_labels...
     flag = RUN_FLAGS.get(parts[2], "--out") if parts[1] == "run" else "--out"
-    if parts[1] == "run" and parts[2] in ("data", "source") and len(parts) > 3 and parts[3] in RECORDING_FILES:
+    if _recording_key(key) in RECORDING_FILES:
         flag = f"--{parts[3]}"  # config.run.data.calibration / .detections of a recording
-    if parts[1] == "run" and parts[2] in ("data", "source") and len(parts) > 3 and parts[3] in READING_FLAGS:
+    if _recording_key(key) in READING_FLAGS:
         flag = READING_FLAGS[parts[3]]  # config.run.data.first_frame ... of a recording
     if key == "config.run.data.files":
         changed = changed_files(was, now)
@@ -196,9 +197,7 @@ def run(args) -> int:
     if not summary.num_people and seen:
         warnings.warn(nobody_found_text(seen, scale_hint(torso_length_estimate(frames))))
     elif not summary.num_skipped:  # every frame labelled now: the people accepted against those the detections suggest
-        expected = expected_people(frames)
-        if few_people_text(expected, summary.num_people) is not None:
-            warnings.warn(few_people_text(expected, summary.num_people, scale_hint(torso_length_estimate(frames))))
+        warn_few_people(frames, summary.num_people)
     bad = poorly_used_cameras(frames[0].cameras.names, *summary.camera_use)
     if bad:
         warnings.warn(unused_cameras_text(bad, done="labelled"))

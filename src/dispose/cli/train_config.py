@@ -137,11 +137,9 @@ def reading_flags(args) -> dict:
     """The recording-reading flags given on the command line (``--cameras``, ``--setup``, ``--min-score``,
     ``--first-frame``, as ``dispose predict``'s), as ``{RecordingConfig field: (flag, value)}``; a flag at
     its default counts as not given (the config's value stays)."""
-    from dispose.cli.common import camera_names
+    from dispose.cli.common import reading_values
     from dispose.data.recording import READING_FLAGS
-    values = {"cameras": tuple(c.strip() for c in camera_names(getattr(args, "cameras", None))),
-              "setup": getattr(args, "setup", None) or "", "min_score": float(getattr(args, "min_score", 0.0) or 0.0),
-              "first_frame": int(getattr(args, "first_frame", 0) or 0)}
+    values = reading_values(args)
     return {key: (flag, values[key]) for key, flag in READING_FLAGS.items() if values[key]}
 
 

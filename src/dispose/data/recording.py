@@ -21,7 +21,7 @@ import numpy as np
 from dispose.data.calibration import (ImageSizeEstimatedWarning, check_reader_options, load_calibration_with_sizes,
                                       select_cameras)
 from dispose.data.frames import Frame
-from dispose.data.user_detections import detect_layout, detection_files, load_user_frames
+from dispose.data.user_detections import check_first_frame, detect_layout, detection_files, load_user_frames
 from dispose.geometry import Cameras
 from dispose.errors import DisposeInputError
 from dispose.fileio import file_stats, files_below
@@ -185,10 +185,7 @@ def load_recording_frames(calibration: str | Path, detections: str | Path, index
                                 fix="pass the cameras' size, e.g. --image-size 1032x776 for Shelf, or use a "
                                     "calibration with image sizes (native, Panoptic or 4D Association)")
     layout = detect_layout(Path(detections), cams, view_ids)
-    if first_frame and layout != "body25":
-        raise DisposeInputError(f"--first-frame numbers the lines of BODY25 text files; these are {layout} files, "
-                                "which give each frame's index themselves", file=detections,
-                                field="--first-frame", fix="drop --first-frame")
+    check_first_frame(first_frame, layout, detections)
     return load_user_frames(detections, cams, layout, min_score=min_score, first_frame=first_frame,
                             view_ids=view_ids, index_range=index_range)
 

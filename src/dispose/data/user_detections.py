@@ -104,6 +104,15 @@ def detect_layout(directory: Path, cams: Cameras, view_ids: Sequence[int] | None
                                 "there (named after the calibration's cameras or 0, 1, ...), or a VoxelPose pred_*.pkl")
 
 
+def check_first_frame(first_frame: int, layout: str, directory: str | Path) -> None:
+    """``--first-frame`` numbers the lines of BODY25 text files: an error for a ``layout`` whose files give
+    each frame's index themselves."""
+    if first_frame and layout != "body25":
+        raise DisposeInputError(f"--first-frame numbers the lines of BODY25 text files; these are {layout} files, "
+                                "which give each frame's index themselves", file=directory,
+                                field="--first-frame", fix="drop --first-frame")
+
+
 def detection_files(directory: str | Path, cams: Cameras, view_ids: Sequence[int] | None = None) -> list[Path]:
     """The files of a detection folder that :func:`load_user_frames` reads for the rig ``cams``
     (one per camera, or the VoxelPose pickle); other files in the folder are not read."""

@@ -13,6 +13,7 @@ from tqdm import tqdm
 
 from dispose.data.duplicates import DuplicateConfig, duplicate_mask
 from dispose.data.frames import Frame
+from dispose.data.recording import evenly_spaced
 from dispose.data.user_detections import (check_detection_ranges, poorly_used_cameras, scale_hint,
                                           torso_length_estimate, unused_cameras_text)
 from dispose.errors import DisposeInputError
@@ -114,15 +115,22 @@ def few_people_text(expected: int, found: int, hint: str = "") -> str | None:
             f"millimetres; image size, for BODY25 files --image-size) and that the cameras see the same people{hint}")
 
 
+def warn_few_people(frames: Sequence[Frame], found: int, scale_frames: Sequence[Frame] | None = None,
+                    stacklevel: int = 1) -> None:
+    """Warn (:func:`few_people_text`) when ``found`` people are far fewer than ``frames``' detections suggest;
+    the scale hint measures ``scale_frames`` (default ``frames``), only then (it triangulates). ``stacklevel``
+    as ``warnings.warn``'s, counted from the caller (1 = the caller's line)."""
+    expected = expected_people(frames)
+    if few_people_text(expected, found) is not None:
+        hint = scale_hint(torso_length_estimate(frames if scale_frames is None else scale_frames))
+        warnings.warn(few_people_text(expected, found, hint), stacklevel=stacklevel + 1)
+
+
 def warn_if_few_people_found(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
-    """Warn (:func:`few_people_text`) when far fewer people were found than the detections suggest, over at
-    most :data:`FEW_PEOPLE_MAX_FRAMES` frames evenly spaced over the run."""
-    n = min(len(frames), len(preds))
-    picked = np.unique(np.linspace(0, n - 1, min(n, FEW_PEOPLE_MAX_FRAMES)).round().astype(int)) if n else []
-    sample = [frames[k] for k in picked]
-    expected, found = expected_people(sample), sum(int(preds[k].poses.shape[0]) for k in picked)
-    if few_people_text(expected, found) is not None:  # the scale check only then (it triangulates)
-        warnings.warn(few_people_text(expected, found, scale_hint(torso_length_estimate(frames))), stacklevel=4)
+    """:func:`warn_few_people` over at most :data:`FEW_PEOPLE_MAX_FRAMES` frames evenly spaced over the run."""
+    picked = evenly_spaced(min(len(frames), len(preds)), FEW_PEOPLE_MAX_FRAMES)
+    warn_few_people([frames[k] for k in picked], sum(int(preds[k].poses.shape[0]) for k in picked), frames,
+                    stacklevel=4)
 
 
 def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> list[tuple[str, int, int, float]]:

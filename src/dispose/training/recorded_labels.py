@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Sequence
 
 from dispose.data.frames import Frame
-from dispose.data.recording import (NO_LIMIT, READING_FLAGS, TO_THE_END, RecordingConfig, evenly_spaced, load_recording,
-                                    source_fingerprint)
+from dispose.data.recording import (NO_LIMIT, READING_FLAGS, TO_THE_END, RecordingConfig, evenly_spaced,
+                                    load_recording, source_fingerprint)
 from dispose.errors import DisposeInputError
 from dispose.solvers.pseudo_label_format import (INDEX_FILE, PseudoLabelFrame, PseudoLabels, config_differences,
                                                  read_pseudo_labels, short_repr)
