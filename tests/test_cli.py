@@ -41,6 +41,7 @@ def test_predict_on_coco_folder_recovers_synthetic_people(tmp_path):
     doc = json.loads(out.read_text())
     assert doc["units"] == "mm" and doc["joint_names"][2] == "mid_hip"
     preds = read_predictions(out)
+    assert all(p.track is not None and len(p.track) == p.poses.shape[0] for p in preds)
     for f, p in zip(frames, preds):
         assert p.frame == f.index
         assert p.poses.shape[0] == 2
@@ -77,6 +78,9 @@ def test_eval_shelf_few_frames(data_root, tmp_path, capsys):
     assert "Act 1" in text and "voxelpose" in text and "dispose_release" in text
     doc = json.loads(out.read_text())
     assert doc["frames"] == 6 and 0.5 < doc["pcp_voxelpose"]["average"] <= 1.0
+    assert "identity switches" in text
+    ids = doc["identities"]  # two actors in frames 300..305, each one track
+    assert (ids["people"], ids["person_frames"], ids["matched"], ids["id_switches"]) == (2, 12, 12, 0)
 
 
 def test_eval_panoptic_requires_simulation_flag(data_root, capsys):

@@ -6,9 +6,13 @@ from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.errors import DisposeInputError
 from dispose.evaluation import format_bone_group_table, format_pcp_table
+from dispose.evaluation.identity_metrics import MATCH_THRESHOLD_MM
 from dispose.pipeline.methods import PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
-from dispose.pipeline.run import run_spec, score_panoptic15, score_pcp
+from dispose.pipeline.run import run_spec, score_identities, score_panoptic15, score_pcp
+
+# the datasets whose test frames are consecutive frames of recordings (synthetic frames are independent scenes)
+TRACKED_DATASETS = ("shelf", "campus", "panoptic")
 
 ORACLE_NOTE = ("ORACLE reference: detections are associated with the ground truth, then plain weighted DLT; "
                "a ceiling for these detections, not a method")
@@ -49,5 +53,11 @@ def run(args) -> int:
         out.update(pose=scores.pose.to_json_dict(), root=scores.root.to_json_dict())
         if scores.association is not None:
             out["association"] = scores.association.to_json_dict()
+    if args.dataset in TRACKED_DATASETS:
+        ids = score_identities(frames, preds)
+        print(f"\nIdentities across frames (the tracks of dispose predict): {ids.id_switches} identity switches, "
+              f"{ids.tracks_per_person:.2f} tracks per person ({ids.people} people; {ids.matched} of "
+              f"{ids.person_frames} person-frames matched within {MATCH_THRESHOLD_MM:g} mm)")
+        out["identities"] = ids.to_json_dict()
     write_json(args.json, out)
     return 0

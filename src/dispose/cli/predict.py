@@ -21,7 +21,7 @@ from dispose.geometry import Cameras
 from dispose.pipeline.methods import SHIPPED, PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
 from dispose.pipeline.resumable import PredictionInterrupted, ResumableRun
-from dispose.pipeline.run import run_spec, warn_about_result
+from dispose.pipeline.run import assign_tracks, run_spec, warn_about_result
 
 # the command-line flag of each calibration reader option
 def _calibration_options(args) -> dict:
@@ -183,10 +183,12 @@ def run(args) -> int:
         preds, timing = _predict(spec, todo, args, run, len(frames))
         preds = _in_frame_order(frames, preds + run.saved_predictions(frames, exclude=preds))
         warn_about_result(frames, preds)
-        kept = run.finish(out, frames)
+        preds = assign_tracks(preds)
+        kept = run.finish(out, frames, tracks={p.frame: p.track for p in preds})
     people = sum(p.poses.shape[0] for p in preds)
+    tracks = len({int(t) for p in preds for t in p.track})
     speed = f" ({timing.ms_per_frame:.1f} ms per frame)" if todo else ""
-    print(f"wrote {out}: {people} people in {len(preds)} frames{speed}")
+    print(f"wrote {out}: {people} people in {len(preds)} frames, {tracks} track{'' if tracks == 1 else 's'}{speed}")
     if kept:
         print(f"kept {run.folder}: it holds {kept} saved frames outside --frames {args.frames}, which a later run "
               "of this command over them will use (delete the folder if you do not need them)")

@@ -10,7 +10,8 @@ JSON::
                                            "joints": [[x, y, z] or null, x 15],
                                            "completed": [[x, y, z] or null, x 15],   (optional)
                                            "face": [[x, y, z] or null, x 5],         (optional)
-                                           "detections": [int or null, x V]}]}]}     (optional)
+                                           "detections": [int or null, x V],         (optional)
+                                           "track": int}]}]}                         (optional)
 
 Coordinates are in the calibration's world frame, millimetres. A joint that
 could not be triangulated (fewer than two views) is ``null`` in ``joints``, never a made-up value;
@@ -22,6 +23,8 @@ keypoints (BODY25, COCO-17); readers that do not know it may ignore it.
 triangulated from, by its number in the detection file (COCO: the entry's index in
 ``<camera>.json``; VoxelPose: its index in the ``"<camera>_<frame>"`` list; BODY25: the order of
 the people dispose groups from the frame's candidates), ``null`` where the person has none.
+``track`` (``dispose predict`` writes it) is the person's identity across the file's frames
+(:mod:`dispose.solvers.tracking`); ``id`` is the person's position in its frame.
 """
 from __future__ import annotations
 
@@ -63,6 +66,8 @@ class FramePrediction:
         detections: optional (P, V) int, the number of each person's detection per view in its detection
             file (:attr:`~dispose.data.frames.ViewDetections.detection_numbers`; -1 = none): ``edges``
             in the files' numbering, written as the file's ``detections``.
+        track: optional (P,) int, each person's identity across frames (:func:`dispose.pipeline.run.assign_tracks`),
+            written as the file's ``track``.
     """
 
     frame: int
@@ -75,6 +80,7 @@ class FramePrediction:
     face_valid: np.ndarray | None = None
     completed: np.ndarray | None = None
     detections: np.ndarray | None = None
+    track: np.ndarray | None = None
 
     @staticmethod
     def empty(frame: int) -> "FramePrediction":
@@ -98,8 +104,19 @@ def frame_entry(p: FramePrediction) -> dict:
             person["completed"] = _joint_list(p.poses[i], p.completed[i] & ~valid[i])
         if p.detections is not None:
             person["detections"] = [int(n) if n >= 0 else None for n in p.detections[i]]
+        if p.track is not None:
+            person["track"] = int(p.track[i])
         people.append(person)
     return {"frame": int(p.frame), "people": people}
+
+
+def entry_with_tracks(entry: dict, track: np.ndarray | None) -> dict:
+    """A copy of a frame entry (:func:`frame_entry`) whose people carry these (P,) track ids (None: as it is)."""
+    if track is None:
+        return entry
+    if len(track) != len(entry["people"]):
+        raise ValueError(f"frame {entry['frame']}: {len(track)} track ids for {len(entry['people'])} people")
+    return {**entry, "people": [{**person, "track": int(t)} for person, t in zip(entry["people"], track)]}
 
 
 def predictions_document(entries: list[dict], method: str, cameras: Sequence[str] | None = None) -> dict:
@@ -141,6 +158,20 @@ def _read_detections(value, path: Path, where: str) -> list[int]:
                                 fix="one entry per camera: the detection's number in its file (an integer >= 0) "
                                     "or null")
     return [-1 if n is None else n for n in value]
+
+
+def _read_tracks(people: list, path: Path, where: str) -> np.ndarray | None:
+    """The (P,) ``track`` ids of a frame's people (integers >= 0), or None when no person has one."""
+    if not any(isinstance(person, dict) and "track" in person for person in people):
+        return None
+    ids = []
+    for i, person in enumerate(people):
+        t = person.get("track")
+        if not (isinstance(t, int) and not isinstance(t, bool) and t >= 0):
+            raise DisposeInputError(f"track is {short_repr(t)}", file=path, field=f"{where}[{i}].track",
+                                    fix="either every person of a frame has a track (an integer >= 0) or none has")
+        ids.append(t)
+    return np.array(ids, dtype=np.int64)
 
 
 def write_predictions(path: str | Path, preds: list[FramePrediction], method: str,
@@ -217,6 +248,8 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
         if any(p.detections is not None for p in preds):  # a frame without people: (0, V), as the others' (P, V)
             none = np.zeros((0, len(cameras)), dtype=np.int64)
             preds = [replace(p, detections=none) if not p.poses.shape[0] else p for p in preds]
+    if any(p.track is not None for p in preds):  # a frame without people: (0,), as the others' (P,)
+        preds = [replace(p, track=np.zeros(0, np.int64)) if not p.poses.shape[0] else p for p in preds]
     return preds
 
 
@@ -279,5 +312,6 @@ def frames_from_entries(entries: list, path: str | Path, where: str = "frames") 
         out.append(FramePrediction(int(fr["frame"]), poses, scores, valid,
                                    face=face if with_face else None, face_valid=face_valid if with_face else None,
                                    completed=completed,
-                                   detections=np.array(numbers, dtype=np.int64) if numbers else None))
+                                   detections=np.array(numbers, dtype=np.int64) if numbers else None,
+                                   track=_read_tracks(people, path, f"{where}[{k}].people")))
     return out

@@ -29,13 +29,16 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
+
+import numpy as np
 
 from dispose.configio import changed_keys
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write_text, changed_files
-from dispose.pipeline.output import FramePrediction, frame_entry, frames_from_entries, write_prediction_entries
+from dispose.pipeline.output import (FramePrediction, entry_with_tracks, frame_entry, frames_from_entries,
+                                     write_prediction_entries)
 from dispose.solvers.pseudo_label_format import MAX_LISTED, NOT_RECORDED, short_repr
 
 RUN_FORMAT = "dispose.predict-run"
@@ -287,17 +290,20 @@ class ResumableRun:
         skip = {p.frame for p in exclude}
         return [self._read[f.index] for f in frames if f.index in self._read and f.index not in skip]
 
-    def finish(self, out: str | Path, frames: Sequence[Frame]) -> int:
+    def finish(self, out: str | Path, frames: Sequence[Frame], tracks: Mapping[int, np.ndarray] | None = None) -> int:
         """Write ``out`` with the predictions of ``frames`` (all taken or saved), then delete the folder's
         files, unless it holds saved frames that are not among ``frames`` (another frame range): those
-        are kept for a later run. Releases the lock. Returns how many saved frames were kept that way."""
+        are kept for a later run. Releases the lock. Returns how many saved frames were kept that way.
+        ``tracks``: per frame index, the (P,) track ids its people are written with (:func:`entry_with_tracks`)."""
         self.flush()
         have = {**self.done, **{int(e["frame"]): e for e in self._buffer}}
         missing = [f.index for f in frames if f.index not in have]
         if missing:
             raise RuntimeError(f"frames {missing[:5]} were neither predicted nor saved")
         cameras = list(frames[0].cameras.names) if frames else None
-        write_prediction_entries(out, [have[f.index] for f in frames], self.method, cameras)
+        tracks = tracks or {}
+        write_prediction_entries(out, [entry_with_tracks(have[f.index], tracks.get(f.index)) for f in frames],
+                                 self.method, cameras)
         kept = len(set(self.done) - {f.index for f in frames})
         if kept:
             self.close()

@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -19,9 +19,13 @@ from dispose.data.user_detections import (check_detection_ranges, poorly_used_ca
 from dispose.errors import DisposeInputError
 from dispose.evaluation import (AssociationEvaluator, AssociationResult, DualPcpEvaluator, PcpBothResult,
                                 PoseEvalResult, PoseEvaluator, RootEvalResult, RootEvaluator)
+from dispose.evaluation.identity_metrics import IdentityResult, identity_metrics
+from dispose.evaluation.joints14 import PANOPTIC15_TO_14_LIMBS
+from dispose.evaluation.pose_metrics import pose_distance_matrix
 from dispose.pipeline.methods import Method
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.parallel import DEFAULT_BATCH_FRAMES, ChunkSink, MethodSpec, ParallelRunner, predict_frames
+from dispose.solvers.tracking import TrackingConfig, track_people
 
 
 @dataclass(frozen=True)
@@ -323,3 +327,46 @@ def score_pcp(frames: Sequence[Frame], preds: Sequence[FramePrediction], dataset
             continue
         ev.add_frame(pred.poses, frame.gt.poses, frame.gt.ids, pred_face=pred.face, pred_face_valid=pred.face_valid)
     return ev.result()
+
+
+def assign_tracks(preds: Sequence[FramePrediction], cfg: TrackingConfig = TrackingConfig()
+                  ) -> list[FramePrediction]:
+    """``preds`` (frames of one recording) with ``track`` set: each person's identity across the frames
+    (:func:`dispose.solvers.tracking.track_people`)."""
+    ids = track_people([p.frame for p in preds], [p.poses for p in preds],
+                       [p.valid if p.valid is not None else np.ones(p.poses.shape[:2], bool) for p in preds], cfg)
+    return [replace(p, track=t) for p, t in zip(preds, ids)]
+
+
+def _identity_distances(pred: FramePrediction, frame: Frame) -> np.ndarray:
+    """(P, G) mean distance (mm) of the predictions to the frame's ground-truth people over the joints both
+    skeletons have (Shelf/Campus: the 12 limb joints of the 14-joint skeleton)."""
+    gt = frame.gt
+    if gt.joint_set == "panoptic15":
+        return pose_distance_matrix(pred.poses, gt.poses, gt.visible)
+    limbs = len(PANOPTIC15_TO_14_LIMBS)
+    return pose_distance_matrix(pred.poses[:, list(PANOPTIC15_TO_14_LIMBS)], gt.poses[:, :limbs],
+                                gt.visible[:, :limbs])
+
+
+def score_identities(frames: Sequence[Frame], preds: Sequence[FramePrediction],
+                     cfg: TrackingConfig = TrackingConfig()) -> IdentityResult:
+    """Identity switches of the tracks that :func:`assign_tracks` gives ``preds``, against the frames' true
+    identities (:mod:`dispose.evaluation.identity_metrics`). Frames of different sequences
+    (``frame.meta["sequence"]``) are tracked apart; frames without ground truth are left out."""
+    sequences: dict[object, list[int]] = {}
+    for k, frame in enumerate(frames):
+        if frame.gt is not None:
+            sequences.setdefault(frame.meta.get("sequence"), []).append(k)
+    distances, tracks, gt_ids = [], [], []
+    track_base = gt_base = 0
+    for members in sequences.values():
+        members = sorted(members, key=lambda k: frames[k].index)
+        tracked = assign_tracks([preds[k] for k in members], cfg)
+        for k, pred in zip(members, tracked):
+            distances.append(_identity_distances(pred, frames[k]))
+            tracks.append(pred.track + track_base)
+            gt_ids.append(np.asarray(frames[k].gt.ids, np.int64) + gt_base)
+        track_base += 1 + max((int(t.max()) for t in tracks[-len(members):] if t.size), default=0)
+        gt_base += 1 + max((int(g.max()) for g in gt_ids[-len(members):] if g.size), default=0)
+    return identity_metrics(distances, tracks, gt_ids)

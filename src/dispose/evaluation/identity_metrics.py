@@ -1,0 +1,75 @@
+"""Identity metrics of tracks against ground-truth identities (CLEAR-MOT style identity switches).
+
+Per frame, the ground-truth people are matched one to one to the predictions by the Hungarian
+algorithm on a (P, G) distance matrix (mm; e.g. the mean joint distance), pairs within
+``threshold_mm`` only (500 mm, as Recall@500). A ground-truth person whose matched track differs
+from the track it was last matched to counts one **identity switch** (CLEAR MOT, Bernardin and
+Stiefelhagen 2008); a swap of two people counts two. ``tracks_per_person``: the mean number of
+distinct tracks that a ground-truth identity was matched to (1.0 = never fragmented).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Sequence
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+# as Recall@500 (docs/metrics.md): a prediction within this distance of a ground-truth person is that person
+MATCH_THRESHOLD_MM = 500.0
+
+
+@dataclass(frozen=True)
+class IdentityResult:
+    """Identity metrics over a sequence of frames."""
+
+    frames: int
+    people: int  # distinct ground-truth identities
+    person_frames: int  # (frame, ground-truth person) pairs
+    matched: int  # (frame, ground-truth person) pairs matched to a prediction
+    id_switches: int
+    tracks_per_person: float  # mean distinct tracks per ground-truth identity that was matched
+    tracks: int  # distinct track ids among the matched predictions
+
+    def to_json_dict(self) -> dict:
+        return asdict(self)
+
+
+def identity_metrics(distances: Sequence[np.ndarray], tracks: Sequence[np.ndarray], gt_ids: Sequence[np.ndarray],
+                     threshold_mm: float = MATCH_THRESHOLD_MM) -> IdentityResult:
+    """Identity switches of per-frame track ids against ground-truth ids.
+
+    Args:
+        distances: per frame in time order, (P, G) mm from each prediction to each ground-truth person.
+        tracks: per frame (P,) int track ids of the predictions.
+        gt_ids: per frame (G,) int ground-truth identities.
+        threshold_mm: a pair farther apart is not matched.
+    """
+    if not (len(distances) == len(tracks) == len(gt_ids)):
+        raise ValueError(f"{len(distances)} distance matrices, {len(tracks)} track arrays, {len(gt_ids)} id arrays")
+    last: dict[int, int] = {}
+    seen: dict[int, set[int]] = {}
+    people: set[int] = set()
+    matched = switches = person_frames = 0
+    for d, t, g in zip(distances, tracks, gt_ids):
+        d, t, g = np.asarray(d, np.float64), np.asarray(t), np.asarray(g)
+        if d.shape != (len(t), len(g)):
+            raise ValueError(f"distances {d.shape} for {len(t)} predictions and {len(g)} ground-truth people")
+        people.update(int(x) for x in g)
+        person_frames += len(g)
+        if not d.size:
+            continue
+        d = np.where(np.isfinite(d), d, np.inf)
+        rows, cols = linear_sum_assignment(np.where(d <= threshold_mm, d, 1e12))
+        for r, c in zip(rows, cols):
+            if d[r, c] > threshold_mm:
+                continue
+            person, track = int(g[c]), int(t[r])
+            matched += 1
+            if person in last and last[person] != track:
+                switches += 1
+            last[person] = track
+            seen.setdefault(person, set()).add(track)
+    per_person = float(np.mean([len(s) for s in seen.values()])) if seen else 0.0
+    return IdentityResult(frames=len(distances), people=len(people), person_frames=person_frames, matched=matched, id_switches=switches,
+                          tracks_per_person=per_person, tracks=len(set().union(*seen.values())) if seen else 0)
