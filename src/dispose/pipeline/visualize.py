@@ -24,9 +24,17 @@ def _draw_skeleton_2d(ax, uv: np.ndarray, ok: np.ndarray, color, lw: float = 1.5
             ax.plot(uv[[a, b], 0], uv[[a, b], 1], color=color, lw=lw, ls=ls)
 
 
+def _person_colors(pred: FramePrediction) -> list:
+    """One colour per person: by its track (the same person, the same colour in every figure), else by its
+    position in the frame."""
+    keys = pred.track if pred.track is not None else range(pred.poses.shape[0])
+    return [_COLORS(int(k) % 10) for k in keys]
+
+
 def plot_frame(frame: Frame, pred: FramePrediction, path: str | Path, title: str = "") -> None:
     """Save a PNG: a 3D view of predicted (solid) and ground-truth (dashed, black) skeletons,
-    and per camera the 2D detections (grey) with the reprojected predictions (colour)."""
+    and per camera the 2D detections (grey) with the reprojected predictions (colour: the person's
+    track when ``pred.track`` is set, labelled at the person's neck in 3D)."""
     V = frame.num_views
     cols = min(V, 4)
     rows = 1 + (V + cols - 1) // cols
@@ -39,11 +47,14 @@ def plot_frame(frame: Frame, pred: FramePrediction, path: str | Path, title: str
                 if vis[a] and vis[b]:
                     ax3d.plot(*g[[a, b]].T, color="k", lw=1, ls="--")
     valid = pred.valid if pred.valid is not None else np.ones(pred.poses.shape[:2], bool)
+    colors = _person_colors(pred)
     for k in range(pred.poses.shape[0]):
         p = pred.poses[k]
         for a, b in PANOPTIC15.limbs:
             if valid[k, a] and valid[k, b]:
-                ax3d.plot(*p[[a, b]].T, color=_COLORS(k % 10), lw=2)
+                ax3d.plot(*p[[a, b]].T, color=colors[k], lw=2)
+        if pred.track is not None:
+            ax3d.text(*p[PANOPTIC15.joints.index("neck")], f" track {int(pred.track[k])}", color=colors[k], fontsize=9)
     pts = [pred.poses[valid]] + ([frame.gt.poses[frame.gt.visible]] if frame.gt is not None else [])
     pts = np.concatenate([p.reshape(-1, 3) for p in pts]) if sum(p.size for p in pts) else np.zeros((1, 3))
     lo, hi = pts.min(0), pts.max(0)
@@ -72,7 +83,7 @@ def plot_frame(frame: Frame, pred: FramePrediction, path: str | Path, title: str
             _draw_skeleton_2d(ax, det[n, :, :2], det[n, :, 2] > 0, "0.6", lw=1)
         for k in range(pred.poses.shape[0]):
             ok = valid[k] & (depth[v, k] > 0)
-            _draw_skeleton_2d(ax, uv[v, k], ok, _COLORS(k % 10), lw=1.5)
+            _draw_skeleton_2d(ax, uv[v, k], ok, colors[k], lw=1.5)
         ax.set_title(frame.cameras.names[v], fontsize=9)
         ax.tick_params(labelsize=6)
     fig.tight_layout()
