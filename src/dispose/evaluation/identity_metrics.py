@@ -71,5 +71,6 @@ def identity_metrics(distances: Sequence[np.ndarray], tracks: Sequence[np.ndarra
             last[person] = track
             seen.setdefault(person, set()).add(track)
     per_person = float(np.mean([len(s) for s in seen.values()])) if seen else 0.0
-    return IdentityResult(frames=len(distances), people=len(people), person_frames=person_frames, matched=matched, id_switches=switches,
-                          tracks_per_person=per_person, tracks=len(set().union(*seen.values())) if seen else 0)
+    return IdentityResult(frames=len(distances), people=len(people), person_frames=person_frames, matched=matched,
+                          id_switches=switches, tracks_per_person=per_person,
+                          tracks=len(set().union(*seen.values())) if seen else 0)
