@@ -158,3 +158,17 @@ def test_score_identities_tracks_each_sequence_apart():
     preds = [FramePrediction(f.index, f.gt.poses, np.ones(f.gt.num_people), f.gt.visible) for f in both]
     r = score_identities(both, preds)
     assert (r.frames, r.people, r.person_frames, r.matched, r.id_switches, r.tracks) == (6, 4, 12, 12, 0, 4)
+
+
+def test_the_online_tracker_gives_the_batch_ids_and_refuses_frames_out_of_order():
+    from dispose.solvers.tracking import Tracker
+
+    frames = list(range(12))
+    poses = walk(frames, [(0, 0), (1500, 0)], [(40, 0), (0, 40)], order=lambda f: [1, 0] if f % 2 else [0, 1])
+    batch = track_people(frames, poses, ones(poses))
+    tracker = Tracker()
+    for f, p, t in zip(frames, poses, batch):
+        np.testing.assert_array_equal(tracker.update(f, p, np.ones(p.shape[:2], bool)), t)
+    assert tracker.num_tracks == 2
+    with pytest.raises(DisposeInputError, match="increasing order"):
+        tracker.update(5, poses[5], np.ones((2, J), bool))

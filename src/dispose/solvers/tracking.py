@@ -58,12 +58,59 @@ def pose_distances(a: np.ndarray, a_valid: np.ndarray, b: np.ndarray, b_valid: n
     return np.where(n >= min_common, common, d.mean(-1))
 
 
+class Tracker:
+    """Online tracking, one frame at a time (e.g. a live camera stream): :meth:`update` returns the track ids
+    of a frame's people given the frames before it. :func:`track_people` runs it over a whole recording."""
+
+    def __init__(self, cfg: TrackingConfig = TrackingConfig()):
+        self.cfg = cfg
+        self._pose: list[np.ndarray] = []  # per track, its last (J, 3) pose
+        self._valid: list[np.ndarray] = []  # (J,) its measured joints
+        self._frame: list[int] = []  # the frame it was last seen in
+
+    @property
+    def num_tracks(self) -> int:
+        """Tracks started so far (the next new track gets this id)."""
+        return len(self._frame)
+
+    def update(self, frame: int, poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """(P,) int64 track ids of the people of ``frame``: poses (P, J, 3) world mm (every joint finite),
+        valid (P, J) bool (the measured joints). Frames must come in increasing order."""
+        f = int(frame)
+        if self._frame and f <= max(self._frame):
+            raise DisposeInputError(f"frame {f} comes after frame {max(self._frame)}", field="frame",
+                                    fix="give the frames in increasing order (track_people sorts them)")
+        p, v = np.asarray(poses, np.float64), np.asarray(valid, bool)
+        cfg = self.cfg
+        alive = [t for t in range(self.num_tracks) if f - self._frame[t] <= cfg.max_gap_frames]
+        out = np.full(p.shape[0], -1, np.int64)
+        if alive and p.shape[0]:
+            d = pose_distances(p, v, np.stack([self._pose[t] for t in alive]),
+                               np.stack([self._valid[t] for t in alive]), cfg.min_common_joints)
+            gap = f - np.array([self._frame[t] for t in alive])
+            gate = cfg.max_step_mm + cfg.gap_step_mm * (gap - 1)
+            rows, cols = linear_sum_assignment(np.where(d < gate[None], d, 1e12))
+            for r, c in zip(rows, cols):
+                if d[r, c] < gate[c]:
+                    out[r] = alive[c]
+        for i in range(p.shape[0]):
+            if out[i] < 0:
+                out[i] = self.num_tracks
+                self._pose.append(p[i])
+                self._valid.append(v[i])
+                self._frame.append(f)
+            else:
+                t = int(out[i])
+                self._pose[t], self._valid[t], self._frame[t] = p[i], v[i], f
+        return out
+
+
 def track_people(frames: Sequence[int], poses: Sequence[np.ndarray], valid: Sequence[np.ndarray],
                  cfg: TrackingConfig = TrackingConfig()) -> list[np.ndarray]:
-    """Track ids of every person of every frame.
+    """Track ids of every person of every frame (a :class:`Tracker` over the frames in increasing order).
 
     Args:
-        frames: frame indices (distinct integers; processed in increasing order whatever their order here).
+        frames: frame indices (distinct integers, in any order).
         poses: per frame (P, J, 3) world mm, every joint finite (unseen joints estimated).
         valid: per frame (P, J) bool, the joints that were measured (the distance prefers them).
 
@@ -74,32 +121,8 @@ def track_people(frames: Sequence[int], poses: Sequence[np.ndarray], valid: Sequ
         raise ValueError(f"{len(frames)} frames, {len(poses)} pose arrays, {len(valid)} masks")
     if len(set(int(f) for f in frames)) != len(frames):
         raise DisposeInputError("a frame index is given twice", field="frames", fix="one entry per frame")
+    tracker = Tracker(cfg)
     ids: list[np.ndarray] = [np.zeros(0, np.int64)] * len(frames)
-    last_pose: list[np.ndarray] = []  # per track (J, 3)
-    last_valid: list[np.ndarray] = []
-    last_frame: list[int] = []
     for k in sorted(range(len(frames)), key=lambda k: int(frames[k])):
-        f = int(frames[k])
-        p, v = np.asarray(poses[k], np.float64), np.asarray(valid[k], bool)
-        alive = [t for t in range(len(last_frame)) if f - last_frame[t] <= cfg.max_gap_frames]
-        out = np.full(p.shape[0], -1, np.int64)
-        if alive and p.shape[0]:
-            d = pose_distances(p, v, np.stack([last_pose[t] for t in alive]), np.stack([last_valid[t] for t in alive]),
-                               cfg.min_common_joints)
-            gap = f - np.array([last_frame[t] for t in alive])
-            gate = cfg.max_step_mm + cfg.gap_step_mm * (gap - 1)
-            rows, cols = linear_sum_assignment(np.where(d < gate[None], d, 1e12))
-            for r, c in zip(rows, cols):
-                if d[r, c] < gate[c]:
-                    out[r] = alive[c]
-        for i in range(p.shape[0]):
-            if out[i] < 0:
-                out[i] = len(last_frame)
-                last_pose.append(p[i])
-                last_valid.append(v[i])
-                last_frame.append(f)
-            else:
-                t = int(out[i])
-                last_pose[t], last_valid[t], last_frame[t] = p[i], v[i], f
-        ids[k] = out
+        ids[k] = tracker.update(int(frames[k]), poses[k], valid[k])
     return ids
