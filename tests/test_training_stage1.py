@@ -148,6 +148,24 @@ def test_cli_config_overrides(tmp_path):
         cli_run(_args(tmp_path, stage="stage2", oracle_labels=True))
 
 
+def test_steps_shorten_only_a_default_warmup_and_say_so(tmp_path, capsys):
+    from dispose.cli.train_config import stage2_config
+
+    default = Stage1TrainConfig().train.optim.warmup_steps
+    cfg = stage1_config(_args(tmp_path, steps=20))
+    assert cfg.train.optim.warmup_steps == 2 < default
+    assert f"the warmup is 2 steps (10% of the run; the default is {default}" in capsys.readouterr().out
+    path = tmp_path / "warm.yaml"
+    path.write_text(yaml.safe_dump({"train": {"optim": {"warmup_steps": 5}}}))
+    assert stage1_config(_args(tmp_path, steps=20, config=str(path))).train.optim.warmup_steps == 5  # as given
+    assert "the warmup is" not in capsys.readouterr().out
+    path.write_text(yaml.safe_dump({"train": {"optim": {"warmup_steps": 50}}}))
+    with pytest.warns(UserWarning, match="warmup_steps 50.*not shorter than --steps 20"):
+        assert stage1_config(_args(tmp_path, steps=20, config=str(path))).train.optim.warmup_steps == 50
+    with pytest.warns(UserWarning, match="never reaches its peak"):  # Stage II keeps its 50-step warmup
+        assert stage2_config(_args(tmp_path, stage="stage2", steps=20)).train.optim.warmup_steps == 50
+
+
 def test_cli_train_records_oracle_labels_and_resumes(tmp_path, capsys):
     data = Stage1DataConfig(views=(3, 3), people=(1, 2), cache_frames=3, val_frames=1)
     cfg = {"model": {"node_features": {"d_model": 32}, "denoiser": {"node_in_dim": 32, "d_model": 32}},

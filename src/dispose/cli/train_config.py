@@ -279,13 +279,39 @@ def with_labels_digest(cfg, saved):
 
 # ----------------------------------------------------------------------------- the stages
 
-def _steps(train, steps: int | None, resuming: bool):
-    """``--steps``: a new run also shortens the warmup to <= 10 % of the steps; a resumed one keeps it."""
+# ours: --steps shortens a new run's default warmup to at most this share of the steps
+WARMUP_SHARE = 0.1
+WARMUP_KEY = ("train", "optim", "warmup_steps")
+
+
+def config_sets(path: str | None, keys: tuple[str, ...]) -> bool:
+    """Whether the YAML config at ``path`` (None: no config) gives the nested key ``keys``."""
+    if path is None:
+        return False
+    node = yaml.safe_load(Path(path).read_text()) or {}  # load_overrides has read and checked it
+    for key in keys:
+        if not isinstance(node, dict) or key not in node:
+            return False
+        node = node[key]
+    return True
+
+
+def _steps(train, steps: int | None, shorten_warmup: bool, new_run: bool):
+    """``--steps``: with ``shorten_warmup`` (a new Stage I run whose config does not give the warmup) the
+    warmup is also shortened to <= ``WARMUP_SHARE`` of the steps, and a line says so; otherwise it is kept,
+    with a warning when a new run's warmup outlasts it."""
     if steps is None:
         return train
-    if resuming:
+    wanted = train.optim.warmup_steps
+    if not shorten_warmup:
+        if new_run and wanted >= steps:
+            warnings.warn(f"the warmup (train.optim.warmup_steps {wanted}) is not shorter than --steps {steps}: the "
+                          "learning rate never reaches its peak; set a shorter one in --config", stacklevel=3)
         return replace(train, max_steps=steps)
-    warmup = min(train.optim.warmup_steps, max(steps // 10, 1))
+    warmup = min(wanted, max(int(steps * WARMUP_SHARE), 1))
+    if warmup < wanted:
+        print(f"--steps {steps}: the warmup is {warmup} steps ({WARMUP_SHARE:.0%} of the run; the default is {wanted}: "
+              "set train.optim.warmup_steps in --config to choose it)")
     return replace(train, max_steps=steps, optim=replace(train.optim, warmup_steps=warmup))
 
 
@@ -302,7 +328,8 @@ def stage1_config(args, out: Path | None = None):
     recording = recording_config(args, data.recording)
     if recording is not None:
         data = replace(data, recording=recording)
-    train = _steps(cfg.train, args.steps, saved is not None)
+    new_run = saved is None
+    train = _steps(cfg.train, args.steps, new_run and not config_sets(args.config, WARMUP_KEY), new_run)
     if args.seed is not None:
         train = replace(train, seed=args.seed)
         data = replace(data, seed=args.seed)
@@ -327,7 +354,8 @@ def stage2_config(args, out: Path | None = None):
         cfg = replace(cfg, data=replace(cfg.data, recording=recording))
     if getattr(args, "roots", None) is not None:
         cfg = replace(cfg, root_source=args.roots)
-    cfg = replace(cfg, train=_steps(cfg.train, args.steps, True))  # train_stage2 keeps the warmup too
+    # Stage II keeps its warmup (50 steps by default, Stage2TrainConfig)
+    cfg = replace(cfg, train=_steps(cfg.train, args.steps, False, saved is None))
     if args.seed is not None:
         cfg = replace(cfg, train=replace(cfg.train, seed=args.seed))
     cfg = with_files_digest(with_labels_digest(with_init(cfg, args, "stage2"), saved), saved)
