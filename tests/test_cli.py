@@ -32,6 +32,8 @@ def test_demo_writes_predictions_and_png(tmp_path, capsys):
     assert (tmp_path / "scene.png").stat().st_size > 10_000
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["pose"]["recall500"] > 0.9
+    assert metrics["provenance"]["command"] == f"dispose demo --out {tmp_path} --frames 3 --method mvpose"
+    assert "checkpoint" not in metrics  # a training-free method
 
 
 def test_predict_on_coco_folder_recovers_synthetic_people(tmp_path):
@@ -79,6 +81,8 @@ def test_eval_shelf_few_frames(data_root, tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert doc["frames"] == 6 and 0.5 < doc["pcp_voxelpose"]["average"] <= 1.0
     assert "identity switches" in text
+    assert doc["frame_indices"] == "300..305" and doc["data"] == str((data_root / "shelf").resolve())
+    assert doc["provenance"]["command"].startswith("dispose eval shelf --data")
     ids = doc["identities"]  # two actors in frames 300..305, each one track
     assert (ids["people"], ids["person_frames"], ids["matched"], ids["id_switches"]) == (2, 12, 12, 0)
 
@@ -399,3 +403,16 @@ def test_a_wrong_checkpoint_is_refused_before_the_data_is_read(tmp_path, capsys)
         assert message in capsys.readouterr().err, extra
     assert main(["eval", "shelf", "--data", str(tmp_path / "none"), "--checkpoint", str(calib)]) == 2
     assert "not a checkpoint's weights" in capsys.readouterr().err
+
+
+def test_results_name_the_checkpoints_the_method_used(tmp_path):
+    from dispose.cli.common import method_checkpoints
+    ckpt = tmp_path / "s1"
+    ckpt.mkdir()
+    (ckpt / "stage1.safetensors").write_bytes(b"x")
+    named = method_checkpoints("dispose", str(ckpt), None)
+    assert named["stage2_checkpoint"] == "shipped" and named["checkpoint"]["path"] == str(ckpt.resolve())
+    assert named["checkpoint"]["files"][0][:2] == ["stage1.safetensors", 1]  # name, size (and mtime)
+    assert method_checkpoints("dispose-stage1", "shipped", None) == {"checkpoint": "shipped"}
+    assert method_checkpoints("mvpose+stage2", None, None) == {"stage2_checkpoint": "shipped"}
+    assert method_checkpoints("compose", None, None) == {}

@@ -7,7 +7,7 @@ import platform
 import torch
 
 from dispose.bench.timing import peak_rss_mib
-from dispose.cli.common import set_threads, write_json
+from dispose.cli.common import provenance, set_threads, write_json
 from dispose.data.paths import default_data_root
 
 
@@ -55,8 +55,9 @@ def run(args) -> int:
         print(f"\n== bench {w} ==")
         _print_rows(part)
         rows += part
-    meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "machine": platform.machine(),
-            "processor": platform.processor(), "python": platform.python_version(), "peak_rss_mib": peak_rss_mib()}
+    meta = {**provenance(getattr(args, "argv", None)), "threads": torch.get_num_threads(),
+            "machine": platform.machine(),
+            "quick": bool(args.quick), "peak_rss_mib": peak_rss_mib()}
     print(f"\n{json.dumps(meta)}")
     write_json(args.json, {"meta": meta, "rows": rows})
     return 0

@@ -1,15 +1,21 @@
 """Small helpers shared by the command handlers: torch threads, frame ranges, JSON output, printing."""
 from __future__ import annotations
 
+import datetime
 import json
 import os
+import platform
+import shlex
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import torch
 
+from dispose import __version__
 from dispose.errors import DisposeInputError
-from dispose.fileio import atomic_write_text
+from dispose.fileio import atomic_write_text, file_stats, files_below
+from dispose.pipeline.methods import LEARNED, SHIPPED, STAGE2_ON
 
 
 def set_threads(n: int | None) -> None:
@@ -95,6 +101,60 @@ def check_output_dir(path: str | Path, flag: str, inputs: Sequence[str | Path] =
         raise DisposeInputError("cannot be created here (no writable folder)", file=path, field=flag,
                                 fix="choose a location you can write to")
     return path
+
+
+def cpu_name() -> str:
+    """The CPU model (``/proc/cpuinfo``'s "model name" on Linux, else ``platform.processor()``; "" unknown)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def provenance(argv: Sequence[str] | None = None) -> dict:
+    """What produced a result file: the dispose version, the command line (``dispose`` + ``argv``; default
+    this process's arguments), the time (UTC), torch, Python, the CPU and torch's thread count."""
+    return {"dispose": __version__, "command": shlex.join(["dispose", *(sys.argv[1:] if argv is None else argv)]),
+            "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "torch": torch.__version__, "python": platform.python_version(), "cpu": cpu_name(),
+            "torch_threads": torch.get_num_threads()}
+
+
+def checkpoint_identity(checkpoint: str | None) -> object:
+    """How a result names a checkpoint flag: ``"shipped"`` (None or "shipped") or its resolved path and its
+    files' sizes and modification times."""
+    if checkpoint is None or checkpoint == SHIPPED:
+        return SHIPPED
+    path = Path(checkpoint).resolve()
+    if not path.exists():
+        return str(path)  # the method's loader reports it
+    files = files_below(path)
+    return {"path": str(path), "files": file_stats(files, [str(f.relative_to(path)) if path.is_dir() else f.name
+                                                           for f in files])}
+
+
+def method_checkpoints(method: str, checkpoint: str | None, stage2_checkpoint: str | None) -> dict:
+    """The checkpoints a method's result came from (:func:`checkpoint_identity` of each it uses; none for the
+    training-free methods)."""
+    if method == "dispose":
+        return {"checkpoint": checkpoint_identity(checkpoint),
+                "stage2_checkpoint": checkpoint_identity(stage2_checkpoint)}
+    if method in LEARNED:
+        return {"checkpoint": checkpoint_identity(checkpoint)}
+    if method in STAGE2_ON:
+        return {"stage2_checkpoint": checkpoint_identity(stage2_checkpoint or checkpoint)}
+    return {}
+
+
+def frame_span(frames) -> str | None:
+    """The frame indices of ``frames`` as ``"FIRST..LAST"`` (None without frames)."""
+    if not frames:
+        return None
+    indices = [f.index for f in frames]
+    return f"{min(indices)}..{max(indices)}"
 
 
 def write_json(path: str | Path | None, data: dict) -> None:

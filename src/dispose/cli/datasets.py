@@ -39,6 +39,7 @@ def load_dataset_frames(dataset: str, data: str | None, frames_range: range | No
                                     field="--simulate-detections", fix="drop --simulate-detections")
         from dispose.data.shelf import load_shelf_campus
         frames = load_shelf_campus(_data_dir(dataset, data), dataset, split=split, frames=frames_range)
+        info["data"] = str(_data_dir(dataset, data).resolve())
         info["detections"] = frames[0].meta.get("detections") if frames else None
         if info["detections"] == "none":
             raise DisposeInputError("no 2D detections found", file=_data_dir(dataset, data), field="--data",
@@ -62,7 +63,7 @@ def load_dataset_frames(dataset: str, data: str | None, frames_range: range | No
         for s in seqs:
             frames += load_panoptic(s, setup=setup, frames=frames_range)
         frames = simulate_detections(frames, seed=simulate_seed)
-        info.update(sequences=[s.name for s in seqs], setup=setup,
+        info.update(data=str(root.resolve()), sequences=[s.name for s in seqs], setup=setup,
                     detections=f"SIMULATED with the scene generator's noise model, seed {simulate_seed}")
         print(f"NOTE: 2D detections are simulated (seed {simulate_seed}) on the real calibration "
               f"and ground truth of {', '.join(info['sequences'])}, setup {setup}")

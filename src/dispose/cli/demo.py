@@ -8,7 +8,8 @@ from dispose.pipeline.methods import PipelineConfig, make_method
 from dispose.pipeline.output import write_predictions
 from dispose.pipeline.run import run_method, score_panoptic15
 from dispose.pipeline.visualize import plot_frame
-from dispose.cli.common import check_output_dir, check_positive, print_panoptic15_scores, write_json
+from dispose.cli.common import (check_output_dir, check_positive, method_checkpoints, print_panoptic15_scores,
+                                provenance, write_json)
 
 
 def run(args) -> int:
@@ -38,6 +39,8 @@ def run(args) -> int:
         "method": args.method, "ms_per_frame": timing.ms_per_frame,
         "pose": scores.pose.to_json_dict(), "root": scores.root.to_json_dict(),
         "association": None if scores.association is None else scores.association.to_json_dict(),
-        "scene_config": config_to_dict(scene), "pipeline_config": config_to_dict(cfg)})
+        **method_checkpoints(args.method, args.checkpoint, args.stage2_checkpoint), "precision": args.precision,
+        "scene_config": config_to_dict(scene), "pipeline_config": config_to_dict(cfg),
+        "provenance": provenance(getattr(args, "argv", None))})
     print(f"wrote {out / 'predictions.json'} and {out / 'scene.png'}")
     return 0

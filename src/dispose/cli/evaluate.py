@@ -1,7 +1,8 @@
 """``dispose eval``: a method on a dataset's test split, printed as the paper's table rows."""
 from __future__ import annotations
 
-from dispose.cli.common import check_output_file, check_positive, parse_range, print_panoptic15_scores, write_json
+from dispose.cli.common import (check_output_file, check_positive, frame_span, method_checkpoints, parse_range,
+                                print_panoptic15_scores, provenance, write_json)
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.errors import DisposeInputError
@@ -32,8 +33,10 @@ def run(args) -> int:
                                        args.setup, split="test")
     preds, timing = run_spec(spec, frames, args.workers, desc=f"{args.dataset} / {args.method}",
                              batch_frames=args.batch_frames)
-    out = {"method": args.method, **info, "frames": len(frames), "ms_per_frame": timing.ms_per_frame,
-           "pipeline_config": config_to_dict(cfg)}
+    out = {"method": args.method, **info, "frames": len(frames), "frame_indices": frame_span(frames),
+           **method_checkpoints(args.method, args.checkpoint, args.stage2_checkpoint), "precision": args.precision,
+           "ms_per_frame": timing.ms_per_frame, "pipeline_config": config_to_dict(cfg),
+           "provenance": provenance(getattr(args, "argv", None))}
     if args.method == "oracle":
         out["note"] = ORACLE_NOTE
         print(f"NOTE: {ORACLE_NOTE}")

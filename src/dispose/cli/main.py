@@ -289,6 +289,7 @@ def _parse(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.
     if extra:
         (parsers.get(args.command, parser) if args.command else parser).error(
             f"unrecognized arguments: {' '.join(extra)}")
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # the command line, for the results' provenance
     return args
 
 

@@ -10,13 +10,13 @@ import numpy as np
 import dispose
 from dispose import __version__
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
-from dispose.cli.common import (camera_names, check_output_dir, check_output_file, check_positive, parse_image_size,
-                                parse_range)
+from dispose.cli.common import (camera_names, check_output_dir, check_output_file, check_positive,
+                                checkpoint_identity, parse_image_size, parse_range)
 from dispose.data.calibration import check_reader_options, load_calibration_with_sizes, select_cameras
 from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import check_first_frame, detect_layout, detection_files, load_user_frames
 from dispose.errors import DisposeInputError
-from dispose.fileio import file_stats, files_below, tree_digest
+from dispose.fileio import file_stats, tree_digest
 from dispose.geometry import Cameras
 from dispose.pipeline.methods import SHIPPED, PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
@@ -68,15 +68,10 @@ def warn_rootless(frames, method: str) -> None:
 
 
 def _model_identity(checkpoint: str | None) -> object:
-    """How a run's settings name a checkpoint flag: None (the shipped one) or its path and files' stats."""
-    if checkpoint is None or checkpoint == SHIPPED:
-        return None
-    path = Path(checkpoint).resolve()
-    if not path.exists():
-        return str(path)  # the method's loader reports it
-    files = files_below(path)
-    return {"path": str(path), "files": file_stats(files, [str(f.relative_to(path)) if path.is_dir() else f.name
-                                                           for f in files])}
+    """How a run's settings name a checkpoint flag: None (the shipped one) or its path and files' stats
+    (:func:`~dispose.cli.common.checkpoint_identity`; None, not "shipped", as runs saved before it)."""
+    identity = checkpoint_identity(checkpoint)
+    return None if identity == SHIPPED else identity
 
 
 # the flag behind each setting of run_settings (named when a resume differs)
