@@ -95,3 +95,47 @@ def test_compose_on_a_large_rig_warns_once_that_it_is_slow():
         warnings.simplefilter("error")
         method(big[1])  # once per camera count
         make_method("mvpose")(big[0])  # mvpose is not slow there
+
+
+def test_a_frame_without_people_has_empty_arrays_like_the_others(frame):
+    from dispose.pipeline.methods import make_method
+    empty = Frame(index=1, cameras=frame.cameras, views=tuple(ViewDetections.empty() for _ in frame.views))
+    for name in ("triangulate", "mvpose"):
+        p = make_method(name)(empty)
+        assert p.edges.shape == (0, 3) and p.detections.shape == (0, 3) and p.completed.shape == (0, 15)
+        assert p.edges[:, 0].shape == (0,)  # indexing works as for a frame with people
+
+
+def test_the_writer_refuses_what_the_reader_would(frame, tmp_path):
+    from dispose.pipeline.methods import make_method
+    pred = make_method("triangulate")(frame)
+    with pytest.raises(DisposeInputError, match="detections name 3 cameras, cameras lists 1"):
+        write_predictions(tmp_path / "p.json", [pred], "m", cameras=["a"])
+    assert not (tmp_path / "p.json").exists()
+    with pytest.raises(DisposeInputError, match="got a dict"):
+        write_predictions(tmp_path / "p.json", [{"frame": 0}], "m")
+    write_predictions(tmp_path / "p.json", pred, "m", cameras=list(frame.cameras.names))  # one frame's prediction
+    assert [p.frame for p in read_predictions(tmp_path / "p.json")] == [frame.index]
+
+
+def test_run_method_takes_any_iterable_and_checks_the_batch_size(frame):
+    from dispose.pipeline.methods import make_method
+    from dispose.pipeline.run import run_method
+    method = make_method("triangulate")
+    preds, _ = run_method(method, (f for f in [frame]), progress=False)
+    assert len(preds) == 1
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(DisposeInputError, match="batch_frames"):
+            run_method(method, [frame], progress=False, batch_frames=bad)
+
+
+@pytest.mark.parametrize("name", ["triangulate", "compose", "mvpose", "dispose-stage1"])
+def test_every_method_says_once_that_one_camera_is_too_few(frame, name):
+    import warnings
+    from dispose.pipeline.methods import make_method
+    one = Frame(index=0, cameras=frame.cameras.subset([0]), views=frame.views[:1])
+    method = make_method(name)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert method(one).poses.shape[0] == 0 and method(one).poses.shape[0] == 0
+    assert sum("no method can triangulate a person from a single view" in str(w.message) for w in caught) == 1

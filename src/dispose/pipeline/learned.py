@@ -29,7 +29,7 @@ from dispose.configio import config_from_dict
 from dispose.data.duplicates import without_duplicates
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
-from dispose.pipeline.methods import Method, PipelineConfig, poses_from_association
+from dispose.pipeline.methods import Method, PipelineConfig, poses_from_association, warn_if_one_camera
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.refine import with_stage2
 from dispose.regression.refiner import make_stage2_refiner
@@ -120,15 +120,13 @@ class Stage1Method:
         return poses_from_association(frame.cameras, frame.views, out.association, self.cfg, frame.index)
 
     def _check_rig(self, frames: Sequence[Frame]) -> None:
-        if self.trained_views is None:
-            return
-        lo, hi = self.trained_views
         for V in sorted({f.num_views for f in frames} - self.views_seen):
+            warn_if_one_camera(V, self.views_seen)
             self.views_seen.add(V)
-            if V < 2:
-                warnings.warn(f"{V} camera: no method can triangulate a person from a single view (dispose needs "
-                              "at least two calibrated cameras that see the same people)", stacklevel=3)
-            elif not lo <= V <= hi:
+            if self.trained_views is None or V < 2:
+                continue
+            lo, hi = self.trained_views
+            if not lo <= V <= hi:
                 warnings.warn(f"the shipped Stage I checkpoint was trained on {lo}-{hi} cameras; with {V} it may "
                               f"miss people: for this rig use --method mvpose (or mvpose+stage2), or train "
                               f"Stage I on {V}-camera rigs (dispose train stage1 --config with data.views)",

@@ -108,6 +108,16 @@ class PipelineConfig:
         check_choice(self.leftover_affinity, AFFINITY_NORMALISATIONS, "leftover_affinity", "affinity normalisation")
 
 
+def warn_if_one_camera(num_views: int, warned: set[int], stacklevel: int = 3) -> None:
+    """Warn once per method (``warned``: the camera counts it warned about) that frames of fewer than two
+    cameras give no people."""
+    if num_views < 2 and num_views not in warned:
+        warned.add(num_views)
+        warnings.warn(f"{num_views} camera{'' if num_views == 1 else 's'}: no method can triangulate a person from "
+                      "a single view (dispose needs at least two calibrated cameras that see the same people); "
+                      "such frames get no people", stacklevel=stacklevel + 1)
+
+
 def detection_numbers(edges: np.ndarray, views: Sequence[ViewDetections]) -> np.ndarray:
     """(P, V) association ``edges`` (row of each person's detection per view, -1 = none) in the detection
     files' numbering (:attr:`ViewDetections.detection_numbers`; -1 stays -1)."""
@@ -187,7 +197,7 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
             if cfg.attach_unassociated and tri.num_people:
                 assoc, tri = step(attach_unassociated_detections(cams, views, assoc, tcfg, tri), tri)
     if tri.num_people == 0:
-        return FramePrediction.empty(frame_index)
+        return FramePrediction.empty(frame_index, len(views))
     before_view_test = assoc
     while True:  # one view per person per call, until every view fits
         refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
@@ -200,7 +210,7 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
         assoc, tri = step(drop_inconsistent_pairs(cams, views, assoc, tri, tcfg), tri)  # people left with two views
     assoc, tri = step(drop_unseen_pairs(cams, views, assoc, tri, tcfg), tri)
     if tri.num_people == 0:
-        return FramePrediction.empty(frame_index)
+        return FramePrediction.empty(frame_index, len(views))
     conf = np.where(tri.valid, tri.joint_conf, 0.0)
 
     def retriangulate(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -223,13 +233,15 @@ def oracle_method(cfg: PipelineConfig) -> Method:
 
     Raises :class:`DisposeInputError` on a frame without ground truth.
     """
+    warned: set[int] = set()
+
     def predict(frame: Frame) -> FramePrediction:
-        check_frame(frame)  # the other methods check it in without_duplicates
+        warn_if_one_camera(check_frame(frame).num_views, warned, 2)  # the other methods check it in without_duplicates
         with torch_threads(cfg.torch_threads):
             assoc = oracle_association(frame, cfg.oracle)
             tri = triangulate_people(frame.cameras, frame.views, assoc, cfg.oracle.triangulation)
         if tri.num_people == 0:
-            return FramePrediction.empty(frame.index)
+            return FramePrediction.empty(frame.index, frame.num_views)
         conf = np.where(tri.valid, np.maximum(tri.joint_conf, np.finfo(float).tiny), 0.0)
         return _prediction(tri, conf, np.ones(tri.num_people, bool), assoc, frame.views, frame.index)
     return predict
@@ -249,6 +261,7 @@ def solver_method(solve: Solver, cfg: PipelineConfig, name: str = "") -> Method:
     slow_from_views = COMPOSE_SLOW_VIEWS if name == "compose" else None
 
     def predict(frame: Frame) -> FramePrediction:
+        warn_if_one_camera(check_frame(frame).num_views, warned, stacklevel=2)
         if slow_from_views is not None and frame.num_views >= slow_from_views and frame.num_views not in warned:
             warned.add(frame.num_views)
             warnings.warn(f"{name} with {frame.num_views} cameras can take seconds per frame on a CPU (its integer "

@@ -83,8 +83,12 @@ class FramePrediction:
     track: np.ndarray | None = None
 
     @staticmethod
-    def empty(frame: int) -> "FramePrediction":
-        return FramePrediction(frame, np.zeros((0, 15, 3)), np.zeros((0,)), np.zeros((0, 15), bool))
+    def empty(frame: int, num_views: int | None = None) -> "FramePrediction":
+        """A frame without people; with ``num_views`` its ``edges``, ``detections`` (0, V) and ``completed``
+        (0, 15) are empty arrays like a frame's with people (else None)."""
+        none = None if num_views is None else np.zeros((0, num_views), np.int64)
+        return FramePrediction(frame, np.zeros((0, 15, 3)), np.zeros((0,)), np.zeros((0, 15), bool), edges=none,
+                               completed=None if num_views is None else np.zeros((0, 15), bool), detections=none)
 
 
 def _joint_list(poses: np.ndarray, valid: np.ndarray) -> list:
@@ -174,22 +178,35 @@ def _read_tracks(people: list, path: Path, where: str) -> np.ndarray | None:
     return np.array(ids, dtype=np.int64)
 
 
-def write_predictions(path: str | Path, preds: list[FramePrediction], method: str,
+def write_predictions(path: str | Path, preds: Sequence[FramePrediction], method: str,
                       cameras: Sequence[str] | None = None) -> None:
-    """Write predictions as JSON, atomically (``cameras`` as :func:`predictions_document`)."""
+    """Write predictions (:class:`FramePrediction` of each frame, or of one) as JSON, atomically (``cameras``
+    as :func:`predictions_document`)."""
+    preds = [preds] if isinstance(preds, FramePrediction) else list(preds)  # one frame's prediction: that frame
+    other = next((p for p in preds if not isinstance(p, FramePrediction)), None)
+    if other is not None:
+        raise DisposeInputError(f"expected FramePrediction objects, got a {type(other).__name__} (nothing written)",
+                                file=path, field="preds", fix="pass the predictions of a method, one per frame")
     write_prediction_entries(path, [frame_entry(p) for p in preds], method, cameras)
 
 
 def write_prediction_entries(path: str | Path, entries: list[dict], method: str,
                              cameras: Sequence[str] | None = None) -> None:
-    """Write the file of these frame entries (:func:`frame_entry`), atomically; refuses a frame number
-    given twice (:func:`read_predictions` would refuse the file)."""
+    """Write the file of these frame entries (:func:`frame_entry`), atomically; refuses what
+    :func:`read_predictions` would refuse: a frame number given twice, people whose ``detections`` do not
+    have one entry per camera of ``cameras``."""
     seen: set[int] = set()
     for e in entries:
         if e["frame"] in seen:
             raise DisposeInputError(f"frame {e['frame']} is given twice (nothing written)", file=path, field="frames",
                                     fix="give each frame its own index (Frame.index) before predicting")
         seen.add(e["frame"])
+        wrong = next((len(p["detections"]) for p in e["people"] if cameras is not None and "detections" in p
+                      and len(p["detections"]) != len(cameras)), None)
+        if wrong is not None:
+            raise DisposeInputError(f"frame {e['frame']}: a person's detections name {wrong} cameras, cameras lists "
+                                    f"{len(cameras)} (nothing written)", file=path, field="cameras",
+                                    fix="give the names of the frames' cameras, in their order (frame.cameras.names)")
     atomic_write_text(path, json.dumps(predictions_document(entries, method, cameras)))
 
 

@@ -245,6 +245,10 @@ def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, d
     if isinstance(frames, Frame):
         raise DisposeInputError("frames must be a sequence of Frame, got one Frame", field="frames",
                                 fix="pass a list, e.g. run_method(method, [frame]), or call method(frame) for one")
+    if isinstance(batch_frames, bool) or not isinstance(batch_frames, int) or batch_frames < 1:
+        raise DisposeInputError(f"batch_frames must be an integer >= 1, got {batch_frames!r}", field="batch_frames",
+                                fix="1 = frame by frame; the default is 32")
+    frames = list(frames)  # any iterable of frames (a generator too)
     check_in_memory_inputs(frames)
     out: list[FramePrediction] = []
     t0 = time.perf_counter()
