@@ -123,3 +123,15 @@ def test_a_recording_whose_calibration_has_no_image_sizes_takes_image_size(data_
     for flag, value in (("--first-frame", "300"), ("--cameras", "0,1"), ("--min-score", "0.3"), ("--setup", "CMU0")):
         assert main(["pseudo-label", "--data", "synthetic", flag, value, "--out", str(tmp_path / "d")]) == 2
         assert f"{flag} applies to a recording" in capsys.readouterr().err
+
+
+def test_a_recording_range_beyond_its_body25_files_names_the_files_range(data_root, tmp_path, capsys):
+    shelf = data_root / "shelf"
+    rec = ["--calibration", str(shelf / "calibration_shelf.json"), "--detections", str(shelf / "openpose_body25"),
+           "--image-size", "1032x776", "--out", str(tmp_path / "a")]
+    assert main(["pseudo-label", *rec, "--frames", "400:430"]) == 2
+    err = capsys.readouterr().err
+    assert "no frame with detections in --frames 400:430 (the files hold frames 0..300)" in err
+    assert "--first-frame" in err
+    assert main(["pseudo-label", *rec, "--frames", "300:302"]) == 0
+    assert "--frames 300:302: 1 of its 2 frames have detections (300..300); BODY25 files number" in capsys.readouterr().out

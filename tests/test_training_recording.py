@@ -77,9 +77,10 @@ def test_load_recording_frame_range_and_limit(tmp_path):
     some = load_recording(RecordingConfig(str(calib), str(dets), frames=(2, 5), max_frames=2))
     assert [f.index for f in some] == [2, 4]
     assert [f.index for f in load_recording(RecordingConfig(str(calib), str(dets), frames=(3, TO_THE_END)))] == [3, 4, 5]
-    with pytest.raises(DisposeInputError, match="no frames with detections in frames 10:20") as e:
+    with pytest.raises(DisposeInputError, match=r"no frame with detections in --frames 10:20 \(the files hold "
+                                                r"frames 0..5\)") as e:
         load_recording(RecordingConfig(str(calib), str(dets), frames=(10, 20)))
-    assert e.value.field == "--detections"
+    assert e.value.field == "--frames"
 
 
 def test_recording_without_image_sizes_is_refused(data_root):
@@ -428,3 +429,22 @@ def test_resume_of_a_missing_run_says_so_and_of_the_other_stage_is_refused(tmp_p
     assert e.value.field == "--out" and "dispose train stage2" in e.value.fix
     with pytest.raises(DisposeInputError, match="one-stage run folder"):  # would nest stage1/ and stage2/ inside it
         cli_run(_args(tmp_path, stage="all", resume=True))
+
+
+def test_a_frame_range_outside_body25_files_names_their_numbering(data_root):
+    import warnings
+
+    from dispose.data.recording import RecordingConfig, load_recording
+    shelf = data_root / "shelf"
+    cfg = RecordingConfig(calibration=str(shelf / "calibration_shelf.json"), detections=str(shelf / "openpose_body25"),
+                          image_size=(1032, 776), frames=(300, 330))
+    with pytest.warns(UserWarning, match=r"--frames 300:330: 1 of its 30 frames have detections \(300..300\); "
+                                         "BODY25 files number their lines from 0, or from --first-frame"):
+        assert len(load_recording(cfg)) == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numbered as the files are: every frame has detections, no note
+        assert len(load_recording(replace(cfg, first_frame=300))) == 30
+    with pytest.raises(DisposeInputError, match=r"no frame with detections in --frames 400:430 \(the files hold "
+                                                r"frames 0..300\)") as e:
+        load_recording(replace(cfg, frames=(400, 430)))
+    assert "--first-frame" in str(e.value) and e.value.field == "--frames"

@@ -14,7 +14,8 @@ from dispose.cli.common import (camera_names, check_output_dir, check_output_fil
                                 checkpoint_identity, parse_image_size, parse_range)
 from dispose.data.calibration import check_reader_options, load_calibration_with_sizes, select_cameras
 from dispose.data.skeletons import PANOPTIC15
-from dispose.data.user_detections import check_first_frame, detect_layout, detection_files, load_user_frames
+from dispose.data.user_detections import (check_first_frame, detect_layout, detection_files, load_user_frames,
+                                          no_frames_in_range, range_coverage_note)
 from dispose.errors import DisposeInputError
 from dispose.fileio import file_stats, tree_digest
 from dispose.geometry import Cameras
@@ -153,13 +154,10 @@ def run(args) -> int:
                               view_ids=view_ids, index_range=span)
     if span is not None and not frames:
         held = load_user_frames(args.detections, cams, layout, first_frame=args.first_frame, view_ids=view_ids)
-        where = f" (the files hold frames {held[0].index}..{held[-1].index})" if held else ""
-        raise DisposeInputError(f"no frame with detections in --frames {args.frames}{where}", file=args.detections,
-                                field="--frames", fix="give a range of the detection files' frame indices (BODY25: "
-                                                      "0 = the files' first frame, or set --first-frame)")
-    if span is not None and len(frames) < len(span):
-        print(f"--frames {args.frames}: {len(frames)} of its {len(span)} frames have detections "
-              f"({frames[0].index}..{frames[-1].index})")
+        raise no_frames_in_range(args.frames, held, args.detections, layout)
+    note = range_coverage_note(frames, span, args.frames, layout, args.first_frame)
+    if note:
+        print(note)
     if not any(len(v.poses) for f in frames for v in f.views):  # no frame, or frames of empty views only
         unfiltered = args.min_score > 0 and any(
             len(v.poses) for f in load_user_frames(args.detections, cams, layout, first_frame=args.first_frame,

@@ -9,6 +9,7 @@ from dispose.cli.common import check_output_dir, check_recording_files, parse_im
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
 from dispose.data.recording import NO_LIMIT, READING_FLAGS, load_recording_frames, source_fingerprint
+from dispose.data.user_detections import no_frames_in_range, range_coverage_note
 from dispose.data.user_detections import poorly_used_cameras, scale_hint, torso_length_estimate, unused_cameras_text
 from dispose.errors import DisposeInputError
 from dispose.fileio import changed_files
@@ -172,9 +173,13 @@ def run(args) -> int:
     frames_range = parse_range(args.frames)
     dataset = _check_args(args)
     frames, info = _load_frames(args, dataset, frames_range)
-    if frames and frames_range is not None and dataset == RECORDING and len(frames) < len(frames_range):
-        print(f"--frames {args.frames}: {len(frames)} of its {len(frames_range)} frames have detections "
-              f"({frames[0].index}..{frames[-1].index})")
+    if dataset == RECORDING and frames_range is not None:
+        if not frames:
+            held, _ = _load_frames(args, dataset, None)
+            raise no_frames_in_range(args.frames, held, args.detections, held[0].meta["detections"] if held else "")
+        note = range_coverage_note(frames, frames_range, args.frames, frames[0].meta["detections"], args.first_frame)
+        if note:
+            print(note)
     if not frames:
         where = f" in --frames {args.frames}" if args.frames else ""
         source, flag = (args.detections, "--detections") if dataset == RECORDING else (args.data, "--data")

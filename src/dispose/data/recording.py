@@ -21,7 +21,8 @@ import numpy as np
 from dispose.data.calibration import (ImageSizeEstimatedWarning, check_reader_options, load_calibration_with_sizes,
                                       select_cameras)
 from dispose.data.frames import Frame
-from dispose.data.user_detections import check_first_frame, detect_layout, detection_files, load_user_frames
+from dispose.data.user_detections import (check_first_frame, detect_layout, detection_files, load_user_frames,
+                                          no_frames_in_range, range_coverage_note)
 from dispose.geometry import Cameras
 from dispose.errors import DisposeInputError
 from dispose.fileio import file_stats, files_below
@@ -204,13 +205,23 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     """
     if not cfg.enabled:
         raise DisposeInputError("no recording given", field="data.recording", fix="set calibration and detections")
-    frames = load_recording_frames(cfg.calibration, cfg.detections, frame_range(cfg), cfg.image_size, cfg.cameras,
-                                   cfg.setup, cfg.min_score, cfg.first_frame)
+    def read(span: range) -> list[Frame]:
+        return load_recording_frames(cfg.calibration, cfg.detections, span, cfg.image_size, cfg.cameras, cfg.setup,
+                                     cfg.min_score, cfg.first_frame)
+
+    frames = read(frame_range(cfg))
+    start, stop = cfg.frames
+    text = f"{start}:{'' if stop == TO_THE_END else stop}"
     if not frames:
-        start, stop = cfg.frames
-        where = f" in frames {start}:{'end' if stop == TO_THE_END else stop}"
-        raise DisposeInputError(f"the recording holds no frames with detections{where}", file=cfg.detections,
-                                field="--detections", fix="point to a folder of detections / check --frames")
+        held = read(range(NO_LIMIT)) if cfg.frames != (0, TO_THE_END) else []
+        if not held:
+            raise DisposeInputError("the recording holds no frames with detections", file=cfg.detections,
+                                    field="--detections", fix="point to a folder of detection files (docs/formats.md)")
+        raise no_frames_in_range(text, held, cfg.detections, held[0].meta["detections"])
+    note = range_coverage_note(frames, frame_range(cfg) if stop != TO_THE_END else None, text,
+                               frames[0].meta["detections"], cfg.first_frame)
+    if note:
+        warnings.warn(note, stacklevel=2)
     return [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
 
 

@@ -113,6 +113,31 @@ def check_first_frame(first_frame: int, layout: str, directory: str | Path) -> N
                                 field="--first-frame", fix="drop --first-frame")
 
 
+BODY25_NUMBERING = ("BODY25 files number their lines from 0, or from --first-frame (e.g. --first-frame 300 for "
+                    "Shelf's test-frame files)")
+
+
+def range_coverage_note(found: Sequence[Frame], span: range | None, text: str, layout: str,
+                        first_frame: int = 0) -> str | None:
+    """A line for a ``--frames`` range (``span``, as the user wrote it: ``text``) of which only some frames
+    have detections (None when all have, or none: see :func:`no_frames_in_range`); it names the BODY25
+    numbering when BODY25 files were read without ``--first-frame``."""
+    if span is None or not found or len(found) >= len(span):
+        return None
+    hint = f"; {BODY25_NUMBERING}" if layout == "body25" and not first_frame else ""
+    return (f"--frames {text}: {len(found)} of its {len(span)} frames have detections "
+            f"({found[0].index}..{found[-1].index}){hint}")
+
+
+def no_frames_in_range(text: str, held: Sequence[Frame], directory: str | Path, layout: str) -> DisposeInputError:
+    """The error for a ``--frames`` range without any frame with detections; ``held``: the frames the files
+    hold (their range is named)."""
+    where = f" (the files hold frames {held[0].index}..{held[-1].index})" if held else ""
+    fix = "give a range of the detection files' frame indices"
+    return DisposeInputError(f"no frame with detections in --frames {text}{where}", file=directory, field="--frames",
+                             fix=fix + (f"; {BODY25_NUMBERING}" if layout == "body25" else ""))
+
+
 def detection_files(directory: str | Path, cams: Cameras, view_ids: Sequence[int] | None = None) -> list[Path]:
     """The files of a detection folder that :func:`load_user_frames` reads for the rig ``cams``
     (one per camera, or the VoxelPose pickle); other files in the folder are not read."""
