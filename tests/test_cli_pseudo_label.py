@@ -134,4 +134,5 @@ def test_a_recording_range_beyond_its_body25_files_names_the_files_range(data_ro
     assert "no frame with detections in --frames 400:430 (the files hold frames 0..300)" in err
     assert "--first-frame" in err
     assert main(["pseudo-label", *rec, "--frames", "300:302"]) == 0
-    assert "--frames 300:302: 1 of its 2 frames have detections (300..300); BODY25 files number" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "--frames 300:302: 1 of its 2 frames have detections (300..300); BODY25 files number" in out
