@@ -416,3 +416,14 @@ def test_results_name_the_checkpoints_the_method_used(tmp_path):
     assert method_checkpoints("dispose-stage1", "shipped", None) == {"checkpoint": "shipped"}
     assert method_checkpoints("mvpose+stage2", None, None) == {"stage2_checkpoint": "shipped"}
     assert method_checkpoints("compose", None, None) == {}
+
+
+def test_eval_says_when_its_zeros_mean_no_detections_or_mismatched_data(data_root, capsys):
+    samples = data_root / "voxelpose_format_samples"
+    assert main(["eval", "campus", "--data", str(samples / "campus"), "--frames", "0:3", "--method", "mvpose"]) == 0
+    assert "has any 2D detection: every score above is 0 for that reason" in capsys.readouterr().err
+    # this cut's detections do not belong to its ground truth: people are found, no limb is right
+    assert main(["eval", "shelf", "--data", str(samples / "shelf"), "--frames", "0:3", "--method", "mvpose"]) == 0
+    assert "but none fits the ground truth" in capsys.readouterr().err
+    assert main(["eval", "shelf", "--data", str(data_root / "shelf"), "--frames", "300:302", "--method", "mvpose"]) == 0
+    assert "warning" not in capsys.readouterr().err

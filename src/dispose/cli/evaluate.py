@@ -1,6 +1,8 @@
 """``dispose eval``: a method on a dataset's test split, printed as the paper's table rows."""
 from __future__ import annotations
 
+import warnings
+
 from dispose.cli.common import (check_output_file, check_positive, frame_span, method_checkpoints, parse_range,
                                 print_panoptic15_scores, provenance, write_json)
 from dispose.cli.datasets import load_dataset_frames
@@ -41,8 +43,11 @@ def run(args) -> int:
         out["note"] = ORACLE_NOTE
         print(f"NOTE: {ORACLE_NOTE}")
     print(f"\n{args.dataset}, {len(frames)} frames, method {args.method} ({timing.ms_per_frame:.1f} ms per frame)")
+    found = sum(p.poses.shape[0] for p in preds)
+    nothing_right = False  # people were found, but none fits the ground truth
     if args.dataset in ("shelf", "campus"):
         both = score_pcp(frames, preds, args.dataset)
+        nothing_right = found > 0 and sum(both.voxelpose.num_instances.values()) > 0 and both.voxelpose.average == 0
         conventions = ("voxelpose", "dispose_release") if args.head in (None, "both") else (args.head,)
         for conv in conventions:
             res = getattr(both, conv)
@@ -56,11 +61,19 @@ def run(args) -> int:
         out.update(pose=scores.pose.to_json_dict(), root=scores.root.to_json_dict())
         if scores.association is not None:
             out["association"] = scores.association.to_json_dict()
+    if not any(len(v.poses) for f in frames for v in f.views):
+        warnings.warn(f"no frame of {info.get('data', args.dataset)} has any 2D detection: every score above is 0 "
+                      "for that reason (check the detection files)", stacklevel=2)
     if args.dataset in TRACKED_DATASETS:
         ids = score_identities(frames, preds)
+        nothing_right = nothing_right or bool(found and ids.person_frames and not ids.matched)
         print(f"\nIdentities across frames (the tracks of dispose predict): {ids.id_switches} identity switches, "
               f"{ids.tracks_per_person:.2f} tracks per person ({ids.people} people; {ids.matched} of "
               f"{ids.person_frames} person-frames matched within {MATCH_THRESHOLD_MM:g} mm)")
         out["identities"] = ids.to_json_dict()
+    if nothing_right:
+        warnings.warn(f"{found} people were found, but none fits the ground truth (no correct limb, or none within "
+                      f"{MATCH_THRESHOLD_MM:g} mm of a ground-truth person): do the detections, the calibration and "
+                      "the ground truth belong to the same frames and cameras?", stacklevel=2)
     write_json(args.json, out)
     return 0
