@@ -8,6 +8,7 @@ import torch
 
 from dispose.errors import ShapeError
 from dispose.geometry import Cameras
+from dispose.geometry.cameras import ImageSizeEstimatedWarning
 
 DIST = np.array([-0.25, 0.12, 1e-3, -5e-4, -0.02, 0.01, 0.005, 0.002])  # k1 k2 p1 p2 k3 k4 k5 k6
 
@@ -147,7 +148,18 @@ def test_create_checks_arrays_like_the_calibration_readers():
         Cameras(K=K, R=R, t=t, dist=np.zeros((4, 8)), image_size=np.ones((4, 2)))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        Cameras.create(torch.as_tensor(K), R.tolist(), t.astype(np.float32))  # any array-like, no warning
+        Cameras.create(torch.as_tensor(K), R.tolist(), t.astype(np.float32), image_size=[1000, 800])  # any array-like
+    with pytest.warns(ImageSizeEstimatedWarning, match=r"no image size given: taken as twice the principal point "
+                                                        r"\(\d+x\d+ for the first camera\)"):
+        assert Cameras.create(K, R, t).image_size[0].tolist() == [round(2 * K[0, 0, 2]), round(2 * K[0, 1, 2])]
+    Kc = K.copy()
+    Kc[:, 0, 2], Kc[:, 1, 2] = 960.0, 540.0
+    with pytest.warns(UserWarning, match=r"camera\(s\) '0', '1', '2', '3': image_size \(e.g. \[1080, 1920\] of "
+                                         r"'0'\).*given as \[height, width\]"):
+        Cameras.create(Kc, R, t, image_size=(1080, 1920))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Cameras.create(Kc, R, t, image_size=(1920, 1080))
 
 
 def test_create_broadcasts_one_distortion_and_checks_names():

@@ -30,7 +30,7 @@ import torch
 from dispose.checks import check_choice
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
-from dispose.geometry.cameras import ROTATION_TOLERANCE, intrinsics_problem, rotation_error
+from dispose.geometry.cameras import ROTATION_TOLERANCE, ImageSizeEstimatedWarning, intrinsics_problem, rotation_error
 
 NATIVE_FORMAT = "dispose.cameras"
 NATIVE_VERSION = 1
@@ -64,10 +64,6 @@ SUPPORTED_FORMATS = (
     "CMU Panoptic ({'cameras': [{name, K, distCoef, R, t, resolution}]})",
     "4D Association (keys '0'..; K, RT, imgSize)",
 )
-
-
-class ImageSizeEstimatedWarning(UserWarning):
-    """A calibration without image sizes: they were estimated as twice the principal point."""
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -193,20 +189,6 @@ def _check_unique(names: Sequence[str], path: Path, field: str) -> None:
                                 fix="give every camera its own name")
 
 
-# ours (_looks_swapped): a principal point off the image centre by more than SWAPPED_SIZE_OFF of the size
-# on some axis, and within SWAPPED_SIZE_NEAR of it on both axes with width and height exchanged, means an
-# image size given as [height, width] (real cameras: within ~0.05; Shelf, Campus, Panoptic: < 0.03)
-SWAPPED_SIZE_OFF = 0.25
-SWAPPED_SIZE_NEAR = 0.1
-
-
-def _looks_swapped(K: np.ndarray, size: np.ndarray) -> bool:
-    """Whether the (W, H) ``size`` of a camera with intrinsics ``K`` looks like (H, W) (see above)."""
-    c = np.array([K[0, 2], K[1, 2]])
-    off, off_swapped = np.abs(c / size - 0.5), np.abs(c / size[::-1] - 0.5)
-    return bool(size[0] != size[1] and off.max() > SWAPPED_SIZE_OFF and off_swapped.max() < SWAPPED_SIZE_NEAR)
-
-
 def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[{name}]",
           size_key: str = "image_size") -> Cameras:
     """Cameras from per-camera arrays, after the checks every format shares.
@@ -222,16 +204,10 @@ def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[
         if not (size > 0).all():
             raise DisposeInputError(f"image size must be positive, got {size.tolist()}", file=path,
                                     field=f"{where(name)}.{size_key}", fix="write (width, height) in pixels")
-    swapped = [(name, size) for name, k, size in zip(names, K, sizes) if _looks_swapped(k, size)]
-    if swapped:
-        name, size = swapped[0]
-        listed = ", ".join(f"'{n}'" for n, _ in swapped)
-        warnings.warn(f"{path}: camera(s) {listed}: {size_key} (e.g. {[int(x) for x in size]} of '{name}') puts the "
-                      "principal point far from the image centre, and [height, width] would centre it: is it given "
-                      "as [height, width]? dispose reads [width, height] in pixels", stacklevel=3)
-    # Cameras.create repeats the checks on the stacked arrays and warns about non-mm translations
+    # Cameras.create repeats the checks on the stacked arrays and warns about non-mm translations and sizes
+    # given as [height, width] (naming the file's size field)
     return Cameras.create(np.stack(K), np.stack(R), np.stack(t), np.stack(dist), np.stack(sizes), names=names,
-                          source=str(path))
+                          source=str(path), size_field=size_key)
 
 
 # ----------------------------------------------------------------------------- VoxelPose

@@ -88,6 +88,24 @@ UP_MAX_Z_SHARE = 0.2
 DOWN_LOOKING_COS = 0.9
 
 
+# ours (size_looks_swapped): a principal point off the image centre by more than SWAPPED_SIZE_OFF of the size
+# on some axis, and within SWAPPED_SIZE_NEAR of it on both axes with width and height exchanged, means an
+# image size given as [height, width] (real cameras: within ~0.05; Shelf, Campus, Panoptic: < 0.03)
+SWAPPED_SIZE_OFF = 0.25
+SWAPPED_SIZE_NEAR = 0.1
+
+
+class ImageSizeEstimatedWarning(UserWarning):
+    """Cameras without image sizes: they were estimated as twice the principal point."""
+
+
+def size_looks_swapped(K: torch.Tensor, size: torch.Tensor) -> bool:
+    """Whether the (W, H) ``size`` of a camera with (3, 3) intrinsics ``K`` looks like (H, W) (see above)."""
+    c = torch.stack([K[0, 2], K[1, 2]])
+    off, off_swapped = (c / size - 0.5).abs(), (c / size.flip(0) - 0.5).abs()
+    return bool(size[0] != size[1] and off.max() > SWAPPED_SIZE_OFF and off_swapped.max() < SWAPPED_SIZE_NEAR)
+
+
 def rotation_error(R: torch.Tensor) -> torch.Tensor:
     """(...) the larger of max |R R^T - I| and |det R - 1| of (..., 3, 3) matrices (0 for a rotation)."""
     eye = torch.eye(3, dtype=R.dtype, device=R.device)
@@ -121,8 +139,10 @@ def mean_image_up(R: torch.Tensor) -> torch.Tensor:
 
 
 def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist: torch.Tensor,
-                        image_size: torch.Tensor, names: Sequence[str], source: str = "") -> None:
-    """The checks of :meth:`Cameras.create` on arrays of the right shapes (errors name the camera)."""
+                        image_size: torch.Tensor, names: Sequence[str], source: str = "",
+                        size_field: str = "image_size") -> None:
+    """The checks of :meth:`Cameras.create` on arrays of the right shapes (errors name the camera;
+    ``size_field``: how the source names the image size)."""
     where = source or None
     for field_name, arr in (("K", K), ("R", R), ("t", t), ("dist", dist), ("image_size", image_size)):
         bad = ~torch.isfinite(arr.reshape(arr.shape[0], -1)).all(dim=1)
@@ -143,6 +163,14 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
         if not bool((image_size[v] > 0).all()):
             raise DisposeInputError(f"camera '{names[v]}': image size must be positive, got {image_size[v].tolist()}",
                                     file=where, field=f"image_size[{v}]", fix="give (width, height) in pixels")
+    swapped = [v for v in range(K.shape[0]) if size_looks_swapped(K[v], image_size[v])]
+    if swapped:
+        listed = ", ".join(f"'{names[v]}'" for v in swapped)
+        example = [int(x) for x in image_size[swapped[0]].tolist()]
+        warnings.warn(f"{source + ': ' if source else ''}camera(s) {listed}: {size_field} (e.g. {example} of "
+                      f"'{names[swapped[0]]}') puts the principal point far from the image centre, and [height, width] "
+                      "would centre it: is it given as [height, width]? dispose reads [width, height] in pixels",
+                      stacklevel=3)
     upright = R[:, 2, 2] >= -DOWN_LOOKING_COS  # row 2 of R: the optical axis in world coordinates
     up = mean_image_up(R[upright]) if bool(upright.any()) else R.new_tensor([0.0, 0.0, 1.0])
     length = float(up.norm())
@@ -224,7 +252,7 @@ class Cameras:
     # ----------------------------------------------------------------- construction
     @staticmethod
     def create(K, R, t, dist=None, image_size=None, names: Sequence[str] = (),
-               dtype: torch.dtype = torch.float64, source: str = "") -> "Cameras":
+               dtype: torch.dtype = torch.float64, source: str = "", size_field: str = "image_size") -> "Cameras":
         """Build from array-likes (numpy, torch, nested lists), checked.
 
         Args:
@@ -234,12 +262,14 @@ class Cameras:
             image_size: (V, 2) or one (2,) for all cameras, (width, height) px; None = twice the
                 principal point.
             names: V camera names (default "0".."V-1"). source: where the arrays came from (a
-                file), named in errors and warnings.
+                file), named in errors and warnings; size_field: the source's name of the image size.
 
         Raises :class:`DisposeInputError` (naming the camera and the array) for wrong shapes,
         NaN/inf, a K that is not ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` with fx, fy > 0, an R
         that is not a rotation, or a non-positive image size; warns when the camera centres lie
-        within :data:`MIN_CAMERA_SPREAD_MM` of each other (translations in metres?).
+        within :data:`MIN_CAMERA_SPREAD_MM` of each other (translations in metres?), when a size looks
+        like [height, width] (:func:`size_looks_swapped`), and (:class:`ImageSizeEstimatedWarning`) when no
+        size is given.
         """
         K = _as_tensor(K, "K", dtype, source)
         V = K.shape[0] if K.ndim == 3 else 0  # V = 0 never matches: the shape error below
@@ -266,6 +296,10 @@ class Cameras:
         if image_size is None:
             # no size known: assume the principal point is at the centre
             image_size = torch.stack([2 * K[:, 0, 2], 2 * K[:, 1, 2]], dim=-1).round()
+            w, h = (int(x) for x in image_size[0].tolist())
+            warnings.warn(f"{source + ': ' if source else ''}no image size given: taken as twice the principal point "
+                          f"({w}x{h} for the first camera); pass image_size=(W, H) in pixels (detections outside it "
+                          "count as out of the image)", ImageSizeEstimatedWarning, stacklevel=2)
         size = _as_tensor(image_size, "image_size", dtype, source)
         size = size.expand(V, 2).clone() if size.shape == (2,) else size
         _need_shape(size, (V, 2), "image_size", source, "(width, height) in pixels, per camera or one for all")
@@ -277,7 +311,7 @@ class Cameras:
         if repeated:
             raise DisposeInputError(f"camera name(s) {repeated} appear more than once", file=source or None,
                                     field="names", fix="give every camera its own name (detection files are found by it)")
-        check_camera_arrays(K, R, t, d, size, names, source)
+        check_camera_arrays(K, R, t, d, size, names, source, size_field)
         return Cameras(K=K, R=R, t=t, dist=d, image_size=size, names=names)
 
     @staticmethod
