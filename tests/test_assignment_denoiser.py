@@ -297,3 +297,13 @@ def test_release_cached_forward_matches():
     got = model(None, None, x.double(), None, torch.tensor([500]), alpha_bar_t=torch.tensor([0.3]).double(),
                 cache=cache)
     assert torch.allclose(got, call(model, feat, layout, x, z), atol=1e-10, rtol=0)
+
+
+def test_head_counts_are_checked_against_the_width_they_split():
+    from dispose.errors import DisposeInputError
+    DenoiserConfig(d_model=30, heads=3, global_heads=3)  # the per-step head count matters only when split
+    with pytest.raises(DisposeInputError, match="d_model=30 is not divisible by heads=4") as e:
+        DenoiserConfig(d_model=30, heads=4, global_heads=3)
+    assert e.value.field == "denoiser.heads"
+    with pytest.raises(DisposeInputError, match="per-step width 30 .* step_heads=4"):
+        DenoiserConfig.split(d_model=96, step_d_model=30)

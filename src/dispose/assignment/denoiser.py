@@ -113,14 +113,15 @@ class DenoiserConfig:
         if self.static_layers < 0 or self.step_d_model < 0:
             raise DisposeInputError("static_layers and step_d_model must be >= 0", field="denoiser.static_layers",
                                     fix="use 0 for the release's denoiser")
-        if self.step_width % self.step_heads:
-            raise DisposeInputError(f"step width {self.step_width} is not divisible by step_heads={self.step_heads}",
-                                    field="denoiser.step_heads", fix="choose a head count dividing step_d_model")
         check_choice(self.cue_conditioning, CUE_CONDITIONING, "cue_conditioning")
         for name, heads in (("heads", self.heads), ("global_heads", self.global_heads)):
             if self.d_model % heads:
                 raise DisposeInputError(f"d_model={self.d_model} is not divisible by {name}={heads}",
-                                        field=name, fix="choose a head count dividing d_model")
+                                        field=f"denoiser.{name}", fix="choose a head count dividing d_model")
+        if self.static_layers and self.step_width % self.step_heads:  # the split denoiser's per-step layers
+            raise DisposeInputError(f"the per-step width {self.step_width} (step_d_model, else d_model) is not "
+                                    f"divisible by step_heads={self.step_heads}", field="denoiser.step_heads",
+                                    fix="choose a head count dividing step_d_model")
 
 
 

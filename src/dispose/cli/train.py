@@ -51,7 +51,7 @@ def print_init(cfg, out: Path, args) -> None:
 
 def loss_text(summary) -> str:
     """``; final loss X`` (nothing when the run trained no step)."""
-    return "" if summary.final_loss is None else f"; final loss {summary.final_loss}"
+    return "" if summary.final_loss is None else f"; final loss {summary.final_loss:.4g} (mean of the last log window)"
 
 
 def labels_text(recording, solver: str) -> str:
