@@ -236,3 +236,16 @@ def test_trained_text_counts_the_new_steps_of_a_resumed_run():
     from dispose.cli.train import trained_text
     assert trained_text(SimpleNamespace(steps=40, start_step=0)) == "trained 40 steps"
     assert trained_text(SimpleNamespace(steps=60, start_step=40)) == "trained 20 new steps (60 in total)"
+
+
+def test_a_ctrl_c_before_the_first_checkpoint_says_nothing_was_saved(tmp_path, monkeypatch, capsys):
+    import dispose.training.stage1 as stage1_module
+    from dispose.cli.main import main
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt  # e.g. while the training data is made
+
+    monkeypatch.setattr(stage1_module, "train_stage1", interrupted)
+    assert main(["train", "stage1", "--out", str(tmp_path / "r"), "--steps", "2"]) == 130
+    err = capsys.readouterr().err
+    assert err.startswith("\n") and "stage1 stopped before its first checkpoint, nothing was saved in" in err

@@ -271,7 +271,8 @@ def _main(argv: list[str] | None, quiet_errors: bool = False) -> int:
         return 2
     except KeyboardInterrupt as e:  # training and labelling say what they saved and how to resume
         if not quiet_errors:
-            print(f"dispose {args.command}: interrupted{': ' + str(e) if str(e) else ''}", file=sys.stderr)
+            # on a line of its own: a progress bar may hold the cursor
+            print(f"\ndispose {args.command}: interrupted{': ' + str(e) if str(e) else ''}", file=sys.stderr)
         return 130
     except RuntimeError as e:  # Ctrl-C inside an import may surface wrapped (e.g. "Error calling __set_name__")
         if not _caused_by_interrupt(e):

@@ -5,6 +5,7 @@ trains, so that ``train all`` never fails after a finished Stage I.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -82,6 +83,21 @@ def recording_text(recording, frames, solver: str, synthetic_cap: int | None = N
             f"{labels_text(recording, solver)}")
 
 
+@contextmanager
+def _said_what_was_kept(stage: str, out: Path):
+    """A Ctrl-C outside the training loop (which says itself where it saved), e.g. while a stage makes its
+    training data: the message says whether ``out`` holds checkpoints to resume from."""
+    from dispose.training.loop import TrainingInterrupted
+    try:
+        yield
+    except KeyboardInterrupt as e:
+        if isinstance(e, TrainingInterrupted):
+            raise
+        kept = (f"its checkpoints in {out} are kept: add --resume to continue" if has_checkpoints(out)
+                else f"before its first checkpoint, nothing was saved in {out}: the same command starts it again")
+        raise KeyboardInterrupt(f"{stage} stopped {kept}") from None
+
+
 def _run_stage1(args, out: Path, cfg, frames) -> None:
     """Train Stage I with the run config ``cfg``; ``frames``: its recording's frames (None: synthetic)."""
     from dispose.training.stage1 import EXPORT_NAME, train_stage1
@@ -91,7 +107,8 @@ def _run_stage1(args, out: Path, cfg, frames) -> None:
         print(recording_text(cfg.data.recording, frames, cfg.data.pseudo_solver, cfg.data.cache_frames)
               + "; validation on synthetic frames")
     print_init(cfg, out, args)
-    summary = train_stage1(cfg, out, resume=bool(args.resume), recorded=frames)
+    with _said_what_was_kept("stage1", out):
+        summary = train_stage1(cfg, out, resume=bool(args.resume), recorded=frames)
     print(f"stage1: {trained_text(summary)} ({summary.wall_s:.0f} s){loss_text(summary)}; "
           f"best val_correct_edge_rate {summary.best_metric}")
     print(f"weights: {out / EXPORT_NAME}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
@@ -129,7 +146,8 @@ def _run_stage2(args, out: Path, cfg, frames, stage1_run: Path | None = None) ->
     cfg, roots = stage2_roots(cfg, stage1_run)
     if roots is not None:
         print(f"Stage II roots from Stage I ({cfg.stage1_checkpoint})")
-    summary = train_stage2(out, cfg, resume=bool(args.resume), frames=frames, stage1_roots=roots)
+    with _said_what_was_kept("stage2", out):
+        summary = train_stage2(out, cfg, resume=bool(args.resume), frames=frames, stage1_roots=roots)
     print(f"stage2: {trained_text(summary)} ({summary.wall_s:.0f} s){loss_text(summary)}")
     print(f"weights: {out / EXPORTED_WEIGHTS}  curves: {summary.curves_path}  checkpoints: {summary.checkpoint}")
 
