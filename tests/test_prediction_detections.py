@@ -122,7 +122,12 @@ def test_malformed_detections_are_named(tmp_path, bad, field):
 
 def test_detections_must_match_the_camera_count(tmp_path):
     path = tmp_path / "p.json"
-    write_predictions(path, [_one_person([0, 1, -1])], "mvpose", ["a", "b"])
+    with pytest.raises(DisposeInputError, match="detections name 3 cameras, cameras lists 2"):  # the writer refuses
+        write_predictions(path, [_one_person([0, 1, -1])], "mvpose", ["a", "b"])
+    write_predictions(path, [_one_person([0, 1, -1])], "mvpose", ["a", "b", "c"])
+    doc = json.loads(path.read_text())
+    doc["cameras"] = ["a", "b"]  # a file edited by hand: the reader refuses it
+    path.write_text(json.dumps(doc))
     with pytest.raises(DisposeInputError, match="3 entries per person for 2 cameras"):
         read_predictions(path)
     write_predictions(path, [_one_person([0, -1])], "mvpose", ["a", "b"])

@@ -61,3 +61,10 @@ def test_a_single_record_plots_without_warnings(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # matplotlib's "identical low and high ylims" of a flat axis included
         assert plot_loss_curves(tmp_path / "log.jsonl", tmp_path / "c.png", CurvesConfig(dpi=30)).is_file()
+
+
+def test_statistics_among_the_logged_parts_stay_out_of_the_loss_panel():
+    from dispose.training.curves import CurvesConfig, loss_parts
+    parts = {"x_mse": np.ones(3), "positives": np.full(3, 12.0)}
+    assert list(loss_parts(parts, CurvesConfig())) == ["x_mse"]
+    assert list(loss_parts(parts, CurvesConfig(not_losses=()))) == ["x_mse", "positives"]

@@ -27,6 +27,8 @@ class CurvesConfig:
         smoothing: EMA weight of the past in [0, 1) (0: no smoothing; TensorBoard-style).
         raw_alpha: opacity of the unsmoothed curves.
         width_in / height_in: figure size in inches; dpi: resolution.
+        not_losses: logged parts that are statistics, not losses, left out of the "loss parts" panel (they
+            stay in the log).
     """
 
     smoothing: float = 0.9
@@ -34,6 +36,7 @@ class CurvesConfig:
     width_in: float = 14.0
     height_in: float = 4.0
     dpi: int = 100
+    not_losses: tuple[str, ...] = ("positives",)  # Stage I logs its labelled hyperedges per frame among the parts
 
 
 def ema(values: np.ndarray, smoothing: float) -> np.ndarray:
@@ -83,6 +86,11 @@ def _series(records: list[dict]) -> tuple[np.ndarray, dict[str, np.ndarray], dic
     return steps, {"total": total}, parts, lr
 
 
+def loss_parts(parts: dict[str, np.ndarray], cfg: CurvesConfig) -> dict[str, np.ndarray]:
+    """The logged parts drawn in the "loss parts" panel: all but ``cfg.not_losses``."""
+    return {k: v for k, v in parts.items() if k not in cfg.not_losses}
+
+
 def _panel(ax, steps: np.ndarray, series: dict[str, np.ndarray], title: str, cfg: CurvesConfig) -> None:
     finite = [v[np.isfinite(v)] for v in series.values()]
     positive = all(f.size == 0 or (f > 0).all() for f in finite) and any(f.size for f in finite)
@@ -112,7 +120,7 @@ def plot_loss_curves(log_jsonl: str | Path, png_path: str | Path, cfg: CurvesCon
         warnings.filterwarnings("ignore", message="Attempting to set identical", category=UserWarning)
         axes = fig.subplots(1, 3)
         _panel(axes[0], steps, total, "loss", cfg)
-        _panel(axes[1], steps, parts, "loss parts", cfg)
+        _panel(axes[1], steps, loss_parts(parts, cfg), "loss parts", cfg)
         axes[2].plot(steps, lr, color="C0")
         if np.isfinite(lr).any() and (lr[np.isfinite(lr)] > 0).all():
             axes[2].set_yscale("log")
