@@ -139,3 +139,27 @@ def test_every_method_says_once_that_one_camera_is_too_few(frame, name):
         warnings.simplefilter("always")
         assert method(one).poses.shape[0] == 0 and method(one).poses.shape[0] == 0
     assert sum("no method can triangulate a person from a single view" in str(w.message) for w in caught) == 1
+
+
+def test_warnings_name_the_callers_line_however_deep_they_are_raised(frame, tmp_path):
+    import warnings
+    from dispose.data.calibration import read_native_calibration, write_native_calibration
+    from dispose.geometry import Cameras
+    from dispose.pipeline.methods import make_method
+    c = frame.cameras
+    K = c.K.clone()
+    K[:, 0, 2], K[:, 1, 2] = 960.0, 540.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        write_native_calibration(Cameras.create(K, c.R, c.t, image_size=(1080, 1920)), tmp_path / "c.json")
+    with pytest.warns(UserWarning, match=r"given as \[height, width\]") as caught:
+        read_native_calibration(tmp_path / "c.json")  # raised in Cameras.create, two calls down
+    assert caught[0].filename == __file__
+    one = Frame(index=0, cameras=frame.cameras.subset([0]), views=frame.views[:1])
+    for name in ("mvpose", "mvpose+stage2"):
+        with pytest.warns(UserWarning, match="no method can triangulate") as caught:
+            make_method(name)(one)
+        assert caught[0].filename == __file__
+    with pytest.warns(UserWarning, match="no image size given") as caught:
+        Cameras.create(frame.cameras.K, frame.cameras.R, frame.cameras.t)
+    assert caught[0].filename == __file__

@@ -32,3 +32,17 @@ class DisposeInputError(ValueError):
 
 class ShapeError(DisposeInputError):
     """A tensor has the wrong shape; the message shows expected and actual shapes."""
+
+
+_PACKAGE_DIR = str(Path(__file__).resolve().parent)
+
+
+def user_stacklevel() -> int:
+    """The ``stacklevel`` for ``warnings.warn`` that names the first caller outside the dispose package
+    (the user's line), however deep inside dispose the warning is raised: call it in the function that
+    calls ``warnings.warn``."""
+    import sys
+    frame, level = sys._getframe(1), 1  # level 1 = the function that calls warnings.warn
+    while frame is not None and str(Path(frame.f_code.co_filename).resolve()).startswith(_PACKAGE_DIR):
+        frame, level = frame.f_back, level + 1
+    return level

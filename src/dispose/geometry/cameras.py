@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from dispose.checks import check_shape
-from dispose.errors import DisposeInputError
+from dispose.errors import DisposeInputError, user_stacklevel
 from dispose.geometry.distortion import distort_normalized, undistort_normalized
 
 # A point counts as in front of a camera when its depth exceeds this (mm); as the release.
@@ -170,7 +170,7 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
         warnings.warn(f"{source + ': ' if source else ''}camera(s) {listed}: {size_field} (e.g. {example} of "
                       f"'{names[swapped[0]]}') puts the principal point far from the image centre, and [height, width] "
                       "would centre it: is it given as [height, width]? dispose reads [width, height] in pixels",
-                      stacklevel=3)
+                      stacklevel=user_stacklevel())
     upright = R[:, 2, 2] >= -DOWN_LOOKING_COS  # row 2 of R: the optical axis in world coordinates
     up = mean_image_up(R[upright]) if bool(upright.any()) else R.new_tensor([0.0, 0.0, 1.0])
     length = float(up.norm())
@@ -179,12 +179,12 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
                       f"({', '.join(f'{float(x):+.2f}' for x in up / length)}) in world coordinates, not along +z: "
                       "dispose expects a z-up world (the completion of joints seen in one view and the anatomy "
                       "checks use it); rotate the calibration so that z points up (docs/conventions.md), "
-                      "unless these cameras are mounted on their side (portrait)", stacklevel=3)
+                      "unless these cameras are mounted on their side (portrait)", stacklevel=user_stacklevel())
     spread = camera_spread_mm(R, t)
     if spread < MIN_CAMERA_SPREAD_MM:
         warnings.warn(f"{source + ': ' if source else ''}the camera centres lie within {spread:.3g} mm of their mean: "
                       "are the translations in metres or centimetres? dispose expects millimetres "
-                      "(docs/formats.md)", stacklevel=3)
+                      "(docs/formats.md)", stacklevel=user_stacklevel())
 
 
 def _as_tensor(value, name: str, dtype: torch.dtype, source: str) -> torch.Tensor:
@@ -299,7 +299,7 @@ class Cameras:
             w, h = (int(x) for x in image_size[0].tolist())
             warnings.warn(f"{source + ': ' if source else ''}no image size given: taken as twice the principal point "
                           f"({w}x{h} for the first camera); pass image_size=(W, H) in pixels (detections outside it "
-                          "count as out of the image)", ImageSizeEstimatedWarning, stacklevel=2)
+                          "count as out of the image)", ImageSizeEstimatedWarning, stacklevel=user_stacklevel())
         size = _as_tensor(image_size, "image_size", dtype, source)
         size = size.expand(V, 2).clone() if size.shape == (2,) else size
         _need_shape(size, (V, 2), "image_size", source, "(width, height) in pixels, per camera or one for all")

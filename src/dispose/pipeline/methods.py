@@ -20,7 +20,7 @@ import numpy as np
 from dispose.checks import check_choice
 from dispose.data.duplicates import DuplicateConfig, without_duplicates
 from dispose.data.frames import Frame, ViewDetections, check_frame
-from dispose.errors import DisposeInputError
+from dispose.errors import DisposeInputError, user_stacklevel
 from dispose.evaluation.oracle import OracleConfig, oracle_association
 from dispose.geometry import Cameras
 from dispose.pipeline.output import FramePrediction, impute_missing_joints
@@ -108,14 +108,14 @@ class PipelineConfig:
         check_choice(self.leftover_affinity, AFFINITY_NORMALISATIONS, "leftover_affinity", "affinity normalisation")
 
 
-def warn_if_one_camera(num_views: int, warned: set[int], stacklevel: int = 3) -> None:
+def warn_if_one_camera(num_views: int, warned: set[int]) -> None:
     """Warn once per method (``warned``: the camera counts it warned about) that frames of fewer than two
     cameras give no people."""
     if num_views < 2 and num_views not in warned:
         warned.add(num_views)
         warnings.warn(f"{num_views} camera{'' if num_views == 1 else 's'}: no method can triangulate a person from "
                       "a single view (dispose needs at least two calibrated cameras that see the same people); "
-                      "such frames get no people", stacklevel=stacklevel + 1)
+                      "such frames get no people", stacklevel=user_stacklevel())
 
 
 def detection_numbers(edges: np.ndarray, views: Sequence[ViewDetections]) -> np.ndarray:
@@ -236,7 +236,7 @@ def oracle_method(cfg: PipelineConfig) -> Method:
     warned: set[int] = set()
 
     def predict(frame: Frame) -> FramePrediction:
-        warn_if_one_camera(check_frame(frame).num_views, warned, 2)  # the other methods check it in without_duplicates
+        warn_if_one_camera(check_frame(frame).num_views, warned)  # the other methods check it in without_duplicates
         with torch_threads(cfg.torch_threads):
             assoc = oracle_association(frame, cfg.oracle)
             tri = triangulate_people(frame.cameras, frame.views, assoc, cfg.oracle.triangulation)
@@ -261,7 +261,7 @@ def solver_method(solve: Solver, cfg: PipelineConfig, name: str = "") -> Method:
     slow_from_views = COMPOSE_SLOW_VIEWS if name == "compose" else None
 
     def predict(frame: Frame) -> FramePrediction:
-        warn_if_one_camera(check_frame(frame).num_views, warned, stacklevel=2)
+        warn_if_one_camera(check_frame(frame).num_views, warned)
         if slow_from_views is not None and frame.num_views >= slow_from_views and frame.num_views not in warned:
             warned.add(frame.num_views)
             warnings.warn(f"{name} with {frame.num_views} cameras can take seconds per frame on a CPU (its integer "
