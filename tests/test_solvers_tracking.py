@@ -172,3 +172,30 @@ def test_the_online_tracker_gives_the_batch_ids_and_refuses_frames_out_of_order(
     assert tracker.num_tracks == 2
     with pytest.raises(DisposeInputError, match="increasing order"):
         tracker.update(5, poses[5], np.ones((2, J), bool))
+
+
+def test_nan_joints_count_as_unmeasured_and_valid_may_be_left_out():
+    from dispose.solvers.tracking import Tracker
+    poses = walk(range(3), [(0, 0), (1500, 0)], [(20, 0), (0, 20)])
+    holed = [p.copy() for p in poses]
+    for p in holed:
+        p[:, 4] = np.nan  # an unmeasured joint given as NaN
+    valid = [np.isfinite(p).all(-1) for p in holed]
+    assert [list(t) for t in track_people(range(3), holed, valid)] == [[0, 1]] * 3
+    assert [list(t) for t in track_people(range(3), holed, [None] * 3)] == [[0, 1]] * 3
+    all_nan = np.full((1, J, 3), np.nan)
+    assert pose_distances(all_nan, np.ones((1, J), bool), poses[0], np.ones((2, J), bool), 3).tolist() == [[np.inf] * 2]
+    tracker = Tracker()
+    assert list(tracker.update(0, poses[0])) == [0, 1]  # valid=None: every joint measured
+    with pytest.raises(DisposeInputError, match="poses .* and valid"):
+        tracker.update(1, poses[1], np.ones((3, J), bool))
+
+
+def test_frame_indices_must_be_integers_and_increase_even_across_empty_frames():
+    from dispose.solvers.tracking import Tracker
+    with pytest.raises(DisposeInputError, match="is not an integer"):
+        track_people([0.5, 0.7], [np.zeros((0, J, 3))] * 2, [None] * 2)
+    tracker = Tracker()
+    tracker.update(5, np.zeros((0, J, 3)))
+    with pytest.raises(DisposeInputError, match="increasing order"):
+        tracker.update(5, person_at((0, 0))[None])

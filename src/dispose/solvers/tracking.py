@@ -12,7 +12,7 @@ There is no motion model (a track waits at its last pose): at 25-30 frames/s a w
 the matching within a frame keeps them apart. Frames far apart in time (a subsampled recording) need
 a wider gate, or none at all: ids across unrelated frames mean nothing.
 
-Legend: P people of a frame, J joints. World mm.
+Legend: P people of a frame, J joints, T tracks alive. World mm.
 """
 from __future__ import annotations
 
@@ -50,79 +50,105 @@ class TrackingConfig:
 def pose_distances(a: np.ndarray, a_valid: np.ndarray, b: np.ndarray, b_valid: np.ndarray,
                    min_common: int) -> np.ndarray:
     """(A, B) mean distance (mm) of (A, J, 3) poses to (B, J, 3) poses over the joints both have
-    (``*_valid`` (., J) bool); over every joint for pairs with fewer than ``min_common`` such joints."""
-    d = np.linalg.norm(a[:, None] - b[None], axis=-1)  # (A, B, J)
-    both = a_valid[:, None] & b_valid[None]
-    n = both.sum(-1)
-    common = (d * both).sum(-1) / np.maximum(n, 1)
-    return np.where(n >= min_common, common, d.mean(-1))
+    (``*_valid`` (., J) bool); over every joint for pairs with fewer than ``min_common`` such joints.
+    Non-finite joints count as neither (a pair without any finite joint in common is ``inf`` apart)."""
+    a_ok, b_ok = np.isfinite(a).all(-1), np.isfinite(b).all(-1)
+    d = np.linalg.norm(np.where(a_ok[..., None], a, 0.0)[:, None] - np.where(b_ok[..., None], b, 0.0)[None], axis=-1)
+    finite = a_ok[:, None] & b_ok[None]  # (A, B, J)
+    both = finite & a_valid[:, None] & b_valid[None]
+    n, m = both.sum(-1), finite.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        common = np.where(both, d, 0.0).sum(-1) / n
+        every = np.where(finite, d, 0.0).sum(-1) / m
+    return np.where(n >= min_common, common, np.where(m > 0, every, np.inf))
+
+
+# the cost of an excluded pair in the Hungarian matching (any finite cost above every real one)
+EXCLUDED_COST = 1e12
+
+
+def gated_matches(cost: np.ndarray, allowed: np.ndarray) -> list[tuple[int, int]]:
+    """The (row, column) pairs of a minimum-cost one-to-one matching (Hungarian,
+    ``scipy.optimize.linear_sum_assignment``) of a (R, C) ``cost`` among the ``allowed`` (R, C) pairs only."""
+    if not cost.size:
+        return []
+    rows, cols = linear_sum_assignment(np.where(allowed, cost, EXCLUDED_COST))
+    return [(int(r), int(c)) for r, c in zip(rows, cols) if allowed[r, c]]
+
+
+def _frame_number(frame, what: str = "frame") -> int:
+    if isinstance(frame, (bool, np.bool_)) or not isinstance(frame, (int, np.integer)):
+        raise DisposeInputError(f"{what} index {frame!r} is not an integer", field=what,
+                                fix="number the frames with integers (their position in the recording)")
+    return int(frame)
 
 
 class Tracker:
     """Online tracking, one frame at a time (e.g. a live camera stream): :meth:`update` returns the track ids
-    of a frame's people given the frames before it. :func:`track_people` runs it over a whole recording."""
+    of a frame's people given the frames before it. :func:`track_people` runs it over a whole recording.
+    Tracks unseen for more than ``max_gap_frames`` are dropped, so the cost of a frame does not grow with
+    the recording's length."""
 
     def __init__(self, cfg: TrackingConfig = TrackingConfig()):
         self.cfg = cfg
-        self._pose: list[np.ndarray] = []  # per track, its last (J, 3) pose
-        self._valid: list[np.ndarray] = []  # (J,) its measured joints
-        self._frame: list[int] = []  # the frame it was last seen in
+        self._alive: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}  # track -> last pose, its valid, frame
+        self._next = 0  # the id of the next new track
+        self._last: int | None = None  # the last frame given
 
     @property
     def num_tracks(self) -> int:
         """Tracks started so far (the next new track gets this id)."""
-        return len(self._frame)
+        return self._next
 
-    def update(self, frame: int, poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        """(P,) int64 track ids of the people of ``frame``: poses (P, J, 3) world mm (every joint finite),
-        valid (P, J) bool (the measured joints). Frames must come in increasing order."""
-        f = int(frame)
-        if self._frame and f <= max(self._frame):
-            raise DisposeInputError(f"frame {f} comes after frame {max(self._frame)}", field="frame",
+    def update(self, frame: int, poses: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+        """(P,) int64 track ids of the people of ``frame``: poses (P, J, 3) world mm, valid (P, J) bool (the
+        measured joints; None = all). Frames must come in increasing order."""
+        f = _frame_number(frame)
+        if self._last is not None and f <= self._last:
+            raise DisposeInputError(f"frame {f} comes after frame {self._last}", field="frame",
                                     fix="give the frames in increasing order (track_people sorts them)")
-        p, v = np.asarray(poses, np.float64), np.asarray(valid, bool)
+        p = np.asarray(poses, np.float64)
+        v = np.ones(p.shape[:2], bool) if valid is None else np.asarray(valid, bool)
+        if p.ndim != 3 or p.shape[-1] != 3 or v.shape != p.shape[:2]:
+            raise DisposeInputError(f"frame {f}: poses {p.shape} and valid {v.shape}", field="poses",
+                                    fix="poses (P, J, 3) mm and valid (P, J) bool of the same P and J")
+        self._last = f
         cfg = self.cfg
-        alive = [t for t in range(self.num_tracks) if f - self._frame[t] <= cfg.max_gap_frames]
+        self._alive = {t: a for t, a in self._alive.items() if f - a[2] <= cfg.max_gap_frames}
+        alive = list(self._alive)
         out = np.full(p.shape[0], -1, np.int64)
         if alive and p.shape[0]:
-            d = pose_distances(p, v, np.stack([self._pose[t] for t in alive]),
-                               np.stack([self._valid[t] for t in alive]), cfg.min_common_joints)
-            gap = f - np.array([self._frame[t] for t in alive])
-            gate = cfg.max_step_mm + cfg.gap_step_mm * (gap - 1)
-            rows, cols = linear_sum_assignment(np.where(d < gate[None], d, 1e12))
-            for r, c in zip(rows, cols):
-                if d[r, c] < gate[c]:
-                    out[r] = alive[c]
+            last_pose, last_valid, last_frame = (np.stack(x) for x in zip(*(self._alive[t] for t in alive)))
+            d = pose_distances(p, v, last_pose, last_valid, cfg.min_common_joints)
+            gate = cfg.max_step_mm + cfg.gap_step_mm * (f - last_frame - 1)  # (T,)
+            for r, c in gated_matches(d, d < gate[None]):
+                out[r] = alive[c]
         for i in range(p.shape[0]):
             if out[i] < 0:
-                out[i] = self.num_tracks
-                self._pose.append(p[i])
-                self._valid.append(v[i])
-                self._frame.append(f)
-            else:
-                t = int(out[i])
-                self._pose[t], self._valid[t], self._frame[t] = p[i], v[i], f
+                out[i], self._next = self._next, self._next + 1
+            self._alive[int(out[i])] = (p[i], v[i], f)
         return out
 
 
-def track_people(frames: Sequence[int], poses: Sequence[np.ndarray], valid: Sequence[np.ndarray],
+def track_people(frames: Sequence[int], poses: Sequence[np.ndarray], valid: Sequence[np.ndarray | None],
                  cfg: TrackingConfig = TrackingConfig()) -> list[np.ndarray]:
     """Track ids of every person of every frame (a :class:`Tracker` over the frames in increasing order).
 
     Args:
         frames: frame indices (distinct integers, in any order).
-        poses: per frame (P, J, 3) world mm, every joint finite (unseen joints estimated).
-        valid: per frame (P, J) bool, the joints that were measured (the distance prefers them).
+        poses: per frame (P, J, 3) world mm (unseen joints estimated, or NaN).
+        valid: per frame (P, J) bool, the joints that were measured (the distance prefers them), or None (all).
 
     Returns:
         per frame, in the order given, (P,) int64 track ids.
     """
     if not (len(frames) == len(poses) == len(valid)):
         raise ValueError(f"{len(frames)} frames, {len(poses)} pose arrays, {len(valid)} masks")
-    if len(set(int(f) for f in frames)) != len(frames):
+    numbers = [_frame_number(f) for f in frames]
+    if len(set(numbers)) != len(numbers):
         raise DisposeInputError("a frame index is given twice", field="frames", fix="one entry per frame")
     tracker = Tracker(cfg)
     ids: list[np.ndarray] = [np.zeros(0, np.int64)] * len(frames)
-    for k in sorted(range(len(frames)), key=lambda k: int(frames[k])):
-        ids[k] = tracker.update(int(frames[k]), poses[k], valid[k])
+    for k in sorted(range(len(frames)), key=lambda k: numbers[k]):
+        ids[k] = tracker.update(numbers[k], poses[k], valid[k])
     return ids
