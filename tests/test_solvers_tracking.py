@@ -199,3 +199,29 @@ def test_frame_indices_must_be_integers_and_increase_even_across_empty_frames():
     tracker.update(5, np.zeros((0, J, 3)))
     with pytest.raises(DisposeInputError, match="increasing order"):
         tracker.update(5, person_at((0, 0))[None])
+
+
+def test_a_person_keeps_its_track_while_it_stays_near_as_clear_mot_says():
+    # both predictions lie within 500 mm of both people; the frame's best one-to-one matching flips, but
+    # each person's own track is still near it: no switch (a fresh matching every frame would count 2 a frame)
+    near = np.array([[100.0, 300.0], [250.0, 120.0]])
+    flipped = np.array([[300.0, 100.0], [120.0, 250.0]])
+    r = identity_metrics([near, flipped, near], [np.array([0, 1])] * 3, [np.array([7, 8])] * 3)
+    assert r.id_switches == 0 and r.tracks_per_person == 1.0 and r.matched == 6
+
+
+def test_a_gap_longer_than_the_tracks_last_starts_a_new_scored_segment():
+    import dataclasses
+
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    from dispose.pipeline.run import score_identities
+
+    (a,) = generate_frames(SceneConfig(num_people=(2, 2), num_views=3, seed=0), 1)
+    cfg = TrackingConfig(max_gap_frames=5)
+    frames = [dataclasses.replace(a, index=i) for i in (0, 1, 2, 40, 41)]  # two ranges, as Campus's test split
+    preds = [FramePrediction(f.index, f.gt.poses, np.ones(2), f.gt.visible) for f in frames]
+    r = score_identities(frames, preds, cfg)
+    assert (r.id_switches, r.tracks_per_person, r.people, r.matched) == (0, 1.0, 4, 10)
+    # frames without ground truth are tracked too (as predict does) but not scored
+    frames[1] = dataclasses.replace(frames[1], gt=None)
+    assert score_identities(frames, preds, cfg).matched == 8

@@ -1,11 +1,12 @@
-"""Identity metrics of tracks against ground-truth identities (CLEAR-MOT style identity switches).
+"""Identity metrics of tracks against ground-truth identities: the identity switches of CLEAR MOT.
 
-Per frame, the ground-truth people are matched one to one to the predictions by the Hungarian
-algorithm on a (P, G) distance matrix (mm; e.g. the mean joint distance), pairs within
-``threshold_mm`` only (500 mm, as Recall@500). A ground-truth person whose matched track differs
-from the track it was last matched to counts one **identity switch** (CLEAR MOT, Bernardin and
-Stiefelhagen 2008); a swap of two people counts two. ``tracks_per_person``: the mean number of
-distinct tracks that a ground-truth identity was matched to (1.0 = never fragmented).
+Per frame (Bernardin and Stiefelhagen 2008, CLEAR MOT): a ground-truth person keeps the track it was
+last matched to when that track is in the frame within ``threshold_mm`` of it (500 mm, as Recall@500);
+the people and predictions left are then matched one to one by the Hungarian algorithm on the (P, G)
+distance matrix (mm; e.g. the mean joint distance), pairs within ``threshold_mm`` only. A ground-truth
+person whose new match is another track than the one it was last matched to counts one **identity
+switch**; frames where it is not matched do not reset that memory. ``tracks_per_person``: the mean
+number of distinct tracks a ground-truth identity was matched to (1.0 = never fragmented).
 """
 from __future__ import annotations
 
@@ -13,10 +14,12 @@ from dataclasses import asdict, dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
+
+from dispose.evaluation.pose_metrics import DetectionEvalConfig
+from dispose.solvers.tracking import gated_matches
 
 # as Recall@500 (docs/metrics.md): a prediction within this distance of a ground-truth person is that person
-MATCH_THRESHOLD_MM = 500.0
+MATCH_THRESHOLD_MM = DetectionEvalConfig().recall_threshold_mm
 
 
 @dataclass(frozen=True)
@@ -47,7 +50,7 @@ def identity_metrics(distances: Sequence[np.ndarray], tracks: Sequence[np.ndarra
     """
     if not (len(distances) == len(tracks) == len(gt_ids)):
         raise ValueError(f"{len(distances)} distance matrices, {len(tracks)} track arrays, {len(gt_ids)} id arrays")
-    last: dict[int, int] = {}
+    last: dict[int, int] = {}  # ground-truth person -> the track it was last matched to
     seen: dict[int, set[int]] = {}
     people: set[int] = set()
     matched = switches = person_frames = 0
@@ -57,13 +60,17 @@ def identity_metrics(distances: Sequence[np.ndarray], tracks: Sequence[np.ndarra
             raise ValueError(f"distances {d.shape} for {len(t)} predictions and {len(g)} ground-truth people")
         people.update(int(x) for x in g)
         person_frames += len(g)
-        if not d.size:
-            continue
-        d = np.where(np.isfinite(d), d, np.inf)
-        rows, cols = linear_sum_assignment(np.where(d <= threshold_mm, d, 1e12))
-        for r, c in zip(rows, cols):
-            if d[r, c] > threshold_mm:
-                continue
+        near = np.isfinite(d) & (d <= threshold_mm)
+        row_of_track = {int(track): r for r, track in enumerate(t)}
+        free_rows, free_cols = np.ones(len(t), bool), np.ones(len(g), bool)
+        pairs = []
+        for c, person in enumerate(g):  # each keeps its last track when that track is still near it
+            r = row_of_track.get(last.get(int(person), -1))
+            if r is not None and free_rows[r] and near[r, c]:
+                pairs.append((r, c))
+                free_rows[r] = free_cols[c] = False
+        pairs += gated_matches(np.where(near, d, 0.0), near & free_rows[:, None] & free_cols[None])
+        for r, c in pairs:
             person, track = int(g[c]), int(t[r])
             matched += 1
             if person in last and last[person] != track:

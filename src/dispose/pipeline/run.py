@@ -356,21 +356,31 @@ def _identity_distances(pred: FramePrediction, frame: Frame) -> np.ndarray:
 def score_identities(frames: Sequence[Frame], preds: Sequence[FramePrediction],
                      cfg: TrackingConfig = TrackingConfig()) -> IdentityResult:
     """Identity switches of the tracks that :func:`assign_tracks` gives ``preds``, against the frames' true
-    identities (:mod:`dispose.evaluation.identity_metrics`). Frames of different sequences
-    (``frame.meta["sequence"]``) are tracked apart; frames without ground truth are left out."""
-    sequences: dict[object, list[int]] = {}
+    identities (:mod:`dispose.evaluation.identity_metrics`). Each sequence (``frame.meta["sequence"]``) is
+    tracked apart over all its frames, as ``dispose predict`` would, and scored on those with ground truth;
+    a gap of more than ``cfg.max_gap_frames`` frames (e.g. between the two ranges of Campus's test split)
+    ends every track, so the frames after it are scored as a sequence of their own (their people are
+    other identities)."""
+    segments: list[list[int]] = []
+    by_sequence: dict[object, list[int]] = {}
     for k, frame in enumerate(frames):
-        if frame.gt is not None:
-            sequences.setdefault(frame.meta.get("sequence"), []).append(k)
+        by_sequence.setdefault(frame.meta.get("sequence"), []).append(k)
+    for members in by_sequence.values():
+        members = sorted(members, key=lambda k: frames[k].index)
+        segments.append([members[0]])
+        for prev, k in zip(members, members[1:]):
+            if frames[k].index - frames[prev].index > cfg.max_gap_frames:
+                segments.append([])
+            segments[-1].append(k)
     distances, tracks, gt_ids = [], [], []
     track_base = gt_base = 0
-    for members in sequences.values():
-        members = sorted(members, key=lambda k: frames[k].index)
+    for members in segments:
         tracked = assign_tracks([preds[k] for k in members], cfg)
-        for k, pred in zip(members, tracked):
+        scored = [(k, pred) for k, pred in zip(members, tracked) if frames[k].gt is not None]
+        for k, pred in scored:
             distances.append(_identity_distances(pred, frames[k]))
             tracks.append(pred.track + track_base)
             gt_ids.append(np.asarray(frames[k].gt.ids, np.int64) + gt_base)
-        track_base += 1 + max((int(t.max()) for t in tracks[-len(members):] if t.size), default=0)
-        gt_base += 1 + max((int(g.max()) for g in gt_ids[-len(members):] if g.size), default=0)
+        track_base += 1 + max((int(p.track.max()) for p in tracked if p.track.size), default=0)
+        gt_base += 1 + max((int(frames[k].gt.ids.max()) for k, _ in scored if frames[k].gt.num_people), default=0)
     return identity_metrics(distances, tracks, gt_ids)
