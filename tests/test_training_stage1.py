@@ -162,8 +162,12 @@ def test_steps_shorten_only_a_default_warmup_and_say_so(tmp_path, capsys):
     path.write_text(yaml.safe_dump({"train": {"optim": {"warmup_steps": 50}}}))
     with pytest.warns(UserWarning, match="warmup_steps 50.*not shorter than --steps 20"):
         assert stage1_config(_args(tmp_path, steps=20, config=str(path))).train.optim.warmup_steps == 50
-    with pytest.warns(UserWarning, match="never reaches its peak"):  # Stage II keeps its 50-step warmup
-        assert stage2_config(_args(tmp_path, stage="stage2", steps=20)).train.optim.warmup_steps == 50
+    with pytest.warns(UserWarning, match="never reaches its peak; set a shorter one in --config$"):
+        assert stage2_config(_args(tmp_path, stage="stage2", steps=20)).train.optim.warmup_steps == 50  # kept
+    with pytest.warns(UserWarning, match="training the stages one by one"):  # `train all` takes no --config
+        stage2_config(_args(tmp_path, stage="all", steps=20))
+    stage1_config(_args(tmp_path, stage="all", steps=20))
+    assert "training the stages one by one (`train all` takes no --config) to choose it" in capsys.readouterr().out
 
 
 def test_cli_train_records_oracle_labels_and_resumes(tmp_path, capsys):

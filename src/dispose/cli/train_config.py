@@ -296,22 +296,25 @@ def config_sets(path: str | None, keys: tuple[str, ...]) -> bool:
     return True
 
 
-def _steps(train, steps: int | None, shorten_warmup: bool, new_run: bool):
+def _steps(train, steps: int | None, shorten_warmup: bool, new_run: bool, stage: str):
     """``--steps``: with ``shorten_warmup`` (a new Stage I run whose config does not give the warmup) the
     warmup is also shortened to <= ``WARMUP_SHARE`` of the steps, and a line says so; otherwise it is kept,
-    with a warning when a new run's warmup outlasts it."""
+    with a warning when a new run's warmup outlasts it. ``stage``: the command's (``all`` takes no
+    ``--config``: the hints say to train the stages one by one)."""
     if steps is None:
         return train
     wanted = train.optim.warmup_steps
+    how = ("in --config" if stage != "all" else
+           "in --config, training the stages one by one (`train all` takes no --config)")
     if not shorten_warmup:
         if new_run and wanted >= steps:
             warnings.warn(f"the warmup (train.optim.warmup_steps {wanted}) is not shorter than --steps {steps}: the "
-                          "learning rate never reaches its peak; set a shorter one in --config", stacklevel=3)
+                          f"learning rate never reaches its peak; set a shorter one {how}", stacklevel=3)
         return replace(train, max_steps=steps)
     warmup = min(wanted, max(int(steps * WARMUP_SHARE), 1))
     if warmup < wanted:
         print(f"--steps {steps}: the warmup is {warmup} steps ({WARMUP_SHARE:.0%} of the run; the default is {wanted}: "
-              "set train.optim.warmup_steps in --config to choose it)")
+              f"set train.optim.warmup_steps {how} to choose it)")
     return replace(train, max_steps=steps, optim=replace(train.optim, warmup_steps=warmup))
 
 
@@ -329,7 +332,7 @@ def stage1_config(args, out: Path | None = None):
     if recording is not None:
         data = replace(data, recording=recording)
     new_run = saved is None
-    train = _steps(cfg.train, args.steps, new_run and not config_sets(args.config, WARMUP_KEY), new_run)
+    train = _steps(cfg.train, args.steps, new_run and not config_sets(args.config, WARMUP_KEY), new_run, args.stage)
     if args.seed is not None:
         train = replace(train, seed=args.seed)
         data = replace(data, seed=args.seed)
@@ -355,7 +358,7 @@ def stage2_config(args, out: Path | None = None):
     if getattr(args, "roots", None) is not None:
         cfg = replace(cfg, root_source=args.roots)
     # Stage II keeps its warmup (50 steps by default, Stage2TrainConfig)
-    cfg = replace(cfg, train=_steps(cfg.train, args.steps, False, saved is None))
+    cfg = replace(cfg, train=_steps(cfg.train, args.steps, False, saved is None, args.stage))
     if args.seed is not None:
         cfg = replace(cfg, train=replace(cfg.train, seed=args.seed))
     cfg = with_files_digest(with_labels_digest(with_init(cfg, args, "stage2"), saved), saved)
