@@ -34,15 +34,20 @@ class ShapeError(DisposeInputError):
     """A tensor has the wrong shape; the message shows expected and actual shapes."""
 
 
-_PACKAGE_DIR = str(Path(__file__).resolve().parent)
+_PACKAGE_DIR = Path(__file__).resolve().parent
+_CLI_DIR = _PACKAGE_DIR / "cli"
 
 
 def user_stacklevel() -> int:
-    """The ``stacklevel`` for ``warnings.warn`` that names the first caller outside the dispose package
-    (the user's line), however deep inside dispose the warning is raised: call it in the function that
-    calls ``warnings.warn``."""
+    """The ``stacklevel`` for ``warnings.warn`` that names the caller of the library, however deep inside
+    dispose the warning is raised: the first frame outside the dispose package (the user's line), or in
+    ``dispose.cli`` (the command line is the library's user; it shows dispose's warnings as one-liners).
+    Call it in the function that calls ``warnings.warn``."""
     import sys
     frame, level = sys._getframe(1), 1  # level 1 = the function that calls warnings.warn
-    while frame is not None and str(Path(frame.f_code.co_filename).resolve()).startswith(_PACKAGE_DIR):
+    while frame is not None:
+        path = Path(frame.f_code.co_filename).resolve()
+        if not path.is_relative_to(_PACKAGE_DIR) or path.is_relative_to(_CLI_DIR):
+            break
         frame, level = frame.f_back, level + 1
     return level

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import functools
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from dispose.geometry import Cameras
 from dispose.pipeline.methods import SHIPPED, PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
 from dispose.pipeline.resumable import PredictionInterrupted, ResumableRun
+from dispose.pipeline.output import as_written
 from dispose.pipeline.run import assign_tracks, run_spec, warn_about_result
 
 # the command-line flag of each calibration reader option
@@ -176,8 +178,10 @@ def run(args) -> int:
         preds, timing = _predict(spec, todo, args, run, len(frames))
         preds = _in_frame_order(frames, preds + run.saved_predictions(frames, exclude=preds))
         warn_about_result(frames, preds)
-        preds = assign_tracks(preds)
-        kept = run.finish(out, frames, tracks={p.frame: p.track for p in preds})
+        # tracked as written (saved frames were read back rounded): a resumed run gets an uninterrupted one's ids
+        tracks = {p.frame: p.track for p in assign_tracks(as_written(preds))}
+        preds = [replace(p, track=tracks[p.frame]) for p in preds]
+        kept = run.finish(out, frames, tracks=tracks)
     people = sum(p.poses.shape[0] for p in preds)
     tracks = len({int(t) for p in preds for t in p.track})
     speed = f" ({timing.ms_per_frame:.1f} ms per frame)" if todo else ""

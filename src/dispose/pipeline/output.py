@@ -114,6 +114,13 @@ def frame_entry(p: FramePrediction) -> dict:
     return {"frame": int(p.frame), "people": people}
 
 
+def as_written(preds: Sequence[FramePrediction]) -> list[FramePrediction]:
+    """``preds`` as the prediction file gives them back (:func:`read_predictions`: rounded to 0.01 mm, the
+    joints written ``null`` estimated again), e.g. so that predictions saved by an interrupted run and new ones
+    are treated alike."""
+    return frames_from_entries([frame_entry(p) for p in preds], "<in memory>")
+
+
 def entry_with_tracks(entry: dict, track: np.ndarray | None) -> dict:
     """A copy of a frame entry (:func:`frame_entry`) whose people carry these (P,) track ids (None: as it is)."""
     if track is None:
