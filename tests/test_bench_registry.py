@@ -36,7 +36,7 @@ def test_bench_sinkhorn_quick_writes_json(tmp_path, capsys):
     assert row["bench"] == "sinkhorn" and row["V"] == 5 and row["dense_entries"] == 11 ** 5
     assert row["sparse_mib"] < row["dense_mib"]
     meta = doc["meta"]
-    assert meta["threads"] == 1 and meta["quick"] is True  # a smoke run says so
+    assert meta["torch_threads"] == 1 and meta["quick"] is True  # a smoke run says so
     assert meta["command"] == f"dispose bench sinkhorn --quick --threads 1 --json {out}"
     assert meta["dispose"] and meta["torch"] and meta["time"]
     assert "speedup" in capsys.readouterr().out

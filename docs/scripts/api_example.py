@@ -8,7 +8,7 @@ from dispose.evaluation.pose_metrics import PoseEvaluator
 from dispose.geometry import Cameras
 from dispose.pipeline.methods import make_method
 from dispose.pipeline.output import read_predictions, write_predictions
-from dispose.pipeline.run import assign_tracks, run_method
+from dispose.pipeline.run import run_method
 
 # --- your calibration: per camera K (3, 3) px, world-to-camera R (3, 3) and t (3,) mm, OpenCV dist ---
 scene = generate_frames(SceneConfig(num_people=(3, 3), num_views=5, seed=1), 4)  # stands in for your rig
@@ -38,7 +38,6 @@ method = make_method("dispose")                              # or "compose", "mv
 pred = method(frames[0])                                     # one frame (live use)
 print(pred.poses.shape, pred.scores.round(2), pred.valid.all(1))   # (P, 15, 3) world mm
 preds, timing = run_method(method, frames, progress=False)   # many frames, batched by 32
-preds = assign_tracks(preds)                                 # each person's track (identity across frames)
 write_predictions("predictions.json", preds, "dispose")
 back = read_predictions("predictions.json")
 

@@ -55,9 +55,8 @@ def run(args) -> int:
         print(f"\n== bench {w} ==")
         _print_rows(part)
         rows += part
-    meta = {**provenance(getattr(args, "argv", None)), "threads": torch.get_num_threads(),
-            "machine": platform.machine(),
-            "quick": bool(args.quick), "peak_rss_mib": peak_rss_mib()}
+    meta = {**provenance(getattr(args, "argv", None)), "machine": platform.machine(), "quick": bool(args.quick),
+            "peak_rss_mib": peak_rss_mib()}
     print(f"\n{json.dumps(meta)}")
     write_json(args.json, {"meta": meta, "rows": rows})
     return 0

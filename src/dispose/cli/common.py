@@ -13,6 +13,7 @@ from pathlib import Path
 import torch
 
 from dispose import __version__
+from dispose.data.frames import index_span
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write_text, file_stats, files_below
 from dispose.pipeline.methods import LEARNED, SHIPPED, STAGE2_ON
@@ -149,12 +150,17 @@ def method_checkpoints(method: str, checkpoint: str | None, stage2_checkpoint: s
     return {}
 
 
-def frame_span(frames) -> str | None:
-    """The frame indices of ``frames`` as ``"FIRST..LAST"`` (None without frames)."""
+def frame_span(frames) -> str | dict[str, str] | None:
+    """The frame indices of ``frames`` as ``"FIRST..LAST"``, per sequence (``frame.meta["sequence"]``) when they
+    come from several (their frame numbers may overlap); None without frames."""
     if not frames:
         return None
-    indices = [f.index for f in frames]
-    return f"{min(indices)}..{max(indices)}"
+    sequences: dict[str, list] = {}
+    for f in frames:
+        sequences.setdefault(str(f.meta.get("sequence", "")), []).append(f)
+    if len(sequences) == 1:
+        return index_span(frames)
+    return {name: index_span(members) for name, members in sequences.items()}
 
 
 def write_json(path: str | Path | None, data: dict) -> None:

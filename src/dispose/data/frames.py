@@ -12,6 +12,7 @@ from __future__ import annotations
 import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -186,6 +187,14 @@ class Frame:
     @property
     def num_views(self) -> int:
         return len(self.views)
+
+
+def index_span(frames: Sequence[Frame]) -> str:
+    """``"FIRST..LAST"``: the frame indices of ``frames`` (in any order; "" for none), as messages name them."""
+    if not frames:
+        return ""
+    indices = [f.index for f in frames]
+    return f"{min(indices)}..{max(indices)}"
 
 
 def check_frame(frame) -> Frame:

@@ -21,7 +21,7 @@ import torch
 from dispose.checks import check_choice
 from dispose.data.body25 import read_body25
 from dispose.data.coco import read_coco_detections
-from dispose.data.frames import Frame, ViewDetections
+from dispose.data.frames import Frame, ViewDetections, index_span
 from dispose.data.paf_grouping import PafGroupingConfig, group_body25
 from dispose.data.skeletons import to_face5, to_panoptic15
 from dispose.data.voxelpose_pkl import read_voxelpose_predictions
@@ -125,14 +125,13 @@ def range_coverage_note(found: Sequence[Frame], span: range | None, text: str, l
     if span is None or not found or len(found) >= len(span):
         return None
     hint = f"; {BODY25_NUMBERING}" if layout == "body25" and not first_frame else ""
-    return (f"--frames {text}: {len(found)} of its {len(span)} frames have detections "
-            f"({found[0].index}..{found[-1].index}){hint}")
+    return f"--frames {text}: {len(found)} of its {len(span)} frames have detections ({index_span(found)}){hint}"
 
 
 def no_frames_in_range(text: str, held: Sequence[Frame], directory: str | Path, layout: str) -> DisposeInputError:
     """The error for a ``--frames`` range without any frame with detections; ``held``: the frames the files
     hold (their range is named)."""
-    where = f" (the files hold frames {held[0].index}..{held[-1].index})" if held else ""
+    where = f" (the files hold frames {index_span(held)})" if held else ""
     fix = "give a range of the detection files' frame indices"
     return DisposeInputError(f"no frame with detections in --frames {text}{where}", file=directory, field="--frames",
                              fix=fix + (f"; {BODY25_NUMBERING}" if layout == "body25" else ""))

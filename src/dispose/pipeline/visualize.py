@@ -25,8 +25,8 @@ def _draw_skeleton_2d(ax, uv: np.ndarray, ok: np.ndarray, color, lw: float = 1.5
 
 
 def _person_colors(pred: FramePrediction) -> list:
-    """One colour per person: by its track (the same person, the same colour in every figure), else by its
-    position in the frame."""
+    """One colour per person: by its track (the same track, the same colour in every figure; 10 colours,
+    so tracks 10 apart share one), else by its position in the frame."""
     keys = pred.track if pred.track is not None else range(pred.poses.shape[0])
     return [_COLORS(int(k) % 10) for k in keys]
 
