@@ -183,9 +183,10 @@ def run(args) -> int:
         preds = [replace(p, track=tracks[p.frame]) for p in preds]
         kept = run.finish(out, frames, tracks=tracks)
     people = sum(p.poses.shape[0] for p in preds)
-    tracks = len({int(t) for p in preds for t in p.track})
+    num_tracks = len({int(t) for p in preds for t in p.track})
     speed = f" ({timing.ms_per_frame:.1f} ms per frame)" if todo else ""
-    print(f"wrote {out}: {people} people in {len(preds)} frames, {tracks} track{'' if tracks == 1 else 's'}{speed}")
+    print(f"wrote {out}: {people} people in {len(preds)} frames, {num_tracks} track{'' if num_tracks == 1 else 's'}"
+          f"{speed}")
     if kept:
         print(f"kept {run.folder}: it holds {kept} saved frames outside --frames {args.frames}, which a later run "
               "of this command over them will use (delete the folder if you do not need them)")

@@ -337,8 +337,7 @@ def assign_tracks(preds: Sequence[FramePrediction], cfg: TrackingConfig = Tracki
                   ) -> list[FramePrediction]:
     """``preds`` (frames of one recording) with ``track`` set: each person's identity across the frames
     (:func:`dispose.solvers.tracking.track_people`)."""
-    ids = track_people([p.frame for p in preds], [p.poses for p in preds],
-                       [p.valid if p.valid is not None else np.ones(p.poses.shape[:2], bool) for p in preds], cfg)
+    ids = track_people([p.frame for p in preds], [p.poses for p in preds], [p.valid for p in preds], cfg)
     return [replace(p, track=t) for p, t in zip(preds, ids)]
 
 
