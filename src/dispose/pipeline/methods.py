@@ -290,9 +290,7 @@ def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: s
 
     A checkpoint that the method would not use is an error (never silently ignored).
     """
-    check_choice(name, METHOD_NAMES, "--method", "method")
-    checkpoint, stage2_checkpoint = (None if c == SHIPPED else c for c in (checkpoint, stage2_checkpoint))
-    _check_checkpoints(name, checkpoint, stage2_checkpoint)
+    checkpoint, stage2_checkpoint = _checked_checkpoints(name, checkpoint, stage2_checkpoint)
     if name in TRAINING_FREE:
         return solver_method(make_solver(name, cfg), cfg, name)
     if name in STAGE2_ON:
@@ -312,9 +310,7 @@ def check_method_checkpoints(name: str, checkpoint: str | Path | None = None,
                              stage2_checkpoint: str | Path | None = None) -> None:
     """The checks of :func:`make_method` on the method and its checkpoints, and that each checkpoint
     file or folder holds weights, without loading any model (a command runs it before reading its data)."""
-    check_choice(name, METHOD_NAMES, "--method", "method")
-    checkpoint, stage2_checkpoint = (None if c == SHIPPED else c for c in (checkpoint, stage2_checkpoint))
-    _check_checkpoints(name, checkpoint, stage2_checkpoint)
+    checkpoint, stage2_checkpoint = _checked_checkpoints(name, checkpoint, stage2_checkpoint)
     from dispose.regression.model import resolve_stage2_weights
     if name in STAGE2_ON:
         flag = "--stage2-checkpoint" if stage2_checkpoint is not None else "--checkpoint"
@@ -324,6 +320,15 @@ def check_method_checkpoints(name: str, checkpoint: str | Path | None = None,
         resolve_checkpoint(checkpoint)
         if name == "dispose":
             resolve_stage2_weights(stage2_checkpoint)
+
+
+def _checked_checkpoints(name: str, checkpoint, stage2_checkpoint) -> tuple:
+    """The method name checked, and its checkpoint arguments with "shipped" as None, checked against the
+    method (:func:`_check_checkpoints`)."""
+    check_choice(name, METHOD_NAMES, "--method", "method")
+    checkpoint, stage2_checkpoint = (None if c == SHIPPED else c for c in (checkpoint, stage2_checkpoint))
+    _check_checkpoints(name, checkpoint, stage2_checkpoint)
+    return checkpoint, stage2_checkpoint
 
 
 def _check_checkpoints(name: str, checkpoint, stage2_checkpoint) -> None:
