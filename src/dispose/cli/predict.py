@@ -13,7 +13,7 @@ from dispose import __version__
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
 from dispose.cli.common import (camera_names, check_output_dir, check_output_file, check_positive,
                                 checkpoint_identity, parse_image_size, parse_range)
-from dispose.data.calibration import check_reader_options, load_calibration_with_sizes, select_cameras
+from dispose.data.recording import recording_cameras
 from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import (check_first_frame, detect_layout, detection_files, load_user_frames,
                                           no_frames_in_range, range_coverage_note)
@@ -35,15 +35,6 @@ def _calibration_options(args) -> dict:
     if size is not None:
         kw["image_size"] = size
     return kw
-
-
-def _load_cameras(args) -> tuple[Cameras, bool]:
-    """The calibration, and whether its image sizes were estimated (the file has none)."""
-    kw = _calibration_options(args)
-    path = Path(args.calibration)
-    check_reader_options(path, kw)
-    cams, sizes_known = load_calibration_with_sizes(path, **kw)
-    return cams, not sizes_known
 
 
 DEFAULT_MAX_FIGURES = 10  # ours: --figures without --max-figures
@@ -140,11 +131,13 @@ def run(args) -> int:
                                  "--max-figures", "the number of figures")
     spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
                       args.stage2_checkpoint).check()  # before reading the data
-    cams, size_estimated = _load_cameras(args)
-    if cams.num_views < 2:
+    size = _calibration_options(args).get("image_size")
+    cams, view_ids, sizes_known = recording_cameras(args.calibration, size or (), args.setup or "",
+                                                    camera_names(args.cameras), quiet_estimate=False)
+    size_estimated = not sizes_known
+    if cams.num_views < 2:  # (a --cameras subset of one is refused as such)
         raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
                                 file=args.calibration, field="cameras", fix="give a calibration of two or more cameras")
-    cams, view_ids = select_cameras(cams, camera_names(args.cameras), args.calibration)
     layout = detect_layout(Path(args.detections), cams, view_ids)
     check_first_frame(args.first_frame, layout, args.detections)
     if size_estimated and layout == "body25":

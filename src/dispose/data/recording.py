@@ -115,17 +115,20 @@ def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
 
 
 def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (), setup: str = "",
-                      cameras: Sequence[str] = ()) -> tuple[Cameras, list[int] | None, bool]:
+                      cameras: Sequence[str] = (), quiet_estimate: bool = True
+                      ) -> tuple[Cameras, list[int] | None, bool]:
     """The recording's cameras (the calibration, its Panoptic ``setup``, then the ``cameras`` subset),
     each one's index among the cameras read (those of the setup when one is given; None = all, in order;
     as ``dispose predict``) and whether the image sizes are known (given by the file or ``image_size``,
-    not estimated)."""
+    not estimated). ``quiet_estimate``: no warning when the sizes are estimated (training refuses that
+    case, and the warning would precede the refusal; ``dispose predict`` shows it)."""
     options = {"image_size": tuple(image_size)} if image_size else {}
     if setup:
         options["setup"] = setup
     check_reader_options(calibration, options)
-    with warnings.catch_warnings():  # the estimate's warning (and its --image-size hint) would precede a refusal
-        warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
+    with warnings.catch_warnings():
+        if quiet_estimate:
+            warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
         cams, sizes_known = load_calibration_with_sizes(calibration, **options)
     cams, view_ids = select_cameras(cams, cameras, calibration)
     return cams, view_ids, sizes_known
