@@ -140,3 +140,17 @@ def test_people_seen_from_the_waist_up_are_kept():
     for name in ("compose", "dispose"):
         preds, _ = run_method(make_method(name), waist_up, progress=False)
         assert [p.poses.shape[0] for p in preds] == [2, 2, 2], name
+
+
+def test_a_worker_warning_raised_for_the_caller_names_dispose_code_not_the_pool():
+    """user_stacklevel finds no user frame in a worker process: the warning names the outermost dispose frame
+    (so the command line shows it as a dispose warning), not concurrent.futures."""
+    from dispose.data.frames import Frame
+    frame = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=1), 1)[0]
+    one = [Frame(index=i, cameras=frame.cameras.subset([0]), views=frame.views[:1]) for i in range(2)]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with ParallelRunner(MethodSpec("triangulate"), 2, batch_frames=1) as runner:
+            runner.predict(one)
+    raised = [w for w in caught if "no method can triangulate" in str(w.message)]
+    assert raised and all("/dispose/" in w.filename and "concurrent" not in w.filename for w in raised)

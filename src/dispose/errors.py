@@ -6,6 +6,8 @@ instead of letting a numpy/torch traceback escape from deep inside the library.
 """
 from __future__ import annotations
 
+import sys
+import sysconfig
 from pathlib import Path
 
 
@@ -36,18 +38,29 @@ class ShapeError(DisposeInputError):
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 _CLI_DIR = _PACKAGE_DIR / "cli"
+# Python's own and the installed packages' code: not the user's line (dispose itself may be installed there)
+_NOT_USER_DIRS = tuple({Path(p).resolve() for key in ("stdlib", "platstdlib", "purelib", "platlib")
+                        if (p := sysconfig.get_paths().get(key))})
 
 
 def user_stacklevel() -> int:
     """The ``stacklevel`` for ``warnings.warn`` that names the caller of the library, however deep inside
-    dispose the warning is raised: the first frame outside the dispose package (the user's line), or in
-    ``dispose.cli`` (the command line is the library's user; it shows dispose's warnings as one-liners).
-    Call it in the function that calls ``warnings.warn``."""
-    import sys
+    dispose the warning is raised: the first frame in ``dispose.cli`` (the command line is the library's user;
+    it shows dispose's warnings as one-liners) or in the user's code (outside dispose, Python's library and the
+    installed packages; frames such as ``<string>`` or ``<frozen runpy>`` are skipped); when there is none
+    (e.g. in a worker process), the outermost dispose frame. Call it in the function that calls
+    ``warnings.warn``."""
     frame, level = sys._getframe(1), 1  # level 1 = the function that calls warnings.warn
+    outermost = 1
     while frame is not None:
-        path = Path(frame.f_code.co_filename).resolve()
-        if not path.is_relative_to(_PACKAGE_DIR) or path.is_relative_to(_CLI_DIR):
-            break
+        name = frame.f_code.co_filename
+        if not name.startswith("<"):
+            path = Path(name).resolve()
+            if path.is_relative_to(_CLI_DIR):
+                return level
+            if path.is_relative_to(_PACKAGE_DIR):
+                outermost = level
+            elif not any(path.is_relative_to(d) for d in _NOT_USER_DIRS):
+                return level
         frame, level = frame.f_back, level + 1
-    return level
+    return outermost
