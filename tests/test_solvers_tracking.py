@@ -225,3 +225,17 @@ def test_a_gap_longer_than_the_tracks_last_starts_a_new_scored_segment():
     # frames without ground truth are tracked too (as predict does) but not scored
     frames[1] = dataclasses.replace(frames[1], gt=None)
     assert score_identities(frames, preds, cfg).matched == 8
+
+
+def test_a_track_taken_over_by_another_person_is_kept_by_that_person_whatever_the_column_order():
+    # frame 1: person 0 on track 5; frame 2: 0 missed, person 1 takes track 5; frame 3: track 5 lies near both,
+    # track 9 near person 1 only: 1 keeps track 5 (its last owner), 0 is left unmatched, whatever the order
+    inf = np.inf
+    d = [np.array([[10.0, inf]]), np.array([[inf, 10.0]]), np.array([[100.0, 50.0], [inf, 60.0]])]
+    tracks = [np.array([5]), np.array([5]), np.array([5, 9])]
+    for order in ([0, 1], [1, 0]):
+        r = identity_metrics([x[:, order] for x in d], tracks, [np.array(order)] * 3)
+        assert (r.matched, r.id_switches) == (3, 0)
+    # a real track id of -1 is a track like any other (it was the "no track yet" marker)
+    d = np.array([[100.0, 300.0], [50.0, inf]])
+    assert identity_metrics([d], [np.array([-1, 7])], [np.array([0, 1])]).matched == 2

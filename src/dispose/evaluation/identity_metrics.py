@@ -1,7 +1,8 @@
 """Identity metrics of tracks against ground-truth identities: the identity switches of CLEAR MOT.
 
 Per frame (Bernardin and Stiefelhagen 2008, CLEAR MOT): a ground-truth person keeps the track it was
-last matched to when that track is in the frame within ``threshold_mm`` of it (500 mm, as Recall@500);
+last matched to when that track is in the frame within ``threshold_mm`` of it (500 mm, as Recall@500) and
+was not matched to another person since;
 the people and predictions left are then matched one to one by the Hungarian algorithm on the (P, G)
 distance matrix (mm; e.g. the mean joint distance), pairs within ``threshold_mm`` only. A ground-truth
 person whose new match is another track than the one it was last matched to counts one **identity
@@ -51,6 +52,7 @@ def identity_metrics(distances: Sequence[np.ndarray], tracks: Sequence[np.ndarra
     if not (len(distances) == len(tracks) == len(gt_ids)):
         raise ValueError(f"{len(distances)} distance matrices, {len(tracks)} track arrays, {len(gt_ids)} id arrays")
     last: dict[int, int] = {}  # ground-truth person -> the track it was last matched to
+    owner: dict[int, int] = {}  # track -> the ground-truth person it was last matched to
     seen: dict[int, set[int]] = {}
     people: set[int] = set()
     matched = switches = person_frames = 0
@@ -64,8 +66,9 @@ def identity_metrics(distances: Sequence[np.ndarray], tracks: Sequence[np.ndarra
         row_of_track = {int(track): r for r, track in enumerate(t)}
         free_rows, free_cols = np.ones(len(t), bool), np.ones(len(g), bool)
         pairs = []
-        for c, person in enumerate(g):  # each keeps its last track when that track is still near it
-            r = row_of_track.get(last.get(int(person), -1))
+        for c, person in enumerate(g):  # each keeps its last track when that track is still near it and was
+            track = last.get(int(person))  # not matched to someone else since
+            r = None if track is None or owner.get(track) != int(person) else row_of_track.get(track)
             if r is not None and free_rows[r] and near[r, c]:
                 pairs.append((r, c))
                 free_rows[r] = free_cols[c] = False
@@ -75,7 +78,7 @@ def identity_metrics(distances: Sequence[np.ndarray], tracks: Sequence[np.ndarra
             matched += 1
             if person in last and last[person] != track:
                 switches += 1
-            last[person] = track
+            last[person], owner[track] = track, person
             seen.setdefault(person, set()).add(track)
     per_person = float(np.mean([len(s) for s in seen.values()])) if seen else 0.0
     return IdentityResult(frames=len(distances), people=len(people), person_frames=person_frames, matched=matched,
