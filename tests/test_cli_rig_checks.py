@@ -78,6 +78,9 @@ def test_one_camera_is_refused(tmp_path, capsys):
     calib.write_text(json.dumps(doc))
     assert _predict(calib, dets, tmp_path / "p.json") == 2
     assert "the calibration has one camera" in capsys.readouterr().err
+    for cameras in (name, f"{name},other"):  # said first: no choice among the one camera helps
+        assert _predict(calib, dets, tmp_path / "p.json", "--cameras", cameras) == 2
+        assert "the calibration has one camera" in capsys.readouterr().err
 
 
 def test_pseudo_label_warns_when_nobody_is_found_and_says_when_nothing_is_left(tmp_path, capsys):

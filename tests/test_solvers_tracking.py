@@ -221,7 +221,7 @@ def test_a_gap_longer_than_the_tracks_last_starts_a_new_scored_segment():
     frames = [dataclasses.replace(a, index=i) for i in (0, 1, 2, 40, 41)]  # two ranges, as Campus's test split
     preds = [FramePrediction(f.index, f.gt.poses, np.ones(2), f.gt.visible) for f in frames]
     r = score_identities(frames, preds, cfg)
-    assert (r.id_switches, r.tracks_per_person, r.people, r.matched) == (0, 1.0, 4, 10)
+    assert (r.id_switches, r.tracks_per_person, r.people, r.matched) == (0, 1.0, 2, 10)  # 2 people, each once
     # frames without ground truth are tracked too (as predict does) but not scored
     frames[1] = dataclasses.replace(frames[1], gt=None)
     assert score_identities(frames, preds, cfg).matched == 8
@@ -239,3 +239,13 @@ def test_a_track_taken_over_by_another_person_is_kept_by_that_person_whatever_th
     # a real track id of -1 is a track like any other (it was the "no track yet" marker)
     d = np.array([[100.0, 300.0], [50.0, inf]])
     assert identity_metrics([d], [np.array([-1, 7])], [np.array([0, 1])]).matched == 2
+
+
+def test_empty_frames_in_any_form_and_a_refused_frame_leave_the_tracker_usable():
+    from dispose.solvers.tracking import Tracker
+    tracker = Tracker()
+    assert list(tracker.update(0, person_at((0, 0))[None])) == [0]
+    assert tracker.update(1, []).shape == (0,) and tracker.update(2, np.zeros((0,))).shape == (0,)
+    with pytest.raises(DisposeInputError, match="the tracks have 15 joints"):
+        tracker.update(3, np.zeros((1, 14, 3)))
+    assert list(tracker.update(3, person_at((10, 0))[None])) == [0]  # the refused frame changed nothing

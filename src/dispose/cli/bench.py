@@ -4,8 +4,6 @@ from __future__ import annotations
 import json
 import platform
 
-import torch
-
 from dispose.bench.timing import peak_rss_mib
 from dispose.cli.common import provenance, set_threads, write_json
 from dispose.data.paths import default_data_root

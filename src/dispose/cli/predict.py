@@ -22,12 +22,12 @@ from dispose.fileio import file_stats, tree_digest
 from dispose.geometry import Cameras
 from dispose.pipeline.methods import SHIPPED, PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
-from dispose.pipeline.resumable import PredictionInterrupted, ResumableRun
 from dispose.pipeline.output import as_written
+from dispose.pipeline.resumable import PredictionInterrupted, ResumableRun
 from dispose.pipeline.run import assign_tracks, run_spec, warn_about_result
 
-# the command-line flag of each calibration reader option
 def _calibration_options(args) -> dict:
+    """The calibration reader's options that predict's flags set (``--setup``, ``--image-size``)."""
     kw = {}
     if args.setup:
         kw["setup"] = args.setup
@@ -135,9 +135,6 @@ def run(args) -> int:
     cams, view_ids, sizes_known = recording_cameras(args.calibration, size or (), args.setup or "",
                                                     camera_names(args.cameras), quiet_estimate=False)
     size_estimated = not sizes_known
-    if cams.num_views < 2:  # (a --cameras subset of one is refused as such)
-        raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
-                                file=args.calibration, field="cameras", fix="give a calibration of two or more cameras")
     layout = detect_layout(Path(args.detections), cams, view_ids)
     check_first_frame(args.first_frame, layout, args.detections)
     if size_estimated and layout == "body25":

@@ -121,7 +121,8 @@ def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (),
     each one's index among the cameras read (those of the setup when one is given; None = all, in order;
     as ``dispose predict``) and whether the image sizes are known (given by the file or ``image_size``,
     not estimated). ``quiet_estimate``: no warning when the sizes are estimated (training refuses that
-    case, and the warning would precede the refusal; ``dispose predict`` shows it)."""
+    case, and the warning would precede the refusal; ``dispose predict`` shows it). A calibration of one
+    camera is an error."""
     options = {"image_size": tuple(image_size)} if image_size else {}
     if setup:
         options["setup"] = setup
@@ -130,6 +131,9 @@ def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (),
         if quiet_estimate:
             warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
         cams, sizes_known = load_calibration_with_sizes(calibration, **options)
+    if cams.num_views < 2:  # before --cameras, whose own check would offer a choice among that one camera
+        raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
+                                file=calibration, field="cameras", fix="give a calibration of two or more cameras")
     cams, view_ids = select_cameras(cams, cameras, calibration)
     return cams, view_ids, sizes_known
 

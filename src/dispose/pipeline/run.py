@@ -358,8 +358,8 @@ def score_identities(frames: Sequence[Frame], preds: Sequence[FramePrediction],
     identities (:mod:`dispose.evaluation.identity_metrics`). Each sequence (``frame.meta["sequence"]``) is
     tracked apart over all its frames, as ``dispose predict`` would, and scored on those with ground truth;
     a gap of more than ``cfg.max_gap_frames`` frames (e.g. between the two ranges of Campus's test split)
-    ends every track, so the frames after it are scored as a sequence of their own (their people are
-    other identities)."""
+    ends every track, so the frames after it are scored as a sequence of their own (their people count as
+    other identities for the switches and tracks per person; ``people`` counts each person of a sequence once)."""
     segments: list[list[int]] = []
     by_sequence: dict[object, list[int]] = {}
     for k, frame in enumerate(frames):
@@ -382,4 +382,6 @@ def score_identities(frames: Sequence[Frame], preds: Sequence[FramePrediction],
             gt_ids.append(np.asarray(frames[k].gt.ids, np.int64) + gt_base)
         track_base += 1 + max((int(p.track.max()) for p in tracked if p.track.size), default=0)
         gt_base += 1 + max((int(frames[k].gt.ids.max()) for k, _ in scored if frames[k].gt.num_people), default=0)
-    return identity_metrics(distances, tracks, gt_ids)
+    people = {(frames[k].meta.get("sequence"), int(i)) for k in range(len(frames)) if frames[k].gt is not None
+              for i in frames[k].gt.ids}
+    return replace(identity_metrics(distances, tracks, gt_ids), people=len(people))  # each person once

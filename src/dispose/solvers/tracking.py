@@ -108,11 +108,17 @@ class Tracker:
             raise DisposeInputError(f"frame {f} comes after frame {self._last}", field="frame",
                                     fix="give the frames in increasing order (track_people sorts them)")
         p = np.asarray(poses, np.float64)
+        if p.size == 0:  # nobody in this frame ([] or a (0, J, 3) array)
+            self._last = f
+            return np.zeros(0, np.int64)
         v = np.ones(p.shape[:2], bool) if valid is None else np.asarray(valid, bool)
-        if p.ndim != 3 or p.shape[-1] != 3 or v.shape != p.shape[:2]:
-            raise DisposeInputError(f"frame {f}: poses {p.shape} and valid {v.shape}", field="poses",
-                                    fix="poses (P, J, 3) mm and valid (P, J) bool of the same P and J")
-        self._last = f
+        joints = next(iter(self._alive.values()))[0].shape[0] if self._alive else p.shape[1] if p.ndim == 3 else 0
+        if p.ndim != 3 or p.shape[-1] != 3 or v.shape != p.shape[:2] or p.shape[1] != joints:
+            raise DisposeInputError(f"frame {f}: poses {p.shape} and valid {v.shape}"
+                                    + (f" (the tracks have {joints} joints)" if self._alive else ""), field="poses",
+                                    fix="poses (P, J, 3) mm and valid (P, J) bool of the same P, and the same J in "
+                                        "every frame")
+        self._last = f  # the frame is valid: the tracker's state changes from here on
         cfg = self.cfg
         self._alive = {t: a for t, a in self._alive.items() if f - a[2] <= cfg.max_gap_frames}
         alive = list(self._alive)
