@@ -249,3 +249,28 @@ def test_empty_frames_in_any_form_and_a_refused_frame_leave_the_tracker_usable()
     with pytest.raises(DisposeInputError, match="the tracks have 15 joints"):
         tracker.update(3, np.zeros((1, 14, 3)))
     assert list(tracker.update(3, person_at((10, 0))[None])) == [0]  # the refused frame changed nothing
+
+
+def test_two_people_hidden_while_they_cross_keep_their_ids_by_their_motion():
+    # head-on walkers 600 mm apart at 70 mm/frame, both unseen for 19 frames around the crossing: each comes
+    # out near where the other went in; without the motion model the two ids were swapped
+    frames = list(range(60))
+    poses = walk(frames, [(-2000, 0), (2000, 600)], [(70, 0), (-70, 0)], noise=10.0)
+    hidden = set(range(20, 39))
+    kept = [f for f in frames if f not in hidden]
+    ids = track_people(kept, [poses[f] for f in kept], [None] * len(kept))
+    assert all(list(t) == [0, 1] for t in ids)
+    static = track_people(kept, [poses[f] for f in kept], [None] * len(kept), TrackingConfig(velocity_smoothing=0))
+    assert list(static[-1]) == [1, 0]  # the swap the motion model prevents
+
+
+def test_a_person_tracked_in_the_frame_before_keeps_its_track_when_passing_a_hidden_persons_place():
+    # A stands at the origin and is hidden from frame 5 to 24; a runner at 200 mm/frame passes right over A's
+    # place at frame 15; A then reappears: both keep their ids (the runner used to take A's track, then A the
+    # runner's)
+    frames = list(range(30))
+    runner = walk(frames, [(-3000, 0)], [(200, 0)], noise=5.0)
+    standing = walk(frames, [(0, 0)], [(0, 0)], noise=5.0, seed=1)
+    poses = [np.concatenate([standing[f], runner[f]]) if not 5 <= f < 25 else runner[f] for f in frames]
+    ids = track_people(frames, poses, [None] * len(frames))
+    assert all(list(t) == ([0, 1] if len(t) == 2 else [1]) for t in ids)

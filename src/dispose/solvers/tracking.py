@@ -2,15 +2,17 @@
 
 Online, in frame order, optimal within a frame: the people of a frame are matched to the tracks still
 alive by the Hungarian algorithm (``scipy.optimize.linear_sum_assignment``) on the mean distance of
-their joints to each track's last pose; a pair farther apart than the gate
+their joints to each track's last pose, or to that pose moved on by the track's velocity (whichever is
+nearer: a person who walked on while missed, or one who stopped); a pair farther apart than the gate
 ``max_step_mm + gap_step_mm * (gap - 1)`` (``gap``: frames since the track was last seen) is not
-matched. A person left without a track starts a new one; a track unseen for more than
-``max_gap_frames`` frames ends. Track ids are 0, 1, ... in the order the tracks start.
+matched. The tracks seen most recently are matched first (a matching cascade, as DeepSORT's): a person
+tracked in the frame before keeps its track, even when it passes the last place of someone unseen for a
+while. A person left without a track starts a new one; a track unseen for more than ``max_gap_frames``
+frames ends. Track ids are 0, 1, ... in the order the tracks start.
 
-There is no motion model (a track waits at its last pose): at 25-30 frames/s a walking person moves
-~50 mm per frame, far under the gate, and two people are never closer than their bodies allow, so
-the matching within a frame keeps them apart. Frames far apart in time (a subsampled recording) need
-a wider gate, or none at all: ids across unrelated frames mean nothing.
+At 25-30 frames/s a walking person moves ~50 mm per frame, far under the gate, and two people are never
+closer than their bodies allow, so the matching keeps them apart. Frames far apart in time (a subsampled
+recording) need a wider gate, or none at all: ids across unrelated frames mean nothing.
 
 Legend: P people of a frame, J joints, T tracks alive. World mm.
 """
@@ -38,13 +40,18 @@ class TrackingConfig:
     # the distance averages the joints both poses have; with fewer than this many, every joint (the
     # estimates of unseen ones included)
     min_common_joints: int = 3
+    # a track's velocity (mm per frame, of its measured joints) is this mix of its last step and its
+    # velocity before (1 = the last step only); 0 = no motion model (a track waits at its last pose)
+    velocity_smoothing: float = 0.5
+    # match the tracks seen most recently first (the cascade); False = all alive tracks at once
+    recent_first: bool = True
 
     def __post_init__(self) -> None:
         if not (self.max_step_mm > 0 and self.gap_step_mm >= 0 and self.max_gap_frames >= 1
-                and self.min_common_joints >= 1):
+                and self.min_common_joints >= 1 and 0 <= self.velocity_smoothing <= 1):
             raise DisposeInputError(f"invalid tracking settings {self}", field="TrackingConfig",
                                     fix="max_step_mm > 0, gap_step_mm >= 0, max_gap_frames >= 1, "
-                                        "min_common_joints >= 1")
+                                        "min_common_joints >= 1, 0 <= velocity_smoothing <= 1")
 
 
 def pose_distances(a: np.ndarray, a_valid: np.ndarray, b: np.ndarray, b_valid: np.ndarray,
@@ -83,6 +90,13 @@ def _frame_number(frame, what: str = "frame") -> int:
     return int(frame)
 
 
+def _step(new: np.ndarray, new_valid: np.ndarray, old: np.ndarray, old_valid: np.ndarray) -> np.ndarray:
+    """(3,) mean displacement (mm) from pose ``old`` to ``new`` (J, 3) over the finite joints both measured
+    (zero when none)."""
+    both = new_valid & old_valid & np.isfinite(new).all(-1) & np.isfinite(old).all(-1)
+    return (new[both] - old[both]).mean(0) if both.any() else np.zeros(3)
+
+
 class Tracker:
     """Online tracking, one frame at a time (e.g. a live camera stream): :meth:`update` returns the track ids
     of a frame's people given the frames before it. :func:`track_people` runs it over a whole recording.
@@ -91,7 +105,8 @@ class Tracker:
 
     def __init__(self, cfg: TrackingConfig = TrackingConfig()):
         self.cfg = cfg
-        self._alive: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}  # track -> last pose, its valid, frame
+        # track -> its last pose (J, 3), that pose's measured joints (J,), its frame, its velocity (3,) mm/frame
+        self._alive: dict[int, tuple[np.ndarray, np.ndarray, int, np.ndarray]] = {}
         self._next = 0  # the id of the next new track
         self._last: int | None = None  # the last frame given
 
@@ -121,18 +136,30 @@ class Tracker:
         self._last = f  # the frame is valid: the tracker's state changes from here on
         cfg = self.cfg
         self._alive = {t: a for t, a in self._alive.items() if f - a[2] <= cfg.max_gap_frames}
-        alive = list(self._alive)
         out = np.full(p.shape[0], -1, np.int64)
-        if alive and p.shape[0]:
-            last_pose, last_valid, last_frame = (np.stack(x) for x in zip(*(self._alive[t] for t in alive)))
-            d = pose_distances(p, v, last_pose, last_valid, cfg.min_common_joints)
-            gate = cfg.max_step_mm + cfg.gap_step_mm * (f - last_frame - 1)  # (T,)
-            for r, c in gated_matches(d, d < gate[None]):
-                out[r] = alive[c]
+        alive = list(self._alive)
+        if alive:
+            last_pose, last_valid, last_frame, velocity = (np.stack(x) for x in zip(*(self._alive[t] for t in alive)))
+            gap = f - last_frame  # (T,)
+            moved = last_pose + (velocity * gap[:, None])[:, None, :]  # where each track's motion brings it
+            d = np.minimum(pose_distances(p, v, last_pose, last_valid, cfg.min_common_joints),
+                           pose_distances(p, v, moved, last_valid, cfg.min_common_joints))
+            allowed = d < (cfg.max_step_mm + cfg.gap_step_mm * (gap - 1))[None]
+            levels = np.unique(gap) if cfg.recent_first else [None]
+            for level in levels:  # the tracks seen most recently first
+                open_rows = out < 0
+                these = (gap == level) if level is not None else np.ones(len(alive), bool)
+                for r, c in gated_matches(d, allowed & open_rows[:, None] & these[None]):
+                    out[r] = alive[c]
         for i in range(p.shape[0]):
             if out[i] < 0:
                 out[i], self._next = self._next, self._next + 1
-            self._alive[int(out[i])] = (p[i], v[i], f)
+                self._alive[int(out[i])] = (p[i], v[i], f, np.zeros(3))
+                continue
+            old_pose, old_valid, old_frame, old_velocity = self._alive[int(out[i])]
+            step = _step(p[i], v[i], old_pose, old_valid) / (f - old_frame)
+            a = cfg.velocity_smoothing
+            self._alive[int(out[i])] = (p[i], v[i], f, a * step + (1 - a) * old_velocity)
         return out
 
 
