@@ -26,17 +26,6 @@ from dispose.pipeline.output import as_written
 from dispose.pipeline.resumable import PredictionInterrupted, ResumableRun
 from dispose.pipeline.run import assign_tracks, run_spec, warn_about_result
 
-def _calibration_options(args) -> dict:
-    """The calibration reader's options that predict's flags set (``--setup``, ``--image-size``)."""
-    kw = {}
-    if args.setup:
-        kw["setup"] = args.setup
-    size = parse_image_size(args.image_size)
-    if size is not None:
-        kw["image_size"] = size
-    return kw
-
-
 DEFAULT_MAX_FIGURES = 10  # ours: --figures without --max-figures
 ROOTLESS_WARN_SHARE = 0.1  # ours: warn when more detections than this cannot be rooted (Shelf: 8.8 %)
 
@@ -90,7 +79,7 @@ def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
     frame is predicted the same way)."""
     calibration, detections = Path(args.calibration).resolve(), Path(args.detections).resolve()
     det_files = detection_files(detections, cams, view_ids)
-    size = _calibration_options(args).get("image_size")
+    size = parse_image_size(args.image_size)
     return {"dispose": __version__, "code": _code_digest(), "calibration": str(calibration),
             "calibration_file": file_stats([calibration], [calibration.name]), "detections": str(detections),
             "detection_files": file_stats(det_files, [f.name for f in det_files]),
@@ -131,7 +120,7 @@ def run(args) -> int:
                                  "--max-figures", "the number of figures")
     spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
                       args.stage2_checkpoint).check()  # before reading the data
-    size = _calibration_options(args).get("image_size")
+    size = parse_image_size(args.image_size)
     cams, view_ids, sizes_known = recording_cameras(args.calibration, size or (), args.setup or "",
                                                     camera_names(args.cameras), quiet_estimate=False)
     size_estimated = not sizes_known
