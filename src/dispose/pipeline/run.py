@@ -16,7 +16,7 @@ from dispose.data.frames import Frame
 from dispose.data.recording import evenly_spaced
 from dispose.data.user_detections import (check_detection_ranges, poorly_used_cameras, scale_hint,
                                           torso_length_estimate, unused_cameras_text)
-from dispose.errors import DisposeInputError
+from dispose.errors import DisposeInputError, user_stacklevel
 from dispose.evaluation import (AssociationEvaluator, AssociationResult, DualPcpEvaluator, PcpBothResult,
                                 PoseEvalResult, PoseEvaluator, RootEvalResult, RootEvaluator)
 from dispose.evaluation.identity_metrics import IdentityResult, identity_metrics
@@ -74,7 +74,7 @@ def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePredictio
     or more cameras."""
     seen = frames_seen_twice(frames)
     if seen and not any(p.poses.shape[0] for p in preds):
-        warnings.warn(nobody_found_text(seen, scale_hint(torso_length_estimate(frames))), stacklevel=4)
+        warnings.warn(nobody_found_text(seen, scale_hint(torso_length_estimate(frames))), stacklevel=user_stacklevel())
 
 
 # ours (warn_if_few_people_found): a run warns when it found fewer than FEW_PEOPLE_RATIO of the people
@@ -119,22 +119,19 @@ def few_people_text(expected: int, found: int, hint: str = "") -> str | None:
             f"millimetres; image size, for BODY25 files --image-size) and that the cameras see the same people{hint}")
 
 
-def warn_few_people(frames: Sequence[Frame], found: int, scale_frames: Sequence[Frame] | None = None,
-                    stacklevel: int = 1) -> None:
+def warn_few_people(frames: Sequence[Frame], found: int, scale_frames: Sequence[Frame] | None = None) -> None:
     """Warn (:func:`few_people_text`) when ``found`` people are far fewer than ``frames``' detections suggest;
-    the scale hint measures ``scale_frames`` (default ``frames``), only then (it triangulates). ``stacklevel``
-    as ``warnings.warn``'s, counted from the caller (1 = the caller's line)."""
+    the scale hint measures ``scale_frames`` (default ``frames``), only then (it triangulates)."""
     expected = expected_people(frames)
     if few_people_text(expected, found) is not None:
         hint = scale_hint(torso_length_estimate(frames if scale_frames is None else scale_frames))
-        warnings.warn(few_people_text(expected, found, hint), stacklevel=stacklevel + 1)
+        warnings.warn(few_people_text(expected, found, hint), stacklevel=user_stacklevel())
 
 
 def warn_if_few_people_found(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
     """:func:`warn_few_people` over at most :data:`FEW_PEOPLE_MAX_FRAMES` frames evenly spaced over the run."""
     picked = evenly_spaced(min(len(frames), len(preds)), FEW_PEOPLE_MAX_FRAMES)
-    warn_few_people([frames[k] for k in picked], sum(int(preds[k].poses.shape[0]) for k in picked), frames,
-                    stacklevel=4)
+    warn_few_people([frames[k] for k in picked], sum(int(preds[k].poses.shape[0]) for k in picked), frames)
 
 
 def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> list[tuple[str, int, int, float]]:
@@ -158,7 +155,7 @@ def warn_unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction
     fit the other cameras', so the people were found without them."""
     bad = unused_cameras(frames, preds)
     if bad:
-        warnings.warn(unused_cameras_text(bad), stacklevel=4)
+        warnings.warn(unused_cameras_text(bad), stacklevel=user_stacklevel())
 
 
 # ours (warn_misfit_cameras): a camera whose used detections lie, in the median over the run, more than
@@ -221,7 +218,8 @@ def warn_misfit_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction
         listed = ", ".join(f"{name} ({m:.1f} px against {rest:.1f} px for the other cameras)" for name, m, rest in bad)
         warnings.warn(f"the detections of camera(s) {listed} lie far from the triangulated people's reprojection "
                       "(median over the run): check that camera's calibration, above all its distortion "
-                      "coefficients (order k1 k2 p1 p2 k3; docs/formats.md) and image size", stacklevel=4)
+                      "coefficients (order k1 k2 p1 p2 k3; docs/formats.md) and image size",
+                      stacklevel=user_stacklevel())
 
 
 def warn_about_result(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
