@@ -13,6 +13,7 @@ from dispose import __version__
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
 from dispose.cli.common import (camera_names, check_output_dir, check_output_file, check_positive,
                                 checkpoint_identity, parse_image_size, parse_range)
+from dispose.data.frame_gaps import gaps_note, with_unmentioned_frames
 from dispose.data.recording import recording_cameras
 from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import (check_first_frame, detect_layout, detection_files, load_user_frames,
@@ -146,8 +147,14 @@ def run(args) -> int:
         what = (f"no detection in {args.detections} reaches --min-score {args.min_score:g} (lower it)" if unfiltered
                 else f"{args.detections} holds no detections for any frame")
         print(f"dispose predict: warning: {what}; the output will be empty", file=sys.stderr)
+    in_files = {f.index for f in frames}  # the frames some file mentions: the checks and figures look at these
+    frames, gaps = with_unmentioned_frames(frames)  # a frame in no file (nobody detected) gets an entry too
+    mentioned = [f for f in frames if f.index in in_files]
+    note = gaps_note(gaps, len(mentioned))
+    if note:
+        print(note)
     print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
-    warn_rootless(frames, args.method)
+    warn_rootless(mentioned, args.method)
     with ResumableRun.open(out, args.method, run_settings(args, cams, view_ids), resume=not args.no_resume,
                            flags=SETTING_FLAGS) as run:
         todo = run.todo(frames)
@@ -156,7 +163,7 @@ def run(args) -> int:
                   f"({run.folder}); predicting the other {len(todo)} (--no-resume starts over)")
         preds, timing = _predict(spec, todo, args, run, len(frames))
         preds = _in_frame_order(frames, preds + run.saved_predictions(frames, exclude=preds))
-        warn_about_result(frames, preds)
+        warn_about_result(mentioned, [p for p in preds if p.frame in in_files])
         # tracked as written (saved frames were read back rounded): a resumed run gets an uninterrupted one's ids
         tracks = {p.frame: p.track for p in assign_tracks(as_written(preds))}
         preds = [replace(p, track=tracks[p.frame]) for p in preds]
@@ -171,7 +178,7 @@ def run(args) -> int:
               "of this command over them will use (delete the folder if you do not need them)")
     if figures is not None:
         from dispose.pipeline.visualize import plot_frames
-        paths = plot_frames(frames, preds, figures, max_figures)
+        paths = plot_frames(mentioned, [p for p in preds if p.frame in in_files], figures, max_figures)
         print(f"wrote {len(paths)} figure{'' if len(paths) == 1 else 's'} to {figures} (3D skeletons and their "
               "reprojection over each camera's detections)")
     return 0
