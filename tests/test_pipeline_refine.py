@@ -135,3 +135,71 @@ def test_batched_refinement_equals_frame_by_frame():
         np.testing.assert_array_equal(out.valid, one.valid)
     method = with_stage2(SimpleNamespace(predict_batch=lambda fs: preds), refiner)
     assert [o.poses.shape for o in method.predict_batch(frames)] == [o.poses.shape for o in batch]
+
+
+def test_without_outlier_anchors_zeroes_only_far_joints_of_triangulated_input_joints():
+    from dispose.regression.refiner import without_outlier_anchors
+    frame, base, det = _frame()
+    anchors = torch.as_tensor(det)  # (V, P, J, 3): the projections of the true poses
+    poses = base.poses - 15.0  # the true poses: anchors fit them exactly
+    far = anchors.clone()
+    far[0, 0, 3, :2] += 200.0  # one gross error
+    far[1, 1, 9, :2] += 40.0  # one within the limit
+    far[2, 0, L_WRIST, :2] += 200.0  # a joint the input did not triangulate: nothing to compare with
+    far[2, 0, L_WRIST, 2] = 0.9
+    out = without_outlier_anchors(frame.cameras, far, poses, base.valid, 64.0)
+    changed = (out != far).any(-1)
+    assert changed.sum() == 1 and changed[0, 0, 3] and (out[0, 0, 3] == 0).all()
+    assert without_outlier_anchors(frame.cameras, far[:, :0], poses[:0], base.valid[:0], 64.0).shape[1] == 0
+
+
+def test_an_outlier_anchor_does_not_pull_stage2():
+    """The zero-head model is the score-weighted DLT of its anchors: an anchor 300 px off in one of four views
+    pulls that joint unless it is left out; a joint whose two anchors disagree is not called triangulated."""
+    frame, base, det = _frame()
+    bad = det.copy()
+    bad[0, 1, 3, :2] += 300.0  # person 1, l_shoulder, view 0
+    bad[0, 1, 9, :2] += 300.0  # person 1, r_shoulder: the input did not triangulate it
+    bad[1:3, 1, 9, 2] = 0.0  # ... and only views 0 and 3 have it
+    frame = Frame(0, frame.cameras, tuple(ViewDetections(bad[v]) for v in range(len(bad))))
+    valid = base.valid.copy()
+    valid[1, 9] = False
+    base = FramePrediction(0, base.poses, base.scores, valid, base.edges)
+    truth = base.poses - 15.0
+    kept = Stage2Refiner(_model(), outlier_anchor_px=0.0)(frame, base)
+    screened = Stage2Refiner(_model())(frame, base)
+    assert np.linalg.norm(kept.poses[1, 3] - truth[1, 3]) > 50.0 and kept.valid[1, 9]
+    assert np.linalg.norm(screened.poses[1, 3] - truth[1, 3]) < 5.0 and screened.valid[1, 3]
+    assert not screened.valid[1, 9]  # two disagreeing anchors: not trusted
+    others = np.ones((2, 15), bool)
+    others[1, [3, 9]] = False
+    np.testing.assert_allclose(screened.poses[others], kept.poses[others], atol=1e-6)
+
+
+def test_shipped_dispose_ignores_one_wrong_keypoint():
+    """A fresh-user audit: one joint of one detection moved outside the image pulled the shipped Stage II's
+    joint by 0.35-5.8 m (Stage I's triangulation: within 10 mm); it now leaves the poses as they were."""
+    from dataclasses import replace
+
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    from dispose.pipeline.methods import PipelineConfig, make_method
+    frame = generate_frames(SceneConfig(num_people=(3, 3), num_views=5, seed=2), 1)[0]
+
+    def worst_error(method, where=None):
+        views = list(frame.views)
+        if where is not None:
+            poses = views[0].poses.copy()
+            poses[0, 3, :2] = where  # the l_shoulder of view 0's first detection
+            views[0] = replace(views[0], poses=poses)
+        pred = method(replace(frame, views=tuple(views)))
+        d = np.linalg.norm(pred.poses[:, None] - frame.gt.poses[None], axis=-1)  # (P, G, J)
+        err = d[np.arange(len(d)), d.mean(-1).argmin(1)]
+        return np.sort(np.where(pred.valid, err, 0.0).max(1))  # per person, worst triangulated joint, mm
+
+    method = make_method("dispose")
+    clean = worst_error(method)
+    width = float(frame.cameras.image_size[0, 0])
+    for where in ((width + 120.0, 400.0), (1e5, 1e5), (-500.0, -500.0)):
+        assert np.abs(worst_error(method, where) - clean).max() < 10.0, where
+    trusting = make_method("dispose", PipelineConfig(stage2_outlier_anchor_px=0.0))
+    assert np.abs(worst_error(trusting, (-500.0, -500.0)) - clean).max() > 300.0  # as before

@@ -162,6 +162,6 @@ def make_learned_method(name: str, cfg: PipelineConfig = PipelineConfig(),
                                 fix="use dispose-stage1 or dispose")
     first = Stage1Method(load_stage1(checkpoint, cfg.stage1_precision), cfg, shipped=checkpoint is None)
     if name == "dispose":
-        return with_stage2(first, make_stage2_refiner(stage2_checkpoint, threads=cfg.torch_threads or None),
-                           cfg.duplicates)
+        return with_stage2(first, make_stage2_refiner(stage2_checkpoint, threads=cfg.torch_threads or None,
+                                                      outlier_anchor_px=cfg.stage2_outlier_anchor_px), cfg.duplicates)
     return first

@@ -25,6 +25,7 @@ from dispose.evaluation.oracle import OracleConfig, oracle_association
 from dispose.geometry import Cameras
 from dispose.pipeline.output import FramePrediction, impute_missing_joints
 from dispose.precision import PRECISIONS
+from dispose.regression.anchors import OUTLIER_ANCHOR_PX
 from dispose.threads import torch_threads
 from dispose.solvers.anatomy import AnatomyConfig, filter_skeletons
 from dispose.assignment.types import Association
@@ -102,10 +103,17 @@ class PipelineConfig:
     stage1_precision: str = "float32"
     # ours: duplicate detections of one person in a view (a detector without NMS) are ignored
     duplicates: DuplicateConfig = field(default_factory=DuplicateConfig)
+    # ours: Stage II methods: an associated detection's joint this far (px) from the base pose's projection
+    # is no anchor of the decoder, nor counted for its joint after it (0 = every anchor; Stage2Refiner)
+    stage2_outlier_anchor_px: float = OUTLIER_ANCHOR_PX
 
     def __post_init__(self) -> None:
         check_choice(self.stage1_precision, PRECISIONS, "stage1_precision", "precision")
         check_choice(self.leftover_affinity, AFFINITY_NORMALISATIONS, "leftover_affinity", "affinity normalisation")
+        if not self.stage2_outlier_anchor_px >= 0:  # NaN too
+            raise DisposeInputError(f"stage2_outlier_anchor_px is {self.stage2_outlier_anchor_px}",
+                                    field="PipelineConfig.stage2_outlier_anchor_px",
+                                    fix="give a distance in pixels >= 0 (0 = every anchor is kept)")
 
 
 def warn_if_one_camera(num_views: int, warned: set[int]) -> None:
@@ -298,8 +306,8 @@ def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: s
         from dispose.regression.refiner import make_stage2_refiner
         solver = name[: -len(STAGE2_SUFFIX)]
         base = solver_method(make_solver(solver, cfg), cfg, solver)
-        return with_stage2(base, make_stage2_refiner(stage2_checkpoint or checkpoint,
-                                                     threads=cfg.torch_threads or None), cfg.duplicates)
+        return with_stage2(base, make_stage2_refiner(stage2_checkpoint or checkpoint, threads=cfg.torch_threads or None,
+                                                     outlier_anchor_px=cfg.stage2_outlier_anchor_px), cfg.duplicates)
     if name in ORACLE:
         return oracle_method(cfg)
     from dispose.pipeline.learned import make_learned_method

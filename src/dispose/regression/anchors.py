@@ -33,6 +33,11 @@ from dispose.checks import check_shape
 from dispose.errors import DisposeInputError
 
 ANCHOR_MODES = ("detections", "none")
+# ours: at inference, an associated detection's joint this far (px) from the input pose's projection is no
+# anchor (Stage2Refiner): a gross error, 4x the input triangulation's worst-view dropout threshold of 16 px
+# (release; PoseTriangulationConfig.dropout_threshold_px); 32 px (the pipeline's view_outlier_px) cost Shelf
+# 0.15 PCP (docs/results.md, "One wrong keypoint")
+OUTLIER_ANCHOR_PX = 64.0
 NUM_ANCHOR_FEATURES = 6  # delta (2), |delta|, score, anchored, low score
 
 

@@ -17,7 +17,7 @@ import torch
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
-from dispose.regression.anchors import gather_anchors
+from dispose.regression.anchors import OUTLIER_ANCHOR_PX, gather_anchors
 from dispose.regression.model import (
     NUM_JOINTS,
     Refinement,
@@ -28,6 +28,7 @@ from dispose.regression.model import (
 )
 from dispose.solvers.completion import CompletionConfig, complete_single_view_joints
 from dispose.threads import torch_threads
+
 
 
 class RefinedPeople(NamedTuple):
@@ -48,6 +49,7 @@ class _Slots(NamedTuple):
     scores: np.ndarray  # (P,)
     poses: np.ndarray | None  # (P, 15, 3) input poses (fallback for joints Stage II cannot triangulate)
     edges: np.ndarray | None  # (P, V) detection per view, -1 = none
+    valid: np.ndarray | None  # (P, 15) the input poses' triangulated joints (None: every finite joint)
 
 
 def _roots_like(roots_like: Any) -> _Slots:
@@ -74,7 +76,12 @@ def _roots_like(roots_like: Any) -> _Slots:
         if edges.ndim != 2 or edges.shape[0] != len(roots):
             raise DisposeInputError(f"edges must be (P={len(roots)}, V), got {edges.shape}", field="edges",
                                     fix="pass the association's (P, V) detection indices, -1 = none")
-    return _Slots(roots, ok, sc, poses, edges)
+    joint_valid = None
+    if poses is not None:
+        joint_valid = np.isfinite(poses).all(-1)
+        if valid is not None:
+            joint_valid &= np.asarray(valid, dtype=bool).reshape(joint_valid.shape)
+    return _Slots(roots, ok, sc, poses, edges, joint_valid)
 
 
 class Stage2Refiner:
@@ -98,10 +105,19 @@ class Stage2Refiner:
     associated view is re-placed on that view's ray at the mean bone length from its trusted parent
     (the solution nearer Stage II's point; ``complete_single_view``), or keeps Stage II's point when
     no parent is trusted; joints of no associated view keep the input.
+
+    With input poses, an associated detection's joint that lies more than ``outlier_anchor_px`` from the
+    input pose's projection of that (triangulated) joint is no anchor: the decoder trusts its anchors
+    (one joint 700 px off in one of five views moved Stage II's joint by 0.6-1.8 m, and one outside the
+    image by up to 5.8 m), where the input's robust triangulation had already left that view out. After
+    the decoder, only the anchors within ``outlier_anchor_px`` of the projection of Stage II's joint count
+    for ``min_anchored_views`` and the single-view placement (an input joint that was not triangulated
+    cannot screen its anchors: two disagreeing ones give no trusted joint).
     """
 
     def __init__(self, model: Stage2Model, threads: int | None = None, fallback_to_input: bool = True,
-                 min_anchored_views: int = 2, complete_single_view: bool = True, batch_frames: int = 32):
+                 min_anchored_views: int = 2, complete_single_view: bool = True, batch_frames: int = 32,
+                 outlier_anchor_px: float = OUTLIER_ANCHOR_PX):
         self.model = model.eval()
         self.threads = threads
         self.fallback_to_input = fallback_to_input
@@ -112,6 +128,8 @@ class Stage2Refiner:
         self.complete_single_view = complete_single_view
         # ours: frames per batched model call in refine_batch (bounds the memory of the feature maps)
         self.batch_frames = max(1, int(batch_frames))
+        # ours: anchor joints this far (px) from the input pose's projection are left out; 0 = keep all
+        self.outlier_anchor_px = float(outlier_anchor_px)
 
     def __call__(self, frame: Frame | Stage2Inputs, roots_like: Any) -> RefinedPeople:
         return self.refine_batch([frame], [roots_like])[0]
@@ -136,7 +154,11 @@ class Stage2Refiner:
         """(V, P_ok, J, 3) associated detections of the usable slots, or None (no edges / no Frame / no anchors)."""
         if slots.edges is None or not isinstance(frame, Frame) or self.model.cfg.decoder.anchor_mode == "none":
             return None
-        return gather_anchors([v.poses for v in frame.views], slots.edges[slots.ok], NUM_JOINTS)
+        anchors = gather_anchors([v.poses for v in frame.views], slots.edges[slots.ok], NUM_JOINTS)
+        if slots.poses is None or self.outlier_anchor_px <= 0:
+            return anchors
+        return without_outlier_anchors(frame.cameras, anchors, slots.poses[slots.ok], slots.valid[slots.ok],
+                                       self.outlier_anchor_px)
 
     def _finish(self, frame: Frame | Stage2Inputs, slots: _Slots, anchors: torch.Tensor | None,
                 out: Refinement) -> RefinedPeople:
@@ -157,7 +179,8 @@ class Stage2Refiner:
 
     def _anchored_joints_only(self, cams: Cameras, anchors: torch.Tensor, poses: np.ndarray, valid: np.ndarray,
                               inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Keep Stage II's joints triangulated from >= ``min_anchored_views`` associated detections.
+        """Keep Stage II's joints triangulated from >= ``min_anchored_views`` associated detections that
+        its joint fits (within ``outlier_anchor_px``).
 
         A joint seen in one associated view lies on that view's ray, but its depth along it is
         not measured: it is re-placed on the ray at bone length from its (Stage II) parent, the
@@ -167,7 +190,10 @@ class Stage2Refiner:
         placed); the joints not filled (no associated view) are left to the input fallback.
         """
         min_score = self.model.cfg.decoder.anchor.min_score
-        det = torch.as_tensor(anchors).detach().cpu().double().numpy()  # (V, P, J, 3)
+        anchors = torch.as_tensor(anchors).detach().cpu().double()
+        if self.outlier_anchor_px > 0:  # the anchors that Stage II's own joint does not fit do not count
+            anchors = without_outlier_anchors(cams, anchors, poses, valid, self.outlier_anchor_px)
+        det = anchors.numpy()  # (V, P, J, 3)
         seen = anchored_views(det, min_score)  # (P, J)
         known = valid & (seen >= self.min_anchored_views)
         if not self.complete_single_view:
@@ -180,12 +206,30 @@ class Stage2Refiner:
         return np.where(completed[..., None], completed_poses, poses), known, known | single
 
 
+def without_outlier_anchors(cams: Cameras, anchors: torch.Tensor, poses: np.ndarray, valid: np.ndarray,
+                            max_px: float) -> torch.Tensor:
+    """(V, P, J, 3) ``anchors`` with every joint farther than ``max_px`` from the projection of the
+    person's (P, J, 3) world-mm joint ``poses`` (where ``valid`` (P, J) and in front of the camera) zeroed
+    (score 0: no anchor)."""
+    if anchors.shape[1] == 0:
+        return anchors
+    X = torch.as_tensor(np.nan_to_num(poses), dtype=cams.dtype)
+    uv, depth = cams.project(X)  # (V, P, J, 2), (V, P, J)
+    dist = (anchors[..., :2].to(uv.dtype) - uv).norm(dim=-1)
+    known = torch.as_tensor(valid, dtype=torch.bool)[None] & (depth > 0)
+    outlier = known & (anchors[..., 2] > 0) & (dist > max_px)
+    if not bool(outlier.any()):
+        return anchors
+    return torch.where(outlier[..., None], torch.zeros_like(anchors), anchors)
+
+
 def anchored_views(anchors: torch.Tensor | np.ndarray, min_score: float) -> np.ndarray:
     """(P, J) int: how many views' associated detections have each joint, from (V, P, J, 3) anchors."""
     scores = torch.as_tensor(anchors)[..., 2].detach().cpu().numpy()
     return (scores >= min_score).sum(0)
 
 
-def make_stage2_refiner(checkpoint: str | Path | None = None, threads: int | None = None) -> Stage2Refiner:
+def make_stage2_refiner(checkpoint: str | Path | None = None, threads: int | None = None,
+                        outlier_anchor_px: float = OUTLIER_ANCHOR_PX) -> Stage2Refiner:
     """A :class:`Stage2Refiner` of the checkpoint (default: the shipped one); see :func:`load_stage2`."""
-    return Stage2Refiner(load_stage2(checkpoint), threads)
+    return Stage2Refiner(load_stage2(checkpoint), threads, outlier_anchor_px=outlier_anchor_px)
