@@ -38,7 +38,7 @@ method = make_method("dispose")                              # or "compose", "mv
 pred = method(frames[0])                                     # one frame (live use)
 print(pred.poses.shape, pred.scores.round(2), pred.valid.all(1))   # (P, 15, 3) world mm
 preds, timing = run_method(method, frames, progress=False)   # many frames, batched by 32
-write_predictions("predictions.json", preds, "dispose")
+write_predictions("predictions.json", preds, "dispose", cameras=cams.names)  # names the views
 back = read_predictions("predictions.json")
 
 ev = PoseEvaluator()                                         # against your own ground truth (mm)

@@ -64,3 +64,14 @@ def user_stacklevel() -> int:
                 return level
         frame, level = frame.f_back, level + 1
     return outermost
+
+
+# ours: names a message lists before "and N more" (a calibration may hold ~500 Panoptic cameras)
+MAX_NAMES_LISTED = 12
+
+
+def listed_names(names, limit: int = MAX_NAMES_LISTED) -> str:
+    """``'a', 'b', ... and N more``: at most ``limit`` of ``names`` for a message."""
+    names = [str(n) for n in names]
+    shown = ", ".join(f"'{n}'" for n in names[:limit])
+    return shown + (f" and {len(names) - limit} more" if len(names) > limit else "")

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from dispose.checks import check_choice
-from dispose.errors import DisposeInputError
+from dispose.errors import DisposeInputError, listed_names
 from dispose.geometry import Cameras
 from dispose.geometry.cameras import ROTATION_TOLERANCE, ImageSizeEstimatedWarning, intrinsics_problem, rotation_error
 
@@ -158,7 +158,7 @@ def _select(available: Sequence[str], wanted: Sequence[str] | None, path: Path) 
         return list(available)
     missing = [str(c) for c in wanted if str(c) not in available]
     if missing:
-        raise DisposeInputError(f"camera(s) {missing} not in the file (has {list(available)})", file=path,
+        raise DisposeInputError(f"camera(s) {missing} not in the file (it has {listed_names(available)})", file=path,
                                 field="cameras", fix="choose cameras that exist in the calibration")
     return [str(c) for c in wanted]
 
@@ -506,7 +506,7 @@ def select_cameras(cams: Cameras, wanted: Sequence[str], source: str | Path, fie
     unknown = [c for c in wanted if c not in cams.names]
     if unknown:
         raise DisposeInputError(f"cameras {unknown} are not in the calibration", file=source, field=field,
-                                fix=f"choose among {list(cams.names)}")
+                                fix=f"choose among {listed_names(cams.names)}")
     twice = sorted({c for c in wanted if wanted.count(c) > 1})
     if twice:
         raise DisposeInputError(f"cameras {twice} are listed more than once", field=field,

@@ -61,11 +61,20 @@ class ViewDetections:
         NaN or inf value is stored as missing (0, 0, 0), as every method reads NaN."""
         poses = self.poses
         if not isinstance(poses, np.ndarray) or poses.dtype not in (np.float32, np.float64):
+            fix = "give an (N, 15, 3) array of (x px, y px, score)"
             try:
-                poses = np.asarray(poses.detach().cpu() if hasattr(poses, "detach") else poses, dtype=np.float64)
+                raw = np.asarray(poses.detach().cpu() if hasattr(poses, "detach") else poses)
             except (TypeError, ValueError) as e:
                 raise DisposeInputError(f"poses are not numeric ({e})", field="ViewDetections.poses",
-                                        fix="give an (N, 15, 3) array of (x px, y px, score)") from None
+                                        fix=fix) from None
+            if raw.size and raw.dtype.kind not in "iufO":  # complex, bool, strings, dates: not coordinates
+                raise DisposeInputError(f"poses are {raw.dtype} values, not real numbers",
+                                        field="ViewDetections.poses", fix=fix)
+            try:
+                poses = raw.astype(np.float64)
+            except (TypeError, ValueError) as e:
+                raise DisposeInputError(f"poses are not numeric ({e})", field="ViewDetections.poses",
+                                        fix=fix) from None
         if poses.size == 0:
             poses = poses.reshape(0, NUM_POSE_JOINTS, 3)
         if poses.ndim != 3 or poses.shape[1:] != (NUM_POSE_JOINTS, 3):

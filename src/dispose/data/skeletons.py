@@ -123,16 +123,36 @@ def _gather(src: np.ndarray, table) -> np.ndarray:
     return np.stack(out, axis=-2)
 
 
+def _keypoint_array(poses, js: JointSet) -> np.ndarray:
+    """``poses`` as a float (*, J, C) array of ``js``'s J joints with C >= 3 (coordinates, then the score);
+    an empty input (a camera without detections: ``[]``) is a (0, J, 3) array."""
+    fix = f"pass an (N, {js.num_joints}, 3) array of (x px, y px, score) per detection ({js.name} order)"
+    try:
+        arr = np.asarray(poses, dtype=np.float64)
+    except (TypeError, ValueError) as e:  # ragged lists, strings
+        raise DisposeInputError(f"{js.name} keypoints are not a numeric array ({e})", field="keypoints",
+                                fix=fix) from None
+    if arr.size == 0 and arr.ndim < 3:
+        return np.zeros((0, js.num_joints, 3))
+    if arr.ndim < 2 or arr.shape[-2] != js.num_joints:
+        raise DisposeInputError(f"{js.name} poses must have {js.num_joints} joints, got shape {arr.shape}",
+                                field="keypoints", fix=fix)
+    if arr.shape[-1] < 3:
+        raise DisposeInputError(f"{js.name} keypoints have {arr.shape[-1]} values per joint (shape {arr.shape}): "
+                                "no score channel", field="keypoints",
+                                fix="append each joint's score as the last value, e.g. np.concatenate([kp, "
+                                    "np.ones(kp.shape[:-1] + (1,))], -1) for keypoints without scores")
+    return arr
+
+
 def to_panoptic15(poses: np.ndarray, joint_set: str) -> np.ndarray:
-    """Convert ``(*, J, C)`` poses with confidence in the last channel to Panoptic-15 ``(*, 15, C)``.
+    """Convert ``(*, J, C)`` poses (C >= 3: coordinates, confidence in the last channel) to Panoptic-15
+    ``(*, 15, C)``; an empty input (``[]``) gives (0, 15, 3).
 
     Supported sources: ``panoptic15``, ``coco17``, ``body25``.
     """
-    poses = np.asarray(poses, dtype=np.float64)
     js = get_joint_set(joint_set)
-    if poses.shape[-2] != js.num_joints:
-        raise DisposeInputError(f"{joint_set} poses must have {js.num_joints} joints, got shape {poses.shape}",
-                                field="keypoints", fix=f"pass poses of shape (*, {js.num_joints}, C)")
+    poses = _keypoint_array(poses, js)
     if js.name == "panoptic15":
         return poses.copy()
     if js.name == "body25":
@@ -148,10 +168,7 @@ def to_face5(poses: np.ndarray, joint_set: str) -> np.ndarray | None:
 
     ``body25`` and ``coco17`` have them; ``panoptic15`` has no eyes or ears (None).
     """
-    poses = np.asarray(poses, dtype=np.float64)
     js = get_joint_set(joint_set)
-    if poses.shape[-2] != js.num_joints:
-        raise DisposeInputError(f"{joint_set} poses must have {js.num_joints} joints, got shape {poses.shape}",
-                                field="keypoints", fix=f"pass poses of shape (*, {js.num_joints}, C)")
+    poses = _keypoint_array(poses, js)
     table = {"body25": _BODY25_TO_FACE5, "coco17": _COCO17_TO_FACE5}.get(js.name)
     return None if table is None else poses[..., list(table), :].copy()

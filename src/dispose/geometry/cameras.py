@@ -92,6 +92,9 @@ DOWN_LOOKING_COS = 0.9
 # on some axis, and within SWAPPED_SIZE_NEAR of it on both axes with width and height exchanged, means an
 # image size given as [height, width] (real cameras: within ~0.05; Shelf, Campus, Panoptic: < 0.03)
 SWAPPED_SIZE_OFF = 0.25
+# ours: a principal point farther than this share of the image size from the centre (in the outer 10 % or
+# outside the image) means K does not belong to that image size (another resolution, normalised units)
+PRINCIPAL_POINT_MAX_OFF = 0.4
 SWAPPED_SIZE_NEAR = 0.1
 
 
@@ -180,11 +183,25 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
                       "dispose expects a z-up world (the completion of joints seen in one view and the anatomy "
                       "checks use it); rotate the calibration so that z points up (docs/conventions.md), "
                       "unless these cameras are mounted on their side (portrait)", stacklevel=user_stacklevel())
+    off_image = [v for v in range(K.shape[0]) if v not in swapped
+                 and float((K[v, :2, 2] / image_size[v] - 0.5).abs().max()) > PRINCIPAL_POINT_MAX_OFF]
+    if off_image:
+        v = off_image[0]
+        listed = ", ".join(f"'{names[i]}'" for i in off_image)
+        warnings.warn(f"{source + ': ' if source else ''}camera(s) {listed}: the principal point (e.g. "
+                      f"({float(K[v, 0, 2]):.4g}, {float(K[v, 1, 2]):.4g}) px of '{names[v]}') lies at or beyond the edge of "
+                      f"its {int(image_size[v, 0])} x {int(image_size[v, 1])} image: is K for another image resolution "
+                      "(scale fx, fy, cx, cy with the image), or normalised (multiply by the image size)? dispose "
+                      "reads K in pixels of the detections' images", stacklevel=user_stacklevel())
     spread = camera_spread_mm(R, t)
     if spread < MIN_CAMERA_SPREAD_MM:
+        if float(t.norm(dim=1).max()) < MIN_CAMERA_SPREAD_MM:
+            cause = "are the translations in metres or centimetres? dispose expects millimetres (docs/formats.md)"
+        else:  # the translations are far apart, the centres -R^T t are not: camera-to-world poses
+            cause = ("are R and t camera-to-world (t the camera centre)? dispose expects world-to-camera, "
+                     "x_cam = R x_world + t: give R^T and -R^T t instead (docs/conventions.md)")
         warnings.warn(f"{source + ': ' if source else ''}the camera centres lie within {spread:.3g} mm of their mean: "
-                      "are the translations in metres or centimetres? dispose expects millimetres "
-                      "(docs/formats.md)", stacklevel=user_stacklevel())
+                      f"{cause}", stacklevel=user_stacklevel())
 
 
 def _as_tensor(value, name: str, dtype: torch.dtype, source: str) -> torch.Tensor:
@@ -271,6 +288,9 @@ class Cameras:
         like [height, width] (:func:`size_looks_swapped`), and (:class:`ImageSizeEstimatedWarning`) when no
         size is given.
         """
+        if dtype not in (torch.float32, torch.float64):
+            raise DisposeInputError(f"dtype {dtype} is not supported", field="dtype",
+                                    fix="use torch.float64 (the default) or torch.float32")
         K = _as_tensor(K, "K", dtype, source)
         V = K.shape[0] if K.ndim == 3 else 0  # V = 0 never matches: the shape error below
         _need_shape(K, (V, 3, 3), "K", source, "one 3x3 K per camera, stacked: np.stack([K0, K1, ...])")

@@ -43,14 +43,25 @@ class RunTiming:
 IN_MEMORY = "in-memory detections"  # how the range warnings name frames built in Python (empty Frame.meta)
 
 
+def _sequence_of(items, kind: type, name: str, example: str) -> list:
+    """``items`` as a list, refusing one ``kind`` object given where a sequence of them is expected."""
+    if isinstance(items, kind):
+        raise DisposeInputError(f"{name} must be a sequence of {kind.__name__}, got one {kind.__name__}", field=name,
+                                fix=f"pass a list, e.g. {example}")
+    return list(items)
+
+
 def check_in_memory_inputs(frames: Sequence[Frame]) -> None:
     """The file readers' range warnings (normalised coordinates, points far outside the image,
     percentage scores; :func:`~dispose.data.user_detections.check_detection_ranges`) for frames built
     in Python, which no reader checked (their ``meta`` is empty), once per camera rig."""
-    rigs: dict[tuple[str, ...], list[Frame]] = {}
+    frames = _sequence_of(frames, Frame, "frames", "check_in_memory_inputs([frame])")
+    rigs: dict[tuple, list[Frame]] = {}
     for f in frames:  # a frame whose views do not match its cameras is left to the method's clear error
         if not f.meta and len(f.views) == f.cameras.num_views:
-            rigs.setdefault(tuple(f.cameras.names), []).append(f)  # cameras rebuilt per frame: one rig
+            # cameras rebuilt per frame are one rig; rigs of the default names "0".."V-1" differ in their sizes
+            key = (tuple(f.cameras.names), tuple(f.cameras.image_size.reshape(-1).tolist()))
+            rigs.setdefault(key, []).append(f)
     for group in rigs.values():
         check_detection_ranges(group, group[0].cameras, IN_MEMORY, stacklevel=4)
 
@@ -227,6 +238,8 @@ def warn_about_result(frames: Sequence[Frame], preds: Sequence[FramePrediction])
     (:func:`warn_if_nobody_found`), far fewer people found than the detections suggest
     (:func:`warn_if_few_people_found`), cameras whose detections went unused (:func:`warn_unused_cameras`) or
     fit the people's reprojection much worse than the others' (:func:`warn_misfit_cameras`)."""
+    frames = _sequence_of(frames, Frame, "frames", "warn_about_result([frame], [pred])")
+    preds = _sequence_of(preds, FramePrediction, "preds", "warn_about_result([frame], [pred])")
     warn_if_nobody_found(frames, preds)
     warn_if_few_people_found(frames, preds)
     warn_unused_cameras(frames, preds)
@@ -335,6 +348,7 @@ def assign_tracks(preds: Sequence[FramePrediction], cfg: TrackingConfig = Tracki
                   ) -> list[FramePrediction]:
     """``preds`` (frames of one recording) with ``track`` set: each person's identity across the frames
     (:func:`dispose.solvers.tracking.track_people`)."""
+    preds = _sequence_of(preds, FramePrediction, "preds", "assign_tracks([pred])")
     ids = track_people([p.frame for p in preds], [p.poses for p in preds], [p.valid for p in preds], cfg)
     return [replace(p, track=t) for p, t in zip(preds, ids)]
 
