@@ -168,3 +168,16 @@ def test_a_frame_without_people_reads_back_with_an_empty_detections_array(tmp_pa
     assert back[0].detections.tolist() == [[0, 1]] and back[1].detections.shape == (0, 2)
     write_predictions(path, [_one_person(None), FramePrediction.empty(1)], "mvpose", ["a", "b"])
     assert all(p.detections is None for p in read_predictions(path))
+
+
+def test_most_cameras_unused_are_all_named():
+    """Three of five cameras unused (their centres given as t, a fresh-user audit): the median camera is one of
+    them, so the median rule named none; the second best-used camera is the reference."""
+    from dispose.data.user_detections import poorly_used_cameras
+    names = ["a", "b", "c", "d", "e"]
+    frames = np.full(5, 12)
+    bad = poorly_used_cameras(names, np.array([25, 23, 0, 0, 1]), np.full(5, 27), frames, people=np.full(5, 19))
+    assert [b[0] for b in bad] == ["c", "d", "e"]
+    assert poorly_used_cameras(names, np.array([25, 23, 22, 21, 24]), np.full(5, 27), frames) == []
+    # two cameras: a person needs both, so one unused camera means nobody found (another warning)
+    assert poorly_used_cameras(names[:2], np.array([25, 0]), np.full(2, 27), frames[:2]) == []

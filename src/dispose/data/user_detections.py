@@ -321,40 +321,47 @@ def scale_hint(torso: float | None) -> str:
 
 
 # ours (poorly_used_cameras): a camera of which people use a share of the detections (in the frames
-# where people were found) below this fraction of the median camera's share does not fit the rest of
-# the rig (fitting cameras on Shelf: 0.76-0.90 of their detections, on Panoptic 0.96-1.0; a rescaled K or
-# swapped detection files: 0.0-0.2)
+# where people were found) below this fraction of the second best-used camera's share does not fit the rest
+# of the rig (fitting cameras on Shelf: 0.76-0.90 of their detections, on Panoptic 0.96-1.0; a rescaled K or
+# swapped detection files: 0.0-0.2). The second best, not the median: every person needs two cameras, and
+# the median camera is itself unused when most of the rig does not fit (3 of 5 cameras with their centres
+# given as t: no warning with the median)
 UNUSED_CAMERA_RATIO = 0.5
 UNUSED_CAMERA_MIN_FRAMES = 5  # ours: ... over at least this many frames with its detections and people found
 
 
 def poorly_used_cameras(names: Sequence[str], used: np.ndarray, detections: np.ndarray, frames: np.ndarray,
                         people: np.ndarray | None = None) -> list[tuple[str, int, int, float]]:
-    """``(name, used, detections, median share)`` of each camera whose detections people use much less
+    """``(name, used, detections, reference share)`` of each camera whose detections people use much less
     than the other cameras': ``used`` of its ``detections`` (V,) in the ``frames`` (V,) where it had
-    detections and people were found, a share below :data:`UNUSED_CAMERA_RATIO` x the median
+    detections and people were found, a share below :data:`UNUSED_CAMERA_RATIO` x the second best-used
     camera's share, over at least :data:`UNUSED_CAMERA_MIN_FRAMES` frames. ``people``: how many
     people were found in those frames (V,); a camera that most of them use (it sees onlookers the
-    others do not) is not named: its used detections are also below the ratio of the median share."""
+    others do not) is not named: its used detections are also below the ratio of the reference share."""
     used = np.asarray(used, float)
     share = used / np.maximum(np.asarray(detections, float), 1.0)
     counted = np.asarray(frames) >= UNUSED_CAMERA_MIN_FRAMES
     if counted.sum() < 2:
         return []
-    median = float(np.median(share[counted]))
-    low = counted & (share < UNUSED_CAMERA_RATIO * median)
+    reference = _second_largest(share[counted])
+    low = counted & (share < UNUSED_CAMERA_RATIO * reference)
     if people is not None:
         reach = used / np.maximum(np.asarray(people, float), 1.0)  # share of the people that use the camera
-        low &= reach < UNUSED_CAMERA_RATIO * float(np.median(reach[counted]))
-    return [(n, int(u), int(d), median) for n, u, d, bad in zip(names, used, detections, low) if bad]
+        low &= reach < UNUSED_CAMERA_RATIO * _second_largest(reach[counted])
+    return [(n, int(u), int(d), reference) for n, u, d, bad in zip(names, used, detections, low) if bad]
+
+
+def _second_largest(values: np.ndarray) -> float:
+    """The second largest of >= 2 values."""
+    return float(np.sort(values)[-2])
 
 
 def unused_cameras_text(bad: Sequence[tuple[str, int, int, float]], done: str = "triangulated") -> str:
     """The warning about the cameras of :func:`poorly_used_cameras` (``done``: what became of the people)."""
     listed = ", ".join(f"{name} ({used} of its {n} detections)" for name, used, n, _ in bad)
     swapped = " (two cameras: are their files swapped?)" if len(bad) == 2 else ""
-    return (f"people use few detections of camera(s) {listed}, where a typical camera of this rig has "
-            f"{100 * bad[0][3]:.0f} % of its detections used, so the people are {done} (mostly) without them: unless "
+    return (f"people use few detections of camera(s) {listed}, where the well-used cameras of this rig have "
+            f"{100 * bad[0][3]:.0f} % or more of their detections used, so the people are {done} (mostly) without them: unless "
             "that camera sees many people the others do not (e.g. onlookers outside the capture area), check its "
             f"calibration (K, R and t, image size, distortion) and that its detection file is its own{swapped}")
 
