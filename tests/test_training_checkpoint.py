@@ -138,6 +138,21 @@ def test_keep_last_and_latest(tmp_path):
     assert ckpt.load_latest(tmp_path / "nothing") is None
 
 
+def test_a_damaged_latest_checkpoint_resumes_from_the_one_before(tmp_path):
+    """A checkpoint damaged on disk after it was written (a truncated file) blocked --resume; the newest readable
+    one is taken instead, with a warning; with none readable, the newest one's error."""
+    net = _net()
+    for step in (10, 20):
+        ckpt.save_checkpoint(tmp_path, step, net, extra={"step": step})
+    model = tmp_path / "step_00000020" / ckpt.MODEL_FILE
+    model.write_bytes(model.read_bytes()[:100])
+    with pytest.warns(UserWarning, match="step_00000020 cannot be read .* resuming from step_00000010"):
+        assert ckpt.load_latest(tmp_path).step == 10
+    (tmp_path / "step_00000010" / ckpt.STATE_JSON_FILE).write_text("{broken")
+    with pytest.raises(DisposeInputError, match="cannot read weights"):
+        ckpt.load_latest(tmp_path)
+
+
 def test_interrupted_save_leaves_previous_checkpoint(tmp_path, monkeypatch):
     net = _net()
     ckpt.save_checkpoint(tmp_path, 1, net, extra={"v": 1})

@@ -273,6 +273,26 @@ def test_resume_keeps_the_recording_and_refuses_changed_settings(tmp_path, capsy
     assert "trained 1 new step (4 in total)" in capsys.readouterr().out
 
 
+def test_resume_refuses_a_changed_or_missing_recording(tmp_path):
+    """The run's digest of the files' names and sizes: a detection file that grew is refused (it trained on
+    without a word before), a recording that is gone is named with the flags that find it again."""
+    calib, dets = _recording(tmp_path, frames=4)
+    cfg = _config_file(tmp_path, STAGE1_CFG, "cfg1.yaml")
+    assert cli_run(_args(tmp_path, config=cfg, steps=2, calibration=str(calib), detections=str(dets))) == 0
+    assert stage1_config(_args(tmp_path, steps=3, resume=True)).train.max_steps == 3  # unchanged: fine
+    first = sorted(dets.iterdir())[0]
+    original = first.read_bytes()
+    first.write_bytes(original + b"\n")
+    with pytest.raises(DisposeInputError, match="files changed since the run started") as e:
+        stage1_config(_args(tmp_path, steps=3, resume=True))
+    assert e.value.field == "--detections"
+    first.write_bytes(original)
+    dets.rename(tmp_path / "elsewhere")
+    with pytest.raises(DisposeInputError, match="not at .* any more") as e:
+        stage1_config(_args(tmp_path, steps=3, resume=True))
+    assert "--calibration and --detections at its new place" in str(e.value)
+
+
 def test_resume_of_a_fine_tuned_run_needs_no_init(tmp_path):
     args = _args(tmp_path, stage="stage2", config=_config_file(tmp_path, STAGE2_CFG, "cfg2.yaml"), steps=1,
                  init="shipped")

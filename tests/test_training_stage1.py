@@ -188,7 +188,11 @@ def test_cli_train_records_oracle_labels_and_resumes(tmp_path, capsys):
     args.steps, args.resume = 3, True
     capsys.readouterr()
     assert cli_run(args) == 0
-    assert "trained 1 new step (3 in total)" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "trained 1 new step (3 in total)" in out
+    # a longer run re-fits the cosine (a warm restart at the resume step): said, with the rates
+    assert "the run was set for 2 steps; its learning-rate schedule is re-fitted to 3" in out
+    assert "the rate at step 2 goes from" in out
     assert (run / "checkpoints" / "step_00000003").is_dir() and (run / "stage1_data_cache.safetensors").is_file()
 
 

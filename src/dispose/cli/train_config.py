@@ -56,6 +56,26 @@ def with_files_digest(cfg, saved):
     return replace(cfg, data=replace(cfg.data, recording=replace(rec, files_digest=digest)))
 
 
+def check_recording_unchanged(cfg, out: Path) -> None:
+    """A resumed run on a recording must find its files where the run says and as they were when it
+    started (:func:`recording_files_digest`: the files' names and sizes); a run that recorded no digest
+    is not checked."""
+    rec = cfg.data.recording
+    if not rec.enabled or not rec.files_digest:
+        return
+    for path, flag in ((rec.calibration, "--calibration"), (rec.detections, "--detections")):
+        if not Path(path).exists():
+            raise DisposeInputError(f"the run's recording is not at {path} any more", file=out, field=flag,
+                                    fix="pass --calibration and --detections at its new place (the same files are "
+                                        "accepted), or start a new --out")
+    from dispose.data.recording import recording_files_digest
+    if recording_files_digest(rec.calibration, rec.detections, rec.cameras, rec.setup) != rec.files_digest:
+        raise DisposeInputError(f"the recording's files changed since the run started (the calibration or the "
+                                f"detection files in {rec.detections} differ in names or sizes)", file=out,
+                                field="--detections",
+                                fix="restore the files the run started with, or train on the new ones in a new --out")
+
+
 def merge(base: dict, override: dict) -> dict:
     """``base`` with the keys of ``override`` replaced, recursively for nested mappings."""
     out = dict(base)
@@ -220,6 +240,15 @@ def saved_run_config(cls, out: Path):
         raise
 
 
+def saved_step(out: Path) -> int | None:
+    """The step of the latest checkpoint of the run folder ``out`` (None without one)."""
+    from dispose.training.checkpoint import latest_checkpoint
+    from dispose.training.loop import CHECKPOINT_DIR
+    folder = Path(out) / CHECKPOINT_DIR
+    step = latest_checkpoint(folder) if folder.is_dir() else None
+    return None if step is None else int(step.name[5:])
+
+
 def _refuse_other_stage(cls, out: Path, path: Path) -> None:
     """Raise a plain error when ``path`` (a checkpoint's config that ``cls`` cannot read) is the other
     stage's run config."""
@@ -296,13 +325,21 @@ def config_sets(path: str | None, keys: tuple[str, ...]) -> bool:
     return True
 
 
-def _steps(train, steps: int | None, shorten_warmup: bool, new_run: bool, stage: str):
+def _steps(train, steps: int | None, shorten_warmup: bool, new_run: bool, stage: str,
+           resume_step: int | None = None):
     """``--steps``: with ``shorten_warmup`` (a new Stage I run whose config does not give the warmup) the
     warmup is also shortened to <= ``WARMUP_SHARE`` of the steps, and a line says so; otherwise it is kept,
     with a warning when a new run's warmup outlasts it. ``stage``: the command's (``all`` takes no
-    ``--config``: the hints say to train the stages one by one)."""
+    ``--config``: the hints say to train the stages one by one). A resumed run (``resume_step``: its saved
+    step) whose length changes says how its cosine schedule moves."""
     if steps is None:
         return train
+    if not new_run and steps != train.max_steps and resume_step is not None:
+        from dispose.training.schedule import lr_factor
+        before, after = (train.optim.lr * lr_factor(resume_step, train.optim, n) for n in (train.max_steps, steps))
+        print(f"--steps {steps}: the run was set for {train.max_steps} steps; its learning-rate schedule is re-fitted "
+              f"to {steps} (as if it had started with --steps {steps}): the rate at step {resume_step} goes from "
+              f"{before:.3g} to {after:.3g}")
     wanted = train.optim.warmup_steps
     how = ("in --config" if stage != "all" else
            "in --config, training the stages one by one (`train all` takes no --config)")
@@ -313,7 +350,8 @@ def _steps(train, steps: int | None, shorten_warmup: bool, new_run: bool, stage:
         return replace(train, max_steps=steps)
     warmup = min(wanted, max(int(steps * WARMUP_SHARE), 1))
     if warmup < wanted:
-        print(f"--steps {steps}: the warmup is {warmup} steps ({WARMUP_SHARE:.0%} of the run; the default is {wanted}: "
+        print(f"--steps {steps}: the warmup is {warmup} step{'' if warmup == 1 else 's'} ({WARMUP_SHARE:.0%} of the run; "
+              f"the default is {wanted}: "
               f"set train.optim.warmup_steps {how} to choose it)")
     return replace(train, max_steps=steps, optim=replace(train.optim, warmup_steps=warmup))
 
@@ -332,7 +370,8 @@ def stage1_config(args, out: Path | None = None):
     if recording is not None:
         data = replace(data, recording=recording)
     new_run = saved is None
-    train = _steps(cfg.train, args.steps, new_run and not config_sets(args.config, WARMUP_KEY), new_run, args.stage)
+    train = _steps(cfg.train, args.steps, new_run and not config_sets(args.config, WARMUP_KEY), new_run, args.stage,
+                   saved_step(out) if saved is not None else None)
     if args.seed is not None:
         train = replace(train, seed=args.seed)
         data = replace(data, seed=args.seed)
@@ -343,6 +382,7 @@ def stage1_config(args, out: Path | None = None):
                             saved)
     if saved is not None:
         check_resume(saved, cfg, out)
+        check_recording_unchanged(cfg, out)
     return cfg
 
 
@@ -358,10 +398,12 @@ def stage2_config(args, out: Path | None = None):
     if getattr(args, "roots", None) is not None:
         cfg = replace(cfg, root_source=args.roots)
     # Stage II keeps its warmup (50 steps by default, Stage2TrainConfig)
-    cfg = replace(cfg, train=_steps(cfg.train, args.steps, False, saved is None, args.stage))
+    cfg = replace(cfg, train=_steps(cfg.train, args.steps, False, saved is None, args.stage,
+                                    saved_step(out) if saved is not None else None))
     if args.seed is not None:
         cfg = replace(cfg, train=replace(cfg.train, seed=args.seed))
     cfg = with_files_digest(with_labels_digest(with_init(cfg, args, "stage2"), saved), saved)
     if saved is not None:
         check_resume(saved, cfg, out)
+        check_recording_unchanged(cfg, out)
     return cfg

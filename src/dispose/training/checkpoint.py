@@ -27,6 +27,7 @@ import json
 import os
 import shutil
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -258,9 +259,25 @@ def latest_checkpoint(directory: str | Path) -> Path | None:
 
 
 def load_latest(directory: str | Path) -> CheckpointState | None:
-    """Read the newest complete checkpoint of ``directory``; None if it holds none."""
-    path = latest_checkpoint(directory)
-    return None if path is None else load_checkpoint(path)
+    """Read the newest complete checkpoint of ``directory``; None if it holds none. A checkpoint that
+    cannot be read (damaged on disk after it was written) is skipped with a warning for the newest older
+    one that can; when none can, the newest one's error is raised."""
+    latest = latest_checkpoint(directory)
+    if latest is None:
+        return None
+    older = [p for p in reversed(list_checkpoints(directory)) if p != latest and int(p.name[5:]) < int(latest.name[5:])]
+    first_error: DisposeInputError | None = None
+    for path in [latest, *older]:
+        try:
+            state = load_checkpoint(path)
+        except DisposeInputError as e:
+            first_error = first_error or e
+            continue
+        if path != latest:
+            warnings.warn(f"{latest} cannot be read ({first_error}); resuming from {path.name}, the newest "
+                          "checkpoint that can (the steps after it are trained again)", stacklevel=2)
+        return state
+    raise first_error
 
 
 def migrate_keys(state: Mapping[str, torch.Tensor], renames: Mapping[str, str] | None = None,
