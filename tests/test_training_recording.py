@@ -306,7 +306,7 @@ def test_trained_text_for_a_run_with_nothing_left():
     from types import SimpleNamespace
 
     from dispose.cli.train import trained_text
-    assert "nothing to train" in trained_text(SimpleNamespace(steps=4, start_step=4))
+    assert "already trained: the run has its 4 steps" in trained_text(SimpleNamespace(steps=4, start_step=4))
 
 
 def test_stage1_cache_notices_changed_recording_files(tmp_path):

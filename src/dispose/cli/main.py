@@ -155,7 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reading_options(p, "with a recording: ")
     p.add_argument("--frames", default=None,
                    help="the recording's frames START:STOP to train on (the detection files' own frame "
-                        "indices; BODY25 text: 0 = the files' first frame; default: all)")
+                        "indices; BODY25 text: 0 = the files' first frame, or the number given by --first-frame; "
+                        "default: all)")
     p.add_argument("--synthetic-share", type=float, default=None, metavar="S",
                    help="with a recording: share S in [0, 1) of training frames from synthetic scenes (default 0)")
     p.add_argument("--pseudo-labels", default=None, metavar="LABELS",

@@ -40,7 +40,8 @@ def trained_text(summary) -> str:
     new = summary.steps - summary.start_step
     if new == 0:
         n = summary.steps
-        return f"nothing to train: the run already has {n} step{'' if n == 1 else 's'} (pass --steps above {n})"
+        return (f"already trained: the run has its {n} step{'' if n == 1 else 's'} (to train it longer, resume it with "
+                f"a --steps above {n})")
     return f"trained {new} new step{'' if new == 1 else 's'} ({summary.steps} in total)"
 
 
