@@ -1,0 +1,36 @@
+"""``dispose predict`` from files as a user writes them, on real Panoptic geometry: the Panoptic calibration
+JSON (cm, y-down world, lens distortion) and one COCO results file per camera. The 3D poses must match the
+ground truth in the z-up millimetre world that the dataset loader uses."""
+from __future__ import annotations
+
+import numpy as np
+
+from coco_helpers import p15_to_coco
+
+from dispose.cli.datasets import load_dataset_frames
+from dispose.cli.main import main
+from dispose.data.coco import write_coco_detections
+from dispose.pipeline.output import read_predictions
+
+
+def test_predict_on_panoptic_calibration_and_coco_files_matches_ground_truth(data_root, tmp_path):
+    sequence = data_root / "panoptic" / "160906_band1"
+    frames, _ = load_dataset_frames("panoptic", str(sequence), None, 0)  # detections through the true distortion
+    frames = frames[:5]
+    cams = frames[0].cameras
+    assert np.abs(cams.dist.numpy()).max() > 0.1  # a real lens distortion to undo
+    write_coco_detections(tmp_path / "dets", cams.names,
+                          {f.index: [p15_to_coco(v.poses) for v in f.views] for f in frames})
+    calibration = next(sequence.glob("calibration_*.json"))
+    out = tmp_path / "poses.json"
+    assert main(["predict", "--calibration", str(calibration), "--setup", "CMU0", "--detections",
+                 str(tmp_path / "dets"), "--out", str(out), "--method", "mvpose"]) == 0
+    preds = read_predictions(out)
+    assert [p.frame for p in preds] == [f.index for f in frames]
+    errors = []
+    for frame, pred in zip(frames, preds):
+        assert len(pred.poses) == frame.gt.num_people
+        d = np.linalg.norm(pred.poses[:, None] - frame.gt.poses[None], axis=-1)  # (P, G, J) mm
+        for p, g in enumerate(d.mean(-1).argmin(1)):
+            errors.append(d[p, g][pred.valid[p] & frame.gt.visible[g]])
+    assert np.concatenate(errors).mean() < 25.0  # 14 mm measured (distortion left out: 35 mm, docs/results.md)
