@@ -395,7 +395,8 @@ def test_a_wrong_checkpoint_is_refused_before_the_data_is_read(tmp_path, capsys)
     base = ["predict", "--calibration", str(calib), "--detections", str(tmp_path / "none"), "--out",
             str(tmp_path / "p.json")]
     cases = [(["--checkpoint", str(calib)], "field '--checkpoint': not a checkpoint's weights"),
-             (["--stage2-checkpoint", str(tmp_path / "missing")], "field '--stage2-checkpoint': no Stage II weights"),
+             (["--stage2-checkpoint", str(tmp_path / "missing")], "field '--stage2-checkpoint': no such file"),
+             (["--stage2-checkpoint", str(tmp_path)], "field '--stage2-checkpoint': no Stage II weights"),
              (["--method", "mvpose+stage2", "--checkpoint", str(calib)], "field '--checkpoint': not a checkpoint's"),
              (["--method", "mvpose", "--checkpoint", str(calib)], "training-free and takes no checkpoint")]
     for extra, message in cases:

@@ -300,3 +300,72 @@ def test_every_shipped_config_loads():
         cls = {"stage1": Stage1TrainConfig, "stage2": Stage2TrainConfig}[path.name.split("_")[0]]
         cfg = load_overrides(cls, str(path))
         assert config_from_dict(cls, config_to_dict(cfg)) == cfg
+
+
+@pytest.mark.parametrize("text, where", [
+    ("model:\n  decode: [1\n train: x\n", "line 3, column 7"),
+    ("a: b: c\n", "line 1, column 5"),
+    ("model:\n  a: 1\n b: 2\n", "line 3, column 2"),
+    ("\tx: 1\n", "line 1, column 1"),
+])
+def test_malformed_yaml_is_one_line_naming_file_line_and_column(tmp_path, text, where):
+    from dispose.configio import read_yaml
+    (tmp_path / "c.yaml").write_text(text)
+    with pytest.raises(DisposeInputError) as info:
+        read_yaml(tmp_path / "c.yaml", field="--config")
+    message = str(info.value)
+    assert "\n" not in message and "<unicode string>" not in message
+    assert message.startswith(f"{tmp_path / 'c.yaml'}: field '--config': invalid YAML at {where}: ")
+    assert info.value.fix
+    with pytest.raises(DisposeInputError, match=where):  # load_config reads it the same way
+        load_config(_Outer, tmp_path / "c.yaml")
+
+
+def test_read_yaml_names_a_missing_file_a_folder_and_a_non_mapping_with_a_fix(tmp_path):
+    from dispose.configio import read_yaml
+    cases = [(tmp_path / "nothere.yaml", "config file not found"), (tmp_path, "is a folder")]
+    (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
+    cases.append((tmp_path / "list.yaml", "must be a YAML mapping, got list"))
+    for path, message in cases:
+        with pytest.raises(DisposeInputError, match=message) as info:
+            read_yaml(path, field="--config")
+        assert info.value.field == "--config" and info.value.fix and info.value.file == str(path)
+    (tmp_path / "empty.yaml").write_text("")
+    assert read_yaml(tmp_path / "empty.yaml") == {}
+    assert read_yaml(tmp_path / "list.yaml", mapping=False) == [1, 2]
+
+
+def test_a_key_of_the_other_stage_is_named_as_such():
+    """A Stage II key in a Stage I run config (or the reverse), or a model config given as a run config,
+    says which config the key belongs to instead of only suggesting a near key of this one."""
+    from dispose.training.stage1 import Stage1TrainConfig
+    from dispose.training.stage2 import Stage2TrainConfig
+    cases = [(Stage1TrainConfig, {"model": {"decoder": {}}}, "'model.decoder' is a Stage II setting",
+              "dispose train stage2 --config", "did you mean 'decode'"),
+             (Stage2TrainConfig, {"model": {"denoiser": {}}}, "'model.denoiser' is a Stage I setting",
+              "dispose train stage1 --config", "did you mean 'encoder'"),
+             (Stage2TrainConfig, {"data": {"people": [1, 2]}}, "'data.people' is a Stage I setting", "stage1", ""),
+             (Stage1TrainConfig, {"encoder": {}, "decoder": {}}, "'decoder' is a key of a Stage II model config",
+              "takes a Stage I run config", ""),
+             (Stage1TrainConfig, {"denoiser": {}}, "'denoiser' is a key of the Stage I model config",
+              "indent it under `model:`", "")]
+    for cls, data, message, fix, guess in cases:
+        with pytest.raises(DisposeInputError) as info:
+            config_from_dict(cls, data, file="c.yaml")
+        assert message in info.value.message and fix in info.value.fix and guess in info.value.fix, data
+        assert "valid keys here" in info.value.fix
+    with pytest.raises(DisposeInputError, match="did you mean 'decode'") as info:  # a typo stays a typo
+        config_from_dict(Stage1TrainConfig, {"model": {"decod": {}}})
+    assert "Stage II" not in str(info.value)
+
+
+def test_the_other_stage_keys_follow_the_configs():
+    """Every key of one stage's run config that the other lacks is named, at the level where they part."""
+    from dispose.training.config_keys import key_paths, other_stage_keys
+    from dispose.training.stage1 import Stage1TrainConfig
+    from dispose.training.stage2 import Stage2TrainConfig
+    one, two = key_paths(Stage1TrainConfig), key_paths(Stage2TrainConfig)
+    for stage, own, other in (("stage1", one, two), ("stage2", two, one)):
+        named = other_stage_keys(stage)
+        assert not set(named) & own
+        assert {k for k in other - own if k.rpartition(".")[0] in own or "." not in k} <= set(named)

@@ -66,8 +66,16 @@ def test_bad_checkpoint_paths(tmp_path):
     with pytest.raises(DisposeInputError, match="no Stage I checkpoint"):
         resolve_checkpoint(tmp_path)
     (tmp_path / "w.safetensors").write_bytes(b"")
+    with pytest.raises(DisposeInputError, match="the file is damaged"):  # said first, whatever lies beside it
+        resolve_checkpoint(tmp_path / "w.safetensors")
+    import safetensors.torch
+    import torch
+    safetensors.torch.save_file({"x": torch.zeros(2)}, str(tmp_path / "w.safetensors"))
     with pytest.raises(DisposeInputError, match="no config YAML"):
         resolve_checkpoint(tmp_path / "w.safetensors")
+    with pytest.raises(DisposeInputError, match="no such file or folder") as e:
+        resolve_checkpoint(tmp_path / "nothere", flag="--init")
+    assert e.value.field == "--init"
 
 
 def _exported_stage2(tmp_path, scale: float):

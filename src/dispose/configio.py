@@ -54,32 +54,41 @@ def changed_keys(before: Any, after: Any, where: str = "", missing: Any = None,
     return [] if before == after else [(where, before, after)]
 
 
-def config_from_dict(cls: type[T], data: dict, where: str = "", file: str | Path | None = None) -> T:
+# The optional classmethod of a config class that names keys belonging to another config:
+# ``{dotted key path below it: (what the key is, the fix)}``, e.g. a Stage II key in a Stage I run config.
+OTHER_KEYS_METHOD = "other_config_keys"
+
+
+def _other_keys(cls: type) -> dict[str, tuple[str, str]]:
+    method = getattr(cls, OTHER_KEYS_METHOD, None)
+    return dict(method()) if callable(method) else {}
+
+
+def config_from_dict(cls: type[T], data: dict, where: str = "", file: str | Path | None = None,
+                     other_keys: dict[str, tuple[str, str]] | None = None) -> T:
     """Build ``cls`` from ``data``; missing keys take defaults, unknown keys and wrong types raise.
 
     Every value is checked against its field's annotation (int, float, bool, str, Literal, Optional,
     tuples / lists of those, nested config dataclasses): ints are accepted (and converted) for floats and
     lists for tuples, but a bool is no int and an int no bool. Errors name ``file`` and the key path
-    (``where`` is the path of ``data`` itself, e.g. ``"train"``).
+    (``where`` is the path of ``data`` itself, e.g. ``"train"``). An unknown key that ``other_keys``
+    (default: ``cls.other_config_keys()``, when the class has it) names as another config's is called so.
     """
     if not isinstance(data, dict):
         raise DisposeInputError(f"expected a mapping for {cls.__name__}, got {data!r}", file=file,
                                 field=where or None, fix="write `key: value` lines")
+    other_keys = _other_keys(cls) if other_keys is None else other_keys
     prefix = f"{where}." if where else ""
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields), key=str)
     if unknown:
-        close = difflib.get_close_matches(str(unknown[0]), fields, n=1)
-        guess = f"did you mean {close[0]!r}? " if close else ""
-        raise DisposeInputError(f"unknown key(s) {unknown} for {cls.__name__}", file=file,
-                                field=", ".join(f"{prefix}{k}" for k in unknown),
-                                fix=f"{guess}valid keys: {sorted(fields)}")
+        _refuse_unknown(cls, unknown, sorted(fields), prefix, file, other_keys)
     kwargs = {}
     for name, value in data.items():
         path, hint = prefix + name, hints[name]
         if dataclasses.is_dataclass(hint):
-            kwargs[name] = config_from_dict(hint, value, path, file)
+            kwargs[name] = config_from_dict(hint, value, path, file, other_keys)
             continue
         try:
             kwargs[name] = _typed(value, hint)
@@ -96,6 +105,20 @@ def config_from_dict(cls: type[T], data: dict, where: str = "", file: str | Path
         out = DisposeInputError(str(e), file=file)
         out.field, out.fix = e.field, e.fix
         raise out from None
+
+
+def _refuse_unknown(cls: type, unknown: list, fields: list[str], prefix: str, file, other_keys: dict) -> None:
+    """The error for the ``unknown`` keys of ``cls``: another config's key (``other_keys``) is named as
+    such, else the closest valid key is suggested."""
+    close = difflib.get_close_matches(str(unknown[0]), fields, n=1)
+    guess = f"did you mean {close[0]!r}? " if close else ""
+    foreign = next((f"{prefix}{k}" for k in unknown if f"{prefix}{k}" in other_keys), None)
+    message, fix = f"unknown key(s) {unknown} for {cls.__name__}", f"{guess}valid keys: {fields}"
+    if foreign is not None:
+        what, how = other_keys[foreign]
+        message += f": '{foreign}' is {what}"
+        fix = f"{how}; {'or ' + guess if guess else ''}valid keys here: {fields}"
+    raise DisposeInputError(message, file=file, field=", ".join(f"{prefix}{k}" for k in unknown), fix=fix)
 
 
 class _Mismatch(Exception):
@@ -185,11 +208,51 @@ def save_config(cfg: Any, path: str | Path) -> None:
     atomic_write_text(path, yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
 
 
+YAML_FIX = "correct the YAML there: `key: value` lines, nested keys indented by spaces (no tabs)"
+
+
+def yaml_error_text(error: yaml.YAMLError) -> str:
+    """A PyYAML error in one line, with its line and column (1-based): PyYAML's own text spans several
+    lines and names the input ``"<unicode string>"``."""
+    problem = getattr(error, "problem", None)
+    mark = getattr(error, "problem_mark", None)
+    if problem is None:
+        return " ".join(str(error).split())
+    text = f"invalid YAML at line {mark.line + 1}, column {mark.column + 1}: {problem}" if mark else problem
+    context, start = getattr(error, "context", None), getattr(error, "context_mark", None)
+    if context:
+        text += f" ({context}" + (f" from line {start.line + 1}, column {start.column + 1})" if start else ")")
+    return text
+
+
+def read_yaml(path: str | Path, field: str | None = None, mapping: bool = True) -> Any:
+    """The YAML document in ``path`` (an empty file: ``{}``), with one-line errors naming the file, ``field``
+    (the flag that named it) and a fix: a file that is missing or cannot be read, malformed YAML (its line
+    and column), and, with ``mapping``, a document that is not a mapping of keys."""
+    path = Path(path)
+    if not path.exists():
+        raise DisposeInputError("config file not found", file=path, field=field, fix="check the path")
+    if path.is_dir():
+        raise DisposeInputError("is a folder, not a config file", file=path, field=field,
+                                fix="pass the YAML file itself")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise DisposeInputError(f"cannot read config: {e}", file=path, field=field,
+                                fix="pass a readable YAML text file") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise DisposeInputError(yaml_error_text(e), file=path, field=field, fix=YAML_FIX) from None
+    data = {} if data is None else data
+    if mapping and not isinstance(data, dict):
+        raise DisposeInputError(f"the config must be a YAML mapping, got {type(data).__name__} {data!r:.60}",
+                                file=path, field=field,
+                                fix="write `key: value` lines, e.g. `train: {max_steps: 1000}`")
+    return data
+
+
 def load_config(cls: type[T], path: str | Path) -> T:
     """Read a YAML config written by :func:`save_config` (or by hand)."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
-        raise DisposeInputError(f"cannot read config: {e}", file=path) from None
-    return config_from_dict(cls, data, file=path)
+    return config_from_dict(cls, read_yaml(path), file=path)

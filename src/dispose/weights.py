@@ -19,18 +19,41 @@ if TYPE_CHECKING:  # pragma: no cover
 MAX_KEYS_SHOWN = 10  # ours: how many key names an error message lists before "... and N more"
 
 
-def read_safetensors(path: str | Path, fix: str = "point to a .safetensors file written by dispose"
-                     ) -> dict[str, torch.Tensor]:
-    """All tensors of a ``.safetensors`` file (on the CPU)."""
+DAMAGED_FIX = "copy or export the weights again: an interrupted copy or download leaves a file cut short"
+
+
+def _damaged_text(error: Exception) -> str:
+    return f"cannot read weights: the file is damaged or not a .safetensors file ({error})"
+
+
+def read_safetensors(path: str | Path, fix: str = "point to a .safetensors file written by dispose",
+                     field: str | None = None) -> dict[str, torch.Tensor]:
+    """All tensors of a ``.safetensors`` file (on the CPU). ``field``: the flag that named it (in the errors)."""
     import safetensors.torch
 
     path = Path(path)
     if not path.is_file():
-        raise DisposeInputError("weights file not found", file=path, fix=fix)
+        raise DisposeInputError("weights file not found", file=path, field=field, fix=fix)
     try:
         return safetensors.torch.load_file(str(path))
     except Exception as e:  # safetensors raises its own (unexported) error types on corrupt files
-        raise DisposeInputError(f"cannot read weights: {e}", file=path, fix=fix) from None
+        raise DisposeInputError(_damaged_text(e), file=path, field=field, fix=fix) from None
+
+
+def check_safetensors(path: str | Path, field: str | None = None, fix: str = DAMAGED_FIX) -> Path:
+    """``path`` if it is a whole ``.safetensors`` file: its header is read and must describe exactly the
+    file's bytes (a truncated copy fails), without loading the tensors. ``field``: the flag that named it."""
+    import safetensors
+
+    path = Path(path)
+    if not path.is_file():
+        raise DisposeInputError("weights file not found", file=path, field=field, fix="check the path")
+    try:
+        with safetensors.safe_open(str(path), framework="pt"):
+            pass
+    except Exception as e:  # SafetensorError (not exported by every version), OSError
+        raise DisposeInputError(_damaged_text(e), file=path, field=field, fix=fix) from None
+    return path
 
 
 def key_list(keys: Sequence[str]) -> str:

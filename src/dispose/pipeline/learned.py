@@ -22,10 +22,9 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
-import yaml
 
 from dispose.assignment.model import Stage1Config, Stage1Model
-from dispose.configio import config_from_dict
+from dispose.configio import config_from_dict, read_yaml
 from dispose.data.duplicates import without_duplicates
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
@@ -34,6 +33,7 @@ from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.refine import with_stage2
 from dispose.regression.refiner import make_stage2_refiner
 from dispose.training.checkpoint import exported_config_path, latest_checkpoint, load_model_weights
+from dispose.weights import check_safetensors
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "stage1"
 # the camera counts the shipped Stage I checkpoint was trained on (Stage1DataConfig.views of its run,
@@ -49,11 +49,16 @@ def resolve_checkpoint(path: str | Path | None, flag: str = "--checkpoint") -> t
     ``flag``: the command-line flag that named ``path`` (in the errors).
     """
     p = DEFAULT_CHECKPOINT if path is None else Path(path)
+    if not p.exists():
+        raise DisposeInputError("no such file or folder", file=p, field=flag,
+                                fix="check the path: pass a run folder of `dispose train stage1` or its "
+                                    f"stage1.safetensors, or leave {flag} out for the shipped model")
     if p.is_file() and p.suffix != ".safetensors":
         raise DisposeInputError("not a checkpoint's weights (.safetensors)", file=p, field=flag,
                                 fix="pass a run folder of `dispose train stage1` or its stage1.safetensors, "
                                     f"or leave {flag} out for the shipped model")
     if p.is_file():
+        check_safetensors(p, flag)  # a damaged file is named as such, whatever lies beside it
         cfg = exported_config_path(p)
         if not cfg.is_file():
             cfg = p.parent / "config.yaml"
@@ -66,29 +71,45 @@ def resolve_checkpoint(path: str | Path | None, flag: str = "--checkpoint") -> t
             if (p / w).is_file():
                 for c in (exported_config_path(p / w),) + tuple(p / n for n in CONFIG_NAMES):
                     if c.is_file():
-                        return p / w, c
+                        return check_safetensors(p / w, flag), c
         for folder in (p / "checkpoints", p):
             step = latest_checkpoint(folder) if folder.is_dir() else None
             if step is not None:
-                return step / WEIGHT_NAMES[0], step / CONFIG_NAMES[1]
+                return check_safetensors(step / WEIGHT_NAMES[0], flag), step / CONFIG_NAMES[1]
     raise DisposeInputError("no Stage I checkpoint found", file=p, field=flag,
                             fix="pass a run folder of `dispose train stage1`, its stage1.safetensors, "
                                 f"or leave {flag} out for the shipped model")
 
 
-def read_stage1_config(path: Path) -> Stage1Config:
-    """A :class:`Stage1Config` from its YAML, or from a training run's YAML (its ``model`` section)."""
+def read_stage1_config(path: Path, flag: str | None = None) -> Stage1Config:
+    """A :class:`Stage1Config` from its YAML, or from a training run's YAML (its ``model`` section).
+    ``flag``: the command-line flag that named the checkpoint (in the errors)."""
     try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
-        raise DisposeInputError(f"cannot read the checkpoint config: {e}", file=path) from None
+        data = read_yaml(path, field=flag)
+    except DisposeInputError as e:
+        raise DisposeInputError(f"cannot read the checkpoint config: {e.message}", file=path, field=flag,
+                                fix=e.fix) from None
     if isinstance(data, dict) and "model" in data and isinstance(data["model"], dict):
         data = data["model"]
     if isinstance(data, dict) and {"encoder", "decoder"} & set(data):
         raise DisposeInputError("this is a Stage II checkpoint (its config has encoder/decoder sections)", file=path,
-                                fix="give it to `--stage2-checkpoint` or `train stage2 --init`; Stage I needs a "
-                                    "`dispose train stage1` checkpoint")
-    return config_from_dict(Stage1Config, data, file=path)  # errors name the file and the key path
+                                field=flag, fix="give it to `--stage2-checkpoint` or `train stage2 --init`; Stage I "
+                                                "needs a `dispose train stage1` checkpoint")
+    try:
+        return config_from_dict(Stage1Config, data, file=path)  # errors name the file and the key path
+    except DisposeInputError as e:
+        if flag is None:
+            raise
+        raise DisposeInputError(f"{e.field}: {e.message}" if e.field else e.message, file=e.file, field=flag,
+                                fix=e.fix) from None
+
+
+def check_stage1_checkpoint(path: str | Path | None, flag: str = "--checkpoint") -> Path:
+    """The weights file of a Stage I checkpoint (:func:`resolve_checkpoint`), its config read (a Stage II
+    checkpoint is refused), without building the model; errors name ``flag``."""
+    weights, cfg_path = resolve_checkpoint(path, flag)
+    read_stage1_config(cfg_path, flag)
+    return weights
 
 
 def load_stage1(checkpoint: str | Path | None = None, precision: str | None = None) -> Stage1Model:

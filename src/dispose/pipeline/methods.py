@@ -317,17 +317,18 @@ def make_method(name: str, cfg: PipelineConfig = PipelineConfig(), checkpoint: s
 def check_method_checkpoints(name: str, checkpoint: str | Path | None = None,
                              stage2_checkpoint: str | Path | None = None) -> None:
     """The checks of :func:`make_method` on the method and its checkpoints, and that each checkpoint
-    file or folder holds weights, without loading any model (a command runs it before reading its data)."""
+    file or folder holds whole weights of its stage (its config read: a Stage II checkpoint for Stage I
+    or the reverse is refused), without building any model (a command runs it before reading its data)."""
     checkpoint, stage2_checkpoint = _checked_checkpoints(name, checkpoint, stage2_checkpoint)
-    from dispose.regression.model import resolve_stage2_weights
+    from dispose.regression.model import check_stage2_checkpoint
     if name in STAGE2_ON:
         flag = "--stage2-checkpoint" if stage2_checkpoint is not None else "--checkpoint"
-        resolve_stage2_weights(stage2_checkpoint or checkpoint, flag)
+        check_stage2_checkpoint(stage2_checkpoint or checkpoint, flag)
     elif name in ("dispose", "dispose-stage1"):
-        from dispose.pipeline.learned import resolve_checkpoint
-        resolve_checkpoint(checkpoint)
+        from dispose.pipeline.learned import check_stage1_checkpoint
+        check_stage1_checkpoint(checkpoint, "--checkpoint")  # a Stage II checkpoint is refused here
         if name == "dispose":
-            resolve_stage2_weights(stage2_checkpoint)
+            check_stage2_checkpoint(stage2_checkpoint, "--stage2-checkpoint")
 
 
 def _checked_checkpoints(name: str, checkpoint, stage2_checkpoint) -> tuple:

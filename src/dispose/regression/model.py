@@ -43,7 +43,7 @@ from dispose.regression.decoder import (
     LayerOutput,
 )
 from dispose.regression.encoder import KeypointEncoderConfig, KeypointHeatmapEncoder
-from dispose.weights import apply_weights, read_safetensors
+from dispose.weights import apply_weights, check_safetensors, read_safetensors
 
 NUM_JOINTS = 15
 # Hip joints (Panoptic-15 l_hip, r_hip): their midpoint stands in for a missing mid-hip root.
@@ -339,27 +339,32 @@ def resolve_stage2_weights(checkpoint: str | Path | None = None, flag: str = "--
     ``flag``: the command-line flag that named ``checkpoint`` (in the error).
     """
     path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT_DIR
+    if not path.exists():
+        raise DisposeInputError("no such file or folder", file=path, field=flag,
+                                fix="check the path: pass a `dispose train stage2` run folder (RUN/stage2 of "
+                                    "`train all`) or its model.safetensors")
     if path.is_file() and path.suffix != ".safetensors":
         raise DisposeInputError("not a checkpoint's weights (.safetensors)", file=path, field=flag,
                                 fix=f"pass a .safetensors file (with its .yaml config beside it) or a folder holding "
                                     f"{DEFAULT_WEIGHTS_NAME} or model.safetensors (a `dispose train stage2` output)")
     if path.is_file():
-        return path
+        return check_safetensors(path, flag)
     if path.is_dir():
         for name in (DEFAULT_WEIGHTS_NAME, "model.safetensors"):
             if (path / name).is_file():
-                return path / name
+                return check_safetensors(path / name, flag)
     if path.is_dir() and any((path / n).is_file() for n in ("stage1.safetensors", "stage1.yaml")):
         raise DisposeInputError("this is a Stage I run folder (it holds stage1.safetensors)", file=path, field=flag,
-                                fix="give it to `--checkpoint` or `train stage1 --init`; Stage II needs a "
-                                    "`dispose train stage2` run folder (RUN/stage2 of `train all`)")
+                                fix=_stage1_fix(flag, "a `dispose train stage2` run folder (RUN/stage2 of "
+                                                      "`train all`)"))
     raise DisposeInputError("no Stage II weights found", file=path, field=flag,
                             fix=f"pass a .safetensors file (with its .yaml config beside it) or a folder holding "
                                 f"{DEFAULT_WEIGHTS_NAME} or model.safetensors (a `dispose train stage2` output)")
 
 
-def check_not_stage1(cfg_path: Path) -> None:
-    """A clear error when a Stage II loader is given a Stage I checkpoint's config."""
+def check_not_stage1(cfg_path: Path, flag: str | None = None) -> None:
+    """A clear error when a Stage II loader is given a Stage I checkpoint's config (``flag``: the
+    command-line flag that named the checkpoint)."""
     try:
         data = yaml.safe_load(cfg_path.read_text()) or {}
     except (OSError, yaml.YAMLError):
@@ -367,8 +372,32 @@ def check_not_stage1(cfg_path: Path) -> None:
     data = data.get("model", data) if isinstance(data, dict) else data
     if isinstance(data, dict) and {"denoiser", "diffusion", "hypergraph"} & set(data):
         raise DisposeInputError("this is a Stage I checkpoint (its config has denoiser/diffusion sections)",
-                                file=cfg_path, fix="give it to `--checkpoint` or `train stage1 --init`; Stage II "
-                                                   "needs a `dispose train stage2` checkpoint")
+                                file=cfg_path, field=flag, fix=_stage1_fix(flag, "a `dispose train stage2` checkpoint"))
+
+
+def _stage1_fix(flag: str | None, needed: str) -> str:
+    """The fix for a Stage I checkpoint given where a Stage II one is read (``flag``: the flag that named it)."""
+    if flag == "--checkpoint":  # --method <solver>+stage2: --checkpoint names its Stage II
+        return (f"--method <solver>+stage2 has no Stage I: use --method dispose or dispose-stage1 with a Stage I "
+                f"checkpoint, or pass {needed}")
+    return f"give it to `--checkpoint` or `train stage1 --init`; Stage II needs {needed}"
+
+
+def check_stage2_checkpoint(checkpoint: str | Path | None = None, flag: str = "--stage2-checkpoint") -> Path:
+    """The weights file of a Stage II checkpoint (:func:`resolve_stage2_weights`), with its config beside
+    it and not a Stage I one, without building the model; errors name ``flag``."""
+    weights = resolve_stage2_weights(checkpoint, flag)
+    cfg_path = _config_beside(weights, flag)
+    check_not_stage1(cfg_path, flag)
+    return weights
+
+
+def _config_beside(weights: Path, flag: str | None = None) -> Path:
+    cfg_path = weights.with_suffix(".yaml")
+    if not cfg_path.is_file():
+        raise DisposeInputError("the model config is missing beside the weights", file=cfg_path, field=flag,
+                                fix="keep the .yaml written with the .safetensors")
+    return cfg_path
 
 
 def load_stage2(checkpoint: str | Path | None = None) -> Stage2Model:
@@ -379,10 +408,7 @@ def load_stage2(checkpoint: str | Path | None = None) -> Stage2Model:
             ``model.safetensors`` (a training run's output folder); default: the shipped checkpoint.
     """
     weights = resolve_stage2_weights(checkpoint)
-    cfg_path = weights.with_suffix(".yaml")
-    if not cfg_path.is_file():
-        raise DisposeInputError("the model config is missing beside the weights", file=cfg_path,
-                                fix="keep the .yaml written with the .safetensors")
+    cfg_path = _config_beside(weights)
     check_not_stage1(cfg_path)
     model = Stage2Model(load_config(Stage2Config, cfg_path))
     apply_weights(read_safetensors(weights, fix="re-export the checkpoint"), model, strict=True, source=weights,

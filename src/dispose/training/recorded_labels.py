@@ -31,6 +31,10 @@ RELABEL_FIX = ("label this recording again: dispose pseudo-label --calibration F
 def labels_folder(path: str | Path) -> Path:
     """``path`` (``--pseudo-labels``) checked to be a pseudo-label folder: a folder holding its index."""
     path = Path(path)
+    if not path.exists():
+        raise DisposeInputError("no such folder", file=path, field="--pseudo-labels",
+                                fix="check the path: pass the --out folder of `dispose pseudo-label --calibration "
+                                    "FILE --detections DIR`")
     if path.is_file():
         raise DisposeInputError("is a file: pass the pseudo-label folder", file=path, field="--pseudo-labels",
                                 fix=f"pass {path.parent}")
@@ -106,6 +110,13 @@ def _check_rig(labels: PseudoLabels, frame: Frame) -> None:
                                 f"{list(names)}", file=index, field="camera_names", fix=RELABEL_FIX)
 
 
+def _reading_text(key: str, value) -> str:
+    """A reading setting (:data:`READING_FLAGS`) as its flag and value; no cameras named = all cameras."""
+    if key == "cameras":
+        return f"--cameras {','.join(map(str, value))}" if value else "all cameras (no --cameras)"
+    return f"no {READING_FLAGS[key]}" if value in ("", None) else f"{READING_FLAGS[key]} {value!r}"
+
+
 def _check_reading(labels: PseudoLabels, rec: RecordingConfig) -> None:
     """The labels must come from the recording read as training reads it (the same cameras, setup,
     minimum score and first frame; `dispose pseudo-label` stores those given, absent = the default):
@@ -119,8 +130,8 @@ def _check_reading(labels: PseudoLabels, rec: RecordingConfig) -> None:
         ours, default = (list(ours), list(default)) if key == "cameras" else (ours, default)
         theirs = data.get(key, default)
         if theirs != ours:
-            raise DisposeInputError(f"the pseudo-labels were made with {flag} {theirs!r}, training reads the "
-                                    f"recording with {flag} {ours!r}", file=labels.path / INDEX_FILE,
+            raise DisposeInputError(f"the pseudo-labels were made with {_reading_text(key, theirs)}, training reads "
+                                    f"the recording with {_reading_text(key, ours)}", file=labels.path / INDEX_FILE,
                                     field=f"run.data.{key}",
                                     fix=f"train with the labels' {flag}, or label the recording again with this one")
 

@@ -125,6 +125,12 @@ class Stage1TrainConfig:
     # A resumed run continues from its own checkpoint instead.
     init_weights: str = ""
 
+    @classmethod
+    def other_config_keys(cls) -> dict[str, tuple[str, str]]:
+        """The keys of Stage II's configs, named as such in a --config error (:mod:`dispose.training.config_keys`)."""
+        from dispose.training.config_keys import other_stage_keys
+        return other_stage_keys("stage1")
+
 
 @dataclass(frozen=True)
 class TrainSample:

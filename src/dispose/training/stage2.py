@@ -150,6 +150,12 @@ class Stage2TrainConfig:
     def __post_init__(self) -> None:
         check_choice(self.root_source, ROOT_SOURCES, "root_source", "root source")
 
+    @classmethod
+    def other_config_keys(cls) -> dict[str, tuple[str, str]]:
+        """The keys of Stage I's configs, named as such in a --config error (:mod:`dispose.training.config_keys`)."""
+        from dispose.training.config_keys import other_stage_keys
+        return other_stage_keys("stage2")
+
 
 @dataclass(frozen=True)
 class Stage2Sample:
