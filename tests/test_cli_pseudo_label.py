@@ -136,3 +136,55 @@ def test_a_recording_range_beyond_its_body25_files_names_the_files_range(data_ro
     assert main(["pseudo-label", *rec, "--frames", "300:302"]) == 0
     out = capsys.readouterr().out
     assert "--frames 300:302: 1 of its 2 frames have detections (300..300); BODY25 files number" in out
+
+
+def test_a_resume_with_another_recording_setting_names_its_flag(data_root, tmp_path, capsys):
+    """Each stored setting of a recording names the flag that sets it (not --data), with the values as
+    the flags write them; no --cameras reads as all cameras."""
+    shelf = data_root / "shelf"
+    rec = ["pseudo-label", "--calibration", str(shelf / "calibration_shelf.json"), "--detections",
+           str(shelf / "openpose_body25"), "--first-frame", "300", "--out", str(tmp_path / "pl")]
+    assert main([*rec, "--image-size", "1032x776", "--frames", "300:302"]) == 0
+    capsys.readouterr()
+    cases = [(["--image-size", "1032x777"], "--image-size",
+              "(--image-size 1032x776), this run has --image-size 1032x777"),
+             (["--image-size", "1032x776", "--cameras", "0,1"], "--cameras",
+              "(all cameras), this run has --cameras 0,1")]
+    for extra, flag, text in cases:
+        assert main([*rec, "--frames", "300:303", *extra]) == 2
+        err = _error(capsys)
+        assert f"field '{flag}'" in err and text in err and "field '--data'" not in err, extra
+    # a resume's counts are those of the frames labelled now, and it says so
+    assert main([*rec, "--image-size", "1032x776", "--frames", "300:303"]) == 0
+    out = capsys.readouterr().out
+    assert "labelled 1 frame (2 already done)" in out
+    assert "people (the 1 frame labelled now): " in out and "people per frame (the 1 frame labelled now): " in out
+
+
+def test_stored_recording_settings_read_as_their_flags():
+    from dispose.cli.pseudo_label import _flag_text
+    from dispose.solvers.pseudo_label_format import NOT_RECORDED
+    assert _flag_text("cameras", []) == _flag_text("cameras", NOT_RECORDED) == "all cameras"
+    assert _flag_text("cameras", ["0", "3"]) == "--cameras 0,3"
+    assert _flag_text("image_size", NOT_RECORDED) == "no --image-size (the calibration's image sizes)"
+    assert _flag_text("first_frame", NOT_RECORDED) == "no --first-frame (default 0)"
+    assert _flag_text("min_score", 0.3) == "--min-score 0.3"
+
+
+def test_an_out_folder_that_cannot_be_written_is_refused_before_labelling(tmp_path, capsys, monkeypatch):
+    """A read-only --out (e.g. a read-only file system, which os.access may not see for every user) fails
+    up front naming --out and the folder, not later naming a temporary file."""
+    import tempfile
+
+    def read_only(*args, **kwargs):
+        raise OSError(30, "Read-only file system")
+    out = tmp_path / "pl"
+    out.mkdir()
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    assert _label(out, "--frames", "0:2") == 2
+    captured = capsys.readouterr()
+    assert f"{out}: field '--out': the folder cannot be written" in captured.err and "writing" not in captured.out
+    assert not any(out.iterdir())
+    monkeypatch.undo()
+    from dispose.cli.common import can_create_in, check_output_dir
+    assert can_create_in(out) and check_output_dir(out, "--out") == out and not any(out.iterdir())  # no probe left

@@ -7,6 +7,7 @@ import os
 import platform
 import shlex
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -76,7 +77,25 @@ def _check_outside_inputs(path: Path, flag: str, inputs: Sequence[str | Path], v
 def _writable_parent(target: Path) -> bool:
     """Whether the nearest existing folder above the absolute ``target`` lets us create entries."""
     parent = next((p for p in target.parents if p.exists()), None)
-    return parent is not None and parent.is_dir() and os.access(parent, os.W_OK | os.X_OK)
+    return parent is not None and parent.is_dir() and can_create_in(parent)
+
+
+def can_create_in(folder: Path) -> bool:
+    """Whether files can be created in the existing ``folder``: its permissions allow it and a probe file
+    can be made there (and is removed); a read-only file system, or permissions that ``os.access`` does not
+    see (ACLs, network file systems), fail the probe."""
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return False
+    try:
+        fd, name = tempfile.mkstemp(prefix=".dispose-write-check-", dir=folder)
+    except OSError:
+        return False
+    os.close(fd)
+    try:
+        os.unlink(name)
+    except OSError:
+        pass
+    return True
 
 
 def check_recording_files(calibration: str | None, detections: str | None) -> None:
@@ -91,8 +110,8 @@ def check_recording_files(calibration: str | None, detections: str | None) -> No
 
 
 def check_output_dir(path: str | Path, flag: str, inputs: Sequence[str | Path] = ()) -> Path:
-    """An output folder path: an existing folder or a new one in a writable place, not one of the
-    ``inputs`` (files or folders the command reads) and not inside an input folder."""
+    """An output folder path: an existing folder that can be written or a new one in a writable place,
+    not one of the ``inputs`` (files or folders the command reads) and not inside an input folder."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise DisposeInputError("exists and is not a folder", file=path, field=flag,
@@ -101,6 +120,9 @@ def check_output_dir(path: str | Path, flag: str, inputs: Sequence[str | Path] =
     if not path.exists() and not _writable_parent(path.resolve()):
         raise DisposeInputError("cannot be created here (no writable folder)", file=path, field=flag,
                                 fix="choose a location you can write to")
+    if path.exists() and not can_create_in(path):
+        raise DisposeInputError("the folder cannot be written (read-only, or no write permission)", file=path,
+                                field=flag, fix="choose a folder you can write to, or make this one writable")
     return path
 
 

@@ -8,14 +8,14 @@ from pathlib import Path
 from dispose.cli.common import check_output_dir, check_recording_files, parse_image_size, parse_range, reading_values
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
-from dispose.data.recording import NO_LIMIT, READING_FLAGS, load_recording_frames, source_fingerprint
+from dispose.data.recording import NO_LIMIT, READING_FLAGS, RecordingConfig, load_recording_frames, source_fingerprint
 from dispose.data.user_detections import no_frames_in_range, range_coverage_note
 from dispose.data.user_detections import poorly_used_cameras, scale_hint, torso_length_estimate, unused_cameras_text
 from dispose.errors import DisposeInputError
 from dispose.fileio import changed_files
 from dispose.pipeline.methods import PipelineConfig, make_solver
 from dispose.pipeline.run import frames_seen_twice, nobody_found_text, warn_few_people
-from dispose.solvers.pseudo_label_format import INDEX_FILE, config_differences, read_index, short_repr
+from dispose.solvers.pseudo_label_format import INDEX_FILE, NOT_RECORDED, config_differences, read_index, short_repr
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, generate_pseudo_labels, labelling_config
 from dispose.solvers.registry import solver_config
 
@@ -23,10 +23,13 @@ from dispose.solvers.registry import solver_config
 # flag that sets it: a resume whose settings differ is refused, naming that flag.
 RUN_FLAGS = {"solver": "--solver", "solver_config": "--solver", "dataset": "--dataset", "data": "--data",
              "simulate_detections": "--simulate-detections", "source": "--data"}
+# A recording's run.data (and run.source) keys, each with the flag that sets it ("files" is the fingerprint
+# of the calibration and the detections, named by what changed).
+RECORDING_FLAGS = {"calibration": "--calibration", "detections": "--detections", "image_size": "--image-size",
+                   **READING_FLAGS}
 RESUME_FIX = "resume with the same settings, write to another --out, or pass --no-resume to label it again"
 PANOPTIC_POSES = "hdPose3d_stage1_coco19"  # the ground-truth folder of a Panoptic sequence (dispose.data.panoptic)
 RECORDING = "recording"  # the dataset kind of --calibration FILE --detections DIR (a user's recording)
-RECORDING_FILES = ("calibration", "detections")
 
 
 def _guess_dataset(data: str) -> str:
@@ -137,6 +140,20 @@ def _recording_key(key: str) -> str | None:
     return parts[3] if len(parts) > 3 and parts[1] == "run" and parts[2] in ("data", "source") else None
 
 
+def _flag_text(key: str, value) -> str:
+    """A recording setting (``run.data.<key>``, :data:`RECORDING_FLAGS`) as the flag that gives it, e.g.
+    ``--image-size 1032x776``; one not stored (the flag left out) or at its default as what that means."""
+    flag = RECORDING_FLAGS[key]
+    if key == "cameras":  # () = every camera of the calibration
+        return f"{flag} {','.join(map(str, value))}" if value and value != NOT_RECORDED else "all cameras"
+    if value == NOT_RECORDED or value in ("", None):
+        default = {"image_size": "the calibration's image sizes", "setup": "every camera of the calibration"}
+        return f"no {flag} ({default.get(key, 'default ' + repr(getattr(RecordingConfig(), key, None)))})"
+    if key == "image_size" and isinstance(value, list) and len(value) == 2:
+        return f"{flag} {value[0]}x{value[1]}"
+    return f"{flag} {short_repr(value) if isinstance(value, (list, dict)) else value}"
+
+
 def _check_resume(out: Path, config: dict) -> None:
     """Refuse to add frames to a folder labelled with other settings (or with unrecorded ones)."""
     if not (out / INDEX_FILE).is_file():
@@ -153,10 +170,13 @@ def _check_resume(out: Path, config: dict) -> None:
                                 field="--out", fix="write to another --out, or pass --no-resume to label it again")
     parts = key.split(".")  # config.run.<setting>... or config.pseudo_labels...
     flag = RUN_FLAGS.get(parts[2], "--out") if parts[1] == "run" else "--out"
-    if _recording_key(key) in RECORDING_FILES:
-        flag = f"--{parts[3]}"  # config.run.data.calibration / .detections of a recording
-    if _recording_key(key) in READING_FLAGS:
-        flag = READING_FLAGS[parts[3]]  # config.run.data.first_frame ... of a recording
+    recording = isinstance(config["run"].get("data"), dict)  # this run reads a recording
+    sub = _recording_key(key)
+    if recording and sub in RECORDING_FLAGS:  # config.run.data.image_size ... of a recording
+        flag = RECORDING_FLAGS[sub]
+        raise DisposeInputError(f"the existing frames were labelled with other settings ({_flag_text(sub, was)}), "
+                                f"this run has {_flag_text(sub, now)}", file=out / INDEX_FILE, field=flag,
+                                fix=RESUME_FIX)
     if key == "config.run.data.files":
         changed = changed_files(was, now)
         calibration = any(c.startswith("calibration ") for c in changed)
@@ -194,10 +214,12 @@ def run(args) -> int:
     solve = make_solver(args.solver, pipeline)
     summary = generate_pseudo_labels(frames, solve, args.out, cfg, resume=not args.no_resume, run=settings)
     if not summary.num_frames:
-        print(f"nothing to label: the {summary.num_skipped} frames are in {args.out} already (--no-resume labels "
-              "them again)")
+        k = summary.num_skipped
+        print(f"nothing to label: the {k} frame{' is' if k == 1 else 's are'} in {args.out} already (--no-resume "
+              f"labels {'it' if k == 1 else 'them'} again)")
         return 0
-    print(f"labelled {summary.num_frames} frames ({summary.num_skipped} already done) in {summary.seconds:.1f} s")
+    n = summary.num_frames
+    print(f"labelled {n} frame{'' if n == 1 else 's'} ({summary.num_skipped} already done) in {summary.seconds:.1f} s")
     seen = frames_seen_twice(frames)
     if not summary.num_people and seen:
         warnings.warn(nobody_found_text(seen, scale_hint(torso_length_estimate(frames))))
@@ -206,7 +228,9 @@ def run(args) -> int:
     bad = poorly_used_cameras(frames[0].cameras.names, *summary.camera_use)
     if bad:
         warnings.warn(unused_cameras_text(bad, done="labelled"))
-    print(f"people: {summary.num_people} accepted, {summary.rejected_skeletons} skeletons rejected")
-    print("people per frame:", dict(sorted(summary.people_per_frame.items())))
-    print("views per person:", dict(sorted(summary.views_per_person.items())))
+    # a resume: the counts are those of the frames labelled now (the folder's others are not read again)
+    where = f" (the {n} frame{'' if n == 1 else 's'} labelled now)" if summary.num_skipped else ""
+    print(f"people{where}: {summary.num_people} accepted, {summary.rejected_skeletons} skeletons rejected")
+    print(f"people per frame{where}:", dict(sorted(summary.people_per_frame.items())))
+    print(f"views per person{where}:", dict(sorted(summary.views_per_person.items())))
     return 0
