@@ -170,6 +170,18 @@ def test_steps_shorten_only_a_default_warmup_and_say_so(tmp_path, capsys):
     assert "training the stages one by one (`train all` takes no --config) to choose it" in capsys.readouterr().out
 
 
+def test_config_file_errors_are_one_line_naming_the_flag(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train:\n  max_steps: [1, 2\n")
+    for path, text in ((bad, "line"), (tmp_path / "missing.yaml", "not found"), (tmp_path, "folder")):
+        with pytest.raises(DisposeInputError, match=text) as info:
+            stage1_config(_args(tmp_path, config=str(path)))
+        assert info.value.field == "--config" and info.value.fix and "\n" not in str(info.value)
+    bad.write_text("- a\n- b\n")
+    with pytest.raises(DisposeInputError, match="must be a YAML mapping"):
+        stage1_config(_args(tmp_path, config=str(bad)))
+
+
 def test_cli_train_records_oracle_labels_and_resumes(tmp_path, capsys):
     data = Stage1DataConfig(views=(3, 3), people=(1, 2), cache_frames=3, val_frames=1)
     cfg = {"model": {"node_features": {"d_model": 32}, "denoiser": {"node_in_dim": 32, "d_model": 32}},

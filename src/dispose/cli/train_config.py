@@ -89,12 +89,8 @@ def load_overrides(cls, path: str | None, base=None):
     base = cls() if base is None else base
     if path is None:
         return base
-    try:
-        data = yaml.safe_load(Path(path).read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
-        raise DisposeInputError(f"cannot read config: {e}", file=path, field="--config") from None
-    if not isinstance(data, dict):
-        raise DisposeInputError("the config must be a YAML mapping", file=path, field="--config")
+    from dispose.configio import read_yaml
+    data = read_yaml(path, field="--config")  # one line: file, line, column; missing / folder / not a mapping
     return config_from_dict(cls, merge(config_to_dict(base), data), file=path)  # errors name the key path
 
 
