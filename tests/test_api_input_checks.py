@@ -63,7 +63,7 @@ def test_intrinsics_of_another_resolution_are_warned_about():
     normalised[:, 0] /= size[:, :1]
     normalised[:, 1] /= size[:, 1:]
     for K_bad in (twice, normalised):
-        with pytest.warns(UserWarning, match="principal point .* lies at or beyond the edge"):
+        with pytest.warns(UserWarning, match="principal point .* lies near or beyond the edge"):
             Cameras.create(K_bad, R, t, image_size=size)
 
 
@@ -87,6 +87,10 @@ def test_camera_to_world_poses_are_named_as_the_likely_cause():
         Cameras.create(K, np.transpose(Rs, (0, 2, 1)), centres, image_size=size)
     with pytest.warns(UserWarning, match="metres"):
         Cameras.create(K, Rs, t / 1000.0, image_size=size)  # translations in metres
+    far = -np.einsum("vij,vj->vi", Rs, centres + np.array([30000.0, 0.0, 0.0]))  # 30 m from the world origin
+    with pytest.warns(UserWarning, match="metres") as record:
+        Cameras.create(K, Rs, far / 1000.0, image_size=size)  # in metres: |t| ~ 30, the centres 4.5 apart
+    assert not any("camera-to-world" in str(w.message) for w in record)
 
 
 def test_long_camera_lists_are_shortened_in_messages():

@@ -179,5 +179,6 @@ def test_most_cameras_unused_are_all_named():
     bad = poorly_used_cameras(names, np.array([25, 23, 0, 0, 1]), np.full(5, 27), frames, people=np.full(5, 19))
     assert [b[0] for b in bad] == ["c", "d", "e"]
     assert poorly_used_cameras(names, np.array([25, 23, 22, 21, 24]), np.full(5, 27), frames) == []
-    # two cameras: a person needs both, so one unused camera means nobody found (another warning)
-    assert poorly_used_cameras(names[:2], np.array([25, 0]), np.full(2, 27), frames[:2]) == []
+    # only two cameras counted (the others below the frame minimum): the weaker one is compared with their mean
+    bad = poorly_used_cameras(names, np.array([25, 0, 3, 0, 0]), np.full(5, 27), np.array([12, 12, 2, 1, 0]))
+    assert [b[0] for b in bad] == ["b"]

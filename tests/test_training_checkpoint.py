@@ -140,7 +140,8 @@ def test_keep_last_and_latest(tmp_path):
 
 def test_a_damaged_latest_checkpoint_resumes_from_the_one_before(tmp_path):
     """A checkpoint damaged on disk after it was written (a truncated file) blocked --resume; the newest readable
-    one is taken instead, with a warning; with none readable, the newest one's error."""
+    one is taken instead, with a warning, and the damaged one is moved aside, so that the run's next saves and
+    pruning (keep_last) do not keep it as the newest and delete the good ones; with none readable, an error."""
     net = _net()
     for step in (10, 20):
         ckpt.save_checkpoint(tmp_path, step, net, extra={"step": step})
@@ -148,8 +149,16 @@ def test_a_damaged_latest_checkpoint_resumes_from_the_one_before(tmp_path):
     model.write_bytes(model.read_bytes()[:100])
     with pytest.warns(UserWarning, match="step_00000020 cannot be read .* resuming from step_00000010"):
         assert ckpt.load_latest(tmp_path).step == 10
-    (tmp_path / "step_00000010" / ckpt.STATE_JSON_FILE).write_text("{broken")
-    with pytest.raises(DisposeInputError, match="cannot read weights"):
+    assert (tmp_path / ".damaged-step_00000020").is_dir() and not (tmp_path / "step_00000020").exists()
+    ckpt.save_checkpoint(tmp_path, 15, net, keep_last=1)  # the resumed run saves and prunes
+    assert [p.name for p in ckpt.list_checkpoints(tmp_path)] == ["step_00000015"]
+    assert ckpt.load_latest(tmp_path).step == 15
+    (tmp_path / "step_00000015" / ckpt.STATE_JSON_FILE).write_text('{"format_version": 1}')  # no step
+    with pytest.raises(DisposeInputError, match="without its step"):
+        ckpt.load_latest(tmp_path)
+    assert (tmp_path / "step_00000015").is_dir()  # nothing readable: nothing moved
+    (tmp_path / "step_00000015" / ckpt.STATE_JSON_FILE).write_text("{broken")
+    with pytest.raises(DisposeInputError, match="cannot read checkpoint state"):
         ckpt.load_latest(tmp_path)
 
 

@@ -141,6 +141,19 @@ def test_crash_resume_from_periodic_checkpoint_is_bit_exact(tmp_path, reseed):
                                                            _train_records(tmp_path / "run"))]
 
 
+def test_a_longer_resumed_run_follows_the_new_schedule_from_the_resume_step(tmp_path):
+    """Resumed with more steps, the first resumed step already trains at the re-fitted schedule's rate (the
+    optimiser state restored the old schedule's rate for it, one step behind the re-fit)."""
+    from dispose.training.schedule import lr_factor
+    _run(tmp_path, _cfg(max_steps=10, log_every=1, ckpt_every=10))
+    longer = _cfg(max_steps=14, log_every=1, ckpt_every=10)
+    _run(tmp_path, longer)
+    rates = {r["step"]: r["lr"] for r in _train_records(tmp_path)}
+    for step in (11, 12, 14):  # a log record's step counts the steps done: record s used the rate of step s - 1
+        assert rates[step] == pytest.approx(longer.optim.lr * lr_factor(step - 1, longer.optim, 14), rel=1e-9)
+    assert rates[11] != pytest.approx(longer.optim.lr * lr_factor(10, longer.optim, 10))
+
+
 def test_nonfinite_steps_are_skipped(tmp_path, caplog):
     def sometimes_bad(model, batch):
         loss, parts = _mse(model, batch)

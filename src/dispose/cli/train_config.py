@@ -223,10 +223,10 @@ def with_init(cfg, args, stage: str):
 def saved_run_config(cls, out: Path):
     """The config saved in the latest checkpoint of the run folder ``out`` (None without one)."""
     from dispose.configio import load_config
-    from dispose.training.checkpoint import latest_checkpoint
+    from dispose.training.checkpoint import readable_latest
     from dispose.training.loop import CHECKPOINT_DIR
     folder = Path(out) / CHECKPOINT_DIR
-    step = latest_checkpoint(folder) if folder.is_dir() else None
+    step = readable_latest(folder) if folder.is_dir() else None  # a damaged newest one is moved aside, warned
     if step is None:
         return None
     try:
@@ -238,10 +238,10 @@ def saved_run_config(cls, out: Path):
 
 def saved_step(out: Path) -> int | None:
     """The step of the latest checkpoint of the run folder ``out`` (None without one)."""
-    from dispose.training.checkpoint import latest_checkpoint
+    from dispose.training.checkpoint import readable_latest
     from dispose.training.loop import CHECKPOINT_DIR
     folder = Path(out) / CHECKPOINT_DIR
-    step = latest_checkpoint(folder) if folder.is_dir() else None
+    step = readable_latest(folder) if folder.is_dir() else None
     return None if step is None else int(step.name[5:])
 
 
@@ -330,7 +330,7 @@ def _steps(train, steps: int | None, shorten_warmup: bool, new_run: bool, stage:
     step) whose length changes says how its cosine schedule moves."""
     if steps is None:
         return train
-    if not new_run and steps != train.max_steps and resume_step is not None:
+    if not new_run and steps > train.max_steps and resume_step is not None:
         from dispose.training.schedule import lr_factor
         before, after = (train.optim.lr * lr_factor(resume_step, train.optim, n) for n in (train.max_steps, steps))
         print(f"--steps {steps}: the run was set for {train.max_steps} steps; its learning-rate schedule is re-fitted "

@@ -35,28 +35,30 @@ class FrameGaps:
         filled: whether they get frames (False when there are more than ``MAX_EMPTY_PER_FRAME`` per
             mentioned frame).
         missing: those indices when ``filled`` (else empty).
+        limit: the ``max_empty_per_frame`` they were judged by.
     """
 
     step: int
     unmentioned: int
     filled: bool
     missing: tuple[int, ...] = ()
+    limit: int = MAX_EMPTY_PER_FRAME
 
 
 def frame_gaps(indices: Sequence[int], max_empty_per_frame: int = MAX_EMPTY_PER_FRAME) -> FrameGaps:
     """The gaps of the mentioned frame ``indices`` (any order, distinct integers)."""
     mentioned = sorted({int(i) for i in indices})
     if len(mentioned) < 2:
-        return FrameGaps(1, 0, True)
+        return FrameGaps(1, 0, True, limit=max_empty_per_frame)
     step = 0
     for a, b in zip(mentioned, mentioned[1:]):
         step = gcd(step, b - a)
     unmentioned = (mentioned[-1] - mentioned[0]) // step + 1 - len(mentioned)
     if unmentioned > max_empty_per_frame * len(mentioned):
-        return FrameGaps(step, unmentioned, False)
+        return FrameGaps(step, unmentioned, False, limit=max_empty_per_frame)
     have = set(mentioned)
     missing = tuple(i for i in range(mentioned[0], mentioned[-1] + 1, step) if i not in have)
-    return FrameGaps(step, unmentioned, True, missing)
+    return FrameGaps(step, unmentioned, True, missing, max_empty_per_frame)
 
 
 def empty_frame(index: int, like: Frame) -> Frame:
@@ -87,7 +89,7 @@ def gaps_note(gaps: FrameGaps, num_mentioned: int) -> str | None:
     """A line for the user about the unmentioned frames (None when there are none)."""
     if not gaps.filled:
         return (f"the detection files' {num_mentioned} frame indices leave {gaps.unmentioned} frames between them "
-                f"unmentioned (more than {MAX_EMPTY_PER_FRAME} per mentioned frame: image ids rather than frame "
+                f"unmentioned (more than {gaps.limit} per mentioned frame: image ids rather than frame "
                 "positions?); only the frames they mention get entries")
     if not gaps.missing:
         return None

@@ -352,8 +352,9 @@ def poorly_used_cameras(names: Sequence[str], used: np.ndarray, detections: np.n
 
 
 def _second_largest(values: np.ndarray) -> float:
-    """The second largest of >= 2 values."""
-    return float(np.sort(values)[-2])
+    """The second largest of >= 3 values; of two, their mean (the second largest would be the weaker camera
+    itself, which then could never be named)."""
+    return float(np.sort(values)[-2]) if len(values) >= 3 else float(np.mean(values))
 
 
 def unused_cameras_text(bad: Sequence[tuple[str, int, int, float]], done: str = "triangulated") -> str:

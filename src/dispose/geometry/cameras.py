@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from dispose.checks import check_shape
-from dispose.errors import DisposeInputError, user_stacklevel
+from dispose.errors import DisposeInputError, listed_names, user_stacklevel
 from dispose.geometry.distortion import distort_normalized, undistort_normalized
 
 # A point counts as in front of a camera when its depth exceeds this (mm); as the release.
@@ -93,8 +93,11 @@ DOWN_LOOKING_COS = 0.9
 # image size given as [height, width] (real cameras: within ~0.05; Shelf, Campus, Panoptic: < 0.03)
 SWAPPED_SIZE_OFF = 0.25
 # ours: a principal point farther than this share of the image size from the centre (in the outer 10 % or
-# outside the image) means K does not belong to that image size (another resolution, normalised units)
+# outside the image) means K does not belong to that image size (a larger image's, normalised units)
 PRINCIPAL_POINT_MAX_OFF = 0.4
+# ours: centres -R^T t this close together (mm) are one point: cameras around a target whose camera-to-world
+# (R, t) were given (a rig in metres spreads its centres over ~1-10 "mm")
+SAME_CENTRE_MM = 0.1
 SWAPPED_SIZE_NEAR = 0.1
 
 
@@ -168,7 +171,7 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
                                     file=where, field=f"image_size[{v}]", fix="give (width, height) in pixels")
     swapped = [v for v in range(K.shape[0]) if size_looks_swapped(K[v], image_size[v])]
     if swapped:
-        listed = ", ".join(f"'{names[v]}'" for v in swapped)
+        listed = listed_names(names[v] for v in swapped)
         example = [int(x) for x in image_size[swapped[0]].tolist()]
         warnings.warn(f"{source + ': ' if source else ''}camera(s) {listed}: {size_field} (e.g. {example} of "
                       f"'{names[swapped[0]]}') puts the principal point far from the image centre, and [height, width] "
@@ -187,17 +190,17 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
                  and float((K[v, :2, 2] / image_size[v] - 0.5).abs().max()) > PRINCIPAL_POINT_MAX_OFF]
     if off_image:
         v = off_image[0]
-        listed = ", ".join(f"'{names[i]}'" for i in off_image)
-        warnings.warn(f"{source + ': ' if source else ''}camera(s) {listed}: the principal point (e.g. "
-                      f"({float(K[v, 0, 2]):.4g}, {float(K[v, 1, 2]):.4g}) px of '{names[v]}') lies at or beyond the edge of "
-                      f"its {int(image_size[v, 0])} x {int(image_size[v, 1])} image: is K for another image resolution "
-                      "(scale fx, fy, cx, cy with the image), or normalised (multiply by the image size)? dispose "
-                      "reads K in pixels of the detections' images", stacklevel=user_stacklevel())
+        warnings.warn(f"{source + ': ' if source else ''}camera(s) {listed_names(names[i] for i in off_image)}: the "
+                      f"principal point (e.g. ({float(K[v, 0, 2]):.4g}, {float(K[v, 1, 2]):.4g}) px of '{names[v]}') lies "
+                      f"near or beyond the edge of its {int(image_size[v, 0])} x {int(image_size[v, 1])} image (its outer "
+                      f"{50 - 100 * PRINCIPAL_POINT_MAX_OFF:.0f} %): is K for a larger image (scale fx, fy, cx, cy with "
+                      "the image), or normalised (multiply by the image size)? dispose reads K in pixels of the "
+                      "detections' images", stacklevel=user_stacklevel())
     spread = camera_spread_mm(R, t)
     if spread < MIN_CAMERA_SPREAD_MM:
-        if float(t.norm(dim=1).max()) < MIN_CAMERA_SPREAD_MM:
+        if float(t.norm(dim=1).max()) < MIN_CAMERA_SPREAD_MM or spread >= SAME_CENTRE_MM:
             cause = "are the translations in metres or centimetres? dispose expects millimetres (docs/formats.md)"
-        else:  # the translations are far apart, the centres -R^T t are not: camera-to-world poses
+        else:  # far-apart translations, one centre -R^T t for all: camera-to-world poses of cameras facing one point
             cause = ("are R and t camera-to-world (t the camera centre)? dispose expects world-to-camera, "
                      "x_cam = R x_world + t: give R^T and -R^T t instead (docs/conventions.md)")
         warnings.warn(f"{source + ': ' if source else ''}the camera centres lie within {spread:.3g} mm of their mean: "

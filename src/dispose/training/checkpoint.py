@@ -35,9 +35,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import safetensors.torch
 import torch
-import yaml
 
-from dispose.configio import config_to_dict, save_config
+from dispose.configio import config_to_dict, read_yaml, save_config
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write, atomic_write_text, plain_permissions
 from dispose.training.distributed import unwrap_model
@@ -228,8 +227,12 @@ def load_checkpoint(path: str | Path) -> CheckpointState:
                                 fix="pass a step_XXXXXXXX folder written by dispose training")
     try:
         state = json.loads((path / STATE_JSON_FILE).read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise DisposeInputError(f"cannot read checkpoint state: {e}", file=path / STATE_JSON_FILE) from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DisposeInputError(f"cannot read checkpoint state: {e}", file=path / STATE_JSON_FILE,
+                                fix="resume from an older checkpoint of the run, or start a new --out") from None
+    if not isinstance(state, dict) or not isinstance(state.get("step"), int):
+        raise DisposeInputError("checkpoint state without its step", file=path / STATE_JSON_FILE,
+                                fix="resume from an older checkpoint of the run, or start a new --out")
     if state.get("format_version") != FORMAT_VERSION:
         raise DisposeInputError(f"unsupported checkpoint format {state.get('format_version')!r}",
                                 file=path / STATE_JSON_FILE, field="format_version",
@@ -237,7 +240,7 @@ def load_checkpoint(path: str | Path) -> CheckpointState:
     tensors = read_safetensors(path / STATE_TENSORS_FILE)
     config: dict = {}
     if (path / CONFIG_FILE).is_file():
-        config = yaml.safe_load((path / CONFIG_FILE).read_text()) or {}
+        config = read_yaml(path / CONFIG_FILE)
     return CheckpointState(
         path=path, step=int(state["step"]), model_state=read_safetensors(path / MODEL_FILE),
         optimizer_state=decode_state(state["optimizer"], tensors),
@@ -258,26 +261,38 @@ def latest_checkpoint(directory: str | Path) -> Path | None:
     return found[-1] if found else None
 
 
-def load_latest(directory: str | Path) -> CheckpointState | None:
-    """Read the newest complete checkpoint of ``directory``; None if it holds none. A checkpoint that
-    cannot be read (damaged on disk after it was written) is skipped with a warning for the newest older
-    one that can; when none can, the newest one's error is raised."""
-    latest = latest_checkpoint(directory)
-    if latest is None:
+def readable_latest(directory: str | Path) -> Path | None:
+    """The newest checkpoint of ``directory`` that :func:`load_checkpoint` can read (None without any). Newer
+    ones that cannot be read (damaged on disk after they were written) are moved aside, as
+    ``.damaged-step_XXXXXXXX``, with a warning, so that the run's later saves, pruning and ``latest`` do not
+    count them; when none can be read, the newest one's error is raised and nothing is moved."""
+    directory = Path(directory)
+    if latest_checkpoint(directory) is None:
         return None
-    older = [p for p in reversed(list_checkpoints(directory)) if p != latest and int(p.name[5:]) < int(latest.name[5:])]
     first_error: DisposeInputError | None = None
-    for path in [latest, *older]:
+    damaged: list[Path] = []
+    for path in reversed(list_checkpoints(directory)):  # newest first
         try:
-            state = load_checkpoint(path)
+            load_checkpoint(path)
         except DisposeInputError as e:
             first_error = first_error or e
+            damaged.append(path)
             continue
-        if path != latest:
-            warnings.warn(f"{latest} cannot be read ({first_error}); resuming from {path.name}, the newest "
-                          "checkpoint that can (the steps after it are trained again)", stacklevel=2)
-        return state
+        for bad in damaged:
+            os.replace(bad, bad.with_name(f".damaged-{bad.name}"))
+        if damaged:
+            atomic_write_text(directory / LATEST_FILE, path.name + "\n")
+            warnings.warn(f"{damaged[0]} cannot be read ({first_error}); resuming from {path.name}, the newest "
+                          f"checkpoint that can (the steps after it are trained again; the damaged one is kept as "
+                          f".damaged-{damaged[0].name})", stacklevel=2)
+        return path
     raise first_error
+
+
+def load_latest(directory: str | Path) -> CheckpointState | None:
+    """Read the newest readable checkpoint of ``directory`` (:func:`readable_latest`); None if it holds none."""
+    path = readable_latest(directory)
+    return None if path is None else load_checkpoint(path)
 
 
 def migrate_keys(state: Mapping[str, torch.Tensor], renames: Mapping[str, str] | None = None,

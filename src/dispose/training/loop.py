@@ -269,6 +269,10 @@ class _Run:
         except (ValueError, KeyError, RuntimeError) as e:
             raise DisposeInputError(f"optimiser state does not fit this model: {e}", file=state.path,
                                     fix="resume with the same model, or start a new output folder") from None
+        # the rate of the resumed step from this run's schedule (a --steps that grew re-fits the cosine from here
+        # on, as if the run had started with it); unchanged settings give the restored rate itself
+        for group, base, factor in zip(self.optimizer.param_groups, self.scheduler.base_lrs, self.scheduler.lr_lambdas):
+            group["lr"] = base * factor(state.step)
         restore_rng_state(state.rng_state)
         self.skipped = int(state.extra.get("skipped_steps", 0))
         self.best = state.extra.get("best")
