@@ -357,6 +357,17 @@ def test_a_key_of_the_other_stage_is_named_as_such():
     with pytest.raises(DisposeInputError, match="did you mean 'decode'") as info:  # a typo stays a typo
         config_from_dict(Stage1TrainConfig, {"model": {"decod": {}}})
     assert "Stage II" not in str(info.value)
+    with pytest.raises(DisposeInputError) as info:  # the guess is about the key the message names
+        config_from_dict(Stage1TrainConfig, {"model": {"denoisr": {}, "decoder": {}}})
+    assert "'model.decoder' is a Stage II setting" in info.value.message and "did you mean 'decode'" in info.value.fix
+
+
+def test_a_character_yaml_refuses_is_one_line(tmp_path):
+    from dispose.configio import read_yaml
+    (tmp_path / "c.yaml").write_text("a: \x07b\n")
+    with pytest.raises(DisposeInputError, match="character U\\+0007 at position 3") as info:
+        read_yaml(tmp_path / "c.yaml", field="--config")
+    assert "<unicode string>" not in str(info.value) and "\n" not in str(info.value)
 
 
 def test_the_other_stage_keys_follow_the_configs():

@@ -428,7 +428,7 @@ def test_pseudo_label_and_train_read_a_recording_as_predict_does(tmp_path, data_
     frames = load_labelled_recording(rec)
     assert frames[0].cameras.names == tuple(names[:3]) and len(stored_labels(rec, frames)) == len(frames)
     for other, flag, now in ((replace(rec, min_score=0.0), "--min-score", "--min-score 0.0"),
-                             (replace(rec, cameras=()), "--cameras", "all cameras (no --cameras)")):  # not "[]"
+                             (replace(rec, cameras=()), "--cameras", "all cameras")):  # not "[]"
         with pytest.raises(DisposeInputError, match=f"made with {flag}") as e:
             stored_labels(other, load_recording(replace(other, pseudo_labels="")))
         assert e.value.field.startswith("run.data.") and f"training reads the recording with {now}" in e.value.message

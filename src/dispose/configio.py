@@ -110,9 +110,10 @@ def config_from_dict(cls: type[T], data: dict, where: str = "", file: str | Path
 def _refuse_unknown(cls: type, unknown: list, fields: list[str], prefix: str, file, other_keys: dict) -> None:
     """The error for the ``unknown`` keys of ``cls``: another config's key (``other_keys``) is named as
     such, else the closest valid key is suggested."""
-    close = difflib.get_close_matches(str(unknown[0]), fields, n=1)
-    guess = f"did you mean {close[0]!r}? " if close else ""
     foreign = next((f"{prefix}{k}" for k in unknown if f"{prefix}{k}" in other_keys), None)
+    named = foreign[len(prefix):] if foreign is not None else str(unknown[0])  # the key the message is about
+    close = difflib.get_close_matches(named, fields, n=1)
+    guess = f"did you mean {close[0]!r}? " if close else ""
     message, fix = f"unknown key(s) {unknown} for {cls.__name__}", f"{guess}valid keys: {fields}"
     if foreign is not None:
         what, how = other_keys[foreign]
@@ -216,6 +217,9 @@ def yaml_error_text(error: yaml.YAMLError) -> str:
     lines and names the input ``"<unicode string>"``."""
     problem = getattr(error, "problem", None)
     mark = getattr(error, "problem_mark", None)
+    if isinstance(error, yaml.reader.ReaderError):  # a character YAML does not allow: its position in the text
+        code = ord(error.character) if isinstance(error.character, str) else int(error.character)
+        return f"invalid YAML: character U+{code:04X} at position {error.position} of the file ({error.reason})"
     if problem is None:
         return " ".join(str(error).split())
     text = f"invalid YAML at line {mark.line + 1}, column {mark.column + 1}: {problem}" if mark else problem

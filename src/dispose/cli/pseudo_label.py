@@ -8,7 +8,8 @@ from pathlib import Path
 from dispose.cli.common import check_output_dir, check_recording_files, parse_image_size, parse_range, reading_values
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
-from dispose.data.recording import NO_LIMIT, READING_FLAGS, RecordingConfig, load_recording_frames, source_fingerprint
+from dispose.data.recording import (NO_LIMIT, READING_FLAGS, RecordingConfig, load_recording_frames, setting_text,
+                                    source_fingerprint)
 from dispose.data.user_detections import no_frames_in_range, range_coverage_note
 from dispose.data.user_detections import poorly_used_cameras, scale_hint, torso_length_estimate, unused_cameras_text
 from dispose.errors import DisposeInputError
@@ -141,17 +142,13 @@ def _recording_key(key: str) -> str | None:
 
 
 def _flag_text(key: str, value) -> str:
-    """A recording setting (``run.data.<key>``, :data:`RECORDING_FLAGS`) as the flag that gives it, e.g.
-    ``--image-size 1032x776``; one not stored (the flag left out) or at its default as what that means."""
-    flag = RECORDING_FLAGS[key]
-    if key == "cameras":  # () = every camera of the calibration
-        return f"{flag} {','.join(map(str, value))}" if value and value != NOT_RECORDED else "all cameras"
-    if value == NOT_RECORDED or value in ("", None):
-        default = {"image_size": "the calibration's image sizes", "setup": "every camera of the calibration"}
-        return f"no {flag} ({default.get(key, 'default ' + repr(getattr(RecordingConfig(), key, None)))})"
-    if key == "image_size" and isinstance(value, list) and len(value) == 2:
-        return f"{flag} {value[0]}x{value[1]}"
-    return f"{flag} {short_repr(value) if isinstance(value, (list, dict)) else value}"
+    """A recording setting (``run.data.<key>``, :data:`RECORDING_FLAGS`) as the flag that gives it
+    (:func:`~dispose.data.recording.setting_text`); one not stored (the flag left out) as its default."""
+    if value == NOT_RECORDED:
+        value = None
+    elif isinstance(value, (list, dict)) and key not in ("cameras", "image_size"):
+        value = short_repr(value)
+    return setting_text(RECORDING_FLAGS[key], key, value)
 
 
 def _check_resume(out: Path, config: dict) -> None:

@@ -104,6 +104,21 @@ class RecordingConfig:
         return bool(self.calibration)
 
 
+
+def setting_text(flag: str, key: str, value) -> str:
+    """A recording setting (a :class:`RecordingConfig` field ``key``) as the flag ``flag`` that gives it, e.g.
+    ``--image-size 1032x776`` or ``--cameras 0,3``; an empty value as what leaving the flag out means (all
+    cameras, the calibration's image sizes, the default). Messages about differing settings use it."""
+    if key == "cameras":  # () = every camera of the calibration
+        return f"{flag} {','.join(map(str, value))}" if value else "all cameras"
+    if value in ("", None):
+        default = {"image_size": "the calibration's image sizes", "setup": "every camera of the calibration"}
+        return f"no {flag} ({default.get(key, 'default ' + repr(getattr(RecordingConfig(), key, None)))})"
+    if key == "image_size" and isinstance(value, (list, tuple)) and len(value) == 2:
+        return f"{flag} {value[0]}x{value[1]}"
+    return f"{flag} {value}"
+
+
 def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
     """``[name, size, mtime_ns]`` of the calibration, of the detection files the reader uses
     (:func:`_detection_files`) and of every file in the pseudo-label folder (recursively), so that
@@ -232,6 +247,6 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     return [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
 
 
-__all__ = ["READING_FLAGS", "RecordingConfig", "load_recording", "load_recording_frames", "recording_cameras",
+__all__ = ["READING_FLAGS", "setting_text", "RecordingConfig", "load_recording", "load_recording_frames", "recording_cameras",
            "frame_range", "evenly_spaced", "recording_fingerprint", "recording_files_digest", "source_fingerprint",
            "synthetic_count", "TO_THE_END", "NO_LIMIT"]

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Sequence
 
 from dispose.data.frames import Frame
-from dispose.data.recording import (NO_LIMIT, READING_FLAGS, TO_THE_END, RecordingConfig, evenly_spaced,
+from dispose.data.recording import (NO_LIMIT, READING_FLAGS, TO_THE_END, RecordingConfig, evenly_spaced, setting_text,
                                     load_recording, source_fingerprint)
 from dispose.errors import DisposeInputError
 from dispose.solvers.pseudo_label_format import (INDEX_FILE, PseudoLabelFrame, PseudoLabels, config_differences,
@@ -111,10 +111,8 @@ def _check_rig(labels: PseudoLabels, frame: Frame) -> None:
 
 
 def _reading_text(key: str, value) -> str:
-    """A reading setting (:data:`READING_FLAGS`) as its flag and value; no cameras named = all cameras."""
-    if key == "cameras":
-        return f"--cameras {','.join(map(str, value))}" if value else "all cameras (no --cameras)"
-    return f"no {READING_FLAGS[key]}" if value in ("", None) else f"{READING_FLAGS[key]} {value!r}"
+    """A reading setting (:data:`READING_FLAGS`) as its flag and value (:func:`setting_text`)."""
+    return setting_text(READING_FLAGS[key], key, value)
 
 
 def _check_reading(labels: PseudoLabels, rec: RecordingConfig) -> None:
