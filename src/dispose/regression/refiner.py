@@ -30,7 +30,6 @@ from dispose.solvers.completion import CompletionConfig, complete_single_view_jo
 from dispose.threads import torch_threads
 
 
-
 class RefinedPeople(NamedTuple):
     """Refiner output for one frame: poses (P, 15, 3) mm, valid (P, 15) bool (triangulated), scores (P,);
     single_view (P, 15) bool: not valid, placed on the ray of the one view that saw them; from_input
@@ -49,7 +48,7 @@ class _Slots(NamedTuple):
     scores: np.ndarray  # (P,)
     poses: np.ndarray | None  # (P, 15, 3) input poses (fallback for joints Stage II cannot triangulate)
     edges: np.ndarray | None  # (P, V) detection per view, -1 = none
-    valid: np.ndarray | None  # (P, 15) the input poses' triangulated joints (None: every finite joint)
+    valid: np.ndarray | None  # (P, 15) the input poses' triangulated (and finite) joints; None without poses
 
 
 def _roots_like(roots_like: Any) -> _Slots:
