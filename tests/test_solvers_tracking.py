@@ -274,3 +274,18 @@ def test_a_person_tracked_in_the_frame_before_keeps_its_track_when_passing_a_hid
     poses = [np.concatenate([standing[f], runner[f]]) if not 5 <= f < 25 else runner[f] for f in frames]
     ids = track_people(frames, poses, [None] * len(frames))
     assert all(list(t) == ([0, 1] if len(t) == 2 else [1]) for t in ids)
+
+
+def test_a_one_frame_outlier_pose_does_not_take_the_person_over():
+    """Shelf, frame 483 (a fresh-user audit): one pose 40 cm off its path started a new track, and the cascade
+    (recent tracks first) gave the person that track from the next frame on; now the nearer older track wins."""
+    from dispose.solvers.tracking import TrackingConfig, track_people
+    rng = np.random.default_rng(0)
+    base = rng.normal(0, 200, (15, 3))
+    path = [base + [10.0 * k, 0, 0] for k in range(20)]
+    path[10] = path[10] + [405.0, 0, 0]  # one outlier frame beyond the 400 mm gate: a track of its own
+    ids = track_people(list(range(20)), [p[None] for p in path], [None] * 20)
+    assert ids[10][0] != ids[9][0]  # the outlier frame is its own track
+    assert all(ids[k][0] == ids[0][0] for k in range(20) if k != 10)  # the person keeps its track
+    old = track_people(list(range(20)), [p[None] for p in path], [None] * 20, TrackingConfig(older_nearer_ratio=0))
+    assert old[11][0] == old[10][0] != old[9][0]  # before: handed on to the outlier's track

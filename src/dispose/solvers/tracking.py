@@ -45,13 +45,19 @@ class TrackingConfig:
     velocity_smoothing: float = 0.5
     # match the tracks seen most recently first (the cascade); False = all alive tracks at once
     recent_first: bool = True
+    # in the cascade, a person this many times nearer to an older track than to a recent one waits for the
+    # older track's turn: a one-frame outlier pose (a 40 cm jump and back on Shelf, frame 483) must not hand the
+    # person on to the track it started; 0 = no such test
+    older_nearer_ratio: float = 2.0
 
     def __post_init__(self) -> None:
         if not (self.max_step_mm > 0 and self.gap_step_mm >= 0 and self.max_gap_frames >= 1
-                and self.min_common_joints >= 1 and 0 <= self.velocity_smoothing <= 1):
+                and self.min_common_joints >= 1 and 0 <= self.velocity_smoothing <= 1
+                and self.older_nearer_ratio >= 0):
             raise DisposeInputError(f"invalid tracking settings {self}", field="TrackingConfig",
                                     fix="max_step_mm > 0, gap_step_mm >= 0, max_gap_frames >= 1, "
-                                        "min_common_joints >= 1, 0 <= velocity_smoothing <= 1")
+                                        "min_common_joints >= 1, 0 <= velocity_smoothing <= 1, "
+                                        "older_nearer_ratio >= 0")
 
 
 def pose_distances(a: np.ndarray, a_valid: np.ndarray, b: np.ndarray, b_valid: np.ndarray,
@@ -149,7 +155,11 @@ class Tracker:
             for level in levels:  # the tracks seen most recently first
                 open_rows = out < 0
                 these = (gap == level) if level is not None else np.ones(len(alive), bool)
-                for r, c in gated_matches(d, allowed & open_rows[:, None] & these[None]):
+                ok = allowed & open_rows[:, None] & these[None]
+                if level is not None and cfg.older_nearer_ratio > 0:
+                    older = np.where(allowed & (gap > level)[None], d, np.inf).min(1)  # (P,) nearest older track
+                    ok &= ~(older[:, None] * cfg.older_nearer_ratio < d)
+                for r, c in gated_matches(d, ok):
                     out[r] = alive[c]
         for i in range(p.shape[0]):
             if out[i] < 0:
