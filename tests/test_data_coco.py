@@ -48,7 +48,9 @@ def test_min_score_and_categories(tmp_path):
     ({"image_id": 0.5, "keypoints": [1.0] * 51, "score": 1.0}, "image_id"),
     ({"image_id": "3", "keypoints": [1.0] * 51, "score": 1.0}, "image_id"),
     ({"image_id": 0, "keypoints": [1.0] * 51, "score": float("nan")}, "score is NaN"),
-    ({"keypoints": [1.0] * 51}, "image_id or keypoints"),
+    ({"keypoints": [1.0] * 51}, r"entry without image_id \(it has \['keypoints'\]\)"),
+    ({"image_id": 0, "keypoint": [1.0] * 51, "score": 1.0}, r"without keypoints \(it has \['image_id', 'keypoint', 'score'\]\)"),
+    ("a string", "entry is a str, not an object"),
     ({"image_id": 0, "keypoints": [1.0] * 50 + ["12.5"], "score": 1.0}, "keypoint value 50 is '12.5', not a number"),
     ({"image_id": 0, "keypoints": [1.0] * 50 + [True], "score": 1.0}, "keypoint value 50 is True"),
 ])
@@ -57,6 +59,23 @@ def test_malformed_entries(tmp_path, entry, match):
     with pytest.raises(DisposeInputError, match=match) as info:
         read_coco_detections(tmp_path, ["0"])
     assert "0.json" in str(info.value)
+
+
+def test_entries_without_score_or_with_unknown_keys_warn(tmp_path):
+    """A typo of "score" went unnoticed: the mean keypoint score (which --min-score filters) silently replaced it."""
+    good = {"image_id": 0, "keypoints": [10.0, 10.0, 0.9] * 17, "score": 0.8}
+    typo = {**{k: v for k, v in good.items() if k != "score"}, "scroe": 0.8}
+    (tmp_path / "0.json").write_text(json.dumps([good, typo]))
+    with pytest.warns(UserWarning, match=r"1 of 2 entries have no 'score' \(it has other keys: 'scroe'\)"):
+        read_coco_detections(tmp_path, ["0"])
+    (tmp_path / "0.json").write_text(json.dumps([{**good, "bboxx": [0, 0, 1, 1]}]))
+    with pytest.warns(UserWarning, match=r"keys that COCO results do not have were ignored: 'bboxx' \(1 entries\)"):
+        read_coco_detections(tmp_path, ["0"])
+    (tmp_path / "0.json").write_text(json.dumps([{**good, "bbox": [0, 0, 1, 1], "category_id": 1}]))
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_coco_detections(tmp_path, ["0"])  # a standard result: silent
 
 
 def test_missing_camera_file(tmp_path):

@@ -43,7 +43,7 @@ def test_duplicates_are_found_and_distinct_people_are_not():
 @pytest.mark.parametrize("method", ["triangulate", "compose", "mvpose", "dispose-stage1", "dispose"])
 def test_every_method_finds_each_person_once_despite_duplicates(method):
     frame, m = _scene(), make_method(method)
-    with pytest.warns(UserWarning, match="duplicate detections of one person"):
+    with pytest.warns(UserWarning, match=r"camera '.+' \(and maybe others\) holds duplicate detections of one person"):
         pred = m(_duplicated(frame))
     assert pred.poses.shape[0] == m(frame).poses.shape[0] == 3
     kept = make_method(method, PipelineConfig(duplicates=DuplicateConfig(enabled=False)))(_duplicated(frame))

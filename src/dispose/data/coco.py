@@ -44,6 +44,11 @@ def _frame_index(value, path: Path, n: int) -> int:
     return int(value)
 
 
+# the keys of a COCO keypoint result (cocodataset.org "results format"), and those common tools add
+COCO_RESULT_KEYS = frozenset({"image_id", "category_id", "keypoints", "score", "bbox", "area", "id", "track_id",
+                              "iscrowd", "num_keypoints", "box_score", "keypoint_scores"})
+
+
 def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.ndarray]]]:
     """``{frame: [(the entry's index in the file's list, (17, 3) keypoints), ...]}``, file order."""
     try:
@@ -55,10 +60,20 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
                                 fix="write a COCO results list [{image_id, keypoints, score}, ...]")
     by_frame: dict[int, list[tuple[int, np.ndarray]]] = {}
     other_category = 0
+    unknown: dict[str, int] = {}  # keys of no COCO result (a typo of "score" would go unnoticed)
+    unscored = 0
     for n, entry in enumerate(entries):
-        if not isinstance(entry, dict) or "image_id" not in entry or "keypoints" not in entry:
-            raise DisposeInputError("entry without image_id or keypoints", file=path, field=f"[{n}]",
-                                    fix="each entry needs image_id, keypoints and score")
+        if not isinstance(entry, dict):
+            raise DisposeInputError(f"entry is a {type(entry).__name__}, not an object", file=path, field=f"[{n}]",
+                                    fix="each entry is {\"image_id\": ..., \"keypoints\": [...], \"score\": ...}")
+        missing = [k for k in ("image_id", "keypoints") if k not in entry]
+        if missing:
+            raise DisposeInputError(f"entry without {' or '.join(missing)} (it has {sorted(entry)[:8]})", file=path,
+                                    field=f"[{n}]", fix="each entry needs image_id, keypoints and score")
+        for key in entry:
+            if key not in COCO_RESULT_KEYS:
+                unknown[key] = unknown.get(key, 0) + 1
+        unscored += "score" not in entry
         if entry.get("category_id", PERSON_CATEGORY) != PERSON_CATEGORY:
             other_category += 1
             continue
@@ -91,6 +106,13 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
     if entries and other_category == len(entries):
         warnings.warn(f"{path}: all {len(entries)} entries have a category_id other than {PERSON_CATEGORY} (person) "
                       "and were skipped", stacklevel=3)
+    if unscored:
+        extra = f" (it has other keys: {', '.join(repr(k) for k in sorted(unknown))})" if unknown else ""
+        warnings.warn(f"{path}: {unscored} of {len(entries)} entries have no 'score'{extra}: their detection score is "
+                      "taken as the mean keypoint score (--min-score filters on it)", stacklevel=3)
+    elif unknown:
+        warnings.warn(f"{path}: keys that COCO results do not have were ignored: "
+                      f"{', '.join(f'{k!r} ({c} entries)' for k, c in sorted(unknown.items()))}", stacklevel=3)
     return by_frame
 
 

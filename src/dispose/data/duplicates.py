@@ -67,11 +67,12 @@ def without_duplicates(frame: Frame, cfg: DuplicateConfig = DuplicateConfig()) -
     check_frame(frame)
     if not cfg.enabled:
         return frame
-    views, found = [], 0
-    for view in frame.views:
+    views, found, first = [], 0, None
+    for name, view in zip(frame.cameras.names, frame.views):
         drop = duplicate_mask(np.asarray(view.poses), cfg)
         if drop.any():
             found += int(drop.sum())
+            first = name if first is None else first
             poses = np.array(view.poses, copy=True)
             poses[drop, :, 2] = 0.0
             face = None if view.face is None else np.array(view.face, copy=True)
@@ -81,8 +82,9 @@ def without_duplicates(frame: Frame, cfg: DuplicateConfig = DuplicateConfig()) -
         views.append(view)
     if not found:
         return frame
-    warnings.warn("some views hold duplicate detections of one person (a 2D detector without non-maximum "
-                  "suppression?); each duplicate is ignored, its best-scoring detection kept "
+    # the camera named is the first one of the frame with duplicates: at most one text per camera, not per frame
+    warnings.warn(f"camera '{first}' (and maybe others) holds duplicate detections of one person (a 2D detector "
+                  "without non-maximum suppression?); each duplicate is ignored, its best-scoring detection kept "
                   "(PipelineConfig.duplicates)", stacklevel=3)
     return replace(frame, views=tuple(views))
 
