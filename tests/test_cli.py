@@ -217,6 +217,14 @@ def test_body25_without_image_size_is_an_error(tmp_path, data_root, capsys):
                  str(shelf / "openpose_body25"), "--out", str(tmp_path / "p.json"), "--method", "triangulate"])
     err = capsys.readouterr().err
     assert code == 2 and "--image-size" in err and "BODY25" in err
+    assert "principal point" not in err  # no size-estimate warning before the refusal of that same cause
+    # COCO files run with the estimated sizes, and the reader's warning says so
+    from dispose.data.coco import write_coco_detections
+    write_coco_detections(tmp_path / "coco", [str(v) for v in range(5)],
+                          {0: [np.tile([[500.0, 400.0, 0.9]], (1, 17, 1))] * 5})
+    code = main(["predict", "--calibration", str(shelf / "calibration_shelf.json"), "--detections",
+                 str(tmp_path / "coco"), "--out", str(tmp_path / "q.json"), "--method", "triangulate"])
+    assert code == 0 and "twice" in capsys.readouterr().err
 
 
 def test_commands_check_their_numbers_and_paths_first(tmp_path, capsys):

@@ -122,8 +122,8 @@ def run(args) -> int:
     spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
                       args.stage2_checkpoint).check()  # before reading the data
     size = parse_image_size(args.image_size)
-    cams, view_ids, sizes_known = recording_cameras(args.calibration, size or (), args.setup or "",
-                                                    camera_names(args.cameras), quiet_estimate=False)
+    reading = (args.calibration, size or (), args.setup or "", camera_names(args.cameras))
+    cams, view_ids, sizes_known = recording_cameras(*reading)  # quiet about an estimated size: BODY25 refuses it
     size_estimated = not sizes_known
     layout = detect_layout(Path(args.detections), cams, view_ids)
     check_first_frame(args.first_frame, layout, args.detections)
@@ -131,6 +131,8 @@ def run(args) -> int:
         raise DisposeInputError("BODY25 files store coordinates divided by the image size, which this calibration "
                                 "does not give", file=args.calibration, field="--image-size",
                                 fix="pass the cameras' real image size, e.g. --image-size 1032x776 for Shelf")
+    if size_estimated:  # other layouts run with the estimate: the reader's warning says so
+        recording_cameras(*reading, quiet_estimate=False)
     span = parse_range(args.frames)
     frames = load_user_frames(args.detections, cams, layout, min_score=args.min_score, first_frame=args.first_frame,
                               view_ids=view_ids, index_range=span)
