@@ -321,21 +321,26 @@ def config_sets(path: str | None, keys: tuple[str, ...]) -> bool:
     return True
 
 
-def _steps(train, steps: int | None, shorten_warmup: bool, new_run: bool, stage: str,
-           resume_step: int | None = None):
+def refit_text(saved_train, max_steps: int, resume_step: int | None) -> str | None:
+    """The line for a resumed run that ``max_steps`` makes longer than its saved ``train`` settings: its cosine
+    is re-fitted to the new length from the resume step on (the loop sets that step's rate), so the rate jumps."""
+    if resume_step is None or max_steps <= saved_train.max_steps:
+        return None
+    from dispose.training.schedule import lr_factor
+    optim = saved_train.optim
+    before, after = (optim.lr * lr_factor(resume_step, optim, n) for n in (saved_train.max_steps, max_steps))
+    return (f"--steps {max_steps}: the run was set for {saved_train.max_steps} steps; its learning-rate schedule is "
+            f"re-fitted to {max_steps} (as if it had started with --steps {max_steps}): the rate at step {resume_step} "
+            f"goes from {before:.3g} to {after:.3g}")
+
+
+def _steps(train, steps: int | None, shorten_warmup: bool, new_run: bool, stage: str):
     """``--steps``: with ``shorten_warmup`` (a new Stage I run whose config does not give the warmup) the
     warmup is also shortened to <= ``WARMUP_SHARE`` of the steps, and a line says so; otherwise it is kept,
     with a warning when a new run's warmup outlasts it. ``stage``: the command's (``all`` takes no
-    ``--config``: the hints say to train the stages one by one). A resumed run (``resume_step``: its saved
-    step) whose length changes says how its cosine schedule moves."""
+    ``--config``: the hints say to train the stages one by one)."""
     if steps is None:
         return train
-    if not new_run and steps > train.max_steps and resume_step is not None:
-        from dispose.training.schedule import lr_factor
-        before, after = (train.optim.lr * lr_factor(resume_step, train.optim, n) for n in (train.max_steps, steps))
-        print(f"--steps {steps}: the run was set for {train.max_steps} steps; its learning-rate schedule is re-fitted "
-              f"to {steps} (as if it had started with --steps {steps}): the rate at step {resume_step} goes from "
-              f"{before:.3g} to {after:.3g}")
     wanted = train.optim.warmup_steps
     how = ("in --config" if stage != "all" else
            "in --config, training the stages one by one (`train all` takes no --config)")
@@ -366,8 +371,7 @@ def stage1_config(args, out: Path | None = None):
     if recording is not None:
         data = replace(data, recording=recording)
     new_run = saved is None
-    train = _steps(cfg.train, args.steps, new_run and not config_sets(args.config, WARMUP_KEY), new_run, args.stage,
-                   saved_step(out) if saved is not None else None)
+    train = _steps(cfg.train, args.steps, new_run and not config_sets(args.config, WARMUP_KEY), new_run, args.stage)
     if args.seed is not None:
         train = replace(train, seed=args.seed)
         data = replace(data, seed=args.seed)
@@ -379,6 +383,9 @@ def stage1_config(args, out: Path | None = None):
     if saved is not None:
         check_resume(saved, cfg, out)
         check_recording_unchanged(cfg, out)
+        note = refit_text(saved.train, cfg.train.max_steps, saved_step(out))
+        if note:
+            print(note)
     return cfg
 
 
@@ -394,12 +401,14 @@ def stage2_config(args, out: Path | None = None):
     if getattr(args, "roots", None) is not None:
         cfg = replace(cfg, root_source=args.roots)
     # Stage II keeps its warmup (50 steps by default, Stage2TrainConfig)
-    cfg = replace(cfg, train=_steps(cfg.train, args.steps, False, saved is None, args.stage,
-                                    saved_step(out) if saved is not None else None))
+    cfg = replace(cfg, train=_steps(cfg.train, args.steps, False, saved is None, args.stage))
     if args.seed is not None:
         cfg = replace(cfg, train=replace(cfg.train, seed=args.seed))
     cfg = with_files_digest(with_labels_digest(with_init(cfg, args, "stage2"), saved), saved)
     if saved is not None:
         check_resume(saved, cfg, out)
         check_recording_unchanged(cfg, out)
+        note = refit_text(saved.train, cfg.train.max_steps, saved_step(out))
+        if note:
+            print(note)
     return cfg
