@@ -41,10 +41,18 @@ def test_shelf_predictions(samples):
         read_voxelpose_predictions(path, 5, frames=[7])
     with pytest.raises(DisposeInputError, match="camera 5"):
         read_voxelpose_predictions(path, 6)
+    with pytest.warns(UserWarning, match=r"camera\(s\) \[4\] beyond the 4 cameras"):
+        read_voxelpose_predictions(path, 4)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_voxelpose_predictions(path, [0, 2])  # a chosen subset of the rig: silent
 
 
 def test_campus_predictions_are_empty(samples):
-    preds = read_voxelpose_predictions(samples / "campus" / "pred_campus_maskrcnn_hrnet_coco.pkl", num_views=3)
+    # the sample holds keys of cameras 3 and 4 too, which Campus's 3 cameras do not have: said
+    with pytest.warns(UserWarning, match=r"camera\(s\) \[3, 4\] beyond the 3 cameras of the calibration"):
+        preds = read_voxelpose_predictions(samples / "campus" / "pred_campus_maskrcnn_hrnet_coco.pkl", num_views=3)
     assert sorted(preds) == [0, 1, 2]
     assert all(v.num_detections == 0 and v.poses.shape == (0, 15, 3) for vs in preds.values() for v in vs)
 

@@ -68,7 +68,8 @@ def run(args) -> int:
         ids = score_identities(frames, preds)
         nothing_right = nothing_right or bool(found and ids.person_frames and not ids.matched)
         print(f"\nIdentities across frames (the tracks of dispose predict): {ids.id_switches} identity switches, "
-              f"{ids.tracks_per_person:.2f} tracks per person ({ids.people} people; {ids.matched} of "
+              f"{ids.tracks_per_person:.2f} tracks per person ({ids.people} {'person' if ids.people == 1 else 'people'}; "
+              f"{ids.matched} of "
               f"{ids.person_frames} person-frames matched within {MATCH_THRESHOLD_MM:g} mm)")
         out["identities"] = ids.to_json_dict()
     if nothing_right:

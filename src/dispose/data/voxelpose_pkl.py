@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import io
 import pickle
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -110,11 +111,16 @@ def read_voxelpose_predictions(path: str | Path, num_views: int | Sequence[int],
                                 fix="use the VoxelPose layout {'<camera>_<frame>': [...]}")
     keys = {_parse_key(k, path): k for k in data}
     available = sorted({f for _, f in keys})
+    cameras = list(range(num_views)) if isinstance(num_views, int) else [int(c) for c in num_views]
+    others = sorted({c for c, _ in keys} - set(cameras))
+    if others and isinstance(num_views, int):  # a subset of the rig leaves the other cameras out on purpose
+        warnings.warn(f"{path}: keys of camera(s) {others} beyond the {num_views} cameras of the calibration were "
+                      "ignored (is it the pickle of another rig, or the calibration of a subset?)", stacklevel=2)
     wanted = available if frames is None else [int(f) for f in frames]
     out: dict[int, tuple[ViewDetections, ...]] = {}
     for frame in wanted:
         views = []
-        for cam in (range(num_views) if isinstance(num_views, int) else num_views):
+        for cam in cameras:
             key = keys.get((cam, frame))
             if key is None:
                 span = f"{available[0]}..{available[-1]}" if available else "none"
