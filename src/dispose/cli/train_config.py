@@ -220,29 +220,21 @@ def with_init(cfg, args, stage: str):
 
 # ----------------------------------------------------------------------------- --resume
 
-def saved_run_config(cls, out: Path):
-    """The config saved in the latest checkpoint of the run folder ``out`` (None without one)."""
+def saved_run_config(cls, out: Path) -> tuple[object, int | None]:
+    """The config saved in the latest readable checkpoint of the run folder ``out`` and that checkpoint's step
+    ((None, None) without one; a damaged newer one is moved aside, with a warning: :func:`load_latest`)."""
     from dispose.configio import load_config
-    from dispose.training.checkpoint import readable_latest
+    from dispose.training.checkpoint import load_latest
     from dispose.training.loop import CHECKPOINT_DIR
     folder = Path(out) / CHECKPOINT_DIR
-    step = readable_latest(folder) if folder.is_dir() else None  # a damaged newest one is moved aside, warned
-    if step is None:
-        return None
+    state = load_latest(folder) if folder.is_dir() else None
+    if state is None:
+        return None, None
     try:
-        return load_config(cls, step / "config.yaml")
+        return load_config(cls, state.path / "config.yaml"), state.step
     except DisposeInputError:
-        _refuse_other_stage(cls, out, step / "config.yaml")
+        _refuse_other_stage(cls, out, state.path / "config.yaml")
         raise
-
-
-def saved_step(out: Path) -> int | None:
-    """The step of the latest checkpoint of the run folder ``out`` (None without one)."""
-    from dispose.training.checkpoint import readable_latest
-    from dispose.training.loop import CHECKPOINT_DIR
-    folder = Path(out) / CHECKPOINT_DIR
-    step = readable_latest(folder) if folder.is_dir() else None
-    return None if step is None else int(step.name[5:])
 
 
 def _refuse_other_stage(cls, out: Path, path: Path) -> None:
@@ -362,7 +354,7 @@ def stage1_config(args, out: Path | None = None):
     from dispose.training.stage1 import Stage1TrainConfig
     check_flags(args)
     out = Path(args.out) if out is None else out
-    saved = saved_run_config(Stage1TrainConfig, out) if args.resume else None
+    saved, saved_step = saved_run_config(Stage1TrainConfig, out) if args.resume else (None, None)
     cfg = load_overrides(Stage1TrainConfig, args.config, base=saved)
     data = cfg.data if args.rig is None else replace(cfg.data, rig=args.rig)
     if args.oracle_labels:
@@ -383,7 +375,7 @@ def stage1_config(args, out: Path | None = None):
     if saved is not None:
         check_resume(saved, cfg, out)
         check_recording_unchanged(cfg, out)
-        note = refit_text(saved.train, cfg.train.max_steps, saved_step(out))
+        note = refit_text(saved.train, cfg.train.max_steps, saved_step)
         if note:
             print(note)
     return cfg
@@ -393,7 +385,7 @@ def stage2_config(args, out: Path | None = None):
     """The Stage II run config (module docstring); ``out`` = the run folder (default ``--out``)."""
     from dispose.training.stage2 import Stage2TrainConfig
     out = Path(args.out) if out is None else out
-    saved = saved_run_config(Stage2TrainConfig, out) if args.resume else None
+    saved, saved_step = saved_run_config(Stage2TrainConfig, out) if args.resume else (None, None)
     cfg = load_overrides(Stage2TrainConfig, args.config, base=saved)
     recording = recording_config(args, cfg.data.recording)
     if recording is not None:
@@ -408,7 +400,7 @@ def stage2_config(args, out: Path | None = None):
     if saved is not None:
         check_resume(saved, cfg, out)
         check_recording_unchanged(cfg, out)
-        note = refit_text(saved.train, cfg.train.max_steps, saved_step(out))
+        note = refit_text(saved.train, cfg.train.max_steps, saved_step)
         if note:
             print(note)
     return cfg

@@ -261,9 +261,9 @@ def latest_checkpoint(directory: str | Path) -> Path | None:
     return found[-1] if found else None
 
 
-def readable_latest(directory: str | Path) -> Path | None:
-    """The newest checkpoint of ``directory`` that :func:`load_checkpoint` can read (None without any). Newer
-    ones that cannot be read (damaged on disk after they were written) are moved aside, as
+def load_latest(directory: str | Path) -> CheckpointState | None:
+    """Read the newest checkpoint of ``directory`` that :func:`load_checkpoint` can read (None without any).
+    Newer ones that cannot be read (damaged on disk after they were written) are moved aside, as
     ``.damaged-step_XXXXXXXX``, with a warning, so that the run's later saves, pruning and ``latest`` do not
     count them; when none can be read, the newest one's error is raised and nothing is moved."""
     directory = Path(directory)
@@ -273,7 +273,7 @@ def readable_latest(directory: str | Path) -> Path | None:
     damaged: list[Path] = []
     for path in reversed(list_checkpoints(directory)):  # newest first
         try:
-            load_checkpoint(path)
+            state = load_checkpoint(path)
         except DisposeInputError as e:
             first_error = first_error or e
             damaged.append(path)
@@ -285,14 +285,8 @@ def readable_latest(directory: str | Path) -> Path | None:
             warnings.warn(f"{damaged[0]} cannot be read ({first_error}); resuming from {path.name}, the newest "
                           f"checkpoint that can (the steps after it are trained again; the damaged one is kept as "
                           f".damaged-{damaged[0].name})", stacklevel=2)
-        return path
+        return state
     raise first_error
-
-
-def load_latest(directory: str | Path) -> CheckpointState | None:
-    """Read the newest readable checkpoint of ``directory`` (:func:`readable_latest`); None if it holds none."""
-    path = readable_latest(directory)
-    return None if path is None else load_checkpoint(path)
 
 
 def migrate_keys(state: Mapping[str, torch.Tensor], renames: Mapping[str, str] | None = None,
