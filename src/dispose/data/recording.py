@@ -104,7 +104,6 @@ class RecordingConfig:
         return bool(self.calibration)
 
 
-
 def setting_text(flag: str, key: str, value) -> str:
     """A recording setting (a :class:`RecordingConfig` field ``key``) as the flag ``flag`` that gives it, e.g.
     ``--image-size 1032x776`` or ``--cameras 0,3``; an empty value as what leaving the flag out means (all
@@ -247,6 +246,6 @@ def load_recording(cfg: RecordingConfig) -> list[Frame]:
     return [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
 
 
-__all__ = ["READING_FLAGS", "setting_text", "RecordingConfig", "load_recording", "load_recording_frames", "recording_cameras",
-           "frame_range", "evenly_spaced", "recording_fingerprint", "recording_files_digest", "source_fingerprint",
+__all__ = ["READING_FLAGS", "setting_text", "RecordingConfig", "load_recording", "load_recording_frames",
+           "recording_cameras", "frame_range", "evenly_spaced", "recording_fingerprint", "recording_files_digest", "source_fingerprint",
            "synthetic_count", "TO_THE_END", "NO_LIMIT"]

@@ -92,13 +92,13 @@ DOWN_LOOKING_COS = 0.9
 # on some axis, and within SWAPPED_SIZE_NEAR of it on both axes with width and height exchanged, means an
 # image size given as [height, width] (real cameras: within ~0.05; Shelf, Campus, Panoptic: < 0.03)
 SWAPPED_SIZE_OFF = 0.25
+SWAPPED_SIZE_NEAR = 0.1
 # ours: a principal point farther than this share of the image size from the centre (in the outer 10 % or
 # outside the image) means K does not belong to that image size (a larger image's, normalised units)
 PRINCIPAL_POINT_MAX_OFF = 0.4
 # ours: centres -R^T t this close together (mm) are one point: cameras around a target whose camera-to-world
 # (R, t) were given (a rig in metres spreads its centres over ~1-10 "mm")
 SAME_CENTRE_MM = 0.1
-SWAPPED_SIZE_NEAR = 0.1
 
 
 class ImageSizeEstimatedWarning(UserWarning):

@@ -26,12 +26,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch
-import yaml
 from torch import nn
 
 from dispose.assignment.candidates import HIPS, single_hip_roots
 from dispose.checks import check_equal_fields, check_shape
-from dispose.configio import load_config
+from dispose.configio import load_config, read_yaml
 from dispose.data.frames import Frame
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
@@ -366,8 +365,8 @@ def check_not_stage1(cfg_path: Path, flag: str | None = None) -> None:
     """A clear error when a Stage II loader is given a Stage I checkpoint's config (``flag``: the
     command-line flag that named the checkpoint)."""
     try:
-        data = yaml.safe_load(cfg_path.read_text()) or {}
-    except (OSError, yaml.YAMLError):
+        data = read_yaml(cfg_path, mapping=False)
+    except DisposeInputError:
         return  # load_config reports it
     data = data.get("model", data) if isinstance(data, dict) else data
     if isinstance(data, dict) and {"denoiser", "diffusion", "hypergraph"} & set(data):

@@ -7,7 +7,8 @@ nearer: a person who walked on while missed, or one who stopped); a pair farther
 ``max_step_mm + gap_step_mm * (gap - 1)`` (``gap``: frames since the track was last seen) is not
 matched. The tracks seen most recently are matched first (a matching cascade, as DeepSORT's): a person
 tracked in the frame before keeps its track, even when it passes the last place of someone unseen for a
-while. A person left without a track starts a new one; a track unseen for more than ``max_gap_frames``
+while, unless an older track is ``older_nearer_ratio`` times nearer (a one-frame outlier pose must not take
+the person over). A person left without a track starts a new one; a track unseen for more than ``max_gap_frames``
 frames ends. Track ids are 0, 1, ... in the order the tracks start.
 
 At 25-30 frames/s a walking person moves ~50 mm per frame, far under the gate, and two people are never

@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Sequence
 
 from dispose.data.frames import Frame
-from dispose.data.recording import (NO_LIMIT, READING_FLAGS, TO_THE_END, RecordingConfig, evenly_spaced, setting_text,
-                                    load_recording, source_fingerprint)
+from dispose.data.recording import (NO_LIMIT, READING_FLAGS, TO_THE_END, RecordingConfig, evenly_spaced,
+                                    load_recording, setting_text, source_fingerprint)
 from dispose.errors import DisposeInputError
 from dispose.solvers.pseudo_label_format import (INDEX_FILE, PseudoLabelFrame, PseudoLabels, config_differences,
                                                  read_pseudo_labels, short_repr)
@@ -110,11 +110,6 @@ def _check_rig(labels: PseudoLabels, frame: Frame) -> None:
                                 f"{list(names)}", file=index, field="camera_names", fix=RELABEL_FIX)
 
 
-def _reading_text(key: str, value) -> str:
-    """A reading setting (:data:`READING_FLAGS`) as its flag and value (:func:`setting_text`)."""
-    return setting_text(READING_FLAGS[key], key, value)
-
-
 def _check_reading(labels: PseudoLabels, rec: RecordingConfig) -> None:
     """The labels must come from the recording read as training reads it (the same cameras, setup,
     minimum score and first frame; `dispose pseudo-label` stores those given, absent = the default):
@@ -128,8 +123,9 @@ def _check_reading(labels: PseudoLabels, rec: RecordingConfig) -> None:
         ours, default = (list(ours), list(default)) if key == "cameras" else (ours, default)
         theirs = data.get(key, default)
         if theirs != ours:
-            raise DisposeInputError(f"the pseudo-labels were made with {_reading_text(key, theirs)}, training reads "
-                                    f"the recording with {_reading_text(key, ours)}", file=labels.path / INDEX_FILE,
+            raise DisposeInputError(f"the pseudo-labels were made with {setting_text(flag, key, theirs)}, training "
+                                    f"reads the recording with {setting_text(flag, key, ours)}",
+                                    file=labels.path / INDEX_FILE,
                                     field=f"run.data.{key}",
                                     fix=f"train with the labels' {flag}, or label the recording again with this one")
 
