@@ -188,3 +188,20 @@ def test_more_people_per_view_than_node_slots_warn():
     with pytest.warns(UserWarning, match="more than 10 root candidates; Stage I keeps the 10 highest"):
         p = prepare_frame(f, TINY)
     assert max(p.graph.num_nodes) == 10
+
+
+
+@pytest.mark.parametrize("part,change,field", [
+    ("denoiser", {"output_clip": 20.0}, "denoiser.output_clip"),
+    ("denoiser", {"uniform_mass": 0.2}, "denoiser.uniform_mass"),
+    ("sinkhorn", {"capacity": 12}, "denoiser.uniform_mass"),
+])
+def test_settings_that_must_agree_are_checked(part, change, field):
+    """The release fixes the same N = 10 and +-30 in several fields: one changed alone is an error naming it."""
+    from dispose.errors import DisposeInputError
+    cfg = Stage1Config()
+    with pytest.raises(DisposeInputError) as e:
+        replace(cfg, **{part: replace(getattr(cfg, part), **change)})
+    assert e.value.field == field
+    # changed together they are fine
+    replace(cfg, sinkhorn=replace(cfg.sinkhorn, capacity=12), denoiser=replace(cfg.denoiser, uniform_mass=1 / 12))

@@ -270,3 +270,20 @@ def test_support_from_hypergraphs_pads_views():
     out = run_sinkhorn(build_plan(sup), scores, 4)
     alone = sparse_sinkhorn(scores[g1.num_edges:], g2.edges, [1, 2], 4)
     torch.testing.assert_close(out[g1.num_edges:], alone, atol=1e-12, rtol=0)
+
+
+def test_sparse_sinkhorn_defaults_are_the_configs():
+    """Unset capacity / dustbin settings take SinkhornConfig's (the release's) values, given ones replace them."""
+    edges = torch.tensor([[0, 0], [1, 0], [0, -1], [-1, 1], [1, 1]])
+    scores = torch.tensor([0.3, -0.2, 0.1, 0.5, 0.0], dtype=torch.float64)
+    ref = SinkhornConfig()
+    explicit = sparse_sinkhorn(scores, edges, [2, 2], 6, capacity=ref.capacity, dustbin_prior=ref.dustbin_prior,
+                               dustbin_eps_mass=ref.dustbin_eps_mass)
+    torch.testing.assert_close(sparse_sinkhorn(scores, edges, [2, 2], 6), explicit, rtol=0, atol=0)
+    assert not torch.allclose(sparse_sinkhorn(scores, edges, [2, 2], 6, dustbin_prior=0.0), explicit)
+
+
+def test_with_sweeps_follows_the_release_rule():
+    cfg = SinkhornConfig(marginals="unit").with_sweeps(9)
+    assert (cfg.num_iters, cfg.num_iters_step, cfg.marginals) == (9, 4, "unit")
+    assert SinkhornConfig().with_sweeps(1).num_iters_step == 1

@@ -9,8 +9,10 @@ import pytest
 from coco_helpers import predict_from_coco_folder
 
 from dispose.cli.main import build_parser, main
+from dispose.configio import config_to_dict
 from dispose.data.calibration import write_native_calibration
 from dispose.data.synthetic import SceneConfig, generate_frames
+from dispose.pipeline.methods import PipelineConfig
 from dispose.pipeline.output import read_predictions
 
 
@@ -34,6 +36,8 @@ def test_demo_writes_predictions_and_png(tmp_path, capsys):
     assert metrics["pose"]["recall500"] > 0.9
     assert metrics["provenance"]["command"] == f"dispose demo --out {tmp_path} --frames 3 --method mvpose"
     assert "checkpoint" not in metrics  # a training-free method
+    settings = json.loads((tmp_path / "predictions.json").read_text())["settings"]  # how the file was made
+    assert settings["config"] == metrics["pipeline_config"] and settings["scene_config"]["num_views"] == 5
 
 
 def test_predict_on_coco_folder_recovers_synthetic_people(tmp_path):
@@ -42,6 +46,9 @@ def test_predict_on_coco_folder_recovers_synthetic_people(tmp_path):
     out = tmp_path / "poses.json"
     doc = json.loads(out.read_text())
     assert doc["units"] == "mm" and doc["joint_names"][2] == "mid_hip"
+    # the settings of the run and the pipeline's whole config are recorded with the result
+    assert doc["settings"]["config"] == config_to_dict(PipelineConfig())
+    assert doc["settings"]["precision"] == "float32" and doc["settings"]["detection_files"]
     preds = read_predictions(out)
     assert all(p.track is not None and len(p.track) == p.poses.shape[0] for p in preds)
     for f, p in zip(frames, preds):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from typing import Literal, Optional
+from typing import ClassVar, Literal, Optional
 
 import numpy as np
 import pytest
@@ -380,3 +380,20 @@ def test_the_other_stage_keys_follow_the_configs():
         named = other_stage_keys(stage)
         assert not set(named) & own
         assert {k for k in other - own if k.rpartition(".")[0] in own or "." not in k} <= set(named)
+
+
+@dataclass(frozen=True)
+class _Renamed:
+    RETIRED_KEYS: ClassVar[tuple[str, ...]] = ("old",)
+    a: int = 1
+
+
+def test_retired_keys_of_older_files_are_dropped_others_refused():
+    assert config_from_dict(_Renamed, {"old": 4.0, "a": 2}) == _Renamed(a=2)
+    with pytest.raises(DisposeInputError, match="olde"):
+        config_from_dict(_Renamed, {"olde": 4.0})
+    # the shipped Stage I checkpoint of before 2026-12-25 held two such keys
+    from dispose.assignment.node_features import NodeFeatureConfig
+    from dispose.solvers.compose import ComposeConfig
+    assert config_from_dict(NodeFeatureConfig, {"render_stride": 4.0, "render_sigma": 2.0}) == NodeFeatureConfig()
+    assert config_from_dict(ComposeConfig, {"triangulation_threshold": 0.3}) == ComposeConfig()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from dispose.assignment.diffusion import embed
+from dispose.assignment.diffusion import embed, time_grid
 from dispose.assignment.hypergraph import HypergraphConfig
 from dispose.assignment.model import Stage1Config, Stage1Model, collate, prepare_frame
 from dispose.assignment.sinkhorn import build_plan, run_sinkhorn
@@ -155,3 +155,35 @@ def test_annotated_edges_drops_only_all_unknown_edges():
     edges = np.array([[0, 1], [1, 0], [1, -1], [-1, 1]])
     np.testing.assert_array_equal(annotated_edges(edges, ids), [[0, 1], [-1, 1]])
     assert annotated_edges(np.zeros((0, 2), np.int64), ids).shape == (0, 2)
+
+
+def test_associate_variant_restores_the_mode_and_refuses_empty_batches(scenes):
+    torch.manual_seed(0)
+    model = Stage1Model(TINY).train()
+    _, prepared = scenes
+    outs, _ = associate_variant(model, prepared[:1], "direct")
+    assert model.training and len(outs) == 1  # sampled in eval mode, given back in train mode
+    for bad in (0, -3, 2.5):
+        with pytest.raises(DisposeInputError, match="batch_size"):
+            associate_variant(model, prepared, "projected", batch_size=bad)
+        with pytest.raises(DisposeInputError, match="batch_size"):
+            model.associate(scenes[0], batch_size=bad)
+
+
+def test_unconstrained_step_is_the_deterministic_ddim_update(tiny_model, scenes):
+    """Two unconstrained steps equal the DDIM formula written out (eta = 0, no projection between)."""
+    batch = collate([p.graph for p in scenes[1]], TINY)
+    m = with_sampling(tiny_model, steps=2)
+    got = sample_variant(m, batch, "unconstrained")
+    d, ab = m.cfg.diffusion, m.alpha_bar.double()
+    with torch.inference_mode():
+        feat = m.encode_nodes(batch)
+        u = torch.zeros(batch.support.num_edges, dtype=torch.float64)
+        grid = [int(t) for t in time_grid(d)]
+        for t, t_next in zip(grid[:-1], grid[1:]):
+            tt = torch.full((batch.num_frames,), t, dtype=torch.long)
+            u_hat = m.denoise(feat, batch, u.exp().float(), tt).double().clamp(-d.clip, d.clip)
+            eps = (u - ab[t].sqrt() * u_hat) / (1 - ab[t]).sqrt()
+            u = embed(ab[t_next].sqrt() * u_hat + (1 - ab[t_next]).sqrt() * eps, d)
+        want = run_sinkhorn(build_plan(batch.support, TINY.sinkhorn), u, TINY.sinkhorn.num_iters).exp()
+    torch.testing.assert_close(got, want)

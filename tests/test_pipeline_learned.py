@@ -167,3 +167,22 @@ def test_shipped_stage1_finds_everyone_on_a_12_camera_rig():
         pred = m(frame)
     d = np.linalg.norm(pred.poses[:, None, 2] - frame.gt.poses[None, :, 2], axis=-1)  # (P, G) root mm
     assert pred.poses.shape[0] == frame.gt.num_people == 3 and (d.min(0) < 100).all()
+
+
+def test_stage1_runs_with_the_pipelines_torch_threads(monkeypatch):
+    """PipelineConfig.torch_threads holds for Stage I too (per frame and batched), and the caller's count is restored."""
+    import torch
+    from dispose.pipeline.methods import PipelineConfig
+    frames = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=5), 2)
+    seen = []
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        m = make_learned_method("dispose-stage1", PipelineConfig(torch_threads=1))
+        associate = m.model.associate
+        monkeypatch.setattr(m.model, "associate", lambda fr: seen.append(torch.get_num_threads()) or associate(fr))
+        m(frames[0])
+        m.predict_batch(frames)
+        assert seen == [1, 1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

@@ -57,9 +57,10 @@ def test_saved_parts_resume_and_give_the_same_file(tmp_path, save_every_chunk):
         assert [f.index for f in again.todo(frames)] == [3, 4]
         again.add([_pred(3), _pred(4)])
         back = again.saved_predictions(frames[:2])
-        assert again.finish(out, frames) == 0
+        assert again.finish(out, frames, config={"k": 1}) == 0
     assert not partial_folder(out).exists()
-    write_predictions(tmp_path / "ref.json", [_pred(i) for i in range(5)], "m", frames[0].cameras.names)
+    write_predictions(tmp_path / "ref.json", [_pred(i) for i in range(5)], "m", frames[0].cameras.names,
+                      settings={**SETTINGS, "config": {"k": 1}})
     assert out.read_bytes() == (tmp_path / "ref.json").read_bytes()
     assert [p.frame for p in back] == [0, 1] and not back[1].valid[1, 7]
 
@@ -192,7 +193,11 @@ def test_interrupted_predict_continues_where_it_stopped(tmp_path, monkeypatch, c
     monkeypatch.setattr(predict_cli, "run_spec", real_run_spec)
     assert predict_on_coco_folder(tmp_path, "mvpose") == 0
     assert "resuming: 2 of 6 frames were saved" in capsys.readouterr().out
-    assert (tmp_path / "poses.json").read_bytes() == (ref / "poses.json").read_bytes()
+    resumed, whole = (json.loads((d / "poses.json").read_text()) for d in (tmp_path, ref))
+    # the same file but for the record of the input files' places and times
+    assert resumed["settings"]["config"] == whole["settings"]["config"]
+    assert resumed["settings"]["calibration"] == str((tmp_path / "calib.json").resolve())
+    assert {**resumed, "settings": None} == {**whole, "settings": None}
     assert not partial_folder(tmp_path / "poses.json").exists()
     # an edited detection file: the saved frames no longer match it
     monkeypatch.setattr(predict_cli, "run_spec", interrupted_run_spec)

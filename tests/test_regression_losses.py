@@ -7,9 +7,17 @@ import torch
 from dispose.errors import DisposeInputError
 from dispose.regression.decoder import LayerOutput
 from dispose.regression.losses import (LossConfig, Stage2Targets, anchor_loss, asymmetric_heatmap_loss,
-                                       coord_loss, cross_affine_loss, residual_loss, stack_slots, stage2_losses)
+                                       coord_loss, cross_affine_loss, heatmap_coords, residual_loss, stack_slots,
+                                       stage2_losses)
 
 CFG = LossConfig()
+
+
+def _heatmap_loss(pred_uv, target_uv, weight, size, cfg=CFG):
+    """The loss of image-px points on the "actual" canvas (image px / stride)."""
+    image = torch.ones(2, dtype=pred_uv.dtype)  # "actual" does not read the image size
+    return asymmetric_heatmap_loss(heatmap_coords(pred_uv, image, cfg), heatmap_coords(target_uv, image, cfg),
+                                   weight, size, cfg)
 
 
 def _dense_heatmap_loss(pred_uv, target_uv, weight, canvas_wh, cfg):
@@ -34,12 +42,12 @@ def test_heatmap_window_matches_dense_rendering_and_uses_the_actual_canvas():
     pred = target + torch.randn(20, 2, generator=g, dtype=torch.float64) * 8
     w = torch.rand(20, generator=g, dtype=torch.float64)
     size = torch.tensor(canvas, dtype=torch.float64)
-    ours = asymmetric_heatmap_loss(pred, target, w, size, CFG)
+    ours = _heatmap_loss(pred, target, w, size)
     ref = _dense_heatmap_loss(pred, target, w, canvas, CFG)
     assert ours == pytest.approx(float(ref), rel=1e-4)
     # near the border, pixels outside the canvas do not count
     border = torch.tensor([[1.0, 1.0]], dtype=torch.float64)
-    assert asymmetric_heatmap_loss(border + 9, border, torch.ones(1), size, CFG) == pytest.approx(
+    assert _heatmap_loss(border + 9, border, torch.ones(1), size) == pytest.approx(
         float(_dense_heatmap_loss(border + 9, border, torch.ones(1), canvas, CFG)), rel=1e-4)
 
 
@@ -50,10 +58,10 @@ def test_heatmap_loss_does_not_penalise_predictions_where_the_target_is_zero():
     # a prediction far away costs only the missed target mass, nothing for itself
     missed = _dense_heatmap_loss(torch.tensor([[1e6, 1e6]], dtype=torch.float64), target, torch.ones(1),
                                  (100, 100), CFG)
-    assert asymmetric_heatmap_loss(far, target, torch.ones(1), size, CFG) == pytest.approx(float(missed), rel=1e-4)
+    assert _heatmap_loss(far, target, torch.ones(1), size) == pytest.approx(float(missed), rel=1e-4)
     # a joint without a label (weight 0) is never penalised
-    assert asymmetric_heatmap_loss(far, target, torch.zeros(1), size, CFG) == 0
-    assert asymmetric_heatmap_loss(target, target, torch.ones(1), size, CFG) == 0
+    assert _heatmap_loss(far, target, torch.zeros(1), size) == 0
+    assert _heatmap_loss(target, target, torch.ones(1), size) == 0
 
 
 def test_coord_anchor_affine_residual_hand_computed():
@@ -113,7 +121,7 @@ def test_stage2_losses_zero_at_the_target_and_positive_otherwise():
 
 def test_low_confidence_joints_are_ignored_and_canvas_modes_differ():
     V, P, J = 1, 1, 15
-    image_size = torch.tensor([[1032.0, 776.0]])
+    image_size = torch.tensor([[1920.0, 1080.0]])
     uv = torch.full((1, V, P, J, 2), 400.0)
     pred = uv + 6.0
     low = _targets(uv, torch.full((1, V, P, J), 0.29), None, image_size)
@@ -122,10 +130,34 @@ def test_low_confidence_joints_are_ignored_and_canvas_modes_differ():
     high = _targets(uv, torch.full((1, V, P, J), 0.9), None, image_size)
     actual = stage2_losses(out, high).parts["heatmap_0"]
     release = stage2_losses(out, high, LossConfig(heatmap_canvas="release")).parts["heatmap_0"]
-    # same window sums, normalised by 258 x 194 (actual) vs 240 x 128 (release)
-    assert float(actual) * 258 * 194 == pytest.approx(float(release) * 240 * 128, rel=1e-5)
+    # "actual": the 6 px error is 1.5 heatmap px on a 480 x 270 canvas; "release": the 1920 x 1080 view is fitted
+    # into 960 x 512 (x 512 / 1080), so it is 0.71 heatmap px on the 240 x 128 canvas (float32 and the window:
+    # within 0.5 %)
+    one_px = LossConfig(heatmap_stride=1.0)  # the dense reference then takes heatmap px
+    centre = torch.tensor([[100.0, 100.0]], dtype=torch.float64)
+    for got, err, canvas in ((actual, 6 / 4, (480, 270)), (release, 6 * 512 / 1080 / 4, (240, 128))):
+        ref = _dense_heatmap_loss(centre + err, centre, torch.ones(1), canvas, one_px)
+        assert float(got) == pytest.approx(float(ref), rel=5e-3)
     with pytest.raises(DisposeInputError):
         LossConfig(heatmap_canvas="panoptic")
+
+
+def test_release_heatmap_coords_fit_the_image_into_the_network_input():
+    """The release's heatmap px: image fitted into 960 x 512 (aspect kept, centred), then / 4."""
+    cfg = LossConfig(heatmap_canvas="release")
+    pano = torch.tensor([1920.0, 1080.0], dtype=torch.float64)
+    corners = torch.tensor([[-0.5, -0.5], [1919.5, 1079.5], [959.5, 539.5]], dtype=torch.float64)
+    f = 512 / 1080  # height-limited: 910 x 512 of the 960 x 512 input, 25 px of padding each side
+    want = torch.tensor([[(480 - 960 * f) / 4, 0.0], [(480 + 960 * f) / 4, 128.0], [120.0, 64.0]],
+                        dtype=torch.float64) - 0.5
+    torch.testing.assert_close(heatmap_coords(corners, pano, cfg), want)
+    # Shelf (1032 x 776) with its own input size 800 x 608: width-limited, the whole 200 x 152 heatmap
+    shelf = LossConfig(heatmap_canvas="release", release_input_size=(800, 608))
+    far = torch.tensor([[1031.5, 775.5]], dtype=torch.float64)
+    got = heatmap_coords(far, torch.tensor([1032.0, 776.0], dtype=torch.float64), shelf)
+    torch.testing.assert_close(got, torch.tensor([[200.0, 76 + 776 * 800 / 1032 / 8]], dtype=torch.float64) - 0.5)
+    # "actual" is image px / 4 whatever the size
+    torch.testing.assert_close(heatmap_coords(corners, pano, CFG), (corners + 0.5) / 4 - 0.5)
 
 
 def test_stack_slots_adds_a_leading_slot_dimension():

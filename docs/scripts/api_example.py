@@ -1,12 +1,13 @@
 """The Python API from arrays to 3D poses (docs/api.md); run: python docs/scripts/api_example.py (writes predictions.json)."""
 import numpy as np
 
+from dispose.configio import config_to_dict
 from dispose.data.frames import Frame, ViewDetections
 from dispose.data.skeletons import to_face5, to_panoptic15
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.evaluation.pose_metrics import PoseEvaluator
 from dispose.geometry import Cameras
-from dispose.pipeline.methods import make_method
+from dispose.pipeline.methods import PipelineConfig, make_method
 from dispose.pipeline.output import read_predictions, write_predictions
 from dispose.pipeline.run import run_method
 
@@ -38,7 +39,8 @@ method = make_method("dispose")                              # or "compose", "mv
 pred = method(frames[0])                                     # one frame (live use)
 print(pred.poses.shape, pred.scores.round(2), pred.valid.all(1))   # (P, 15, 3) world mm
 preds, timing = run_method(method, frames, progress=False)   # many frames, batched by 32
-write_predictions("predictions.json", preds, "dispose", cameras=cams.names)  # names the views
+write_predictions("predictions.json", preds, "dispose", cameras=cams.names,  # names the views
+                  settings={"config": config_to_dict(PipelineConfig())})  # optional: how it was made
 back = read_predictions("predictions.json")
 
 ev = PoseEvaluator()                                         # against your own ground truth (mm)

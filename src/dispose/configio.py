@@ -57,6 +57,9 @@ def changed_keys(before: Any, after: Any, where: str = "", missing: Any = None,
 # The optional classmethod of a config class that names keys belonging to another config:
 # ``{dotted key path below it: (what the key is, the fix)}``, e.g. a Stage II key in a Stage I run config.
 OTHER_KEYS_METHOD = "other_config_keys"
+# a config class's ``RETIRED_KEYS``: names of fields it no longer has (nothing read them) that files written
+# before may still hold; :func:`config_from_dict` drops them instead of refusing those files
+RETIRED_KEYS_ATTR = "RETIRED_KEYS"
 
 
 def _other_keys(cls: type) -> dict[str, tuple[str, str]]:
@@ -72,7 +75,8 @@ def config_from_dict(cls: type[T], data: dict, where: str = "", file: str | Path
     tuples / lists of those, nested config dataclasses): ints are accepted (and converted) for floats and
     lists for tuples, but a bool is no int and an int no bool. Errors name ``file`` and the key path
     (``where`` is the path of ``data`` itself, e.g. ``"train"``). An unknown key that ``other_keys``
-    (default: ``cls.other_config_keys()``, when the class has it) names as another config's is called so.
+    (default: ``cls.other_config_keys()``, when the class has it) names as another config's is called so;
+    the class's ``RETIRED_KEYS`` (fields it no longer has) are dropped.
     """
     if not isinstance(data, dict):
         raise DisposeInputError(f"expected a mapping for {cls.__name__}, got {data!r}", file=file,
@@ -81,6 +85,8 @@ def config_from_dict(cls: type[T], data: dict, where: str = "", file: str | Path
     prefix = f"{where}." if where else ""
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    retired = set(getattr(cls, RETIRED_KEYS_ATTR, ()))
+    data = {k: v for k, v in data.items() if k not in retired}
     unknown = sorted(set(data) - set(fields), key=str)
     if unknown:
         _refuse_unknown(cls, unknown, sorted(fields), prefix, file, other_keys)

@@ -2,6 +2,7 @@
 checkpoint) and its presets; :class:`DetectionNodeConfig` (root candidates from detections)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from dispose.assignment.candidates import HIP_SHOULDER_RATIO
@@ -68,6 +69,13 @@ class Stage1Config:
     def __post_init__(self) -> None:
         check_equal_fields("denoiser.node_in_dim", self.denoiser.node_in_dim, "node_features.d_model",
                            self.node_features.d_model, "make them equal")
+        check_equal_fields("denoiser.output_clip", self.denoiser.output_clip, "diffusion.clip", self.diffusion.clip,
+                           "make them equal (release: 30)")
+        if self.sinkhorn.marginals == "capacity" and not math.isclose(self.denoiser.uniform_mass,
+                                                                      1.0 / self.sinkhorn.capacity):
+            raise DisposeInputError(f"denoiser.uniform_mass={self.denoiser.uniform_mass} is not 1 / sinkhorn.capacity "
+                                    f"({self.sinkhorn.capacity})", field="denoiser.uniform_mass",
+                                    fix=f"set it to {1.0 / self.sinkhorn.capacity:g} (the capacity marginal's mass)")
         if self.nodes.max_nodes_per_view > self.sinkhorn.capacity:
             raise DisposeInputError(f"max_nodes_per_view={self.nodes.max_nodes_per_view} exceeds the Sinkhorn "
                                     f"capacity {self.sinkhorn.capacity}", field="nodes.max_nodes_per_view",

@@ -44,7 +44,8 @@ class DecodeConfig:
     merge_complementary: bool = True
     # ours: with > 0, the score threshold is min(matcher_threshold, relative_threshold * the frame's best
     # score), so that frames whose support is large (many cameras: each node's mass spreads over
-    # thousands of sub-tuples) still decode; 0 = the release's absolute threshold only
+    # thousands of sub-tuples) still decode; 0 = the release's absolute threshold only. With capacity
+    # marginals (scores <= 1/N = 0.1) this is never above matcher_threshold, so it alone decides by default
     relative_threshold: float = 0.01
 
 

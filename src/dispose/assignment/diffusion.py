@@ -190,6 +190,21 @@ def corrupt(u0: torch.Tensor, t: int | torch.Tensor, support: EdgeSupport, cfg: 
 
 
 @torch.no_grad()
+def ddim_update(u: torch.Tensor, u_hat: torch.Tensor, alpha_bar_t: torch.Tensor, alpha_bar_next: torch.Tensor,
+                eta: float, alpha_bar_floor: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """One DDIM update in log-mass space: the mean of u_{t_next} and its noise scale sigma.
+
+    ``u`` (E,) the current state, ``u_hat`` (E,) the predicted clean state; with
+    ``eps_hat = (u - sqrt(ab_t) u_hat) / sqrt(1 - ab_t)`` (ab_t floored at ``alpha_bar_floor``),
+    ``sigma = eta sqrt((1 - ab_next) / (1 - ab_t) (1 - ab_t / ab_next))`` and
+    ``mean = sqrt(ab_next) u_hat + sqrt(1 - ab_next - sigma^2) eps_hat``; eta = 0 is deterministic.
+    """
+    ab_t = alpha_bar_t.clamp(min=alpha_bar_floor)
+    eps_hat = (u - ab_t.sqrt() * u_hat) / (1 - ab_t).clamp(min=alpha_bar_floor).sqrt()
+    sigma = eta * ((1 - alpha_bar_next) / (1 - ab_t) * (1 - ab_t / alpha_bar_next)).clamp(min=0).sqrt()
+    return alpha_bar_next.sqrt() * u_hat + (1 - alpha_bar_next - sigma ** 2).clamp(min=0).sqrt() * eps_hat, sigma
+
+
 def ddim_sample(denoise_fn: DenoiseFn, support: EdgeSupport, cfg: DiffusionConfig = DiffusionConfig(),
                 generator: torch.Generator | None = None, *, sinkhorn_cfg: SinkhornConfig = SinkhornConfig(),
                 return_trajectory: bool = False) -> SampleResult:
@@ -232,11 +247,7 @@ def ddim_sample(denoise_fn: DenoiseFn, support: EdgeSupport, cfg: DiffusionConfi
         u_hat = raw.to(torch.float64).clamp(-cfg.clip, cfg.clip)  # +-inf clip; NaN is rejected by the projection
         if cfg.self_correction:
             u_hat = embed(run_sinkhorn(plan, u_hat, step_iters), cfg)
-        ab_t = alpha_bar[t].clamp(min=cfg.alpha_bar_floor)
-        ab_next = alpha_bar[t_next]
-        eps_hat = (u - ab_t.sqrt() * u_hat) / (1 - ab_t).clamp(min=cfg.alpha_bar_floor).sqrt()
-        sigma = cfg.eta * ((1 - ab_next) / (1 - ab_t) * (1 - ab_t / ab_next)).clamp(min=0).sqrt()
-        u_next = ab_next.sqrt() * u_hat + (1 - ab_next - sigma ** 2).clamp(min=0).sqrt() * eps_hat
+        u_next, sigma = ddim_update(u, u_hat, alpha_bar[t], alpha_bar[t_next], cfg.eta, cfg.alpha_bar_floor)
         if cfg.eta > 0:
             u_next = u_next + sigma * noise()
         log_x = run_sinkhorn(plan, u_next, step_iters)

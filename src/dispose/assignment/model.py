@@ -54,6 +54,7 @@ from dispose.assignment.inputs import (  # noqa: F401 (re-exported)
 from dispose.assignment.node_features import NodeFeatureEncoder
 from dispose.assignment.types import DUSTBIN, Association
 from dispose.data.frames import Frame
+from dispose.errors import DisposeInputError
 from dispose.precision import call_in_precision, cast_floating, cast_state, precision_dtype, warn_if_emulated
 
 METHOD_NAME = "dispose-stage1"
@@ -81,6 +82,14 @@ class Stage1Output(NamedTuple):
     decoding: RootDecoding
     association: Association
     x0: torch.Tensor
+
+
+def check_batch_size(batch_size: int) -> int:
+    """``batch_size`` as an int >= 1 (frames per denoising batch), else a :class:`DisposeInputError`."""
+    if int(batch_size) != batch_size or batch_size < 1:
+        raise DisposeInputError(f"batch_size must be a whole number >= 1, got {batch_size}", field="batch_size",
+                                fix="pass 1 or more frames per batch (default 32)")
+    return int(batch_size)
 
 
 def nodes_to_detections(edges: torch.Tensor, det_index: Sequence[torch.Tensor]) -> torch.Tensor:
@@ -167,19 +176,26 @@ class Stage1Model(nn.Module):
                 timing.seconds["graph"] += time.perf_counter() - t0
             x0 = self.sample(batch, timing)
             t1 = time.perf_counter()
-            out = []
-            for b, f in enumerate(frames):
-                x0_b = x0[batch.edge_offsets[b]: batch.edge_offsets[b + 1]]
-                dec = decode_roots(f.hypergraph, x0_b, f.cameras, self.cfg.decode)
-                det = nodes_to_detections(dec.edges, f.det_index)
-                assoc = Association(edges=det, scores=dec.scores.double(), method=METHOD_NAME)
-                out.append(Stage1Output(dec, assoc, x0_b))
+            out = self.decode_batch(frames, batch, x0)
             if timing is not None:
                 timing.seconds["decode"] += time.perf_counter() - t1
                 timing.frames += len(frames)
             return out
         finally:
             self.train(was_training)
+
+    def decode_batch(self, frames: Sequence[PreparedFrame], batch: Stage1Batch, x0: torch.Tensor
+                     ) -> list[Stage1Output]:
+        """Greedy rounding of each frame's slice of a batch's sampled masses ``x0`` (E,) (``batch``: the
+        frames' collated graphs, for the edge offsets)."""
+        out = []
+        for b, f in enumerate(frames):
+            x0_b = x0[batch.edge_offsets[b]: batch.edge_offsets[b + 1]]
+            dec = decode_roots(f.hypergraph, x0_b, f.cameras, self.cfg.decode)
+            assoc = Association(edges=nodes_to_detections(dec.edges, f.det_index), scores=dec.scores.double(),
+                                method=METHOD_NAME)
+            out.append(Stage1Output(dec, assoc, x0_b))
+        return out
 
     def associate(self, frames: Sequence[Frame], batch_size: int = 32,
                   timing: Stage1Timing | None = None) -> list[Stage1Output]:
@@ -188,8 +204,9 @@ class Stage1Model(nn.Module):
         Returns one :class:`Stage1Output` per frame: ``decoding`` (node indices, triangulated
         roots (P, 3) mm, scores) and ``association`` (P, V) over the views' detection rows.
         """
+        batch_size = check_batch_size(batch_size)
         out: list[Stage1Output] = []
-        for s in range(0, len(frames), max(int(batch_size), 1)):
+        for s in range(0, len(frames), batch_size):
             t0 = time.perf_counter()
             prepared = prepare_frames(frames[s: s + batch_size], self.cfg)
             if timing is not None:

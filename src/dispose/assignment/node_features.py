@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from typing import ClassVar, NamedTuple, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -215,6 +215,9 @@ class HeatmapEncoder(nn.Module):
 class NodeFeatureConfig:
     """Node feature encoder settings (see module docstring)."""
 
+    # read by nothing (the rendered canvas is assignment.inputs'); checkpoints before 2026-12-25 hold them
+    RETIRED_KEYS: ClassVar[tuple[str, ...]] = ("render_stride", "render_sigma")
+
     d_model: int = 192  # release: configs/model/Assignment/HGDiffusion.yaml (ProjAttn d_model)
     n_heads: int = 8  # release: ProjAttn heads
     n_points: int = 8  # release: ProjAttn points per head and level
@@ -223,8 +226,6 @@ class NodeFeatureConfig:
     num_joints: int = 15  # Panoptic-15 heatmap channels
     heatmap_widths: tuple[int, ...] = (16, 32, 64)  # ours: HeatmapEncoder levels
     heatmap_groups: int = 8  # ours: GroupNorm groups
-    render_stride: float = 4.0  # ours: image px per rendered heatmap px (release backbone stride)
-    render_sigma: float = 2.0  # ours: rendered Gaussian std, heatmap px
     half_pixel: bool = False  # release: points = x / W; True: (x + 0.5) / W
     use_score: bool = True  # ours: embed the candidate's confidence
     use_pose: bool = True  # ours: MLP on the detection's root-relative 2D pose

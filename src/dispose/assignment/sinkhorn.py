@@ -49,7 +49,7 @@ numerics rule asks. Plans are built with numpy on the host.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import Sequence
 
@@ -127,6 +127,11 @@ class SinkhornConfig:
         if not (math.isfinite(float(self.dustbin_eps_mass)) and self.dustbin_eps_mass >= 0):
             raise DisposeInputError(f"dustbin_eps_mass must be finite and >= 0, got {self.dustbin_eps_mass!r}",
                                     field="dustbin_eps_mass", fix="use the release's 1e-3")
+
+    def with_sweeps(self, num_iters: int) -> SinkhornConfig:
+        """These settings with L = ``num_iters`` sweeps for the final projection and the release's
+        ``max(1, L // 2)`` for every other one."""
+        return replace(self, num_iters=int(num_iters), num_iters_step=max(1, int(num_iters) // 2))
 
     @classmethod
     def paper(cls) -> SinkhornConfig:
@@ -422,7 +427,8 @@ def log_domain_sweeps(plan: SinkhornPlan, u: torch.Tensor, num_iters: int) -> to
 
 def sparse_sinkhorn(log_scores: torch.Tensor, edges: torch.Tensor, num_nodes: Sequence[int] | torch.Tensor,
                     num_iters: int, *, edge_batch: torch.Tensor | None = None, marginals: str = "capacity",
-                    capacity: int | None = None, dustbin_prior: float = 0.6607, dustbin_eps_mass: float = 1e-3,
+                    capacity: int | None = None, dustbin_prior: float | None = None,
+                    dustbin_eps_mass: float | None = None,
                     fallback_edge: bool = True, dtype: torch.dtype = torch.float64) -> torch.Tensor:
     """Multi-marginal Sinkhorn projection of hyperedge log-scores (see the module docstring).
 
@@ -433,9 +439,8 @@ def sparse_sinkhorn(log_scores: torch.Tensor, edges: torch.Tensor, num_nodes: Se
         num_iters: L full sweeps over the views.
         edge_batch: (E,) frame of each edge (required when B > 1).
         marginals: ``"capacity"`` (release) or ``"unit"`` (paper).
-        capacity: padded slot count N (default 10, release).
-        dustbin_prior: alpha per dustbin entry (release 0.6607).
-        dustbin_eps_mass: extra dustbin mass (release 1e-3).
+        capacity, dustbin_prior, dustbin_eps_mass: padded slot count N, alpha per dustbin entry and
+            extra dustbin mass; ``None`` takes :class:`SinkhornConfig`'s (the release's 10, 0.6607, 1e-3).
         fallback_edge: append an all-dustbin edge to frames without one (dropped from the output).
         dtype: computation and output dtype.
 
@@ -451,9 +456,9 @@ def sparse_sinkhorn(log_scores: torch.Tensor, edges: torch.Tensor, num_nodes: Se
     if not isinstance(log_scores, torch.Tensor) or not log_scores.is_floating_point():
         raise DisposeInputError(f"log_scores must be a float torch tensor, got {_describe(log_scores)}",
                                 field="log_scores", fix="pass torch.as_tensor(scores, dtype=torch.float64)")
-    cfg = SinkhornConfig(num_iters=num_iters, capacity=SinkhornConfig.capacity if capacity is None else capacity,
-                         dustbin_prior=dustbin_prior, dustbin_eps_mass=dustbin_eps_mass, marginals=marginals,
-                         fallback_edge=fallback_edge)
+    given = {"capacity": capacity, "dustbin_prior": dustbin_prior, "dustbin_eps_mass": dustbin_eps_mass}
+    cfg = SinkhornConfig(num_iters=num_iters, marginals=marginals, fallback_edge=fallback_edge,
+                         **{k: v for k, v in given.items() if v is not None})
     plan = build_plan(EdgeSupport.create(edges, num_nodes, edge_batch), cfg)
     return run_sinkhorn(plan, log_scores, num_iters, dtype)
 

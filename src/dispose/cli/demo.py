@@ -31,7 +31,10 @@ def run(args) -> int:
     scores = score_panoptic15(frames, preds)
     print(f"\nmethod {args.method}: {timing.ms_per_frame:.1f} ms per frame\n")
     print_panoptic15_scores(args.method, scores)
-    write_predictions(out / "predictions.json", preds, args.method, frames[0].cameras.names if frames else None)
+    checkpoints = method_checkpoints(args.method, args.checkpoint, args.stage2_checkpoint)
+    write_predictions(out / "predictions.json", preds, args.method, frames[0].cameras.names if frames else None,
+                      settings={**checkpoints, "precision": args.precision, "scene_config": config_to_dict(scene),
+                                "config": config_to_dict(cfg)})
     busiest = max(range(len(frames)), key=lambda i: frames[i].gt.num_people if frames[i].gt is not None else 0)
     plot_frame(frames[busiest], preds[busiest], out / "scene.png",
                title=f"{args.method}: frame {busiest} (dashed: ground truth)")
@@ -39,7 +42,7 @@ def run(args) -> int:
         "method": args.method, "ms_per_frame": timing.ms_per_frame,
         "pose": scores.pose.to_json_dict(), "root": scores.root.to_json_dict(),
         "association": None if scores.association is None else scores.association.to_json_dict(),
-        **method_checkpoints(args.method, args.checkpoint, args.stage2_checkpoint), "precision": args.precision,
+        **checkpoints, "precision": args.precision,
         "scene_config": config_to_dict(scene), "pipeline_config": config_to_dict(cfg),
         "provenance": provenance(getattr(args, "argv", None))})
     print(f"wrote {out / 'predictions.json'} and {out / 'scene.png'}")

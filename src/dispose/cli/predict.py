@@ -11,6 +11,7 @@ import numpy as np
 import dispose
 from dispose import __version__
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
+from dispose.configio import config_to_dict
 from dispose.cli.common import (camera_names, check_output_dir, check_output_file, check_positive,
                                 checkpoint_identity, parse_image_size, parse_range)
 from dispose.data.frame_gaps import gaps_note, with_unmentioned_frames
@@ -169,7 +170,7 @@ def run(args) -> int:
         # tracked as written (saved frames were read back rounded): a resumed run gets an uninterrupted one's ids
         tracks = {p.frame: p.track for p in assign_tracks(as_written(preds))}
         preds = [replace(p, track=tracks[p.frame]) for p in preds]
-        kept = run.finish(out, frames, tracks=tracks)
+        kept = run.finish(out, frames, tracks=tracks, config=config_to_dict(spec.cfg))
     people = sum(p.poses.shape[0] for p in preds)
     num_tracks = len({int(t) for p in preds for t in p.track})
     speed = f" ({timing.ms_per_frame:.1f} ms per frame)" if todo else ""

@@ -33,11 +33,10 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from dispose.assignment.decode import decode_roots
 from dispose.assignment.denoiser import DirectRegressionHead
-from dispose.assignment.diffusion import embed, time_grid
-from dispose.assignment.model import (METHOD_NAME, PreparedFrame, Stage1Batch, Stage1Model, Stage1Output, collate,
-                                      nodes_to_detections)
+from dispose.assignment.diffusion import ddim_update, embed, time_grid
+from dispose.assignment.model import (PreparedFrame, Stage1Batch, Stage1Model, Stage1Output, check_batch_size,
+                                      collate)
 from dispose.assignment.sinkhorn import build_plan, run_sinkhorn
 from dispose.checks import check_choice
 from dispose.data.frames import Frame, GroundTruth
@@ -185,9 +184,7 @@ def unconstrained_ddim(model: Stage1Model, batch: Stage1Batch, feat: torch.Tenso
         tt = torch.full((batch.num_frames,), int(t), dtype=torch.long)
         raw = model.denoiser(None, None, u.exp().float(), None, tt, alpha_bar_t=model.alpha_bar[tt], cache=cache)
         u_hat = raw.double().clamp(-d.clip, d.clip)
-        ab_t = ab[t].clamp(min=d.alpha_bar_floor)
-        eps = (u - ab_t.sqrt() * u_hat) / (1 - ab_t).clamp(min=d.alpha_bar_floor).sqrt()
-        u = embed(ab[t_next].sqrt() * u_hat + (1 - ab[t_next]).clamp(min=0).sqrt() * eps, d)
+        u = embed(ddim_update(u, u_hat, ab[t], ab[t_next], 0.0, d.alpha_bar_floor)[0], d)
     return _final_projection(model, batch, u, model.cfg.sinkhorn.num_iters)
 
 
@@ -216,8 +213,7 @@ def with_sampling(model: Stage1Model, steps: int | None = None, sinkhorn_iters: 
     if steps is not None:
         cfg = replace(cfg, diffusion=replace(cfg.diffusion, sampling_steps=int(steps)))
     if sinkhorn_iters is not None:
-        L = int(sinkhorn_iters)
-        cfg = replace(cfg, sinkhorn=replace(cfg.sinkhorn, num_iters=L, num_iters_step=max(1, L // 2)))
+        cfg = replace(cfg, sinkhorn=cfg.sinkhorn.with_sweeps(sinkhorn_iters))
     out = copy.copy(model)
     out.cfg = cfg
     return out
@@ -239,22 +235,22 @@ def sample_variant(model: Stage1Model, batch: Stage1Batch, variant: str = "proje
 
 def associate_variant(model: Stage1Model, prepared: Sequence[PreparedFrame], variant: str = "projected",
                       batch_size: int = 32) -> tuple[list[Stage1Output], float]:
-    """Stage I outputs of prepared frames with a sampler variant, and the sampling+decoding seconds."""
-    model.eval()
+    """Stage I outputs of prepared frames with a sampler variant, and the sampling+decoding seconds
+    (``model``'s train/eval mode is restored)."""
+    batch_size = check_batch_size(batch_size)
     outs: list[Stage1Output] = []
     seconds = 0.0
-    for s in range(0, len(prepared), max(batch_size, 1)):
-        chunk = prepared[s: s + batch_size]
-        batch = collate([p.graph for p in chunk], model.cfg)
-        t0 = time.perf_counter()
-        x0 = sample_variant(model, batch, variant)
-        for b, f in enumerate(chunk):
-            x0_b = x0[batch.edge_offsets[b]: batch.edge_offsets[b + 1]]
-            dec = decode_roots(f.hypergraph, x0_b, f.cameras, model.cfg.decode)
-            assoc = Association(edges=nodes_to_detections(dec.edges, f.det_index), scores=dec.scores.double(),
-                                method=METHOD_NAME)
-            outs.append(Stage1Output(dec, assoc, x0_b))
-        seconds += time.perf_counter() - t0
+    was_training = model.training
+    model.eval()
+    try:
+        for s in range(0, len(prepared), batch_size):
+            chunk = prepared[s: s + batch_size]
+            batch = collate([p.graph for p in chunk], model.cfg)
+            t0 = time.perf_counter()
+            outs += model.decode_batch(chunk, batch, sample_variant(model, batch, variant))
+            seconds += time.perf_counter() - t0
+    finally:
+        model.train(was_training)
     return outs, seconds
 
 

@@ -78,12 +78,16 @@ EVAL_SEED = 20260  # the held-out seed of tests/bench_stage2_eval.py (training d
 PANOPTIC_EVAL_SEQUENCE = "160906_band2"  # not in the Stage II training pose bank (160906_band1)
 CAMERA_SETUPS = ("CMU0(3)", "CMU0(4)", "CMU0(5)", "CMU0(6)", "CMU0(7)", "CMU1", "CMU2", "CMU3", "CMU4")
 ROOT_NOISE_MM = (0.0, 50.0, 100.0)  # paper App.: GT roots and N(0, 50 / 100 mm) perturbations
+# ours: the held-out synthetic scenes: 5 views (Shelf's count), 1-4 procedural people
+EVAL_VIEWS = 5
+EVAL_PEOPLE = (1, 4)
 
 
 def synthetic_eval_frames(num_frames: int, seed: int = EVAL_SEED) -> list[Frame]:
-    """Held-out synthetic scenes: random ring/dome rig per frame, 5 views, 1-4 procedural people."""
+    """Held-out synthetic scenes: random ring/dome rig per frame, :data:`EVAL_VIEWS` views,
+    :data:`EVAL_PEOPLE` procedural people."""
     from dispose.data.synthetic import SceneConfig, generate_frames
-    cfg = SceneConfig(num_people=(1, 4), num_views=5, rig="random", rig_per_frame=True, seed=seed)
+    cfg = SceneConfig(num_people=EVAL_PEOPLE, num_views=EVAL_VIEWS, rig="random", rig_per_frame=True, seed=seed)
     return generate_frames(cfg, num_frames)
 
 

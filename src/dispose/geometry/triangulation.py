@@ -20,6 +20,10 @@ from dispose.geometry.cameras import Cameras
 MIDPOINT_TIKHONOV = 1e-6
 # A view takes part in a triangulation when its weight exceeds this.
 MIN_WEIGHT = 1e-8
+# the DLT's world normalisation: camera centres spread less than MIN_CENTRE_SPREAD_MM around their mean (one
+# camera, or centres that coincide) take FALLBACK_SCALE_MM as the unit instead (any positive scale works)
+MIN_CENTRE_SPREAD_MM = 1.0
+FALLBACK_SCALE_MM = 1000.0
 
 
 class TriangulationResult(NamedTuple):
@@ -40,7 +44,7 @@ def _normalization(cams: Cameras) -> tuple[torch.Tensor, torch.Tensor]:
     C = cams.centers()
     c = C.mean(dim=0)
     s = (C - c).norm(dim=-1).mean()
-    s = torch.where(s > 1.0, s, torch.ones_like(s) * 1000.0)
+    s = torch.where(s > MIN_CENTRE_SPREAD_MM, s, torch.full_like(s, FALLBACK_SCALE_MM))
     return c, s
 
 

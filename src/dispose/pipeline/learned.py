@@ -32,6 +32,7 @@ from dispose.pipeline.methods import Method, PipelineConfig, poses_from_associat
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.refine import with_stage2
 from dispose.regression.refiner import make_stage2_refiner
+from dispose.threads import torch_threads
 from dispose.training.checkpoint import exported_config_path, latest_checkpoint, load_model_weights
 from dispose.weights import check_safetensors
 
@@ -156,12 +157,14 @@ class Stage1Method:
     def __call__(self, frame: Frame) -> FramePrediction:
         frame = without_duplicates(frame, self.cfg.duplicates)
         self._check_rig([frame])
-        return self._poses(frame, self.model.associate([frame])[0])
+        with torch_threads(self.cfg.torch_threads):
+            return self._poses(frame, self.model.associate([frame])[0])
 
     def predict_batch(self, frames: Sequence[Frame]) -> list[FramePrediction]:
         frames = [without_duplicates(f, self.cfg.duplicates) for f in frames]
         self._check_rig(frames)
-        return [self._poses(f, o) for f, o in zip(frames, self.model.associate(list(frames)))]
+        with torch_threads(self.cfg.torch_threads):
+            return [self._poses(f, o) for f, o in zip(frames, self.model.associate(list(frames)))]
 
 
 def stage1_roots_fn(checkpoint: str | Path | None = None) -> Callable[[Frame], np.ndarray]:

@@ -41,6 +41,8 @@ from dispose.fileio import atomic_write_text
 from dispose.regression.prior import MEAN_POSE_P15_MM
 from dispose.solvers.pseudo_label_format import short_repr
 
+J = PANOPTIC15.num_joints  # every prediction is a Panoptic-15 pose
+
 FORMAT_NAME = "dispose.predictions"
 FORMAT_VERSION = 1
 
@@ -87,8 +89,8 @@ class FramePrediction:
         """A frame without people; with ``num_views`` its ``edges``, ``detections`` (0, V) and ``completed``
         (0, 15) are empty arrays like a frame's with people (else None)."""
         none = None if num_views is None else np.zeros((0, num_views), np.int64)
-        return FramePrediction(frame, np.zeros((0, 15, 3)), np.zeros((0,)), np.zeros((0, 15), bool), edges=none,
-                               completed=None if num_views is None else np.zeros((0, 15), bool), detections=none)
+        return FramePrediction(frame, np.zeros((0, J, 3)), np.zeros((0,)), np.zeros((0, J), bool), edges=none,
+                               completed=None if num_views is None else np.zeros((0, J), bool), detections=none)
 
 
 def _joint_list(poses: np.ndarray, valid: np.ndarray) -> list:
@@ -130,13 +132,18 @@ def entry_with_tracks(entry: dict, track: np.ndarray | None) -> dict:
     return {**entry, "people": [{**person, "track": int(t)} for person, t in zip(entry["people"], track)]}
 
 
-def predictions_document(entries: list[dict], method: str, cameras: Sequence[str] | None = None) -> dict:
+def predictions_document(entries: list[dict], method: str, cameras: Sequence[str] | None = None,
+                         settings: dict | None = None) -> dict:
     """The whole file from its frame entries (:func:`frame_entry`), in the given order; ``cameras``: the
-    rig's camera names in view order (the order of each person's ``detections``)."""
+    rig's camera names in view order (the order of each person's ``detections``); ``settings``: JSON-able
+    record of how the predictions were made (``dispose predict``: the pipeline's config, the checkpoints,
+    the input files and flags), stored as it is and not read back."""
     doc = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "method": method,
            "joint_names": list(PANOPTIC15.joints), "units": "mm"}
     if cameras is not None:
         doc["cameras"] = [str(c) for c in cameras]
+    if settings is not None:
+        doc["settings"] = settings
     doc["frames"] = entries
     if any("face" in person for e in entries for person in e["people"]):
         doc["face_joint_names"] = list(FACE5.joints)
@@ -186,19 +193,19 @@ def _read_tracks(people: list, path: Path, where: str) -> np.ndarray | None:
 
 
 def write_predictions(path: str | Path, preds: Sequence[FramePrediction], method: str,
-                      cameras: Sequence[str] | None = None) -> None:
+                      cameras: Sequence[str] | None = None, settings: dict | None = None) -> None:
     """Write predictions (:class:`FramePrediction` of each frame, or of one) as JSON, atomically (``cameras``
-    as :func:`predictions_document`)."""
+    and ``settings`` as :func:`predictions_document`)."""
     preds = [preds] if isinstance(preds, FramePrediction) else list(preds)  # one frame's prediction: that frame
     other = next((p for p in preds if not isinstance(p, FramePrediction)), None)
     if other is not None:
         raise DisposeInputError(f"expected FramePrediction objects, got a {type(other).__name__} (nothing written)",
                                 file=path, field="preds", fix="pass the predictions of a method, one per frame")
-    write_prediction_entries(path, [frame_entry(p) for p in preds], method, cameras)
+    write_prediction_entries(path, [frame_entry(p) for p in preds], method, cameras, settings)
 
 
 def write_prediction_entries(path: str | Path, entries: list[dict], method: str,
-                             cameras: Sequence[str] | None = None) -> None:
+                             cameras: Sequence[str] | None = None, settings: dict | None = None) -> None:
     """Write the file of these frame entries (:func:`frame_entry`), atomically; refuses what
     :func:`read_predictions` would refuse: a frame number given twice, people whose ``detections`` do not
     have one entry per camera of ``cameras``."""
@@ -214,7 +221,7 @@ def write_prediction_entries(path: str | Path, entries: list[dict], method: str,
             raise DisposeInputError(f"frame {e['frame']}: a person's detections name {wrong} cameras, cameras lists "
                                     f"{len(cameras)} (nothing written)", file=path, field="cameras",
                                     fix="give the names of the frames' cameras, in their order (frame.cameras.names)")
-    atomic_write_text(path, json.dumps(predictions_document(entries, method, cameras)))
+    atomic_write_text(path, json.dumps(predictions_document(entries, method, cameras, settings)))
 
 
 def impute_missing_joints(poses: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -309,11 +316,11 @@ def frames_from_entries(entries: list, path: str | Path, where: str = "frames") 
                                     fix="one entry per frame")
         seen.add(fr["frame"])
         people = fr["people"]
-        poses = np.zeros((len(people), 15, 3))
-        valid = np.zeros((len(people), 15), bool)
+        poses = np.zeros((len(people), J, 3))
+        valid = np.zeros((len(people), J), bool)
         with_face = bool(people) and all("face" in person for person in people)
         face, face_valid = np.zeros((len(people), F, 3)), np.zeros((len(people), F), bool)
-        completed = np.zeros((len(people), 15), bool)
+        completed = np.zeros((len(people), J), bool)
         numbers = [_read_detections(person["detections"], path, f"{where}[{k}].people[{i}].detections")
                    for i, person in enumerate(people) if "detections" in person]
         if numbers and (len(numbers) != len(people) or len({len(n) for n in numbers}) != 1):
@@ -322,11 +329,11 @@ def frames_from_entries(entries: list, path: str | Path, where: str = "frames") 
                                     fix="one entry per camera for every person (or drop detections everywhere)")
         for i, person in enumerate(people):
             at = f"{where}[{k}].people[{i}]"
-            poses[i], valid[i] = _read_joints(person["joints"], 15, path, at + ".joints")
+            poses[i], valid[i] = _read_joints(person["joints"], J, path, at + ".joints")
             if with_face:
                 face[i], face_valid[i] = _read_joints(person["face"], F, path, at + ".face")
             if "completed" in person:
-                single, completed[i] = _read_joints(person["completed"], 15, path, at + ".completed")
+                single, completed[i] = _read_joints(person["completed"], J, path, at + ".completed")
                 if (completed[i] & valid[i]).any():
                     raise DisposeInputError(f"{at}: a joint is both in joints and in completed", file=path,
                                             field=at + ".completed", fix="completed holds only joints that are null")

@@ -290,11 +290,13 @@ class ResumableRun:
         skip = {p.frame for p in exclude}
         return [self._read[f.index] for f in frames if f.index in self._read and f.index not in skip]
 
-    def finish(self, out: str | Path, frames: Sequence[Frame], tracks: Mapping[int, np.ndarray] | None = None) -> int:
+    def finish(self, out: str | Path, frames: Sequence[Frame], tracks: Mapping[int, np.ndarray] | None = None,
+               config: dict | None = None) -> int:
         """Write ``out`` with the predictions of ``frames`` (all taken or saved), then delete the folder's
         files, unless it holds saved frames that are not among ``frames`` (another frame range): those
         are kept for a later run. Releases the lock. Returns how many saved frames were kept that way.
-        ``tracks``: per frame index, the (P,) track ids its people are written with (:func:`entry_with_tracks`)."""
+        ``tracks``: per frame index, the (P,) track ids its people are written with (:func:`entry_with_tracks`);
+        the file's ``settings`` are the run's, with ``config`` (e.g. the pipeline's config) under ``"config"``."""
         self.flush()
         have = {**self.done, **{int(e["frame"]): e for e in self._buffer}}
         missing = [f.index for f in frames if f.index not in have]
@@ -302,8 +304,9 @@ class ResumableRun:
             raise RuntimeError(f"frames {missing[:5]} were neither predicted nor saved")
         cameras = list(frames[0].cameras.names) if frames else None
         tracks = tracks or {}
+        settings = {**self.settings, **({} if config is None else {"config": config})}
         write_prediction_entries(out, [entry_with_tracks(have[f.index], tracks.get(f.index)) for f in frames],
-                                 self.method, cameras)
+                                 self.method, cameras, settings)
         kept = len(set(self.done) - {f.index for f in frames})
         if kept:
             self.close()

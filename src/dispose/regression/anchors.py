@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from dispose.checks import check_shape
+from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 
 ANCHOR_MODES = ("detections", "none")
@@ -57,14 +58,15 @@ class AnchorConfig:
     """
 
     min_score: float = 0.3  # release: triangulation confidence threshold
-    low_score_logit: float = -6.0
-    missing_logit: float = -8.0
-    correction_scale: float = 0.1
-    delta_clip: float = 4.0
-    min_box_frac: float = 0.02
+    low_score_logit: float = -6.0  # ours (the anchored mode is ours: the release samples heatmaps)
+    missing_logit: float = -8.0  # ours
+    correction_scale: float = 0.1  # ours
+    delta_clip: float = 4.0  # ours
+    min_box_frac: float = 0.02  # ours
 
 
-def gather_anchors(view_poses: Sequence[np.ndarray], edges: np.ndarray, num_joints: int = 15) -> torch.Tensor:
+def gather_anchors(view_poses: Sequence[np.ndarray], edges: np.ndarray,
+                   num_joints: int = PANOPTIC15.num_joints) -> torch.Tensor:
     """(V, P, J, 3) float64 anchors: the associated detection of each person slot in each view.
 
     Args:

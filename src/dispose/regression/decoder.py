@@ -96,6 +96,9 @@ class DecoderConfig:
     head_init_std: float = 1e-3  # offset / confidence init std, release
     confidence_bias: float = 2.0  # confidence-logit bias init, release
     aggregation_log_weight: float = 0.5  # view aggregation: logit + 0.5 log(weight), release
+    # ours: the weight is floored before that log (the release's floor is not known; this was the residual
+    # clamp's lower end before 2026-12-25, so checkpoints before then used the same value)
+    aggregation_weight_floor: float = 1e-6
     min_views: int = 2  # triangulate only with >= 2 valid views, release
     residual_clamp: tuple[float, float] = (1e-6, 1.0)  # log-residual feedback clamp, release
     geo_dim: int = 128  # geometric feedback width, release (= d/2)
@@ -253,7 +256,7 @@ class DecoderLayer(nn.Module):
         # 6. view aggregation
         gated = feats * gate[..., None]
         agg_logit = self.aggregate(gated)[..., 0] + cfg.aggregation_log_weight * torch.log(
-            weights.detach().clamp(min=cfg.residual_clamp[0]))
+            weights.detach().clamp(min=cfg.aggregation_weight_floor))
         agg = (masked_softmax(agg_logit, valid, dim=0)[..., None] * gated).sum(0)  # (P, J, d)
         # 7. stage-2 person-part hypergraph
         g2 = person_part_incidence(person_valid[:, None].expand(P, J), instance=queries.instance)

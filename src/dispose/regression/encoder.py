@@ -71,8 +71,12 @@ class KeypointEncoderConfig:
         return KeypointEncoderConfig(out_channels=64, hidden_channels=32, canvas_stride=8)
 
 
+# ours: GroupNorm groups of the keypoint encoder's conv blocks (one group where the width is no multiple of it)
+NORM_GROUPS = 8
+
+
 def _conv_block(c_in: int, c_out: int, stride: int) -> nn.Sequential:
-    groups = 8 if c_out % 8 == 0 else 1
+    groups = NORM_GROUPS if c_out % NORM_GROUPS == 0 else 1
     return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
                          nn.GroupNorm(groups, c_out), nn.GELU())
 

@@ -12,9 +12,12 @@ Terms, each applied to every decoder layer with the same weight (deep supervisio
 - ``heatmap``: asymmetric heatmap loss: Gaussians (sigma 2 heatmap px, sub-pixel
   centres) rendered at prediction and target, ``sum w ReLU(H_t - H_p)^2 / (sum w H W)``.
   The sum is evaluated on a window of ``window_sigmas`` sigma around each target (the
-  target is ~0 elsewhere, so ReLU(H_t - H_p) is too); H, W are the *actual* heatmap
-  canvas of each view (``canvas = "actual"``) or the release's fixed Panoptic canvas
-  (``canvas = "release"``, a latent bug of the release for other datasets);
+  target is ~0 elsewhere, so ReLU(H_t - H_p) is too). Heatmap px (:func:`heatmap_coords`): with
+  ``heatmap_canvas = "actual"`` (ours, default) image px / stride, H, W the whole image's
+  canvas; with ``"release"`` as the release: the image fitted (aspect kept, centred) into the
+  network input ``release_input_size``, input px / stride, and H, W the fixed Panoptic canvas
+  240 x 128 for every dataset (a latent bug of the release: for Shelf it leaves out the bottom
+  of the input);
 - ``anchor``: confidence-weighted L1 (mm) to the pseudo-3D (conf >= 0.3), normalised by 3 sum(w);
 - ``affine``: mean |difference| (mm) of the refined 3D between every pair of slots;
 - ``residual``: mean triangulation residual over triangulated joints (release: sigma_min;
@@ -46,9 +49,14 @@ class LossConfig:
     conf_threshold: float = 0.3  # release: 2D weight = score if score >= 0.3
     anchor_conf_threshold: float = 0.3  # release: pseudo-3D confidence threshold
     heatmap_sigma: float = 2.0  # heatmap px, release
-    heatmap_stride: float = 4.0  # image px per heatmap px, release
-    heatmap_canvas: str = "actual"  # "actual" (fixed) or "release" (Panoptic canvas for every dataset)
-    release_canvas: tuple[int, int] = (240, 128)  # release default heatmap (W, H)
+    # release: input px per heatmap px; "actual" (ours) applies it to image px (sigma 8 image px, where the
+    # release's is 8 input px: 16.9 image px on a 1920 x 1080 Panoptic view, 10.3 on a 1032 x 776 Shelf view)
+    heatmap_stride: float = 4.0
+    heatmap_canvas: str = "actual"  # "actual" (ours: image px, whole-image canvas) or "release" (see module doc)
+    release_canvas: tuple[int, int] = (240, 128)  # release default heatmap (W, H), used for every dataset
+    # release configs/data: the network input (W, H) the images are fitted into, for "release" (Panoptic;
+    # Shelf 800 x 608, Campus 800 x 640, MM-OR 768 x 576)
+    release_input_size: tuple[int, int] = (960, 512)
     window_sigmas: float = 4.0  # heatmap-loss window half-width in sigmas (target < 3.4e-4 outside)
     residual_squared: bool = False  # release: sigma_min; paper: sigma_min^2
 
@@ -98,25 +106,38 @@ def coord_loss(pred_uv: torch.Tensor, target: torch.Tensor, weight: torch.Tensor
     return _safe_div((weight * err).sum(), 2 * weight.sum())
 
 
-def asymmetric_heatmap_loss(pred_uv: torch.Tensor, target_uv: torch.Tensor, weight: torch.Tensor,
+def heatmap_coords(uv: torch.Tensor, image_size: torch.Tensor, cfg: LossConfig) -> torch.Tensor:
+    """(*, 2) image px -> heatmap px (pixel centres at integers) of the loss's canvas (module doc).
+
+    ``image_size``: ``(W, H)`` of each entry, broadcastable to ``uv``. ``"actual"``: ``(uv + 0.5) / s - 0.5``;
+    ``"release"``: the centred, aspect-preserving fit into ``release_input_size`` first.
+    """
+    s = cfg.heatmap_stride
+    if cfg.heatmap_canvas == "release":
+        size = image_size.to(uv.dtype)
+        inp = torch.tensor(cfg.release_input_size, dtype=uv.dtype, device=uv.device)
+        fit = (inp / size).min(dim=-1, keepdim=True).values  # (*, 1) input px per image px
+        return ((uv + 0.5 - size / 2) * fit + inp / 2) / s - 0.5
+    return (uv + 0.5) / s - 0.5
+
+
+def asymmetric_heatmap_loss(pred_hm: torch.Tensor, target_hm: torch.Tensor, weight: torch.Tensor,
                             canvas_size: torch.Tensor, cfg: LossConfig) -> torch.Tensor:
     """``sum w ReLU(H_t - H_p)^2 / (sum w H_c W_c)`` of per-(person, joint) Gaussians, windowed.
 
     Args:
-        pred_uv, target_uv: (*, 2) image pixels of prediction and pseudo label.
+        pred_hm, target_hm: (*, 2) heatmap px of prediction and pseudo label (:func:`heatmap_coords`).
         weight: (*) target weights (0 drops a joint).
         canvas_size: (*, 2) ``(W_c, H_c)`` heatmap canvas of each entry, broadcastable.
-        cfg: sigma, stride and window width.
+        cfg: sigma and window width.
     """
-    s, sig = cfg.heatmap_stride, cfg.heatmap_sigma
-    c_p = (pred_uv + 0.5) / s - 0.5  # heatmap px
-    c_t = (target_uv + 0.5) / s - 0.5
+    sig = cfg.heatmap_sigma
     r = int(math.ceil(cfg.window_sigmas * sig))
-    k = torch.arange(-r, r + 1, dtype=pred_uv.dtype, device=pred_uv.device)
-    base = torch.nan_to_num(c_t.detach()).round()
+    k = torch.arange(-r, r + 1, dtype=pred_hm.dtype, device=pred_hm.device)
+    base = torch.nan_to_num(target_hm.detach()).round()
     xs = base[..., 0, None] + k  # (*, K)
     ys = base[..., 1, None] + k
-    size = canvas_size.to(pred_uv.dtype).expand(*pred_uv.shape[:-1], 2)
+    size = canvas_size.to(pred_hm.dtype).expand(*pred_hm.shape[:-1], 2)
     in_x = (xs >= 0) & (xs <= size[..., 0, None] - 1)
     in_y = (ys >= 0) & (ys <= size[..., 1, None] - 1)
 
@@ -125,7 +146,7 @@ def asymmetric_heatmap_loss(pred_uv: torch.Tensor, target_uv: torch.Tensor, weig
         gy = torch.exp(-((ys - c[..., 1, None]) ** 2) / (2 * sig ** 2))
         return gy[..., :, None] * gx[..., None, :]
 
-    diff = torch.relu(gauss(c_t) - gauss(c_p)) ** 2 * (in_y[..., :, None] & in_x[..., None, :])
+    diff = torch.relu(gauss(target_hm) - gauss(pred_hm)) ** 2 * (in_y[..., :, None] & in_x[..., None, :])
     area = size[..., 0] * size[..., 1]
     return _safe_div((weight * diff.sum((-1, -2))).sum(), (weight * area).sum())
 
@@ -190,6 +211,7 @@ def stage2_losses(outputs_per_layer: Sequence[LayerOutput], targets: Stage2Targe
     score = targets.pseudo_2d[..., 2]
     w2d = torch.where(score >= cfg.conf_threshold, score, torch.zeros_like(score)) * pv[None, None, :, None]
     canvas = _canvas_sizes(targets.image_size, cfg)[None, :, None, None, :]  # (1, V, 1, 1, 2)
+    view_size = targets.image_size[None, :, None, None, :]  # (1, V, 1, 1, 2) for heatmap_coords
     parts: dict[str, torch.Tensor] = {}
     total = targets.pseudo_2d.new_zeros(())
     for t, out in enumerate(outputs_per_layer):
@@ -198,7 +220,8 @@ def stage2_losses(outputs_per_layer: Sequence[LayerOutput], targets: Stage2Targe
         uv_t = targets.pseudo_2d[..., :2].to(out.reprojected.dtype)
         terms = {
             "coord": (cfg.coord_weight, coord_loss(out.reprojected, uv_t, w)),
-            "heatmap": (cfg.heatmap_weight, asymmetric_heatmap_loss(out.reprojected, uv_t, w, canvas, cfg)),
+            "heatmap": (cfg.heatmap_weight, asymmetric_heatmap_loss(
+                heatmap_coords(out.reprojected, view_size, cfg), heatmap_coords(uv_t, view_size, cfg), w, canvas, cfg)),
             "affine": (cfg.affine_weight, cross_affine_loss(out.points, pv)),
             "residual": (cfg.residual_weight,
                          residual_loss(out.residual, out.triangulated & pv[None, :, None], cfg.residual_squared)),

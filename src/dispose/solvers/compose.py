@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -41,12 +42,15 @@ from dispose.geometry import Cameras
 class ComposeConfig:
     """Parameters of :func:`solve_compose` (release: ``preparation/experiments/<dataset>_train.yaml``)."""
 
+    # the release's triangulation_threshold 0.3 is PoseTriangulationConfig.confidence_threshold (the
+    # association never reads it); files written before 2026-12-25 may hold it
+    RETIRED_KEYS: ClassVar[tuple[str, ...]] = ("triangulation_threshold",)
+
     hedge_conf_thresh: float = 0.4  # release: multi-view edges with a lower cue are dropped
     single_hedge_score: float = 1.0  # release (1.15 for MM-OR): utility of a detection left alone
     lam: float = 2.5  # release: ILP penalty, here the cost of every selected person hypothesis
     pixel_threshold: float = 1024.0  # release: 1024 px^2 Panoptic/Shelf, 4096 Campus/MM-OR
     cue_lambda: float = 0.01  # release: geometric cue lambda (per px^2)
-    triangulation_threshold: float = 0.3  # release; used by solvers.pose_triangulation, kept for the record
     confidence_threshold: float = 0.3  # release: joints >= this score enter the geometric cue
     root_min_conf: float = 0.2  # release: detections whose root score is lower are ignored
     root_index: int = PANOPTIC15.root  # Panoptic-15 mid-hip

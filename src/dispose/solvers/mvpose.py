@@ -45,6 +45,7 @@ import torch
 
 from dispose.checks import check_choice
 from dispose.data.frames import ViewDetections
+from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 from dispose.assignment.types import Association
@@ -122,7 +123,7 @@ def _stack_detections(cams: Cameras, views: Sequence[ViewDetections]) -> tuple[n
     """Undistorted pixels (N, J, 2), scores (N, J), view of each detection (N,)."""
     counts = [v.num_detections for v in views]
     N, n_max = sum(counts), max(counts)
-    J = views[0].poses.shape[1] if N else 15
+    J = views[0].poses.shape[1] if N else PANOPTIC15.num_joints
     pad = np.zeros((len(views), n_max, J, 3))
     for v, det in enumerate(views):
         pad[v, : counts[v]] = det.poses

@@ -37,7 +37,7 @@ import torch
 from scipy.optimize import linear_sum_assignment
 
 from dispose.data.frames import ViewDetections
-from dispose.data.skeletons import FACE5
+from dispose.data.skeletons import FACE5, PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, reprojection_error, triangulate_robust
 from dispose.assignment.types import Association
@@ -196,7 +196,7 @@ def triangulate_people(cams: Cameras, views: Sequence[ViewDetections], associati
     if len(views) != cams.num_views:
         raise DisposeInputError(f"{len(views)} views of detections for {cams.num_views} cameras", field="views",
                                 fix="pass one ViewDetections per camera")
-    J = views[0].poses.shape[1] if views else 15
+    J = views[0].poses.shape[1] if views else PANOPTIC15.num_joints
     det = gather_person_detections(views, association, J)  # (V, P, J, 3)
     P = det.shape[1]
     if P == 0:

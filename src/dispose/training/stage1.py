@@ -62,6 +62,9 @@ RIGS = ("random", *PANOPTIC_SETUPS)  # random ring/dome rigs, or a Panoptic came
 POSE_SOURCES = ("procedural", "bank", "mixed")
 EXPORT_NAME = "stage1.safetensors"
 CACHE_NAME = "stage1_data_cache.safetensors"
+# ours: the held-out validation scenes (random rigs): 5 views (Shelf's count) and 1-4 people
+VAL_VIEWS = 5
+VAL_PEOPLE = (1, 4)
 # Stream numbers of the data generators (cache frames, validation frames).
 CACHE_STREAM, VAL_STREAM = 11, 12
 
@@ -392,10 +395,11 @@ def stage1_loss(model: torch.nn.Module, tb: Stage1TrainBatch, cfg: Stage1Config)
 
 # ----------------------------------------------------------------------------- validation
 def validation_frames(cfg: Stage1TrainConfig) -> list[tuple[PreparedFrame, list[np.ndarray]]]:
-    """Fixed 5-view synthetic frames (random rigs), prepared, with the simulator's person ids (metric only)."""
+    """Fixed synthetic frames (random rigs of :data:`VAL_VIEWS` views, :data:`VAL_PEOPLE` people), prepared,
+    with the simulator's person ids (metric only)."""
     out = []
     for i in range(cfg.data.val_frames):
-        f = scene_frame(replace(cfg.data, people=(1, 4)), i, VAL_STREAM, views=5)
+        f = scene_frame(replace(cfg.data, people=VAL_PEOPLE), i, VAL_STREAM, views=VAL_VIEWS)
         out.append((prepare_frame(f, cfg.model), [np.asarray(v.person_ids) for v in f.views]))
     return out
 

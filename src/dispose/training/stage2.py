@@ -44,6 +44,7 @@ from dispose.checks import check_choice
 from dispose.data.frames import Frame
 from dispose.data.paths import default_data_root
 from dispose.data.recording import RecordingConfig
+from dispose.data.skeletons import PANOPTIC15
 from dispose.data.synthetic import DetectionNoiseConfig, PoseBank, SceneConfig, generate_frames
 from dispose.data.synthetic.bank import PANOPTIC_GT_GLOB
 from dispose.errors import DisposeInputError
@@ -210,7 +211,7 @@ def select_pseudo_people(label: PseudoLabelFrame, min_joints: int, max_people: i
 def gather_pseudo_2d(label: PseudoLabelFrame, people: np.ndarray) -> np.ndarray:
     """(V, P, J, 3) curated pseudo-2D of the chosen persons (zeros where a person is not seen)."""
     V = len(label.poses2d)
-    out = np.zeros((V, len(people), 15, 3))
+    out = np.zeros((V, len(people), PANOPTIC15.num_joints, 3))
     for v in range(V):
         for p, q in enumerate(people):
             d = label.correspondences[q, v]

@@ -29,8 +29,6 @@ node_features:
   - 32
   - 64
   heatmap_groups: 8
-  render_stride: 4.0
-  render_sigma: 2.0
   half_pixel: true
   use_score: true
   use_pose: true
