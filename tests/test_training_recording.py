@@ -285,7 +285,7 @@ def test_resume_refuses_a_changed_or_missing_recording(tmp_path):
     first.write_bytes(original + b"\n")
     with pytest.raises(DisposeInputError, match="files changed since the run started") as e:
         stage1_config(_args(tmp_path, steps=3, resume=True))
-    assert e.value.field == "--detections"
+    assert e.value.field == "--calibration, --detections"  # the digest cannot tell which
     first.write_bytes(original)
     dets.rename(tmp_path / "elsewhere")
     with pytest.raises(DisposeInputError, match="not at .* any more") as e:

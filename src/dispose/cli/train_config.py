@@ -72,7 +72,7 @@ def check_recording_unchanged(cfg, out: Path) -> None:
     if recording_files_digest(rec.calibration, rec.detections, rec.cameras, rec.setup) != rec.files_digest:
         raise DisposeInputError(f"the recording's files changed since the run started (the calibration or the "
                                 f"detection files in {rec.detections} differ in names or sizes)", file=out,
-                                field="--detections",
+                                field="--calibration, --detections",
                                 fix="restore the files the run started with, or train on the new ones in a new --out")
 
 
