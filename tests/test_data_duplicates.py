@@ -40,6 +40,24 @@ def test_duplicates_are_found_and_distinct_people_are_not():
     assert not any(duplicate_mask(v.poses).any() for v in far.views)  # 40 px apart: two people
 
 
+def test_one_wild_joint_makes_no_neighbour_a_duplicate():
+    """One joint thousands of px off inflated the box that scales the test (neighbours became "duplicates")."""
+    frame = generate_frames(SceneConfig(num_people=(8, 8), num_views=4, seed=5,
+                                        noise=DetectionNoiseConfig.clean()), 1)[0]
+    for v in frame.views:
+        assert not duplicate_mask(v.poses).any()
+        wild = v.poses.copy()
+        wild[:, 7, :2] += 5000.0  # the same joint of every detection
+        assert not duplicate_mask(wild).any()
+        wild[0, 3, :2] = (20000.0, 20000.0)
+        assert not duplicate_mask(wild).any()
+    for v in _duplicated(frame).views:  # real duplicates with a wild joint are still found
+        wild = v.poses.copy()
+        wild[:, 7, :2] += 5000.0
+        found = duplicate_mask(v.poses)
+        assert found.sum() >= 6 and np.array_equal(duplicate_mask(wild), found)
+
+
 @pytest.mark.parametrize("method", ["triangulate", "compose", "mvpose", "dispose-stage1", "dispose"])
 def test_every_method_finds_each_person_once_despite_duplicates(method):
     frame, m = _scene(), make_method(method)

@@ -93,3 +93,21 @@ def test_malformed_predictions(tmp_path):
     (tmp_path / "junk.pkl").write_bytes(b"not a pickle")
     with pytest.raises(DisposeInputError, match="junk.pkl"):
         safe_load_pickle(tmp_path / "junk.pkl")
+
+
+def test_a_pickle_beside_coco_files_is_refused_not_read_instead(tmp_path, samples):
+    """A stray pred_*.pkl in a folder of COCO files used to replace them silently."""
+    import shutil
+
+    from coco_helpers import write_coco_folder
+    from dispose.data.calibration import load_calibration
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    from dispose.data.user_detections import detect_layout
+    frames = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=0), 1)
+    write_coco_folder(tmp_path, frames)
+    cams = load_calibration(tmp_path / "calib.json")
+    assert detect_layout(tmp_path / "dets", cams) == "coco"
+    shutil.copy(samples / "shelf" / "pred_shelf_maskrcnn_hrnet_coco.pkl", tmp_path / "dets")
+    with pytest.raises(DisposeInputError, match="VoxelPose pickle .*pred_shelf.* and COCO") as e:
+        detect_layout(tmp_path / "dets", cams)
+    assert e.value.field == "--detections" and "one detector" in e.value.fix

@@ -1,8 +1,8 @@
 """Duplicate detections of one person in one view (a 2D detector without non-maximum suppression).
 
 Two detections of a view are duplicates when they share at least ``min_common_joints`` joints
-(score > 0 in both) whose mean distance is under ``max_mean_distance`` times the diagonal of the
-larger one's 2D box. Association solvers take every detection for a person of its own, so
+(score > 0 in both, gross outliers left out: :func:`inlier_joints`) whose mean distance is under
+``max_mean_distance`` times the diagonal of the larger one's 2D box. Association solvers take every detection for a person of its own, so
 duplicates become extra people or break the cross-view matching; :func:`without_duplicates`
 keeps the highest-scoring detection of each group and zeroes the others' scores, leaving every row
 in place (detection indices of the association stay valid).
@@ -15,6 +15,25 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dispose.data.frames import Frame, check_frame
+
+
+# ours: a joint farther than this many times the detection's median joint distance from its median point is a
+# gross error (a joint on a far limb or outside the image) and left out of the test; an upright person's
+# wrists, head and ankles lie within ~3x (one joint 5000 px off made neighbours "duplicates" through the box)
+OUTLIER_RADIUS_RATIO = 4.0
+
+
+def inlier_joints(poses: np.ndarray) -> np.ndarray:
+    """(N, J) bool: the joints of detections (N, J, 3) (px, score) with score > 0 that lie within
+    :data:`OUTLIER_RADIUS_RATIO` x the median joint distance of the detection's median point."""
+    seen = poses[..., 2] > 0
+    xy = np.where(seen[..., None], poses[..., :2], np.nan)
+    with warnings.catch_warnings():  # a detection without joints: all-NaN medians, not kept anyway
+        warnings.simplefilter("ignore", RuntimeWarning)
+        centre = np.nanmedian(xy, axis=1, keepdims=True)  # (N, 1, 2)
+        r = np.linalg.norm(xy - centre, axis=-1)  # (N, J), NaN where unseen
+        typical = np.nanmedian(r, axis=1, keepdims=True)
+    return seen & (r <= OUTLIER_RADIUS_RATIO * np.maximum(typical, 1.0))
 
 
 @dataclass(frozen=True)
@@ -37,7 +56,7 @@ def duplicate_mask(poses: np.ndarray, cfg: DuplicateConfig = DuplicateConfig()) 
     drop = np.zeros(N, dtype=bool)
     if N < 2:
         return drop
-    seen = poses[..., 2] > 0  # (N, J)
+    seen = inlier_joints(poses)  # (N, J): gross outliers inflate neither the box nor the distance
     xy = poses[..., :2]
     lo = np.where(seen[..., None], xy, np.inf).min(1)
     hi = np.where(seen[..., None], xy, -np.inf).max(1)

@@ -88,13 +88,17 @@ def detect_layout(directory: Path, cams: Cameras, view_ids: Sequence[int] | None
         what = "is a file, not a folder" if directory.exists() else "does not exist"
         raise DisposeInputError(f"detections folder {what}", file=directory, field="--detections",
                                 fix="pass the folder holding one detection file per camera")
-    if sorted(directory.glob("pred_*.pkl")):
-        return "voxelpose"
+    pickles = sorted(directory.glob("pred_*.pkl"))
     coco, body25 = (_per_camera_files(directory, cams, s, view_ids) for s in (".json", ".txt"))
-    if coco and body25:
-        raise DisposeInputError("the folder holds both COCO (.json) and BODY25 (.txt) files for every camera",
+    found = [what for what, there in (("a VoxelPose pickle (" + ", ".join(p.name for p in pickles[:2]) + ")",
+                                       pickles), ("COCO (.json) files for every camera", coco),
+                                      ("BODY25 (.txt) files for every camera", body25)) if there]
+    if len(found) > 1:
+        raise DisposeInputError(f"the folder holds {' and '.join(found)}: which detector's should be read?",
                                 file=directory, field="--detections",
                                 fix="keep one detector's files per folder")
+    if pickles:
+        return "voxelpose"
     if coco:
         return "coco"
     if body25:

@@ -22,6 +22,8 @@ from dispose.evaluation import (AssociationEvaluator, AssociationResult, DualPcp
 from dispose.evaluation.identity_metrics import IdentityResult, identity_metrics
 from dispose.evaluation.joints14 import PANOPTIC15_TO_14_LIMBS
 from dispose.evaluation.pose_metrics import pose_distance_matrix
+from dispose.pipeline.camera_agreement import warn_disagreeing_cameras
+from dispose.pipeline.handedness import warn_if_mirrored
 from dispose.pipeline.methods import Method
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.parallel import DEFAULT_BATCH_FRAMES, ChunkSink, MethodSpec, ParallelRunner, predict_frames
@@ -236,14 +238,19 @@ def warn_misfit_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction
 def warn_about_result(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
     """The checks of a finished run: nobody found although cameras see people
     (:func:`warn_if_nobody_found`), far fewer people found than the detections suggest
-    (:func:`warn_if_few_people_found`), cameras whose detections went unused (:func:`warn_unused_cameras`) or
-    fit the people's reprojection much worse than the others' (:func:`warn_misfit_cameras`)."""
+    (:func:`warn_if_few_people_found`), cameras whose detections went unused (:func:`warn_unused_cameras`),
+    camera pairs that see the same place but rarely the same people
+    (:func:`~dispose.pipeline.camera_agreement.warn_disagreeing_cameras`), cameras whose detections fit the
+    people's reprojection much worse than the others' (:func:`warn_misfit_cameras`), people who look like
+    mirror images (left and right swapped; :func:`~dispose.pipeline.handedness.warn_if_mirrored`)."""
     frames = _sequence_of(frames, Frame, "frames", "warn_about_result([frame], [pred])")
     preds = _sequence_of(preds, FramePrediction, "preds", "warn_about_result([frame], [pred])")
     warn_if_nobody_found(frames, preds)
     warn_if_few_people_found(frames, preds)
     warn_unused_cameras(frames, preds)
+    warn_disagreeing_cameras(frames, preds)
     warn_misfit_cameras(frames, preds)
+    warn_if_mirrored(preds)
 
 
 def run_method(method: Method, frames: Sequence[Frame], progress: bool = True, desc: str = "frames",
