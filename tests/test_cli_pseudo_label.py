@@ -188,3 +188,17 @@ def test_an_out_folder_that_cannot_be_written_is_refused_before_labelling(tmp_pa
     monkeypatch.undo()
     from dispose.cli.common import can_create_in, check_output_dir
     assert can_create_in(out) and check_output_dir(out, "--out") == out and not any(out.iterdir())  # no probe left
+
+
+def test_labels_of_another_dispose_version_are_not_resumed(tmp_path, capsys):
+    """The labels record the dispose version and code digest, as predict's saved frames do."""
+    out = tmp_path / "pl"
+    assert _label(out, "--frames", "0:2") == 0
+    index = json.loads((out / "index.json").read_text())
+    assert index["config"]["run"]["dispose"] and len(index["config"]["run"]["code"]) >= 16
+    index["config"]["run"]["code"] = "0" * 16  # as labelled by another version of the code
+    (out / "index.json").write_text(json.dumps(index))
+    capsys.readouterr()
+    assert _label(out, "--frames", "0:3") == 2
+    err = _error(capsys)
+    assert "another version of dispose" in err and "--no-resume" in err

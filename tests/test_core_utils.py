@@ -67,6 +67,12 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path):
         atomic_write(p, boom)
     assert p.read_text() == "old" and sorted(x.name for x in tmp_path.iterdir()) == ["f.txt"]
 
+    def disk_full(tmp):
+        raise OSError(28, "No space left on device")  # as a write raises it: no file name
+    with pytest.raises(OSError) as e:
+        atomic_write(p, disk_full)
+    assert e.value.filename == str(p) and e.value.errno == 28 and p.read_text() == "old"
+
 
 def test_predictions_file_round_trip_with_missing_joints(tmp_path):
     poses = np.arange(2 * 15 * 3, dtype=np.float64).reshape(2, 15, 3)

@@ -1,6 +1,7 @@
 """Data-parallel inference: worker processes and batched chunks give the single-process predictions."""
 from __future__ import annotations
 
+import os
 import warnings
 from dataclasses import replace
 
@@ -154,3 +155,22 @@ def test_a_worker_warning_raised_for_the_caller_names_dispose_code_not_the_pool(
             runner.predict(one)
     raised = [w for w in caught if "no method can triangulate" in str(w.message)]
     assert raised and all("/dispose/" in w.filename and "concurrent" not in w.filename for w in raised)
+
+
+def test_an_interrupt_stops_the_workers_at_once_and_they_ignore_ctrl_c():
+    """SIGTERM used to wait for the workers' running chunks (whose frames were then dropped); a Ctrl-C sent to
+    the process group printed a traceback from every worker. Workers now ignore SIGINT and the parent stops them."""
+    import signal
+    import time
+    frames = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=0), 2)
+    with pytest.raises(KeyboardInterrupt):
+        with ParallelRunner(MethodSpec("triangulate"), 2, warmup=frames[0]) as runner:
+            workers = list(runner._processes)
+            assert len(workers) == 2 and all(w.is_alive() for w in workers)
+            for w in workers:
+                os.kill(w.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends them too
+            time.sleep(0.5)
+            assert all(w.is_alive() for w in workers)  # ignored
+            t0 = time.monotonic()
+            raise KeyboardInterrupt
+    assert time.monotonic() - t0 < 10 and not any(w.is_alive() for w in workers)

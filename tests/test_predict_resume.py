@@ -3,6 +3,7 @@ the settings of a resume checked (dispose.pipeline.resumable)."""
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -288,3 +289,21 @@ def test_damaged_run_descriptions_and_code_changes_are_named(tmp_path, save_ever
 def test_an_interruption_after_a_failed_save_says_frames_were_lost(tmp_path):
     text = str(resumable.PredictionInterrupted(0, 5, tmp_path, unsaved=3))
     assert "nothing was saved" in text and "3 finished frames could not be saved" in text
+
+
+def test_a_killed_runs_temporary_files_are_removed_by_the_next(tmp_path, save_every_chunk):
+    """kill -9 inside an atomic write left .<name>.<random>.tmp files that nothing removed, and the folder's
+    own temporary part was then called a file that is not dispose's."""
+    out = tmp_path / "poses.json"
+    _saved(out, [0, 1])
+    (partial_folder(out) / ".part_000001.json.mytpk6ba.tmp").write_text("{")
+    (tmp_path / ".poses.json.8vtuqn0p.tmp").write_text("{")
+    (tmp_path / ".other.json.1234.tmp").write_text("{")  # another file's: not this run's to remove
+    with ResumableRun.open(out, "m", SETTINGS) as run:
+        frames = _frames(range(3))
+        run.add([_pred(2)])
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # no "files that are not dispose's"
+            assert run.finish(out, frames) == 0
+    assert not partial_folder(out).exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.json.1234.tmp", "poses.json"]

@@ -230,3 +230,19 @@ def test_generate_input_errors(tmp_path, ring_cameras, rng):
     frames.append(Frame(index=99, cameras=small, views=make_views(small, random_people(rng, 1), rng)))
     with pytest.raises(DisposeInputError, match="views"):
         generate_pseudo_labels(frames, solve_mvpose, tmp_path / "x", progress=False)
+
+
+def test_one_writer_at_a_time_and_a_killed_writers_temporaries_go(tmp_path, rng):
+    """Two runs on one folder overwrote each other's chunks; a run killed mid-write left its temporary files."""
+    (tmp_path / ".chunk_000000.npz.k3j2.tmp").write_bytes(b"half")
+    (tmp_path / ".index.json.x9.tmp").write_text("{")
+    (tmp_path / "notes.txt").write_text("mine")
+    with PseudoLabelWriter(tmp_path, 3) as w:
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["index.json", "lock", "notes.txt"]
+        with pytest.raises(DisposeInputError, match="another dispose pseudo-label run") as e:
+            PseudoLabelWriter(tmp_path, 3)
+        assert e.value.field == "--out"
+        w.add(_record(rng, 0))
+    with PseudoLabelWriter(tmp_path, 3) as again:  # released when the first one closed
+        assert 0 in again
+    assert len(read_pseudo_labels(tmp_path)) == 1

@@ -259,3 +259,21 @@ def test_resume_without_any_checkpoint_starts_a_fresh_log(tmp_path):
     shutil.rmtree(tmp_path / "checkpoints")  # as if killed before the first save
     _run(tmp_path, cfg=_cfg(max_steps=6, ckpt_every=100), resume=True)
     assert [r["step"] for r in _train_records(tmp_path)] == [2, 4, 6]
+
+
+def test_one_run_per_folder_and_a_killed_saves_temporaries_go(tmp_path):
+    """Two runs on one folder interleaved their checkpoints; a kill -9 inside a save left .tmp-* folders."""
+    from dispose.fileio import lock_folder, unlock
+    ckpt = tmp_path / "checkpoints"
+    (ckpt / ".tmp-step_00000020-ab12").mkdir(parents=True)
+    (ckpt / ".tmp-step_00000020-ab12" / "model.safetensors").write_bytes(b"half")
+    (ckpt / ".latest.x7.tmp").write_text("step_")
+    held = lock_folder(tmp_path, "busy", "--out", "wait")  # another run holds the folder
+    try:
+        with pytest.raises(DisposeInputError, match="another dispose train run") as e:
+            _run(tmp_path)
+        assert e.value.field == "--out"
+    finally:
+        unlock(held)
+    _run(tmp_path)
+    assert not [p.name for p in ckpt.iterdir() if p.name.startswith(".")]

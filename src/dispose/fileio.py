@@ -5,11 +5,17 @@ only then renames it over the target (``os.replace`` is atomic on POSIX).
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
+import shutil
 import tempfile
 from pathlib import Path
-from typing import BinaryIO, Callable
+from typing import BinaryIO, Callable, Sequence
+
+from dispose.errors import DisposeInputError
+
+LOCK_FILE = "lock"  # held (fcntl.flock) by the run writing a folder
 
 
 def _fsync_file(path: str) -> None:
@@ -47,10 +53,56 @@ def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
         plain_permissions(tmp)
         _fsync_file(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and not e.filename:  # e.g. "No space left on device" from a write: name the file
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
+
+
+def lock_folder(folder: str | Path, busy: str, field: str, fix: str) -> int:
+    """Take the exclusive lock of ``folder`` (its ``lock`` file, created if needed; ``fcntl.flock``, so a
+    killed run holds nothing) and return the descriptor to :func:`unlock`; another holder: a
+    :class:`DisposeInputError` saying ``busy``, naming ``field`` with ``fix``."""
+    fd = os.open(Path(folder) / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise DisposeInputError(busy, file=folder, field=field, fix=fix) from None
+    return fd
+
+
+def unlock(fd: int | None) -> None:
+    """Release a lock of :func:`lock_folder` (None: nothing to release)."""
+    if fd is not None:
+        os.close(fd)
+
+
+def is_temporary(name: str, prefixes: Sequence[str] = (".",)) -> bool:
+    """Whether ``name`` is a temporary entry of this module's writers: ``.<target>.<random>.tmp`` files of
+    :func:`atomic_write` (``prefixes``: the targets' leading characters, e.g. ``".chunk_"``) or the
+    ``.tmp-*`` folders of checkpoint saves (not their ``.old-*`` ones: a save killed while swapping a
+    re-saved step may leave the old step there alone)."""
+    return (name.endswith(".tmp") and name.startswith(tuple(prefixes))) or name.startswith(".tmp-")
+
+
+def remove_stale_temporaries(folder: str | Path, prefixes: Sequence[str] = (".",)) -> list[str]:
+    """Delete the temporary entries (:func:`is_temporary`) that a run killed mid-write left in ``folder``; call
+    it only while holding the folder's lock (no writer of it is running). Returns their names."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    removed = []
+    for entry in sorted(folder.iterdir()):
+        if is_temporary(entry.name, prefixes):
+            try:
+                shutil.rmtree(entry) if entry.is_dir() and not entry.is_symlink() else entry.unlink()
+                removed.append(entry.name)
+            except OSError:
+                pass  # not ours to fight over: it stays, as before
+    return removed
 
 
 def atomic_write_stream(path: str | Path, write: Callable[[BinaryIO], None]) -> None:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import datetime
+import functools
 import json
 import os
 import platform
@@ -13,11 +14,20 @@ from pathlib import Path
 
 import torch
 
+import dispose
 from dispose import __version__
 from dispose.data.frames import index_span
 from dispose.errors import DisposeInputError
-from dispose.fileio import atomic_write_text, file_stats, files_below
+from dispose.fileio import atomic_write_text, file_stats, files_below, tree_digest
 from dispose.pipeline.methods import LEARNED, SHIPPED, STAGE2_ON
+
+CODE_SUFFIXES = (".py", ".safetensors", ".yaml")  # what the package's code digest covers (code, shipped checkpoints)
+
+
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """A digest of the installed package's code and shipped checkpoints (resumed runs compare it)."""
+    return tree_digest(Path(dispose.__file__).parent, CODE_SUFFIXES)
 
 
 def set_threads(n: int | None) -> None:

@@ -1,18 +1,16 @@
 """``dispose predict``: 3D poses for every frame of a user's calibrated data."""
 from __future__ import annotations
 
-import functools
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-import dispose
 from dispose import __version__
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
 from dispose.configio import config_to_dict
-from dispose.cli.common import (camera_names, check_output_dir, check_output_file, check_positive,
+from dispose.cli.common import (camera_names, code_digest, check_output_dir, check_output_file, check_positive,
                                 checkpoint_identity, parse_image_size, parse_range)
 from dispose.data.frame_gaps import gaps_note, with_unmentioned_frames
 from dispose.data.recording import recording_cameras
@@ -20,7 +18,7 @@ from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import (check_first_frame, detect_layout, detection_files, load_user_frames,
                                           no_frames_in_range, range_coverage_note)
 from dispose.errors import DisposeInputError
-from dispose.fileio import file_stats, tree_digest
+from dispose.fileio import file_stats
 from dispose.geometry import Cameras
 from dispose.pipeline.methods import SHIPPED, PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
@@ -65,13 +63,6 @@ SETTING_FLAGS = {"dispose": "--out", "code": "--out", "calibration": "--calibrat
                  "checkpoint": "--checkpoint", "stage2_checkpoint": "--stage2-checkpoint", "precision": "--precision",
                  "min_score": "--min-score", "cameras": "--cameras", "setup": "--setup", "image_size": "--image-size",
                  "first_frame": "--first-frame"}
-CODE_SUFFIXES = (".py", ".safetensors", ".yaml")  # what the package's code digest covers (code, shipped checkpoints)
-
-
-@functools.lru_cache(maxsize=1)
-def _code_digest() -> str:
-    return tree_digest(Path(dispose.__file__).parent, CODE_SUFFIXES)
-
 
 def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
     """Everything of a predict run that changes its predictions, in a canonical form (a resume must
@@ -82,7 +73,7 @@ def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
     calibration, detections = Path(args.calibration).resolve(), Path(args.detections).resolve()
     det_files = detection_files(detections, cams, view_ids)
     size = parse_image_size(args.image_size)
-    return {"dispose": __version__, "code": _code_digest(), "calibration": str(calibration),
+    return {"dispose": __version__, "code": code_digest(), "calibration": str(calibration),
             "calibration_file": file_stats([calibration], [calibration.name]), "detections": str(detections),
             "detection_files": file_stats(det_files, [f.name for f in det_files]),
             "checkpoint": _model_identity(args.checkpoint), "stage2_checkpoint": _model_identity(args.stage2_checkpoint),

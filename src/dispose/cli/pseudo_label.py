@@ -5,10 +5,12 @@ import json
 import warnings
 from pathlib import Path
 
-from dispose.cli.common import check_output_dir, check_recording_files, parse_image_size, parse_range, reading_values
+from dispose import __version__
+from dispose.cli.common import (check_output_dir, check_recording_files, code_digest, parse_image_size, parse_range,
+                                reading_values)
 from dispose.cli.datasets import load_dataset_frames
 from dispose.configio import config_to_dict
-from dispose.data.recording import (NO_LIMIT, READING_FLAGS, RecordingConfig, load_recording_frames, setting_text,
+from dispose.data.recording import (NO_LIMIT, READING_FLAGS, load_recording_frames, setting_text,
                                     source_fingerprint)
 from dispose.data.user_detections import no_frames_in_range, range_coverage_note
 from dispose.data.user_detections import poorly_used_cameras, scale_hint, torso_length_estimate, unused_cameras_text
@@ -130,8 +132,9 @@ def _run_settings(args, dataset: str, pipeline: PipelineConfig, info: dict) -> d
                                            data.get("setup", ""))  # a resume notices edits
     else:
         data = "synthetic" if dataset == "synthetic" else str(Path(args.data).resolve())
-    run = {"solver": args.solver, "solver_config": config_to_dict(solver_cfg), "dataset": dataset,
-           "data": data, "simulate_detections": seed, "source": info}
+    run = {"dispose": __version__, "code": code_digest(), "solver": args.solver,
+           "solver_config": config_to_dict(solver_cfg), "dataset": dataset, "data": data,
+           "simulate_detections": seed, "source": info}
     return json.loads(json.dumps(run))
 
 
@@ -166,6 +169,10 @@ def _check_resume(out: Path, config: dict) -> None:
                                 "by an older dispose), so resuming them could mix settings", file=out / INDEX_FILE,
                                 field="--out", fix="write to another --out, or pass --no-resume to label it again")
     parts = key.split(".")  # config.run.<setting>... or config.pseudo_labels...
+    if parts[1] == "run" and parts[2] in ("dispose", "code"):  # labels of another dispose version: not mixed
+        raise DisposeInputError("the existing frames were labelled by another version of dispose (its code or "
+                                "shipped checkpoints differ)", file=out / INDEX_FILE, field="--out",
+                                fix="pass --no-resume to label every frame again, or write to another --out")
     flag = RUN_FLAGS.get(parts[2], "--out") if parts[1] == "run" else "--out"
     recording = isinstance(config["run"].get("data"), dict)  # this run reads a recording
     sub = _recording_key(key)

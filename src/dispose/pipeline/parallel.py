@@ -17,6 +17,7 @@ import math
 import multiprocessing as mp
 import os
 import pickle
+import signal
 import threading
 import time
 import warnings
@@ -126,6 +127,34 @@ def _predict_chunk(frames: Sequence[Frame]) -> tuple[list[FramePrediction], list
     return preds, _recorded(caught)
 
 
+class _QuietSpawnProcess(mp.get_context("spawn").Process):
+    """A "spawn" process started while SIGINT is ignored: the ignored disposition survives the exec, and
+    Python keeps it, so a Ctrl-C at the terminal (sent to the whole process group) reaches only the
+    parent, which stops the workers itself (no worker tracebacks, e.g. from inside ``import torch``)."""
+
+    def start(self) -> None:
+        main = threading.current_thread() is threading.main_thread()  # signal() works there only
+        before = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            super().start()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, before)
+
+
+class _WorkersContext(type(mp.get_context("spawn"))):
+    """The "spawn" context with :class:`_QuietSpawnProcess` workers, each kept in ``started``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.started: list[_QuietSpawnProcess] = []
+
+    def Process(self, *args, **kwargs) -> _QuietSpawnProcess:  # noqa: N802 (the context API's name)
+        process = _QuietSpawnProcess(*args, **kwargs)
+        self.started.append(process)
+        return process
+
+
 class ParallelRunner:
     """A pool of ``workers`` processes running one method; use as a context manager.
 
@@ -145,7 +174,9 @@ class ParallelRunner:
         self.spec, self.workers, self.batch_frames = spec, int(workers), max(int(batch_frames), 1)
         self._shown: set[tuple[str, type]] = set()
         t0 = time.perf_counter()
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
+        context = _WorkersContext()
+        self._processes = context.started  # the workers started
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=context,
                                          initializer=_init_worker, initargs=(spec, warmup, self.batch_frames))
         # start and warm every worker now (the pool starts them lazily), so start-up is not timed as work
         seen: set[int] = set()
@@ -161,6 +192,9 @@ class ParallelRunner:
             self._pool.shutdown(cancel_futures=True)
             raise DisposeInputError(f"a worker process failed to start ({e})", field="--workers",
                                     fix="see the worker's traceback above; run with --workers 1 to debug") from None
+        except BaseException:  # Ctrl-C or SIGTERM during start-up: stop the workers now
+            self._stop()
+            raise
         self.startup_seconds = time.perf_counter() - t0
 
     def _show(self, raised: Sequence[WorkerWarning]) -> None:
@@ -193,13 +227,27 @@ class ParallelRunner:
         return out
 
     def close(self) -> None:
+        """Shut the pool down after the running chunks (none are running after :meth:`predict`)."""
         self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def _stop(self) -> None:
+        """Stop at once: terminate the workers (their running chunks are lost, the finished ones were
+        handed on), so that an interrupted run saves its frames without waiting for them."""
+        for process in self._processes:
+            if process.is_alive():
+                process.terminate()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for process in self._processes:
+            process.join(timeout=5.0)
 
     def __enter__(self) -> "ParallelRunner":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None and issubclass(exc_type, (KeyboardInterrupt, SystemExit)):
+            self._stop()
+        else:
+            self.close()
 
 
 def _worker_probe(_: int) -> tuple[int, str | None, list[WorkerWarning]]:

@@ -21,9 +21,7 @@ the output is still written at the end.
 """
 from __future__ import annotations
 
-import fcntl
 import json
-import os
 import re
 import time
 import warnings
@@ -36,7 +34,8 @@ import numpy as np
 from dispose.configio import changed_keys
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
-from dispose.fileio import atomic_write_text, changed_files
+from dispose.fileio import (LOCK_FILE, atomic_write_text, changed_files, lock_folder, remove_stale_temporaries,
+                            unlock)
 from dispose.pipeline.output import (FramePrediction, entry_with_tracks, frame_entry, frames_from_entries,
                                      write_prediction_entries)
 from dispose.solvers.pseudo_label_format import MAX_LISTED, NOT_RECORDED, short_repr
@@ -44,7 +43,6 @@ from dispose.solvers.pseudo_label_format import MAX_LISTED, NOT_RECORDED, short_
 RUN_FORMAT = "dispose.predict-run"
 RUN_VERSION = 1
 RUN_FILE = "run.json"
-LOCK_FILE = "lock"
 PART_PATTERN = re.compile(r"part_(\d{6})\.json")
 PART_FRAMES = 1000  # ours: frames per part at most (about 0.3-1 MB of JSON at 4 people)
 PART_SECONDS = 30.0  # ours: while frames come in, a part is saved at least this often (so Ctrl-C loses none)
@@ -137,6 +135,9 @@ class ResumableRun:
         folder.mkdir(parents=True, exist_ok=True)
         run = cls(folder, method, settings, flags={"method": "--method", **(flags or {})})
         run._take_lock()
+        # what a run killed mid-write left (its own temporary files, in the folder and beside ``out``)
+        remove_stale_temporaries(folder)
+        remove_stale_temporaries(Path(out).parent, (f".{Path(out).name}.",))
         try:
             if not resume:
                 run._remove_own_files(keep_lock=True)
@@ -154,20 +155,13 @@ class ResumableRun:
             {"format": RUN_FORMAT, "version": RUN_VERSION, "method": self.method, "settings": self.settings}, indent=1))
 
     def _take_lock(self) -> None:
-        fd = os.open(self.folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise DisposeInputError("another dispose predict is writing this output now", file=self.folder,
-                                    field="--out", fix="wait until it has finished, or write to another --out") from None
-        self._lock = fd
+        self._lock = lock_folder(self.folder, "another dispose predict is writing this output now", "--out",
+                                 "wait until it has finished, or write to another --out")
 
     def close(self) -> None:
         """Release the folder's lock (the saved parts stay)."""
-        if self._lock is not None:
-            os.close(self._lock)
-            self._lock = None
+        unlock(self._lock)
+        self._lock = None
 
     def __enter__(self) -> "ResumableRun":
         return self

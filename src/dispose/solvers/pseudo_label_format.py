@@ -29,7 +29,7 @@ import numpy as np
 
 from dispose.configio import changed_keys
 from dispose.errors import DisposeInputError
-from dispose.fileio import atomic_write_stream, atomic_write_text
+from dispose.fileio import atomic_write_stream, atomic_write_text, lock_folder, remove_stale_temporaries, unlock
 
 FORMAT_NAME = "dispose-pseudo-labels"
 FORMAT_VERSION = 1
@@ -165,6 +165,18 @@ class PseudoLabelWriter:
             raise DisposeInputError("exists and is not a directory", file=self.path, field="path",
                                     fix="write the pseudo-labels to a directory")
         self.path.mkdir(parents=True, exist_ok=True)
+        # one writer at a time (two runs on one folder overwrote each other's chunks and index); release: close()
+        self._lock = lock_folder(self.path, "another dispose pseudo-label run is writing this folder now", "--out",
+                                 "wait until it has finished, or write to another --out")
+        try:
+            remove_stale_temporaries(self.path, (".chunk_", f".{INDEX_FILE}."))  # left by a run killed mid-write
+            self._open_index(num_views, camera_names, config, resume)
+        except BaseException:
+            unlock(self._lock)
+            self._lock = None
+            raise
+
+    def _open_index(self, num_views: int, camera_names: Sequence[str], config: dict | None, resume: bool) -> None:
         if (self.path / INDEX_FILE).exists():
             index = read_index(self.path)
             if not resume:  # start over: whatever the old labels were (rig included)
@@ -229,7 +241,12 @@ class PseudoLabelWriter:
         self._buffer = []
 
     def close(self) -> None:
-        self.flush()
+        """Write the buffered frames and release the folder's lock."""
+        try:
+            self.flush()
+        finally:
+            unlock(self._lock)
+            self._lock = None
 
     def __enter__(self) -> "PseudoLabelWriter":
         return self

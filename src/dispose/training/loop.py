@@ -40,7 +40,8 @@ import torch
 from dispose.checks import check_choice
 from dispose.configio import changed_keys, config_to_dict
 from dispose.errors import DisposeInputError
-from dispose.training.checkpoint import (apply_weights, checkpoint_name, export_weights, list_checkpoints,
+from dispose.fileio import lock_folder, remove_stale_temporaries, unlock
+from dispose.training.checkpoint import (LATEST_FILE, apply_weights, checkpoint_name, export_weights, list_checkpoints,
                                          load_checkpoint, load_latest, save_checkpoint)
 from dispose.training.curves import plot_loss_curves
 from dispose.training.distributed import (DistContext, Shard, all_reduce_max, barrier, batch_source, gather_objects,
@@ -393,6 +394,20 @@ class _Run:
 
     # ------------------------------------------------------------------ main loop
     def run(self, resume: bool) -> TrainSummary:
+        """:meth:`_run` holding the output folder's lock (two runs on one folder would interleave their
+        checkpoints and log), after removing what a save killed mid-write left in ``checkpoints/``."""
+        lock = None
+        if self.ctx.is_main:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            lock = lock_folder(self.out_dir, "another dispose train run is writing this folder now", "--out",
+                               "wait until it has finished, or train into another --out")
+            remove_stale_temporaries(self.ckpt_dir, (f".{LATEST_FILE}.",))
+        try:
+            return self._run(resume)
+        finally:
+            unlock(lock)
+
+    def _run(self, resume: bool) -> TrainSummary:
         from tqdm.auto import tqdm
         cfg = self.cfg
         start = step = self._restore(resume)
