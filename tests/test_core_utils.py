@@ -403,3 +403,36 @@ def test_retired_keys_of_older_files_are_dropped_others_refused():
     from dispose.solvers.compose import ComposeConfig
     assert config_from_dict(NodeFeatureConfig, {"render_stride": 4.0, "render_sigma": 2.0}) == NodeFeatureConfig()
     assert config_from_dict(ComposeConfig, {"triangulation_threshold": 0.3}) == ComposeConfig()
+
+
+def test_read_json_takes_a_bom_and_refuses_utf16_and_keys_given_twice(tmp_path):
+    from dispose.fileio import read_json
+    p = tmp_path / "c.json"
+    p.write_bytes(b"\xef\xbb\xbf" + b'{"a": 1}')  # Windows editors write a byte-order mark
+    assert read_json(p, fix="x") == {"a": 1}
+    p.write_bytes('{"a": 1}'.encode("utf-16"))
+    with pytest.raises(DisposeInputError, match="UTF-16") as e:
+        read_json(p, fix="x")
+    assert e.value.fix == "save it as UTF-8"
+    p.write_text('{"cameras": {"0": {"t": [1, 2, 3], "t": [4, 5, 6]}}}')  # json would keep the last one silently
+    with pytest.raises(DisposeInputError, match="'t' twice") as e:
+        read_json(p, fix="x")
+    assert e.value.field == "t"
+    p.write_bytes(b'{"a": "\xff"}')
+    with pytest.raises(DisposeInputError, match="not UTF-8"):
+        read_json(p, fix="x")
+    p.write_text("{oops")
+    with pytest.raises(DisposeInputError, match="not valid JSON") as e:
+        read_json(p, fix="write JSON")
+    assert e.value.fix == "write JSON"
+
+
+def test_read_predictions_refuses_other_units_and_joint_orders(tmp_path):
+    p = tmp_path / "p.json"
+    write_predictions(p, [FramePrediction.empty(0)], "m")
+    doc = json.loads(p.read_text())
+    for key, value in (("units", "m"), ("joint_names", doc["joint_names"][::-1])):
+        (tmp_path / "bad.json").write_text(json.dumps({**doc, key: value}))
+        with pytest.raises(DisposeInputError) as e:
+            read_predictions(tmp_path / "bad.json")
+        assert e.value.field == key

@@ -123,3 +123,28 @@ def test_malformed_files(tmp_path, text, match):
 def test_missing_file(tmp_path):
     with pytest.raises(DisposeInputError, match="not found"):
         read_body25(tmp_path / "none.txt", (100, 100))
+
+
+def test_unreadable_inputs_are_clear_errors(tmp_path, data_root):
+    """UTF-16 BODY25 text and a damaged actorsGT.mat ended in UnicodeDecodeError / MatReadError tracebacks."""
+    text = (data_root / "shelf" / "openpose_body25" / "0.txt").read_text()
+    (tmp_path / "0.txt").write_bytes(text[:2000].encode("utf-16"))
+    with pytest.raises(DisposeInputError, match="not UTF-8") as e:
+        read_body25(tmp_path / "0.txt", (1032, 776))
+    assert "UTF-8" in e.value.fix
+    for content in (b"", b"just some text, not MATLAB"):
+        (tmp_path / "actorsGT.mat").write_bytes(content)
+        with pytest.raises(DisposeInputError, match="not a readable MATLAB file"):
+            read_actors_gt(tmp_path / "actorsGT.mat")
+
+
+def test_body25_files_of_different_lengths_warn(tmp_path, data_root):
+    from dispose.data.user_detections import load_user_frames
+    shelf = data_root / "shelf"
+    cams = read_voxelpose_calibration(shelf / "calibration_shelf.json", image_size=(1032, 776))
+    for v in range(5):
+        seq = read_body25(shelf / "openpose_body25" / f"{v}.txt", (1032, 776))
+        write_body25(tmp_path / f"{v}.txt", list(seq.frames[: 3 if v == 2 else 6]), (1032, 776))
+    with pytest.warns(UserWarning, match=r"different numbers of frames: 2.txt \(3\) against 6"):
+        frames = load_user_frames(tmp_path, cams, "body25")
+    assert len(frames) == 6

@@ -297,3 +297,20 @@ def test_a_misnamed_distortion_field_warns(tmp_path, native_json, data_root, fmt
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_calibration(native_json)  # the correctly named fields: no warning
+
+
+def test_api_arguments_of_the_wrong_kind_are_clear_errors(tmp_path, shelf_json):
+    """A fresh-user audit: a string of camera ids was split into characters; a malformed image_size or a
+    Unicode digit key ended deep in numpy / int()."""
+    with pytest.raises(DisposeInputError, match="list of camera names") as e:
+        read_voxelpose_calibration(shelf_json, image_size=(1032, 776), camera_ids="01")
+    assert e.value.fix == "pass a list, e.g. ['01']"
+    for bad in ((1032, 776, 3), [(1032, 776)] * 3, "1032x776"):
+        with pytest.raises(DisposeInputError, match="image_size") as e:
+            read_voxelpose_calibration(shelf_json, image_size=bad)
+        assert e.value.field == "image_size"
+    assert read_voxelpose_calibration(shelf_json, image_size=[(1032, 776)] * 5).num_views == 5
+    doc = json.loads(shelf_json.read_text())
+    (tmp_path / "c.json").write_text(json.dumps({**doc, "\u00b2": doc["0"]}))
+    cams = read_voxelpose_calibration(tmp_path / "c.json", image_size=(1032, 776))
+    assert list(cams.names) == ["0", "1", "2", "3", "4", "\u00b2"]

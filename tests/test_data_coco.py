@@ -207,3 +207,30 @@ def test_files_in_other_case_are_pointed_out(tmp_path):
     with pytest.raises(DisposeInputError, match=r"in other upper/lower case: rename them"):
         load_user_frames(tmp_path, cams)
 
+
+
+def test_scores_and_keypoints_that_mean_something_else_warn(tmp_path):
+    """A fresh-user audit: negative (logit) and percent detection scores, keypoints at (0, 0) with a score
+    (a detector's "missing") and some entries of another category went through without a word."""
+    kps = [10.0, 20.0, 0.9] * 17
+    origin = [0.0, 0.0, 0.5] * 2 + [10.0, 20.0, 0.9] * 15  # two joints "missing" at (0, 0)
+    entries = [{"image_id": 0, "keypoints": kps, "score": -0.1}, {"image_id": 0, "keypoints": kps, "score": 90},
+               {"image_id": 0, "keypoints": origin, "score": 0.9}, {"image_id": 0, "category_id": 2, "keypoints": kps}]
+    (tmp_path / "0.json").write_text(json.dumps(entries))
+    with pytest.warns(UserWarning) as caught:
+        dets = read_coco_detections(tmp_path, ["0"])
+    said = " ".join(str(w.message) for w in caught)
+    assert "1 of 4 entries have a negative detection score" in said and "dropped" in said
+    assert "above 1 (percent?)" in said and "2 keypoints lie exactly at pixel (0, 0)" in said
+    assert "1 of 4 entries have a category_id other than 1" in said
+    view = dets[0][0]
+    assert view.num_detections == 2  # the negative one is dropped, as --min-score 0 says
+    coco_nose_and_eye = view.face[1, :2, 2]
+    assert (coco_nose_and_eye == 0).all()  # the (0, 0) keypoints are missing joints
+
+
+def test_nested_keypoint_lists_of_text_are_refused(tmp_path):
+    (tmp_path / "0.json").write_text(json.dumps([{"image_id": 0, "keypoints": [["1", "2", "0.9"]] * 17,
+                                                  "score": 1.0}]))
+    with pytest.raises(DisposeInputError, match="keypoint value 0 is '1', not a number"):
+        read_coco_detections(tmp_path, ["0"])

@@ -91,3 +91,29 @@ def test_invisible_root_and_errors(tmp_path, data_root):
         load_panoptic(band, setup="CMU8")
     with pytest.raises(DisposeInputError, match="not found"):
         load_panoptic(tmp_path / "nope")
+
+
+@pytest.mark.parametrize("edit,match", [
+    ({"joints19": ["12.5x"] * 76}, "NaN, inf or text"),
+    ({"id": "a"}, "not an integer"),
+    ({"id": None}, "not an integer"),
+])
+def test_bad_body_entries_name_the_body(tmp_path, data_root, edit, match):
+    src = sorted((data_root / "panoptic" / "160906_band1" / "hdPose3d_stage1_coco19").glob("*.json"))[0]
+    doc = json.loads(src.read_text())
+    doc["bodies"][0] = {**doc["bodies"][0], **edit}
+    (tmp_path / "b.json").write_text(json.dumps(doc))
+    with pytest.raises(DisposeInputError, match=match) as e:
+        read_body3d_scene(tmp_path / "b.json")
+    assert e.value.field.startswith("bodies[0]")
+
+
+def test_one_id_given_to_two_bodies_is_refused(tmp_path, data_root):
+    src = sorted((data_root / "panoptic" / "160906_band1" / "hdPose3d_stage1_coco19").glob("*.json"))[0]
+    doc = json.loads(src.read_text())
+    assert len(doc["bodies"]) >= 2
+    doc["bodies"][1]["id"] = doc["bodies"][0]["id"]
+    (tmp_path / "b.json").write_text(json.dumps(doc))
+    with pytest.raises(DisposeInputError, match="two bodies") as e:
+        read_body3d_scene(tmp_path / "b.json")
+    assert e.value.field == "bodies[1].id"

@@ -88,6 +88,10 @@ def test_malformed_predictions(tmp_path):
         read_voxelpose_predictions(write({"0_0": [{"pred": np.full((17, 3), np.nan)}]}), 1)
     with pytest.raises(DisposeInputError, match="<camera>_<frame>"):
         read_voxelpose_predictions(write({"cam0": []}), 1)
+    for pred in ("1 2 3", np.array([[1, 2], [3]], dtype=object)):  # a string / ragged rows: no numpy traceback
+        with pytest.raises(DisposeInputError, match="not an array of numbers") as e:
+            read_voxelpose_predictions(write({"0_0": [{"pred": pred}]}), 1)
+        assert e.value.field == "0_0[0].pred"
     ok = read_voxelpose_predictions(write(defaultdict(list, {"0_5": [], "1_5": [{"pred": np.ones((17, 3))}]})), 2)
     assert [v.num_detections for v in ok[5]] == [0, 1]
     (tmp_path / "junk.pkl").write_bytes(b"not a pickle")

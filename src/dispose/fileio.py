@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import json
 import os
 import shutil
 import tempfile
@@ -59,6 +60,42 @@ def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
         if isinstance(e, OSError) and not e.filename:  # e.g. "No space left on device" from a write: name the file
             raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
+
+
+class _DuplicateKey(ValueError):
+    def __init__(self, key: str):
+        super().__init__(key)
+        self.key = key
+
+
+def _unique_keys(pairs: list[tuple[str, object]]) -> dict:
+    """``object_pairs_hook`` that refuses a key given twice in one object (json keeps the last silently)."""
+    out: dict = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
+def read_json(path: str | Path, fix: str) -> object:
+    """The JSON document of ``path``: UTF-8 (a byte-order mark is skipped); an object that gives a key twice,
+    text that is not UTF-8 (e.g. UTF-16) or not JSON is a :class:`DisposeInputError` naming the file, with
+    ``fix`` for the last. OSError (missing file ...) is left to the caller."""
+    path = Path(path)
+    raw = path.read_bytes()
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise DisposeInputError("is UTF-16 text", file=path, fix="save it as UTF-8")
+    try:
+        return json.loads(raw.decode("utf-8-sig"), object_pairs_hook=_unique_keys)
+    except UnicodeDecodeError as e:
+        raise DisposeInputError(f"is not UTF-8 text ({e.reason} at byte {e.start})", file=path,
+                                fix="save it as UTF-8") from None
+    except _DuplicateKey as e:
+        raise DisposeInputError(f"gives the key {e.key!r} twice in one object (which one is meant?)", file=path,
+                                field=e.key, fix="keep one value per key") from None
+    except json.JSONDecodeError as e:
+        raise DisposeInputError(f"not valid JSON ({e})", file=path, fix=fix) from None
 
 
 def lock_folder(folder: str | Path, busy: str, field: str, fix: str) -> int:

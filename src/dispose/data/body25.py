@@ -142,7 +142,11 @@ def read_body25(path: str | Path, image_size: tuple[float, float], first_frame: 
     path = Path(path)
     if not path.is_file():
         raise DisposeInputError("BODY25 detection file not found", file=path, fix="check the path")
-    text = path.read_text()
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise DisposeInputError(f"is not UTF-8 text ({e.reason} at byte {e.start}; UTF-16?)", file=path,
+                                fix="save it as UTF-8 (plain ASCII numbers)") from None
     try:
         tokens = np.array(text.split(), dtype=np.float64)
     except ValueError as exc:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import reprlib
 import warnings
 from pathlib import Path
 from typing import Any, Sequence
@@ -29,6 +30,7 @@ import torch
 
 from dispose.checks import check_choice
 from dispose.errors import DisposeInputError, listed_names
+from dispose.fileio import read_json
 from dispose.geometry import Cameras
 from dispose.geometry.cameras import ROTATION_TOLERANCE, ImageSizeEstimatedWarning, intrinsics_problem, rotation_error
 
@@ -72,10 +74,7 @@ def _load_json(path: Path) -> Any:
         raise DisposeInputError("is a folder, not a calibration file", file=path, fix="pass the calibration JSON file")
     if not path.is_file():
         raise DisposeInputError("calibration file not found", file=path, fix="pass an existing JSON file")
-    try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DisposeInputError(f"not valid JSON ({exc})", file=path, fix="pass a JSON calibration file") from None
+    return read_json(path, fix="pass a JSON calibration file")
 
 
 def _array(value: Any, shape: tuple[int, ...], path: Path, field: str) -> np.ndarray:
@@ -156,6 +155,9 @@ def _intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
 def _select(available: Sequence[str], wanted: Sequence[str] | None, path: Path) -> list[str]:
     if wanted is None:
         return list(available)
+    if isinstance(wanted, (str, bytes)):  # "01" would be read as cameras "0" and "1"
+        raise DisposeInputError(f"cameras must be a list of camera names, got the string {wanted!r}", file=path,
+                                field="cameras", fix=f"pass a list, e.g. [{wanted!r}]")
     missing = [str(c) for c in wanted if str(c) not in available]
     if missing:
         raise DisposeInputError(f"camera(s) {missing} not in the file (it has {listed_names(available)})", file=path,
@@ -163,12 +165,17 @@ def _select(available: Sequence[str], wanted: Sequence[str] | None, path: Path) 
     return [str(c) for c in wanted]
 
 
+def _numeric(key: str) -> bool:
+    """ASCII digits only (``str.isdigit`` takes "²", which ``int`` refuses)."""
+    return key.isascii() and key.isdigit()
+
+
 def _camera_entries(path: Path, camera_ids: Sequence[str] | None, layout: str) -> tuple[dict, list[str]]:
     """The JSON object of camera entries keyed by name, and the selected names (numeric keys in numeric order)."""
     data = _load_json(path)
     if not isinstance(data, dict) or not data:
         raise DisposeInputError("expected an object of camera entries", file=path, field="<root>", fix=f"use {layout}")
-    keys = sorted(data, key=lambda k: (not k.isdigit(), int(k) if k.isdigit() else 0, k))
+    keys = sorted(data, key=lambda k: (not _numeric(k), int(k) if _numeric(k) else 0, k))
     return data, _select(keys, camera_ids, path)
 
 
@@ -211,6 +218,21 @@ def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[
 
 
 # ----------------------------------------------------------------------------- VoxelPose
+def _size_of_camera(image_size, index: int, path: Path) -> np.ndarray:
+    """Camera ``index``'s (W, H) from an ``image_size`` of one (W, H) for all cameras or one per camera."""
+    try:
+        arr = np.asarray(image_size, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = np.zeros(0)
+    if arr.shape == (2,):
+        return arr
+    if arr.ndim == 2 and arr.shape[1] == 2 and index < arr.shape[0]:
+        return arr[index]
+    raise DisposeInputError(f"image_size must be one (W, H) or one (W, H) per camera, got {reprlib.repr(image_size)}",
+                            file=path, field="image_size",
+                            fix="pass e.g. image_size=(1032, 776), or a list with a (W, H) for every camera")
+
+
 def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, K: np.ndarray) -> np.ndarray | None:
     """The camera's (W, H) from the file or ``image_size``; None when neither gives it."""
     own = (_array([entry["width"], entry["height"]], (2,), path, f"{name}.width/height")
@@ -223,8 +245,7 @@ def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, 
                                         fix="give a (W, H) for every camera")
             size = image_size.get(name)
         else:
-            arr = np.asarray(image_size, dtype=np.float64)
-            size = arr if arr.shape == (2,) else arr.reshape(-1, 2)[index]
+            size = _size_of_camera(image_size, index, path)
         given = None if size is None else _array(size, (2,), path, "image_size")
     if own is not None:
         if given is not None and not np.allclose(given, own):

@@ -22,6 +22,7 @@ import numpy as np
 from dispose.data.frames import ViewDetections
 from dispose.data.skeletons import COCO17, to_face5, to_panoptic15
 from dispose.errors import DisposeInputError
+from dispose.fileio import read_json
 
 PERSON_CATEGORY = 1  # COCO category id of "person"
 KEYPOINT_LENGTH = COCO17.num_joints * 3  # 51
@@ -51,15 +52,12 @@ COCO_RESULT_KEYS = frozenset({"image_id", "category_id", "keypoints", "score", "
 
 def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.ndarray]]]:
     """``{frame: [(the entry's index in the file's list, (17, 3) keypoints), ...]}``, file order."""
-    try:
-        entries = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DisposeInputError(f"not valid JSON ({exc})", file=path, fix="write a COCO results list") from None
+    entries = read_json(path, fix="write a COCO results list")
     if not isinstance(entries, list):
         raise DisposeInputError("expected a list of detections", file=path, field="<root>",
                                 fix="write a COCO results list [{image_id, keypoints, score}, ...]")
     by_frame: dict[int, list[tuple[int, np.ndarray]]] = {}
-    other_category = 0
+    other_category = negative = above_one = origin_keypoints = 0
     unknown: dict[str, int] = {}  # keys of no COCO result (a typo of "score" would go unnoticed)
     unscored = 0
     for n, entry in enumerate(entries):
@@ -79,9 +77,10 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
             continue
         frame = _frame_index(entry["image_id"], path, n)
         raw = entry["keypoints"]
-        odd = next((k for k, x in enumerate(raw) if isinstance(x, (str, bool))), None) if isinstance(raw, list) else None
+        flat = [x for row in raw for x in (row if isinstance(row, list) else [row])] if isinstance(raw, list) else []
+        odd = next((k for k, x in enumerate(flat) if isinstance(x, (str, bool))), None)
         if odd is not None:  # numpy would read "12.5" as a number: as image_id, a quoted value is refused
-            raise DisposeInputError(f"keypoint value {odd} is {raw[odd]!r:.20}, not a number", file=path,
+            raise DisposeInputError(f"keypoint value {odd} is {flat[odd]!r:.20}, not a number", file=path,
                                     field=f"[{n}].keypoints", fix="write 51 numbers x, y, score (unquoted)")
         try:
             kps = np.asarray(raw, dtype=np.float64).ravel()
@@ -93,6 +92,10 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
                                     file=path, field=f"[{n}].keypoints", fix="write COCO-17 keypoints")
         joints = kps.reshape(COCO17.num_joints, 3)
         joints[~np.isfinite(joints).all(1)] = 0.0  # a NaN / inf / null keypoint is a missing joint (score 0)
+        at_origin = (joints[:, 0] == 0) & (joints[:, 1] == 0) & (joints[:, 2] > 0)
+        if at_origin.any():  # "missing" written as (0, 0) with a score: taken as missing, counted for a warning
+            origin_keypoints += int(at_origin.sum())
+            joints[at_origin, 2] = 0.0
         score = entry.get("score", float(joints[:, 2].mean()))
         if isinstance(score, bool) or not isinstance(score, (int, float)):
             raise DisposeInputError(f"score is not a number: {score!r:.40}", file=path, field=f"[{n}].score",
@@ -101,11 +104,27 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
             raise DisposeInputError("the detection score is NaN or inf", file=path, field=f"[{n}].score",
                                     fix="drop or repair that detection")
         kept = by_frame.setdefault(frame, [])  # a frame stays, with no people, when all fall below min_score
+        negative += score < 0
+        above_one += score > 1
         if score >= min_score:
             kept.append((n, joints))
     if entries and other_category == len(entries):
         warnings.warn(f"{path}: all {len(entries)} entries have a category_id other than {PERSON_CATEGORY} (person) "
                       "and were skipped", stacklevel=3)
+    elif other_category:
+        warnings.warn(f"{path}: {other_category} of {len(entries)} entries have a category_id other than "
+                      f"{PERSON_CATEGORY} (person) and were skipped", stacklevel=3)
+    if negative:
+        warnings.warn(f"{path}: {negative} of {len(entries)} entries have a negative detection score (logits?)"
+                      f"{f', below --min-score {min_score:g}, so they were dropped' if min_score >= 0 else ''}: "
+                      "write scores in [0, 1]", stacklevel=3)
+    if above_one:
+        warnings.warn(f"{path}: {above_one} of {len(entries)} entries have a detection score above 1 (percent?): "
+                      "--min-score compares with the scores as they are; write scores in [0, 1]", stacklevel=3)
+    if origin_keypoints:
+        warnings.warn(f"{path}: {origin_keypoints} keypoints lie exactly at pixel (0, 0) with a positive score "
+                      "(a detector's \"missing\"): they were taken as missing; give missing keypoints score 0",
+                      stacklevel=3)
     if unscored:
         extra = f" (it has other keys: {', '.join(repr(k) for k in sorted(unknown))})" if unknown else ""
         warnings.warn(f"{path}: {unscored} of {len(entries)} entries have no 'score'{extra}: their detection score is "

@@ -10,7 +10,6 @@ read elsewhere.
 """
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from dispose.data.calibration import CM_TO_MM, PANOPTIC_TO_ZUP, read_panoptic_ca
 from dispose.data.frames import Frame, GroundTruth, ViewDetections
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
+from dispose.fileio import read_json
 from dispose.geometry import Cameras
 
 GT_DIR = "hdPose3d_stage1_coco19"
@@ -42,31 +42,42 @@ def read_body3d_scene(path: str | Path, z_up: bool = True) -> GroundTruth:
     path = Path(path)
     if not path.is_file():
         raise DisposeInputError("ground-truth file not found", file=path, fix="check the sequence directory")
-    try:
-        doc = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DisposeInputError(f"not valid JSON ({exc})", file=path, fix="re-download the file") from None
+    doc = read_json(path, fix="re-download the file")
     bodies = doc.get("bodies") if isinstance(doc, dict) else None
     if not isinstance(bodies, list):
         raise DisposeInputError("missing body list", file=path, field="bodies", fix="use a Panoptic body3DScene file")
     M = PANOPTIC_TO_ZUP if z_up else np.eye(3)
     J = PANOPTIC15.num_joints
     poses, vis, ids = [], [], []
+    seen_ids: set[int] = set()
     for n, body in enumerate(bodies):
         if not isinstance(body, dict) or "joints19" not in body or "id" not in body:
             raise DisposeInputError("body without 'id' or 'joints19'", file=path, field=f"bodies[{n}]",
                                     fix="use a Panoptic body3DScene file")
-        joints = np.asarray(body["joints19"], dtype=np.float64)
-        if joints.size != NUM_COCO19 * 4 or not np.isfinite(joints).all():
-            raise DisposeInputError(f"expected 76 finite numbers, got {joints.size}", file=path,
+        try:
+            joints = np.asarray(body["joints19"], dtype=np.float64)
+        except (TypeError, ValueError):
+            joints = None  # text among the numbers, or nested lists of other lengths
+        if joints is None or joints.size != NUM_COCO19 * 4 or not np.isfinite(joints).all():
+            got = ("NaN, inf or text among them" if joints is None or joints.size == NUM_COCO19 * 4
+                   else f"{joints.size} numbers")
+            raise DisposeInputError(f"expected 76 finite numbers, got {got}", file=path,
                                     field=f"bodies[{n}].joints19", fix="store 19 x (x, y, z, confidence)")
+        body_id = body["id"]
+        if isinstance(body_id, bool) or not isinstance(body_id, int) or body_id < 0:
+            raise DisposeInputError(f"id {body_id!r} is not an integer >= 0", file=path, field=f"bodies[{n}].id",
+                                    fix="give every body an integer id")
+        if body_id in seen_ids:
+            raise DisposeInputError(f"id {body_id} is given to two bodies (identities would be mixed)", file=path,
+                                    field=f"bodies[{n}].id", fix="give every body of a frame its own id")
+        seen_ids.add(body_id)
         joints = joints.reshape(NUM_COCO19, 4)[:J]
         visible = joints[:, 3] > VISIBILITY_THRESHOLD
         if not visible[PANOPTIC15.root]:
             continue
         poses.append(joints[:, :3] @ M.T * CM_TO_MM)
         vis.append(visible)
-        ids.append(int(body["id"]))
+        ids.append(body_id)
     P = len(poses)
     return GroundTruth(poses=np.stack(poses) if P else np.zeros((0, J, 3)),
                        visible=np.stack(vis) if P else np.zeros((0, J), dtype=bool),

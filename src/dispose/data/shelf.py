@@ -88,7 +88,8 @@ def read_actors_gt(path: str | Path) -> list[GroundTruth]:
         raise DisposeInputError("ground-truth file not found", file=path, fix="check the data directory")
     try:
         mat = scipy.io.loadmat(str(path))
-    except (ValueError, OSError, NotImplementedError) as exc:
+    except (ValueError, OSError, NotImplementedError, IndexError, TypeError,
+            scipy.io.matlab.MatReadError) as exc:  # what scipy raises on damaged or foreign files
         raise DisposeInputError(f"not a readable MATLAB file ({exc})", file=path, fix="use the original actorsGT.mat"
                                 ) from None
     if "actor3D" not in mat:
@@ -108,7 +109,8 @@ def read_actors_gt(path: str | Path) -> list[GroundTruth]:
             if pose.size == 0:
                 continue
             if pose.shape != (J, 3) or not np.isfinite(pose).all():
-                raise DisposeInputError(f"actor {a}, frame {f}: expected finite ({J}, 3), got {pose.shape}",
+                got = f"shape {pose.shape}" if pose.shape != (J, 3) else f"{int((~np.isfinite(pose)).sum())} NaN/inf values"
+                raise DisposeInputError(f"actor {a}, frame {f}: expected a finite ({J}, 3) pose, got {got}",
                                         file=path, field="actor3D", fix="use the original actorsGT.mat")
             poses.append(pose * M_TO_MM)
             ids.append(a)

@@ -371,6 +371,19 @@ def unused_cameras_text(bad: Sequence[tuple[str, int, int, float]], done: str = 
             f"calibration (K, R and t, image size, distortion) and that its detection file is its own{swapped}")
 
 
+def warn_uneven_body25(seqs: Sequence) -> None:
+    """BODY25 files number their frames by line, from the same first frame: files of different lengths
+    (one camera's recording cut short, or started later) pair frames of other times, which nothing else
+    notices. Warns naming the files whose frame count is not the longest's."""
+    counts = [len(s) for s in seqs]
+    if len(set(counts)) > 1:
+        most = max(counts)
+        short = ", ".join(f"{s.path.name} ({n})" for s, n in zip(seqs, counts) if n < most)
+        warnings.warn(f"the BODY25 files hold different numbers of frames: {short} against {most} in the others. Each "
+                      "file's frames are numbered from the same first frame, so a file that starts later than the others "
+                      "pairs frames of other times: give every camera a file over the same frames", stacklevel=3)
+
+
 def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto", min_score: float = 0.0,
                      frames: Sequence[int] | None = None, first_frame: int = 0,
                      grouping: PafGroupingConfig = PafGroupingConfig(),
@@ -410,6 +423,7 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
         if view_ids is None:
             warn_unused_files(directory, files)
         seqs = [read_body25(f, tuple(cams.image_size[v].tolist()), first_frame) for v, f in enumerate(files)]
+        warn_uneven_body25(seqs)
         indices = sorted(set().union(*(set(s.frame_indices) for s in seqs)))
         if index_range is not None:
             indices = [f for f in indices if f in index_range]

@@ -37,7 +37,7 @@ import numpy as np
 
 from dispose.data.skeletons import FACE5, PANOPTIC15
 from dispose.errors import DisposeInputError
-from dispose.fileio import atomic_write_text
+from dispose.fileio import atomic_write_text, read_json
 from dispose.regression.prior import MEAN_POSE_P15_MM
 from dispose.solvers.pseudo_label_format import short_repr
 
@@ -252,9 +252,9 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
     (``completed``, as in-process), else :func:`impute_missing_joints`'s estimate."""
     path = Path(path)
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise DisposeInputError(f"cannot read predictions: {e}", file=path) from None
+        doc = read_json(path, fix="read a file written by dispose predict (docs/formats.md)")
+    except OSError as e:
+        raise DisposeInputError(f"cannot read predictions: {e.strerror or e}", file=path) from None
     if not isinstance(doc, dict) or not isinstance(doc.get("frames"), list):
         raise DisposeInputError("not a dispose predictions file (a JSON object with a \"frames\" list)", file=path,
                                 field="frames", fix="read a file written by dispose predict (docs/formats.md)")
@@ -264,6 +264,13 @@ def read_predictions(path: str | Path) -> list[FramePrediction]:
     if doc.get("version") != FORMAT_VERSION:
         raise DisposeInputError(f"unsupported version {doc.get('version')!r}", file=path, field="version",
                                 fix=f"this dispose reads version {FORMAT_VERSION} (the integer)")
+    if doc.get("units", "mm") != "mm":
+        raise DisposeInputError(f"units {doc.get('units')!r}: dispose predictions are in mm", file=path, field="units",
+                                fix="convert the joints to mm and write \"units\": \"mm\"")
+    if "joint_names" in doc and doc["joint_names"] != list(PANOPTIC15.joints):
+        raise DisposeInputError(f"joint_names {short_repr(doc['joint_names'])} are not the Panoptic-15 joints in "
+                                "their order", file=path, field="joint_names",
+                                fix=f"write the joints in the order {list(PANOPTIC15.joints)}")
     preds = frames_from_entries(doc["frames"], path)
     cameras = doc.get("cameras")
     if cameras is not None:
