@@ -314,3 +314,15 @@ def test_api_arguments_of_the_wrong_kind_are_clear_errors(tmp_path, shelf_json):
     (tmp_path / "c.json").write_text(json.dumps({**doc, "\u00b2": doc["0"]}))
     cams = read_voxelpose_calibration(tmp_path / "c.json", image_size=(1032, 776))
     assert list(cams.names) == ["0", "1", "2", "3", "4", "\u00b2"]
+
+
+@pytest.mark.parametrize("name", [None, "", " 00_03", "a,b", "sub/00_03"])
+def test_camera_names_that_cannot_name_a_camera_are_refused(tmp_path, ring_cameras, name):
+    """A missing name became 'None' (then "appears more than once" or "missing None.json"); others broke --cameras."""
+    write_native_calibration(ring_cameras, tmp_path / "c.json")
+    doc = json.loads((tmp_path / "c.json").read_text())
+    doc["cameras"][1]["name"] = name
+    (tmp_path / "c.json").write_text(json.dumps(doc))
+    with pytest.raises(DisposeInputError, match="cannot name a camera") as e:
+        read_native_calibration(tmp_path / "c.json")
+    assert e.value.field == "cameras[1].name"

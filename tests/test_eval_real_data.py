@@ -69,3 +69,30 @@ def test_panoptic_gt_pose_and_root_metrics(data_root):
     assert n.ap[25] < 0.5 < n.ap[50]
     rr = roots.result()
     assert rr.mde == pytest.approx(30.0) and rr.ap[25] == 0.0 and rr.ap[50] == pytest.approx(1.0, abs=1e-4)
+
+
+def _shelf_copy(tmp_path, data_root, gt=True, body25=range(5)):
+    """A Shelf folder of links to the real files (some left out)."""
+    shelf, out = data_root / "shelf", tmp_path / "shelf"
+    (out / "openpose_body25").mkdir(parents=True)
+    (out / "calibration_shelf.json").symlink_to(shelf / "calibration_shelf.json")
+    if gt:
+        (out / "actorsGT.mat").symlink_to(shelf / "actorsGT.mat")
+    for v in body25:
+        (out / "openpose_body25" / f"{v}.txt").symlink_to(shelf / "openpose_body25" / f"{v}.txt")
+    return out
+
+
+def test_eval_of_a_shelf_copy_missing_files_names_them(tmp_path, data_root, capsys):
+    """A fresh-user audit: without actorsGT.mat eval exited 0 with tables of '--'; without one BODY25 file it
+    said "no 2D detections found" without naming the file."""
+    from dispose.cli.main import main
+    no_gt = _shelf_copy(tmp_path / "a", data_root, gt=False)
+    assert main(["eval", "shelf", "--data", str(no_gt), "--method", "triangulate", "--frames", "300:302"]) == 2
+    err = capsys.readouterr().err
+    assert "no ground truth" in err and "actorsGT.mat" in err
+    one_missing = _shelf_copy(tmp_path / "b", data_root, body25=(0, 1, 2, 4))
+    assert main(["eval", "shelf", "--data", str(one_missing), "--method", "triangulate", "--frames", "300:302"]) == 2
+    assert "['3.txt'] are missing" in capsys.readouterr().err
+    whole = _shelf_copy(tmp_path / "c", data_root)
+    assert main(["eval", "shelf", "--data", str(whole), "--method", "triangulate", "--frames", "300:302"]) == 0

@@ -33,6 +33,11 @@ def run(args) -> int:
     spec = MethodSpec(args.method, cfg, args.checkpoint, args.stage2_checkpoint).check()  # before the data
     frames, info = load_dataset_frames(args.dataset, args.data, parse_range(args.frames), args.simulate_detections,
                                        args.setup, split="test")
+    if frames and all(f.gt is None for f in frames):  # e.g. Shelf / Campus without actorsGT.mat: nothing to score
+        raise DisposeInputError(f"{args.dataset} here has no ground truth, so eval has nothing to score against",
+                                file=info.get("data"), field="--data",
+                                fix="put the dataset's ground truth there (Shelf/Campus: actorsGT.mat), or run "
+                                    "dispose predict for poses without scores")
     preds, timing = run_spec(spec, frames, args.workers, desc=f"{args.dataset} / {args.method}",
                              batch_frames=args.batch_frames)
     out = {"method": args.method, **info, "frames": len(frames), "frame_indices": frame_span(frames),

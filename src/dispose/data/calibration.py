@@ -165,6 +165,18 @@ def _select(available: Sequence[str], wanted: Sequence[str] | None, path: Path) 
     return [str(c) for c in wanted]
 
 
+def _camera_name(value: Any, path: Path, field: str) -> str:
+    """A camera's name: a non-empty string without surrounding spaces or commas (the names pick detection
+    files and ``--cameras A,B``), or an integer (written as its digits)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    if not isinstance(value, str) or not value or value != value.strip() or "," in value or "/" in value:
+        raise DisposeInputError(f"camera name {value!r} cannot name a camera (it names its detection file and "
+                                "is chosen with --cameras A,B)", file=path, field=field,
+                                fix="give every camera a name: non-empty, no surrounding spaces, no ',' or '/'")
+    return value
+
+
 def _numeric(key: str) -> bool:
     """ASCII digits only (``str.isdigit`` takes "²", which ``int`` refuses)."""
     return key.isascii() and key.isdigit()
@@ -175,6 +187,8 @@ def _camera_entries(path: Path, camera_ids: Sequence[str] | None, layout: str) -
     data = _load_json(path)
     if not isinstance(data, dict) or not data:
         raise DisposeInputError("expected an object of camera entries", file=path, field="<root>", fix=f"use {layout}")
+    for key in data:
+        _camera_name(key, path, repr(key))
     keys = sorted(data, key=lambda k: (not _numeric(k), int(k) if _numeric(k) else 0, k))
     return data, _select(keys, camera_ids, path)
 
@@ -252,7 +266,8 @@ def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, 
             raise DisposeInputError(
                 f"camera '{name}': the image size given ({given[0]:g}x{given[1]:g}) differs from the file's "
                 f"width/height ({own[0]:g}x{own[1]:g})", file=path, field=f"{name}.width/height",
-                fix="drop --image-size (the file gives each camera's size) or correct the file's width/height")
+                fix="correct the file's width/height, or drop --image-size if you gave it (dispose eval gives the "
+                    "dataset's own image size: use that dataset's calibration)")
         return own
     return given
 
@@ -334,8 +349,10 @@ def read_panoptic_calibration(path: str | Path, cameras: Sequence[str] | None = 
     if not isinstance(entries, list):
         raise DisposeInputError("missing camera list", file=path, field="cameras",
                                 fix="use the Panoptic layout {'cameras': [...]}")
-    _check_unique([str(e.get("name")) for e in entries if isinstance(e, dict)], path, "cameras")
-    by_name = {str(e.get("name")): e for e in entries if isinstance(e, dict)}
+    named = [(_camera_name(e.get("name"), path, f"cameras[{i}].name"), e) for i, e in enumerate(entries)
+             if isinstance(e, dict)]
+    _check_unique([n for n, _ in named], path, "cameras")
+    by_name = dict(named)
     if cameras is None:
         cameras = [n for n, e in by_name.items() if e.get("type", "hd") == "hd"]
     names = _select(list(by_name), cameras, path)
@@ -412,7 +429,8 @@ def read_native_calibration(path: str | Path, camera_ids: Sequence[str] | None =
     entries = data.get("cameras")
     if not isinstance(entries, list):
         raise DisposeInputError("missing camera list", file=path, field="cameras", fix="add a 'cameras' list")
-    listed = [str(_get(e, "name", path, f"cameras[{i}]")) for i, e in enumerate(entries)]
+    listed = [_camera_name(_get(e, "name", path, f"cameras[{i}]"), path, f"cameras[{i}].name")
+              for i, e in enumerate(entries)]
     _check_unique(listed, path, "cameras")
     by_name = dict(zip(listed, entries))
     names = _select(list(by_name), camera_ids, path)

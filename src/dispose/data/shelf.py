@@ -126,8 +126,14 @@ def _detect_source(data_dir: Path, spec: ShelfCampusSpec, detections: str) -> st
     check_choice(detections, DETECTION_SOURCES, "detections", "detection source")
     if detections != "auto":
         return detections
-    if all((data_dir / "openpose_body25" / f"{v}.txt").is_file() for v in range(spec.num_views)):
+    body25 = [(data_dir / "openpose_body25" / f"{v}.txt").is_file() for v in range(spec.num_views)]
+    if all(body25):
         return "body25"
+    if any(body25):  # not "no detections": name the missing files
+        missing = [f"{v}.txt" for v, there in enumerate(body25) if not there]
+        raise DisposeInputError(f"BODY25 detection file(s) {missing} are missing (the other cameras' are there)",
+                                file=data_dir / "openpose_body25", field="detections",
+                                fix=f"put one BODY25 file per camera, 0.txt..{spec.num_views - 1}.txt, there")
     if sorted(data_dir.glob("pred_*.pkl")):
         return "voxelpose"
     return "none"

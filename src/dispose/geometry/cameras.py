@@ -144,6 +144,12 @@ def mean_image_up(R: torch.Tensor) -> torch.Tensor:
     return -R[:, 1, :].mean(0)
 
 
+# ours: values beyond these are no camera's (a typo, or another unit): focal lengths, principal points and image
+# sizes in px, translations in mm (1e9 mm = 1000 km)
+MAX_PIXELS = 1e7
+MAX_TRANSLATION_MM = 1e9
+
+
 def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist: torch.Tensor,
                         image_size: torch.Tensor, names: Sequence[str], source: str = "",
                         size_field: str = "image_size") -> None:
@@ -156,6 +162,14 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
             v = int(torch.nonzero(bad)[0])
             raise DisposeInputError(f"camera '{names[v]}': {field_name} contains NaN or inf", file=where,
                                     field=f"{field_name}[{v}]", fix="give finite calibration values")
+    for field_name, arr, limit, unit in (("K", K, MAX_PIXELS, "px"), ("t", t, MAX_TRANSLATION_MM, "mm"),
+                                         ("image_size", image_size, MAX_PIXELS, "px")):
+        huge = (arr.reshape(arr.shape[0], -1).abs() > limit).any(dim=1)
+        if huge.any():  # 1e300 would overflow the squares of the geometry (numpy warnings, then no person found)
+            v = int(torch.nonzero(huge)[0])
+            raise DisposeInputError(f"camera '{names[v]}': {field_name} holds a value beyond {limit:g} {unit} "
+                                    f"({float(arr[v].abs().max()):.3g})", file=where, field=f"{field_name}[{v}]",
+                                    fix=f"give {field_name} in {unit} (a typo or a value of another unit?)")
     err = rotation_error(R)
     for v in range(K.shape[0]):
         problem = intrinsics_problem(K[v])
