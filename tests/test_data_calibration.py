@@ -326,3 +326,15 @@ def test_camera_names_that_cannot_name_a_camera_are_refused(tmp_path, ring_camer
     with pytest.raises(DisposeInputError, match="cannot name a camera") as e:
         read_native_calibration(tmp_path / "c.json")
     assert e.value.field == "cameras[1].name"
+
+
+@pytest.mark.parametrize("edit,field", [({"fx": "1063.5"}, "0.fx"), ({"k": ["0.1", 0, 0]}, "0.k"),
+                                        ({"width": "1032", "height": 776}, "0.width/height"),
+                                        ({"R": [[1, 0, 0], [0, 1, 0], [0, 0, True]]}, "0.R")])
+def test_quoted_numbers_and_booleans_in_a_calibration_are_refused(tmp_path, shelf_json, edit, field):
+    doc = json.loads(shelf_json.read_text())
+    doc["0"] = {**doc["0"], **edit}
+    (tmp_path / "c.json").write_text(json.dumps(doc))
+    with pytest.raises(DisposeInputError, match="expected numbers") as e:
+        read_voxelpose_calibration(tmp_path / "c.json", image_size=None if "width" in edit else (1032, 776))
+    assert e.value.field == field

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -233,4 +234,21 @@ def test_nested_keypoint_lists_of_text_are_refused(tmp_path):
     (tmp_path / "0.json").write_text(json.dumps([{"image_id": 0, "keypoints": [["1", "2", "0.9"]] * 17,
                                                   "score": 1.0}]))
     with pytest.raises(DisposeInputError, match="keypoint value 0 is '1', not a number"):
+        read_coco_detections(tmp_path, ["0"])
+
+
+def test_keypoints_in_another_joint_order_warn(tmp_path):
+    """The first five COCO-17 keypoints are the head's: another order (e.g. Human3.6M's) spreads them over the body."""
+    person = np.array([[100, 50], [95, 45], [105, 45], [90, 50], [110, 50], [80, 80], [120, 80], [70, 120],
+                       [130, 120], [65, 160], [135, 160], [90, 160], [110, 160], [90, 220], [110, 220], [90, 280],
+                       [110, 280]], dtype=float)
+    def entries(xy):
+        return [{"image_id": i, "keypoints": np.c_[xy + 7 * i, np.full(17, 0.9)].ravel().tolist(), "score": 0.9}
+                for i in range(12)]
+    (tmp_path / "0.json").write_text(json.dumps(entries(person)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_coco_detections(tmp_path, ["0"])
+    (tmp_path / "0.json").write_text(json.dumps(entries(person[::-1])))  # ankles first
+    with pytest.warns(UserWarning, match="do not look like COCO-17's order"):
         read_coco_detections(tmp_path, ["0"])

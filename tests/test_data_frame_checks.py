@@ -163,3 +163,19 @@ def test_warnings_name_the_callers_line_however_deep_they_are_raised(frame, tmp_
     with pytest.warns(UserWarning, match="no image size given") as caught:
         Cameras.create(frame.cameras.K, frame.cameras.R, frame.cameras.t)
     assert caught[0].filename == __file__
+
+
+def test_keypoints_of_downscaled_images_are_hinted_at():
+    from dataclasses import replace as dc_replace
+
+    from dispose.data.synthetic import SceneConfig, generate_frames
+    from dispose.data.user_detections import extent_hint
+    frames = generate_frames(SceneConfig(num_people=(4, 4), num_views=3, seed=3), 6)
+    assert extent_hint(frames) == ""
+    def halved(v):
+        poses = np.array(v.poses, copy=True)
+        poses[..., :2] *= 0.5
+        return dc_replace(v, poses=poses)
+    half = [dc_replace(f, views=tuple(halved(v) for v in f.views)) for f in frames]
+    assert "downscaled images" in extent_hint(half)
+    assert extent_hint(half[:1]) == ""  # too few detections to tell

@@ -26,6 +26,14 @@ from dispose.fileio import read_json
 
 PERSON_CATEGORY = 1  # COCO category id of "person"
 KEYPOINT_LENGTH = COCO17.num_joints * 3  # 51
+# ours (head_spread): COCO-17's first five keypoints are the head's (nose, eyes, ears); their largest distance over
+# the diagonal of the keypoints' box, for detections with >= HEAD_CHECK_MIN_JOINTS joints: a median of 0.13 (at
+# most 0.25) on Panoptic's projected ground truth, 0.55 for the same people written in Human3.6M order; a file
+# whose median exceeds HEAD_SPREAD_LIMIT over >= HEAD_CHECK_MIN_DETECTIONS detections is in another joint order
+HEAD_SPREAD_LIMIT = 0.35
+HEAD_CHECK_MIN_JOINTS = 12
+HEAD_CHECK_MIN_DETECTIONS = 10
+HEAD = slice(0, 5)
 
 
 def _camera_file(directory: Path, name: str) -> Path:
@@ -50,6 +58,19 @@ COCO_RESULT_KEYS = frozenset({"image_id", "category_id", "keypoints", "score", "
                               "iscrowd", "num_keypoints", "box_score", "keypoint_scores"})
 
 
+def head_spread(joints: np.ndarray) -> float | None:
+    """(17, 3) COCO-17 keypoints -> the head keypoints' largest distance over the keypoints' box diagonal, or
+    None when fewer than :data:`HEAD_CHECK_MIN_JOINTS` joints or not all five head ones are scored."""
+    seen = joints[:, 2] > 0
+    if seen.sum() < HEAD_CHECK_MIN_JOINTS or not seen[HEAD].all():
+        return None
+    xy = joints[seen, :2]
+    diag = float(np.linalg.norm(xy.max(0) - xy.min(0)))
+    head = joints[HEAD, :2]
+    spread = float(np.linalg.norm(head[:, None] - head[None], axis=-1).max())
+    return spread / diag if diag > 0 else None
+
+
 def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.ndarray]]]:
     """``{frame: [(the entry's index in the file's list, (17, 3) keypoints), ...]}``, file order."""
     entries = read_json(path, fix="write a COCO results list")
@@ -58,6 +79,7 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
                                 fix="write a COCO results list [{image_id, keypoints, score}, ...]")
     by_frame: dict[int, list[tuple[int, np.ndarray]]] = {}
     other_category = negative = above_one = origin_keypoints = 0
+    spreads: list[float] = []
     unknown: dict[str, int] = {}  # keys of no COCO result (a typo of "score" would go unnoticed)
     unscored = 0
     for n, entry in enumerate(entries):
@@ -103,6 +125,9 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
         if not math.isfinite(score):
             raise DisposeInputError("the detection score is NaN or inf", file=path, field=f"[{n}].score",
                                     fix="drop or repair that detection")
+        spread = head_spread(joints)
+        if spread is not None:
+            spreads.append(spread)
         kept = by_frame.setdefault(frame, [])  # a frame stays, with no people, when all fall below min_score
         negative += score < 0
         above_one += score > 1
@@ -132,6 +157,11 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
     elif unknown:
         warnings.warn(f"{path}: keys that COCO results do not have were ignored: "
                       f"{', '.join(f'{k!r} ({c} entries)' for k, c in sorted(unknown.items()))}", stacklevel=3)
+    if len(spreads) >= HEAD_CHECK_MIN_DETECTIONS and float(np.median(spreads)) > HEAD_SPREAD_LIMIT:
+        warnings.warn(f"{path}: the keypoints do not look like COCO-17's order: its first five (nose, eyes, ears) lie "
+                      f"a median {float(np.median(spreads)):.2f} of the person's size apart (COCO-17 people: about 0.1-0.25). "
+                      "Is the file in another joint order (Human3.6M, OpenPose COCO-18, ...)? dispose reads COCO-17 "
+                      "keypoints in COCO's order (docs/formats.md)", stacklevel=3)
     return by_frame
 
 

@@ -305,6 +305,39 @@ def _number(x: float) -> str:
     return f"{x:.0f}" if x >= 100 else f"{x:.3g}"
 
 
+# ours (extent_hint): keypoints of images at another resolution than the calibration's K (e.g. downscaled by 2)
+# all lie in the top-left part of the image: every camera's keypoints within this share of its width and height,
+# over at least EXTENT_MIN_DETECTIONS detections of each, is named in the "nobody / few people found" warnings
+# (a hint there only: those warnings have fired already)
+EXTENT_SHARE = 0.6
+EXTENT_MIN_DETECTIONS = 10
+
+
+def extent_hint(frames: Sequence[Frame]) -> str:
+    """A sentence for the "nobody / few people found" warnings when every camera's keypoints lie within the
+    top-left :data:`EXTENT_SHARE` of its image; "" otherwise (or with too few detections to tell)."""
+    if not frames:
+        return ""
+    V = frames[0].num_views
+    reach, count = np.zeros((V, 2)), np.zeros(V, np.int64)
+    for f in frames:
+        if f.num_views != V:
+            continue
+        size = f.cameras.image_size.cpu().numpy()
+        for v, view in enumerate(f.views):
+            poses = np.asarray(view.poses)
+            seen = poses[..., 2] > 0
+            if seen.any():
+                reach[v] = np.maximum(reach[v], poses[seen][:, :2].max(0) / size[v])
+                count[v] += poses.shape[0]
+    if not (count >= EXTENT_MIN_DETECTIONS).all() or not (reach <= EXTENT_SHARE).all():
+        return ""
+    share = 100 * float(reach.max())
+    return (f"; every camera's keypoints lie within the top-left {share:.0f} % of its image: were the detections "
+            "made on downscaled images (another resolution than the calibration's K)? Scale the keypoints to the "
+            "calibration's image size")
+
+
 def scale_hint(torso: float | None) -> str:
     """A sentence for the "nobody found" warning when the people's size (:func:`torso_length_estimate`)
     says that ``t`` is not in millimetres (or the keypoints not in the calibration's pixels); ""
