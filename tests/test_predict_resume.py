@@ -133,8 +133,17 @@ def test_foreign_or_damaged_folders_are_errors_that_name_the_file(tmp_path, save
         part.write_text(part.read_text()[:50] if damage == "truncated" else damage)
         with pytest.raises(DisposeInputError, match="part_000000.json") as e:
             ResumableRun.open(out2, "m", SETTINGS)
-        assert "--no-resume" in str(e.value)
+        assert "--no-resume" in str(e.value) and "delete this part file" in e.value.fix
         ResumableRun.open(out2, "m", SETTINGS, resume=False).close()
+    _saved(out2, [0])  # one damaged part among good ones: deleting it alone keeps the others' frames
+    with ResumableRun.open(out2, "m", SETTINGS) as run:
+        run.add([_pred(1)])
+    (partial_folder(out2) / "part_000001.json").write_text("truncated")
+    with pytest.raises(DisposeInputError, match="part_000001.json"):
+        ResumableRun.open(out2, "m", SETTINGS)
+    (partial_folder(out2) / "part_000001.json").unlink()
+    with ResumableRun.open(out2, "m", SETTINGS) as run:
+        assert [f.index for f in run.todo(_frames(range(2)))] == [1]
 
 
 def test_saved_frames_of_another_range_are_kept_and_user_files_too(tmp_path, save_every_chunk):

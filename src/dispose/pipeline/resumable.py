@@ -81,16 +81,19 @@ CODE_SETTINGS = ("dispose", "code")  # settings that name the dispose version / 
 
 
 START_OVER = "pass --no-resume to start over (or delete the folder)"
+# a damaged part: only its frames are lost when it alone goes
+DROP_PART = "delete this part file (the frames of the other parts are kept and its own are predicted again), or " + \
+    START_OVER
 PREDICT_AGAIN = "pass --no-resume to predict every frame again, or write to another --out"
 
 
-def _read_json(path: Path, what: str) -> dict:
+def _read_json(path: Path, what: str, fix: str = START_OVER) -> dict:
     try:
         doc = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
-        raise DisposeInputError(f"cannot read this {what}: {e}", file=path, fix=START_OVER) from None
+        raise DisposeInputError(f"cannot read this {what}: {e}", file=path, fix=fix) from None
     if not isinstance(doc, dict):
-        raise DisposeInputError(f"this {what} is not a JSON object", file=path, fix=START_OVER)
+        raise DisposeInputError(f"this {what} is not a JSON object", file=path, fix=fix)
     return doc
 
 
@@ -227,7 +230,7 @@ class ResumableRun:
                                     fix=RESUME_FIX)
         for name in names:
             path = self.folder / name
-            entries = _read_json(path, "saved part").get("frames")
+            entries = _read_json(path, "saved part", DROP_PART).get("frames")
             try:
                 for e, pred in zip(entries, frames_from_entries(entries, path)):  # validates every entry
                     self.done[int(e["frame"])] = e
@@ -235,7 +238,7 @@ class ResumableRun:
             except DisposeInputError as e:
                 where = f" ({e.field})" if e.field else ""
                 raise DisposeInputError(f"this saved part is damaged{where}: {e.message}", file=path,
-                                        fix=START_OVER) from None
+                                        fix=DROP_PART) from None
         self.parts = 1 + max((int(PART_PATTERN.fullmatch(n).group(1)) for n in names), default=-1)
 
     def todo(self, frames: Sequence[Frame]) -> list[Frame]:
