@@ -93,3 +93,13 @@ def test_a_method_called_with_a_list_of_frames_says_what_it_takes(method):
     with pytest.raises(DisposeInputError, match="expected one Frame, got list") as e:
         make_method(method)([frame])
     assert "predict_batch" in e.value.fix
+
+
+def test_row_median_equals_numpys_median_of_the_masked_entries():
+    from dispose.data.duplicates import _row_median
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        x = rng.normal(size=(4, 15))
+        m = rng.random((4, 15)) > rng.random()
+        want = np.array([np.median(r[k]) if k.any() else 0.0 for r, k in zip(x, m)])
+        np.testing.assert_allclose(_row_median(x, m), want)

@@ -23,17 +23,25 @@ from dispose.data.frames import Frame, check_frame
 OUTLIER_RADIUS_RATIO = 4.0
 
 
+def _row_median(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(N,) median of each row of ``values`` (N, J) over its ``mask`` entries (0 for an empty row); a sort,
+    not ``np.nanmedian`` (10x slower on these small arrays)."""
+    ordered = np.sort(np.where(mask, values, np.inf), axis=1)
+    n = mask.sum(1)
+    last = np.maximum(n - 1, 0)  # the row's last masked position after the sort
+    lo = last // 2
+    pick = np.take_along_axis(ordered, np.stack([lo, last - lo], 1), axis=1)  # the middle one or two
+    return np.where(n > 0, pick.mean(1), 0.0)
+
+
 def inlier_joints(poses: np.ndarray) -> np.ndarray:
     """(N, J) bool: the joints of detections (N, J, 3) (px, score) with score > 0 that lie within
     :data:`OUTLIER_RADIUS_RATIO` x the median joint distance of the detection's median point."""
     seen = poses[..., 2] > 0
-    xy = np.where(seen[..., None], poses[..., :2], np.nan)
-    with warnings.catch_warnings():  # a detection without joints: all-NaN medians, not kept anyway
-        warnings.simplefilter("ignore", RuntimeWarning)
-        centre = np.nanmedian(xy, axis=1, keepdims=True)  # (N, 1, 2)
-        r = np.linalg.norm(xy - centre, axis=-1)  # (N, J), NaN where unseen
-        typical = np.nanmedian(r, axis=1, keepdims=True)
-    return seen & (r <= OUTLIER_RADIUS_RATIO * np.maximum(typical, 1.0))
+    centre = np.stack([_row_median(poses[..., c], seen) for c in (0, 1)], axis=-1)  # (N, 2)
+    r = np.linalg.norm(poses[..., :2] - centre[:, None], axis=-1)  # (N, J)
+    typical = _row_median(r, seen)
+    return seen & (r <= OUTLIER_RADIUS_RATIO * np.maximum(typical, 1.0)[:, None])
 
 
 @dataclass(frozen=True)
