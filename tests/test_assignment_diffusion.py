@@ -213,3 +213,16 @@ def test_config_validation():
         DiffusionConfig(start="uniform")
     with pytest.raises(DisposeInputError):
         DiffusionConfig(sampling_steps=0)
+
+
+def test_sampling_records_no_gradient():
+    """As the release: the denoiser is called without autograd (a misplaced decorator once enabled it)."""
+    support, _, _ = scene(VISIBLE)
+    weight = torch.nn.Parameter(torch.ones(()))
+    enabled = []
+
+    def f(x, t):
+        enabled.append(torch.is_grad_enabled())
+        return weight * torch.log(x.double() + 1e-3)
+    out = ddim_sample(f, support)
+    assert enabled and not any(enabled) and not out.x0.requires_grad

@@ -37,7 +37,7 @@ def test_demo_writes_predictions_and_png(tmp_path, capsys):
     assert metrics["provenance"]["command"] == f"dispose demo --out {tmp_path} --frames 3 --method mvpose"
     assert "checkpoint" not in metrics  # a training-free method
     settings = json.loads((tmp_path / "predictions.json").read_text())["settings"]  # how the file was made
-    assert settings["config"] == metrics["pipeline_config"] and settings["scene_config"]["num_views"] == 5
+    assert settings["pipeline_config"] == metrics["pipeline_config"] and settings["scene_config"]["num_views"] == 5
 
 
 def test_predict_on_coco_folder_recovers_synthetic_people(tmp_path):
@@ -47,7 +47,7 @@ def test_predict_on_coco_folder_recovers_synthetic_people(tmp_path):
     doc = json.loads(out.read_text())
     assert doc["units"] == "mm" and doc["joint_names"][2] == "mid_hip"
     # the settings of the run and the pipeline's whole config are recorded with the result
-    assert doc["settings"]["config"] == config_to_dict(PipelineConfig())
+    assert doc["settings"]["pipeline_config"] == config_to_dict(PipelineConfig())
     assert doc["settings"]["precision"] == "float32" and doc["settings"]["detection_files"]
     preds = read_predictions(out)
     assert all(p.track is not None and len(p.track) == p.poses.shape[0] for p in preds)

@@ -436,3 +436,23 @@ def test_read_predictions_refuses_other_units_and_joint_orders(tmp_path):
         with pytest.raises(DisposeInputError) as e:
             read_predictions(tmp_path / "bad.json")
         assert e.value.field == key
+
+
+def test_a_filesystem_without_locks_warns_and_goes_on(tmp_path, monkeypatch):
+    import errno
+    import fcntl
+
+    from dispose.fileio import lock_folder, unlock
+
+    def no_flock(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+    monkeypatch.setattr(fcntl, "flock", no_flock)
+    with pytest.warns(UserWarning, match="cannot lock files"):
+        fd = lock_folder(tmp_path, "busy", "--out", "wait")
+    unlock(fd)
+
+    def denied(fd, op):
+        raise OSError(errno.EACCES, "Permission denied")
+    monkeypatch.setattr(fcntl, "flock", denied)
+    with pytest.raises(PermissionError):
+        lock_folder(tmp_path, "busy", "--out", "wait")

@@ -222,7 +222,7 @@ def test_scores_and_keypoints_that_mean_something_else_warn(tmp_path):
         dets = read_coco_detections(tmp_path, ["0"])
     said = " ".join(str(w.message) for w in caught)
     assert "1 of 4 entries have a negative detection score" in said and "dropped" in said
-    assert "above 1 (percent?)" in said and "2 keypoints lie exactly at pixel (0, 0)" in said
+    assert "above 1 (percent, or" in said and "2 keypoints lie exactly at pixel (0, 0)" in said
     assert "1 of 4 entries have a category_id other than 1" in said
     view = dets[0][0]
     assert view.num_detections == 2  # the negative one is dropped, as --min-score 0 says

@@ -44,3 +44,16 @@ def test_too_few_people_say_nothing():
     preds, said = _run(frames)
     assert nose_behind_share(preds)[0] > 0.95 and said == []
     assert nose_behind_share([]) == (0.0, 0)
+
+
+def test_the_run_checks_take_predictions_without_valid_masks():
+    """FramePrediction.valid is optional (None: every joint triangulated); the new checks crashed on it."""
+    from dispose.pipeline.output import FramePrediction
+    from dispose.pipeline.run import warn_about_result
+    frames = generate_frames(SceneConfig(num_people=(2, 2), num_views=3, seed=2), 3)
+    preds, _ = _run(frames)
+    bare = [FramePrediction(p.frame, p.poses, p.scores, edges=p.edges) for p in preds]
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        warn_about_result(frames, bare)
+    assert nose_behind_share(bare)[1] == sum(p.poses.shape[0] for p in preds)

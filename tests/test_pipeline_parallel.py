@@ -173,4 +173,6 @@ def test_an_interrupt_stops_the_workers_at_once_and_they_ignore_ctrl_c():
             assert all(w.is_alive() for w in workers)  # ignored
             t0 = time.monotonic()
             raise KeyboardInterrupt
-    assert time.monotonic() - t0 < 10 and not any(w.is_alive() for w in workers)
+    while any(w.is_alive() for w in workers) and time.monotonic() - t0 < 10:
+        time.sleep(0.05)
+    assert not any(w.is_alive() for w in workers) and time.monotonic() - t0 < 10

@@ -58,10 +58,10 @@ def test_saved_parts_resume_and_give_the_same_file(tmp_path, save_every_chunk):
         assert [f.index for f in again.todo(frames)] == [3, 4]
         again.add([_pred(3), _pred(4)])
         back = again.saved_predictions(frames[:2])
-        assert again.finish(out, frames, config={"k": 1}) == 0
+        assert again.finish(out, frames, extra_settings={"pipeline_config": {"k": 1}}) == 0
     assert not partial_folder(out).exists()
     write_predictions(tmp_path / "ref.json", [_pred(i) for i in range(5)], "m", frames[0].cameras.names,
-                      settings={**SETTINGS, "config": {"k": 1}})
+                      settings={**SETTINGS, "pipeline_config": {"k": 1}})
     assert out.read_bytes() == (tmp_path / "ref.json").read_bytes()
     assert [p.frame for p in back] == [0, 1] and not back[1].valid[1, 7]
 
@@ -205,7 +205,7 @@ def test_interrupted_predict_continues_where_it_stopped(tmp_path, monkeypatch, c
     assert "resuming: 2 of 6 frames were saved" in capsys.readouterr().out
     resumed, whole = (json.loads((d / "poses.json").read_text()) for d in (tmp_path, ref))
     # the same file but for the record of the input files' places and times
-    assert resumed["settings"]["config"] == whole["settings"]["config"]
+    assert resumed["settings"]["pipeline_config"] == whole["settings"]["pipeline_config"]
     assert resumed["settings"]["calibration"] == str((tmp_path / "calib.json").resolve())
     assert {**resumed, "settings": None} == {**whole, "settings": None}
     assert not partial_folder(tmp_path / "poses.json").exists()
@@ -307,12 +307,20 @@ def test_a_killed_runs_temporary_files_are_removed_by_the_next(tmp_path, save_ev
     _saved(out, [0, 1])
     (partial_folder(out) / ".part_000001.json.mytpk6ba.tmp").write_text("{")
     (tmp_path / ".poses.json.8vtuqn0p.tmp").write_text("{")
-    (tmp_path / ".other.json.1234.tmp").write_text("{")  # another file's: not this run's to remove
+    (tmp_path / ".other.json.1234abcd.tmp").write_text("{")  # another file's: not this run's to remove
+    (tmp_path / ".tmp-mystuff").mkdir()  # a user's folder and file beside --out
+    (tmp_path / ".tmp-notes").write_text("mine")
     with ResumableRun.open(out, "m", SETTINGS) as run:
         frames = _frames(range(3))
         run.add([_pred(2)])
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # no "files that are not dispose's"
             assert run.finish(out, frames) == 0
-    assert not partial_folder(out).exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.json.1234.tmp", "poses.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.json.1234abcd.tmp", ".tmp-mystuff", ".tmp-notes",
+                                                          "poses.json"]
+    _saved(out, [0])
+    (partial_folder(out) / ".scratch.tmp").write_text("mine")  # a user's file in the folder: named and kept
+    with ResumableRun.open(out, "m", SETTINGS) as run:
+        with pytest.warns(UserWarning, match="not dispose's"):
+            run.finish(out, _frames(range(1)))
+    assert sorted(p.name for p in partial_folder(out).iterdir()) == [".scratch.tmp", "lock"]

@@ -234,11 +234,14 @@ def test_generate_input_errors(tmp_path, ring_cameras, rng):
 
 def test_one_writer_at_a_time_and_a_killed_writers_temporaries_go(tmp_path, rng):
     """Two runs on one folder overwrote each other's chunks; a run killed mid-write left its temporary files."""
-    (tmp_path / ".chunk_000000.npz.k3j2.tmp").write_bytes(b"half")
-    (tmp_path / ".index.json.x9.tmp").write_text("{")
+    (tmp_path / ".chunk_000000.npz.k3j2ab7q.tmp").write_bytes(b"half")
+    (tmp_path / ".index.json.x9rt_1bz.tmp").write_text("{")
     (tmp_path / "notes.txt").write_text("mine")
+    (tmp_path / ".draft.tmp").write_text("mine too")  # a user's: not of this writer's names
+    (tmp_path / ".tmp-mine").mkdir()
     with PseudoLabelWriter(tmp_path, 3) as w:
-        assert sorted(p.name for p in tmp_path.iterdir()) == ["index.json", "lock", "notes.txt"]
+        assert sorted(p.name for p in tmp_path.iterdir()) == [".draft.tmp", ".tmp-mine", "index.json", "lock",
+                                                              "notes.txt"]
         with pytest.raises(DisposeInputError, match="another dispose pseudo-label run") as e:
             PseudoLabelWriter(tmp_path, 3)
         assert e.value.field == "--out"

@@ -265,9 +265,10 @@ def test_one_run_per_folder_and_a_killed_saves_temporaries_go(tmp_path):
     """Two runs on one folder interleaved their checkpoints; a kill -9 inside a save left .tmp-* folders."""
     from dispose.fileio import lock_folder, unlock
     ckpt = tmp_path / "checkpoints"
-    (ckpt / ".tmp-step_00000020-ab12").mkdir(parents=True)
-    (ckpt / ".tmp-step_00000020-ab12" / "model.safetensors").write_bytes(b"half")
-    (ckpt / ".latest.x7.tmp").write_text("step_")
+    (ckpt / ".tmp-step_00000020-ab12cd34").mkdir(parents=True)
+    (ckpt / ".tmp-step_00000020-ab12cd34" / "model.safetensors").write_bytes(b"half")
+    (ckpt / ".latest.x7yz_123.tmp").write_text("step_")
+    (tmp_path / ".tmp-mine").mkdir()  # the run folder's own entries are never touched
     held = lock_folder(tmp_path, "busy", "--out", "wait")  # another run holds the folder
     try:
         with pytest.raises(DisposeInputError, match="another dispose train run") as e:
@@ -276,4 +277,4 @@ def test_one_run_per_folder_and_a_killed_saves_temporaries_go(tmp_path):
     finally:
         unlock(held)
     _run(tmp_path)
-    assert not [p.name for p in ckpt.iterdir() if p.name.startswith(".")]
+    assert not [p.name for p in ckpt.iterdir() if p.name.startswith(".")] and (tmp_path / ".tmp-mine").is_dir()

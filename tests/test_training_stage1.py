@@ -269,3 +269,19 @@ def test_a_ctrl_c_before_the_first_checkpoint_says_nothing_was_saved(tmp_path, m
     assert main(["train", "stage1", "--out", str(tmp_path / "r"), "--steps", "2"]) == 130
     err = capsys.readouterr().err
     assert err.startswith("\n") and "stage1 stopped before its first checkpoint, nothing was saved in" in err
+
+
+def test_a_second_run_on_a_busy_folder_is_refused_before_its_data_cache(tmp_path, monkeypatch):
+    """The lock was taken by the training loop only, after a data cache that can take minutes (and was written)."""
+    from dispose.fileio import lock_folder, unlock
+    from dispose.training import stage1 as st1
+    from dispose.training.stage1 import Stage1TrainConfig, train_stage1
+    built = []
+    monkeypatch.setattr(st1, "build_cache", lambda *a, **k: built.append(1))
+    held = lock_folder(tmp_path, "busy", "--out", "wait")
+    try:
+        with pytest.raises(DisposeInputError, match="another dispose train run"):
+            train_stage1(Stage1TrainConfig(model=MODEL), tmp_path, progress=False)
+    finally:
+        unlock(held)
+    assert built == [] and not (tmp_path / st1.CACHE_NAME).exists()

@@ -40,7 +40,7 @@ pred = method(frames[0])                                     # one frame (live u
 print(pred.poses.shape, pred.scores.round(2), pred.valid.all(1))   # (P, 15, 3) world mm
 preds, timing = run_method(method, frames, progress=False)   # many frames, batched by 32
 write_predictions("predictions.json", preds, "dispose", cameras=cams.names,  # names the views
-                  settings={"config": config_to_dict(PipelineConfig())})  # optional: how it was made
+                  settings={"pipeline_config": config_to_dict(PipelineConfig())})  # optional: how it was made
 back = read_predictions("predictions.json")
 
 ev = PoseEvaluator()                                         # against your own ground truth (mm)

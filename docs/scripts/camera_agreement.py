@@ -18,20 +18,20 @@ from dispose.bench.shelf import shelf_test_frames
 from dispose.data.paths import default_data_root
 from dispose.data.synthetic import SceneConfig, generate_frames
 from dispose.evaluation.stage2_eval import panoptic_eval_frames
-from dispose.pipeline.camera_agreement import CAMERA_AGREEMENT_MIN_PEOPLE, agreement_counts, disagreeing_cameras
+from dispose.pipeline.camera_agreement import agreement_counts, disagreeing_cameras, pair_shares
 from dispose.pipeline.methods import make_method
 from dispose.pipeline.run import run_method
 
 
 def agreements(frames, preds) -> list[float]:
     out = []
-    for seen, shared in agreement_counts(frames, preds).values():
-        V = seen.shape[0]
+    for counts in agreement_counts(frames, preds).values():
+        V = counts.seen.shape[0]
         for a in range(V):
             for b in range(a + 1, V):
-                s = [shared[x, y] / seen[x, y] for x, y in ((a, b), (b, a)) if seen[x, y] >= CAMERA_AGREEMENT_MIN_PEOPLE]
+                s = pair_shares(counts, a, b)
                 if s:
-                    out.append(min(s))
+                    out.append(min(s)[0])
     return out
 
 

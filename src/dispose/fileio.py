@@ -5,18 +5,22 @@ only then renames it over the target (``os.replace`` is atomic on POSIX).
 """
 from __future__ import annotations
 
+import errno
 import fcntl
 import hashlib
 import json
 import os
+import re
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
-from typing import BinaryIO, Callable, Sequence
+from typing import BinaryIO, Callable
 
 from dispose.errors import DisposeInputError
 
 LOCK_FILE = "lock"  # held (fcntl.flock) by the run writing a folder
+NO_LOCKING = (errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOTSUP)  # flock unsupported (some NFS mounts)
 
 
 def _fsync_file(path: str) -> None:
@@ -108,6 +112,12 @@ def lock_folder(folder: str | Path, busy: str, field: str, fix: str) -> int:
     except BlockingIOError:
         os.close(fd)
         raise DisposeInputError(busy, file=folder, field=field, fix=fix) from None
+    except OSError as e:
+        if e.errno not in NO_LOCKING:
+            os.close(fd)
+            raise
+        warnings.warn(f"{folder}: this filesystem cannot lock files ({e.strerror}), so a second run writing the same "
+                      "folder at the same time would not be refused: run one at a time there", stacklevel=3)
     return fd
 
 
@@ -117,28 +127,35 @@ def unlock(fd: int | None) -> None:
         os.close(fd)
 
 
-def is_temporary(name: str, prefixes: Sequence[str] = (".",)) -> bool:
-    """Whether ``name`` is a temporary entry of this module's writers: ``.<target>.<random>.tmp`` files of
-    :func:`atomic_write` (``prefixes``: the targets' leading characters, e.g. ``".chunk_"``) or the
-    ``.tmp-*`` folders of checkpoint saves (not their ``.old-*`` ones: a save killed while swapping a
-    re-saved step may leave the old step there alone)."""
-    return (name.endswith(".tmp") and name.startswith(tuple(prefixes))) or name.startswith(".tmp-")
+# the random part tempfile gives the names of atomic_write's files and save_checkpoint's folders
+_RANDOM = "[a-z0-9_]{8}"
 
 
-def remove_stale_temporaries(folder: str | Path, prefixes: Sequence[str] = (".",)) -> list[str]:
-    """Delete the temporary entries (:func:`is_temporary`) that a run killed mid-write left in ``folder``; call
-    it only while holding the folder's lock (no writer of it is running). Returns their names."""
+def remove_stale_temporaries(folder: str | Path, targets: str, checkpoint_folders: bool = False) -> list[str]:
+    """Delete what writers killed mid-write left in ``folder``: the temporary files ``.<target>.<random>.tmp``
+    of :func:`atomic_write` for the targets that the regular expression ``targets`` matches (e.g.
+    ``r"part_\d{6}\.json"``) and, with ``checkpoint_folders``, the ``.tmp-step_<8 digits>-<random>`` folders
+    of checkpoint saves. Nothing else is touched. Call it only while holding the folder's lock (no writer of
+    it is running). Returns the names removed."""
     folder = Path(folder)
-    if not folder.is_dir():
-        return []
+    files = re.compile(rf"\.(?:{targets})\.{_RANDOM}\.tmp")
+    folders = re.compile(rf"\.tmp-step_\d{{8}}-{_RANDOM}")
     removed = []
-    for entry in sorted(folder.iterdir()):
-        if is_temporary(entry.name, prefixes):
-            try:
-                shutil.rmtree(entry) if entry.is_dir() and not entry.is_symlink() else entry.unlink()
-                removed.append(entry.name)
-            except OSError:
-                pass  # not ours to fight over: it stays, as before
+    try:
+        entries = sorted(folder.iterdir())
+    except OSError:
+        return []
+    for entry in entries:
+        try:
+            if files.fullmatch(entry.name) and entry.is_file() and not entry.is_symlink():
+                entry.unlink()
+            elif checkpoint_folders and folders.fullmatch(entry.name) and entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                continue
+            removed.append(entry.name)
+        except OSError:
+            pass  # not ours to fight over: it stays, as before
     return removed
 
 

@@ -189,7 +189,6 @@ def corrupt(u0: torch.Tensor, t: int | torch.Tensor, support: EdgeSupport, cfg: 
     return step_projection(support, sinkhorn_cfg)(u_t).exp()
 
 
-@torch.no_grad()
 def ddim_update(u: torch.Tensor, u_hat: torch.Tensor, alpha_bar_t: torch.Tensor, alpha_bar_next: torch.Tensor,
                 eta: float, alpha_bar_floor: float) -> tuple[torch.Tensor, torch.Tensor]:
     """One DDIM update in log-mass space: the mean of u_{t_next} and its noise scale sigma.
@@ -205,6 +204,7 @@ def ddim_update(u: torch.Tensor, u_hat: torch.Tensor, alpha_bar_t: torch.Tensor,
     return alpha_bar_next.sqrt() * u_hat + (1 - alpha_bar_next - sigma ** 2).clamp(min=0).sqrt() * eps_hat, sigma
 
 
+@torch.no_grad()
 def ddim_sample(denoise_fn: DenoiseFn, support: EdgeSupport, cfg: DiffusionConfig = DiffusionConfig(),
                 generator: torch.Generator | None = None, *, sinkhorn_cfg: SinkhornConfig = SinkhornConfig(),
                 return_trajectory: bool = False) -> SampleResult:

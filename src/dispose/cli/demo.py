@@ -31,10 +31,10 @@ def run(args) -> int:
     scores = score_panoptic15(frames, preds)
     print(f"\nmethod {args.method}: {timing.ms_per_frame:.1f} ms per frame\n")
     print_panoptic15_scores(args.method, scores)
-    checkpoints = method_checkpoints(args.method, args.checkpoint, args.stage2_checkpoint)
+    settings = {**method_checkpoints(args.method, args.checkpoint, args.stage2_checkpoint), "precision": args.precision,
+                "scene_config": config_to_dict(scene), "pipeline_config": config_to_dict(cfg)}
     write_predictions(out / "predictions.json", preds, args.method, frames[0].cameras.names if frames else None,
-                      settings={**checkpoints, "precision": args.precision, "scene_config": config_to_dict(scene),
-                                "config": config_to_dict(cfg)})
+                      settings=settings)
     busiest = max(range(len(frames)), key=lambda i: frames[i].gt.num_people if frames[i].gt is not None else 0)
     plot_frame(frames[busiest], preds[busiest], out / "scene.png",
                title=f"{args.method}: frame {busiest} (dashed: ground truth)")
@@ -42,8 +42,7 @@ def run(args) -> int:
         "method": args.method, "ms_per_frame": timing.ms_per_frame,
         "pose": scores.pose.to_json_dict(), "root": scores.root.to_json_dict(),
         "association": None if scores.association is None else scores.association.to_json_dict(),
-        **checkpoints, "precision": args.precision,
-        "scene_config": config_to_dict(scene), "pipeline_config": config_to_dict(cfg),
+        **settings,
         "provenance": provenance(getattr(args, "argv", None))})
     print(f"wrote {out / 'predictions.json'} and {out / 'scene.png'}")
     return 0

@@ -161,7 +161,7 @@ def run(args) -> int:
         # tracked as written (saved frames were read back rounded): a resumed run gets an uninterrupted one's ids
         tracks = {p.frame: p.track for p in assign_tracks(as_written(preds))}
         preds = [replace(p, track=tracks[p.frame]) for p in preds]
-        kept = run.finish(out, frames, tracks=tracks, config=config_to_dict(spec.cfg))
+        kept = run.finish(out, frames, tracks=tracks, extra_settings={"pipeline_config": config_to_dict(spec.cfg)})
     people = sum(p.poses.shape[0] for p in preds)
     num_tracks = len({int(t) for p in preds for t in p.track})
     speed = f" ({timing.ms_per_frame:.1f} ms per frame)" if todo else ""

@@ -144,8 +144,9 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
                       f"{f', below --min-score {min_score:g}, so they were dropped' if min_score >= 0 else ''}: "
                       "write scores in [0, 1]", stacklevel=3)
     if above_one:
-        warnings.warn(f"{path}: {above_one} of {len(entries)} entries have a detection score above 1 (percent?): "
-                      "--min-score compares with the scores as they are; write scores in [0, 1]", stacklevel=3)
+        warnings.warn(f"{path}: {above_one} of {len(entries)} entries have a detection score above 1 (percent, or a "
+                      "detector's own scale such as AlphaPose's proposal scores): --min-score compares with the scores "
+                      "as they are", stacklevel=3)
     if origin_keypoints:
         warnings.warn(f"{path}: {origin_keypoints} keypoints lie exactly at pixel (0, 0) with a positive score "
                       "(a detector's \"missing\"): they were taken as missing; give missing keypoints score 0",
@@ -159,7 +160,8 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
                       f"{', '.join(f'{k!r} ({c} entries)' for k, c in sorted(unknown.items()))}", stacklevel=3)
     if len(spreads) >= HEAD_CHECK_MIN_DETECTIONS and float(np.median(spreads)) > HEAD_SPREAD_LIMIT:
         warnings.warn(f"{path}: the keypoints do not look like COCO-17's order: its first five (nose, eyes, ears) lie "
-                      f"a median {float(np.median(spreads)):.2f} of the person's size apart (COCO-17 people: about 0.1-0.25). "
+                      f"a median {float(np.median(spreads)):.2f} of the person's size apart (COCO-17 people: about "
+                      "0.1-0.25). "
                       "Is the file in another joint order (Human3.6M, OpenPose COCO-18, ...)? dispose reads COCO-17 "
                       "keypoints in COCO's order (docs/formats.md)", stacklevel=3)
     return by_frame

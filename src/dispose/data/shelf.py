@@ -109,7 +109,8 @@ def read_actors_gt(path: str | Path) -> list[GroundTruth]:
             if pose.size == 0:
                 continue
             if pose.shape != (J, 3) or not np.isfinite(pose).all():
-                got = f"shape {pose.shape}" if pose.shape != (J, 3) else f"{int((~np.isfinite(pose)).sum())} NaN/inf values"
+                bad = int((~np.isfinite(pose)).sum()) if pose.shape == (J, 3) else 0
+                got = f"{bad} NaN/inf values" if bad else f"shape {pose.shape}"
                 raise DisposeInputError(f"actor {a}, frame {f}: expected a finite ({J}, 3) pose, got {got}",
                                         file=path, field="actor3D", fix="use the original actorsGT.mat")
             poses.append(pose * M_TO_MM)

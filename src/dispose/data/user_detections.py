@@ -413,8 +413,8 @@ def warn_uneven_body25(seqs: Sequence) -> None:
         most = max(counts)
         short = ", ".join(f"{s.path.name} ({n})" for s, n in zip(seqs, counts) if n < most)
         warnings.warn(f"the BODY25 files hold different numbers of frames: {short} against {most} in the others. Each "
-                      "file's frames are numbered from the same first frame, so a file that starts later than the others "
-                      "pairs frames of other times: give every camera a file over the same frames", stacklevel=3)
+                      "file's frames are numbered from the same first frame, so a file that starts later than the "
+                      "others pairs frames of other times: give every camera a file over the same frames", stacklevel=3)
 
 
 def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto", min_score: float = 0.0,

@@ -83,7 +83,8 @@ def _coco_poses(entries, path: Path, key: str) -> np.ndarray:
             pred = np.asarray(entry["pred"], dtype=np.float64)
         except (TypeError, ValueError):
             raise DisposeInputError(f"pred is not an array of numbers ({type(entry['pred']).__name__})", file=path,
-                                    field=f"{key}[{n}].pred", fix="store COCO-17 (x, y, score) rows of numbers") from None
+                                    field=f"{key}[{n}].pred",
+                                    fix="store COCO-17 (x, y, score) rows of numbers") from None
         if pred.shape != (COCO17.num_joints, 3):
             raise DisposeInputError(f"pred has shape {pred.shape}, expected (17, 3)", file=path,
                                     field=f"{key}[{n}].pred", fix="store COCO-17 (x, y, score) rows")

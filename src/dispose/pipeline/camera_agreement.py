@@ -14,7 +14,7 @@ three others make consistent ghosts among themselves).
 from __future__ import annotations
 
 import warnings
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -27,32 +27,35 @@ from dispose.pipeline.output import FramePrediction
 # ours: a camera pair whose agreement (module doc) is below this disagrees (fitting rigs: >= 0.86,
 # three rotated detection files: 8-9 of Shelf's 10 pairs below it)
 CAMERA_AGREEMENT_RATIO = 0.5
-# ours: ... counted only over at least this many people in each direction it is measured in
+# ours: ... counted only over at least this many person-frames, in at least CAMERA_AGREEMENT_MIN_FRAMES frames, in
+# each direction it is measured in (one person hidden from a camera over a short clip is not a rig that disagrees)
 CAMERA_AGREEMENT_MIN_PEOPLE = 10
+CAMERA_AGREEMENT_MIN_FRAMES = 5
 MAX_LISTED_PAIRS = 6  # the warning lists at most this many pairs
 AGREEMENT_MAX_FRAMES = 1000  # frames examined at most (evenly spaced over the run)
 
 
-def _person_roots(pred: FramePrediction) -> tuple[np.ndarray, np.ndarray]:
-    """(P, 3) root (mid-hip) mm and (P,) whether it was triangulated."""
-    root = PANOPTIC15.root
-    valid = pred.valid[:, root] if pred.valid is not None else np.ones(pred.poses.shape[0], bool)
-    return pred.poses[:, root], valid
+class AgreementCounts(NamedTuple):
+    """(V, V) counts of one rig: ``seen[a, b]`` people (person-frames) found with camera a whose triangulated
+    root projects inside camera b's image (in front of it) in a frame where b has detections, ``shared[a, b]``
+    those of them found with b too, ``frames[a, b]`` the frames they are in."""
+
+    seen: np.ndarray
+    shared: np.ndarray
+    frames: np.ndarray
 
 
 def agreement_counts(frames: Sequence[Frame], preds: Sequence[FramePrediction]
-                     ) -> dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]]:
-    """Per rig (camera names): ``(seen, shared)``, (V, V) counts: ``seen[a, b]`` people found with camera a
-    whose triangulated root projects inside camera b's image (in front of it) in a frame where b has
-    detections, ``shared[a, b]`` those of them found with b too. Predictions without ``edges`` and
-    ``detections`` are not counted; at most :data:`AGREEMENT_MAX_FRAMES` frames, evenly spaced."""
-    out: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
+                     ) -> dict[tuple[str, ...], AgreementCounts]:
+    """Per rig (camera names) its :class:`AgreementCounts`. Predictions without ``edges`` and ``detections``
+    are not counted; at most :data:`AGREEMENT_MAX_FRAMES` frames, evenly spaced."""
+    out: dict[tuple[str, ...], AgreementCounts] = {}
     step = max(1, -(-min(len(frames), len(preds)) // AGREEMENT_MAX_FRAMES))
     for f, p in zip(frames[::step], preds[::step]):
-        used = p.edges if p.edges is not None else p.detections
+        used = p.views_used()
         if not p.poses.shape[0] or used is None or used.shape[1] != f.num_views:
             continue
-        roots, ok = _person_roots(p)
+        roots, ok = p.poses[:, PANOPTIC15.root], p.triangulated()[:, PANOPTIC15.root]
         if not ok.any():
             continue
         cams = f.cameras
@@ -63,22 +66,30 @@ def agreement_counts(frames: Sequence[Frame], preds: Sequence[FramePrediction]
         inside = (depth > 0) & (uv >= 0).all(-1) & (uv < size).all(-1) & has[:, None]  # (V, P')
         with_cam = (used[ok] >= 0).T  # (V, P')
         V = f.num_views
-        seen, shared = out.setdefault(tuple(cams.names), (np.zeros((V, V), np.int64), np.zeros((V, V), np.int64)))
-        seen += with_cam.astype(np.int64) @ inside.T.astype(np.int64)
-        shared += with_cam.astype(np.int64) @ (inside & with_cam).T.astype(np.int64)
+        counts = out.setdefault(tuple(cams.names), AgreementCounts(*(np.zeros((V, V), np.int64) for _ in range(3))))
+        here = with_cam.astype(np.int64) @ inside.T.astype(np.int64)
+        counts.seen[...] += here
+        counts.shared[...] += with_cam.astype(np.int64) @ (inside & with_cam).T.astype(np.int64)
+        counts.frames[...] += here > 0
     return out
 
 
-def disagreeing_pairs(seen: np.ndarray, shared: np.ndarray) -> list[tuple[int, int, float, int]]:
+def pair_shares(counts: AgreementCounts, a: int, b: int) -> list[tuple[float, int]]:
+    """(share, people) of each direction of the pair (a, b) measured over >= :data:`CAMERA_AGREEMENT_MIN_PEOPLE`
+    person-frames in >= :data:`CAMERA_AGREEMENT_MIN_FRAMES` frames."""
+    return [(counts.shared[x, y] / counts.seen[x, y], int(counts.seen[x, y])) for x, y in ((a, b), (b, a))
+            if counts.seen[x, y] >= CAMERA_AGREEMENT_MIN_PEOPLE and counts.frames[x, y] >= CAMERA_AGREEMENT_MIN_FRAMES]
+
+
+def disagreeing_pairs(counts: AgreementCounts) -> list[tuple[int, int, float, int]]:
     """``(a, b, agreement, people)`` of each camera pair a < b whose agreement (the smaller share of its
-    directions measured over >= :data:`CAMERA_AGREEMENT_MIN_PEOPLE` people) is below
-    :data:`CAMERA_AGREEMENT_RATIO`, lowest first; ``people``: those counted in the weaker direction."""
+    directions, :func:`pair_shares`) is below :data:`CAMERA_AGREEMENT_RATIO`, lowest first; ``people``: those
+    counted in the weaker direction."""
     out = []
-    V = seen.shape[0]
+    V = counts.seen.shape[0]
     for a in range(V):
         for b in range(a + 1, V):
-            shares = [(shared[x, y] / seen[x, y], int(seen[x, y])) for x, y in ((a, b), (b, a))
-                      if seen[x, y] >= CAMERA_AGREEMENT_MIN_PEOPLE]
+            shares = pair_shares(counts, a, b)
             if shares:
                 share, people = min(shares)
                 if share < CAMERA_AGREEMENT_RATIO:
@@ -89,8 +100,8 @@ def disagreeing_pairs(seen: np.ndarray, shared: np.ndarray) -> list[tuple[int, i
 def disagreeing_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]
                         ) -> list[tuple[str, str, float, int]]:
     """``(camera a, camera b, agreement, people)`` of the pairs of :func:`disagreeing_pairs`, every rig."""
-    return [(names[a], names[b], share, people) for names, (seen, shared) in agreement_counts(frames, preds).items()
-            for a, b, share, people in disagreeing_pairs(seen, shared)]
+    return [(names[a], names[b], share, people) for names, counts in agreement_counts(frames, preds).items()
+            for a, b, share, people in disagreeing_pairs(counts)]
 
 
 def disagreement_text(pairs: Sequence[tuple[str, str, float, int]]) -> str:

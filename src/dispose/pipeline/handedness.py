@@ -30,7 +30,7 @@ _JOINTS = {name: PANOPTIC15.joints.index(name) for name in ("neck", "nose", "mid
 def nose_behind_share(preds: Sequence[FramePrediction]) -> tuple[float, int]:
     """(share of the people whose nose lies behind the neck, how many people were counted): people with
     neck, nose, mid-hip and both shoulders triangulated (``valid``)."""
-    poses = [p.poses[p.valid[:, list(_JOINTS.values())].all(1)] for p in preds if p.poses.shape[0]]
+    poses = [p.poses[p.triangulated()[:, list(_JOINTS.values())].all(1)] for p in preds if p.poses.shape[0]]
     if not poses:
         return 0.0, 0
     X = {name: np.concatenate([P[:, j] for P in poses]) for name, j in _JOINTS.items()}  # (N, 3) each

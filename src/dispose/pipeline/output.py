@@ -84,6 +84,15 @@ class FramePrediction:
     detections: np.ndarray | None = None
     track: np.ndarray | None = None
 
+    def triangulated(self) -> np.ndarray:
+        """(P, 15) bool: ``valid``, or every joint when it is None."""
+        return self.valid if self.valid is not None else np.ones(self.poses.shape[:2], bool)
+
+    def views_used(self) -> np.ndarray | None:
+        """(P, V) detection index per view (-1 = none): ``edges``, else ``detections`` (a prediction read back
+        from a file has only the latter; the same -1 pattern), else None."""
+        return self.edges if self.edges is not None else self.detections
+
     @staticmethod
     def empty(frame: int, num_views: int | None = None) -> "FramePrediction":
         """A frame without people; with ``num_views`` its ``edges``, ``detections`` (0, V) and ``completed``
@@ -100,7 +109,7 @@ def _joint_list(poses: np.ndarray, valid: np.ndarray) -> list:
 
 def frame_entry(p: FramePrediction) -> dict:
     """One frame of the file's ``frames`` list (joints that were not triangulated are ``null``)."""
-    valid = p.valid if p.valid is not None else np.ones(p.poses.shape[:2], bool)
+    valid = p.triangulated()
     people = []
     for i in range(p.poses.shape[0]):
         person = {"id": i, "score": round(float(p.scores[i]), 5), "joints": _joint_list(p.poses[i], valid[i])}

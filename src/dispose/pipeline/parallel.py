@@ -236,9 +236,8 @@ class ParallelRunner:
         for process in self._processes:
             if process.is_alive():
                 process.terminate()
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        for process in self._processes:
-            process.join(timeout=5.0)
+        # quick once they are gone; the pool reaps them itself (a join of ours would race its waitpid)
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
     def __enter__(self) -> "ParallelRunner":
         return self

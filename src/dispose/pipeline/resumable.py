@@ -34,8 +34,8 @@ import numpy as np
 from dispose.configio import changed_keys
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
-from dispose.fileio import (LOCK_FILE, atomic_write_text, changed_files, lock_folder, remove_stale_temporaries,
-                            unlock)
+from dispose.fileio import (LOCK_FILE, atomic_write_text, changed_files, lock_folder, read_json,
+                            remove_stale_temporaries, unlock)
 from dispose.pipeline.output import (FramePrediction, entry_with_tracks, frame_entry, frames_from_entries,
                                      write_prediction_entries)
 from dispose.solvers.pseudo_label_format import MAX_LISTED, NOT_RECORDED, short_repr
@@ -89,9 +89,11 @@ PREDICT_AGAIN = "pass --no-resume to predict every frame again, or write to anot
 
 def _read_json(path: Path, what: str, fix: str = START_OVER) -> dict:
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise DisposeInputError(f"cannot read this {what}: {e}", file=path, fix=fix) from None
+        doc = read_json(path, fix)
+    except OSError as e:
+        raise DisposeInputError(f"cannot read this {what}: {e.strerror or e}", file=path, fix=fix) from None
+    except DisposeInputError as e:
+        raise DisposeInputError(f"cannot read this {what}: {e.message}", file=path, field=e.field, fix=fix) from None
     if not isinstance(doc, dict):
         raise DisposeInputError(f"this {what} is not a JSON object", file=path, fix=fix)
     return doc
@@ -138,10 +140,10 @@ class ResumableRun:
         folder.mkdir(parents=True, exist_ok=True)
         run = cls(folder, method, settings, flags={"method": "--method", **(flags or {})})
         run._take_lock()
-        # what a run killed mid-write left (its own temporary files, in the folder and beside ``out``)
-        remove_stale_temporaries(folder)
-        remove_stale_temporaries(Path(out).parent, (f".{Path(out).name}.",))
         try:
+            # what a run killed mid-write left: its own temporary files, in the folder and beside ``out``
+            remove_stale_temporaries(folder, rf"{PART_PATTERN.pattern}|{re.escape(RUN_FILE)}")
+            remove_stale_temporaries(Path(out).parent, re.escape(Path(out).name))
             if not resume:
                 run._remove_own_files(keep_lock=True)
             if (folder / RUN_FILE).is_file():
@@ -288,12 +290,12 @@ class ResumableRun:
         return [self._read[f.index] for f in frames if f.index in self._read and f.index not in skip]
 
     def finish(self, out: str | Path, frames: Sequence[Frame], tracks: Mapping[int, np.ndarray] | None = None,
-               config: dict | None = None) -> int:
+               extra_settings: dict | None = None) -> int:
         """Write ``out`` with the predictions of ``frames`` (all taken or saved), then delete the folder's
         files, unless it holds saved frames that are not among ``frames`` (another frame range): those
         are kept for a later run. Releases the lock. Returns how many saved frames were kept that way.
         ``tracks``: per frame index, the (P,) track ids its people are written with (:func:`entry_with_tracks`);
-        the file's ``settings`` are the run's, with ``config`` (e.g. the pipeline's config) under ``"config"``."""
+        the file's ``settings`` are the run's, with ``extra_settings`` (e.g. the pipeline's config) added."""
         self.flush()
         have = {**self.done, **{int(e["frame"]): e for e in self._buffer}}
         missing = [f.index for f in frames if f.index not in have]
@@ -301,7 +303,7 @@ class ResumableRun:
             raise RuntimeError(f"frames {missing[:5]} were neither predicted nor saved")
         cameras = list(frames[0].cameras.names) if frames else None
         tracks = tracks or {}
-        settings = {**self.settings, **({} if config is None else {"config": config})}
+        settings = {**self.settings, **(extra_settings or {})}
         write_prediction_entries(out, [entry_with_tracks(have[f.index], tracks.get(f.index)) for f in frames],
                                  self.method, cameras, settings)
         kept = len(set(self.done) - {f.index for f in frames})

@@ -156,7 +156,7 @@ def unused_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction]) ->
     Cameras are told apart by name within each rig (frames with the same camera names)."""
     counts: dict[tuple[str, ...], np.ndarray] = {}
     for f, p in zip(frames, preds):
-        used = p.edges if p.edges is not None else p.detections  # a prediction read back from a file has the latter
+        used = p.views_used()
         if not p.poses.shape[0] or used is None or used.shape[1] != f.num_views:
             continue
         c = counts.setdefault(tuple(f.cameras.names), np.zeros((4, f.num_views), np.int64))
@@ -200,7 +200,7 @@ def camera_reprojection_errors(frames: Sequence[Frame], preds: Sequence[FramePre
         cams = f.cameras
         uv, depth = cams.project(torch.as_tensor(p.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
         uv, depth = uv.cpu().numpy(), depth.cpu().numpy()
-        valid = p.valid if p.valid is not None else np.ones(p.poses.shape[:2], bool)
+        valid = p.triangulated()
         rig = out.setdefault(tuple(cams.names), [[] for _ in range(f.num_views)])
         for i, v in zip(*np.nonzero(p.edges >= 0)):
             d = np.asarray(f.views[v].poses)[p.edges[i, v]]  # (J, 3)

@@ -20,6 +20,7 @@ index is rewritten the same way, so an interrupted run leaves a consistent direc
 from __future__ import annotations
 
 import json
+import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -169,7 +170,7 @@ class PseudoLabelWriter:
         self._lock = lock_folder(self.path, "another dispose pseudo-label run is writing this folder now", "--out",
                                  "wait until it has finished, or write to another --out")
         try:
-            remove_stale_temporaries(self.path, (".chunk_", f".{INDEX_FILE}."))  # left by a run killed mid-write
+            remove_stale_temporaries(self.path, rf"chunk_\d{{6}}\.npz|{re.escape(INDEX_FILE)}")  # a killed run's
             self._open_index(num_views, camera_names, config, resume)
         except BaseException:
             unlock(self._lock)

@@ -230,6 +230,30 @@ def train(model: torch.nn.Module, loss_fn: LossFn, batches: Iterable | Callable,
             shutdown_distributed(ctx)
 
 
+_HELD_FOLDERS: set[Path] = set()  # the run folders whose lock this process holds (run_folder_lock)
+
+
+@contextmanager
+def run_folder_lock(out_dir: str | Path):
+    """Hold the lock of a training run's folder (created if needed) for the block: two runs on one folder would
+    interleave their data cache, checkpoints and log, so a second one is refused while one runs. Rank 0 only
+    (the others write nothing there; if rank 0 is refused, torchrun stops them); re-entrant within a process
+    (``train_stage1`` holds it from its data cache on, :func:`train` again inside)."""
+    path = Path(out_dir).resolve()
+    if not is_main_process() or path in _HELD_FOLDERS:
+        yield
+        return
+    path.mkdir(parents=True, exist_ok=True)
+    fd = lock_folder(path, "another dispose train run is writing this folder now", "--out",
+                     "wait until it has finished, or train into another --out")
+    _HELD_FOLDERS.add(path)
+    try:
+        yield
+    finally:
+        _HELD_FOLDERS.discard(path)
+        unlock(fd)
+
+
 class _Run:
     """The state of one :func:`train` call (kept private: train() is the API)."""
 
@@ -394,18 +418,12 @@ class _Run:
 
     # ------------------------------------------------------------------ main loop
     def run(self, resume: bool) -> TrainSummary:
-        """:meth:`_run` holding the output folder's lock (two runs on one folder would interleave their
-        checkpoints and log), after removing what a save killed mid-write left in ``checkpoints/``."""
-        lock = None
-        if self.ctx.is_main:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            lock = lock_folder(self.out_dir, "another dispose train run is writing this folder now", "--out",
-                               "wait until it has finished, or train into another --out")
-            remove_stale_temporaries(self.ckpt_dir, (f".{LATEST_FILE}.",))
-        try:
+        """:meth:`_run` holding the output folder's lock (:func:`run_folder_lock`), after removing what a save
+        killed mid-write left in ``checkpoints/``."""
+        with run_folder_lock(self.out_dir):
+            if self.ctx.is_main:
+                remove_stale_temporaries(self.ckpt_dir, re.escape(LATEST_FILE), checkpoint_folders=True)
             return self._run(resume)
-        finally:
-            unlock(lock)
 
     def _run(self, resume: bool) -> TrainSummary:
         from tqdm.auto import tqdm

@@ -53,7 +53,7 @@ from dispose.evaluation import AssociationEvaluator
 from dispose.geometry import Cameras
 from dispose.training.checkpoint import load_model_weights
 from dispose.training.distributed import Shard, is_main_process, rank_rng
-from dispose.training.loop import TrainConfig, TrainSummary, exporting_weights, train
+from dispose.training.loop import TrainConfig, TrainSummary, exporting_weights, run_folder_lock, train
 from dispose.training.recorded_labels import load_labelled_recording, stored_labels, warn_other_solver
 from dispose.training.schedule import OptimConfig
 
@@ -424,23 +424,24 @@ def train_stage1(cfg: Stage1TrainConfig, out_dir: str | Path, resume: bool = Fal
     ``recorded``: the frames of ``cfg.data.recording`` when the caller has loaded them already.
     """
     out_dir = Path(out_dir)
-    key = cache_key(cfg)
-    loaded = load_cache(out_dir / CACHE_NAME, key)
-    if loaded is None:
-        loaded = build_cache(cfg, progress and is_main_process(), data_root, recorded)
-        if is_main_process():  # under torchrun every rank builds the same cache; rank 0 writes it
-            save_cache(out_dir / CACHE_NAME, *loaded, key)
-    cache, solver = loaded
-    if cfg.data.labels == "pseudo" and solver != cfg.data.pseudo_solver:
-        cfg = replace(cfg, data=replace(cfg.data, pseudo_solver=solver))  # record what was used
-    val = validation_frames(cfg)
-    torch.manual_seed(cfg.train.seed)
-    model = Stage1Model(cfg.model)
-    if cfg.init_weights:
-        load_model_weights(cfg.init_weights, model, strict=True)
-    model_cfg = cfg.model
-    with exporting_weights(model, cfg.model, out_dir / EXPORT_NAME):
-        summary = train(model, lambda m, b: stage1_loss(m, b, model_cfg), batch_fn(cache, cfg), cfg.train, out_dir,
-                        config_to_save=cfg, resume=resume, progress=progress,
-                        evaluate=lambda m, step: association_metrics(m, val))
+    with run_folder_lock(out_dir):  # from the data cache on: a second run on the folder is refused at once
+        key = cache_key(cfg)
+        loaded = load_cache(out_dir / CACHE_NAME, key)
+        if loaded is None:
+            loaded = build_cache(cfg, progress and is_main_process(), data_root, recorded)
+            if is_main_process():  # under torchrun every rank builds the same cache; rank 0 writes it
+                save_cache(out_dir / CACHE_NAME, *loaded, key)
+        cache, solver = loaded
+        if cfg.data.labels == "pseudo" and solver != cfg.data.pseudo_solver:
+            cfg = replace(cfg, data=replace(cfg.data, pseudo_solver=solver))  # record what was used
+        val = validation_frames(cfg)
+        torch.manual_seed(cfg.train.seed)
+        model = Stage1Model(cfg.model)
+        if cfg.init_weights:
+            load_model_weights(cfg.init_weights, model, strict=True)
+        model_cfg = cfg.model
+        with exporting_weights(model, cfg.model, out_dir / EXPORT_NAME):
+            summary = train(model, lambda m, b: stage1_loss(m, b, model_cfg), batch_fn(cache, cfg), cfg.train,
+                            out_dir, config_to_save=cfg, resume=resume, progress=progress,
+                            evaluate=lambda m, step: association_metrics(m, val))
     return summary

@@ -58,7 +58,7 @@ from dispose.solvers import registry
 from dispose.solvers.pseudo_labels import PseudoLabelConfig, PseudoLabelFrame, label_frame
 from dispose.training.checkpoint import load_model_weights
 from dispose.training.distributed import Shard, rank_rng
-from dispose.training.loop import TrainConfig, TrainSummary, exporting_weights, train
+from dispose.training.loop import TrainConfig, TrainSummary, exporting_weights, run_folder_lock, train
 from dispose.training.recorded_labels import (load_labelled_recording, read_recording_labels, stored_labels,
                                               warn_other_settings, warn_other_solver)
 from dispose.training.schedule import OptimConfig
@@ -406,10 +406,11 @@ def train_stage2(out_dir: str | Path, cfg: Stage2TrainConfig = Stage2TrainConfig
     model = Stage2Model(cfg.model)
     if cfg.init_weights:
         load_model_weights(cfg.init_weights, model, strict=True)
-    source = PseudoLabelSource(cfg, frames, stage1_roots)
-    with exporting_weights(model, cfg.model, Path(out_dir) / EXPORTED_WEIGHTS):
-        summary = train(model, partial(stage2_loss, loss_cfg=cfg.loss), source, tcfg, out_dir, config_to_save=cfg,
-                        resume=resume, progress=progress)
+    with run_folder_lock(out_dir):  # from the labelling on: a second run on the folder is refused at once
+        source = PseudoLabelSource(cfg, frames, stage1_roots)
+        with exporting_weights(model, cfg.model, Path(out_dir) / EXPORTED_WEIGHTS):
+            summary = train(model, partial(stage2_loss, loss_cfg=cfg.loss), source, tcfg, out_dir,
+                            config_to_save=cfg, resume=resume, progress=progress)
     return summary
 
 
