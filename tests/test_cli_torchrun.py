@@ -50,3 +50,19 @@ def test_ranks_draw_their_own_samples_and_one_process_is_unchanged(tmp_path):
     assert r0.shape != r1.shape or not np.array_equal(r0, r1)  # the ranks train on different samples
     rng = np.random.default_rng(3)
     assert rank_rng(rng, None) is rng and rank_rng(rng, Shard(0, 1, 4)) is rng
+
+
+def test_a_quiet_rank_waits_before_failing_so_rank_0_can_report(monkeypatch):
+    """torchrun stops every rank when one fails: a rank > 0 failing first could cut rank 0 off before its message."""
+    import dispose.cli.main as cli
+    slept = []
+    monkeypatch.setattr(cli.time, "sleep", slept.append)
+    monkeypatch.setenv("RANK", "1")
+    with pytest.raises(SystemExit):
+        cli.main(["train", "stage2", "--out", "x", "--steps", "ten"])
+    assert slept == [cli.QUIET_RANK_ERROR_DELAY_S]
+    monkeypatch.setenv("RANK", "0")
+    slept.clear()
+    with pytest.raises(SystemExit):
+        cli.main(["train", "stage2", "--out", "x", "--steps", "ten"])
+    assert slept == []  # rank 0 reports and exits at once

@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 import threading
+import time
 import warnings
 from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from pathlib import Path
@@ -234,10 +235,24 @@ def _sigterm_as_interrupt():
         signal.signal(signal.SIGTERM, old)
 
 
+# ours: a rank > 0 that fails quietly (a usage or input error, which rank 0 reports) waits this long before it
+# exits: torchrun stops the other ranks when one fails, and could otherwise stop rank 0 before it has printed
+QUIET_RANK_ERROR_DELAY_S = 3.0
+
+
 def main(argv: list[str] | None = None) -> int:
     if os.environ.get("RANK", "0") != "0":  # under torchrun rank 0 speaks for the job
-        with open(os.devnull, "w") as quiet, redirect_stdout(quiet):
-            return _main(argv, quiet_errors=True)
+        code: int | str | None = 1
+        try:
+            with open(os.devnull, "w") as quiet, redirect_stdout(quiet):
+                code = _main(argv, quiet_errors=True)
+        except SystemExit as e:  # argparse's usage errors
+            code = e.code
+            raise
+        finally:
+            if code not in (0, None, 130):  # not after Ctrl-C
+                time.sleep(QUIET_RANK_ERROR_DELAY_S)
+        return code
     return _main(argv)
 
 
