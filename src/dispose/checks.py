@@ -49,6 +49,22 @@ def check_shape(x: Any, spec: str, dims: dict[str, int] | None = None, name: str
                     f"{name} has {tok}={size} but {tok}={bound} elsewhere (shape ({spec}), got {tuple(x.shape)})")
 
 
+def first_text_or_bool(value: Any) -> tuple[int, Any] | None:
+    """``(position, item)`` of the first text or boolean in ``value`` (a number or (nested) lists and tuples of
+    them, positions counted in reading order), else None: numpy would take "12.5" and True as numbers, while a
+    quoted value in a number field is a damaged export more often than not."""
+    stack, position = [value], 0
+    while stack:
+        item = stack.pop()
+        if isinstance(item, (list, tuple)):
+            stack.extend(reversed(item))
+        elif isinstance(item, (str, bool)):
+            return position, item
+        else:
+            position += 1
+    return None
+
+
 def check_equal_fields(name_a: str, value_a: Any, name_b: str, value_b: Any, fix: str) -> None:
     """Raise :class:`DisposeInputError` naming field ``name_a`` when two config fields that must agree differ."""
     if value_a != value_b:

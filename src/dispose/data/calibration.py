@@ -28,7 +28,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from dispose.checks import check_choice
+from dispose.checks import check_choice, first_text_or_bool
 from dispose.errors import DisposeInputError, listed_names
 from dispose.fileio import read_json
 from dispose.geometry import Cameras
@@ -77,21 +77,12 @@ def _load_json(path: Path) -> Any:
     return read_json(path, fix="pass a JSON calibration file")
 
 
-def _first_non_number(value: Any) -> Any:
-    """The first text or boolean in a (nested) list or value, else None."""
-    if isinstance(value, (str, bool)):
-        return value
-    if isinstance(value, (list, tuple)):
-        return next((x for x in map(_first_non_number, value) if x is not None), None)
-    return None
-
-
 def _array(value: Any, shape: tuple[int, ...], path: Path, field: str) -> np.ndarray:
     """``value`` as a finite float64 array reshaped to ``shape`` (its size must match); text ("1063.5") and
     booleans are refused (numpy would take them as numbers: a quoted value is often a damaged export)."""
-    odd = _first_non_number(value)
+    odd = first_text_or_bool(value)
     if odd is not None:
-        raise DisposeInputError(f"expected numbers, got {odd!r:.40}", file=path, field=field,
+        raise DisposeInputError(f"expected numbers, got {odd[1]!r:.40}", file=path, field=field,
                                 fix="write numbers without quotes (and no true/false)")
     try:
         arr = np.asarray(value, dtype=np.float64)

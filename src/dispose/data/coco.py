@@ -19,6 +19,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from dispose.checks import first_text_or_bool
 from dispose.data.frames import ViewDetections
 from dispose.data.skeletons import COCO17, to_face5, to_panoptic15
 from dispose.errors import DisposeInputError
@@ -26,7 +27,7 @@ from dispose.fileio import read_json
 
 PERSON_CATEGORY = 1  # COCO category id of "person"
 KEYPOINT_LENGTH = COCO17.num_joints * 3  # 51
-# ours (head_spread): COCO-17's first five keypoints are the head's (nose, eyes, ears); their largest distance over
+# ours (head_spreads): COCO-17's first five keypoints are the head's (nose, eyes, ears); their largest distance over
 # the diagonal of the keypoints' box, for detections with >= HEAD_CHECK_MIN_JOINTS joints: a median of 0.13 (at
 # most 0.25) on Panoptic's projected ground truth, 0.55 for the same people written in Human3.6M order; a file
 # whose median exceeds HEAD_SPREAD_LIMIT over >= HEAD_CHECK_MIN_DETECTIONS detections is in another joint order
@@ -58,17 +59,19 @@ COCO_RESULT_KEYS = frozenset({"image_id", "category_id", "keypoints", "score", "
                               "iscrowd", "num_keypoints", "box_score", "keypoint_scores"})
 
 
-def head_spread(joints: np.ndarray) -> float | None:
-    """(17, 3) COCO-17 keypoints -> the head keypoints' largest distance over the keypoints' box diagonal, or
-    None when fewer than :data:`HEAD_CHECK_MIN_JOINTS` joints or not all five head ones are scored."""
-    seen = joints[:, 2] > 0
-    if seen.sum() < HEAD_CHECK_MIN_JOINTS or not seen[HEAD].all():
-        return None
-    xy = joints[seen, :2]
-    diag = float(np.linalg.norm(xy.max(0) - xy.min(0)))
-    head = joints[HEAD, :2]
-    spread = float(np.linalg.norm(head[:, None] - head[None], axis=-1).max())
-    return spread / diag if diag > 0 else None
+def head_spreads(joints: np.ndarray) -> np.ndarray:
+    """(N, 17, 3) COCO-17 keypoints -> (N,) the head keypoints' largest distance over the scored keypoints' box
+    diagonal; NaN for detections with fewer than :data:`HEAD_CHECK_MIN_JOINTS` scored joints, not all five
+    head ones scored, or a box of no size (one call per file: per detection it doubled the reading time)."""
+    seen = joints[..., 2] > 0
+    xy = joints[..., :2]
+    lo = np.where(seen[..., None], xy, np.inf).min(1)
+    hi = np.where(seen[..., None], xy, -np.inf).max(1)
+    counted = (seen.sum(1) >= HEAD_CHECK_MIN_JOINTS) & seen[:, HEAD].all(1)
+    diag = np.where(counted, np.linalg.norm(np.where(counted[:, None], hi - lo, 0.0), axis=-1), 0.0)
+    head = xy[:, HEAD]
+    spread = np.linalg.norm(head[:, :, None] - head[:, None], axis=-1).max((1, 2))
+    return np.where(counted & (diag > 0), spread / np.where(diag > 0, diag, 1.0), np.nan)
 
 
 def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.ndarray]]]:
@@ -79,7 +82,7 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
                                 fix="write a COCO results list [{image_id, keypoints, score}, ...]")
     by_frame: dict[int, list[tuple[int, np.ndarray]]] = {}
     other_category = negative = above_one = origin_keypoints = 0
-    spreads: list[float] = []
+    person_joints: list[np.ndarray] = []  # (17, 3) of every person entry, for the joint-order check
     unknown: dict[str, int] = {}  # keys of no COCO result (a typo of "score" would go unnoticed)
     unscored = 0
     for n, entry in enumerate(entries):
@@ -99,10 +102,9 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
             continue
         frame = _frame_index(entry["image_id"], path, n)
         raw = entry["keypoints"]
-        flat = [x for row in raw for x in (row if isinstance(row, list) else [row])] if isinstance(raw, list) else []
-        odd = next((k for k, x in enumerate(flat) if isinstance(x, (str, bool))), None)
+        odd = first_text_or_bool(raw) if isinstance(raw, list) else None
         if odd is not None:  # numpy would read "12.5" as a number: as image_id, a quoted value is refused
-            raise DisposeInputError(f"keypoint value {odd} is {flat[odd]!r:.20}, not a number", file=path,
+            raise DisposeInputError(f"keypoint value {odd[0]} is {odd[1]!r:.20}, not a number", file=path,
                                     field=f"[{n}].keypoints", fix="write 51 numbers x, y, score (unquoted)")
         try:
             kps = np.asarray(raw, dtype=np.float64).ravel()
@@ -125,9 +127,7 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
         if not math.isfinite(score):
             raise DisposeInputError("the detection score is NaN or inf", file=path, field=f"[{n}].score",
                                     fix="drop or repair that detection")
-        spread = head_spread(joints)
-        if spread is not None:
-            spreads.append(spread)
+        person_joints.append(joints)
         kept = by_frame.setdefault(frame, [])  # a frame stays, with no people, when all fall below min_score
         negative += score < 0
         above_one += score > 1
@@ -158,6 +158,8 @@ def _read_camera(path: Path, min_score: float) -> dict[int, list[tuple[int, np.n
     elif unknown:
         warnings.warn(f"{path}: keys that COCO results do not have were ignored: "
                       f"{', '.join(f'{k!r} ({c} entries)' for k, c in sorted(unknown.items()))}", stacklevel=3)
+    spreads = head_spreads(np.stack(person_joints)) if person_joints else np.zeros(0)
+    spreads = spreads[np.isfinite(spreads)]
     if len(spreads) >= HEAD_CHECK_MIN_DETECTIONS and float(np.median(spreads)) > HEAD_SPREAD_LIMIT:
         warnings.warn(f"{path}: the keypoints do not look like COCO-17's order: its first five (nose, eyes, ears) lie "
                       f"a median {float(np.median(spreads)):.2f} of the person's size apart (COCO-17 people: about "
