@@ -82,19 +82,25 @@ def _unique_keys(pairs: list[tuple[str, object]]) -> dict:
     return out
 
 
-def read_json(path: str | Path, fix: str) -> object:
-    """The JSON document of ``path``: UTF-8 (a byte-order mark is skipped); an object that gives a key twice,
-    text that is not UTF-8 (e.g. UTF-16) or not JSON is a :class:`DisposeInputError` naming the file, with
-    ``fix`` for the last. OSError (missing file ...) is left to the caller."""
+def read_utf8_text(path: str | Path, fix: str = "save it as UTF-8") -> str:
+    """The text of ``path`` as UTF-8 (a byte-order mark is skipped); UTF-16 or other non-UTF-8 bytes are a
+    :class:`DisposeInputError` naming the file, with ``fix``. OSError (missing file ...) is left to the caller."""
     path = Path(path)
     raw = path.read_bytes()
     if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
-        raise DisposeInputError("is UTF-16 text", file=path, fix="save it as UTF-8")
+        raise DisposeInputError("is UTF-16 text, not UTF-8", file=path, fix=fix)
     try:
-        return json.loads(raw.decode("utf-8-sig"), object_pairs_hook=_unique_keys)
+        return raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
-        raise DisposeInputError(f"is not UTF-8 text ({e.reason} at byte {e.start})", file=path,
-                                fix="save it as UTF-8") from None
+        raise DisposeInputError(f"is not UTF-8 text ({e.reason} at byte {e.start})", file=path, fix=fix) from None
+
+
+def read_json(path: str | Path, fix: str) -> object:
+    """The JSON document of ``path`` (:func:`read_utf8_text`); an object that gives a key twice or text that is
+    not JSON is a :class:`DisposeInputError` naming the file, with ``fix`` for the latter."""
+    text = read_utf8_text(path)
+    try:
+        return json.loads(text, object_pairs_hook=_unique_keys)
     except _DuplicateKey as e:
         raise DisposeInputError(f"gives the key {e.key!r} twice in one object (which one is meant?)", file=path,
                                 field=e.key, fix="keep one value per key") from None

@@ -13,8 +13,7 @@ from dispose.configio import config_to_dict
 from dispose.data.recording import (NO_LIMIT, READING_FLAGS, load_recording_frames, setting_text,
                                     source_fingerprint)
 from dispose.data.user_detections import no_frames_in_range, range_coverage_note
-from dispose.data.user_detections import (extent_hint, poorly_used_cameras, scale_hint, torso_length_estimate,
-                                          unused_cameras_text)
+from dispose.data.user_detections import calibration_hints, poorly_used_cameras, unused_cameras_text
 from dispose.errors import DisposeInputError
 from dispose.fileio import changed_files
 from dispose.pipeline.methods import PipelineConfig, make_solver
@@ -227,7 +226,7 @@ def run(args) -> int:
     print(f"labelled {n} frame{'' if n == 1 else 's'} ({summary.num_skipped} already done) in {summary.seconds:.1f} s")
     seen = frames_seen_twice(frames)
     if not summary.num_people and seen:
-        warnings.warn(nobody_found_text(seen, scale_hint(torso_length_estimate(frames)) + extent_hint(frames)))
+        warnings.warn(nobody_found_text(seen, calibration_hints(frames)))
     elif not summary.num_skipped:  # every frame labelled now: the people accepted against those the detections suggest
         warn_few_people(frames, summary.num_people)
     bad = poorly_used_cameras(frames[0].cameras.names, *summary.camera_use)

@@ -23,6 +23,7 @@ import numpy as np
 
 from dispose.data.skeletons import BODY25
 from dispose.errors import DisposeInputError
+from dispose.fileio import read_utf8_text
 
 BODY25_SKELETON_TYPE = 4  # 4D Association's SkelType enum value for BODY25
 NUM_JOINT_TYPES = BODY25.num_joints  # 25
@@ -142,11 +143,7 @@ def read_body25(path: str | Path, image_size: tuple[float, float], first_frame: 
     path = Path(path)
     if not path.is_file():
         raise DisposeInputError("BODY25 detection file not found", file=path, fix="check the path")
-    try:
-        text = path.read_bytes().decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise DisposeInputError(f"is not UTF-8 text ({e.reason} at byte {e.start}; UTF-16?)", file=path,
-                                fix="save it as UTF-8 (plain ASCII numbers)") from None
+    text = read_utf8_text(path, fix="save it as UTF-8 (plain ASCII numbers)")
     try:
         tokens = np.array(text.split(), dtype=np.float64)
     except ValueError as exc:

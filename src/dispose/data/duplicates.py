@@ -4,8 +4,8 @@ Two detections of a view are duplicates when they share at least ``min_common_jo
 (score > 0 in both, gross outliers left out: :func:`inlier_joints`) whose mean distance is under
 ``max_mean_distance`` times the diagonal of the larger one's 2D box. Association solvers take every
 detection for a person of its own, so duplicates become extra people or break the cross-view matching;
-:func:`without_duplicates` keeps the highest-scoring detection of each group and zeroes the others' scores, leaving every row
-in place (detection indices of the association stay valid).
+:func:`without_duplicates` keeps the highest-scoring detection of each group and zeroes the others'
+scores, leaving every row in place (detection indices of the association stay valid).
 """
 from __future__ import annotations
 

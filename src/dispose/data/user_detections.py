@@ -338,6 +338,12 @@ def extent_hint(frames: Sequence[Frame]) -> str:
             "calibration's image size")
 
 
+def calibration_hints(frames: Sequence[Frame]) -> str:
+    """The sentences the "nobody / few people found" warnings add for ``frames``: :func:`scale_hint` of their
+    people's size and :func:`extent_hint` of their keypoints (each "" when it sees nothing wrong)."""
+    return scale_hint(torso_length_estimate(frames)) + extent_hint(frames)
+
+
 def scale_hint(torso: float | None) -> str:
     """A sentence for the "nobody found" warning when the people's size (:func:`torso_length_estimate`)
     says that ``t`` is not in millimetres (or the keypoints not in the calibration's pixels); ""

@@ -14,8 +14,8 @@ from tqdm import tqdm
 from dispose.data.duplicates import DuplicateConfig, duplicate_mask
 from dispose.data.frames import Frame
 from dispose.data.recording import evenly_spaced
-from dispose.data.user_detections import (check_detection_ranges, extent_hint, poorly_used_cameras, scale_hint,
-                                          torso_length_estimate, unused_cameras_text)
+from dispose.data.user_detections import (calibration_hints, check_detection_ranges, poorly_used_cameras,
+                                          unused_cameras_text)
 from dispose.errors import DisposeInputError, user_stacklevel
 from dispose.evaluation import (AssociationEvaluator, AssociationResult, DualPcpEvaluator, PcpBothResult,
                                 PoseEvalResult, PoseEvaluator, RootEvalResult, RootEvaluator)
@@ -87,8 +87,7 @@ def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePredictio
     or more cameras."""
     seen = frames_seen_twice(frames)
     if seen and not any(p.poses.shape[0] for p in preds):
-        hint = scale_hint(torso_length_estimate(frames)) + extent_hint(frames)
-        warnings.warn(nobody_found_text(seen, hint), stacklevel=user_stacklevel())
+        warnings.warn(nobody_found_text(seen, calibration_hints(frames)), stacklevel=user_stacklevel())
 
 
 # ours (warn_if_few_people_found): a run warns when it found fewer than FEW_PEOPLE_RATIO of the people
@@ -138,8 +137,7 @@ def warn_few_people(frames: Sequence[Frame], found: int, scale_frames: Sequence[
     the scale hint measures ``scale_frames`` (default ``frames``), only then (it triangulates)."""
     expected = expected_people(frames)
     if few_people_text(expected, found) is not None:
-        measured = frames if scale_frames is None else scale_frames
-        hint = scale_hint(torso_length_estimate(measured)) + extent_hint(measured)
+        hint = calibration_hints(frames if scale_frames is None else scale_frames)
         warnings.warn(few_people_text(expected, found, hint), stacklevel=user_stacklevel())
 
 
