@@ -28,6 +28,24 @@ def test_time_call_and_memory():
     assert peak_rss_mib() > 10
 
 
+def test_peak_memory_units_and_platforms_without_resource(monkeypatch):
+    import subprocess
+    import sys
+
+    import dispose.bench.timing as timing
+    # Linux reports KiB: the figure must agree with /proc's peak (VmHWM, kB) to within what ran in between
+    hwm_kib = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+    assert abs(timing.peak_rss_mib() - hwm_kib / 1024) < 64
+    assert timing.children_peak_rss_mib() is not None
+    monkeypatch.setattr(timing, "MAXRSS_BYTES_PER_UNIT", 1)  # macOS reports bytes
+    assert timing.peak_rss_mib() < 1
+    monkeypatch.setattr(timing, "resource", None)  # Windows has no resource module
+    assert timing.peak_rss_mib() is None and timing.children_peak_rss_mib() is None
+    code = "import sys; sys.modules['resource'] = None; import dispose.bench.timing as t; print(t.peak_rss_mib())"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert (done.returncode, done.stdout.strip()) == (0, "None"), done.stderr
+
+
 def test_bench_sinkhorn_quick_writes_json(tmp_path, capsys):
     out = tmp_path / "b.json"
     assert main(["bench", "sinkhorn", "--quick", "--threads", "1", "--json", str(out)]) == 0

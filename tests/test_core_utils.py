@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from typing import ClassVar, Literal, Optional
 
@@ -456,3 +457,36 @@ def test_a_filesystem_without_locks_warns_and_goes_on(tmp_path, monkeypatch):
     monkeypatch.setattr(fcntl, "flock", denied)
     with pytest.raises(PermissionError):
         lock_folder(tmp_path, "busy", "--out", "wait")
+
+
+def test_the_package_imports_without_fcntl_and_locks_with_msvcrt(tmp_path, monkeypatch):
+    """Windows has no fcntl: the package still imports, and the folder lock uses msvcrt.locking there
+    (simulated: a fake msvcrt whose second lock of a file fails as Windows' does, with EACCES)."""
+    import errno
+    import subprocess
+    import sys
+    import types
+
+    import dispose.fileio as fileio
+    from dispose.fileio import lock_folder, unlock
+
+    code = "import sys; sys.modules['fcntl'] = None; import dispose.fileio, dispose.cli.main; print(dispose.fileio.fcntl)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "None"
+
+    held: dict[int, str] = {}
+
+    def locking(fd, mode, nbytes):
+        assert (mode, nbytes) == (fake.LK_NBLCK, 1)
+        name = os.path.realpath(f"/proc/self/fd/{fd}")
+        if name in held.values():
+            raise OSError(errno.EACCES, "Permission denied")
+        held[fd] = name
+    fake = types.SimpleNamespace(LK_NBLCK=2, locking=locking)
+    monkeypatch.setattr(fileio, "fcntl", None)
+    monkeypatch.setitem(sys.modules, "msvcrt", fake)
+    fd = lock_folder(tmp_path, "busy", "--out", "wait for it")
+    with pytest.raises(DisposeInputError, match="busy"):
+        lock_folder(tmp_path, "busy", "--out", "wait for it")
+    unlock(fd)

@@ -100,3 +100,12 @@ def test_no_upward_import(path):
         return
     upward = sorted(pkg for pkg in _imported_packages(path) if RANK.get(pkg, -1) > RANK[own])
     assert not upward, f"{path.relative_to(ROOT)} ({own}) imports higher layers {upward}"
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_compiles_without_warnings(path):
+    """No invalid escape sequence or similar (a DeprecationWarning in 3.11, a SyntaxWarning from 3.12 on)."""
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        compile(path.read_text(encoding="utf-8"), str(path), "exec")

@@ -2,11 +2,11 @@
 
 Every writer goes to a temporary file beside the target, flushes and fsyncs it, and
 only then renames it over the target (``os.replace`` is atomic on POSIX).
+Folder locks use ``fcntl.flock`` on POSIX and ``msvcrt.locking`` on Windows.
 """
 from __future__ import annotations
 
 import errno
-import fcntl
 import hashlib
 import json
 import os
@@ -19,8 +19,29 @@ from typing import BinaryIO, Callable
 
 from dispose.errors import DisposeInputError
 
-LOCK_FILE = "lock"  # held (fcntl.flock) by the run writing a folder
+try:  # POSIX
+    import fcntl
+except ImportError:  # Windows: the package must still import there
+    fcntl = None
+
+LOCK_FILE = "lock"  # held (fcntl.flock; msvcrt.locking on Windows) by the run writing a folder
 NO_LOCKING = (errno.ENOLCK, errno.ENOSYS, errno.EOPNOTSUPP, errno.ENOTSUP)  # flock unsupported (some NFS mounts)
+HELD_ELSEWHERE_WINDOWS = (errno.EACCES, errno.EDEADLK)  # msvcrt.locking's errors for a region another process holds
+
+
+def _lock_exclusive_now(fd: int) -> None:
+    """Lock the open file ``fd`` exclusively without waiting: BlockingIOError when another holder has it,
+    another OSError when the filesystem cannot lock. The lock goes with the descriptor (a killed run holds nothing)."""
+    if fcntl is not None:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return
+    import msvcrt  # Windows
+    try:
+        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)  # the first byte; a region past the end of the file may be locked
+    except OSError as e:
+        if e.errno in HELD_ELSEWHERE_WINDOWS:
+            raise BlockingIOError(e.errno, e.strerror) from e
+        raise
 
 
 def _fsync_file(path: str) -> None:
@@ -109,12 +130,12 @@ def read_json(path: str | Path, fix: str) -> object:
 
 
 def lock_folder(folder: str | Path, busy: str, field: str, fix: str) -> int:
-    """Take the exclusive lock of ``folder`` (its ``lock`` file, created if needed; ``fcntl.flock``, so a
-    killed run holds nothing) and return the descriptor to :func:`unlock`; another holder: a
+    """Take the exclusive lock of ``folder`` (its ``lock`` file, created if needed; :func:`_lock_exclusive_now`,
+    so a killed run holds nothing) and return the descriptor to :func:`unlock`; another holder: a
     :class:`DisposeInputError` saying ``busy``, naming ``field`` with ``fix``."""
     fd = os.open(Path(folder) / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        _lock_exclusive_now(fd)
     except BlockingIOError:
         os.close(fd)
         raise DisposeInputError(busy, file=folder, field=field, fix=fix) from None
@@ -138,7 +159,7 @@ _RANDOM = "[a-z0-9_]{8}"
 
 
 def remove_stale_temporaries(folder: str | Path, targets: str, checkpoint_folders: bool = False) -> list[str]:
-    """Delete what writers killed mid-write left in ``folder``: the temporary files ``.<target>.<random>.tmp``
+    r"""Delete what writers killed mid-write left in ``folder``: the temporary files ``.<target>.<random>.tmp``
     of :func:`atomic_write` for the targets that the regular expression ``targets`` matches (e.g.
     ``r"part_\d{6}\.json"``) and, with ``checkpoint_folders``, the ``.tmp-step_<8 digits>-<random>`` folders
     of checkpoint saves. Nothing else is touched. Call it only while holding the folder's lock (no writer of

@@ -11,7 +11,7 @@ import subprocess
 import sys
 import time
 
-from dispose.bench.timing import peak_rss_mib
+from dispose.bench.timing import children_peak_rss_mib, peak_rss_mib
 
 # (method, Stage I sampling precision) pairs that `dispose bench pipeline` runs
 RUNS = (("mvpose", "float32"), ("compose", "float32"), ("dispose-stage1", "float32"), ("dispose-stage1", "bfloat16"),
@@ -65,8 +65,6 @@ def measure(method_name: str, num_frames: int, threads: int, workers: int = 2, p
 
 def _parallel_row(method_name: str, cfg, frames, workers: int) -> dict:
     """Throughput of ``workers`` single-thread worker processes (batched inside each); start-up not timed."""
-    import resource
-
     from dispose.pipeline.parallel import MethodSpec, ParallelRunner
     if workers < 2:
         return {}
@@ -75,7 +73,7 @@ def _parallel_row(method_name: str, cfg, frames, workers: int) -> dict:
         runner.predict(frames)
         dt = time.perf_counter() - t0
         startup = runner.startup_seconds
-    child_mib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    child_mib = children_peak_rss_mib()
     return {"workers": workers, "workers_fps": len(frames) / dt, "workers_ms_per_frame": 1000 * dt / len(frames),
             "workers_startup_s": startup, "worker_peak_rss_mib": child_mib}
 

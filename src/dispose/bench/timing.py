@@ -1,10 +1,18 @@
 """Timing helpers: median wall-clock of repeated calls, peak resident memory."""
 from __future__ import annotations
 
-import resource
 import statistics
+import sys
 import time
-from typing import Callable
+from typing import Callable, Optional
+
+try:
+    import resource  # POSIX
+except ImportError:  # Windows: no peak-memory figure (None)
+    resource = None
+
+# ru_maxrss is in KiB on Linux and in bytes on macOS
+MAXRSS_BYTES_PER_UNIT = 1 if sys.platform == "darwin" else 1024
 
 
 def time_call(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict:
@@ -20,6 +28,20 @@ def time_call(fn: Callable[[], object], repeats: int, warmup: int = 1) -> dict:
             "repeats": repeats}
 
 
-def peak_rss_mib() -> float:
-    """Peak resident set size of this process so far, MiB (Linux ru_maxrss is in KiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+def _maxrss_mib(who: str) -> Optional[float]:
+    if resource is None:
+        return None
+    usage = resource.getrusage(getattr(resource, who))
+    return usage.ru_maxrss * MAXRSS_BYTES_PER_UNIT / 2.0 ** 20
+
+
+def peak_rss_mib() -> Optional[float]:
+    """Peak resident set size of this process so far, MiB; None where the platform has no ``resource``
+    module (Windows)."""
+    return _maxrss_mib("RUSAGE_SELF")
+
+
+def children_peak_rss_mib() -> Optional[float]:
+    """The largest peak resident set size of this process's finished child processes (e.g. the workers of
+    a closed :class:`~dispose.pipeline.parallel.ParallelRunner`), MiB; None without ``resource``."""
+    return _maxrss_mib("RUSAGE_CHILDREN")

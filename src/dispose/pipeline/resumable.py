@@ -6,7 +6,7 @@ beside the output::
     run.json                      {"format": "dispose.predict-run", "version": 1, "method": "...",
                                    "settings": {...}}
     part_000000.json, ...         {"frames": [frame entries of the predictions format]}
-    lock                          held (``fcntl.flock``) by the run writing the folder
+    lock                          held (``fcntl.flock``; ``msvcrt.locking`` on Windows) by the run writing the folder
 
 A part is written (atomically) once :data:`PART_FRAMES` frames have gathered or
 :data:`PART_SECONDS` seconds have passed since the last part, and when the run is stopped
