@@ -53,6 +53,8 @@ def first_text_or_bool(value: Any) -> tuple[int, Any] | None:
     """``(position, item)`` of the first text or boolean in ``value`` (a number or (nested) lists and tuples of
     them, positions counted in reading order), else None: numpy would take "12.5" and True as numbers, while a
     quoted value in a number field is a damaged export more often than not."""
+    if isinstance(value, list) and {int, float}.issuperset(map(type, value)):
+        return None  # the common case, a flat list of numbers, at C speed (COCO / OpenPose files hold millions)
     stack, position = [value], 0
     while stack:
         item = stack.pop()

@@ -15,7 +15,7 @@ from dispose.cli.common import (camera_names, code_digest, check_output_dir, che
 from dispose.data.frame_gaps import gaps_note, with_unmentioned_frames
 from dispose.data.recording import recording_cameras
 from dispose.data.skeletons import PANOPTIC15
-from dispose.data.user_detections import (check_first_frame, detect_layout, detection_files, load_user_frames,
+from dispose.data.user_detections import (check_first_frame, detect_layout, detection_file_stats, load_user_frames,
                                           no_frames_in_range, range_coverage_note)
 from dispose.errors import DisposeInputError
 from dispose.fileio import file_stats
@@ -71,11 +71,10 @@ def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
     the checkpoints, the cameras used and the flags; not the frame range, workers or batch size (each
     frame is predicted the same way)."""
     calibration, detections = Path(args.calibration).resolve(), Path(args.detections).resolve()
-    det_files = detection_files(detections, cams, view_ids)
     size = parse_image_size(args.image_size)
     return {"dispose": __version__, "code": code_digest(), "calibration": str(calibration),
             "calibration_file": file_stats([calibration], [calibration.name]), "detections": str(detections),
-            "detection_files": file_stats(det_files, [f.name for f in det_files]),
+            "detection_files": detection_file_stats(detections, cams, view_ids),
             "checkpoint": _model_identity(args.checkpoint), "stage2_checkpoint": _model_identity(args.stage2_checkpoint),
             "precision": args.precision, "min_score": args.min_score, "cameras": list(cams.names),
             "setup": args.setup, "image_size": list(size) if size else None, "first_frame": args.first_frame}

@@ -21,7 +21,7 @@ import numpy as np
 from dispose.data.calibration import (ImageSizeEstimatedWarning, check_reader_options, load_calibration_with_sizes,
                                       select_cameras)
 from dispose.data.frames import Frame
-from dispose.data.user_detections import (check_first_frame, detect_layout, detection_files, load_user_frames,
+from dispose.data.user_detections import (check_first_frame, detect_layout, detection_file_stats, load_user_frames,
                                           no_frames_in_range, range_coverage_note)
 from dispose.geometry import Cameras
 from dispose.errors import DisposeInputError
@@ -120,12 +120,12 @@ def setting_text(flag: str, key: str, value) -> str:
 
 def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
     """``[name, size, mtime_ns]`` of the calibration, of the detection files the reader uses
-    (:func:`_detection_files`) and of every file in the pseudo-label folder (recursively), so that
+    (:func:`_detection_stats`) and of every file in the pseudo-label folder (recursively), so that
     caches notice changed files."""
-    files = [Path(cfg.calibration)] + _detection_files(cfg.calibration, cfg.detections, cfg.cameras, cfg.setup)
-    if cfg.pseudo_labels:
-        files += files_below(cfg.pseudo_labels)
-    return file_stats(files, [str(f) for f in files])
+    files = files_below(cfg.pseudo_labels) if cfg.pseudo_labels else []
+    return (file_stats([Path(cfg.calibration)], [str(cfg.calibration)])
+            + _detection_stats(cfg.calibration, cfg.detections, cfg.cameras, cfg.setup, full_paths=True)
+            + file_stats(files, [str(f) for f in files]))
 
 
 def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (), setup: str = "",
@@ -152,24 +152,24 @@ def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (),
     return cams, view_ids, sizes_known
 
 
-def _detection_files(calibration: str | Path, detections: str | Path, cameras: Sequence[str] = (),
-                     setup: str = "") -> list[Path]:
-    """The files of the detection folder that the reader uses for the recording's cameras
-    (:func:`~dispose.data.user_detections.detection_files`; other files there, e.g. a README, do not count)."""
+def _detection_stats(calibration: str | Path, detections: str | Path, cameras: Sequence[str] = (),
+                     setup: str = "", full_paths: bool = False) -> list[list]:
+    """The stats of the files of the detection folder that the reader uses for the recording's cameras
+    (:func:`~dispose.data.user_detections.detection_file_stats`; other files there, e.g. a README, do not
+    count)."""
     with warnings.catch_warnings():  # the loaders warn once already when they read the recording
         warnings.simplefilter("ignore")
         cams, view_ids, _ = recording_cameras(calibration, setup=setup, cameras=cameras)
-    return detection_files(detections, cams, view_ids)
+    return detection_file_stats(detections, cams, view_ids, full_paths)
 
 
 def source_fingerprint(calibration: str | Path, detections: str | Path, cameras: Sequence[str] = (),
                        setup: str = "") -> list[list]:
     """``[name, size, mtime_ns]`` of a recording's calibration (name ``calibration``) and of the
-    detection files the reader uses (:func:`_detection_files`, by file name): what ``dispose
+    detection files the reader uses (:func:`_detection_stats`, by file name): what ``dispose
     pseudo-label`` stores to notice later that the files it labelled have changed (``dispose predict``
     compares the same files)."""
-    det = _detection_files(calibration, detections, cameras, setup)
-    return file_stats([Path(calibration)] + det, ["calibration"] + [f.name for f in det])
+    return file_stats([Path(calibration)], ["calibration"]) + _detection_stats(calibration, detections, cameras, setup)
 
 
 def recording_files_digest(calibration: str | Path, detections: str | Path, cameras: Sequence[str] = (),

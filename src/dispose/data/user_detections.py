@@ -8,6 +8,8 @@ Supported layouts (see docs/formats.md), detected from the folder's content:
   ``<index>.txt``); file frame i is frame ``first_frame + i``; people are assembled
   by part-affinity grouping.
 - ``voxelpose``: a ``pred_*.pkl`` with keys ``"{view}_{frame}"``.
+- ``openpose``: OpenPose ``--write_json`` output, one folder per camera (``<name>/`` or ``<index>/``)
+  of per-frame ``*_keypoints.json`` files, the frame index in each file's name.
 """
 from __future__ import annotations
 
@@ -22,13 +24,16 @@ from dispose.checks import check_choice
 from dispose.data.body25 import read_body25
 from dispose.data.coco import read_coco_detections
 from dispose.data.frames import Frame, ViewDetections, index_span
+from dispose.data.openpose_json import SUFFIX as OPENPOSE_SUFFIX
+from dispose.data.openpose_json import read_openpose_folders
 from dispose.data.paf_grouping import PafGroupingConfig, group_body25
 from dispose.data.skeletons import to_face5, to_panoptic15
 from dispose.data.voxelpose_pkl import read_voxelpose_predictions
 from dispose.errors import DisposeInputError
+from dispose.fileio import file_stats
 from dispose.geometry import Cameras, triangulate
 
-LAYOUTS = ("auto", "coco", "body25", "voxelpose")
+LAYOUTS = ("auto", "coco", "body25", "voxelpose", "openpose")
 
 
 def _view_ids(cams: Cameras, view_ids: Sequence[int] | None) -> list[int]:
@@ -51,6 +56,19 @@ def _per_camera_files(directory: Path, cams: Cameras, suffix: str, view_ids: Seq
         files = [directory / f"{n}{suffix}" for n in names]
         if all(f.is_file() for f in files):
             return files
+    return None
+
+
+def _holds_json(folder: Path) -> bool:
+    return folder.is_dir() and next(folder.glob("*.json"), None) is not None
+
+
+def _per_camera_folders(directory: Path, cams: Cameras, view_ids: Sequence[int] | None = None) -> list[Path] | None:
+    """One folder of JSON files per camera (OpenPose layout), by camera name or index; None if some lack one."""
+    for names in _file_namings(cams, view_ids):
+        folders = [directory / n for n in names]
+        if all(_holds_json(f) for f in folders):
+            return folders
     return None
 
 
@@ -82,6 +100,18 @@ def warn_unused_files(directory: Path, files: Sequence[Path]) -> None:
                       "the detections were made with (predict: --cameras picks a subset)", stacklevel=3)
 
 
+def warn_unused_folders(directory: Path, folders: Sequence[Path]) -> None:
+    """Warn when the folder holds OpenPose JSON folders that no camera of the calibration reads
+    (:func:`warn_unused_files` for the per-camera folder layout)."""
+    used = {f.name for f in folders}
+    extra = sorted(d.name for d in directory.iterdir() if d.name not in used and d.is_dir()
+                   and next(d.glob(f"*{OPENPOSE_SUFFIX}"), None) is not None)
+    if extra:
+        warnings.warn(f"{directory}: OpenPose folder(s) {extra[:5]} have no camera in the calibration "
+                      f"({len(folders)} cameras): they are not used; check that the calibration is the rig "
+                      "the detections were made with (predict: --cameras picks a subset)", stacklevel=3)
+
+
 def detect_layout(directory: Path, cams: Cameras, view_ids: Sequence[int] | None = None) -> str:
     """The layout of a detection folder (one of :data:`LAYOUTS` except ``auto``)."""
     if not directory.is_dir():
@@ -90,9 +120,11 @@ def detect_layout(directory: Path, cams: Cameras, view_ids: Sequence[int] | None
                                 fix="pass the folder holding one detection file per camera")
     pickles = sorted(directory.glob("pred_*.pkl"))
     coco, body25 = (_per_camera_files(directory, cams, s, view_ids) for s in (".json", ".txt"))
+    openpose = _per_camera_folders(directory, cams, view_ids)
     found = [what for what, there in (("a VoxelPose pickle (" + ", ".join(p.name for p in pickles[:2]) + ")",
                                        pickles), ("COCO (.json) files for every camera", coco),
-                                      ("BODY25 (.txt) files for every camera", body25)) if there]
+                                      ("BODY25 (.txt) files for every camera", body25),
+                                      ("OpenPose JSON folders for every camera", openpose)) if there]
     if len(found) > 1:
         raise DisposeInputError(f"the folder holds {' and '.join(found)}: which detector's should be read?",
                                 file=directory, field="--detections",
@@ -103,9 +135,12 @@ def detect_layout(directory: Path, cams: Cameras, view_ids: Sequence[int] | None
         return "coco"
     if body25:
         return "body25"
+    if openpose:
+        return "openpose"
     raise DisposeInputError(_missing_files_message(directory, cams, view_ids), file=directory, field="--detections",
                             fix="put one COCO JSON (<camera>.json) or BODY25 text file (<camera>.txt) per camera "
-                                "there (named after the calibration's cameras or 0, 1, ...), or a VoxelPose pred_*.pkl")
+                                "there (named after the calibration's cameras or 0, 1, ...), a folder of OpenPose "
+                                "JSON files per camera (<camera>/), or a VoxelPose pred_*.pkl")
 
 
 def check_first_frame(first_frame: int, layout: str, directory: str | Path) -> None:
@@ -148,16 +183,36 @@ def detection_files(directory: str | Path, cams: Cameras, view_ids: Sequence[int
     layout = detect_layout(directory, cams, view_ids)
     if layout == "voxelpose":
         return sorted(directory.glob("pred_*.pkl"))[:1]
+    if layout == "openpose":
+        return [f for folder in _per_camera_folders(directory, cams, view_ids) for f in sorted(folder.glob("*.json"))]
     return _per_camera_files(directory, cams, ".json" if layout == "coco" else ".txt", view_ids) or []
+
+
+def detection_file_stats(directory: str | Path, cams: Cameras, view_ids: Sequence[int] | None = None,
+                         full_paths: bool = False) -> list[list]:
+    """:func:`~dispose.fileio.file_stats` of the files :func:`detection_files` names, by file name (or full
+    path), what runs store to notice later edits. An OpenPose folder (one file per frame, maybe 100k) is
+    summed up in one entry per camera: ``["<folder>/ (<count> files)", total bytes, newest mtime_ns]``."""
+    directory = Path(directory)
+    if detect_layout(directory, cams, view_ids) != "openpose":
+        files = detection_files(directory, cams, view_ids)
+        return file_stats(files, [str(f) if full_paths else f.name for f in files])
+    out = []
+    for folder in _per_camera_folders(directory, cams, view_ids):
+        stats = [f.stat() for f in folder.glob("*.json")]
+        out.append([f"{folder if full_paths else folder.name}/ ({len(stats)} files)",
+                    sum(st.st_size for st in stats), max(st.st_mtime_ns for st in stats)])
+    return out
 
 
 def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[int] | None) -> str:
     """Which per-camera files are missing, for the naming and suffix that came closest; when most are
     missing but two or more cameras have files, how to use only those (``--cameras``)."""
     best = None
-    for suffix in (".json", ".txt"):
+    for suffix in (".json", ".txt", "/"):  # "/": a folder of OpenPose JSON files
         for names in _file_namings(cams, view_ids):
-            missing = [f"{n}{suffix}" for n in names if not (directory / f"{n}{suffix}").is_file()]
+            missing = [f"{n}{suffix}" for n in names
+                       if not (_holds_json(directory / n) if suffix == "/" else (directory / f"{n}{suffix}").is_file())]
             if best is None or len(missing) < len(best[0]):
                 best = (missing, names, suffix)
     missing, names, suffix = best
@@ -165,7 +220,8 @@ def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[in
         found = [cam for cam, n in zip(cams.names, names) if f"{n}{suffix}" not in missing]
         hint = (f"; to use only the cameras that have files, pass --cameras {','.join(found)}"
                 if len(found) >= 2 and len(missing) > len(found) else "")
-        return f"missing detection file(s) {missing} (the calibration has cameras {list(cams.names)}){hint}"
+        what = "OpenPose JSON folder(s)" if suffix == "/" else "detection file(s)"
+        return f"missing {what} {missing} (the calibration has cameras {list(cams.names)}){hint}"
     return f"no detection files for cameras {list(cams.names)}{_case_hint(directory, cams, view_ids)}"
 
 
@@ -451,6 +507,14 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
         per_frame = read_coco_detections(directory, names, min_score=min_score)
         if files and view_ids is None:
             warn_unused_files(directory, files)
+    elif layout == "openpose":
+        folders = _per_camera_folders(directory, cams, view_ids)
+        if folders is None:
+            raise DisposeInputError(_missing_files_message(directory, cams, view_ids), file=directory,
+                                    field="--detections", fix="one folder of OpenPose JSON files per camera")
+        if view_ids is None:
+            warn_unused_folders(directory, folders)
+        per_frame = read_openpose_folders(folders, index_range)
     elif layout == "voxelpose":
         pkl = sorted(directory.glob("pred_*.pkl"))[0]
         per_frame = read_voxelpose_predictions(pkl, _view_ids(cams, view_ids), frames)

@@ -1,0 +1,159 @@
+"""OpenPose ``--write_json`` output: one folder per camera, one JSON file per frame.
+
+Layout (docs/formats.md)::
+
+    detections/
+        <camera name or index>/
+            <anything>_000000000000_keypoints.json     # frame 0
+            <anything>_000000000001_keypoints.json     # frame 1
+            ...
+
+Each file is OpenPose's per-frame document ``{"version": ..., "people": [{"pose_keypoints_2d": [x1, y1,
+c1, ...], ...}, ...]}``; tools that write the same format (AlphaPose ``--format open``, EasyMocap's
+OpenPose export) work too. The frame index is the last run of digits in the file name (OpenPose numbers
+the frames of a video with 12 digits; for an image folder the image's own name is used). Keypoints are
+BODY_25 (75 numbers, OpenPose's default model) or COCO-18 (54 numbers, ``--model_pose COCO``), in image
+pixels (OpenPose's default ``--keypoint_scale 0``); a joint at (0, 0) with confidence 0 is missing, as
+OpenPose writes it. Face, hand and 3D keypoints are ignored.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from dispose.checks import first_text_or_bool
+from dispose.data.frames import ViewDetections
+from dispose.data.skeletons import BODY25, COCO17, to_face5, to_panoptic15
+from dispose.errors import DisposeInputError
+from dispose.fileio import read_json
+
+SUFFIX = "_keypoints.json"  # OpenPose names every file <name>_keypoints.json
+KEYPOINT_KEYS = ("pose_keypoints_2d", "pose_keypoints")  # the second: OpenPose 1.0-1.1
+# OpenPose COCO-18 (--model_pose COCO) joint of each COCO-17 joint: nose, l_eye, r_eye, l_ear, r_ear, l/r shoulder,
+# elbow, wrist, hip, knee, ankle (COCO-18 is nose, neck, r_sho, r_elb, r_wri, l_sho, l_elb, l_wri, r_hip, r_knee,
+# r_ank, l_hip, l_knee, l_ank, r_eye, l_eye, r_ear, l_ear)
+COCO18_TO_COCO17 = (0, 15, 14, 17, 16, 5, 2, 6, 3, 7, 4, 11, 8, 12, 9, 13, 10)
+COCO18_JOINTS = 18
+MODELS = {BODY25.num_joints * 3: "body25", COCO18_JOINTS * 3: "coco18"}  # keypoint-list length -> model
+_DIGITS = re.compile(r"\d+")
+
+
+def frame_number(path: Path) -> int:
+    """The frame index of an OpenPose file: the last run of digits in its name before ``_keypoints.json``
+    (``video_000000000012_keypoints.json`` -> 12, ``cam1_frame0042_keypoints.json`` -> 42)."""
+    stem = path.name[: -len(SUFFIX)] if path.name.endswith(SUFFIX) else path.stem
+    runs = _DIGITS.findall(stem)
+    if not runs:
+        raise DisposeInputError("the file name holds no frame number", file=path, field="file name",
+                                fix="name the files as OpenPose does, <name>_<frame number>_keypoints.json")
+    return int(runs[-1])
+
+
+def camera_frame_files(folder: Path) -> dict[int, Path]:
+    """``{frame index: file}`` of one camera's folder (every ``*.json`` in it); two files of one frame index
+    are an error naming both."""
+    out: dict[int, Path] = {}
+    for path in sorted(folder.glob("*.json"), key=lambda p: p.name):
+        frame = frame_number(path)
+        if frame in out:
+            raise DisposeInputError(f"gives frame {frame} as {out[frame].name} does", file=path, field="file name",
+                                    fix="keep one file per frame in each camera's folder (frame number = the last "
+                                        "digits of the name)")
+        out[frame] = path
+    return out
+
+
+def _person_keypoints(person, path: Path, n: int) -> tuple[np.ndarray, str]:
+    """(J, 3) keypoints of ``people[n]`` and its model (``body25`` / ``coco18``)."""
+    if not isinstance(person, dict):
+        raise DisposeInputError(f"person is a {type(person).__name__}, not an object", file=path,
+                                field=f"people[{n}]", fix="write OpenPose's {\"pose_keypoints_2d\": [...]} objects")
+    key = next((k for k in KEYPOINT_KEYS if k in person), None)
+    if key is None:
+        raise DisposeInputError(f"person without pose_keypoints_2d (it has {sorted(person)[:6]})", file=path,
+                                field=f"people[{n}]", fix="run OpenPose with its body model (not --body 0)")
+    raw = person[key]
+    odd = first_text_or_bool(raw) if isinstance(raw, list) else None
+    if odd is not None:
+        raise DisposeInputError(f"keypoint value {odd[0]} is {odd[1]!r:.20}, not a number", file=path,
+                                field=f"people[{n}].{key}", fix="write numbers x, y, confidence (unquoted)")
+    try:
+        kps = np.asarray(raw, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise DisposeInputError("keypoints are not numbers", file=path, field=f"people[{n}].{key}",
+                                fix="write numbers x, y, confidence") from None
+    model = MODELS.get(kps.size)
+    if model is None:
+        raise DisposeInputError(f"{kps.size} keypoint numbers: neither BODY_25 (75) nor COCO-18 (54)", file=path,
+                                field=f"people[{n}].{key}",
+                                fix="run OpenPose with --model_pose BODY_25 (its default) or COCO")
+    joints = kps.reshape(-1, 3)
+    joints[~np.isfinite(joints).all(1)] = 0.0  # a NaN / inf keypoint is a missing joint
+    return joints, model
+
+
+def _read_frame(path: Path) -> tuple[list[np.ndarray], str | None]:
+    """The (J, 3) keypoints of each person of one file, in file order, and their model (None: nobody)."""
+    doc = read_json(path, fix="write OpenPose's JSON (--write_json)")
+    if not isinstance(doc, dict) or not isinstance(doc.get("people"), list):
+        raise DisposeInputError("expected an object with a 'people' list (OpenPose --write_json output)",
+                                file=path, field="people", fix="write OpenPose's per-frame JSON files")
+    people, models = [], set()
+    for n, person in enumerate(doc["people"]):
+        joints, model = _person_keypoints(person, path, n)
+        people.append(joints)
+        models.add(model)
+    if len(models) > 1:
+        raise DisposeInputError("people of both BODY_25 (75 numbers) and COCO-18 (54) in one file", file=path,
+                                field="people", fix="write every person with one OpenPose model")
+    return people, (models.pop() if models else None)
+
+
+def _view(people: list[np.ndarray], model: str | None) -> ViewDetections:
+    """Panoptic-15 detections of one camera's frame (``source_index`` = the person's place in ``people``)."""
+    if not people:
+        return ViewDetections.empty()
+    joints = np.stack(people)
+    if model == "coco18":
+        joints, model = joints[:, list(COCO18_TO_COCO17)], COCO17.name
+    return ViewDetections(poses=to_panoptic15(joints, model), source_joint_set=model, face=to_face5(joints, model),
+                          source_index=np.arange(len(people), dtype=np.int64))
+
+
+def read_openpose_folders(folders: Sequence[Path], index_range: range | None = None
+                          ) -> dict[int, tuple[ViewDetections, ...]]:
+    """Read one OpenPose JSON folder per camera (view order) into per-frame Panoptic-15 detections.
+
+    Returns ``{frame: (ViewDetections per view)}`` for every frame index any camera has a file for (only
+    those in ``index_range`` when given; the others are not read); a camera without a file for a frame
+    gets an empty view there. Poses (N, 15, 3) px + confidence; ``face`` (N, 5, 3); ``source_index`` (N,)
+    each person's index in the file's ``people`` list.
+    """
+    per_cam = [camera_frame_files(Path(f)) for f in folders]
+    frames = sorted(set().union(*[set(c) for c in per_cam])) if per_cam else []
+    if index_range is not None:
+        frames = [f for f in frames if f in index_range]
+    out = {}
+    for f in frames:
+        out[f] = tuple(_view(*_read_frame(cam[f])) if f in cam else ViewDetections.empty() for cam in per_cam)
+    return out
+
+
+def write_openpose_folders(directory: str | Path, camera_names: Sequence[str],
+                           poses: dict[int, Sequence[np.ndarray]], name: str = "video") -> None:
+    """Write BODY_25 or COCO-18 keypoints as OpenPose does: ``directory/<camera>/<name>_<frame:012d>_keypoints.json``.
+
+    ``poses``: ``{frame: [per view (N, 25 or 18, 3) px + confidence]}``.
+    """
+    import json
+    directory = Path(directory)
+    for v, cam in enumerate(camera_names):
+        folder = directory / str(cam)
+        folder.mkdir(parents=True, exist_ok=True)
+        for frame in sorted(poses):
+            people = [{"person_id": [-1], "pose_keypoints_2d": [float(x) for x in p.ravel()]}
+                      for p in np.asarray(poses[frame][v], dtype=np.float64)]
+            (folder / f"{name}_{int(frame):012d}{SUFFIX}").write_text(json.dumps({"version": 1.3, "people": people}))

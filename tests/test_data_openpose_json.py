@@ -1,0 +1,159 @@
+"""OpenPose --write_json folders (one per camera, one file per frame) as a detection layout."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from dispose.cli.main import main
+from dispose.data.body25 import read_body25
+from dispose.data.openpose_json import (COCO18_TO_COCO17, frame_number, read_openpose_folders,
+                                        write_openpose_folders)
+from dispose.data.paf_grouping import group_body25
+from dispose.data.skeletons import BODY25, COCO17, to_panoptic15
+from dispose.data.user_detections import detect_layout, detection_file_stats, load_user_frames
+from dispose.errors import DisposeInputError
+from dispose.pipeline.output import read_predictions
+
+SHELF_SIZE = (1032, 776)
+SHELF_FRAMES = range(300, 306)
+
+
+@pytest.fixture(scope="module")
+def shelf_openpose(data_root, tmp_path_factory):
+    """Shelf's real BODY25 candidates of test frames 300-305, grouped into people as dispose does, written
+    as OpenPose would have (``<camera index>/shelf_<frame:012d>_keypoints.json``): the same people in
+    OpenPose's own JSON."""
+    shelf = data_root / "shelf"
+    root = tmp_path_factory.mktemp("openpose")
+    seqs = [read_body25(shelf / "openpose_body25" / f"{v}.txt", SHELF_SIZE, first_frame=300) for v in range(5)]
+    people = {f: [group_body25(s.frame(f).candidates, s.frame(f).pafs) for s in seqs] for f in SHELF_FRAMES}
+    write_openpose_folders(root / "dets", [str(v) for v in range(5)], people, name="shelf")
+    return shelf, root
+
+
+def test_frame_numbers_come_from_the_names(tmp_path):
+    from pathlib import Path
+    assert frame_number(Path("video_000000000012_keypoints.json")) == 12
+    assert frame_number(Path("cam1_frame0042_keypoints.json")) == 42
+    assert frame_number(Path("000007.json")) == 7
+    with pytest.raises(DisposeInputError, match="no frame number"):
+        frame_number(Path("video_keypoints.json"))
+
+
+def test_the_same_people_as_the_body25_reader(shelf_openpose):
+    """Reading the JSON folders gives exactly the detections the BODY25 reader gives for those frames."""
+    shelf, root = shelf_openpose
+    from dispose.data.calibration import load_calibration
+    cams = load_calibration(shelf / "calibration_shelf.json", image_size=SHELF_SIZE)
+    assert detect_layout(root / "dets", cams) == "openpose"
+    got = load_user_frames(root / "dets", cams)
+    want = load_user_frames(shelf / "openpose_body25", cams, first_frame=300, index_range=SHELF_FRAMES)
+    assert [f.index for f in got] == list(SHELF_FRAMES) == [f.index for f in want]
+    for g, w in zip(got, want):
+        assert g.meta["detections"] == "openpose"
+        for gv, wv in zip(g.views, w.views):
+            np.testing.assert_allclose(gv.poses, wv.poses, atol=1e-9)
+            np.testing.assert_allclose(gv.face, wv.face, atol=1e-9)
+            assert gv.source_joint_set == "body25"
+            np.testing.assert_array_equal(gv.detection_numbers, np.arange(len(gv.poses)))
+
+
+def test_predict_reads_openpose_folders_and_resumes(shelf_openpose, tmp_path, capsys):
+    """``dispose predict`` on the folders = on the BODY25 files (same people, same poses); the resume settings
+    sum each camera's folder up in one entry, and a changed file is named."""
+    shelf, root = shelf_openpose
+    dets = tmp_path / "dets"
+    shutil.copytree(root / "dets", dets)
+    calib = ["--calibration", str(shelf / "calibration_shelf.json"), "--image-size", "1032x776"]
+    assert main(["predict", *calib, "--detections", str(dets), "--out", str(tmp_path / "a.json"),
+                 "--method", "mvpose"]) == 0
+    assert main(["predict", *calib, "--detections", str(shelf / "openpose_body25"), "--first-frame", "300",
+                 "--frames", "300:306", "--out", str(tmp_path / "b.json"), "--method", "mvpose"]) == 0
+    a, b = read_predictions(tmp_path / "a.json"), read_predictions(tmp_path / "b.json")
+    assert [p.frame for p in a] == list(SHELF_FRAMES) == [p.frame for p in b]
+    for pa, pb in zip(a, b):
+        np.testing.assert_allclose(pa.poses, pb.poses, atol=1e-6)
+    settings = json.loads((tmp_path / "a.json").read_text())["settings"]
+    assert [s[0] for s in settings["detection_files"]] == [f"{v}/ ({len(SHELF_FRAMES)} files)" for v in range(5)]
+    from dispose.data.calibration import load_calibration
+    cams = load_calibration(shelf / "calibration_shelf.json", image_size=SHELF_SIZE)
+    before = detection_file_stats(dets, cams)
+    (dets / "2" / "shelf_000000000303_keypoints.json").write_text(json.dumps({"version": 1.3, "people": []}))
+    assert detection_file_stats(dets, cams) != before
+
+
+def test_coco18_people_are_read_in_coco17_order(tmp_path):
+    """OpenPose's COCO model (18 joints, neck second, right before left) becomes COCO-17, then Panoptic-15."""
+    rng = np.random.default_rng(0)
+    coco17 = np.concatenate([rng.uniform(100, 900, (2, 17, 2)), rng.uniform(0.2, 1, (2, 17, 1))], -1)
+    coco18 = np.zeros((2, 18, 3))
+    coco18[:, list(COCO18_TO_COCO17)] = coco17
+    coco18[:, 1] = (coco17[:, 5] + coco17[:, 6]) / 2  # the neck, which COCO-17 lacks
+    write_openpose_folders(tmp_path, ["a", "b"], {4: [coco18, coco18[:1]]})
+    frames = read_openpose_folders([tmp_path / "a", tmp_path / "b"])
+    assert list(frames) == [4]
+    np.testing.assert_allclose(frames[4][0].poses, to_panoptic15(coco17, COCO17.name))
+    assert frames[4][1].poses.shape == (1, 15, 3) and frames[4][0].source_joint_set == "coco17"
+
+
+def _folder(tmp_path, people_of_frame: dict[str, object]):
+    for cam in ("0", "1"):
+        (tmp_path / cam).mkdir(parents=True, exist_ok=True)
+        for name, doc in people_of_frame.items():
+            (tmp_path / cam / name).write_text(json.dumps(doc))
+    return [tmp_path / "0", tmp_path / "1"]
+
+
+BODY25_PERSON = {"pose_keypoints_2d": [100.0, 200.0, 0.9] * BODY25.num_joints}
+
+
+@pytest.mark.parametrize("doc, field, match", [
+    ([BODY25_PERSON], "people", "'people' list"),
+    ({"people": [{"face_keypoints_2d": []}]}, "people[0]", "without pose_keypoints_2d"),
+    ({"people": [{"pose_keypoints_2d": [1.0] * 45}]}, "people[0].pose_keypoints_2d", "neither BODY_25"),
+    ({"people": [{"pose_keypoints_2d": ["1"] * 75}]}, "people[0].pose_keypoints_2d", "not a number"),
+    ({"people": [BODY25_PERSON, {"pose_keypoints_2d": [1.0] * 54}]}, "people", "both BODY_25"),
+    ({"people": ["x"]}, "people[0]", "not an object"),
+])
+def test_malformed_files_name_the_file_and_field(tmp_path, doc, field, match):
+    folders = _folder(tmp_path, {"v_000000000000_keypoints.json": doc})
+    with pytest.raises(DisposeInputError, match=match) as e:
+        read_openpose_folders(folders)
+    assert e.value.field == field and "v_000000000000_keypoints.json" in str(e.value)
+
+
+def test_two_files_of_one_frame_and_old_keys(tmp_path):
+    folders = _folder(tmp_path, {"a_000000000001_keypoints.json": {"people": [BODY25_PERSON]},
+                                 "b_000000000001_keypoints.json": {"people": []}})
+    with pytest.raises(DisposeInputError, match="gives frame 1"):
+        read_openpose_folders(folders)
+    old = {"people": [{"pose_keypoints": BODY25_PERSON["pose_keypoints_2d"]}]}  # OpenPose 1.0-1.1
+    folders = _folder(tmp_path / "old", {"x_000000000003_keypoints.json": old})
+    frames = read_openpose_folders(folders, index_range=range(3, 4))
+    assert frames[3][0].poses.shape == (1, 15, 3)
+    assert read_openpose_folders(folders, index_range=range(0, 3)) == {}
+
+
+def test_missing_and_extra_camera_folders(tmp_path):
+    from dispose.geometry import Cameras
+    cams = Cameras.create(K=np.tile(np.array([[1000.0, 0, 500], [0, 1000, 400], [0, 0, 1]]), (3, 1, 1)),
+                          R=np.tile(np.eye(3), (3, 1, 1)), t=np.array([[0.0, 0, 4000], [500, 0, 4000], [0, 500, 4000]]),
+                          image_size=np.tile([1000, 800], (3, 1)))
+    _folder(tmp_path, {"v_000000000000_keypoints.json": {"people": [BODY25_PERSON]}})
+    with pytest.raises(DisposeInputError, match=r"missing OpenPose JSON folder\(s\) \['2/'\]"):
+        load_user_frames(tmp_path, cams)
+    (tmp_path / "2").mkdir()
+    (tmp_path / "2" / "v_000000000000_keypoints.json").write_text(json.dumps({"people": []}))
+    (tmp_path / "9").mkdir()
+    (tmp_path / "9" / "v_000000000000_keypoints.json").write_text(json.dumps({"people": []}))
+    with pytest.warns(UserWarning, match=r"OpenPose folder\(s\) \['9'\] have no camera"):
+        frames = load_user_frames(tmp_path, cams)
+    assert [len(v.poses) for v in frames[0].views] == [1, 1, 0]
+    (tmp_path / "0.json").write_text("[]")
+    (tmp_path / "1.json").write_text("[]")
+    (tmp_path / "2.json").write_text("[]")
+    with pytest.raises(DisposeInputError, match="which detector's"):
+        load_user_frames(tmp_path, cams)
