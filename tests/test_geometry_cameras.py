@@ -249,3 +249,24 @@ def test_create_refuses_repeated_camera_names():
     cams = ring_cams(3)
     with pytest.raises(DisposeInputError, match="\\['a'\\] appear more than once"):
         Cameras.create(cams.K, cams.R, cams.t, None, image_size=cams.image_size, names=["a", "b", "a"])
+
+
+def test_values_no_camera_has_are_refused():
+    from dispose.errors import DisposeInputError
+    K = np.array([[1000.0, 0, 500], [0, 1000, 400], [0, 0, 1]])
+    ok = dict(K=np.stack([K, K]), R=np.stack([np.eye(3)] * 2), t=np.array([[0.0, 0, 4000], [800, 0, 4000]]),
+              image_size=[[1000, 800]] * 2)
+    Cameras.create(**ok)
+    tiny = np.stack([K, np.diag([1e-200, 1e-200, 1.0]) + np.array([[0, 0, 500], [0, 0, 400], [0, 0, 0]])])
+    with pytest.raises(DisposeInputError, match="at least 0.001 px") as e:  # det(K) underflowed: NaN rays
+        Cameras.create(**{**ok, "K": tiny})
+    assert e.value.field == "K[1]"
+    with pytest.raises(DisposeInputError, match="boolean"):
+        Cameras.create(**{**ok, "K": np.ones((2, 3, 3), dtype=bool)})
+    with pytest.raises(DisposeInputError, match="coefficient beyond") as e:
+        Cameras.create(**ok, dist=[[0.0, 0, 1e10, 0], [0, 0, 0, 0]])
+    assert e.value.field == "dist[0]"
+    cams = Cameras.create(**ok)
+    with pytest.raises(DisposeInputError, match="share one float32 or float64 dtype") as e:
+        Cameras(K=cams.K, R=cams.R.float(), t=cams.t, dist=cams.dist, image_size=cams.image_size)
+    assert "R float32" in str(e.value)

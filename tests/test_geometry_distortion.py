@@ -85,3 +85,12 @@ def test_differentiable_undistortion_warns_nothing_and_float32_stops_early():
     centre = (xy_d.norm(dim=-1) < 0.3)
     x32, d32 = xy_d[centre].float(), dist.detach().float()
     assert torch.equal(undistort_normalized(x32, d32), undistort_normalized(x32, d32, newton_steps=0))
+
+
+def test_undistortion_stays_finite_where_the_radial_factor_vanishes():
+    """k1 = -1 maps r = 1 to 0 (no ray distorts to (1, 0)): the fixed point divided 0 by 0 (NaN); it now
+    gives a finite estimate."""
+    f64 = torch.float64
+    for xy, k1 in (([1.0, 0.0], -1.0), ([0.5, 0.5], -2.0)):
+        dist = torch.tensor([k1, 0, 0, 0, 0, 0, 0, 0], dtype=f64)
+        assert torch.isfinite(undistort_normalized(torch.tensor(xy, dtype=f64), dist)).all()

@@ -145,3 +145,77 @@ def test_midpoint_normal_equations_and_per_ray_origins(ring_cameras):
     ref = torch.linalg.solve(A, b)[..., 0]
     torch.testing.assert_close(triangulate_midpoint(C, dirs, w), ref)
     torch.testing.assert_close(triangulate_midpoint(C[:, None, :].expand(5, 7, 3), dirs, w), ref)
+
+
+# ----------------------------------------------------------------------------- degenerate geometry and inputs
+
+def _pair(separation_mm: float, dtype=torch.float64) -> Cameras:
+    eye = torch.tensor([[0.0, -3000, 1500], [separation_mm, -3000, 1500]], dtype=dtype)
+    return Cameras.from_lookat(eye, torch.tensor([[0.0, 0, 1000]], dtype=dtype), 1000.0, (1000, 800), dtype=dtype)
+
+
+@pytest.mark.parametrize("separation_mm, valid", [(0.0, False), (1e-3, False), (1.0, False), (500.0, True)])
+def test_rays_that_meet_at_no_angle_fix_no_point(separation_mm, valid):
+    """Coincident cameras or cameras millimetres apart: the DLT's "solution" lies anywhere on the ray (6.5e7 mm
+    away with a residual of 1e-17), so the point is not valid; 500 mm apart at 3 m (~9 deg) it is, and exact."""
+    cams = _pair(separation_mm)
+    X = torch.tensor([[100.0, 200, 900]], dtype=torch.float64)
+    res = triangulate(cams, cams.project(X)[0])
+    assert bool(res.valid[0]) is valid
+    if valid:
+        assert (res.points - X).abs().max() < 1e-6
+    else:
+        assert (res.points == 0).all()
+
+
+def test_parallel_rays_a_point_at_infinity_is_not_valid():
+    eye = torch.tensor([[0.0, -3000, 1500], [1000, -3000, 1500]], dtype=torch.float64)
+    cams = Cameras.from_lookat(eye, eye + torch.tensor([0.0, 1, 0], dtype=torch.float64), 1000.0, (1000, 800))
+    centre = torch.tensor([[[499.5, 399.5]], [[499.5, 399.5]]], dtype=torch.float64)  # both optical axes
+    res = triangulate(cams, centre)
+    assert not bool(res.valid[0]) and torch.isfinite(res.points).all()
+
+
+def test_a_view_of_a_negligible_share_of_the_weight_does_not_count():
+    cams = _rig()
+    X = torch.tensor([[100.0, 200, 900]], dtype=torch.float64)
+    uv = cams.project(X)[0]
+    lone = torch.tensor([[1e300], [1.0], [1.0], [1.0]], dtype=torch.float64)  # one view, in effect
+    assert not bool(triangulate(cams, uv, lone).valid[0])
+    assert bool(triangulate(cams, uv, torch.tensor([[1.0], [1e-6], [0.0], [0.0]])).valid[0])
+
+
+def test_float32_cameras_solve_unequal_weights_in_float64():
+    """In float32 a view weighted 1e-4 of another vanished in the squared system's rounding (the point came
+    out ~900 mm off); the 4 x 4 system is solved in float64, so it gives the float64 point."""
+    X = torch.tensor([[100.0, 200, 900]], dtype=torch.float64)
+    c64 = _pair(500.0)
+    uv = c64.project(X)[0] + torch.tensor([[[0.7, -0.4]], [[-0.5, 0.9]]], dtype=torch.float64)
+    w = torch.tensor([[1.0], [1e-4]])
+    want = triangulate(c64, uv, w.double()).points
+    got = triangulate(c64.to(dtype=torch.float32), uv.float(), w).points
+    assert got.dtype == torch.float32 and (got.double() - want).abs().max() < 1.0
+
+
+def test_observations_far_off_any_image_and_integer_pixels():
+    cams = _rig()
+    X = torch.tensor([[100.0, 200, 900]], dtype=torch.float64)
+    uv = cams.project(X)[0]
+    far = uv.clone()
+    far[0] = 1e300  # overflowed the squared system: LinAlgError from eigh
+    res = triangulate(cams, far)
+    assert bool(res.valid[0]) and (res.points - X).abs().max() < 1e-6  # the other three views
+    rounded = triangulate(cams, uv.round().long())  # integer pixels: points in the cameras' dtype, not truncated mm
+    assert rounded.points.dtype == torch.float64 and (rounded.points - X).abs().max() < 20
+    assert (rounded.points != rounded.points.round()).any()
+
+
+def test_midpoint_ignores_negative_and_non_finite_weights():
+    centers = torch.tensor([[0.0, -3000, 1500], [3000, 0, 1500], [0, 3000, 1500]], dtype=torch.float64)
+    X = torch.tensor([100.0, 200, 900], dtype=torch.float64)
+    dirs = torch.nn.functional.normalize(X - centers, dim=-1)[:, None]
+    w = torch.tensor([[1.0], [1.0], [-5.0]], dtype=torch.float64)
+    got = triangulate_midpoint(centers, dirs, w)
+    assert (got[0] - X).abs().max() < 1e-3
+    assert (triangulate_midpoint(centers, dirs, torch.tensor([[1.0], [1.0], [float("nan")]],
+                                                             dtype=torch.float64))[0] - X).abs().max() < 1e-3

@@ -93,3 +93,16 @@ def test_invisible_joints_are_not_checked():
 def test_bad_shapes():
     with pytest.raises(DisposeInputError, match="poses"):
         filter_skeletons(np.zeros((2, 14, 3)), np.zeros((2, 14)))
+
+
+def test_non_finite_joints_are_missing_and_settings_are_checked():
+    nan = np.full((1, 15, 3), np.nan)
+    poses, conf, keep, _ = filter_skeletons(nan, np.ones((1, 15)))
+    assert not keep[0] and np.isfinite(poses).all() and (conf == 0).all()  # a NaN skeleton is nobody
+    person = TEMPLATE[None].copy()
+    person[0, 5] = np.inf  # one joint: missing, the person stays
+    poses, conf, keep, _ = filter_skeletons(person, np.ones((1, 15)))
+    assert keep[0] and conf[0, 5] == 0 and np.isfinite(poses).all()
+    for bad in ({"std_scale": 0.0}, {"sigma_threshold": float("nan")}, {"min_conf": 2.0}):
+        with pytest.raises(DisposeInputError, match="invalid anatomy settings"):
+            AnatomyConfig(**bad)

@@ -35,7 +35,7 @@ def test_project_np_matches_cameras(rng):
 def test_clean_preset_is_exact_projection(rng, ring_cameras, distorted):
     cams = ring_cameras
     if distorted:
-        cams = replace(cams, dist=torch.tensor([[0.05, 0.01, 0.001, -0.001, 0, 0, 0, 0]]).expand(5, 8).clone())
+        cams = replace(cams, dist=torch.tensor([[0.05, 0.01, 0.001, -0.001, 0, 0, 0, 0]], dtype=cams.dtype).expand(5, 8).clone())
     X = _people(rng)
     views = synthesize_detections(cams, X, None, CLEAN, rng)
     uv, _ = cams.project(torch.as_tensor(X))

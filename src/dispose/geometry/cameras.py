@@ -127,6 +127,9 @@ def intrinsics_problem(K: torch.Tensor) -> str | None:
         return f"is not an intrinsic matrix: the bottom row is {K[2].tolist()} and K[1][0] is {float(K[1, 0]):g}"
     if not (K[0, 0] > 0 and K[1, 1] > 0):
         return f"focal lengths must be positive, got fx = {float(K[0, 0]):g}, fy = {float(K[1, 1]):g}"
+    if not (K[0, 0] >= MIN_FOCAL_PX and K[1, 1] >= MIN_FOCAL_PX):
+        return (f"focal lengths must be at least {MIN_FOCAL_PX:g} px, got fx = {float(K[0, 0]):g}, "
+                f"fy = {float(K[1, 1]):g}")
     return None
 
 
@@ -148,6 +151,11 @@ def mean_image_up(R: torch.Tensor) -> torch.Tensor:
 # sizes in px, translations in mm (1e9 mm = 1000 km)
 MAX_PIXELS = 1e7
 MAX_TRANSLATION_MM = 1e9
+# ours: no camera's focal length is below this (normalised intrinsics have ~1); 1e-200 made det(K) underflow to 0
+MIN_FOCAL_PX = 1e-3
+# ours: OpenCV distortion coefficients of real lenses stay far below this (strong rational models: tens);
+# 1e10 made the undistortion overflow
+MAX_DISTORTION_COEFFICIENT = 1e4
 
 
 def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist: torch.Tensor,
@@ -170,6 +178,12 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
             raise DisposeInputError(f"camera '{names[v]}': {field_name} holds a value beyond {limit:g} {unit} "
                                     f"({float(arr[v].abs().max()):.3g})", file=where, field=f"{field_name}[{v}]",
                                     fix=f"give {field_name} in {unit} (a typo or a value of another unit?)")
+    huge = (dist.abs() > MAX_DISTORTION_COEFFICIENT).any(dim=1)
+    if huge.any():
+        v = int(torch.nonzero(huge)[0])
+        raise DisposeInputError(f"camera '{names[v]}': dist holds a coefficient beyond {MAX_DISTORTION_COEFFICIENT:g} "
+                                f"({float(dist[v].abs().max()):.3g}); no lens has such", file=where, field=f"dist[{v}]",
+                                fix="give OpenCV's (k1, k2, p1, p2, k3, k4, k5, k6) of the lens")
     err = rotation_error(R)
     for v in range(K.shape[0]):
         problem = intrinsics_problem(K[v])
@@ -227,12 +241,12 @@ def _as_tensor(value, name: str, dtype: torch.dtype, source: str) -> torch.Tenso
     fix = "give real numbers (numpy array, torch tensor or nested lists)"
     try:
         if isinstance(value, torch.Tensor):
-            if value.is_complex():
-                raise TypeError(f"complex {value.dtype}")
+            if value.is_complex() or value.dtype == torch.bool:
+                raise TypeError(f"{'complex' if value.is_complex() else 'boolean'} {value.dtype}")
             return value.to(dtype)
         arr = np.asarray(value)
-        if np.iscomplexobj(arr):
-            raise TypeError(f"complex {arr.dtype}")
+        if np.iscomplexobj(arr) or arr.dtype == np.bool_:
+            raise TypeError(f"{'complex' if np.iscomplexobj(arr) else 'boolean'} {arr.dtype}")
         return torch.as_tensor(np.ascontiguousarray(arr, dtype=np.float64), dtype=dtype)
     except (TypeError, ValueError) as e:
         raise DisposeInputError(f"{name} is not numeric ({e})", file=source or None, field=name, fix=fix) from None
@@ -278,6 +292,12 @@ class Cameras:
         check_shape(self.t, "V 3", dims, "t")
         check_shape(self.dist, "V 8", dims, "dist")
         check_shape(self.image_size, "V 2", dims, "image_size")
+        kinds = {name: getattr(self, name).dtype for name in ("K", "R", "t", "dist")}
+        if len(set(kinds.values())) > 1 or self.K.dtype not in (torch.float32, torch.float64):
+            raise DisposeInputError(f"Cameras' K, R, t and dist must share one float32 or float64 dtype, got "
+                                    + ", ".join(f"{k} {str(v).replace('torch.', '')}" for k, v in kinds.items()),
+                                    field="dtype", fix="build cameras with Cameras.create(..., dtype=...), or "
+                                                       "convert with cameras.to(dtype=...)")
         if not self.names:
             object.__setattr__(self, "names", tuple(str(i) for i in range(self.K.shape[0])))
         if len(self.names) != self.K.shape[0]:

@@ -1,7 +1,9 @@
 """Triangulation of many points at once: weighted DLT, midpoint, worst-view dropout.
 
 Shapes: V views, ``*`` any batch of points (e.g. persons x joints).
-All functions are differentiable in ``uv`` and ``weights`` (float32 or float64).
+All functions are differentiable in ``uv`` and ``weights`` (float32 or float64); the DLT's 4 x 4
+system is solved in float64 whatever the inputs' precision (in float32 a view weighted 1e-4 of
+another is lost in the rounding of the squared system).
 
 The DLT is solved on undistorted, normalised image coordinates against a
 world frame re-centred on the cameras and scaled to unit spread (Hartley
@@ -10,6 +12,7 @@ across rigs and units.
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -18,8 +21,17 @@ from dispose.geometry.cameras import Cameras
 
 # Tikhonov term of the midpoint solver, as in the authors' release (graph.py).
 MIDPOINT_TIKHONOV = 1e-6
-# A view takes part in a triangulation when its weight exceeds this.
+# A view takes part in a triangulation when its weight exceeds this, and when its share of the point's
+# summed weight does too (weights of 1e300 and 1 are one view).
 MIN_WEIGHT = 1e-8
+# ours: a point is triangulated (``valid``) only when two of its views' rays meet at this angle or more:
+# coincident cameras, rays from cameras millimetres apart or parallel rays (a point at infinity) fix no
+# depth (1 px of noise at f = 1000 px turns a ray by ~0.057 deg; at 0.1 deg the depth is uncertain by
+# ~60 % per pixel). Real rigs see people at 10 deg and more.
+MIN_RAY_ANGLE_DEG = 0.1
+# ours: a normalised image coordinate beyond this (a ray 89.994 deg off the optical axis; 1e7 px at f = 1000 px)
+# is no observation: such a view is left out (1e300 px made the squared system overflow)
+MAX_NORMALIZED_COORD = 1e4
 # the DLT's world normalisation: camera centres spread less than MIN_CENTRE_SPREAD_MM around their mean (one
 # camera, or centres that coincide) take FALLBACK_SCALE_MM as the unit instead (any positive scale works)
 MIN_CENTRE_SPREAD_MM = 1.0
@@ -31,7 +43,8 @@ class TriangulationResult(NamedTuple):
 
     points: (*, 3) world mm (zeros where not ``valid``).
     residual: (*,) smallest singular value of the weighted, normalised DLT system.
-    valid: (*,) True where at least two views had positive weight.
+    valid: (*,) True where at least two views had positive weight (above ``MIN_WEIGHT``, also as a share of
+        the point's summed weight) and two of their rays meet at ``MIN_RAY_ANGLE_DEG`` or more.
     """
 
     points: torch.Tensor
@@ -68,35 +81,49 @@ def triangulate(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor | None = 
         weights = torch.ones(uv.shape[:-1], dtype=dtype, device=uv.device)
     if tuple(weights.shape) != tuple(uv.shape[:-1]):
         raise ValueError(f"weights must have shape {tuple(uv.shape[:-1])}, got {tuple(weights.shape)}")
-    in_dtype = uv.dtype
+    out_dtype = uv.dtype if uv.dtype in (torch.float32, torch.float64) else dtype  # integer pixels: no truncated mm
     xy = cams.pixels_to_normalized(uv.to(dtype)).reshape(V, -1, 2)  # (V, P, 2)
     w = weights.to(dtype).reshape(V, -1).clamp(min=0)  # (V, P)
-    w = torch.where(torch.isfinite(w) & torch.isfinite(xy).all(-1), w, torch.zeros_like(w))
-    xy = torch.nan_to_num(xy)
-    valid = (w > MIN_WEIGHT).sum(0) >= 2  # (P,)
+    seen = torch.isfinite(xy).all(-1) & (xy.abs() <= MAX_NORMALIZED_COORD).all(-1)
+    w = torch.where(torch.isfinite(w) & seen, w, torch.zeros_like(w))
+    xy = torch.where(seen[..., None], xy, torch.zeros_like(xy))
     w = w / w.sum(0, keepdim=True).clamp(min=MIN_WEIGHT)
+    used = w > MIN_WEIGHT  # (V, P)
+    valid = (used.sum(0) >= 2) & _rays_meet(cams, xy, used)  # (P,)
 
     c, s = _normalization(cams)
     t_n = (torch.einsum("vij,j->vi", cams.R, c) + cams.t) / s  # (V, 3)
-    P = torch.cat([cams.R, t_n[..., None]], dim=-1)  # (V, 3, 4)
-    rows_x = xy[..., 0, None] * P[:, None, 2, :] - P[:, None, 0, :]  # (V, P, 4)
-    rows_y = xy[..., 1, None] * P[:, None, 2, :] - P[:, None, 1, :]
-    A = torch.cat([rows_x * w[..., None], rows_y * w[..., None]], dim=0)  # (2V, P, 4)
+    P = torch.cat([cams.R, t_n[..., None]], dim=-1).double()  # (V, 3, 4)
+    xy64, w64 = xy.double(), w.double()
+    rows_x = xy64[..., 0, None] * P[:, None, 2, :] - P[:, None, 0, :]  # (V, P, 4)
+    rows_y = xy64[..., 1, None] * P[:, None, 2, :] - P[:, None, 1, :]
+    A = torch.cat([rows_x * w64[..., None], rows_y * w64[..., None]], dim=0)  # (2V, P, 4)
     M = torch.einsum("kpi,kpj->pij", A, A)  # (P, 4, 4)
     # invalid points get a well-conditioned stand-in so that eigh stays differentiable
-    safe = torch.diag(torch.arange(1, 5, dtype=dtype, device=M.device))
+    safe = torch.diag(torch.arange(1, 5, dtype=M.dtype, device=M.device))
     M = torch.where(valid[:, None, None], M, safe)
     evals, evecs = torch.linalg.eigh(M)
     h = evecs[..., 0]  # (P, 4), eigenvector of the smallest eigenvalue
     denom = h[..., 3]
     denom = torch.where(denom.abs() < 1e-12, torch.full_like(denom, 1e-12), denom)
-    X = h[..., :3] / denom[..., None] * s + c
+    X = (h[..., :3] / denom[..., None]).to(dtype) * s + c
     X = torch.where(valid[:, None], X, torch.zeros_like(X))
     # |A h| = sqrt(lambda_min), but with a bounded gradient (sqrt's is infinite at 0, e.g. for exact data)
-    residual = torch.linalg.vector_norm(torch.einsum("kpi,pi->kp", A, h), dim=0)
+    residual = torch.linalg.vector_norm(torch.einsum("kpi,pi->kp", A, h), dim=0).to(dtype)
     residual = torch.where(valid, residual, torch.zeros_like(residual))
-    return TriangulationResult(X.reshape(*batch, 3).to(in_dtype), residual.reshape(batch).to(in_dtype),
+    return TriangulationResult(X.reshape(*batch, 3).to(out_dtype), residual.reshape(batch).to(out_dtype),
                                valid.reshape(batch))
+
+
+def _rays_meet(cams: Cameras, xy: torch.Tensor, used: torch.Tensor) -> torch.Tensor:
+    """(P,) whether two ``used`` (V, P) views' rays through the undistorted normalised points ``xy`` (V, P, 2)
+    meet at ``MIN_RAY_ANGLE_DEG`` or more (the sine of the angle between their world directions)."""
+    with torch.no_grad():
+        d = torch.cat([xy, torch.ones_like(xy[..., :1])], dim=-1)  # (V, P, 3) camera frame
+        d = torch.nn.functional.normalize(torch.einsum("vji,vpj->vpi", cams.R, d), dim=-1)  # world: R^T d
+        sines = torch.linalg.cross(d[:, None], d[None], dim=-1).norm(dim=-1)  # (V, V, P)
+        sines = torch.where(used[:, None] & used[None], sines, torch.zeros_like(sines))
+        return sines.amax((0, 1)) >= math.sin(math.radians(MIN_RAY_ANGLE_DEG))
 
 
 class RobustTriangulation(NamedTuple):
@@ -158,7 +185,7 @@ def triangulate_midpoint(centers: torch.Tensor, dirs: torch.Tensor, weights: tor
     Args:
         centers: (V, 3) ray origins in mm (camera centres), or (V, *, 3) per-ray origins.
         dirs: (V, *, 3) unit ray directions.
-        weights: (V, *) non-negative weights.
+        weights: (V, *) non-negative weights (a negative or non-finite one counts as 0).
 
     Returns:
         (*, 3) the point minimising ``sum_v w_v |(I - d d^T)(X - C_v)|^2 + eps |X|^2`` (eps =
@@ -170,6 +197,7 @@ def triangulate_midpoint(centers: torch.Tensor, dirs: torch.Tensor, weights: tor
     c = centers.to(d.dtype)
     c = (c[:, None, :] if c.dim() == 2 else c.reshape(V, -1, 3)).expand_as(d)
     w = weights.to(d.dtype).reshape(V, -1)
+    w = torch.where(torch.isfinite(w), w, torch.zeros_like(w)).clamp(min=0)
     wd = w[..., None] * d
     eye = torch.eye(3, dtype=d.dtype, device=d.device)
     A = (w.sum(0) + MIDPOINT_TIKHONOV)[:, None, None] * eye - torch.einsum("vpi,vpj->pij", wd, d)

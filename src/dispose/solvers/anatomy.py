@@ -78,6 +78,13 @@ class AnatomyConfig:
     max_implausible_limbs: int = 3  # mvpose: reject if >= 3 of the 8 limb bones are implausible
     min_visible_joints: int = 12  # release: min_visible_joints 12 (training keeps such persons)
 
+    def __post_init__(self) -> None:
+        if not (self.sigma_threshold > 0 and self.std_scale > 0 and 0 <= self.min_conf <= 1
+                and self.max_implausible_limbs >= 0 and self.min_visible_joints >= 0):
+            raise DisposeInputError(f"invalid anatomy settings {self}", field="AnatomyConfig",
+                                    fix="sigma_threshold > 0, std_scale > 0, 0 <= min_conf <= 1, "
+                                        "max_implausible_limbs >= 0, min_visible_joints >= 0")
+
 
 @dataclass(frozen=True)
 class AnatomyReport:
@@ -138,7 +145,7 @@ def filter_skeletons(poses: np.ndarray, conf: np.ndarray, cfg: AnatomyConfig = A
 
     Args:
         poses: (P, 15, 3) world mm, Panoptic-15.
-        conf: (P, 15) joint confidences (0 = missing).
+        conf: (P, 15) joint confidences (0 = missing; a joint with a NaN / inf value is missing too).
         cfg: thresholds.
         retriangulate: optional ``joints (P, 15) bool -> (poses (P, 15, 3), conf (P, 15))``
             giving new values for the flagged joints (other entries are ignored).
@@ -152,6 +159,8 @@ def filter_skeletons(poses: np.ndarray, conf: np.ndarray, cfg: AnatomyConfig = A
     if poses.ndim != 3 or poses.shape[1:] != (PANOPTIC15.num_joints, 3) or conf.shape != poses.shape[:2]:
         raise DisposeInputError(f"poses {poses.shape} / conf {conf.shape} are not (P, 15, 3) / (P, 15)",
                                 field="poses", fix="pass Panoptic-15 3D poses and their joint confidences")
+    unseen = ~(np.isfinite(poses).all(-1) & np.isfinite(conf))  # a NaN / inf joint is a missing one
+    poses[unseen], conf[unseen] = 0.0, 0.0
     limb = np.array([b.is_limb for b in PANOPTIC15_BONES])
     bad = _implausible(poses, conf, cfg)
     n_bad, n_bad_limbs = bad.sum(1), (bad & limb).sum(1)
