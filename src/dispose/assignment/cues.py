@@ -16,9 +16,15 @@ more views are strongly favoured. Single-view edges get a fixed prior.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+
+from dispose.errors import DisposeInputError
+
+_REAL = (int, float, np.integer, np.floating)  # the types a real-valued setting may have
 
 
 @dataclass(frozen=True)
@@ -27,6 +33,20 @@ class CueConfig:
 
     lam: float = 0.01  # release: GeometricHyperedgeCue lambda (per px^2)
     singleton_cue: float = 0.3  # release: edge_cues.py, fixed prior of single-view edges
+
+    def __post_init__(self) -> None:
+        check_lam(self.lam)
+        value = self.singleton_cue
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, _REAL) or not 0 <= value <= 1:
+            raise DisposeInputError(f"singleton_cue must be a number in [0, 1], got {value!r}", field="singleton_cue",
+                                    fix="use the release's 0.3")
+
+
+def check_lam(lam: object) -> None:
+    """Refuse a decay that is not finite and > 0 (lam < 0 gives cues > 1 up to inf, lam = 0 NaN at d = inf)."""
+    if isinstance(lam, (bool, np.bool_)) or not isinstance(lam, _REAL) or not (math.isfinite(lam) and lam > 0):
+        raise DisposeInputError(f"lam must be a finite number > 0, got {lam!r}", field="lam",
+                                fix="use the release's 0.01 per px^2")
 
 
 def cue_normalizer(m_eff: torch.Tensor, num_views: int) -> torch.Tensor:
@@ -47,7 +67,17 @@ def geometric_cue(d_geom: torch.Tensor, m_eff: torch.Tensor, num_views: int, lam
 
     Returns:
         (E,) cue in [0, 1], in the dtype of ``d_geom``.
+
+    Raises:
+        DisposeInputError: for a NaN or negative ``d_geom``, or a ``lam`` that is not finite and > 0.
     """
+    check_lam(lam)
+    if isinstance(num_views, (bool, np.bool_)) or not isinstance(num_views, (int, np.integer)) or num_views < 1:
+        raise DisposeInputError(f"num_views must be an integer >= 1, got {num_views!r}", field="num_views",
+                                fix="pass the number of cameras of the rig")
+    if not bool((d_geom >= 0).all()):  # one vectorised test: False for NaN too
+        raise DisposeInputError("d_geom holds a NaN or negative squared error", field="d_geom",
+                                fix="pass mean squared reprojection errors >= 0 (inf for none)")
     nu = cue_normalizer(m_eff, num_views)
     z = torch.exp(-lam * d_geom.to(torch.float64) / nu)
     return z.to(d_geom.dtype)

@@ -18,6 +18,7 @@
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -47,6 +48,19 @@ class DecodeConfig:
     # thousands of sub-tuples) still decode; 0 = the release's absolute threshold only. With capacity
     # marginals (scores <= 1/N = 0.1) this is never above matcher_threshold, so it alone decides by default
     relative_threshold: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("matcher_threshold", "relative_threshold"):
+            value = getattr(self, name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                    or not (math.isfinite(value) and value >= 0):
+                raise DisposeInputError(f"{name} must be a finite number >= 0, got {value!r}", field=name,
+                                        fix=f"use the default {getattr(DecodeConfig, name)}")
+        for name in ("min_real_views", "max_people"):
+            value = getattr(self, name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise DisposeInputError(f"{name} must be an integer >= 1, got {value!r}", field=name,
+                                        fix=f"use the release's {getattr(DecodeConfig, name)}")
 
 
 @dataclass(frozen=True)
@@ -90,18 +104,51 @@ def greedy_round(x0_hat: torch.Tensor, cue: torch.Tensor, edges: torch.Tensor, n
     Returns:
         (P,) long indices into ``edges``, in acceptance order (descending score).
     """
-    return _greedy_on_scores(_checked_scores(x0_hat, cue, edges, num_real), edges, num_real, cfg)
+    _check_edge_table(edges, "edges")
+    score = _checked_scores(x0_hat, cue, edges, num_real)
+    if num_real.dtype.is_floating_point or num_real.dtype == torch.bool or \
+            not torch.equal(num_real.cpu().long(), (edges.cpu() != DUSTBIN).sum(1)):
+        raise DisposeInputError("num_real disagrees with edges (its real, non-dustbin entries per row)",
+                                field="num_real", fix="pass (edges != -1).sum(1)")
+    return _greedy_on_scores(score, edges, num_real, cfg)
 
 
 def _checked_scores(x0_hat: torch.Tensor, cue: torch.Tensor, edges: torch.Tensor, num_real: torch.Tensor
                     ) -> torch.Tensor:
-    """(E,) float64 CPU edge scores, after checking that every input has one value per hyperedge."""
+    """(E,) float64 CPU edge scores, after checking that every input has one value per hyperedge and that
+    the masses and cues are finite (NaN would silently count as 0)."""
     E = edges.shape[0]
     for name, x in (("x0_hat", x0_hat), ("cue", cue), ("num_real", num_real)):
         if x.shape != (E,):
             raise DisposeInputError(f"{name} must have shape ({E},), got {tuple(x.shape)}", field=name,
                                     fix="one value per hyperedge")
+    for name, x in (("x0_hat", x0_hat), ("cue", cue)):
+        _check_finite(x, name)
     return edge_scores(x0_hat.detach().double(), cue.detach()).cpu()
+
+
+def _check_finite(x: torch.Tensor, name: str) -> None:
+    """One vectorised test: refuse NaN or +-inf in ``x``, naming the argument."""
+    if not bool(torch.isfinite(x).all()):
+        raise DisposeInputError(f"{name} contains NaN or inf", field=name, fix="pass finite values")
+
+
+def _check_edge_table(edges: object, name: str, num_nodes: int | None = None) -> None:
+    """Refuse an edge table that is not a 2-D integer tensor with entries in [-1, num_nodes) (DUSTBIN = -1;
+    ``num_nodes`` None: no upper bound). An entry of -2 would silently index from the end."""
+    hint = "node ids" if num_nodes is None else f"node ids in 0..{num_nodes - 1}"
+    if not isinstance(edges, torch.Tensor) or edges.dim() != 2 or edges.is_floating_point() or edges.is_complex() \
+            or edges.dtype == torch.bool:
+        got = f"{edges.dtype} tensor of shape {tuple(edges.shape)}" if isinstance(edges, torch.Tensor) \
+            else type(edges).__name__
+        raise DisposeInputError(f"{name} must be a (P, V) integer tensor, got {got}", field=name,
+                                fix=f"pass {hint} per view, -1 for the dustbin")
+    if edges.numel():
+        low, high = int(edges.min()), int(edges.max())
+        if low < DUSTBIN or (num_nodes is not None and high >= num_nodes):
+            raise DisposeInputError(f"{name} holds node id {low if low < DUSTBIN else high}"
+                                    + ("" if num_nodes is None else f" but there are {num_nodes} nodes"),
+                                    field=name, fix=f"use {hint}, -1 for the dustbin")
 
 
 def _greedy_on_scores(score: torch.Tensor, edges: torch.Tensor, num_real: torch.Tensor, cfg: DecodeConfig
@@ -144,6 +191,23 @@ def merge_complementary(chosen: torch.Tensor, edges: torch.Tensor, score: torch.
     Returns:
         (P',) edge indices (P' <= P) and their (P',) scores, in descending score order.
     """
+    _check_edge_table(edges, "edges")
+    E = edges.shape[0]
+    if score.shape != (E,):
+        raise DisposeInputError(f"score must have shape ({E},), got {tuple(score.shape)}", field="score",
+                                fix="one score per hyperedge")
+    _check_finite(score, "score")
+    if not isinstance(chosen, torch.Tensor) or chosen.dim() != 1 or chosen.is_floating_point() or \
+            chosen.is_complex() or chosen.dtype == torch.bool or \
+            (chosen.numel() and not 0 <= int(chosen.min()) <= int(chosen.max()) < E):
+        raise DisposeInputError(f"chosen must be a (P,) integer tensor of edge indices in 0..{E - 1}", field="chosen",
+                                fix="pass greedy_round's output")
+    return _merge_complementary(chosen, edges, score)
+
+
+def _merge_complementary(chosen: torch.Tensor, edges: torch.Tensor, score: torch.Tensor
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`merge_complementary` on checked inputs."""
     rows = edges.detach().cpu().numpy()
     people = [(int(e), float(score[e])) for e in chosen.tolist()]
     real = rows[chosen.cpu().numpy()] != DUSTBIN  # (P, V)
@@ -183,6 +247,13 @@ def triangulate_roots(cams: Cameras, node_uv: torch.Tensor, node_score: torch.Te
     Returns:
         (P, 3) world mm; rows with fewer than two positively weighted views are zeros.
     """
+    _check_edge_table(edges_global, "edges_global", node_score.numel())
+    return _triangulate_roots(cams, node_uv, node_score, edges_global)
+
+
+def _triangulate_roots(cams: Cameras, node_uv: torch.Tensor, node_score: torch.Tensor,
+                       edges_global: torch.Tensor) -> torch.Tensor:
+    """:func:`triangulate_roots` on a checked edge table."""
     uv, w = _gather_nodes(node_uv, node_score, edges_global)
     if edges_global.shape[1] != cams.num_views:
         raise DisposeInputError(f"edges have {edges_global.shape[1]} views, cameras {cams.num_views}",
@@ -193,7 +264,27 @@ def triangulate_roots(cams: Cameras, node_uv: torch.Tensor, node_score: torch.Te
 def root_confidence(edge_score: torch.Tensor, roots: torch.Tensor, node_score: torch.Tensor,
                     edges_global: torch.Tensor, cams: Cameras | None = None,
                     heatmap_sampler: HeatmapSampler | None = None) -> torch.Tensor:
-    """(P,) sqrt(edge score * c) with c from the heatmaps (release) or the node scores (see module doc)."""
+    """(P,) sqrt(edge score * c) with c from the heatmaps (release) or the node scores (see module doc).
+
+    ``edge_score`` (P,), ``roots`` (P, 3), ``node_score`` (M,), ``edges_global`` (P, V) global node ids or
+    DUSTBIN; the scores of the edges' nodes and, with a heatmap sampler, the roots must be finite."""
+    _check_edge_table(edges_global, "edges_global", node_score.numel())
+    P = edges_global.shape[0]
+    if edge_score.shape != (P,):
+        raise DisposeInputError(f"edge_score must have shape ({P},), got {tuple(edge_score.shape)}",
+                                field="edge_score", fix="one score per edge of edges_global")
+    _check_finite(edge_score, "edge_score")
+    _, w = _gather_nodes(torch.zeros(node_score.numel(), 2), node_score, edges_global)
+    _check_finite(w, "node_score")
+    if heatmap_sampler is not None:
+        _check_finite(roots, "roots")
+    return _root_confidence(edge_score, roots, node_score, edges_global, cams, heatmap_sampler)
+
+
+def _root_confidence(edge_score: torch.Tensor, roots: torch.Tensor, node_score: torch.Tensor,
+                     edges_global: torch.Tensor, cams: Cameras | None = None,
+                     heatmap_sampler: HeatmapSampler | None = None) -> torch.Tensor:
+    """:func:`root_confidence` on checked inputs."""
     if heatmap_sampler is not None:
         if cams is None:
             raise DisposeInputError("a heatmap sampler needs the cameras", field="cams", fix="pass cams")
@@ -219,15 +310,16 @@ def decode_roots(graph: Hypergraph, x0_hat: torch.Tensor, cams: Cameras, cfg: De
     """
     escore = _checked_scores(x0_hat, graph.cue, graph.edges, graph.num_real)
     sel = _greedy_on_scores(escore, graph.edges, graph.num_real, cfg)
+    # the graph's tables are valid by construction (build_hypergraph), the scores were checked above
     if cfg.merge_complementary:
-        sel, sel_score = merge_complementary(sel, graph.edges, escore)
+        sel, sel_score = _merge_complementary(sel, graph.edges, escore)
     else:
         sel_score = escore[sel.cpu()]
     g_edges = graph.global_edges()[sel]
     uv, score = graph.node_uv[:, root_joint], graph.node_score[:, root_joint]
-    roots = triangulate_roots(cams, uv, score, g_edges)
-    conf = root_confidence(sel_score.to(device=roots.device, dtype=roots.dtype), roots, score, g_edges, cams,
-                           heatmap_sampler)
+    roots = _triangulate_roots(cams, uv, score, g_edges)
+    conf = _root_confidence(sel_score.to(device=roots.device, dtype=roots.dtype), roots, score, g_edges, cams,
+                            heatmap_sampler)
     return RootDecoding(edges=graph.edges[sel], roots=roots, scores=conf, edge_index=sel)
 
 

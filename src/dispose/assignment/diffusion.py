@@ -30,7 +30,7 @@ import torch
 from dispose.assignment.sinkhorn import EdgeSupport, SinkhornConfig, SinkhornPlan, build_plan, run_sinkhorn
 from dispose.checks import check_choice
 from dispose.precision import PRECISIONS
-from dispose.errors import DisposeInputError
+from dispose.errors import DisposeInputError, ShapeError
 
 START_MODES = ("zeros", "gaussian")
 GT_TARGETS = ("release", "paper")
@@ -69,14 +69,80 @@ class DiffusionConfig:
                                      ("loss_mode", self.loss_mode, LOSS_MODES),
                                      ("sampling_precision", self.sampling_precision, PRECISIONS)):
             check_choice(value, options, name, "value")
-        if self.sampling_steps < 1 or self.num_train_steps < 2 or not 0 <= self.eta <= 1:
-            raise DisposeInputError("need sampling_steps >= 1, num_train_steps >= 2, 0 <= eta <= 1",
-                                    field="sampling_steps", fix="use the release values 10, 1000, 0")
+        check_schedule(self.num_train_steps, self.schedule_s, self.alpha_bar_min,
+                       ("num_train_steps", "schedule_s", "alpha_bar_min"))
+        _check_integer(self.sampling_steps, "sampling_steps", 1, None, "use the release's 10")
+        _check_integer(self.min_train_t, "min_train_t", 0, self.num_train_steps - 1,
+                       f"use the release's 1 (t is drawn from min_train_t..{self.num_train_steps - 1})")
+        for name, valid, fix in _REAL_FIELDS:
+            _check_real(getattr(self, name), name, valid, fix)
 
     @classmethod
     def paper(cls, eta: float = 1.0) -> "DiffusionConfig":
         """Paper settings: Gaussian start, stochastic DDIM, binary GT target, single L2 loss."""
         return cls(start="gaussian", eta=eta, gt_target="paper", loss_mode="paper")
+
+
+@dataclass(frozen=True)
+class _Range:
+    """An interval of valid finite values; None = unbounded, ``*_open`` excludes the bound."""
+
+    low: float | None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+
+    def __contains__(self, x: float) -> bool:
+        return math.isfinite(x) and (self.low is None or x > self.low or (x == self.low and not self.low_open)) \
+            and (self.high is None or x < self.high or (x == self.high and not self.high_open))
+
+    def __str__(self) -> str:
+        lo = "(-inf" if self.low is None else f"{'(' if self.low_open else '['}{self.low:g}"
+        hi = "inf)" if self.high is None else f"{self.high:g}{')' if self.high_open else ']'}"
+        return f"{lo}, {hi}"
+
+
+# ours: the valid ranges of DiffusionConfig's real fields (name, range, fix). clip 0 or log_eps >= 1 make
+# every mass uniform; alpha_bar_floor guards 1 / sqrt(1 - ab_t) (release: 1e-8); gt_logit_scale <= 0 inverts
+# or flattens the GT target
+_REAL_FIELDS = (
+    ("eta", _Range(0.0, 1.0), "use 0 (release, deterministic DDIM) to 1 (paper)"),
+    ("clip", _Range(0.0, low_open=True), "use the release's 30"),
+    ("log_eps", _Range(0.0, 1.0, low_open=True, high_open=True), "use the release's 1e-12"),
+    ("alpha_bar_floor", _Range(0.0, 1.0, low_open=True, high_open=True), "use the release's 1e-8"),
+    ("gt_logit_scale", _Range(0.0, low_open=True), "use the release's 5"),
+    ("x_loss_weight", _Range(0.0), "use the release's 0.5"),
+    ("u_loss_weight", _Range(0.0), "use the release's 0.25"),
+)
+_SCHEDULE_S = _Range(0.0)  # ours: s <= -1 gives NaN, s < 0 an alpha_bar above 1 (clamped) for the first steps
+_ALPHA_BAR_MIN = _Range(0.0, 1.0, high_open=True)  # ours: 1 would leave no noise at any step
+
+
+def _is_integer(value: object) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _check_integer(value: object, name: str, low: int, high: int | None, fix: str) -> None:
+    """Refuse ``value`` unless it is an integer in [low, high] (``high`` None: no upper bound)."""
+    if not _is_integer(value) or value < low or (high is not None and value > high):
+        rng = f">= {low}" if high is None else f"in {low}..{high}"
+        raise DisposeInputError(f"{name} must be an integer {rng}, got {value!r}", field=name, fix=fix)
+
+
+def _check_real(value: object, name: str, valid: _Range, fix: str) -> None:
+    """Refuse ``value`` unless it is a real number (not a bool) in ``valid``."""
+    real = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if not (real and value in valid):
+        raise DisposeInputError(f"{name} must be a finite number in {valid}, got {value!r}", field=name, fix=fix)
+
+
+def check_schedule(T: object, s: object, alpha_bar_min: object,
+                   names: tuple[str, str, str] = ("T", "s", "alpha_bar_min")) -> None:
+    """Refuse a cosine schedule that is not one: T an integer >= 2 (t / (T - 1) is 0 / 0 at T = 1),
+    s finite >= 0 (s <= -1 gives NaN; s < 0 a non-monotone alpha_bar), 0 <= alpha_bar_min < 1."""
+    _check_integer(T, names[0], 2, None, "use the release's 1000 steps")
+    _check_real(s, names[1], _SCHEDULE_S, "use the release's 0.008")
+    _check_real(alpha_bar_min, names[2], _ALPHA_BAR_MIN, "use the release's 1e-4")
 
 
 class GTAssignment(NamedTuple):
@@ -99,7 +165,9 @@ def cosine_alpha_bar(T: int, s: float = 0.008, alpha_bar_min: float = 1e-4) -> t
     """Cosine schedule defined directly on alpha_bar, (T,) float64 for t = 0..T-1.
 
     alpha_bar(t) = f(t) / f(0), f(t) = cos^2(((t / (T-1)) + s) / (1 + s) * pi/2), clamped to [min, 1].
+    Needs T >= 2, s >= 0 and 0 <= alpha_bar_min < 1 (:func:`check_schedule`).
     """
+    check_schedule(T, s, alpha_bar_min)
     t = torch.arange(T, dtype=torch.float64) / (T - 1)
     f = torch.cos((t + s) / (1 + s) * math.pi / 2) ** 2
     return (f / f[0]).clamp(alpha_bar_min, 1.0)
@@ -161,14 +229,54 @@ def _per_edge(values: torch.Tensor, t: int | torch.Tensor, edge_batch: torch.Ten
     return values[int(t)].to(edge_batch.device).expand(edge_batch.shape[0])
 
 
+def check_edge_vector(x: object, num_edges: int, name: str) -> None:
+    """Refuse ``x`` unless it is an (E,) tensor (no silent broadcasting of (E, 1) or (1,) against (E,))."""
+    if not isinstance(x, torch.Tensor) or x.shape != (num_edges,):
+        raise ShapeError(f"{name} must have shape ({num_edges},), got {_shape_of(x)}", field=name,
+                         fix="one value per hyperedge")
+
+
+def check_timesteps(t: object, num_train_steps: int, num_frames: int | None = None,
+                    edge_batch: torch.Tensor | None = None) -> None:
+    """Refuse a time that is not an integer in [0, T): an int (or 0-d integer tensor) shared by all frames,
+    or a (B,) integer tensor, one per frame (B = ``num_frames`` when given, else at least every frame of
+    ``edge_batch``). Negative t would silently index from the end, float t be truncated."""
+    fix = f"pass an int or a (B,) long tensor of times in 0..{num_train_steps - 1}"
+    if isinstance(t, torch.Tensor):
+        if t.is_floating_point() or t.is_complex() or t.dtype == torch.bool:
+            raise DisposeInputError(f"t must hold integer times, got a {t.dtype} tensor", field="t", fix=fix)
+        if t.dim() > 1:
+            raise ShapeError(f"t must be an int or a (B,) tensor, got shape {tuple(t.shape)}", field="t", fix=fix)
+        if t.dim() == 1:
+            if num_frames is not None and t.shape[0] != num_frames:
+                raise ShapeError(f"t has {t.shape[0]} times for {num_frames} frames", field="t",
+                                 fix="one time per frame")
+            if edge_batch is not None and edge_batch.numel() and t.shape[0] <= int(edge_batch.max()):
+                raise ShapeError(f"t has {t.shape[0]} times but the edges lie in {int(edge_batch.max()) + 1} frames",
+                                 field="t", fix="one time per frame")
+        low, high = (int(t.min()), int(t.max())) if t.numel() else (0, 0)
+    elif _is_integer(t):
+        low = high = int(t)
+    else:
+        raise DisposeInputError(f"t must be an integer time, got {t!r}", field="t", fix=fix)
+    if low < 0 or high >= num_train_steps:
+        raise DisposeInputError(f"t must lie in 0..{num_train_steps - 1}, got {low if low < 0 else high}",
+                                field="t", fix=fix)
+
+
 def q_sample(u0: torch.Tensor, t: int | torch.Tensor, noise: torch.Tensor, edge_batch: torch.Tensor,
-             cfg: DiffusionConfig = DiffusionConfig()) -> torch.Tensor:
+             cfg: DiffusionConfig = DiffusionConfig(), *, num_frames: int | None = None) -> torch.Tensor:
     """One-shot forward noising u_t = sqrt(ab_t) u0 + sqrt(1 - ab_t) noise, (E,).
 
     Args:
         u0: (E,) clean log-masses. noise: (E,) standard normal.
-        t: an int or (B,) long, one time per frame. edge_batch: (E,) frame of each edge.
+        t: an int or (B,) integer tensor, one time per frame, in 0..T-1. edge_batch: (E,) frame of each edge.
+        num_frames: B, to check the length of a (B,) ``t`` (else it must cover every frame of ``edge_batch``).
     """
+    E = edge_batch.shape[0]
+    check_edge_vector(u0, E, "u0")
+    check_edge_vector(noise, E, "noise")
+    check_timesteps(t, cfg.num_train_steps, num_frames, edge_batch)
     ab = _per_edge(cosine_alpha_bar(cfg.num_train_steps, cfg.schedule_s, cfg.alpha_bar_min), t, edge_batch)
     return ab.sqrt() * u0.to(torch.float64) + (1 - ab).sqrt() * noise.to(torch.float64)
 
@@ -182,10 +290,13 @@ def sample_train_timesteps(num_frames: int, cfg: DiffusionConfig = DiffusionConf
 def corrupt(u0: torch.Tensor, t: int | torch.Tensor, support: EdgeSupport, cfg: DiffusionConfig = DiffusionConfig(),
             sinkhorn_cfg: SinkhornConfig = SinkhornConfig(), noise: torch.Tensor | None = None,
             generator: torch.Generator | None = None) -> torch.Tensor:
-    """Training corruption: x_t = exp(Pi_S(q_sample(u0, t))) (E,) float64, ``num_iters_step`` sweeps."""
+    """Training corruption: x_t = exp(Pi_S(q_sample(u0, t))) (E,) float64, ``num_iters_step`` sweeps.
+
+    ``u0`` (E,) and ``noise`` (E,) (drawn from ``generator`` when None); ``t`` as :func:`q_sample`, one per frame."""
+    check_edge_vector(u0, support.num_edges, "u0")
     if noise is None:
         noise = torch.randn(u0.shape, generator=generator, dtype=torch.float64, device=u0.device)
-    u_t = q_sample(u0, t, noise, support.edge_batch, cfg)
+    u_t = q_sample(u0, t, noise, support.edge_batch, cfg, num_frames=support.num_frames)
     return step_projection(support, sinkhorn_cfg)(u_t).exp()
 
 
@@ -197,10 +308,12 @@ def ddim_update(u: torch.Tensor, u_hat: torch.Tensor, alpha_bar_t: torch.Tensor,
     ``eps_hat = (u - sqrt(ab_t) u_hat) / sqrt(1 - ab_t)`` (ab_t floored at ``alpha_bar_floor``),
     ``sigma = eta sqrt((1 - ab_next) / (1 - ab_t) (1 - ab_t / ab_next))`` and
     ``mean = sqrt(ab_next) u_hat + sqrt(1 - ab_next - sigma^2) eps_hat``; eta = 0 is deterministic.
+    Both ``1 - ab_t`` are floored at ``alpha_bar_floor`` (so ab_t = ab_next = 1 gives sigma = 0, not 0 / 0).
     """
     ab_t = alpha_bar_t.clamp(min=alpha_bar_floor)
-    eps_hat = (u - ab_t.sqrt() * u_hat) / (1 - ab_t).clamp(min=alpha_bar_floor).sqrt()
-    sigma = eta * ((1 - alpha_bar_next) / (1 - ab_t) * (1 - ab_t / alpha_bar_next)).clamp(min=0).sqrt()
+    one_minus = (1 - ab_t).clamp(min=alpha_bar_floor)
+    eps_hat = (u - ab_t.sqrt() * u_hat) / one_minus.sqrt()
+    sigma = eta * ((1 - alpha_bar_next) / one_minus * (1 - ab_t / alpha_bar_next)).clamp(min=0).sqrt()
     return alpha_bar_next.sqrt() * u_hat + (1 - alpha_bar_next - sigma ** 2).clamp(min=0).sqrt() * eps_hat, sigma
 
 
@@ -273,6 +386,11 @@ def diffusion_loss(pred_u0_raw: torch.Tensor, x0: torch.Tensor, u0: torch.Tensor
         release: x_loss = 0.5 MSE(exp(Pi(u_hat)), x0), u_loss = 0.25 MSE(embed(Pi(u_hat)), u0);
         paper: x_loss = 0, u_loss = MSE(u_hat, u0) on the raw (clipped) prediction.
     """
+    if not isinstance(pred_u0_raw, torch.Tensor) or pred_u0_raw.dim() != 1:
+        raise ShapeError(f"pred_u0_raw must be an (E,) tensor, got {_shape_of(pred_u0_raw)}", field="pred_u0_raw",
+                         fix="one raw log-mass per hyperedge")
+    check_edge_vector(x0, pred_u0_raw.shape[0], "x0")
+    check_edge_vector(u0, pred_u0_raw.shape[0], "u0")
     u_hat = pred_u0_raw.clamp(-cfg.clip, cfg.clip)
     count = max(int(u_hat.numel()), 1)  # an empty batch gives a zero loss, not NaN
     if cfg.loss_mode == "paper":
@@ -284,3 +402,7 @@ def diffusion_loss(pred_u0_raw: torch.Tensor, x0: torch.Tensor, u0: torch.Tensor
         u_loss = cfg.u_loss_weight * ((embed(log_x, cfg) - u0.to(log_x.dtype)) ** 2).sum() / count
     total = (x_loss + u_loss).to(pred_u0_raw.dtype)
     return total, {"x_loss": x_loss.detach(), "u_loss": u_loss.detach()}
+
+
+def _shape_of(x: object) -> object:
+    return tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__

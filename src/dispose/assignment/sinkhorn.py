@@ -28,7 +28,8 @@ their mass goes to the dustbin (the release's rule, applied in both modes). Edge
 of such a frame that touch a real node get the finite log-score ``LOG_ZERO``
 in the output (so exp() is exactly 0 and no Inf appears), with zero gradient.
 
-Numerics: float64 by default; finite inputs are clamped to +-``SCORE_LIMIT``; the
+Numerics: float64 by default; finite inputs are clamped to +-``SCORE_LIMIT`` and
+``|dustbin_prior|`` is at most ``DUSTBIN_PRIOR_LIMIT``; the
 grouped log-sum-exp uses a detached per-group max shift and clamps the summed
 exponentials at >= ``SUM_FLOOR`` before the log, so for finite inputs neither the
 output nor its gradient is ever NaN or Inf.
@@ -83,6 +84,10 @@ MIN_NONEMPTY_VIEWS = 2
 # Finite input log-scores are clamped to +-SCORE_LIMIT (exp is 0 or overflows far earlier),
 # so that sums of scores and updates can never overflow to +-inf.
 SCORE_LIMIT = 1.0e6
+# ours: |dustbin_prior| is bounded like the scores: the prior is added after the clamp (up to V times per
+# edge), and beyond ~1e16 (float64) the numpy, torch and dense sweeps disagree, at 3e38 (float32) or 1e308
+# (float64) it overflows to NaN, at -1e300 (float32) dustbin edges become excluded (-inf) edges.
+DUSTBIN_PRIOR_LIMIT = SCORE_LIMIT
 
 
 @dataclass(frozen=True)
@@ -96,7 +101,8 @@ class SinkhornConfig:
             training prediction, initial state, self-correction, per-step projection
             (release: ``max(1, L // 2) = 2``; paper: 4).
         capacity: padded slot count N of the capacity marginals (release: 10).
-        dustbin_prior: alpha added per dustbin entry (release: configs/task/pose.yaml 0.6607).
+        dustbin_prior: alpha added per dustbin entry (release: configs/task/pose.yaml 0.6607);
+            at most ``DUSTBIN_PRIOR_LIMIT`` in magnitude.
         dustbin_eps_mass: extra dustbin mass eps (release: ``_DUST_EPS_MASS = 1e-3``).
         marginals: ``"capacity"`` (release) or ``"unit"`` (paper Def. 3).
         fallback_edge: append an all-dustbin edge per frame (release: True).
@@ -121,8 +127,9 @@ class SinkhornConfig:
             raise DisposeInputError("iteration counts must be >= 0", field="num_iters", fix="use 4 and 2")
         if self.capacity < 1:
             raise DisposeInputError("capacity must be >= 1", field="capacity", fix="use 10")
-        if not math.isfinite(float(self.dustbin_prior)):
-            raise DisposeInputError(f"dustbin_prior must be finite, got {self.dustbin_prior!r}", field="dustbin_prior",
+        if not (math.isfinite(float(self.dustbin_prior)) and abs(self.dustbin_prior) <= DUSTBIN_PRIOR_LIMIT):
+            raise DisposeInputError(f"dustbin_prior must be finite with |dustbin_prior| <= {DUSTBIN_PRIOR_LIMIT:g}, "
+                                    f"got {self.dustbin_prior!r}", field="dustbin_prior",
                                     fix="use the release's 0.6607 (or 0 for none)")
         if not (math.isfinite(float(self.dustbin_eps_mass)) and self.dustbin_eps_mass >= 0):
             raise DisposeInputError(f"dustbin_eps_mass must be finite and >= 0, got {self.dustbin_eps_mass!r}",
@@ -357,13 +364,22 @@ def group_logsumexp(x: torch.Tensor, index: torch.Tensor, num_groups: int,
     ``log(SUM_FLOOR)`` instead of ``-inf``. ``_buffers`` = (a -inf and a zero (num_groups,)
     tensor), reused across calls (they are not modified).
     """
+    log_sum, m = group_shifted_log_sums(x, index, num_groups, _buffers)
+    return log_sum + m
+
+
+def group_shifted_log_sums(x: torch.Tensor, index: torch.Tensor, num_groups: int,
+                           _buffers: tuple[torch.Tensor, torch.Tensor] | None = None
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`group_logsumexp` in two parts, (num_groups,) each: ``log(max(sum exp(x - m), SUM_FLOOR))``
+    and the detached finite per-group max shift ``m`` (0 for empty or all ``-inf`` groups)."""
     if _buffers is None:
         _buffers = (torch.full((num_groups,), -math.inf, dtype=x.dtype, device=x.device),
                     torch.zeros(num_groups, dtype=x.dtype, device=x.device))
     neg_inf, zeros = _buffers
     m = neg_inf.scatter_reduce(0, index, x.detach(), reduce="amax", include_self=True).nan_to_num_(neginf=0.0)
     s = zeros.scatter_add(0, index, torch.exp(x - m.index_select(0, index)))
-    return torch.log(s.clamp(min=SUM_FLOOR)) + m
+    return torch.log(s.clamp(min=SUM_FLOOR)), m
 
 
 def run_sinkhorn(plan: SinkhornPlan, log_scores: torch.Tensor, num_iters: int,
@@ -416,12 +432,29 @@ def log_domain_sweeps(plan: SinkhornPlan, u: torch.Tensor, num_iters: int) -> to
     target, mask = plan.target.to(dtype).unbind(0), plan.mask.to(dtype).unbind(0)  # V x (G,)
     buffers = (torch.full((plan.num_groups,), -math.inf, dtype=dtype, device=u.device),
                torch.zeros(plan.num_groups, dtype=dtype, device=u.device))
+    if dtype != torch.float64:
+        return _shifted_log_domain_sweeps(plan, u, num_iters, target, mask, buffers)
     for _ in range(num_iters):
         for v, g in enumerate(plan.groups):
             # (G,) target - marginal where enforced, else 0 (target is 0 there); always finite
             lse = group_logsumexp(u, g, plan.num_groups, buffers)
             delta = torch.addcmul(target[v], lse, mask[v], value=-1.0)
             u = u + delta.index_select(0, g)
+    return u
+
+
+def _shifted_log_domain_sweeps(plan: SinkhornPlan, u: torch.Tensor, num_iters: int, target: Sequence[torch.Tensor],
+                               mask: Sequence[torch.Tensor], buffers: tuple[torch.Tensor, torch.Tensor]
+                               ) -> torch.Tensor:
+    """The sweeps of :func:`log_domain_sweeps` as the host sweep computes them: ``u = (u - m) + (target - log s)``
+    on enforced groups, without forming ``log s + m``. The same map and gradient; used in float32, where
+    rounding ``log s + m`` near the +-``SCORE_LIMIT`` clamp (ulp(1e6) = 0.06) cost ~0.6 % of a node's mass.
+    (float64 keeps :func:`log_domain_sweeps`' order of operations, so its values stay bit-identical.)"""
+    for _ in range(num_iters):
+        for v, g in enumerate(plan.groups):
+            log_sum, shift = group_shifted_log_sums(u, g, plan.num_groups, buffers)
+            rest = torch.addcmul(target[v], log_sum, mask[v], value=-1.0)  # (G,) target - log s if enforced, else 0
+            u = (u - (shift * mask[v]).index_select(0, g)) + rest.index_select(0, g)
     return u
 
 

@@ -265,7 +265,7 @@ def exp_domain_projection(tab: ExpTables, log_scores: torch.Tensor, num_iters: i
         return None
     if allow_numpy and tab.device.type == "cpu" and dtype == torch.float64 and log_scores.device.type == "cpu":
         u0 = tab.bias.copy()
-        u0[:E] += log_scores.detach().numpy()
+        u0[:E] += log_scores.detach().to(torch.float64).numpy()  # bfloat16 has no numpy dtype; exact upcast
         log_max0 = float(u0.max())
         if not _start_is_safe(log_max0, dtype, E_all):
             return None
