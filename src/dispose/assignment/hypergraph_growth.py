@@ -135,6 +135,17 @@ def tuple_order(T: np.ndarray) -> np.ndarray:
     return np.lexsort(words[::-1])
 
 
+_BYTE_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], dtype=np.int64)  # set bits of each byte
+
+
+def popcount(x: np.ndarray) -> np.ndarray:
+    """Set bits of each element of an (N,) int64 array of non-negative bit masks, (N,) int64
+    (``np.bitwise_count`` from numpy 2.0 on; a byte table on numpy 1.x)."""
+    if hasattr(np, "bitwise_count"):
+        return np.bitwise_count(x).astype(np.int64)
+    return _BYTE_POPCOUNT[np.ascontiguousarray(x, dtype=np.int64).view(np.uint8).reshape(-1, 8)].sum(1)
+
+
 def _children(col: np.ndarray, bits: bool, width: int) -> tuple[np.ndarray, np.ndarray]:
     """(parent row, node index) of every allowed extension, from the rows' accumulated masks of one view."""
     ok = ((col[:, None] >> np.arange(width, dtype=np.int64)) & 1).astype(bool) if bits else col
@@ -168,7 +179,7 @@ def grow_exact(tables: CompatTables, layout: NodeLayout, frames: np.ndarray, max
     failed = np.zeros(B, dtype=bool)
     for v in range(1, V):
         cols = [acc[:, v - col0] for _, _, acc, col0 in blocks]
-        per_row = [np.bitwise_count(c) if bits else c.sum(1) for c in cols]  # children of each tuple
+        per_row = [popcount(c) if bits else c.sum(1) for c in cols]  # children of each tuple
         rows = rows + sum(np.bincount(b[1], weights=n, minlength=B) for b, n in zip(blocks, per_row)).astype(np.int64)
         over = rows > max_edges
         if over.any():  # the frames that would not fit drop out before their children are written
