@@ -490,3 +490,17 @@ def test_the_package_imports_without_fcntl_and_locks_with_msvcrt(tmp_path, monke
     with pytest.raises(DisposeInputError, match="busy"):
         lock_folder(tmp_path, "busy", "--out", "wait for it")
     unlock(fd)
+
+
+@pytest.mark.parametrize("windows", [False, True])
+def test_unlock_and_remove_releases_and_deletes_the_lock(tmp_path, monkeypatch, windows):
+    """Windows cannot delete an open file: there the lock is released before its file is deleted."""
+    import dispose.fileio as fileio
+    from dispose.fileio import LOCK_FILE, lock_folder, unlock_and_remove
+    fd = lock_folder(tmp_path, "busy", "--out", "wait")
+    monkeypatch.setattr(fileio, "WINDOWS", windows)
+    unlock_and_remove(tmp_path, fd)
+    assert not (tmp_path / LOCK_FILE).exists()
+    with pytest.raises(OSError):
+        os.fstat(fd)  # closed
+    unlock_and_remove(tmp_path, None)  # nothing held, nothing there: no error

@@ -44,8 +44,13 @@ def _lock_exclusive_now(fd: int) -> None:
         raise
 
 
+WINDOWS = os.name == "nt"
+# os.fsync needs a descriptor open for writing on Windows (EBADF otherwise); POSIX flushes through a read-only one
+FSYNC_OPEN_FLAGS = os.O_RDWR if WINDOWS else os.O_RDONLY
+
+
 def _fsync_file(path: str) -> None:
-    fd = os.open(path, os.O_RDONLY)
+    fd = os.open(path, FSYNC_OPEN_FLAGS)
     try:
         os.fsync(fd)
     finally:
@@ -152,6 +157,19 @@ def unlock(fd: int | None) -> None:
     """Release a lock of :func:`lock_folder` (None: nothing to release)."""
     if fd is not None:
         os.close(fd)
+
+
+def unlock_and_remove(folder: str | Path, fd: int | None) -> None:
+    """Release the lock of :func:`lock_folder` and delete the ``lock`` file. On POSIX the file goes while the
+    lock is still held (no other run can take it in between); Windows cannot delete an open file, so
+    there the lock is released first."""
+    path = Path(folder) / LOCK_FILE
+    if WINDOWS:
+        unlock(fd)
+        path.unlink(missing_ok=True)
+    else:
+        path.unlink(missing_ok=True)
+        unlock(fd)
 
 
 # the random part tempfile gives the names of atomic_write's files and save_checkpoint's folders

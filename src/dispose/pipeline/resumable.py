@@ -35,7 +35,7 @@ from dispose.configio import changed_keys
 from dispose.data.frames import Frame
 from dispose.errors import DisposeInputError
 from dispose.fileio import (LOCK_FILE, atomic_write_text, changed_files, lock_folder, read_json,
-                            remove_stale_temporaries, unlock)
+                            remove_stale_temporaries, unlock, unlock_and_remove)
 from dispose.pipeline.output import (FramePrediction, entry_with_tracks, frame_entry, frames_from_entries,
                                      write_prediction_entries)
 from dispose.solvers.pseudo_label_format import MAX_LISTED, NOT_RECORDED, short_repr
@@ -189,8 +189,8 @@ class ResumableRun:
         others = sorted(p.name for p in self.folder.iterdir() if p.name != LOCK_FILE)
         if keep_lock or others:
             return others
-        (self.folder / LOCK_FILE).unlink(missing_ok=True)
-        self.close()
+        unlock_and_remove(self.folder, self._lock)
+        self._lock = None
         try:
             self.folder.rmdir()
         except OSError:  # appeared meanwhile, or already gone

@@ -38,7 +38,7 @@ import torch
 
 from dispose.configio import config_to_dict, read_yaml, save_config
 from dispose.errors import DisposeInputError
-from dispose.fileio import atomic_write, atomic_write_text, plain_permissions
+from dispose.fileio import FSYNC_OPEN_FLAGS, atomic_write, atomic_write_text, plain_permissions
 from dispose.training.distributed import unwrap_model
 from dispose.training.seeding import capture_rng_state
 from dispose.weights import apply_weights as load_into
@@ -127,11 +127,13 @@ def decode_state(obj: Any, tensors: Mapping[str, torch.Tensor]) -> Any:
 def _fsync(path: Path) -> None:
     """Flush a file or directory to disk (best effort: some systems cannot open directories)."""
     try:
-        fd = os.open(path, os.O_RDONLY)
+        fd = os.open(path, FSYNC_OPEN_FLAGS if path.is_file() else os.O_RDONLY)
     except OSError:
         return
     try:
         os.fsync(fd)
+    except OSError:  # e.g. a directory where the system cannot flush one
+        pass
     finally:
         os.close(fd)
 
