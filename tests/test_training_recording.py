@@ -341,6 +341,16 @@ def test_train_all_checks_stage2_data_before_stage1(tmp_path):
     assert not (tmp_path / "run" / "stage1" / "checkpoints").exists()
 
 
+def test_train_all_checks_the_pose_bank_before_stage1(tmp_path, monkeypatch):
+    """Synthetic Stage II scenes take Panoptic poses by default: without the data, `train all` says so before
+    Stage I trains (it failed only after it, hours into a default run)."""
+    monkeypatch.setenv("DISPOSE_DATA", str(tmp_path / "nowhere"))
+    with pytest.raises(DisposeInputError, match="no Panoptic ground truth") as e:
+        cli_run(_args(tmp_path, stage="all", steps=1))
+    assert e.value.field == "data.bank_sequences" and "procedural" in e.value.fix
+    assert not (tmp_path / "run" / "stage1" / "checkpoints").exists()
+
+
 def test_init_checks_weights_and_stage_before_any_data(tmp_path):
     from dispose.pipeline.learned import resolve_checkpoint
     from dispose.regression.model import resolve_stage2_weights

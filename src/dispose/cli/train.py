@@ -137,6 +137,16 @@ def check_stage2_data(cfg, frames) -> None:
                                     "data.min_person_joints), or use a recording with more people seen") from None
 
 
+def check_stage2_bank(cfg, frames) -> None:
+    """``train all``: Stage II's synthetic scenes (all of them without a recording, ``synthetic_share`` of them
+    with one) take poses from the Panoptic ground truth unless ``data.pose_source`` is "procedural": the files
+    must be there before Stage I trains (else Stage II failed only after it)."""
+    from dispose.training.stage2 import bank_files
+    synthetic = frames is None or cfg.data.recording.synthetic_share > 0
+    if synthetic and cfg.data.pose_source != "procedural":
+        bank_files(cfg.data)
+
+
 def _run_stage2(args, out: Path, cfg, frames, stage1_run: Path | None = None) -> None:
     """Train Stage II with the run config ``cfg``; ``frames``: its recording's frames (None: synthetic);
     ``stage1_run``: the Stage I that ``train all`` just trained (its roots for ``root_source: stage1``)."""
@@ -176,8 +186,10 @@ def run(args) -> int:
         rec = built["stage1"].data.recording
         built["stage2"] = replace(built["stage2"], data=replace(built["stage2"].data, recording=rec))
     frames = recorded_frames(built)
-    if args.stage == "all" and frames["stage2"] is not None and not has_checkpoints(outs["stage2"]):
-        check_stage2_data(built["stage2"], frames["stage2"])
+    if args.stage == "all" and not has_checkpoints(outs["stage2"]):  # Stage II's data, before Stage I trains
+        check_stage2_bank(built["stage2"], frames["stage2"])
+        if frames["stage2"] is not None:
+            check_stage2_data(built["stage2"], frames["stage2"])
     if "stage1" in outs:
         _run_stage1(args, outs["stage1"], built["stage1"], frames["stage1"])
     if "stage2" in outs:

@@ -278,6 +278,18 @@ def make_sample(frame: Frame, label: PseudoLabelFrame, cfg: Stage2TrainConfig, r
     return Stage2Sample(cams, affines, kp_slots, torch.from_numpy(roots), ok_t, targets, anchors)
 
 
+def bank_files(d: Stage2DataConfig) -> list[Path]:
+    """The Panoptic ground-truth files of the pose bank of ``d`` (``pose_source`` "bank" or "mixed"); none is a
+    :class:`DisposeInputError` naming ``data.bank_sequences`` (``train all`` checks it before Stage I trains)."""
+    root = Path(d.data_root) if d.data_root else default_data_root()
+    paths = sorted(p for s in d.bank_sequences for p in (root / "panoptic" / s).glob(PANOPTIC_GT_GLOB[2:]))
+    if not paths:
+        raise DisposeInputError(f"no Panoptic ground truth for {list(d.bank_sequences)} under {root}",
+                                file=root / "panoptic", field="data.bank_sequences",
+                                fix="set DISPOSE_DATA / data.data_root, or data.pose_source 'procedural'")
+    return paths
+
+
 class PseudoLabelSource:
     """``source(step, rng) -> [Stage2Sample] * batch_size`` from synthetic frames, a recording or given frames.
 
@@ -311,13 +323,7 @@ class PseudoLabelSource:
         if d.pose_source == "procedural":
             return None
         if self._bank is None:
-            root = Path(d.data_root) if d.data_root else default_data_root()
-            paths = sorted(p for s in d.bank_sequences for p in (root / "panoptic" / s).glob(PANOPTIC_GT_GLOB[2:]))
-            if not paths:
-                raise DisposeInputError(f"no Panoptic ground truth for {list(d.bank_sequences)} under {root}",
-                                        file=root / "panoptic", field="data.bank_sequences",
-                                        fix="set DISPOSE_DATA / data.data_root, or data.pose_source 'procedural'")
-            self._bank = PoseBank.from_panoptic_files(paths)
+            self._bank = PoseBank.from_panoptic_files(bank_files(d))
         return self._bank
 
     def synthetic_frame(self, seed: int, num_views: int) -> Frame:
