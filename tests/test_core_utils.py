@@ -504,3 +504,21 @@ def test_unlock_and_remove_releases_and_deletes_the_lock(tmp_path, monkeypatch, 
     with pytest.raises(OSError):
         os.fstat(fd)  # closed
     unlock_and_remove(tmp_path, None)  # nothing held, nothing there: no error
+
+
+def test_default_data_root_looks_above_the_cwd_and_this_checkout(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    import dispose.data.paths as paths
+    monkeypatch.delenv(paths.DATA_ENV_VAR, raising=False)
+    (tmp_path / "shared" / "data").mkdir(parents=True)
+    (tmp_path / "work" / "sub").mkdir(parents=True)
+    monkeypatch.chdir(tmp_path / "work" / "sub")
+    assert paths.default_data_root() == tmp_path / "shared" / "data"
+    monkeypatch.chdir("/")  # not above the cwd: above the checkout, which has pyproject.toml
+    checkout = Path(paths.__file__).resolve().parents[3]
+    assert (checkout / "pyproject.toml").is_file()
+    found = paths.default_data_root()
+    assert found == Path("../shared/data") or checkout.is_relative_to(found.parent.parent)
+    monkeypatch.setenv(paths.DATA_ENV_VAR, str(tmp_path / "elsewhere"))
+    assert paths.default_data_root() == tmp_path / "elsewhere"

@@ -47,7 +47,9 @@ def run(args) -> int:
     if args.method == "oracle":
         out["note"] = ORACLE_NOTE
         print(f"NOTE: {ORACLE_NOTE}")
-    print(f"\n{args.dataset}, {len(frames)} frames, method {args.method} ({timing.ms_per_frame:.1f} ms per frame)")
+    where = f" from {info['data']}" if info.get("data") else ""
+    print(f"\n{args.dataset}{where}, {len(frames)} frames, method {args.method} "
+          f"({timing.ms_per_frame:.1f} ms per frame)")
     found = sum(p.poses.shape[0] for p in preds)
     nothing_right = False  # people were found, but none fits the ground truth
     if args.dataset in ("shelf", "campus"):
