@@ -16,7 +16,8 @@ import pytest
 import dispose
 
 LAYERS = (
-    ("__init__", "errors", "checks", "configio", "fileio", "threads", "nested", "precision", "weights"),
+    ("__init__", "errors", "checks", "configio", "fileio", "threads", "nested", "precision", "weights",
+     "quiet_imports"),
     ("geometry",),
     ("data",),
     ("assignment",),
@@ -109,3 +110,13 @@ def test_compiles_without_warnings(path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         compile(path.read_text(encoding="utf-8"), str(path), "exec")
+
+
+def test_importing_the_package_shows_no_torch_jit_deprecation():
+    """torch_geometric's own torch.jit.script calls warn on import (a FutureWarning on every run with torch 2.14)."""
+    import subprocess
+    import sys
+    code = ("import warnings; warnings.simplefilter('always'); import dispose.regression.blocks, "
+            "dispose.assignment.denoiser_layers, dispose.cli.main")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "torch.jit.script" not in done.stderr, done.stderr

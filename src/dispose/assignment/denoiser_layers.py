@@ -9,10 +9,12 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch_geometric.utils import softmax as segment_softmax
-
 
 from dispose.assignment.hypergraph_layout import HypergraphLayout
+from dispose.quiet_imports import without_torch_jit_deprecation
+
+with without_torch_jit_deprecation():
+    from torch_geometric.utils import softmax as segment_softmax
 
 
 def timestep_embedding(t: torch.Tensor, dim: int, max_period: float) -> torch.Tensor:

@@ -12,9 +12,12 @@ import tempfile
 
 import torch
 from torch import nn
-from torch_geometric.nn import HypergraphConv
 
+from dispose.quiet_imports import without_torch_jit_deprecation
 from dispose.regression.hypergraphs import Incidence
+
+with without_torch_jit_deprecation():
+    from torch_geometric.nn import HypergraphConv
 
 # A logit standing in for "minus infinity" in masked softmaxes (finite, so gradients stay finite).
 MASKED_LOGIT = -1e4
