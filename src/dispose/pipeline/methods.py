@@ -176,7 +176,9 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     still unused adds the people it finds there (:func:`associate_leftovers`, e.g. people hidden below the
     waist), checked and given their left-over detections as above; a person's view that disagrees as
     a whole is dropped and the person re-triangulated, again until every view fits
-    (:func:`drop_outlier_views`), then the detections it freed join the people they match (as above)
+    (:func:`drop_outlier_views`); people that it (or the steps since the first merge) left without a
+    common view whose poses coincide are merged as above and tested again, until neither changes
+    anything; then the detections it freed join the people they match (as above)
     and a person it left with two views is checked as above; a person still of two views whom other cameras
     should see but none detects is removed (:func:`drop_unseen_pairs`); anatomy filter, whose implausible joints are first
     re-triangulated without their worst view; joints seen in one view only are completed
@@ -207,10 +209,16 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     if tri.num_people == 0:
         return FramePrediction.empty(frame_index, len(views))
     before_view_test = assoc
-    while True:  # one view per person per call, until every view fits
+    while True:  # one view per person per call, until every view fits; then the split people merged
         refined = drop_outlier_views(cams, views, assoc, tcfg, tri)
         if refined is assoc:
-            break
+            # the view test (and drop_unused_views after the left-overs) takes views from people: copies of
+            # one person that shared a camera only through a wrong detection there are then without a
+            # common camera, and the merge before did not see them (a 31-camera dome of 20 people: one
+            # person as three people of 5-7 views, 15-35 mm apart); the merged person is tested again
+            refined = merge_split_people(cams, views, assoc, tcfg, tri)
+            if refined is assoc:
+                break
         assoc, tri = step(refined, tri)
     if assoc is not before_view_test:
         if cfg.attach_unassociated:  # the detections the view test freed, to the people they match
