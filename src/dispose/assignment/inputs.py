@@ -69,7 +69,8 @@ def _top_candidates(c: DetectionCandidates, k: int) -> DetectionCandidates:
     if most > k:
         warnings.warn(f"a view has more than {k} root candidates; Stage I keeps the {k} highest-scoring per view "
                       f"(nodes.max_nodes_per_view, the release's K = {k} slots), so people beyond {k} per view are "
-                      "missed there: for crowds use --method compose or mvpose (or drop low-score detections)",
+                      "left to the pipeline's matching of left-over detections (on the 31-camera Panoptic dome it "
+                      "found all of 20 people per frame, docs/results.md); compose and mvpose have no such cap",
                       stacklevel=4)
     parts = []
     for xy, s, p, i in zip(c.xy, c.score, c.pose, c.index):

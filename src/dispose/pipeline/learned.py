@@ -148,10 +148,16 @@ class Stage1Method:
             if self.trained_views is None or V < 2:
                 continue
             lo, hi = self.trained_views
-            if not lo <= V <= hi:
+            train = f"train Stage I on {V}-camera rigs (dispose train stage1 --config with data.views)"
+            if V < lo:
                 warnings.warn(f"the shipped Stage I checkpoint was trained on {lo}-{hi} cameras; with {V} it may "
-                              f"miss people: for this rig use --method mvpose (or mvpose+stage2), or train "
-                              f"Stage I on {V}-camera rigs (dispose train stage1 --config with data.views)",
+                              f"miss people: for this rig use --method mvpose (or mvpose+stage2), or {train}",
+                              stacklevel=3)
+            elif V > hi:  # measured: docs/results.md, "Rigs with more cameras" and the 31-camera dome crowd
+                warnings.warn(f"the shipped Stage I checkpoint was trained on {lo}-{hi} cameras; with {V}, people "
+                              "seen by many of them get only the dominant sub-edges (docs/stage1.md). On synthetic "
+                              "10- and 12-camera rigs and on the 31-camera Panoptic dome it found 97-100 % of the "
+                              f"people (docs/results.md); check the result (predict --figures), or {train}",
                               stacklevel=3)
 
     def __call__(self, frame: Frame) -> FramePrediction:
