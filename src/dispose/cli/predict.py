@@ -1,7 +1,9 @@
 """``dispose predict``: 3D poses for every frame of a user's calibrated data."""
 from __future__ import annotations
 
+import gc
 import sys
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -94,6 +96,20 @@ def _predict(spec: MethodSpec, todo: list, args, run: ResumableRun, total: int):
     return preds, timing
 
 
+@contextmanager
+def _gc_paused():
+    """No cyclic garbage collection inside: reading the detections and writing the predictions make millions of
+    lists and dicts (none of them in a cycle), and a collection every few thousand of them goes over all
+    (a fifth to a third of those steps' time on a 10k-frame recording)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def _in_frame_order(frames: list, preds: list) -> list:
     by_frame = {p.frame: p for p in preds}
     return [by_frame[f.index] for f in frames]
@@ -125,42 +141,50 @@ def run(args) -> int:
     if size_estimated:  # other layouts run with the estimate: the reader's warning says so
         recording_cameras(*reading, quiet_estimate=False)
     span = parse_range(args.frames)
-    frames = load_user_frames(args.detections, cams, layout, min_score=args.min_score, first_frame=args.first_frame,
-                              view_ids=view_ids, index_range=span)
-    if span is not None and not frames:
-        held = load_user_frames(args.detections, cams, layout, first_frame=args.first_frame, view_ids=view_ids)
-        raise no_frames_in_range(args.frames, held, args.detections, layout)
-    note = range_coverage_note(frames, span, args.frames, layout, args.first_frame)
-    if note:
-        print(note)
-    if not any(len(v.poses) for f in frames for v in f.views):  # no frame, or frames of empty views only
-        unfiltered = args.min_score > 0 and any(
-            len(v.poses) for f in load_user_frames(args.detections, cams, layout, first_frame=args.first_frame,
-                                                   view_ids=view_ids, index_range=span) for v in f.views)
-        what = (f"no detection in {args.detections} reaches --min-score {args.min_score:g} (lower it)" if unfiltered
-                else f"{args.detections} holds no detections for any frame")
-        print(f"dispose predict: warning: {what}; the output will be empty", file=sys.stderr)
-    in_files = {f.index for f in frames}  # the frames some file mentions: the checks and figures look at these
-    frames, gaps = with_unmentioned_frames(frames)  # a frame in no file (nobody detected) gets an entry too
-    mentioned = [f for f in frames if f.index in in_files]
-    note = gaps_note(gaps, len(mentioned))
-    if note:
-        print(note)
-    print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
-    warn_rootless(mentioned, args.method)
+    # the saved settings of an interrupted run are checked before the detections are read (they name the
+    # files, not their frames): a refused resume comes at once, not after minutes of reading
     with ResumableRun.open(out, args.method, run_settings(args, cams, view_ids), resume=not args.no_resume,
                            flags=SETTING_FLAGS) as run:
+        print(f"reading the detections of {cams.num_views} cameras from {args.detections} ...", file=sys.stderr,
+              flush=True)
+        with _gc_paused():
+            frames = load_user_frames(args.detections, cams, layout, min_score=args.min_score,
+                                      first_frame=args.first_frame, view_ids=view_ids, index_range=span)
+        if span is not None and not frames:
+            held = load_user_frames(args.detections, cams, layout, first_frame=args.first_frame, view_ids=view_ids)
+            raise no_frames_in_range(args.frames, held, args.detections, layout)
+        note = range_coverage_note(frames, span, args.frames, layout, args.first_frame)
+        if note:
+            print(note)
+        if not any(len(v.poses) for f in frames for v in f.views):  # no frame, or frames of empty views only
+            unfiltered = args.min_score > 0 and any(
+                len(v.poses) for f in load_user_frames(args.detections, cams, layout, first_frame=args.first_frame,
+                                                       view_ids=view_ids, index_range=span) for v in f.views)
+            what = (f"no detection in {args.detections} reaches --min-score {args.min_score:g} (lower it)" if unfiltered
+                    else f"{args.detections} holds no detections for any frame")
+            print(f"dispose predict: warning: {what}; the output will be empty", file=sys.stderr)
+        in_files = {f.index for f in frames}  # the frames some file mentions: the checks and figures look at these
+        frames, gaps = with_unmentioned_frames(frames)  # a frame in no file (nobody detected) gets an entry too
+        mentioned = [f for f in frames if f.index in in_files]
+        note = gaps_note(gaps, len(mentioned))
+        if note:
+            print(note)
+        print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
+        warn_rootless(mentioned, args.method)
         todo = run.todo(frames)
         if len(todo) < len(frames):
             print(f"resuming: {len(frames) - len(todo)} of {len(frames)} frames were saved by an interrupted run "
                   f"({run.folder}); predicting the other {len(todo)} (--no-resume starts over)")
         preds, timing = _predict(spec, todo, args, run, len(frames))
+        print(f"tracking the people of {len(frames)} frames and writing {out} ...", file=sys.stderr, flush=True)
         preds = _in_frame_order(frames, preds + run.saved_predictions(frames, exclude=preds))
         warn_about_result(mentioned, [p for p in preds if p.frame in in_files])
-        # tracked as written (saved frames were read back rounded): a resumed run gets an uninterrupted one's ids
-        tracks = {p.frame: p.track for p in assign_tracks(as_written(preds))}
-        preds = [replace(p, track=tracks[p.frame]) for p in preds]
-        kept = run.finish(out, frames, tracks=tracks, extra_settings={"pipeline_config": config_to_dict(spec.cfg)})
+        with _gc_paused():
+            # tracked as written (saved frames were read back rounded): a resumed run gets an uninterrupted one's ids
+            tracks = {p.frame: p.track for p in assign_tracks(as_written(preds))}
+            preds = [replace(p, track=tracks[p.frame]) for p in preds]
+            kept = run.finish(out, frames, tracks=tracks,
+                              extra_settings={"pipeline_config": config_to_dict(spec.cfg)})
     people = sum(p.poses.shape[0] for p in preds)
     num_tracks = len({int(t) for p in preds for t in p.track})
     speed = f" ({timing.ms_per_frame:.1f} ms per frame)" if todo else ""

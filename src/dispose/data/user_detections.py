@@ -504,7 +504,7 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
     if layout == "coco":
         files = _per_camera_files(directory, cams, ".json", view_ids)
         names = [f.stem for f in files] if files else _file_namings(cams, view_ids)[1]  # reader names the missing
-        per_frame = read_coco_detections(directory, names, min_score=min_score)
+        per_frame = read_coco_detections(directory, names, min_score=min_score, index_range=index_range)
         if files and view_ids is None:
             warn_unused_files(directory, files)
     elif layout == "openpose":

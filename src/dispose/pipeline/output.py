@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field, replace
+from itertools import chain
 from pathlib import Path
 from typing import Sequence
 
@@ -102,25 +103,68 @@ class FramePrediction:
                                completed=None if num_views is None else np.zeros((0, J), bool), detections=none)
 
 
+# x * 10**digits within this of a half (or beyond ROUND_EXACT_LIMIT) is rounded by Python's round itself: there
+# the error of the product could decide it
+ROUND_HALF_MARGIN = 1e-6
+ROUND_EXACT_LIMIT = 1e9  # the product's error stays below 1e9 * 2**-53 ~ 1.1e-7 < ROUND_HALF_MARGIN
+
+
+def _rounded(values, digits: int) -> np.ndarray:
+    """``round(float(x), digits)`` of every value (Python's correctly rounded decimal rounding: the double
+    nearest to the decimal ``x`` rounds to, half to even), as a float64 array, vectorised: where ``x *
+    10**digits`` is clearly off a half, its nearest integer over ``10**digits`` is that double (the division is
+    correctly rounded); the other values (near a half, huge, not finite) go through ``round``."""
+    a = np.asarray(values, dtype=np.float64)
+    scale = 10.0 ** digits
+    t = a * scale
+    out = np.rint(t) / scale
+    with np.errstate(invalid="ignore"):
+        unsure = ~(np.abs(t) < ROUND_EXACT_LIMIT) | ~(np.abs(t - np.floor(t) - 0.5) > ROUND_HALF_MARGIN)
+    if unsure.any():
+        out[unsure] = [round(x, digits) for x in a[unsure].tolist()]
+    return out
+
+
 def _joint_list(poses: np.ndarray, valid: np.ndarray) -> list:
     """(J, 3) mm, (J,) bool -> [[x, y, z] or None] * J."""
-    return [[round(float(c), 2) for c in poses[j]] if valid[j] else None for j in range(len(poses))]
+    return _joint_rows(_rounded(poses, 2).tolist(), np.asarray(valid).tolist())
+
+
+def _joint_rows(rows: list, valid: list) -> list:
+    """:func:`_joint_list` of rows already rounded (lists of floats) and their (J,) flags."""
+    return [row if ok else None for row, ok in zip(rows, valid)]
 
 
 def frame_entry(p: FramePrediction) -> dict:
     """One frame of the file's ``frames`` list (joints that were not triangulated are ``null``)."""
     valid = p.triangulated()
+    num = p.poses.shape[0]
     people = []
-    for i in range(p.poses.shape[0]):
-        person = {"id": i, "score": round(float(p.scores[i]), 5), "joints": _joint_list(p.poses[i], valid[i])}
+    if not num:
+        return {"frame": int(p.frame), "people": people}
+    # the frame's values rounded at once (each person's lists cut from them; no list is shared)
+    joints = _rounded(p.poses, 2).tolist()
+    flags = np.asarray(valid).tolist()
+    scores = _rounded(p.scores[:num], 5).tolist()
+    if p.face is not None:
+        face, face_flags = _rounded(p.face[:num], 2).tolist(), np.asarray(p.face_valid[:num]).tolist()
+    if p.completed is not None:
+        single = p.completed[:num] & ~valid
+        has_single = single.any(1).tolist()
+        single_flags = single.tolist()
+        single_rows = _rounded(p.poses, 2).tolist()  # lists of their own (joints' and completed's apart)
+    detections = np.asarray(p.detections[:num]).tolist() if p.detections is not None else None
+    tracks = np.asarray(p.track[:num]).tolist() if p.track is not None else None
+    for i in range(num):
+        person = {"id": i, "score": scores[i], "joints": _joint_rows(joints[i], flags[i])}
         if p.face is not None:
-            person["face"] = _joint_list(p.face[i], p.face_valid[i])
-        if p.completed is not None and (p.completed[i] & ~valid[i]).any():
-            person["completed"] = _joint_list(p.poses[i], p.completed[i] & ~valid[i])
-        if p.detections is not None:
-            person["detections"] = [int(n) if n >= 0 else None for n in p.detections[i]]
-        if p.track is not None:
-            person["track"] = int(p.track[i])
+            person["face"] = _joint_rows(face[i], face_flags[i])
+        if p.completed is not None and has_single[i]:
+            person["completed"] = _joint_rows(single_rows[i], single_flags[i])
+        if detections is not None:
+            person["detections"] = [int(n) if n >= 0 else None for n in detections[i]]
+        if tracks is not None:
+            person["track"] = int(tracks[i])
         people.append(person)
     return {"frame": int(p.frame), "people": people}
 
@@ -159,7 +203,24 @@ def predictions_document(entries: list[dict], method: str, cameras: Sequence[str
     return doc
 
 
+_NUMBER_TYPES = frozenset({int, float})
+_LIST_TYPE, _THREE = frozenset({list}), frozenset({3})
+
+
 def _read_joints(entries, n: int, path: Path, where: str) -> tuple[np.ndarray, np.ndarray]:
+    if type(entries) is list and len(entries) == n:  # the common case, checked on the whole list at once
+        present = [xyz for xyz in entries if xyz is not None]
+        if _LIST_TYPE.issuperset(map(type, present)) and _THREE.issuperset(map(len, present)) \
+                and _NUMBER_TYPES.issuperset(map(type, chain.from_iterable(present))):
+            try:
+                values = np.array(present, dtype=np.float64).reshape(len(present), 3)
+            except OverflowError:  # an integer beyond float: the check below names it
+                values = None
+            if values is not None and np.isfinite(values).all():
+                valid = np.array([xyz is not None for xyz in entries], dtype=bool)
+                poses = np.zeros((n, 3))
+                poses[valid] = values
+                return poses, valid
     if not isinstance(entries, list) or len(entries) != n:
         raise DisposeInputError(f"{where} must be a list of {n} joints", file=path, field=where,
                                 fix=f"{n} entries, each [x, y, z] or null")

@@ -149,8 +149,10 @@ class Tracker:
             last_pose, last_valid, last_frame, velocity = (np.stack(x) for x in zip(*(self._alive[t] for t in alive)))
             gap = f - last_frame  # (T,)
             moved = last_pose + (velocity * gap[:, None])[:, None, :]  # where each track's motion brings it
-            d = np.minimum(pose_distances(p, v, last_pose, last_valid, cfg.min_common_joints),
-                           pose_distances(p, v, moved, last_valid, cfg.min_common_joints))
+            # to the last poses and to the moved ones in one call (each pair's distance is computed alone)
+            both = pose_distances(p, v, np.concatenate([last_pose, moved]), np.concatenate([last_valid, last_valid]),
+                                  cfg.min_common_joints)
+            d = np.minimum(both[:, :len(alive)], both[:, len(alive):])
             allowed = d < (cfg.max_step_mm + cfg.gap_step_mm * (gap - 1))[None]
             levels = np.unique(gap) if cfg.recent_first else [None]
             for level in levels:  # the tracks seen most recently first
