@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
+import numpy as np
+
 from dispose.errors import DisposeInputError, ShapeError
 
 
@@ -65,6 +67,20 @@ def first_text_or_bool(value: Any) -> tuple[int, Any] | None:
         else:
             position += 1
     return None
+
+
+def number_array(raw: Any, file: Any, field: str, fix: str) -> np.ndarray:
+    """A file's list of numbers (nested lists allowed) as a flat float64 array; a quoted number or a boolean
+    (:func:`first_text_or_bool`), or anything numpy cannot read as numbers, is a :class:`DisposeInputError`
+    naming ``file`` and ``field``, with ``fix``."""
+    odd = first_text_or_bool(raw) if isinstance(raw, list) else None
+    if odd is not None:  # numpy would read "12.5" as a number: a quoted value in a number field is refused
+        raise DisposeInputError(f"keypoint value {odd[0]} is {odd[1]!r:.20}, not a number", file=file, field=field,
+                                fix=f"{fix} (unquoted)")
+    try:
+        return np.asarray(raw, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise DisposeInputError("keypoints are not numbers", file=file, field=field, fix=fix) from None
 
 
 def check_equal_fields(name_a: str, value_a: Any, name_b: str, value_b: Any, fix: str) -> None:

@@ -21,7 +21,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from dispose.checks import first_text_or_bool
+from dispose.checks import number_array
 from dispose.data.frames import ViewDetections
 from dispose.data.skeletons import COCO17, to_face5, to_panoptic15
 from dispose.errors import DisposeInputError
@@ -187,16 +187,7 @@ def _entries_one_by_one(entries: list, path: Path, min_score: float) -> tuple[_C
             counts.other_category += 1
             continue
         frame = _frame_index(entry["image_id"], path, n)
-        raw = entry["keypoints"]
-        odd = first_text_or_bool(raw) if isinstance(raw, list) else None
-        if odd is not None:  # numpy would read "12.5" as a number: as image_id, a quoted value is refused
-            raise DisposeInputError(f"keypoint value {odd[0]} is {odd[1]!r:.20}, not a number", file=path,
-                                    field=f"[{n}].keypoints", fix="write 51 numbers x, y, score (unquoted)")
-        try:
-            kps = np.asarray(raw, dtype=np.float64).ravel()
-        except (TypeError, ValueError):
-            raise DisposeInputError("keypoints are not numbers", file=path, field=f"[{n}].keypoints",
-                                    fix="write 51 numbers x, y, score") from None
+        kps = number_array(entry["keypoints"], path, f"[{n}].keypoints", "write 51 numbers x, y, score")
         if kps.size != KEYPOINT_LENGTH:
             raise DisposeInputError(f"expected {KEYPOINT_LENGTH} numbers (17 x (x, y, score)), got {kps.size}",
                                     file=path, field=f"[{n}].keypoints", fix="write COCO-17 keypoints")

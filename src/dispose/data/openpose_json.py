@@ -24,7 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
-from dispose.checks import first_text_or_bool
+from dispose.checks import number_array
 from dispose.data.frames import ViewDetections
 from dispose.data.skeletons import BODY25, COCO17, to_face5, to_panoptic15
 from dispose.errors import DisposeInputError
@@ -75,16 +75,7 @@ def _person_keypoints(person, path: Path, n: int) -> tuple[np.ndarray, str]:
     if key is None:
         raise DisposeInputError(f"person without pose_keypoints_2d (it has {sorted(person)[:6]})", file=path,
                                 field=f"people[{n}]", fix="run OpenPose with its body model (not --body 0)")
-    raw = person[key]
-    odd = first_text_or_bool(raw) if isinstance(raw, list) else None
-    if odd is not None:
-        raise DisposeInputError(f"keypoint value {odd[0]} is {odd[1]!r:.20}, not a number", file=path,
-                                field=f"people[{n}].{key}", fix="write numbers x, y, confidence (unquoted)")
-    try:
-        kps = np.asarray(raw, dtype=np.float64).ravel()
-    except (TypeError, ValueError):
-        raise DisposeInputError("keypoints are not numbers", file=path, field=f"people[{n}].{key}",
-                                fix="write numbers x, y, confidence") from None
+    kps = number_array(person[key], path, f"people[{n}].{key}", "write numbers x, y, confidence")
     model = MODELS.get(kps.size)
     if model is None:
         raise DisposeInputError(f"{kps.size} keypoint numbers: neither BODY_25 (75) nor COCO-18 (54)", file=path,
