@@ -28,6 +28,7 @@ def test_time_call_and_memory():
     assert peak_rss_mib() > 10
 
 
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/status"), reason="reads Linux's /proc")
 def test_peak_memory_units_and_platforms_without_resource(monkeypatch):
     import subprocess
     import sys

@@ -515,10 +515,17 @@ def test_default_data_root_looks_above_the_cwd_and_this_checkout(tmp_path, monke
     (tmp_path / "work" / "sub").mkdir(parents=True)
     monkeypatch.chdir(tmp_path / "work" / "sub")
     assert paths.default_data_root() == tmp_path / "shared" / "data"
-    monkeypatch.chdir("/")  # not above the cwd: above the checkout, which has pyproject.toml
-    checkout = Path(paths.__file__).resolve().parents[3]
-    assert (checkout / "pyproject.toml").is_file()
-    found = paths.default_data_root()
-    assert found == Path("../shared/data") or checkout.is_relative_to(found.parent.parent)
+    # an installed package (no pyproject.toml three folders up): nothing above it counts, only the cwd
+    site = tmp_path / "venv" / "lib" / "python3" / "site-packages" / "dispose" / "data"
+    site.mkdir(parents=True)
+    (tmp_path / "venv" / "shared" / "data").mkdir(parents=True)  # an unrelated shared/data above site-packages
+    monkeypatch.setattr(paths, "__file__", str(site / "paths.py"))
+    monkeypatch.chdir("/")
+    assert paths.default_data_root() == Path("../shared/data")
+    checkout = tmp_path / "repo" / "src" / "dispose" / "data"  # a source checkout: above it counts
+    checkout.mkdir(parents=True)
+    (tmp_path / "repo" / "pyproject.toml").write_text("")
+    monkeypatch.setattr(paths, "__file__", str(checkout / "paths.py"))
+    assert paths.default_data_root() == tmp_path / "shared" / "data"
     monkeypatch.setenv(paths.DATA_ENV_VAR, str(tmp_path / "elsewhere"))
     assert paths.default_data_root() == tmp_path / "elsewhere"

@@ -54,6 +54,7 @@ def test_min_score_and_categories(tmp_path):
     ("a string", "entry is a str, not an object"),
     ({"image_id": 0, "keypoints": [1.0] * 50 + ["12.5"], "score": 1.0}, "keypoint value 50 is '12.5', not a number"),
     ({"image_id": 0, "keypoints": [1.0] * 50 + [True], "score": 1.0}, "keypoint value 50 is True"),
+    ({"image_id": 0, "keypoints": [1.0] * 50 + [10 ** 400], "score": 1.0}, "keypoints are not numbers"),  # overflow
 ])
 def test_malformed_entries(tmp_path, entry, match):
     (tmp_path / "0.json").write_text(json.dumps([entry]))

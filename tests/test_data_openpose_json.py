@@ -157,3 +157,42 @@ def test_missing_and_extra_camera_folders(tmp_path):
     (tmp_path / "2.json").write_text("[]")
     with pytest.raises(DisposeInputError, match="which detector's"):
         load_user_frames(tmp_path, cams)
+
+
+def test_a_renamed_frame_file_changes_the_fingerprint_and_other_json_is_ignored(shelf_openpose, tmp_path):
+    shelf, root = shelf_openpose
+    from dispose.data.calibration import load_calibration
+    cams = load_calibration(shelf / "calibration_shelf.json", image_size=SHELF_SIZE)
+    dets = tmp_path / "dets"
+    shutil.copytree(root / "dets", dets)
+    (dets / "0" / "meta.json").write_text('{"camera": 0}')  # not a frame file: not read, not counted
+    assert [f.index for f in load_user_frames(dets, cams)] == list(SHELF_FRAMES)
+    before = detection_file_stats(dets, cams)
+    import os
+    import time
+    time.sleep(0.01)
+    src = dets / "1" / "shelf_000000000305_keypoints.json"
+    st = src.stat()
+    src.rename(dets / "1" / "shelf_000000000306_keypoints.json")  # same size and file time, another frame
+    os.utime(dets / "1" / "shelf_000000000306_keypoints.json", ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert detection_file_stats(dets, cams) != before
+
+
+def test_a_file_as_openpose_writes_it(tmp_path):
+    """OpenPose 1.7's --write_json document (every key it writes; face, hands and 3D empty) is read."""
+    body = [0.0] * 75
+    body[3:6] = [512.25, 300.5, 0.91]  # neck
+    body[24:27] = [515.0, 480.0, 0.88]  # mid-hip
+    doc = {"version": 1.3, "people": [{"person_id": [-1], "pose_keypoints_2d": body, "face_keypoints_2d": [],
+                                       "hand_left_keypoints_2d": [], "hand_right_keypoints_2d": [],
+                                       "pose_keypoints_3d": [], "face_keypoints_3d": [],
+                                       "hand_left_keypoints_3d": [], "hand_right_keypoints_3d": []}]}
+    for cam in ("a", "b"):
+        (tmp_path / cam).mkdir()
+        (tmp_path / cam / "video_000000000007_keypoints.json").write_text(json.dumps(doc, indent=1))
+    frames = read_openpose_folders([tmp_path / "a", tmp_path / "b"])
+    poses = frames[7][0].poses
+    assert poses.shape == (1, 15, 3)
+    np.testing.assert_allclose(poses[0, 0], [512.25, 300.5, 0.91])  # Panoptic-15 neck
+    np.testing.assert_allclose(poses[0, 2], [515.0, 480.0, 0.88])  # mid-hip
+    assert (poses[0, 3:, 2] == 0).all()  # the joints OpenPose left at (0, 0, 0) are missing

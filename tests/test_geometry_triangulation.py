@@ -219,3 +219,11 @@ def test_midpoint_ignores_negative_and_non_finite_weights():
     assert (got[0] - X).abs().max() < 1e-3
     assert (triangulate_midpoint(centers, dirs, torch.tensor([[1.0], [1.0], [float("nan")]],
                                                              dtype=torch.float64))[0] - X).abs().max() < 1e-3
+
+
+def test_tiny_weights_count_as_no_view_in_both_triangulations():
+    cams = _rig()
+    uv = cams.project(torch.tensor([[100.0, 200, 900]], dtype=torch.float64))[0]
+    tiny = torch.full((4, 1), 1e-10, dtype=torch.float64)  # each below MIN_WEIGHT: no view, whatever its share
+    assert not bool(triangulate(cams, uv, tiny).valid[0])
+    assert not bool(triangulate_robust(cams, uv, tiny, 10.0).valid[0])

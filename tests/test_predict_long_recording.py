@@ -189,7 +189,8 @@ def test_frame_entries_and_their_reading_back_are_as_before():
 
 
 @pytest.mark.parametrize("joint, match", [([1.0, True, 2.0], "joint 3 is"), ([1.0, float("nan"), 2.0], "joint 3 is"),
-                                          ([1.0, 2.0], "joint 3 is"), (["1", 2.0, 3.0], "joint 3 is")])
+                                          ([1.0, 2.0], "joint 3 is"), (["1", 2.0, 3.0], "joint 3 is"),
+                                          ([10 ** 400, 2.0, 3.0], "joint 3 is")])
 def test_a_bad_joint_in_a_predictions_file_is_still_named(joint, match):
     entry = _entry_before(_predictions(np.random.default_rng(5), 2)[1])
     entry["people"] = entry["people"][:1] or [{"id": 0, "score": 0.5, "joints": [None] * 15}]

@@ -256,6 +256,23 @@ def test_predict_refuses_to_resume_with_another_method(tmp_path, monkeypatch, ca
     assert doc["method"] == "triangulate" and len(doc["frames"]) == 3
 
 
+def test_no_resume_keeps_the_saved_frames_when_reading_fails(tmp_path, monkeypatch, capsys, save_every_chunk):
+    """--no-resume deletes an interrupted run's frames only once the detections are read: a reading that
+    fails (here a damaged detection file) leaves them for a later resume."""
+    frames = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=5), 3)
+    real_run_spec = predict_cli.run_spec
+    monkeypatch.setattr(predict_cli, "run_spec", run_spec_interrupted_after(real_run_spec, 1))
+    write_coco_folder(tmp_path, frames)
+    assert predict_on_coco_folder(tmp_path, "mvpose") == 130
+    saved = sorted(p.name for p in partial_folder(tmp_path / "poses.json").iterdir())
+    det = tmp_path / "dets" / "ring_01.json"
+    good = det.read_text()
+    det.write_text("[{")
+    assert predict_on_coco_folder(tmp_path, "mvpose", ("--no-resume",)) == 2
+    assert "not valid JSON" in capsys.readouterr().err
+    assert sorted(p.name for p in partial_folder(tmp_path / "poses.json").iterdir()) == saved
+
+
 def test_predict_interrupted_before_any_frame_says_so_and_leaves_nothing(tmp_path, monkeypatch, capsys):
     frames = generate_frames(SceneConfig(num_people=(1, 1), num_views=3, seed=6), 2)
 

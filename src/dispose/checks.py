@@ -79,7 +79,7 @@ def number_array(raw: Any, file: Any, field: str, fix: str) -> np.ndarray:
                                 fix=f"{fix} (unquoted)")
     try:
         return np.asarray(raw, dtype=np.float64).ravel()
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer beyond any float (10**400)
         raise DisposeInputError("keypoints are not numbers", file=file, field=field, fix=fix) from None
 
 

@@ -274,7 +274,7 @@ def root_confidence(edge_score: torch.Tensor, roots: torch.Tensor, node_score: t
         raise DisposeInputError(f"edge_score must have shape ({P},), got {tuple(edge_score.shape)}",
                                 field="edge_score", fix="one score per edge of edges_global")
     _check_finite(edge_score, "edge_score")
-    _, w = _gather_nodes(torch.zeros(node_score.numel(), 2), node_score, edges_global)
+    _, w = _gather_nodes(node_score.new_zeros((node_score.numel(), 2)), node_score, edges_global)
     _check_finite(w, "node_score")
     if heatmap_sampler is not None:
         _check_finite(roots, "roots")

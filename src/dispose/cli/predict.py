@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import gc
 import sys
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -142,9 +142,13 @@ def run(args) -> int:
         recording_cameras(*reading, quiet_estimate=False)
     span = parse_range(args.frames)
     # the saved settings of an interrupted run are checked before the detections are read (they name the
-    # files, not their frames): a refused resume comes at once, not after minutes of reading
-    with ResumableRun.open(out, args.method, run_settings(args, cams, view_ids), resume=not args.no_resume,
-                           flags=SETTING_FLAGS) as run:
+    # files, not their frames): a refused resume comes at once, not after minutes of reading; with --no-resume
+    # the saved frames are deleted only once the detections are read (a failed reading keeps them)
+    with ExitStack() as stack:
+        def open_run() -> ResumableRun:
+            return stack.enter_context(ResumableRun.open(out, args.method, run_settings(args, cams, view_ids),
+                                                         resume=not args.no_resume, flags=SETTING_FLAGS))
+        run = None if args.no_resume else open_run()
         print(f"reading the detections of {cams.num_views} cameras from {args.detections} ...", file=sys.stderr,
               flush=True)
         with _gc_paused():
@@ -171,6 +175,7 @@ def run(args) -> int:
             print(note)
         print(f"{len(frames)} frames, {cams.num_views} cameras ({', '.join(cams.names)}), method {args.method}")
         warn_rootless(mentioned, args.method)
+        run = run or open_run()
         todo = run.todo(frames)
         if len(todo) < len(frames):
             print(f"resuming: {len(frames) - len(todo)} of {len(frames)} frames were saved by an interrupted run "

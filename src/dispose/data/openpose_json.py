@@ -31,6 +31,7 @@ from dispose.errors import DisposeInputError
 from dispose.fileio import read_json
 
 SUFFIX = "_keypoints.json"  # OpenPose names every file <name>_keypoints.json
+FRAME_GLOB = f"*{SUFFIX}"  # a camera folder's frame files (other files there, e.g. a meta.json, are not read)
 KEYPOINT_KEYS = ("pose_keypoints_2d", "pose_keypoints")  # the second: OpenPose 1.0-1.1
 # OpenPose COCO-18 (--model_pose COCO) joint of each COCO-17 joint: nose, l_eye, r_eye, l_ear, r_ear, l/r shoulder,
 # elbow, wrist, hip, knee, ankle (COCO-18 is nose, neck, r_sho, r_elb, r_wri, l_sho, l_elb, l_wri, r_hip, r_knee,
@@ -53,10 +54,10 @@ def frame_number(path: Path) -> int:
 
 
 def camera_frame_files(folder: Path) -> dict[int, Path]:
-    """``{frame index: file}`` of one camera's folder (every ``*.json`` in it); two files of one frame index
+    """``{frame index: file}`` of one camera's folder (every ``*_keypoints.json`` in it); two files of one frame index
     are an error naming both."""
     out: dict[int, Path] = {}
-    for path in sorted(folder.glob("*.json"), key=lambda p: p.name):
+    for path in sorted(folder.glob(FRAME_GLOB), key=lambda p: p.name):
         frame = frame_number(path)
         if frame in out:
             raise DisposeInputError(f"gives frame {frame} as {out[frame].name} does", file=path, field="file name",

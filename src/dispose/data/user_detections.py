@@ -24,7 +24,7 @@ from dispose.checks import check_choice
 from dispose.data.body25 import read_body25
 from dispose.data.coco import read_coco_detections
 from dispose.data.frames import Frame, ViewDetections, index_span
-from dispose.data.openpose_json import SUFFIX as OPENPOSE_SUFFIX
+from dispose.data.openpose_json import FRAME_GLOB as OPENPOSE_FRAME_GLOB
 from dispose.data.openpose_json import read_openpose_folders
 from dispose.data.paf_grouping import PafGroupingConfig, group_body25
 from dispose.data.skeletons import to_face5, to_panoptic15
@@ -60,7 +60,7 @@ def _per_camera_files(directory: Path, cams: Cameras, suffix: str, view_ids: Seq
 
 
 def _holds_json(folder: Path) -> bool:
-    return folder.is_dir() and next(folder.glob("*.json"), None) is not None
+    return folder.is_dir() and next(folder.glob(OPENPOSE_FRAME_GLOB), None) is not None
 
 
 def _per_camera_folders(directory: Path, cams: Cameras, view_ids: Sequence[int] | None = None) -> list[Path] | None:
@@ -105,7 +105,7 @@ def warn_unused_folders(directory: Path, folders: Sequence[Path]) -> None:
     (:func:`warn_unused_files` for the per-camera folder layout)."""
     used = {f.name for f in folders}
     extra = sorted(d.name for d in directory.iterdir() if d.name not in used and d.is_dir()
-                   and next(d.glob(f"*{OPENPOSE_SUFFIX}"), None) is not None)
+                   and next(d.glob(OPENPOSE_FRAME_GLOB), None) is not None)
     if extra:
         warnings.warn(f"{directory}: OpenPose folder(s) {extra[:5]} have no camera in the calibration "
                       f"({len(folders)} cameras): they are not used; check that the calibration is the rig "
@@ -184,7 +184,7 @@ def detection_files(directory: str | Path, cams: Cameras, view_ids: Sequence[int
     if layout == "voxelpose":
         return sorted(directory.glob("pred_*.pkl"))[:1]
     if layout == "openpose":
-        return [f for folder in _per_camera_folders(directory, cams, view_ids) for f in sorted(folder.glob("*.json"))]
+        return [f for folder in _per_camera_folders(directory, cams, view_ids) for f in sorted(folder.glob(OPENPOSE_FRAME_GLOB))]
     return _per_camera_files(directory, cams, ".json" if layout == "coco" else ".txt", view_ids) or []
 
 
@@ -192,16 +192,24 @@ def detection_file_stats(directory: str | Path, cams: Cameras, view_ids: Sequenc
                          full_paths: bool = False) -> list[list]:
     """:func:`~dispose.fileio.file_stats` of the files :func:`detection_files` names, by file name (or full
     path), what runs store to notice later edits. An OpenPose folder (one file per frame, maybe 100k) is
-    summed up in one entry per camera: ``["<folder>/ (<count> files)", total bytes, newest mtime_ns]``."""
+    summed up in one entry per camera: ``["<folder>/ (<count> files)", total bytes, newest mtime_ns of
+    its files and of the folder itself]`` (a file replaced by one of the same size with an older time goes unnoticed)."""
     directory = Path(directory)
     if detect_layout(directory, cams, view_ids) != "openpose":
         files = detection_files(directory, cams, view_ids)
         return file_stats(files, [str(f) if full_paths else f.name for f in files])
     out = []
     for folder in _per_camera_folders(directory, cams, view_ids):
-        stats = [f.stat() for f in folder.glob("*.json")]
+        stats = []
+        for f in folder.glob(OPENPOSE_FRAME_GLOB):
+            try:
+                stats.append(f.stat())
+            except FileNotFoundError:  # deleted meanwhile
+                pass
+        # the folder's own time changes when a file is added, removed or renamed (a renamed frame keeps its size)
+        newest = max([folder.stat().st_mtime_ns] + [st.st_mtime_ns for st in stats])
         out.append([f"{folder if full_paths else folder.name}/ ({len(stats)} files)",
-                    sum(st.st_size for st in stats), max(st.st_mtime_ns for st in stats)])
+                    sum(st.st_size for st in stats), newest])
     return out
 
 

@@ -123,7 +123,8 @@ def undistort_normalized(xy_d: torch.Tensor, dist: torch.Tensor,
     for _ in range(num_iters):
         radial, delta = _radial_tangential(xy, dist)
         # a radial factor of 0 (k1 = -1 at r = 1: no ray maps there) would make 0 / 0: the guard keeps it finite
-        radial = torch.where(radial.abs() < MIN_DENOMINATOR, torch.full_like(radial, MIN_DENOMINATOR), radial)
+        radial = torch.where(radial.abs() < MIN_DENOMINATOR, torch.copysign(torch.full_like(radial, MIN_DENOMINATOR),
+                                                                             radial), radial)
         xy = (xy_d - delta) / radial.unsqueeze(-1)
     converged = max(CONVERGED_RESIDUAL, CONVERGED_EPS_FACTOR * torch.finfo(xy.dtype).eps)
     for _ in range(newton_steps):

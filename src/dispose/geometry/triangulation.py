@@ -24,7 +24,8 @@ MIDPOINT_TIKHONOV = 1e-6
 # A view takes part in a triangulation when its weight exceeds this, and when its share of the point's
 # summed weight does too (weights of 1e300 and 1 are one view).
 MIN_WEIGHT = 1e-8
-# ours: a point is triangulated (``valid``) only when two of its views' rays meet at this angle or more:
+# ours: a point is triangulated (``valid``) only when a used view's ray meets its highest-weight view's ray at
+# this angle or more:
 # coincident cameras, rays from cameras millimetres apart or parallel rays (a point at infinity) fix no
 # depth (1 px of noise at f = 1000 px turns a ray by ~0.057 deg; at 0.1 deg the depth is uncertain by
 # ~60 % per pixel). Real rigs see people at 10 deg and more.
@@ -43,8 +44,8 @@ class TriangulationResult(NamedTuple):
 
     points: (*, 3) world mm (zeros where not ``valid``).
     residual: (*,) smallest singular value of the weighted, normalised DLT system.
-    valid: (*,) True where at least two views had positive weight (above ``MIN_WEIGHT``, also as a share of
-        the point's summed weight) and two of their rays meet at ``MIN_RAY_ANGLE_DEG`` or more.
+    valid: (*,) True where at least two views take part (:func:`used_views`) and one's ray meets the
+        highest-weight view's ray at ``MIN_RAY_ANGLE_DEG`` or more.
     """
 
     points: torch.Tensor
@@ -87,9 +88,9 @@ def triangulate(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor | None = 
     seen = torch.isfinite(xy).all(-1) & (xy.abs() <= MAX_NORMALIZED_COORD).all(-1)
     w = torch.where(torch.isfinite(w) & seen, w, torch.zeros_like(w))
     xy = torch.where(seen[..., None], xy, torch.zeros_like(xy))
+    used = used_views(w)  # (V, P)
     w = w / w.sum(0, keepdim=True).clamp(min=MIN_WEIGHT)
-    used = w > MIN_WEIGHT  # (V, P)
-    valid = (used.sum(0) >= 2) & _rays_meet(cams, xy, used)  # (P,)
+    valid = (used.sum(0) >= 2) & _rays_meet(cams, xy, w, used)  # (P,)
 
     c, s = _normalization(cams)
     t_n = (torch.einsum("vij,j->vi", cams.R, c) + cams.t) / s  # (V, 3)
@@ -115,15 +116,24 @@ def triangulate(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor | None = 
                                valid.reshape(batch))
 
 
-def _rays_meet(cams: Cameras, xy: torch.Tensor, used: torch.Tensor) -> torch.Tensor:
-    """(P,) whether two ``used`` (V, P) views' rays through the undistorted normalised points ``xy`` (V, P, 2)
-    meet at ``MIN_RAY_ANGLE_DEG`` or more (the sine of the angle between their world directions)."""
+def used_views(weights: torch.Tensor) -> torch.Tensor:
+    """(V, *) bool: the views that take part in a point's triangulation, from its (V, *) non-negative weights:
+    above ``MIN_WEIGHT`` and above ``MIN_WEIGHT`` of the point's summed weight (weights 1e300 and 1 are one view)."""
+    share = weights / weights.sum(0, keepdim=True).clamp(min=MIN_WEIGHT)
+    return (weights > MIN_WEIGHT) & (share > MIN_WEIGHT)
+
+
+def _rays_meet(cams: Cameras, xy: torch.Tensor, w: torch.Tensor, used: torch.Tensor) -> torch.Tensor:
+    """(P,) whether a ``used`` (V, P) view's ray through the undistorted normalised point ``xy`` (V, P, 2) meets
+    the ray of the point's highest-weight view (``w``) at ``MIN_RAY_ANGLE_DEG`` or more (the sine of the angle
+    between their world directions); O(V) per point (all pairs cost ~75 % of a 31-camera triangulation)."""
     with torch.no_grad():
         d = torch.cat([xy, torch.ones_like(xy[..., :1])], dim=-1)  # (V, P, 3) camera frame
         d = torch.nn.functional.normalize(torch.einsum("vji,vpj->vpi", cams.R, d), dim=-1)  # world: R^T d
-        sines = torch.linalg.cross(d[:, None], d[None], dim=-1).norm(dim=-1)  # (V, V, P)
-        sines = torch.where(used[:, None] & used[None], sines, torch.zeros_like(sines))
-        return sines.amax((0, 1)) >= math.sin(math.radians(MIN_RAY_ANGLE_DEG))
+        ref = d.gather(0, w.argmax(0)[None, :, None].expand(1, -1, 3))  # (1, P, 3) the highest-weight view's ray
+        sines = torch.linalg.cross(d, ref.expand_as(d), dim=-1).norm(dim=-1)  # (V, P)
+        sines = torch.where(used, sines, torch.zeros_like(sines))
+        return sines.amax(0) >= math.sin(math.radians(MIN_RAY_ANGLE_DEG))
 
 
 class RobustTriangulation(NamedTuple):
@@ -166,7 +176,7 @@ def triangulate_robust(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor, m
     res = triangulate(cams, uv, w)
     for _ in range(max_drops):
         err = reprojection_error(cams, res.points, uv)  # (V, *)
-        active = w > MIN_WEIGHT
+        active = used_views(w)
         err = torch.where(active, err, torch.zeros_like(err))
         worst_err, worst = err.max(dim=0)
         drop = (worst_err > max_error_px) & (active.sum(0) > min_views) & res.valid
@@ -175,7 +185,7 @@ def triangulate_robust(cams: Cameras, uv: torch.Tensor, weights: torch.Tensor, m
         onehot = torch.nn.functional.one_hot(worst, cams.num_views).movedim(-1, 0).bool()
         w = torch.where(onehot & drop.unsqueeze(0), torch.zeros_like(w), w)
         res = triangulate(cams, uv, w)
-    valid = res.valid & ((w > MIN_WEIGHT).sum(0) >= min_views)
+    valid = res.valid & (used_views(w).sum(0) >= min_views)
     return RobustTriangulation(res.points, res.residual, valid, w)
 
 

@@ -229,7 +229,11 @@ def _read_joints(entries, n: int, path: Path, where: str) -> tuple[np.ndarray, n
         if xyz is not None:
             ok = isinstance(xyz, list) and len(xyz) == 3 and all(
                 isinstance(c, (int, float)) and not isinstance(c, bool) for c in xyz)
-            if not ok or not np.isfinite(xyz).all():
+            try:
+                ok = ok and bool(np.isfinite(np.asarray(xyz, dtype=np.float64)).all())
+            except OverflowError:  # an integer beyond any float (10**400)
+                ok = False
+            if not ok:
                 raise DisposeInputError(f"joint {j} is {xyz!r}", file=path, field=f"{where}[{j}]",
                                         fix="each joint is [x, y, z] in mm (finite numbers) or null")
             poses[j] = xyz
