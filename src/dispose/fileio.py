@@ -49,7 +49,21 @@ WINDOWS = os.name == "nt"
 FSYNC_OPEN_FLAGS = os.O_RDWR if WINDOWS else os.O_RDONLY
 
 
-def _fsync_file(path: str) -> None:
+def fsync_path(path: str | Path) -> None:
+    """Flush a file to disk (an error is raised: e.g. a full disk), or a directory's entries (best effort: some
+    systems cannot open or flush directories, Windows among them)."""
+    if os.path.isdir(path):
+        try:
+            fd = os.open(path, os.O_RDONLY)
+        except OSError:
+            return
+        try:
+            os.fsync(fd)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+        return
     fd = os.open(path, FSYNC_OPEN_FLAGS)
     try:
         os.fsync(fd)
@@ -82,7 +96,7 @@ def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
     try:
         write(tmp)
         plain_permissions(tmp)
-        _fsync_file(tmp)
+        fsync_path(tmp)
         os.replace(tmp, path)
     except BaseException as e:
         if os.path.exists(tmp):

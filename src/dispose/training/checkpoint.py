@@ -38,7 +38,7 @@ import torch
 
 from dispose.configio import config_to_dict, read_yaml, save_config
 from dispose.errors import DisposeInputError
-from dispose.fileio import FSYNC_OPEN_FLAGS, atomic_write, atomic_write_text, plain_permissions
+from dispose.fileio import atomic_write, atomic_write_text, fsync_path, plain_permissions
 from dispose.training.distributed import unwrap_model
 from dispose.training.seeding import capture_rng_state
 from dispose.weights import apply_weights as load_into
@@ -124,20 +124,6 @@ def decode_state(obj: Any, tensors: Mapping[str, torch.Tensor]) -> Any:
 
 # ----------------------------------------------------------------------------- writing
 
-def _fsync(path: Path) -> None:
-    """Flush a file or directory to disk (best effort: some systems cannot open directories)."""
-    try:
-        fd = os.open(path, FSYNC_OPEN_FLAGS if path.is_file() else os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # e.g. a directory where the system cannot flush one
-        pass
-    finally:
-        os.close(fd)
-
-
 def checkpoint_name(step: int) -> str:
     """Directory name of the checkpoint after ``step`` optimiser steps, e.g. ``step_00001000``."""
     return f"step_{step:0{STEP_DIGITS}d}"
@@ -190,7 +176,7 @@ def save_checkpoint(directory: str | Path, step: int, model: torch.nn.Module,
             save_config(config, tmp / CONFIG_FILE)
         for f in tmp.iterdir():
             plain_permissions(f)  # safetensors writes owner-only files
-            _fsync(f)
+            fsync_path(f)
         if final.exists():  # re-saving the same step: move the old one aside first
             old = Path(tempfile.mkdtemp(dir=directory, prefix=f".old-{final.name}-"))
             os.replace(final, old / final.name)
@@ -198,7 +184,7 @@ def save_checkpoint(directory: str | Path, step: int, model: torch.nn.Module,
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, final)
-        _fsync(directory)
+        fsync_path(directory)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
