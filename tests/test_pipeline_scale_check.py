@@ -54,8 +54,6 @@ def test_nobody_found_in_a_centimetre_rig_says_so(frames):
 
 
 def test_a_camera_whose_detections_fit_worse_than_the_others_is_named():
-    import warnings
-    from dispose.data.frames import ViewDetections
     from dispose.pipeline.run import misfit_cameras
     frames = generate_frames(SceneConfig(num_people=(2, 3), num_views=5, seed=8), 12)
     shifted = []

@@ -3,6 +3,7 @@ the settings of a resume checked (dispose.pipeline.resumable)."""
 from __future__ import annotations
 
 import json
+import os
 import warnings
 
 import numpy as np
@@ -266,11 +267,16 @@ def test_no_resume_keeps_the_saved_frames_when_reading_fails(tmp_path, monkeypat
     assert predict_on_coco_folder(tmp_path, "mvpose") == 130
     saved = sorted(p.name for p in partial_folder(tmp_path / "poses.json").iterdir())
     det = tmp_path / "dets" / "ring_01.json"
-    good = det.read_text()
+    good, stat = det.read_text(), det.stat()
     det.write_text("[{")
     assert predict_on_coco_folder(tmp_path, "mvpose", ("--no-resume",)) == 2
     assert "not valid JSON" in capsys.readouterr().err
     assert sorted(p.name for p in partial_folder(tmp_path / "poses.json").iterdir()) == saved
+    det.write_text(good)  # the file put back as it was (bytes and time): the kept frames resume
+    os.utime(det, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    monkeypatch.setattr(predict_cli, "run_spec", real_run_spec)
+    assert predict_on_coco_folder(tmp_path, "mvpose") == 0
+    assert "resuming: 1 of 3 frames" in capsys.readouterr().out
 
 
 def test_predict_interrupted_before_any_frame_says_so_and_leaves_nothing(tmp_path, monkeypatch, capsys):

@@ -3,7 +3,7 @@
 Usage: ``python docs/scripts/decode_threshold.py V REL N`` (N frames, seed 0, up to 4 people, 1 thread);
 REL = 0 is the release's absolute threshold. Prints mAP, Recall@500 and MPJPE (docs/results.md, Stage I 4).
 """
-import sys, torch, numpy as np, warnings
+import sys, torch, warnings
 warnings.simplefilter("ignore")
 torch.set_num_threads(1)
 from dataclasses import replace

@@ -29,7 +29,7 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # the z-up check on Panoptic's raw calibration axes
     cams = read_panoptic_calibration(default_data_root() / CALIBRATION)
 frames = generate_frames(SceneConfig(num_people=(people, people), rig="real", seed=3), num_frames, cameras=cams)
-print(f"| method | cameras | people per frame | frames | people found | score | ms/frame |")
+print("| method | cameras | people per frame | frames | people found | score | ms/frame |")
 print("|---|---|---|---|---|---|---|")
 for name in methods:
     method = make_method(name, PipelineConfig())

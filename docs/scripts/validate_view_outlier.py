@@ -1,5 +1,4 @@
 """Check the Shelf-chosen view_outlier_px on non-Shelf data: synthetic (held-out seed) and Panoptic band1+band2 (simulated)."""
-import sys
 from dataclasses import replace
 import torch
 torch.set_num_threads(1)

@@ -294,7 +294,7 @@ class Cameras:
         check_shape(self.image_size, "V 2", dims, "image_size")
         kinds = {name: getattr(self, name).dtype for name in ("K", "R", "t", "dist")}
         if len(set(kinds.values())) > 1 or self.K.dtype not in (torch.float32, torch.float64):
-            raise DisposeInputError(f"Cameras' K, R, t and dist must share one float32 or float64 dtype, got "
+            raise DisposeInputError("Cameras' K, R, t and dist must share one float32 or float64 dtype, got "
                                     + ", ".join(f"{k} {str(v).replace('torch.', '')}" for k, v in kinds.items()),
                                     field="dtype", fix="build cameras with Cameras.create(..., dtype=...), or "
                                                        "convert with cameras.to(dtype=...)")
