@@ -9,8 +9,8 @@ Layout (docs/formats.md)::
             ...
 
 Each file is OpenPose's per-frame document ``{"version": ..., "people": [{"pose_keypoints_2d": [x1, y1,
-c1, ...], ...}, ...]}``; tools that write the same format (AlphaPose ``--format open``, EasyMocap's
-OpenPose export) work too. The frame index is the last run of digits in the file name (OpenPose numbers
+c1, ...], ...}, ...]}``; other tools' files of the same documents and names (``*_keypoints.json``) work too
+(files of other names in a camera's folder are not read). The frame index is the last run of digits in the file name (OpenPose numbers
 the frames of a video with 12 digits; for an image folder the image's own name is used). Keypoints are
 BODY_25 (75 numbers, OpenPose's default model) or COCO-18 (54 numbers, ``--model_pose COCO``), in image
 pixels (OpenPose's default ``--keypoint_scale 0``); a joint at (0, 0) with confidence 0 is missing, as
