@@ -103,6 +103,8 @@ def test_non_finite_joints_are_missing_and_settings_are_checked():
     person[0, 5] = np.inf  # one joint: missing, the person stays
     poses, conf, keep, _ = filter_skeletons(person, np.ones((1, 15)))
     assert keep[0] and conf[0, 5] == 0 and np.isfinite(poses).all()
-    for bad in ({"std_scale": 0.0}, {"sigma_threshold": float("nan")}, {"min_conf": 2.0}):
-        with pytest.raises(DisposeInputError, match="invalid anatomy settings"):
+    for bad in ({"std_scale": 0.0}, {"sigma_threshold": float("nan")}, {"min_conf": 2.0}, {"std_scale": "1"},
+                {"min_visible_joints": 12.5}):
+        with pytest.raises(DisposeInputError) as e:
             AnatomyConfig(**bad)
+        assert e.value.field == next(iter(bad))

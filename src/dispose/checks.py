@@ -13,6 +13,8 @@ different V. A leading ``*`` accepts any number of batch dimensions.
 """
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
@@ -95,3 +97,41 @@ def check_choice(value: Any, allowed: Sequence[Any], field: str, what: str | Non
     if value not in allowed:
         raise DisposeInputError(f"unknown {what or field} {value!r}", field=field, fix=f"use one of {list(allowed)}")
     return value
+
+
+@dataclass(frozen=True)
+class Range:
+    """An interval of valid finite values for :func:`check_real`; None = unbounded, ``*_open`` excludes the bound."""
+
+    low: float | None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+
+    def __contains__(self, x: float) -> bool:
+        return math.isfinite(x) and (self.low is None or x > self.low or (x == self.low and not self.low_open)) \
+            and (self.high is None or x < self.high or (x == self.high and not self.high_open))
+
+    def __str__(self) -> str:
+        lo = "(-inf" if self.low is None else f"{'(' if self.low_open else '['}{self.low:g}"
+        hi = "inf)" if self.high is None else f"{self.high:g}{')' if self.high_open else ']'}"
+        return f"{lo}, {hi}"
+
+
+def is_integer(value: object) -> bool:
+    """An int or numpy integer, not a bool."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def check_integer(value: object, name: str, low: int, high: int | None, fix: str) -> None:
+    """Refuse ``value`` unless it is an integer in [low, high] (``high`` None: no upper bound), naming ``name``."""
+    if not is_integer(value) or value < low or (high is not None and value > high):
+        rng = f">= {low}" if high is None else f"in {low}..{high}"
+        raise DisposeInputError(f"{name} must be an integer {rng}, got {value!r}", field=name, fix=fix)
+
+
+def check_real(value: object, name: str, valid: Range, fix: str) -> None:
+    """Refuse ``value`` unless it is a real number (not a bool) in ``valid``, naming ``name``."""
+    real = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if not (real and value in valid):
+        raise DisposeInputError(f"{name} must be a finite number in {valid}, got {value!r}", field=name, fix=fix)

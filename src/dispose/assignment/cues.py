@@ -16,15 +16,13 @@ more views are strongly favoured. Single-view edges get a fixed prior.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
+from dispose.checks import Range, check_integer, check_real
 from dispose.errors import DisposeInputError
 
-_REAL = (int, float, np.integer, np.floating)  # the types a real-valued setting may have
 
 
 @dataclass(frozen=True)
@@ -36,17 +34,12 @@ class CueConfig:
 
     def __post_init__(self) -> None:
         check_lam(self.lam)
-        value = self.singleton_cue
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, _REAL) or not 0 <= value <= 1:
-            raise DisposeInputError(f"singleton_cue must be a number in [0, 1], got {value!r}", field="singleton_cue",
-                                    fix="use the release's 0.3")
+        check_real(self.singleton_cue, "singleton_cue", Range(0.0, 1.0), "use the release's 0.3")
 
 
 def check_lam(lam: object) -> None:
     """Refuse a decay that is not finite and > 0 (lam < 0 gives cues > 1 up to inf, lam = 0 NaN at d = inf)."""
-    if isinstance(lam, (bool, np.bool_)) or not isinstance(lam, _REAL) or not (math.isfinite(lam) and lam > 0):
-        raise DisposeInputError(f"lam must be a finite number > 0, got {lam!r}", field="lam",
-                                fix="use the release's 0.01 per px^2")
+    check_real(lam, "lam", Range(0.0, low_open=True), "use the release's 0.01 per px^2")
 
 
 def cue_normalizer(m_eff: torch.Tensor, num_views: int) -> torch.Tensor:
@@ -72,9 +65,7 @@ def geometric_cue(d_geom: torch.Tensor, m_eff: torch.Tensor, num_views: int, lam
         DisposeInputError: for a NaN or negative ``d_geom``, or a ``lam`` that is not finite and > 0.
     """
     check_lam(lam)
-    if isinstance(num_views, (bool, np.bool_)) or not isinstance(num_views, (int, np.integer)) or num_views < 1:
-        raise DisposeInputError(f"num_views must be an integer >= 1, got {num_views!r}", field="num_views",
-                                fix="pass the number of cameras of the rig")
+    check_integer(num_views, "num_views", 1, None, "pass the number of cameras of the rig")
     if not bool((d_geom >= 0).all()):  # one vectorised test: False for NaN too
         raise DisposeInputError("d_geom holds a NaN or negative squared error", field="d_geom",
                                 fix="pass mean squared reprojection errors >= 0 (inf for none)")

@@ -18,7 +18,6 @@
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -26,6 +25,7 @@ import numpy as np
 import torch
 
 from dispose.assignment.types import DUSTBIN, Hypergraph
+from dispose.checks import Range, check_integer, check_real
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras, triangulate
 
@@ -51,16 +51,9 @@ class DecodeConfig:
 
     def __post_init__(self) -> None:
         for name in ("matcher_threshold", "relative_threshold"):
-            value = getattr(self, name)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                    or not (math.isfinite(value) and value >= 0):
-                raise DisposeInputError(f"{name} must be a finite number >= 0, got {value!r}", field=name,
-                                        fix=f"use the default {getattr(DecodeConfig, name)}")
+            check_real(getattr(self, name), name, Range(0.0), f"use the default {getattr(DecodeConfig, name)}")
         for name in ("min_real_views", "max_people"):
-            value = getattr(self, name)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise DisposeInputError(f"{name} must be an integer >= 1, got {value!r}", field=name,
-                                        fix=f"use the release's {getattr(DecodeConfig, name)}")
+            check_integer(getattr(self, name), name, 1, None, f"use the release's {getattr(DecodeConfig, name)}")
 
 
 @dataclass(frozen=True)

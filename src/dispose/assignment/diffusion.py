@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from dispose.assignment.sinkhorn import EdgeSupport, SinkhornConfig, SinkhornPlan, build_plan, run_sinkhorn
-from dispose.checks import check_choice
+from dispose.checks import Range, check_choice, check_integer, check_real, is_integer
 from dispose.precision import PRECISIONS
 from dispose.errors import DisposeInputError, ShapeError
 
@@ -71,11 +71,11 @@ class DiffusionConfig:
             check_choice(value, options, name, "value")
         check_schedule(self.num_train_steps, self.schedule_s, self.alpha_bar_min,
                        ("num_train_steps", "schedule_s", "alpha_bar_min"))
-        _check_integer(self.sampling_steps, "sampling_steps", 1, None, "use the release's 10")
-        _check_integer(self.min_train_t, "min_train_t", 0, self.num_train_steps - 1,
+        check_integer(self.sampling_steps, "sampling_steps", 1, None, "use the release's 10")
+        check_integer(self.min_train_t, "min_train_t", 0, self.num_train_steps - 1,
                        f"use the release's 1 (t is drawn from min_train_t..{self.num_train_steps - 1})")
         for name, valid, fix in _REAL_FIELDS:
-            _check_real(getattr(self, name), name, valid, fix)
+            check_real(getattr(self, name), name, valid, fix)
 
     @classmethod
     def paper(cls, eta: float = 1.0) -> "DiffusionConfig":
@@ -83,66 +83,29 @@ class DiffusionConfig:
         return cls(start="gaussian", eta=eta, gt_target="paper", loss_mode="paper")
 
 
-@dataclass(frozen=True)
-class _Range:
-    """An interval of valid finite values; None = unbounded, ``*_open`` excludes the bound."""
-
-    low: float | None
-    high: float | None = None
-    low_open: bool = False
-    high_open: bool = False
-
-    def __contains__(self, x: float) -> bool:
-        return math.isfinite(x) and (self.low is None or x > self.low or (x == self.low and not self.low_open)) \
-            and (self.high is None or x < self.high or (x == self.high and not self.high_open))
-
-    def __str__(self) -> str:
-        lo = "(-inf" if self.low is None else f"{'(' if self.low_open else '['}{self.low:g}"
-        hi = "inf)" if self.high is None else f"{self.high:g}{')' if self.high_open else ']'}"
-        return f"{lo}, {hi}"
-
-
 # ours: the valid ranges of DiffusionConfig's real fields (name, range, fix). clip 0 or log_eps >= 1 make
 # every mass uniform; alpha_bar_floor guards 1 / sqrt(1 - ab_t) (release: 1e-8); gt_logit_scale <= 0 inverts
 # or flattens the GT target
 _REAL_FIELDS = (
-    ("eta", _Range(0.0, 1.0), "use 0 (release, deterministic DDIM) to 1 (paper)"),
-    ("clip", _Range(0.0, low_open=True), "use the release's 30"),
-    ("log_eps", _Range(0.0, 1.0, low_open=True, high_open=True), "use the release's 1e-12"),
-    ("alpha_bar_floor", _Range(0.0, 1.0, low_open=True, high_open=True), "use the release's 1e-8"),
-    ("gt_logit_scale", _Range(0.0, low_open=True), "use the release's 5"),
-    ("x_loss_weight", _Range(0.0), "use the release's 0.5"),
-    ("u_loss_weight", _Range(0.0), "use the release's 0.25"),
+    ("eta", Range(0.0, 1.0), "use 0 (release, deterministic DDIM) to 1 (paper)"),
+    ("clip", Range(0.0, low_open=True), "use the release's 30"),
+    ("log_eps", Range(0.0, 1.0, low_open=True, high_open=True), "use the release's 1e-12"),
+    ("alpha_bar_floor", Range(0.0, 1.0, low_open=True, high_open=True), "use the release's 1e-8"),
+    ("gt_logit_scale", Range(0.0, low_open=True), "use the release's 5"),
+    ("x_loss_weight", Range(0.0), "use the release's 0.5"),
+    ("u_loss_weight", Range(0.0), "use the release's 0.25"),
 )
-_SCHEDULE_S = _Range(0.0)  # ours: s <= -1 gives NaN, s < 0 an alpha_bar above 1 (clamped) for the first steps
-_ALPHA_BAR_MIN = _Range(0.0, 1.0, high_open=True)  # ours: 1 would leave no noise at any step
-
-
-def _is_integer(value: object) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
-
-
-def _check_integer(value: object, name: str, low: int, high: int | None, fix: str) -> None:
-    """Refuse ``value`` unless it is an integer in [low, high] (``high`` None: no upper bound)."""
-    if not _is_integer(value) or value < low or (high is not None and value > high):
-        rng = f">= {low}" if high is None else f"in {low}..{high}"
-        raise DisposeInputError(f"{name} must be an integer {rng}, got {value!r}", field=name, fix=fix)
-
-
-def _check_real(value: object, name: str, valid: _Range, fix: str) -> None:
-    """Refuse ``value`` unless it is a real number (not a bool) in ``valid``."""
-    real = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-    if not (real and value in valid):
-        raise DisposeInputError(f"{name} must be a finite number in {valid}, got {value!r}", field=name, fix=fix)
+_SCHEDULE_S = Range(0.0)  # ours: s <= -1 gives NaN, s < 0 an alpha_bar above 1 (clamped) for the first steps
+_ALPHA_BAR_MIN = Range(0.0, 1.0, high_open=True)  # ours: 1 would leave no noise at any step
 
 
 def check_schedule(T: object, s: object, alpha_bar_min: object,
                    names: tuple[str, str, str] = ("T", "s", "alpha_bar_min")) -> None:
     """Refuse a cosine schedule that is not one: T an integer >= 2 (t / (T - 1) is 0 / 0 at T = 1),
     s finite >= 0 (s <= -1 gives NaN; s < 0 a non-monotone alpha_bar), 0 <= alpha_bar_min < 1."""
-    _check_integer(T, names[0], 2, None, "use the release's 1000 steps")
-    _check_real(s, names[1], _SCHEDULE_S, "use the release's 0.008")
-    _check_real(alpha_bar_min, names[2], _ALPHA_BAR_MIN, "use the release's 1e-4")
+    check_integer(T, names[0], 2, None, "use the release's 1000 steps")
+    check_real(s, names[1], _SCHEDULE_S, "use the release's 0.008")
+    check_real(alpha_bar_min, names[2], _ALPHA_BAR_MIN, "use the release's 1e-4")
 
 
 class GTAssignment(NamedTuple):
@@ -255,7 +218,7 @@ def check_timesteps(t: object, num_train_steps: int, num_frames: int | None = No
                 raise ShapeError(f"t has {t.shape[0]} times but the edges lie in {int(edge_batch.max()) + 1} frames",
                                  field="t", fix="one time per frame")
         low, high = (int(t.min()), int(t.max())) if t.numel() else (0, 0)
-    elif _is_integer(t):
+    elif is_integer(t):
         low = high = int(t)
     else:
         raise DisposeInputError(f"t must be an integer time, got {t!r}", field="t", fix=fix)

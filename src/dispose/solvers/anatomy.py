@@ -26,6 +26,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from dispose.checks import Range, check_integer, check_real
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 
@@ -79,11 +80,12 @@ class AnatomyConfig:
     min_visible_joints: int = 12  # release: min_visible_joints 12 (training keeps such persons)
 
     def __post_init__(self) -> None:
-        if not (self.sigma_threshold > 0 and self.std_scale > 0 and 0 <= self.min_conf <= 1
-                and self.max_implausible_limbs >= 0 and self.min_visible_joints >= 0):
-            raise DisposeInputError(f"invalid anatomy settings {self}", field="AnatomyConfig",
-                                    fix="sigma_threshold > 0, std_scale > 0, 0 <= min_conf <= 1, "
-                                        "max_implausible_limbs >= 0, min_visible_joints >= 0")
+        positive = Range(0.0, low_open=True)
+        check_real(self.sigma_threshold, "sigma_threshold", positive, "use the release's 3.5")
+        check_real(self.std_scale, "std_scale", positive, "use 1 (the table's stds as they are)")
+        check_real(self.min_conf, "min_conf", Range(0.0, 1.0), "use the release's 0.3")
+        check_integer(self.max_implausible_limbs, "max_implausible_limbs", 0, None, "use mvpose's 3")
+        check_integer(self.min_visible_joints, "min_visible_joints", 0, None, "use the release's 12")
 
 
 @dataclass(frozen=True)
