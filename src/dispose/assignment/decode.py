@@ -267,8 +267,7 @@ def root_confidence(edge_score: torch.Tensor, roots: torch.Tensor, node_score: t
         raise DisposeInputError(f"edge_score must have shape ({P},), got {tuple(edge_score.shape)}",
                                 field="edge_score", fix="one score per edge of edges_global")
     _check_finite(edge_score, "edge_score")
-    _, w = _gather_nodes(node_score.new_zeros((node_score.numel(), 2)), node_score, edges_global)
-    _check_finite(w, "node_score")
+    _check_finite(_node_weights(node_score, edges_global), "node_score")
     if heatmap_sampler is not None:
         _check_finite(roots, "roots")
     return _root_confidence(edge_score, roots, node_score, edges_global, cams, heatmap_sampler)
@@ -286,7 +285,7 @@ def _root_confidence(edge_score: torch.Tensor, roots: torch.Tensor, node_score: 
         seen = (depth > 0) & cams.inside_image(uv)
         c = torch.where(seen, values, torch.zeros_like(values)).mean(0)
     else:
-        _, w = _gather_nodes(torch.zeros(node_score.shape[0], 2), node_score, edges_global)
+        w = _node_weights(node_score, edges_global)
         real = (edges_global != DUSTBIN).to(w.dtype)
         c = (w * real).sum(1) / real.sum(1).clamp(min=1)
     return (edge_score.clamp(min=0) * c.to(edge_score.dtype).clamp(min=0)).sqrt()
@@ -332,6 +331,11 @@ def make_heatmap_sampler(heatmaps: torch.Tensor, image_size: torch.Tensor) -> He
         return out[:, 0, 0]  # (V, P)
 
     return sample
+
+
+def _node_weights(node_score: torch.Tensor, edges_global: torch.Tensor) -> torch.Tensor:
+    """(P, V) scores of the edges' nodes (:func:`_gather_nodes` without pixels); dustbin entries get 0."""
+    return _gather_nodes(node_score.new_zeros((node_score.numel(), 2)), node_score, edges_global)[1]
 
 
 def _gather_nodes(node_uv: torch.Tensor, node_score: torch.Tensor,

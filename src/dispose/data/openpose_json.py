@@ -9,15 +9,16 @@ Layout (docs/formats.md)::
             ...
 
 Each file is OpenPose's per-frame document ``{"version": ..., "people": [{"pose_keypoints_2d": [x1, y1,
-c1, ...], ...}, ...]}``; other tools' files of the same documents and names (``*_keypoints.json``) work too
-(files of other names in a camera's folder are not read). The frame index is the last run of digits in the file name (OpenPose numbers
-the frames of a video with 12 digits; for an image folder the image's own name is used). Keypoints are
-BODY_25 (75 numbers, OpenPose's default model) or COCO-18 (54 numbers, ``--model_pose COCO``), in image
-pixels (OpenPose's default ``--keypoint_scale 0``); a joint at (0, 0) with confidence 0 is missing, as
-OpenPose writes it. Face, hand and 3D keypoints are ignored.
+c1, ...], ...}, ...]}``; other tools' files of the same documents and names (``*_keypoints.json``) work
+too (files of other names in a camera's folder are not read). The frame index is the last run of digits in
+the file name (OpenPose numbers the frames of a video with 12 digits; for an image folder the image's own
+name is used). Keypoints are BODY_25 (75 numbers, OpenPose's default model) or COCO-18 (54 numbers,
+``--model_pose COCO``), in image pixels (OpenPose's default ``--keypoint_scale 0``); a joint at (0, 0) with
+confidence 0 is missing, as OpenPose writes it. Face, hand and 3D keypoints are ignored.
 """
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 from typing import Sequence
@@ -140,7 +141,6 @@ def write_openpose_folders(directory: str | Path, camera_names: Sequence[str],
 
     ``poses``: ``{frame: [per view (N, 25 or 18, 3) px + confidence]}``.
     """
-    import json
     directory = Path(directory)
     for v, cam in enumerate(camera_names):
         folder = directory / str(cam)

@@ -123,7 +123,7 @@ def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
     (:func:`_detection_stats`) and of every file in the pseudo-label folder (recursively), so that
     caches notice changed files."""
     files = files_below(cfg.pseudo_labels) if cfg.pseudo_labels else []
-    return (file_stats([Path(cfg.calibration)], [str(cfg.calibration)])
+    return (file_stats([Path(cfg.calibration)], [str(Path(cfg.calibration))])
             + _detection_stats(cfg.calibration, cfg.detections, cfg.cameras, cfg.setup, full_paths=True)
             + file_stats(files, [str(f) for f in files]))
 

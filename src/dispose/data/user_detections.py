@@ -59,7 +59,8 @@ def _per_camera_files(directory: Path, cams: Cameras, suffix: str, view_ids: Seq
     return None
 
 
-def _holds_json(folder: Path) -> bool:
+def _holds_openpose_frames(folder: Path) -> bool:
+    """Whether ``folder`` is a folder with at least one OpenPose frame file."""
     return folder.is_dir() and next(folder.glob(OPENPOSE_FRAME_GLOB), None) is not None
 
 
@@ -67,7 +68,7 @@ def _per_camera_folders(directory: Path, cams: Cameras, view_ids: Sequence[int] 
     """One folder of JSON files per camera (OpenPose layout), by camera name or index; None if some lack one."""
     for names in _file_namings(cams, view_ids):
         folders = [directory / n for n in names]
-        if all(_holds_json(f) for f in folders):
+        if all(_holds_openpose_frames(f) for f in folders):
             return folders
     return None
 
@@ -104,8 +105,7 @@ def warn_unused_folders(directory: Path, folders: Sequence[Path]) -> None:
     """Warn when the folder holds OpenPose JSON folders that no camera of the calibration reads
     (:func:`warn_unused_files` for the per-camera folder layout)."""
     used = {f.name for f in folders}
-    extra = sorted(d.name for d in directory.iterdir() if d.name not in used and d.is_dir()
-                   and next(d.glob(OPENPOSE_FRAME_GLOB), None) is not None)
+    extra = sorted(d.name for d in directory.iterdir() if d.name not in used and _holds_openpose_frames(d))
     if extra:
         warnings.warn(f"{directory}: OpenPose folder(s) {extra[:5]} have no camera in the calibration "
                       f"({len(folders)} cameras): they are not used; check that the calibration is the rig "
@@ -176,15 +176,17 @@ def no_frames_in_range(text: str, held: Sequence[Frame], directory: str | Path, 
                              fix=fix + (f"; {BODY25_NUMBERING}" if layout == "body25" else ""))
 
 
-def detection_files(directory: str | Path, cams: Cameras, view_ids: Sequence[int] | None = None) -> list[Path]:
+def detection_files(directory: str | Path, cams: Cameras, view_ids: Sequence[int] | None = None,
+                    layout: str | None = None) -> list[Path]:
     """The files of a detection folder that :func:`load_user_frames` reads for the rig ``cams``
     (one per camera, or the VoxelPose pickle); other files in the folder are not read."""
     directory = Path(directory)
-    layout = detect_layout(directory, cams, view_ids)
+    layout = layout or detect_layout(directory, cams, view_ids)
     if layout == "voxelpose":
         return sorted(directory.glob("pred_*.pkl"))[:1]
     if layout == "openpose":
-        return [f for folder in _per_camera_folders(directory, cams, view_ids) for f in sorted(folder.glob(OPENPOSE_FRAME_GLOB))]
+        return [f for folder in _per_camera_folders(directory, cams, view_ids)
+                for f in sorted(folder.glob(OPENPOSE_FRAME_GLOB))]
     return _per_camera_files(directory, cams, ".json" if layout == "coco" else ".txt", view_ids) or []
 
 
@@ -193,10 +195,12 @@ def detection_file_stats(directory: str | Path, cams: Cameras, view_ids: Sequenc
     """:func:`~dispose.fileio.file_stats` of the files :func:`detection_files` names, by file name (or full
     path), what runs store to notice later edits. An OpenPose folder (one file per frame, maybe 100k) is
     summed up in one entry per camera: ``["<folder>/ (<count> files)", total bytes, newest mtime_ns of
-    its files and of the folder itself]`` (a file replaced by one of the same size with an older time goes unnoticed)."""
+    its files and of the folder itself]`` (a file replaced by one of the same size with an older time goes
+    unnoticed)."""
     directory = Path(directory)
-    if detect_layout(directory, cams, view_ids) != "openpose":
-        files = detection_files(directory, cams, view_ids)
+    layout = detect_layout(directory, cams, view_ids)
+    if layout != "openpose":
+        files = detection_files(directory, cams, view_ids, layout)
         return file_stats(files, [str(f) if full_paths else f.name for f in files])
     out = []
     for folder in _per_camera_folders(directory, cams, view_ids):
@@ -213,14 +217,18 @@ def detection_file_stats(directory: str | Path, cams: Cameras, view_ids: Sequenc
     return out
 
 
+def _camera_entry_present(directory: Path, name: str, suffix: str) -> bool:
+    """Whether camera ``name``'s detection file ``<name><suffix>`` is there ("/": its OpenPose frame folder)."""
+    return _holds_openpose_frames(directory / name) if suffix == "/" else (directory / f"{name}{suffix}").is_file()
+
+
 def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[int] | None) -> str:
     """Which per-camera files are missing, for the naming and suffix that came closest; when most are
     missing but two or more cameras have files, how to use only those (``--cameras``)."""
     best = None
     for suffix in (".json", ".txt", "/"):  # "/": a folder of OpenPose JSON files
         for names in _file_namings(cams, view_ids):
-            missing = [f"{n}{suffix}" for n in names
-                       if not (_holds_json(directory / n) if suffix == "/" else (directory / f"{n}{suffix}").is_file())]
+            missing = [f"{n}{suffix}" for n in names if not _camera_entry_present(directory, n, suffix)]
             if best is None or len(missing) < len(best[0]):
                 best = (missing, names, suffix)
     missing, names, suffix = best

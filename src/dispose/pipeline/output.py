@@ -152,7 +152,6 @@ def frame_entry(p: FramePrediction) -> dict:
         single = p.completed[:num] & ~valid
         has_single = single.any(1).tolist()
         single_flags = single.tolist()
-        single_rows = _rounded(p.poses, 2).tolist()  # lists of their own (joints' and completed's apart)
     detections = np.asarray(p.detections[:num]).tolist() if p.detections is not None else None
     tracks = np.asarray(p.track[:num]).tolist() if p.track is not None else None
     for i in range(num):
@@ -160,7 +159,7 @@ def frame_entry(p: FramePrediction) -> dict:
         if p.face is not None:
             person["face"] = _joint_rows(face[i], face_flags[i])
         if p.completed is not None and has_single[i]:
-            person["completed"] = _joint_rows(single_rows[i], single_flags[i])
+            person["completed"] = _joint_rows(joints[i], single_flags[i])  # rows joints leaves null
         if detections is not None:
             person["detections"] = [int(n) if n >= 0 else None for n in detections[i]]
         if tracks is not None:
