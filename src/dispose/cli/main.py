@@ -28,6 +28,8 @@ PRECISIONS = ("float32", "bfloat16")
 
 
 EVAL_ONLY = ("oracle",)  # needs the dataset's ground truth
+# the formats of dispose.data.calibration.load_calibration, literal for the same reason as PRECISIONS (tested)
+CALIBRATION_KINDS = "native, VoxelPose, Panoptic, 4D Association, EasyMocap intri.yml/extri.yml or Anipose / Pose2Sim TOML"
 
 
 def _add_method(p: argparse.ArgumentParser, default: str, with_ground_truth: bool = False) -> None:
@@ -82,8 +84,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--people", type=int, default=4, help="maximum number of people")
     _add_method(p, "dispose", with_ground_truth=True)
 
+    p = sub.add_parser("calibration", help="check a calibration: its cameras and rig; convert it to the native format",
+                       description="Read a calibration in any format that predict reads, print each camera (image "
+                                   "size, focal length, distortion, centre in mm, viewing direction) and the rig "
+                                   "(its span, the point the cameras look at), and optionally write it in the "
+                                   "native format (docs/formats.md), e.g. to fix the length unit of a TOML file.")
+    p.add_argument("calibration", help=f"calibration file ({CALIBRATION_KINDS})")
+    p.add_argument("--units", default=None, choices=("mm", "cm", "m"),
+                   help="the file's length unit, for formats that do not fix one (Anipose / Pose2Sim TOML: "
+                        "default guessed from the rig's size, with a warning; EasyMocap: default m)")
+    p.add_argument("--image-size", default=None, metavar="WxH",
+                   help="every camera's image size, when the calibration gives none (VoxelPose layout, EasyMocap)")
+    p.add_argument("--setup", default=None,
+                   help="Panoptic camera setup (CMU0, CMU0(3)..CMU0(7), CMU1..CMU4; default: every camera)")
+    p.add_argument("--cameras", default=None, help="comma-separated camera names to keep (default: all)")
+    p.add_argument("--out", default=None, metavar="FILE",
+                   help="write the cameras read (in mm, z up as read) to this native-format JSON file")
+
     p = sub.add_parser("predict", help="3D poses for every frame of your own calibrated data")
-    p.add_argument("--calibration", required=True, help="calibration file (native, VoxelPose, Panoptic or 4DA)")
+    p.add_argument("--calibration", required=True, help=f"calibration file ({CALIBRATION_KINDS})")
     p.add_argument("--detections", required=True,
                    help="folder of 2D detections: COCO keypoint JSON per camera, BODY25 text per camera, "
                         "a folder of OpenPose --write_json files per camera, or a VoxelPose-layout pred_*.pkl")
@@ -184,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 _HANDLERS = {
     "demo": "dispose.cli.demo",
+    "calibration": "dispose.cli.calibration",
     "predict": "dispose.cli.predict",
     "eval": "dispose.cli.evaluate",
     "pseudo-label": "dispose.cli.pseudo_label",

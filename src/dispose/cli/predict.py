@@ -14,13 +14,13 @@ from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
 from dispose.configio import config_to_dict
 from dispose.cli.common import (camera_names, code_digest, check_output_dir, check_output_file, check_positive,
                                 checkpoint_identity, parse_image_size, parse_range)
+from dispose.data.calibration import calibration_stats
 from dispose.data.frame_gaps import gaps_note, with_unmentioned_frames
 from dispose.data.recording import recording_cameras
 from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import (check_first_frame, detect_layout, detection_file_stats, load_user_frames,
                                           no_frames_in_range, range_coverage_note)
 from dispose.errors import DisposeInputError
-from dispose.fileio import file_stats
 from dispose.geometry import Cameras
 from dispose.pipeline.methods import SHIPPED, PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
@@ -75,7 +75,7 @@ def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
     calibration, detections = Path(args.calibration).resolve(), Path(args.detections).resolve()
     size = parse_image_size(args.image_size)
     return {"dispose": __version__, "code": code_digest(), "calibration": str(calibration),
-            "calibration_file": file_stats([calibration], [calibration.name]), "detections": str(detections),
+            "calibration_file": calibration_stats(calibration, calibration.name), "detections": str(detections),
             "detection_files": detection_file_stats(detections, cams, view_ids),
             "checkpoint": _model_identity(args.checkpoint), "stage2_checkpoint": _model_identity(args.stage2_checkpoint),
             "precision": args.precision, "min_score": args.min_score, "cameras": list(cams.names),

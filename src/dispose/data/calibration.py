@@ -1,4 +1,5 @@
-"""Camera calibration readers: VoxelPose, CMU Panoptic, 4D Association, and the native format.
+"""Camera calibration readers: VoxelPose, CMU Panoptic, 4D Association, EasyMocap, Anipose / Pose2Sim TOML,
+and the native format.
 
 Every reader returns :class:`~dispose.geometry.Cameras` in the project's
 conventions: world **millimetres**, world **z up** where the dataset defines an
@@ -27,10 +28,17 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser as the package tomli (a dependency there)
+    import tomli as tomllib
 
 from dispose.checks import check_choice, first_text_or_bool
+from dispose.data.opencv_yaml import number, read_opencv_yaml
 from dispose.errors import DisposeInputError, listed_names
-from dispose.fileio import read_json
+from dispose.fileio import atomic_write_text, file_stats, read_json, read_utf8_text
 from dispose.geometry import Cameras
 from dispose.geometry.cameras import ROTATION_TOLERANCE, ImageSizeEstimatedWarning, intrinsics_problem, rotation_error
 
@@ -65,7 +73,25 @@ SUPPORTED_FORMATS = (
     "VoxelPose (keys '0'..; R, T, fx, fy, cx, cy, k, p)",
     "CMU Panoptic ({'cameras': [{name, K, distCoef, R, t, resolution}]})",
     "4D Association (keys '0'..; K, RT, imgSize)",
+    "EasyMocap (intri.yml + extri.yml: names, K_<name>, dist_<name>, R_<name> or Rot_<name>, T_<name>)",
+    "Anipose / aniposelib / Pose2Sim TOML ([cam_N] tables: name, size, matrix, distortions, rotation, "
+    "translation)",
 )
+
+# Units of the formats that do not fix one (option `units`): file unit -> mm factor.
+CALIBRATION_UNITS = {"mm": 1.0, "cm": CM_TO_MM, "m": M_TO_MM}
+EASYMOCAP_UNITS = "m"  # EasyMocap's documentation: "The metric of T must be meter in all of our codes"
+EASYMOCAP_FILES = ("intri.yml", "extri.yml")  # the two files EasyMocap writes in one folder
+# A TOML calibration (Anipose, Pose2Sim) is in its board's units, which the file does not state. Without the
+# `units` option, a rig whose camera centres span less than this many file units is taken as metres, a wider
+# one as millimetres: human-scale rigs span ~1-100 m, i.e. 1-100 in metres and 1000-100000 in mm (a rig under
+# 300 mm would capture nobody, one over 300 m any stadium); centimetres cannot be told and need the option.
+TOML_METRE_SPAN_LIMIT = 300.0
+
+
+class CalibrationUnitsGuessedWarning(UserWarning):
+    """A calibration's length unit was guessed from the size of the rig (the file does not state it)."""
+
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -252,10 +278,11 @@ def _size_of_camera(image_size, index: int, path: Path) -> np.ndarray:
                             fix="pass e.g. image_size=(1032, 776), or a list with a (W, H) for every camera")
 
 
-def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, K: np.ndarray) -> np.ndarray | None:
-    """The camera's (W, H) from the file or ``image_size``; None when neither gives it."""
-    own = (_array([entry["width"], entry["height"]], (2,), path, f"{name}.width/height")
-           if "width" in entry and "height" in entry else None)
+def _file_or_given_size(image_size, name: str, index: int, own: np.ndarray | None, path: Path, field: str,
+                        label: str) -> np.ndarray | None:
+    """Camera ``name``'s (W, H): the file's own (``own``, from its field ``field``, called ``label`` in
+    messages; a given size that differs is an error) or else the one of ``image_size`` (one (W, H), one per camera, or ``{name: (W, H)}``); None when
+    neither gives it."""
     given = None
     if image_size is not None:
         if isinstance(image_size, dict):
@@ -270,11 +297,20 @@ def _voxelpose_size(image_size, name: str, index: int, entry: dict, path: Path, 
         if given is not None and not np.allclose(given, own):
             raise DisposeInputError(
                 f"camera '{name}': the image size given ({given[0]:g}x{given[1]:g}) differs from the file's "
-                f"width/height ({own[0]:g}x{own[1]:g})", file=path, field=f"{name}.width/height",
-                fix="correct the file's width/height, or drop --image-size if you gave it (dispose eval gives the "
+                f"{label} ({own[0]:g}x{own[1]:g})", file=path, field=field,
+                fix=f"correct the file's {label}, or drop --image-size if you gave it (dispose eval gives the "
                     "dataset's own image size: use that dataset's calibration)")
         return own
     return given
+
+
+def _warn_estimated_sizes(path: Path, names: Sequence[str]) -> None:
+    """The warning for cameras whose image size is estimated as twice the principal point."""
+    if names:
+        listed = ", ".join(f"'{n}'" for n in names)
+        warnings.warn(f"{path}: camera(s) {listed} have no image size; estimating each as twice its principal point "
+                      "(pass image_size=(W, H); on the command line --image-size WxH)", ImageSizeEstimatedWarning,
+                      stacklevel=3)
 
 
 def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Sequence[str] | None = None
@@ -312,16 +348,14 @@ def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Se
         Rs.append(R)
         ts.append(-R @ T)
         dists.append(np.array([k[0], k[1], p[0], p[1], k[2], 0.0, 0.0, 0.0]))
-        size = _voxelpose_size(image_size, name, index, entry, path, K)
+        own = (_array([entry["width"], entry["height"]], (2,), path, f"{name}.width/height")
+               if "width" in entry and "height" in entry else None)
+        size = _file_or_given_size(image_size, name, index, own, path, f"{name}.width/height", "width/height")
         if size is None:
             estimated.append(name)
             size = np.round(2 * K[:2, 2])
         sizes.append(size)
-    if estimated:
-        listed = ", ".join(f"'{n}'" for n in estimated)
-        warnings.warn(f"{path}: camera(s) {listed} have no image size; estimating each as twice its principal point "
-                      "(pass image_size=(W, H); on the command line --image-size WxH)", ImageSizeEstimatedWarning,
-                      stacklevel=2)
+    _warn_estimated_sizes(path, estimated)
     return _make(path, Ks, Rs, ts, dists, sizes, names, where=str, size_key="width/height")
 
 
@@ -401,6 +435,197 @@ def read_4da_calibration(path: str | Path, camera_ids: Sequence[str] | None = No
     return _make(path, Ks, Rs, ts, dists, sizes, names, where=str, size_key="imgSize")
 
 
+# ----------------------------------------------------------------------------- units and rotation vectors
+def _unit_factor(units: str | None, path: Path) -> float:
+    """The mm factor of a ``units`` option ("mm", "cm" or "m")."""
+    if units not in CALIBRATION_UNITS:
+        raise DisposeInputError(f"unknown length unit {units!r}", file=path, field="units",
+                                fix=f"choose one of {', '.join(CALIBRATION_UNITS)}")
+    return CALIBRATION_UNITS[units]
+
+
+def _rotation_of(value: Any, path: Path, field: str) -> np.ndarray:
+    """A world-to-camera rotation given as a Rodrigues vector (3 numbers, angle in radians along the axis;
+    ``cv2.Rodrigues``) or as a 3 x 3 matrix."""
+    arr = np.asarray(value, dtype=object)
+    if arr.size == 3:
+        return Rotation.from_rotvec(_array(value, (3,), path, field)).as_matrix()
+    if arr.size == 9:
+        return _rotation(value, path, field)
+    raise DisposeInputError(f"expected a rotation vector (3 numbers) or a 3 x 3 matrix, got {arr.size} numbers",
+                            file=path, field=field, fix="write the Rodrigues vector of the world-to-camera rotation")
+
+
+# ----------------------------------------------------------------------------- EasyMocap (OpenCV YAML)
+def easymocap_files(path: str | Path) -> tuple[Path, Path]:
+    """``intri.yml`` and ``extri.yml`` of an EasyMocap calibration named by either of them (or by their folder)."""
+    path = Path(path)
+    folder = path if path.is_dir() else path.parent
+    intri, extri = (folder / name for name in EASYMOCAP_FILES)
+    if path.is_dir() and not (intri.is_file() or extri.is_file()):
+        raise DisposeInputError("is a folder without intri.yml / extri.yml", file=path,
+                                fix="pass the calibration file itself")
+    for f in (intri, extri):
+        if not f.is_file():
+            raise DisposeInputError(f"an EasyMocap calibration needs both {' and '.join(EASYMOCAP_FILES)}; "
+                                    f"{f.name} is missing", file=folder,
+                                    fix=f"put {f.name} beside {path.name if path.is_file() else 'the other'}")
+    return intri, extri
+
+
+def _storage_matrix(doc: dict, key: str, shape: tuple[int, ...], path: Path) -> np.ndarray:
+    value = doc.get(key)
+    if value is None:
+        raise DisposeInputError("missing", file=path, field=key, fix=f"add {key} (an opencv-matrix) for the camera")
+    if not isinstance(value, np.ndarray):
+        raise DisposeInputError(f"expected an opencv-matrix, got {value!r:.60}", file=path, field=key,
+                                fix="write it as !!opencv-matrix with rows, cols, dt, data")
+    return _array(value, shape, path, key)
+
+
+def _storage_names(doc: dict, path: Path) -> list[str]:
+    names = doc.get("names")
+    if not isinstance(names, list):
+        raise DisposeInputError("missing camera list", file=path, field="names",
+                                fix="list the cameras: names: [\"01\", \"02\", ...] (EasyMocap writes it)")
+    names = [_camera_name(n, path, f"names[{i}]") for i, n in enumerate(names)]
+    _check_unique(names, path, "names")
+    return names
+
+
+def read_easymocap_calibration(path: str | Path, camera_ids: Sequence[str] | None = None, image_size=None,
+                               units: str = EASYMOCAP_UNITS) -> Cameras:
+    """Read an EasyMocap calibration: ``intri.yml`` and ``extri.yml`` (OpenCV FileStorage YAML) in one folder.
+
+    ``intri.yml``: ``names`` (the camera list), per camera ``K_<name>`` (3 x 3, px), optionally
+    ``dist_<name>`` (OpenCV order, 4/5/8 numbers) and ``H_<name>`` / ``W_<name>`` (image size, px).
+    ``extri.yml``: ``Rot_<name>`` (3 x 3 world to camera) or ``R_<name>`` (its Rodrigues vector; when both
+    are given they must agree) and ``T_<name>`` (3 x 1, in ``units``: metres in EasyMocap).
+
+    Args:
+        path: either file (or their folder); the other one must lie beside it.
+        camera_ids: cameras to read, in this order (default: the ``names`` order).
+        image_size: ``(W, H)`` for all cameras, a (V, 2) list, or ``{name: (W, H)}``, for cameras without
+            ``H_``/``W_``; without either, estimated from the principal point, with a warning.
+        units: the length unit of ``T`` ("mm", "cm", "m").
+    """
+    intri_path, extri_path = easymocap_files(path)
+    scale = _unit_factor(units, intri_path)
+    intri, extri = read_opencv_yaml(intri_path), read_opencv_yaml(extri_path)
+    names = _storage_names(intri, intri_path)
+    if "names" in extri:
+        missing = [n for n in names if n not in _storage_names(extri, extri_path)]
+        if missing:
+            raise DisposeInputError(f"camera(s) {missing} of intri.yml are not in its names", file=extri_path,
+                                    field="names", fix="calibrate the extrinsics of every camera of intri.yml")
+    names = _select(names, camera_ids, intri_path)
+    Ks, Rs, ts, dists, sizes, estimated = [], [], [], [], [], []
+    for index, name in enumerate(names):
+        Ks.append(_storage_matrix(intri, f"K_{name}", (3, 3), intri_path))
+        dist = intri.get(f"dist_{name}")
+        dists.append(np.zeros(8) if dist is None else _dist_vector(np.asarray(dist).tolist(), intri_path,
+                                                                   f"dist_{name}"))
+        if f"Rot_{name}" in extri:
+            R = _rotation(_storage_matrix(extri, f"Rot_{name}", (3, 3), extri_path), extri_path, f"Rot_{name}")
+            if f"R_{name}" in extri:
+                R_vec = _rotation_of(_storage_matrix(extri, f"R_{name}", (3,), extri_path), extri_path, f"R_{name}")
+                if np.abs(R_vec - R).max() > ROTATION_TOLERANCE:
+                    raise DisposeInputError(f"camera '{name}': the rotation vector R_{name} and the matrix "
+                                            f"Rot_{name} differ", file=extri_path, field=f"R_{name}",
+                                            fix="write both from the same calibration (or drop one)")
+        else:
+            R = _rotation_of(_storage_matrix(extri, f"R_{name}", (3,), extri_path), extri_path, f"R_{name}")
+        Rs.append(R)
+        ts.append(_storage_matrix(extri, f"T_{name}", (3,), extri_path) * scale)
+        H, W = intri.get(f"H_{name}"), intri.get(f"W_{name}")
+        own = (None if H is None or W is None else
+               np.array([number(W, intri_path, f"W_{name}"), number(H, intri_path, f"H_{name}")]))
+        size = _file_or_given_size(image_size, name, index, own, intri_path, f"W_{name}/H_{name}", "W_/H_")
+        if size is None:
+            estimated.append(name)
+            size = np.round(2 * Ks[-1][:2, 2])
+        sizes.append(size)
+    _warn_estimated_sizes(intri_path, estimated)
+    return _make(intri_path, Ks, Rs, ts, dists, sizes, names, where=lambda n: n, size_key="W_/H_")
+
+
+# ----------------------------------------------------------------------------- Anipose / Pose2Sim TOML
+def _read_toml(path: Path) -> dict:
+    if not path.is_file():
+        raise DisposeInputError("calibration file not found" if not path.exists() else "is a folder, not a file",
+                                file=path, fix="pass an existing calibration.toml")
+    try:
+        return tomllib.loads(read_utf8_text(path))
+    except tomllib.TOMLDecodeError as e:
+        raise DisposeInputError(f"not valid TOML ({e})", file=path,
+                                fix="pass the calibration.toml that Anipose or Pose2Sim wrote") from None
+
+
+def _rig_span(Rs: Sequence[np.ndarray], ts: Sequence[np.ndarray]) -> float:
+    """The largest distance between two camera centres ``-R^T t``, in the file's units."""
+    centres = np.stack([-R.T @ t for R, t in zip(Rs, ts)])
+    return float(np.linalg.norm(centres[:, None] - centres[None], axis=-1).max())
+
+
+def _guessed_units(Rs, ts, path: Path) -> str:
+    span = _rig_span(Rs, ts)
+    units = "m" if span < TOML_METRE_SPAN_LIMIT else "mm"
+    warnings.warn(f"{path}: the file does not state its length unit; its camera centres lie up to {span:.4g} "
+                  f"units apart, so it is read in {'metres' if units == 'm' else 'millimetres'} (a rig spanning "
+                  f"under {TOML_METRE_SPAN_LIMIT:g} units is taken as metres); if that is wrong, convert it once: "
+                  "dispose calibration FILE --units mm|cm|m --out cameras.json", CalibrationUnitsGuessedWarning,
+                  stacklevel=3)
+    return units
+
+
+def read_toml_calibration(path: str | Path, camera_ids: Sequence[str] | None = None,
+                          units: str | None = None) -> Cameras:
+    """Read an Anipose / aniposelib / Pose2Sim ``calibration.toml``.
+
+    Every table holding a ``matrix`` is a camera (``[cam_0]``, ...; ``[metadata]`` is skipped): ``name``
+    (default: the table's name), ``size`` ``[W, H]`` px, ``matrix`` 3 x 3 px, ``distortions`` (OpenCV
+    order, 4/5/8 numbers), ``rotation`` (Rodrigues vector of the world-to-camera rotation, or a 3 x 3
+    matrix), ``translation`` (3, the calibration board's unit). Fisheye cameras (``fisheye = true``) are
+    refused: dispose models OpenCV's pinhole distortion only.
+
+    Args:
+        camera_ids: cameras to read (names), in this order (default: the file's order).
+        units: the length unit of ``translation`` ("mm", "cm", "m"); None = guessed from the rig's size
+            (:data:`TOML_METRE_SPAN_LIMIT`), with a :class:`CalibrationUnitsGuessedWarning`.
+    """
+    path = Path(path)
+    scale = None if units is None else _unit_factor(units, path)
+    data = _read_toml(path)
+    tables = [(key, entry) for key, entry in data.items() if isinstance(entry, dict) and "matrix" in entry]
+    if not tables:
+        raise DisposeInputError("no camera tables (tables with a 'matrix')", file=path, field="<root>",
+                                fix="use the Anipose layout: [cam_0] name, size, matrix, distortions, rotation, "
+                                    "translation")
+    named = [(_camera_name(entry.get("name", key), path, f"{key}.name"), key, entry) for key, entry in tables]
+    _check_unique([n for n, _, _ in named], path, "name")
+    by_name = {n: (key, entry) for n, key, entry in named}
+    names = _select(list(by_name), camera_ids, path)
+    Ks, Rs, ts, dists, sizes = [], [], [], [], []
+    for name in names:
+        key, entry = by_name[name]
+        if entry.get("fisheye") is True:
+            raise DisposeInputError(f"camera '{name}' is a fisheye camera, which dispose does not model", file=path,
+                                    field=f"{key}.fisheye", fix="calibrate it with the pinhole model (or undistort "
+                                                                "its detections first)")
+        Ks.append(_array(entry["matrix"], (3, 3), path, f"{key}.matrix"))
+        Rs.append(_rotation_of(_get(entry, "rotation", path, key), path, f"{key}.rotation"))
+        ts.append(_array(_get(entry, "translation", path, key), (3,), path, f"{key}.translation"))
+        _warn_unread_distortion(entry, ("distortions",), path, name)
+        dists.append(_dist_vector(entry["distortions"], path, f"{key}.distortions") if "distortions" in entry
+                     else np.zeros(8))
+        sizes.append(_array(_get(entry, "size", path, key), (2,), path, f"{key}.size"))
+    if scale is None:
+        scale = CALIBRATION_UNITS[_guessed_units(Rs, ts, path)]
+    table_of = {n: key for n, (key, _) in by_name.items()}
+    return _make(path, Ks, Rs, [t * scale for t in ts], dists, sizes, names, where=lambda n: table_of[n],
+                 size_key="size")
+
+
 # ----------------------------------------------------------------------------- native
 def write_native_calibration(cams: Cameras, path: str | Path) -> None:
     """Write ``cams`` in the native JSON format (mm, world to camera, OpenCV 8-vector)."""
@@ -415,7 +640,7 @@ def write_native_calibration(cams: Cameras, path: str | Path) -> None:
             for v, name in enumerate(cams.names)
         ],
     }
-    Path(path).write_text(json.dumps(doc, indent=1))
+    atomic_write_text(path, json.dumps(doc, indent=1))
 
 
 def read_native_calibration(path: str | Path, camera_ids: Sequence[str] | None = None) -> Cameras:
@@ -473,9 +698,33 @@ def detect_calibration_format(data: Any) -> str | None:
     return None
 
 
+# formats told by the file name: OpenCV YAML (EasyMocap) and TOML (Anipose, Pose2Sim); every other file is JSON
+SUFFIX_FORMATS = {".yml": "easymocap", ".yaml": "easymocap", ".toml": "toml"}
+
+
 def calibration_format(path: str | Path) -> str | None:
-    """The format of a calibration file (see :func:`detect_calibration_format`); errors if it cannot be read."""
-    return detect_calibration_format(_load_json(Path(path)))
+    """The format of a calibration file: by its suffix (:data:`SUFFIX_FORMATS`), else from its JSON content
+    (:func:`detect_calibration_format`); errors if it cannot be read. A folder holding EasyMocap's
+    ``intri.yml`` / ``extri.yml`` is ``"easymocap"``."""
+    path = Path(path)
+    if path.suffix.lower() in SUFFIX_FORMATS:
+        return SUFFIX_FORMATS[path.suffix.lower()]
+    if path.is_dir() and any((path / name).is_file() for name in EASYMOCAP_FILES):
+        return "easymocap"
+    return detect_calibration_format(_load_json(path))
+
+
+def calibration_files(path: str | Path) -> list[Path]:
+    """Every file that the calibration ``path`` is read from: EasyMocap's two, else ``path`` itself (what
+    runs fingerprint to notice a changed calibration)."""
+    return list(easymocap_files(path)) if calibration_format(path) == "easymocap" else [Path(path)]
+
+
+def calibration_stats(path: str | Path, name: str) -> list[list]:
+    """:func:`~dispose.fileio.file_stats` of the calibration's files (:func:`calibration_files`): the first named
+    ``name``, a second one (EasyMocap's extri.yml) ``name`` + ``"+"`` + its file name."""
+    files = calibration_files(path)
+    return file_stats(files, [name] + [f"{name}+{f.name}" for f in files[1:]])
 
 
 def load_calibration_with_sizes(path: str | Path, **kwargs) -> tuple[Cameras, bool]:
@@ -490,7 +739,8 @@ def load_calibration_with_sizes(path: str | Path, **kwargs) -> tuple[Cameras, bo
 
 
 _READERS = {"native": read_native_calibration, "panoptic": read_panoptic_calibration,
-            "4da": read_4da_calibration, "voxelpose": read_voxelpose_calibration}
+            "4da": read_4da_calibration, "voxelpose": read_voxelpose_calibration,
+            "easymocap": read_easymocap_calibration, "toml": read_toml_calibration}
 CALIBRATION_FORMATS = tuple(_READERS)  # what detect_calibration_format returns
 
 
@@ -500,14 +750,14 @@ def reader_options(fmt: str) -> frozenset[str]:
 
 
 # the command-line flag of each reader option, named by check_reader_options
-OPTION_FLAGS = {"image_size": "--image-size", "setup": "--setup"}
+OPTION_FLAGS = {"image_size": "--image-size", "setup": "--setup", "units": "--units"}
 
 
 def check_reader_options(path: str | Path, options: dict) -> None:
     """Refuse reader ``options`` (e.g. ``image_size``, ``setup``) that the format of the calibration
     ``path`` does not take, naming the option's flag (:data:`OPTION_FLAGS`) and the formats that do."""
     path = Path(path)
-    fmt = calibration_format(path) if options and path.is_file() else None
+    fmt = calibration_format(path) if options and path.exists() else None
     for key in options if fmt is not None else ():
         if key not in reader_options(fmt):
             flag = OPTION_FLAGS.get(key, key)
@@ -517,13 +767,13 @@ def check_reader_options(path: str | Path, options: dict) -> None:
 
 
 def load_calibration(path: str | Path, **kwargs) -> Cameras:
-    """Read any supported calibration file, detecting its format from its content.
+    """Read any supported calibration file, detecting its format (:func:`calibration_format`).
 
     Keyword arguments go to the format's reader (e.g. ``image_size`` for VoxelPose,
     ``setup``/``cameras`` for Panoptic; :func:`reader_options`).
     """
     path = Path(path)
-    fmt = detect_calibration_format(_load_json(path))
+    fmt = calibration_format(path)
     if fmt is None:
         raise DisposeInputError("unknown calibration format", file=path, field="<root>",
                                 fix="use one of: " + "; ".join(SUPPORTED_FORMATS))

@@ -18,8 +18,8 @@ from typing import Sequence
 
 import numpy as np
 
-from dispose.data.calibration import (ImageSizeEstimatedWarning, check_reader_options, load_calibration_with_sizes,
-                                      select_cameras)
+from dispose.data.calibration import (ImageSizeEstimatedWarning, calibration_stats, check_reader_options,
+                                      load_calibration_with_sizes, select_cameras)
 from dispose.data.frames import Frame
 from dispose.data.user_detections import (check_first_frame, detect_layout, detection_file_stats, load_user_frames,
                                           no_frames_in_range, range_coverage_note)
@@ -39,7 +39,7 @@ class RecordingConfig:
     """Which recording to train on; both paths empty = synthetic scenes.
 
     Attributes:
-        calibration: calibration file (native, VoxelPose, Panoptic or 4D Association, with image sizes).
+        calibration: calibration file (any format of ``load_calibration``, with image sizes).
         detections: detection folder (COCO JSON per camera, BODY25 text per camera, VoxelPose pkl).
         frames: [start, stop) of the frame indices to use; stop -1 = to the end (ours).
         max_frames: at most this many of them, evenly spaced (ours; 384 = Stage I's cache size).
@@ -123,7 +123,7 @@ def recording_fingerprint(cfg: RecordingConfig) -> list[list]:
     (:func:`_detection_stats`) and of every file in the pseudo-label folder (recursively), so that
     caches notice changed files."""
     files = files_below(cfg.pseudo_labels) if cfg.pseudo_labels else []
-    return (file_stats([Path(cfg.calibration)], [str(Path(cfg.calibration))])
+    return (calibration_stats(cfg.calibration, str(Path(cfg.calibration)))
             + _detection_stats(cfg.calibration, cfg.detections, cfg.cameras, cfg.setup, full_paths=True)
             + file_stats(files, [str(f) for f in files]))
 
@@ -169,7 +169,7 @@ def source_fingerprint(calibration: str | Path, detections: str | Path, cameras:
     detection files the reader uses (:func:`_detection_stats`, by file name): what ``dispose
     pseudo-label`` stores to notice later that the files it labelled have changed (``dispose predict``
     compares the same files)."""
-    return file_stats([Path(calibration)], ["calibration"]) + _detection_stats(calibration, detections, cameras, setup)
+    return calibration_stats(calibration, "calibration") + _detection_stats(calibration, detections, cameras, setup)
 
 
 def recording_files_digest(calibration: str | Path, detections: str | Path, cameras: Sequence[str] = (),

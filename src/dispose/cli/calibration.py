@@ -1,0 +1,85 @@
+"""``dispose calibration FILE``: read a calibration, print its cameras and rig, optionally write it natively.
+
+The summary is what one checks before predicting: every camera's image size, focal length and
+distortion, its centre in the project's millimetres (z up), and the rig as a whole: its span and the
+point the cameras' optical axes pass closest to. A camera that does not see that point (behind it,
+or outside its image) often has a rotation given camera-to-world instead of world-to-camera, or a
+wrong unit; non-overlapping rigs show it too, so it is a hint, not an error.
+"""
+from __future__ import annotations
+
+import torch
+
+from dispose.cli.common import camera_names, check_output_file, parse_image_size
+from dispose.data.calibration import check_reader_options, load_calibration, select_cameras, write_native_calibration
+from dispose.geometry import Cameras
+
+# the optical axes of cameras all within this angle of each other meet nowhere in particular (ours)
+PARALLEL_AXES_DEG = 5.0
+
+
+def optical_axes(cams: Cameras) -> torch.Tensor:
+    """(V, 3) unit viewing directions of the cameras in the world (the camera's +z axis: row 3 of R)."""
+    return cams.R[:, 2, :]
+
+
+def common_point(cams: Cameras) -> torch.Tensor | None:
+    """(3,) mm: the world point nearest (least squares) to every camera's optical axis; None when the axes
+    are all within :data:`PARALLEL_AXES_DEG` of each other (no such point) or there is one camera."""
+    d = optical_axes(cams).double()
+    if cams.num_views < 2:
+        return None
+    cos = (d @ d.T).clamp(-1.0, 1.0)
+    if torch.rad2deg(torch.arccos(cos)).max() < PARALLEL_AXES_DEG:
+        return None
+    A = torch.eye(3, dtype=d.dtype) - d[:, :, None] * d[:, None, :]  # (V, 3, 3) projectors off each axis
+    c = cams.centers().double()
+    return torch.linalg.solve(A.sum(0), (A @ c[:, :, None]).sum(0))[:, 0]
+
+
+def _summary(cams: Cameras) -> list[str]:
+    centres = cams.centers().double()
+    point = common_point(cams)
+    seen = cams.visible_mask(point.to(cams.dtype)[None])[:, 0] if point is not None else None
+    rows = [f"{'camera':>10} {'W x H px':>11} {'fx px':>8} {'fy px':>8} {'distortion':>10} "
+            f"{'centre x, y, z mm':>26} {'to common point mm':>18} {'sees it':>7}"]
+    for v, name in enumerate(cams.names):
+        w, h = (int(round(x)) for x in cams.image_size[v].tolist())
+        dist = cams.dist[v].abs().max().item()
+        centre = " ".join(f"{round(c):8d}" for c in centres[v].tolist())
+        far = "" if point is None else f"{(centres[v] - point).norm().item():.0f}"
+        rows.append(f"{name:>10} {f'{w} x {h}':>11} {cams.K[v, 0, 0].item():8.1f} {cams.K[v, 1, 1].item():8.1f} "
+                    f"{'yes' if dist > 0 else 'none':>10} {centre:>26} {far:>18} "
+                    f"{'' if seen is None else ('yes' if seen[v] else 'NO'):>7}")
+    span = (centres[:, None] - centres[None]).norm(dim=-1).max().item()
+    rows.append(f"{cams.num_views} cameras; the centres span {span:.0f} mm; "
+                + ("their optical axes are near-parallel (no common point)" if point is None else
+                   "the optical axes pass closest to ({}, {}, {}) mm".format(*(round(c) for c in point.tolist()))))
+    if seen is not None and not bool(seen.all()):
+        blind = [n for n, s in zip(cams.names, seen.tolist()) if not s]
+        rows.append(f"note: camera(s) {', '.join(blind)} do not see that point (behind the camera or outside "
+                    "its image): if the cameras should overlap there, check that R and t are world-to-camera "
+                    "(x_cam = R X + t) and the length unit (docs/conventions.md)")
+    return rows
+
+
+def run(args) -> int:
+    options = {}
+    size = parse_image_size(args.image_size)
+    if size:
+        options["image_size"] = size
+    if args.setup:
+        options["setup"] = args.setup
+    if args.units:
+        options["units"] = args.units
+    out = check_output_file(args.out, "--out", inputs=[args.calibration]) if args.out else None
+    check_reader_options(args.calibration, options)
+    cams = load_calibration(args.calibration, **options)
+    cams, _ = select_cameras(cams, camera_names(args.cameras), args.calibration)
+    print(f"{args.calibration}:")
+    for row in _summary(cams):
+        print(row)
+    if out is not None:
+        write_native_calibration(cams, out)
+        print(f"wrote {out} (native format, mm)")
+    return 0
