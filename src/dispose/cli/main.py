@@ -122,6 +122,22 @@ def build_parser() -> argparse.ArgumentParser:
     _add_method(p, "dispose")
     _add_run_options(p)
 
+    p = sub.add_parser("export", help="write a predictions file as CSV or as TRC marker files (OpenSim, Pose2Sim)",
+                       description="Convert the output of dispose predict: --format csv writes one row per frame, "
+                                   "person and joint (mm); --format trc writes one TRC marker file per track "
+                                   "(person across frames) into the folder --out. Joints that were not "
+                                   "triangulated are left empty.")
+    p.add_argument("predictions", help="a predictions file written by dispose predict")
+    p.add_argument("--format", required=True, choices=("csv", "trc"), help="output format")
+    p.add_argument("--out", required=True,
+                   help="csv: the output file; trc: the output folder (track_<k>.trc for each track)")
+    p.add_argument("--fps", type=float, default=None, help="trc: the frame rate of the frame numbers (required)")
+    p.add_argument("--up", default=None, choices=("y", "z"),
+                   help="the world's up axis in the output: z as predicted (csv default) or y as OpenSim "
+                        "expects (trc default; (x, y, z) -> (y, z, x), as Pose2Sim)")
+    p.add_argument("--completed", action="store_true",
+                   help="also write the joints seen in one camera only, at their single-view completion")
+
     p = sub.add_parser("eval", help="run a method on a dataset's test split and print the paper's table rows")
     p.add_argument("dataset", choices=("shelf", "campus", "panoptic", "synthetic"))
     p.add_argument("--data", default=None, help="dataset folder (default: $DISPOSE_DATA/<dataset>)")
@@ -205,6 +221,7 @@ _HANDLERS = {
     "demo": "dispose.cli.demo",
     "calibration": "dispose.cli.calibration",
     "predict": "dispose.cli.predict",
+    "export": "dispose.cli.export",
     "eval": "dispose.cli.evaluate",
     "pseudo-label": "dispose.cli.pseudo_label",
     "train": "dispose.cli.train",
