@@ -34,3 +34,22 @@ def test_predict_on_panoptic_calibration_and_coco_files_matches_ground_truth(dat
         for p, g in enumerate(d.mean(-1).argmin(1)):
             errors.append(d[p, g][pred.valid[p] & frame.gt.visible[g]])
     assert np.concatenate(errors).mean() < 25.0  # 14 mm measured (distortion left out: 35 mm, docs/results.md)
+
+
+def test_panoptic_eval_frames_are_the_test_split_when_its_sequences_are_there(data_root, tmp_path, capsys):
+    """evaluation_and_peers.md §1a: the four test sequences, every 12th ground-truth file; a folder without them
+    is evaluated whole, with a note that it is not the test split."""
+    from dispose.data.panoptic import TEST_STRIDE
+    root = tmp_path / "panoptic"
+    root.mkdir()
+    (root / "160906_band4").symlink_to(data_root / "panoptic" / "160906_band1")  # a test sequence's name
+    (root / "160906_band2").symlink_to(data_root / "panoptic" / "160906_band2")  # a training sequence
+    frames, info = load_dataset_frames("panoptic", str(root), None, 0)
+    gt_files = sorted((data_root / "panoptic" / "160906_band1" / "hdPose3d_stage1_coco19").glob("*.json"))
+    expected = [int(f.stem.split("_")[1]) for f in gt_files][::TEST_STRIDE]
+    assert [f.index for f in frames] == expected and len(expected) == 2
+    assert info["sequences"] == ["160906_band4"] and info["split"].startswith("the test split")
+    assert "frames: the test split" in capsys.readouterr().out
+    frames, info = load_dataset_frames("panoptic", str(data_root / "panoptic"), None, 0)
+    assert len(frames) == 41 and "NOT the test split" in info["split"]
+    assert "NOT the test split" in capsys.readouterr().out

@@ -21,6 +21,27 @@ def _data_dir(dataset: str, data: str | None) -> Path:
     return d
 
 
+def _panoptic_split(seqs: list[Path], split: str, frames_range: range | None) -> tuple[list[Path], int, str]:
+    """The sequences and the ground-truth stride to read for ``split``, and what they are in words.
+
+    ``split="test"``: the protocol's test sequences among ``seqs`` (:data:`~dispose.data.panoptic.TEST_SEQUENCES`),
+    every :data:`~dispose.data.panoptic.TEST_STRIDE`-th ground-truth file; when none of them is there, every
+    frame of the sequences given, said to be no test split. ``--frames`` (``frames_range``) reads those frames.
+    """
+    from dispose.data.panoptic import TEST_SEQUENCES, TEST_STRIDE
+    if frames_range is not None:
+        return seqs, 1, f"frames {frames_range.start}:{frames_range.stop} (--frames)"
+    if split != "test":
+        return seqs, 1, "every frame with ground truth"
+    test = [s for s in seqs if s.name in TEST_SEQUENCES]
+    if test:
+        return test, TEST_STRIDE, (f"the test split (of the test sequences {', '.join(TEST_SEQUENCES)}, those "
+                                   f"here, every {TEST_STRIDE}th ground-truth file)")
+    return seqs, 1, (f"every frame with ground truth; NOT the test split: none of the test sequences "
+                     f"({', '.join(TEST_SEQUENCES)}) is in the folder, so the numbers do not compare with the "
+                     "papers' Panoptic tables")
+
+
 def load_dataset_frames(dataset: str, data: str | None, frames_range: range | None, simulate_seed: int | None,
                         setup: str | None = None, split: str = "test") -> tuple[list[Frame], dict]:
     """Frames of ``dataset`` (shelf, campus, panoptic, synthetic) and a description of where they came from.
@@ -59,14 +80,15 @@ def load_dataset_frames(dataset: str, data: str | None, frames_range: range | No
                                     "applies to one sequence", file=root, field="--frames",
                                     fix=f"pass --data {root / seqs[0].name} (one sequence) with --frames, or drop "
                                         "--frames to evaluate every frame of every sequence")
+        seqs, stride, info["split"] = _panoptic_split(seqs, split, frames_range)
         frames = []
         for s in seqs:
-            frames += load_panoptic(s, setup=setup, frames=frames_range)
+            frames += load_panoptic(s, setup=setup, frames=frames_range, stride=stride)
         frames = simulate_detections(frames, seed=simulate_seed)
         info.update(data=str(root.resolve()), sequences=[s.name for s in seqs], setup=setup,
                     detections=f"SIMULATED with the scene generator's noise model, seed {simulate_seed}")
         print(f"NOTE: 2D detections are simulated (seed {simulate_seed}) on the real calibration "
-              f"and ground truth of {', '.join(info['sequences'])}, setup {setup}")
+              f"and ground truth of {', '.join(info['sequences'])}, setup {setup}; frames: {info['split']}")
         return frames, info
     from dispose.data.synthetic import SceneConfig, generate_frames
     seed = simulate_seed or 0

@@ -29,6 +29,10 @@ GT_PATTERN = re.compile(r"body3DScene_(\d+)\.json$")
 NUM_COCO19 = 19
 # release: panoptic_dataset.py, a joint with confidence <= 0.1 is invisible
 VISIBILITY_THRESHOLD = 0.1
+# The test split of VoxelPose, Faster-VoxelPose, SelfPose3d, MVGFormer, MvP and DisPOSE (evaluation_and_peers.md
+# §1a): these four sequences, every 12th ground-truth file (sorted) of each
+TEST_SEQUENCES = ("160906_pizza1", "160422_haggling1", "160906_ian5", "160906_band4")
+TEST_STRIDE = 12
 
 
 def read_body3d_scene(path: str | Path, z_up: bool = True) -> GroundTruth:
@@ -152,8 +156,10 @@ class PanopticSequence:
 
 
 def load_panoptic(seq_dir: str | Path, setup: str | None = "CMU0", cameras: Sequence[str] | None = None,
-                  frames: Iterable[int] | None = None) -> list[Frame]:
-    """Load Panoptic frames (all with ground truth by default) with ``setup`` or explicit ``cameras``."""
+                  frames: Iterable[int] | None = None, stride: int = 1) -> list[Frame]:
+    """Load Panoptic frames with ``setup`` or explicit ``cameras``: ``frames``, else every ``stride``-th frame
+    with ground truth (the sorted ground-truth files sliced ``[::stride]``; :data:`TEST_STRIDE` for the test
+    protocol)."""
     seq = PanopticSequence.open(seq_dir, setup=setup, cameras=cameras)
-    wanted = seq.frame_indices if frames is None else tuple(int(f) for f in frames)
+    wanted = seq.frame_indices[::stride] if frames is None else tuple(int(f) for f in frames)
     return [seq.frame(f) for f in wanted]
