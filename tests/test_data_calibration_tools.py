@@ -118,9 +118,10 @@ def test_easymocap_mistakes_are_errors_naming_the_file_and_field(tmp_path):
     intri = write_easymocap(cams, tmp_path / "b")
     text = (tmp_path / "b" / "extri.yml").read_text()
     (tmp_path / "b" / "extri.yml").write_text(text.replace("T_02:", "X_02:"))
-    with pytest.raises(DisposeInputError, match="field 'T_02': missing") as e:
+    with pytest.raises(DisposeInputError, match="field 'T_02': camera\\(s\\) '02' have no extrinsics") as e:
         load_calibration(intri)
-    assert e.value.file.endswith("extri.yml")
+    assert e.value.file.endswith("extri.yml") and e.value.fix == "use the cameras that have them: --cameras 01,03"
+    assert load_calibration(intri, camera_ids=["01", "03"]).names == ("01", "03")  # only those need them
     # the rotation vector of camera 01 given for 02 while Rot_02 stays: the two disagree
     def rvec(v):
         return Rotation.from_matrix(cams.R[v].numpy()).as_rotvec()[:, None]
@@ -142,6 +143,40 @@ def test_easymocap_mistakes_are_errors_naming_the_file_and_field(tmp_path):
     bad.write_text(bad.read_text().replace("dt: d\n   data: [ 1100", "dt: d\n   data: [ 1100, 7"))
     with pytest.raises(DisposeInputError, match="holds 10 numbers for a matrix of shape \\(3, 3\\)"):
         load_calibration(bad)
+
+
+def test_easymocap_variants_of_other_writers(tmp_path):
+    cams = _rig()
+    # EasyVolcap and newer EasyMocap writers name the distortion D_<name> (5 x 1) and write H_ / W_ as floats
+    intri = write_easymocap(cams, tmp_path / "d")
+    text = intri.read_text().replace("dist_", "D_").replace("H_01: 720", "H_01: 720.0000000000")
+    intri.write_text(text)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _same(load_calibration(intri), cams)
+    intri.write_text(text.replace("D_02", "distortion_02"))  # a key dispose does not read: warned, not dropped silently
+    with pytest.warns(UserWarning, match="camera '02' has no dist_02 / D_02 but a key 'distortion_02'"):
+        assert not load_calibration(intri).dist[1].any()
+    # the .yaml spelling; line endings of EasyMocap's writer (it opens files with "%YAML:1.0\r\n")
+    folder = tmp_path / "yaml"
+    write_easymocap(cams, folder)
+    for stem in ("intri", "extri"):
+        (folder / f"{stem}.yml").rename(folder / f"{stem}.yaml")
+        path = folder / f"{stem}.yaml"
+        path.write_bytes(path.read_bytes().replace(b"\n", b"\r\n"))
+    _same(load_calibration(folder / "extri.yaml"), cams)
+    _same(load_calibration(folder), cams)
+    renamed = tmp_path / "other"
+    write_easymocap(cams, renamed)
+    (renamed / "intri.yml").rename(renamed / "camera.yml")
+    with pytest.raises(DisposeInputError, match="the pair intri.yml \\+ extri.yml, and this file has another name"):
+        load_calibration(renamed / "camera.yml")
+    single = tmp_path / "single" / "intri.yml"  # OpenCV's calibration sample: camera_matrix, no names
+    single.parent.mkdir()
+    single.write_text("%YAML:1.0\n---\n" + _matrix("camera_matrix", cams.K[0]))
+    (single.parent / "extri.yml").write_text("%YAML:1.0\n---\n")
+    with pytest.raises(DisposeInputError, match="no EasyMocap file"):
+        load_calibration(single)
 
 
 def test_opencv_yaml_reader_takes_nd_matrices_and_refuses_malformed_files(tmp_path):
@@ -201,6 +236,13 @@ def test_toml_mistakes_are_errors_naming_the_file_and_field(tmp_path):
     path.write_text("[metadata]\nerror = 1\n")
     with pytest.raises(DisposeInputError, match="no camera tables"):
         load_calibration(path)
+    with warnings.catch_warnings():  # (not a rig: its warnings)
+        warnings.simplefilter("ignore")
+        cams0 = Cameras.create(cams.K, torch.eye(3).expand(3, 3, 3), torch.zeros(3, 3), cams.dist, cams.image_size,
+                               names=cams.names)  # Pose2Sim's intrinsics-only file: every rotation and translation 0
+    with pytest.raises(DisposeInputError, match="every camera has the same pose \\(R and t, all zero\\): the file "
+                                                "holds intrinsics only"):
+        read_toml_calibration(write_toml(cams0, tmp_path / "i.toml"), units="m")
     path = write_toml(cams, tmp_path / "r.toml")
     path.write_text(path.read_text().replace("rotation = [", "rotation = [ 0.0,", 1))
     with pytest.raises(DisposeInputError, match="rotation vector \\(3 numbers\\) or a 3 x 3 matrix, got 4"):
@@ -270,3 +312,32 @@ def test_calibration_command_prints_the_rig_and_converts_to_native(tmp_path, cap
     assert "calibration file not found" in capsys.readouterr().err
     assert main(["calibration", str(out), "--units", "m"]) == 2
     assert "--units does not apply to a native calibration" in capsys.readouterr().err
+
+
+def test_levelling_turns_a_tilted_world_z_up(tmp_path, capsys):
+    """Anipose / FreeMoCap / SLEAP worlds are the first camera's frame (y down): --level makes z up again."""
+    from dispose.geometry.cameras import level_rotation, mean_image_up
+    for n in (5, 2):  # a ring, and two cameras (x axes apart)
+        cams = _rig(n)
+        tilt = torch.from_numpy(Rotation.from_euler("xyz", [100, 20, -30], degrees=True).as_matrix())
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the tilted world warns that it is not z up
+            tilted = cams.with_world_rotation(tilt)
+        levelled = tilted.with_world_rotation(level_rotation(tilted.R))
+        up = mean_image_up(levelled.R)
+        assert float(up[2]) > 0.85 and float(up[:2].norm()) < 1e-9  # images upright again
+        assert float(levelled.R[:, 0, 2].abs().max()) < 1e-9  # every camera's x axis horizontal
+        point = torch.tensor([[300.0, -200.0, 1000.0]], dtype=torch.float64)
+        torch.testing.assert_close(tilted.project(point)[0], tilted.with_world_rotation(torch.eye(3)).project(point)[0])
+    same = _rig(3)
+    assert torch.allclose(level_rotation(same.R), torch.eye(3, dtype=torch.float64), atol=1e-12)
+    write_toml(tilted, tmp_path / "tilted.toml")
+    assert main(["calibration", str(tmp_path / "tilted.toml"), "--units", "m"]) == 0
+    err = capsys.readouterr().err
+    assert "not along +z" in err and "`dispose calibration FILE --level --out calib.json` does it" in err
+    assert main(["calibration", str(tmp_path / "tilted.toml"), "--units", "m", "--level", "--out",
+                 str(tmp_path / "level.json")]) == 0
+    assert "levelled: the world turned by" in capsys.readouterr().out
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # z up now: no warning
+        read_native_calibration(tmp_path / "level.json")

@@ -8,12 +8,17 @@ wrong unit; non-overlapping rigs show it too, so it is a hint, not an error.
 """
 from __future__ import annotations
 
+import math
+
 import torch
 
 from dispose.cli.common import camera_names, check_output_file, parse_image_size
 from dispose.data.calibration import check_reader_options, load_calibration, select_cameras, write_native_calibration
 from dispose.geometry import Cameras
+from dispose.geometry.cameras import level_rotation
 
+# ours: a pinhole (OpenCV's model without fisheye) seeing more than this across is most likely a wrong fx
+WIDE_FOV_DEG = 150.0
 # the optical axes of cameras all within this angle of each other meet nowhere in particular (ours)
 PARALLEL_AXES_DEG = 5.0
 
@@ -37,20 +42,27 @@ def common_point(cams: Cameras) -> torch.Tensor | None:
     return torch.linalg.solve(A.sum(0), (A @ c[:, :, None]).sum(0))[:, 0]
 
 
+def horizontal_fov_deg(cams: Cameras) -> torch.Tensor:
+    """(V,) the pinhole horizontal field of view in degrees, 2 atan(W / 2 fx) (distortion left out)."""
+    return torch.rad2deg(2 * torch.atan(cams.image_size[:, 0] / (2 * cams.K[:, 0, 0])))
+
+
 def _summary(cams: Cameras) -> list[str]:
     centres = cams.centers().double()
     point = common_point(cams)
     seen = cams.visible_mask(point.to(cams.dtype)[None])[:, 0] if point is not None else None
-    rows = [f"{'camera':>10} {'W x H px':>11} {'fx px':>8} {'fy px':>8} {'distortion':>10} "
+    fov = horizontal_fov_deg(cams)
+    w = max(10, *(len(n) for n in cams.names))
+    rows = [f"{'camera':>{w}} {'W x H px':>11} {'fx px':>8} {'fy px':>8} {'FOV deg':>7} {'distortion':>10} "
             f"{'centre x, y, z mm':>26} {'to common point mm':>18} {'sees it':>7}"]
     for v, name in enumerate(cams.names):
-        w, h = (int(round(x)) for x in cams.image_size[v].tolist())
+        width, height = (int(round(x)) for x in cams.image_size[v].tolist())
         dist = cams.dist[v].abs().max().item()
         centre = " ".join(f"{round(c):8d}" for c in centres[v].tolist())
         far = "" if point is None else f"{(centres[v] - point).norm().item():.0f}"
-        rows.append(f"{name:>10} {f'{w} x {h}':>11} {cams.K[v, 0, 0].item():8.1f} {cams.K[v, 1, 1].item():8.1f} "
-                    f"{'yes' if dist > 0 else 'none':>10} {centre:>26} {far:>18} "
-                    f"{'' if seen is None else ('yes' if seen[v] else 'NO'):>7}")
+        rows.append(f"{name:>{w}} {f'{width} x {height}':>11} {cams.K[v, 0, 0].item():8.1f} "
+                    f"{cams.K[v, 1, 1].item():8.1f} {fov[v].item():7.1f} {'yes' if dist > 0 else 'none':>10} "
+                    f"{centre:>26} {far:>18} {'' if seen is None else ('yes' if seen[v] else 'NO'):>7}")
     span = (centres[:, None] - centres[None]).norm(dim=-1).max().item()
     rows.append(f"{cams.num_views} cameras; the centres span {span:.0f} mm; "
                 + ("their optical axes are near-parallel (no common point)" if point is None else
@@ -60,6 +72,10 @@ def _summary(cams: Cameras) -> list[str]:
         rows.append(f"note: camera(s) {', '.join(blind)} do not see that point (behind the camera or outside "
                     "its image): if the cameras should overlap there, check that R and t are world-to-camera "
                     "(x_cam = R X + t) and the length unit (docs/conventions.md)")
+    wide = [n for n, f in zip(cams.names, fov.tolist()) if f > WIDE_FOV_DEG]
+    if wide:
+        rows.append(f"note: camera(s) {', '.join(wide)} see more than {WIDE_FOV_DEG:g} deg across as pinholes: "
+                    "check fx (pixels of this image size) and, for a fisheye lens, that it is not modelled here")
     return rows
 
 
@@ -76,6 +92,12 @@ def run(args) -> int:
     check_reader_options(args.calibration, options)
     cams = load_calibration(args.calibration, **options)
     cams, _ = select_cameras(cams, camera_names(args.cameras), args.calibration)
+    if args.level:
+        Q = level_rotation(cams.R)
+        angle = math.degrees(math.acos(max(-1.0, min(1.0, (float(torch.trace(Q)) - 1) / 2))))
+        cams = cams.with_world_rotation(Q)
+        print(f"levelled: the world turned by {angle:.1f} deg so that z points up (X_new = Q X, Q = "
+              f"{[[round(float(v), 4) for v in row] for row in Q]})")
     print(f"{args.calibration}:")
     for row in _summary(cams):
         print(row)

@@ -98,8 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--setup", default=None,
                    help="Panoptic camera setup (CMU0, CMU0(3)..CMU0(7), CMU1..CMU4; default: every camera)")
     p.add_argument("--cameras", default=None, help="comma-separated camera names to keep (default: all)")
+    p.add_argument("--level", action="store_true",
+                   help="rotate the world so that z points up, from the cameras' orientations (for cameras mounted "
+                        "upright, without roll: e.g. the first-camera worlds of Anipose, FreeMoCap, SLEAP)")
     p.add_argument("--out", default=None, metavar="FILE",
-                   help="write the cameras read (in mm, z up as read) to this native-format JSON file")
+                   help="write the cameras read (in mm; levelled with --level) to this native-format JSON file")
 
     p = sub.add_parser("predict", help="3D poses for every frame of your own calibrated data")
     p.add_argument("--calibration", required=True, help=f"calibration file ({CALIBRATION_KINDS})")

@@ -82,6 +82,11 @@ SUPPORTED_FORMATS = (
 CALIBRATION_UNITS = {"mm": 1.0, "cm": CM_TO_MM, "m": M_TO_MM}
 EASYMOCAP_UNITS = "m"  # EasyMocap's documentation: "The metric of T must be meter in all of our codes"
 EASYMOCAP_FILES = ("intri.yml", "extri.yml")  # the two files EasyMocap writes in one folder
+EASYMOCAP_STEMS = ("intri", "extri")
+YAML_SUFFIXES = (".yml", ".yaml")
+# EasyMocap's per-camera keys that dispose reads (<prefix>_<name>); "D" is the distortion's name in EasyVolcap and
+# newer EasyMocap writers (EasyMocap's read_camera falls back to it when dist_ is missing)
+EASYMOCAP_INTRI_PREFIXES = ("K", "dist", "D", "H", "W")
 # A TOML calibration (Anipose, Pose2Sim) is in its board's units, which the file does not state. Without the
 # `units` option, a rig whose camera centres span less than this many file units is taken as metres, a wider
 # one as millimetres: human-scale rigs span ~1-100 m, i.e. 1-100 in metres and 1000-100000 in mm (a rig under
@@ -136,6 +141,8 @@ def _warn_unread_distortion(entry: Any, read: Sequence[str], path: Path, where: 
                       f"{read[0]!r} if it holds the coefficients)", stacklevel=3)
 
 
+# ours: cameras whose R and t all agree to this are one pose (a file of intrinsics only: rotation and translation 0)
+SAME_POSE_TOLERANCE = 1e-9
 DIST_SIZES = (0, 4, 5, 8)  # OpenCV distortion vectors this project models (k1 k2 p1 p2 [k3 [k4 k5 k6]])
 DIST_FIX = "write a list of 4, 5 or 8 numbers in the OpenCV order k1 k2 p1 p2 k3 k4 k5 k6 (or leave it out: none)"
 
@@ -256,6 +263,12 @@ def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[
         if not (size > 0).all():
             raise DisposeInputError(f"image size must be positive, got {size.tolist()}", file=path,
                                     field=f"{where(name)}.{size_key}", fix="write (width, height) in pixels")
+    Rs, ts = np.stack(R), np.stack(t)
+    if len(names) > 1 and np.abs(Rs - Rs[0]).max() <= SAME_POSE_TOLERANCE and np.abs(ts - ts[0]).max() <= SAME_POSE_TOLERANCE:
+        raise DisposeInputError(f"every camera has the same pose (R and t{', all zero' if not ts.any() else ''}): the "
+                                "file holds intrinsics only, or one camera's pose for all", file=path,
+                                field=f"{where(names[0])}", fix="calibrate the cameras' extrinsics (their positions "
+                                                                "and orientations in one world)")
     # Cameras.create repeats the checks on the stacked arrays and warns about non-mm translations and sizes
     # given as [height, width] (naming the file's size field)
     return Cameras.create(np.stack(K), np.stack(R), np.stack(t), np.stack(dist), np.stack(sizes), names=names,
@@ -457,19 +470,29 @@ def _rotation_of(value: Any, path: Path, field: str) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- EasyMocap (OpenCV YAML)
+def _storage_file(folder: Path, stem: str) -> Path | None:
+    found = [folder / f"{stem}{suffix}" for suffix in YAML_SUFFIXES if (folder / f"{stem}{suffix}").is_file()]
+    return found[0] if found else None
+
+
 def easymocap_files(path: str | Path) -> tuple[Path, Path]:
-    """``intri.yml`` and ``extri.yml`` of an EasyMocap calibration named by either of them (or by their folder)."""
+    """``intri.yml`` and ``extri.yml`` (or ``.yaml``) of an EasyMocap calibration named by either of them (or by
+    their folder)."""
     path = Path(path)
     folder = path if path.is_dir() else path.parent
-    intri, extri = (folder / name for name in EASYMOCAP_FILES)
-    if path.is_dir() and not (intri.is_file() or extri.is_file()):
+    if path.is_file() and path.stem not in EASYMOCAP_STEMS:
+        raise DisposeInputError("an EasyMocap calibration is the pair intri.yml + extri.yml, and this file has another "
+                                "name", file=path, fix="rename the pair intri.yml and extri.yml (an OpenCV YAML of "
+                                                       "another tool: convert it to the native format, docs/formats.md)")
+    intri, extri = (_storage_file(folder, stem) for stem in EASYMOCAP_STEMS)
+    if path.is_dir() and intri is None and extri is None:
         raise DisposeInputError("is a folder without intri.yml / extri.yml", file=path,
                                 fix="pass the calibration file itself")
-    for f in (intri, extri):
-        if not f.is_file():
+    for stem, f in zip(EASYMOCAP_STEMS, (intri, extri)):
+        if f is None:
+            other = path.name if path.is_file() else "the other"
             raise DisposeInputError(f"an EasyMocap calibration needs both {' and '.join(EASYMOCAP_FILES)}; "
-                                    f"{f.name} is missing", file=folder,
-                                    fix=f"put {f.name} beside {path.name if path.is_file() else 'the other'}")
+                                    f"{stem}.yml is missing", file=folder, fix=f"put {stem}.yml beside {other}")
     return intri, extri
 
 
@@ -483,10 +506,23 @@ def _storage_matrix(doc: dict, key: str, shape: tuple[int, ...], path: Path) -> 
     return _array(value, shape, path, key)
 
 
+def _warn_unread_storage_distortion(intri: dict, name: str, path: Path) -> None:
+    """Warn when camera ``name`` has neither ``dist_`` nor ``D_`` but another key of it that looks like a
+    distortion (it would be taken without one)."""
+    odd = [k for k in intri if k.endswith(f"_{name}") and k[: -len(name) - 1] not in EASYMOCAP_INTRI_PREFIXES
+           and "dist" in k.lower()]
+    if odd:
+        warnings.warn(f"{path}: camera '{name}' has no dist_{name} / D_{name} but a key {odd[0]!r}, which dispose "
+                      f"does not read: the camera is taken WITHOUT lens distortion (rename it dist_{name} if it holds "
+                      "the coefficients)", stacklevel=4)
+
+
 def _storage_names(doc: dict, path: Path) -> list[str]:
     names = doc.get("names")
     if not isinstance(names, list):
-        raise DisposeInputError("missing camera list", file=path, field="names",
+        what = ("no EasyMocap file (no camera list 'names' and no K_<camera>)"
+                if not any(k.startswith(("K_", "R_", "T_")) for k in doc) else "missing camera list")
+        raise DisposeInputError(what, file=path, field="names",
                                 fix="list the cameras: names: [\"01\", \"02\", ...] (EasyMocap writes it)")
     names = [_camera_name(n, path, f"names[{i}]") for i, n in enumerate(names)]
     _check_unique(names, path, "names")
@@ -512,19 +548,24 @@ def read_easymocap_calibration(path: str | Path, camera_ids: Sequence[str] | Non
     intri_path, extri_path = easymocap_files(path)
     scale = _unit_factor(units, intri_path)
     intri, extri = read_opencv_yaml(intri_path), read_opencv_yaml(extri_path)
-    names = _storage_names(intri, intri_path)
-    if "names" in extri:
-        missing = [n for n in names if n not in _storage_names(extri, extri_path)]
-        if missing:
-            raise DisposeInputError(f"camera(s) {missing} of intri.yml are not in its names", file=extri_path,
-                                    field="names", fix="calibrate the extrinsics of every camera of intri.yml")
-    names = _select(names, camera_ids, intri_path)
+    names = _select(_storage_names(intri, intri_path), camera_ids, intri_path)
+    def posed(n: str) -> bool:
+        return f"T_{n}" in extri and (f"R_{n}" in extri or f"Rot_{n}" in extri)
+    unposed = [n for n in names if not posed(n)]
+    if unposed:
+        others = [n for n in _storage_names(intri, intri_path) if posed(n)]
+        raise DisposeInputError(f"camera(s) {listed_names(unposed)} have no extrinsics (T_ and R_ or Rot_)",
+                                file=extri_path, field=f"T_{unposed[0]}",
+                                fix=(f"use the cameras that have them: --cameras {','.join(others)}" if len(others) >= 2
+                                     else "calibrate the extrinsics of these cameras (EasyMocap calib/extri)"))
     Ks, Rs, ts, dists, sizes, estimated = [], [], [], [], [], []
     for index, name in enumerate(names):
         Ks.append(_storage_matrix(intri, f"K_{name}", (3, 3), intri_path))
-        dist = intri.get(f"dist_{name}")
-        dists.append(np.zeros(8) if dist is None else _dist_vector(np.asarray(dist).tolist(), intri_path,
-                                                                   f"dist_{name}"))
+        dist_key = next((k for k in (f"dist_{name}", f"D_{name}") if k in intri), None)
+        if dist_key is None:
+            _warn_unread_storage_distortion(intri, name, intri_path)
+        dists.append(np.zeros(8) if dist_key is None else _dist_vector(np.asarray(intri[dist_key]).tolist(),
+                                                                       intri_path, dist_key))
         if f"Rot_{name}" in extri:
             R = _rotation(_storage_matrix(extri, f"Rot_{name}", (3, 3), extri_path), extri_path, f"Rot_{name}")
             if f"R_{name}" in extri:
@@ -532,7 +573,8 @@ def read_easymocap_calibration(path: str | Path, camera_ids: Sequence[str] | Non
                 if np.abs(R_vec - R).max() > ROTATION_TOLERANCE:
                     raise DisposeInputError(f"camera '{name}': the rotation vector R_{name} and the matrix "
                                             f"Rot_{name} differ", file=extri_path, field=f"R_{name}",
-                                            fix="write both from the same calibration (or drop one)")
+                                            fix=f"write both from the same calibration; EasyMocap itself reads "
+                                                f"R_{name} only: if that one is right, delete Rot_{name}")
         else:
             R = _rotation_of(_storage_matrix(extri, f"R_{name}", (3,), extri_path), extri_path, f"R_{name}")
         Rs.append(R)
@@ -610,8 +652,10 @@ def read_toml_calibration(path: str | Path, camera_ids: Sequence[str] | None = N
         key, entry = by_name[name]
         if entry.get("fisheye") is True:
             raise DisposeInputError(f"camera '{name}' is a fisheye camera, which dispose does not model", file=path,
-                                    field=f"{key}.fisheye", fix="calibrate it with the pinhole model (or undistort "
-                                                                "its detections first)")
+                                    field=f"{key}.fisheye",
+                                    fix="calibrate it with the pinhole model, or undistort its detections with "
+                                        "cv2.fisheye.undistortPoints(points, K, D, P=K) and then set fisheye = false "
+                                        "and distortions = [0, 0, 0, 0] for it")
         Ks.append(_array(entry["matrix"], (3, 3), path, f"{key}.matrix"))
         Rs.append(_rotation_of(_get(entry, "rotation", path, key), path, f"{key}.rotation"))
         ts.append(_array(_get(entry, "translation", path, key), (3,), path, f"{key}.translation"))
@@ -709,7 +753,7 @@ def calibration_format(path: str | Path) -> str | None:
     path = Path(path)
     if path.suffix.lower() in SUFFIX_FORMATS:
         return SUFFIX_FORMATS[path.suffix.lower()]
-    if path.is_dir() and any((path / name).is_file() for name in EASYMOCAP_FILES):
+    if path.is_dir() and any(_storage_file(path, stem) for stem in EASYMOCAP_STEMS):
         return "easymocap"
     return detect_calibration_format(_load_json(path))
 

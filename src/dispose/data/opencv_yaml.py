@@ -138,10 +138,13 @@ def read_opencv_yaml(path: str | Path) -> dict[str, Any]:
     try:
         data = yaml.load("\n".join(lines), Loader=_TextLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.YAMLError as e:
-        raise DisposeInputError(yaml_error_text(e), file=path, fix=FIX) from None
+        tab = "'\\t'" in str(e)  # OpenCV refuses tabs too
+        raise DisposeInputError(yaml_error_text(e), file=path,
+                                fix="indent with spaces, not tabs" if tab else FIX) from None
     except _DuplicateKey as e:
         raise DisposeInputError(f"gives the key {e.key!r} twice (line {e.line}; which one is meant?)", file=path,
                                 field=e.key, fix="keep one value per key") from None
+    data = {} if data in (None, "") else data  # a file of the header alone (no null resolver: "")
     if not isinstance(data, dict):
         raise DisposeInputError("expected a mapping of keys at the top", file=path, field="<root>", fix=FIX)
     return {str(k): _resolve(v, path, str(k)) for k, v in data.items()}

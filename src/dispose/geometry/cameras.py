@@ -147,6 +147,41 @@ def mean_image_up(R: torch.Tensor) -> torch.Tensor:
     return -R[:, 1, :].mean(0)
 
 
+# ours: below this share of the cameras' x-axis spread (second eigenvalue of sum x x^T over V), the x axes are
+# near-parallel (cameras facing one way) and do not fix the up direction alone
+PARALLEL_X_AXES_SHARE = 0.05
+
+
+def level_rotation(R: torch.Tensor) -> torch.Tensor:
+    """(3, 3) float64 rotation ``Q`` of the world (``X_new = Q X``) that makes ``+z`` the rig's up direction.
+
+    Up is the direction most perpendicular to every camera's x axis (row 0 of ``R``, which is horizontal for
+    a camera mounted upright, without roll), signed to agree with the mean image-up (:func:`mean_image_up`);
+    when the x axes are near-parallel (:data:`PARALLEL_X_AXES_SHARE`), the mean image-up made perpendicular to
+    their mean. Apply it with :meth:`Cameras.with_world_rotation`.
+    """
+    R = R.double()
+    x = R[:, 0, :]  # (V, 3) image-right directions in the world
+    evals, evecs = torch.linalg.eigh(x.T @ x)  # ascending
+    mean_up = mean_image_up(R)
+    if float(evals[1]) >= PARALLEL_X_AXES_SHARE * R.shape[0]:
+        up = evecs[:, 0]
+        up = up if float(up @ mean_up) >= 0 else -up
+    else:
+        axis = evecs[:, 2]
+        up = mean_up - (mean_up @ axis) * axis
+    up = up / up.norm()
+    z = up.new_tensor([0.0, 0.0, 1.0])
+    axis = torch.linalg.cross(up, z)
+    sin, cos = float(axis.norm()), float(up @ z)
+    if sin < 1e-12:  # already up, or upside down: half a turn about x
+        return torch.eye(3, dtype=up.dtype) if cos > 0 else torch.diag(up.new_tensor([1.0, -1.0, -1.0]))
+    k = axis / sin
+    Kx = torch.stack([torch.stack([0 * k[0], -k[2], k[1]]), torch.stack([k[2], 0 * k[0], -k[0]]),
+                      torch.stack([-k[1], k[0], 0 * k[0]])])
+    return torch.eye(3, dtype=up.dtype) + sin * Kx + (1 - cos) * (Kx @ Kx)  # Rodrigues: turns up onto +z
+
+
 # ours: values beyond these are no camera's (a typo, or another unit): focal lengths, principal points and image
 # sizes in px, translations in mm (1e9 mm = 1000 km)
 MAX_PIXELS = 1e7
@@ -212,8 +247,9 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
         warnings.warn(f"{source + ': ' if source else ''}the cameras' images point up along "
                       f"({', '.join(f'{float(x):+.2f}' for x in up / length)}) in world coordinates, not along +z: "
                       "dispose expects a z-up world (the completion of joints seen in one view and the anatomy "
-                      "checks use it); rotate the calibration so that z points up (docs/conventions.md), "
-                      "unless these cameras are mounted on their side (portrait)", stacklevel=user_stacklevel())
+                      "checks use it); rotate the calibration so that z points up (docs/conventions.md; for cameras "
+                      "mounted upright `dispose calibration FILE --level --out calib.json` does it), unless these "
+                      "cameras are mounted on their side (portrait)", stacklevel=user_stacklevel())
     off_image = [v for v in range(K.shape[0]) if v not in swapped
                  and float((K[v, :2, 2] / image_size[v] - 0.5).abs().max()) > PRINCIPAL_POINT_MAX_OFF]
     if off_image:
@@ -423,6 +459,11 @@ class Cameras:
         idx = torch.as_tensor(list(indices), dtype=torch.long)
         return Cameras(K=self.K[idx], R=self.R[idx], t=self.t[idx], dist=self.dist[idx],
                        image_size=self.image_size[idx], names=tuple(self.names[i] for i in idx.tolist()))
+
+    def with_world_rotation(self, Q: torch.Tensor) -> "Cameras":
+        """The same cameras in a world rotated by ``Q`` (3, 3) about its origin (``X_new = Q X``):
+        ``R_new = R Q^T``, ``t`` unchanged; projections of ``Q X`` equal those of ``X``."""
+        return replace(self, R=self.R @ Q.to(self.R).T)
 
     def centers(self) -> torch.Tensor:
         """(V, 3) camera centres in world mm: ``C = -R^T t``."""
