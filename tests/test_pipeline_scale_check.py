@@ -69,6 +69,27 @@ def test_a_camera_whose_detections_fit_worse_than_the_others_is_named():
     assert [b[0] for b in misfit_cameras(shifted, preds)] == ["ring_00"]
     preds, _ = run_method(method, frames, progress=False, check_result=False)
     assert misfit_cameras(frames, preds) == []
+    # camera 0 of four times the resolution (a 4K camera among 960p ones), every camera's detections 2 px off at
+    # its own resolution: camera 0's, noise included, are 4x as many pixels off, at the same angle; not a misfit
+    # (a helper's mixed rig: 10.6 px against 3.5 flagged before the errors were scaled to one focal length)
+    from dispose.geometry import Cameras
+    rng = np.random.default_rng(0)
+    fine = []
+    for f in frames:
+        c = f.cameras
+        K, size = c.K.clone(), c.image_size.clone()
+        K[0, :2] *= 4
+        size[0] *= 4
+        cams = Cameras.create(K, c.R, c.t, c.dist, size, names=c.names)
+        views = []
+        for v, view in enumerate(f.views):
+            poses = view.poses.copy()
+            poses[..., :2] += rng.normal(0.0, 2.0, poses[..., :2].shape)
+            poses[..., :2] *= 4 if v == 0 else 1
+            views.append(dataclasses.replace(view, poses=poses))
+        fine.append(dataclasses.replace(f, cameras=cams, views=tuple(views)))
+    preds, _ = run_method(method, fine, progress=False, check_result=False)
+    assert misfit_cameras(fine, preds) == []
 
 
 def test_expected_people_is_the_second_largest_count_of_full_detections():

@@ -186,8 +186,11 @@ MISFIT_MAX_FRAMES = 1000  # frames examined at most (evenly spaced over the run)
 def camera_reprojection_errors(frames: Sequence[Frame], preds: Sequence[FramePrediction]
                                ) -> dict[tuple[str, ...], list[list[float]]]:
     """Per rig (camera names), per camera, the median px distance between each used detection's confident
-    joints and the reprojection of its person's triangulated joints (predictions without ``edges``, e.g.
-    read back from a file, are not counted; at most ``MISFIT_MAX_FRAMES`` frames, evenly spaced)."""
+    joints and the reprojection of its person's triangulated joints, scaled to the rig's median focal length
+    (``fx``; a 4K camera's pixels are a quarter of a 1080p one's angle: compared as they are, its detector
+    noise looked 3x that of the others), so that cameras of different resolutions compare (predictions
+    without ``edges``, e.g. read back from a file, are not counted; at most ``MISFIT_MAX_FRAMES`` frames,
+    evenly spaced)."""
     out: dict[tuple[str, ...], list[list[float]]] = {}
     step = max(1, -(-len(preds) // MISFIT_MAX_FRAMES))
     for k in range(0, min(len(frames), len(preds)), step):
@@ -199,12 +202,14 @@ def camera_reprojection_errors(frames: Sequence[Frame], preds: Sequence[FramePre
         uv, depth = cams.project(torch.as_tensor(p.poses, dtype=cams.dtype))  # (V, P, J, 2), (V, P, J)
         uv, depth = uv.cpu().numpy(), depth.cpu().numpy()
         valid = p.triangulated()
+        fx = cams.K[:, 0, 0].cpu().double().numpy()
+        scale = float(np.median(fx)) / fx  # (V,) px of camera v -> px at the rig's median focal length
         rig = out.setdefault(tuple(cams.names), [[] for _ in range(f.num_views)])
         for i, v in zip(*np.nonzero(p.edges >= 0)):
             d = np.asarray(f.views[v].poses)[p.edges[i, v]]  # (J, 3)
             ok = (d[:, 2] >= MISFIT_MIN_SCORE) & valid[i] & (depth[v, i] > 0)
             if ok.sum() >= MISFIT_MIN_JOINTS:
-                rig[v].append(float(np.median(np.linalg.norm(uv[v, i] - d[:, :2], axis=-1)[ok])))
+                rig[v].append(float(scale[v] * np.median(np.linalg.norm(uv[v, i] - d[:, :2], axis=-1)[ok])))
     return out
 
 
@@ -228,7 +233,8 @@ def warn_misfit_cameras(frames: Sequence[Frame], preds: Sequence[FramePrediction
     far from the people's reprojection, so their calibration (often the distortion) does not fit."""
     bad = misfit_cameras(frames, preds)
     if bad:
-        listed = ", ".join(f"{name} ({m:.1f} px against {rest:.1f} px for the other cameras)" for name, m, rest in bad)
+        listed = ", ".join(f"{name} ({m:.1f} px against {rest:.1f} px for the other cameras, at the rig's median "
+                           "focal length)" for name, m, rest in bad)
         warnings.warn(f"the detections of camera(s) {listed} lie far from the triangulated people's reprojection "
                       "(median over the run): check that camera's calibration, above all its distortion "
                       "coefficients (order k1 k2 p1 p2 k3; docs/formats.md) and image size",
