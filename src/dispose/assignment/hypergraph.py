@@ -342,9 +342,13 @@ def _build(cams: Cameras, frames_uv: Sequence, frames_score: Sequence, cfg: Hype
                                                     cfg.dominant_scale * cfg.pixel_threshold, cfg.max_exact_clique)
     if truncated.any():
         where = f"frames {np.nonzero(truncated)[0].tolist()}, " if batched else ""
-        counts = tuple(nodes.layout.counts[int(np.argmax(truncated))].tolist())
+        # no per-frame numbers in the text of a single frame: the command line shows a text once, not per frame
+        counts = f", nodes={tuple(nodes.layout.counts[int(np.argmax(truncated))].tolist())}" if batched else ""
         warnings.warn(f"hypergraph support capped at max_edges={cfg.max_edges} partial tuples "
-                      f"({where}V={V}, nodes={counts}); some consistent hyperedges were dropped", stacklevel=3)
+                      f"({where}V={V}{counts}); some consistent hyperedges were dropped, so people may be "
+                      "missed or mixed up in these frames (a synthetic 8-camera field of 12 players: 115 of 120 "
+                      "found, mvpose 120; docs/results.md, \"Crowds beyond the slots\"): for such crowded frames "
+                      "--method mvpose (or mvpose+stage2) is the safer choice", stacklevel=3)
     test = full_test(cams, nodes, T)
     return _assemble(cams, nodes, T, tf, test, truncated, dominant, cfg)
 
