@@ -133,3 +133,26 @@ def test_a_resumed_predict_checks_the_cameras_over_its_saved_frames_too(tmp_path
     resumed = re.search(rf"{files[0].stem} \(0 of its (\d+) detections\)", captured.err)
     assert resumed and resumed.group(1) == whole.group(1)  # counted over all 6 frames, not the 2 predicted
     assert (tmp_path / "poses.json").read_text() == (tmp_path / "whole.json").read_text()
+
+
+def test_keep_implausible_keeps_the_people_that_the_anatomy_check_removes(tmp_path, capsys):
+    """Detections cut to 6 joints (below the prediction filter's 8) in every camera: their person is removed by default,
+    kept with --keep-implausible."""
+    calib, dets = _recording(tmp_path, frames=3)
+    for f in _camera_files(dets):
+        entries = json.loads(f.read_text())
+        first = {}
+        for e in entries:
+            first.setdefault(e["image_id"], e)  # one person per frame
+        for e in first.values():
+            kp = e["keypoints"]
+            for j in range(17):
+                if j not in (5, 6, 11, 12, 13, 14):  # shoulders, hips, knees: 6 joints (+ neck, mid-hip)
+                    kp[3 * j: 3 * j + 3] = [0.0, 0.0, 0.0]
+        f.write_text(json.dumps(entries))
+    out, kept = tmp_path / "a.json", tmp_path / "b.json"
+    assert _predict(calib, dets, out, "--method", "mvpose") == 0
+    assert _predict(calib, dets, kept, "--method", "mvpose", "--keep-implausible") == 0
+    count = [sum(len(f["people"]) for f in json.loads(p.read_text())["frames"]) for p in (out, kept)]
+    assert count == [5, 6]  # 2 people in each of 3 frames; one frame lists the same person first in every camera
+    assert json.loads(kept.read_text())["settings"]["pipeline_config"]["drop_implausible"] is False

@@ -122,6 +122,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-resume", action="store_true",
                    help="predict every frame again instead of continuing an interrupted run (whose finished "
                         "frames are kept in OUT.partial/)")
+    p.add_argument("--keep-implausible", action="store_true",
+                   help="keep the people that the anatomy check would remove (fewer than 8 triangulated joints, or "
+                        "3 implausible limbs; their implausible joints stay out): under heavy occlusion those can be "
+                        "real people (docs/results.md, \"Occluded people and the anatomy filter\")")
     _add_method(p, "dispose")
     _add_run_options(p)
 

@@ -64,7 +64,7 @@ SETTING_FLAGS = {"dispose": "--out", "code": "--out", "calibration": "--calibrat
                  "calibration_file": "--calibration", "detections": "--detections", "detection_files": "--detections",
                  "checkpoint": "--checkpoint", "stage2_checkpoint": "--stage2-checkpoint", "precision": "--precision",
                  "min_score": "--min-score", "cameras": "--cameras", "setup": "--setup", "image_size": "--image-size",
-                 "first_frame": "--first-frame"}
+                 "first_frame": "--first-frame", "keep_implausible": "--keep-implausible"}
 
 def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
     """Everything of a predict run that changes its predictions, in a canonical form (a resume must
@@ -79,7 +79,8 @@ def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
             "detection_files": detection_file_stats(detections, cams, view_ids),
             "checkpoint": _model_identity(args.checkpoint), "stage2_checkpoint": _model_identity(args.stage2_checkpoint),
             "precision": args.precision, "min_score": args.min_score, "cameras": list(cams.names),
-            "setup": args.setup, "image_size": list(size) if size else None, "first_frame": args.first_frame}
+            "setup": args.setup, "image_size": list(size) if size else None, "first_frame": args.first_frame,
+            "keep_implausible": bool(getattr(args, "keep_implausible", False))}
 
 
 def _predict(spec: MethodSpec, todo: list, args, run: ResumableRun, total: int):
@@ -126,7 +127,8 @@ def run(args) -> int:
                                 fix="add --figures DIR, or drop --max-figures")
     max_figures = check_positive(args.max_figures if args.max_figures is not None else DEFAULT_MAX_FIGURES,
                                  "--max-figures", "the number of figures")
-    spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision), args.checkpoint,
+    spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision,
+                                                  drop_implausible=not args.keep_implausible), args.checkpoint,
                       args.stage2_checkpoint).check()  # before reading the data
     size = parse_image_size(args.image_size)
     reading = (args.calibration, size or (), args.setup or "", camera_names(args.cameras))
