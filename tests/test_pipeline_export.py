@@ -38,32 +38,47 @@ def test_csv_rows_hold_the_triangulated_joints_and_leave_the_others_empty():
     first = [r for r in rows if r["frame"] == "0" and r["track"] == "3"]
     assert [r["joint"] for r in first] == list(PANOPTIC15.joints)
     np.testing.assert_allclose([float(first[0][k]) for k in ("x_mm", "y_mm", "z_mm")], preds[0].poses[0, 0],
-                               atol=5e-4)
+                               atol=5e-3)
     assert first[4]["x_mm"] == "" and first[4]["source"] == ""  # completed joints only with the option
     assert first[7]["x_mm"] == "" and first[7]["source"] == ""
     rows = _rows(csv_text(preds, ExportOptions(completed=True, up="y")))
     first = [r for r in rows if r["frame"] == "0" and r["track"] == "3"]
     assert first[4]["source"] == "completed" and first[7]["x_mm"] == ""
     np.testing.assert_allclose([float(first[4][k]) for k in ("x_mm", "y_mm", "z_mm")],
-                               Z_UP_TO_Y_UP @ preds[0].poses[0, 4], atol=5e-4)
+                               Z_UP_TO_Y_UP @ preds[0].poses[0, 4], atol=5e-3)
     x, y, z = preds[0].poses[0, 4]
     np.testing.assert_allclose(Z_UP_TO_Y_UP @ preds[0].poses[0, 4], [y, z, x])  # as Pose2Sim: z-up height -> y
 
 
-def test_trc_has_one_row_per_frame_of_the_track_and_empty_markers_where_absent():
+def _opensim_fields(line: str) -> list[str]:
+    """A line split as OpenSim's FileAdapter::tokenize does: tab-separated, an empty last field dropped."""
+    fields = line.split("\t")
+    return fields[:-1] if fields and fields[-1] == "" else fields
+
+
+def test_trc_has_one_row_per_frame_of_the_grid_and_nan_markers_where_absent():
+    # frames 10..16 at step 2 in the file; track 1 at 10, 14, 16 (absent at 12); track 2 at 12 and 14
     preds = [_frame(10, [1]), _frame(12, [2]), _frame(14, [1, 2]), _frame(16, [1])]
-    text = trc_text(preds, track=1, fps=50.0, name="t.trc", opts=ExportOptions(up="z"))
+    text = trc_text(preds, track=1, fps=50.0, name="t.trc", opts=ExportOptions(up="z", units="mm"))
     lines = text.splitlines()
     assert lines[0].split("\t") == ["PathFileType", "4", "(X/Y/Z)", "t.trc"]
-    assert lines[2].split("\t") == ["50", "50", "4", "15", "mm", "50", "10", "4"]  # frames 10, 12, 14, 16
-    assert lines[3].split("\t")[:3] == ["Frame#", "Time", "neck"] and lines[3].count("\t") == 2 + 14 * 3
-    assert lines[4].split("\t")[2:5] == ["X1", "Y1", "Z1"] and lines[4].split("\t")[-1] == "Z15"
+    # the rows are 2 frames apart: DataRate 25 of the frame numbers' 50 (OrigDataRate)
+    assert lines[2].split("\t") == ["25", "25", "4", "15", "mm", "50", "10", "4"]
+    assert lines[3].startswith("Frame#\tTime\tneck\t\t\tnose\t") and lines[3].endswith("r_ankle\t\t\t")
+    assert lines[4].startswith("\t\tX1\tY1\tZ1\t") and lines[4].endswith("Z15\t") and lines[5] == ""
     data = [line.split("\t") for line in lines[6:]]
     assert [d[0] for d in data] == ["10", "12", "14", "16"] and data[1][1] == "0.240000"
-    assert all(len(d) == 2 + 45 for d in data)
-    assert set(data[1][2:]) == {""}  # frame 12: track 1 absent
-    np.testing.assert_allclose(np.array(data[2][2:5], float), preds[2].poses[0, 0], atol=5e-4)
-    assert data[0][2 + 3 * 7] == ""  # the joint seen nowhere
+    assert all(len(_opensim_fields("\t".join(d))) == 2 + 45 for d in data)  # OpenSim's row-length check
+    assert set(data[1][2:]) == {"NaN"}  # frame 12: track 1 absent
+    np.testing.assert_allclose(np.array(data[2][2:5], float), preds[2].poses[0, 0], atol=5e-3)
+    assert data[0][2 + 3 * 7] == "NaN"  # the joint seen nowhere
+    two = trc_text(preds, track=2, fps=50.0, name="u.trc").splitlines()
+    assert two[2].split("\t")[:3] == ["25", "25", "2"] and two[2].split("\t")[4] == "m"  # frames 12, 14; metres
+    np.testing.assert_allclose(np.array(two[7].split("\t")[2:5], float),
+                               preds[2].poses[1, 0] / 1000,
+                               atol=5e-6)
+    names = trc_text(preds, 1, 50.0, "t.trc", ExportOptions(marker_names="pose2sim")).splitlines()[3]
+    assert names.startswith("Frame#\tTime\tNeck\t\t\tNose\t\t\tHip\t") and "RAnkle" in names
     with pytest.raises(DisposeInputError, match="positive number"):
         trc_text(preds, 1, 0.0, "t.trc")
     with pytest.raises(DisposeInputError, match="no person has track 9"):
@@ -82,17 +97,27 @@ def test_export_command_on_predict_output(tmp_path, capsys):
     assert len(rows) == 15 * sum(p.poses.shape[0] for p in preds)
     assert main(["export", str(poses), "--format", "trc", "--out", str(tmp_path / "trc")]) == 2
     assert "needs the frame rate" in capsys.readouterr().err
-    assert main(["export", str(poses), "--format", "trc", "--fps", "30", "--out", str(tmp_path / "trc")]) == 0
+    assert main(["export", str(poses), "--format", "csv", "--fps", "30", "--out", str(tmp_path / "q.csv")]) == 2
+    assert "--fps apply to TRC files only" in capsys.readouterr().err
+    assert main(["export", str(poses), "--format", "trc", "--fps", "30", "--units", "mm",
+                 "--out", str(tmp_path / "trc")]) == 0
     tracks = sorted({int(t) for p in preds for t in p.track})
     files = sorted((tmp_path / "trc").glob("*.trc"))
     assert [f.name for f in files] == [f"track_{t}.trc" for t in tracks]
-    data = np.genfromtxt(files[0], delimiter="\t", skip_header=6)
-    person = [(p.frame, p.poses[list(p.track).index(tracks[0])], p.valid[list(p.track).index(tracks[0])])
-              for p in preds if tracks[0] in p.track]
-    for row, (frame, pose, valid) in zip(data, person):
-        assert row[0] == frame
-        expected = np.where(valid[:, None], pose @ Z_UP_TO_Y_UP.T, np.nan)  # trc: y up by default
-        np.testing.assert_allclose(row[2:].reshape(15, 3), expected, atol=1e-3)
+    checked = 0
+    for track, path in zip(tracks, files):
+        rows = {int(r[0]): r[2:].reshape(15, 3) for r in np.atleast_2d(np.genfromtxt(path, delimiter="\t",
+                                                                                     skip_header=6))}
+        for p in preds:
+            if track in p.track:
+                i = list(p.track).index(track)
+                expected = np.where(p.valid[i][:, None], p.poses[i] @ Z_UP_TO_Y_UP.T, np.nan)  # trc: y up
+                np.testing.assert_allclose(rows.pop(p.frame), expected, atol=1e-2)
+                checked += 1
+        assert all(np.isnan(r).all() for r in rows.values())  # the other rows: frames where the track is absent
+    assert checked == sum(p.poses.shape[0] for p in preds)
+    assert main(["export", str(poses), "--format", "trc", "--fps", "30", "--out", str(tmp_path / "trc")]) == 2
+    assert "TRC file(s) of an earlier export" in capsys.readouterr().err  # the folder would mix two exports
     doc = json.loads(poses.read_text())
     for fr in doc["frames"]:
         for person in fr["people"]:

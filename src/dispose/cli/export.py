@@ -10,24 +10,35 @@ from dispose.pipeline.export import ExportOptions, write_csv, write_trc_files
 from dispose.pipeline.output import read_predictions
 
 DEFAULT_UP = {"csv": "z", "trc": "y"}  # as predicted; OpenSim's y up
+TRC_ONLY = {"fps": "--fps", "units": "--units", "marker_names": "--marker-names"}
 
 
 def run(args) -> int:
-    opts = ExportOptions(completed=args.completed, up=args.up or DEFAULT_UP[args.format])
-    if args.format == "trc" and args.fps is None:
+    if args.format == "csv":
+        given = [flag for key, flag in TRC_ONLY.items() if getattr(args, key) is not None]
+        if given:
+            raise DisposeInputError(f"{', '.join(given)} apply to TRC files only (the CSV has no time column, its "
+                                    "coordinates are in mm and its joints named as dispose names them)",
+                                    field=given[0], fix=f"drop {' '.join(given)}, or use --format trc")
+    elif args.fps is None:
         raise DisposeInputError("a TRC file needs the frame rate", field="--fps",
                                 fix="give the cameras' frame rate, e.g. --fps 30")
+    opts = ExportOptions(completed=args.completed, up=args.up or DEFAULT_UP[args.format], units=args.units or "m",
+                         marker_names=args.marker_names or "dispose")
     if args.format == "csv":
         out = check_output_file(args.out, "--out", inputs=[args.predictions])
     else:
         out = check_output_dir(args.out, "--out", inputs=[args.predictions])
     preds = read_predictions(args.predictions)
+    people = sum(p.poses.shape[0] for p in preds)
     if args.format == "csv":
         write_csv(preds, out, opts)
-        people = sum(p.poses.shape[0] for p in preds)
         print(f"wrote {out}: {len(preds)} frames, {people} people x 15 joints (mm, {opts.up} up)")
-    else:
-        written = write_trc_files(preds, out, args.fps, args.predictions, opts)
-        print(f"wrote {len(written)} TRC file(s) to {Path(out)} (mm, {opts.up} up, {args.fps:g} frames/s): "
-              + ", ".join(p.name for p in written[:10]) + (" ..." if len(written) > 10 else ""))
+        return 0
+    written = write_trc_files(preds, out, args.fps, args.predictions, opts)
+    if not written:
+        print(f"{args.predictions} holds no people: no TRC file written")
+        return 0
+    print(f"wrote {len(written)} TRC file(s) to {Path(out)} ({opts.units}, {opts.up} up, {args.fps:g} frames/s): "
+          + ", ".join(p.name for p in written[:10]) + (" ..." if len(written) > 10 else ""))
     return 0

@@ -133,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Convert the output of dispose predict: --format csv writes one row per frame, "
                                    "person and joint (mm); --format trc writes one TRC marker file per track "
                                    "(person across frames) into the folder --out. Joints that were not "
-                                   "triangulated are left empty.")
+                                   "triangulated are left out (empty cells, NaN in TRC).")
     p.add_argument("predictions", help="a predictions file written by dispose predict")
     p.add_argument("--format", required=True, choices=("csv", "trc"), help="output format")
     p.add_argument("--out", required=True,
@@ -144,6 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "expects (trc default; (x, y, z) -> (y, z, x), as Pose2Sim)")
     p.add_argument("--completed", action="store_true",
                    help="also write the joints seen in one camera only, at their single-view completion")
+    p.add_argument("--units", default=None, choices=("m", "mm"),
+                   help="trc: the length unit (default m: Pose2Sim reads metres only; OpenSim reads either)")
+    p.add_argument("--marker-names", default=None, choices=("dispose", "pose2sim"),
+                   help="trc: the markers' names, dispose's (neck, l_shoulder, ...; default) or Pose2Sim's "
+                        "(Neck, LShoulder, ...)")
 
     p = sub.add_parser("eval", help="run a method on a dataset's test split and print the paper's table rows")
     p.add_argument("dataset", choices=("shelf", "campus", "panoptic", "synthetic"))

@@ -2,8 +2,15 @@
 (OpenSim, Pose2Sim; one file per track).
 
 Both take :class:`~dispose.pipeline.output.FramePrediction` lists as :func:`~dispose.pipeline.output.read_predictions`
-returns them: world millimetres, Panoptic-15 joints; a joint that was not triangulated is written empty
-(never the estimate that metrics use), or, with ``completed``, as its single-view completion where it has one.
+returns them: world millimetres, Panoptic-15 joints; a joint that was not triangulated is written empty (CSV)
+or ``NaN`` (TRC), never the estimate that metrics use, or, with ``completed``, as its single-view completion
+where it has one.
+
+The TRC layout is the one OpenSim's writer produces and its ``TRCFileAdapter`` and Pose2Sim's readers take
+(checked against them by a helper, 2026-12-25): tab-separated, the marker-name line ending in three tabs and
+the X/Y/Z line in one, a blank line, then one row per frame without a trailing tab; a missing marker is
+``NaN`` (an empty last cell is dropped by OpenSim's tokenizer, and whitespace-splitting readers shift empty
+cells onto the wrong markers).
 """
 from __future__ import annotations
 
@@ -25,7 +32,14 @@ TRC_PATH_FILE_TYPE = 4  # TRC header: "PathFileType 4 (X/Y/Z)", the version Open
 # dispose's z-up world (x, y, z) as OpenSim's y-up (x', y', z') = (y, z, x): a cyclic permutation (a rotation),
 # the same remap Pose2Sim applies to its z-up triangulations before writing TRC
 Z_UP_TO_Y_UP = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
-DECIMALS = 3  # mm, as the prediction file's joints (1 micrometre)
+DECIMALS_MM = 2  # as the prediction file's joints (10 micrometres)
+TRC_UNITS = {"mm": 1.0, "m": 1e-3}  # TRC length units: factor from mm (Pose2Sim reads metres only)
+# marker names: dispose's Panoptic-15 names, or those of Pose2Sim's skeletons (its kinematics looks them up)
+POSE2SIM_NAMES = {"neck": "Neck", "nose": "Nose", "mid_hip": "Hip", "l_shoulder": "LShoulder", "l_elbow": "LElbow",
+                  "l_wrist": "LWrist", "l_hip": "LHip", "l_knee": "LKnee", "l_ankle": "LAnkle",
+                  "r_shoulder": "RShoulder", "r_elbow": "RElbow", "r_wrist": "RWrist", "r_hip": "RHip",
+                  "r_knee": "RKnee", "r_ankle": "RAnkle"}
+MARKER_NAMES = ("dispose", "pose2sim")
 
 
 @dataclass(frozen=True)
@@ -34,17 +48,26 @@ class ExportOptions:
 
     Attributes:
         completed: also write joints seen in one camera only, at their single-view completion (the file's
-            ``completed``); False = triangulated joints only, the others empty.
-        up: ``"z"`` (dispose's world, as predicted) or ``"y"`` (OpenSim's convention:
-            :data:`Z_UP_TO_Y_UP`).
+            ``completed``); False = triangulated joints only, the others missing.
+        up: ``"z"`` (dispose's world, as predicted) or ``"y"`` (OpenSim's convention: :data:`Z_UP_TO_Y_UP`).
+        units: TRC only, ``"m"`` or ``"mm"`` (:data:`TRC_UNITS`); the CSV is in mm.
+        marker_names: TRC only, ``"dispose"`` (Panoptic-15 names) or ``"pose2sim"`` (:data:`POSE2SIM_NAMES`).
     """
 
     completed: bool = False
     up: str = "z"
+    units: str = "m"
+    marker_names: str = "dispose"
 
     def __post_init__(self) -> None:
         if self.up not in ("y", "z"):
             raise DisposeInputError(f"up must be 'y' or 'z', got {self.up!r}", field="--up", fix="pass --up y or z")
+        if self.units not in TRC_UNITS:
+            raise DisposeInputError(f"units must be 'm' or 'mm', got {self.units!r}", field="--units",
+                                    fix="pass --units m or mm")
+        if self.marker_names not in MARKER_NAMES:
+            raise DisposeInputError(f"marker names must be one of {MARKER_NAMES}, got {self.marker_names!r}",
+                                    field="--marker-names", fix="pass --marker-names dispose or pose2sim")
 
 
 def _joints(p: FramePrediction, opts: ExportOptions) -> tuple[np.ndarray, np.ndarray]:
@@ -59,12 +82,8 @@ def _joints(p: FramePrediction, opts: ExportOptions) -> tuple[np.ndarray, np.nda
     return xyz, source
 
 
-def _number(x: float) -> str:
-    return "" if not np.isfinite(x) else f"{x:.{DECIMALS}f}"
-
-
 def csv_text(preds: Sequence[FramePrediction], opts: ExportOptions = ExportOptions()) -> str:
-    """One row per frame, person and joint (:data:`CSV_COLUMNS`); ``track`` empty when the file has none,
+    """One row per frame, person and joint (:data:`CSV_COLUMNS`), in mm; ``track`` empty when the file has none,
     coordinates empty for a joint not written."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
@@ -75,7 +94,8 @@ def csv_text(preds: Sequence[FramePrediction], opts: ExportOptions = ExportOptio
             track = "" if p.track is None else int(p.track[i])
             for j, name in enumerate(PANOPTIC15.joints):
                 writer.writerow([p.frame, track, i, f"{float(p.scores[i]):.4f}", name,
-                                 *(_number(v) for v in xyz[i, j]), source[i, j]])
+                                 *("" if not np.isfinite(v) else f"{v:.{DECIMALS_MM}f}" for v in xyz[i, j]),
+                                 source[i, j]])
     return out.getvalue()
 
 
@@ -88,10 +108,18 @@ def tracks_of(preds: Sequence[FramePrediction], path: str | Path) -> list[int]:
     return sorted({int(t) for p in preds if p.track is not None for t in p.track.tolist()})
 
 
+def frame_step(preds: Sequence[FramePrediction]) -> int:
+    """The step of the predictions' frame numbers: the greatest common divisor of their gaps (1 for one frame)."""
+    frames = sorted({p.frame for p in preds})
+    return int(np.gcd.reduce(np.diff(frames))) if len(frames) > 1 else 1
+
+
 def trc_text(preds: Sequence[FramePrediction], track: int, fps: float, name: str,
              opts: ExportOptions = ExportOptions()) -> str:
-    """The TRC file of one ``track``: a row per frame from its first to its last (frame numbers of the
-    predictions, time = frame / ``fps`` s), the 15 joints as markers, empty where not written."""
+    """The TRC file of one ``track``: a row per frame of the predictions' grid (:func:`frame_step`, over every
+    frame of ``preds``) from the track's first frame to its last, ``Frame#`` = the frame number, ``Time`` =
+    frame / ``fps`` s (``fps``: the rate of the frame numbers; ``DataRate`` = ``fps`` / step), the 15 joints as
+    markers, ``NaN`` where not written."""
     if not (np.isfinite(fps) and fps > 0):
         raise DisposeInputError(f"the frame rate must be a positive number, got {fps!r}", field="--fps",
                                 fix="give the cameras' frame rate, e.g. --fps 30")
@@ -101,23 +129,25 @@ def trc_text(preds: Sequence[FramePrediction], track: int, fps: float, name: str
             continue
         hit = np.flatnonzero(p.track == track)
         if hit.size:
-            rows[p.frame] = _joints(p, opts)[0][hit[0]]
+            rows[p.frame] = _joints(p, opts)[0][hit[0]] * TRC_UNITS[opts.units]
     if not rows:
         raise DisposeInputError(f"no person has track {track}", field="track", fix="choose a track of the file")
-    first, last = min(rows), max(rows)
-    step = int(np.gcd.reduce(np.diff(sorted(rows)))) if len(rows) > 1 else 1
-    frames = range(first, last + 1, step)
-    markers = PANOPTIC15.joints
+    step = frame_step(preds)
+    frames = range(min(rows), max(rows) + 1, step)
+    rate = fps / step
+    names = [POSE2SIM_NAMES[m] if opts.marker_names == "pose2sim" else m for m in PANOPTIC15.joints]
+    decimals = DECIMALS_MM + (3 if opts.units == "m" else 0)
     lines = [f"PathFileType\t{TRC_PATH_FILE_TYPE}\t(X/Y/Z)\t{name}",
              "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-             f"{fps:g}\t{fps:g}\t{len(frames)}\t{len(markers)}\tmm\t{fps:g}\t{first}\t{len(frames)}",
-             "Frame#\tTime\t" + "\t".join(f"{m}\t\t" for m in markers).rstrip("\t"),
-             "\t\t" + "\t".join(f"X{k}\tY{k}\tZ{k}" for k in range(1, len(markers) + 1)),
+             f"{rate:g}\t{rate:g}\t{len(frames)}\t{len(names)}\t{opts.units}\t{fps:g}\t{frames.start}\t{len(frames)}",
+             "Frame#\tTime\t" + "".join(f"{m}\t\t\t" for m in names),
+             "\t\t" + "".join(f"X{k}\tY{k}\tZ{k}\t" for k in range(1, len(names) + 1)),
              ""]
-    empty = np.full((len(markers), 3), np.nan)
+    empty = np.full((len(names), 3), np.nan)
     for f in frames:
         xyz = rows.get(f, empty)
-        lines.append(f"{f}\t{f / fps:.6f}\t" + "\t".join(_number(v) for v in xyz.ravel()))
+        lines.append(f"{f}\t{f / fps:.6f}\t" + "\t".join("NaN" if not np.isfinite(v) else f"{v:.{decimals}f}"
+                                                         for v in xyz.ravel()))
     return "\n".join(lines) + "\n"
 
 
@@ -129,8 +159,13 @@ def write_csv(preds: Sequence[FramePrediction], path: str | Path, opts: ExportOp
 def write_trc_files(preds: Sequence[FramePrediction], folder: str | Path, fps: float, source: str | Path,
                     opts: ExportOptions = ExportOptions()) -> list[Path]:
     """One ``track_<k>.trc`` per track in ``folder`` (:func:`trc_text`), each written atomically; the paths.
-    ``source`` names the predictions file in errors."""
+    ``source`` names the predictions file in errors. A folder that holds ``track_*.trc`` files already (an
+    earlier export) is refused: the folder would mix two exports."""
     folder = Path(folder)
+    earlier = sorted(folder.glob("track_*.trc")) if folder.is_dir() else []
+    if earlier:
+        raise DisposeInputError(f"holds {len(earlier)} TRC file(s) of an earlier export (e.g. {earlier[0].name})",
+                                file=folder, field="--out", fix="choose an empty folder, or delete those files")
     written = []
     for track in tracks_of(preds, source):
         path = folder / f"track_{track}.trc"
