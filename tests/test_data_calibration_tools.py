@@ -118,10 +118,14 @@ def test_easymocap_mistakes_are_errors_naming_the_file_and_field(tmp_path):
     intri = write_easymocap(cams, tmp_path / "b")
     text = (tmp_path / "b" / "extri.yml").read_text()
     (tmp_path / "b" / "extri.yml").write_text(text.replace("T_02:", "X_02:"))
+    # intri.yml of every camera, extri.yml of some (a real EasyMocap folder: 32 and 11): the others are read
+    with pytest.warns(UserWarning, match="camera\\(s\\) '02' of intri.yml have no extrinsics.*reading the others"):
+        assert load_calibration(intri).names == ("01", "03")
     with pytest.raises(DisposeInputError, match="field 'T_02': camera\\(s\\) '02' have no extrinsics") as e:
-        load_calibration(intri)
-    assert e.value.file.endswith("extri.yml") and e.value.fix == "use the cameras that have them: --cameras 01,03"
-    assert load_calibration(intri, camera_ids=["01", "03"]).names == ("01", "03")  # only those need them
+        load_calibration(intri, camera_ids=["02", "03"])  # asked for
+    assert e.value.file.endswith("extri.yml") and e.value.fix == "choose among the cameras that have them: 01, 03"
+    with pytest.raises(DisposeInputError, match="calibration file not found"):
+        load_calibration(tmp_path / "nowhere" / "intri.yml")
     # the rotation vector of camera 01 given for 02 while Rot_02 stays: the two disagree
     def rvec(v):
         return Rotation.from_matrix(cams.R[v].numpy()).as_rotvec()[:, None]
@@ -316,8 +320,9 @@ def test_calibration_command_prints_the_rig_and_converts_to_native(tmp_path, cap
 
 def test_levelling_turns_a_tilted_world_z_up(tmp_path, capsys):
     """Anipose / FreeMoCap / SLEAP worlds are the first camera's frame (y down): --level makes z up again."""
-    from dispose.geometry.cameras import level_rotation, mean_image_up
-    for n in (5, 2):  # a ring, and two cameras (x axes apart)
+    from dispose.geometry.cameras import mean_image_up
+    from dispose.geometry.rig import level_rotation
+    for n in (5, 3):  # rings of five and of three cameras (x axes apart)
         cams = _rig(n)
         tilt = torch.from_numpy(Rotation.from_euler("xyz", [100, 20, -30], degrees=True).as_matrix())
         with warnings.catch_warnings():
@@ -327,8 +332,9 @@ def test_levelling_turns_a_tilted_world_z_up(tmp_path, capsys):
         up = mean_image_up(levelled.R)
         assert float(up[2]) > 0.85 and float(up[:2].norm()) < 1e-9  # images upright again
         assert float(levelled.R[:, 0, 2].abs().max()) < 1e-9  # every camera's x axis horizontal
-        point = torch.tensor([[300.0, -200.0, 1000.0]], dtype=torch.float64)
-        torch.testing.assert_close(tilted.project(point)[0], tilted.with_world_rotation(torch.eye(3)).project(point)[0])
+        point = torch.tensor([[300.0, -200.0, 1000.0]], dtype=torch.float64)  # projections unchanged: Q X in the new
+        Q = level_rotation(tilted.R)
+        torch.testing.assert_close(levelled.project(point @ Q.T)[0], tilted.project(point)[0])
     same = _rig(3)
     assert torch.allclose(level_rotation(same.R), torch.eye(3, dtype=torch.float64), atol=1e-12)
     write_toml(tilted, tmp_path / "tilted.toml")
@@ -341,3 +347,34 @@ def test_levelling_turns_a_tilted_world_z_up(tmp_path, capsys):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # z up now: no warning
         read_native_calibration(tmp_path / "level.json")
+
+
+def test_rigs_whose_orientation_or_axes_say_little(tmp_path, capsys):
+    """A wall of cameras facing one way: --level is refused (their pitch cannot be told from a tilted world);
+    two cameras facing each other: no common point (the axes lie on one line), no traceback."""
+    from dispose.geometry.rig import LevelingError, common_point, level_rotation
+    eye = torch.tensor([[x, -4000.0, 2500.0] for x in (-1500.0, 0.0, 1500.0)], dtype=torch.float64)
+    wall = Cameras.from_lookat(eye, eye + torch.tensor([0.0, 4000.0, -2300.0], dtype=torch.float64), 1000.0,
+                               (1280, 720), names=("a", "b", "c"))  # pitched 30 deg down, in a z-up world
+    with pytest.raises(LevelingError, match="near-parallel"):
+        level_rotation(wall.R)
+    write_toml(wall, tmp_path / "wall.toml")
+    assert main(["calibration", str(tmp_path / "wall.toml"), "--units", "m", "--level"]) == 2
+    assert "field '--level'" in capsys.readouterr().err
+    facing = Cameras.from_lookat(torch.tensor([[-3000.0, 0.0, 1500.0], [3000.0, 0.0, 1500.0]], dtype=torch.float64),
+                                 torch.tensor([[0.0, 0.0, 1500.0]] * 2, dtype=torch.float64), 1000.0, (1280, 720),
+                                 names=("w", "e"))
+    assert common_point(facing) is None
+    write_toml(facing, tmp_path / "facing.toml")
+    assert main(["calibration", str(tmp_path / "facing.toml"), "--units", "m"]) == 0
+    assert "near-parallel (no common point)" in capsys.readouterr().out
+
+
+def test_the_command_line_names_every_calibration_format():
+    """cli.main keeps a literal list (no torch import for --help): it must name every reader's format."""
+    from dispose.cli.main import CALIBRATION_KINDS
+    from dispose.data.calibration import CALIBRATION_FORMATS
+    words = {"native": "native", "voxelpose": "VoxelPose", "panoptic": "Panoptic", "4da": "4D Association",
+             "easymocap": "EasyMocap", "toml": "TOML"}
+    assert set(words) == set(CALIBRATION_FORMATS)
+    assert all(w in CALIBRATION_KINDS for w in words.values())

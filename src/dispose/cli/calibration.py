@@ -9,42 +9,18 @@ wrong unit; non-overlapping rigs show it too, so it is a hint, not an error.
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 
 from dispose.cli.common import camera_names, check_output_file, parse_image_size
 from dispose.data.calibration import check_reader_options, load_calibration, select_cameras, write_native_calibration
+from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
-from dispose.geometry.cameras import level_rotation
+from dispose.geometry.rig import LevelingError, camera_span_mm, common_point, horizontal_fov_deg, level_rotation
 
 # ours: a pinhole (OpenCV's model without fisheye) seeing more than this across is most likely a wrong fx
 WIDE_FOV_DEG = 150.0
-# the optical axes of cameras all within this angle of each other meet nowhere in particular (ours)
-PARALLEL_AXES_DEG = 5.0
-
-
-def optical_axes(cams: Cameras) -> torch.Tensor:
-    """(V, 3) unit viewing directions of the cameras in the world (the camera's +z axis: row 3 of R)."""
-    return cams.R[:, 2, :]
-
-
-def common_point(cams: Cameras) -> torch.Tensor | None:
-    """(3,) mm: the world point nearest (least squares) to every camera's optical axis; None when the axes
-    are all within :data:`PARALLEL_AXES_DEG` of each other (no such point) or there is one camera."""
-    d = optical_axes(cams).double()
-    if cams.num_views < 2:
-        return None
-    cos = (d @ d.T).clamp(-1.0, 1.0)
-    if torch.rad2deg(torch.arccos(cos)).max() < PARALLEL_AXES_DEG:
-        return None
-    A = torch.eye(3, dtype=d.dtype) - d[:, :, None] * d[:, None, :]  # (V, 3, 3) projectors off each axis
-    c = cams.centers().double()
-    return torch.linalg.solve(A.sum(0), (A @ c[:, :, None]).sum(0))[:, 0]
-
-
-def horizontal_fov_deg(cams: Cameras) -> torch.Tensor:
-    """(V,) the pinhole horizontal field of view in degrees, 2 atan(W / 2 fx) (distortion left out)."""
-    return torch.rad2deg(2 * torch.atan(cams.image_size[:, 0] / (2 * cams.K[:, 0, 0])))
 
 
 def _summary(cams: Cameras) -> list[str]:
@@ -63,7 +39,7 @@ def _summary(cams: Cameras) -> list[str]:
         rows.append(f"{name:>{w}} {f'{width} x {height}':>11} {cams.K[v, 0, 0].item():8.1f} "
                     f"{cams.K[v, 1, 1].item():8.1f} {fov[v].item():7.1f} {'yes' if dist > 0 else 'none':>10} "
                     f"{centre:>26} {far:>18} {'' if seen is None else ('yes' if seen[v] else 'NO'):>7}")
-    span = (centres[:, None] - centres[None]).norm(dim=-1).max().item()
+    span = camera_span_mm(cams.R, cams.t)
     rows.append(f"{cams.num_views} cameras; the centres span {span:.0f} mm; "
                 + ("their optical axes are near-parallel (no common point)" if point is None else
                    "the optical axes pass closest to ({}, {}, {}) mm".format(*(round(c) for c in point.tolist()))))
@@ -90,10 +66,17 @@ def run(args) -> int:
         options["units"] = args.units
     out = check_output_file(args.out, "--out", inputs=[args.calibration]) if args.out else None
     check_reader_options(args.calibration, options)
-    cams = load_calibration(args.calibration, **options)
+    with warnings.catch_warnings():
+        if args.level:  # the reader's "not z up" warning: --level is the fix it names
+            warnings.filterwarnings("ignore", message=".*in world coordinates, not along \\+z")
+        cams = load_calibration(args.calibration, **options)
     cams, _ = select_cameras(cams, camera_names(args.cameras), args.calibration)
     if args.level:
-        Q = level_rotation(cams.R)
+        try:
+            Q = level_rotation(cams.R)
+        except LevelingError as e:
+            raise DisposeInputError(str(e), file=args.calibration, field="--level",
+                                    fix="rotate the calibration yourself (docs/conventions.md), or drop --level")
         angle = math.degrees(math.acos(max(-1.0, min(1.0, (float(torch.trace(Q)) - 1) / 2))))
         cams = cams.with_world_rotation(Q)
         print(f"levelled: the world turned by {angle:.1f} deg so that z points up (X_new = Q X, Q = "

@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("calibration", help="check a calibration: its cameras and rig; convert it to the native format",
                        description="Read a calibration in any format that predict reads, print each camera (image "
-                                   "size, focal length, distortion, centre in mm, viewing direction) and the rig "
+                                   "size, focal length, field of view, distortion, centre in mm) and the rig "
                                    "(its span, the point the cameras look at), and optionally write it in the "
                                    "native format (docs/formats.md), e.g. to fix the length unit of a TOML file.")
     p.add_argument("calibration", help=f"calibration file ({CALIBRATION_KINDS})")

@@ -117,7 +117,9 @@ def _load_frames(args, dataset: str, frames: range | None) -> tuple[list, dict]:
                                        tuple(files.get("image_size", ())), **reading_values(args))
         return frames, {"dataset": RECORDING, **files}
     if dataset != "synthetic":
-        split = "all" if dataset in ("shelf", "campus") and frames else "test"
+        # Shelf / Campus: the test split unless --frames; Panoptic: every frame with ground truth of the sequences
+        # given (labels for training: not only the protocol's test sequences)
+        split = "all" if (dataset in ("shelf", "campus") and frames) or dataset == "panoptic" else "test"
         return load_dataset_frames(dataset, args.data, frames, args.simulate_detections, split=split)
     return load_dataset_frames(dataset, None, frames, args.simulate_detections)  # frames a..b keep their indices
 

@@ -41,6 +41,7 @@ from dispose.errors import DisposeInputError, listed_names
 from dispose.fileio import atomic_write_text, file_stats, read_json, read_utf8_text
 from dispose.geometry import Cameras
 from dispose.geometry.cameras import ROTATION_TOLERANCE, ImageSizeEstimatedWarning, intrinsics_problem, rotation_error
+from dispose.geometry.rig import camera_span_mm
 
 NATIVE_FORMAT = "dispose.cameras"
 NATIVE_VERSION = 1
@@ -292,10 +293,10 @@ def _size_of_camera(image_size, index: int, path: Path) -> np.ndarray:
 
 
 def _file_or_given_size(image_size, name: str, index: int, own: np.ndarray | None, path: Path, field: str,
-                        label: str) -> np.ndarray | None:
+                        label: str, hint: str = "") -> np.ndarray | None:
     """Camera ``name``'s (W, H): the file's own (``own``, from its field ``field``, called ``label`` in
-    messages; a given size that differs is an error) or else the one of ``image_size`` (one (W, H), one per camera, or ``{name: (W, H)}``); None when
-    neither gives it."""
+    messages; a given size that differs is an error, its fix ending in ``hint``) or else the one of
+    ``image_size`` (one (W, H), one per camera, or ``{name: (W, H)}``); None when neither gives it."""
     given = None
     if image_size is not None:
         if isinstance(image_size, dict):
@@ -311,8 +312,7 @@ def _file_or_given_size(image_size, name: str, index: int, own: np.ndarray | Non
             raise DisposeInputError(
                 f"camera '{name}': the image size given ({given[0]:g}x{given[1]:g}) differs from the file's "
                 f"{label} ({own[0]:g}x{own[1]:g})", file=path, field=field,
-                fix=f"correct the file's {label}, or drop --image-size if you gave it (dispose eval gives the "
-                    "dataset's own image size: use that dataset's calibration)")
+                fix=f"correct the file's {label}, or drop --image-size if you gave it{hint}")
         return own
     return given
 
@@ -363,7 +363,8 @@ def read_voxelpose_calibration(path: str | Path, image_size=None, camera_ids: Se
         dists.append(np.array([k[0], k[1], p[0], p[1], k[2], 0.0, 0.0, 0.0]))
         own = (_array([entry["width"], entry["height"]], (2,), path, f"{name}.width/height")
                if "width" in entry and "height" in entry else None)
-        size = _file_or_given_size(image_size, name, index, own, path, f"{name}.width/height", "width/height")
+        size = _file_or_given_size(image_size, name, index, own, path, f"{name}.width/height", "width/height",
+                                   " (dispose eval gives the dataset's own image size: use that dataset's calibration)")
         if size is None:
             estimated.append(name)
             size = np.round(2 * K[:2, 2])
@@ -479,6 +480,8 @@ def easymocap_files(path: str | Path) -> tuple[Path, Path]:
     """``intri.yml`` and ``extri.yml`` (or ``.yaml``) of an EasyMocap calibration named by either of them (or by
     their folder)."""
     path = Path(path)
+    if not path.exists():
+        raise DisposeInputError("calibration file not found", file=path, fix="pass an existing intri.yml or extri.yml")
     folder = path if path.is_dir() else path.parent
     if path.is_file() and path.stem not in EASYMOCAP_STEMS:
         raise DisposeInputError("an EasyMocap calibration is the pair intri.yml + extri.yml, and this file has another "
@@ -552,12 +555,18 @@ def read_easymocap_calibration(path: str | Path, camera_ids: Sequence[str] | Non
     def posed(n: str) -> bool:
         return f"T_{n}" in extri and (f"R_{n}" in extri or f"Rot_{n}" in extri)
     unposed = [n for n in names if not posed(n)]
-    if unposed:
+    if unposed and camera_ids is None and sum(map(posed, names)) >= 2:
+        # intri.yml of every camera, extri.yml of the ones calibrated together (a real EasyMocap folder: 32 and 11)
+        warnings.warn(f"{extri_path}: camera(s) {listed_names(unposed)} of intri.yml have no extrinsics (T_ and R_ or "
+                      "Rot_); reading the others", stacklevel=3)
+        names = [n for n in names if posed(n)]
+    elif unposed:
         others = [n for n in _storage_names(intri, intri_path) if posed(n)]
         raise DisposeInputError(f"camera(s) {listed_names(unposed)} have no extrinsics (T_ and R_ or Rot_)",
                                 file=extri_path, field=f"T_{unposed[0]}",
-                                fix=(f"use the cameras that have them: --cameras {','.join(others)}" if len(others) >= 2
-                                     else "calibrate the extrinsics of these cameras (EasyMocap calib/extri)"))
+                                fix=(f"choose among the cameras that have them: {', '.join(others)}"
+                                     if len(others) >= 2 else "calibrate the extrinsics of these cameras "
+                                                             "(EasyMocap calib/extri)"))
     Ks, Rs, ts, dists, sizes, estimated = [], [], [], [], [], []
     for index, name in enumerate(names):
         Ks.append(_storage_matrix(intri, f"K_{name}", (3, 3), intri_path))
@@ -603,14 +612,8 @@ def _read_toml(path: Path) -> dict:
                                 fix="pass the calibration.toml that Anipose or Pose2Sim wrote") from None
 
 
-def _rig_span(Rs: Sequence[np.ndarray], ts: Sequence[np.ndarray]) -> float:
-    """The largest distance between two camera centres ``-R^T t``, in the file's units."""
-    centres = np.stack([-R.T @ t for R, t in zip(Rs, ts)])
-    return float(np.linalg.norm(centres[:, None] - centres[None], axis=-1).max())
-
-
 def _guessed_units(Rs, ts, path: Path) -> str:
-    span = _rig_span(Rs, ts)
+    span = camera_span_mm(torch.from_numpy(np.stack(Rs)), torch.from_numpy(np.stack(ts)))
     units = "m" if span < TOML_METRE_SPAN_LIMIT else "mm"
     warnings.warn(f"{path}: the file does not state its length unit; its camera centres lie up to {span:.4g} "
                   f"units apart, so it is read in {'metres' if units == 'm' else 'millimetres'} (a rig spanning "

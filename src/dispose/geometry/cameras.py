@@ -147,41 +147,6 @@ def mean_image_up(R: torch.Tensor) -> torch.Tensor:
     return -R[:, 1, :].mean(0)
 
 
-# ours: below this share of the cameras' x-axis spread (second eigenvalue of sum x x^T over V), the x axes are
-# near-parallel (cameras facing one way) and do not fix the up direction alone
-PARALLEL_X_AXES_SHARE = 0.05
-
-
-def level_rotation(R: torch.Tensor) -> torch.Tensor:
-    """(3, 3) float64 rotation ``Q`` of the world (``X_new = Q X``) that makes ``+z`` the rig's up direction.
-
-    Up is the direction most perpendicular to every camera's x axis (row 0 of ``R``, which is horizontal for
-    a camera mounted upright, without roll), signed to agree with the mean image-up (:func:`mean_image_up`);
-    when the x axes are near-parallel (:data:`PARALLEL_X_AXES_SHARE`), the mean image-up made perpendicular to
-    their mean. Apply it with :meth:`Cameras.with_world_rotation`.
-    """
-    R = R.double()
-    x = R[:, 0, :]  # (V, 3) image-right directions in the world
-    evals, evecs = torch.linalg.eigh(x.T @ x)  # ascending
-    mean_up = mean_image_up(R)
-    if float(evals[1]) >= PARALLEL_X_AXES_SHARE * R.shape[0]:
-        up = evecs[:, 0]
-        up = up if float(up @ mean_up) >= 0 else -up
-    else:
-        axis = evecs[:, 2]
-        up = mean_up - (mean_up @ axis) * axis
-    up = up / up.norm()
-    z = up.new_tensor([0.0, 0.0, 1.0])
-    axis = torch.linalg.cross(up, z)
-    sin, cos = float(axis.norm()), float(up @ z)
-    if sin < 1e-12:  # already up, or upside down: half a turn about x
-        return torch.eye(3, dtype=up.dtype) if cos > 0 else torch.diag(up.new_tensor([1.0, -1.0, -1.0]))
-    k = axis / sin
-    Kx = torch.stack([torch.stack([0 * k[0], -k[2], k[1]]), torch.stack([k[2], 0 * k[0], -k[0]]),
-                      torch.stack([-k[1], k[0], 0 * k[0]])])
-    return torch.eye(3, dtype=up.dtype) + sin * Kx + (1 - cos) * (Kx @ Kx)  # Rodrigues: turns up onto +z
-
-
 # ours: values beyond these are no camera's (a typo, or another unit): focal lengths, principal points and image
 # sizes in px, translations in mm (1e9 mm = 1000 km)
 MAX_PIXELS = 1e7
