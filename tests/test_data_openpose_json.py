@@ -115,7 +115,7 @@ BODY25_PERSON = {"pose_keypoints_2d": [100.0, 200.0, 0.9] * BODY25.num_joints}
     ({"people": [{"face_keypoints_2d": []}]}, "people[0]", "without pose_keypoints_2d"),
     ({"people": [{"pose_keypoints_2d": [1.0] * 45}]}, "people[0].pose_keypoints_2d", "neither BODY_25"),
     ({"people": [{"pose_keypoints_2d": ["1"] * 75}]}, "people[0].pose_keypoints_2d", "not a number"),
-    ({"people": [BODY25_PERSON, {"pose_keypoints_2d": [1.0] * 54}]}, "people", "both BODY_25"),
+    ({"people": [BODY25_PERSON, {"pose_keypoints_2d": [1.0] * 54}]}, "people", "two keypoint models \\(body25, coco18\\)"),
     ({"people": ["x"]}, "people[0]", "not an object"),
 ])
 def test_malformed_files_name_the_file_and_field(tmp_path, doc, field, match):
@@ -196,3 +196,64 @@ def test_a_file_as_openpose_writes_it(tmp_path):
     np.testing.assert_allclose(poses[0, 0], [512.25, 300.5, 0.91])  # Panoptic-15 neck
     np.testing.assert_allclose(poses[0, 2], [515.0, 480.0, 0.88])  # mid-hip
     assert (poses[0, 3:, 2] == 0).all()  # the joints OpenPose left at (0, 0, 0) are missing
+
+
+def _easymocap_annots(root, openpose_root, frames):
+    """The OpenPose folders' people written as EasyMocap's annots (``<camera>/<frame:06d>.json``, keypoints as
+    (25, 3) lists, a bbox and personID as EasyMocap writes them)."""
+    for cam in sorted(p for p in (openpose_root / "dets").iterdir()):
+        folder = root / cam.name
+        folder.mkdir(parents=True)
+        for f in frames:
+            people = json.loads((cam / f"shelf_{f:012d}_keypoints.json").read_text())["people"]
+            annots = []
+            for i, person in enumerate(people):
+                kp = np.asarray(person["pose_keypoints_2d"]).reshape(25, 3)
+                seen = kp[kp[:, 2] > 0]
+                bbox = [*seen[:, :2].min(0), *seen[:, :2].max(0), 1.0] if len(seen) else [0, 0, 0, 0, 0]
+                annots.append({"bbox": [float(x) for x in bbox], "personID": i, "keypoints": kp.tolist(),
+                               "isKeyframe": False})
+            doc = {"filename": f"images/{cam.name}/{f:06d}.jpg", "height": 776, "width": 1032, "annots": annots,
+                   "isKeyframe": False}
+            (folder / f"{f:06d}.json").write_text(json.dumps(doc))
+
+
+def test_easymocap_annots_and_calibration_give_the_openpose_result(shelf_openpose, tmp_path):
+    """An EasyMocap project (intri.yml / extri.yml and annots/<camera>/<frame>.json) predicts the people that
+    the same detections in OpenPose's folders and the VoxelPose calibration give."""
+    from dispose.data.calibration import load_calibration
+    from test_data_calibration_tools import write_easymocap
+    shelf, root = shelf_openpose
+    cams = load_calibration(shelf / "calibration_shelf.json", image_size=SHELF_SIZE)
+    write_easymocap(cams, tmp_path / "calib")
+    _easymocap_annots(tmp_path / "annots", root, SHELF_FRAMES)
+    (tmp_path / "annots" / "0" / "meta.json").write_text("{}")  # not a frame file
+    assert detect_layout(tmp_path / "annots", cams) == "openpose"
+    got = load_user_frames(tmp_path / "annots", cams)
+    want = load_user_frames(root / "dets", cams)
+    assert [f.index for f in got] == list(SHELF_FRAMES)
+    for g, w in zip(got, want):
+        for gv, wv in zip(g.views, w.views):
+            np.testing.assert_allclose(gv.poses, wv.poses, atol=1e-9)
+    assert main(["predict", "--calibration", str(tmp_path / "calib" / "intri.yml"), "--detections",
+                 str(tmp_path / "annots"), "--out", str(tmp_path / "a.json"), "--method", "mvpose"]) == 0
+    assert main(["predict", "--calibration", str(shelf / "calibration_shelf.json"), "--image-size", "1032x776",
+                 "--detections", str(root / "dets"), "--out", str(tmp_path / "b.json"), "--method", "mvpose"]) == 0
+    a, b = read_predictions(tmp_path / "a.json"), read_predictions(tmp_path / "b.json")
+    assert [len(p.poses) for p in a] == [len(p.poses) for p in b]
+    for pa, pb in zip(a, b):
+        np.testing.assert_allclose(pa.poses, pb.poses, atol=0.05)  # the calibration in metres, to 17 digits
+
+
+@pytest.mark.parametrize("annots, field, match", [
+    ([{"personID": 0}], "annots[0]", "an annotation without keypoints"),
+    ([{"keypoints": [[1, 2, 1]] * 19}], "annots[0].keypoints", "57 keypoint numbers: neither BODY_25"),
+    ([{"keypoints": [[1, 2, 1]] * 25}, {"keypoints": [[1, 2, 1]] * 17}], "annots", "two keypoint models"),
+])
+def test_malformed_easymocap_annots_name_the_file_and_field(tmp_path, annots, field, match):
+    folder = tmp_path / "0"
+    folder.mkdir()
+    (folder / "000003.json").write_text(json.dumps({"filename": "x.jpg", "annots": annots}))
+    with pytest.raises(DisposeInputError, match=match) as e:
+        read_openpose_folders([folder])
+    assert e.value.field == field and e.value.file.endswith("000003.json")

@@ -108,7 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration", required=True, help=f"calibration file ({CALIBRATION_KINDS})")
     p.add_argument("--detections", required=True,
                    help="folder of 2D detections: COCO keypoint JSON per camera, BODY25 text per camera, "
-                        "a folder of OpenPose --write_json files per camera, or a VoxelPose-layout pred_*.pkl")
+                        "a folder of OpenPose --write_json files (or EasyMocap annots) per camera, or a "
+                        "VoxelPose-layout pred_*.pkl")
     p.add_argument("--out", required=True, help="output JSON file (format in docs/formats.md)")
     p.add_argument("--image-size", default=None, help="WxH when the calibration does not give it")
     _add_reading_options(p)

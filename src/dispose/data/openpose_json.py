@@ -1,12 +1,12 @@
-"""OpenPose ``--write_json`` output: one folder per camera, one JSON file per frame.
+"""Per-frame JSON folders: OpenPose ``--write_json`` output and EasyMocap ``annots``, one folder per camera.
 
-Layout (docs/formats.md)::
+Layouts (docs/formats.md)::
 
-    detections/
-        <camera name or index>/
-            <anything>_000000000000_keypoints.json     # frame 0
-            <anything>_000000000001_keypoints.json     # frame 1
-            ...
+    detections/                                        detections/      (EasyMocap's annots/)
+        <camera name or index>/                            <camera name or index>/
+            <anything>_000000000000_keypoints.json             000000.json     # frame 0
+            <anything>_000000000001_keypoints.json             000001.json     # frame 1
+            ...                                                ...
 
 Each file is OpenPose's per-frame document ``{"version": ..., "people": [{"pose_keypoints_2d": [x1, y1,
 c1, ...], ...}, ...]}``; other tools' files of the same documents and names (``*_keypoints.json``) work
@@ -15,6 +15,11 @@ the file name (OpenPose numbers the frames of a video with 12 digits; for an ima
 name is used). Keypoints are BODY_25 (75 numbers, OpenPose's default model) or COCO-18 (54 numbers,
 ``--model_pose COCO``), in image pixels (OpenPose's default ``--keypoint_scale 0``); a joint at (0, 0) with
 confidence 0 is missing, as OpenPose writes it. Face, hand and 3D keypoints are ignored.
+
+An EasyMocap annotation file (its ``annots/<camera>/<frame:06d>.json``, read when a camera's folder holds no
+``*_keypoints.json``: every ``*.json`` whose name is a frame number) is ``{"filename", "height", "width",
+"annots": [{"personID", "bbox", "keypoints": [[x, y, c] x 25 (BODY_25) or 17 (COCO-17)], ...}]}``; the
+``personID`` (EasyMocap's own tracking) is not used, hand and face keypoints are ignored.
 """
 from __future__ import annotations
 
@@ -33,6 +38,7 @@ from dispose.fileio import read_json
 
 SUFFIX = "_keypoints.json"  # OpenPose names every file <name>_keypoints.json
 FRAME_GLOB = f"*{SUFFIX}"  # a camera folder's frame files (other files there, e.g. a meta.json, are not read)
+ANNOT_GLOB = "*.json"  # EasyMocap's annots/<camera>/<frame:06d>.json: those whose name is a frame number
 KEYPOINT_KEYS = ("pose_keypoints_2d", "pose_keypoints")  # the second: OpenPose 1.0-1.1
 # OpenPose COCO-18 (--model_pose COCO) joint of each COCO-17 joint: nose, l_eye, r_eye, l_ear, r_ear, l/r shoulder,
 # elbow, wrist, hip, knee, ankle (COCO-18 is nose, neck, r_sho, r_elb, r_wri, l_sho, l_elb, l_wri, r_hip, r_knee,
@@ -40,6 +46,7 @@ KEYPOINT_KEYS = ("pose_keypoints_2d", "pose_keypoints")  # the second: OpenPose 
 COCO18_TO_COCO17 = (0, 15, 14, 17, 16, 5, 2, 6, 3, 7, 4, 11, 8, 12, 9, 13, 10)
 COCO18_JOINTS = 18
 MODELS = {BODY25.num_joints * 3: "body25", COCO18_JOINTS * 3: "coco18"}  # keypoint-list length -> model
+ANNOT_MODELS = {BODY25.num_joints * 3: "body25", COCO17.num_joints * 3: COCO17.name}  # EasyMocap keypoints
 _DIGITS = re.compile(r"\d+")
 
 
@@ -54,11 +61,26 @@ def frame_number(path: Path) -> int:
     return int(runs[-1])
 
 
+def frame_files(folder: Path) -> list[Path]:
+    """The frame files of one camera's folder: its ``*_keypoints.json`` (OpenPose), else its ``*.json`` named by a
+    frame number (EasyMocap annots, ``000012.json``); other files there (a ``meta.json``) are not read."""
+    files = sorted(folder.glob(FRAME_GLOB), key=lambda p: p.name)
+    if not files:
+        files = sorted((p for p in folder.glob(ANNOT_GLOB) if p.stem.isascii() and p.stem.isdigit()),
+                       key=lambda p: p.name)
+    return files
+
+
+def holds_frame_files(folder: Path) -> bool:
+    """Whether ``folder`` is a folder with at least one frame file (:func:`frame_files`)."""
+    return folder.is_dir() and bool(frame_files(folder))
+
+
 def camera_frame_files(folder: Path) -> dict[int, Path]:
-    """``{frame index: file}`` of one camera's folder (every ``*_keypoints.json`` in it); two files of one frame index
-    are an error naming both."""
+    """``{frame index: file}`` of one camera's folder (:func:`frame_files`); two files of one frame index are an
+    error naming both."""
     out: dict[int, Path] = {}
-    for path in sorted(folder.glob(FRAME_GLOB), key=lambda p: p.name):
+    for path in frame_files(folder):
         frame = frame_number(path)
         if frame in out:
             raise DisposeInputError(f"gives frame {frame} as {out[frame].name} does", file=path, field="file name",
@@ -88,20 +110,42 @@ def _person_keypoints(person, path: Path, n: int) -> tuple[np.ndarray, str]:
     return joints, model
 
 
+def _annot_keypoints(annot, path: Path, n: int) -> tuple[np.ndarray, str]:
+    """(J, 3) keypoints of EasyMocap's ``annots[n]`` and their model (``body25`` / ``coco17``)."""
+    field = f"annots[{n}].keypoints"
+    if not isinstance(annot, dict) or "keypoints" not in annot:
+        raise DisposeInputError("an annotation without keypoints", file=path, field=f"annots[{n}]",
+                                fix="write EasyMocap's {\"personID\": ..., \"keypoints\": [[x, y, c], ...]} objects")
+    kps = number_array(annot["keypoints"], path, field, "write [x, y, confidence] per joint")
+    model = ANNOT_MODELS.get(kps.size) if kps.size % 3 == 0 else None
+    if model is None:
+        raise DisposeInputError(f"{kps.size} keypoint numbers: neither BODY_25 (25 x 3) nor COCO-17 (17 x 3)",
+                                file=path, field=field, fix="extract the keypoints with a BODY_25 or COCO-17 model")
+    joints = kps.reshape(-1, 3)
+    joints[~np.isfinite(joints).all(1)] = 0.0
+    return joints, model
+
+
 def _read_frame(path: Path) -> tuple[list[np.ndarray], str | None]:
-    """The (J, 3) keypoints of each person of one file, in file order, and their model (None: nobody)."""
-    doc = read_json(path, fix="write OpenPose's JSON (--write_json)")
-    if not isinstance(doc, dict) or not isinstance(doc.get("people"), list):
-        raise DisposeInputError("expected an object with a 'people' list (OpenPose --write_json output)",
-                                file=path, field="people", fix="write OpenPose's per-frame JSON files")
+    """The (J, 3) keypoints of each person of one file (OpenPose's ``people`` or EasyMocap's ``annots``), in file
+    order, and their model (None: nobody)."""
+    doc = read_json(path, fix="write OpenPose's JSON (--write_json) or EasyMocap's annots")
+    if isinstance(doc, dict) and isinstance(doc.get("annots"), list) and "people" not in doc:
+        entries, key, parse = doc["annots"], "annots", _annot_keypoints
+    elif isinstance(doc, dict) and isinstance(doc.get("people"), list):
+        entries, key, parse = doc["people"], "people", _person_keypoints
+    else:
+        raise DisposeInputError("expected an object with a 'people' list (OpenPose --write_json output) or an "
+                                "'annots' list (EasyMocap)", file=path, field="people",
+                                fix="write OpenPose's per-frame JSON files, or EasyMocap's annots")
     people, models = [], set()
-    for n, person in enumerate(doc["people"]):
-        joints, model = _person_keypoints(person, path, n)
+    for n, entry in enumerate(entries):
+        joints, model = parse(entry, path, n)
         people.append(joints)
         models.add(model)
     if len(models) > 1:
-        raise DisposeInputError("people of both BODY_25 (75 numbers) and COCO-18 (54) in one file", file=path,
-                                field="people", fix="write every person with one OpenPose model")
+        raise DisposeInputError(f"people of two keypoint models ({', '.join(sorted(models))}) in one file", file=path,
+                                field=key, fix="write every person with one model")
     return people, (models.pop() if models else None)
 
 

@@ -9,7 +9,8 @@ Supported layouts (see docs/formats.md), detected from the folder's content:
   by part-affinity grouping.
 - ``voxelpose``: a ``pred_*.pkl`` with keys ``"{view}_{frame}"``.
 - ``openpose``: OpenPose ``--write_json`` output, one folder per camera (``<name>/`` or ``<index>/``)
-  of per-frame ``*_keypoints.json`` files, the frame index in each file's name.
+  of per-frame ``*_keypoints.json`` files, the frame index in each file's name; or EasyMocap's ``annots``
+  folders of the same shape (``<frame:06d>.json``).
 """
 from __future__ import annotations
 
@@ -24,8 +25,7 @@ from dispose.checks import check_choice
 from dispose.data.body25 import read_body25
 from dispose.data.coco import read_coco_detections
 from dispose.data.frames import Frame, ViewDetections, index_span
-from dispose.data.openpose_json import FRAME_GLOB as OPENPOSE_FRAME_GLOB
-from dispose.data.openpose_json import read_openpose_folders
+from dispose.data.openpose_json import frame_files, holds_frame_files, read_openpose_folders
 from dispose.data.paf_grouping import PafGroupingConfig, group_body25
 from dispose.data.skeletons import to_face5, to_panoptic15
 from dispose.data.voxelpose_pkl import read_voxelpose_predictions
@@ -59,16 +59,11 @@ def _per_camera_files(directory: Path, cams: Cameras, suffix: str, view_ids: Seq
     return None
 
 
-def _holds_openpose_frames(folder: Path) -> bool:
-    """Whether ``folder`` is a folder with at least one OpenPose frame file."""
-    return folder.is_dir() and next(folder.glob(OPENPOSE_FRAME_GLOB), None) is not None
-
-
 def _per_camera_folders(directory: Path, cams: Cameras, view_ids: Sequence[int] | None = None) -> list[Path] | None:
     """One folder of JSON files per camera (OpenPose layout), by camera name or index; None if some lack one."""
     for names in _file_namings(cams, view_ids):
         folders = [directory / n for n in names]
-        if all(_holds_openpose_frames(f) for f in folders):
+        if all(holds_frame_files(f) for f in folders):
             return folders
     return None
 
@@ -105,7 +100,7 @@ def warn_unused_folders(directory: Path, folders: Sequence[Path]) -> None:
     """Warn when the folder holds OpenPose JSON folders that no camera of the calibration reads
     (:func:`warn_unused_files` for the per-camera folder layout)."""
     used = {f.name for f in folders}
-    extra = sorted(d.name for d in directory.iterdir() if d.name not in used and _holds_openpose_frames(d))
+    extra = sorted(d.name for d in directory.iterdir() if d.name not in used and holds_frame_files(d))
     if extra:
         warnings.warn(f"{directory}: OpenPose folder(s) {extra[:5]} have no camera in the calibration "
                       f"({len(folders)} cameras): they are not used; check that the calibration is the rig "
@@ -124,7 +119,7 @@ def detect_layout(directory: Path, cams: Cameras, view_ids: Sequence[int] | None
     found = [what for what, there in (("a VoxelPose pickle (" + ", ".join(p.name for p in pickles[:2]) + ")",
                                        pickles), ("COCO (.json) files for every camera", coco),
                                       ("BODY25 (.txt) files for every camera", body25),
-                                      ("OpenPose JSON folders for every camera", openpose)) if there]
+                                      ("OpenPose / EasyMocap JSON folders for every camera", openpose)) if there]
     if len(found) > 1:
         raise DisposeInputError(f"the folder holds {' and '.join(found)}: which detector's should be read?",
                                 file=directory, field="--detections",
@@ -186,7 +181,7 @@ def detection_files(directory: str | Path, cams: Cameras, view_ids: Sequence[int
         return sorted(directory.glob("pred_*.pkl"))[:1]
     if layout == "openpose":
         return [f for folder in _per_camera_folders(directory, cams, view_ids)
-                for f in sorted(folder.glob(OPENPOSE_FRAME_GLOB))]
+                for f in frame_files(folder)]
     return _per_camera_files(directory, cams, ".json" if layout == "coco" else ".txt", view_ids) or []
 
 
@@ -205,7 +200,7 @@ def detection_file_stats(directory: str | Path, cams: Cameras, view_ids: Sequenc
     out = []
     for folder in _per_camera_folders(directory, cams, view_ids):
         stats = []
-        for f in folder.glob(OPENPOSE_FRAME_GLOB):
+        for f in frame_files(folder):
             try:
                 stats.append(f.stat())
             except FileNotFoundError:  # deleted meanwhile
@@ -219,7 +214,7 @@ def detection_file_stats(directory: str | Path, cams: Cameras, view_ids: Sequenc
 
 def _camera_entry_present(directory: Path, name: str, suffix: str) -> bool:
     """Whether camera ``name``'s detection file ``<name><suffix>`` is there ("/": its OpenPose frame folder)."""
-    return _holds_openpose_frames(directory / name) if suffix == "/" else (directory / f"{name}{suffix}").is_file()
+    return holds_frame_files(directory / name) if suffix == "/" else (directory / f"{name}{suffix}").is_file()
 
 
 def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[int] | None) -> str:
@@ -527,7 +522,8 @@ def load_user_frames(directory: str | Path, cams: Cameras, layout: str = "auto",
         folders = _per_camera_folders(directory, cams, view_ids)
         if folders is None:
             raise DisposeInputError(_missing_files_message(directory, cams, view_ids), file=directory,
-                                    field="--detections", fix="one folder of OpenPose JSON files per camera")
+                                    field="--detections",
+                                    fix="one folder of OpenPose (or EasyMocap annots) JSON files per camera")
         if view_ids is None:
             warn_unused_folders(directory, folders)
         per_frame = read_openpose_folders(folders, index_range)
