@@ -109,7 +109,7 @@ def test_easymocap_names_stay_text_and_sizes_can_be_given_or_estimated(tmp_path)
         read_easymocap_calibration(write_easymocap(cams, tmp_path / "s"), image_size=(1920, 1080))
 
 
-def test_easymocap_mistakes_are_errors_naming_the_file_and_field(tmp_path):
+def test_easymocap_mistakes_are_errors_naming_the_file_and_field(tmp_path, capsys):
     cams = _rig()
     intri = write_easymocap(cams, tmp_path / "a")
     (tmp_path / "a" / "extri.yml").unlink()
@@ -118,12 +118,19 @@ def test_easymocap_mistakes_are_errors_naming_the_file_and_field(tmp_path):
     intri = write_easymocap(cams, tmp_path / "b")
     text = (tmp_path / "b" / "extri.yml").read_text()
     (tmp_path / "b" / "extri.yml").write_text(text.replace("T_02:", "X_02:"))
-    # intri.yml of every camera, extri.yml of some (a real EasyMocap folder: 32 and 11): the others are read
-    with pytest.warns(UserWarning, match="camera\\(s\\) '02' of intri.yml have no extrinsics.*reading the others"):
-        assert load_calibration(intri).names == ("01", "03")
+    # intri.yml of every camera, extri.yml of some (a real EasyMocap folder: 32 and 11): refused, naming the way out
     with pytest.raises(DisposeInputError, match="field 'T_02': camera\\(s\\) '02' have no extrinsics") as e:
-        load_calibration(intri, camera_ids=["02", "03"])  # asked for
-    assert e.value.file.endswith("extri.yml") and e.value.fix == "choose among the cameras that have them: 01, 03"
+        load_calibration(intri)
+    assert e.value.file.endswith("extri.yml") and "--cameras 01,03" in e.value.fix
+    assert load_calibration(intri, camera_ids=["03", "01"]).names == ("03", "01")
+    with pytest.raises(DisposeInputError, match="'02' have no extrinsics"):
+        load_calibration(intri, camera_ids=["02", "03"])
+    # ... which works on the command line: the reader reads only those, and index-named detection files
+    # (0.json, 2.json) keep the cameras' places in intri.yml's list
+    from dispose.data.recording import recording_cameras
+    chosen, view_ids, _ = recording_cameras(intri, cameras=("01", "03"))
+    assert chosen.names == ("01", "03") and view_ids == [0, 2]
+    assert main(["calibration", str(intri), "--cameras", "01,03"]) == 0
     with pytest.raises(DisposeInputError, match="calibration file not found"):
         load_calibration(tmp_path / "nowhere" / "intri.yml")
     # the rotation vector of camera 01 given for 02 while Rot_02 stays: the two disagree

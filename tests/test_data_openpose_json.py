@@ -143,13 +143,13 @@ def test_missing_and_extra_camera_folders(tmp_path):
                           R=np.tile(np.eye(3), (3, 1, 1)), t=np.array([[0.0, 0, 4000], [500, 0, 4000], [0, 500, 4000]]),
                           image_size=np.tile([1000, 800], (3, 1)))
     _folder(tmp_path, {"v_000000000000_keypoints.json": {"people": [BODY25_PERSON]}})
-    with pytest.raises(DisposeInputError, match=r"missing OpenPose JSON folder\(s\) \['2/'\]"):
+    with pytest.raises(DisposeInputError, match=r"missing OpenPose / EasyMocap JSON folder\(s\) \['2/'\]"):
         load_user_frames(tmp_path, cams)
     (tmp_path / "2").mkdir()
     (tmp_path / "2" / "v_000000000000_keypoints.json").write_text(json.dumps({"people": []}))
     (tmp_path / "9").mkdir()
     (tmp_path / "9" / "v_000000000000_keypoints.json").write_text(json.dumps({"people": []}))
-    with pytest.warns(UserWarning, match=r"OpenPose folder\(s\) \['9'\] have no camera"):
+    with pytest.warns(UserWarning, match=r"OpenPose / EasyMocap folder\(s\) \['9'\] have no camera"):
         frames = load_user_frames(tmp_path, cams)
     assert [len(v.poses) for v in frames[0].views] == [1, 1, 0]
     (tmp_path / "0.json").write_text("[]")
@@ -249,6 +249,7 @@ def test_easymocap_annots_and_calibration_give_the_openpose_result(shelf_openpos
     ([{"personID": 0}], "annots[0]", "an annotation without keypoints"),
     ([{"keypoints": [[1, 2, 1]] * 19}], "annots[0].keypoints", "57 keypoint numbers: neither BODY_25"),
     ([{"keypoints": [[1, 2, 1]] * 25}, {"keypoints": [[1, 2, 1]] * 17}], "annots", "two keypoint models"),
+    ([{"keypoints": [[1.0] * 25] * 3}], "annots[0].keypoints", "keypoints are not one \\[x, y, confidence\\] per joint"),
 ])
 def test_malformed_easymocap_annots_name_the_file_and_field(tmp_path, annots, field, match):
     folder = tmp_path / "0"
@@ -257,3 +258,16 @@ def test_malformed_easymocap_annots_name_the_file_and_field(tmp_path, annots, fi
     with pytest.raises(DisposeInputError, match=match) as e:
         read_openpose_folders([folder])
     assert e.value.field == field and e.value.file.endswith("000003.json")
+
+
+def test_easymocap_and_openpose_files_in_one_folder(tmp_path):
+    """A document with both lists is refused; OpenPose files beside EasyMocap-named ones: the latter are named as
+    not read."""
+    folder = tmp_path / "0"
+    folder.mkdir()
+    (folder / "000001.json").write_text(json.dumps({"people": [], "annots": [{"keypoints": [[1, 2, 1]] * 25}]}))
+    with pytest.raises(DisposeInputError, match="holds both 'people' \\(OpenPose\\) and 'annots'"):
+        read_openpose_folders([folder])
+    (folder / "v_000000000000_keypoints.json").write_text(json.dumps({"version": 1.3, "people": [BODY25_PERSON]}))
+    with pytest.warns(UserWarning, match="1 EasyMocap-named frame file\\(s\\) \\(e.g. 000001.json\\) beside OpenPose"):
+        assert list(read_openpose_folders([folder])) == [0]

@@ -77,6 +77,15 @@ def test_trc_has_one_row_per_frame_of_the_grid_and_nan_markers_where_absent():
     np.testing.assert_allclose(np.array(two[7].split("\t")[2:5], float),
                                preds[2].poses[1, 0] / 1000,
                                atol=5e-6)
+    # the grid is the file's, not the track's: frames 10..18 at step 2, a track at 10, 14 and 18 only (its own
+    # gaps of 4 would give 3 rows at half the rate)
+    grid = [_frame(10, [7]), _frame(12, [1]), _frame(14, [7]), _frame(16, [1]), _frame(18, [7])]
+    rows = trc_text(grid, track=7, fps=30.0, name="g.trc").splitlines()
+    assert rows[2].split("\t")[:3] == ["15", "15", "5"] and [r.split("\t")[0] for r in rows[6:]] == [
+        "10", "12", "14", "16", "18"]
+    assert set(rows[7].split("\t")[2:]) == {"NaN"} == set(rows[9].split("\t")[2:])
+    ntsc = trc_text(preds, 1, 30000 / 1001, "n.trc").splitlines()[2].split("\t")
+    assert ntsc[5] == "29.97002997"  # the frame rate to 10 digits, not 29.97
     names = trc_text(preds, 1, 50.0, "t.trc", ExportOptions(marker_names="pose2sim")).splitlines()[3]
     assert names.startswith("Frame#\tTime\tNeck\t\t\tNose\t\t\tHip\t") and "RAnkle" in names
     with pytest.raises(DisposeInputError, match="positive number"):
@@ -98,7 +107,7 @@ def test_export_command_on_predict_output(tmp_path, capsys):
     assert main(["export", str(poses), "--format", "trc", "--out", str(tmp_path / "trc")]) == 2
     assert "needs the frame rate" in capsys.readouterr().err
     assert main(["export", str(poses), "--format", "csv", "--fps", "30", "--out", str(tmp_path / "q.csv")]) == 2
-    assert "--fps apply to TRC files only" in capsys.readouterr().err
+    assert "--fps applies to TRC files only" in capsys.readouterr().err
     assert main(["export", str(poses), "--format", "trc", "--fps", "30", "--units", "mm",
                  "--out", str(tmp_path / "trc")]) == 0
     tracks = sorted({int(t) for p in preds for t in p.track})

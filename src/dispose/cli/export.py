@@ -17,7 +17,8 @@ def run(args) -> int:
     if args.format == "csv":
         given = [flag for key, flag in TRC_ONLY.items() if getattr(args, key) is not None]
         if given:
-            raise DisposeInputError(f"{', '.join(given)} apply to TRC files only (the CSV has no time column, its "
+            raise DisposeInputError(f"{', '.join(given)} {'applies' if len(given) == 1 else 'apply'} to TRC files only "
+                                    "(the CSV has no time column, its "
                                     "coordinates are in mm and its joints named as dispose names them)",
                                     field=given[0], fix=f"drop {' '.join(given)}, or use --format trc")
     elif args.fps is None:

@@ -532,6 +532,12 @@ def _storage_names(doc: dict, path: Path) -> list[str]:
     return names
 
 
+def easymocap_names(path: str | Path) -> list[str]:
+    """The camera names of an EasyMocap calibration (``intri.yml``'s ``names``, in order)."""
+    intri_path, _ = easymocap_files(path)
+    return _storage_names(read_opencv_yaml(intri_path), intri_path)
+
+
 def read_easymocap_calibration(path: str | Path, camera_ids: Sequence[str] | None = None, image_size=None,
                                units: str = EASYMOCAP_UNITS) -> Cameras:
     """Read an EasyMocap calibration: ``intri.yml`` and ``extri.yml`` (OpenCV FileStorage YAML) in one folder.
@@ -543,32 +549,30 @@ def read_easymocap_calibration(path: str | Path, camera_ids: Sequence[str] | Non
 
     Args:
         path: either file (or their folder); the other one must lie beside it.
-        camera_ids: cameras to read, in this order (default: the ``names`` order).
-        image_size: ``(W, H)`` for all cameras, a (V, 2) list, or ``{name: (W, H)}``, for cameras without
+        camera_ids: cameras to read, in this order (default: the ``names`` order); every camera read needs its
+            extrinsics (:func:`easymocap_names` lists the file's cameras, e.g. to pick those).
+        image_size: ``(W, H)`` for all cameras, a (V, 2) list (one per camera of ``names``), or
+            ``{name: (W, H)}``, for cameras without
             ``H_``/``W_``; without either, estimated from the principal point, with a warning.
         units: the length unit of ``T`` ("mm", "cm", "m").
     """
     intri_path, extri_path = easymocap_files(path)
     scale = _unit_factor(units, intri_path)
     intri, extri = read_opencv_yaml(intri_path), read_opencv_yaml(extri_path)
-    names = _select(_storage_names(intri, intri_path), camera_ids, intri_path)
+    all_names = _storage_names(intri, intri_path)
+    names = _select(all_names, camera_ids, intri_path)
     def posed(n: str) -> bool:
         return f"T_{n}" in extri and (f"R_{n}" in extri or f"Rot_{n}" in extri)
     unposed = [n for n in names if not posed(n)]
-    if unposed and camera_ids is None and sum(map(posed, names)) >= 2:
-        # intri.yml of every camera, extri.yml of the ones calibrated together (a real EasyMocap folder: 32 and 11)
-        warnings.warn(f"{extri_path}: camera(s) {listed_names(unposed)} of intri.yml have no extrinsics (T_ and R_ or "
-                      "Rot_); reading the others", stacklevel=3)
-        names = [n for n in names if posed(n)]
-    elif unposed:
-        others = [n for n in _storage_names(intri, intri_path) if posed(n)]
+    if unposed:  # e.g. intri.yml of every camera, extri.yml of those calibrated together (a real folder: 32 and 11)
+        others = [n for n in all_names if posed(n)]
         raise DisposeInputError(f"camera(s) {listed_names(unposed)} have no extrinsics (T_ and R_ or Rot_)",
                                 file=extri_path, field=f"T_{unposed[0]}",
-                                fix=(f"choose among the cameras that have them: {', '.join(others)}"
-                                     if len(others) >= 2 else "calibrate the extrinsics of these cameras "
-                                                             "(EasyMocap calib/extri)"))
+                                fix=(f"use the cameras that have them (the command line's --cameras "
+                                     f"{','.join(others)}; camera_ids in the API)" if len(others) >= 2
+                                     else "calibrate the extrinsics of these cameras (EasyMocap calib/extri)"))
     Ks, Rs, ts, dists, sizes, estimated = [], [], [], [], [], []
-    for index, name in enumerate(names):
+    for name in names:
         Ks.append(_storage_matrix(intri, f"K_{name}", (3, 3), intri_path))
         dist_key = next((k for k in (f"dist_{name}", f"D_{name}") if k in intri), None)
         if dist_key is None:
@@ -591,7 +595,8 @@ def read_easymocap_calibration(path: str | Path, camera_ids: Sequence[str] | Non
         H, W = intri.get(f"H_{name}"), intri.get(f"W_{name}")
         own = (None if H is None or W is None else
                np.array([number(W, intri_path, f"W_{name}"), number(H, intri_path, f"H_{name}")]))
-        size = _file_or_given_size(image_size, name, index, own, intri_path, f"W_{name}/H_{name}", "W_/H_")
+        size = _file_or_given_size(image_size, name, all_names.index(name), own, intri_path, f"W_{name}/H_{name}",
+                                   "W_/H_")
         if size is None:
             estimated.append(name)
             size = np.round(2 * Ks[-1][:2, 2])
@@ -798,6 +803,16 @@ def reader_options(fmt: str) -> frozenset[str]:
 
 # the command-line flag of each reader option, named by check_reader_options
 OPTION_FLAGS = {"image_size": "--image-size", "setup": "--setup", "units": "--units"}
+
+
+def reader_selection(path: str | Path, cameras: Sequence[str]) -> dict:
+    """The reader option that reads only the ``cameras`` wanted (``--cameras``), for the formats whose files may
+    hold cameras that cannot be read (EasyMocap: an ``intri.yml`` of more cameras than ``extri.yml`` calibrated):
+    ``{"camera_ids": [...]}``, else ``{}`` (the others read every camera; :func:`select_cameras` picks after)."""
+    wanted = [c.strip() for c in cameras if c.strip()]
+    if wanted and Path(path).exists() and calibration_format(path) == "easymocap":
+        return {"camera_ids": list(dict.fromkeys(wanted))}
+    return {}
 
 
 def check_reader_options(path: str | Path, options: dict) -> None:

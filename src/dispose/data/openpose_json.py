@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import re
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -61,26 +62,35 @@ def frame_number(path: Path) -> int:
     return int(runs[-1])
 
 
+def _is_annot_file(path: Path) -> bool:
+    return path.stem.isascii() and path.stem.isdigit()
+
+
 def frame_files(folder: Path) -> list[Path]:
     """The frame files of one camera's folder: its ``*_keypoints.json`` (OpenPose), else its ``*.json`` named by a
     frame number (EasyMocap annots, ``000012.json``); other files there (a ``meta.json``) are not read."""
     files = sorted(folder.glob(FRAME_GLOB), key=lambda p: p.name)
-    if not files:
-        files = sorted((p for p in folder.glob(ANNOT_GLOB) if p.stem.isascii() and p.stem.isdigit()),
-                       key=lambda p: p.name)
-    return files
+    return files or sorted((p for p in folder.glob(ANNOT_GLOB) if _is_annot_file(p)), key=lambda p: p.name)
 
 
 def holds_frame_files(folder: Path) -> bool:
-    """Whether ``folder`` is a folder with at least one frame file (:func:`frame_files`)."""
-    return folder.is_dir() and bool(frame_files(folder))
+    """Whether ``folder`` is a folder with at least one frame file (:func:`frame_files`; stops at the first)."""
+    return folder.is_dir() and (next(folder.glob(FRAME_GLOB), None) is not None
+                                or any(_is_annot_file(p) for p in folder.glob(ANNOT_GLOB)))
 
 
 def camera_frame_files(folder: Path) -> dict[int, Path]:
     """``{frame index: file}`` of one camera's folder (:func:`frame_files`); two files of one frame index are an
     error naming both."""
     out: dict[int, Path] = {}
-    for path in frame_files(folder):
+    files = frame_files(folder)
+    ignored = [p.name for p in folder.glob(ANNOT_GLOB) if _is_annot_file(p)] if files and files[0].name.endswith(
+        SUFFIX) else []
+    if ignored:
+        warnings.warn(f"{folder}: {len(ignored)} EasyMocap-named frame file(s) (e.g. {sorted(ignored)[0]}) beside "
+                      "OpenPose's *_keypoints.json are not read: keep one detector's files per camera folder",
+                      stacklevel=4)
+    for path in files:
         frame = frame_number(path)
         if frame in out:
             raise DisposeInputError(f"gives frame {frame} as {out[frame].name} does", file=path, field="file name",
@@ -116,8 +126,12 @@ def _annot_keypoints(annot, path: Path, n: int) -> tuple[np.ndarray, str]:
     if not isinstance(annot, dict) or "keypoints" not in annot:
         raise DisposeInputError("an annotation without keypoints", file=path, field=f"annots[{n}]",
                                 fix="write EasyMocap's {\"personID\": ..., \"keypoints\": [[x, y, c], ...]} objects")
-    kps = number_array(annot["keypoints"], path, field, "write [x, y, confidence] per joint")
-    model = ANNOT_MODELS.get(kps.size) if kps.size % 3 == 0 else None
+    rows = annot["keypoints"]
+    if not isinstance(rows, list) or not all(isinstance(r, list) and len(r) == 3 for r in rows):
+        raise DisposeInputError("keypoints are not one [x, y, confidence] per joint", file=path, field=field,
+                                fix="write a list of [x, y, confidence] lists, as EasyMocap does")
+    kps = number_array(rows, path, field, "write [x, y, confidence] per joint")
+    model = ANNOT_MODELS.get(kps.size)
     if model is None:
         raise DisposeInputError(f"{kps.size} keypoint numbers: neither BODY_25 (25 x 3) nor COCO-17 (17 x 3)",
                                 file=path, field=field, fix="extract the keypoints with a BODY_25 or COCO-17 model")
@@ -130,7 +144,10 @@ def _read_frame(path: Path) -> tuple[list[np.ndarray], str | None]:
     """The (J, 3) keypoints of each person of one file (OpenPose's ``people`` or EasyMocap's ``annots``), in file
     order, and their model (None: nobody)."""
     doc = read_json(path, fix="write OpenPose's JSON (--write_json) or EasyMocap's annots")
-    if isinstance(doc, dict) and isinstance(doc.get("annots"), list) and "people" not in doc:
+    if isinstance(doc, dict) and "annots" in doc and "people" in doc:
+        raise DisposeInputError("holds both 'people' (OpenPose) and 'annots' (EasyMocap): which is meant?", file=path,
+                                field="people", fix="keep one of the two lists")
+    if isinstance(doc, dict) and isinstance(doc.get("annots"), list):
         entries, key, parse = doc["annots"], "annots", _annot_keypoints
     elif isinstance(doc, dict) and isinstance(doc.get("people"), list):
         entries, key, parse = doc["people"], "people", _person_keypoints
@@ -167,7 +184,7 @@ def read_openpose_folders(folders: Sequence[Path], index_range: range | None = N
     Returns ``{frame: (ViewDetections per view)}`` for every frame index any camera has a file for (only
     those in ``index_range`` when given; the others are not read); a camera without a file for a frame
     gets an empty view there. Poses (N, 15, 3) px + confidence; ``face`` (N, 5, 3); ``source_index`` (N,)
-    each person's index in the file's ``people`` list.
+    each person's index in the file's ``people`` (OpenPose) or ``annots`` (EasyMocap) list.
     """
     per_cam = [camera_frame_files(Path(f)) for f in folders]
     frames = sorted(set().union(*[set(c) for c in per_cam])) if per_cam else []

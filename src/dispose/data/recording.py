@@ -19,7 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from dispose.data.calibration import (ImageSizeEstimatedWarning, calibration_stats, check_reader_options,
-                                      load_calibration_with_sizes, select_cameras)
+                                      easymocap_names, load_calibration_with_sizes, reader_selection, select_cameras)
 from dispose.data.frames import Frame
 from dispose.data.user_detections import (check_first_frame, detect_layout, detection_file_stats, load_user_frames,
                                           no_frames_in_range, range_coverage_note)
@@ -141,6 +141,7 @@ def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (),
     if setup:
         options["setup"] = setup
     check_reader_options(calibration, options)
+    options.update(reader_selection(calibration, cameras))
     with warnings.catch_warnings():
         if quiet_estimate:
             warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
@@ -149,6 +150,9 @@ def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (),
         raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
                                 file=calibration, field="cameras", fix="give a calibration of two or more cameras")
     cams, view_ids = select_cameras(cams, cameras, calibration)
+    if "camera_ids" in options:  # read as a subset: each camera's index in the file's full list
+        names = easymocap_names(calibration)
+        view_ids = [names.index(n) for n in cams.names]
     return cams, view_ids, sizes_known
 
 

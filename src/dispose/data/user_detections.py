@@ -102,7 +102,7 @@ def warn_unused_folders(directory: Path, folders: Sequence[Path]) -> None:
     used = {f.name for f in folders}
     extra = sorted(d.name for d in directory.iterdir() if d.name not in used and holds_frame_files(d))
     if extra:
-        warnings.warn(f"{directory}: OpenPose folder(s) {extra[:5]} have no camera in the calibration "
+        warnings.warn(f"{directory}: OpenPose / EasyMocap folder(s) {extra[:5]} have no camera in the calibration "
                       f"({len(folders)} cameras): they are not used; check that the calibration is the rig "
                       "the detections were made with (predict: --cameras picks a subset)", stacklevel=3)
 
@@ -135,7 +135,7 @@ def detect_layout(directory: Path, cams: Cameras, view_ids: Sequence[int] | None
     raise DisposeInputError(_missing_files_message(directory, cams, view_ids), file=directory, field="--detections",
                             fix="put one COCO JSON (<camera>.json) or BODY25 text file (<camera>.txt) per camera "
                                 "there (named after the calibration's cameras or 0, 1, ...), a folder of OpenPose "
-                                "JSON files per camera (<camera>/), or a VoxelPose pred_*.pkl")
+                                "or EasyMocap JSON files per camera (<camera>/), or a VoxelPose pred_*.pkl")
 
 
 def check_first_frame(first_frame: int, layout: str, directory: str | Path) -> None:
@@ -231,7 +231,7 @@ def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[in
         found = [cam for cam, n in zip(cams.names, names) if f"{n}{suffix}" not in missing]
         hint = (f"; to use only the cameras that have files, pass --cameras {','.join(found)}"
                 if len(found) >= 2 and len(missing) > len(found) else "")
-        what = "OpenPose JSON folder(s)" if suffix == "/" else "detection file(s)"
+        what = "OpenPose / EasyMocap JSON folder(s)" if suffix == "/" else "detection file(s)"
         return f"missing {what} {missing} (the calibration has cameras {list(cams.names)}){hint}"
     return f"no detection files for cameras {list(cams.names)}{_case_hint(directory, cams, view_ids)}"
 

@@ -213,8 +213,8 @@ def check_camera_arrays(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, dist:
                       f"({', '.join(f'{float(x):+.2f}' for x in up / length)}) in world coordinates, not along +z: "
                       "dispose expects a z-up world (the completion of joints seen in one view and the anatomy "
                       "checks use it); rotate the calibration so that z points up (docs/conventions.md; for cameras "
-                      "mounted upright `dispose calibration FILE --level --out calib.json` does it), unless these "
-                      "cameras are mounted on their side (portrait)", stacklevel=user_stacklevel())
+                      "mounted upright, not all facing one way, `dispose calibration FILE --level --out calib.json` "
+                      "does it), unless these cameras are mounted on their side (portrait)", stacklevel=user_stacklevel())
     off_image = [v for v in range(K.shape[0]) if v not in swapped
                  and float((K[v, :2, 2] / image_size[v] - 0.5).abs().max()) > PRINCIPAL_POINT_MAX_OFF]
     if off_image:

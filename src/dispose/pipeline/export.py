@@ -34,7 +34,8 @@ TRC_PATH_FILE_TYPE = 4  # TRC header: "PathFileType 4 (X/Y/Z)", the version Open
 Z_UP_TO_Y_UP = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 DECIMALS_MM = 2  # as the prediction file's joints (10 micrometres)
 TRC_UNITS = {"mm": 1.0, "m": 1e-3}  # TRC length units: factor from mm (Pose2Sim reads metres only)
-# marker names: dispose's Panoptic-15 names, or those of Pose2Sim's skeletons (its kinematics looks them up)
+# marker names: dispose's Panoptic-15 names, or those of Pose2Sim's HALPE_26 skeleton (its kinematics looks them up;
+# its BODY_25 skeleton calls the mid-hip CHip; HALPE_26's head, toe and heel markers have no Panoptic-15 joint)
 POSE2SIM_NAMES = {"neck": "Neck", "nose": "Nose", "mid_hip": "Hip", "l_shoulder": "LShoulder", "l_elbow": "LElbow",
                   "l_wrist": "LWrist", "l_hip": "LHip", "l_knee": "LKnee", "l_ankle": "LAnkle",
                   "r_shoulder": "RShoulder", "r_elbow": "RElbow", "r_wrist": "RWrist", "r_hip": "RHip",
@@ -139,7 +140,8 @@ def trc_text(preds: Sequence[FramePrediction], track: int, fps: float, name: str
     decimals = DECIMALS_MM + (3 if opts.units == "m" else 0)
     lines = [f"PathFileType\t{TRC_PATH_FILE_TYPE}\t(X/Y/Z)\t{name}",
              "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-             f"{rate:g}\t{rate:g}\t{len(frames)}\t{len(names)}\t{opts.units}\t{fps:g}\t{frames.start}\t{len(frames)}",
+             f"{rate:.10g}\t{rate:.10g}\t{len(frames)}\t{len(names)}\t{opts.units}\t{fps:.10g}\t{frames.start}\t"
+             f"{len(frames)}",
              "Frame#\tTime\t" + "".join(f"{m}\t\t\t" for m in names),
              "\t\t" + "".join(f"X{k}\tY{k}\tZ{k}\t" for k in range(1, len(names) + 1)),
              ""]
