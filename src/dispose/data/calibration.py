@@ -265,7 +265,8 @@ def _make(path: Path, K, R, t, dist, sizes, names, where=lambda name: f"cameras[
             raise DisposeInputError(f"image size must be positive, got {size.tolist()}", file=path,
                                     field=f"{where(name)}.{size_key}", fix="write (width, height) in pixels")
     Rs, ts = np.stack(R), np.stack(t)
-    if len(names) > 1 and np.abs(Rs - Rs[0]).max() <= SAME_POSE_TOLERANCE and np.abs(ts - ts[0]).max() <= SAME_POSE_TOLERANCE:
+    one_pose = np.abs(Rs - Rs[0]).max() <= SAME_POSE_TOLERANCE and np.abs(ts - ts[0]).max() <= SAME_POSE_TOLERANCE
+    if len(names) > 1 and one_pose:
         raise DisposeInputError(f"every camera has the same pose (R and t{', all zero' if not ts.any() else ''}): the "
                                 "file holds intrinsics only, or one camera's pose for all", file=path,
                                 field=f"{where(names[0])}", fix="calibrate the cameras' extrinsics (their positions "
@@ -485,8 +486,9 @@ def easymocap_files(path: str | Path) -> tuple[Path, Path]:
     folder = path if path.is_dir() else path.parent
     if path.is_file() and path.stem not in EASYMOCAP_STEMS:
         raise DisposeInputError("an EasyMocap calibration is the pair intri.yml + extri.yml, and this file has another "
-                                "name", file=path, fix="rename the pair intri.yml and extri.yml (an OpenCV YAML of "
-                                                       "another tool: convert it to the native format, docs/formats.md)")
+                                "name", file=path,
+                                fix="rename the pair intri.yml and extri.yml (an OpenCV YAML of another tool: convert "
+                                    "it to the native format, docs/formats.md)")
     intri, extri = (_storage_file(folder, stem) for stem in EASYMOCAP_STEMS)
     if path.is_dir() and intri is None and extri is None:
         raise DisposeInputError("is a folder without intri.yml / extri.yml", file=path,
