@@ -20,8 +20,9 @@ class LevelingError(ValueError):
 
 
 def camera_span_mm(R: torch.Tensor, t: torch.Tensor) -> float:
-    """The largest distance (mm) between two camera centres ``C = -R^T t`` of (V, 3, 3) ``R``, (V, 3) ``t``
-    (0 for one camera)."""
+    """The largest distance between two camera centres ``C = -R^T t`` of (V, 3, 3) ``R``, (V, 3) ``t``, in the unit
+    of ``t`` (mm for :class:`Cameras`; a calibration file's own unit before conversion); 0 for one camera. (Not
+    :func:`~dispose.geometry.cameras.camera_spread_mm`, the largest distance from the centres' mean.)"""
     centres = -torch.einsum("vji,vj->vi", R.double(), t.double())
     return float((centres[:, None] - centres[None]).norm(dim=-1).max())
 
