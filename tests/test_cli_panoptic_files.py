@@ -53,3 +53,24 @@ def test_panoptic_eval_frames_are_the_test_split_when_its_sequences_are_there(da
     frames, info = load_dataset_frames("panoptic", str(data_root / "panoptic"), None, 0)
     assert len(frames) == 41 and "NOT the test split" in info["split"]
     assert "NOT the test split" in capsys.readouterr().out
+
+
+def test_pseudo_labels_of_panoptic_keep_every_frame(data_root, tmp_path, monkeypatch):
+    """pseudo-label reads every frame with ground truth of the sequences given (labels for training), not eval's
+    test split, also when the folder holds a test sequence."""
+    import dispose.cli.pseudo_label as pseudo_label
+    from dispose.errors import DisposeInputError
+    root = tmp_path / "panoptic"
+    root.mkdir()
+    (root / "160906_band4").symlink_to(data_root / "panoptic" / "160906_band1")  # a test sequence's name
+    (root / "160906_band2").symlink_to(data_root / "panoptic" / "160906_band2")
+    seen = {}
+
+    def loaded(dataset, data, frames, seed, setup=None, split="test"):
+        seen.update(dataset=dataset, split=split)
+        got = load_dataset_frames(dataset, data, frames, seed, setup, split)
+        seen["frames"] = len(got[0])
+        raise DisposeInputError("stop here")
+    monkeypatch.setattr(pseudo_label, "load_dataset_frames", loaded)
+    assert main(["pseudo-label", "--data", str(root), "--simulate-detections", "0", "--out", str(tmp_path / "l")]) == 2
+    assert seen == {"dataset": "panoptic", "split": "all", "frames": 40}
