@@ -351,6 +351,8 @@ def test_levelling_turns_a_tilted_world_z_up(tmp_path, capsys):
     assert main(["calibration", str(tmp_path / "tilted.toml"), "--units", "m", "--level", "--out",
                  str(tmp_path / "level.json")]) == 0
     assert "levelled: the world turned by" in capsys.readouterr().out
+    stored = json.loads((tmp_path / "level.json").read_text())["levelled"]  # how to undo it
+    torch.testing.assert_close(torch.tensor(stored["rotation"], dtype=torch.float64), level_rotation(tilted.R))
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # z up now: no warning
         read_native_calibration(tmp_path / "level.json")

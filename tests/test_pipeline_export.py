@@ -135,3 +135,21 @@ def test_export_command_on_predict_output(tmp_path, capsys):
     assert main(["export", str(tmp_path / "old.json"), "--format", "trc", "--fps", "30",
                  "--out", str(tmp_path / "trc2")]) == 2
     assert "have no track" in capsys.readouterr().err
+
+
+def test_a_y_up_export_of_people_lying_in_the_world_warns(tmp_path):
+    """People whose torsos do not point along +z (a calibration whose world is y down): the y-up TRC would lay them
+    down, and the export says so; upright people give no warning."""
+    import warnings
+    from dispose.pipeline.export import people_up, write_trc_files
+    from dispose.regression.prior import MEAN_POSE_P15_MM
+    upright = FramePrediction(0, np.asarray(MEAN_POSE_P15_MM, float)[None], np.ones(1), np.ones((1, 15), bool),
+                              track=np.array([0]))
+    assert people_up([upright])[2] > 0.99
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        write_trc_files([upright], tmp_path / "a", 30.0, "p.json", ExportOptions(up="y"))
+    y_down = FramePrediction(0, upright.poses @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).T, np.ones(1),
+                             np.ones((1, 15), bool), track=np.array([0]))  # the world's z up became -y
+    with pytest.warns(UserWarning, match="torsos point along .* not up \\(\\+z\\).*--level"):
+        write_trc_files([y_down], tmp_path / "b", 30.0, "p.json", ExportOptions(up="y"))

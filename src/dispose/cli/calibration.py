@@ -81,12 +81,17 @@ def run(args) -> int:
                                     fix="rotate the calibration yourself (docs/conventions.md), or drop --level")
         angle = math.degrees(math.acos(max(-1.0, min(1.0, (float(torch.trace(Q)) - 1) / 2))))
         cams = cams.with_world_rotation(Q)
+        heights = cams.centers()[:, 2]
+        levelled = {"source": str(args.calibration), "rotation": Q.tolist(), "angle_deg": angle,
+                    "convention": "X_new = rotation @ X_file (mm), about the file's origin"}
         print(f"levelled: the world turned by {angle:.1f} deg so that z points up (X_new = Q X, Q = "
-              f"{[[round(float(v), 4) for v in row] for row in Q]})")
+              f"{[[round(float(v), 8) for v in row] for row in Q]}; --out stores it as \"levelled\"); the origin "
+              f"stays the file's: the cameras are {float(heights.min()):.0f} to {float(heights.max()):.0f} mm above "
+              "it (a first-camera world puts camera 1 at 0, people's heights are relative to it)")
     print(f"{args.calibration}:")
     for row in _summary(cams):
         print(row)
     if out is not None:
-        write_native_calibration(cams, out)
+        write_native_calibration(cams, out, {"levelled": levelled} if args.level else None)
         print(f"wrote {out} (native format, mm)")
     return 0

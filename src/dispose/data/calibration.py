@@ -681,8 +681,9 @@ def read_toml_calibration(path: str | Path, camera_ids: Sequence[str] | None = N
 
 
 # ----------------------------------------------------------------------------- native
-def write_native_calibration(cams: Cameras, path: str | Path) -> None:
-    """Write ``cams`` in the native JSON format (mm, world to camera, OpenCV 8-vector)."""
+def write_native_calibration(cams: Cameras, path: str | Path, notes: dict | None = None) -> None:
+    """Write ``cams`` in the native JSON format (mm, world to camera, OpenCV 8-vector); ``notes``: informative
+    top-level keys written as well (e.g. ``{"levelled": ...}`` by ``dispose calibration --level``; not read back)."""
     doc = {
         "format": NATIVE_FORMAT,
         "version": NATIVE_VERSION,
@@ -693,6 +694,7 @@ def write_native_calibration(cams: Cameras, path: str | Path) -> None:
              "dist": cams.dist[v].tolist(), "image_size": [int(round(x)) for x in cams.image_size[v].tolist()]}
             for v, name in enumerate(cams.names)
         ],
+        **(notes or {}),
     }
     atomic_write_text(path, json.dumps(doc, indent=1))
 

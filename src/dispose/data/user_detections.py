@@ -233,7 +233,20 @@ def _missing_files_message(directory: Path, cams: Cameras, view_ids: Sequence[in
                 if len(found) >= 2 and len(missing) > len(found) else "")
         what = "OpenPose / EasyMocap JSON folder(s)" if suffix == "/" else "detection file(s)"
         return f"missing {what} {missing} (the calibration has cameras {list(cams.names)}){hint}"
-    return f"no detection files for cameras {list(cams.names)}{_case_hint(directory, cams, view_ids)}"
+    return (f"no detection files for cameras {list(cams.names)}{_case_hint(directory, cams, view_ids)}"
+            f"{_other_folders_hint(directory, cams)}")
+
+
+def _other_folders_hint(directory: Path, cams: Cameras) -> str:
+    """A sentence when the folder holds per-frame JSON folders under names no camera has (Pose2Sim's
+    ``cam01_json``): they are matched to the cameras by name or index only."""
+    folders = sorted(d.name for d in directory.iterdir() if holds_frame_files(d)) if directory.is_dir() else []
+    if not folders:
+        return ""
+    shown = ", ".join(f"{n}/" for n in folders[:4]) + (", ..." if len(folders) > 4 else "")
+    return (f"; the folder has frame folders {shown}, which no camera's name or index matches: rename them after the "
+            f"calibration's cameras ({', '.join(f'{n}/' for n in cams.names[:4])}{', ...' if cams.num_views > 4 else ''})"
+            f" or 0/, 1/, ... in the calibration's camera order")
 
 
 def _case_hint(directory: Path, cams: Cameras, view_ids: Sequence[int] | None) -> str:
