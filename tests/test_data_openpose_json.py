@@ -271,3 +271,14 @@ def test_easymocap_and_openpose_files_in_one_folder(tmp_path):
     (folder / "v_000000000000_keypoints.json").write_text(json.dumps({"version": 1.3, "people": [BODY25_PERSON]}))
     with pytest.warns(UserWarning, match="1 EasyMocap-named frame file\\(s\\) \\(e.g. 000001.json\\) beside OpenPose"):
         assert list(read_openpose_folders([folder])) == [0]
+
+
+def test_frame_folders_named_unlike_the_cameras_are_named_in_the_error(tmp_path):
+    """Pose2Sim names its OpenPose folders cam01_json, ...: the error names them and the renaming to do."""
+    from test_data_calibration_tools import _rig
+    for name in ("cam01_json", "cam02_json", "cam03_json"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "v_000000000000_keypoints.json").write_text(json.dumps({"version": 1.3, "people": []}))
+    with pytest.raises(DisposeInputError, match="the folder has frame folders cam01_json/, cam02_json/, cam03_json/, "
+                                                "which no camera's name or index matches: rename them"):
+        detect_layout(tmp_path, _rig(3))
