@@ -187,9 +187,9 @@ def warn_if_not_upright(preds: Sequence[FramePrediction], source: str | Path, op
     up = people_up(preds) if opts.up == "y" else None
     if up is not None and up[2] < MIN_UP_Z_SHARE:
         warnings.warn(f"{source}: the people's torsos point along ({', '.join(f'{x:+.2f}' for x in up)}) in the file's "
-                      "world, not up (+z): its calibration's world is not z up, so the y-up export lays them down; "
-                      "level the calibration (dispose calibration CALIB --level --out calib.json) and predict "
-                      "again", stacklevel=3)
+                      "world, not up (+z): unless most of them lie down, its calibration's world is not z up, so the "
+                      "y-up export lays them down; level the calibration (dispose calibration CALIB --level --out "
+                      "calib.json) and predict again", stacklevel=3)
 
 
 def write_trc_files(preds: Sequence[FramePrediction], folder: str | Path, fps: float, source: str | Path,
