@@ -131,6 +131,13 @@ def test_easymocap_mistakes_are_errors_naming_the_file_and_field(tmp_path, capsy
     chosen, view_ids, _ = recording_cameras(intri, cameras=("01", "03"))
     assert chosen.names == ("01", "03") and view_ids == [0, 2]
     assert main(["calibration", str(intri), "--cameras", "01,03"]) == 0
+    # --cameras mistakes are named as for every format (checked against intri.yml's list before reading)
+    for cameras, message in (("01", "--cameras 01 leaves one camera"), ("01,01", "listed more than once"),
+                             ("01,zz", "cameras ['zz'] are not in the calibration")):
+        assert main(["calibration", str(intri), "--cameras", cameras]) == 2
+        assert message in capsys.readouterr().err
+    with pytest.raises(DisposeInputError, match="image_size lists 2 sizes for the 3 cameras of intri.yml"):
+        load_calibration(intri, camera_ids=["01", "03"], image_size=[[640, 480], [1920, 1080]])
     with pytest.raises(DisposeInputError, match="calibration file not found"):
         load_calibration(tmp_path / "nowhere" / "intri.yml")
     # the rotation vector of camera 01 given for 02 while Rot_02 stays: the two disagree

@@ -146,6 +146,13 @@ def test_a_y_up_export_of_people_lying_in_the_world_warns(tmp_path):
     upright = FramePrediction(0, np.asarray(MEAN_POSE_P15_MM, float)[None], np.ones(1), np.ones((1, 15), bool),
                               track=np.array([0]))
     assert people_up([upright])[2] > 0.99
+    lying = [FramePrediction(0, np.stack([upright.poses[0] @ np.array(m, float).T for m in rotations]), np.ones(2),
+                             np.ones((2, 15), bool), track=np.array([0, 1]))
+             for rotations in ([[[0, 0, 1], [0, 1, 0], [-1, 0, 0]], [[0, 0, -1], [0, 1, 0], [1, 0, 0]]],)]
+    assert np.linalg.norm(people_up(lying)) < 0.1  # two patients lying head to foot: no agreed direction
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        write_trc_files(lying, tmp_path / "c", 30.0, "p.json", ExportOptions(up="y"))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         write_trc_files([upright], tmp_path / "a", 30.0, "p.json", ExportOptions(up="y"))

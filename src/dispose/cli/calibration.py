@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 
 import torch
 
@@ -82,7 +83,7 @@ def run(args) -> int:
         angle = math.degrees(math.acos(max(-1.0, min(1.0, (float(torch.trace(Q)) - 1) / 2))))
         cams = cams.with_world_rotation(Q)
         heights = cams.centers()[:, 2]
-        levelled = {"source": str(args.calibration), "rotation": Q.tolist(), "angle_deg": angle,
+        levelled = {"source": str(Path(args.calibration).resolve()), "rotation": Q.tolist(), "angle_deg": angle,
                     "convention": "X_new = rotation @ X_file (mm), about the file's origin"}
         print(f"levelled: the world turned by {angle:.1f} deg so that z points up (X_new = Q X, Q = "
               f"{[[round(float(v), 8) for v in row] for row in Q]}; --out stores it as \"levelled\"); the origin "

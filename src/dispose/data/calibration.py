@@ -563,6 +563,13 @@ def read_easymocap_calibration(path: str | Path, camera_ids: Sequence[str] | Non
     intri, extri = read_opencv_yaml(intri_path), read_opencv_yaml(extri_path)
     all_names = _storage_names(intri, intri_path)
     names = _select(all_names, camera_ids, intri_path)
+    per_camera = np.asarray(image_size, dtype=object) if image_size is not None and not isinstance(image_size, dict) \
+        else None
+    if per_camera is not None and per_camera.ndim == 2 and len(per_camera) != len(all_names):
+        raise DisposeInputError(f"image_size lists {len(per_camera)} sizes for the {len(all_names)} cameras of "
+                                "intri.yml", file=intri_path, field="image_size",
+                                fix="give one (W, H) per camera of intri.yml's names, in that order, or a "
+                                    "{name: (W, H)} mapping")
     def posed(n: str) -> bool:
         return f"T_{n}" in extri and (f"R_{n}" in extri or f"Rot_{n}" in extri)
     unposed = [n for n in names if not posed(n)]
@@ -684,6 +691,10 @@ def read_toml_calibration(path: str | Path, camera_ids: Sequence[str] | None = N
 def write_native_calibration(cams: Cameras, path: str | Path, notes: dict | None = None) -> None:
     """Write ``cams`` in the native JSON format (mm, world to camera, OpenCV 8-vector); ``notes``: informative
     top-level keys written as well (e.g. ``{"levelled": ...}`` by ``dispose calibration --level``; not read back)."""
+    taken = sorted(set(notes or {}) & {"format", "version", "units", "convention", "cameras"})
+    if taken:
+        raise DisposeInputError(f"notes {taken} would replace the format's own keys", field="notes",
+                                fix="name the notes otherwise")
     doc = {
         "format": NATIVE_FORMAT,
         "version": NATIVE_VERSION,
@@ -812,10 +823,10 @@ OPTION_FLAGS = {"image_size": "--image-size", "setup": "--setup", "units": "--un
 def reader_selection(path: str | Path, cameras: Sequence[str]) -> dict:
     """The reader option that reads only the ``cameras`` wanted (``--cameras``), for the formats whose files may
     hold cameras that cannot be read (EasyMocap: an ``intri.yml`` of more cameras than ``extri.yml`` calibrated):
-    ``{"camera_ids": [...]}``, else ``{}`` (the others read every camera; :func:`select_cameras` picks after)."""
-    wanted = [c.strip() for c in cameras if c.strip()]
-    if wanted and Path(path).exists() and calibration_format(path) == "easymocap":
-        return {"camera_ids": list(dict.fromkeys(wanted))}
+    ``{"camera_ids": [...]}`` after the checks of :func:`checked_camera_list` against the file's camera list, else
+    ``{}`` (the others read every camera; :func:`select_cameras` picks and checks after)."""
+    if cameras and Path(path).exists() and calibration_format(path) == "easymocap":
+        return {"camera_ids": checked_camera_list(cameras, easymocap_names(path), path)}
     return {}
 
 
@@ -852,27 +863,35 @@ def load_calibration(path: str | Path, **kwargs) -> Cameras:
     return reader(path, **kwargs)
 
 
-def select_cameras(cams: Cameras, wanted: Sequence[str], source: str | Path, field: str = "--cameras"
-                   ) -> tuple[Cameras, list[int] | None]:
-    """The cameras ``wanted`` (names, in that order) of a calibration read from ``source``, and each
-    one's index in it; ``wanted`` empty = all cameras, with ``None`` for the indices."""
-    if not wanted:
-        return cams, None
+def checked_camera_list(wanted: Sequence[str], available: Sequence[str], source: str | Path,
+                        field: str = "--cameras") -> list[str]:
+    """``wanted`` camera names (stripped) after the checks of a ``--cameras`` list against the calibration's
+    ``available`` names: none empty, all known, none twice, at least two."""
     blank = [i for i, c in enumerate(wanted) if not c.strip()]
     if blank:
         raise DisposeInputError(f"camera name {blank[0] + 1} of {len(wanted)} is empty", field=field,
                                 fix="list camera names separated by single commas, e.g. 00_03,00_06")
     wanted = [c.strip() for c in wanted]
-    unknown = [c for c in wanted if c not in cams.names]
+    unknown = [c for c in wanted if c not in available]
     if unknown:
         raise DisposeInputError(f"cameras {unknown} are not in the calibration", file=source, field=field,
-                                fix=f"choose among {listed_names(cams.names)}")
+                                fix=f"choose among {listed_names(available)}")
     twice = sorted({c for c in wanted if wanted.count(c) > 1})
     if twice:
         raise DisposeInputError(f"cameras {twice} are listed more than once", field=field,
                                 fix="list each camera once, separated by commas")
     if len(wanted) < 2:
         raise DisposeInputError(f"{field} {','.join(wanted)} leaves one camera; triangulating people needs at least 2",
-                                field=field, fix=f"choose two or more of {list(cams.names)}")
+                                field=field, fix=f"choose two or more of {list(available)}")
+    return wanted
+
+
+def select_cameras(cams: Cameras, wanted: Sequence[str], source: str | Path, field: str = "--cameras"
+                   ) -> tuple[Cameras, list[int] | None]:
+    """The cameras ``wanted`` (names, in that order) of a calibration read from ``source``, and each
+    one's index in it; ``wanted`` empty = all cameras, with ``None`` for the indices."""
+    if not wanted:
+        return cams, None
+    wanted = checked_camera_list(wanted, cams.names, source, field)
     ids = [cams.names.index(c) for c in wanted]
     return cams.subset(ids), ids

@@ -146,7 +146,8 @@ def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (),
         if quiet_estimate:
             warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
         cams, sizes_known = load_calibration_with_sizes(calibration, **options)
-    if cams.num_views < 2:  # before --cameras, whose own check would offer a choice among that one camera
+    if cams.num_views < 2:  # before --cameras, whose own check would offer a choice among that one camera (an
+        # EasyMocap subset read with camera_ids has passed those checks already)
         raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
                                 file=calibration, field="cameras", fix="give a calibration of two or more cameras")
     cams, view_ids = select_cameras(cams, cameras, calibration)

@@ -159,37 +159,39 @@ def write_csv(preds: Sequence[FramePrediction], path: str | Path, opts: ExportOp
     atomic_write_text(path, csv_text(preds, opts))
 
 
-# ours: the people's mean torso direction must lie within ~60 deg of +z for a y-up TRC to stand them up
+# ours: the people's mean torso direction must lie within ~60 deg of +z for a y-up TRC to stand them up; it is
+# only judged when the people agree on one (the mean of their unit torso directions is at least this long)
 MIN_UP_Z_SHARE = 0.5
+MIN_UP_AGREEMENT = 0.7
 NECK, MID_HIP = PANOPTIC15.joints.index("neck"), PANOPTIC15.joints.index("mid_hip")
 
 
 def people_up(preds: Sequence[FramePrediction]) -> np.ndarray | None:
-    """(3,) the mean unit mid-hip -> neck direction of the people (both joints triangulated) in the predictions'
-    world, or None when no one has both."""
+    """(3,) the mean over person-frames of the unit mid-hip -> neck direction (both joints triangulated) in the
+    predictions' world; its length says how well they agree (1: all alike). None when no one has both."""
     dirs = []
     for p in preds:
         tri = p.triangulated()
         both = tri[:, NECK] & tri[:, MID_HIP]
         d = p.poses[both, NECK] - p.poses[both, MID_HIP]
         n = np.linalg.norm(d, axis=1)
-        dirs.append(d[n > 0] / n[n > 0, None])
+        ok = np.isfinite(n) & (n > 0)
+        dirs.append(d[ok] / n[ok, None])
     dirs = np.concatenate(dirs) if dirs else np.zeros((0, 3))
-    if not len(dirs):
-        return None
-    mean = dirs.mean(0)
-    return mean / np.linalg.norm(mean) if np.linalg.norm(mean) > 0 else None
+    return dirs.mean(0) if len(dirs) else None
 
 
 def warn_if_not_upright(preds: Sequence[FramePrediction], source: str | Path, opts: ExportOptions) -> None:
-    """Warn when a y-up export would not stand the people up: their mean torso direction in the file's world is
-    far from +z (a calibration whose world is not z up, e.g. aniposelib's first-camera frame)."""
+    """Warn when a y-up export would not stand the people up: their torsos agree on a direction in the file's
+    world that is far from +z (a calibration whose world is not z up, e.g. aniposelib's first-camera frame)."""
     up = people_up(preds) if opts.up == "y" else None
-    if up is not None and up[2] < MIN_UP_Z_SHARE:
-        warnings.warn(f"{source}: the people's torsos point along ({', '.join(f'{x:+.2f}' for x in up)}) in the file's "
-                      "world, not up (+z): unless most of them lie down, its calibration's world is not z up, so the "
-                      "y-up export lays them down; level the calibration (dispose calibration CALIB --level --out "
-                      "calib.json) and predict again", stacklevel=3)
+    length = 0.0 if up is None else float(np.linalg.norm(up))
+    if length >= MIN_UP_AGREEMENT and up[2] < MIN_UP_Z_SHARE * length:
+        unit = up / length
+        warnings.warn(f"{source}: the people's torsos point along ({', '.join(f'{x:+.2f}' for x in unit)}) in the "
+                      "file's world, not up (+z): unless most of them lie down, its calibration's world is not z up, "
+                      "so the y-up export lays them down; level the calibration (dispose calibration CALIB --level "
+                      "--out calib.json) and predict again", stacklevel=3)
 
 
 def write_trc_files(preds: Sequence[FramePrediction], folder: str | Path, fps: float, source: str | Path,
