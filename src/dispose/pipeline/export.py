@@ -116,25 +116,37 @@ def frame_step(preds: Sequence[FramePrediction]) -> int:
     return int(np.gcd.reduce(np.diff(frames))) if len(frames) > 1 else 1
 
 
+def track_rows(preds: Sequence[FramePrediction], opts: ExportOptions = ExportOptions()
+               ) -> dict[int, dict[int, np.ndarray]]:
+    """``{track: {frame: (15, 3) joints}}`` of every tracked person, in the export's axes and TRC units, ``NaN``
+    where not written; one pass over the frames (a person listed twice in one frame under one track: the first)."""
+    out: dict[int, dict[int, np.ndarray]] = {}
+    for p in preds:
+        if p.track is None or not p.poses.shape[0]:
+            continue
+        xyz = _joints(p, opts)[0] * TRC_UNITS[opts.units]
+        for i, track in enumerate(p.track.tolist()):
+            out.setdefault(int(track), {}).setdefault(p.frame, xyz[i])
+    return out
+
+
 def trc_text(preds: Sequence[FramePrediction], track: int, fps: float, name: str,
              opts: ExportOptions = ExportOptions()) -> str:
     """The TRC file of one ``track``: a row per frame of the predictions' grid (:func:`frame_step`, over every
     frame of ``preds``) from the track's first frame to its last, ``Frame#`` = the frame number, ``Time`` =
     frame / ``fps`` s (``fps``: the rate of the frame numbers; ``DataRate`` = ``fps`` / step), the 15 joints as
     markers, ``NaN`` where not written."""
+    return _trc_document(track_rows(preds, opts).get(track, {}), track, frame_step(preds), fps, name, opts)
+
+
+def _trc_document(rows: dict[int, np.ndarray], track: int, step: int, fps: float, name: str,
+                  opts: ExportOptions) -> str:
+    """:func:`trc_text` of one track's ``rows`` (:func:`track_rows`) on the grid of ``step``."""
     if not (np.isfinite(fps) and fps > 0):
         raise DisposeInputError(f"the frame rate must be a positive number, got {fps!r}", field="--fps",
                                 fix="give the cameras' frame rate, e.g. --fps 30")
-    rows = {}
-    for p in preds:
-        if p.track is None:
-            continue
-        hit = np.flatnonzero(p.track == track)
-        if hit.size:
-            rows[p.frame] = _joints(p, opts)[0][hit[0]] * TRC_UNITS[opts.units]
     if not rows:
         raise DisposeInputError(f"no person has track {track}", field="track", fix="choose a track of the file")
-    step = frame_step(preds)
     frames = range(min(rows), max(rows) + 1, step)
     rate = fps / step
     names = [POSE2SIM_NAMES[m] if opts.marker_names == "pose2sim" else m for m in PANOPTIC15.joints]
@@ -205,9 +217,11 @@ def write_trc_files(preds: Sequence[FramePrediction], folder: str | Path, fps: f
         raise DisposeInputError(f"holds {len(earlier)} TRC file(s) of an earlier export (e.g. {earlier[0].name})",
                                 file=folder, field="--out", fix="choose an empty folder, or delete those files")
     warn_if_not_upright(preds, source, opts)
+    tracks = tracks_of(preds, source)
+    rows, step = track_rows(preds, opts), frame_step(preds)  # every track's rows in one pass, one grid
     written = []
-    for track in tracks_of(preds, source):
+    for track in tracks:
         path = folder / f"track_{track}.trc"
-        atomic_write_text(path, trc_text(preds, track, fps, path.name, opts))
+        atomic_write_text(path, _trc_document(rows[track], track, step, fps, path.name, opts))
         written.append(path)
     return written
