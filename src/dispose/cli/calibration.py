@@ -15,8 +15,7 @@ from pathlib import Path
 import torch
 
 from dispose.cli.common import camera_names, check_output_file, parse_image_size
-from dispose.data.calibration import (check_reader_options, load_calibration, reader_selection, select_cameras,
-                                      write_native_calibration)
+from dispose.data.calibration import load_selected_cameras, write_native_calibration
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 from dispose.geometry.rig import LevelingError, camera_span_mm, common_point, horizontal_fov_deg, level_rotation
@@ -67,13 +66,10 @@ def run(args) -> int:
     if args.units:
         options["units"] = args.units
     out = check_output_file(args.out, "--out", inputs=[args.calibration]) if args.out else None
-    check_reader_options(args.calibration, options)
-    options.update(reader_selection(args.calibration, camera_names(args.cameras)))
     with warnings.catch_warnings():
         if args.level:  # the reader's "not z up" warning: --level is the fix it names
             warnings.filterwarnings("ignore", message=".*in world coordinates, not along \\+z")
-        cams = load_calibration(args.calibration, **options)
-    cams, _ = select_cameras(cams, camera_names(args.cameras), args.calibration)
+        cams, _, _ = load_selected_cameras(args.calibration, camera_names(args.cameras), **options)
     if args.level:
         try:
             Q = level_rotation(cams.R)

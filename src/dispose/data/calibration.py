@@ -820,14 +820,35 @@ def reader_options(fmt: str) -> frozenset[str]:
 OPTION_FLAGS = {"image_size": "--image-size", "setup": "--setup", "units": "--units"}
 
 
-def reader_selection(path: str | Path, cameras: Sequence[str]) -> dict:
+def reader_selection(path: str | Path, cameras: Sequence[str]) -> tuple[dict, list[str] | None]:
     """The reader option that reads only the ``cameras`` wanted (``--cameras``), for the formats whose files may
     hold cameras that cannot be read (EasyMocap: an ``intri.yml`` of more cameras than ``extri.yml`` calibrated):
-    ``{"camera_ids": [...]}`` after the checks of :func:`checked_camera_list` against the file's camera list, else
-    ``{}`` (the others read every camera; :func:`select_cameras` picks and checks after)."""
+    ``{"camera_ids": [...]}`` after the checks of :func:`checked_camera_list` against the file's camera list,
+    and that list (each camera's index in it names index-named detection files); else ``({}, None)`` (the other
+    formats read every camera; :func:`select_cameras` picks and checks after)."""
     if cameras and Path(path).exists() and calibration_format(path) == "easymocap":
-        return {"camera_ids": checked_camera_list(cameras, easymocap_names(path), path)}
-    return {}
+        names = easymocap_names(path)
+        return {"camera_ids": checked_camera_list(cameras, names, path)}, names
+    return {}, None
+
+
+def load_selected_cameras(path: str | Path, cameras: Sequence[str] = (), at_least_two: bool = False, **options
+                          ) -> tuple[Cameras, list[int] | None, bool]:
+    """The cameras of a calibration file that ``cameras`` (``--cameras``; () = all) picks, read with the
+    reader ``options`` (checked against the file's format, :func:`check_reader_options`); each camera's index
+    in the file's camera list (None = all, in order; :func:`select_cameras`), and whether every image size came
+    from the file or ``options`` (:func:`load_calibration_with_sizes`). ``at_least_two``: a calibration of one
+    camera is an error (before ``cameras``, whose own check would offer a choice among that one camera)."""
+    check_reader_options(path, options)
+    selection, file_names = reader_selection(path, cameras)
+    cams, sizes_known = load_calibration_with_sizes(path, **options, **selection)
+    if at_least_two and cams.num_views < 2:  # (an EasyMocap subset read with camera_ids passed those checks)
+        raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
+                                file=path, field="cameras", fix="give a calibration of two or more cameras")
+    cams, view_ids = select_cameras(cams, cameras, path)
+    if file_names is not None:  # read as a subset: each camera's index in the file's full list
+        view_ids = [file_names.index(n) for n in cams.names]
+    return cams, view_ids, sizes_known
 
 
 def check_reader_options(path: str | Path, options: dict) -> None:

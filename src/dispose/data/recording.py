@@ -18,8 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from dispose.data.calibration import (ImageSizeEstimatedWarning, calibration_stats, check_reader_options,
-                                      easymocap_names, load_calibration_with_sizes, reader_selection, select_cameras)
+from dispose.data.calibration import ImageSizeEstimatedWarning, calibration_stats, load_selected_cameras
 from dispose.data.frames import Frame
 from dispose.data.user_detections import (check_first_frame, detect_layout, detection_file_stats, load_user_frames,
                                           no_frames_in_range, range_coverage_note)
@@ -140,20 +139,10 @@ def recording_cameras(calibration: str | Path, image_size: tuple[int, ...] = (),
     options = {"image_size": tuple(image_size)} if image_size else {}
     if setup:
         options["setup"] = setup
-    check_reader_options(calibration, options)
-    options.update(reader_selection(calibration, cameras))
     with warnings.catch_warnings():
         if quiet_estimate:
             warnings.simplefilter("ignore", ImageSizeEstimatedWarning)
-        cams, sizes_known = load_calibration_with_sizes(calibration, **options)
-    if cams.num_views < 2:  # before --cameras, whose own check would offer a choice among that one camera (an
-        # EasyMocap subset read with camera_ids has passed those checks already)
-        raise DisposeInputError("the calibration has one camera; triangulating people needs at least 2",
-                                file=calibration, field="cameras", fix="give a calibration of two or more cameras")
-    cams, view_ids = select_cameras(cams, cameras, calibration)
-    if "camera_ids" in options:  # read as a subset: each camera's index in the file's full list
-        names = easymocap_names(calibration)
-        view_ids = [names.index(n) for n in cams.names]
+        cams, view_ids, sizes_known = load_selected_cameras(calibration, cameras, at_least_two=True, **options)
     return cams, view_ids, sizes_known
 
 
