@@ -27,7 +27,7 @@ import json
 import re
 import warnings
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -62,21 +62,22 @@ def frame_number(path: Path) -> int:
     return int(runs[-1])
 
 
-def _is_annot_file(path: Path) -> bool:
-    return path.stem.isascii() and path.stem.isdigit()
+def _annot_files(folder: Path) -> Iterator[Path]:
+    """The EasyMocap-named frame files of a folder: ``*.json`` whose name is a frame number (ASCII digits)."""
+    return (p for p in folder.glob(ANNOT_GLOB) if p.stem.isascii() and p.stem.isdigit())
 
 
 def frame_files(folder: Path) -> list[Path]:
     """The frame files of one camera's folder: its ``*_keypoints.json`` (OpenPose), else its ``*.json`` named by a
     frame number (EasyMocap annots, ``000012.json``); other files there (a ``meta.json``) are not read."""
     files = sorted(folder.glob(FRAME_GLOB), key=lambda p: p.name)
-    return files or sorted((p for p in folder.glob(ANNOT_GLOB) if _is_annot_file(p)), key=lambda p: p.name)
+    return files or sorted(_annot_files(folder), key=lambda p: p.name)
 
 
 def holds_frame_files(folder: Path) -> bool:
     """Whether ``folder`` is a folder with at least one frame file (:func:`frame_files`; stops at the first)."""
     return folder.is_dir() and (next(folder.glob(FRAME_GLOB), None) is not None
-                                or any(_is_annot_file(p) for p in folder.glob(ANNOT_GLOB)))
+                                or next(_annot_files(folder), None) is not None)
 
 
 def camera_frame_files(folder: Path) -> dict[int, Path]:
@@ -84,10 +85,9 @@ def camera_frame_files(folder: Path) -> dict[int, Path]:
     error naming both."""
     out: dict[int, Path] = {}
     files = frame_files(folder)
-    ignored = [p.name for p in folder.glob(ANNOT_GLOB) if _is_annot_file(p)] if files and files[0].name.endswith(
-        SUFFIX) else []
+    ignored = sorted(p.name for p in _annot_files(folder)) if files and files[0].name.endswith(SUFFIX) else []
     if ignored:
-        warnings.warn(f"{folder}: {len(ignored)} EasyMocap-named frame file(s) (e.g. {sorted(ignored)[0]}) beside "
+        warnings.warn(f"{folder}: {len(ignored)} EasyMocap-named frame file(s) (e.g. {ignored[0]}) beside "
                       "OpenPose's *_keypoints.json are not read: keep one detector's files per camera folder",
                       stacklevel=4)
     for path in files:
