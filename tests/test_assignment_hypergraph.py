@@ -27,23 +27,29 @@ from ring_rigs import ring_cams
 
 
 # ----------------------------------------------------------------------------- brute-force reference
+def _mm_per_px_sq(sub, depth):
+    """(n, J) (depth / sqrt(fx fy))^2 of the cameras ``sub`` (n views) at ``depth`` (n, J) mm."""
+    f = (sub.K[:, 0, 0] * sub.K[:, 1, 1]).sqrt()
+    return (depth.clamp(min=1e-3) / f[:, None]) ** 2
+
+
 def _pair_error_ref(cams, uv, w, a, i, b, j):
-    """Loop reference of the 2-view pre-filter error (px^2); 0 when no joint is shared."""
+    """Loop reference of the 2-view pre-filter errors (px^2, mm^2); 0 when no joint is shared."""
     sub = cams.subset([a, b])
     obs = torch.stack([uv[a][i], uv[b][j]])  # (2, J, 2)
     ww = torch.stack([w[a][i], w[b][j]])  # (2, J)
     both = (ww > 0).all(0)
     if not bool(both.any()):
-        return 0.0
+        return 0.0, 0.0
     ww = ww * both
     X = triangulate_midpoint(sub.centers(), sub.pixels_to_rays(obs), ww + (~both))
-    proj, _ = sub.project(X)
+    proj, depth = sub.project(X)
     err = ((proj - obs) ** 2).sum(-1)
-    return float((ww * err).sum() / ww.sum())
+    return float((ww * err).sum() / ww.sum()), float((ww * err * _mm_per_px_sq(sub, depth)).sum() / ww.sum())
 
 
 def _full_ref(cams, uv, w, tup):
-    """Loop reference of the full test: (d_geom, points (J, 3), m_eff)."""
+    """Loop reference of the full test: (d_geom px^2, points (J, 3), m_eff, d_metric mm^2)."""
     views = [v for v, n in enumerate(tup) if n >= 0]
     sub = cams.subset(views)
     obs = torch.stack([uv[v][tup[v]] for v in views])
@@ -57,18 +63,20 @@ def _full_ref(cams, uv, w, tup):
     err = ((proj - obs) ** 2).sum(-1)
     den = float(w_eff.sum())
     d = float((w_eff * err).sum()) / den if den > 0 else math.inf
-    return d, X, int((w_eff.sum(1) > 0).sum())
+    d_mm = float((w_eff * err * _mm_per_px_sq(sub, depth)).sum()) / den if den > 0 else math.inf
+    return d, X, int((w_eff.sum(1) > 0).sum()), d_mm
 
 
 def brute_force(cams, uv, w, cfg, prefilter=True):
     """Every tuple of the Cartesian product with >= 2 valid real nodes passing the tests: {tuple: (d, X, m)}."""
     V = cams.num_views
-    thr = cfg.pairwise_threshold(V)
+    thr, (thr_mm, floor) = cfg.pairwise_threshold(V), cfg.pairwise_metric_test(V)
     cache = {}
 
     def pair_ok(a, i, b, j):
         if (a, i, b, j) not in cache:
-            cache[a, i, b, j] = _pair_error_ref(cams, uv, w, a, i, b, j) <= thr
+            e, e_mm = _pair_error_ref(cams, uv, w, a, i, b, j)
+            cache[a, i, b, j] = e <= thr and (e_mm <= thr_mm or e <= floor)
         return cache[a, i, b, j]
 
     choices = [[DUSTBIN] + [i for i in range(len(uv[v])) if float(w[v][i].sum()) > 0] for v in range(V)]
@@ -79,8 +87,8 @@ def brute_force(cams, uv, w, cfg, prefilter=True):
             continue
         if prefilter and not all(pair_ok(a, i, b, j) for (a, i), (b, j) in itertools.combinations(real, 2)):
             continue
-        d, X, m = _full_ref(cams, uv, w, tup)
-        if d <= cfg.pixel_threshold:
+        d, X, m, d_mm = _full_ref(cams, uv, w, tup)
+        if d <= cfg.pixel_threshold and (d_mm <= cfg.metric_threshold or d <= cfg.metric_floor):
             out[tup] = (d, X, m)
     return out
 
@@ -195,6 +203,70 @@ def test_bitmask_and_bool_growth_agree(monkeypatch):
     monkeypatch.setattr(hypergraph_growth, "MAX_BITMASK_NODES", 0)
     slow = build_hypergraph(cams, uv, w, cfg)
     assert torch.equal(fast.edges, slow.edges)
+
+
+def _field_scene(seed, V, persons, noise_px=1.5, distance_mm=25000.0):
+    """Roots (J = 1) of people 2.5 m apart on a 20 x 10 m field seen by V cameras ~``distance_mm`` away (focal
+    1000 px): (cams, uv, w, person of each node per view); every person in every view, nodes shuffled."""
+    g = torch.Generator().manual_seed(seed)
+    ang = torch.arange(V, dtype=torch.float64) * (2 * math.pi / V) + 0.2
+    eye = torch.stack([distance_mm * ang.cos(), 0.6 * distance_mm * ang.sin(), torch.full_like(ang, 8000.0)], -1)
+    cams = Cameras.from_lookat(eye, torch.zeros(V, 3, dtype=torch.float64), 1000.0, (1920, 1080))
+    grid = torch.tensor([(x, y) for x in range(-4, 5) for y in range(-2, 3)], dtype=torch.float64) * 2500.0
+    pick = grid[torch.randperm(grid.shape[0], generator=g)[:persons]]
+    roots = torch.cat([pick, torch.full((persons, 1), 900.0, dtype=torch.float64)], 1)[:, None]  # (P, 1, 3)
+    proj, _ = cams.project(roots)
+    uv, w, who = [], [], []
+    for v in range(V):
+        perm = torch.randperm(persons, generator=g)
+        uv.append(proj[v, perm] + noise_px * torch.randn(persons, 1, 2, generator=g, dtype=torch.float64))
+        w.append(torch.ones(persons, 1, dtype=torch.float64))
+        who.append(perm)
+    return cams, uv, w, who
+
+
+def _mixes_people(hg, who):
+    """(E,) True for edges whose real members are detections of more than one person."""
+    person = torch.stack([torch.where(e >= 0, who[v][e.clamp(min=0)], torch.full_like(e, -1))
+                          for v, e in enumerate(hg.edges.T)], 1)
+    lo = torch.where(person >= 0, person, torch.full_like(person, 10 ** 6)).min(1).values
+    return ((person >= 0) & (person != lo[:, None])).any(1)
+
+
+def test_metric_test_matches_brute_force_where_it_binds():
+    """Far cameras: the mm test removes tuples the pixel test keeps; builder and loop reference agree."""
+    cams, uv, w, _ = _field_scene(0, 3, 6)
+    cfg, pixels_only = HypergraphConfig(pairwise_mode="scaled"), HypergraphConfig(pairwise_mode="scaled",
+                                                                                   metric_threshold=math.inf)
+    ref = brute_force(cams, uv, w, cfg)
+    assert set(_multi(build_hypergraph(cams, uv, w, cfg))) == set(ref)
+    assert set(ref) < set(brute_force(cams, uv, w, pixels_only))
+
+
+def test_metric_test_prunes_only_mixed_people_on_a_far_field():
+    """25 m away a 32 px RMS error is ~0.8 m: the mm test removes wrong pairings, keeps every true one."""
+    cams, uv, w, who = _field_scene(1, 6, 12)
+    hg = build_hypergraph(cams, uv, w, HypergraphConfig(pairwise_mode="scaled"))
+    loose = build_hypergraph(cams, uv, w, HypergraphConfig(pairwise_mode="scaled", metric_threshold=math.inf))
+    kept, all_loose = set(map(tuple, hg.edges.tolist())), set(map(tuple, loose.edges.tolist()))
+    assert kept < all_loose
+    removed = torch.tensor([e not in kept for e in map(tuple, loose.edges.tolist())])
+    assert bool(_mixes_people(loose, who)[removed].all())
+    assert int(_mixes_people(loose, who).sum()) > 2 * int(_mixes_people(hg, who).sum())
+    assert _full_tuples(who, 12) <= kept  # each person's all-view tuple survives
+
+
+def _full_tuples(who, persons):
+    return {tuple(int((who[v] == p).nonzero()) for v in range(len(who))) for p in range(persons)}
+
+
+def test_metric_floor_keeps_true_matches_of_very_far_cameras():
+    """80 m away 1.5 px of noise is ~120 mm, beyond the mm test: the pixel floor keeps every true tuple."""
+    cams, uv, w, who = _field_scene(2, 4, 8, distance_mm=80000.0)
+    kept = set(map(tuple, build_hypergraph(cams, uv, w, HypergraphConfig(pairwise_mode="scaled")).edges.tolist()))
+    assert _full_tuples(who, 8) <= kept
+    no_floor = build_hypergraph(cams, uv, w, HypergraphConfig(pairwise_mode="scaled", metric_floor=0.0))
+    assert not _full_tuples(who, 8) <= set(map(tuple, no_floor.edges.tolist()))
 
 
 def test_truncation_warns_and_keeps_full_edges():

@@ -45,7 +45,13 @@ def _ref_nodes(cams, node_uv, node_score):
     return uv, w, cams.pixels_to_rays(uv), w.sum(-1) > 0, counts
 
 
-def _ref_pairwise(cams, uv, w, rays, valid, threshold):
+def _mm_per_px_sq(cams, depth):
+    """(V, ...) (depth / sqrt(fx fy))^2 of each camera at ``depth`` (V, ...) mm."""
+    f = (cams.K[:, 0, 0] * cams.K[:, 1, 1]).sqrt()
+    return (depth.clamp(min=MIN_DEPTH_MM) / f.reshape(-1, *[1] * (depth.dim() - 1))) ** 2
+
+
+def _ref_pairwise(cams, uv, w, rays, valid, threshold, metric_test):
     """compat, error: (V, V, n+1, n); row n (the dustbin) compatible with everything at error 0."""
     V, n = uv.shape[0], uv.shape[1] - 1
     compat = torch.zeros(V, V, n + 1, n, dtype=torch.bool)
@@ -60,13 +66,16 @@ def _ref_pairwise(cams, uv, w, rays, valid, threshold):
             d = torch.stack([rays[a, :n, None].expand(n, n, -1, 3), rays[b, None, :n].expand(n, n, -1, 3)])
             X = triangulate_midpoint(torch.stack([C[a], C[b]])[:, None, :], d.reshape(2, -1, 3),
                                   torch.stack([wa, wb]).reshape(2, -1) + (~both).reshape(1, -1)).reshape(n, n, -1, 3)
-            pa, _ = cams.subset([a]).project(X)
-            pb, _ = cams.subset([b]).project(X)
-            num = (wa * ((pa[0] - uv[a, :n, None]) ** 2).sum(-1) + wb * ((pb[0] - uv[b, None, :n]) ** 2).sum(-1)).sum(-1)
+            pa, da = cams.subset([a]).project(X)
+            pb, db = cams.subset([b]).project(X)
+            ea, eb = ((pa[0] - uv[a, :n, None]) ** 2).sum(-1), ((pb[0] - uv[b, None, :n]) ** 2).sum(-1)
+            sa, sb = _mm_per_px_sq(cams.subset([a]), da)[0], _mm_per_px_sq(cams.subset([b]), db)[0]
             den = (wa + wb).sum(-1)
-            err = torch.where(den > 0, num / den.clamp(min=1e-12), torch.zeros_like(num))
+            err, err_mm = (torch.where(den > 0, num / den.clamp(min=1e-12), torch.zeros_like(num))
+                           for num in ((wa * ea + wb * eb).sum(-1), (wa * ea * sa + wb * eb * sb).sum(-1)))
             error[a, b, :n] = err
-            compat[a, b, :n] = (err <= threshold) & valid[a, :n, None] & valid[b, None, :n]
+            metric_ok = (err_mm <= metric_test[0]) | (err <= metric_test[1])
+            compat[a, b, :n] = (err <= threshold) & metric_ok & valid[a, :n, None] & valid[b, None, :n]
     return compat, error
 
 
@@ -124,15 +133,18 @@ def _ref_full_test(cams, uv, w, rays, edges):
     X = torch.where(joint_ok[..., None], X, torch.zeros_like(X))
     proj, depth = cams.project(X)
     ww = torch.where((depth > MIN_DEPTH_MM) & joint_ok, ww, torch.zeros_like(ww))
-    num, den = (ww * ((proj - uv[views, idx]) ** 2).sum(-1)).sum((0, 2)), ww.sum((0, 2))
-    return torch.where(den > 0, num / den, torch.full_like(num, float("inf"))), X, (ww.sum(2) > 0).sum(0)
+    err, den = ((proj - uv[views, idx]) ** 2).sum(-1), ww.sum((0, 2))
+    d, d_mm = (torch.where(den > 0, num / den, torch.full_like(num, float("inf")))
+               for num in ((ww * err).sum((0, 2)), (ww * err * _mm_per_px_sq(cams, depth)).sum((0, 2))))
+    return d, X, (ww.sum(2) > 0).sum(0), d_mm
 
 
 def _reference(cams, node_uv, node_score, cfg, dominant=False):
     """(multi-view edges (E, V) local ids in order, d_geom, points, m_eff, truncated) of the old builder
     (no ``max_exact_clique`` rule; ``dominant=True``: the dominant growth whatever the cap)."""
     uv, w, rays, valid, counts = _ref_nodes(cams, node_uv, node_score)
-    compat, error = _ref_pairwise(cams, uv, w, rays, valid, cfg.pairwise_threshold(cams.num_views))
+    compat, error = _ref_pairwise(cams, uv, w, rays, valid, cfg.pairwise_threshold(cams.num_views),
+                                  cfg.pairwise_metric_test(cams.num_views))
     confident = cfg.dominant_scale * cfg.pixel_threshold
     dom = _ref_grow(compat, error, valid, counts, cfg.max_edges, confident, dominant=True)
     largest = int((dom >= 0).sum(1).max()) if dom.shape[0] else 0
@@ -141,8 +153,8 @@ def _reference(cams, node_uv, node_score, cfg, dominant=False):
     truncated = T is None and not dominant
     T = dom if T is None else T
     T = T[(T >= 0).sum(1) >= 2]
-    d, X, m = _ref_full_test(cams, uv, w, rays, T)
-    keep = d <= cfg.pixel_threshold
+    d, X, m, d_mm = _ref_full_test(cams, uv, w, rays, T)
+    keep = (d <= cfg.pixel_threshold) & ((d_mm <= cfg.metric_threshold) | (d <= cfg.metric_floor))
     return T[keep], d[keep], X[keep], m[keep], truncated
 
 

@@ -14,13 +14,19 @@ The Cartesian product over views is never enumerated (release:
    ``<= pairwise threshold`` (release: ``pixel_threshold * V^2``; ``"scaled"``
    mode: ``pixel_threshold * pairwise_scale``). A pair that shares no confident
    joint cannot be refuted and counts as compatible. Cost O(V^2 N^2 J).
+   The same mean with each pixel error in millimetres at its point's depth
+   (``err * (depth / focal)^2``, :func:`_mm_per_px_sq`) must also be within the
+   metric threshold unless the pixel error is within the metric floor (both times
+   the pre-filter's factor; :func:`passes_tests`): a pixel threshold is ~0.8 m
+   25 m away, where people are small.
 2. **Growth**: partial tuples over views ``0..v-1`` are extended with the dustbin
    or with any node of view ``v`` compatible with *all* their real members, so
    only pairwise-consistent tuples ever exist (:mod:`~dispose.assignment.hypergraph_growth`).
 3. **Full test** of every tuple with >= 2 real nodes: weighted midpoint of all
    its rays per joint, reprojection into its views, per-view squared errors with
    weights zeroed behind the camera, ``d_geom = sum w e / sum w`` over views and
-   joints; kept if ``d_geom <= pixel_threshold``.
+   joints; kept if ``d_geom <= pixel_threshold`` and it passes the metric test
+   (``metric_threshold``, ``metric_floor``).
 
 Every node also gets a singleton edge (always kept); singletons come first, in
 global node order, so edge ``i < M`` is the singleton of global node ``i``; the
@@ -50,6 +56,7 @@ the real members of each tuple, and the growth bookkeeping runs in numpy.
 """
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -90,6 +97,14 @@ class HypergraphConfig:
     # shipped Stage I's training rigs (12 cameras: Stage I found 81 % of the people with every sub-edge, up to
     # 34000 edges per frame, 100 % with the dominant ones; docs/results.md); 0 = always exact
     max_exact_clique: int = 8
+    # ours: the same tests in millimetres at the point's depth (px error x depth / focal): kept only if
+    # also <= this (mm^2; pairs: times the pairwise factor), so far, small people are pruned as tightly as
+    # near ones (8-camera field at 19-28 m: 120 of 120 people instead of 115; Shelf, Panoptic unchanged or
+    # better; docs/results.md "Crowds beyond the slots"); inf = pixels only
+    metric_threshold: float = 100.0 ** 2
+    # ours: ... unless the pixel error is at most this (px^2; pairs: times the pairwise factor): detector
+    # noise of a few pixels never prunes a true match, however far the camera
+    metric_floor: float = 4.0 ** 2
     lam: float = CueConfig.lam  # release: edge_cues.py
     singleton_cue: float = CueConfig.singleton_cue  # release: edge_cues.py
 
@@ -101,6 +116,19 @@ class HypergraphConfig:
             return self.pixel_threshold * self.pairwise_scale
         raise DisposeInputError(f"unknown pairwise_mode {self.pairwise_mode!r}", field="pairwise_mode",
                                 fix=f"use one of {PAIRWISE_MODES}")
+
+    def pairwise_metric_test(self, num_views: int) -> tuple[float, float]:
+        """(mm^2 threshold, px^2 floor) of the 2-view pre-filter's metric test: ``metric_threshold`` and
+        ``metric_floor`` times the pre-filter's factor over the full test."""
+        factor = self.pairwise_threshold(num_views) / self.pixel_threshold
+        return self.metric_threshold * factor, self.metric_floor * factor
+
+
+def passes_tests(err_px: torch.Tensor | np.ndarray, err_mm: torch.Tensor | np.ndarray, threshold: float,
+                 metric_threshold: float, metric_floor: float):
+    """Pixel and metric tests of errors (E,) px^2 and (E,) mm^2: ``err_px <= threshold`` and
+    (``err_mm <= metric_threshold`` or ``err_px <= metric_floor``)."""
+    return (err_px <= threshold) & ((err_mm <= metric_threshold) | (err_px <= metric_floor))
 
 
 @dataclass(frozen=True)
@@ -195,10 +223,21 @@ def _node_pairs(layout: growth.NodeLayout) -> tuple[np.ndarray, np.ndarray]:
     return a[keep], b[keep]
 
 
-def _pair_errors(cams: Cameras, nodes: _Nodes, a_np: np.ndarray, b_np: np.ndarray) -> torch.Tensor:
-    """(Q,) score-weighted mean squared 2-view error (px^2) of node pairs ``(a, b)`` (Q,).
+def _mm_per_px_sq(cams: Cameras, depth: torch.Tensor, views: torch.Tensor) -> torch.Tensor:
+    """(P, J) squared millimetres per pixel at ``depth`` (P, J) mm in cameras ``views`` (P,): (depth / focal)^2.
 
-    0 where the two nodes share no confident joint (cannot be refuted).
+    Focal = sqrt(fx fy) of each camera; depths behind the camera count as ``MIN_DEPTH_MM``.
+    """
+    focal = (cams.K[:, 0, 0] * cams.K[:, 1, 1]).abs().sqrt()
+    return (depth.clamp(min=MIN_DEPTH_MM) / focal[views][:, None]) ** 2
+
+
+def _pair_errors(cams: Cameras, nodes: _Nodes, a_np: np.ndarray, b_np: np.ndarray
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Score-weighted mean squared 2-view errors of node pairs ``(a, b)`` (Q,): (Q,) px^2 and (Q,) mm^2.
+
+    The mm^2 error weighs each pixel error by :func:`_mm_per_px_sq` at the point's depth in that
+    view; both are 0 where the two nodes share no confident joint (cannot be refuted).
     """
     a, b = torch.from_numpy(a_np), torch.from_numpy(b_np)
     view = torch.from_numpy(nodes.layout.view)
@@ -211,11 +250,16 @@ def _pair_errors(cams: Cameras, nodes: _Nodes, a_np: np.ndarray, b_np: np.ndarra
     origins = torch.stack([C[va], C[vb]])[:, :, None, :].expand(2, Q, J, 3).reshape(2, -1, 3)
     X = triangulate_midpoint(origins, torch.stack([nodes.rays[a], nodes.rays[b]]).reshape(2, -1, 3),
                           torch.stack([wa, wb]).reshape(2, -1) + (~both).reshape(1, -1)).reshape(Q, J, 3)
-    proj, _ = _project_by_view(cams, torch.cat([X, X]), np.concatenate([nodes.layout.view[a_np], nodes.layout.view[b_np]]))
+    views_ab = torch.cat([va, vb])
+    proj, depth = _project_by_view(cams, torch.cat([X, X]), views_ab.numpy())
     err = ((proj - nodes.uv[torch.cat([a, b])]) ** 2).sum(-1)
-    num = (wa * err[:Q] + wb * err[Q:]).sum(-1)
+    err_mm = err * _mm_per_px_sq(cams, depth, views_ab)
     den = (wa + wb).sum(-1)
-    return torch.where(den > 0, num / den.clamp(min=MIN_WEIGHT_SUM), torch.zeros_like(num))
+
+    def mean(e: torch.Tensor) -> torch.Tensor:
+        num = (wa * e[:Q] + wb * e[Q:]).sum(-1)
+        return torch.where(den > 0, num / den.clamp(min=MIN_WEIGHT_SUM), torch.zeros_like(num))
+    return mean(err), mean(err_mm)
 
 
 @dataclass(frozen=True)
@@ -225,23 +269,31 @@ class _Pairwise:
     a: np.ndarray
     b: np.ndarray
     error: np.ndarray  # (Q,) px^2
-    compat: np.ndarray  # (Q,) bool: error <= threshold and both nodes valid
+    compat: np.ndarray  # (Q,) bool: both errors within their thresholds and both nodes valid
 
 
-def pairwise_compatibility(cams: Cameras, nodes: _Nodes, threshold: float) -> _Pairwise:
-    """2-view midpoint test of every node pair of every view pair ``u < v`` (see the module docstring)."""
+def pairwise_compatibility(cams: Cameras, nodes: _Nodes, threshold: float,
+                           metric_test: tuple[float, float] = (math.inf, 0.0)) -> _Pairwise:
+    """2-view midpoint test of every node pair of every view pair ``u < v`` (see the module docstring).
+
+    ``threshold`` px^2 and ``metric_test`` (mm^2 threshold, px^2 floor) judge the pair's two errors
+    (:func:`_pair_errors`, :func:`passes_tests`).
+    """
     a, b = _node_pairs(nodes.layout)
     J = nodes.uv.shape[1]
     per_chunk = max(1, CHUNK_ELEMENTS // J)
     parts = [_pair_errors(cams, nodes, a[s:s + per_chunk], b[s:s + per_chunk]) for s in range(0, a.size, per_chunk)]
-    err = torch.cat(parts).numpy() if parts else np.zeros(0, dtype=torch.empty(0, dtype=cams.dtype).numpy().dtype)
+    empty = np.zeros(0, dtype=torch.empty(0, dtype=cams.dtype).numpy().dtype)
+    err, err_mm = (torch.cat(x).numpy() for x in zip(*parts)) if parts else (empty, empty)
     valid = nodes.layout.valid
-    return _Pairwise(a=a, b=b, error=err, compat=(err <= threshold) & valid[a] & valid[b])
+    return _Pairwise(a=a, b=b, error=err,
+                     compat=passes_tests(err, err_mm, threshold, *metric_test) & valid[a] & valid[b])
 
 
 @dataclass(frozen=True)
 class _FullTest:
     d_geom: torch.Tensor  # (E,) px^2, inf where nothing triangulable
+    d_metric: torch.Tensor  # (E,) mm^2 (the same mean, each error at its point's depth), inf likewise
     points: torch.Tensor  # (E, J, 3) mm
     m_eff: torch.Tensor  # (E,) views with positive weight (in front of the camera)
 
@@ -271,18 +323,20 @@ def _full_test_chunk(cams: Cameras, nodes: _Nodes, normal: tuple[torch.Tensor, t
     b = torch.zeros(e, J, 3, dtype=w.dtype).index_add_(0, rows, normal[1][g])
     X = torch.linalg.solve(A + MIDPOINT_TIKHONOV * torch.eye(3, dtype=A.dtype), b[..., None])[..., 0]
     X = torch.where(joint_ok[..., None], X, torch.zeros_like(X))
+    views = torch.from_numpy(views_np)
     if cams.num_views * e <= DENSE_PROJECTION_RATIO * rows_np.size:
-        views = torch.from_numpy(views_np)
         proj, depth = (x[views, rows] for x in cams.project(X))
     else:
         proj, depth = _project_by_view(cams, X[rows], views_np)
     w = torch.where((depth > MIN_DEPTH_MM) & joint_ok[rows], w, torch.zeros_like(w))
     err = ((proj - nodes.uv[g]) ** 2).sum(-1)
-    num = torch.zeros(e, dtype=w.dtype).index_add_(0, rows, (w * err).sum(-1))
     den = torch.zeros(e, dtype=w.dtype).index_add_(0, rows, w.sum(-1))
-    d_geom = torch.where(den > 0, num / den.clamp(min=MIN_WEIGHT_SUM), torch.full_like(num, float("inf")))
+
+    def mean(per_member: torch.Tensor) -> torch.Tensor:
+        num = torch.zeros(e, dtype=w.dtype).index_add_(0, rows, (w * per_member).sum(-1))
+        return torch.where(den > 0, num / den.clamp(min=MIN_WEIGHT_SUM), torch.full_like(num, float("inf")))
     m_eff = torch.zeros(e, dtype=torch.long).index_add_(0, rows, (w.sum(-1) > 0).long())
-    return _FullTest(d_geom, X, m_eff)
+    return _FullTest(mean(err), mean(err * _mm_per_px_sq(cams, depth, views)), X, m_eff)
 
 
 def full_test(cams: Cameras, nodes: _Nodes, edges: np.ndarray) -> _FullTest:
@@ -297,9 +351,9 @@ def full_test(cams: Cameras, nodes: _Nodes, edges: np.ndarray) -> _FullTest:
     normal = _node_normal_equations(cams, nodes)
     parts = [_full_test_chunk(cams, nodes, normal, edges[s:s + chunk]) for s in range(0, edges.shape[0], chunk)]
     if not parts:
-        return _FullTest(torch.zeros(0, dtype=cams.dtype), torch.zeros(0, J, 3, dtype=cams.dtype),
-                         torch.zeros(0, dtype=torch.long))
-    return _FullTest(*(torch.cat(x) for x in zip(*((p.d_geom, p.points, p.m_eff) for p in parts))))
+        return _FullTest(torch.zeros(0, dtype=cams.dtype), torch.zeros(0, dtype=cams.dtype),
+                         torch.zeros(0, J, 3, dtype=cams.dtype), torch.zeros(0, dtype=torch.long))
+    return _FullTest(*(torch.cat(x) for x in zip(*((p.d_geom, p.d_metric, p.points, p.m_eff) for p in parts))))
 
 
 def _assemble(cams: Cameras, nodes: _Nodes, T: np.ndarray, tf: np.ndarray, test: _FullTest, truncated: np.ndarray,
@@ -307,7 +361,8 @@ def _assemble(cams: Cameras, nodes: _Nodes, T: np.ndarray, tf: np.ndarray, test:
     """Per frame: its singletons, then its tuples that pass the full test (local ids)."""
     lay = nodes.layout
     (B, V), G, J = lay.counts.shape, lay.num_nodes, nodes.uv.shape[1]
-    keep = (test.d_geom <= cfg.pixel_threshold).numpy()
+    keep = passes_tests(test.d_geom, test.d_metric, cfg.pixel_threshold, cfg.metric_threshold,
+                        cfg.metric_floor).numpy()
     multi, mf = T[keep], tf[keep]
     multi = np.where(multi >= 0, multi - lay.offsets[mf], DUSTBIN)
     single = np.full((G, V), DUSTBIN, dtype=np.int64)
@@ -337,7 +392,7 @@ def _build(cams: Cameras, frames_uv: Sequence, frames_score: Sequence, cfg: Hype
            ) -> list[Hypergraph]:
     nodes = _prepare_nodes(cams, frames_uv, frames_score, batched)
     V = cams.num_views
-    pw = pairwise_compatibility(cams, nodes, cfg.pairwise_threshold(V))
+    pw = pairwise_compatibility(cams, nodes, cfg.pairwise_threshold(V), cfg.pairwise_metric_test(V))
     T, tf, truncated, dominant = growth.grow_tuples(nodes.layout, pw.a, pw.b, pw.error, pw.compat, cfg.max_edges,
                                                     cfg.dominant_scale * cfg.pixel_threshold, cfg.max_exact_clique)
     if truncated.any():
@@ -346,8 +401,9 @@ def _build(cams: Cameras, frames_uv: Sequence, frames_score: Sequence, cfg: Hype
         counts = f", nodes={tuple(nodes.layout.counts[int(np.argmax(truncated))].tolist())}" if batched else ""
         warnings.warn(f"hypergraph support capped at max_edges={cfg.max_edges} partial tuples "
                       f"({where}V={V}{counts}); some consistent hyperedges were dropped, so people may be "
-                      "missed or mixed up in these frames (a synthetic 8-camera field of 12 players: 115 of 120 "
-                      "found, mvpose 120; docs/results.md, \"Crowds beyond the slots\"): for such crowded frames "
+                      "missed or mixed up in these frames (a synthetic 8-camera field of 12 players reached the cap "
+                      "before the hypergraph's metric test, and dispose found 115 of 120, mvpose 120; "
+                      "docs/results.md, \"Crowds beyond the slots\"): for such crowded frames "
                       "--method mvpose (or mvpose+stage2) is the safer choice", stacklevel=3)
     test = full_test(cams, nodes, T)
     return _assemble(cams, nodes, T, tf, test, truncated, dominant, cfg)

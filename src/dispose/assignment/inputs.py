@@ -70,9 +70,9 @@ def _top_candidates(c: DetectionCandidates, k: int) -> DetectionCandidates:
         warnings.warn(f"a view has more than {k} root candidates; Stage I keeps the {k} highest-scoring per view "
                       f"(nodes.max_nodes_per_view, the release's K = {k} slots), so people beyond {k} per view are "
                       "left to the pipeline's matching of left-over detections: on the 31-camera Panoptic dome it "
-                      "found all of 20 people per frame, but on a synthetic 8-camera field of 12 players 65 px tall "
-                      "115 of 120, with clustered players mixed up, where mvpose found all (docs/results.md, "
-                      "\"Crowds beyond the slots\"); compose and mvpose have no such cap",
+                      "found all of 20 people per frame, on a synthetic 8-camera field of 12 players 65 px tall "
+                      "120 of 120 with 6 of 939 detections given to the wrong player, where mvpose gave none "
+                      "(docs/results.md, \"Crowds beyond the slots\"); compose and mvpose have no such cap",
                       stacklevel=4)
     parts = []
     for xy, s, p, i in zip(c.xy, c.score, c.pose, c.index):

@@ -50,6 +50,11 @@ class ComposeConfig:
     single_hedge_score: float = 1.0  # release (1.15 for MM-OR): utility of a detection left alone
     lam: float = 2.5  # release: ILP penalty, here the cost of every selected person hypothesis
     pixel_threshold: float = 1024.0  # release: 1024 px^2 Panoptic/Shelf, 4096 Campus/MM-OR
+    # ours: the hypergraph's mm^2 test (HypergraphConfig) on whole poses, whose wrists are noisier than
+    # roots: at HypergraphConfig's 100^2, players 25 m away became 2 ghosts, at 200^2 none and no wrong
+    # detection (12 at inf); Shelf, Panoptic, synthetic unchanged (docs/results.md "Crowds beyond the slots")
+    metric_threshold: float = 200.0 ** 2
+    metric_floor: float = HypergraphConfig.metric_floor  # ours: its px^2 floor (HypergraphConfig)
     cue_lambda: float = 0.01  # release: geometric cue lambda (per px^2)
     confidence_threshold: float = 0.3  # release: joints >= this score enter the geometric cue
     root_min_conf: float = 0.2  # release: detections whose root score is lower are ignored
@@ -198,7 +203,9 @@ def compose_frame(cams: Cameras, views: tuple[ViewDetections, ...], cfg: Compose
         raise DisposeInputError(f"{len(views)} views of detections for {V} cameras", field="views",
                                 fix="pass one ViewDetections per camera (ViewDetections.empty() if none)")
     keep, uv, w = _detections(views, cfg)
-    hg = build_hypergraph(cams, uv, w, HypergraphConfig(pixel_threshold=cfg.pixel_threshold, lam=cfg.cue_lambda,
+    hg = build_hypergraph(cams, uv, w, HypergraphConfig(pixel_threshold=cfg.pixel_threshold,
+                                                        metric_threshold=cfg.metric_threshold,
+                                                        metric_floor=cfg.metric_floor, lam=cfg.cue_lambda,
                                                         pairwise_mode=cfg.pairwise_mode, max_edges=cfg.max_edges,
                                                         max_exact_clique=cfg.max_exact_clique))
     gains = packing_gains(hg, cfg)
