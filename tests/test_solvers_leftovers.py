@@ -12,6 +12,7 @@ from dispose.data.frames import Frame, ViewDetections
 from dispose.pipeline.methods import PipelineConfig, make_method
 from dispose.solvers.leftovers import associate_leftovers
 from dispose.solvers.mvpose import MvPoseConfig
+from ring_rigs import ring_cams
 from solvers_scene import make_views, random_people
 
 LOWER = [2, 6, 7, 8, 12, 13, 14]  # mid-hip, hips, knees, ankles
@@ -61,6 +62,24 @@ def test_people_hidden_below_the_waist_are_found(ring_cameras, rng, method, visi
         j, _ = _nearest(on, people[p])
         k, _ = _nearest(off, people[p])
         np.testing.assert_allclose(on.poses[j], off.poses[k])
+
+
+@pytest.mark.parametrize("num_views,found", [(3, True), (4, False)])
+def test_two_view_left_overs_join_on_three_camera_rigs_only(rng, num_views, found):
+    """Person 0, hidden below the waist and seen by two cameras: a left-over person of two views joins on a
+    3-camera rig (leftover_min_views capped at V - 1), not on a rig of 4 (leftover_min_views = 3)."""
+    cams = ring_cams(num_views)
+    people = random_people(rng, 3)
+    views = make_views(cams, people, rng, noise_px=1.0, shuffle=False, hidden={v: [0] for v in range(2, num_views)})
+    views = _hide_lower_body(views, 0, [0, 1])
+    frame = Frame(index=0, cameras=cams, views=views)
+    pred = make_method("compose", PipelineConfig())(frame)
+    i, err = _nearest(pred, people[0])
+    assert (err < 30) == found
+    if found:
+        assert pred.edges[i].tolist() == [0, 0, -1] and pred.poses.shape[0] == 3
+    else:
+        assert pred.poses.shape[0] == 2
 
 
 def test_left_over_detections_of_a_found_person_make_no_second_person(ring_cameras, rng):

@@ -88,7 +88,9 @@ class PipelineConfig:
     # left-over clusters without a common view this near each other are one (mm; 0 = neither test)
     leftover_duplicate_mm: float = 150.0
     # ours: ... and needs at least this many views: left-overs of two views (a false positive, a misfit
-    # camera's detection) met by chance in synthetic tests, while a hidden person is usually seen by more
+    # camera's detection) met by chance in synthetic tests, while a hidden person is usually seen by more;
+    # at most the rig's cameras - 1 (a 3-camera rig: 2, where one of a person's views taken by a wrong pair
+    # left the rest unfound; docs/results.md "Left-overs on rigs of three cameras")
     leftover_min_views: int = 3
     # ours: MvPose affinity normalisation of the left-over matching: "fixed" (absolute epipolar distances);
     # MvPose's "zscore" compares with the frame's other pairs, and the left-overs are often one person alone
@@ -199,8 +201,9 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     if cfg.associate_leftovers:
         found = assoc
         matching = replace(cfg.mvpose, affinity_normalisation=cfg.leftover_affinity)
+        min_views = min(cfg.leftover_min_views, len(views) - 1)
         assoc, tri = step(associate_leftovers(cams, views, assoc, matching, tcfg, cfg.leftover_duplicate_mm,
-                                              cfg.leftover_min_views, tri), tri)
+                                              min_views, tri), tri)
         if assoc is not found:  # the new people, checked and completed as the others were
             assoc, tri = step(drop_unused_views(assoc, tri), tri)
             assoc, tri = step(drop_inconsistent_pairs(cams, views, assoc, tri, tcfg), tri)
