@@ -150,6 +150,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--marker-names", default=None, choices=("dispose", "pose2sim"),
                    help="trc: the markers' names, dispose's (neck, l_shoulder, ...; default) or Pose2Sim's "
                         "(Neck, LShoulder, ...)")
+    p.add_argument("--smooth", type=float, default=None, metavar="HZ",
+                   help="trc: low-pass each track's joints at this cut-off frequency: a zero-phase Butterworth "
+                        "filter of order 4, Pose2Sim's default (there 6 Hz); a missing joint stays missing and "
+                        "no gap is bridged (default: as predicted)")
 
     p = sub.add_parser("eval", help="run a method on a dataset's test split and print the paper's table rows")
     p.add_argument("dataset", choices=("shelf", "campus", "panoptic", "synthetic"))

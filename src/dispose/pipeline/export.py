@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +28,7 @@ from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError
 from dispose.fileio import atomic_write_text
 from dispose.pipeline.output import FramePrediction
+from dispose.pipeline.smoothing import MIN_RUN_FRAMES, SmoothingReport, check_cutoff, smooth_trajectory
 
 CSV_COLUMNS = ("frame", "track", "person", "score", "joint", "x_mm", "y_mm", "z_mm", "source")
 TRC_PATH_FILE_TYPE = 4  # TRC header: "PathFileType 4 (X/Y/Z)", the version OpenSim and Pose2Sim write
@@ -54,12 +56,15 @@ class ExportOptions:
         up: ``"z"`` (dispose's world, as predicted) or ``"y"`` (OpenSim's convention: :data:`Z_UP_TO_Y_UP`).
         units: TRC only, ``"m"`` or ``"mm"`` (:data:`TRC_UNITS`); the CSV is in mm.
         marker_names: TRC only, ``"dispose"`` (Panoptic-15 names) or ``"pose2sim"`` (:data:`POSE2SIM_NAMES`).
+        smooth_hz: TRC only, the cut-off (Hz) of the zero-phase low-pass each track's joints go through
+            (:mod:`dispose.pipeline.smoothing`, Pose2Sim's default filter); 0 = as predicted.
     """
 
     completed: bool = False
     up: str = "z"
     units: str = "m"
     marker_names: str = "dispose"
+    smooth_hz: float = 0.0
 
     def __post_init__(self) -> None:
         if self.up not in ("y", "z"):
@@ -70,6 +75,8 @@ class ExportOptions:
         if self.marker_names not in MARKER_NAMES:
             raise DisposeInputError(f"marker names must be one of {MARKER_NAMES}, got {self.marker_names!r}",
                                     field="--marker-names", fix="pass --marker-names dispose or pose2sim")
+        if self.smooth_hz != 0.0:
+            check_cutoff(self.smooth_hz, math.inf)
 
 
 def _joints(p: FramePrediction, opts: ExportOptions) -> tuple[np.ndarray, np.ndarray]:
@@ -135,20 +142,30 @@ def trc_text(preds: Sequence[FramePrediction], track: int, fps: float, name: str
     """The TRC file of one ``track``: a row per frame of the predictions' grid (:func:`frame_step`, over every
     frame of ``preds``) from the track's first frame to its last, ``Frame#`` = the frame number, ``Time`` =
     frame / ``fps`` s (``fps``: the rate of the frame numbers; ``DataRate`` = ``fps`` / step), the 15 joints as
-    markers, ``NaN`` where not written."""
-    return _trc_document(track_rows(preds, opts).get(track, {}), track, frame_step(preds), fps, name, opts)
+    markers, ``NaN`` where not written; low-passed at ``opts.smooth_hz`` when it is set."""
+    return _trc_document(track_rows(preds, opts).get(track, {}), track, frame_step(preds), fps, name, opts)[0]
 
 
-def _trc_document(rows: dict[int, np.ndarray], track: int, step: int, fps: float, name: str,
-                  opts: ExportOptions) -> str:
-    """:func:`trc_text` of one track's ``rows`` (:func:`track_rows`) on the grid of ``step``."""
+def _check_fps(fps: float) -> None:
     if not (np.isfinite(fps) and fps > 0):
         raise DisposeInputError(f"the frame rate must be a positive number, got {fps!r}", field="--fps",
                                 fix="give the cameras' frame rate, e.g. --fps 30")
+
+
+def _trc_document(rows: dict[int, np.ndarray], track: int, step: int, fps: float, name: str,
+                  opts: ExportOptions) -> tuple[str, SmoothingReport]:
+    """:func:`trc_text` of one track's ``rows`` (:func:`track_rows`) on the grid of ``step``, and what the
+    smoothing did (nothing when ``opts.smooth_hz`` is 0)."""
+    _check_fps(fps)
     if not rows:
         raise DisposeInputError(f"no person has track {track}", field="track", fix="choose a track of the file")
     frames = range(min(rows), max(rows) + 1, step)
     rate = fps / step
+    empty = np.full((len(PANOPTIC15.joints), 3), np.nan)
+    xyz = np.stack([rows.get(f, empty) for f in frames])  # (T, 15, 3)
+    report = SmoothingReport()
+    if opts.smooth_hz:
+        xyz, report = smooth_trajectory(xyz, rate, opts.smooth_hz)
     names = [POSE2SIM_NAMES[m] if opts.marker_names == "pose2sim" else m for m in PANOPTIC15.joints]
     decimals = DECIMALS_MM + (3 if opts.units == "m" else 0)
     lines = [f"PathFileType\t{TRC_PATH_FILE_TYPE}\t(X/Y/Z)\t{name}",
@@ -158,12 +175,10 @@ def _trc_document(rows: dict[int, np.ndarray], track: int, step: int, fps: float
              "Frame#\tTime\t" + "".join(f"{m}\t\t\t" for m in names),
              "\t\t" + "".join(f"X{k}\tY{k}\tZ{k}\t" for k in range(1, len(names) + 1)),
              ""]
-    empty = np.full((len(names), 3), np.nan)
-    for f in frames:
-        xyz = rows.get(f, empty)
+    for f, pose in zip(frames, xyz):
         lines.append(f"{f}\t{f / fps:.6f}\t" + "\t".join("NaN" if not np.isfinite(v) else f"{v:.{decimals}f}"
-                                                         for v in xyz.ravel()))
-    return "\n".join(lines) + "\n"
+                                                         for v in pose.ravel()))
+    return "\n".join(lines) + "\n", report
 
 
 def write_csv(preds: Sequence[FramePrediction], path: str | Path, opts: ExportOptions = ExportOptions()) -> None:
@@ -219,9 +234,18 @@ def write_trc_files(preds: Sequence[FramePrediction], folder: str | Path, fps: f
     warn_if_not_upright(preds, source, opts)
     tracks = tracks_of(preds, source)
     rows, step = track_rows(preds, opts), frame_step(preds)  # every track's rows in one pass, one grid
-    written = []
+    if opts.smooth_hz:
+        _check_fps(fps)
+        check_cutoff(opts.smooth_hz, fps / step)  # before any file is written
+    written, report = [], SmoothingReport()
     for track in tracks:
         path = folder / f"track_{track}.trc"
-        atomic_write_text(path, _trc_document(rows[track], track, step, fps, path.name, opts))
+        text, done = _trc_document(rows[track], track, step, fps, path.name, opts)
+        atomic_write_text(path, text)
         written.append(path)
+        report += done
+    if report.short_runs:
+        warnings.warn(f"{report.short_runs} of {report.short_runs + report.filtered_runs} runs of a joint's known "
+                      f"frames are shorter than {MIN_RUN_FRAMES} frames and were written unsmoothed (a gap, a short "
+                      "track)", stacklevel=2)
     return written
