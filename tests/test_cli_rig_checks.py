@@ -6,6 +6,7 @@ import json
 import re
 import warnings
 
+import numpy as np
 import pytest
 
 from dispose.cli.main import main
@@ -44,6 +45,21 @@ def test_a_camera_numbering_other_frames_or_holding_none_warns(tmp_path):
     assert not any("--min-score" in str(w.message) for w in caught)
     with pytest.warns(UserWarning, match=r"written for another camera \(or did --frames / --min-score remove them\?\)"):
         load_user_frames(dets, cams, index_range=range(0, 3))  # a chosen range: it may be the cause
+
+
+def test_sporadic_detections_of_every_camera_are_no_frame_numbering_problem(tmp_path):
+    """An empty scene's false detections: each camera has detections in 6 of 40 frames, which overlap
+    the others' as chance does; no camera is said to number other frames."""
+    calib, dets = _recording(tmp_path, frames=40)
+    cams, _ = load_calibration_with_sizes(calib)
+    rng = np.random.default_rng(5)
+    for f in _camera_files(dets):
+        keep = set(rng.choice(40, 6, replace=False).tolist())
+        f.write_text(json.dumps([e for e in json.loads(f.read_text()) if e["image_id"] in keep]))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        load_user_frames(dets, cams)
+    assert not [w for w in caught if "must number the same frames" in str(w.message)]
 
 
 def test_a_camera_named_file_of_no_calibration_camera_warns(tmp_path):
@@ -156,3 +172,30 @@ def test_keep_implausible_keeps_the_people_that_the_anatomy_check_removes(tmp_pa
     count = [sum(len(f["people"]) for f in json.loads(p.read_text())["frames"]) for p in (out, kept)]
     assert count == [5, 6]  # 2 people in each of 3 frames; one frame lists the same person first in every camera
     assert json.loads(kept.read_text())["settings"]["pipeline_config"]["drop_implausible"] is False
+
+
+def test_min_joints_keeps_people_seen_in_part_with_the_limb_check_on(tmp_path, capsys):
+    """The same cut: the frame whose person is cut in every camera triangulates 4 of its joints; --min-joints 4
+    keeps that person (the limb check still runs), the default 8 does not; 0 and 16 are refused."""
+    calib, dets = _recording(tmp_path, frames=3)
+    for f in _camera_files(dets):
+        entries = json.loads(f.read_text())
+        first = {}
+        for e in entries:
+            first.setdefault(e["image_id"], e)
+        for e in first.values():
+            kp = e["keypoints"]
+            for j in range(17):
+                if j not in (5, 6, 11, 12, 13, 14):
+                    kp[3 * j: 3 * j + 3] = [0.0, 0.0, 0.0]
+        f.write_text(json.dumps(entries))
+    out = tmp_path / "c.json"
+    assert _predict(calib, dets, out, "--method", "mvpose", "--min-joints", "4") == 0
+    doc = json.loads(out.read_text())
+    assert sum(len(f["people"]) for f in doc["frames"]) == 6
+    assert min(sum(j is not None for j in p["joints"]) for f in doc["frames"] for p in f["people"]) == 4
+    assert doc["settings"]["pipeline_config"]["anatomy"]["min_visible_joints"] == 4
+    assert doc["settings"]["pipeline_config"]["drop_implausible"] is True
+    for bad in ("0", "16"):
+        assert _predict(calib, dets, tmp_path / "d.json", "--min-joints", bad) == 2
+        assert "--min-joints must be an integer in 1..15" in capsys.readouterr().err

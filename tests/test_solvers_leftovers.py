@@ -64,16 +64,17 @@ def test_people_hidden_below_the_waist_are_found(ring_cameras, rng, method, visi
         np.testing.assert_allclose(on.poses[j], off.poses[k])
 
 
-@pytest.mark.parametrize("num_views,found", [(3, True), (4, False)])
-def test_two_view_left_overs_join_on_three_camera_rigs_only(rng, num_views, found):
+@pytest.mark.parametrize("num_views,min_views,found", [(3, None, True), (4, None, False), (3, 3, False)])
+def test_two_view_left_overs_join_on_three_camera_rigs_only(rng, num_views, min_views, found):
     """Person 0, hidden below the waist and seen by two cameras: a left-over person of two views joins on a
-    3-camera rig (leftover_min_views capped at V - 1), not on a rig of 4 (leftover_min_views = 3)."""
+    3-camera rig (by default the view minimum is 3, capped at V - 1), not on a rig of 4, nor when the
+    minimum is set to 3 (a number is used as given)."""
     cams = ring_cams(num_views)
     people = random_people(rng, 3)
     views = make_views(cams, people, rng, noise_px=1.0, shuffle=False, hidden={v: [0] for v in range(2, num_views)})
     views = _hide_lower_body(views, 0, [0, 1])
     frame = Frame(index=0, cameras=cams, views=views)
-    pred = make_method("compose", PipelineConfig())(frame)
+    pred = make_method("compose", PipelineConfig(leftover_min_views=min_views))(frame)
     i, err = _nearest(pred, people[0])
     assert (err < 30) == found
     if found:

@@ -125,8 +125,8 @@ class HypergraphConfig:
 
 
 def passes_tests(err_px: torch.Tensor | np.ndarray, err_mm: torch.Tensor | np.ndarray, threshold: float,
-                 metric_threshold: float, metric_floor: float):
-    """Pixel and metric tests of errors (E,) px^2 and (E,) mm^2: ``err_px <= threshold`` and
+                 metric_threshold: float, metric_floor: float) -> torch.Tensor | np.ndarray:
+    """(E,) bool: the pixel and metric tests of errors (E,) px^2 and (E,) mm^2: ``err_px <= threshold`` and
     (``err_mm <= metric_threshold`` or ``err_px <= metric_floor``)."""
     return (err_px <= threshold) & ((err_mm <= metric_threshold) | (err_px <= metric_floor))
 

@@ -20,6 +20,7 @@ from dispose.data.recording import recording_cameras
 from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import (check_first_frame, detect_layout, detection_file_stats, load_user_frames,
                                           no_frames_in_range, range_coverage_note)
+from dispose.checks import check_integer
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 from dispose.pipeline.methods import SHIPPED, PipelineConfig
@@ -64,7 +65,7 @@ SETTING_FLAGS = {"dispose": "--out", "code": "--out", "calibration": "--calibrat
                  "calibration_file": "--calibration", "detections": "--detections", "detection_files": "--detections",
                  "checkpoint": "--checkpoint", "stage2_checkpoint": "--stage2-checkpoint", "precision": "--precision",
                  "min_score": "--min-score", "cameras": "--cameras", "setup": "--setup", "image_size": "--image-size",
-                 "first_frame": "--first-frame", "keep_implausible": "--keep-implausible"}
+                 "first_frame": "--first-frame", "keep_implausible": "--keep-implausible", "min_joints": "--min-joints"}
 
 def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
     """Everything of a predict run that changes its predictions, in a canonical form (a resume must
@@ -80,7 +81,18 @@ def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
             "checkpoint": _model_identity(args.checkpoint), "stage2_checkpoint": _model_identity(args.stage2_checkpoint),
             "precision": args.precision, "min_score": args.min_score, "cameras": list(cams.names),
             "setup": args.setup, "image_size": list(size) if size else None, "first_frame": args.first_frame,
-            "keep_implausible": bool(getattr(args, "keep_implausible", False))}
+            "keep_implausible": bool(getattr(args, "keep_implausible", False)),
+            "min_joints": getattr(args, "min_joints", None)}
+
+
+def pipeline_config(args) -> PipelineConfig:
+    """The pipeline settings of ``--precision``, ``--keep-implausible`` and ``--min-joints``."""
+    cfg = PipelineConfig(stage1_precision=args.precision, drop_implausible=not args.keep_implausible)
+    if args.min_joints is None:
+        return cfg
+    check_integer(args.min_joints, "--min-joints", 1, len(PANOPTIC15.joints),
+                  "use a number of joints from 1 to 15 (default 8)")
+    return replace(cfg, anatomy=replace(cfg.anatomy, min_visible_joints=args.min_joints))
 
 
 def _predict(spec: MethodSpec, todo: list, args, run: ResumableRun, total: int):
@@ -127,8 +139,7 @@ def run(args) -> int:
                                 fix="add --figures DIR, or drop --max-figures")
     max_figures = check_positive(args.max_figures if args.max_figures is not None else DEFAULT_MAX_FIGURES,
                                  "--max-figures", "the number of figures")
-    spec = MethodSpec(args.method, PipelineConfig(stage1_precision=args.precision,
-                                                  drop_implausible=not args.keep_implausible), args.checkpoint,
+    spec = MethodSpec(args.method, pipeline_config(args), args.checkpoint,
                       args.stage2_checkpoint).check()  # before reading the data
     size = parse_image_size(args.image_size)
     reading = (args.calibration, size or (), args.setup or "", camera_names(args.cameras))

@@ -58,6 +58,10 @@ METHOD_NAMES = TRAINING_FREE + LEARNED + STAGE2_ON + ORACLE
 # unseen) leaves 8-11. Against 12: Shelf PCP and Panoptic mAP identical, synthetic `dispose` mAP
 # 91.93 -> 91.83 (docs/results.md, "Upper-body framing")
 PREDICTION_MIN_VISIBLE_JOINTS = 8
+# ours: a person of the left-over matching needs this many views on rigs of 4 cameras or more: left-overs of two
+# views (a false positive, a misfit camera's detection) met by chance in synthetic tests, while a hidden person
+# is usually seen by more
+LEFTOVER_MIN_VIEWS = 3
 
 
 def _prediction_anatomy() -> AnatomyConfig:
@@ -87,11 +91,10 @@ class PipelineConfig:
     # ours: a left-over person within this median joint distance of a found person is that person, and two
     # left-over clusters without a common view this near each other are one (mm; 0 = neither test)
     leftover_duplicate_mm: float = 150.0
-    # ours: ... and needs at least this many views: left-overs of two views (a false positive, a misfit
-    # camera's detection) met by chance in synthetic tests, while a hidden person is usually seen by more;
-    # at most the rig's cameras - 1 (a 3-camera rig: 2, where one of a person's views taken by a wrong pair
-    # left the rest unfound; docs/results.md "Left-overs on rigs of three cameras")
-    leftover_min_views: int = 3
+    # ours: ... and needs at least this many views; None = LEFTOVER_MIN_VIEWS, at most the rig's cameras - 1
+    # (a 3-camera rig: 2, where one of a person's views taken by a wrong pair left the rest unfound;
+    # docs/results.md "Left-overs on rigs of three cameras"); a number is used as given
+    leftover_min_views: int | None = None
     # ours: MvPose affinity normalisation of the left-over matching: "fixed" (absolute epipolar distances);
     # MvPose's "zscore" compares with the frame's other pairs, and the left-overs are often one person alone
     # (it then kept all 5 views of a hidden person in 4 of 30 test frames, "fixed" in 30 of 30)
@@ -201,7 +204,8 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     if cfg.associate_leftovers:
         found = assoc
         matching = replace(cfg.mvpose, affinity_normalisation=cfg.leftover_affinity)
-        min_views = min(cfg.leftover_min_views, len(views) - 1)
+        min_views = (min(LEFTOVER_MIN_VIEWS, len(views) - 1) if cfg.leftover_min_views is None
+                     else cfg.leftover_min_views)
         assoc, tri = step(associate_leftovers(cams, views, assoc, matching, tcfg, cfg.leftover_duplicate_mm,
                                               min_views, tri), tri)
         if assoc is not found:  # the new people, checked and completed as the others were

@@ -24,9 +24,10 @@ from dispose.evaluation.joints14 import PANOPTIC15_TO_14_LIMBS
 from dispose.evaluation.pose_metrics import pose_distance_matrix
 from dispose.pipeline.camera_agreement import warn_disagreeing_cameras
 from dispose.pipeline.handedness import warn_if_mirrored
-from dispose.pipeline.methods import Method
+from dispose.pipeline.methods import PREDICTION_MIN_VISIBLE_JOINTS, Method
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.parallel import DEFAULT_BATCH_FRAMES, ChunkSink, MethodSpec, ParallelRunner, predict_frames
+from dispose.solvers.pose_triangulation import PoseTriangulationConfig
 from dispose.solvers.tracking import TrackingConfig, track_people
 
 
@@ -79,7 +80,8 @@ def nobody_found_text(seen: int, hint: str = "") -> str:
     check's sentence (:func:`~dispose.data.user_detections.scale_hint`) or ""."""
     return (f"no person found, although {seen} frames have detections in two or more cameras: check that the "
             "calibration fits the detections (camera order and names, world-to-camera R and t, t in millimetres, "
-            f"image size) and the minimum detection score{hint}")
+            f"image size) and the minimum detection score{hint}; in a scene that nobody was in, false detections "
+            "look the same")
 
 
 def warn_if_nobody_found(frames: Sequence[Frame], preds: Sequence[FramePrediction]) -> None:
@@ -129,7 +131,11 @@ def few_people_text(expected: int, found: int, hint: str = "") -> str | None:
     return (f"only {found} people found, although the detections suggest about {expected} (per frame, the "
             "second-largest number of people one camera detects): check that the calibration fits the detections "
             "(camera order and names, world-to-camera R and t: t = -R C, not the camera centre C; t in "
-            f"millimetres; image size, for BODY25 files --image-size) and that the cameras see the same people{hint}")
+            "millimetres; image size, for BODY25 files --image-size) and that the cameras see the same people; "
+            "people seen only in part (cut by the image edges, behind a bench) are removed below "
+            f"{PREDICTION_MIN_VISIBLE_JOINTS} triangulated joints (predict --min-joints), joints scored below "
+            f"{PoseTriangulationConfig.confidence_threshold:g} are not triangulated, and false detections are "
+            f"counted in the estimate{hint}")
 
 
 def warn_few_people(frames: Sequence[Frame], found: int, scale_frames: Sequence[Frame] | None = None) -> None:
