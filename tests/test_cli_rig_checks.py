@@ -152,8 +152,8 @@ def test_a_resumed_predict_checks_the_cameras_over_its_saved_frames_too(tmp_path
 
 
 def test_keep_implausible_keeps_the_people_that_the_anatomy_check_removes(tmp_path, capsys):
-    """Detections cut to 6 joints (below the prediction filter's 8) in every camera: their person is removed by default,
-    kept with --keep-implausible."""
+    """Detections cut to 3 joints (shoulders and a hip) in every camera: the frame whose person is cut in every camera
+    triangulates 3 joints of it (below the prediction filter's 4): removed by default, kept with --keep-implausible."""
     calib, dets = _recording(tmp_path, frames=3)
     for f in _camera_files(dets):
         entries = json.loads(f.read_text())
@@ -163,7 +163,7 @@ def test_keep_implausible_keeps_the_people_that_the_anatomy_check_removes(tmp_pa
         for e in first.values():
             kp = e["keypoints"]
             for j in range(17):
-                if j not in (5, 6, 11, 12, 13, 14):  # shoulders, hips, knees: 6 joints (+ neck, mid-hip)
+                if j not in (5, 6, 11):  # shoulders and the left hip (+ the neck)
                     kp[3 * j: 3 * j + 3] = [0.0, 0.0, 0.0]
         f.write_text(json.dumps(entries))
     out, kept = tmp_path / "a.json", tmp_path / "b.json"
@@ -175,8 +175,8 @@ def test_keep_implausible_keeps_the_people_that_the_anatomy_check_removes(tmp_pa
 
 
 def test_min_joints_keeps_people_seen_in_part_with_the_limb_check_on(tmp_path, capsys):
-    """The same cut: the frame whose person is cut in every camera triangulates 4 of its joints; --min-joints 4
-    keeps that person (the limb check still runs), the default 8 does not; 0 and 16 are refused."""
+    """The same cut: --min-joints 3 keeps the person of 3 triangulated joints (the limb check still runs), the
+    default 4 does not; 0 and 16 are refused."""
     calib, dets = _recording(tmp_path, frames=3)
     for f in _camera_files(dets):
         entries = json.loads(f.read_text())
@@ -186,16 +186,25 @@ def test_min_joints_keeps_people_seen_in_part_with_the_limb_check_on(tmp_path, c
         for e in first.values():
             kp = e["keypoints"]
             for j in range(17):
-                if j not in (5, 6, 11, 12, 13, 14):
+                if j not in (5, 6, 11):
                     kp[3 * j: 3 * j + 3] = [0.0, 0.0, 0.0]
         f.write_text(json.dumps(entries))
     out = tmp_path / "c.json"
-    assert _predict(calib, dets, out, "--method", "mvpose", "--min-joints", "4") == 0
+    assert _predict(calib, dets, out, "--method", "mvpose", "--min-joints", "3") == 0
     doc = json.loads(out.read_text())
     assert sum(len(f["people"]) for f in doc["frames"]) == 6
-    assert min(sum(j is not None for j in p["joints"]) for f in doc["frames"] for p in f["people"]) == 4
-    assert doc["settings"]["pipeline_config"]["anatomy"]["min_visible_joints"] == 4
+    assert min(sum(j is not None for j in p["joints"]) for f in doc["frames"] for p in f["people"]) == 3
+    assert doc["settings"]["pipeline_config"]["anatomy"]["min_visible_joints"] == 3
     assert doc["settings"]["pipeline_config"]["drop_implausible"] is True
     for bad in ("0", "16"):
         assert _predict(calib, dets, tmp_path / "d.json", "--min-joints", bad) == 2
         assert "--min-joints must be an integer in 1..15" in capsys.readouterr().err
+
+
+def test_predict_help_states_the_prediction_filter_default(capsys):
+    from dispose.pipeline.methods import PREDICTION_MIN_VISIBLE_JOINTS
+    with pytest.raises(SystemExit):
+        main(["predict", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"(default {PREDICTION_MIN_VISIBLE_JOINTS})" in text
+    assert f"fewer than {PREDICTION_MIN_VISIBLE_JOINTS} triangulated joints" in text

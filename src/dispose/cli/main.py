@@ -124,11 +124,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="predict every frame again instead of continuing an interrupted run (whose finished "
                         "frames are kept in OUT.partial/)")
     p.add_argument("--keep-implausible", action="store_true",
-                   help="keep the people that the anatomy check would remove (fewer than 8 triangulated joints, or "
+                   help="keep the people that the anatomy check would remove (fewer than 4 triangulated joints, or "
                         "3 implausible limbs; their implausible joints stay out): under heavy occlusion those can be "
                         "real people (docs/results.md, \"Occluded people and the anatomy filter\")")
     p.add_argument("--min-joints", type=int, default=None, metavar="N",
-                   help="a person needs N triangulated joints of 15 (default 8): fewer keeps people seen only "
+                   help="a person needs N triangulated joints of 15 (default 4): fewer keeps people seen only "
                         "in part (cut by the image edges, behind a bench or a table) while the limb check "
                         "stays on, which --keep-implausible turns off too")
     _add_method(p, "dispose")

@@ -23,7 +23,7 @@ from dispose.data.user_detections import (check_first_frame, detect_layout, dete
 from dispose.checks import check_integer
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
-from dispose.pipeline.methods import SHIPPED, PipelineConfig
+from dispose.pipeline.methods import PREDICTION_MIN_VISIBLE_JOINTS, SHIPPED, PipelineConfig
 from dispose.pipeline.parallel import MethodSpec
 from dispose.pipeline.output import as_written
 from dispose.pipeline.resumable import PredictionInterrupted, ResumableRun
@@ -91,7 +91,7 @@ def pipeline_config(args) -> PipelineConfig:
     if args.min_joints is None:
         return cfg
     check_integer(args.min_joints, "--min-joints", 1, len(PANOPTIC15.joints),
-                  "use a number of joints from 1 to 15 (default 8)")
+                  f"use a number of joints from 1 to 15 (default {PREDICTION_MIN_VISIBLE_JOINTS})")
     return replace(cfg, anatomy=replace(cfg.anatomy, min_visible_joints=args.min_joints))
 
 

@@ -55,9 +55,10 @@ METHOD_NAMES = TRAINING_FREE + LEARNED + STAGE2_ON + ORACLE
 
 # ours: a predicted person needs this many visible joints (the release's 12 is its training filter, which
 # the pseudo-labels keep): upper-body framing (people at a desk or an operating table, knees and ankles
-# unseen) leaves 8-11. Against 12: Shelf PCP and Panoptic mAP identical, synthetic `dispose` mAP
-# 91.93 -> 91.83 (docs/results.md, "Upper-body framing")
-PREDICTION_MIN_VISIBLE_JOINTS = 8
+# unseen) leaves 8-11, people behind a bench or cut by the image edges 4-7. 4 against 8: Shelf PCP, Panoptic,
+# the synthetic sets identical; a helper's work cells 64 -> 80 of 92 people, an operating room 92 -> 96 of
+# 100, no ghost (docs/results.md, "Upper-body framing", "People seen in part")
+PREDICTION_MIN_VISIBLE_JOINTS = 4
 # ours: a person of the left-over matching needs this many views on rigs of 4 cameras or more: left-overs of two
 # views (a false positive, a misfit camera's detection) met by chance in synthetic tests, while a hidden person
 # is usually seen by more
