@@ -27,10 +27,13 @@ from ring_rigs import ring_cams
 
 
 # ----------------------------------------------------------------------------- brute-force reference
-def _mm_per_px_sq(sub, depth):
-    """(n, J) (depth / sqrt(fx fy))^2 of the cameras ``sub`` (n views) at ``depth`` (n, J) mm."""
-    f = (sub.K[:, 0, 0] * sub.K[:, 1, 1]).sqrt()
-    return (depth.clamp(min=1e-3) / f[:, None]) ** 2
+def _mm_sq(sub, proj, obs, depth):
+    """(n, J) squared errors in mm of ``proj`` against ``obs`` (n, J, 2) px in the cameras ``sub`` (n views) at
+    ``depth`` (n, J) mm: u by depth / fx, v by depth / fy."""
+    z = depth.clamp(min=1e-3)
+    du = (proj[..., 0] - obs[..., 0]) * z / sub.K[:, 0, 0, None]
+    dv = (proj[..., 1] - obs[..., 1]) * z / sub.K[:, 1, 1, None]
+    return du ** 2 + dv ** 2
 
 
 def _pair_error_ref(cams, uv, w, a, i, b, j):
@@ -45,7 +48,7 @@ def _pair_error_ref(cams, uv, w, a, i, b, j):
     X = triangulate_midpoint(sub.centers(), sub.pixels_to_rays(obs), ww + (~both))
     proj, depth = sub.project(X)
     err = ((proj - obs) ** 2).sum(-1)
-    return float((ww * err).sum() / ww.sum()), float((ww * err * _mm_per_px_sq(sub, depth)).sum() / ww.sum())
+    return float((ww * err).sum() / ww.sum()), float((ww * _mm_sq(sub, proj, obs, depth)).sum() / ww.sum())
 
 
 def _full_ref(cams, uv, w, tup):
@@ -63,7 +66,7 @@ def _full_ref(cams, uv, w, tup):
     err = ((proj - obs) ** 2).sum(-1)
     den = float(w_eff.sum())
     d = float((w_eff * err).sum()) / den if den > 0 else math.inf
-    d_mm = float((w_eff * err * _mm_per_px_sq(sub, depth)).sum()) / den if den > 0 else math.inf
+    d_mm = float((w_eff * _mm_sq(sub, proj, obs, depth)).sum()) / den if den > 0 else math.inf
     return d, X, int((w_eff.sum(1) > 0).sum()), d_mm
 
 
@@ -205,13 +208,16 @@ def test_bitmask_and_bool_growth_agree(monkeypatch):
     assert torch.equal(fast.edges, slow.edges)
 
 
-def _field_scene(seed, V, persons, noise_px=1.5, distance_mm=25000.0):
+def _field_scene(seed, V, persons, noise_px=1.5, distance_mm=25000.0, fy_over_fx=1.0):
     """Roots (J = 1) of people 2.5 m apart on a 20 x 10 m field seen by V cameras ~``distance_mm`` away (focal
     1000 px): (cams, uv, w, person of each node per view); every person in every view, nodes shuffled."""
     g = torch.Generator().manual_seed(seed)
     ang = torch.arange(V, dtype=torch.float64) * (2 * math.pi / V) + 0.2
     eye = torch.stack([distance_mm * ang.cos(), 0.6 * distance_mm * ang.sin(), torch.full_like(ang, 8000.0)], -1)
     cams = Cameras.from_lookat(eye, torch.zeros(V, 3, dtype=torch.float64), 1000.0, (1920, 1080))
+    K = cams.K.clone()
+    K[:, 1, 1] *= fy_over_fx
+    cams = Cameras.create(K, cams.R, cams.t, cams.dist, cams.image_size)
     grid = torch.tensor([(x, y) for x in range(-4, 5) for y in range(-2, 3)], dtype=torch.float64) * 2500.0
     pick = grid[torch.randperm(grid.shape[0], generator=g)[:persons]]
     roots = torch.cat([pick, torch.full((persons, 1), 900.0, dtype=torch.float64)], 1)[:, None]  # (P, 1, 3)
@@ -233,9 +239,11 @@ def _mixes_people(hg, who):
     return ((person >= 0) & (person != lo[:, None])).any(1)
 
 
-def test_metric_test_matches_brute_force_where_it_binds():
-    """Far cameras: the mm test removes tuples the pixel test keeps; builder and loop reference agree."""
-    cams, uv, w, _ = _field_scene(0, 3, 6)
+@pytest.mark.parametrize("fy_over_fx", [1.0, 0.6])
+def test_metric_test_matches_brute_force_where_it_binds(fy_over_fx):
+    """Far cameras: the mm test removes tuples the pixel test keeps; builder and loop reference agree (also
+    with non-square pixels: u in mm by fx, v by fy)."""
+    cams, uv, w, _ = _field_scene(0, 3, 6, fy_over_fx=fy_over_fx)
     cfg, pixels_only = HypergraphConfig(pairwise_mode="scaled"), HypergraphConfig(pairwise_mode="scaled",
                                                                                    metric_threshold=math.inf)
     ref = brute_force(cams, uv, w, cfg)

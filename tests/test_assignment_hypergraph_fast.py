@@ -45,10 +45,14 @@ def _ref_nodes(cams, node_uv, node_score):
     return uv, w, cams.pixels_to_rays(uv), w.sum(-1) > 0, counts
 
 
-def _mm_per_px_sq(cams, depth):
-    """(V, ...) (depth / sqrt(fx fy))^2 of each camera at ``depth`` (V, ...) mm."""
-    f = (cams.K[:, 0, 0] * cams.K[:, 1, 1]).sqrt()
-    return (depth.clamp(min=MIN_DEPTH_MM) / f.reshape(-1, *[1] * (depth.dim() - 1))) ** 2
+def _mm_sq(cams, proj, obs, depth):
+    """(V, ...) squared errors in mm of ``proj`` against ``obs`` (V, ..., 2) px at ``depth`` (V, ...) mm, each
+    camera's u by depth / fx, v by depth / fy."""
+    shape = (-1, *[1] * (depth.dim() - 1))
+    z = depth.clamp(min=MIN_DEPTH_MM)
+    du = (proj[..., 0] - obs[..., 0]) * z / cams.K[:, 0, 0].reshape(shape)
+    dv = (proj[..., 1] - obs[..., 1]) * z / cams.K[:, 1, 1].reshape(shape)
+    return du ** 2 + dv ** 2
 
 
 def _ref_pairwise(cams, uv, w, rays, valid, threshold, metric_test):
@@ -69,10 +73,11 @@ def _ref_pairwise(cams, uv, w, rays, valid, threshold, metric_test):
             pa, da = cams.subset([a]).project(X)
             pb, db = cams.subset([b]).project(X)
             ea, eb = ((pa[0] - uv[a, :n, None]) ** 2).sum(-1), ((pb[0] - uv[b, None, :n]) ** 2).sum(-1)
-            sa, sb = _mm_per_px_sq(cams.subset([a]), da)[0], _mm_per_px_sq(cams.subset([b]), db)[0]
+            ma = _mm_sq(cams.subset([a]), pa, uv[a, None, :n, None].expand_as(pa), da)[0]
+            mb = _mm_sq(cams.subset([b]), pb, uv[b, None, None, :n].expand_as(pb), db)[0]
             den = (wa + wb).sum(-1)
             err, err_mm = (torch.where(den > 0, num / den.clamp(min=1e-12), torch.zeros_like(num))
-                           for num in ((wa * ea + wb * eb).sum(-1), (wa * ea * sa + wb * eb * sb).sum(-1)))
+                           for num in ((wa * ea + wb * eb).sum(-1), (wa * ma + wb * mb).sum(-1)))
             error[a, b, :n] = err
             metric_ok = (err_mm <= metric_test[0]) | (err <= metric_test[1])
             compat[a, b, :n] = (err <= threshold) & metric_ok & valid[a, :n, None] & valid[b, None, :n]
@@ -135,7 +140,7 @@ def _ref_full_test(cams, uv, w, rays, edges):
     ww = torch.where((depth > MIN_DEPTH_MM) & joint_ok, ww, torch.zeros_like(ww))
     err, den = ((proj - uv[views, idx]) ** 2).sum(-1), ww.sum((0, 2))
     d, d_mm = (torch.where(den > 0, num / den, torch.full_like(num, float("inf")))
-               for num in ((ww * err).sum((0, 2)), (ww * err * _mm_per_px_sq(cams, depth)).sum((0, 2))))
+               for num in ((ww * err).sum((0, 2)), (ww * _mm_sq(cams, proj, uv[views, idx], depth)).sum((0, 2))))
     return d, X, (ww.sum(2) > 0).sum(0), d_mm
 
 

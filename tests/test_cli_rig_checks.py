@@ -48,18 +48,28 @@ def test_a_camera_numbering_other_frames_or_holding_none_warns(tmp_path):
 
 
 def test_sporadic_detections_of_every_camera_are_no_frame_numbering_problem(tmp_path):
-    """An empty scene's false detections: each camera has detections in 6 of 40 frames, which overlap
-    the others' as chance does; no camera is said to number other frames."""
+    """An empty scene's false detections: each camera has detections in 6 of 40 frames (30 draws); no camera is
+    said to number other frames. A camera whose dense detections are shifted by 60 of 100 frames is."""
     calib, dets = _recording(tmp_path, frames=40)
     cams, _ = load_calibration_with_sizes(calib)
-    rng = np.random.default_rng(5)
-    for f in _camera_files(dets):
-        keep = set(rng.choice(40, 6, replace=False).tolist())
-        f.write_text(json.dumps([e for e in json.loads(f.read_text()) if e["image_id"] in keep]))
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    full = {f: json.loads(f.read_text()) for f in _camera_files(dets)}
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        for f, entries in full.items():
+            keep = set(rng.choice(40, 6, replace=False).tolist())
+            f.write_text(json.dumps([e for e in entries if e["image_id"] in keep]))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            load_user_frames(dets, cams)
+        assert not [w for w in caught if "must number the same frames" in str(w.message)], seed
+    calib, dets = _recording(tmp_path / "shifted", frames=100)
+    first = _camera_files(dets)[0]
+    entries = json.loads(first.read_text())
+    for e in entries:
+        e["image_id"] += 60
+    first.write_text(json.dumps(entries))
+    with pytest.warns(UserWarning, match=rf"camera '{first.stem}' has detections in frames 60..159, but only 40 of"):
         load_user_frames(dets, cams)
-    assert not [w for w in caught if "must number the same frames" in str(w.message)]
 
 
 def test_a_camera_named_file_of_no_calibration_camera_warns(tmp_path):
@@ -207,4 +217,4 @@ def test_predict_help_states_the_prediction_filter_default(capsys):
         main(["predict", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert f"(default {PREDICTION_MIN_VISIBLE_JOINTS})" in text
-    assert f"fewer than {PREDICTION_MIN_VISIBLE_JOINTS} triangulated joints" in text
+    assert f"fewer than --min-joints (default {PREDICTION_MIN_VISIBLE_JOINTS}) triangulated joints" in text

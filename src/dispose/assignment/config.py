@@ -35,7 +35,8 @@ class DetectionNodeConfig:
 def cpu_hypergraph() -> HypergraphConfig:
     """The pruning of the shipped CPU run and its presets. Ours: COMPOSE's Panoptic/Shelf threshold
     (32 px RMS) keeps the support ~3x smaller than the release's 64 px on 1080p synthetic views; the
-    "scaled" pre-filter gives the same support, faster."""
+    "scaled" pre-filter gives the same support, faster. The metric test (``HypergraphConfig.metric_threshold``)
+    came after the shipped run, which ``metric_threshold=math.inf`` reproduces."""
     return HypergraphConfig(pixel_threshold=1024.0, pairwise_mode="scaled")
 
 

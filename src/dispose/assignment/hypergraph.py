@@ -15,7 +15,7 @@ The Cartesian product over views is never enumerated (release:
    mode: ``pixel_threshold * pairwise_scale``). A pair that shares no confident
    joint cannot be refuted and counts as compatible. Cost O(V^2 N^2 J).
    The same mean with each pixel error in millimetres at its point's depth
-   (``err * (depth / focal)^2``, :func:`_mm_per_px_sq`) must also be within the
+   (each axis's pixels x depth / focal, :func:`_squared_errors`) must also be within the
    metric threshold unless the pixel error is within the metric floor (both times
    the pre-filter's factor; :func:`passes_tests`): a pixel threshold is ~0.8 m
    25 m away, where people are small.
@@ -97,7 +97,7 @@ class HypergraphConfig:
     # shipped Stage I's training rigs (12 cameras: Stage I found 81 % of the people with every sub-edge, up to
     # 34000 edges per frame, 100 % with the dominant ones; docs/results.md); 0 = always exact
     max_exact_clique: int = 8
-    # ours: the same tests in millimetres at the point's depth (px error x depth / focal): kept only if
+    # ours: the same tests in millimetres at the point's depth (px error x depth / fx, fy): kept only if
     # also <= this (mm^2; pairs: times the pairwise factor), so far, small people are pruned as tightly as
     # near ones (8-camera field at 19-28 m: 120 of 120 people instead of 115; Shelf, Panoptic unchanged or
     # better; docs/results.md "Crowds beyond the slots"); inf = pixels only
@@ -108,19 +108,32 @@ class HypergraphConfig:
     lam: float = CueConfig.lam  # release: edge_cues.py
     singleton_cue: float = CueConfig.singleton_cue  # release: edge_cues.py
 
+    def __post_init__(self) -> None:
+        for name in ("pixel_threshold", "metric_threshold"):
+            if not getattr(self, name) > 0:
+                raise DisposeInputError(f"{name} must be positive (inf: no such test), got {getattr(self, name)!r}",
+                                        field=name, fix=f"use the default {getattr(HypergraphConfig, name)!r}")
+        if not self.metric_floor >= 0:
+            raise DisposeInputError(f"metric_floor must be >= 0, got {self.metric_floor!r}", field="metric_floor",
+                                    fix=f"use the default {HypergraphConfig.metric_floor!r}")
+
     def pairwise_threshold(self, num_views: int) -> float:
         """Threshold (px^2) of the 2-view pre-filter for a rig of ``num_views`` cameras."""
+        return self.pixel_threshold * self.pairwise_factor(num_views)
+
+    def pairwise_factor(self, num_views: int) -> float:
+        """The 2-view pre-filter's thresholds over the full test's: ``V^2`` (release) or ``pairwise_scale``."""
         if self.pairwise_mode == "release":
-            return self.pixel_threshold * num_views ** 2
+            return float(num_views ** 2)
         if self.pairwise_mode == "scaled":
-            return self.pixel_threshold * self.pairwise_scale
+            return self.pairwise_scale
         raise DisposeInputError(f"unknown pairwise_mode {self.pairwise_mode!r}", field="pairwise_mode",
                                 fix=f"use one of {PAIRWISE_MODES}")
 
     def pairwise_metric_test(self, num_views: int) -> tuple[float, float]:
         """(mm^2 threshold, px^2 floor) of the 2-view pre-filter's metric test: ``metric_threshold`` and
-        ``metric_floor`` times the pre-filter's factor over the full test."""
-        factor = self.pairwise_threshold(num_views) / self.pixel_threshold
+        ``metric_floor`` times :meth:`pairwise_factor`."""
+        factor = self.pairwise_factor(num_views)
         return self.metric_threshold * factor, self.metric_floor * factor
 
 
@@ -223,21 +236,23 @@ def _node_pairs(layout: growth.NodeLayout) -> tuple[np.ndarray, np.ndarray]:
     return a[keep], b[keep]
 
 
-def _mm_per_px_sq(cams: Cameras, depth: torch.Tensor, views: torch.Tensor) -> torch.Tensor:
-    """(P, J) squared millimetres per pixel at ``depth`` (P, J) mm in cameras ``views`` (P,): (depth / focal)^2.
-
-    Focal = sqrt(fx fy) of each camera; depths behind the camera count as ``MIN_DEPTH_MM``.
-    """
-    focal = (cams.K[:, 0, 0] * cams.K[:, 1, 1]).abs().sqrt()
-    return (depth.clamp(min=MIN_DEPTH_MM) / focal[views][:, None]) ** 2
+def _squared_errors(cams: Cameras, proj: torch.Tensor, uv: torch.Tensor, depth: torch.Tensor, views: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Squared reprojection errors (P, J) px^2 of ``proj`` against ``uv`` (P, J, 2) px, and the same in mm^2 at
+    ``depth`` (P, J) mm in cameras ``views`` (P,): each axis's pixels times depth / its focal length (fx, fy);
+    depths behind the camera count as ``MIN_DEPTH_MM``."""
+    d = proj - uv
+    focal = torch.stack([cams.K[:, 0, 0], cams.K[:, 1, 1]], -1)[views][:, None, :]  # (P, 1, 2) px
+    mm = d * depth.clamp(min=MIN_DEPTH_MM)[..., None] / focal
+    return (d ** 2).sum(-1), (mm ** 2).sum(-1)
 
 
 def _pair_errors(cams: Cameras, nodes: _Nodes, a_np: np.ndarray, b_np: np.ndarray
                  ) -> tuple[torch.Tensor, torch.Tensor]:
     """Score-weighted mean squared 2-view errors of node pairs ``(a, b)`` (Q,): (Q,) px^2 and (Q,) mm^2.
 
-    The mm^2 error weighs each pixel error by :func:`_mm_per_px_sq` at the point's depth in that
-    view; both are 0 where the two nodes share no confident joint (cannot be refuted).
+    The mm^2 error measures each pixel error at the point's depth in that view (:func:`_squared_errors`);
+    both are 0 where the two nodes share no confident joint (cannot be refuted).
     """
     a, b = torch.from_numpy(a_np), torch.from_numpy(b_np)
     view = torch.from_numpy(nodes.layout.view)
@@ -252,8 +267,7 @@ def _pair_errors(cams: Cameras, nodes: _Nodes, a_np: np.ndarray, b_np: np.ndarra
                           torch.stack([wa, wb]).reshape(2, -1) + (~both).reshape(1, -1)).reshape(Q, J, 3)
     views_ab = torch.cat([va, vb])
     proj, depth = _project_by_view(cams, torch.cat([X, X]), views_ab.numpy())
-    err = ((proj - nodes.uv[torch.cat([a, b])]) ** 2).sum(-1)
-    err_mm = err * _mm_per_px_sq(cams, depth, views_ab)
+    err, err_mm = _squared_errors(cams, proj, nodes.uv[torch.cat([a, b])], depth, views_ab)
     den = (wa + wb).sum(-1)
 
     def mean(e: torch.Tensor) -> torch.Tensor:
@@ -329,14 +343,14 @@ def _full_test_chunk(cams: Cameras, nodes: _Nodes, normal: tuple[torch.Tensor, t
     else:
         proj, depth = _project_by_view(cams, X[rows], views_np)
     w = torch.where((depth > MIN_DEPTH_MM) & joint_ok[rows], w, torch.zeros_like(w))
-    err = ((proj - nodes.uv[g]) ** 2).sum(-1)
+    err, err_mm = _squared_errors(cams, proj, nodes.uv[g], depth, views)
     den = torch.zeros(e, dtype=w.dtype).index_add_(0, rows, w.sum(-1))
 
     def mean(per_member: torch.Tensor) -> torch.Tensor:
         num = torch.zeros(e, dtype=w.dtype).index_add_(0, rows, (w * per_member).sum(-1))
         return torch.where(den > 0, num / den.clamp(min=MIN_WEIGHT_SUM), torch.full_like(num, float("inf")))
     m_eff = torch.zeros(e, dtype=torch.long).index_add_(0, rows, (w.sum(-1) > 0).long())
-    return _FullTest(mean(err), mean(err * _mm_per_px_sq(cams, depth, views)), X, m_eff)
+    return _FullTest(mean(err), mean(err_mm), X, m_eff)
 
 
 def full_test(cams: Cameras, nodes: _Nodes, edges: np.ndarray) -> _FullTest:

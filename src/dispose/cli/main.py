@@ -124,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="predict every frame again instead of continuing an interrupted run (whose finished "
                         "frames are kept in OUT.partial/)")
     p.add_argument("--keep-implausible", action="store_true",
-                   help="keep the people that the anatomy check would remove (fewer than 4 triangulated joints, or "
+                   help="keep the people that the anatomy check would remove (fewer than --min-joints (default 4) "
+                        "triangulated joints, or "
                         "3 implausible limbs; their implausible joints stay out): under heavy occlusion those can be "
                         "real people (docs/results.md, \"Occluded people and the anatomy filter\")")
     p.add_argument("--min-joints", type=int, default=None, metavar="N",

@@ -11,6 +11,7 @@ import numpy as np
 
 from dispose import __version__
 from dispose.assignment.candidates import HIPS, SHOULDERS, detection_roots
+from dispose.checks import check_integer
 from dispose.configio import config_to_dict
 from dispose.cli.common import (camera_names, code_digest, check_output_dir, check_output_file, check_positive,
                                 checkpoint_identity, parse_image_size, parse_range)
@@ -20,7 +21,6 @@ from dispose.data.recording import recording_cameras
 from dispose.data.skeletons import PANOPTIC15
 from dispose.data.user_detections import (check_first_frame, detect_layout, detection_file_stats, load_user_frames,
                                           no_frames_in_range, range_coverage_note)
-from dispose.checks import check_integer
 from dispose.errors import DisposeInputError
 from dispose.geometry import Cameras
 from dispose.pipeline.methods import PREDICTION_MIN_VISIBLE_JOINTS, SHIPPED, PipelineConfig
@@ -82,7 +82,7 @@ def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
             "precision": args.precision, "min_score": args.min_score, "cameras": list(cams.names),
             "setup": args.setup, "image_size": list(size) if size else None, "first_frame": args.first_frame,
             "keep_implausible": bool(getattr(args, "keep_implausible", False)),
-            "min_joints": getattr(args, "min_joints", None)}
+            "min_joints": PREDICTION_MIN_VISIBLE_JOINTS if getattr(args, "min_joints", None) is None else args.min_joints}
 
 
 def pipeline_config(args) -> PipelineConfig:

@@ -303,12 +303,14 @@ def check_detection_ranges(frames: Sequence[Frame], cams: Cameras, source: Path 
                           "confidences in [0, 1] (divide percentages by 100)", stacklevel=stacklevel)
 
 
-# ours (check_camera_frames): a camera with detections in at least this many frames, of which less than
-# this share of what chance gives (the share of the run's frames with detections in another camera) also have
-# detections in another camera, numbers its frames differently from the others; sporadic false detections
-# of an empty scene overlap as chance does (a helper's empty work cell: 4-6 of 9-15 frames, against 40 %)
+# ours (check_camera_frames): a camera with detections in at least this many frames, less than half of which
+# also have detections in another camera, numbers its frames differently from the others, unless its
+# detections are sporadic: in fewer than FRAME_OVERLAP_MIN_DENSITY of the frames of their own span (on the
+# run's frame grid), as the false detections of an empty scene (a helper's empty work cell warned for every
+# camera); an offset file of a recording of people has detections in most of its frames
 FRAME_OVERLAP_MIN_FRAMES = 5
 FRAME_OVERLAP_SHARE = 0.5
+FRAME_OVERLAP_MIN_DENSITY = 0.5
 
 
 def _index_span(indices: Sequence[int]) -> str:
@@ -327,15 +329,17 @@ def check_camera_frames(frames: Sequence[Frame], cams: Cameras, source: Path | s
     if not has.any() or has.shape[1] != cams.num_views:
         return
     index = np.array([f.index for f in frames])
-    span = int(index.max() - index.min() + 1)  # the frames of the run, also those no file mentions
+    step = int(np.gcd.reduce(np.diff(np.unique(index)))) if len(np.unique(index)) > 1 else 1  # the run's grid
     for v, name in enumerate(cams.names):
         others = np.delete(has, v, axis=1).any(1)
+        own = index[has[:, v]]
+        dense = len(own) >= FRAME_OVERLAP_MIN_DENSITY * ((own.max() - own.min()) // step + 1) if len(own) else False
         if not has[:, v].any():
             cause = " (or did --frames / --min-score remove them?)" if filtered else ""
             warnings.warn(f"{source}: camera '{name}' has no detection in any frame, the other cameras have some: "
                           f"is its file empty, or written for another camera{cause}?", stacklevel=stacklevel)
-        elif has[:, v].sum() >= FRAME_OVERLAP_MIN_FRAMES and others.any() and \
-                (has[:, v] & others).sum() < FRAME_OVERLAP_SHARE * (others.sum() / span) * has[:, v].sum():
+        elif has[:, v].sum() >= FRAME_OVERLAP_MIN_FRAMES and others.any() and dense and \
+                (has[:, v] & others).sum() < FRAME_OVERLAP_SHARE * has[:, v].sum():
             warnings.warn(f"{source}: camera '{name}' has detections in frames {_index_span(index[has[:, v]])}, but "
                           f"only {int((has[:, v] & others).sum())} of those {int(has[:, v].sum())} frames have "
                           f"detections in another camera (frames {_index_span(index[others])}): frames are matched "

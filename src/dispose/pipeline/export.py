@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from dispose.data.skeletons import PANOPTIC15
-from dispose.errors import DisposeInputError
+from dispose.errors import DisposeInputError, user_stacklevel
 from dispose.fileio import atomic_write_text
 from dispose.pipeline.output import FramePrediction
 from dispose.pipeline.smoothing import MIN_RUN_FRAMES, SmoothingReport, check_cutoff, smooth_trajectory
@@ -142,8 +142,18 @@ def trc_text(preds: Sequence[FramePrediction], track: int, fps: float, name: str
     """The TRC file of one ``track``: a row per frame of the predictions' grid (:func:`frame_step`, over every
     frame of ``preds``) from the track's first frame to its last, ``Frame#`` = the frame number, ``Time`` =
     frame / ``fps`` s (``fps``: the rate of the frame numbers; ``DataRate`` = ``fps`` / step), the 15 joints as
-    markers, ``NaN`` where not written; low-passed at ``opts.smooth_hz`` when it is set."""
-    return _trc_document(track_rows(preds, opts).get(track, {}), track, frame_step(preds), fps, name, opts)[0]
+    markers, ``NaN`` where not written; low-passed at ``opts.smooth_hz`` when it is set (a warning counts the
+    runs too short to filter)."""
+    text, report = _trc_document(track_rows(preds, opts).get(track, {}), track, frame_step(preds), fps, name, opts)
+    _warn_short_runs(report)
+    return text
+
+
+def _warn_short_runs(report: SmoothingReport) -> None:
+    if report.short_runs:
+        warnings.warn(f"{report.short_runs} of {report.short_runs + report.filtered_runs} runs of a joint's known "
+                      f"frames are shorter than {MIN_RUN_FRAMES} frames and were written unsmoothed (a gap, a short "
+                      "track)", stacklevel=user_stacklevel())
 
 
 def _check_fps(fps: float) -> None:
@@ -244,8 +254,5 @@ def write_trc_files(preds: Sequence[FramePrediction], folder: str | Path, fps: f
         atomic_write_text(path, text)
         written.append(path)
         report += done
-    if report.short_runs:
-        warnings.warn(f"{report.short_runs} of {report.short_runs + report.filtered_runs} runs of a joint's known "
-                      f"frames are shorter than {MIN_RUN_FRAMES} frames and were written unsmoothed (a gap, a short "
-                      "track)", stacklevel=2)
+    _warn_short_runs(report)
     return written

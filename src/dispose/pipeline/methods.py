@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from dispose.checks import check_choice
+from dispose.checks import check_choice, check_integer
 from dispose.data.duplicates import DuplicateConfig, without_duplicates
 from dispose.data.frames import Frame, ViewDetections, check_frame
 from dispose.errors import DisposeInputError, user_stacklevel
@@ -92,8 +92,8 @@ class PipelineConfig:
     # ours: a left-over person within this median joint distance of a found person is that person, and two
     # left-over clusters without a common view this near each other are one (mm; 0 = neither test)
     leftover_duplicate_mm: float = 150.0
-    # ours: ... and needs at least this many views; None = LEFTOVER_MIN_VIEWS, at most the rig's cameras - 1
-    # (a 3-camera rig: 2, where one of a person's views taken by a wrong pair left the rest unfound;
+    # ours: ... and needs at least this many views; None = LEFTOVER_MIN_VIEWS, at most the rig's cameras - 1,
+    # at least 2 (a 3-camera rig: 2, where one of a person's views taken by a wrong pair left the rest unfound;
     # docs/results.md "Left-overs on rigs of three cameras"); a number is used as given
     leftover_min_views: int | None = None
     # ours: MvPose affinity normalisation of the left-over matching: "fixed" (absolute epipolar distances);
@@ -116,6 +116,9 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         check_choice(self.stage1_precision, PRECISIONS, "stage1_precision", "precision")
         check_choice(self.leftover_affinity, AFFINITY_NORMALISATIONS, "leftover_affinity", "affinity normalisation")
+        if self.leftover_min_views is not None:
+            check_integer(self.leftover_min_views, "leftover_min_views", 2, None,
+                          f"use None (the default: {LEFTOVER_MIN_VIEWS}, at most the cameras - 1) or a number >= 2")
         if not self.stage2_outlier_anchor_px >= 0:  # NaN too
             raise DisposeInputError(f"stage2_outlier_anchor_px is {self.stage2_outlier_anchor_px}",
                                     field="PipelineConfig.stage2_outlier_anchor_px",
@@ -205,7 +208,7 @@ def poses_from_association(cams: Cameras, views: tuple[ViewDetections, ...], ass
     if cfg.associate_leftovers:
         found = assoc
         matching = replace(cfg.mvpose, affinity_normalisation=cfg.leftover_affinity)
-        min_views = (min(LEFTOVER_MIN_VIEWS, len(views) - 1) if cfg.leftover_min_views is None
+        min_views = (max(2, min(LEFTOVER_MIN_VIEWS, len(views) - 1)) if cfg.leftover_min_views is None
                      else cfg.leftover_min_views)
         assoc, tri = step(associate_leftovers(cams, views, assoc, matching, tcfg, cfg.leftover_duplicate_mm,
                                               min_views, tri), tri)

@@ -132,10 +132,10 @@ def few_people_text(expected: int, found: int, hint: str = "") -> str | None:
             "second-largest number of people one camera detects): check that the calibration fits the detections "
             "(camera order and names, world-to-camera R and t: t = -R C, not the camera centre C; t in "
             "millimetres; image size, for BODY25 files --image-size) and that the cameras see the same people; "
-            "people seen only in part (cut by the image edges, behind a bench) are removed below "
-            f"{PREDICTION_MIN_VISIBLE_JOINTS} triangulated joints (predict --min-joints), joints scored below "
-            f"{PoseTriangulationConfig.confidence_threshold:g} are not triangulated, and false detections are "
-            f"counted in the estimate{hint}")
+            "people seen only in part (cut by the image edges, behind a bench) are removed below the minimum of "
+            f"triangulated joints (predict --min-joints, default {PREDICTION_MIN_VISIBLE_JOINTS}), joints scored "
+            f"below the triangulation's threshold (default {PoseTriangulationConfig.confidence_threshold:g}) are "
+            f"not triangulated, and false detections are counted in the estimate{hint}")
 
 
 def warn_few_people(frames: Sequence[Frame], found: int, scale_frames: Sequence[Frame] | None = None) -> None:

@@ -36,7 +36,11 @@ class SmoothingReport:
 
 
 def check_cutoff(cutoff_hz: float, rate_hz: float) -> None:
-    """Refuse a cut-off that is not positive or not below the Nyquist frequency ``rate_hz / 2``."""
+    """Refuse a cut-off that is not positive or not below the Nyquist frequency ``rate_hz / 2`` (``rate_hz``
+    inf: only the sign is checked), and a data rate that is not positive."""
+    if not rate_hz > 0:
+        raise DisposeInputError(f"the data rate must be a positive number, got {rate_hz!r} frames/s", field="--fps",
+                                fix="give the cameras' frame rate, e.g. --fps 30")
     if not (np.isfinite(cutoff_hz) and cutoff_hz > 0):
         raise DisposeInputError(f"the smoothing cut-off must be a positive frequency, got {cutoff_hz!r} Hz",
                                 field="--smooth", fix=f"e.g. --smooth {POSE2SIM_CUTOFF_HZ:g} (Pose2Sim's default)")
