@@ -102,8 +102,10 @@ class HypergraphConfig:
     # near ones (8-camera field at 19-28 m: 120 of 120 people instead of 115; Shelf, Panoptic unchanged or
     # better; docs/results.md "Crowds beyond the slots"); inf = pixels only
     metric_threshold: float = 100.0 ** 2
-    # ours: ... unless the pixel error is at most this (px^2; pairs: times the pairwise factor): detector
-    # noise of a few pixels never prunes a true match, however far the camera
+    # ours: ... unless the pixel error is at most this (px^2; pairs: times the pairwise factor): root noise
+    # of ~2 px keeps a far camera's true matches (80 m away: tested); a tuple's residual above it, e.g.
+    # whole poses with 4 px of noise 50-90 m away, is judged in mm and can be pruned (a helper's stadium:
+    # compose, which therefore runs without the test; docs/results.md "Crowds beyond the slots")
     metric_floor: float = 4.0 ** 2
     lam: float = CueConfig.lam  # release: edge_cues.py
     singleton_cue: float = CueConfig.singleton_cue  # release: edge_cues.py

@@ -21,6 +21,8 @@ Triangulation of the selected people is left to
 """
 from __future__ import annotations
 
+import math
+
 import warnings
 from dataclasses import dataclass
 from typing import ClassVar
@@ -50,10 +52,11 @@ class ComposeConfig:
     single_hedge_score: float = 1.0  # release (1.15 for MM-OR): utility of a detection left alone
     lam: float = 2.5  # release: ILP penalty, here the cost of every selected person hypothesis
     pixel_threshold: float = 1024.0  # release: 1024 px^2 Panoptic/Shelf, 4096 Campus/MM-OR
-    # ours: the hypergraph's mm^2 test (HypergraphConfig) on whole poses, whose wrists are noisier than
-    # roots: at HypergraphConfig's 100^2, players 25 m away became 2 ghosts, at 200^2 none and no wrong
-    # detection (12 at inf); Shelf, Panoptic, synthetic unchanged (docs/results.md "Crowds beyond the slots")
-    metric_threshold: float = 200.0 ** 2
+    # ours: the hypergraph's mm^2 test (HypergraphConfig) on whole poses: off (inf). At 200^2 a field 25 m
+    # away lost its 12 wrong detections, but rigs 40-90 m away with 3.5-4 px of detector noise broke people
+    # into 3-view fragments (a helper: 220 ghosts against 21 with --keep-implausible, 145 s against 16 s),
+    # since a whole pose's residual exceeds the px floor there (docs/results.md "Crowds beyond the slots")
+    metric_threshold: float = math.inf
     metric_floor: float = HypergraphConfig.metric_floor  # ours: its px^2 floor (HypergraphConfig)
     cue_lambda: float = 0.01  # release: geometric cue lambda (per px^2)
     confidence_threshold: float = 0.3  # release: joints >= this score enter the geometric cue
