@@ -91,7 +91,7 @@ def pipeline_config(args) -> PipelineConfig:
     if args.min_joints is None:
         return cfg
     check_integer(args.min_joints, "--min-joints", 1, len(PANOPTIC15.joints),
-                  f"use a number of joints from 1 to 15 (default {PREDICTION_MIN_VISIBLE_JOINTS})")
+                  f"use a number of joints from 1 to {len(PANOPTIC15.joints)} (default {PREDICTION_MIN_VISIBLE_JOINTS})")
     return replace(cfg, anatomy=replace(cfg.anatomy, min_visible_joints=args.min_joints))
 
 
