@@ -82,7 +82,13 @@ def run_settings(args, cams: Cameras, view_ids: list[int] | None) -> dict:
             "precision": args.precision, "min_score": args.min_score, "cameras": list(cams.names),
             "setup": args.setup, "image_size": list(size) if size else None, "first_frame": args.first_frame,
             "keep_implausible": bool(getattr(args, "keep_implausible", False)),
-            "min_joints": PREDICTION_MIN_VISIBLE_JOINTS if getattr(args, "min_joints", None) is None else args.min_joints}
+            "min_joints": _effective_min_joints(args)}
+
+
+def _effective_min_joints(args) -> int:
+    """The triangulated joints a person needs: ``--min-joints``, else the default."""
+    given = getattr(args, "min_joints", None)
+    return PREDICTION_MIN_VISIBLE_JOINTS if given is None else given
 
 
 def pipeline_config(args) -> PipelineConfig:
@@ -90,8 +96,9 @@ def pipeline_config(args) -> PipelineConfig:
     cfg = PipelineConfig(stage1_precision=args.precision, drop_implausible=not args.keep_implausible)
     if args.min_joints is None:
         return cfg
-    check_integer(args.min_joints, "--min-joints", 1, len(PANOPTIC15.joints),
-                  f"use a number of joints from 1 to {len(PANOPTIC15.joints)} (default {PREDICTION_MIN_VISIBLE_JOINTS})")
+    joints = len(PANOPTIC15.joints)
+    check_integer(args.min_joints, "--min-joints", 1, joints,
+                  f"use a number of joints from 1 to {joints} (default {PREDICTION_MIN_VISIBLE_JOINTS})")
     return replace(cfg, anatomy=replace(cfg.anatomy, min_visible_joints=args.min_joints))
 
 
