@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from math import gcd
-from typing import Sequence
+from typing import Iterable, Sequence
 
 from dispose.data.frames import Frame, ViewDetections
 
@@ -45,14 +45,22 @@ class FrameGaps:
     limit: int = MAX_EMPTY_PER_FRAME
 
 
+def index_step(indices: Iterable[int]) -> int:
+    """The step of frame ``indices`` (any order, repeats allowed): the greatest common divisor of the gaps
+    between the distinct ones; 1 for fewer than two."""
+    mentioned = sorted({int(i) for i in indices})
+    step = 0
+    for a, b in zip(mentioned, mentioned[1:]):
+        step = gcd(step, b - a)
+    return step or 1
+
+
 def frame_gaps(indices: Sequence[int], max_empty_per_frame: int = MAX_EMPTY_PER_FRAME) -> FrameGaps:
     """The gaps of the mentioned frame ``indices`` (any order, distinct integers)."""
     mentioned = sorted({int(i) for i in indices})
     if len(mentioned) < 2:
         return FrameGaps(1, 0, True, limit=max_empty_per_frame)
-    step = 0
-    for a, b in zip(mentioned, mentioned[1:]):
-        step = gcd(step, b - a)
+    step = index_step(mentioned)
     unmentioned = (mentioned[-1] - mentioned[0]) // step + 1 - len(mentioned)
     if unmentioned > max_empty_per_frame * len(mentioned):
         return FrameGaps(step, unmentioned, False, limit=max_empty_per_frame)

@@ -24,6 +24,7 @@ import torch
 from dispose.checks import check_choice
 from dispose.data.body25 import read_body25
 from dispose.data.coco import read_coco_detections
+from dispose.data.frame_gaps import index_step
 from dispose.data.frames import Frame, ViewDetections, index_span
 from dispose.data.openpose_json import frame_files, holds_frame_files, read_openpose_folders
 from dispose.data.paf_grouping import PafGroupingConfig, group_body25
@@ -313,6 +314,12 @@ FRAME_OVERLAP_SHARE = 0.5
 FRAME_OVERLAP_MIN_DENSITY = 0.5
 
 
+def _fills_its_span(indices: np.ndarray, step: int) -> bool:
+    """Whether frame ``indices`` (non-empty) fill at least ``FRAME_OVERLAP_MIN_DENSITY`` of the grid frames
+    (``step``) from their first to their last (not sporadic)."""
+    return len(indices) >= FRAME_OVERLAP_MIN_DENSITY * ((indices.max() - indices.min()) // step + 1)
+
+
 def _index_span(indices: Sequence[int]) -> str:
     return f"{min(indices)}..{max(indices)}"
 
@@ -329,17 +336,16 @@ def check_camera_frames(frames: Sequence[Frame], cams: Cameras, source: Path | s
     if not has.any() or has.shape[1] != cams.num_views:
         return
     index = np.array([f.index for f in frames])
-    step = int(np.gcd.reduce(np.diff(np.unique(index)))) if len(np.unique(index)) > 1 else 1  # the run's grid
+    step = index_step(index.tolist())  # the run's frame grid
     for v, name in enumerate(cams.names):
         others = np.delete(has, v, axis=1).any(1)
-        own = index[has[:, v]]
-        dense = len(own) >= FRAME_OVERLAP_MIN_DENSITY * ((own.max() - own.min()) // step + 1) if len(own) else False
         if not has[:, v].any():
             cause = " (or did --frames / --min-score remove them?)" if filtered else ""
             warnings.warn(f"{source}: camera '{name}' has no detection in any frame, the other cameras have some: "
                           f"is its file empty, or written for another camera{cause}?", stacklevel=stacklevel)
-        elif has[:, v].sum() >= FRAME_OVERLAP_MIN_FRAMES and others.any() and dense and \
-                (has[:, v] & others).sum() < FRAME_OVERLAP_SHARE * has[:, v].sum():
+        elif has[:, v].sum() >= FRAME_OVERLAP_MIN_FRAMES and others.any() and \
+                (has[:, v] & others).sum() < FRAME_OVERLAP_SHARE * has[:, v].sum() and \
+                _fills_its_span(index[has[:, v]], step):
             warnings.warn(f"{source}: camera '{name}' has detections in frames {_index_span(index[has[:, v]])}, but "
                           f"only {int((has[:, v] & others).sum())} of those {int(has[:, v].sum())} frames have "
                           f"detections in another camera (frames {_index_span(index[others])}): frames are matched "

@@ -24,6 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
+from dispose.data.frame_gaps import index_step
 from dispose.data.skeletons import PANOPTIC15
 from dispose.errors import DisposeInputError, user_stacklevel
 from dispose.fileio import atomic_write_text
@@ -119,8 +120,7 @@ def tracks_of(preds: Sequence[FramePrediction], path: str | Path) -> list[int]:
 
 def frame_step(preds: Sequence[FramePrediction]) -> int:
     """The step of the predictions' frame numbers: the greatest common divisor of their gaps (1 for one frame)."""
-    frames = sorted({p.frame for p in preds})
-    return int(np.gcd.reduce(np.diff(frames))) if len(frames) > 1 else 1
+    return index_step(p.frame for p in preds)
 
 
 def track_rows(preds: Sequence[FramePrediction], opts: ExportOptions = ExportOptions()
